@@ -1,0 +1,120 @@
+"""Write the sample shots in this folder: ``python samples/make_samples.py``.
+
+Each is a Z-up, metre, 24 fps stage with a 2 m x 2 m ground at height 0 and
+animated colliders; ``usdlayer bake samples/NAME.usda out.usdc`` bakes it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+
+from pxr import Gf, UsdGeom
+
+from usd_layered_ground.usdio import authoring as A
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+R = 0.25  # ball radius, metres
+
+
+def _stage(name: str, end: int):
+    path = os.path.join(HERE, f"{name}.usda")
+    if os.path.exists(path):
+        os.remove(path)
+    stage = A.new_stage(path, up="Z", start=1, end=end)
+    A.add_ground(stage, "/World/Ground", size=(2.0, 2.0))
+    return stage
+
+
+def ball_drop():
+    """Thesis Figs. 10, 27, 37-39: a ball falls in, sinks half its radius, stops."""
+    st = _stage("ball_drop", 36)
+    keys = [(t, (0.0, 0.0, 0.6 + (R / 2 - 0.6) * min(1.0, (t - 1) / 19) ** 2)) for t in range(1, 37)]
+    A.add_sphere(st, "/World/Ball", R, keys)
+    st.Save()
+
+
+def ball_angle():
+    """Figs. 40-42: the ball enters at an angle from above and moves forward."""
+    st = _stage("ball_angle", 36)
+    keys = [(t, (-0.6 + 0.6 * (t - 1) / 35, 0.0, 0.45 - 0.35 * (t - 1) / 35)) for t in range(1, 37)]
+    A.add_sphere(st, "/World/Ball", R, keys)
+    st.Save()
+
+
+def ball_slide():
+    """Figs. 43-45: the ball, half sunk, slides sideways and leaves a rimmed trail."""
+    st = _stage("ball_slide", 48)
+    keys = [(t, (-0.6 + 1.2 * (t - 1) / 47, 0.0, R / 2)) for t in range(1, 49)]
+    A.add_sphere(st, "/World/Ball", R, keys)
+    st.Save()
+
+
+def ball_surface():
+    """Figs. 46-48: the ball rises from below, bulges the top, then breaks through."""
+    st = _stage("ball_surface", 40)
+    keys = [(t, (0.0, 0.0, -0.75 + 0.95 * (t - 1) / 39)) for t in range(1, 41)]
+    A.add_sphere(st, "/World/Ball", R * 0.8, keys)
+    st.Save()
+
+
+def ball_tunnel():
+    """Figs. 49-50: down, along under the surface, and up again."""
+    st = _stage("ball_tunnel", 72)
+    pts = [(1, (-0.7, 0.0, 0.3)), (18, (-0.45, 0.0, -0.45)), (54, (0.45, 0.0, -0.45)),
+           (72, (0.7, 0.0, 0.3))]
+    keys = []
+    for t in range(1, 73):
+        for (ta, a), (tb, b) in zip(pts, pts[1:]):
+            if ta <= t <= tb:
+                u = (t - ta) / (tb - ta)
+                keys.append((t, tuple(a[i] + (b[i] - a[i]) * u for i in range(3))))
+                break
+    A.add_sphere(st, "/World/Ball", R * 0.7, keys)
+    st.Save()
+
+
+def xing():
+    """The thesis's Chapter V short: an inchworm slides along, digs under a twig
+    and surfaces on the other side. The worm is a chain of spheres under one
+    animated Xform; each segment bobs in turn, inching forward."""
+    st = _stage("xing", 96)
+    twig = UsdGeom.Cylinder.Define(st, "/World/Twig")
+    twig.CreateRadiusAttr(0.035)
+    twig.CreateHeightAttr(1.6)
+    twig.CreateAxisAttr("Y")
+    twig.AddTranslateOp().Set(Gf.Vec3d(0.1, 0.0, 0.025))  # resting, pressed a little in
+    worm = UsdGeom.Xform.Define(st, "/World/Worm")
+    op = worm.AddTranslateOp()
+
+    def path(t):  # x along the surface, depth: under the twig between frames 36 and 72
+        x = -0.8 + 1.5 * (t - 1) / 95
+        depth = 0.0
+        if 30 <= t <= 78:
+            depth = 0.16 * math.sin(math.pi * (t - 30) / 48)
+        return x, depth
+
+    for t in range(1, 97):
+        x, depth = path(t)
+        op.Set(Gf.Vec3d(x, 0.0, 0.03 - depth), t)
+    for s in range(5):
+        seg = UsdGeom.Sphere.Define(st, f"/World/Worm/Segment_{s}")
+        seg.CreateRadiusAttr(0.045)
+        seg.CreateExtentAttr([Gf.Vec3f(-0.045), Gf.Vec3f(0.045)])
+        sop = seg.AddTranslateOp()
+        for t in range(1, 97):
+            bob = 0.03 * max(0.0, math.sin(2 * math.pi * (t / 16.0) - s * 0.9))
+            sop.Set(Gf.Vec3d(-0.07 * s, 0.0, bob), t)
+    st.Save()
+
+
+def main() -> int:
+    for fn in (ball_drop, ball_angle, ball_slide, ball_surface, ball_tunnel, xing):
+        fn()
+        print(f"wrote samples/{fn.__name__}.usda")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,260 @@
+"""``usdlayer``: bake, inspect, compare, validate and preview layered grounds.
+
+Exit codes: 0 success, 1 the work failed, 2 usage error. Progress and
+messages go to stderr, data to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import traceback
+import warnings
+
+from . import __version__
+from .errors import LayeredGroundError, UsageError
+from .params import SPECS, load_params_file, merge, preset_names
+
+log = logging.getLogger("usdlayer")
+
+EPILOG_BAKE = """\
+examples:
+  usdlayer bake samples/ball_drop.usda out.usdc
+  usdlayer bake shot.usda out.usdc --ground /World/Mud --collider /World/Ball --frames 1:120
+  usdlayer bake shot.usda out.usdc --preset snow --layers 24 --spacing 1cm --cell 1cm
+
+Without --ground, the one static mesh lying flat across the up axis is the
+ground. Without --collider, every gprim that moves, or that reaches into the
+layer volume, collides. Lengths take stage units or a unit suffix (2cm, 0.5m).
+The output sublayers the input; the input is never modified. OUT is written
+beside itself as OUT's stem + '.partial' and moved into place when complete.
+"""
+
+
+def _frames(text: str) -> tuple[float, float]:
+    try:
+        a, b = text.split(":")
+        return float(a), float(b)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--frames {text!r}: expected A:B, for example 1:120") from None
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2
+        self.exit(2, f"usdlayer: error: {message} (see usdlayer {self.prog.split()[-1]} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="usdlayer", description=(
+        "Bake footprints, trails and tunnels into a layered ground, as time-sampled USD."),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"usdlayer {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    b = sub.add_parser("bake", help="bake a layered ground from an animated collider",
+                       description="Read an animated collider from IN, carve and deform a stack of "
+                                   "ground layers at every timecode, and write them to OUT as "
+                                   "time-sampled UsdGeom.Mesh tiles.",
+                       epilog=EPILOG_BAKE, formatter_class=argparse.RawDescriptionHelpFormatter)
+    b.add_argument("input", metavar="IN", help="input stage (.usda, .usdc, .usd)")
+    b.add_argument("output", metavar="OUT", help="output stage; its extension picks the format "
+                                                  "(.usdc or .usd: crate, .usda: text)")
+    b.add_argument("--ground", metavar="PRIM", help="path of the ground mesh, e.g. /World/Ground")
+    b.add_argument("--collider", metavar="PRIM", action="append",
+                   help="path of a collider gprim (Sphere, Cube, Capsule, Cylinder, Mesh); repeatable")
+    b.add_argument("--frames", metavar="A:B", type=_frames,
+                   help="timecodes to bake, both ends included (default: the stage's start:end)")
+    b.add_argument("--preset", metavar="NAME", help=f"material preset: {', '.join(preset_names())} "
+                                                    f"(default mud, the thesis's values)")
+    b.add_argument("--params", metavar="FILE.toml", help="parameter file; keys as in the table below")
+    flags = {"layers": ("N", int), "spacing": ("S", str), "cell": ("SIZE", str), "tile": ("N", int)}
+    for name, (metavar, typ) in flags.items():
+        spec = next(s for s in SPECS if s.name == name)
+        b.add_argument(f"--{name}", metavar=metavar, type=typ, help=spec.doc)
+    b.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    verb = b.add_mutually_exclusive_group()
+    verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
+    verb.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
+    b.epilog = EPILOG_BAKE + "\nparameters (TOML key, USD attribute: meaning):\n" + "\n".join(
+        f"  {s.name}, {s.usd}:\n      {s.doc}" for s in SPECS)
+
+    d = sub.add_parser("diff", help="compare two bakes sample by sample",
+                       description="Compare two bakes attribute by attribute and time sample by "
+                                   "time sample. Exit 0 when equal within tolerance, 1 when they "
+                                   "differ, 2 on error.")
+    d.add_argument("a", metavar="A")
+    d.add_argument("b", metavar="B")
+    d.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance (default 1e-6)")
+    d.add_argument("--atol", type=float, default=1e-6, help="absolute tolerance (default 1e-6)")
+    d.add_argument("--max", type=int, default=10, help="differences to print (default 10)")
+
+    v = sub.add_parser("validate", help="check a bake against the output contract",
+                       description="Run the project's validators (primvar lengths, hole indices, "
+                                   "extents, unit normals, opacity range, first-frame samples) with "
+                                   "USD's built-in validators. Exit 0 valid, 1 problems, 2 error.")
+    v.add_argument("baked", metavar="BAKED")
+
+    i = sub.add_parser("info", help="summarize a bake",
+                       description="Print layers, tiles, frames, faces carved per frame and file size.")
+    i.add_argument("baked", metavar="BAKED")
+
+    pv = sub.add_parser("preview", help="render a slice or a top view of a bake to an image",
+                        description="Write an image of a baked frame with OpenImageIO: a cross-"
+                                    "section through every layer (--slice) or a top-down height "
+                                    "map with holes marked (--top).")
+    pv.add_argument("baked", metavar="BAKED")
+    pv.add_argument("--frame", type=float, required=True, metavar="F")
+    g = pv.add_mutually_exclusive_group(required=True)
+    g.add_argument("--slice", metavar="AXIS=VALUE",
+                   help="vertical section at a stage-axis coordinate, e.g. x=0.5 (stage units)")
+    g.add_argument("--top", action="store_true", help="top-down height map with holes marked")
+    pv.add_argument("-o", "--output", required=True, metavar="IMAGE", help="image file (.png, .exr, ...)")
+    pv.add_argument("--width", type=int, default=800, help="image width in pixels (default 800)")
+    return p
+
+
+class _Progress:
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.bar = None
+
+    def __call__(self, done: int, total: int, t: float) -> None:
+        if self.quiet:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="frame", file=sys.stderr, desc="baking",
+                            dynamic_ncols=True, leave=True)
+        self.bar.set_postfix_str(f"t={t:g}", refresh=False)
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _cmd_bake(args: argparse.Namespace) -> int:
+    from .bake import Baker, BakeRequest
+
+    sources = []
+    if args.params:
+        sources.append((f"parameter file @{args.params}@", load_params_file(args.params)))
+    flags = {k: getattr(args, k) for k in ("preset", "layers", "spacing", "cell", "tile")}
+    sources.append(("command line", {k: v for k, v in flags.items() if v is not None}))
+    params = merge(*sources)
+    request = BakeRequest(args.input, args.output, params, ground=args.ground,
+                          colliders=args.collider, frames=args.frames, overwrite=args.overwrite)
+    baker = Baker(request)
+    g = baker.grid
+    if not args.quiet:
+        print(f"usdlayer: ground <{baker.scene.ground.path}>: {g.nu} x {g.nv} faces of "
+              f"{g.du:.4g} x {g.dv:.4g}, {g.layers} layers {g.spacing:.4g} apart; colliders: "
+              f"{', '.join(f'<{c.path}>' for c in baker.colliders)}; frames "
+              f"{baker.frames[0]:g}:{baker.frames[-1]:g}", file=sys.stderr)
+    progress = _Progress(args.quiet)
+    try:
+        report = baker.run(progress)
+    finally:
+        progress.close()
+    for w in report.warnings:
+        if w.startswith("substeps:"):
+            print(f"usdlayer: warning: collider <{w[9:]}> moved faster than "
+                  f"{baker.params.max_substeps} sub-steps cover; its tunnel may have gaps "
+                  f"(raise max_substeps)", file=sys.stderr)
+    if not args.quiet:
+        s = report.seconds
+        total = sum(s.values())
+        print(f"usdlayer: wrote @{args.output}@: {len(report.frames)} frames, "
+              f"{sum(f.carved for f in report.frames)} faces carved, {report.samples_written} samples, "
+              f"{1000 * total / max(1, len(report.frames)):.1f} ms/frame (collision "
+              f"{s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)",
+              file=sys.stderr)
+    return 0
+
+
+def _cmd_diff(args: argparse.Namespace) -> int:
+    from .diff import diff_files
+
+    diffs = diff_files(args.a, args.b, rtol=args.rtol, atol=args.atol, limit=args.max)
+    for line in diffs.lines:
+        print(line)
+    if diffs.count:
+        more = diffs.count - len(diffs.lines)
+        print(f"{diffs.count} difference(s)" + (f" ({more} not shown)" if more > 0 else ""))
+        return 1
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from .validate import validate_file
+
+    problems = validate_file(args.baked)
+    for p in problems:
+        print(p)
+    if problems:
+        print(f"{len(problems)} problem(s) in @{args.baked}@")
+        return 1
+    print(f"@{args.baked}@ is valid")
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from .info import info_text
+
+    print(info_text(args.baked))
+    return 0
+
+
+def _cmd_preview(args: argparse.Namespace) -> int:
+    from .preview import preview
+
+    preview(args.baked, frame=args.frame, slice_spec=args.slice, top=args.top,
+            output=args.output, width=args.width)
+    return 0
+
+
+COMMANDS = {"bake": _cmd_bake, "diff": _cmd_diff, "validate": _cmd_validate, "info": _cmd_info,
+            "preview": _cmd_preview}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    verbose = getattr(args, "verbose", False)
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
+                        format="usdlayer: %(message)s")
+
+    def show_warning(message, category, filename, lineno, file=None, line=None):
+        print(f"usdlayer: warning: {message}", file=sys.stderr)
+
+    warnings.showwarning = show_warning
+    try:
+        return COMMANDS[args.command](args)
+    except LayeredGroundError as exc:
+        if verbose:
+            traceback.print_exc()
+        print(f"usdlayer: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("usdlayer: interrupted", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        if verbose:
+            traceback.print_exc()
+        print(f"usdlayer: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
+        return 1
+    except Exception as exc:  # a bug: say so in one line, full detail with -v
+        if verbose:
+            traceback.print_exc()
+        print(f"usdlayer: internal error: {type(exc).__name__}: {exc} (run with -v for the traceback)",
+              file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,120 @@
+"""Which faces of which layers a posed collider covers (thesis III.2.1, IV.3).
+
+A face of layer ``k`` is in collision when its centre, at the layer's rest
+height, is inside the collider. Only the layers that the collider's vertical
+extent crosses are tested, and in them only the faces under its footprint
+grown by one face: the thesis's grown-selection window.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+from .grid import Grid
+
+#: A collider that moves more than this fraction of a cell between two samples
+#: is sampled again in between, so the tunnel it leaves has no gaps.
+SUBSTEP_FRACTION = 0.5
+
+
+@dataclass
+class Posed:
+    """A collider at one instant, in the ground frame.
+
+    name : str — the prim path, for messages
+    shape : a shape from :mod:`.shapes`, in the collider's local frame
+    to_ground : (4, 4) float64 — local to ground frame, column vectors
+    """
+
+    name: str
+    shape: Any
+    to_ground: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+    @cached_property
+    def to_local(self) -> np.ndarray:
+        return np.linalg.inv(self.to_ground)
+
+    @cached_property
+    def corners(self) -> np.ndarray:
+        """(8, 3) float64 — the local bound's corners in the ground frame."""
+        lo, hi = self.shape.bounds()
+        c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        return c @ self.to_ground[:3, :3].T + self.to_ground[:3, 3]
+
+    @cached_property
+    def ground_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.corners.min(axis=0), self.corners.max(axis=0)
+
+    @property
+    def reference_point(self) -> np.ndarray:
+        """(3,) — the local origin in the ground frame: the point whose motion
+        gives the collider's velocity."""
+        return self.to_ground[:3, 3].copy()
+
+    def to_local_points(self, p: np.ndarray) -> np.ndarray:
+        """Ground-frame points (N, 3) float64 into the local frame, float64."""
+        m = self.to_local
+        return p @ m[:3, :3].T + m[:3, 3]
+
+    def normals_to_ground(self, n: np.ndarray) -> np.ndarray:
+        """Local-frame normals (N, 3) into unit ground-frame normals."""
+        g = n @ self.to_local[:3, :3]  # inverse transpose of to_ground
+        return g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-300)
+
+
+@dataclass
+class LayerHit:
+    """Faces of one layer inside a collider, over a face window."""
+
+    layer: int
+    window: tuple[int, int, int, int]  #: (j0, j1, i0, i1) half-open face window
+    mask: np.ndarray  #: (j1 - j0, i1 - i0) bool — face centre inside
+
+
+def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit]:
+    """Faces of every layer whose centre is inside ``posed``.
+
+    face_heights : (nv, nu) float64 — rest height of the top layer's face centres
+    """
+    lo, hi = posed.ground_bounds
+    win = grid.face_window(lo[0], lo[1], hi[0], hi[1], grow=1)
+    if win is None:
+        return []
+    j0, j1, i0, i1 = win
+    hc = face_heights[j0:j1, i0:i1]
+    s = grid.spacing
+    # Layer k's centres sit at hc - k s; keep the k whose range meets [lo.h, hi.h].
+    k0 = max(0, math.ceil((float(hc.min()) - hi[2]) / s - 1e-9))
+    k1 = min(grid.layers - 1, math.floor((float(hc.max()) - lo[2]) / s + 1e-9))
+    if k0 > k1:
+        return []
+    xs = grid.x0 + grid.du * (np.arange(i0, i1) + 0.5)
+    ys = grid.y0 + grid.dv * (np.arange(j0, j1) + 0.5)
+    ks = np.arange(k0, k1 + 1)
+    nj, ni, nk = j1 - j0, i1 - i0, len(ks)
+    pts = np.empty((nk, nj, ni, 3))
+    pts[..., 0] = xs[None, None, :]
+    pts[..., 1] = ys[None, :, None]
+    pts[..., 2] = hc[None, :, :] - s * ks[:, None, None]
+    inside = posed.shape.contains(posed.to_local_points(pts.reshape(-1, 3))).reshape(nk, nj, ni)
+    return [LayerHit(int(k), win, inside[n]) for n, k in enumerate(ks) if inside[n].any()]
+
+
+def substep_count(prev: Posed, cur: Posed, cell: float, max_substeps: int) -> tuple[int, bool]:
+    """Samples needed between two poses so no point moves more than half a cell.
+
+    Returns ``(n, capped)``: sample at ``t_prev + k (t - t_prev) / n`` for
+    k = 1..n; ``capped`` is true when ``max_substeps`` limited n.
+    """
+    disp = float(np.max(np.linalg.norm(cur.corners - prev.corners, axis=1)))
+    pv, cv = prev.extra.get("ground_vertices"), cur.extra.get("ground_vertices")
+    if pv is not None and cv is not None and pv.shape == cv.shape:
+        disp = max(disp, float(np.max(np.linalg.norm(cv - pv, axis=1))))
+    n = max(1, math.ceil(disp / (SUBSTEP_FRACTION * cell) - 1e-9))
+    return min(n, max_substeps), n > max_substeps

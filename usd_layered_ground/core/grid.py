@@ -1,0 +1,125 @@
+"""The regular grid of quads shared by every layer, and its tiles.
+
+Index conventions, used everywhere in the core:
+
+- faces are indexed ``[j, i]`` with ``j`` along ``y`` (0..nv-1) and ``i`` along
+  ``x`` (0..nu-1);
+- vertices are indexed ``[j, i]`` over ``(nv + 1, nu + 1)``;
+- layer ``k`` is the rest surface shifted down by ``k * spacing``; layer 0 is
+  the top layer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Geometry of the layered ground in the ground frame.
+
+    x0, y0 : float — corner of the rectangle, stage units
+    du, dv : float — face size along x and y, stage units
+    nu, nv : int — faces along x and y
+    layers : int — number of layers (top layer included)
+    spacing : float — vertical distance between layers, stage units
+    tile : int — faces along a tile's side
+    """
+
+    x0: float
+    y0: float
+    du: float
+    dv: float
+    nu: int
+    nv: int
+    layers: int
+    spacing: float
+    tile: int
+
+    @property
+    def cell(self) -> float:
+        """The smaller face edge, stage units: the resolution the rules work at."""
+        return min(self.du, self.dv)
+
+    @property
+    def face_area(self) -> float:
+        return self.du * self.dv
+
+    @property
+    def tiles_u(self) -> int:
+        return -(-self.nu // self.tile)
+
+    @property
+    def tiles_v(self) -> int:
+        return -(-self.nv // self.tile)
+
+    def tile_faces(self, r: int, c: int) -> tuple[int, int, int, int]:
+        """Face range ``(j0, j1, i0, i1)`` (half-open) of tile row r, column c."""
+        t = self.tile
+        return r * t, min(self.nv, (r + 1) * t), c * t, min(self.nu, (c + 1) * t)
+
+    def tiles_of_faces(self, j0: int, j1: int, i0: int, i1: int) -> tuple[range, range]:
+        """Tile rows and columns that hold any face of the half-open window."""
+        t = self.tile
+        return range(j0 // t, (j1 - 1) // t + 1), range(i0 // t, (i1 - 1) // t + 1)
+
+    def tiles_of_vertices(self, j0: int, j1: int, i0: int, i1: int) -> tuple[range, range]:
+        """Tile rows and columns holding any vertex of the half-open vertex window.
+
+        A vertex on a seam belongs to both tiles beside it.
+        """
+        t = self.tile
+        rows = range(max(0, (j0 - 1) // t), min(self.tiles_v - 1, (j1 - 1) // t) + 1)
+        cols = range(max(0, (i0 - 1) // t), min(self.tiles_u - 1, (i1 - 1) // t) + 1)
+        return rows, cols
+
+    @cached_property
+    def vertex_x(self) -> np.ndarray:
+        """(nu + 1,) float64 — x of each vertex column."""
+        return self.x0 + self.du * np.arange(self.nu + 1, dtype=np.float64)
+
+    @cached_property
+    def vertex_y(self) -> np.ndarray:
+        """(nv + 1,) float64 — y of each vertex row."""
+        return self.y0 + self.dv * np.arange(self.nv + 1, dtype=np.float64)
+
+    def face_window(self, lo_x: float, lo_y: float, hi_x: float, hi_y: float,
+                    grow: int = 1) -> tuple[int, int, int, int] | None:
+        """Faces whose centres may lie under an xy box, grown by ``grow`` faces.
+
+        This is the thesis's grown-selection window (IV.3). Returns ``(j0, j1,
+        i0, i1)`` half-open, or None when the box misses the grid.
+        """
+        i0 = int(np.floor((lo_x - self.x0) / self.du)) - grow
+        i1 = int(np.ceil((hi_x - self.x0) / self.du)) + grow
+        j0 = int(np.floor((lo_y - self.y0) / self.dv)) - grow
+        j1 = int(np.ceil((hi_y - self.y0) / self.dv)) + grow
+        i0, i1 = max(i0, 0), min(i1, self.nu)
+        j0, j1 = max(j0, 0), min(j1, self.nv)
+        if i0 >= i1 or j0 >= j1:
+            return None
+        return j0, j1, i0, i1
+
+
+def face_centre_heights(rest: np.ndarray) -> np.ndarray:
+    """(nv, nu) float64 — mean rest height of each face's four corners.
+
+    rest : (nv + 1, nu + 1) float64 — rest surface height of the top layer.
+    """
+    return 0.25 * (rest[:-1, :-1] + rest[1:, :-1] + rest[:-1, 1:] + rest[1:, 1:])
+
+
+def rest_normals(rest: np.ndarray, du: float, dv: float) -> np.ndarray:
+    """(nv + 1, nu + 1, 3) float32 — unit normals of the rest surface.
+
+    Central differences inside, one-sided at the border; a flat surface gives
+    exactly (0, 0, 1) everywhere.
+    """
+    dh_dx = np.gradient(rest, du, axis=1) if rest.shape[1] > 1 else np.zeros_like(rest)
+    dh_dy = np.gradient(rest, dv, axis=0) if rest.shape[0] > 1 else np.zeros_like(rest)
+    n = np.stack([-dh_dx, -dh_dy, np.ones_like(rest)], axis=-1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return n.astype(np.float32)

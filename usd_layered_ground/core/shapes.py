@@ -1,0 +1,299 @@
+"""Collider shapes in their own local frame.
+
+Every shape answers three questions about points given in its local frame, in
+float64 (thesis III.2.1: a face is in collision when its centre is inside):
+
+- ``contains(points) -> (N,) bool``
+- ``closest(points) -> (surface points (N, 3), outward unit normals (N, 3))``
+- ``bounds() -> (lo (3,), hi (3,))``
+
+The implicit shapes are exact and analytic. :class:`MeshShape` ray-casts with
+embree for watertight meshes (concave-safe: the sign of the first hit's normal
+along a ray) and falls back to the generalized winding number for open ones.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+
+from ..errors import BakeError
+
+_AXES = {"X": 0, "Y": 1, "Z": 2}
+#: Guard against division by zero at a shape's exact centre or axis.
+_TINY = 1e-300
+
+
+def _safe_unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    out = np.where(n > _TINY, v / np.maximum(n, _TINY), fallback)
+    return out
+
+
+class Sphere:
+    kind = "Sphere"
+
+    def __init__(self, radius: float):
+        self.radius = float(radius)
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        return np.einsum("ij,ij->i", p, p) <= self.radius * self.radius
+
+    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = _safe_unit(p, np.array([0.0, 0.0, 1.0]))
+        return n * self.radius, n
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        r = self.radius
+        return np.full(3, -r), np.full(3, r)
+
+
+class Cube:
+    kind = "Cube"
+
+    def __init__(self, size: float):
+        self.half = 0.5 * float(size)
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        return np.all(np.abs(p) <= self.half, axis=1)
+
+    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return _box_closest(p, np.full(3, self.half))
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.full(3, -self.half), np.full(3, self.half)
+
+
+def _box_closest(p: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest surface point and outward normal of an axis-aligned box."""
+    q = np.clip(p, -half, half)
+    outside = np.any(np.abs(p) > half, axis=1)
+    n = np.zeros_like(p)
+    d = p - q
+    n[outside] = _safe_unit(d[outside], np.array([0.0, 0.0, 1.0]))
+    ins = ~outside
+    if np.any(ins):
+        pi = p[ins]
+        gap = half - np.abs(pi)  # distance to each pair of faces
+        ax = np.argmin(gap, axis=1)
+        rows = np.arange(len(pi))
+        sign = np.where(pi[rows, ax] >= 0, 1.0, -1.0)
+        qi = pi.copy()
+        qi[rows, ax] = sign * half[ax]
+        ni = np.zeros_like(pi)
+        ni[rows, ax] = sign
+        q[ins] = qi
+        n[ins] = ni
+    return q, n
+
+
+class _Axial:
+    """Shared frame handling for shapes built around one axis."""
+
+    def __init__(self, radius: float, height: float, axis: str):
+        if axis not in _AXES:
+            raise BakeError(f"axis {axis!r} is not one of X, Y, Z")
+        self.radius = float(radius)
+        self.height = float(height)
+        self.axis = _AXES[axis]
+        self._others = [a for a in range(3) if a != self.axis]
+
+    def _split(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return p[:, self.axis], p[:, self._others]
+
+    def _join(self, a: np.ndarray, rad: np.ndarray) -> np.ndarray:
+        out = np.empty((len(a), 3))
+        out[:, self.axis] = a
+        out[:, self._others] = rad
+        return out
+
+
+class Cylinder(_Axial):
+    kind = "Cylinder"
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        a, rad = self._split(p)
+        return (np.abs(a) <= 0.5 * self.height) & (np.einsum("ij,ij->i", rad, rad) <= self.radius ** 2)
+
+    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a, rad = self._split(p)
+        rho = np.linalg.norm(rad, axis=1)
+        unit = _safe_unit(rad, np.array([1.0, 0.0]))
+        # A box in (rho, a): [-R, R] x [-h/2, h/2], with rho >= 0.
+        q2, n2 = _box_closest(np.stack([rho, a, np.zeros_like(a)], axis=1),
+                              np.array([self.radius, 0.5 * self.height, 1.0]))
+        q = self._join(q2[:, 1], unit * q2[:, :1])
+        n = self._join(n2[:, 1], unit * n2[:, :1])
+        return q, n
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        hi = np.full(3, self.radius)
+        hi[self.axis] = 0.5 * self.height
+        return -hi, hi
+
+
+class Capsule(_Axial):
+    """USD Capsule: ``height`` is the spine length, without the two caps."""
+
+    kind = "Capsule"
+
+    def _spine(self, p: np.ndarray) -> np.ndarray:
+        a = np.clip(p[:, self.axis], -0.5 * self.height, 0.5 * self.height)
+        s = np.zeros_like(p)
+        s[:, self.axis] = a
+        return s
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        d = p - self._spine(p)
+        return np.einsum("ij,ij->i", d, d) <= self.radius ** 2
+
+    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = self._spine(p)
+        fallback = np.zeros(3)
+        fallback[self._others[0]] = 1.0
+        n = _safe_unit(p - s, fallback)
+        return s + n * self.radius, n
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        hi = np.full(3, self.radius)
+        hi[self.axis] = 0.5 * self.height + self.radius
+        return -hi, hi
+
+
+def require_embree() -> None:
+    """Fail loudly when embree is missing: trimesh's fallback is pure Python
+    and takes gigabytes and seconds."""
+    try:
+        import embreex  # noqa: F401
+        from embreex import rtcore_scene  # noqa: F401
+    except Exception as exc:  # pragma: no cover - depends on the machine
+        raise BakeError(
+            f"mesh colliders need embree through the 'embreex' package, which failed to "
+            f"import ({exc}); reinstall it with: pip install embreex") from None
+
+
+#: Ray directions for the inside test: skewed so that rays from a regular grid
+#: rarely graze mesh edges; three rays vote, which also survives one edge hit.
+_RAY_DIRS = np.array([[0.2113, 0.3469, 0.9138], [-0.6081, 0.7433, -0.2786],
+                      [0.8124, -0.3279, -0.4821]])
+_RAY_DIRS /= np.linalg.norm(_RAY_DIRS, axis=1, keepdims=True)
+
+
+class MeshShape:
+    """A triangle mesh collider, in its local frame.
+
+    vertices : (V, 3) float64 — local-frame points
+    triangles : (T, 3) int — vertex indices, counter-clockwise seen from outside
+    """
+
+    kind = "Mesh"
+
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, *, name: str = "mesh"):
+        import trimesh
+
+        self.name = name
+        v = np.asarray(vertices, dtype=np.float64)
+        t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        if len(t):
+            e1 = v[t[:, 1]] - v[t[:, 0]]
+            e2 = v[t[:, 2]] - v[t[:, 0]]
+            area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
+            scale = max(float(np.ptp(v, axis=0).max()), _TINY)
+            keep = area2 > 1e-12 * scale * scale
+            self.degenerate_faces = int((~keep).sum())
+            t = t[keep]
+        else:
+            self.degenerate_faces = 0
+        if len(t) == 0:
+            raise BakeError(f"collider {name} has no triangles of non-zero area")
+        self.vertices = v
+        self.triangles = t
+        tm = trimesh.Trimesh(v, t, process=False, validate=False)
+        self.watertight = bool(tm.is_watertight and tm.is_winding_consistent)
+        if self.watertight and tm.volume < 0:
+            # Inward-facing winding inverts the normal-sign test: flip it.
+            self.triangles = t = t[:, ::-1].copy()
+        self._tm = tm if not self.watertight or tm.volume >= 0 else trimesh.Trimesh(v, t, process=False)
+        self._lo = v[np.unique(t)].min(axis=0)
+        self._hi = v[np.unique(t)].max(axis=0)
+        self._scene = None
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._lo.copy(), self._hi.copy()
+
+    def _embree(self):
+        if self._scene is None:
+            require_embree()
+            from embreex import rtcore_scene
+            from embreex.mesh_construction import TriangleMesh
+
+            scene = rtcore_scene.EmbreeScene()
+            # Float32 is safe here: these are local-frame coordinates.
+            TriangleMesh(scene, self.vertices.astype(np.float32), self.triangles.astype(np.int32))
+            self._scene = scene
+        return self._scene
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=np.float64)
+        out = np.zeros(len(p), dtype=bool)
+        cand = np.all((p >= self._lo) & (p <= self._hi), axis=1)
+        if not np.any(cand):
+            return out
+        pc = p[cand]
+        if self.watertight:
+            out[cand] = self._contains_rays(pc)
+        else:
+            out[cand] = winding_numbers(pc, self.vertices, self.triangles) > 0.5
+        return out
+
+    def _contains_rays(self, p: np.ndarray) -> np.ndarray:
+        scene = self._embree()
+        origins = p.astype(np.float32)
+        votes = np.zeros(len(p), dtype=np.int8)
+        for d in _RAY_DIRS:
+            dirs = np.broadcast_to(d.astype(np.float32), origins.shape).copy()
+            res = scene.run(origins, dirs, output=1)
+            hit = res["geomID"] >= 0
+            # Hitting a face from behind means the ray started inside.
+            votes += (hit & (res["Ng"] @ d.astype(np.float32) > 0)).astype(np.int8)
+        return votes >= 2
+
+    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        import trimesh
+
+        q, _, tri = trimesh.proximity.closest_point(self._tm, np.asarray(p, dtype=np.float64))
+        fn = self._tm.face_normals[tri]
+        return q, fn
+
+
+def winding_numbers(p: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
+                    *, chunk: int = 1 << 22) -> np.ndarray:
+    """(N,) float64 — generalized winding number of each point (van Oosterom and
+    Strackee's solid angle). About 1 inside a closed mesh, 0 outside, and a
+    smooth, robust in-between near holes of an open one.
+    """
+    out = np.zeros(len(p))
+    tris = vertices[triangles]  # (T, 3, 3)
+    step = max(1, chunk // max(1, len(tris)))
+    for s in range(0, len(p), step):
+        a = tris[None, :, 0, :] - p[s:s + step, None, :]
+        b = tris[None, :, 1, :] - p[s:s + step, None, :]
+        c = tris[None, :, 2, :] - p[s:s + step, None, :]
+        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
+        det = np.einsum("ptk,ptk->pt", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("ptk,ptk->pt", a, b) * lc
+               + np.einsum("ptk,ptk->pt", b, c) * la + np.einsum("ptk,ptk->pt", c, a) * lb)
+        out[s:s + step] = np.arctan2(det, den).sum(axis=1) / (2 * math.pi)
+    return out
+
+
+def warn_mesh_quality(shape: MeshShape, prim: str) -> None:
+    if not shape.watertight:
+        warnings.warn(
+            f"collider {prim} is not a closed, consistently wound mesh; its inside is taken "
+            f"from the generalized winding number (slower, robust to holes)", stacklevel=2)
+    if shape.degenerate_faces:
+        warnings.warn(f"collider {prim} has {shape.degenerate_faces} zero-area face(s); they are ignored",
+                      stacklevel=2)

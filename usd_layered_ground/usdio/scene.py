@@ -1,0 +1,424 @@
+"""Reading the input stage: units, time range, the ground and the colliders.
+
+Everything leaves this module in the canonical ground frame (x, y
+horizontal, h up, stage units) so the core never sees the up axis.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom
+
+from ..core import shapes
+from ..core.collision import Posed
+from ..errors import InputError, SceneError, UsageError
+from . import tokens
+
+IMPLICIT = ("Sphere", "Cube", "Capsule", "Cylinder")
+SUPPORTED = IMPLICIT + ("Mesh",)
+#: A mesh counts as lying flat when its thickness along the up axis is at most
+#: this fraction of its smaller horizontal side.
+FLAT_RATIO = 0.25
+#: Below this fraction of its size, a ground's thickness is taken as exactly flat.
+FLAT_EPS = 1e-6
+
+_Y_UP_TO_GROUND = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])
+
+
+def open_stage(path: str) -> Usd.Stage:
+    """Open a stage, turning every failure into a one-line :class:`InputError`."""
+    if not os.path.exists(path):
+        raise InputError(f"input @{path}@ does not exist")
+    if os.path.isdir(path):
+        raise InputError(f"input @{path}@ is a directory, not a USD file")
+    if not os.access(path, os.R_OK):
+        raise InputError(f"input @{path}@ is not readable (permission denied)")
+    try:
+        stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
+    except Tf.ErrorException as exc:
+        raise InputError(f"cannot open @{path}@: {_first_reason(exc)}") from None
+    if stage is None:
+        raise InputError(f"cannot open @{path}@: not a USD file USD can read")
+    return stage
+
+
+def _first_reason(exc: Exception) -> str:
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    for ln in lines:
+        if ln.lower().startswith(("error in", "- ")):
+            continue
+        return ln[:300]
+    return (lines[0] if lines else type(exc).__name__)[:300]
+
+
+def usd_matrix(m: Gf.Matrix4d) -> np.ndarray:
+    """A USD (row-vector) matrix as a (4, 4) float64 column-vector matrix."""
+    return np.array(m, dtype=np.float64).T
+
+
+def timecodes(stage: Usd.Stage, frames: tuple[float, float] | None) -> list[float]:
+    """Integer timecodes to bake, inclusive of both ends."""
+    if frames is None:
+        if not stage.HasAuthoredTimeCodeRange():
+            raise InputError(
+                f"@{stage.GetRootLayer().identifier}@ has no time range (startTimeCode / "
+                f"endTimeCode); give one with --frames A:B")
+        a, b = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    else:
+        a, b = frames
+    first, last = math.ceil(a), math.floor(b)
+    if last < first:
+        raise UsageError(f"frame range {a:g}:{b:g} holds no whole timecode")
+    return [float(t) for t in range(first, last + 1)]
+
+
+@dataclass
+class GroundSpec:
+    path: str
+    rect: tuple[float, float, float, float]  #: x0, y0, x1, y1 in the ground frame
+    top: float  #: highest point, ground frame h
+    bottom: float  #: lowest point, ground frame h
+    triangles: np.ndarray | None = None  #: (T, 3, 3) ground-frame triangles, for ray sampling
+
+    @property
+    def flat(self) -> bool:
+        size = max(self.rect[2] - self.rect[0], self.rect[3] - self.rect[1])
+        return (self.top - self.bottom) <= FLAT_EPS * max(size, 1e-300)
+
+
+@dataclass
+class Scene:
+    stage: Usd.Stage
+    path: str
+    up_axis: str
+    meters_per_unit: float
+    time_codes_per_second: float
+    frames_per_second: float
+    to_ground: np.ndarray  #: (4, 4) stage world -> ground frame
+    ground: GroundSpec
+    colliders: list["ColliderSource"] = field(default_factory=list)
+
+    @property
+    def from_ground(self) -> np.ndarray:
+        return self.to_ground.T.copy()  # a rotation: its inverse is its transpose
+
+
+def up_to_ground(stage: Usd.Stage) -> tuple[str, np.ndarray]:
+    up = UsdGeom.GetStageUpAxis(stage)
+    if up == UsdGeom.Tokens.z:
+        return "Z", np.eye(4)
+    return "Y", _Y_UP_TO_GROUND.copy()
+
+
+def read_scene(stage: Usd.Stage, path: str, *, ground: str | None) -> Scene:
+    if not any(True for _ in stage.Traverse()):
+        raise InputError(f"@{path}@ holds no prims")
+    up, to_g = up_to_ground(stage)
+    mpu = UsdGeom.GetStageMetersPerUnit(stage)
+    scene = Scene(stage=stage, path=path, up_axis=up, meters_per_unit=mpu,
+                  time_codes_per_second=stage.GetTimeCodesPerSecond(),
+                  frames_per_second=stage.GetFramesPerSecond(), to_ground=to_g,
+                  ground=None)  # type: ignore[arg-type]
+    scene.ground = find_ground(scene, ground)
+    return scene
+
+
+def _ancestors_static(prim: Usd.Prim) -> bool:
+    p = prim
+    while p and not p.IsPseudoRoot():
+        xf = UsdGeom.Xformable(p)
+        if xf and xf.TransformMightBeTimeVarying():
+            return False
+        p = p.GetParent()
+    return True
+
+
+def _mesh_static(prim: Usd.Prim) -> bool:
+    return _ancestors_static(prim) and not UsdGeom.Mesh(prim).GetPointsAttr().ValueMightBeTimeVarying()
+
+
+def _world_triangles(scene: Scene, prim: Usd.Prim, t: float) -> np.ndarray:
+    """(T, 3, 3) float64 ground-frame triangles of a mesh prim at time t."""
+    mesh = UsdGeom.Mesh(prim)
+    pts = mesh.GetPointsAttr().Get(t)
+    if pts is None or len(pts) == 0:
+        raise SceneError(f"mesh <{prim.GetPath()}> has no points at time {t:g}")
+    v = np.asarray(pts, dtype=np.float64)
+    tri = triangulate(prim, t)
+    m = scene.to_ground @ usd_matrix(UsdGeom.XformCache(t).GetLocalToWorldTransform(prim))
+    vg = v @ m[:3, :3].T + m[:3, 3]
+    return vg[tri]
+
+
+def triangulate(prim: Usd.Prim, t: float) -> np.ndarray:
+    """(T, 3) int64 fan triangulation of a mesh's faces, wound counter-clockwise."""
+    mesh = UsdGeom.Mesh(prim)
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(t) or [], dtype=np.int64)
+    idx = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(t) or [], dtype=np.int64)
+    if counts.sum() != len(idx) or np.any(counts < 0):
+        raise SceneError(f"mesh <{prim.GetPath()}> has faceVertexCounts that do not match "
+                         f"faceVertexIndices ({counts.sum()} vs {len(idx)}) at time {t:g}")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    keep = counts >= 3
+    starts, counts = starts[keep], counts[keep]
+    ntri = counts - 2
+    face = np.repeat(np.arange(len(counts)), ntri)
+    k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)
+    base = starts[face]
+    tri = np.stack([idx[base], idx[base + k + 1], idx[base + k + 2]], axis=1)
+    orient = mesh.GetOrientationAttr().Get(t)
+    if orient == UsdGeom.Tokens.leftHanded:
+        tri = tri[:, ::-1]
+    return tri
+
+
+def _ground_candidates(scene: Scene, t: float) -> list[tuple[Usd.Prim, tuple]]:
+    out = []
+    cache = UsdGeom.BBoxCache(t, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
+    for prim in scene.stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh) or str(prim.GetPath()).startswith(tokens.GROUND_PATH + "/"):
+            continue
+        if not _mesh_static(prim):
+            continue
+        rng = cache.ComputeWorldBound(prim).ComputeAlignedRange()
+        if rng.IsEmpty():
+            continue
+        lo, hi = _range_to_ground(scene, rng)
+        w, d, h = hi - lo
+        if min(w, d) > 0 and h <= FLAT_RATIO * min(w, d):
+            out.append((prim, (lo, hi)))
+    return out
+
+
+def _range_to_ground(scene: Scene, rng: Gf.Range3d) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.array(rng.GetMin()), np.array(rng.GetMax())
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    g = corners @ scene.to_ground[:3, :3].T
+    return g.min(axis=0), g.max(axis=0)
+
+
+def find_ground(scene: Scene, ground: str | None) -> GroundSpec:
+    t = scene.stage.GetStartTimeCode()
+    if ground is not None:
+        prim = scene.stage.GetPrimAtPath(ground) if Sdf.Path.IsValidPathString(ground) else None
+        if not prim:
+            raise SceneError(f"--ground <{ground}>: no such prim in @{scene.path}@")
+        if not prim.IsA(UsdGeom.Mesh):
+            raise SceneError(f"--ground <{ground}> is a {prim.GetTypeName() or 'typeless prim'}, "
+                             f"not a Mesh")
+        if not _mesh_static(prim):
+            raise SceneError(f"--ground <{ground}> is animated; the ground must be static")
+        cache = UsdGeom.BBoxCache(t, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
+        rng = cache.ComputeWorldBound(prim).ComputeAlignedRange()
+        if rng.IsEmpty():
+            raise SceneError(f"--ground <{ground}> has an empty extent")
+        lo, hi = _range_to_ground(scene, rng)
+        if min(hi[0] - lo[0], hi[1] - lo[1]) <= 0:
+            raise SceneError(f"--ground <{ground}> has no area across the {scene.up_axis} up axis")
+    else:
+        cands = _ground_candidates(scene, t)
+        if not cands:
+            raise SceneError(
+                f"no ground found in @{scene.path}@: no static Mesh lies flat across the "
+                f"{scene.up_axis} up axis; name one with --ground PRIM")
+        if len(cands) > 1:
+            names = ", ".join(f"<{p.GetPath()}>" for p, _ in cands)
+            raise SceneError(f"several ground candidates in @{scene.path}@: {names}; "
+                             f"choose one with --ground PRIM")
+        prim, (lo, hi) = cands[0]
+    spec = GroundSpec(str(prim.GetPath()), (lo[0], lo[1], hi[0], hi[1]), float(hi[2]), float(lo[2]))
+    if not spec.flat:
+        spec.triangles = _world_triangles(scene, prim, t)
+    return spec
+
+
+def sample_rest_surface(spec: GroundSpec, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """(len(ys), len(xs)) float64 — rest height of the top layer at each vertex.
+
+    Flat grounds give their top height everywhere. Others are sampled by
+    vertical rays cast down onto the ground mesh with embree; vertices that no
+    ray hits take the height of the nearest vertex that one did.
+    """
+    if spec.triangles is None:
+        return np.full((len(ys), len(xs)), spec.top)
+    shapes.require_embree()
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    tris = spec.triangles
+    origin = np.array([spec.rect[0], spec.rect[1], spec.top])
+    scene = rtcore_scene.EmbreeScene()
+    TriangleMesh(scene, (tris - origin).astype(np.float32))
+    gx, gy = np.meshgrid(xs - origin[0], ys - origin[1])
+    lift = 1.0 + (spec.top - spec.bottom)
+    o = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, lift)], axis=1).astype(np.float32)
+    d = np.tile(np.array([0, 0, -1], np.float32), (len(o), 1))
+    res = scene.run(o, d, output=1)
+    hit = res["geomID"] >= 0
+    h = (lift - res["tfar"].astype(np.float64)) + origin[2]
+    h = h.reshape(gx.shape)
+    hit = hit.reshape(gx.shape)
+    if not hit.any():
+        raise SceneError(f"ground <{spec.path}>: no vertical ray hit its surface")
+    if not hit.all():
+        from scipy import ndimage
+
+        idx = ndimage.distance_transform_edt(~hit, return_distances=False, return_indices=True)
+        h = h[idx[0], idx[1]]
+    return h
+
+
+# --------------------------------------------------------------------------
+# Colliders
+
+
+class ColliderSource:
+    """One collider prim, posed on demand at any (fractional) timecode."""
+
+    def __init__(self, scene: Scene, prim: Usd.Prim):
+        self.scene = scene
+        self.prim = prim
+        self.path = str(prim.GetPath())
+        self.kind = prim.GetTypeName()
+        self._mesh_cache: tuple[float, object] | None = None
+        self._static_shape = None
+        self._topology = None
+
+    def __repr__(self) -> str:
+        return f"<{self.path}>"
+
+    def shape_attrs(self) -> list[Usd.Attribute]:
+        names = {"Sphere": ["radius"], "Cube": ["size"], "Capsule": ["radius", "height", "axis"],
+                 "Cylinder": ["radius", "height", "axis"], "Mesh": ["points"]}[self.kind]
+        return [self.prim.GetAttribute(n) for n in names]
+
+    def is_animated(self) -> bool:
+        return (not _ancestors_static(self.prim)
+                or any(a.ValueMightBeTimeVarying() for a in self.shape_attrs()))
+
+    def _shape(self, t: float):
+        p = self.prim
+        if self.kind == "Sphere":
+            return shapes.Sphere(self._num(UsdGeom.Sphere(p).GetRadiusAttr(), t))
+        if self.kind == "Cube":
+            return shapes.Cube(self._num(UsdGeom.Cube(p).GetSizeAttr(), t))
+        if self.kind in ("Capsule", "Cylinder"):
+            g = UsdGeom.Capsule(p) if self.kind == "Capsule" else UsdGeom.Cylinder(p)
+            cls = shapes.Capsule if self.kind == "Capsule" else shapes.Cylinder
+            return cls(self._num(g.GetRadiusAttr(), t), self._num(g.GetHeightAttr(), t),
+                       str(g.GetAxisAttr().Get(t)))
+        return self._mesh_shape(t)
+
+    def _num(self, attr: Usd.Attribute, t: float) -> float:
+        v = attr.Get(t)
+        if v is None or not math.isfinite(v) or v < 0:
+            raise SceneError(f"collider <{self.path}> has {attr.GetName()} = {v} at time {t:g}; "
+                             f"it must be a finite number >= 0")
+        return float(v)
+
+    def _mesh_shape(self, t: float):
+        attr = UsdGeom.Mesh(self.prim).GetPointsAttr()
+        deforming = attr.ValueMightBeTimeVarying()
+        if not deforming and self._static_shape is not None:
+            return self._static_shape
+        if deforming and self._mesh_cache is not None and self._mesh_cache[0] == t:
+            return self._mesh_cache[1]
+        pts = attr.Get(t)
+        if pts is None or len(pts) == 0:
+            raise SceneError(f"collider <{self.path}> has no points at time {t:g}")
+        v = np.asarray(pts, dtype=np.float64)
+        if not np.all(np.isfinite(v)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(v), axis=1))[0])
+            raise SceneError(f"collider <{self.path}> has a non-finite point (index {bad}: "
+                             f"{tuple(v[bad])}) at time {t:g}")
+        if self._topology is None or UsdGeom.Mesh(self.prim).GetFaceVertexIndicesAttr().ValueMightBeTimeVarying():
+            self._topology = triangulate(self.prim, t)
+        tri = self._topology
+        if len(tri) and (tri.max() >= len(v) or tri.min() < 0):
+            raise SceneError(f"collider <{self.path}> has a face vertex index out of range "
+                             f"(0..{len(v) - 1}) at time {t:g}")
+        shape = shapes.MeshShape(v, tri, name=f"<{self.path}>")
+        if self._static_shape is None and self._mesh_cache is None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("default")
+                shapes.warn_mesh_quality(shape, f"<{self.path}>")
+        if deforming:
+            self._mesh_cache = (t, shape)
+        else:
+            self._static_shape = shape
+        return shape
+
+    def pose(self, t: float) -> Posed:
+        m = usd_matrix(UsdGeom.XformCache(t).GetLocalToWorldTransform(self.prim))
+        if not np.all(np.isfinite(m)):
+            raise SceneError(f"collider <{self.path}> has a non-finite world transform at time {t:g}")
+        to_g = self.scene.to_ground @ m
+        if abs(np.linalg.det(to_g[:3, :3])) < 1e-300:
+            raise SceneError(f"collider <{self.path}> has a singular (zero-scale) transform at time {t:g}")
+        shape = self._shape(t)
+        posed = Posed(self.path, shape, to_g)
+        if self.kind == "Mesh":
+            v = shape.vertices
+            posed.extra["ground_vertices"] = v @ to_g[:3, :3].T + to_g[:3, 3]
+        return posed
+
+
+def find_colliders(scene: Scene, names: list[str] | None, times: list[float],
+                   volume: tuple[np.ndarray, np.ndarray]) -> list[ColliderSource]:
+    """The colliders to bake: the named prims, or every gprim that moves or
+    reaches into the layer volume ``(lo, hi)`` (ground frame) at some frame."""
+    stage = scene.stage
+    if names:
+        out = []
+        for n in names:
+            prim = stage.GetPrimAtPath(n) if Sdf.Path.IsValidPathString(n) else None
+            if not prim:
+                raise SceneError(f"--collider <{n}>: no such prim in @{scene.path}@")
+            if prim.GetTypeName() not in SUPPORTED:
+                raise SceneError(f"--collider <{n}> is a {prim.GetTypeName() or 'typeless prim'}; "
+                                 f"supported: {', '.join(SUPPORTED)}")
+            if n == scene.ground.path:
+                raise SceneError(f"--collider <{n}> is the ground itself")
+            out.append(ColliderSource(scene, prim))
+        return out
+    out = []
+    lo, hi = volume
+    probe = times if len(times) <= 64 else [times[int(i)] for i in np.linspace(0, len(times) - 1, 64)]
+    for prim in stage.Traverse():
+        path = str(prim.GetPath())
+        if not prim.IsA(UsdGeom.Gprim) or path == scene.ground.path:
+            continue
+        if path == tokens.GROUND_PATH or path.startswith(tokens.GROUND_PATH + "/"):
+            continue
+        if UsdGeom.Imageable(prim).ComputePurpose() == UsdGeom.Tokens.guide:
+            continue
+        if prim.GetTypeName() not in SUPPORTED:
+            src_animated = not _ancestors_static(prim)
+            if src_animated:
+                warnings.warn(f"<{path}> is a {prim.GetTypeName()}, which cannot collide "
+                              f"(supported: {', '.join(SUPPORTED)}); it is ignored", stacklevel=2)
+            continue
+        src = ColliderSource(scene, prim)
+        if src.is_animated() or _reaches(scene, prim, probe[:1], lo, hi):
+            out.append(src)
+    if not out:
+        raise SceneError(f"no collider found in @{scene.path}@: no gprim moves or reaches into "
+                         f"the ground <{scene.ground.path}>; name one with --collider PRIM")
+    return out
+
+
+def _reaches(scene: Scene, prim: Usd.Prim, times: list[float], lo: np.ndarray, hi: np.ndarray) -> bool:
+    for t in times:
+        cache = UsdGeom.BBoxCache(t, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
+        rng = cache.ComputeWorldBound(prim).ComputeAlignedRange()
+        if rng.IsEmpty():
+            continue
+        a, b = _range_to_ground(scene, rng)
+        if np.all(a <= hi) and np.all(b >= lo):
+            return True
+    return False
