@@ -104,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "section through every layer (--slice) or a top-down height "
                                     "map with holes marked (--top).")
     pv.add_argument("baked", metavar="BAKED")
-    pv.add_argument("--frame", type=float, required=True, metavar="F")
+    pv.add_argument("--frame", type=float, required=True, metavar="F", help="the timecode to draw")
     g = pv.add_mutually_exclusive_group(required=True)
     g.add_argument("--slice", metavar="AXIS=VALUE",
                    help="vertical section at a stage-axis coordinate, e.g. x=0.5 (stage units)")

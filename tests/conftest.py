@@ -1,0 +1,64 @@
+"""Shared helpers: build small stages, bake them, and read bakes back."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Usd, UsdGeom
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from usd_layered_ground.bake import BakeRequest, bake  # noqa: E402
+from usd_layered_ground.params import merge  # noqa: E402
+
+SAMPLES = ROOT / "samples"
+
+
+def run_bake(inp, out, *, ground=None, colliders=None, frames=None, **params):
+    """Bake with parameters given as keyword arguments; returns the BakeReport."""
+    p = merge(("test", params))
+    return bake(BakeRequest(str(inp), str(out), p, ground=ground, colliders=colliders,
+                            frames=frames, overwrite=True))
+
+
+def tiles(stage: Usd.Stage, layer: int):
+    """Tile meshes of one layer, in name order."""
+    prim = stage.GetPrimAtPath(f"/LayeredGround/Layer_{layer:03d}")
+    return [UsdGeom.Mesh(c) for c in prim.GetChildren() if c.IsA(UsdGeom.Mesh)]
+
+
+def face_centres(mesh: UsdGeom.Mesh, t=Usd.TimeCode.EarliestTime()) -> np.ndarray:
+    """(F, 3) float64 — centre of each quad, from the mesh's own points (stage frame)."""
+    pts = np.asarray(mesh.GetPointsAttr().Get(t), dtype=np.float64)
+    idx = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int64).reshape(-1, 4)
+    return pts[idx].mean(axis=1)
+
+
+def carved_faces(mesh: UsdGeom.Mesh, t) -> np.ndarray:
+    """(F,) bool — faces carved at time t, from holeIndices."""
+    n = len(mesh.GetFaceVertexCountsAttr().Get())
+    out = np.zeros(n, dtype=bool)
+    holes = mesh.GetHoleIndicesAttr().Get(t)
+    if holes:
+        out[np.asarray(holes)] = True
+    return out
+
+
+def first_time(mesh_attr) -> float:
+    return mesh_attr.GetTimeSamples()[0]
+
+
+@pytest.fixture
+def sample(tmp_path):
+    """Copy a sample stage into tmp_path and return its path."""
+    def _copy(name: str) -> Path:
+        dst = tmp_path / f"{name}.usda"
+        dst.write_bytes((SAMPLES / f"{name}.usda").read_bytes())
+        return dst
+    return _copy

@@ -1,0 +1,108 @@
+"""The command line: exit codes, refusals, help and messages."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from usd_layered_ground.cli import build_parser, main
+
+FAST = ["--cell", "0.1", "--layers", "3", "--tile", "8", "-q"]
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "usd_layered_ground.cli", *map(str, args)],
+                          capture_output=True, text=True)
+
+
+def test_bake_succeeds_and_prints_progress_to_stderr(sample, tmp_path):
+    inp = sample("ball_drop")
+    res = _run("bake", inp, tmp_path / "o.usdc", "--cell", "0.1", "--layers", "3")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout == "" and "baking" in res.stderr and "wrote" in res.stderr
+    assert (tmp_path / "o.usdc").exists() and not (tmp_path / "o.partial.usdc").exists()
+
+
+def test_quiet_bake_is_silent(sample, tmp_path):
+    res = _run("bake", sample("ball_drop"), tmp_path / "o.usdc", *FAST)
+    assert res.returncode == 0 and res.stderr == ""
+
+
+@pytest.mark.parametrize("case", ["same", "exists", "nodir", "suffix"])
+def test_refusals_exit_2_and_touch_nothing(sample, tmp_path, case):
+    inp = sample("ball_drop")
+    before = inp.read_bytes()
+    out = {"same": inp, "exists": tmp_path / "o.usda", "nodir": tmp_path / "missing" / "o.usda",
+           "suffix": tmp_path / "o.abc"}[case]
+    if case == "exists":
+        out.write_text("keep me")
+    res = _run("bake", inp, out, *FAST)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
+    assert inp.read_bytes() == before
+    if case == "exists":
+        assert out.read_text() == "keep me" and "--overwrite" in res.stderr
+    assert not list(tmp_path.glob("*.partial.*"))
+
+
+def test_overwrite_replaces(sample, tmp_path):
+    out = tmp_path / "o.usda"
+    out.write_text("old")
+    assert main(["bake", str(sample("ball_drop")), str(out), "--overwrite", *FAST]) == 0
+    assert out.read_text().startswith("#usda")
+
+
+def test_missing_input_exit_1_names_path(tmp_path):
+    res = _run("bake", tmp_path / "nope.usda", tmp_path / "o.usda")
+    assert res.returncode == 1 and "nope.usda" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_garbage_input_cannot_open(tmp_path):
+    bad = tmp_path / "bad.usda"
+    bad.write_text("this is not usd\n")
+    res = _run("bake", bad, tmp_path / "o.usda")
+    assert res.returncode == 1 and "cannot open" in res.stderr and res.stderr.count("\n") == 1
+
+
+def test_bad_parameter_exit_2_before_any_file(sample, tmp_path):
+    res = _run("bake", sample("ball_drop"), tmp_path / "o.usda", "--layers", "0")
+    assert res.returncode == 2 and "layerCount" in res.stderr
+    res = _run("bake", sample("ball_drop"), tmp_path / "o.usda", "--preset", "clay")
+    assert res.returncode == 2 and "mud" in res.stderr and "snow" in res.stderr
+    assert not list(tmp_path.glob("o*"))
+
+
+def test_usage_errors_exit_2(tmp_path):
+    assert _run().returncode == 2
+    res = _run("bake", "a.usda", "b.usda", "--frames", "x")
+    assert res.returncode == 2 and "--frames" in res.stderr
+
+
+def test_ambiguous_ground_lists_candidates(tmp_path):
+    from usd_layered_ground.usdio import authoring as A
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=3)
+    A.add_ground(st, "/World/GroundA", size=(1, 1))
+    A.add_ground(st, "/World/GroundB", size=(1, 1), center=(3, 0))
+    A.add_sphere(st, "/World/Ball", 0.1, [(1, (0, 0, 0.2)), (3, (0, 0, 0))])
+    st.Save()
+    res = _run("bake", inp, tmp_path / "o.usda")
+    assert res.returncode == 1
+    assert "</World/GroundA>" in res.stderr and "</World/GroundB>" in res.stderr
+    res = _run("bake", inp, tmp_path / "o.usda", "--ground", "/World/GroundB", *FAST)
+    assert res.returncode == 0, res.stderr
+
+
+def test_help_describes_every_flag():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name, p in sub.choices.items():
+        for action in p._actions:
+            if action.option_strings and action.dest != "help":
+                assert action.help, f"usdlayer {name} {action.option_strings} has no help"
+    text = sub.choices["bake"].format_help()
+    for word in ("--ground", "--collider", "--frames", "--preset", "--params", "--layers",
+                 "--spacing", "--cell", "--tile", "--overwrite", "examples:", "layeredGround:ringHeights"):
+        assert word in text

@@ -1,0 +1,158 @@
+"""The USD output contract v1: structure, sparse samples, held keys, seams."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+from pxr import Sdf, Usd, UsdGeom, UsdShade
+
+from usd_layered_ground.usdio import authoring as A
+
+from .conftest import run_bake, tiles
+
+FLOAT_ATTRS = ("primvars:displayOpacity", "primvars:normals", "points", "extent")
+
+
+def _stop_and_go(path, end=30):
+    """A ball that sinks, rests for a while (a gap in samples), then slides on."""
+    st = A.new_stage(str(path), up="Z", start=1, end=end)
+    A.add_ground(st, "/World/Ground", size=(1.0, 1.0))
+    keys = [(1, (-0.2, 0.0, 0.3)), (8, (-0.2, 0.0, 0.05)), (18, (-0.2, 0.0, 0.05)), (end, (0.25, 0.05, 0.02))]
+    A.add_sphere(st, "/World/Ball", 0.12, keys)
+    st.Save()
+
+
+def test_structure_and_metadata(tmp_path):
+    inp = tmp_path / "in.usda"
+    _stop_and_go(inp)
+    out = tmp_path / "sub" / "out.usda"
+    out.parent.mkdir()
+    run_bake(inp, out, cell=0.05, layers=3, tile=8)
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    assert list(layer.subLayerPaths) == ["../in.usda"], "the input is sublayered by a relative path"
+    stage = Usd.Stage.Open(str(out))
+    assert stage.GetDefaultPrim().GetPath() == Sdf.Path("/LayeredGround")
+    assert UsdGeom.GetStageUpAxis(stage) == "Z" and stage.GetStartTimeCode() == 1
+    assert stage.GetEndTimeCode() == 30 and stage.GetTimeCodesPerSecond() == 24
+    ground = stage.GetPrimAtPath("/LayeredGround")
+    # authored by name; HasAPI also needs the schema plugin registered
+    assert "LayeredGroundAPI" in ground.GetMetadata("apiSchemas").GetAddedOrExplicitItems()
+    assert ground.GetAttribute("layeredGround:layerCount").Get() == 3
+    assert ground.GetCustomDataByKey("layeredGround:frameRange") == (1, 30)
+    # the input's ground is hidden under the baked layers; the input file is untouched
+    assert UsdGeom.Imageable(stage.GetPrimAtPath("/World/Ground")).ComputeVisibility() == "invisible"
+    assert "LayeredGround" not in inp.read_text()
+    mat, _ = UsdShade.MaterialBindingAPI(ground).ComputeBoundMaterial()
+    shader = UsdShade.Shader(stage.GetPrimAtPath(str(mat.GetPath()) + "/PreviewSurface"))
+    assert shader.GetInput("opacityThreshold").Get() > 0
+    src = shader.GetInput("opacity").GetConnectedSources()[0][0].source.GetPrim()
+    assert src.GetAttribute("inputs:varname").Get() == "displayOpacity"
+    shades = []
+    for k in range(3):
+        ts = tiles(stage, k)
+        assert [m.GetPrim().GetName() for m in ts] == [f"Tile_{r:03d}_{c:03d}" for r in range(3) for c in range(3)]
+        for m in ts:
+            assert m.GetSubdivisionSchemeAttr().Get() == "none"
+            pv = UsdGeom.PrimvarsAPI(m)
+            assert pv.GetPrimvar("displayOpacity").GetInterpolation() == "uniform"
+            assert pv.GetPrimvar("normals").GetInterpolation() == "vertex"
+            assert pv.GetPrimvar("st").GetInterpolation() == "vertex"
+            assert pv.GetPrimvar("displayOpacity").GetAttr().GetNumTimeSamples() >= 1
+            assert (m.GetPointsAttr().GetNumTimeSamples() > 0) == (k == 0), "points vary on the top layer only"
+        shades.append(sum(UsdGeom.PrimvarsAPI(ts[0]).GetPrimvar("displayColor").Get()[0]))
+    assert shades[0] > shades[1] > shades[2], "display colour darkens with depth"
+
+
+def test_every_frame_round_trips_without_blending_across_gaps(tmp_path):
+    inp = tmp_path / "in.usda"
+    _stop_and_go(inp)
+    out = tmp_path / "out.usdc"
+    report = run_bake(inp, out, cell=0.04, layers=4, tile=8)
+    stage = Usd.Stage.Open(str(out))
+    nu = report.grid.nu
+    # Rebuild each frame's carved set from the report's own per-frame counts.
+    totals = np.cumsum([f.carved for f in report.frames])
+    gaps_seen = 0
+    for fi, fr in enumerate(report.frames):
+        t = fr.time
+        holes = sum(len(m.GetHoleIndicesAttr().Get(t) or []) for k in range(4) for m in tiles(stage, k))
+        assert holes == totals[fi], f"Get({t}) does not return frame {t}'s carving"
+    for k in range(4):
+        for m in tiles(stage, k):
+            for name in FLOAT_ATTRS:
+                attr = m.GetPrim().GetAttribute(name)
+                times = attr.GetTimeSamples()
+                for a, b in zip(times, times[1:]):
+                    if b - a > 1:
+                        gaps_seen += 1
+                        # a change after a gap carries a held key at b - 1 ...
+                        assert b - 1 in times or np.array_equal(np.asarray(attr.Get(a)), np.asarray(attr.Get(b)))
+                    # ... so every integer frame inside (a, b) reads exactly the value at a
+                    for t in np.arange(a + 1, b):
+                        assert np.array_equal(np.asarray(attr.Get(t)), np.asarray(attr.Get(a))), \
+                            f"{attr.GetPath()} blends across the gap {a}..{b} at t={t}"
+    assert gaps_seen > 0, "the scenario must produce gaps between samples"
+    assert nu == 25
+
+
+def test_seams_match_between_tiles(tmp_path):
+    inp = tmp_path / "in.usda"
+    _stop_and_go(inp)
+    out = tmp_path / "out.usda"
+    run_bake(inp, out, cell=0.05, layers=2, tile=8)
+    stage = Usd.Stage.Open(str(out))
+    for k in range(2):
+        m = {str(x.GetPrim().GetName()): x for x in tiles(stage, k)}
+        for t in (1.0, 15.0, 30.0):
+            a, b = m["Tile_001_000"], m["Tile_001_001"]
+            pa = np.asarray(a.GetPointsAttr().Get(t)).reshape(9, 9, 3)
+            pb = np.asarray(b.GetPointsAttr().Get(t)).reshape(9, 9, 3)
+            na = np.asarray(UsdGeom.PrimvarsAPI(a).GetPrimvar("normals").Get(t)).reshape(9, 9, 3)
+            nb = np.asarray(UsdGeom.PrimvarsAPI(b).GetPrimvar("normals").Get(t)).reshape(9, 9, 3)
+            assert np.array_equal(pa[:, -1], pb[:, 0]) and np.array_equal(na[:, -1], nb[:, 0])
+            c = m["Tile_000_001"]
+            pc = np.asarray(c.GetPointsAttr().Get(t)).reshape(9, 9, 3)
+            assert np.array_equal(pc[-1], pb[0])
+
+
+def test_output_reopens_in_a_fresh_process(tmp_path):
+    inp = tmp_path / "in.usda"
+    _stop_and_go(inp)
+    out = tmp_path / "out.usdc"
+    run_bake(inp, out, cell=0.05, layers=2, tile=8)
+    code = ("import sys; from pxr import Usd; s = Usd.Stage.Open(sys.argv[1]); "
+            "m = s.GetPrimAtPath('/LayeredGround/Layer_001/Tile_001_001'); "
+            "print(len(m.GetAttribute('holeIndices').Get(30)))")
+    res = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True, check=True)
+    assert int(res.stdout) > 0
+
+
+def test_sparse_output_only_tiles_under_the_ball(tmp_path):
+    """256 x 256 faces, 16 layers, 48 frames: only tiles under the ball get samples."""
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), up="Z", start=1, end=48)
+    A.add_ground(st, "/World/Ground", size=(2.56, 2.56))
+    keys = [(t, (-0.5, 0.4, 0.3 - 0.3 * min(1.0, (t - 1) / 20))) for t in range(1, 49)]
+    A.add_sphere(st, "/World/Ball", 0.1, keys)
+    st.Save()
+    out = tmp_path / "out.usdc"
+    run_bake(inp, out, cell=0.01, layers=16, tile=64)
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    # The ball covers x in [-0.6, -0.4] and y in [0.3, 0.5]: faces 68..88 and 158..178,
+    # grown by one face: tile column 1 and tile row 2 only.
+    under = {(2, 1)}
+    touched, untouched = 0, 0
+    for k in range(16):
+        for r in range(4):
+            for c in range(4):
+                path = f"/LayeredGround/Layer_{k:03d}/Tile_{r:03d}_{c:03d}.primvars:displayOpacity"
+                n = layer.GetNumTimeSamplesForPath(path)
+                holes = layer.GetNumTimeSamplesForPath(path.replace("primvars:displayOpacity", "holeIndices"))
+                if (r, c) in under and k <= 10:
+                    touched += n > 1
+                else:
+                    assert n == 1 and holes == 1, f"{path} has {n} samples; only the first frame expected"
+                    untouched += 1
+    assert touched >= 5 and untouched >= 15 * 16
