@@ -62,3 +62,25 @@ def sample(tmp_path):
         dst.write_bytes((SAMPLES / f"{name}.usda").read_bytes())
         return dst
     return _copy
+
+
+def read_layer(stage: Usd.Stage, layer: int, t: float):
+    """Assemble one layer at time t from its tiles, in the ground frame of a Z-up stage.
+
+    Returns (heights (nv + 1, nu + 1), carved (nv, nu) bool, normals (nv + 1, nu + 1, 3)).
+    """
+    grid = stage.GetPrimAtPath("/LayeredGround").GetCustomDataByKey("layeredGround:grid")
+    nu, nv, T = grid["nu"], grid["nv"], grid["tile"]
+    h = np.full((nv + 1, nu + 1), np.nan)
+    n = np.full((nv + 1, nu + 1, 3), np.nan)
+    carved = np.zeros((nv, nu), dtype=bool)
+    for mesh in tiles(stage, layer):
+        r, c = (int(x) for x in mesh.GetPrim().GetName().split("_")[1:])
+        j0, i0 = r * T, c * T
+        fh, fw = min(T, nv - j0), min(T, nu - i0)
+        pts = np.asarray(mesh.GetPointsAttr().Get(t)).reshape(fh + 1, fw + 1, 3)
+        h[j0:j0 + fh + 1, i0:i0 + fw + 1] = pts[..., 2]
+        nn = np.asarray(UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals").Get(t)).reshape(fh + 1, fw + 1, 3)
+        n[j0:j0 + fh + 1, i0:i0 + fw + 1] = nn
+        carved[j0:j0 + fh, i0:i0 + fw] = carved_faces(mesh, t).reshape(fh, fw)
+    return h, carved, n

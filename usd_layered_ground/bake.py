@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from .core import collision
+from .core import collision, rules
 from .core.grid import Grid, face_centre_heights
 from .core.state import GroundState
 from .errors import BakeError, LayeredGroundError, UsageError
@@ -49,6 +49,9 @@ class FrameReport:
     time: float
     carved: int  #: faces newly carved at this frame, all layers
     samples: dict[str, list[float]] = field(default_factory=dict)  #: collider -> sample times
+    carved_volume: float = 0.0  #: volume carved at this frame, stage units^3
+    displaced_volume: float = 0.0  #: volume above the rest surface after this frame (total)
+    cases: dict[str, str] = field(default_factory=dict)  #: collider -> motion case
 
 
 @dataclass
@@ -61,6 +64,16 @@ class BakeReport:
     samples_written: int = 0
     colliders: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+
+    @property
+    def carved_volume(self) -> float:
+        """Total volume carved: carved faces x face area x layer spacing."""
+        return sum(f.carved_volume for f in self.frames)
+
+    @property
+    def displaced_volume(self) -> float:
+        """Volume above the rest surface at the last frame."""
+        return self.frames[-1].displaced_volume if self.frames else 0.0
 
 
 ProgressFn = Callable[[int, int, float], None]
@@ -147,31 +160,49 @@ class Baker:
         report = BakeReport(self.request.output, g, colliders=[c.path for c in self.colliders])
         writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames)
         prev: dict[str, collision.Posed] = {}
+        rp = rules.RuleParams.from_params(self.params, g)
+        locked = np.zeros((g.nv + 1, g.nu + 1), dtype=bool)
+        displaced = 0.0
+        cell_volume = g.face_area * g.spacing
         try:
             writer.begin()
             for fi, t in enumerate(self.frames):
                 t0 = time.perf_counter()
                 fr = FrameReport(t, 0)
+                frames_rules = []
                 for src in self.colliders:
                     cur = src.pose(t)
-                    if src.path in prev:
-                        n, capped = collision.substep_count(prev[src.path], cur, g.cell,
-                                                            self.params.max_substeps)
+                    before = prev.get(src.path)
+                    if before is not None:
+                        n, capped = collision.substep_count(before, cur, g.cell, self.params.max_substeps)
                         if capped and f"substeps:{src.path}" not in report.warnings:
                             report.warnings.append(f"substeps:{src.path}")
                         t_prev = self.frames[fi - 1]
                         times = [t_prev + (t - t_prev) * s / n for s in range(1, n + 1)]
+                        velocity = _centre(cur) - _centre(before)
                     else:
                         times = [t]
+                        nxt = self.frames[fi + 1] if fi + 1 < len(self.frames) else None
+                        # First frame: the next timecode minus this one.
+                        velocity = (_centre(src.pose(nxt)) - _centre(cur)) if nxt is not None else np.zeros(3)
                     fr.samples[src.path] = times
+                    cf = rules.ColliderFrame(cur, velocity)
                     for ts in times:
                         posed = cur if ts == t else src.pose(ts)
                         for hit in collision.collide(g, self.face_heights, posed):
                             fr.carved += state.carve(hit.layer, hit.window, hit.mask)
+                            cf.hits.append(hit)
+                    frames_rules.append(cf)
                     prev[src.path] = cur
+                fr.carved_volume = fr.carved * cell_volume
                 t1 = time.perf_counter()
                 report.seconds["collision"] += t1 - t0
-                # The interaction rules (rim normals, rings, filter, motion) go here.
+                st = rules.apply_rules(state, frames_rules, rp, locked,
+                                       carved_total=report.carved_volume + fr.carved_volume,
+                                       displaced_total=displaced)
+                displaced += st.displaced_delta
+                fr.displaced_volume = displaced
+                fr.cases = st.cases
                 t2 = time.perf_counter()
                 report.seconds["rules"] += t2 - t1
                 writer.write_frame(t, state.take_dirty(), first=fi == 0)
@@ -189,6 +220,12 @@ class Baker:
             raise
         report.samples_written = writer.samples_written
         return report
+
+
+def _centre(posed: collision.Posed) -> np.ndarray:
+    """The collider's reference point: the centre of its ground-frame bound."""
+    lo, hi = posed.ground_bounds
+    return 0.5 * (lo + hi)
 
 
 def bake(request: BakeRequest, progress: ProgressFn | None = None) -> BakeReport:
