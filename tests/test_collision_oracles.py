@@ -27,14 +27,19 @@ def _lerp_keys(keys, t):
     return np.array(keys[-1][1], float)
 
 
-def _check_sphere_oracle(out, report, centre_at, radius, layers):
-    """At every frame and layer, carved == faces whose centre was inside at some sample <= t."""
+def _check_sphere_oracle(out, report, centre_at, radius, layers, *, up, rest):
+    """At every frame and layer, carved == faces whose centre was inside at some sample <= t.
+
+    Face centres come from the output's own points, with the up coordinate set to
+    the layer's rest height (the top layer is displaced, but collides at rest).
+    """
     stage = Usd.Stage.Open(str(out))
     cell = report.grid.cell
     checked = 0
     for k in range(layers):
         for mesh in tiles(stage, k):
             fc = face_centres(mesh)
+            fc[:, up] = rest - k * report.grid.spacing
             ever = np.zeros(len(fc), dtype=bool)
             ambiguous = np.zeros(len(fc), dtype=bool)
             for fr in report.frames:
@@ -62,7 +67,7 @@ def test_sphere_oracle_y_up_metres(tmp_path):
     report = run_bake(inp, out, cell=0.025, layers=8, tile=16)
     stage_keys = [(t, tuple(A.to_stage(st, *p))) for t, p in keys]
     assert any(len(f.samples["/World/Ball"]) > 1 for f in report.frames), "expected sub-steps"
-    _check_sphere_oracle(out, report, lambda t: _lerp_keys(stage_keys, t), 0.15, 8)
+    _check_sphere_oracle(out, report, lambda t: _lerp_keys(stage_keys, t), 0.15, 8, up=1, rest=0.0)
 
 
 def test_sphere_oracle_z_up_centimetres_animated_rotated_scaled_parent(tmp_path):
@@ -92,7 +97,7 @@ def test_sphere_oracle_z_up_centimetres_animated_rotated_scaled_parent(tmp_path)
     # 4 cm cells, 3 cm layer spacing: given with unit suffixes on a centimetre stage.
     report = run_bake(inp, out, cell="4cm", spacing="0.03m", layers=10, tile=16)
     assert report.grid.du == pytest.approx(4.0) and report.grid.spacing == pytest.approx(3.0)
-    _check_sphere_oracle(out, report, centre, 30.0, 10)
+    _check_sphere_oracle(out, report, centre, 30.0, 10, up=2, rest=5.0)
 
 
 def _peanut(subdivisions=3):
@@ -125,6 +130,7 @@ def test_static_concave_mesh_matches_trimesh_contains(tmp_path):
     for k in range(6):
         for m in tiles(stage, k):
             fc = face_centres(m)
+            fc[:, 2] = -k * report.grid.spacing  # rest height: the top layer is displaced
             near = np.all(np.abs(fc[:, :2]) < 0.5, axis=1) & (np.abs(fc[:, 0]) < 0.5)
             inside = moved.contains(fc)
             _, dist, _ = trimesh.proximity.closest_point(moved, fc)
@@ -154,6 +160,7 @@ def test_fast_ball_leaves_no_gaps(tmp_path):
     carved_x = []
     for m in tiles(stage, 3):
         fc = face_centres(m)
+        fc[:, 2] = -3 * report.grid.spacing
         row = np.abs(fc[:, 1] - 0.01) < 1e-6
         got = carved_faces(m, 4.0)
         carved_x += fc[row & got, 0].tolist()
@@ -176,6 +183,7 @@ def test_deforming_mesh_carves_where_its_points_are(tmp_path):
     for k in range(4):
         for m in tiles(stage, k):
             fc = face_centres(m)
+            fc[:, 2] = -k * report.grid.spacing
             ever = np.zeros(len(fc), dtype=bool)
             for fr in report.frames:
                 for ts in fr.samples["/World/Blob"]:

@@ -15,6 +15,13 @@ from .conftest import run_bake, tiles
 FLOAT_ATTRS = ("primvars:displayOpacity", "primvars:normals", "points", "extent")
 
 
+def same(a, b) -> bool:
+    """Equal to float32 rounding: USD interpolates identical samples as
+    (1 - u) a + u b, which can land one ulp away from a."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=2.5e-7, atol=1e-9))
+
+
 def _stop_and_go(path, end=30):
     """A ball that sinks, rests for a while (a gap in samples), then slides on."""
     st = A.new_stage(str(path), up="Z", start=1, end=end)
@@ -88,10 +95,10 @@ def test_every_frame_round_trips_without_blending_across_gaps(tmp_path):
                     if b - a > 1:
                         gaps_seen += 1
                         # a change after a gap carries a held key at b - 1 ...
-                        assert b - 1 in times or np.array_equal(np.asarray(attr.Get(a)), np.asarray(attr.Get(b)))
+                        assert b - 1 in times or same(attr.Get(a), attr.Get(b))
                     # ... so every integer frame inside (a, b) reads exactly the value at a
                     for t in np.arange(a + 1, b):
-                        assert np.array_equal(np.asarray(attr.Get(t)), np.asarray(attr.Get(a))), \
+                        assert same(attr.Get(t), attr.Get(a)), \
                             f"{attr.GetPath()} blends across the gap {a}..{b} at t={t}"
     assert gaps_seen > 0, "the scenario must produce gaps between samples"
     assert nu == 25
@@ -103,18 +110,26 @@ def test_seams_match_between_tiles(tmp_path):
     out = tmp_path / "out.usda"
     run_bake(inp, out, cell=0.05, layers=2, tile=8)
     stage = Usd.Stage.Open(str(out))
+    layer = Sdf.Layer.FindOrOpen(str(out))
     for k in range(2):
         m = {str(x.GetPrim().GetName()): x for x in tiles(stage, k)}
+        # where both tiles hold a sample, the seam values are identical to the bit
+        a_times = set(layer.ListTimeSamplesForPath(f"/LayeredGround/Layer_{k:03d}/Tile_001_000.primvars:normals"))
+        b_times = set(layer.ListTimeSamplesForPath(f"/LayeredGround/Layer_{k:03d}/Tile_001_001.primvars:normals"))
+        for t in sorted(a_times & b_times):
+            na = np.asarray(UsdGeom.PrimvarsAPI(m["Tile_001_000"]).GetPrimvar("normals").Get(t)).reshape(9, 9, 3)
+            nb = np.asarray(UsdGeom.PrimvarsAPI(m["Tile_001_001"]).GetPrimvar("normals").Get(t)).reshape(9, 9, 3)
+            assert np.array_equal(na[:, -1], nb[:, 0])
         for t in (1.0, 15.0, 30.0):
             a, b = m["Tile_001_000"], m["Tile_001_001"]
             pa = np.asarray(a.GetPointsAttr().Get(t)).reshape(9, 9, 3)
             pb = np.asarray(b.GetPointsAttr().Get(t)).reshape(9, 9, 3)
             na = np.asarray(UsdGeom.PrimvarsAPI(a).GetPrimvar("normals").Get(t)).reshape(9, 9, 3)
             nb = np.asarray(UsdGeom.PrimvarsAPI(b).GetPrimvar("normals").Get(t)).reshape(9, 9, 3)
-            assert np.array_equal(pa[:, -1], pb[:, 0]) and np.array_equal(na[:, -1], nb[:, 0])
+            assert same(pa[:, -1], pb[:, 0]) and same(na[:, -1], nb[:, 0])
             c = m["Tile_000_001"]
             pc = np.asarray(c.GetPointsAttr().Get(t)).reshape(9, 9, 3)
-            assert np.array_equal(pc[-1], pb[0])
+            assert same(pc[-1], pb[0])
 
 
 def test_output_reopens_in_a_fresh_process(tmp_path):
