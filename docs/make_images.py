@@ -1,0 +1,58 @@
+"""Regenerate the slice images in docs/images/: ``python docs/make_images.py``.
+
+Each sample in samples/ is baked with default settings into a temporary folder
+and previewed at one telling frame with ``usdlayer preview --slice``. Run it
+from anywhere; it uses the package in this checkout, not an installed one.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))  # this checkout's package, even when another is installed
+
+from usd_layered_ground import cli  # noqa: E402
+
+WIDTH = 800
+
+#: sample, frame, slice, and what the frame shows (thesis figure it echoes)
+SHOTS = [
+    ("ball_drop", 36, "x=0", "the ball at rest, half its radius in: a bowl through the top "
+                             "layers, the layers below it whole (Fig. 38)"),
+    ("ball_angle", 36, "y=0", "entry at an angle from the left: the hole's walls step back "
+                              "further on the entry side (Fig. 41)"),
+    ("ball_slide", 40, "y=0", "sliding sideways along x: a trench as long as the path so far "
+                              "(Fig. 44)"),
+    ("ball_surface", 22, "y=0", "rising from below, not yet through: a cavity under intact top "
+                                "layers (Fig. 47)"),
+    ("ball_tunnel", 72, "y=0", "down, along and up again: with the default 16 layers the "
+                               "horizontal run passes under the stack, so only the way down and "
+                               "the way up cut it (Fig. 49)"),
+    ("xing", 96, "y=0", "the inchworm's path: a surface trail, a dive under the twig with top "
+                        "layers left standing over the tunnel, and the way back up"),
+]
+
+
+def main() -> int:
+    out_dir = ROOT / "docs" / "images"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="usdlayer-docs-") as tmp:
+        for name, frame, slice_spec, _ in SHOTS:
+            baked = Path(tmp) / f"{name}.usdc"
+            rc = cli.main(["bake", str(ROOT / "samples" / f"{name}.usda"), str(baked), "-q"])
+            if rc:
+                return rc
+            image = out_dir / f"{name}.png"
+            rc = cli.main(["preview", str(baked), "--frame", str(frame), "--slice", slice_spec,
+                           "-o", str(image), "--width", str(WIDTH)])
+            if rc:
+                return rc
+            print(f"wrote {image.relative_to(ROOT)} ({image.stat().st_size // 1024} KB)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
