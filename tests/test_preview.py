@@ -29,7 +29,11 @@ SPACING = 0.05
 
 
 def _bake(src: Path, out: Path, *extra: str) -> Path:
-    assert cli.main(["bake", str(src), str(out), *SMALL, *extra]) == 0
+    """Bake with displacement off: these tests check the drawing against hand-computed,
+    flat-topped layers; displacement is injected where a test needs it."""
+    flat = out.parent / "flat.toml"
+    flat.write_text("displacement_scale = 0.0\ndisplacement_max = 0.0\n")
+    assert cli.main(["bake", str(src), str(out), *SMALL, "--params", str(flat), *extra]) == 0
     return out
 
 
