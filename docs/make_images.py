@@ -28,9 +28,9 @@ SHOTS = [
                               "(Fig. 44)"),
     ("ball_surface", 22, "y=0", "rising from below, not yet through: a cavity under intact top "
                                 "layers (Fig. 47)"),
-    ("ball_tunnel", 72, "y=0", "down, along and up again: with the default 16 layers the "
-                               "horizontal run passes under the stack, so only the way down and "
-                               "the way up cut it (Fig. 49)"),
+    ("ball_tunnel", 72, "y=0", "down, along under the surface and up again: holes where the "
+                               "ball went in and came out, the top layers standing over the "
+                               "tunnel and whole layers below it (Fig. 49)"),
     ("xing", 96, "y=0", "the inchworm's path: a surface trail, a dive under the twig with top "
                         "layers left standing over the tunnel, and the way back up"),
 ]

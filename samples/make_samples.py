@@ -63,7 +63,7 @@ def ball_tunnel():
     """Figs. 49-50: down, along under the surface, and up again."""
     st = _stage("ball_tunnel", 72)
     # The default stack is 16 layers of 1/128 of the ground: 0.25 m deep.
-    pts = [(1, (-0.7, 0.0, 0.2)), (18, (-0.45, 0.0, -0.16)), (54, (0.45, 0.0, -0.16)),
+    pts = [(1, (-0.7, 0.0, 0.2)), (18, (-0.45, 0.0, -0.12)), (54, (0.45, 0.0, -0.12)),
            (72, (0.7, 0.0, 0.2))]
     keys = []
     for t in range(1, 73):
@@ -72,7 +72,7 @@ def ball_tunnel():
                 u = (t - ta) / (tb - ta)
                 keys.append((t, tuple(a[i] + (b[i] - a[i]) * u for i in range(3))))
                 break
-    A.add_sphere(st, "/World/Ball", R * 0.48, keys)
+    A.add_sphere(st, "/World/Ball", R * 0.32, keys)
     st.Save()
 
 
