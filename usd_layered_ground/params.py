@@ -58,7 +58,7 @@ SPECS: tuple[Spec, ...] = (
          "Vertical distance between two layers, stage units (or with a unit suffix). "
          "Default: the cell size. Must be > 0.",
          "Layer Spacing"),
-    Spec("tile", "layeredGround:tileSize", "int", 64,
+    Spec("tile", "layeredGround:tileSize", "int", 32,
          "Faces along a tile's side; one UsdGeom.Mesh per layer per tile. 4 to 4096.",
          "Tile Size"),
     Spec("rings", "layeredGround:ringCount", "int", 7,
@@ -129,7 +129,7 @@ class Params:
     cell: float | str | None = None
     layers: int = 16
     spacing: float | str | None = None
-    tile: int = 64
+    tile: int = 32
     rings: int = 7
     ring_heights: tuple[float, ...] = (0.1, 0.3, 0.1, 0.0, 0.0, 0.0, 0.0)
     filter_sizes: tuple[int, ...] = (1, 1, 2, 2, 3, 3, 3)
