@@ -176,8 +176,13 @@ def _cmd_bake(args: argparse.Namespace) -> int:
 
 def _cmd_diff(args: argparse.Namespace) -> int:
     from .diff import diff_files
+    from .errors import InputError
 
-    diffs = diff_files(args.a, args.b, rtol=args.rtol, atol=args.atol, limit=args.max)
+    try:
+        diffs = diff_files(args.a, args.b, rtol=args.rtol, atol=args.atol, limit=args.max)
+    except InputError as exc:  # exit 2: neither "same" nor "different"
+        print(f"usdlayer: error: {exc}", file=sys.stderr)
+        return 2
     for line in diffs.lines:
         print(line)
     if diffs.count:
