@@ -193,9 +193,14 @@ def _cmd_diff(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
+    from .errors import InputError
     from .validate import validate_file
 
-    problems = validate_file(args.baked)
+    try:
+        problems = validate_file(args.baked)
+    except InputError as exc:  # exit 2: could not validate at all
+        print(f"usdlayer: error: {exc}", file=sys.stderr)
+        return 2
     for p in problems:
         print(p)
     if problems:

@@ -1,0 +1,317 @@
+"""usdlayer validate: the project's USD validators, run with the built-in ones.
+
+A fresh bake validates clean; then each check gets a copy of it with one
+thing broken (edited through Sdf and exported), and must report exactly that.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Sdf, UsdValidation, Vt
+
+from usd_layered_ground.cli import main
+from usd_layered_ground.errors import InputError
+from usd_layered_ground.validate import register_validators, validate_file, validator_names
+
+SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"
+SMALL = ["--cell", "0.05", "--layers", "4", "--tile", "8", "--frames", "1:20"]
+TOP = "/LayeredGround/Layer_000/Tile_002_002"  # under the ball: carved from frame 18
+DEEP = "/LayeredGround/Layer_001/Tile_000_000"  # static points, never carved
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("validate")
+    src = root / "ball_drop.usda"
+    shutil.copy(SAMPLE, src)
+    out = root / "baked.usda"
+    assert main(["bake", str(src), str(out), "-q", *SMALL]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def layer(baked) -> Sdf.Layer:
+    """The bake's root layer, read-only for the tests."""
+    return Sdf.Layer.OpenAsAnonymous(str(baked))
+
+
+_copies = iter(range(10**6))
+
+
+def corrupt(baked: Path, edit) -> Path:
+    """A copy of the bake (beside it, so the input still resolves) after edit(layer)."""
+    layer = Sdf.Layer.OpenAsAnonymous(str(baked))
+    edit(layer)
+    out = baked.with_name(f"corrupt_{next(_copies)}.usda")
+    assert layer.Export(str(out))
+    return out
+
+
+def sample(layer: Sdf.Layer, path: str, t: float) -> np.ndarray:
+    return np.asarray(layer.QueryTimeSample(Sdf.Path(path), t)).copy()
+
+
+def times(layer: Sdf.Layer, path: str) -> list[float]:
+    return layer.ListTimeSamplesForPath(Sdf.Path(path))
+
+
+def set_sample(path: str, t: float, value, vt):
+    return lambda layer: layer.SetTimeSample(Sdf.Path(path), t, vt.FromNumpy(np.ascontiguousarray(value)))
+
+
+def last_carved_time(layer: Sdf.Layer) -> float:
+    """Last sample of TOP's holes, which is also the last of its opacity, so a
+    change there is seen at that one time only."""
+    t = times(layer, f"{TOP}.holeIndices")[-1]
+    assert times(layer, f"{TOP}.primvars:displayOpacity")[-1] == t
+    assert sample(layer, f"{TOP}.holeIndices", t).size >= 2
+    return t
+
+
+# ----------------------------------------------------------------------
+
+
+def test_fresh_bake_is_valid(baked, capsys):
+    assert validate_file(baked) == []
+    assert main(["validate", str(baked)]) == 0
+    assert capsys.readouterr().out == f"@{baked}@ is valid\n"
+
+
+def test_fresh_usdc_bake_is_valid(baked, tmp_path):
+    out = tmp_path / "baked.usdc"
+    shutil.copy(SAMPLE, tmp_path / "in.usda")
+    assert main(["bake", str(tmp_path / "in.usda"), str(out), "-q", *SMALL]) == 0
+    assert validate_file(out) == []
+
+
+def test_registration_is_once_per_process():
+    first = register_validators()
+    again = register_validators()
+    assert [v.GetMetadata().name for v in first] == validator_names()
+    assert [v.GetMetadata().name for v in again] == validator_names()
+    registry = UsdValidation.ValidationRegistry()
+    all_names = [v.GetMetadata().name for v in registry.GetOrLoadAllValidators()]
+    for name in validator_names():
+        assert all_names.count(name) == 1
+
+
+# --- one test per check -------------------------------------------------
+
+
+def test_opacity_length(baked, layer):
+    t = last_carved_time(layer)
+    op = sample(layer, f"{TOP}.primvars:displayOpacity", t)
+    bad = corrupt(baked, set_sample(f"{TOP}.primvars:displayOpacity", t, op[:-1], Vt.FloatArray))
+    assert validate_file(bad) == [
+        f"<{TOP}.primvars:displayOpacity> at t={t:g}: 63 values for 64 faces (uniform: one per face)"]
+
+
+def test_normals_length(baked, layer):
+    n = sample(layer, f"{DEEP}.primvars:normals", 1)
+    bad = corrupt(baked, set_sample(f"{DEEP}.primvars:normals", 1, n[:-1], Vt.Vec3fArray))
+    assert validate_file(bad) == [
+        f"<{DEEP}.primvars:normals> at t=1: 80 values for 81 points (vertex: one per point)"]
+
+
+def test_st_length(baked):
+    def edit(layer):
+        attr = layer.GetAttributeAtPath(f"{DEEP}.primvars:st")
+        attr.default = Vt.Vec2fArray.FromNumpy(np.asarray(attr.default)[:-2].copy())
+
+    assert validate_file(corrupt(baked, edit)) == [
+        f"<{DEEP}.primvars:st>: 79 values for 81 points (vertex: one per point)"]
+
+
+def test_primvar_interpolation(baked):
+    def edit(layer):
+        layer.GetAttributeAtPath(f"{DEEP}.primvars:normals").SetInfo("interpolation", "faceVarying")
+
+    assert validate_file(corrupt(baked, edit)) == [
+        f"<{DEEP}.primvars:normals>: interpolation is faceVarying, the contract requires vertex"]
+
+
+def test_face_vertex_index_out_of_range(baked):
+    def edit(layer):
+        attr = layer.GetAttributeAtPath(f"{DEEP}.faceVertexIndices")
+        idx = np.asarray(attr.default).copy()
+        idx[7] = 999
+        attr.default = Vt.IntArray.FromNumpy(idx)
+
+    assert validate_file(corrupt(baked, edit)) == [
+        f"<{DEEP}.faceVertexIndices>: index 999 at position 7 is out of range [0, 81)"]
+
+
+def test_hole_not_carved(baked, layer):
+    t = last_carved_time(layer)
+    holes = sample(layer, f"{TOP}.holeIndices", t)
+    op = sample(layer, f"{TOP}.primvars:displayOpacity", t)
+    face = int(np.flatnonzero(op == 1)[0])
+    bad = corrupt(baked, set_sample(f"{TOP}.holeIndices", t, np.sort(np.append(holes, face)), Vt.IntArray))
+    assert validate_file(bad) == [f"<{TOP}.holeIndices> at t={t:g}: index {face} is not carved (displayOpacity 1)"]
+
+
+def test_carved_face_not_a_hole(baked, layer):
+    t = last_carved_time(layer)
+    holes = sample(layer, f"{TOP}.holeIndices", t)
+    bad = corrupt(baked, set_sample(f"{TOP}.holeIndices", t, holes[1:], Vt.IntArray))
+    assert validate_file(bad) == [
+        f"<{TOP}.holeIndices> at t={t:g}: face {holes[0]} is carved (displayOpacity 0) but not listed"]
+
+
+def test_holes_unsorted(baked, layer):
+    t = last_carved_time(layer)
+    holes = sample(layer, f"{TOP}.holeIndices", t)
+    swapped = holes.copy()
+    swapped[[0, 1]] = holes[[1, 0]]
+    bad = corrupt(baked, set_sample(f"{TOP}.holeIndices", t, swapped, Vt.IntArray))
+    assert validate_file(bad) == [
+        f"<{TOP}.holeIndices> at t={t:g}: not sorted ascending: {holes[1]} before {holes[0]} at position 0"]
+
+
+def test_holes_duplicate(baked, layer):
+    t = last_carved_time(layer)
+    holes = sample(layer, f"{TOP}.holeIndices", t)
+    bad = corrupt(baked, set_sample(f"{TOP}.holeIndices", t, np.insert(holes, 0, holes[0]), Vt.IntArray))
+    assert validate_file(bad) == [
+        f"<{TOP}.holeIndices> at t={t:g}: index {holes[0]} appears more than once (positions 0, 1)"]
+
+
+def test_hole_out_of_range(baked, layer):
+    t = last_carved_time(layer)
+    holes = sample(layer, f"{TOP}.holeIndices", t)
+    bad = corrupt(baked, set_sample(f"{TOP}.holeIndices", t, np.append(holes, 64), Vt.IntArray))
+    assert validate_file(bad) == [
+        f"<{TOP}.holeIndices> at t={t:g}: index 64 at position {holes.size} is out of range [0, 64)"]
+
+
+def test_extent_too_small(baked, layer):
+    ext = sample(layer, f"{TOP}.extent", 1)
+    ext[1, 2] -= 0.01  # the top layer lies at height 0: every point is now above the box
+    bad = corrupt(baked, set_sample(f"{TOP}.extent", 1, ext, Vt.Vec3fArray))
+    problems = validate_file(bad)
+    assert len(problems) == 1
+    assert re.fullmatch(rf"<{TOP}\.extent> at t=1: \[\(.*\), \(.*\)\] does not contain point 0 "
+                        r"\(.*\) \(and 80 more\)", problems[0]), problems[0]
+
+
+def test_static_extent_checked_too(baked):
+    def edit(layer):
+        attr = layer.GetAttributeAtPath(f"{DEEP}.extent")
+        ext = np.asarray(attr.default).copy()
+        ext[0, 0] += 0.01  # min x: the first column of points falls outside
+        attr.default = Vt.Vec3fArray.FromNumpy(ext)
+
+    problems = validate_file(corrupt(baked, edit))
+    assert len(problems) == 1 and problems[0].startswith(f"<{DEEP}.extent>: [")
+    assert problems[0].endswith("does not contain point 0 (-1, -1, -0.05) (and 8 more)")
+
+
+def test_normal_not_unit(baked, layer):
+    n = sample(layer, f"{DEEP}.primvars:normals", 1)
+    n[3] *= 2
+    bad = corrupt(baked, set_sample(f"{DEEP}.primvars:normals", 1, n, Vt.Vec3fArray))
+    assert validate_file(bad) == [f"<{DEEP}.primvars:normals> at t=1: normal 3 has length 2, not 1"]
+
+
+@pytest.mark.parametrize("value", [1.5, -0.5, float("nan")])
+def test_opacity_out_of_range(baked, layer, value):
+    t = last_carved_time(layer)
+    op = sample(layer, f"{TOP}.primvars:displayOpacity", t)
+    face = int(np.flatnonzero(op == 1)[0])
+    op[face] = value
+    bad = corrupt(baked, set_sample(f"{TOP}.primvars:displayOpacity", t, op, Vt.FloatArray))
+    assert validate_file(bad) == [
+        f"<{TOP}.primvars:displayOpacity> at t={t:g}: value {value:g} at face {face} is outside [0, 1]"]
+
+
+def test_missing_first_frame_sample(baked, layer):
+    # A tile whose opacity's second sample is a held key (equal to the first):
+    # dropping the first sample leaves every frame's value as it was.
+    for k in range(4):
+        for r in range(5):
+            for c in range(5):
+                path = f"/LayeredGround/Layer_{k:03d}/Tile_{r:03d}_{c:03d}.primvars:displayOpacity"
+                ts = times(layer, path)
+                if len(ts) >= 2 and np.array_equal(sample(layer, path, ts[0]), sample(layer, path, ts[1])):
+                    break
+            else:
+                continue
+            break
+        else:
+            continue
+        break
+    else:
+        pytest.fail("no held key in the bake")
+    assert ts[0] == 1
+    bad = corrupt(baked, lambda lyr: lyr.EraseTimeSample(Sdf.Path(path), 1))
+    assert validate_file(bad) == [
+        f"<{path}>: no time sample at the first baked frame t=1 (samples start at t={ts[1]:g})"]
+
+
+# --- built-in validators, exit codes ------------------------------------
+
+
+def test_builtin_errors_count(baked):
+    bad = corrupt(baked, lambda layer: layer.pseudoRoot.ClearInfo("upAxis"))
+    problems = validate_file(bad)
+    assert len(problems) == 1
+    assert problems[0].endswith("[usdGeomValidators:StageMetadataChecker.MissingUpAxisMetadata]")
+
+
+def test_builtin_warnings_do_not_fail(baked, capsys):
+    registry = UsdValidation.ValidationRegistry()
+    name = "layeredGroundTest:Warn"
+    if not registry.HasValidator(name):
+        def task(prim, time_range):
+            if prim.GetPath() != Sdf.Path("/WarnMe"):
+                return []
+            site = UsdValidation.ValidationErrorSite(prim.GetStage(), prim.GetPath())
+            return [UsdValidation.ValidationError("W", UsdValidation.ValidationErrorType.Warn, [site],
+                                                  "</WarnMe>: a warning")]
+
+        registry.RegisterPrimValidator(
+            UsdValidation.ValidatorMetadata(name=name, doc="test only", keywords=["layeredGroundTest"]), task)
+
+    def edit(layer):
+        Sdf.CreatePrimInLayer(layer, "/WarnMe").specifier = Sdf.SpecifierDef
+
+    odd = corrupt(baked, edit)
+    with pytest.warns(UserWarning, match="</WarnMe>: a warning"):
+        assert validate_file(odd) == []
+    assert main(["validate", str(odd)]) == 0
+    captured = capsys.readouterr()
+    assert "usdlayer: warning: </WarnMe>: a warning [layeredGroundTest:Warn.W]" in captured.err
+    assert captured.out.endswith("is valid\n")
+
+
+def test_problems_exit_1(baked, layer, capsys):
+    t = last_carved_time(layer)
+    holes = sample(layer, f"{TOP}.holeIndices", t)
+    bad = corrupt(baked, set_sample(f"{TOP}.holeIndices", t, holes[::-1], Vt.IntArray))
+    assert main(["validate", str(bad)]) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert out[-1] == f"{len(out) - 1} problem(s) in @{bad}@"
+    assert all(line.startswith(f"<{TOP}.holeIndices> at t={t:g}: ") for line in out[:-1])
+
+
+def test_not_a_bake(tmp_path):
+    src = tmp_path / "ball_drop.usda"
+    shutil.copy(SAMPLE, src)
+    assert validate_file(src) == ["</LayeredGround>: no such prim; this is not a usdlayer bake"]
+
+
+def test_unreadable_exit_2(tmp_path, capsys):
+    missing = tmp_path / "missing.usda"
+    with pytest.raises(InputError, match=r"^cannot open @.*missing\.usda@: no such file$"):
+        validate_file(missing)
+    assert main(["validate", str(missing)]) == 2
+    garbage = tmp_path / "garbage.usdc"
+    garbage.write_bytes(b"\0not a crate file")
+    assert main(["validate", str(garbage)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and all(line.startswith("usdlayer: error: cannot open @") for line in err)

@@ -1,0 +1,450 @@
+"""``usdlayer validate``: check a bake against the USD output contract (v1).
+
+The project's checks are USD validators, registered once per process with the
+``UsdValidation`` framework under the keyword ``layeredGround``, and run in
+one :class:`UsdValidation.ValidationContext` with USD's built-in validators.
+No built-in validator checks primvar lengths, hole indices or extents, so
+these do, on every tile mesh ``</LayeredGround/Layer_NNN/Tile_RRR_CCC>`` and
+at every authored time sample:
+
+- ``layeredGround:PrimvarLengths``: ``primvars:displayOpacity`` is uniform
+  (one value per face), ``primvars:normals`` and ``primvars:st`` are vertex
+  (one value per point);
+- ``layeredGround:Topology``: ``faceVertexIndices`` lie in ``[0, points)``
+  and number ``sum(faceVertexCounts)``;
+- ``layeredGround:HoleIndices``: ``holeIndices`` are sorted ascending,
+  unique, in ``[0, faces)``, and exactly the faces whose ``displayOpacity``
+  is 0 (both evaluated at every time either has a sample);
+- ``layeredGround:Extent``: ``extent`` contains ``points`` at every sample of
+  either, within ``EXTENT_RTOL``;
+- ``layeredGround:UnitNormals``: ``| |n| - 1 | < NORMAL_TOL``;
+- ``layeredGround:OpacityRange``: ``displayOpacity`` in ``[0, 1]``;
+- ``layeredGround:FirstFrameSamples``: every time-sampled attribute has a
+  sample at the first baked frame (``customData`` ``layeredGround:frameRange``
+  on ``</LayeredGround>``, else the stage's ``startTimeCode``).
+
+Messages are in USD notation, e.g.
+``</LayeredGround/Layer_002/Tile_000_000.holeIndices> at t=14: index 70 is
+not carved (displayOpacity 1)``. Built-in errors count as problems too;
+built-in warnings are passed on as Python warnings and do not fail.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import threading
+import warnings
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+from pxr import Tf, Usd, UsdGeom, UsdValidation
+
+from .diff import tf_error_reason
+from .errors import InputError
+from .usdio import tokens
+
+#: A normal is unit length when | |n| - 1 | is below this. normal3f is
+#: float32 (about 7 digits); 1e-3 still catches any unnormalized vector.
+NORMAL_TOL = 1e-3
+#: Extent slack, relative to the largest point coordinate: float32 rounding
+#: of points and extent computed separately stays far below it.
+EXTENT_RTOL = 1e-5
+#: Keyword every project validator carries.
+KEYWORD = tokens.NAMESPACE
+
+#: Interpolation the contract requires of each tile primvar.
+CONTRACT_INTERPOLATION = {
+    tokens.OPACITY: UsdGeom.Tokens.uniform,
+    tokens.NORMALS: UsdGeom.Tokens.vertex,
+    tokens.ST: UsdGeom.Tokens.vertex,
+}
+
+_Problem = tuple[str, object, str]  # (attribute name, time or None for default, message)
+
+
+@dataclass
+class ValidationReport:
+    """What :func:`validate_stage` found.
+
+    problems : one line per error (the project's checks and built-in errors).
+    warnings : one line per built-in warning; these do not make a bake invalid.
+    """
+
+    problems: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+# ----------------------------------------------------------------------
+# Reading a tile
+
+
+def _time_text(t) -> str:
+    return "" if t is None else f" at t={t:g}"
+
+
+class _Tile:
+    """One tile mesh seen through a time range, with array lookups."""
+
+    def __init__(self, prim: Usd.Prim, time_range: UsdValidation.ValidationTimeRange):
+        self.prim = prim
+        self.path = str(prim.GetPath())
+        self.interval = time_range.GetInterval()
+        self.include_default = time_range.IncludesTimeCodeDefault()
+        self._attrs: dict[str, Usd.Attribute | None] = {}
+
+    def attr(self, name: str) -> Usd.Attribute | None:
+        if name not in self._attrs:
+            a = self.prim.GetAttribute(name)
+            self._attrs[name] = a if a and a.HasAuthoredValue() else None
+        return self._attrs[name]
+
+    def times(self, *names: str) -> list:
+        """Times to evaluate ``names`` at: every sample time of any of them in
+        the range, or ``[None]`` (the default value) when none is sampled."""
+        ts: set[float] = set()
+        for name in names:
+            a = self.attr(name)
+            if a is not None:
+                ts.update(t for t in a.GetTimeSamples() if self.interval.Contains(t))
+        if ts:
+            return sorted(ts)
+        return [None] if self.include_default else []
+
+    def get(self, name: str, t) -> np.ndarray | None:
+        """The value at time t (None: default) as an ndarray, zero-copy."""
+        a = self.attr(name)
+        if a is None:
+            return None
+        v = a.Get(Usd.TimeCode.Default() if t is None else t)
+        return None if v is None else np.asarray(v)
+
+    def faces(self, t) -> int | None:
+        counts = self.get("faceVertexCounts", t)
+        return None if counts is None else len(counts)
+
+    def where(self, name: str, t) -> str:
+        return f"<{self.path}.{name}>{_time_text(t)}"
+
+
+def _first(indices: np.ndarray) -> tuple[int, str]:
+    """First offending index and an '(and N more)' suffix."""
+    more = f" (and {indices.size - 1} more)" if indices.size > 1 else ""
+    return int(indices[0]), more
+
+
+def _g(v) -> str:
+    if isinstance(v, np.ndarray) and v.ndim:
+        return "(" + ", ".join(f"{float(x):.6g}" for x in v) + ")"
+    return f"{float(v):.6g}"
+
+
+# ----------------------------------------------------------------------
+# The checks: each yields (attribute, time, message) for one tile.
+
+
+def check_primvar_lengths(tile: _Tile) -> Iterator[_Problem]:
+    """Primvar lengths against faces (uniform) and points (vertex)."""
+    for name, wanted in CONTRACT_INTERPOLATION.items():
+        attr = tile.attr(name)
+        if attr is None:
+            yield name, None, f"missing (the contract requires a {wanted} primvar)"
+            continue
+        primvar = UsdGeom.Primvar(attr)
+        interp = primvar.GetInterpolation()
+        if interp != wanted:
+            yield name, None, f"interpolation is {interp}, the contract requires {wanted}"
+            continue
+        indexed = primvar.IsIndexed()
+        for t in tile.times(name, "points", "faceVertexCounts"):
+            if indexed:
+                v = primvar.GetIndices(Usd.TimeCode.Default() if t is None else t)
+                n = len(v) if v is not None else 0
+            else:
+                v = tile.get(name, t)
+                if v is None:
+                    continue
+                n = len(v)
+            if wanted == UsdGeom.Tokens.uniform:
+                expected, what = tile.faces(t), "faces"
+            else:
+                pts = tile.get("points", t)
+                expected, what = (None if pts is None else len(pts)), "points"
+            if expected is not None and n != expected:
+                yield name, t, f"{n} values for {expected} {what} ({wanted}: one per {what[:-1]})"
+
+
+def check_topology(tile: _Tile) -> Iterator[_Problem]:
+    """faceVertexIndices in range and as many as faceVertexCounts says."""
+    for t in tile.times("faceVertexIndices", "faceVertexCounts", "points"):
+        idx, counts, pts = (tile.get(n, t) for n in ("faceVertexIndices", "faceVertexCounts", "points"))
+        if idx is None or counts is None:
+            yield "faceVertexIndices", t, "missing topology (faceVertexCounts and faceVertexIndices)"
+            continue
+        if int(counts.sum()) != len(idx):
+            yield "faceVertexIndices", t, (f"{len(idx)} indices, but faceVertexCounts add up to "
+                                            f"{int(counts.sum())}")
+        if pts is not None:
+            bad = np.flatnonzero((idx < 0) | (idx >= len(pts)))
+            if bad.size:
+                i, more = _first(bad)
+                yield "faceVertexIndices", t, (f"index {int(idx[i])} at position {i} is out of range "
+                                                f"[0, {len(pts)}){more}")
+
+
+def check_hole_indices(tile: _Tile) -> Iterator[_Problem]:
+    """holeIndices sorted, unique, in range, and the faces of opacity 0."""
+    name = tokens.HOLES
+    if tile.attr(name) is None:
+        yield name, None, "missing (the contract requires holeIndices, empty when nothing is carved)"
+        return
+    for t in tile.times(name, tokens.OPACITY, "faceVertexCounts"):
+        holes = tile.get(name, t)
+        faces = tile.faces(t)
+        if holes is None or faces is None:
+            continue
+        out = np.flatnonzero((holes < 0) | (holes >= faces))
+        if out.size:
+            i, more = _first(out)
+            yield name, t, f"index {int(holes[i])} at position {i} is out of range [0, {faces}){more}"
+        step = np.diff(holes)
+        dup = np.flatnonzero(step == 0)
+        if dup.size:
+            i, more = _first(dup)
+            yield name, t, f"index {int(holes[i])} appears more than once (positions {i}, {i + 1}){more}"
+        down = np.flatnonzero(step < 0)
+        if down.size:
+            i, more = _first(down)
+            yield name, t, (f"not sorted ascending: {int(holes[i])} before {int(holes[i + 1])} "
+                            f"at position {i}{more}")
+        opacity = tile.get(tokens.OPACITY, t)
+        if opacity is None or len(opacity) != faces:
+            continue  # check_primvar_lengths reports it
+        inside = holes[(holes >= 0) & (holes < faces)]
+        carved = opacity == 0  # (faces,) bool
+        not_carved = inside[~carved[inside]]
+        if not_carved.size:
+            f, more = _first(not_carved)
+            yield name, t, f"index {f} is not carved (displayOpacity {_g(opacity[f])}){more}"
+        listed = np.zeros(faces, dtype=bool)
+        listed[inside] = True
+        missed = np.flatnonzero(carved & ~listed)
+        if missed.size:
+            f, more = _first(missed)
+            yield name, t, f"face {f} is carved (displayOpacity 0) but not listed{more}"
+
+
+def check_extent(tile: _Tile) -> Iterator[_Problem]:
+    """extent contains points at every sample of either."""
+    name = tokens.EXTENT
+    if tile.attr(tokens.POINTS) is None:
+        return
+    if tile.attr(name) is None:
+        yield name, None, "missing (the contract requires an extent wherever there are points)"
+        return
+    for t in tile.times(name, tokens.POINTS):
+        ext, pts = tile.get(name, t), tile.get(tokens.POINTS, t)
+        if ext is None or pts is None or len(pts) == 0:
+            continue
+        if ext.shape != (2, 3):
+            yield name, t, f"has {len(ext)} values, an extent has 2 (min and max corners)"
+            continue
+        tol = EXTENT_RTOL * max(float(np.abs(pts).max()), float(np.abs(ext).max()))
+        outside = np.flatnonzero(((pts < ext[0] - tol) | (pts > ext[1] + tol)).any(axis=1))
+        if outside.size:
+            i, more = _first(outside)
+            yield name, t, (f"[{_g(ext[0])}, {_g(ext[1])}] does not contain point {i} "
+                            f"{_g(pts[i])}{more}")
+
+
+def check_unit_normals(tile: _Tile) -> Iterator[_Problem]:
+    """primvars:normals are unit length."""
+    name = tokens.NORMALS
+    for t in tile.times(name):
+        n = tile.get(name, t)
+        if n is None or n.size == 0:
+            continue
+        length = np.sqrt(np.einsum("ij,ij->i", n.astype(np.float64), n.astype(np.float64)))  # (N,)
+        bad = np.flatnonzero(~(np.abs(length - 1.0) < NORMAL_TOL))  # NaN fails too
+        if bad.size:
+            i, more = _first(bad)
+            yield name, t, f"normal {i} has length {_g(length[i])}, not 1{more}"
+
+
+def check_opacity_range(tile: _Tile) -> Iterator[_Problem]:
+    """primvars:displayOpacity in [0, 1]."""
+    name = tokens.OPACITY
+    for t in tile.times(name):
+        op = tile.get(name, t)
+        if op is None:
+            continue
+        bad = np.flatnonzero(~((op >= 0) & (op <= 1)))  # NaN fails too
+        if bad.size:
+            i, more = _first(bad)
+            yield name, t, f"value {_g(op[i])} at face {i} is outside [0, 1]{more}"
+
+
+def first_frame(stage: Usd.Stage) -> float:
+    """The first baked frame: customData layeredGround:frameRange[0] on the
+    ground prim, else the stage's startTimeCode."""
+    ground = stage.GetPrimAtPath(tokens.GROUND_PATH)
+    if ground:
+        rng = ground.GetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:frameRange")
+        if rng is not None:
+            try:
+                return float(rng[0])
+            except (TypeError, IndexError, ValueError):
+                pass
+    return stage.GetStartTimeCode()
+
+
+def check_first_frame_samples(tile: _Tile) -> Iterator[_Problem]:
+    """Every time-sampled attribute has a sample at the first baked frame."""
+    first = first_frame(tile.prim.GetStage())
+    if not tile.interval.Contains(first):
+        return
+    for attr in tile.prim.GetAuthoredAttributes():
+        samples = attr.GetTimeSamples()
+        if samples and first not in samples:
+            yield attr.GetName(), None, (f"no time sample at the first baked frame t={first:g} "
+                                         f"(samples start at t={samples[0]:g})")
+
+
+#: (validator name, doc, check): the project's validators.
+CHECKS: list[tuple[str, str, Callable[[_Tile], Iterable[_Problem]]]] = [
+    ("PrimvarLengths", "Tile primvars have one value per face (uniform) or per point (vertex).",
+     check_primvar_lengths),
+    ("Topology", "Tile faceVertexIndices are in range and match faceVertexCounts.", check_topology),
+    ("HoleIndices", "Tile holeIndices are sorted, unique, in range, and the faces of opacity 0.",
+     check_hole_indices),
+    ("Extent", "Tile extent contains the points at every sample.", check_extent),
+    ("UnitNormals", "Tile primvars:normals are unit length.", check_unit_normals),
+    ("OpacityRange", "Tile primvars:displayOpacity lies in [0, 1].", check_opacity_range),
+    ("FirstFrameSamples", "Every time-sampled tile attribute has a sample at the first baked frame.",
+     check_first_frame_samples),
+]
+
+
+def validator_names() -> list[str]:
+    return [f"{KEYWORD}:{name}" for name, _, _ in CHECKS]
+
+
+# ----------------------------------------------------------------------
+# Registration
+
+
+def is_tile(prim: Usd.Prim) -> bool:
+    """A tile mesh of the layered ground: </LayeredGround/Layer_NNN/Tile_RRR_CCC>."""
+    path = prim.GetPath()
+    return (path.pathElementCount == 3 and path.HasPrefix(tokens.GROUND_PATH)
+            and path.GetParentPath().name.startswith(tokens.LAYER_NAME.split("{")[0])
+            and prim.IsA(UsdGeom.Mesh))
+
+
+def _task(name: str, check: Callable[[_Tile], Iterable[_Problem]]):
+    Err = UsdValidation.ValidationError
+    kind = UsdValidation.ValidationErrorType.Error
+
+    def task(prim: Usd.Prim, time_range: UsdValidation.ValidationTimeRange):
+        if not is_tile(prim):
+            return []
+        stage = prim.GetStage()
+        try:
+            tile = _Tile(prim, time_range)
+            return [Err(name, kind, [UsdValidation.ValidationErrorSite(stage, prim.GetPath().AppendProperty(a))],
+                        f"{tile.where(a, t)}: {msg}")
+                    for a, t, msg in check(tile)]
+        except Exception as exc:  # a bug here must fail validation, not vanish into a Tf error
+            return [Err("InternalError", kind, [UsdValidation.ValidationErrorSite(stage, prim.GetPath())],
+                        f"<{prim.GetPath()}>: validator {KEYWORD}:{name} failed: "
+                        f"{type(exc).__name__}: {exc}")]
+
+    return task
+
+
+_lock = threading.Lock()
+
+
+def register_validators() -> list[UsdValidation.Validator]:
+    """Register the project's validators (once per process) and return them."""
+    registry = UsdValidation.ValidationRegistry()
+    with _lock:
+        for name, doc, check in CHECKS:
+            full = f"{KEYWORD}:{name}"
+            if registry.HasValidator(full):
+                continue
+            metadata = UsdValidation.ValidatorMetadata(
+                name=full, doc=doc, keywords=[KEYWORD], schemaTypes=["UsdGeomMesh"],
+                isTimeDependent=name != "FirstFrameSamples")
+            registry.RegisterPrimValidator(metadata, _task(name, check))
+    return [registry.GetOrLoadValidatorByName(n) for n in validator_names()]
+
+
+# ----------------------------------------------------------------------
+# Running
+
+
+def _natural_key(line: str):
+    # t=2 before t=14, Tile_000_002 before Tile_000_010.
+    return [int(s) if s.isdigit() else s for s in re.split(r"(\d+)", line)]
+
+
+def validate_stage(stage: Usd.Stage) -> ValidationReport:
+    """Run the project's validators with every built-in one on ``stage``.
+
+    The stage must stay alive until this returns: error sites hold weak
+    pointers to it.
+    """
+    register_validators()
+    report = ValidationReport()
+    own = set(validator_names())
+    ground = stage.GetPrimAtPath(tokens.GROUND_PATH)
+    if not ground:
+        report.problems.append(f"<{tokens.GROUND_PATH}>: no such prim; this is not a usdlayer bake")
+    elif not any(is_tile(p) for p in Usd.PrimRange(ground)):
+        report.problems.append(f"<{tokens.GROUND_PATH}>: no tile meshes under the ground prim")
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    for e in errors:
+        kind = e.GetType()
+        validator = e.GetValidator()
+        vname = validator.GetMetadata().name if validator else ""
+        line = e.GetMessage() if vname in own else f"{e.GetMessage()} [{e.GetIdentifier()}]"
+        if kind == UsdValidation.ValidationErrorType.Error:
+            report.problems.append(line)
+        elif kind == UsdValidation.ValidationErrorType.Warn:
+            report.warnings.append(line)
+    report.problems.sort(key=_natural_key)
+    report.warnings.sort(key=_natural_key)
+    return report
+
+
+def open_stage(path: str | os.PathLike) -> Usd.Stage:
+    """Open a bake, composed. Raises InputError (naming the file) on failure."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise InputError(f"cannot open @{path}@: no such file")
+    if os.path.isdir(path):
+        raise InputError(f"cannot open @{path}@: it is a directory")
+    try:
+        stage = Usd.Stage.Open(path)
+    except Tf.ErrorException as exc:
+        raise InputError(f"cannot open @{path}@: {tf_error_reason(exc)}") from None
+    if stage is None:
+        raise InputError(f"cannot open @{path}@: not a USD stage (expected .usda, .usdc or .usd)")
+    return stage
+
+
+def validate_file(path: str | os.PathLike) -> list[str]:
+    """Validate a bake; the problems found, one line each (empty: valid).
+
+    Built-in validator warnings are issued as Python ``UserWarning``s (the
+    CLI prints them as ``usdlayer: warning: ...``); they do not count.
+    Raises InputError when the file cannot be opened.
+    """
+    stage = open_stage(path)
+    report = validate_stage(stage)
+    for w in report.warnings:
+        warnings.warn(w, stacklevel=2)
+    return report.problems
