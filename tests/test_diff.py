@@ -55,6 +55,12 @@ def test_identical_bakes_in_different_folders_are_equal(bakes, capsys):
     assert capsys.readouterr().out == ""
 
 
+def test_text_and_crate_bakes_of_one_input_are_equal(bakes):
+    a = bakes[0]
+    crate = bake(a.parent.parent / "in" / "ball_drop.usda", a.parent / "out.usdc")
+    assert diff_files(a, crate).count == 0
+
+
 def test_different_layer_count_differs(bakes, capsys):
     a, _, c = bakes
     r = diff_files(a, c, limit=5)

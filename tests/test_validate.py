@@ -315,3 +315,14 @@ def test_unreadable_exit_2(tmp_path, capsys):
     assert main(["validate", str(garbage)]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 2 and all(line.startswith("usdlayer: error: cannot open @") for line in err)
+
+
+def test_moved_bake_reports_its_missing_input(baked, tmp_path, capfd):
+    moved = tmp_path / "elsewhere" / "deeper" / "baked.usda"
+    moved.parent.mkdir(parents=True)
+    shutil.copy(baked, moved)  # its relative sublayer path no longer resolves
+    capfd.readouterr()
+    assert main(["validate", str(moved)]) == 1
+    captured = capfd.readouterr()  # file descriptors: USD's C++ diagnostics too
+    assert "[usdValidation:CompositionErrorTest.CompositionError]" in captured.out
+    assert captured.err == ""  # USD's own warnings are not repeated on stderr

@@ -39,8 +39,8 @@ ATOL = 1e-6
 LIMIT = 10
 #: Time-sample lists longer than this are summarised in messages.
 _SHOW_TIMES = 8
-#: Fields compared on their own, not as plain metadata.
-_VALUE_FIELDS = ("default", "timeSamples")
+#: Attribute fields compared on their own, not as plain metadata.
+_ATTRIBUTE_FIELDS = frozenset(("default", "timeSamples", "typeName"))
 
 
 @dataclass
@@ -163,6 +163,12 @@ def describe_difference(va, vb, *, rtol: float = RTOL, atol: float = ATOL) -> st
     """
     if va is None or vb is None:
         return None if va is None and vb is None else f"{_fmt(va)} vs {_fmt(vb)}"
+    if type(va) is type(vb):
+        try:  # exact equality first: one C++ compare for Vt arrays, the common case
+            if va == vb:
+                return None
+        except (TypeError, ValueError, RuntimeError):
+            pass
     if isinstance(va, dict) and isinstance(vb, dict):
         return _dict_difference(va, vb, "", rtol=rtol, atol=atol)
     if type(va) is not type(vb):
@@ -246,10 +252,12 @@ class _Comparer:
             if d is not None:
                 self.out.add(f"layer metadata {key} differs: {d}")
 
-    def metadata(self, sa: Sdf.Spec, sb: Sdf.Spec, where: str, skip=()) -> None:
-        keys_a = [k for k in sa.ListInfoKeys() if k not in skip]
-        keys_b = [k for k in sb.ListInfoKeys() if k not in skip and k not in keys_a]
-        for key in keys_a + keys_b:
+    def metadata(self, sa: Sdf.Spec, sb: Sdf.Spec, where: str, skip=frozenset()) -> None:
+        keys_a, keys_b = sa.ListInfoKeys(), sb.ListInfoKeys()
+        keys = keys_a if keys_a == keys_b else keys_a + [k for k in keys_b if k not in keys_a]
+        for key in keys:
+            if key in skip:
+                continue
             va = sa.GetInfo(key) if sa.HasInfo(key) else None
             vb = sb.GetInfo(key) if sb.HasInfo(key) else None
             d = self.differ(va, vb)
@@ -305,7 +313,7 @@ class _Comparer:
             # Values of different types are not comparable: one line says it all.
             self.out.add(f"<{where}> type differs: {sa.typeName} vs {sb.typeName}")
             return
-        self.metadata(sa, sb, where, skip=_VALUE_FIELDS)
+        self.metadata(sa, sb, where, skip=_ATTRIBUTE_FIELDS)
         has_a, has_b = sa.HasInfo("default"), sb.HasInfo("default")
         if has_a or has_b:
             d = self.differ(sa.default if has_a else None, sb.default if has_b else None)

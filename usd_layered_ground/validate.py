@@ -113,7 +113,9 @@ class _Tile:
         return [None] if self.include_default else []
 
     def get(self, name: str, t) -> np.ndarray | None:
-        """The value at time t (None: default) as an ndarray, zero-copy."""
+        """The value at time t (None: default) as an ndarray, zero-copy:
+        (N,) for int[] and float[], (N, 3) for point3f[] and normal3f[],
+        (2, 3) for an extent, (N, 2) for texCoord2f[]."""
         a = self.attr(name)
         if a is None:
             return None
@@ -443,8 +445,14 @@ def validate_file(path: str | os.PathLike) -> list[str]:
     CLI prints them as ``usdlayer: warning: ...``); they do not count.
     Raises InputError when the file cannot be opened.
     """
-    stage = open_stage(path)
-    report = validate_stage(stage)
+    with Tf.DiagnosticTrap() as trap:
+        stage = open_stage(path)
+        report = validate_stage(stage)
+        # USD's own warnings (an unresolved sublayer, ...) repeat what the
+        # composition and reference validators report as problems; drop them
+        # rather than let them reach stderr as multi-line C++ diagnostics.
+        trap.ClearWarnings()
+        trap.ClearStatuses()
     for w in report.warnings:
         warnings.warn(w, stacklevel=2)
     return report.problems
