@@ -176,8 +176,13 @@ def _cmd_bake(args: argparse.Namespace) -> int:
 
 def _cmd_diff(args: argparse.Namespace) -> int:
     from .diff import diff_files
+    from .errors import InputError
 
-    diffs = diff_files(args.a, args.b, rtol=args.rtol, atol=args.atol, limit=args.max)
+    try:
+        diffs = diff_files(args.a, args.b, rtol=args.rtol, atol=args.atol, limit=args.max)
+    except InputError as exc:  # exit 2: neither "same" nor "different"
+        print(f"usdlayer: error: {exc}", file=sys.stderr)
+        return 2
     for line in diffs.lines:
         print(line)
     if diffs.count:
@@ -188,9 +193,14 @@ def _cmd_diff(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
+    from .errors import InputError
     from .validate import validate_file
 
-    problems = validate_file(args.baked)
+    try:
+        problems = validate_file(args.baked)
+    except InputError as exc:  # exit 2: could not validate at all
+        print(f"usdlayer: error: {exc}", file=sys.stderr)
+        return 2
     for p in problems:
         print(p)
     if problems:
