@@ -1,0 +1,23 @@
+"""End-to-end goldens: each sample baked now equals its golden bake.
+
+A golden guards against regressions; it proves nothing about correctness
+(the oracle tests do that). Regenerate with ``python -m tests.goldens``.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from usd_layered_ground.diff import diff_files
+from usd_layered_ground.validate import validate_file
+
+from .goldens import ATOL, GOLDEN, RTOL, SAMPLE_NAMES, bake_sample
+
+
+@pytest.mark.parametrize("name", SAMPLE_NAMES)
+def test_sample_matches_golden(name, tmp_path):
+    out = tmp_path / f"{name}.usdc"
+    bake_sample(name, out)
+    assert validate_file(str(out)) == [], "every bake the tool makes is valid"
+    result = diff_files(str(GOLDEN / f"{name}.usdc"), str(out), rtol=RTOL, atol=ATOL, limit=10)
+    assert result.count == 0, "\n".join(result.lines)
