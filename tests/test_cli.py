@@ -106,3 +106,17 @@ def test_help_describes_every_flag():
     for word in ("--ground", "--collider", "--frames", "--preset", "--params", "--layers",
                  "--spacing", "--cell", "--tile", "--overwrite", "examples:", "layeredGround:ringHeights"):
         assert word in text
+
+
+def test_report_gives_the_mass_balance_per_frame(sample, tmp_path):
+    import json
+    rep = tmp_path / "r.json"
+    assert main(["bake", str(sample("ball_drop")), str(tmp_path / "o.usdc"), "--report", str(rep), *FAST]) == 0
+    data = json.loads(rep.read_text())
+    assert len(data["frames"]) == 36
+    carved = sum(f["carved_volume"] for f in data["frames"])
+    assert carved == pytest.approx(data["carved_volume"]) and carved > 0
+    g = data["grid"]
+    faces = sum(f["carved_faces"] for f in data["frames"])
+    assert carved == pytest.approx(faces * g["du"] * g["dv"] * g["spacing"])
+    assert data["frames"][-1]["displaced_volume"] == pytest.approx(data["displaced_volume"])

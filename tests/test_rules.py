@@ -37,6 +37,9 @@ def test_classify_motion_cases():
     assert classify(np.array([1.0, 0, -0.9]), c, downward_angle=45) == ANGLED  # 42 degrees
     assert classify(np.array([1.0, 0, -0.1]), c, downward_angle=45) == LATERAL
     assert classify(np.array([0.1, 0, 1.0]), c, downward_angle=45) == UPWARD
+    assert classify(np.array([1.0, 0, -1.2]), c, downward_angle=60) == ANGLED  # the band moves
+    with pytest.raises(ValueError, match="not finite"):
+        classify(np.array([np.nan, 0, 0]), c, downward_angle=45)
 
 
 def test_rim_vertices_by_hand():

@@ -73,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
         spec = next(s for s in SPECS if s.name == name)
         b.add_argument(f"--{name}", metavar=metavar, type=typ, help=spec.doc)
     b.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    b.add_argument("--report", metavar="FILE.json",
+                   help="write per-frame figures: faces carved, volume carved and displaced "
+                        "(the mass balance), motion case per collider")
     verb = b.add_mutually_exclusive_group()
     verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
     verb.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
@@ -163,15 +166,39 @@ def _cmd_bake(args: argparse.Namespace) -> int:
             print(f"usdlayer: warning: collider <{w[9:]}> moved faster than "
                   f"{baker.params.max_substeps} sub-steps cover; its tunnel may have gaps "
                   f"(raise max_substeps)", file=sys.stderr)
+    if args.report:
+        _write_report(args.report, report)
     if not args.quiet:
         s = report.seconds
         total = sum(s.values())
         print(f"usdlayer: wrote @{args.output}@: {len(report.frames)} frames, "
               f"{sum(f.carved for f in report.frames)} faces carved, {report.samples_written} samples, "
+              f"volume carved {report.carved_volume:.4g}, displaced {report.displaced_volume:.4g} "
+              f"(stage units^3), "
               f"{1000 * total / max(1, len(report.frames)):.1f} ms/frame (collision "
               f"{s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)",
               file=sys.stderr)
     return 0
+
+
+def _write_report(path: str, report) -> None:
+    import json
+    import os
+
+    data = {
+        "output": report.output, "colliders": report.colliders,
+        "grid": {"nu": report.grid.nu, "nv": report.grid.nv, "du": report.grid.du,
+                 "dv": report.grid.dv, "layers": report.grid.layers, "spacing": report.grid.spacing},
+        "carved_volume": report.carved_volume, "displaced_volume": report.displaced_volume,
+        "seconds": report.seconds, "samples_written": report.samples_written,
+        "frames": [{"time": f.time, "carved_faces": f.carved, "carved_volume": f.carved_volume,
+                    "displaced_volume": f.displaced_volume, "cases": f.cases,
+                    "substeps": {k: len(v) for k, v in f.samples.items()}} for f in report.frames],
+    }
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=1)
+    os.replace(tmp, path)
 
 
 def _cmd_diff(args: argparse.Namespace) -> int:

@@ -69,6 +69,8 @@ class RuleParams:
 
 def classify(velocity: np.ndarray, cell: float, *, downward_angle: float) -> str:
     """Motion case of a velocity (ground frame, stage units per timecode)."""
+    if not np.all(np.isfinite(velocity)):
+        raise ValueError(f"velocity {tuple(np.asarray(velocity).tolist())} is not finite")
     speed = float(np.linalg.norm(velocity))
     if speed < STILL * cell:
         return NONE

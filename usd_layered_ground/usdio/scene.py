@@ -254,7 +254,10 @@ def sample_rest_surface(spec: GroundSpec, xs: np.ndarray, ys: np.ndarray) -> np.
     origin = np.array([spec.rect[0], spec.rect[1], spec.top])
     scene = rtcore_scene.EmbreeScene()
     TriangleMesh(scene, (tris - origin).astype(np.float32))
-    gx, gy = np.meshgrid(xs - origin[0], ys - origin[1])
+    # Rays exactly on the mesh's outer edge may slip past it: nudge them inside.
+    eps = 1e-6 * max(spec.rect[2] - spec.rect[0], spec.rect[3] - spec.rect[1])
+    gx, gy = np.meshgrid(np.clip(xs, spec.rect[0] + eps, spec.rect[2] - eps) - origin[0],
+                         np.clip(ys, spec.rect[1] + eps, spec.rect[3] - eps) - origin[1])
     lift = 1.0 + (spec.top - spec.bottom)
     o = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, lift)], axis=1).astype(np.float32)
     d = np.tile(np.array([0, 0, -1], np.float32), (len(o), 1))

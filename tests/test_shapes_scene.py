@@ -1,0 +1,142 @@
+"""Implicit gprims, open meshes, non-flat grounds and the embree backend, in bakes."""
+
+from __future__ import annotations
+
+import builtins
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+from pxr import Gf, Usd, UsdGeom
+
+from usd_layered_ground.core import shapes
+from usd_layered_ground.errors import BakeError
+from usd_layered_ground.usdio import authoring as A
+
+from .conftest import carved_faces, face_centres, read_layer, run_bake, tiles
+
+
+def _inside(kind, p, r=0.12, h=0.2, size=0.2, axis=0):
+    """Analytic inside tests written out by hand, in the prim's local frame."""
+    if kind == "Cube":
+        return np.all(np.abs(p) <= size / 2, axis=1)
+    a = p[:, axis]
+    rad = np.linalg.norm(np.delete(p, axis, axis=1), axis=1)
+    if kind == "Cylinder":
+        return (np.abs(a) <= h / 2) & (rad <= r)
+    spine = np.clip(a, -h / 2, h / 2)  # Capsule: within r of its spine
+    return rad ** 2 + (a - spine) ** 2 <= r * r
+
+
+@pytest.mark.parametrize("kind,axis", [("Cube", "X"), ("Cylinder", "X"), ("Cylinder", "Z"),
+                                       ("Capsule", "Y"), ("Capsule", "Z")])
+def test_implicit_gprims_carve_exactly(tmp_path, kind, axis):
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=2)
+    A.add_ground(st, "/World/Ground", size=(1.0, 1.0))
+    g = getattr(UsdGeom, kind).Define(st, "/World/Shape")
+    if kind == "Cube":
+        g.CreateSizeAttr(0.2)
+    else:
+        g.CreateRadiusAttr(0.12)
+        g.CreateHeightAttr(0.2)
+        g.CreateAxisAttr(axis)
+    xf = UsdGeom.Xformable(g)
+    xf.AddTranslateOp().Set(Gf.Vec3d(0.03, -0.02, 0.01))
+    xf.AddRotateZOp().Set(30.0)
+    st.Save()
+    out = tmp_path / "out.usda"
+    report = run_bake(inp, out, cell=0.02, layers=8, spacing=0.02, tile=16)
+    assert report.colliders == ["/World/Shape"], "a static gprim pressed in is a collider"
+    stage = Usd.Stage.Open(str(out))
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    total = 0
+    for k in range(8):
+        for m in tiles(stage, k):
+            fc = face_centres(m)
+            fc[:, 2] = -k * 0.02
+            q = fc - [0.03, -0.02, 0.01]
+            local = np.stack([c * q[:, 0] + s * q[:, 1], -s * q[:, 0] + c * q[:, 1], q[:, 2]], axis=1)
+            expect = _inside(kind, local, axis="XYZ".index(axis))
+            assert np.array_equal(carved_faces(m, 2.0), expect), f"{m.GetPath()}"
+            total += int(expect.sum())
+    assert total > 30
+
+
+def test_open_mesh_warns_and_falls_back_to_winding_numbers(tmp_path):
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.15)
+    keep = ball.triangles_center[:, 2] < 0.13  # cut a cap off the top: an open shell
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=2)
+    A.add_ground(st, "/World/Ground", size=(1.0, 1.0))
+    A.add_mesh(st, "/World/Bowl", ball.vertices, ball.faces[keep])
+    st.Save()
+    out = tmp_path / "out.usda"
+    with pytest.warns(UserWarning, match=r"</World/Bowl> is not a closed"):
+        report = run_bake(inp, out, cell=0.02, layers=6, spacing=0.02, tile=16)
+    stage = Usd.Stage.Open(str(out))
+    wrong = total = 0
+    for k in range(6):
+        for m in tiles(stage, k):
+            fc = face_centres(m)
+            fc[:, 2] = -k * 0.02
+            d = np.linalg.norm(fc, axis=1)
+            got = carved_faces(m, 2.0)
+            clear = np.abs(d - 0.15) > 0.02  # away from the surface and the hole's rim
+            wrong += int((got != (d < 0.15))[clear].sum())
+            total += int((d < 0.15).sum())
+    assert total > 100 and wrong == 0
+    assert report.frames[0].carved > 0
+
+
+def test_missing_embree_fails_loudly(monkeypatch):
+    real_import = builtins.__import__
+
+    def fake(name, *args, **kwargs):
+        if name.startswith("embreex"):
+            raise ImportError("no module named embreex")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", fake)
+    with pytest.raises(BakeError, match="pip install embreex"):
+        shapes.require_embree()
+
+
+def test_non_flat_ground_gives_every_layer_its_rest_surface(tmp_path):
+    bump = lambda x, y: 0.1 * np.exp(-((x - 0.2) ** 2 + y ** 2) / 0.05)  # noqa: E731
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=3)
+    A.add_ground(st, "/World/Ground", size=(1.0, 1.0), divisions=40, heights=bump)
+    A.add_sphere(st, "/World/Ball", 0.1, [(1, (-0.2, 0.0, 0.2)), (3, (-0.2, 0.0, 0.04))])
+    st.Save()
+    out = tmp_path / "out.usda"
+    report = run_bake(inp, out, ground="/World/Ground", cell=0.025, layers=4, spacing=0.02, tile=16)
+    g = report.grid
+    stage = Usd.Stage.Open(str(out))
+    X, Y = np.meshgrid(g.vertex_x, g.vertex_y)
+    expect = bump(X, Y)
+    h3, _, n3 = read_layer(stage, 3, 3.0)
+    # the ground mesh is piecewise linear over 40 quads: sampled within its own chord error
+    assert np.allclose(h3 + 3 * 0.02, expect, atol=2e-3)
+    slope = n3[..., 0] > 0.05  # right of the top the ground falls away: normals lean to +x
+    assert slope[(X > 0.25) & (X < 0.4) & (np.abs(Y) < 0.05)].all()
+    h0, carved, _ = read_layer(stage, 0, 3.0)
+    assert carved.any()
+
+
+def test_deeper_collider_raises_a_higher_rim_up_to_the_maximum(tmp_path):
+    heights = {}
+    for depth in (0.02, 0.04, 0.08):
+        inp = tmp_path / f"in{depth}.usda"
+        st = A.new_stage(str(inp), start=1, end=2)
+        A.add_ground(st, "/World/Ground", size=(1.0, 1.0))
+        A.add_sphere(st, "/World/Ball", 0.15, [(1, (0, 0, 0.15 - depth)), (2, (0, 0, 0.15 - depth))])
+        st.Save()
+        out = tmp_path / f"out{depth}.usda"
+        run_bake(inp, out, cell=0.02, layers=10, spacing=0.02, tile=16, displacement_max=2.0)
+        h, _, _ = read_layer(Usd.Stage.Open(str(out)), 0, 2.0)
+        heights[depth] = float(np.nanmax(h))
+    assert 0 < heights[0.02] < heights[0.04] <= 2.0 * 0.02 + 1e-9
+    assert heights[0.08] == pytest.approx(2.0 * 0.02, abs=1e-3) or heights[0.08] <= 2.0 * 0.02 + 1e-9
+    assert max(heights.values()) <= 2.0 * 0.02 + 1e-9, "never above displacement_max x spacing"
