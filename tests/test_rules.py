@@ -201,10 +201,13 @@ def test_several_colliders_are_order_independent(tmp_path):
 
 @pytest.mark.parametrize("name", ["ball_drop", "ball_slide"])
 def test_conserve_mode_balances_mass_within_5_percent(baked, name):
-    _, report = baked(name, conserve=True, compression=0.0, displacement_max=12.0)
-    carved, displaced = report.carved_volume, report.displaced_volume
-    assert carved > 0
-    assert abs(displaced - carved) / carved < 0.05, (carved, displaced)
+    """The sand preset as shipped: conserve mode, 10 % of the carved volume compacted."""
+    _, report = baked(name, preset="sand")
+    target = 0.9 * report.carved_volume
+    assert report.carved_volume > 0
+    assert abs(report.displaced_volume - target) / target < 0.05, (target, report.displaced_volume)
+    _, mud = baked(name)
+    assert mud.displaced_volume < 0.5 * mud.carved_volume, "without conserve mode the rim is the preset's own"
 
 
 def test_mass_balance_reported_per_frame(baked):
