@@ -198,3 +198,63 @@ def test_deforming_mesh_carves_where_its_points_are(tmp_path):
                 got = carved_faces(m, fr.time)
                 assert np.all(got[ever]), f"{m.GetPath()} t={fr.time}: box interior not carved"
     assert sum(f.carved for f in report.frames[1:]) > 0, "the moving mesh carved nothing new"
+
+
+def test_deforming_concave_mesh_matches_trimesh_contains(tmp_path):
+    """Deforming meshes take the scanline path: checked against trimesh frame by frame."""
+    pea = _peanut()
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), up="Z", start=1, end=3)
+    A.add_ground(st, "/World/Ground", size=(1.0, 1.0))
+    frames = {t: pea.vertices * [1.0, 1.0 + 0.03 * t, 1.0] + [0.004 * t, 0.0, 0.01 - 0.004 * t] for t in (1, 2, 3)}
+    A.add_mesh(st, "/World/Peanut", pea.vertices, pea.faces, points_by_time=frames)
+    st.Save()
+    out = tmp_path / "out.usda"
+    report = run_bake(inp, out, cell=0.02, layers=6, spacing=0.02, tile=32)
+    assert all(len(f.samples["/World/Peanut"]) == 1 for f in report.frames), "slow enough: no sub-steps"
+    stage = Usd.Stage.Open(str(out))
+    cell = report.grid.cell
+    checked = 0
+    for k in range(6):
+        for m in tiles(stage, k):
+            fc = face_centres(m)
+            fc[:, 2] = -k * report.grid.spacing
+            ever = np.zeros(len(fc), dtype=bool)
+            never = np.ones(len(fc), dtype=bool)
+            for t in (1, 2, 3):
+                moved = trimesh.Trimesh(frames[t], pea.faces, process=False)
+                inside = moved.contains(fc)
+                _, dist, _ = trimesh.proximity.closest_point(moved, fc)
+                sure = dist > 0.5 * cell
+                ever |= inside & sure
+                never &= ~inside & sure
+                got = carved_faces(m, float(t))
+                assert np.all(got[ever]), f"{m.GetPath()} t={t}: faces inside the mesh not carved"
+                assert not np.any(got[never]), f"{m.GetPath()} t={t}: faces outside the mesh carved"
+                checked += int((inside & sure).sum())
+    assert checked > 100
+
+
+def test_mesh_rim_normals_face_the_mesh(tmp_path):
+    """A mesh's rim normal is minus its nearest triangle's normal: on a fine
+    icosphere, within a facet of minus the sphere's own normal."""
+    from .conftest import read_layer
+    from usd_layered_ground.core.rules import rim_vertices
+
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=0.15)
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), up="Z", start=1, end=2)
+    A.add_ground(st, "/World/Ground", size=(1.0, 1.0))
+    A.add_mesh(st, "/World/Ball", ball.vertices, ball.faces)
+    st.Save()
+    out = tmp_path / "out.usda"
+    report = run_bake(inp, out, cell=0.02, layers=6, spacing=0.02, tile=16)
+    g = report.grid
+    stage = Usd.Stage.Open(str(out))
+    for k in (2, 4):
+        _, carved, n = read_layer(stage, k, 2.0)
+        jj, ii = np.nonzero(rim_vertices(carved))
+        p = np.stack([g.vertex_x[ii], g.vertex_y[jj], np.full(len(ii), -k * g.spacing)], axis=1)
+        expect = -p / np.linalg.norm(p, axis=1, keepdims=True)
+        assert len(jj) > 10
+        assert np.all(np.einsum("ij,ij->i", n[jj, ii], expect) > 0.98), f"layer {k}"

@@ -98,12 +98,94 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
     ys = grid.y0 + grid.dv * (np.arange(j0, j1) + 0.5)
     ks = np.arange(k0, k1 + 1)
     nj, ni, nk = j1 - j0, i1 - i0, len(ks)
+    shape = posed.shape
+    if getattr(shape, "deforming", False) and shape.watertight:
+        tris = posed.extra["ground_vertices"][shape.triangles]
+        heights = hc[None, :, :] - s * ks[:, None, None]
+        inside = columns_inside(tris, xs, ys, heights)
+        return [LayerHit(int(k), win, inside[n]) for n, k in enumerate(ks) if inside[n].any()]
     pts = np.empty((nk, nj, ni, 3))
     pts[..., 0] = xs[None, None, :]
     pts[..., 1] = ys[None, :, None]
     pts[..., 2] = hc[None, :, :] - s * ks[:, None, None]
     inside = posed.shape.contains(posed.to_local_points(pts.reshape(-1, 3))).reshape(nk, nj, ni)
     return [LayerHit(int(k), win, inside[n]) for n, k in enumerate(ks) if inside[n].any()]
+
+
+#: Column positions are nudged by this fraction of a cell (irrational ratios), so a
+#: column never passes exactly through a mesh edge or vertex shared by two triangles.
+_COLUMN_NUDGE = (1.4142135623e-7, 1.7320508075e-7)
+
+
+def columns_inside(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
+    """Inside test of a closed mesh at points stacked in vertical columns.
+
+    tris : (T, 3, 3) float64 — the mesh's triangles in the ground frame,
+        counter-clockwise seen from outside
+    xs, ys : (ni,), (nj,) — column positions; heights : (nk, nj, ni) — test heights
+
+    Every layer's test points share the grid's columns, so one vertical
+    scanline per column answers them all: each triangle is rasterized onto
+    the columns under it, giving the height where it crosses the column and
+    whether it faces up (an exit, going up) or down (an entry). A point is
+    inside when the exits above it outnumber the entries. Exact for closed,
+    consistently wound meshes, concave ones included, and it needs no
+    acceleration structure: a deforming mesh costs the same at every sample.
+    """
+    nk, nj, ni = heights.shape
+    out = np.zeros((nk, nj, ni), dtype=bool)
+    if len(tris) == 0 or ni == 0 or nj == 0:
+        return out
+    du = (xs[-1] - xs[0]) / (ni - 1) if ni > 1 else 1.0
+    dv = (ys[-1] - ys[0]) / (nj - 1) if nj > 1 else 1.0
+    px = xs[0] + _COLUMN_NUDGE[0] * du
+    py = ys[0] + _COLUMN_NUDGE[1] * dv
+    tx, ty = tris[:, :, 0], tris[:, :, 1]
+    i_lo = np.maximum(np.ceil((tx.min(1) - px) / du), 0).astype(np.int64)
+    i_hi = np.minimum(np.floor((tx.max(1) - px) / du), ni - 1).astype(np.int64)
+    j_lo = np.maximum(np.ceil((ty.min(1) - py) / dv), 0).astype(np.int64)
+    j_hi = np.minimum(np.floor((ty.max(1) - py) / dv), nj - 1).astype(np.int64)
+    cnt_i, cnt_j = i_hi - i_lo + 1, j_hi - j_lo + 1
+    keep = (cnt_i > 0) & (cnt_j > 0)
+    if not keep.any():
+        return out
+    t_idx = np.flatnonzero(keep)
+    per = (cnt_i * cnt_j)[t_idx]
+    tri = np.repeat(t_idx, per)
+    local = np.arange(per.sum()) - np.repeat(np.cumsum(per) - per, per)
+    ci = i_lo[tri] + local % cnt_i[tri]
+    cj = j_lo[tri] + local // cnt_i[tri]
+    x = px + ci * du
+    y = py + cj * dv
+    a, b, c = tris[tri, 0], tris[tri, 1], tris[tri, 2]
+    # signed areas of the sub-triangles: the point is inside when all share the sign
+    def edge(p, q):
+        return (q[:, 0] - p[:, 0]) * (y - p[:, 1]) - (q[:, 1] - p[:, 1]) * (x - p[:, 0])
+    w0, w1, w2 = edge(b, c), edge(c, a), edge(a, b)
+    area = w0 + w1 + w2
+    hit = (area != 0) & (((w0 >= 0) & (w1 >= 0) & (w2 >= 0)) | ((w0 <= 0) & (w1 <= 0) & (w2 <= 0)))
+    if not hit.any():
+        return out
+    w0, w1, w2, area = w0[hit], w1[hit], w2[hit], area[hit]
+    z = (w0 * a[hit, 2] + w1 * b[hit, 2] + w2 * c[hit, 2]) / area
+    sign = np.where(area > 0, 1, -1).astype(np.int32)  # faces up: an exit going up
+    col = cj[hit] * ni + ci[hit]
+    # per column, the crossings as a padded table: (columns hit, most crossings)
+    order = np.lexsort((z, col))
+    col, z, sign = col[order], z[order], sign[order]
+    cols, start, counts = np.unique(col, return_index=True, return_counts=True)
+    width = int(counts.max())
+    slot = np.arange(len(col)) - np.repeat(start, counts)
+    row = np.repeat(np.arange(len(cols)), counts)
+    Z = np.full((len(cols), width), -np.inf)
+    S = np.zeros((len(cols), width), dtype=np.int32)
+    Z[row, slot] = z
+    S[row, slot] = sign
+    h = heights.reshape(nk, nj * ni)[:, cols]  # (nk, C)
+    winding = np.einsum("kcw,cw->kc", (Z[None, :, :] > h[:, :, None]).astype(np.int32), S)
+    flat = out.reshape(nk, nj * ni)
+    flat[:, cols] = winding > 0
+    return out
 
 
 def substep_count(prev: Posed, cur: Posed, cell: float, max_substeps: int) -> tuple[int, bool]:

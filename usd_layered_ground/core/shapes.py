@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -181,19 +182,39 @@ _RAY_DIRS = np.array([[0.2113, 0.3469, 0.9138], [-0.6081, 0.7433, -0.2786],
 _RAY_DIRS /= np.linalg.norm(_RAY_DIRS, axis=1, keepdims=True)
 
 
+@dataclass(frozen=True)
+class Topology:
+    """What a mesh's connectivity says, checked once per topology (not per frame)."""
+
+    watertight: bool  #: closed and consistently wound
+    flip: bool  #: wound inward: flip every triangle
+
+
+def mesh_topology(vertices: np.ndarray, triangles: np.ndarray) -> Topology:
+    import trimesh
+
+    tm = trimesh.Trimesh(vertices, triangles, process=False, validate=False)
+    watertight = bool(tm.is_watertight and tm.is_winding_consistent)
+    return Topology(watertight, bool(watertight and tm.volume < 0))
+
+
 class MeshShape:
     """A triangle mesh collider, in its local frame.
 
     vertices : (V, 3) float64 — local-frame points
     triangles : (T, 3) int — vertex indices, counter-clockwise seen from outside
+    topology : the :class:`Topology` of these triangles, when already known
+    deforming : true when the points change over time; such a mesh is tested
+        by vertical scanlines (:func:`~usd_layered_ground.core.collision.columns_inside`)
+        instead of an embree scene rebuilt at every sample
     """
 
     kind = "Mesh"
 
-    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, *, name: str = "mesh"):
-        import trimesh
-
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, *, name: str = "mesh",
+                 topology: Topology | None = None, deforming: bool = False):
         self.name = name
+        self.deforming = deforming
         v = np.asarray(vertices, dtype=np.float64)
         t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
         if len(t):
@@ -209,16 +230,18 @@ class MeshShape:
         if len(t) == 0:
             raise BakeError(f"collider {name} has no triangles of non-zero area")
         self.vertices = v
-        self.triangles = t
-        tm = trimesh.Trimesh(v, t, process=False, validate=False)
-        self.watertight = bool(tm.is_watertight and tm.is_winding_consistent)
-        if self.watertight and tm.volume < 0:
+        topo = topology if topology is not None else mesh_topology(v, t)
+        self.watertight = topo.watertight
+        self.flipped = topo.flip
+        if topo.flip:
             # Inward-facing winding inverts the normal-sign test: flip it.
-            self.triangles = t = t[:, ::-1].copy()
-        self._tm = tm if not self.watertight or tm.volume >= 0 else trimesh.Trimesh(v, t, process=False)
-        self._lo = v[np.unique(t)].min(axis=0)
-        self._hi = v[np.unique(t)].max(axis=0)
+            t = t[:, ::-1].copy()
+        self.triangles = t
+        used = v[t.ravel()]
+        self._lo = used.min(axis=0)
+        self._hi = used.max(axis=0)
         self._scene = None
+        self._centroids = None
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self._lo.copy(), self._hi.copy()
@@ -261,11 +284,75 @@ class MeshShape:
         return votes >= 2
 
     def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        import trimesh
+        """Nearest surface point and the unit normal of the nearest triangle.
 
-        q, _, tri = trimesh.proximity.closest_point(self._tm, np.asarray(p, dtype=np.float64))
-        fn = self._tm.face_normals[tri]
-        return q, fn
+        The candidates are the ``CLOSEST_CANDIDATES`` triangles whose centroids
+        are nearest the point (one k-d tree per shape), and the exact closest
+        point on each picks the winner. On meshes whose triangles are small
+        against the query distance this is the true nearest triangle; on long
+        slivers the chosen triangle can be a neighbour of it. Rim vertices only
+        need its normal, which then agrees with the exact one (tested).
+        """
+        from scipy.spatial import cKDTree
+
+        p = np.asarray(p, dtype=np.float64)
+        if len(p) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        tris = self.vertices[self.triangles]
+        if self._centroids is None:
+            self._centroids = cKDTree(tris.mean(axis=1))
+        k = min(CLOSEST_CANDIDATES, len(tris))
+        _, idx = self._centroids.query(p, k=k)
+        cand = np.asarray(idx).reshape(len(p), k)  # (N, k)
+        q, d2 = closest_on_triangles(np.repeat(p[:, None, :], k, axis=1),
+                                     tris[cand, 0], tris[cand, 1], tris[cand, 2])
+        best = np.argmin(d2, axis=1)
+        rows = np.arange(len(p))
+        tri = cand[rows, best]
+        n = np.cross(tris[tri, 1] - tris[tri, 0], tris[tri, 2] - tris[tri, 0])
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), _TINY)
+        return q[rows, best], n
+
+
+#: Triangles, nearest by centroid, examined exactly for each closest-point query.
+CLOSEST_CANDIDATES = 16
+
+
+def closest_on_triangles(p, a, b, c):
+    """Closest point on triangles (a, b, c) to points p, and its squared distance.
+
+    All arrays (..., 3) float64; Ericson's region test, vectorized.
+    """
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.einsum("...k,...k", ab, ap), np.einsum("...k,...k", ac, ap)
+    bp = p - b
+    d3, d4 = np.einsum("...k,...k", ab, bp), np.einsum("...k,...k", ac, bp)
+    cp = p - c
+    d5, d6 = np.einsum("...k,...k", ab, cp), np.einsum("...k,...k", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v = np.where(denom != 0, vb / denom, 0.0)
+        w = np.where(denom != 0, vc / denom, 0.0)
+        q = a + ab * v[..., None] + ac * w[..., None]  # inside the face
+        # edges
+        t_ab = np.where(d1 - d3 != 0, d1 / (d1 - d3), 0.0)
+        t_ac = np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0)
+        t_bc = np.where((d4 - d3) + (d5 - d6) != 0, (d4 - d3) / ((d4 - d3) + (d5 - d6)), 0.0)
+    on_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    on_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    on_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+    q = np.where(on_bc[..., None], b + (c - b) * t_bc[..., None], q)
+    q = np.where(on_ac[..., None], a + ac * t_ac[..., None], q)
+    q = np.where(on_ab[..., None], a + ab * t_ab[..., None], q)
+    # vertices
+    q = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, q)
+    q = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, q)
+    q = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, q)
+    d = p - q
+    return q, np.einsum("...k,...k", d, d)
 
 
 def winding_numbers(p: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,

@@ -291,6 +291,7 @@ class ColliderSource:
         self._mesh_cache: tuple[float, object] | None = None
         self._static_shape = None
         self._topology = None
+        self._topology_info = None
 
     def __repr__(self) -> str:
         return f"<{self.path}>"
@@ -341,11 +342,16 @@ class ColliderSource:
                              f"{tuple(v[bad])}) at time {t:g}")
         if self._topology is None or UsdGeom.Mesh(self.prim).GetFaceVertexIndicesAttr().ValueMightBeTimeVarying():
             self._topology = triangulate(self.prim, t)
+            self._topology_info = None
         tri = self._topology
         if len(tri) and (tri.max() >= len(v) or tri.min() < 0):
             raise SceneError(f"collider <{self.path}> has a face vertex index out of range "
                              f"(0..{len(v) - 1}) at time {t:g}")
-        shape = shapes.MeshShape(v, tri, name=f"<{self.path}>")
+        shape = shapes.MeshShape(v, tri, name=f"<{self.path}>", topology=self._topology_info,
+                                 deforming=deforming)
+        # Closedness and winding follow the connectivity: check them once per topology.
+        if self._topology_info is None:
+            self._topology_info = shapes.Topology(shape.watertight, shape.flipped)
         if self._static_shape is None and self._mesh_cache is None:
             with warnings.catch_warnings():
                 warnings.simplefilter("default")

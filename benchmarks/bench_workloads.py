@@ -1,0 +1,55 @@
+"""Benchmarks W1-W5 of the scale issue, measured side by side in one run.
+
+    python benchmarks/bench_workloads.py            # all five
+    python benchmarks/bench_workloads.py W1 W3      # some
+
+Prints the table and the target ratios, and writes
+``benchmarks/results/workloads.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import workloads  # noqa: E402
+
+TARGETS = [
+    ("W1 bake / writer floor", lambda r: r["W1"]["bake_over_floor"], 1.5),
+    ("W2 / W1 time", lambda r: r["W2"]["wall_s"] / r["W1"]["wall_s"], 1.2),
+    ("W2 / W1 bytes", lambda r: r["W2"]["output_bytes"] / r["W1"]["output_bytes"], 1.2),
+    ("W4 peak memory / W1 peak memory", lambda r: r["W4"]["peak_rss_mib"] / r["W1"]["peak_rss_mib"], 1.1),
+    ("W3 ms/frame - W1 ms/frame", lambda r: r["W3"]["ms_per_frame"] - r["W1"]["ms_per_frame"], 40.0),
+]
+
+
+def main(argv: list[str]) -> int:
+    names = argv or list(workloads.WORKLOADS)
+    results = {}
+    with tempfile.TemporaryDirectory() as d:
+        for name in names:
+            results[name] = workloads.measure(name, Path(d))
+            print(f"{name}: {results[name]['what']}: {results[name]['ms_per_frame']:.2f} ms/frame", flush=True)
+    print()
+    print(workloads.table(list(results.values())))
+    print()
+    checks = []
+    for label, fn, target in TARGETS:
+        try:
+            value = fn(results)
+        except KeyError:
+            continue
+        checks.append({"figure": label, "value": value, "target": target, "met": value <= target})
+        print(f"  {label:<34} {value:8.2f}   target <= {target:g}   {'met' if value <= target else 'MISSED'}")
+    out = Path(__file__).resolve().parent / "results" / "workloads.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"results": results, "targets": checks}, indent=2))
+    print(f"\nwrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

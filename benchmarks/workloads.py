@@ -1,0 +1,194 @@
+"""The benchmark workloads W1-W5 and the harness that measures them.
+
+Each workload builds its own input stage, bakes it in a child process (so the
+peak resident memory is its own), then replays the bake's own output into a
+fresh layer in another child process: the *writer floor*, the cost of
+authoring and saving the same samples with nothing computed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+CELL = 0.01  # metres: every workload's grid has 1 cm faces and 1 cm layers
+RADIUS = 0.08
+
+
+def tunnel_path(half: float, frames: int, slow: int = 1):
+    """Down, under and up: (time, (x, y, h)) keys over ``frames`` (x ``slow``)."""
+    n = frames * slow
+    a, b = int(n * 0.25), int(n * 0.75)
+    return [(1, (-0.7 * half, 0.0, 0.15)), (a, (-0.45 * half, 0.0, -0.15)),
+            (b, (0.45 * half, 0.0, -0.15)), (n, (0.7 * half, 0.0, 0.15))]
+
+
+def _lerp(keys, t):
+    for (ta, a), (tb, b) in zip(keys, keys[1:]):
+        if ta <= t <= tb:
+            u = (t - ta) / (tb - ta)
+            return np.array(a) + u * (np.array(b) - np.array(a))
+    return np.array(keys[-1][1])
+
+
+def make_w1(path: Path, *, size=256, frames=240, slow=1, colliders=1, mesh=False) -> dict:
+    from pxr import Gf, UsdGeom, Vt
+
+    from usd_layered_ground.usdio import authoring as A
+
+    n = frames * slow
+    st = A.new_stage(str(path), up="Z", start=1, end=n)
+    A.add_ground(st, "/World/Ground", size=(size * CELL, size * CELL))
+    half = 256 * CELL / 2  # the same path on every ground: W1's
+    if mesh:
+        import trimesh
+
+        blob = trimesh.creation.capsule(height=0.08, radius=RADIUS, count=[160, 160])  # 51,200 faces
+        keys = tunnel_path(half, frames, slow)
+        m = A.add_mesh(st, "/World/Blob", blob.vertices, blob.faces)
+        attr = m.GetPointsAttr()
+        attr.Clear()
+        v0 = blob.vertices
+        for t in range(1, n + 1):
+            wobble = 1.0 + 0.15 * math.sin(t / 6.0) * (v0[:, 2] / (RADIUS + 0.04))
+            v = v0 * np.array([1.0, 1.0, 1.0])
+            v[:, 0] *= wobble
+            attr.Set(Vt.Vec3fArray.FromNumpy((v + _lerp(keys, t)).astype(np.float32)), t)
+    elif colliders == 1:
+        A.add_sphere(st, "/World/Ball", RADIUS, tunnel_path(half, frames, slow))
+    else:
+        for c in range(colliders):
+            # eight W1 tunnels side by side across a ground four times W1's width
+            y = ((c + 0.5) / colliders - 0.5) * size * CELL
+            keys = [(t, (x, y, h)) for t, (x, _, h) in tunnel_path(half, frames, slow)]
+            A.add_sphere(st, f"/World/Ball_{c}", RADIUS, keys)
+    st.Save()
+    return {"layers": 32}
+
+
+WORKLOADS = {
+    "W1": ("a sphere tunnels down, under and up; 256 x 256 faces, 32 layers, 240 frames",
+           dict(size=256, frames=240)),
+    "W2": ("W1 on 512 x 512 faces (4x the area), same path", dict(size=512, frames=240)),
+    "W3": ("W1 with a 51,200-triangle deforming mesh (points time-sampled)",
+           dict(size=256, frames=240, mesh=True)),
+    "W4": ("W1 slowed ten times: 2,400 frames", dict(size=256, frames=240, slow=10)),
+    "W5": ("1024 x 1024 faces, 32 layers, 8 colliders at once", dict(size=1024, frames=240, colliders=8)),
+}
+
+
+def _peak_rss() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def child_bake(inp: str, out: str, layers: int) -> dict:
+    from usd_layered_ground.bake import BakeRequest, bake
+    from usd_layered_ground.params import merge
+
+    p = merge(("benchmark", {"preset": "mud", "cell": CELL, "spacing": CELL, "layers": layers}))
+    t0 = time.perf_counter()
+    report = bake(BakeRequest(inp, out, p, overwrite=True))
+    wall = time.perf_counter() - t0
+    return {"wall_s": wall, "frames": len(report.frames), "split_s": report.seconds,
+            "samples": report.samples_written, "peak_rss": _peak_rss(), "bytes": os.path.getsize(out)}
+
+
+def child_floor(baked: str, out: str) -> dict:
+    """Replay every spec and sample of the bake's own layer into a fresh one, and save."""
+    from pxr import Sdf
+
+    src = Sdf.Layer.FindOrOpen(baked)
+    specs = []  # read before the clock starts: the floor measures authoring and saving
+
+    def visit(path):
+        if path == Sdf.Path.absoluteRootPath or path.IsPrimVariantSelectionPath():
+            return
+        spec = src.GetObjectAtPath(path)
+        if isinstance(spec, Sdf.PrimSpec):
+            specs.append((path, "prim", (spec.specifier, spec.typeName), None))
+        elif isinstance(spec, Sdf.AttributeSpec):
+            samples = [(t, src.QueryTimeSample(path, t)) for t in src.ListTimeSamplesForPath(path)]
+            interp = spec.GetInfo("interpolation") if spec.HasInfo("interpolation") else None
+            specs.append((path, "attr", (spec.typeName, spec.variability, spec.default, interp), samples))
+
+    src.Traverse(Sdf.Path.absoluteRootPath, visit)
+    specs.sort(key=lambda s: (s[0].pathElementCount, str(s[0])))
+    n_samples = sum(len(s[3]) for s in specs if s[1] == "attr")
+    t0 = time.perf_counter()
+    dst = Sdf.Layer.CreateNew(out)
+    with Sdf.ChangeBlock():
+        for path, kind, info, samples in specs:
+            if kind == "prim":
+                parent = path.GetParentPath()
+                Sdf.PrimSpec(dst if parent == Sdf.Path.absoluteRootPath else dst.GetPrimAtPath(parent),
+                             path.name, info[0], info[1])
+            else:
+                a = Sdf.AttributeSpec(dst.GetPrimAtPath(path.GetPrimPath()), path.name, info[0], info[1])
+                if info[2] is not None:
+                    a.default = info[2]
+                if info[3]:
+                    a.SetInfo("interpolation", info[3])
+                for t, v in samples:
+                    dst.SetTimeSample(path, t, v)
+    dst.Save()
+    return {"wall_s": time.perf_counter() - t0, "samples": n_samples, "bytes": os.path.getsize(out),
+            "peak_rss": _peak_rss()}
+
+
+def run_child(kind: str, a: str, b: str, layers: int = 32) -> dict:
+    cmd = [sys.executable, "-c",
+           "import json, sys; sys.path.insert(0, %r); import workloads as w; "
+           "print(json.dumps(getattr(w, 'child_' + sys.argv[1])(sys.argv[2], sys.argv[3], *map(int, sys.argv[4:]))))"
+           % str(Path(__file__).parent), kind, a, b] + ([str(layers)] if kind == "bake" else [])
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"{kind} failed: {res.stderr.strip().splitlines()[-1] if res.stderr else res.returncode}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def measure(name: str, workdir: Path) -> dict:
+    desc, kw = WORKLOADS[name]
+    inp = workdir / f"{name}.usdc"
+    out, floor = workdir / f"{name}_out.usdc", workdir / f"{name}_floor.usdc"
+    t0 = time.perf_counter()
+    meta = make_w1(inp, **kw)
+    setup = time.perf_counter() - t0
+    bake = run_child("bake", str(inp), str(out), meta["layers"])
+    fl = run_child("floor", str(out), str(floor))
+    for p in (out, floor):
+        p.unlink()
+    frames = bake["frames"]
+    s = bake["split_s"]
+    return {
+        "workload": name, "what": desc, "input_setup_s": setup,
+        "wall_s": bake["wall_s"], "ms_per_frame": 1000 * bake["wall_s"] / frames,
+        "ms_per_frame_split": {k: 1000 * v / frames for k, v in s.items()},
+        "peak_rss_mib": bake["peak_rss"] / 2 ** 20, "output_bytes": bake["bytes"],
+        "samples": bake["samples"], "frames": frames,
+        "floor_s": fl["wall_s"], "floor_bytes": fl["bytes"],
+        "bake_over_floor": bake["wall_s"] / fl["wall_s"],
+    }
+
+
+def table(results: list[dict]) -> str:
+    head = (f"{'':4} {'ms/frame':>9} {'collide':>8} {'rules':>7} {'write':>7} {'wall s':>7} "
+            f"{'floor s':>8} {'/floor':>7} {'peak MiB':>9} {'MB out':>8} {'samples':>8}")
+    rows = [head]
+    for r in results:
+        sp = r["ms_per_frame_split"]
+        rows.append(f"{r['workload']:4} {r['ms_per_frame']:9.2f} {sp['collision']:8.2f} {sp['rules']:7.2f} "
+                    f"{sp['writing']:7.2f} {r['wall_s']:7.2f} {r['floor_s']:8.2f} {r['bake_over_floor']:7.2f} "
+                    f"{r['peak_rss_mib']:9.0f} {r['output_bytes'] / 1e6:8.1f} {r['samples']:8,}")
+    return "\n".join(rows)
