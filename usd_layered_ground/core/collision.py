@@ -140,11 +140,12 @@ def columns_inside(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np
     dv = (ys[-1] - ys[0]) / (nj - 1) if nj > 1 else 1.0
     px = xs[0] + _COLUMN_NUDGE[0] * du
     py = ys[0] + _COLUMN_NUDGE[1] * dv
-    tx, ty = tris[:, :, 0], tris[:, :, 1]
-    i_lo = np.maximum(np.ceil((tx.min(1) - px) / du), 0).astype(np.int64)
-    i_hi = np.minimum(np.floor((tx.max(1) - px) / du), ni - 1).astype(np.int64)
-    j_lo = np.maximum(np.ceil((ty.min(1) - py) / dv), 0).astype(np.int64)
-    j_hi = np.minimum(np.floor((ty.max(1) - py) / dv), nj - 1).astype(np.int64)
+    ax, ay, bx, by, cx, cy = (tris[:, m, d] for m in range(3) for d in range(2))
+    # elementwise min/max: numpy reduces a length-3 axis slowly
+    i_lo = np.maximum(np.ceil((np.minimum(np.minimum(ax, bx), cx) - px) / du), 0).astype(np.int64)
+    i_hi = np.minimum(np.floor((np.maximum(np.maximum(ax, bx), cx) - px) / du), ni - 1).astype(np.int64)
+    j_lo = np.maximum(np.ceil((np.minimum(np.minimum(ay, by), cy) - py) / dv), 0).astype(np.int64)
+    j_hi = np.minimum(np.floor((np.maximum(np.maximum(ay, by), cy) - py) / dv), nj - 1).astype(np.int64)
     cnt_i, cnt_j = i_hi - i_lo + 1, j_hi - j_lo + 1
     keep = (cnt_i > 0) & (cnt_j > 0)
     if not keep.any():

@@ -189,7 +189,7 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> list[tuple]:
     if vwin is None:
         return []
     j0, j1, i0, i1 = vwin
-    out = []
+    found = []
     for k in sorted({h.layer for h in cf.hits}):
         carved = state.opacity[k, j0:j1 - 1, i0:i1 - 1] == 0
         sel = rim_vertices(carved)
@@ -210,15 +210,21 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> list[tuple]:
             h = h + state.displacement[vj, vi]
         pos = np.stack([g.vertex_x[vi], g.vertex_y[vj], h], axis=1)
         keep = motion_gate(pos, cf.centre, cf.velocity)
-        if not keep.any():
-            continue
-        vj, vi, pos = vj[keep], vi[keep], pos[keep]
-        local = cf.posed.to_local_points(pos)
-        q_local, n_local = cf.posed.shape.closest(local)
-        q = q_local @ cf.posed.to_ground[:3, :3].T + cf.posed.to_ground[:3, 3]
-        dist = np.linalg.norm(q - pos, axis=1)
-        normals = -cf.posed.normals_to_ground(n_local)  # the inverse faces the collider
-        out.append((k, vj, vi, normals, dist))
+        if keep.any():
+            found.append((k, vj[keep], vi[keep], pos[keep]))
+    if not found:
+        return []
+    # One closest-point query for every layer's rim at once.
+    pos = np.concatenate([f[3] for f in found])
+    q_local, n_local = cf.posed.shape.closest(cf.posed.to_local_points(pos))
+    q = q_local @ cf.posed.to_ground[:3, :3].T + cf.posed.to_ground[:3, 3]
+    dist = np.linalg.norm(q - pos, axis=1)
+    normals = -cf.posed.normals_to_ground(n_local)  # the inverse faces the collider
+    out, at = [], 0
+    for k, vj, vi, p in found:
+        sl = slice(at, at + len(p))
+        out.append((k, vj, vi, normals[sl], dist[sl]))
+        at += len(p)
     return out
 
 

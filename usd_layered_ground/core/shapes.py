@@ -218,13 +218,17 @@ class MeshShape:
         v = np.asarray(vertices, dtype=np.float64)
         t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
         if len(t):
-            e1 = v[t[:, 1]] - v[t[:, 0]]
-            e2 = v[t[:, 2]] - v[t[:, 0]]
-            area2 = np.linalg.norm(np.cross(e1, e2), axis=1)
-            scale = max(float(np.ptp(v, axis=0).max()), _TINY)
-            keep = area2 > 1e-12 * scale * scale
-            self.degenerate_faces = int((~keep).sum())
-            t = t[keep]
+            a = v[t[:, 0]]
+            e1, e2 = v[t[:, 1]] - a, v[t[:, 2]] - a
+            # squared doubled area, by components (np.cross is slow on long arrays)
+            cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+            cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+            cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+            scale = max(float((v.max(axis=0) - v.min(axis=0)).max()), _TINY)
+            keep = cx * cx + cy * cy + cz * cz > (1e-12 * scale * scale) ** 2
+            self.degenerate_faces = int(len(t) - np.count_nonzero(keep))
+            if self.degenerate_faces:
+                t = t[keep]
         else:
             self.degenerate_faces = 0
         if len(t) == 0:
@@ -237,11 +241,18 @@ class MeshShape:
             # Inward-facing winding inverts the normal-sign test: flip it.
             t = t[:, ::-1].copy()
         self.triangles = t
-        used = v[t.ravel()]
-        self._lo = used.min(axis=0)
-        self._hi = used.max(axis=0)
+        self._lo = v.min(axis=0)
+        self._hi = v.max(axis=0)
         self._scene = None
         self._centroids = None
+        self._tris = None
+
+    @property
+    def tris(self) -> np.ndarray:
+        """(T, 3, 3) float64 — the triangles' corners, gathered once."""
+        if self._tris is None:
+            self._tris = self.vertices[self.triangles]
+        return self._tris
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self._lo.copy(), self._hi.copy()
@@ -298,9 +309,11 @@ class MeshShape:
         p = np.asarray(p, dtype=np.float64)
         if len(p) == 0:
             return np.zeros((0, 3)), np.zeros((0, 3))
-        tris = self.vertices[self.triangles]
+        tris = self.tris
         if self._centroids is None:
-            self._centroids = cKDTree(tris.mean(axis=1))
+            # an unbalanced tree builds twice as fast and queries as fast
+            self._centroids = cKDTree((tris[:, 0] + tris[:, 1] + tris[:, 2]) / 3.0, leafsize=32,
+                                      balanced_tree=False, compact_nodes=False)
         k = min(CLOSEST_CANDIDATES, len(tris))
         _, idx = self._centroids.query(p, k=k)
         cand = np.asarray(idx).reshape(len(p), k)  # (N, k)
