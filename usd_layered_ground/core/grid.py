@@ -122,4 +122,4 @@ def rest_normals(rest: np.ndarray, du: float, dv: float) -> np.ndarray:
     dh_dy = np.gradient(rest, dv, axis=0) if rest.shape[0] > 1 else np.zeros_like(rest)
     n = np.stack([-dh_dx, -dh_dy, np.ones_like(rest)], axis=-1)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    return n.astype(np.float32)
+    return (n + 0.0).astype(np.float32)  # + 0.0 turns -0 into 0

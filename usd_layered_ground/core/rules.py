@@ -219,7 +219,7 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> list[tuple]:
     q_local, n_local = cf.posed.shape.closest(cf.posed.to_local_points(pos))
     q = q_local @ cf.posed.to_ground[:3, :3].T + cf.posed.to_ground[:3, 3]
     dist = np.linalg.norm(q - pos, axis=1)
-    normals = -cf.posed.normals_to_ground(n_local)  # the inverse faces the collider
+    normals = 0.0 - cf.posed.normals_to_ground(n_local)  # the inverse faces the collider
     out, at = [], 0
     for k, vj, vi, p in found:
         sl = slice(at, at + len(p))
@@ -353,7 +353,7 @@ def _top_normals(state: GroundState, vwin, locked: np.ndarray) -> None:
     dy = np.gradient(h, g.dv, axis=0) if h.shape[0] > 1 else np.zeros_like(h)
     n = np.stack([-dx, -dy, np.ones_like(h)], axis=-1)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    n = n[j0 - a0:j1 - a0, i0 - b0:i1 - b0]
+    n = n[j0 - a0:j1 - a0, i0 - b0:i1 - b0] + 0.0  # + 0.0 turns -0 into 0
     free = ~locked[j0:j1, i0:i1]
     vj, vi = np.nonzero(free)
     state.set_normals(0, vj + j0, vi + i0, n[vj, vi])

@@ -74,6 +74,10 @@ class GroundState:
         j0, j1, i0, i1 = self._tile_vertex_range(r, c)
         return self.rest_normals[j0:j1, i0:i1]
 
+    def has_normal_overrides(self, layer: int, r: int, c: int) -> bool:
+        """Whether any normal of the tile differs from the rest surface's."""
+        return (layer, r, c) in self._normals
+
     def set_normals(self, layer: int, vj: np.ndarray, vi: np.ndarray, normals: np.ndarray) -> int:
         """Assign unit normals (N, 3) to vertices ``(vj, vi)`` of a layer.
 

@@ -12,7 +12,6 @@ is complete, so a failed bake never leaves a half-written OUT.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 
@@ -61,6 +60,11 @@ class Writer:
         self._last = {OPACITY: np.full(shape, -np.inf), NORMALS: np.full(shape, -np.inf),
                       POINTS: np.full(shape, -np.inf)}
         self._topology: dict[tuple[int, int], tuple[Vt.IntArray, Vt.IntArray]] = {}
+        self._templates: dict[tuple[int, int, int], tuple[Sdf.Layer, str]] = {}
+        self._columns: dict[tuple[int, int], dict] = {}
+        self._identity = bool(np.array_equal(self._R, np.eye(3)))
+        self._opaque: dict[int, tuple[Vt.FloatArray, Vt.IntArray]] = {}
+        self._rest_normals: dict[tuple[int, int], Vt.Vec3fArray] = {}
         self.samples_written = 0
 
     # ------------------------------------------------------------------
@@ -162,10 +166,14 @@ class Writer:
             self._topology[(fh, fw)] = got
         return got
 
-    def _define_tile(self, layer_spec: Sdf.PrimSpec, k: int, r: int, c: int) -> None:
-        g = self.grid
-        j0, j1, i0, i1 = g.tile_faces(r, c)
-        spec = Sdf.PrimSpec(layer_spec, tokens.TILE_NAME.format(r, c), Sdf.SpecifierDef, "Mesh")
+    def _template(self, k: int, fh: int, fw: int) -> tuple[Sdf.Layer, str]:
+        """A tile mesh with everything tiles of this layer and size share, to copy."""
+        key = (k, fh, fw)
+        got = self._templates.get(key)
+        if got is not None:
+            return got
+        layer = Sdf.Layer.CreateAnonymous()
+        spec = Sdf.PrimSpec(layer, "Tile", Sdf.SpecifierDef, "Mesh")
         T = Sdf.ValueTypeNames
         uniform = Sdf.VariabilityUniform
 
@@ -175,34 +183,51 @@ class Writer:
                 a.SetInfo("interpolation", interpolation)
             if value is not None:
                 a.default = value
-            return a.path
 
         attr("subdivisionScheme", T.Token, UsdGeom.Tokens.none, variability=uniform)
         attr("doubleSided", T.Bool, True, variability=uniform)  # tunnel walls are seen from below
-        counts, idx = self._topo(j1 - j0, i1 - i0)
+        counts, idx = self._topo(fh, fw)
         attr("faceVertexCounts", T.IntArray, counts)
         attr("faceVertexIndices", T.IntArray, idx)
-        xs, ys = g.vertex_x[i0:i1 + 1], g.vertex_y[j0:j1 + 1]
-        W, H = g.du * g.nu, g.dv * g.nv
-        su, sv = np.meshgrid((xs - g.x0) / W, (ys - g.y0) / H)
-        attr("primvars:st", T.TexCoord2fArray,
-             Vt.Vec2fArray.FromNumpy(np.stack([su.ravel(), sv.ravel()], 1).astype(np.float32)),
-             interpolation=UsdGeom.Tokens.vertex)
-        attr("primvars:displayColor", T.Color3fArray, Vt.Vec3fArray([layer_color(k, g.layers)]),
+        attr("primvars:st", T.TexCoord2fArray, interpolation=UsdGeom.Tokens.vertex)
+        attr("primvars:displayColor", T.Color3fArray, Vt.Vec3fArray([layer_color(k, self.grid.layers)]),
              interpolation=UsdGeom.Tokens.constant)
-        paths = {
-            OPACITY: attr("primvars:displayOpacity", T.FloatArray, interpolation=UsdGeom.Tokens.uniform),
-            "holes": attr("holeIndices", T.IntArray),
-            NORMALS: attr("primvars:normals", T.Normal3fArray, interpolation=UsdGeom.Tokens.vertex),
-        }
+        attr("primvars:displayOpacity", T.FloatArray, interpolation=UsdGeom.Tokens.uniform)
+        attr("holeIndices", T.IntArray)
+        attr("primvars:normals", T.Normal3fArray, interpolation=UsdGeom.Tokens.vertex)
+        attr("points", T.Point3fArray)
+        attr("extent", T.Float3Array)
+        got = self._templates[key] = (layer, "/Tile")
+        return got
+
+    def _column(self, r: int, c: int) -> dict:
+        """What every layer's tile (r, c) shares: its xy grid and its UVs."""
+        got = self._columns.get((r, c))
+        if got is None:
+            g = self.grid
+            j0, j1, i0, i1 = g.tile_faces(r, c)
+            gx, gy = np.meshgrid(g.vertex_x[i0:i1 + 1], g.vertex_y[j0:j1 + 1])
+            st = np.stack([((gx - g.x0) / (g.du * g.nu)).ravel(), ((gy - g.y0) / (g.dv * g.nv)).ravel()], 1)
+            got = self._columns[(r, c)] = {
+                "xy": np.stack([gx.ravel(), gy.ravel()], axis=1),
+                "st": Vt.Vec2fArray.FromNumpy(st.astype(np.float32)),
+            }
+        return got
+
+    def _define_tile(self, layer_spec: Sdf.PrimSpec, k: int, r: int, c: int) -> None:
+        g = self.grid
+        j0, j1, i0, i1 = g.tile_faces(r, c)
+        path = self.tile_path(k, r, c)
+        Sdf.CopySpec(*self._template(k, j1 - j0, i1 - i0), self.layer, path)
+        paths = {name: Sdf.Path(f"{path}.{prop}") for name, prop in (
+            (OPACITY, tokens.OPACITY), ("holes", tokens.HOLES), (NORMALS, tokens.NORMALS),
+            (POINTS, tokens.POINTS), ("extent", tokens.EXTENT), ("st", tokens.ST))}
+        self.layer.GetAttributeAtPath(paths["st"]).default = self._column(r, c)["st"]
         if k != 0:
             pts = self._points(k, r, c)
-            paths[POINTS] = attr("points", T.Point3fArray, Vt.Vec3fArray.FromNumpy(pts))
-            paths["extent"] = attr("extent", T.Float3Array,
-                                   Vt.Vec3fArray.FromNumpy(np.stack([pts.min(0), pts.max(0)])))
-        else:
-            paths[POINTS] = attr("points", T.Point3fArray)
-            paths["extent"] = attr("extent", T.Float3Array)
+            self.layer.GetAttributeAtPath(paths[POINTS]).default = Vt.Vec3fArray.FromNumpy(pts)
+            self.layer.GetAttributeAtPath(paths["extent"]).default = Vt.Vec3fArray.FromNumpy(
+                np.stack([pts.min(0), pts.max(0)]))
         self._attrs[(k, r, c)] = paths
 
     # ------------------------------------------------------------------
@@ -210,13 +235,15 @@ class Writer:
         """(N, 3) float32 stage-frame points of one tile of layer k."""
         g = self.grid
         j0, j1, i0, i1 = g.tile_faces(r, c)
-        xs, ys = g.vertex_x[i0:i1 + 1], g.vertex_y[j0:j1 + 1]
         if k == 0:
             h = self.state.top_heights_tile(r, c)
         else:
             h = self.state.rest[j0:j1 + 1, i0:i1 + 1] - k * g.spacing
-        gx, gy = np.meshgrid(xs, ys)
-        p = np.stack([gx.ravel(), gy.ravel(), h.ravel()], axis=1)
+        p = np.empty((h.size, 3))
+        p[:, :2] = self._column(r, c)["xy"]
+        p[:, 2] = h.ravel()
+        if self._identity:
+            return p.astype(np.float32)
         return (p @ self._R.T).astype(np.float32)
 
     def _set(self, path: Sdf.Path, value, t: float) -> None:
@@ -234,19 +261,6 @@ class Writer:
             g = self.grid
             dirty = {(k, r, c): {OPACITY, NORMALS, POINTS} for k in range(g.layers)
                      for r in range(g.tiles_v) for c in range(g.tiles_u)}
-        memo: dict[bytes, object] = {}
-
-        def shared(arr: np.ndarray, make):
-            # On the first frame most tiles hold identical arrays: share one Vt
-            # object so RAM holds them once (crate deduplicates them on disk).
-            if not first:
-                return make(arr)
-            key = hashlib.blake2b(arr.tobytes(), digest_size=16).digest() + bytes(str(arr.shape), "ascii")
-            got = memo.get(key)
-            if got is None:
-                got = memo[key] = make(arr)
-            return got
-
         with Sdf.ChangeBlock():
             for key, what in sorted(dirty.items()):
                 k, r, c = key
@@ -256,17 +270,20 @@ class Writer:
                     op = self.state.opacity[k, j0:j1, i0:i1].ravel()
                     if not first:
                         self._hold(attrs[OPACITY], OPACITY, key, t)
-                    self._set(attrs[OPACITY], shared(op.astype(np.float32) / np.float32(255),
-                                              Vt.FloatArray.FromNumpy), t)
-                    self._set(attrs["holes"], shared(np.flatnonzero(op == 0).astype(np.int32),
-                                              Vt.IntArray.FromNumpy), t)
+                    if op.min() == 255:
+                        # Untouched tiles share one array of ones and one empty hole
+                        # list: RAM holds them once (crate stores them once too).
+                        opacity, holes = self._shared_opaque(len(op))
+                    else:
+                        opacity = Vt.FloatArray.FromNumpy(op.astype(np.float32) / np.float32(255))
+                        holes = Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32))
+                    self._set(attrs[OPACITY], opacity, t)
+                    self._set(attrs["holes"], holes, t)
                     self._last[OPACITY][key] = t
                 if NORMALS in what:
-                    n = self.state.normals_tile(k, r, c).reshape(-1, 3)
                     if not first:
                         self._hold(attrs[NORMALS], NORMALS, key, t)
-                    self._set(attrs[NORMALS], shared((n @ self._R.T.astype(np.float32)).astype(np.float32),
-                                              Vt.Vec3fArray.FromNumpy), t)
+                    self._set(attrs[NORMALS], self._normals_value(k, r, c), t)
                     self._last[NORMALS][key] = t
                 if POINTS in what and k == 0:
                     pts = self._points(0, r, c)
@@ -276,6 +293,27 @@ class Writer:
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
                     self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack([pts.min(0), pts.max(0)])), t)
                     self._last[POINTS][key] = t
+
+    def _shared_opaque(self, faces: int) -> tuple[Vt.FloatArray, Vt.IntArray]:
+        got = self._opaque.get(faces)
+        if got is None:
+            got = self._opaque[faces] = (Vt.FloatArray.FromNumpy(np.ones(faces, np.float32)), Vt.IntArray())
+        return got
+
+    def _normals_value(self, k: int, r: int, c: int) -> Vt.Vec3fArray:
+        """A tile's normals in stage axes; rest normals are shared by every layer."""
+        if self.state.has_normal_overrides(k, r, c):
+            return Vt.Vec3fArray.FromNumpy(self._to_stage(self.state.normals_tile(k, r, c).reshape(-1, 3)))
+        got = self._rest_normals.get((r, c))
+        if got is None:
+            n = self.state.normals_tile(k, r, c).reshape(-1, 3)
+            got = self._rest_normals[(r, c)] = Vt.Vec3fArray.FromNumpy(self._to_stage(n))
+        return got
+
+    def _to_stage(self, n: np.ndarray) -> np.ndarray:
+        if self._identity:
+            return np.ascontiguousarray(n, dtype=np.float32)
+        return (n @ self._R.T.astype(np.float32)).astype(np.float32)
 
     def checkpoint(self) -> None:
         """Save what is authored so far. Crate saves append, so RAM stays bounded."""
