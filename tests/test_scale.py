@@ -1,0 +1,72 @@
+"""Cost follows the collider: sparse samples and memory that does not grow with frames."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+from pxr import Sdf
+
+from usd_layered_ground.usdio import authoring as A
+
+from .conftest import ROOT, run_bake
+
+
+def test_collider_crossing_one_corner_writes_nothing_for_far_tiles(tmp_path):
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=20)
+    A.add_ground(st, "/World/Ground", size=(1.6, 1.6))
+    # the ball skims across the corner x, y < -0.6: tile (0, 0) of a 4 x 4 tiling
+    A.add_sphere(st, "/World/Ball", 0.06, [(1, (-0.85, -0.65, 0.03)), (20, (-0.65, -0.85, 0.03))])
+    st.Save()
+    out = tmp_path / "out.usdc"
+    run_bake(inp, out, cell=0.02, layers=4, tile=20)
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    counts = {}
+    for k in range(4):
+        for r in range(4):
+            for c in range(4):
+                base = f"/LayeredGround/Layer_{k:03d}/Tile_{r:03d}_{c:03d}"
+                counts[(k, r, c)] = {a: layer.GetNumTimeSamplesForPath(f"{base}.{a}")
+                                     for a in ("primvars:displayOpacity", "holeIndices", "primvars:normals")}
+    assert counts[(0, 0, 0)]["holeIndices"] > 1 and counts[(0, 0, 0)]["primvars:normals"] > 1
+    for (k, r, c), n in counts.items():
+        if r >= 2 or c >= 2:  # far from the corner, past the rings' reach
+            assert n == {"primvars:displayOpacity": 1, "holeIndices": 1, "primvars:normals": 1}, (k, r, c, n)
+        far_points = layer.GetNumTimeSamplesForPath(f"/LayeredGround/Layer_000/Tile_{r:03d}_{c:03d}.points")
+        if r >= 2 or c >= 2:
+            assert far_points == 1
+
+
+_MEASURE = textwrap.dedent("""
+    import json, resource, sys
+    sys.path.insert(0, sys.argv[1])
+    from usd_layered_ground.bake import BakeRequest, bake
+    from usd_layered_ground.params import merge
+    from usd_layered_ground.usdio import authoring as A
+    frames, inp, out = int(sys.argv[2]), sys.argv[3], sys.argv[4]
+    st = A.new_stage(inp, start=1, end=frames)
+    A.add_ground(st, "/World/Ground", size=(1.28, 1.28))
+    # back and forth across the ground, every 40 frames, half sunk
+    keys = [(t, ((-0.4 if (t // 40) % 2 == 0 else 0.4) + 0.02 * (t % 40) * (1 if (t // 40) % 2 == 0 else -1),
+                 0.0, 0.05)) for t in range(1, frames + 1)]
+    A.add_sphere(st, "/World/Ball", 0.1, keys)
+    st.Save()
+    bake(BakeRequest(inp, out, merge(("t", {"cell": 0.01, "layers": 8, "save_every": 25})), overwrite=True))
+    print(json.dumps({"peak": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
+""")
+
+
+def _peak(tmp_path, frames: int) -> int:
+    res = subprocess.run([sys.executable, "-c", _MEASURE, str(ROOT), str(frames),
+                          str(tmp_path / f"in{frames}.usdc"), str(tmp_path / f"out{frames}.usdc")],
+                         capture_output=True, text=True, check=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])["peak"]
+
+
+def test_peak_memory_does_not_grow_with_frame_count(tmp_path):
+    """A leak guard, not a benchmark: ten times the frames, generous slack."""
+    short, long = _peak(tmp_path, 60), _peak(tmp_path, 600)
+    assert long < 1.25 * short + 40 * 2 ** 20, (short / 2 ** 20, long / 2 ** 20)
