@@ -51,6 +51,13 @@ def test_rim_vertices_by_hand():
     assert sel[0, 0] and sel[4, 4] and sel[0, 2], "one more ring around the rim"
 
 
+def test_stacked_rims_equal_one_layer_at_a_time():
+    from usd_layered_ground.core.rules import rim_vertices_stack
+    rng = np.random.default_rng(5)
+    carved = rng.random((6, 17, 23)) > 0.6
+    assert np.array_equal(rim_vertices_stack(carved), np.stack([rim_vertices(c) for c in carved]))
+
+
 def test_rim_normals_face_the_sphere_and_persist(tmp_path):
     inp = tmp_path / "in.usda"
     st = A.new_stage(str(inp), start=1, end=12)

@@ -169,6 +169,25 @@ def rim_vertices(carved: np.ndarray) -> np.ndarray:
     return rim | around
 
 
+def rim_vertices_stack(carved: np.ndarray) -> np.ndarray:
+    """:func:`rim_vertices` of every layer of a (layers, nj, ni) stack at once."""
+    nk, nj, ni = carved.shape
+    touch_carved = np.zeros((nk, nj + 1, ni + 1), dtype=bool)
+    touch_open = np.zeros_like(touch_carved)
+    for a in (slice(0, nj), slice(1, nj + 1)):
+        for b in (slice(0, ni), slice(1, ni + 1)):
+            touch_carved[:, a, b] |= carved
+            touch_open[:, a, b] |= ~carved
+    rim = touch_carved & touch_open
+    grown = rim.copy()  # 3 x 3 dilation of each layer, by shifts
+    grown[:, 1:, :] |= rim[:, :-1, :]
+    grown[:, :-1, :] |= rim[:, 1:, :]
+    g2 = grown.copy()
+    g2[:, :, 1:] |= grown[:, :, :-1]
+    g2[:, :, :-1] |= grown[:, :, 1:]
+    return rim | (g2 & ~touch_carved)
+
+
 def motion_gate(positions: np.ndarray, centre: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     """(N,) bool — vertices within 90 degrees of the direction of motion (all,
     when there is no motion): only these change at this frame (III.2.3)."""
@@ -189,29 +208,31 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> list[tuple]:
     if vwin is None:
         return []
     j0, j1, i0, i1 = vwin
-    found = []
-    for k in sorted({h.layer for h in cf.hits}):
-        carved = state.opacity[k, j0:j1 - 1, i0:i1 - 1] == 0
-        sel = rim_vertices(carved)
-        # Vertices on the window's own border may border faces outside it.
-        border = np.zeros_like(sel)
-        border[[0, -1], :] = border[:, [0, -1]] = True
-        border[0, :] &= j0 > 0
-        border[-1, :] &= j1 < g.nv + 1
-        border[:, 0] &= i0 > 0
-        border[:, -1] &= i1 < g.nu + 1
-        sel &= ~border
-        vj, vi = np.nonzero(sel)
-        if len(vj) == 0:
-            continue
-        vj, vi = vj + j0, vi + i0
-        h = state.rest[vj, vi] - k * g.spacing
-        if k == 0:
-            h = h + state.displacement[vj, vi]
-        pos = np.stack([g.vertex_x[vi], g.vertex_y[vj], h], axis=1)
-        keep = motion_gate(pos, cf.centre, cf.velocity)
-        if keep.any():
-            found.append((k, vj[keep], vi[keep], pos[keep]))
+    ks = np.array(sorted({h.layer for h in cf.hits}), dtype=np.int64)
+    if len(ks) == 0:
+        return []
+    # Every crossed layer at once: (layers, faces j, faces i).
+    carved = state.opacity[ks, j0:j1 - 1, i0:i1 - 1] == 0
+    sel = rim_vertices_stack(carved)
+    # Vertices on the window's own border may border faces outside it.
+    if j0 > 0:
+        sel[:, 0, :] = False
+    if j1 < g.nv + 1:
+        sel[:, -1, :] = False
+    if i0 > 0:
+        sel[:, :, 0] = False
+    if i1 < g.nu + 1:
+        sel[:, :, -1] = False
+    kk, vj, vi = np.nonzero(sel)
+    if len(kk) == 0:
+        return []
+    vj, vi, layer = vj + j0, vi + i0, ks[kk]
+    h = state.rest[vj, vi] - layer * g.spacing
+    top = layer == 0
+    h[top] += state.displacement[vj[top], vi[top]]
+    pos = np.stack([g.vertex_x[vi], g.vertex_y[vj], h], axis=1)
+    keep = motion_gate(pos, cf.centre, cf.velocity)
+    found = [(int(k), vj[m], vi[m], pos[m]) for k in ks if (m := keep & (layer == k)).any()]
     if not found:
         return []
     # One closest-point query for every layer's rim at once.
@@ -241,6 +262,12 @@ def apply_rim_normals(state: GroundState, frames: list[ColliderFrame], locked: n
     g = state.grid
     changed = 0
     for k, props in sorted(by_layer.items()):
+        if len(props) == 1:  # one collider: nothing to resolve
+            vj, vi, n, _ = props[0]
+            changed += state.set_normals(k, vj, vi, n)
+            if k == 0:
+                locked[vj, vi] = True
+            continue
         vj = np.concatenate([p[0] for p in props])
         vi = np.concatenate([p[1] for p in props])
         n = np.concatenate([p[2] for p in props])
