@@ -5,7 +5,9 @@ Regenerate them, only on purpose and with the reason in the commit message::
     python -m tests.goldens
 
 The test suite bakes the same samples with the same parameters and compares
-them with ``tests/golden/`` through the code of ``usdlayer diff``.
+them with ``tests/golden/`` through the code of ``usdlayer diff``. The samples'
+ground prims carry LayeredGroundAPI with the defaults authored; ``PARAMS`` sit
+above them, as flags would.
 """
 
 from __future__ import annotations
@@ -29,11 +31,12 @@ def bake_sample(name: str, out: Path) -> None:
     sublayer path is the same wherever the bake is made."""
     sys.path.insert(0, str(ROOT))
     from usd_layered_ground.bake import BakeRequest, bake
-    from usd_layered_ground.params import merge
+    from usd_layered_ground.params import ParamSources
 
     src = out.parent / f"{name}.usda"
     shutil.copy(ROOT / "samples" / f"{name}.usda", src)
-    bake(BakeRequest(str(src), str(out), merge(("golden", dict(PARAMS))), overwrite=True))
+    params = ParamSources(above=[("golden", dict(PARAMS))])
+    bake(BakeRequest(str(src), str(out), params, overwrite=True))
 
 
 def main() -> int:

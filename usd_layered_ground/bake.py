@@ -20,7 +20,8 @@ from .core import collision, rules
 from .core.grid import Grid, face_centre_heights
 from .core.state import GroundState
 from .errors import BakeError, LayeredGroundError, UsageError
-from .params import DEFAULT_RESOLUTION, Params, parse_length
+from .params import DEFAULT_RESOLUTION, Params, ParamSources, parse_length, resolve, where
+from .usdio import parameters as param_io
 from .usdio import scene as scene_io
 from .usdio.writer import Writer, partial_path
 
@@ -37,7 +38,10 @@ MEMORY_FRACTION = 0.8
 class BakeRequest:
     input: str
     output: str
-    params: Params
+    #: ParamSources: merged with the ground prim's authored attributes between
+    #: its ``below`` and ``above`` sources. A Params is used as given, and the
+    #: stage's attributes are not read.
+    params: Params | ParamSources | None = None
     ground: str | None = None
     colliders: list[str] | None = None
     frames: tuple[float, float] | None = None
@@ -144,7 +148,26 @@ class Baker:
         stage = scene_io.open_stage(request.input)
         self.scene = scene_io.read_scene(stage, request.input, ground=request.ground)
         self.frames = scene_io.timecodes(stage, request.frames)
-        self.params = request.params
+        # The ground prim must be known before its attributes can be read:
+        # parameters merge here, after the scene, and are all validated before
+        # anything is written.
+        given = request.params if request.params is not None else ParamSources()
+        if isinstance(given, Params):
+            merged = given
+        else:
+            ground_prim = stage.GetPrimAtPath(self.scene.ground.path)
+            merged = given.merge(param_io.read_ground_params(ground_prim))
+        #: the merged parameters, auto values still auto (what ``usdlayer init`` authors)
+        self.merged = merged
+        scene_io.set_rest_surface(self.scene, merged.rest_surface, merged.rest_mesh,
+                                  origin=where(merged.origin.get("rest_mesh", "default"), "rest_mesh"))
+        if merged.rectangle is not None:
+            self.scene.ground.rect = scene_io.rect_to_ground(self.scene, merged.rectangle)
+        x0, y0, x1, y1 = self.scene.ground.rect
+        #: the parameters used, auto values resolved: the output records these
+        self.params = resolve(merged, size=(x1 - x0, y1 - y0),
+                              meters_per_unit=self.scene.meters_per_unit,
+                              rectangle=scene_io.rect_from_ground(self.scene, self.scene.ground.rect))
         self.grid = make_grid(self.scene, self.params)
         check_memory(self.grid)
         g = self.grid

@@ -14,7 +14,7 @@ import warnings
 
 from . import __version__
 from .errors import LayeredGroundError, UsageError
-from .params import SPECS, load_params_file, merge, preset_names
+from .params import SPECS, ParamSources, load_params_file, preset_names
 
 log = logging.getLogger("usdlayer")
 
@@ -24,11 +24,30 @@ examples:
   usdlayer bake shot.usda out.usdc --ground /World/Mud --collider /World/Ball --frames 1:120
   usdlayer bake shot.usda out.usdc --preset snow --layers 24 --spacing 1cm --cell 1cm
 
-Without --ground, the one static mesh lying flat across the up axis is the
-ground. Without --collider, every gprim that moves, or that reaches into the
-layer volume, collides. Lengths take stage units or a unit suffix (2cm, 0.5m).
-The output sublayers the input; the input is never modified. OUT is written
-beside itself as OUT's stem + '.partial' and moved into place when complete.
+Without --ground, the prim carrying LayeredGroundAPI is the ground, or else
+the one static mesh lying flat across the up axis. Without --collider, every
+gprim with LayeredGroundColliderAPI enabled, and every other gprim that moves or
+reaches into the layer volume, collides, unless its layeredGround:enabled is
+false. Lengths take stage units or a unit suffix (2cm, 0.5m). The output
+sublayers the input; the input is never modified. OUT is written beside itself
+as OUT's stem + '.partial' and moved into place when complete.
+
+Parameters come from, weakest first: the defaults, the preset, the --params
+file, the layeredGround:* attributes authored on the input's ground prim
+(LayeredGroundAPI; usdlayer init writes them all), and the flags.
+"""
+
+EPILOG_INIT = """\
+examples:
+  usdlayer init shot.usda shot_ground.usda --ground /World/Mud --preset snow
+  usdlayer bake shot_ground.usda out.usdc
+
+OUT sublayers IN (which is never modified) and holds overs: LayeredGroundAPI on
+the ground prim with every parameter authored (0 for auto lengths), and
+LayeredGroundColliderAPI (layeredGround:enabled = true) on each collider that a
+bake would detect. Edit the values in a DCC, then bake OUT with no flags. Since
+every value is authored, a preset given to that bake changes only the preset
+name: choose the preset here.
 """
 
 
@@ -78,6 +97,22 @@ def build_parser() -> argparse.ArgumentParser:
     verb.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
     b.epilog = EPILOG_BAKE + "\nparameters (TOML key, USD attribute: meaning):\n" + "\n".join(
         f"  {s.name}, {s.usd}:\n      {s.doc}" for s in SPECS)
+
+    n = sub.add_parser("init", help="write a stage whose ground carries every parameter",
+                       description="Write OUT, a stage that sublayers IN and applies the "
+                                   "LayeredGroundAPI schema, with every parameter authored, to the "
+                                   "ground prim, and LayeredGroundColliderAPI to the colliders a "
+                                   "bake would detect.",
+                       epilog=EPILOG_INIT, formatter_class=argparse.RawDescriptionHelpFormatter)
+    n.add_argument("input", metavar="IN", help="input stage (.usda, .usdc, .usd)")
+    n.add_argument("output", metavar="OUT", help="stage to write (.usda for editing by hand)")
+    n.add_argument("--ground", metavar="PRIM", help="path of the ground mesh, e.g. /World/Ground "
+                                                    "(default: found as bake finds it)")
+    n.add_argument("--preset", metavar="NAME", help=f"material preset whose values are authored: "
+                                                    f"{', '.join(preset_names())} (default mud)")
+    n.add_argument("--params", metavar="FILE.toml", help="parameter file whose values are authored "
+                                                         "(over the preset's, as in bake)")
+    n.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
 
     d = sub.add_parser("diff", help="compare two bakes sample by sample",
                        description="Compare two bakes attribute by attribute and time sample by "
@@ -138,12 +173,14 @@ class _Progress:
 def _cmd_bake(args: argparse.Namespace) -> int:
     from .bake import Baker, BakeRequest
 
-    sources = []
+    # The stage's own attributes go between the parameter file and the flags;
+    # the Baker merges them once it has found the ground prim.
+    below = []
     if args.params:
-        sources.append((f"parameter file @{args.params}@", load_params_file(args.params)))
+        below.append((f"parameter file @{args.params}@", load_params_file(args.params)))
     flags = {k: getattr(args, k) for k in ("preset", "layers", "spacing", "cell", "tile")}
-    sources.append(("command line", {k: v for k, v in flags.items() if v is not None}))
-    params = merge(*sources)
+    above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
+    params = ParamSources(below, above)
     request = BakeRequest(args.input, args.output, params, ground=args.ground,
                           colliders=args.collider, frames=args.frames, overwrite=args.overwrite)
     baker = Baker(request)
@@ -171,6 +208,19 @@ def _cmd_bake(args: argparse.Namespace) -> int:
               f"{1000 * total / max(1, len(report.frames)):.1f} ms/frame (collision "
               f"{s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)",
               file=sys.stderr)
+    return 0
+
+
+def _cmd_init(args: argparse.Namespace) -> int:
+    from .init import init_stage
+
+    below = [(f"parameter file @{args.params}@", load_params_file(args.params))] if args.params else []
+    above = [("flag --preset", {"preset": args.preset})] if args.preset else []
+    result = init_stage(args.input, args.output, ParamSources(below, above), ground=args.ground,
+                        overwrite=args.overwrite)
+    colliders = ", ".join(f"<{c}>" for c in result.colliders) or "none"
+    print(f"usdlayer: wrote @{args.output}@: LayeredGroundAPI on <{result.ground}> (preset "
+          f"{result.params.preset}); LayeredGroundColliderAPI on {colliders}", file=sys.stderr)
     return 0
 
 
@@ -226,7 +276,7 @@ def _cmd_preview(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"bake": _cmd_bake, "diff": _cmd_diff, "validate": _cmd_validate, "info": _cmd_info,
-            "preview": _cmd_preview}
+            "preview": _cmd_preview, "init": _cmd_init}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,7 +1,10 @@
-"""Render the parameter table of README.md from the parameter model.
+"""Render the parameter table of README.md from the schema's doc strings.
 
-``python -m usd_layered_ground.docs`` rewrites the block between the markers
-below; a test fails when README.md is out of date, so the two never drift.
+Each row's meaning is :attr:`usd_layered_ground.params.Spec.doc`, the very
+string that ``python -m usd_layered_ground.schema_gen`` writes as the
+property's ``doc`` in ``schemas/layeredGround/schema.usda`` (a test checks
+both). ``python -m usd_layered_ground.docs`` rewrites the block between the
+markers below; a test fails when README.md is out of date, so they never drift.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ def _default(spec) -> str:
     v = getattr(Params(), spec.name)
     if v is None:
         return "auto"
+    if v == "":
+        return "none"
     if isinstance(v, tuple):
         return ", ".join(f"{x:g}" for x in v)
     if isinstance(v, bool):

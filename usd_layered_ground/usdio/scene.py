@@ -16,8 +16,9 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom
 
 from ..core import shapes
 from ..core.collision import Posed
-from ..errors import InputError, SceneError, UsageError
+from ..errors import InputError, ParameterError, SceneError, UsageError
 from . import tokens
+from .parameters import collider_enabled, has_api
 
 IMPLICIT = ("Sphere", "Cube", "Capsule", "Cylinder")
 SUPPORTED = IMPLICIT + ("Mesh",)
@@ -84,6 +85,7 @@ class GroundSpec:
     top: float  #: highest point, ground frame h
     bottom: float  #: lowest point, ground frame h
     triangles: np.ndarray | None = None  #: (T, 3, 3) ground-frame triangles, for ray sampling
+    rest_mesh: str | None = None  #: the mesh sampled for the rest surface, when not the ground
 
     @property
     def flat(self) -> bool:
@@ -202,24 +204,45 @@ def _range_to_ground(scene: Scene, rng: Gf.Range3d) -> tuple[np.ndarray, np.ndar
     return g.min(axis=0), g.max(axis=0)
 
 
+def _api_grounds(scene: Scene) -> list[Usd.Prim]:
+    """Prims that carry LayeredGroundAPI, outside a bake's own /LayeredGround."""
+    return [p for p in scene.stage.Traverse()
+            if has_api(p, tokens.GROUND_API) and not _in_output(str(p.GetPath()))]
+
+
+def _in_output(path: str) -> bool:
+    return path == tokens.GROUND_PATH or path.startswith(tokens.GROUND_PATH + "/")
+
+
 def find_ground(scene: Scene, ground: str | None) -> GroundSpec:
+    """The ground: ``--ground``, else the one prim carrying LayeredGroundAPI, else
+    the one static mesh lying flat across the up axis."""
     t = scene.stage.GetStartTimeCode()
+    marked = _api_grounds(scene) if ground is None else []
+    if len(marked) > 1:
+        names = ", ".join(f"<{p.GetPath()}>" for p in marked)
+        raise SceneError(f"several prims in @{scene.path}@ carry {tokens.GROUND_API}: {names}; "
+                         f"choose one with --ground PRIM")
+    if marked:
+        ground = str(marked[0].GetPath())
+        what = f"ground <{ground}> (it carries {tokens.GROUND_API})"
+    else:
+        what = f"--ground <{ground}>"
     if ground is not None:
         prim = scene.stage.GetPrimAtPath(ground) if Sdf.Path.IsValidPathString(ground) else None
         if not prim:
-            raise SceneError(f"--ground <{ground}>: no such prim in @{scene.path}@")
+            raise SceneError(f"{what}: no such prim in @{scene.path}@")
         if not prim.IsA(UsdGeom.Mesh):
-            raise SceneError(f"--ground <{ground}> is a {prim.GetTypeName() or 'typeless prim'}, "
-                             f"not a Mesh")
+            raise SceneError(f"{what} is a {prim.GetTypeName() or 'typeless prim'}, not a Mesh")
         if not _mesh_static(prim):
-            raise SceneError(f"--ground <{ground}> is animated; the ground must be static")
+            raise SceneError(f"{what} is animated; the ground must be static")
         cache = UsdGeom.BBoxCache(t, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
         rng = cache.ComputeWorldBound(prim).ComputeAlignedRange()
         if rng.IsEmpty():
-            raise SceneError(f"--ground <{ground}> has an empty extent")
+            raise SceneError(f"{what} has an empty extent")
         lo, hi = _range_to_ground(scene, rng)
         if min(hi[0] - lo[0], hi[1] - lo[1]) <= 0:
-            raise SceneError(f"--ground <{ground}> has no area across the {scene.up_axis} up axis")
+            raise SceneError(f"{what} has no area across the {scene.up_axis} up axis")
     else:
         cands = _ground_candidates(scene, t)
         if not cands:
@@ -235,6 +258,51 @@ def find_ground(scene: Scene, ground: str | None) -> GroundSpec:
     if not spec.flat:
         spec.triangles = _world_triangles(scene, prim, t)
     return spec
+
+
+def rect_to_ground(scene: Scene, rect: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """A ``layeredGround:rectangle`` (x min, y min, x max, y max along the stage's
+    horizontal axes: x, z on a Y-up stage) as the ground frame's x0, y0, x1, y1."""
+    a, b, c, d = rect
+    if scene.up_axis == "Y":  # ground y is -z
+        return a, -d, c, -b
+    return a, b, c, d
+
+
+def rect_from_ground(scene: Scene, rect: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """The inverse of :func:`rect_to_ground`."""
+    x0, y0, x1, y1 = rect
+    if scene.up_axis == "Y":
+        return x0, -y1, x1, -y0
+    return x0, y0, x1, y1
+
+
+def set_rest_surface(scene: Scene, kind: str, mesh: str, *, origin: str) -> None:
+    """Choose the ground's rest surface (``layeredGround:restSurface``).
+
+    kind : "ground" (the ground mesh as read), "flat" (a plane at its highest
+        point) or "mesh" (the static mesh at path ``mesh``, sampled by rays).
+    origin : where ``mesh`` came from, for error messages.
+    """
+    spec = scene.ground
+    if kind == "flat":
+        spec.triangles = None
+        spec.bottom = spec.top
+    elif kind == "mesh":
+        prim = scene.stage.GetPrimAtPath(mesh) if Sdf.Path.IsValidPathString(mesh) else None
+        if not prim:
+            raise ParameterError(f"{origin} = <{mesh}>: no such prim in @{scene.path}@")
+        if not prim.IsA(UsdGeom.Mesh):
+            raise ParameterError(f"{origin} = <{mesh}> is a {prim.GetTypeName() or 'typeless prim'}, "
+                                 f"not a Mesh")
+        if not _mesh_static(prim):
+            raise ParameterError(f"{origin} = <{mesh}> is animated; the rest surface must be static")
+        tris = _world_triangles(scene, prim, scene.stage.GetStartTimeCode())
+        spec.triangles = tris
+        spec.top, spec.bottom = float(tris[..., 2].max()), float(tris[..., 2].min())
+        spec.rest_mesh = mesh
+    elif kind != "ground":
+        raise ParameterError(f"{origin}: rest surface {kind!r} is not supported")
 
 
 def sample_rest_surface(spec: GroundSpec, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -370,8 +438,10 @@ class ColliderSource:
 
 def find_colliders(scene: Scene, names: list[str] | None, times: list[float],
                    volume: tuple[np.ndarray, np.ndarray]) -> list[ColliderSource]:
-    """The colliders to bake: the named prims, or every gprim that moves or
-    reaches into the layer volume ``(lo, hi)`` (ground frame) at some frame."""
+    """The colliders to bake: the named prims, used as named; or else every prim
+    whose ``layeredGround:enabled`` is true (LayeredGroundColliderAPI), and every
+    other gprim that moves or reaches into the layer volume ``(lo, hi)`` (ground
+    frame) at some frame, unless its ``layeredGround:enabled`` is false."""
     stage = scene.stage
     if names:
         out = []
@@ -391,9 +461,19 @@ def find_colliders(scene: Scene, names: list[str] | None, times: list[float],
     probe = times if len(times) <= 64 else [times[int(i)] for i in np.linspace(0, len(times) - 1, 64)]
     for prim in stage.Traverse():
         path = str(prim.GetPath())
-        if not prim.IsA(UsdGeom.Gprim) or path == scene.ground.path:
+        if path in (scene.ground.path, scene.ground.rest_mesh) or _in_output(path):
             continue
-        if path == tokens.GROUND_PATH or path.startswith(tokens.GROUND_PATH + "/"):
+        enabled = collider_enabled(prim)
+        if enabled is False:  # layeredGround:enabled = false: left out
+            continue
+        if enabled:  # included, whether or not detection would find it
+            if prim.GetTypeName() not in SUPPORTED:
+                raise SceneError(f"<{path}> has {tokens.COLLIDER_API} enabled but is a "
+                                 f"{prim.GetTypeName() or 'typeless prim'}; supported: "
+                                 f"{', '.join(SUPPORTED)}")
+            out.append(ColliderSource(scene, prim))
+            continue
+        if not prim.IsA(UsdGeom.Gprim):
             continue
         if UsdGeom.Imageable(prim).ComputePurpose() == UsdGeom.Tokens.guide:
             continue
@@ -408,7 +488,8 @@ def find_colliders(scene: Scene, names: list[str] | None, times: list[float],
             out.append(src)
     if not out:
         raise SceneError(f"no collider found in @{scene.path}@: no gprim moves or reaches into "
-                         f"the ground <{scene.ground.path}>; name one with --collider PRIM")
+                         f"the ground <{scene.ground.path}>; name one with --collider PRIM or "
+                         f"apply {tokens.COLLIDER_API}")
     return out
 
 

@@ -16,3 +16,10 @@ EXTENT = "extent"
 ST = "primvars:st"
 COLOR = "primvars:displayColor"
 CUSTOM_DATA_KEY = "layeredGround"
+#: Name of the schema plugin (plugInfo.json) that declares both API schemas.
+PLUGIN_NAME = "layeredGround"
+#: USD value type of each parameter kind (params.Spec.kind). Kind "path" is a
+#: relationship, not an attribute. Lengths are double, so a cell size read
+#: back reproduces the grid exactly; rule knobs are float, like UsdPhysics'.
+USD_TYPES = {"int": "int", "float": "float", "length": "double", "bool": "bool", "str": "token",
+             "floats": "float[]", "ints": "int[]", "rect": "double4", "asset": "asset"}

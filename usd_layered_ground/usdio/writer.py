@@ -102,19 +102,20 @@ class Writer:
                         self._define_tile(spec, k, r, c)
 
     def _author_params(self, prim: Usd.Prim) -> None:
-        prim.AddAppliedSchema(tokens.GROUND_API)
+        # Every value used, authored explicitly with the schema's types: readers
+        # without the plugin see no fallbacks. ApplyAPI when the plugin is loaded.
+        from .parameters import author_ground_params
+        from .scene import rect_from_ground
+
         values = self.params.values()
-        values["cell"] = self.grid.cell
-        values["spacing"] = self.grid.spacing
-        types = {"int": Sdf.ValueTypeNames.Int, "float": Sdf.ValueTypeNames.Float,
-                 "length": Sdf.ValueTypeNames.Double, "bool": Sdf.ValueTypeNames.Bool,
-                 "str": Sdf.ValueTypeNames.Token, "floats": Sdf.ValueTypeNames.FloatArray,
-                 "ints": Sdf.ValueTypeNames.IntArray}
-        for spec in SPECS:
-            v = values[spec.name]
-            attr = prim.CreateAttribute(spec.usd, types[spec.kind], custom=False)
-            attr.SetDocumentation(spec.doc)
-            attr.Set(list(v) if spec.kind in ("floats", "ints") else v)
+        for name, used in (("cell", self.grid.cell), ("spacing", self.grid.spacing)):
+            if not isinstance(values[name], float):  # Params not resolved by a Baker
+                values[name] = used
+        if values["rectangle"] is None:
+            g = self.grid
+            values["rectangle"] = rect_from_ground(self.scene, (g.x0, g.y0, g.x0 + g.nu * g.du,
+                                                                g.y0 + g.nv * g.dv))
+        author_ground_params(prim, values)
         prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:toolVersion", __version__)
         prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:contractVersion", CONTRACT_VERSION)
         prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:frameRange",

@@ -1,0 +1,225 @@
+"""The layeredGround schemas' values on a stage.
+
+Read from the input's ground prim (``LayeredGroundAPI``) and colliders
+(``LayeredGroundColliderAPI``); authored on a bake's ``/LayeredGround`` and by
+``usdlayer init``.
+
+Only authored values are read (``HasAuthoredValue``). The schema's fallbacks
+are the parameter model's defaults anyway, and a reader without the plugin
+sees no fallbacks at all, which is also why every value is authored on
+output. Each value read is a parameter source of its own, named after its
+attribute, so an error names the prim, the property and the value:
+``attribute </World/Ground>.layeredGround:layerCount = 0: must be 1 to 1024``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+from ..errors import ParameterError
+from ..params import COLLIDER_SPECS, SPEC_BY_USD, SPECS, Source, Spec
+from . import tokens
+
+_ENABLED = COLLIDER_SPECS[0]
+
+
+def has_api(prim: Usd.Prim, name: str) -> bool:
+    """Whether ``prim`` has the applied API schema ``name``, even when no plugin
+    declares it (``Usd.Prim.HasAPI`` is then false)."""
+    return name in prim.GetPrimTypeInfo().GetAppliedAPISchemas()
+
+
+def schema_registered(name: str = tokens.GROUND_API) -> bool:
+    """Whether USD's schema registry knows the API schema ``name``.
+
+    This instantiates the schema registry: call it only once stages are in use.
+    """
+    return Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(name) is not None
+
+
+def apply_api(prim: Usd.Prim, name: str) -> None:
+    """Apply an API schema: through the registry when the plugin is loaded,
+    else by name only (the file is the same)."""
+    if schema_registered(name):
+        prim.ApplyAPI(name)
+    else:
+        prim.AddAppliedSchema(name)
+
+
+def _origin(prim: Usd.Prim, prop: str) -> str:
+    return f"attribute <{prim.GetPath()}>.{prop}"
+
+
+def _number(value: Any, single: bool) -> Any:
+    """A Python number from USD. A float32 value becomes the shortest decimal that
+    rounds to it, so 0.1f reads as 0.1 and equals 0.1 given as text or a flag."""
+    if single and isinstance(value, float):
+        return float(str(np.float32(value)))
+    return value
+
+
+def _read_attribute(attr: Usd.Attribute, origin: str) -> Any:
+    """The authored default value of ``attr`` as a plain Python value."""
+    n = attr.GetNumTimeSamples()
+    if n:
+        raise ParameterError(f"{origin} has {n} time sample{'s' * (n != 1)}; parameters cannot "
+                             f"be animated: author a single value")
+    value = attr.Get()
+    if value is None:
+        raise ParameterError(f"{origin} has no value USD can read (its type is "
+                             f"{attr.GetTypeName()})")
+    type_name = attr.GetTypeName()
+    single = type_name.scalarType in (Sdf.ValueTypeNames.Float, Sdf.ValueTypeNames.Half)
+    if isinstance(value, Sdf.AssetPath):
+        return value.path
+    if isinstance(value, (str, bool, int, float)):
+        return _number(value, single)
+    try:
+        return [_number(float(x) if not isinstance(x, (int, bool)) else x, single) for x in value]
+    except TypeError:
+        return str(value)
+
+
+def read_ground_params(prim: Usd.Prim) -> list[Source]:
+    """Every authored ``layeredGround:*`` value on the ground prim, one source each.
+
+    Raises ParameterError for a property of the namespace that the schema does
+    not declare (a typo would otherwise be ignored), an animated value, or a
+    relationship with more than one target.
+    """
+    out: list[Source] = []
+    for prop in prim.GetAuthoredProperties():
+        name = prop.GetName()
+        if not name.startswith(tokens.NAMESPACE + ":"):
+            continue
+        origin = _origin(prim, name)
+        spec = SPEC_BY_USD.get(name)
+        if spec is None:
+            raise ParameterError(f"{origin} is not a {tokens.GROUND_API} property (misspelt?); "
+                                 f"usdlayer bake --help lists them")
+        if spec.kind == "path":
+            if not isinstance(prop, Usd.Relationship):
+                raise ParameterError(f"{origin} must be a relationship (rel {name} = </Path>)")
+            rel = prop
+            if not rel.HasAuthoredTargets():
+                continue
+            targets = rel.GetTargets()
+            if len(targets) > 1:
+                raise ParameterError(f"{origin} targets {len(targets)} prims "
+                                     f"({', '.join(f'<{t}>' for t in targets)}); give one")
+            out.append((origin, {spec.name: str(targets[0]) if targets else ""}))
+            continue
+        if not isinstance(prop, Usd.Attribute):
+            raise ParameterError(f"{origin} must be an attribute of type {tokens.USD_TYPES[spec.kind]}")
+        if not prop.HasAuthoredValue():
+            continue
+        out.append((origin, {spec.name: _read_attribute(prop, origin)}))
+    return out
+
+
+def collider_enabled(prim: Usd.Prim) -> bool | None:
+    """``layeredGround:enabled`` of a prim: its authored value, True when
+    ``LayeredGroundColliderAPI`` is applied without one, None when neither."""
+    attr = prim.GetAttribute(_ENABLED.usd)
+    if attr and attr.HasAuthoredValue():
+        origin = _origin(prim, _ENABLED.usd)
+        value = _read_attribute(attr, origin)
+        if not isinstance(value, bool):
+            raise ParameterError(f"{origin} = {value!r}: must be true or false")
+        return value
+    if has_api(prim, tokens.COLLIDER_API):
+        return bool(_ENABLED.default)
+    return None
+
+
+def _usd_value(spec: Spec, value: Any) -> Any:
+    if spec.kind == "length":
+        return 0.0 if value is None else float(value)  # 0: auto
+    if spec.kind == "rect":
+        return Gf.Vec4d(*(value if value is not None else (0.0, 0.0, 0.0, 0.0)))
+    if spec.kind == "floats":
+        return Vt.FloatArray(list(value))
+    if spec.kind == "ints":
+        return Vt.IntArray([int(x) for x in value])
+    if spec.kind == "asset":
+        return Sdf.AssetPath(value)
+    return value
+
+
+def _author(prim: Usd.Prim, spec: Spec, value: Any, *, doc: bool) -> None:
+    if spec.kind == "path":
+        rel = prim.CreateRelationship(spec.usd, custom=False)
+        rel.SetTargets([Sdf.Path(value)] if value else [])
+        if doc:
+            rel.SetDocumentation(spec.doc)
+        return
+    attr = prim.CreateAttribute(spec.usd, Sdf.ValueTypeNames.Find(tokens.USD_TYPES[spec.kind]),
+                                custom=False, variability=Sdf.VariabilityUniform)
+    if doc:
+        # For readers without the plugin: the file documents itself.
+        attr.SetDocumentation(spec.doc)
+    attr.Set(_usd_value(spec, value))
+
+
+def author_ground_params(prim: Usd.Prim, values: dict[str, Any], *, doc: bool = True) -> None:
+    """Apply LayeredGroundAPI to ``prim`` and author each parameter in ``values``
+    (keyed by parameter name, in SPECS order; lengths in stage units, None for
+    auto). A bake and ``usdlayer init`` pass every parameter."""
+    apply_api(prim, tokens.GROUND_API)
+    for spec in SPECS:
+        if spec.name in values:
+            _author(prim, spec, values[spec.name], doc=doc)
+
+
+def author_collider_api(prim: Usd.Prim, *, enabled: bool = True, doc: bool = True) -> None:
+    """Apply LayeredGroundColliderAPI to ``prim`` with ``enabled`` authored."""
+    apply_api(prim, tokens.COLLIDER_API)
+    _author(prim, _ENABLED, enabled, doc=doc)
+
+
+def write_init_stage(out: str | os.PathLike, scene, values: dict[str, Any],
+                     colliders: Iterable[str]) -> None:
+    """Write ``usdlayer init``'s stage: it sublayers the input by a relative
+    path, copies the stage metadata a sublayer cannot carry, applies
+    LayeredGroundAPI with every value in ``values`` to the ground prim (an
+    ``over``) and LayeredGroundColliderAPI to each collider.
+
+    The stage is written beside ``out`` and moved into place when complete.
+    """
+    out = Path(out)
+    partial = out.with_name(f"{out.stem}.partial{out.suffix}")
+    if partial.exists():
+        partial.unlink()
+    layer = Sdf.Layer.CreateNew(str(partial))
+    if layer is None:
+        raise OSError(f"cannot create @{partial}@")
+    try:
+        rel = os.path.relpath(os.path.abspath(scene.path), os.path.abspath(out.parent))
+        layer.subLayerPaths.append(Path(rel).as_posix())
+        src = scene.stage
+        src_root = src.GetRootLayer()
+        if src_root.HasDefaultPrim():
+            layer.defaultPrim = src_root.defaultPrim
+        stage = Usd.Stage.Open(layer)
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(src))
+        UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(src))
+        stage.SetTimeCodesPerSecond(src.GetTimeCodesPerSecond())
+        stage.SetFramesPerSecond(src.GetFramesPerSecond())
+        if src.HasAuthoredTimeCodeRange():
+            stage.SetStartTimeCode(src.GetStartTimeCode())
+            stage.SetEndTimeCode(src.GetEndTimeCode())
+        author_ground_params(stage.OverridePrim(scene.ground.path), values)
+        for path in colliders:
+            author_collider_api(stage.OverridePrim(path))
+        layer.Save()
+        del stage
+        os.replace(partial, out)
+    except BaseException:
+        if partial.exists():
+            partial.unlink()
+        raise
