@@ -2,6 +2,12 @@
 
 Each is a Z-up, metre, 24 fps stage with a 2 m x 2 m ground at height 0 and
 animated colliders; ``usdlayer bake samples/NAME.usda out.usdc`` bakes it.
+The ground carries LayeredGroundAPI: the preset (mud) and every parameter a
+preset does not set (the grid, the rest surface...) are authored at their
+defaults, and each collider carries LayeredGroundColliderAPI. A bake needs no
+flags, and bakes exactly what a bake with no schema and no flags did. The
+material values are left to the preset, so ``--preset`` and ``--params``
+still change them (authored values sit above both).
 """
 
 from __future__ import annotations
@@ -10,11 +16,15 @@ import math
 import os
 import sys
 
-from pxr import Gf, UsdGeom
-
-from usd_layered_ground.usdio import authoring as A
-
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))  # this checkout's package, even when another is installed
+
+from pxr import Gf, UsdGeom  # noqa: E402
+
+from usd_layered_ground.params import load_preset, merge  # noqa: E402
+from usd_layered_ground.usdio import authoring as A  # noqa: E402
+from usd_layered_ground.usdio.parameters import author_collider_api, author_ground_params  # noqa: E402
+
 R = 0.25  # ball radius, metres
 
 
@@ -23,8 +33,17 @@ def _stage(name: str, end: int):
     if os.path.exists(path):
         os.remove(path)
     stage = A.new_stage(path, up="Z", start=1, end=end)
-    A.add_ground(stage, "/World/Ground", size=(2.0, 2.0))
+    ground = A.add_ground(stage, "/World/Ground", size=(2.0, 2.0))
+    material = load_preset("mud")  # the values a preset sets: left to the preset
+    values = {k: v for k, v in merge().values().items() if k not in material}
+    author_ground_params(ground.GetPrim(), values)
     return stage
+
+
+def _save(stage, colliders: list[str]) -> None:
+    for path in colliders:
+        author_collider_api(stage.GetPrimAtPath(path))
+    stage.Save()
 
 
 def ball_drop():
@@ -32,7 +51,7 @@ def ball_drop():
     st = _stage("ball_drop", 36)
     keys = [(t, (0.0, 0.0, 0.6 + (R / 2 - 0.6) * min(1.0, (t - 1) / 19) ** 2)) for t in range(1, 37)]
     A.add_sphere(st, "/World/Ball", R, keys)
-    st.Save()
+    _save(st, ["/World/Ball"])
 
 
 def ball_angle():
@@ -40,7 +59,7 @@ def ball_angle():
     st = _stage("ball_angle", 36)
     keys = [(t, (-0.6 + 0.6 * (t - 1) / 35, 0.0, 0.45 - 0.35 * (t - 1) / 35)) for t in range(1, 37)]
     A.add_sphere(st, "/World/Ball", R, keys)
-    st.Save()
+    _save(st, ["/World/Ball"])
 
 
 def ball_slide():
@@ -48,7 +67,7 @@ def ball_slide():
     st = _stage("ball_slide", 48)
     keys = [(t, (-0.6 + 1.2 * (t - 1) / 47, 0.0, R / 2)) for t in range(1, 49)]
     A.add_sphere(st, "/World/Ball", R, keys)
-    st.Save()
+    _save(st, ["/World/Ball"])
 
 
 def ball_surface():
@@ -56,7 +75,7 @@ def ball_surface():
     st = _stage("ball_surface", 40)
     keys = [(t, (0.0, 0.0, -0.75 + 0.95 * (t - 1) / 39)) for t in range(1, 41)]
     A.add_sphere(st, "/World/Ball", R * 0.8, keys)
-    st.Save()
+    _save(st, ["/World/Ball"])
 
 
 def ball_tunnel():
@@ -73,7 +92,7 @@ def ball_tunnel():
                 keys.append((t, tuple(a[i] + (b[i] - a[i]) * u for i in range(3))))
                 break
     A.add_sphere(st, "/World/Ball", R * 0.32, keys)
-    st.Save()
+    _save(st, ["/World/Ball"])
 
 
 def xing():
@@ -107,7 +126,7 @@ def xing():
         for t in range(1, 97):
             bob = 0.03 * max(0.0, math.sin(2 * math.pi * (t / 16.0) - s * 0.9))
             sop.Set(Gf.Vec3d(-0.07 * s, 0.0, bob), t)
-    st.Save()
+    _save(st, ["/World/Twig"] + [f"/World/Worm/Segment_{s}" for s in range(5)])
 
 
 def main() -> int:

@@ -314,3 +314,25 @@ def test_rectangle_sets_the_grid_and_is_recorded(up, tmp_path):
     baked = Usd.Stage.Open(str(out))
     recorded = baked.GetPrimAtPath("/LayeredGround").GetAttribute("layeredGround:rectangle").Get()
     assert tuple(recorded) == rect
+
+
+# ----------------------------------------------------------------------
+# The samples
+
+
+@pytest.mark.parametrize("name", ["ball_drop", "xing"])
+def test_samples_carry_the_schema_at_the_defaults(name, tmp_path):
+    """A sample bakes with no flags, exactly as a bake with no schema and no flags
+    did: its ground authors the preset and every parameter a preset does not set."""
+    src = tmp_path / f"{name}.usda"
+    shutil.copy(SAMPLES / f"{name}.usda", src)
+    b = _baker(src, tmp_path)
+    assert b.scene.ground.path == "/World/Ground"
+    assert b.merged.values() == Params().values()
+    material = load_preset("mud")
+    for s in SPECS:
+        expected = "preset mud" if s.name in material else f"attribute </World/Ground>.{s.usd}"
+        assert b.merged.origin[s.name] == expected
+    stage = Usd.Stage.Open(str(src))
+    for c in b.colliders:
+        assert stage.GetPrimAtPath(c.path).HasAPI(tokens.COLLIDER_API)
