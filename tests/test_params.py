@@ -9,6 +9,8 @@ are read back from the Baker (no frame is baked) or from the output's
 
 from __future__ import annotations
 
+import warnings
+
 import pytest
 from pxr import Sdf, Usd
 
@@ -209,9 +211,13 @@ def test_unreadable_attribute_is_a_one_line_error(what, author, words, tmp_path)
 def test_preset_overridden_everywhere_warns(tmp_path):
     """A stage authoring every value leaves a --preset flag nothing to set: say so."""
     inp = _stage(tmp_path / "in.usda", **merge().values())
-    with pytest.warns(UserWarning, match="preset snow from flag --preset sets no value"):
+    with pytest.warns(UserWarning, match="preset snow from flag --preset sets no value: the "
+                                         "attributes of </World/Ground> give all of rings, "):
         p = _params(inp, tmp_path, above=[("flag --preset", {"preset": "snow"})])
     assert p.rings == 7
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the stage's own preset and values: nothing is hidden
+        assert _params(inp, tmp_path).preset == "mud"
 
 
 def test_length_zero_is_auto_and_units_convert(tmp_path):

@@ -303,12 +303,28 @@ def merge(*sources: Source) -> Params:
     p.preset = preset
     p.origin["preset"] = preset_origin
     validate(p)
-    if preset_origin != "default" and preset_values and \
-            not any(o == "preset " + preset for o in p.origin.values()):
-        # e.g. --preset on a stage that authors every value (usdlayer init's)
-        warnings.warn(f"preset {preset} from {preset_origin} sets no value: stronger sources "
-                      f"give all of {', '.join(preset_values)}", stacklevel=2)
+    _warn_if_preset_is_moot(p, preset, preset_origin, preset_values)
     return p
+
+
+def _warn_if_preset_is_moot(p: Params, preset: str, origin: str, values: dict[str, Any]) -> None:
+    """Warn when a preset chosen from one source is overridden in full by others:
+    e.g. --preset on a stage that authors every value (``usdlayer init``'s)."""
+    overriders = {p.origin[k] for k in values}
+    if origin == "default" or not values or f"preset {preset}" in overriders:
+        return
+
+    def level(o: str) -> str:
+        return "attribute" if o.startswith("attribute ") else o
+
+    if all(level(o) == level(origin) for o in overriders):
+        return  # the preset's own source sets every value too: nothing is hidden
+    def short(o: str) -> str:  # attribute </World/Ground>.layeredGround:x -> its prim's attributes
+        return f"the attributes of {o.split(' ', 1)[1].split('>', 1)[0]}>" if level(o) == "attribute" else o
+
+    others = sorted({short(o) for o in overriders if level(o) != level(origin)})
+    warnings.warn(f"preset {preset} from {origin} sets no value: {' and '.join(others)} give all of "
+                  f"{', '.join(values)}", stacklevel=3)
 
 
 def _show(v: Any) -> str:
