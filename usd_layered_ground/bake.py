@@ -20,8 +20,7 @@ from .core import collision, rules
 from .core.grid import Grid, face_centre_heights
 from .core.state import GroundState
 from .errors import BakeError, LayeredGroundError, UsageError
-from .params import DEFAULT_RESOLUTION, Params, ParamSources, parse_length, resolve, where
-from .usdio import parameters as param_io
+from .params import DEFAULT_RESOLUTION, Params, parse_length
 from .usdio import scene as scene_io
 from .usdio.writer import Writer, partial_path
 
@@ -38,10 +37,7 @@ MEMORY_FRACTION = 0.8
 class BakeRequest:
     input: str
     output: str
-    #: ParamSources: merged with the ground prim's authored attributes between
-    #: its ``below`` and ``above`` sources. A Params is used as given, and the
-    #: stage's attributes are not read.
-    params: Params | ParamSources | None = None
+    params: Params
     ground: str | None = None
     colliders: list[str] | None = None
     frames: tuple[float, float] | None = None
@@ -143,6 +139,14 @@ class Baker:
     """Holds everything a bake needs once the input is read and checked."""
 
     def __init__(self, request: BakeRequest):
+        """``request.params`` is a :class:`~usd_layered_ground.params.ParamSources`,
+        merged with the ground prim's authored ``layeredGround:*`` attributes
+        between its ``below`` and ``above`` sources, or a Params used as given
+        (the stage's attributes are then not read), or None (the stage's
+        attributes over the defaults)."""
+        from .params import ParamSources, resolve, where
+        from .usdio import parameters as param_io
+
         check_output(request)
         self.request = request
         stage = scene_io.open_stage(request.input)

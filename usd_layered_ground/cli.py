@@ -14,7 +14,7 @@ import warnings
 
 from . import __version__
 from .errors import LayeredGroundError, UsageError
-from .params import SPECS, ParamSources, load_params_file, preset_names
+from .params import SPECS, load_params_file, merge, preset_names
 
 log = logging.getLogger("usdlayer")
 
@@ -24,30 +24,11 @@ examples:
   usdlayer bake shot.usda out.usdc --ground /World/Mud --collider /World/Ball --frames 1:120
   usdlayer bake shot.usda out.usdc --preset snow --layers 24 --spacing 1cm --cell 1cm
 
-Without --ground, the prim carrying LayeredGroundAPI is the ground, or else
-the one static mesh lying flat across the up axis. Without --collider, every
-gprim with LayeredGroundColliderAPI enabled, and every other gprim that moves or
-reaches into the layer volume, collides, unless its layeredGround:enabled is
-false. Lengths take stage units or a unit suffix (2cm, 0.5m). The output
-sublayers the input; the input is never modified. OUT is written beside itself
-as OUT's stem + '.partial' and moved into place when complete.
-
-Parameters come from, weakest first: the defaults, the preset, the --params
-file, the layeredGround:* attributes authored on the input's ground prim
-(LayeredGroundAPI; usdlayer init writes them all), and the flags.
-"""
-
-EPILOG_INIT = """\
-examples:
-  usdlayer init shot.usda shot_ground.usda --ground /World/Mud --preset snow
-  usdlayer bake shot_ground.usda out.usdc
-
-OUT sublayers IN (which is never modified) and holds overs: LayeredGroundAPI on
-the ground prim with every parameter authored (0 for auto lengths), and
-LayeredGroundColliderAPI (layeredGround:enabled = true) on each collider that a
-bake would detect. Edit the values in a DCC, then bake OUT with no flags. Since
-every value is authored, a preset given to that bake changes only the preset
-name: choose the preset here.
+Without --ground, the one static mesh lying flat across the up axis is the
+ground. Without --collider, every gprim that moves, or that reaches into the
+layer volume, collides. Lengths take stage units or a unit suffix (2cm, 0.5m).
+The output sublayers the input; the input is never modified. OUT is written
+beside itself as OUT's stem + '.partial' and moved into place when complete.
 """
 
 
@@ -62,6 +43,30 @@ def _frames(text: str) -> tuple[float, float]:
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, exit 2
         self.exit(2, f"usdlayer: error: {message} (see usdlayer {self.prog.split()[-1]} --help)\n")
+
+
+EPILOG_SCHEMA = """
+The stage can carry the parameters: without --ground, the prim carrying
+LayeredGroundAPI is the ground; without --collider, a gprim whose
+layeredGround:enabled (LayeredGroundColliderAPI) is true collides even where
+detection would miss it, and one whose value is false is left out.
+Parameters come from, weakest first: the defaults, the preset, the --params
+file, the layeredGround:* attributes authored on the input's ground prim
+(usdlayer init writes them all), and the flags.
+"""
+
+EPILOG_INIT = """\
+examples:
+  usdlayer init shot.usda shot_ground.usda --ground /World/Mud --preset snow
+  usdlayer bake shot_ground.usda out.usdc
+
+OUT sublayers IN (which is never modified) and holds overs: LayeredGroundAPI on
+the ground prim with every parameter authored (0 for auto lengths), and
+LayeredGroundColliderAPI (layeredGround:enabled = true) on each collider that a
+bake would detect. Edit the values in a DCC, then bake OUT with no flags. Since
+every value is authored, a preset given to that bake only warns: choose the
+preset here.
+"""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -95,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     verb = b.add_mutually_exclusive_group()
     verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
     verb.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
-    b.epilog = EPILOG_BAKE + "\nparameters (TOML key, USD attribute: meaning):\n" + "\n".join(
+    b.epilog = EPILOG_BAKE + EPILOG_SCHEMA + "\nparameters (TOML key, USD attribute: meaning):\n" + "\n".join(
         f"  {s.name}, {s.usd}:\n      {s.doc}" for s in SPECS)
 
     n = sub.add_parser("init", help="write a stage whose ground carries every parameter",
@@ -173,6 +178,8 @@ class _Progress:
 def _cmd_bake(args: argparse.Namespace) -> int:
     from .bake import Baker, BakeRequest
 
+    from .params import ParamSources
+
     # The stage's own attributes go between the parameter file and the flags;
     # the Baker merges them once it has found the ground prim.
     below = []
@@ -208,19 +215,6 @@ def _cmd_bake(args: argparse.Namespace) -> int:
               f"{1000 * total / max(1, len(report.frames)):.1f} ms/frame (collision "
               f"{s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)",
               file=sys.stderr)
-    return 0
-
-
-def _cmd_init(args: argparse.Namespace) -> int:
-    from .init import init_stage
-
-    below = [(f"parameter file @{args.params}@", load_params_file(args.params))] if args.params else []
-    above = [("flag --preset", {"preset": args.preset})] if args.preset else []
-    result = init_stage(args.input, args.output, ParamSources(below, above), ground=args.ground,
-                        overwrite=args.overwrite)
-    colliders = ", ".join(f"<{c}>" for c in result.colliders) or "none"
-    print(f"usdlayer: wrote @{args.output}@: LayeredGroundAPI on <{result.ground}> (preset "
-          f"{result.params.preset}); LayeredGroundColliderAPI on {colliders}", file=sys.stderr)
     return 0
 
 
@@ -272,6 +266,20 @@ def _cmd_preview(args: argparse.Namespace) -> int:
 
     preview(args.baked, frame=args.frame, slice_spec=args.slice, top=args.top,
             output=args.output, width=args.width)
+    return 0
+
+
+def _cmd_init(args: argparse.Namespace) -> int:
+    from .init import init_stage
+    from .params import ParamSources
+
+    below = [(f"parameter file @{args.params}@", load_params_file(args.params))] if args.params else []
+    above = [("flag --preset", {"preset": args.preset})] if args.preset else []
+    result = init_stage(args.input, args.output, ParamSources(below, above), ground=args.ground,
+                        overwrite=args.overwrite)
+    colliders = ", ".join(f"<{c}>" for c in result.colliders) or "none"
+    print(f"usdlayer: wrote @{args.output}@: LayeredGroundAPI on <{result.ground}> (preset "
+          f"{result.params.preset}); LayeredGroundColliderAPI on {colliders}", file=sys.stderr)
     return 0
 
 

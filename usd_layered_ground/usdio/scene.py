@@ -16,7 +16,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom
 
 from ..core import shapes
 from ..core.collision import Posed
-from ..errors import InputError, ParameterError, SceneError, UsageError
+from ..errors import InputError, SceneError, UsageError
 from . import tokens
 from .parameters import collider_enabled, has_api
 
@@ -284,6 +284,8 @@ def set_rest_surface(scene: Scene, kind: str, mesh: str, *, origin: str) -> None
         point) or "mesh" (the static mesh at path ``mesh``, sampled by rays).
     origin : where ``mesh`` came from, for error messages.
     """
+    from ..errors import ParameterError
+
     spec = scene.ground
     if kind == "flat":
         spec.triangles = None
