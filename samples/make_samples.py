@@ -2,12 +2,13 @@
 
 Each is a Z-up, metre, 24 fps stage with a 2 m x 2 m ground at height 0 and
 animated colliders; ``usdlayer bake samples/NAME.usda out.usdc`` bakes it.
-The ground carries LayeredGroundAPI: the preset (mud) and every parameter a
-preset does not set (the grid, the rest surface...) are authored at their
-defaults, and each collider carries LayeredGroundColliderAPI. A bake needs no
-flags, and bakes exactly what a bake with no schema and no flags did. The
-material values are left to the preset, so ``--preset`` and ``--params``
-still change them (authored values sit above both).
+The ground carries LayeredGroundAPI with the values that have a flag authored
+at their defaults (the preset, layer count, cell size, spacing and tile size),
+and each collider carries LayeredGroundColliderAPI. A bake needs no flags, and
+bakes exactly what a bake with no schema and no flags did. Authored values sit
+above ``--params``, so only values a flag can still override are authored;
+the rest are left to the preset and ``--params`` (and read as the schema's
+fallbacks in a DCC with the plugin).
 """
 
 from __future__ import annotations
@@ -21,11 +22,13 @@ sys.path.insert(0, os.path.dirname(HERE))  # this checkout's package, even when 
 
 from pxr import Gf, UsdGeom  # noqa: E402
 
-from usd_layered_ground.params import load_preset, merge  # noqa: E402
+from usd_layered_ground.params import merge  # noqa: E402
 from usd_layered_ground.usdio import authoring as A  # noqa: E402
 from usd_layered_ground.usdio.parameters import author_collider_api, author_ground_params  # noqa: E402
 
 R = 0.25  # ball radius, metres
+#: The parameters authored on each ground: those with a command-line flag.
+AUTHORED = ("preset", "layers", "cell", "spacing", "tile")
 
 
 def _stage(name: str, end: int):
@@ -34,9 +37,8 @@ def _stage(name: str, end: int):
         os.remove(path)
     stage = A.new_stage(path, up="Z", start=1, end=end)
     ground = A.add_ground(stage, "/World/Ground", size=(2.0, 2.0))
-    material = load_preset("mud")  # the values a preset sets: left to the preset
-    values = {k: v for k, v in merge().values().items() if k not in material}
-    author_ground_params(ground.GetPrim(), values)
+    defaults = merge().values()
+    author_ground_params(ground.GetPrim(), {k: defaults[k] for k in AUTHORED})
     return stage
 
 

@@ -140,7 +140,7 @@ INVALID = {
     "ring heights of length 5 with 7 rings": (
         {"ring_heights": (0.1, 0.3, 0.1, 0.0, 0.0)},
         ["</World/Ground>.layeredGround:ringHeights", "[0.1, 0.3, 0.1, 0, 0]", "5 values",
-         "layeredGround:ringCount is 7"]),
+         "rings = 7 (layeredGround:ringCount, from preset mud)"]),
     "negative spacing": (
         {"spacing": -0.02},
         ["</World/Ground>.layeredGround:layerSpacing", "-0.02", "> 0"]),
@@ -149,7 +149,7 @@ INVALID = {
         ["</World/Ground>.layeredGround:filterSizes", "[1, 1, 0, 2, 3, 3, 3]", "1 to 32"]),
     "unknown preset": (
         {"preset": "clay"},
-        ["</World/Ground>.layeredGround:preset", "'clay'", "mud, sand, snow"]),
+        ["</World/Ground>.layeredGround:preset", "unknown preset 'clay'", "mud, sand, snow"]),
     "height field image": (
         {"rest_height_field": "terrain.exr"},
         ["</World/Ground>.layeredGround:restHeightField", "terrain.exr", "not supported"]),

@@ -320,10 +320,15 @@ def test_rectangle_sets_the_grid_and_is_recorded(up, tmp_path):
 # The samples
 
 
+#: The values the samples author: those a flag of usdlayer bake can override.
+FLAGGED = ("preset", "layers", "cell", "spacing", "tile")
+
+
 @pytest.mark.parametrize("name", ["ball_drop", "xing"])
 def test_samples_carry_the_schema_at_the_defaults(name, tmp_path):
     """A sample bakes with no flags, exactly as a bake with no schema and no flags
-    did: its ground authors the preset and every parameter a preset does not set."""
+    did: its ground authors, at their defaults, the values that have a flag (so
+    --params keeps working for all the others)."""
     src = tmp_path / f"{name}.usda"
     shutil.copy(SAMPLES / f"{name}.usda", src)
     b = _baker(src, tmp_path)
@@ -331,8 +336,11 @@ def test_samples_carry_the_schema_at_the_defaults(name, tmp_path):
     assert b.merged.values() == Params().values()
     material = load_preset("mud")
     for s in SPECS:
-        expected = "preset mud" if s.name in material else f"attribute </World/Ground>.{s.usd}"
+        expected = (f"attribute </World/Ground>.{s.usd}" if s.name in FLAGGED else
+                    "preset mud" if s.name in material else "default")
         assert b.merged.origin[s.name] == expected
     stage = Usd.Stage.Open(str(src))
     for c in b.colliders:
         assert stage.GetPrimAtPath(c.path).HasAPI(tokens.COLLIDER_API)
+    help_text = cli.build_parser()._subparsers._group_actions[0].choices["bake"].format_help()
+    assert all(f"--{name} " in help_text for name in FLAGGED)

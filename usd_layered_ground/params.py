@@ -286,8 +286,8 @@ def merge(*sources: Source) -> Params:
             preset, preset_origin = values["preset"], origin
     names = preset_names()
     if preset not in names:
-        raise ParameterError(f"{where(preset_origin, 'preset')} = {_show(preset)}: unknown "
-                             f"preset; known presets: {', '.join(names)}")
+        raise ParameterError(f"{where(preset_origin, 'preset')}: unknown preset {preset!r}; "
+                             f"known presets: {', '.join(names)}")
     preset_values = load_preset(preset)
     p = Params()
     p.origin = {s.name: "default" for s in SPECS}
@@ -464,9 +464,9 @@ def validate(p: Params) -> None:
     for name in ("ring_heights", "filter_sizes"):
         n = len(getattr(p, name))
         if n != p.rings:
-            _fail(p, name, f"has {n} value{'s' * (n != 1)} but {SPEC_BY_NAME['rings'].usd} is "
-                           f"{p.rings} (from {p.origin.get('rings', 'default')}); give one value "
-                           f"per ring")
+            _fail(p, name, f"has {n} value{'s' * (n != 1)} but rings = {p.rings} "
+                           f"({SPEC_BY_NAME['rings'].usd}, from {p.origin.get('rings', 'default')}); "
+                           f"give one value per ring")
     if p.rest_surface == "mesh" and not p.rest_mesh:
         _fail(p, "rest_surface", f"needs {SPEC_BY_NAME['rest_mesh'].usd} to target a mesh")
     if p.rest_surface == "heightField":
