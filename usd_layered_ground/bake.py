@@ -139,12 +139,39 @@ class Baker:
     """Holds everything a bake needs once the input is read and checked."""
 
     def __init__(self, request: BakeRequest):
+        """``request.params`` is a :class:`~usd_layered_ground.params.ParamSources`,
+        merged with the ground prim's authored ``layeredGround:*`` attributes
+        between its ``below`` and ``above`` sources, or a Params used as given
+        (the stage's attributes are then not read), or None (the stage's
+        attributes over the defaults)."""
+        from .params import ParamSources, resolve, where
+        from .usdio import parameters as param_io
+
         check_output(request)
         self.request = request
         stage = scene_io.open_stage(request.input)
         self.scene = scene_io.read_scene(stage, request.input, ground=request.ground)
         self.frames = scene_io.timecodes(stage, request.frames)
-        self.params = request.params
+        # The ground prim must be known before its attributes can be read:
+        # parameters merge here, after the scene, and are all validated before
+        # anything is written.
+        given = request.params if request.params is not None else ParamSources()
+        if isinstance(given, Params):
+            merged = given
+        else:
+            ground_prim = stage.GetPrimAtPath(self.scene.ground.path)
+            merged = given.merge(param_io.read_ground_params(ground_prim))
+        #: the merged parameters, auto values still auto (what ``usdlayer init`` authors)
+        self.merged = merged
+        scene_io.set_rest_surface(self.scene, merged.rest_surface, merged.rest_mesh,
+                                  origin=where(merged.origin.get("rest_mesh", "default"), "rest_mesh"))
+        if merged.rectangle is not None:
+            self.scene.ground.rect = scene_io.rect_to_ground(self.scene, merged.rectangle)
+        x0, y0, x1, y1 = self.scene.ground.rect
+        #: the parameters used, auto values resolved: the output records these
+        self.params = resolve(merged, size=(x1 - x0, y1 - y0),
+                              meters_per_unit=self.scene.meters_per_unit,
+                              rectangle=scene_io.rect_from_ground(self.scene, self.scene.ground.rect))
         self.grid = make_grid(self.scene, self.params)
         check_memory(self.grid)
         g = self.grid

@@ -45,6 +45,30 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"usdlayer: error: {message} (see usdlayer {self.prog.split()[-1]} --help)\n")
 
 
+EPILOG_SCHEMA = """
+The stage can carry the parameters: without --ground, the prim carrying
+LayeredGroundAPI is the ground; without --collider, a gprim whose
+layeredGround:enabled (LayeredGroundColliderAPI) is true collides even where
+detection would miss it, and one whose value is false is left out.
+Parameters come from, weakest first: the defaults, the preset, the --params
+file, the layeredGround:* attributes authored on the input's ground prim
+(usdlayer init writes them all), and the flags.
+"""
+
+EPILOG_INIT = """\
+examples:
+  usdlayer init shot.usda shot_ground.usda --ground /World/Mud --preset snow
+  usdlayer bake shot_ground.usda out.usdc
+
+OUT sublayers IN (which is never modified) and holds overs: LayeredGroundAPI on
+the ground prim with every parameter authored (0 for auto lengths), and
+LayeredGroundColliderAPI (layeredGround:enabled = true) on each collider that a
+bake would detect. Edit the values in a DCC, then bake OUT with no flags. Since
+every value is authored, a preset given to that bake only warns: choose the
+preset here.
+"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="usdlayer", description=(
         "Bake footprints, trails and tunnels into a layered ground, as time-sampled USD."),
@@ -79,8 +103,24 @@ def build_parser() -> argparse.ArgumentParser:
     verb = b.add_mutually_exclusive_group()
     verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
     verb.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
-    b.epilog = EPILOG_BAKE + "\nparameters (TOML key, USD attribute: meaning):\n" + "\n".join(
+    b.epilog = EPILOG_BAKE + EPILOG_SCHEMA + "\nparameters (TOML key, USD attribute: meaning):\n" + "\n".join(
         f"  {s.name}, {s.usd}:\n      {s.doc}" for s in SPECS)
+
+    n = sub.add_parser("init", help="write a stage whose ground carries every parameter",
+                       description="Write OUT, a stage that sublayers IN and applies the "
+                                   "LayeredGroundAPI schema, with every parameter authored, to the "
+                                   "ground prim, and LayeredGroundColliderAPI to the colliders a "
+                                   "bake would detect.",
+                       epilog=EPILOG_INIT, formatter_class=argparse.RawDescriptionHelpFormatter)
+    n.add_argument("input", metavar="IN", help="input stage (.usda, .usdc, .usd)")
+    n.add_argument("output", metavar="OUT", help="stage to write (.usda for editing by hand)")
+    n.add_argument("--ground", metavar="PRIM", help="path of the ground mesh, e.g. /World/Ground "
+                                                    "(default: found as bake finds it)")
+    n.add_argument("--preset", metavar="NAME", help=f"material preset whose values are authored: "
+                                                    f"{', '.join(preset_names())} (default mud)")
+    n.add_argument("--params", metavar="FILE.toml", help="parameter file whose values are authored "
+                                                         "(over the preset's, as in bake)")
+    n.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
 
     d = sub.add_parser("diff", help="compare two bakes sample by sample",
                        description="Compare two bakes attribute by attribute and time sample by "
@@ -141,12 +181,16 @@ class _Progress:
 def _cmd_bake(args: argparse.Namespace) -> int:
     from .bake import Baker, BakeRequest
 
-    sources = []
+    from .params import ParamSources
+
+    # The stage's own attributes go between the parameter file and the flags;
+    # the Baker merges them once it has found the ground prim.
+    below = []
     if args.params:
-        sources.append((f"parameter file @{args.params}@", load_params_file(args.params)))
+        below.append((f"parameter file @{args.params}@", load_params_file(args.params)))
     flags = {k: getattr(args, k) for k in ("preset", "layers", "spacing", "cell", "tile")}
-    sources.append(("command line", {k: v for k, v in flags.items() if v is not None}))
-    params = merge(*sources)
+    above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
+    params = ParamSources(below, above)
     request = BakeRequest(args.input, args.output, params, ground=args.ground,
                           colliders=args.collider, frames=args.frames, overwrite=args.overwrite)
     baker = Baker(request)
@@ -252,8 +296,22 @@ def _cmd_preview(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_init(args: argparse.Namespace) -> int:
+    from .init import init_stage
+    from .params import ParamSources
+
+    below = [(f"parameter file @{args.params}@", load_params_file(args.params))] if args.params else []
+    above = [("flag --preset", {"preset": args.preset})] if args.preset else []
+    result = init_stage(args.input, args.output, ParamSources(below, above), ground=args.ground,
+                        overwrite=args.overwrite)
+    colliders = ", ".join(f"<{c}>" for c in result.colliders) or "none"
+    print(f"usdlayer: wrote @{args.output}@: LayeredGroundAPI on <{result.ground}> (preset "
+          f"{result.params.preset}); LayeredGroundColliderAPI on {colliders}", file=sys.stderr)
+    return 0
+
+
 COMMANDS = {"bake": _cmd_bake, "diff": _cmd_diff, "validate": _cmd_validate, "info": _cmd_info,
-            "preview": _cmd_preview}
+            "preview": _cmd_preview, "init": _cmd_init}
 
 
 def main(argv: list[str] | None = None) -> int:
