@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 import traceback
 import warnings
 
 from . import __version__
-from .errors import LayeredGroundError, UsageError
+from .errors import Interrupted, LayeredGroundError, UsageError
 from .params import SPECS, load_params_file, merge, preset_names
 
 log = logging.getLogger("usdlayer")
@@ -29,6 +30,13 @@ ground. Without --collider, every gprim that moves, or that reaches into the
 layer volume, collides. Lengths take stage units or a unit suffix (2cm, 0.5m).
 The output sublayers the input; the input is never modified. OUT is written
 beside itself as OUT's stem + '.partial' and moved into place when complete.
+
+Faults: SIGINT or SIGTERM stops the bake after the current frame and keeps
+the partial file (exit 130 or 143; a second signal stops at once). After a
+stop, a crash or a kill, the same command with --resume continues from the
+last saved frame (every save_every frames) and gives the same OUT as a bake
+that was never interrupted. While it runs, a bake holds OUT's name + '.lock'
+beside OUT; a second bake to the same OUT refuses.
 """
 
 
@@ -73,6 +81,13 @@ def build_parser() -> argparse.ArgumentParser:
         spec = next(s for s in SPECS if s.name == name)
         b.add_argument(f"--{name}", metavar=metavar, type=typ, help=spec.doc)
     b.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    b.add_argument("--resume", action="store_true",
+                   help="continue an interrupted bake from the last frame its partial file saved; "
+                        "IN and every parameter must be those of the interrupted bake (with no "
+                        "partial file, bake from the first frame)")
+    b.add_argument("--skip-bad-frames", action="store_true",
+                   help="ignore a collider, with a warning, at the frames where its transform, points "
+                        "or size are not finite, instead of failing")
     verb = b.add_mutually_exclusive_group()
     verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
     verb.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
@@ -135,6 +150,41 @@ class _Progress:
             self.bar.close()
 
 
+class _StopSignals:
+    """SIGINT and SIGTERM during a bake: the first asks it to stop after the
+    current frame (saving a checkpoint), a second one stops it at once. Before
+    and after the frame loop, a signal stops the command at once."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.baker = None
+        self._old = {}
+
+    def __enter__(self):
+        try:
+            self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        except ValueError:  # not the main thread: leave signals alone
+            self._old = {}
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self.baker = None
+        return False
+
+    def _handle(self, signum, frame):
+        baker = self.baker
+        if baker is not None and baker.running and baker.stop_requested is None:
+            baker.request_stop(signum)
+            return
+        raise Interrupted(f"stopped by {signal.Signals(signum).name}", signum=signum)
+
+
+_STOPS = _StopSignals()
+
+
 def _cmd_bake(args: argparse.Namespace) -> int:
     from .bake import Baker, BakeRequest
 
@@ -147,6 +197,8 @@ def _cmd_bake(args: argparse.Namespace) -> int:
     request = BakeRequest(args.input, args.output, params, ground=args.ground,
                           colliders=args.collider, frames=args.frames, overwrite=args.overwrite)
     baker = Baker(request)
+    request.resume, request.skip_bad_frames = args.resume, args.skip_bad_frames
+    _STOPS.baker = baker
     g = baker.grid
     if not args.quiet:
         print(f"usdlayer: ground <{baker.scene.ground.path}>: {g.nu} x {g.nv} faces of "
@@ -166,7 +218,8 @@ def _cmd_bake(args: argparse.Namespace) -> int:
     if not args.quiet:
         s = report.seconds
         total = sum(s.values())
-        print(f"usdlayer: wrote @{args.output}@: {len(report.frames)} frames, "
+        resumed = f" (resumed at frame {baker.frames[report.resumed_at]:g})" if report.resumed_at else ""
+        print(f"usdlayer: wrote @{args.output}@{resumed}: {len(report.frames)} frames, "
               f"{sum(f.carved for f in report.frames)} faces carved, {report.samples_written} samples, "
               f"{1000 * total / max(1, len(report.frames)):.1f} ms/frame (collision "
               f"{s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)",
@@ -244,7 +297,13 @@ def main(argv: list[str] | None = None) -> int:
 
     warnings.showwarning = show_warning
     try:
+        if args.command == "bake":
+            with _STOPS:
+                return COMMANDS[args.command](args)
         return COMMANDS[args.command](args)
+    except Interrupted as exc:
+        print(f"usdlayer: {exc}", file=sys.stderr)
+        return exc.exit_code
     except LayeredGroundError as exc:
         if verbose:
             traceback.print_exc()

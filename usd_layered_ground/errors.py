@@ -32,3 +32,45 @@ class SceneError(InputError):
 
 class BakeError(LayeredGroundError):
     """A bake failed while running (bad collider data, a write error)."""
+
+
+class ColliderFrameError(SceneError):
+    """A collider's data is unusable at one time: a non-finite transform or
+    point, a negative radius, no points. ``usdlayer bake --skip-bad-frames``
+    ignores the collider at such frames instead of failing."""
+
+    def __init__(self, message: str, *, path: str, time: float):
+        super().__init__(message)
+        self.path = path
+        self.time = time
+
+
+class OutputLockedError(UsageError):
+    """Another bake holds OUT's lock file: nothing was computed or written."""
+
+
+class ResumeError(UsageError):
+    """``--resume`` cannot continue a partial bake: it belongs to another input
+    or other parameters, or it is damaged. The partial file is left as it is."""
+
+
+class WriteError(BakeError):
+    """Writing the partial file or moving it onto OUT failed (disk full, I/O).
+
+    ``kept`` tells whether the partial file was kept, rolled back to its last
+    checkpoint, for ``--resume``.
+    """
+
+    def __init__(self, message: str, *, kept: bool = False):
+        super().__init__(message)
+        self.kept = kept
+
+
+class Interrupted(BakeError):
+    """The bake stopped on a signal. Exit code 128 + the signal number (130 for
+    SIGINT, 143 for SIGTERM), as a shell reports a process killed by it."""
+
+    def __init__(self, message: str, *, signum: int):
+        super().__init__(message)
+        self.signum = signum
+        self.exit_code = 128 + signum

@@ -16,7 +16,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom
 
 from ..core import shapes
 from ..core.collision import Posed
-from ..errors import InputError, SceneError, UsageError
+from ..errors import BakeError, ColliderFrameError, InputError, SceneError, UsageError
 from . import tokens
 
 IMPLICIT = ("Sphere", "Cube", "Capsule", "Cylinder")
@@ -48,12 +48,12 @@ def open_stage(path: str) -> Usd.Stage:
 
 
 def _first_reason(exc: Exception) -> str:
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    for ln in lines:
-        if ln.lower().startswith(("error in", "- ")):
-            continue
-        return ln[:300]
-    return (lines[0] if lines else type(exc).__name__)[:300]
+    """USD's own reason for a Tf error, on one line: the first error's message
+    without the C++ function, file and line that precede it."""
+    text = " ".join(str(exc).split())
+    first = text.split(" Error in '")[0]
+    reason = first.split(" : ", 1)[-1].strip().strip("'")
+    return (reason or type(exc).__name__)[:300]
 
 
 def usd_matrix(m: Gf.Matrix4d) -> np.ndarray:
@@ -317,8 +317,8 @@ class ColliderSource:
     def _num(self, attr: Usd.Attribute, t: float) -> float:
         v = attr.Get(t)
         if v is None or not math.isfinite(v) or v < 0:
-            raise SceneError(f"collider <{self.path}> has {attr.GetName()} = {v} at time {t:g}; "
-                             f"it must be a finite number >= 0")
+            raise ColliderFrameError(f"collider <{self.path}> has {attr.GetName()} = {v} at time {t:g}; "
+                                     f"it must be a finite number >= 0", path=self.path, time=t)
         return float(v)
 
     def _mesh_shape(self, t: float):
@@ -330,19 +330,27 @@ class ColliderSource:
             return self._mesh_cache[1]
         pts = attr.Get(t)
         if pts is None or len(pts) == 0:
-            raise SceneError(f"collider <{self.path}> has no points at time {t:g}")
+            raise ColliderFrameError(f"collider <{self.path}> has no points at time {t:g}",
+                                     path=self.path, time=t)
         v = np.asarray(pts, dtype=np.float64)
         if not np.all(np.isfinite(v)):
             bad = int(np.flatnonzero(~np.all(np.isfinite(v), axis=1))[0])
-            raise SceneError(f"collider <{self.path}> has a non-finite point (index {bad}: "
-                             f"{tuple(v[bad])}) at time {t:g}")
+            raise ColliderFrameError(f"collider <{self.path}> has a non-finite point (index {bad}: "
+                                     f"{_vec(v[bad])}) at time {t:g}", path=self.path, time=t)
         if self._topology is None or UsdGeom.Mesh(self.prim).GetFaceVertexIndicesAttr().ValueMightBeTimeVarying():
             self._topology = triangulate(self.prim, t)
         tri = self._topology
         if len(tri) and (tri.max() >= len(v) or tri.min() < 0):
-            raise SceneError(f"collider <{self.path}> has a face vertex index out of range "
-                             f"(0..{len(v) - 1}) at time {t:g}")
-        shape = shapes.MeshShape(v, tri, name=f"<{self.path}>")
+            raise ColliderFrameError(f"collider <{self.path}> has a face vertex index out of range "
+                                     f"(0..{len(v) - 1}) at time {t:g}", path=self.path, time=t)
+        try:
+            shape = shapes.MeshShape(v, tri, name=f"<{self.path}>")
+        except BakeError:
+            # Every face has zero area (all points coincide, or lie on a line):
+            # the mesh has no inside at this time.
+            raise ColliderFrameError(f"collider <{self.path}> has no face of non-zero area at time "
+                                     f"{t:g} (do all its points coincide?)", path=self.path,
+                                     time=t) from None
         if self._static_shape is None and self._mesh_cache is None:
             with warnings.catch_warnings():
                 warnings.simplefilter("default")
@@ -354,18 +362,58 @@ class ColliderSource:
         return shape
 
     def pose(self, t: float) -> Posed:
+        """The collider at time t, in the ground frame.
+
+        Raises :class:`ColliderFrameError` when its data at t is unusable: a
+        non-finite or singular transform, non-finite points or sizes.
+        """
         m = usd_matrix(UsdGeom.XformCache(t).GetLocalToWorldTransform(self.prim))
         if not np.all(np.isfinite(m)):
-            raise SceneError(f"collider <{self.path}> has a non-finite world transform at time {t:g}")
+            raise ColliderFrameError(f"collider <{self.path}> has a non-finite transform at time "
+                                     f"{t:g}{self._bad_op(t)}", path=self.path, time=t)
         to_g = self.scene.to_ground @ m
-        if abs(np.linalg.det(to_g[:3, :3])) < 1e-300:
-            raise SceneError(f"collider <{self.path}> has a singular (zero-scale) transform at time {t:g}")
+        det = np.linalg.det(to_g[:3, :3])
+        if not math.isfinite(det) or abs(det) < 1e-300:
+            raise ColliderFrameError(f"collider <{self.path}> has a singular (zero-scale) transform "
+                                     f"at time {t:g}", path=self.path, time=t)
         shape = self._shape(t)
         posed = Posed(self.path, shape, to_g)
+        lo, hi = posed.ground_bounds
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ColliderFrameError(f"collider <{self.path}> is too large or too far away to pose "
+                                     f"at time {t:g} (its bound overflows)", path=self.path, time=t)
         if self.kind == "Mesh":
             v = shape.vertices
             posed.extra["ground_vertices"] = v @ to_g[:3, :3].T + to_g[:3, 3]
         return posed
+
+    def _bad_op(self, t: float) -> str:
+        """``": </World/Ball.xformOp:translate> = (nan, 0, 1)"``: the first
+        transform op, on the collider or an ancestor, with a non-finite value at t."""
+        p = self.prim
+        while p and not p.IsPseudoRoot():
+            xf = UsdGeom.Xformable(p)
+            if xf:
+                for op in xf.GetOrderedXformOps():
+                    v = op.Get(t)
+                    if v is None:
+                        continue
+                    try:
+                        arr = np.asarray(v, dtype=np.float64)
+                    except (TypeError, ValueError):
+                        continue
+                    if not np.all(np.isfinite(arr)):
+                        return f": <{op.GetAttr().GetPath()}> = {_vec(arr)}"
+            p = p.GetParent()
+        return ""
+
+
+def _vec(v) -> str:
+    """A value for a message: ``(nan, 0, 1.5)``, or one number."""
+    arr = np.asarray(v, dtype=np.float64)
+    if arr.ndim == 0:
+        return f"{float(arr):g}"
+    return "(" + ", ".join(_vec(x) for x in arr) + ")"
 
 
 def find_colliders(scene: Scene, names: list[str] | None, times: list[float],

@@ -8,20 +8,37 @@ of its old value, so linear interpolation never blends across the gap.
 
 The bake writes to a partial file beside OUT and moves it into place when it
 is complete, so a failed bake never leaves a half-written OUT.
+
+Checkpoints and resume. Every ``save_every`` frames the partial file is saved,
+with a *resume record*: an ``over`` prim ``</LayeredGroundResume>`` (never
+part of OUT: :meth:`Writer.finish` removes it) whose ``customData`` holds the
+last complete frame, the input's fingerprint, the settings and the running
+totals as JSON, and whose attributes hold what the contract's float32 samples
+cannot give back exactly: each top-layer tile's float64 displacement and its
+rim-locked vertices, written only for the tiles that changed since the last
+checkpoint. Everything else is read back from the samples themselves
+(:meth:`Writer.resume`). A crate save appends in place; if it fails (disk
+full), the file is rolled back to its last checkpoint (:func:`_crate_snapshot`).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
+import signal
+import struct
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from .. import CONTRACT_VERSION, __version__
 from ..core.grid import Grid
 from ..core.state import NORMALS, OPACITY, POINTS, GroundState
+from ..errors import ResumeError, WriteError
 from ..params import SPECS, Params
 from . import tokens
 from .scene import Scene
@@ -30,10 +47,149 @@ _BASE_COLOR = np.array([0.58, 0.45, 0.33])  # mud brown: the top layer's display
 _DEEPEST_SHADE = 0.35  # the bottom layer is this fraction as bright as the top
 
 
+#: The over prim of a partial file that holds its resume record.
+RESUME_NAME = "LayeredGroundResume"
+RESUME_PATH = "/" + RESUME_NAME
+#: Version of the resume record; a partial with another version is not resumed.
+RESUME_FORMAT = 1
+#: A crate save rewrites the file's structural sections in place. Up to this
+#: many bytes of them are kept in RAM during a save, to roll a failed save back.
+ROLLBACK_MAX_BYTES = 256 * 2**20
+_CRATE_MAGIC = b"PXR-USDC"
+_CRATE_BOOTSTRAP = 88  # ident[8], version[8], tocOffset int64, reserved int64[8]
+
+
 def partial_path(out: str | os.PathLike) -> Path:
     """The file a bake writes before moving it to OUT (same folder, same format)."""
     out = Path(out)
     return out.with_name(f"{out.stem}.partial{out.suffix}")
+
+
+def lock_path(out: str | os.PathLike) -> Path:
+    """The lock file of a bake to OUT: OUT's name + ``.lock``, beside it."""
+    out = Path(out)
+    return out.with_name(out.name + ".lock")
+
+
+def tf_reason(exc: Exception) -> str:
+    """USD's own reason for a Tf error, on one line, without the C++ location."""
+    text = " ".join(str(exc).split())
+    first = text.split(" Error in '")[0]
+    return first.split(" : ", 1)[-1].strip().strip("'") or type(exc).__name__
+
+
+def read_record(path: str | os.PathLike) -> dict | None:
+    """The resume record saved in a partial file, or None when it holds none
+    (no checkpoint was saved yet, or it is a finished bake).
+
+    The file is read fresh from disk, whatever this process holds in memory.
+    Raises ResumeError when it cannot be read as USD at all.
+    """
+    path = os.fspath(path)
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(path)
+    except Tf.ErrorException as exc:
+        raise ResumeError(f"the partial bake @{path}@ is damaged: {tf_reason(exc)}") from None
+    if layer is None:
+        raise ResumeError(f"the partial bake @{path}@ is damaged: USD cannot read it")
+    spec = layer.GetPrimAtPath(RESUME_PATH)
+    if not spec:
+        return None
+    text = dict(spec.customData).get(tokens.NAMESPACE, {}).get("resume")
+    try:
+        record = json.loads(text)
+    except (TypeError, ValueError):
+        raise ResumeError(f"the partial bake @{path}@ has a damaged resume record") from None
+    record["sublayers"] = list(layer.subLayerPaths)
+    return record
+
+
+@dataclass
+class TileState:
+    """One tile as the partial file holds it at its last complete frame.
+
+    opacity : (fh, fw) uint8 — 255 opaque, 0 carved
+    normals : (fh + 1, fw + 1, 3) float32 — ground-frame unit normals
+    points : (fh + 1, fw + 1, 3) float32 — stage-frame points (top layer only, else None)
+    """
+
+    layer: int
+    row: int
+    col: int
+    opacity: np.ndarray
+    normals: np.ndarray
+    points: np.ndarray | None
+
+
+def _crate_snapshot(path: Path) -> tuple[bytes, int, int, bytes] | None:
+    """What a crate save may overwrite: the bootstrap header and everything
+    from the first structural section to the end of the file.
+
+    Saving a crate file that is already on disk appends: it writes the new
+    data over its old structural sections and rewrites the header. Those
+    bytes, put back, restore the file as it was. None when the file is not a
+    crate file this code understands, or its tail is too large to hold.
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_CRATE_BOOTSTRAP)
+            if len(head) < _CRATE_BOOTSTRAP or head[:8] != _CRATE_MAGIC:
+                return None
+            toc = struct.unpack_from("<q", head, 16)[0]
+            size = os.fstat(f.fileno()).st_size
+            if not _CRATE_BOOTSTRAP <= toc < size:
+                return None
+            f.seek(toc)
+            count = struct.unpack("<Q", f.read(8))[0]
+            if count > 64:
+                return None
+            sections = [struct.unpack("<16sqq", f.read(32)) for _ in range(count)]
+            start = min((sec[1] for sec in sections), default=_CRATE_BOOTSTRAP)
+            if not _CRATE_BOOTSTRAP <= start <= toc or size - start > ROLLBACK_MAX_BYTES:
+                return None
+            f.seek(start)
+            return head, start, size, f.read(size - start)
+    except (OSError, struct.error):
+        return None
+
+
+def _crate_restore(path: Path, snapshot: tuple[bytes, int, int, bytes]) -> bool:
+    """Put a :func:`_crate_snapshot` back. Writes only inside the file's old
+    extent, so it needs no free space. True when it succeeded."""
+    head, start, size, tail = snapshot
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError:
+        return False
+    try:
+        os.ftruncate(fd, size)
+        os.pwrite(fd, tail, start)
+        os.pwrite(fd, head, 0)
+        os.fsync(fd)
+        return True
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+
+
+class _SignalsHeld:
+    """Defers SIGINT and SIGTERM while a file is being saved, so a stop request
+    never lands between a save and its bookkeeping (main thread only)."""
+
+    _SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+    def __enter__(self):
+        try:
+            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, self._SIGNALS)
+        except (ValueError, OSError, AttributeError):
+            self._old = None
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
+        return False
 
 
 def layer_color(k: int, layers: int) -> Gf.Vec3f:
@@ -56,6 +212,7 @@ class Writer:
         self.crate = self.out.suffix.lower() in (".usdc", ".usd")
         self._R = scene.from_ground[:3, :3]  # ground -> stage rotation
         self.stage: Usd.Stage | None = None
+        self.layer: Sdf.Layer | None = None
         self._attrs: dict[tuple[int, int, int], dict[str, Sdf.Path]] = {}
         shape = (grid.layers, grid.tiles_v, grid.tiles_u)
         self._last = {OPACITY: np.full(shape, -np.inf), NORMALS: np.full(shape, -np.inf),
@@ -65,11 +222,17 @@ class Writer:
 
     # ------------------------------------------------------------------
     def begin(self) -> None:
-        if self.partial.exists():
-            self.partial.unlink()
-        layer = Sdf.Layer.CreateNew(str(self.partial))
+        """Create the partial file and author everything but the samples."""
+        try:
+            if os.path.lexists(self.partial):
+                self.partial.unlink()  # a symbolic link is removed, never followed
+            layer = Sdf.Layer.CreateNew(str(self.partial))
+        except OSError as exc:
+            raise WriteError(f"cannot create @{self.partial}@: {exc.strerror or exc}") from None
+        except Tf.ErrorException as exc:
+            raise WriteError(f"cannot create @{self.partial}@: {tf_reason(exc)}") from None
         if layer is None:
-            raise OSError(f"cannot create @{self.partial}@")
+            raise WriteError(f"cannot create @{self.partial}@")
         rel = os.path.relpath(os.path.abspath(self.scene.path), os.path.abspath(self.out.parent))
         layer.subLayerPaths.append(Path(rel).as_posix())
         stage = Usd.Stage.Open(layer)
@@ -277,17 +440,173 @@ class Writer:
                     self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack([pts.min(0), pts.max(0)])), t)
                     self._last[POINTS][key] = t
 
-    def checkpoint(self) -> None:
-        """Save what is authored so far. Crate saves append, so RAM stays bounded."""
-        if self.crate:
-            self.stage.GetRootLayer().Save()
+    def checkpoint(self, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
+                   locked: dict[tuple[int, int], np.ndarray]) -> None:
+        """Save what is authored so far, with the resume record of the frames it holds.
+
+        Crate saves append, so RAM stays bounded; a text partial is rewritten whole.
+
+        record : JSON-able — the last complete frame, fingerprints, running totals
+        displacement : {(row, col): (fh + 1, fw + 1) float64} — top-layer tiles
+            whose displacement changed since the last checkpoint, stage units
+        locked : {(row, col): (fh + 1, fw + 1) bool} — top-layer tiles whose
+            rim-locked vertices changed since the last checkpoint
+        """
+        layer = self.layer
+        with Sdf.ChangeBlock():
+            spec = layer.GetPrimAtPath(RESUME_PATH) or Sdf.PrimSpec(layer, RESUME_NAME, Sdf.SpecifierOver)
+            for (r, c), d in displacement.items():
+                self._resume_attr(spec, f"displacement_{r:03d}_{c:03d}", Sdf.ValueTypeNames.DoubleArray,
+                                  Vt.DoubleArray.FromNumpy(np.ascontiguousarray(d, np.float64).ravel()))
+            for (r, c), m in locked.items():
+                self._resume_attr(spec, f"locked_{r:03d}_{c:03d}", Sdf.ValueTypeNames.IntArray,
+                                  Vt.IntArray.FromNumpy(np.flatnonzero(m).astype(np.int32)))
+            spec.SetInfo("customData", {tokens.NAMESPACE: {"resume": json.dumps(
+                {**record, "format": RESUME_FORMAT}, sort_keys=True)}})
+        self._save()
+
+    @staticmethod
+    def _resume_attr(spec: Sdf.PrimSpec, name: str, typ, value) -> None:
+        attr = spec.attributes.get(name)
+        if attr is None:
+            attr = Sdf.AttributeSpec(spec, name, typ, Sdf.VariabilityVarying, True)
+        attr.default = value
+
+    def _save(self) -> None:
+        """Save the partial file; on failure roll a crate file back to its last
+        save and raise WriteError."""
+        snapshot = _crate_snapshot(self.partial) if self.crate else None
+        with _SignalsHeld():
+            try:
+                ok, reason = self.layer.Save(), "USD could not save it"
+            except Tf.ErrorException as exc:
+                ok, reason = False, tf_reason(exc)
+            if not ok:
+                if snapshot is not None:
+                    _crate_restore(self.partial, snapshot)
+                raise WriteError(f"cannot save @{self.partial}@: {reason}")
 
     def finish(self) -> None:
-        self.stage.GetRootLayer().Save()
-        os.replace(self.partial, self.out)
-
-    def abort(self) -> None:
+        """Drop the resume record, save, and move the partial file onto OUT."""
+        if self.layer.GetPrimAtPath(RESUME_PATH):
+            del self.layer.pseudoRoot.nameChildren[RESUME_NAME]
+        self._save()
         try:
-            self.partial.unlink()
+            os.replace(self.partial, self.out)
+        except OSError as exc:
+            raise WriteError(f"cannot move @{self.partial}@ onto @{self.out}@: {exc.strerror or exc}; "
+                             f"the complete bake is left in @{self.partial}@", kept=True) from None
+
+    def abort(self, *, keep: bool = False) -> None:
+        """Let go of the partial file; remove it unless ``keep``."""
+        self.stage = None
+        self.layer = None
+        if keep:
+            return
+        try:
+            if os.path.lexists(self.partial):
+                self.partial.unlink()
         except OSError:
             pass
+
+    # ------------------------------------------------------------------
+    # Resume
+
+    def _tile_attr_paths(self, k: int, r: int, c: int) -> dict[str, Sdf.Path]:
+        base = Sdf.Path(self.tile_path(k, r, c))
+        names = {OPACITY: tokens.OPACITY, "holes": tokens.HOLES, NORMALS: tokens.NORMALS,
+                 POINTS: tokens.POINTS, "extent": tokens.EXTENT}
+        return {key: base.AppendProperty(name) for key, name in names.items()}
+
+    def reopen(self) -> None:
+        """Open the partial file again, to continue it (``--resume``)."""
+        path = str(self.partial)
+        try:
+            layer = Sdf.Layer.Find(path)
+            if layer is not None:
+                layer.Reload(True)  # whatever this process still holds, the file is the truth
+            else:
+                layer = Sdf.Layer.FindOrOpen(path)
+        except Tf.ErrorException as exc:
+            raise ResumeError(f"the partial bake @{path}@ is damaged: {tf_reason(exc)}") from None
+        if layer is None:
+            raise ResumeError(f"the partial bake @{path}@ is damaged: USD cannot read it")
+        self.layer = layer
+
+    def tiles(self, last: float) -> Iterator[TileState]:
+        """Every tile of the reopened partial file at its last sample (at most ``last``).
+
+        Sets up the held-key bookkeeping as if this writer had written those
+        samples. Samples after ``last`` (none, unless the file was tampered
+        with) are erased. Raises ResumeError when a tile is missing or has no
+        sample.
+        """
+        layer, path = self.layer, str(self.partial)
+        g = self.grid
+        R = self._R.astype(np.float32)
+        for k in range(g.layers):
+            for r in range(g.tiles_v):
+                for c in range(g.tiles_u):
+                    key = (k, r, c)
+                    paths = self._tile_attr_paths(k, r, c)
+                    if layer.GetAttributeAtPath(paths[OPACITY]) is None:
+                        raise ResumeError(f"the partial bake @{path}@ lacks <{paths[OPACITY]}>; "
+                                          f"it is damaged or from another version")
+                    self._attrs[key] = paths
+                    kinds = [(OPACITY, ("holes",)), (NORMALS, ())] + ([(POINTS, ("extent",))] if k == 0 else [])
+                    for kind, companions in kinds:
+                        times = [t for t in layer.ListTimeSamplesForPath(paths[kind]) if t <= last]
+                        if not times:
+                            raise ResumeError(f"the partial bake @{path}@ has no sample of "
+                                              f"<{paths[kind]}> up to time {last:g}; it is damaged")
+                        self._last[kind][key] = times[-1]
+                        for name in (kind, *companions):
+                            for t in layer.ListTimeSamplesForPath(paths[name]):
+                                if t > last:
+                                    layer.EraseTimeSample(paths[name], t)
+                    j0, j1, i0, i1 = g.tile_faces(r, c)
+                    op = np.asarray(layer.QueryTimeSample(paths[OPACITY], self._last[OPACITY][key]))
+                    opacity = np.rint(op.astype(np.float64) * 255).astype(np.uint8).reshape(j1 - j0, i1 - i0)
+                    n = np.asarray(layer.QueryTimeSample(paths[NORMALS], self._last[NORMALS][key]))
+                    # Written as n @ R.T with R a signed permutation: this undoes it exactly.
+                    normals = (n.reshape(-1, 3) @ R).astype(np.float32).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
+                    points = None
+                    if k == 0:
+                        points = np.asarray(layer.QueryTimeSample(paths[POINTS], self._last[POINTS][key]),
+                                            dtype=np.float32).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
+                    yield TileState(k, r, c, opacity, normals, points)
+
+    def resume_arrays(self) -> tuple[dict[tuple[int, int], np.ndarray], dict[tuple[int, int], np.ndarray]]:
+        """The exact top-layer state saved with the resume record.
+
+        Returns ``(displacement, locked)``: {(row, col): (fh + 1, fw + 1)
+        float64 displacement, stage units} and {(row, col): (fh + 1, fw + 1)
+        bool}, for the tiles that ever had one.
+        """
+        spec = self.layer.GetPrimAtPath(RESUME_PATH)
+        disp: dict[tuple[int, int], np.ndarray] = {}
+        locked: dict[tuple[int, int], np.ndarray] = {}
+        if not spec:
+            return disp, locked
+        g = self.grid
+        for attr in spec.attributes:
+            kind, _, rc = attr.name.partition("_")
+            try:
+                r, c = (int(x) for x in rc.split("_"))
+                j0, j1, i0, i1 = g.tile_faces(r, c)
+            except ValueError:
+                continue
+            shape = (j1 - j0 + 1, i1 - i0 + 1)
+            value = np.asarray(attr.default)
+            if kind == "displacement" and value.size == shape[0] * shape[1]:
+                disp[(r, c)] = value.astype(np.float64).reshape(shape)
+            elif kind == "locked":
+                m = np.zeros(shape[0] * shape[1], dtype=bool)
+                m[value[(value >= 0) & (value < m.size)]] = True
+                locked[(r, c)] = m.reshape(shape)
+        return disp, locked
+
+    def expected_points(self, r: int, c: int) -> np.ndarray:
+        """(fh + 1, fw + 1, 3) float32 — top-layer points of a tile, as written from the state."""
+        j0, j1, i0, i1 = self.grid.tile_faces(r, c)
+        return self._points(0, r, c).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)

@@ -1,0 +1,704 @@
+"""Bad input and faults (issue 6): one test per row of the issue's table.
+
+Every row checks the exit code, that the message names the problem (the prim,
+the time, the value) on one line with no traceback, and that nothing is left
+beside OUT unless the row says so. Most rows run ``usdlayer`` in this process
+(``main``); signals, kills, file-size limits and dropped privileges run it in
+a subprocess, through ``tests/driver.py`` where a fault must be injected at a
+chosen frame.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+from usd_layered_ground.bake import Baker, BakeRequest, check_memory
+from usd_layered_ground.cli import main
+from usd_layered_ground.diff import diff_files
+from usd_layered_ground.errors import UsageError
+from usd_layered_ground.params import merge
+from usd_layered_ground.usdio import authoring as A
+from usd_layered_ground.validate import validate_file
+
+from .conftest import ROOT, read_layer
+
+FAST = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-q"]
+DRIVER = ROOT / "tests" / "driver.py"
+
+
+# ----------------------------------------------------------------------
+# Helpers
+
+
+def shot(path: Path, *, start=1, end=12, collider="ball", up="Z", keys=None) -> Path:
+    """A 1 x 1 ground at height 0 and a ball that sinks in and moves along."""
+    st = A.new_stage(str(path), start=start, end=end, up=up)
+    A.add_ground(st, "/World/Ground", size=(1, 1))
+    if collider == "ball":
+        keys = keys or [(start, (-0.25, 0.0, 0.25)), (end, (0.25, 0.05, -0.08))]
+        A.add_sphere(st, "/World/Ball", 0.15, keys)
+    st.Save()
+    return path
+
+
+def cli(*args) -> tuple[int, str]:
+    """Run ``usdlayer`` in this process: (exit code, stderr)."""
+    import io
+    from contextlib import redirect_stderr
+
+    buf = io.StringIO()
+    with redirect_stderr(buf):
+        code = main([str(a) for a in args])
+    return code, buf.getvalue()
+
+
+def run(*args, env=None, prefix=(), **kw) -> subprocess.CompletedProcess:
+    """Run ``usdlayer`` (or the fault driver, when DRIVER_* is in env) in a subprocess."""
+    exe = [sys.executable, str(DRIVER)] if env and any(k.startswith("DRIVER_") for k in env) \
+        else [sys.executable, "-m", "usd_layered_ground.cli"]
+    return subprocess.run([*prefix, *exe, *map(str, args)], capture_output=True, text=True, cwd=ROOT,
+                          env={**os.environ, **(env or {})}, **kw)
+
+
+def start(*args, env) -> subprocess.Popen:
+    """Start the fault driver; returns once it printed ``driver: ready``."""
+    proc = subprocess.Popen([sys.executable, str(DRIVER), *map(str, args)], cwd=ROOT, text=True,
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, env={**os.environ, **env})
+    line = proc.stderr.readline()
+    assert "driver: ready" in line, line + proc.stderr.read()
+    return proc
+
+
+def one_error_line(err: str) -> str:
+    """The message, checked to be one line with no traceback and no USD noise."""
+    lines = [ln for ln in err.splitlines() if "warning:" not in ln]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err and "Error in '" not in err, err
+    return lines[0]
+
+
+def leftovers(folder: Path, *keep: Path) -> set[str]:
+    """Files in ``folder`` other than ``keep``."""
+    return {p.name for p in folder.iterdir()} - {Path(k).name for k in keep}
+
+
+def digest(path: Path) -> str:
+    return hashlib.blake2b(Path(path).read_bytes(), digest_size=16).hexdigest()
+
+
+def all_values(path: Path):
+    """Every authored value of every tile attribute: (attribute path, time, ndarray)."""
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    out = []
+
+    def visit(p):
+        spec = layer.GetObjectAtPath(p)
+        if isinstance(spec, Sdf.AttributeSpec):
+            if spec.default is not None:
+                out.append((p, None, spec.default))
+            for t in layer.ListTimeSamplesForPath(p):
+                out.append((p, t, layer.QueryTimeSample(p, t)))
+
+    layer.Traverse("/LayeredGround", visit)
+    return out
+
+
+def assert_finite(path: Path) -> None:
+    for p, t, v in all_values(path):
+        try:
+            arr = np.asarray(v, dtype=np.float64)
+        except (TypeError, ValueError):
+            continue
+        assert np.all(np.isfinite(arr)), f"<{p}> at {t} is not finite"
+
+
+def unprivileged():
+    """A command prefix that runs a subprocess without the power to ignore
+    file permissions: root keeps its uid but drops CAP_DAC_OVERRIDE."""
+    if os.geteuid() != 0:
+        return ()
+    if not shutil.which("setpriv"):
+        pytest.skip("running as root, and setpriv is missing to drop CAP_DAC_OVERRIDE")
+    caps = "-dac_override,-dac_read_search"
+    return ("setpriv", f"--bounding-set={caps}", f"--inh-caps={caps}", "--")
+
+
+# ----------------------------------------------------------------------
+# IN
+
+
+@pytest.mark.parametrize("case", ["missing", "directory", "unreadable"])
+def test_input_missing_directory_or_unreadable_exit_1_naming_it(tmp_path, case):
+    inp = tmp_path / "in.usda"
+    if case == "directory":
+        inp.mkdir()
+    elif case == "unreadable":
+        shot(inp)
+        inp.chmod(0)
+    if case == "unreadable":
+        res = run("bake", inp, tmp_path / "o.usdc", *FAST, prefix=unprivileged())
+        code, err = res.returncode, res.stderr
+    else:
+        code, err = cli("bake", inp, tmp_path / "o.usdc", *FAST)
+    assert code == 1, err
+    line = one_error_line(err)
+    assert f"@{inp}@" in line
+    assert {"missing": "does not exist", "directory": "is a directory",
+            "unreadable": "not readable"}[case] in line
+    assert leftovers(tmp_path, inp) == set()
+
+
+@pytest.mark.parametrize("case, reason", [
+    ("garbage.usdc", "bootstrap section corrupt"),
+    ("garbage.usda", "not a valid usda layer"),
+    ("truncated.usdc", "possibly truncated"),
+    ("readme.usda", "not a valid usda layer"),
+])
+def test_input_that_is_not_usd_cannot_open_with_usds_reason(tmp_path, case, reason):
+    inp = tmp_path / case
+    if case.startswith("garbage"):
+        inp.write_bytes(np.random.default_rng(6).integers(0, 256, 3000, dtype=np.uint8).tobytes())
+    elif case == "truncated.usdc":
+        Sdf.Layer.FindOrOpen(str(shot(tmp_path / "src.usda"))).Export(str(tmp_path / "full.usdc"))
+        data = (tmp_path / "full.usdc").read_bytes()
+        inp.write_bytes(data[:len(data) // 2])
+    else:
+        inp.write_text("Ball tunnel shot\n================\n\nBake it with usdlayer.\n")
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *FAST)
+    assert code == 1
+    line = one_error_line(err)
+    assert line.startswith(f"usdlayer: error: cannot open @{inp}@: ") and reason in line
+    assert not list(tmp_path.glob("o*"))
+
+
+def test_stage_with_no_prims_says_so(tmp_path):
+    inp = tmp_path / "empty.usda"
+    inp.write_text("#usda 1.0\n")
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *FAST)
+    assert code == 1 and "holds no prims" in one_error_line(err)
+    assert leftovers(tmp_path, inp) == set()
+
+
+def test_no_time_range_and_no_frames_says_what_is_missing(tmp_path):
+    inp = shot(tmp_path / "in.usda")
+    layer = Sdf.Layer.FindOrOpen(str(inp))
+    layer.ClearStartTimeCode()
+    layer.ClearEndTimeCode()
+    layer.Save()
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *FAST)
+    assert code == 1
+    line = one_error_line(err)
+    assert "no time range" in line and "--frames" in line
+    assert leftovers(tmp_path, inp) == set()
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *FAST, "--frames", "1:12")
+    assert code == 0, err
+
+
+@pytest.mark.parametrize("case", ["none", "several"])
+def test_ground_missing_or_ambiguous_lists_candidates(tmp_path, case):
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=4)
+    if case == "several":
+        A.add_ground(st, "/World/GroundA", size=(1, 1))
+        A.add_ground(st, "/World/GroundB", size=(1, 1), center=(3, 0))
+    A.add_sphere(st, "/World/Ball", 0.1, [(1, (0, 0, 0.2)), (4, (0, 0, 0))])
+    st.Save()
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *FAST)
+    assert code == 1
+    line = one_error_line(err)
+    if case == "none":
+        assert "no ground found" in line and "--ground" in line
+    else:
+        assert "</World/GroundA>" in line and "</World/GroundB>" in line
+    assert leftovers(tmp_path, inp) == set()
+
+
+@pytest.mark.parametrize("case", ["none", "missing", "xform", "scope"])
+def test_no_collider_or_a_bad_collider_flag_exit_1(tmp_path, case):
+    inp = shot(tmp_path / "in.usda", collider=None if case == "none" else "ball")
+    st = Usd.Stage.Open(str(inp))
+    UsdGeom.Scope.Define(st, "/World/Looks")
+    st.Save()
+    flags = {"none": [], "missing": ["--collider", "/World/Bal"], "xform": ["--collider", "/World"],
+             "scope": ["--collider", "/World/Looks"]}[case]
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *FAST, *flags)
+    assert code == 1
+    line = one_error_line(err)
+    expect = {"none": "no collider found", "missing": "--collider </World/Bal>: no such prim",
+              "xform": "--collider </World> is a Xform", "scope": "--collider </World/Looks> is a Scope"}
+    assert expect[case] in line, line
+    assert leftovers(tmp_path, inp) == set()
+
+
+# ----------------------------------------------------------------------
+# Colliders that are legal but odd
+
+
+def test_collider_that_never_touches_leaves_the_ground_untouched_with_a_warning(tmp_path):
+    inp = shot(tmp_path / "in.usda", keys=[(1, (-0.3, 0, 1.0)), (12, (0.3, 0, 0.8))])
+    out = tmp_path / "o.usdc"
+    code, err = cli("bake", inp, out, *FAST, "--collider", "/World/Ball")
+    assert code == 0, err
+    assert "usdlayer: warning: collider </World/Ball> never touched the ground </World/Ground>" in err
+    assert "frames 1:12" in err and err.count("\n") == 1
+    st = Usd.Stage.Open(str(out))
+    for prim in st.Traverse():
+        if prim.IsA(UsdGeom.Mesh) and prim.GetPath().HasPrefix("/LayeredGround"):
+            mesh = UsdGeom.Mesh(prim)
+            for attr in (mesh.GetHoleIndicesAttr(), mesh.GetPointsAttr(), mesh.GetNormalsAttr(),
+                         UsdGeom.PrimvarsAPI(prim).GetPrimvar("normals").GetAttr()):
+                assert len(attr.GetTimeSamples()) <= 1, f"{attr.GetPath()} changed"
+            assert len(mesh.GetHoleIndicesAttr().Get(12)) == 0
+            pts = np.asarray(mesh.GetPointsAttr().Get(12))
+            k = int(prim.GetParent().GetName().split("_")[1])
+            np.testing.assert_allclose(pts[:, 2], -k * 0.05, atol=1e-7)
+    assert leftovers(tmp_path, inp, out) == set()
+
+
+def test_static_collider_carves_once_at_the_first_frame_with_no_motion(tmp_path):
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=8)
+    A.add_ground(st, "/World/Ground", size=(1, 1))
+    rock = UsdGeom.Sphere.Define(st, "/World/Rock")
+    rock.CreateRadiusAttr(0.2)
+    UsdGeom.Xformable(rock).AddTranslateOp().Set(Gf.Vec3d(0, 0, 0.05))
+    st.Save()
+    out = tmp_path / "o.usdc"
+    req = BakeRequest(str(inp), str(out), merge(("test", {"cell": 0.05, "layers": 4, "tile": 8})))
+    report = Baker(req).run()
+    assert report.colliders == ["/World/Rock"]
+    assert report.frames[0].carved > 0 and all(f.carved == 0 for f in report.frames[1:])
+    assert all(f.cases == {"/World/Rock": "none"} for f in report.frames)
+    stage = Usd.Stage.Open(str(out))
+    carved_tiles = 0
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh) and prim.GetPath().HasPrefix("/LayeredGround"):
+            holes = UsdGeom.Mesh(prim).GetHoleIndicesAttr()
+            assert holes.GetTimeSamples() == [1.0], f"{holes.GetPath()} changed after the first frame"
+            carved_tiles += len(holes.Get(1)) > 0
+    assert carved_tiles > 0
+    assert validate_file(out) == []
+
+
+def _bad_shot(tmp_path, what: str) -> Path:
+    """A ball whose transform, or a box whose points, is not finite at time 5."""
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=9)
+    A.add_ground(st, "/World/Ground", size=(1, 1))
+    if what in ("nan-translate", "inf-scale"):
+        ball = A.add_sphere(st, "/World/Ball", 0.15, [(t, (-0.3 + 0.075 * t, 0, 0.1)) for t in range(1, 10)])
+        if what == "nan-translate":
+            UsdGeom.Xformable(ball).GetOrderedXformOps()[0].Set(Gf.Vec3d(math.nan, 0, 0.1), 5)
+        else:
+            op = UsdGeom.Xformable(ball).AddScaleOp()
+            for t in range(1, 10):
+                op.Set(Gf.Vec3f(1, 1, 1) if t != 5 else Gf.Vec3f(math.inf, 1, 1), t)
+    else:
+        import trimesh
+
+        box = trimesh.creation.box(extents=(0.3, 0.3, 0.3))
+        v = np.asarray(box.vertices)
+        frames = {t: v + [-0.3 + 0.075 * t, 0, 0.1] for t in range(1, 10)}
+        frames[5] = frames[5].copy()
+        frames[5][3] = [0.0, math.nan, 0.1]
+        A.add_mesh(st, "/World/Box", v, np.asarray(box.faces), points_by_time=frames)
+    st.Save()
+    return inp
+
+
+@pytest.mark.parametrize("what, needle", [
+    ("nan-translate", "collider </World/Ball> has a non-finite transform at time 5: "
+                      "</World/Ball.xformOp:translate> = (nan, 0, 0.1)"),
+    ("inf-scale", "collider </World/Ball> has a non-finite transform at time 5: "
+                  "</World/Ball.xformOp:scale> = (inf, 1, 1)"),
+    ("nan-point", "collider </World/Box> has a non-finite point (index 3: (0, nan, 0.1)) at time 5"),
+])
+def test_non_finite_collider_data_fails_naming_prim_time_and_value(tmp_path, what, needle):
+    inp = _bad_shot(tmp_path, what)
+    out = tmp_path / "o.usdc"
+    code, err = cli("bake", inp, out, *FAST)
+    assert code == 1
+    assert needle in one_error_line(err)
+    assert leftovers(tmp_path, inp) == set(), "the partial file is removed"
+
+
+@pytest.mark.parametrize("what", ["nan-translate", "nan-point"])
+def test_skip_bad_frames_ignores_the_collider_at_those_frames(tmp_path, what):
+    inp = _bad_shot(tmp_path, what)
+    out = tmp_path / "o.usdc"
+    code, err = cli("bake", inp, out, *FAST, "--skip-bad-frames")
+    assert code == 0, err
+    prim = "</World/Ball>" if what == "nan-translate" else "</World/Box>"
+    warn = [ln for ln in err.splitlines() if ln.startswith("usdlayer: warning:")]
+    assert len(warn) == 1 and prim in warn[0] and "at time 5" in warn[0] and "--skip-bad-frames" in warn[0]
+    assert_finite(out)
+    assert validate_file(out) == []
+    # At time 5 nothing moved: the ground at 5 is the ground at 4.
+    stage = Usd.Stage.Open(str(out))
+    state = {t: [read_layer(stage, k, t) for k in range(4)] for t in (4, 5, 6)}
+
+    def same(a, b):
+        return all(np.allclose(x, y, rtol=0, atol=1e-6) for la, lb in zip(a, b) for x, y in zip(la, lb))
+
+    assert same(state[4], state[5]) and not same(state[5], state[6])
+    assert leftovers(tmp_path, inp, out) == set()
+
+
+@pytest.mark.parametrize("case", ["open", "degenerate", "flat"])
+def test_open_or_degenerate_mesh_warns_falls_back_and_stays_finite(tmp_path, case):
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.3, 0.3, 0.3))
+    v, f = np.asarray(box.vertices), np.asarray(box.faces)
+    if case == "open":
+        f = f[2:]  # one side missing: an open shell
+    elif case == "degenerate":
+        v = np.vstack([v, v[:1]])
+        f = np.vstack([f, [[0, 0, 1], [0, 8, 1], [2, 2, 2]]])  # zero-area faces
+    else:
+        v = np.array([[-0.2, -0.2, 0], [0.2, -0.2, 0], [0.2, 0.2, 0], [-0.2, 0.2, 0.0]])
+        f = np.array([[0, 1, 2], [0, 2, 3]])  # a flat quad: no inside at all
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=6)
+    A.add_ground(st, "/World/Ground", size=(1, 1))
+    A.add_mesh(st, "/World/Rock", v, f, points_by_time={t: v + [0, 0, 0.2 - 0.05 * t] for t in range(1, 7)})
+    st.Save()
+    out = tmp_path / "o.usdc"
+    code, err = cli("bake", inp, out, *FAST)
+    assert code == 0, err
+    expect = {"open": "is not a closed, consistently wound mesh",
+              "degenerate": "has 3 zero-area face(s); they are ignored",
+              "flat": "is not a closed, consistently wound mesh"}[case]
+    assert f"usdlayer: warning: collider </World/Rock> {expect}" in err
+    assert_finite(out)
+    assert validate_file(out) == []
+
+
+# ----------------------------------------------------------------------
+# Parameters and memory
+
+
+@pytest.mark.parametrize("flags, needle", [
+    (["--spacing", "-1"], "spacing"),
+    (["--layers", "0"], "layerCount"),
+    (["--preset", "clay"], "unknown preset 'clay'"),
+    (["--params", "RINGS"], "has 2 values but rings = 7"),
+])
+def test_bad_parameters_exit_2_before_any_file(tmp_path, flags, needle):
+    inp = shot(tmp_path / "in.usda")
+    (tmp_path / "rings.toml").write_text("ring_heights = [0.1, 0.2]\n")
+    flags = [str(tmp_path / "rings.toml") if f == "RINGS" else f for f in flags]
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *flags)
+    assert code == 2
+    assert needle in one_error_line(err)
+    assert leftovers(tmp_path, inp, tmp_path / "rings.toml") == set()
+
+
+def test_grid_too_large_for_memory_exit_2_before_allocating(tmp_path, monkeypatch):
+    inp = shot(tmp_path / "in.usda")
+    res = run("bake", inp, tmp_path / "o.usdc", "--cell", "1e-5", "--layers", "64", "-q")
+    assert res.returncode == 2, res.stderr
+    line = one_error_line(res.stderr)
+    assert "a 100000 x 100000-face, 64-layer ground needs about" in line
+    assert "GiB, over the limit of" in line and "--cell" in line
+    assert leftovers(tmp_path, inp) == set()
+
+    # In process: nothing grid-sized is allocated before the check refuses.
+    from usd_layered_ground import bake as bake_mod
+    from usd_layered_ground.usdio import scene as scene_io
+
+    def forbidden(*a, **k):
+        raise AssertionError("allocated before the memory check")
+
+    monkeypatch.setattr(scene_io, "sample_rest_surface", forbidden)
+    monkeypatch.setattr(bake_mod, "GroundState", forbidden)
+    monkeypatch.setattr(bake_mod, "face_centre_heights", forbidden)
+    checked = []
+    monkeypatch.setattr(bake_mod, "check_memory", lambda g: (checked.append(g), check_memory(g)))
+    req = BakeRequest(str(inp), str(tmp_path / "o.usdc"), merge(("t", {"cell": 1e-5, "layers": 64})))
+    with pytest.raises(UsageError, match="over the limit"):
+        Baker(req)
+    assert checked and checked[0].nu == 100_000
+
+
+def test_memory_check_runs_before_allocation_in_a_subprocess(tmp_path):
+    """Peak memory of the refused 100k x 100k x 64 bake stays that of a tiny one."""
+    inp = shot(tmp_path / "in.usda")
+    code = ("import resource, sys; sys.path.insert(0, %r); from usd_layered_ground.cli import main; "
+            "rc = main(sys.argv[1:]); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); "
+            "sys.exit(rc)") % str(ROOT)
+    res = subprocess.run([sys.executable, "-c", code, "bake", str(inp), str(tmp_path / "o.usdc"),
+                          "--cell", "1e-5", "--layers", "64", "-q"], capture_output=True, text=True)
+    assert res.returncode == 2, res.stderr
+    assert int(res.stdout.split()[-1]) < 1024 * 1024, "peak RSS (KiB) under 1 GiB"
+
+
+# ----------------------------------------------------------------------
+# OUT
+
+
+@pytest.mark.parametrize("case", ["same", "nodir", "readonly", "exists"])
+def test_output_refusals_leave_in_and_out_untouched(tmp_path, case):
+    inp = shot(tmp_path / "in.usda")
+    before = digest(inp)
+    folder = tmp_path / "ro"
+    out = {"same": inp, "nodir": tmp_path / "missing" / "o.usdc", "readonly": folder / "o.usdc",
+           "exists": tmp_path / "o.usdc"}[case]
+    if case == "readonly":
+        folder.mkdir()
+        folder.chmod(0o555)
+    if case == "exists":
+        out.write_text("keep me")
+    if case == "readonly":
+        res = run("bake", inp, out, *FAST, prefix=unprivileged())
+        code, err = res.returncode, res.stderr
+    else:
+        code, err = cli("bake", inp, out, *FAST)
+    assert code == 2, err
+    line = one_error_line(err)
+    expect = {"same": "is the input", "nodir": "does not exist", "readonly": "is not writable",
+              "exists": "pass --overwrite"}[case]
+    assert expect in line
+    assert digest(inp) == before
+    if case == "exists":
+        assert out.read_text() == "keep me"
+    assert leftovers(tmp_path, inp, out, folder) == set()
+    if case == "readonly":
+        assert list(folder.iterdir()) == []
+
+
+# ----------------------------------------------------------------------
+# Faults while baking
+
+
+def _reference(tmp_path, inp, *flags) -> Path:
+    ref = tmp_path / "ref" / "o.usdc"
+    ref.parent.mkdir(exist_ok=True)
+    shutil.copy(inp, ref.parent / inp.name)
+    code, err = cli("bake", ref.parent / inp.name, ref, *flags)
+    assert code == 0, err
+    return ref
+
+
+SLOW = [*FAST, "--params", "SAVE3"]
+
+
+def _save3(tmp_path) -> Path:
+    p = tmp_path / "save3.toml"
+    p.write_text("save_every = 3\n")
+    return p
+
+
+def _flags(tmp_path, flags):
+    return [str(_save3(tmp_path)) if f == "SAVE3" else f for f in flags]
+
+
+def test_disk_full_mid_bake_keeps_the_partial_at_its_checkpoint_and_old_out(tmp_path):
+    inp = shot(tmp_path / "in.usda")
+    out = tmp_path / "o.usdc"
+    out.write_text("the previous bake")
+    flags = _flags(tmp_path, SLOW)
+    # The file-size limit lands after the first checkpoint: the second save fails.
+    res = run("bake", inp, out, *flags, "--overwrite",
+              env={"DRIVER_AT": "checkpoint:1", "DRIVER_DO": "fsize"})
+    assert res.returncode == 1, res.stderr
+    line = one_error_line(res.stderr.replace("driver: ready\n", ""))
+    assert f"cannot save @{tmp_path / 'o.partial.usdc'}@: " in line and "File too large" in line
+    assert "is kept with frames 1 to 3: run the same command with --resume" in line
+    assert out.read_text() == "the previous bake"
+    assert leftovers(tmp_path, inp, out, tmp_path / "save3.toml") == {"o.partial.usdc"}
+    # The space is back: --resume continues from frame 4 and gives the same bake.
+    code, err = cli("bake", inp, out, *flags, "--overwrite", "--resume")
+    assert code == 0, err
+    assert diff_files(out, _reference(tmp_path, inp, *flags), rtol=0, atol=0).count == 0
+    assert leftovers(tmp_path, inp, out, tmp_path / "save3.toml", tmp_path / "ref") == set()
+
+
+def test_disk_full_before_any_checkpoint_removes_the_partial(tmp_path):
+    inp = shot(tmp_path / "in.usda")
+    out = tmp_path / "o.usdc"
+    out.write_text("the previous bake")
+    res = run("bake", inp, out, *_flags(tmp_path, SLOW), "--overwrite",
+              env={"DRIVER_AT": "frame:1", "DRIVER_DO": "fsize"})
+    assert res.returncode == 1, res.stderr
+    line = one_error_line(res.stderr.replace("driver: ready\n", ""))
+    assert "File too large" in line and "no partial bake was kept" in line
+    assert out.read_text() == "the previous bake"
+    assert leftovers(tmp_path, inp, out, tmp_path / "save3.toml") == set()
+
+
+def test_failed_move_onto_out_leaves_the_complete_bake_in_the_partial(tmp_path, monkeypatch):
+    from usd_layered_ground.usdio import writer
+
+    inp = shot(tmp_path / "in.usda")
+    out = tmp_path / "o.usdc"
+    out.write_text("the previous bake")
+
+    def refuse(a, b):
+        raise PermissionError(13, "Permission denied", str(b))
+
+    monkeypatch.setattr(writer.os, "replace", refuse)
+    code, err = cli("bake", inp, out, *FAST, "--overwrite")
+    assert code == 1
+    line = one_error_line(err)
+    assert "cannot move" in line and "Permission denied" in line and "complete bake is left in" in line
+    assert out.read_text() == "the previous bake"
+    monkeypatch.undo()
+    assert validate_file(tmp_path / "o.partial.usdc") == []
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_sigint_or_sigterm_stops_after_the_frame_and_keeps_a_resumable_partial(tmp_path, sig, code):
+    inp = shot(tmp_path / "in.usda")
+    out = tmp_path / "o.usdc"
+    out.write_text("the previous bake")
+    flags = _flags(tmp_path, SLOW)
+    proc = start("bake", inp, out, *flags, "--overwrite", env={"DRIVER_AT": "frame:4", "DRIVER_DO": "sleep:0.2"})
+    proc.send_signal(sig)
+    err = proc.stderr.read()
+    assert proc.wait(30) == code, err
+    line = one_error_line(err)
+    assert line.startswith(f"usdlayer: stopped by {sig.name}; the partial bake @{tmp_path / 'o.partial.usdc'}@ "
+                           f"is kept with frames 1 to ")
+    assert out.read_text() == "the previous bake"
+    assert leftovers(tmp_path, inp, out, tmp_path / "save3.toml") == {"o.partial.usdc"}
+    code2, err2 = cli("bake", inp, out, *flags, "--overwrite", "--resume")
+    assert code2 == 0, err2
+    assert diff_files(out, _reference(tmp_path, inp, *flags), rtol=0, atol=0).count == 0
+
+
+def test_a_second_sigint_stops_at_once_and_keeps_the_last_checkpoint(tmp_path):
+    inp = shot(tmp_path / "in.usda")
+    out = tmp_path / "o.usdc"
+    flags = _flags(tmp_path, SLOW)
+    proc = start("bake", inp, out, *flags, env={"DRIVER_AT": "frame:7", "DRIVER_DO": "hang"})
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.3)
+    assert proc.poll() is None, "the first SIGINT waits for the frame to end"
+    proc.send_signal(signal.SIGINT)
+    err = proc.stderr.read()
+    assert proc.wait(30) == 130, err
+    assert "kept with frames 1 to 6" in one_error_line(err)
+    assert not out.exists()
+    code, err = cli("bake", inp, out, *flags, "--resume")
+    assert code == 0, err
+    assert diff_files(out, _reference(tmp_path, inp, *flags), rtol=0, atol=0).count == 0
+
+
+def test_two_bakes_to_one_out_the_second_refuses_and_a_stale_lock_is_taken_over(tmp_path):
+    inp = shot(tmp_path / "in.usda")
+    out = tmp_path / "o.usdc"
+    first = start("bake", inp, out, *FAST, env={"DRIVER_AT": "frame:2", "DRIVER_DO": "hang"})
+    try:
+        lock = tmp_path / "o.usdc.lock"
+        assert lock.exists()
+        res = run("bake", inp, out, *FAST)
+        assert res.returncode == 2, res.stderr
+        line = one_error_line(res.stderr)
+        assert f"@{out}@ is being baked by another usdlayer (pid {first.pid} on " in line
+        assert f"its lock is @{lock}@" in line
+        assert not list(tmp_path.glob("o.usdc"))
+    finally:
+        first.kill()
+        first.wait()
+    assert lock.exists(), "SIGKILL leaves the lock file behind"
+    code, err = cli("bake", inp, out, *FAST)
+    assert code == 0, err
+    assert f"took over the stale lock @{lock}@ of pid {first.pid} on" in err
+    assert leftovers(tmp_path, inp, out) == set()
+
+
+def test_lock_is_held_while_baking_and_removed_after(tmp_path, monkeypatch):
+    from usd_layered_ground.usdio import writer
+
+    inp = shot(tmp_path / "in.usda")
+    out = tmp_path / "o.usdc"
+    seen = []
+    orig = writer.Writer.write_frame
+
+    def spy(self, t, dirty, *, first):
+        seen.append((tmp_path / "o.usdc.lock").read_text())
+        orig(self, t, dirty, first=first)
+
+    monkeypatch.setattr(writer.Writer, "write_frame", spy)
+    code, err = cli("bake", inp, out, *FAST)
+    assert code == 0, err
+    assert seen and seen[0].startswith(f"pid {os.getpid()} on ")
+    assert leftovers(tmp_path, inp, out) == set()
+
+
+# ----------------------------------------------------------------------
+# Security
+
+
+def _tree(root: Path) -> dict[str, tuple]:
+    """Every file and link under root: (is a link, content digest, mtime); folders by name only."""
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if p.is_symlink():
+            out[str(p.relative_to(root))] = ("link", os.readlink(p))
+        elif p.is_file():
+            out[str(p.relative_to(root))] = ("file", digest(p), p.stat().st_mtime_ns)
+        else:
+            out[str(p.relative_to(root))] = ("dir",)
+    return out
+
+
+def test_bake_writes_nothing_outside_outs_folder_whatever_the_input_references(tmp_path):
+    """An input whose sublayers, references and asset paths climb out of its
+    folder (``../../etc/passwd``) is read, and only OUT's folder is written:
+    OUT, and while baking its partial file and lock."""
+    root = tmp_path / "farm"
+    shots, outdir, etc = root / "show" / "shots", root / "show" / "renders", root / "etc"
+    for d in (shots, outdir, etc):
+        d.mkdir(parents=True)
+    (etc / "passwd").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    (etc / "shadow.usda").write_text("#usda 1.0\ndef Xform \"Secret\" {}\n")
+    anim = root / "show" / "anim.usda"
+    st = A.new_stage(str(anim), start=1, end=6)
+    A.add_sphere(st, "/World/Ball", 0.15, [(1, (0, 0, 0.25)), (6, (0.2, 0, -0.05))])
+    st.Save()
+    inp = shots / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=6)
+    A.add_ground(st, "/World/Ground", size=(1, 1))
+    layer = st.GetRootLayer()
+    layer.subLayerPaths = ["../anim.usda", "../../etc/passwd", "../../../../../../etc/passwd",
+                           "../../etc/missing.usda", "/etc/passwd"]
+    ref = st.DefinePrim("/World/Ref")
+    ref.GetReferences().AddReference("../../etc/shadow.usda", "/Secret")
+    ref.GetPayloads().AddPayload("../../etc/nothing_here.usda")
+    attr = ref.CreateAttribute("texture", Sdf.ValueTypeNames.Asset)
+    attr.Set(Sdf.AssetPath("../../etc/passwd"))
+    st.Save()
+    # Planted links where the bake writes its partial file and lock: never followed.
+    victim = root / "victim.usdc"
+    (outdir / "o.partial.usdc").symlink_to(victim)
+    before = _tree(root)
+    real_passwd = os.stat("/etc/passwd").st_mtime_ns
+    res = run("bake", inp, outdir / "o.usdc", *FAST, "--collider", "/World/Ball")
+    assert res.returncode == 0, res.stderr
+    after = _tree(root)
+    changed = {k for k in set(before) | set(after) if before.get(k) != after.get(k)}
+    assert changed == {"show/renders/o.usdc", "show/renders/o.partial.usdc"}, changed
+    assert not victim.exists() and not (outdir / "o.partial.usdc").exists()
+    assert os.stat("/etc/passwd").st_mtime_ns == real_passwd
+    problems = validate_file(outdir / "o.usdc")
+    ours = [p for p in problems if "CompositionError" not in p and "UnresolvableDependency" not in p]
+    assert ours == [], "the only problems are the input's own unresolved paths"
+    # A planted lock link is refused, not followed.
+    (outdir / "p.usdc.lock").symlink_to(victim)
+    res = run("bake", inp, outdir / "p.usdc", *FAST, "--collider", "/World/Ball")
+    assert res.returncode == 2 and "is a symbolic link" in one_error_line(res.stderr)
+    assert not victim.exists() and not (outdir / "p.usdc").exists()
