@@ -252,7 +252,9 @@ class Baker:
                 writer.begin()
             report.resumed_at = run.next
             for fi in range(run.next, len(self.frames)):
-                if self._stop is not None:
+                if self._stop is not None:  # a stop request: save what is done, then stop
+                    if run.next > run.saved:
+                        self._checkpoint(writer, run, report, settings, fingerprint)
                     raise Interrupted("", signum=self._stop)
                 t = self.frames[fi]
                 t0 = time.perf_counter()
@@ -293,15 +295,12 @@ class Baker:
                                            if k == 0 and POINTS in what)
                 writer.write_frame(t, dirty, first=fi == 0)
                 run.next = fi + 1
-                stopping = self._stop is not None
-                if run.next % self.params.save_every == 0 or stopping:
+                if run.next % self.params.save_every == 0:
                     self._checkpoint(writer, run, report, settings, fingerprint)
                 report.seconds["writing"] += time.perf_counter() - t2
                 report.frames.append(fr)
                 if progress:
                     progress(fi + 1, len(self.frames), t)
-                if stopping:
-                    raise Interrupted("", signum=self._stop)
             t3 = time.perf_counter()
             writer.finish()
             report.seconds["writing"] += time.perf_counter() - t3
@@ -514,6 +513,9 @@ class Baker:
         input removes it: resuming would meet the same error.
         """
         partial = writer.partial
+        if isinstance(exc, ResumeError):  # the partial file is not ours to touch
+            writer.abort(keep=True)
+            return exc
         transient = isinstance(exc, (Interrupted, KeyboardInterrupt, WriteError, OSError))
         record = None
         if transient and writer.layer is not None and os.path.isfile(partial):
