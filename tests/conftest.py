@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, Phase, settings
 from pxr import Usd, UsdGeom
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -18,6 +19,16 @@ from usd_layered_ground.bake import BakeRequest, bake  # noqa: E402
 from usd_layered_ground.params import merge  # noqa: E402
 
 SAMPLES = ROOT / "samples"
+
+# Hypothesis profiles (tests/test_fuzz.py). A fuzzed case bakes small grids a
+# few times (tens of ms each), so no per-example deadline: the budget is the
+# example count. Pick one with --hypothesis-profile=NAME.
+# The "explain" phase re-runs a failing case hundreds of times: left out.
+settings.register_profile("default", max_examples=100, deadline=None, print_blob=True,
+                          phases=[p for p in Phase if p is not Phase.explain],
+                          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+settings.register_profile("long", settings.get_profile("default"), max_examples=1000)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 def run_bake(inp, out, *, ground=None, colliders=None, frames=None, **params):

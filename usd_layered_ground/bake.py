@@ -52,8 +52,9 @@ _BYTES_PER_FACE_LAYER = 1 + 4 + 12 + 12 + 8
 #: (float32 x 3), the rim lock, and the float64 gradients and stack that
 #: computing the rest normals holds for a moment.
 _BYTES_PER_VERTEX = 8 + 8 + 12 + 1 + 8 * 6
-#: Bytes per tile mesh per layer: the specs of its prim and attributes.
-_BYTES_PER_TILE_LAYER = 16 * 2**10
+#: Bytes per tile mesh per layer: the specs of its prim and attributes
+#: (measured: about 7 KiB with usd-core 26.11).
+_BYTES_PER_TILE_LAYER = 8 * 2**10
 #: Fraction of the machine's available memory a bake may plan to use.
 MEMORY_FRACTION = 0.8
 
@@ -678,9 +679,13 @@ class OutputLock:
                 warnings.warn(f"took over the stale lock @{self.path}@ of {' '.join(old[:4])}, which "
                               f"is no longer running", stacklevel=3)
             started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()} since {started}\n".encode(), 0)
             self._fd = fd
+            try:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()} since {started}\n".encode(), 0)
+            except OSError as exc:
+                self.release()
+                raise WriteError(f"cannot write the lock @{self.path}@: {exc.strerror or exc}") from None
             return
         raise OutputLockedError(f"cannot take the lock @{self.path}@: other bakes keep replacing it")
 

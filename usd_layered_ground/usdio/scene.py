@@ -41,13 +41,13 @@ def open_stage(path: str) -> Usd.Stage:
     try:
         stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
     except Tf.ErrorException as exc:
-        raise InputError(f"cannot open @{path}@: {_first_reason(exc)}") from None
+        raise InputError(f"cannot open @{path}@: {tf_reason(exc)}") from None
     if stage is None:
         raise InputError(f"cannot open @{path}@: not a USD file USD can read")
     return stage
 
 
-def _first_reason(exc: Exception) -> str:
+def tf_reason(exc: Exception) -> str:
     """USD's own reason for a Tf error, on one line: the first error's message
     without the C++ function, file and line that precede it."""
     text = " ".join(str(exc).split())

@@ -41,7 +41,7 @@ from ..core.state import NORMALS, OPACITY, POINTS, GroundState
 from ..errors import ResumeError, WriteError
 from ..params import SPECS, Params
 from . import tokens
-from .scene import Scene
+from .scene import Scene, tf_reason
 
 _BASE_COLOR = np.array([0.58, 0.45, 0.33])  # mud brown: the top layer's display colour
 _DEEPEST_SHADE = 0.35  # the bottom layer is this fraction as bright as the top
@@ -69,13 +69,6 @@ def lock_path(out: str | os.PathLike) -> Path:
     """The lock file of a bake to OUT: OUT's name + ``.lock``, beside it."""
     out = Path(out)
     return out.with_name(out.name + ".lock")
-
-
-def tf_reason(exc: Exception) -> str:
-    """USD's own reason for a Tf error, on one line, without the C++ location."""
-    text = " ".join(str(exc).split())
-    first = text.split(" Error in '")[0]
-    return first.split(" : ", 1)[-1].strip().strip("'") or type(exc).__name__
 
 
 def read_record(path: str | os.PathLike) -> dict | None:
@@ -397,14 +390,16 @@ class Writer:
             g = self.grid
             dirty = {(k, r, c): {OPACITY, NORMALS, POINTS} for k in range(g.layers)
                      for r in range(g.tiles_v) for c in range(g.tiles_u)}
-        memo: dict[bytes, object] = {}
+        memo: dict[tuple, object] = {}
 
         def shared(arr: np.ndarray, make):
             # On the first frame most tiles hold identical arrays: share one Vt
             # object so RAM holds them once (crate deduplicates them on disk).
             if not first:
                 return make(arr)
-            key = hashlib.blake2b(arr.tobytes(), digest_size=16).digest() + bytes(str(arr.shape), "ascii")
+            # Bytes alone are not a value: a carved face's opacity [0.0] and its
+            # holeIndices [0] are the same four zero bytes. Key the type too.
+            key = (make, arr.dtype.str, arr.shape, hashlib.blake2b(arr.tobytes(), digest_size=16).digest())
             got = memo.get(key)
             if got is None:
                 got = memo[key] = make(arr)
