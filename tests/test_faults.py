@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom
 
 from usd_layered_ground.bake import Baker, BakeRequest, check_memory
 from usd_layered_ground.cli import main

@@ -29,10 +29,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pytest
 from hypothesis import event, given, note
 from hypothesis import strategies as st
-from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom
 
 from usd_layered_ground.bake import Baker, BakeRequest
 from usd_layered_ground.diff import diff_files
@@ -83,6 +82,8 @@ PRESETS = ("mud", "snow", "sand")
 def parameters(draw, cell: float) -> dict:
     """Valid values over the ranges params.SPECS documents; small layers and tiles."""
     rings = draw(st.integers(0, 5))
+    # Mostly the thesis's kind of rise (small positive heights), sometimes anything allowed.
+    height = st.one_of(st.floats(0, 1), st.floats(-10, 10))
     return {
         "preset": draw(st.sampled_from(PRESETS)),
         "cell": cell,
@@ -90,10 +91,10 @@ def parameters(draw, cell: float) -> dict:
         "spacing": cell * draw(st.floats(0.25, 2.0)),
         "tile": draw(st.integers(4, 16)),
         "rings": rings,
-        "ring_heights": draw(st.lists(st.floats(-10, 10), min_size=rings, max_size=rings)),
+        "ring_heights": draw(st.lists(height, min_size=rings, max_size=rings)),
         "filter_sizes": draw(st.lists(st.integers(1, 32), min_size=rings, max_size=rings)),
-        "displacement_scale": draw(st.floats(0, 100)),
-        "displacement_max": draw(st.one_of(st.floats(0, 10), st.floats(0, 1000))),
+        "displacement_scale": draw(st.one_of(st.floats(0.5, 10), st.floats(0, 100))),
+        "displacement_max": draw(st.one_of(st.floats(0.5, 10), st.floats(0, 1000))),
         "ring_metric": draw(st.sampled_from(("grid", "euclidean"))),
         "blend": draw(st.floats(0, 1)),
         "downward_angle": draw(st.floats(0, 90)),
@@ -127,8 +128,25 @@ def colliders(draw, case: Case) -> Collider:
         return x, y, h
 
     turn = st.tuples(*[st.floats(-180, 180)] * 3) if draw(st.booleans()) else st.just((0.0, 0.0, 0.0))
-    times = draw(st.lists(st.integers(case.start, case.end), max_size=4, unique=True))
-    col = Collider(kind, size, sorted((t, place(), draw(turn)) for t in times), rest=place())
+    stroke = draw(st.sampled_from(("random", "downward", "lateral", "upward", "tunnel")))
+    if stroke == "random":
+        times = draw(st.lists(st.integers(case.start, case.end), max_size=4, unique=True))
+        keys = sorted((t, place(), draw(turn)) for t in times)
+    else:
+        # The thesis's motion cases (IV.6), from a point on the ground to another.
+        (xa, ya, _), (xb, yb, _) = place(), place()
+        top, sink = case.ground_h, draw(st.floats(0.1, 1.5)) * size
+        above, below = top + size + p["spacing"], top - deep
+        hs = {"downward": (above, top - sink), "lateral": (top - sink, top - sink),
+              "upward": (below, above), "tunnel": (above, top - 2 * size - p["spacing"], above)}[stroke]
+        ts = np.linspace(case.start, case.end, len(hs))
+        xs, ys = np.linspace(xa, xb, len(hs)), np.linspace(ya, yb, len(hs))
+        if stroke == "downward":
+            xs, ys = np.full(2, xa), np.full(2, ya)
+        r = draw(turn)
+        keys = sorted({int(round(t)): (int(round(t)), (float(x), float(y), float(h)), r)
+                       for t, x, y, h in zip(ts, xs, ys, hs)}.values())
+    col = Collider(kind, size, keys, rest=place())
     if draw(st.booleans()):
         col.scale = draw(st.tuples(*[st.floats(0.2, 3.0)] * 3))
     if kind in ("Capsule", "Cylinder"):
@@ -313,6 +331,7 @@ def run_case(case: Case, *, fuzzed: bool = True) -> None:
         baker = bake(inp, d / "a.usdc", case, names)
         carved = int((baker.state.opacity == 0).sum())
         if fuzzed:
+            event("carves the top layer" if (baker.state.opacity[0] == 0).any() else "leaves the top layer")
             event("carves" if carved else "carves nothing")
             event("displaces" if np.any(baker.state.displacement > 0) else "displaces nothing")
         check_invariants(d / "a.usdc", baker, case)

@@ -6,7 +6,6 @@ tolerance), and a partial file that does not belong to the bake is refused.
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import signal
 import subprocess
@@ -25,7 +24,7 @@ from usd_layered_ground.usdio.writer import RESUME_PATH, read_record
 from usd_layered_ground.validate import validate_file
 
 from .conftest import ROOT, SAMPLES
-from .test_faults import DRIVER, FAST, cli, digest, leftovers, one_error_line, shot, start
+from .test_faults import FAST, cli, digest, leftovers, one_error_line, shot, start
 
 
 def request(inp, out, *, resume=False, skip=False, frames=None, **params):
