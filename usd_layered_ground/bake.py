@@ -6,7 +6,8 @@ dirty tiles to the writer.
 
 Faults. A bake holds OUT's lock file (OUT's name + ``.lock``) while it runs,
 so a second bake to the same OUT refuses. It writes the partial file beside
-OUT and saves it, with a resume record, every ``save_every`` frames. A stop
+OUT and saves it, with a resume record, every ``save_every`` frames, or sooner
+once ``save_mib`` MiB of samples are unsaved. A stop
 request (the CLI turns SIGINT and SIGTERM into one) ends the bake after the
 current frame with a checkpoint; ``--resume`` continues from the last
 checkpoint and gives the same file as a bake that was never interrupted. A
@@ -323,7 +324,8 @@ class Baker:
                                            if k == 0 and POINTS in what)
                 writer.write_frame(t, dirty, first=fi == 0)
                 run.next = fi + 1
-                if run.next % self.params.save_every == 0:
+                if (run.next - run.saved >= self.params.save_every
+                        or writer.unsaved_bytes >= self.params.save_mib * 2 ** 20):
                     self._checkpoint(writer, run, report, settings, fingerprint)
                 report.seconds["writing"] += time.perf_counter() - t2
                 report.frames.append(fr)

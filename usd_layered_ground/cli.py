@@ -34,7 +34,7 @@ beside itself as OUT's stem + '.partial' and moved into place when complete.
 Faults: SIGINT or SIGTERM stops the bake after the current frame and keeps
 the partial file (exit 130 or 143; a second signal stops at once). After a
 stop, a crash or a kill, the same command with --resume continues from the
-last saved frame (every save_every frames) and gives the same OUT as a bake
+last saved frame (every save_every frames, or sooner once save_mib MiB are unsaved) and gives the same OUT as a bake
 that was never interrupted. While it runs, a bake holds OUT's name + '.lock'
 beside OUT; a second bake to the same OUT refuses.
 """

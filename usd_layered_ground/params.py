@@ -161,10 +161,14 @@ SPECS: tuple[Spec, ...] = (
          "Upper bound on the sub-frame samples taken for a collider that moves more than "
          "half a cell between frames.",
          "Max Sub-steps", range=(1, 100000)),
-    Spec("save_every", "layeredGround:saveEvery", "int", 50,
-         "Frames between two saves of a .usdc output; crate saves append, so memory stays "
-         "bounded.",
+    Spec("save_every", "layeredGround:saveEvery", "int", 500,
+         "Most frames between two saves of the partial file, each a point --resume can "
+         "continue from.",
          "Save Every", range=(1, 100000)),
+    Spec("save_mib", "layeredGround:saveMiB", "int", 96,
+         "Samples, in MiB, authored since the last save that trigger the next one sooner: "
+         "a .usdc save appends, so this bounds the bake's memory whatever the frame count.",
+         "Save Budget", range=(1, 65536)),
 )
 
 #: LayeredGroundColliderAPI: per-collider properties the bake honours.
@@ -212,7 +216,8 @@ class Params:
     compression: float = 0.0
     conserve: bool = False
     max_substeps: int = 256
-    save_every: int = 50
+    save_every: int = 500
+    save_mib: int = 96
     #: where each value came from, for error messages ("flag --layers", "preset mud")
     origin: dict[str, str] = field(default_factory=dict, repr=False, compare=False)
 

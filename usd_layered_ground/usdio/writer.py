@@ -9,7 +9,8 @@ of its old value, so linear interpolation never blends across the gap.
 The bake writes to a partial file beside OUT and moves it into place when it
 is complete, so a failed bake never leaves a half-written OUT.
 
-Checkpoints and resume. Every ``save_every`` frames the partial file is saved,
+Checkpoints and resume. Every ``save_every`` frames, or sooner once ``save_mib``
+MiB of samples are unsaved, the partial file is saved,
 with a *resume record*: an ``over`` prim ``</LayeredGroundResume>`` (never
 part of OUT: :meth:`Writer.finish` removes it) whose ``customData`` holds the
 last complete frame, the input's fingerprint, the settings and the running
@@ -56,6 +57,10 @@ RESUME_FORMAT = 1
 ROLLBACK_MAX_BYTES = 256 * 2**20
 _CRATE_MAGIC = b"PXR-USDC"
 _CRATE_BOOTSTRAP = 88  # ident[8], version[8], tocOffset int64, reserved int64[8]
+
+
+#: Bytes per element of the arrays the writer authors, for the save budget.
+_ITEM_BYTES = {Vt.FloatArray: 4, Vt.IntArray: 4, Vt.Vec3fArray: 12, Vt.Vec2fArray: 8}
 
 
 def partial_path(out: str | os.PathLike) -> Path:
@@ -216,6 +221,7 @@ class Writer:
         self._opaque: dict[int, tuple[Vt.FloatArray, Vt.IntArray]] = {}
         self._rest_normals: dict[tuple[int, int], Vt.Vec3fArray] = {}
         self.samples_written = 0
+        self.unsaved_bytes = 0  #: sample bytes authored since the last save
 
     # ------------------------------------------------------------------
     def begin(self) -> None:
@@ -406,6 +412,7 @@ class Writer:
     def _set(self, path: Sdf.Path, value, t: float) -> None:
         self.layer.SetTimeSample(path, t, value)
         self.samples_written += 1
+        self.unsaved_bytes += len(value) * _ITEM_BYTES.get(type(value), 4)
 
     def _hold(self, path: Sdf.Path, kind: str, key: tuple[int, int, int], t: float) -> None:
         last = self._last[kind][key]
@@ -517,6 +524,7 @@ class Writer:
                 if snapshot is not None:
                     _crate_restore(self.partial, snapshot)
                 raise WriteError(f"cannot save @{self.partial}@: {reason}")
+        self.unsaved_bytes = 0
 
     def finish(self) -> None:
         """Drop the resume record, save, and move the partial file onto OUT."""
