@@ -17,7 +17,13 @@ from .goldens import ATOL, GOLDEN, RTOL, SAMPLE_NAMES, bake_sample
 @pytest.mark.parametrize("name", SAMPLE_NAMES)
 def test_sample_matches_golden(name, tmp_path):
     out = tmp_path / f"{name}.usdc"
-    bake_sample(name, out)
+    if name == "xing":
+        # At the goldens' coarse 5 cm cells no face centre falls inside the thin
+        # twig (2.5 cm at the surface), so the bake says it leaves no imprint.
+        with pytest.warns(UserWarning, match=r"</World/Twig> never touched the ground"):
+            bake_sample(name, out)
+    else:
+        bake_sample(name, out)
     assert validate_file(str(out)) == [], "every bake the tool makes is valid"
     result = diff_files(str(GOLDEN / f"{name}.usdc"), str(out), rtol=RTOL, atol=ATOL, limit=10)
     assert result.count == 0, "\n".join(result.lines)

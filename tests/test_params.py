@@ -73,7 +73,9 @@ def test_params_file_overrides_preset(tmp_path):
 def test_stage_attributes_override_params_file(tmp_path):
     inp = _stage(tmp_path / "in.usda", layers=5, blend=0.7)
     toml = _toml(tmp_path, "layers = 3\nblend = 0.2\n")
-    p = _params(inp, tmp_path, below=[("parameter file", cli.load_params_file(toml))])
+    with pytest.warns(UserWarning, match=r"layers, blend from parameter file set no value: "
+                                         r"the attributes of </World/Ground> give them"):
+        p = _params(inp, tmp_path, below=[("parameter file", cli.load_params_file(toml))])
     assert p.layers == 5 and p.blend == 0.7
     assert p.origin["layers"] == "attribute </World/Ground>.layeredGround:layerCount"
 

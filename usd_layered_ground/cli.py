@@ -45,12 +45,12 @@ def _frames(text: str) -> tuple[float, float]:
         a, b = text.split(":")
         return float(a), float(b)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--frames {text!r}: expected A:B, for example 1:120") from None
+        raise argparse.ArgumentTypeError(f"{text!r}: expected A:B, for example 1:120") from None
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, exit 2
-        self.exit(2, f"usdlayer: error: {message} (see usdlayer {self.prog.split()[-1]} --help)\n")
+        self.exit(2, f"usdlayer: error: {message} (see {self.prog} --help)\n")
 
 
 EPILOG_SCHEMA = """
@@ -346,6 +346,7 @@ def _cmd_preview(args: argparse.Namespace) -> int:
 
     preview(args.baked, frame=args.frame, slice_spec=args.slice, top=args.top,
             output=args.output, width=args.width)
+    print(f"usdlayer: wrote @{args.output}@", file=sys.stderr)
     return 0
 
 

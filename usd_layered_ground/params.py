@@ -309,7 +309,22 @@ def merge(*sources: Source) -> Params:
     p.origin["preset"] = preset_origin
     validate(p)
     _warn_if_preset_is_moot(p, preset, preset_origin, preset_values)
+    _warn_if_file_is_moot(p, sources)
     return p
+
+
+def _warn_if_file_is_moot(p: Params, sources) -> None:
+    """Warn when the stage's authored attributes override a parameter file's
+    values: they rank above it, and a user may expect the file to win."""
+    for origin, values in sources:
+        if not origin.startswith("parameter file"):
+            continue
+        hidden = [k for k, v in values.items() if v is not None and k != "preset"
+                  and p.origin.get(k, "").startswith("attribute ")]
+        if hidden:
+            prims = sorted({p.origin[k].split(" ", 1)[1].split(">", 1)[0] + ">" for k in hidden})
+            warnings.warn(f"{', '.join(hidden)} from {origin} set no value: the attributes of "
+                          f"{', '.join(prims)} give them (flags override attributes)", stacklevel=3)
 
 
 def _warn_if_preset_is_moot(p: Params, preset: str, origin: str, values: dict[str, Any]) -> None:

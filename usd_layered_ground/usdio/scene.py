@@ -62,6 +62,11 @@ def usd_matrix(m: Gf.Matrix4d) -> np.ndarray:
     return np.array(m, dtype=np.float64).T
 
 
+#: Most frames one bake takes: far past any shot, short of a frame list that
+#: would not fit in memory.
+MAX_FRAMES = 10_000_000
+
+
 def timecodes(stage: Usd.Stage, frames: tuple[float, float] | None) -> list[float]:
     """Integer timecodes to bake, inclusive of both ends."""
     if frames is None:
@@ -72,6 +77,18 @@ def timecodes(stage: Usd.Stage, frames: tuple[float, float] | None) -> list[floa
         a, b = stage.GetStartTimeCode(), stage.GetEndTimeCode()
     else:
         a, b = frames
+        if not (math.isfinite(a) and math.isfinite(b)):
+            raise UsageError(f"--frames {a:g}:{b:g}: both ends must be finite numbers")
+        if a > b:
+            raise UsageError(f"--frames {a:g}:{b:g}: A must not be greater than B")
+        if b - a > MAX_FRAMES:
+            raise UsageError(f"--frames {a:g}:{b:g} holds {b - a + 1:.0f} frames, more than "
+                             f"{MAX_FRAMES:,}; bake it in parts")
+        if stage.HasAuthoredTimeCodeRange():
+            s0, s1 = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+            if a < s0 or b > s1:
+                warnings.warn(f"--frames {a:g}:{b:g} reaches outside the stage's {s0:g}:{s1:g}; "
+                              f"there the colliders hold their first or last pose", stacklevel=2)
     first, last = math.ceil(a), math.floor(b)
     if last < first:
         raise UsageError(f"frame range {a:g}:{b:g} holds no whole timecode")
