@@ -82,11 +82,7 @@ def open_root_layer(path: str | os.PathLike) -> Sdf.Layer:
 
     Raises InputError, naming the file, when it is missing or unreadable.
     """
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise InputError(f"cannot open @{path}@: no such file")
-    if os.path.isdir(path):
-        raise InputError(f"cannot open @{path}@: it is a directory")
+    path = check_readable(path)
     try:
         layer = Sdf.Layer.OpenAsAnonymous(path)
     except Tf.ErrorException as exc:
@@ -94,6 +90,16 @@ def open_root_layer(path: str | os.PathLike) -> Sdf.Layer:
     if layer is None:
         raise InputError(f"cannot open @{path}@: not a USD layer (expected .usda, .usdc or .usd)")
     return layer
+
+
+def check_readable(path: str | os.PathLike) -> str:
+    """The path as text, once it names a file; InputError naming it otherwise."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise InputError(f"cannot open @{path}@: no such file")
+    if os.path.isdir(path):
+        raise InputError(f"cannot open @{path}@: it is a directory")
+    return path
 
 
 def diff_files(a: str | os.PathLike, b: str | os.PathLike, *, rtol: float = RTOL, atol: float = ATOL,

@@ -41,7 +41,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 from pxr import Tf, Usd, UsdGeom, UsdValidation
 
-from .diff import tf_error_reason
+from .diff import check_readable, tf_error_reason
 from .errors import InputError
 from .usdio import tokens
 
@@ -424,11 +424,7 @@ def validate_stage(stage: Usd.Stage) -> ValidationReport:
 
 def open_stage(path: str | os.PathLike) -> Usd.Stage:
     """Open a bake, composed. Raises InputError (naming the file) on failure."""
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise InputError(f"cannot open @{path}@: no such file")
-    if os.path.isdir(path):
-        raise InputError(f"cannot open @{path}@: it is a directory")
+    path = check_readable(path)
     try:
         stage = Usd.Stage.Open(path)
     except Tf.ErrorException as exc:
