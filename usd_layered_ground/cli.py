@@ -141,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Compare two bakes attribute by attribute and time sample by "
                                    "time sample. Exit 0 when equal within tolerance, 1 when they "
                                    "differ, 2 on error.")
+    d.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
     d.add_argument("a", metavar="A")
     d.add_argument("b", metavar="B")
     d.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance (default 1e-6)")
@@ -151,16 +152,19 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run the project's validators (primvar lengths, hole indices, "
                                    "extents, unit normals, opacity range, first-frame samples) with "
                                    "USD's built-in validators. Exit 0 valid, 1 problems, 2 error.")
+    v.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
     v.add_argument("baked", metavar="BAKED")
 
     i = sub.add_parser("info", help="summarize a bake",
                        description="Print layers, tiles, frames, faces carved per frame and file size.")
+    i.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
     i.add_argument("baked", metavar="BAKED")
 
     pv = sub.add_parser("preview", help="render a slice or a top view of a bake to an image",
                         description="Write an image of a baked frame with OpenImageIO: a cross-"
                                     "section through every layer (--slice) or a top-down height "
                                     "map with holes marked (--top).")
+    pv.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
     pv.add_argument("baked", metavar="BAKED")
     pv.add_argument("--frame", type=float, required=True, metavar="F", help="the timecode to draw")
     g = pv.add_mutually_exclusive_group(required=True)

@@ -137,11 +137,11 @@ def preview(baked: str, *, frame: float, slice_spec: str | None, top: bool, outp
     if top:
         rgb = render_top(bake, frame, width=width)
         caption = None
-        desc = f"top view of @{baked}@ at frame {frame:g}"
+        desc = f"top view of @{Path(baked).name}@ at frame {frame:g}"  # the name: reruns stay identical
     else:
         axis, value = parse_slice(slice_spec, bake.up)
         rgb, caption = render_slice(bake, frame, axis, value, width=width)
-        desc = f"slice {axis} = {value:g} of @{baked}@ at frame {frame:g}: {caption}"
+        desc = f"slice {axis} = {value:g} of @{Path(baked).name}@ at frame {frame:g}: {caption}"
     write_image(rgb, output, caption=caption, description=desc)
 
 
