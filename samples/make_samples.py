@@ -20,6 +20,7 @@ import sys
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))  # this checkout's package, even when another is installed
 
+import numpy as np  # noqa: E402
 from pxr import Gf, UsdGeom  # noqa: E402
 
 from usd_layered_ground.params import merge  # noqa: E402
@@ -100,7 +101,8 @@ def ball_tunnel():
 def xing():
     """The thesis's Chapter V short: an inchworm slides along, digs under a twig
     and surfaces on the other side. The worm is a chain of spheres under one
-    animated Xform; each segment bobs in turn, inching forward."""
+    animated Xform (its head's path); each segment follows the head's path a
+    few frames behind and bobs in turn, inching forward."""
     st = _stage("xing", 96)
     twig = UsdGeom.Cylinder.Define(st, "/World/Twig")
     twig.CreateRadiusAttr(0.035)
@@ -109,26 +111,27 @@ def xing():
     twig.AddTranslateOp().Set(Gf.Vec3d(0.1, 0.0, 0.025))  # resting, pressed a little in
     worm = UsdGeom.Xform.Define(st, "/World/Worm")
     op = worm.AddTranslateOp()
+    lag = 5  # frames between one segment and the next along the path
 
-    def path(t):  # x along the surface, depth: under the twig between frames 36 and 72
-        x = -0.8 + 1.5 * (t - 1) / 95
+    def path(t):  # the head: along the surface, then under the twig and up again
+        x = -0.75 + 1.45 * (t - 1) / 95
         depth = 0.0
-        if 30 <= t <= 78:
-            depth = 0.16 * math.sin(math.pi * (t - 30) / 48)
-        return x, depth
+        if 26 <= t <= 70:
+            depth = 0.2 * math.sin(math.pi * (t - 26) / 44)
+        return np.array([x, 0.0, 0.03 - depth])
 
     for t in range(1, 97):
-        x, depth = path(t)
-        op.Set(Gf.Vec3d(x, 0.0, 0.03 - depth), t)
+        op.Set(Gf.Vec3d(*path(t).tolist()), t)
     for s in range(5):
         seg = UsdGeom.Sphere.Define(st, f"/World/Worm/Segment_{s}")
         seg.CreateRadiusAttr(0.045)
         seg.CreateExtentAttr([Gf.Vec3f(-0.045), Gf.Vec3f(0.045)])
         sop = seg.AddTranslateOp()
         for t in range(1, 97):
-            bob = 0.03 * max(0.0, math.sin(2 * math.pi * (t / 16.0) - s * 0.9))
-            sop.Set(Gf.Vec3d(-0.07 * s, 0.0, bob), t)
-    _save(st, ["/World/Twig"] + [f"/World/Worm/Segment_{s}" for s in range(5)])
+            bob = 0.02 * max(0.0, math.sin(2 * math.pi * (t / 16.0) - s * 0.9))
+            local = path(t - lag * s) - path(t) + np.array([0.0, 0.0, bob])
+            sop.Set(Gf.Vec3d(*local.tolist()), t)
+    st.Save()
 
 
 def main() -> int:
