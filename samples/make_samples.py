@@ -131,7 +131,7 @@ def xing():
             bob = 0.02 * max(0.0, math.sin(2 * math.pi * (t / 16.0) - s * 0.9))
             local = path(t - lag * s) - path(t) + np.array([0.0, 0.0, bob])
             sop.Set(Gf.Vec3d(*local.tolist()), t)
-    st.Save()
+    _save(st, ["/World/Twig"] + [f"/World/Worm/Segment_{s}" for s in range(5)])
 
 
 def main() -> int:
