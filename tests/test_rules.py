@@ -160,6 +160,22 @@ def test_tunnel_holes_at_entry_and_exit_with_ground_between(baked):
     assert deep[:, np.abs(xs) < 0.2].any(), "the tunnel runs under the opaque top"
 
 
+def test_xing_worm_tunnels_under_the_twig(baked):
+    """The inchworm dives before the twig (x = 0.1) and surfaces past it: just
+    before the twig the top layer is whole over a carved tunnel, while its
+    trail on the surface is carved at both ends."""
+    stage, report = baked("xing")
+    g = report.grid
+    xs = g.x0 + g.du * (np.arange(g.nu) + 0.5)
+    j = g.nv // 2
+    top = read_layer(stage, 0, 96.0)[1][j]
+    under = (xs > -0.05) & (xs < 0.05)
+    assert not top[under].any(), "the top layer stands over the tunnel"
+    deep = np.stack([read_layer(stage, k, 96.0)[1][j] for k in range(6, 16)])
+    assert deep[:, under].any(axis=0).all(), "a tunnel runs under it"
+    assert top[(xs > -0.7) & (xs < -0.4)].all() and top[(xs > 0.35) & (xs < 0.6)].all(), "trails"
+
+
 def test_angled_entry_rises_more_in_front(baked):
     stage, report = baked("ball_angle")
     h, carved, _ = read_layer(stage, 0, 36.0)
