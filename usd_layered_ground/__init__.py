@@ -17,7 +17,7 @@ stage is opened; see :mod:`usd_layered_ground.usdio.plugin`.
 __version__ = "0.1.0"
 
 #: Version of the USD output contract written into every bake's customData.
-CONTRACT_VERSION = 1
+CONTRACT_VERSION = 2
 
 from .usdio import plugin as _plugin  # noqa: E402
 

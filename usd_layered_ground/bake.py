@@ -42,7 +42,7 @@ from .errors import (BakeError, ColliderFrameError, Interrupted, LayeredGroundEr
                      OutputLockedError, ResumeError, UsageError, WriteError)
 from .params import DEFAULT_RESOLUTION, Params, parse_length
 from .usdio import scene as scene_io
-from .usdio.writer import Writer, lock_path, partial_path, read_record
+from .usdio.writer import RESUME_FORMAT, Writer, lock_path, partial_path, read_record
 
 OUTPUT_SUFFIXES = (".usda", ".usdc", ".usd")
 #: Bytes per face per layer that a bake holds at its peak: the uint8 opacity,
@@ -322,7 +322,7 @@ class Baker:
                 dirty = state.take_dirty()
                 run.displaced_tiles.update((r, c) for (k, r, c), what in dirty.items()
                                            if k == 0 and POINTS in what)
-                writer.write_frame(t, dirty, first=fi == 0)
+                writer.write_frame(t, dirty)
                 run.next = fi + 1
                 if (run.next - run.saved >= self.params.save_every
                         or writer.unsaved_bytes >= self.params.save_mib * 2 ** 20):
@@ -480,9 +480,9 @@ class Baker:
         record = read_record(partial)
         why = f"cannot resume @{partial}@"
         fix = "run the interrupted bake's command again, or bake again without --resume"
-        if record.get("format") != 1:
+        if record.get("format") != RESUME_FORMAT:
             raise ResumeError(f"{why}: its resume record has format {record.get('format')}, "
-                              f"not 1; bake again without --resume")
+                              f"not {RESUME_FORMAT}; bake again without --resume")
         rel = os.path.relpath(os.path.abspath(self.scene.path), os.path.abspath(writer.out.parent))
         if record["sublayers"] != [Path(rel).as_posix()]:
             got = ", ".join(f"@{x}@" for x in record["sublayers"]) or "nothing"
@@ -503,11 +503,12 @@ class Baker:
         for tile in writer.tiles(last):
             k, r, c = tile.layer, tile.row, tile.col
             j0, j1, i0, i1 = g.tile_faces(r, c)
-            state.opacity[k, j0:j1, i0:i1] = tile.opacity
-            if not np.array_equal(tile.normals, state.normals_tile(k, r, c)):
+            if tile.opacity is not None:
+                state.opacity[k, j0:j1, i0:i1] = tile.opacity
+            if tile.normals is not None and not np.array_equal(tile.normals, state.normals_tile(k, r, c)):
                 vj, vi = np.mgrid[j0:j1 + 1, i0:i1 + 1]
                 state.set_normals(k, vj.ravel(), vi.ravel(), tile.normals.reshape(-1, 3))
-            if k == 0:
+            if tile.points is not None:
                 tops[(r, c)] = tile.points
         disp, locked = writer.resume_arrays()
         for (r, c), d in disp.items():

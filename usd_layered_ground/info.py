@@ -99,18 +99,21 @@ def bake_info(path: str | os.PathLike) -> BakeInfo:
     rows: set[int] = set()
     cols: set[int] = set()
     faces = 0
+    rest = ground.nameChildren.get(tokens.REST_NAME)
+    for tile in (rest.nameChildren if rest is not None else []):
+        m = _TILE_RE.match(tile.name)
+        if not m:
+            continue
+        rows.add(int(m.group(1)))
+        cols.add(int(m.group(2)))
+        counts = tile.attributes.get("faceVertexCounts")
+        if counts is not None and counts.HasInfo("default"):
+            faces += len(counts.default) * len(layer_specs)
+    # Tiles at rest have no spec in their layer, and no holes.
     hole_specs: list[Sdf.AttributeSpec] = []
     for _, spec in layer_specs:
         for tile in spec.nameChildren:
-            m = _TILE_RE.match(tile.name)
-            if not m:
-                continue
-            rows.add(int(m.group(1)))
-            cols.add(int(m.group(2)))
-            counts = tile.attributes.get("faceVertexCounts")
-            if counts is not None and counts.HasInfo("default"):
-                faces += len(counts.default)
-            holes = tile.attributes.get(tokens.HOLES)
+            holes = tile.attributes.get(tokens.HOLES) if _TILE_RE.match(tile.name) else None
             if holes is not None:
                 hole_specs.append(holes)
     if not layer_specs or not rows:

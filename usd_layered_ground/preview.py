@@ -105,8 +105,20 @@ class Bake:
     displacement_max: float
 
     def tile_attr(self, k: int, r: int, c: int, name: str) -> Sdf.Path:
-        return Sdf.Path(f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}/"
-                        f"{tokens.TILE_NAME.format(r, c)}.{name}")
+        """The attribute of tile (r, c) of layer k that holds its value: the layer's
+        own when it was ever sampled there, else the rest class's."""
+        own = Sdf.Path(f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}/"
+                       f"{tokens.TILE_NAME.format(r, c)}.{name}")
+        if self.layer.GetAttributeAtPath(own) is not None:
+            return own
+        return Sdf.Path(f"{tokens.REST_PATH}/{tokens.TILE_NAME.format(r, c)}.{name}")
+
+    def layer_offset(self, k: int) -> float:
+        """Height of layer k's frame above the ground's: its translate along the up axis."""
+        a = self.layer.GetAttributeAtPath(f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}.xformOp:translate")
+        if a is None or a.default is None:
+            return 0.0
+        return float(a.default[2] if self.up == "Z" else a.default[1])
 
 
 # --- entry point -------------------------------------------------------------------------
@@ -243,8 +255,9 @@ def open_bake(path: str) -> Bake:
 
 
 def _layer_color(bake: Bake, k: int) -> np.ndarray:
-    """(3,) float64 — linear displayColor of layer k (its first tile's; constant per layer)."""
-    v = _value_at(bake.layer, bake.tile_attr(k, 0, 0, tokens.COLOR), bake.frame_range[0])
+    """(3,) float64 — linear displayColor of layer k (authored on the layer, constant)."""
+    v = _value_at(bake.layer, Sdf.Path(f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}.{tokens.COLOR}"),
+                  bake.frame_range[0])
     if v is None or len(v) == 0:
         return np.array([0.5, 0.5, 0.5])
     return np.asarray(v, dtype=np.float64).reshape(-1, 3)[0]
@@ -297,7 +310,7 @@ def _tile_heights(bake: Bake, k: int, r: int, c: int, t: float) -> np.ndarray:
     j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
     pts = _tile_array(bake, k, r, c, tokens.POINTS, t, (j1 - j0 + 1, i1 - i0 + 1, 3), None)
     # Ground height is stage Z for a Z-up stage and stage Y for a Y-up stage.
-    return pts[..., 2] if bake.up == "Z" else pts[..., 1]
+    return (pts[..., 2] if bake.up == "Z" else pts[..., 1]) + bake.layer_offset(k)
 
 
 def _tile_opacity(bake: Bake, k: int, r: int, c: int, t: float) -> np.ndarray:

@@ -302,16 +302,27 @@ def first_frame(stage: Usd.Stage) -> float:
 
 
 def check_first_frame_samples(tile: _Tile) -> Iterator[_Problem]:
-    """Every time-sampled attribute has a sample at the first baked frame."""
+    """Every time-sampled attribute of a tile reads the rest state before it changes:
+    its first sample is at the first baked frame, or is a copy of the rest class's value."""
     first = first_frame(tile.prim.GetStage())
     if not tile.interval.Contains(first):
         return
+    rest = tile.prim.GetStage().GetPrimAtPath(f"{tokens.REST_PATH}/{tile.prim.GetName()}")
     for attr in tile.prim.GetAuthoredAttributes():
         samples = attr.GetTimeSamples()
-        if samples and first not in samples:
-            yield attr.GetName(), None, (f"no time sample at the first baked frame t={first:g} "
-                                         f"(samples start at t={samples[0]:g})")
-
+        if not samples or samples[0] <= first:
+            continue
+        rest_attr = rest.GetAttribute(attr.GetName()) if rest else None
+        want = rest_attr.Get() if rest_attr else None
+        got = attr.Get(samples[0])
+        if want is None:
+            yield attr.GetName(), None, (f"samples start at t={samples[0]:g}, after the first baked frame "
+                                         f"t={first:g}, and <{tokens.REST_PATH}/{tile.prim.GetName()}> has no "
+                                         f"rest value to read before them")
+        elif got is None or not np.array_equal(np.asarray(got), np.asarray(want)):
+            yield attr.GetName(), samples[0], (f"the first sample is not the rest value of "
+                                               f"<{rest_attr.GetPath()}>, so frames {first:g} to "
+                                               f"{samples[0]:g} read a changed state")
 
 #: (validator name, doc, check): the project's validators.
 CHECKS: list[tuple[str, str, Callable[[_Tile], Iterable[_Problem]]]] = [
@@ -323,8 +334,8 @@ CHECKS: list[tuple[str, str, Callable[[_Tile], Iterable[_Problem]]]] = [
     ("Extent", "Tile extent contains the points at every sample.", check_extent),
     ("UnitNormals", "Tile primvars:normals are unit length.", check_unit_normals),
     ("OpacityRange", "Tile primvars:displayOpacity lies in [0, 1].", check_opacity_range),
-    ("FirstFrameSamples", "Every time-sampled tile attribute has a sample at the first baked frame.",
-     check_first_frame_samples),
+    ("FirstFrameSamples", "Every time-sampled tile attribute has a sample at the first baked frame, "
+     "or its first sample is the rest class's value.", check_first_frame_samples),
 ]
 
 

@@ -3,8 +3,10 @@
 GROUND_PATH = "/LayeredGround"
 LAYER_NAME = "Layer_{:03d}"
 TILE_NAME = "Tile_{:03d}_{:03d}"
+#: The class prim every layer inherits: the rest state of every tile.
+REST_NAME = "Rest"
+REST_PATH = GROUND_PATH + "/" + REST_NAME
 LOOKS = "Looks"
-MATERIAL = "GroundMaterial"
 GROUND_API = "LayeredGroundAPI"
 COLLIDER_API = "LayeredGroundColliderAPI"
 NAMESPACE = "layeredGround"

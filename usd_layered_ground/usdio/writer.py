@@ -24,6 +24,7 @@ full), the file is rolled back to its last checkpoint (:func:`_crate_snapshot`).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -51,7 +52,7 @@ _DEEPEST_SHADE = 0.35  # the bottom layer is this fraction as bright as the top
 RESUME_NAME = "LayeredGroundResume"
 RESUME_PATH = "/" + RESUME_NAME
 #: Version of the resume record; a partial with another version is not resumed.
-RESUME_FORMAT = 1
+RESUME_FORMAT = 2
 #: A crate save rewrites the file's structural sections in place. Up to this
 #: many bytes of them are kept in RAM during a save, to roll a failed save back.
 ROLLBACK_MAX_BYTES = 256 * 2**20
@@ -105,9 +106,9 @@ def read_record(path: str | os.PathLike) -> dict | None:
 class TileState:
     """One tile as the partial file holds it at its last complete frame.
 
-    opacity : (fh, fw) uint8 — 255 opaque, 0 carved
-    normals : (fh + 1, fw + 1, 3) float32 — ground-frame unit normals
-    points : (fh + 1, fw + 1, 3) float32 — stage-frame points (top layer only, else None)
+    opacity : (fh, fw) uint8 — 255 opaque, 0 carved; None: never sampled (at rest)
+    normals : (fh + 1, fw + 1, 3) float32 — ground-frame unit normals; None: at rest
+    points : (fh + 1, fw + 1, 3) float32 — stage-frame points (top layer only); None: at rest
     """
 
     layer: int
@@ -216,10 +217,10 @@ class Writer:
                       POINTS: np.full(shape, -np.inf)}
         self._topology: dict[tuple[int, int], tuple[Vt.IntArray, Vt.IntArray]] = {}
         self._templates: dict[tuple[int, int, int], tuple[Sdf.Layer, str]] = {}
-        self._columns: dict[tuple[int, int], dict] = {}
         self._identity = bool(np.array_equal(self._R, np.eye(3)))
         self._opaque: dict[int, tuple[Vt.FloatArray, Vt.IntArray]] = {}
-        self._rest_normals: dict[tuple[int, int], Vt.Vec3fArray] = {}
+        self._rest_normals: dict[bytes, Vt.Vec3fArray] = {}  # by content
+        self._layer_specs: list[Sdf.PrimSpec] = []
         self.samples_written = 0
         self.unsaved_bytes = 0  #: sample bytes authored since the last save
 
@@ -253,19 +254,36 @@ class Writer:
         ground = UsdGeom.Xform.Define(stage, tokens.GROUND_PATH)
         stage.SetDefaultPrim(ground.GetPrim())
         self._author_params(ground.GetPrim())
-        material = self._material(stage)
-        UsdShade.MaterialBindingAPI.Apply(ground.GetPrim()).Bind(material)
+        UsdGeom.Scope.Define(stage, f"{tokens.GROUND_PATH}/{tokens.LOOKS}")
         # The input's own ground mesh coincides with the top layer: hide it.
         over = stage.OverridePrim(self.scene.ground.path)
         UsdGeom.Imageable(over).CreateVisibilityAttr().Set(UsdGeom.Tokens.invisible)
         self.layer = layer
+        g = self.grid
         ground_spec = layer.GetPrimAtPath(tokens.GROUND_PATH)
         with Sdf.ChangeBlock():
-            for k in range(self.grid.layers):
-                spec = Sdf.PrimSpec(ground_spec, tokens.LAYER_NAME.format(k), Sdf.SpecifierDef, "Xform")
-                for r in range(self.grid.tiles_v):
-                    for c in range(self.grid.tiles_u):
-                        self._define_tile(spec, k, r, c)
+            rest = Sdf.PrimSpec(ground_spec, tokens.REST_NAME, Sdf.SpecifierClass, "Xform")
+            for r in range(g.tiles_v):
+                for c in range(g.tiles_u):
+                    self._define_rest_tile(rest, r, c)
+        for k in range(g.layers):
+            self._define_layer(stage, k)
+        # Tiles get specs of their own in a layer only once they change; the
+        # stage is not needed for that, and a live stage would recompose each.
+        self.stage = None
+        self._layer_specs = [layer.GetPrimAtPath(self.layer_path(k)) for k in range(g.layers)]
+
+    def _define_layer(self, stage: Usd.Stage, k: int) -> None:
+        """Layer k: an Xform that inherits the rest tiles, k spacings down, with its material."""
+        prim = UsdGeom.Xform.Define(stage, self.layer_path(k)).GetPrim()
+        prim.GetInherits().AddInherit(Sdf.Path(tokens.REST_PATH))
+        if k:
+            down = self._R @ np.array([0.0, 0.0, -k * self.grid.spacing])
+            UsdGeom.Xformable(prim).AddTranslateOp().Set(Gf.Vec3d(*down.tolist()))
+        color = layer_color(k, self.grid.layers)
+        UsdGeom.PrimvarsAPI(prim).CreatePrimvar(
+            "displayColor", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([color]))
+        UsdShade.MaterialBindingAPI.Apply(prim).Bind(self._material(stage, k, color))
 
     def _author_params(self, prim: Usd.Prim) -> None:
         # Every value used, authored explicitly with the schema's types: readers
@@ -291,13 +309,16 @@ class Writer:
             "x0": self.grid.x0, "y0": self.grid.y0, "tile": self.grid.tile})
         prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:groundPrim", self.scene.ground.path)
 
-    def _material(self, stage: Usd.Stage) -> UsdShade.Material:
-        base = f"{tokens.GROUND_PATH}/{tokens.LOOKS}/{tokens.MATERIAL}"
-        UsdGeom.Scope.Define(stage, f"{tokens.GROUND_PATH}/{tokens.LOOKS}")
+    def _material(self, stage: Usd.Stage, k: int, color: Gf.Vec3f) -> UsdShade.Material:
+        """Layer k's material: its display colour, and opacity read from displayOpacity."""
+        base = f"{tokens.GROUND_PATH}/{tokens.LOOKS}/{tokens.LAYER_NAME.format(k)}"
         mat = UsdShade.Material.Define(stage, base)
         surf = UsdShade.Shader.Define(stage, f"{base}/PreviewSurface")
         surf.CreateIdAttr("UsdPreviewSurface")
         surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.9)
+        # The colour is a constant of the material: DCCs that do not inherit
+        # primvars (Blender) still tell the layers apart.
+        surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(color)
         # Holes stay holes under a bound material: opacity reads displayOpacity.
         surf.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
         op = UsdShade.Shader.Define(stage, f"{base}/OpacityReader")
@@ -306,14 +327,14 @@ class Writer:
         op.CreateInput("fallback", Sdf.ValueTypeNames.Float).Set(1.0)
         surf.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(
             op.ConnectableAPI(), "result")
-        col = UsdShade.Shader.Define(stage, f"{base}/ColorReader")
-        col.CreateIdAttr("UsdPrimvarReader_float3")
-        col.CreateInput("varname", Sdf.ValueTypeNames.String).Set("displayColor")
-        col.CreateInput("fallback", Sdf.ValueTypeNames.Float3).Set(Gf.Vec3f(*_BASE_COLOR.tolist()))
-        surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
-            col.ConnectableAPI(), "result")
         mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
         return mat
+
+    def layer_path(self, k: int) -> str:
+        return f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}"
+
+    def rest_path(self, r: int, c: int) -> str:
+        return f"{tokens.REST_PATH}/{tokens.TILE_NAME.format(r, c)}"
 
     def tile_path(self, k: int, r: int, c: int) -> str:
         return f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}/{tokens.TILE_NAME.format(r, c)}"
@@ -329,9 +350,9 @@ class Writer:
             self._topology[(fh, fw)] = got
         return got
 
-    def _template(self, k: int, fh: int, fw: int) -> tuple[Sdf.Layer, str]:
-        """A tile mesh with everything tiles of this layer and size share, to copy."""
-        key = (k, fh, fw)
+    def _template(self, fh: int, fw: int) -> tuple[Sdf.Layer, str]:
+        """A rest tile mesh with everything tiles of this size share, to copy."""
+        key = (fh, fw)
         got = self._templates.get(key)
         if got is not None:
             return got
@@ -353,57 +374,87 @@ class Writer:
         attr("faceVertexCounts", T.IntArray, counts)
         attr("faceVertexIndices", T.IntArray, idx)
         attr("primvars:st", T.TexCoord2fArray, interpolation=UsdGeom.Tokens.vertex)
-        attr("primvars:displayColor", T.Color3fArray, Vt.Vec3fArray([layer_color(k, self.grid.layers)]),
-             interpolation=UsdGeom.Tokens.constant)
-        attr("primvars:displayOpacity", T.FloatArray, interpolation=UsdGeom.Tokens.uniform)
-        attr("holeIndices", T.IntArray)
+        opaque, no_holes = self._shared_opaque(fh * fw)
+        attr("primvars:displayOpacity", T.FloatArray, opaque, interpolation=UsdGeom.Tokens.uniform)
+        attr("holeIndices", T.IntArray, no_holes)
         attr("primvars:normals", T.Normal3fArray, interpolation=UsdGeom.Tokens.vertex)
         attr("points", T.Point3fArray)
         attr("extent", T.Float3Array)
         got = self._templates[key] = (layer, "/Tile")
         return got
 
-    def _column(self, r: int, c: int) -> dict:
-        """What every layer's tile (r, c) shares: its xy grid and its UVs."""
-        got = self._columns.get((r, c))
-        if got is None:
-            g = self.grid
-            j0, j1, i0, i1 = g.tile_faces(r, c)
-            gx, gy = np.meshgrid(g.vertex_x[i0:i1 + 1], g.vertex_y[j0:j1 + 1])
-            st = np.stack([((gx - g.x0) / (g.du * g.nu)).ravel(), ((gy - g.y0) / (g.dv * g.nv)).ravel()], 1)
-            got = self._columns[(r, c)] = {
-                "xy": np.stack([gx.ravel(), gy.ravel()], axis=1),
-                "st": Vt.Vec2fArray.FromNumpy(st.astype(np.float32)),
-            }
-        return got
+    def _column(self, r: int, c: int) -> tuple[np.ndarray, np.ndarray]:
+        """What every layer's tile (r, c) shares: (N, 2) xy and (N, 2) float32 UVs.
 
-    def _define_tile(self, layer_spec: Sdf.PrimSpec, k: int, r: int, c: int) -> None:
+        Computed anew each time (it is cheap): a cache would grow with the ground.
+        """
         g = self.grid
         j0, j1, i0, i1 = g.tile_faces(r, c)
-        path = self.tile_path(k, r, c)
-        Sdf.CopySpec(*self._template(k, j1 - j0, i1 - i0), self.layer, path)
-        paths = {name: Sdf.Path(f"{path}.{prop}") for name, prop in (
-            (OPACITY, tokens.OPACITY), ("holes", tokens.HOLES), (NORMALS, tokens.NORMALS),
-            (POINTS, tokens.POINTS), ("extent", tokens.EXTENT), ("st", tokens.ST))}
-        self.layer.GetAttributeAtPath(paths["st"]).default = self._column(r, c)["st"]
-        if k != 0:
-            pts = self._points(k, r, c)
-            self.layer.GetAttributeAtPath(paths[POINTS]).default = Vt.Vec3fArray.FromNumpy(pts)
-            self.layer.GetAttributeAtPath(paths["extent"]).default = Vt.Vec3fArray.FromNumpy(
-                np.stack([pts.min(0), pts.max(0)]))
-        self._attrs[(k, r, c)] = paths
+        gx, gy = np.meshgrid(g.vertex_x[i0:i1 + 1], g.vertex_y[j0:j1 + 1])
+        st = np.stack([((gx - g.x0) / (g.du * g.nu)).ravel(), ((gy - g.y0) / (g.dv * g.nv)).ravel()], 1)
+        return np.stack([gx.ravel(), gy.ravel()], axis=1), st.astype(np.float32)
+
+    def _define_rest_tile(self, rest_spec: Sdf.PrimSpec, r: int, c: int) -> None:
+        """Tile (r, c) of the rest class: the tile of every layer before it changes.
+
+        Its points are the top layer's at rest; layer k sits k spacings below
+        through its own translate, so one array serves every layer.
+        """
+        g = self.grid
+        j0, j1, i0, i1 = g.tile_faces(r, c)
+        path = self.rest_path(r, c)
+        Sdf.CopySpec(*self._template(j1 - j0, i1 - i0), self.layer, path)
+        layer = self.layer
+        layer.GetAttributeAtPath(f"{path}.{tokens.ST}").default = Vt.Vec2fArray.FromNumpy(self._column(r, c)[1])
+        pts = self._points(r, c, self.state.rest[j0:j1 + 1, i0:i1 + 1])
+        layer.GetAttributeAtPath(f"{path}.{tokens.POINTS}").default = Vt.Vec3fArray.FromNumpy(pts)
+        layer.GetAttributeAtPath(f"{path}.{tokens.EXTENT}").default = Vt.Vec3fArray.FromNumpy(
+            np.stack([pts.min(0), pts.max(0)]))
+        layer.GetAttributeAtPath(f"{path}.{tokens.NORMALS}").default = self._rest_normals_value(r, c)
+
+    #: What each kind of state writes: (state kind, [(key, attribute, type)]).
+    _KIND_ATTRS = {
+        OPACITY: ((OPACITY, tokens.OPACITY, Sdf.ValueTypeNames.FloatArray),
+                  ("holes", tokens.HOLES, Sdf.ValueTypeNames.IntArray)),
+        NORMALS: ((NORMALS, tokens.NORMALS, Sdf.ValueTypeNames.Normal3fArray),),
+        POINTS: ((POINTS, tokens.POINTS, Sdf.ValueTypeNames.Point3fArray),
+                 ("extent", tokens.EXTENT, Sdf.ValueTypeNames.Float3Array)),
+    }
+
+    def _start_kind(self, key: tuple[int, int, int], kind: str, t: float) -> dict[str, Sdf.Path]:
+        """Make sure the tile's attributes of ``kind`` exist in its layer, ready for a sample at t.
+
+        A tile's first change makes an ``over`` of it in its layer. An attribute
+        sampled for the first time after the first frame gets a *rest key* at
+        t - 1, a copy of the rest class's value, so that every frame before t,
+        int arrays included, reads the rest state. After that, a float
+        attribute that changes after a gap gets a held key at t - 1.
+        """
+        paths = self._attrs.get(key)
+        k, r, c = key
+        if paths is None:
+            spec = Sdf.PrimSpec(self._layer_specs[k], tokens.TILE_NAME.format(r, c), Sdf.SpecifierOver)
+            paths = self._attrs[key] = {"spec": spec}
+        if self._last[kind][key] == -np.inf:
+            spec = paths["spec"]
+            rest = self.rest_path(r, c)
+            for name, prop, typ in self._KIND_ATTRS[kind]:
+                Sdf.AttributeSpec(spec, prop, typ)
+                paths[name] = spec.path.AppendProperty(prop)
+                if t > self.frames[0]:
+                    self._set(paths[name], self.layer.GetAttributeAtPath(f"{rest}.{prop}").default, t - 1)
+        elif self._last[kind][key] < t - 1:
+            for name, _, _ in self._KIND_ATTRS[kind]:
+                if name != "holes":  # int arrays hold without a held key
+                    self._set(paths[name], self.layer.QueryTimeSample(paths[name], self._last[kind][key]), t - 1)
+        self._last[kind][key] = t
+        return paths
 
     # ------------------------------------------------------------------
-    def _points(self, k: int, r: int, c: int) -> np.ndarray:
-        """(N, 3) float32 stage-frame points of one tile of layer k."""
-        g = self.grid
-        j0, j1, i0, i1 = g.tile_faces(r, c)
-        if k == 0:
-            h = self.state.top_heights_tile(r, c)
-        else:
-            h = self.state.rest[j0:j1 + 1, i0:i1 + 1] - k * g.spacing
+    def _points(self, r: int, c: int, h: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 stage-frame points of tile (r, c) at ground heights h (fh + 1, fw + 1)."""
         p = np.empty((h.size, 3))
-        p[:, :2] = self._column(r, c)["xy"]
+        p[:, :2] = self._column(r, c)[0]
         p[:, 2] = h.ravel()
         if self._identity:
             return p.astype(np.float32)
@@ -414,49 +465,31 @@ class Writer:
         self.samples_written += 1
         self.unsaved_bytes += len(value) * _ITEM_BYTES.get(type(value), 4)
 
-    def _hold(self, path: Sdf.Path, kind: str, key: tuple[int, int, int], t: float) -> None:
-        last = self._last[kind][key]
-        if last < t - 1:
-            self._set(path, self.layer.QueryTimeSample(path, last), t - 1)
-
-    def write_frame(self, t: float, dirty: dict[tuple[int, int, int], set[str]], *, first: bool) -> None:
-        """Author samples at time t: every tile on the first frame, then dirty tiles only."""
-        if first:
-            g = self.grid
-            dirty = {(k, r, c): {OPACITY, NORMALS, POINTS} for k in range(g.layers)
-                     for r in range(g.tiles_v) for c in range(g.tiles_u)}
+    def write_frame(self, t: float, dirty: dict[tuple[int, int, int], set[str]]) -> None:
+        """Author samples at time t for the tiles that changed (see :meth:`_start_kind`)."""
+        g = self.grid
         with Sdf.ChangeBlock():
             for key, what in sorted(dirty.items()):
                 k, r, c = key
-                attrs = self._attrs[key]
                 if OPACITY in what:
-                    j0, j1, i0, i1 = self.grid.tile_faces(r, c)
+                    attrs = self._start_kind(key, OPACITY, t)
+                    j0, j1, i0, i1 = g.tile_faces(r, c)
                     op = self.state.opacity[k, j0:j1, i0:i1].ravel()
-                    if not first:
-                        self._hold(attrs[OPACITY], OPACITY, key, t)
                     if op.min() == 255:
-                        # Untouched tiles share one array of ones and one empty hole
-                        # list: RAM holds them once (crate stores them once too).
                         opacity, holes = self._shared_opaque(len(op))
                     else:
                         opacity = Vt.FloatArray.FromNumpy(op.astype(np.float32) / np.float32(255))
                         holes = Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32))
                     self._set(attrs[OPACITY], opacity, t)
                     self._set(attrs["holes"], holes, t)
-                    self._last[OPACITY][key] = t
                 if NORMALS in what:
-                    if not first:
-                        self._hold(attrs[NORMALS], NORMALS, key, t)
+                    attrs = self._start_kind(key, NORMALS, t)
                     self._set(attrs[NORMALS], self._normals_value(k, r, c), t)
-                    self._last[NORMALS][key] = t
                 if POINTS in what and k == 0:
-                    pts = self._points(0, r, c)
-                    if not first:
-                        self._hold(attrs[POINTS], POINTS, key, t)
-                        self._hold(attrs["extent"], POINTS, key, t)
+                    attrs = self._start_kind(key, POINTS, t)
+                    pts = self._points(r, c, self.state.top_heights_tile(r, c))
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
                     self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack([pts.min(0), pts.max(0)])), t)
-                    self._last[POINTS][key] = t
 
     def _shared_opaque(self, faces: int) -> tuple[Vt.FloatArray, Vt.IntArray]:
         got = self._opaque.get(faces)
@@ -468,10 +501,17 @@ class Writer:
         """A tile's normals in stage axes; rest normals are shared by every layer."""
         if self.state.has_normal_overrides(k, r, c):
             return Vt.Vec3fArray.FromNumpy(self._to_stage(self.state.normals_tile(k, r, c).reshape(-1, 3)))
-        got = self._rest_normals.get((r, c))
+        return self._rest_normals_value(r, c)
+
+    def _rest_normals_value(self, r: int, c: int) -> Vt.Vec3fArray:
+        """Rest normals of tile (r, c). Tiles with equal rest normals (all of a
+        flat ground's) share one array, so RAM holds it once before a save."""
+        j0, j1, i0, i1 = self.grid.tile_faces(r, c)
+        n = self._to_stage(self.state.rest_normals[j0:j1 + 1, i0:i1 + 1].reshape(-1, 3))
+        key = hashlib.blake2b(n.tobytes(), digest_size=16).digest()
+        got = self._rest_normals.get(key)
         if got is None:
-            n = self.state.normals_tile(k, r, c).reshape(-1, 3)
-            got = self._rest_normals[(r, c)] = Vt.Vec3fArray.FromNumpy(self._to_stage(n))
+            got = self._rest_normals[key] = Vt.Vec3fArray.FromNumpy(n)
         return got
 
     def _to_stage(self, n: np.ndarray) -> np.ndarray:
@@ -552,12 +592,6 @@ class Writer:
     # ------------------------------------------------------------------
     # Resume
 
-    def _tile_attr_paths(self, k: int, r: int, c: int) -> dict[str, Sdf.Path]:
-        base = Sdf.Path(self.tile_path(k, r, c))
-        names = {OPACITY: tokens.OPACITY, "holes": tokens.HOLES, NORMALS: tokens.NORMALS,
-                 POINTS: tokens.POINTS, "extent": tokens.EXTENT}
-        return {key: base.AppendProperty(name) for key, name in names.items()}
-
     def reopen(self) -> None:
         """Open the partial file again, to continue it (``--resume``)."""
         path = str(self.partial)
@@ -574,47 +608,63 @@ class Writer:
         self.layer = layer
 
     def tiles(self, last: float) -> Iterator[TileState]:
-        """Every tile of the reopened partial file at its last sample (at most ``last``).
+        """Every tile the reopened partial file holds a spec of, at its last sample
+        (at most ``last``). Tiles without one are at rest.
 
         Sets up the held-key bookkeeping as if this writer had written those
         samples. Samples after ``last`` (none, unless the file was tampered
-        with) are erased. Raises ResumeError when a tile is missing or has no
-        sample.
+        with) are erased. Raises ResumeError when the file's layout is not
+        this version's.
         """
         layer, path = self.layer, str(self.partial)
         g = self.grid
         R = self._R.astype(np.float32)
+        self._layer_specs = []
         for k in range(g.layers):
-            for r in range(g.tiles_v):
-                for c in range(g.tiles_u):
-                    key = (k, r, c)
-                    paths = self._tile_attr_paths(k, r, c)
-                    if layer.GetAttributeAtPath(paths[OPACITY]) is None:
-                        raise ResumeError(f"the partial bake @{path}@ lacks <{paths[OPACITY]}>; "
-                                          f"it is damaged or from another version")
-                    self._attrs[key] = paths
-                    kinds = [(OPACITY, ("holes",)), (NORMALS, ())] + ([(POINTS, ("extent",))] if k == 0 else [])
-                    for kind, companions in kinds:
-                        times = [t for t in layer.ListTimeSamplesForPath(paths[kind]) if t <= last]
-                        if not times:
-                            raise ResumeError(f"the partial bake @{path}@ has no sample of "
-                                              f"<{paths[kind]}> up to time {last:g}; it is damaged")
-                        self._last[kind][key] = times[-1]
-                        for name in (kind, *companions):
-                            for t in layer.ListTimeSamplesForPath(paths[name]):
-                                if t > last:
-                                    layer.EraseTimeSample(paths[name], t)
+            spec = layer.GetPrimAtPath(self.layer_path(k))
+            if spec is None or not layer.GetPrimAtPath(self.rest_path(g.tiles_v - 1, g.tiles_u - 1)):
+                raise ResumeError(f"the partial bake @{path}@ lacks <{self.layer_path(k)}> or its rest "
+                                  f"tiles; it is damaged or from another version")
+            self._layer_specs.append(spec)
+        for k in range(g.layers):
+            for tile_spec in list(self._layer_specs[k].nameChildren):
+                try:
+                    r, c = (int(x) for x in tile_spec.name.split("_")[1:3])
                     j0, j1, i0, i1 = g.tile_faces(r, c)
-                    op = np.asarray(layer.QueryTimeSample(paths[OPACITY], self._last[OPACITY][key]))
-                    opacity = np.rint(op.astype(np.float64) * 255).astype(np.uint8).reshape(j1 - j0, i1 - i0)
-                    n = np.asarray(layer.QueryTimeSample(paths[NORMALS], self._last[NORMALS][key]))
+                except (ValueError, IndexError):
+                    raise ResumeError(f"the partial bake @{path}@ holds <{tile_spec.path}>, which is no "
+                                      f"tile of this grid; it is damaged or from another bake") from None
+                key = (k, r, c)
+                paths = self._attrs[key] = {"spec": tile_spec}
+                values = {}
+                for kind, attrs in self._KIND_ATTRS.items():
+                    if kind == POINTS and k:
+                        continue
+                    main = tile_spec.path.AppendProperty(attrs[0][1])
+                    if layer.GetAttributeAtPath(main) is None:
+                        continue
+                    for name, prop, _ in attrs:
+                        p = paths[name] = tile_spec.path.AppendProperty(prop)
+                        for t in layer.ListTimeSamplesForPath(p):
+                            if t > last:
+                                layer.EraseTimeSample(p, t)
+                    times = layer.ListTimeSamplesForPath(main)
+                    if not times:
+                        raise ResumeError(f"the partial bake @{path}@ has no sample of <{main}> up to "
+                                          f"time {last:g}; it is damaged")
+                    self._last[kind][key] = times[-1]
+                    values[kind] = np.asarray(layer.QueryTimeSample(main, times[-1]))
+                opacity = normals = points = None
+                if OPACITY in values:
+                    opacity = np.rint(values[OPACITY].astype(np.float64) * 255).astype(np.uint8).reshape(
+                        j1 - j0, i1 - i0)
+                if NORMALS in values:
                     # Written as n @ R.T with R a signed permutation: this undoes it exactly.
-                    normals = (n.reshape(-1, 3) @ R).astype(np.float32).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
-                    points = None
-                    if k == 0:
-                        points = np.asarray(layer.QueryTimeSample(paths[POINTS], self._last[POINTS][key]),
-                                            dtype=np.float32).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
-                    yield TileState(k, r, c, opacity, normals, points)
+                    normals = (values[NORMALS].reshape(-1, 3) @ R).astype(np.float32).reshape(
+                        j1 - j0 + 1, i1 - i0 + 1, 3)
+                if POINTS in values:
+                    points = values[POINTS].astype(np.float32).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
+                yield TileState(k, r, c, opacity, normals, points)
 
     def resume_arrays(self) -> tuple[dict[tuple[int, int], np.ndarray], dict[tuple[int, int], np.ndarray]]:
         """The exact top-layer state saved with the resume record.
@@ -649,4 +699,4 @@ class Writer:
     def expected_points(self, r: int, c: int) -> np.ndarray:
         """(fh + 1, fw + 1, 3) float32 — top-layer points of a tile, as written from the state."""
         j0, j1, i0, i1 = self.grid.tile_faces(r, c)
-        return self._points(0, r, c).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
+        return self._points(r, c, self.state.top_heights_tile(r, c)).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
