@@ -44,9 +44,16 @@ def tiles(stage: Usd.Stage, layer: int):
     return [UsdGeom.Mesh(c) for c in prim.GetChildren() if c.IsA(UsdGeom.Mesh)]
 
 
-def face_centres(mesh: UsdGeom.Mesh, t=Usd.TimeCode.EarliestTime()) -> np.ndarray:
-    """(F, 3) float64 — centre of each quad, from the mesh's own points (stage frame)."""
+def world_points(mesh: UsdGeom.Mesh, t=Usd.TimeCode.EarliestTime()) -> np.ndarray:
+    """(N, 3) float64 — the mesh's points at t in world space (its layer's translate applied)."""
     pts = np.asarray(mesh.GetPointsAttr().Get(t), dtype=np.float64)
+    m = np.array(mesh.ComputeLocalToWorldTransform(t), dtype=np.float64)  # row-vector convention
+    return pts @ m[:3, :3] + m[3, :3]
+
+
+def face_centres(mesh: UsdGeom.Mesh, t=Usd.TimeCode.EarliestTime()) -> np.ndarray:
+    """(F, 3) float64 — centre of each quad, world space."""
+    pts = world_points(mesh, t)
     idx = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int64).reshape(-1, 4)
     return pts[idx].mean(axis=1)
 
@@ -89,7 +96,7 @@ def read_layer(stage: Usd.Stage, layer: int, t: float):
         r, c = (int(x) for x in mesh.GetPrim().GetName().split("_")[1:])
         j0, i0 = r * T, c * T
         fh, fw = min(T, nv - j0), min(T, nu - i0)
-        pts = np.asarray(mesh.GetPointsAttr().Get(t)).reshape(fh + 1, fw + 1, 3)
+        pts = world_points(mesh, t).reshape(fh + 1, fw + 1, 3)
         h[j0:j0 + fh + 1, i0:i0 + fw + 1] = pts[..., 2]
         nn = np.asarray(UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals").Get(t)).reshape(fh + 1, fw + 1, 3)
         n[j0:j0 + fh + 1, i0:i0 + fw + 1] = nn

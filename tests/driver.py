@@ -54,8 +54,8 @@ def _act(self: W.Writer, kind: str) -> None:
 _write_frame, _checkpoint = W.Writer.write_frame, W.Writer.checkpoint
 
 
-def write_frame(self, t, dirty, *, first):
-    _write_frame(self, t, dirty, first=first)
+def write_frame(self, t, dirty):
+    _write_frame(self, t, dirty)
     _act(self, "frame")
 
 

@@ -51,13 +51,16 @@ def test_structure_and_metadata(tmp_path):
     # the input's ground is hidden under the baked layers; the input file is untouched
     assert UsdGeom.Imageable(stage.GetPrimAtPath("/World/Ground")).ComputeVisibility() == "invisible"
     assert "LayeredGround" not in inp.read_text()
-    mat, _ = UsdShade.MaterialBindingAPI(ground).ComputeBoundMaterial()
-    shader = UsdShade.Shader(stage.GetPrimAtPath(str(mat.GetPath()) + "/PreviewSurface"))
-    assert shader.GetInput("opacityThreshold").Get() > 0
-    src = shader.GetInput("opacity").GetConnectedSources()[0][0].source.GetPrim()
-    assert src.GetAttribute("inputs:varname").Get() == "displayOpacity"
+    # the rest class is abstract: composed into every layer, never drawn itself
+    rest = stage.GetPrimAtPath("/LayeredGround/Rest")
+    assert rest.IsAbstract() and rest not in list(stage.Traverse())
+    assert not any(p.GetPath().HasPrefix("/LayeredGround/Rest") for p in stage.Traverse())
     shades = []
     for k in range(3):
+        lp = stage.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}")
+        assert list(lp.GetMetadata("inheritPaths").GetAddedOrExplicitItems()) == [Sdf.Path("/LayeredGround/Rest")]
+        m = np.array(UsdGeom.Xformable(lp).ComputeLocalToWorldTransform(1.0))
+        assert np.allclose(m[3, :3], [0, 0, -0.05 * k]), "layer k sits k spacings below the top"
         ts = tiles(stage, k)
         assert [m.GetPrim().GetName() for m in ts] == [f"Tile_{r:03d}_{c:03d}" for r in range(3) for c in range(3)]
         for m in ts:
@@ -66,10 +69,20 @@ def test_structure_and_metadata(tmp_path):
             assert pv.GetPrimvar("displayOpacity").GetInterpolation() == "uniform"
             assert pv.GetPrimvar("normals").GetInterpolation() == "vertex"
             assert pv.GetPrimvar("st").GetInterpolation() == "vertex"
-            assert pv.GetPrimvar("displayOpacity").GetAttr().GetNumTimeSamples() >= 1
-            assert (m.GetPointsAttr().GetNumTimeSamples() > 0) == (k == 0), "points vary on the top layer only"
-        shades.append(sum(UsdGeom.PrimvarsAPI(ts[0]).GetPrimvar("displayColor").Get()[0]))
+            assert len(pv.GetPrimvar("displayOpacity").Get(1.0)) == len(m.GetFaceVertexCountsAttr().Get())
+            if k:
+                assert m.GetPointsAttr().GetNumTimeSamples() == 0, "points vary on the top layer only"
+            mat, _ = UsdShade.MaterialBindingAPI(m).ComputeBoundMaterial()
+            assert mat.GetPath() == Sdf.Path(f"/LayeredGround/Looks/Layer_{k:03d}")
+        shader = UsdShade.Shader(stage.GetPrimAtPath(f"/LayeredGround/Looks/Layer_{k:03d}/PreviewSurface"))
+        assert shader.GetInput("opacityThreshold").Get() > 0
+        src = shader.GetInput("opacity").GetConnectedSources()[0][0].source.GetPrim()
+        assert src.GetAttribute("inputs:varname").Get() == "displayOpacity"
+        colour = UsdGeom.PrimvarsAPI(ts[0]).FindPrimvarWithInheritance("displayColor").Get()[0]
+        assert tuple(colour) == tuple(shader.GetInput("diffuseColor").Get())
+        shades.append(sum(colour))
     assert shades[0] > shades[1] > shades[2], "display colour darkens with depth"
+    assert any(m.GetPointsAttr().GetNumTimeSamples() > 0 for m in tiles(stage, 0)), "the top layer moves"
 
 
 def test_every_frame_round_trips_without_blending_across_gaps(tmp_path):
@@ -145,7 +158,8 @@ def test_output_reopens_in_a_fresh_process(tmp_path):
 
 
 def test_sparse_output_only_tiles_under_the_ball(tmp_path):
-    """256 x 256 faces, 16 layers, 48 frames: only tiles under the ball get samples."""
+    """256 x 256 faces, 16 layers, 48 frames: only tiles under the ball get samples,
+    or any spec in their layer at all."""
     inp = tmp_path / "in.usda"
     st = A.new_stage(str(inp), up="Z", start=1, end=48)
     A.add_ground(st, "/World/Ground", size=(2.56, 2.56))
@@ -168,6 +182,10 @@ def test_sparse_output_only_tiles_under_the_ball(tmp_path):
                 if (r, c) in under and k <= 10:
                     touched += n > 1
                 else:
-                    assert n == 1 and holes == 1, f"{path} has {n} samples; only the first frame expected"
+                    assert n == 0 and holes == 0, f"{path} has {n} samples; none expected"
+                    spec = layer.GetPrimAtPath(path.split(".")[0])
+                    assert spec is None or any(layer.GetNumTimeSamplesForPath(a.path) for a in spec.attributes), \
+                        "a tile that never changed has no spec in its layer"
                     untouched += 1
     assert touched >= 5 and untouched >= 15 * 16
+    assert sum(len(layer.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}").nameChildren) for k in range(16)) < 40

@@ -16,6 +16,7 @@ from usd_layered_ground.errors import InputError
 SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"
 SMALL = ["--cell", "0.05", "--layers", "4", "--tile", "8", "--frames", "1:20"]
 TILE = "/LayeredGround/Layer_000/Tile_002_002"  # under the ball: carved from frame 18
+REST_TILE = "/LayeredGround/Rest/Tile_002_002"  # its rest state, shared by every layer
 
 
 def bake(src: Path, out: Path, *extra: str) -> Path:
@@ -92,15 +93,17 @@ def test_vector_arrays_report_the_element(bakes):
     a = bakes[0]
     path = Sdf.Path(f"{TILE}.primvars:normals")
 
+    t0 = Sdf.Layer.OpenAsAnonymous(str(a)).ListTimeSamplesForPath(path)[0]  # the rest key
+
     def edit(layer):
-        n = np.asarray(layer.QueryTimeSample(path, 1)).copy()
+        n = np.asarray(layer.QueryTimeSample(path, t0)).copy()
         n[5] = (0, 1, 0)
         n[9] = (1, 0, 0)
-        layer.SetTimeSample(path, 1, Vt.Vec3fArray.FromNumpy(n))
+        layer.SetTimeSample(path, t0, Vt.Vec3fArray.FromNumpy(n))
 
     b = edited_copy(a, a.parent / "normals.usda", edit)
     r = diff_files(a, b)
-    assert r.lines == [f"<{path}> at t=1: values differ at index 5: (0, 0, 1) vs (0, 1, 0) (and 1 more)"]
+    assert r.lines == [f"<{path}> at t={t0:g}: values differ at index 5: (0, 0, 1) vs (0, 1, 0) (and 1 more)"]
 
 
 def test_time_sample_sets_are_compared_first(bakes):
@@ -121,7 +124,7 @@ def test_time_sample_sets_are_compared_first(bakes):
 def test_float_tolerance(bakes):
     a = bakes[0]
     cell = Sdf.Path("/LayeredGround.layeredGround:cellSize")  # double
-    points = Sdf.Path("/LayeredGround/Layer_001/Tile_000_000.points")  # float32, static
+    points = Sdf.Path("/LayeredGround/Rest/Tile_000_000.points")  # float32, static
 
     def edit(layer):
         layer.GetAttributeAtPath(cell).default += 1e-9
@@ -140,14 +143,14 @@ def test_float_tolerance(bakes):
 
 def test_metadata_and_missing_specs(bakes):
     a = bakes[0]
-    normals = Sdf.Path(f"{TILE}.primvars:normals")
+    normals = Sdf.Path(f"{REST_TILE}.primvars:normals")
 
     def edit(layer):
         layer.GetAttributeAtPath(normals).SetInfo("interpolation", "faceVarying")
         layer.pseudoRoot.SetInfo("upAxis", "Y")
         Sdf.CreatePrimInLayer(layer, "/Extra")
+        layer.GetPrimAtPath(REST_TILE).RemoveProperty(layer.GetPrimAtPath(REST_TILE).attributes["primvars:st"])
         prim = layer.GetPrimAtPath(TILE)
-        prim.RemoveProperty(prim.attributes["primvars:st"])
         prim.customData = {"note": "edited"}
 
     b = edited_copy(a, a.parent / "meta.usda", edit)
@@ -155,7 +158,7 @@ def test_metadata_and_missing_specs(bakes):
     assert "layer metadata upAxis differs: Z vs Y" in lines
     assert f"<{normals}> interpolation differs: vertex vs faceVarying" in lines
     assert "</Extra>: prim only in B" in lines
-    assert f"<{TILE}.primvars:st>: attribute only in A" in lines
+    assert f"<{REST_TILE}.primvars:st>: attribute only in A" in lines
     assert f"<{TILE}> customData differs: none vs {{'note': 'edited'}}" in lines
     assert len(lines) == 5
 

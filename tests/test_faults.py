@@ -32,7 +32,7 @@ from usd_layered_ground.params import merge
 from usd_layered_ground.usdio import authoring as A
 from usd_layered_ground.validate import validate_file
 
-from .conftest import ROOT, read_layer
+from .conftest import ROOT, read_layer, world_points
 
 FAST = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-q"]
 DRIVER = ROOT / "tests" / "driver.py"
@@ -261,7 +261,7 @@ def test_collider_that_never_touches_leaves_the_ground_untouched_with_a_warning(
                          UsdGeom.PrimvarsAPI(prim).GetPrimvar("normals").GetAttr()):
                 assert len(attr.GetTimeSamples()) <= 1, f"{attr.GetPath()} changed"
             assert len(mesh.GetHoleIndicesAttr().Get(12)) == 0
-            pts = np.asarray(mesh.GetPointsAttr().Get(12))
+            pts = world_points(mesh, 12)
             k = int(prim.GetParent().GetName().split("_")[1])
             np.testing.assert_allclose(pts[:, 2], -k * 0.05, atol=1e-7)
     assert leftovers(tmp_path, inp, out) == set()
@@ -286,7 +286,7 @@ def test_static_collider_carves_once_at_the_first_frame_with_no_motion(tmp_path)
     for prim in stage.Traverse():
         if prim.IsA(UsdGeom.Mesh) and prim.GetPath().HasPrefix("/LayeredGround"):
             holes = UsdGeom.Mesh(prim).GetHoleIndicesAttr()
-            assert holes.GetTimeSamples() == [1.0], f"{holes.GetPath()} changed after the first frame"
+            assert holes.GetTimeSamples() in ([], [1.0]), f"{holes.GetPath()} changed after the first frame"
             carved_tiles += len(holes.Get(1)) > 0
     assert carved_tiles > 0
     assert validate_file(out) == []
@@ -628,9 +628,9 @@ def test_lock_is_held_while_baking_and_removed_after(tmp_path, monkeypatch):
     seen = []
     orig = writer.Writer.write_frame
 
-    def spy(self, t, dirty, *, first):
+    def spy(self, t, dirty):
         seen.append((tmp_path / "o.usdc.lock").read_text())
-        orig(self, t, dirty, first=first)
+        orig(self, t, dirty)
 
     monkeypatch.setattr(writer.Writer, "write_frame", spy)
     code, err = cli("bake", inp, out, *FAST)

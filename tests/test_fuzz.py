@@ -40,6 +40,8 @@ from usd_layered_ground.params import merge
 from usd_layered_ground.usdio import authoring as A
 from usd_layered_ground.validate import validate_file
 
+from .conftest import world_points
+
 #: float32 slack for comparisons against values computed in float64
 EPS = 1e-4
 
@@ -296,7 +298,7 @@ def check_invariants(out: Path, baker: Baker, case: Case) -> None:
             ext = np.asarray(mesh.GetExtentAttr().Get(t), dtype=np.float64)
             slack = EPS * max(1.0, float(np.abs(pts).max()))
             assert np.all(pts >= ext[0] - slack) and np.all(pts <= ext[1] + slack), f"{prim.GetPath()} extent"
-            rise = pts[:, up] - rest
+            rise = world_points(mesh, t)[:, up] - rest
             assert np.all(rise >= -slack) and np.all(rise <= cap + slack), \
                 f"{prim.GetPath()} displacement {rise.min():g}..{rise.max():g} outside [0, {cap:g}] at {t}"
     assert validate_file(out) == []

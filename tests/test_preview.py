@@ -10,13 +10,14 @@ layers 3, 4 and 5 whole.
 from __future__ import annotations
 
 import math
+import re
 import shutil
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from pxr import Sdf, Usd, Vt
+from pxr import Sdf, Usd, UsdGeom, Vt
 
 from usd_layered_ground import cli, preview as pv
 from usd_layered_ground.usdio import authoring
@@ -78,8 +79,8 @@ def _layer_colors(baked: Path) -> np.ndarray:
     ground = stage.GetPrimAtPath("/LayeredGround")
     layers = sorted((p for p in ground.GetChildren() if p.GetName().startswith("Layer_")),
                     key=lambda p: p.GetName())
-    return np.array([np.asarray(stage.GetPrimAtPath(f"{p.GetPath()}/Tile_000_000")
-                                .GetAttribute("primvars:displayColor").Get())[0] for p in layers])
+    return np.array([np.asarray(UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(f"{p.GetPath()}/Tile_000_000"))
+                                .FindPrimvarWithInheritance("displayColor").Get())[0] for p in layers])
 
 
 def _runs(column: np.ndarray, background) -> list[tuple[int, int]]:
@@ -171,16 +172,16 @@ def test_slice_png_is_srgb_encoded(drop, tmp_path):
 
 def _displace(baked: Path, t: float, dz: float) -> None:
     """Raise the top layer's points where y > 0.5 by dz from frame t on (with a held key)."""
-    layer = Sdf.Layer.FindOrOpen(str(baked))
-    for prim in layer.GetPrimAtPath("/LayeredGround/Layer_000").nameChildren.values():
-        path = prim.path.AppendProperty("points")
-        first = layer.QueryTimeSample(path, layer.ListTimeSamplesForPath(path)[0])
-        pts = np.array(first, dtype=np.float32)
+    stage = Usd.Stage.Open(str(baked))
+    for prim in stage.GetPrimAtPath("/LayeredGround/Layer_000").GetChildren():
+        attr = UsdGeom.Mesh(prim).GetPointsAttr()
+        times = attr.GetTimeSamples()
+        pts = np.array(attr.Get(times[0] if times else Usd.TimeCode.Default()), dtype=np.float32)
         up = pts.copy()
         up[pts[:, 1] > 0.5, 2] += dz
-        layer.SetTimeSample(path, t - 1, Vt.Vec3fArray.FromNumpy(pts))
-        layer.SetTimeSample(path, t, Vt.Vec3fArray.FromNumpy(up))
-    layer.Save()
+        attr.Set(Vt.Vec3fArray.FromNumpy(pts), t - 1)
+        attr.Set(Vt.Vec3fArray.FromNumpy(up), t)
+    stage.GetRootLayer().Save()
 
 
 def test_slice_draws_the_top_layer_from_its_points(drop, tmp_path):
@@ -212,7 +213,8 @@ def test_values_match_usd_between_sparse_samples(drop, tmp_path):
     shutil.copy(drop, baked)
     (tmp_path / "ball_drop.usda").write_text((SAMPLES / "ball_drop.usda").read_text())
     _displace(baked, 25, 0.05)
-    layer = Sdf.Layer.OpenAsAnonymous(str(baked))
+    bake = pv.open_bake(str(baked))
+    layer = bake.layer
     stage = Usd.Stage.Open(str(baked))
     tile = "/LayeredGround/Layer_001/Tile_001_001"
     for name in ("primvars:displayOpacity", "holeIndices", "points"):
@@ -220,7 +222,8 @@ def test_values_match_usd_between_sparse_samples(drop, tmp_path):
             attr = stage.GetAttributeAtPath(path)
             for t in (1, 5, 16.5, 17, 17.25, 18, 24.5, 25, 30, 36):
                 want = np.asarray(attr.Get(Usd.TimeCode(t)), dtype=np.float64)
-                got = np.asarray(pv._value_at(layer, Sdf.Path(path), t), dtype=np.float64)
+                k, r, c = (int(x) for x in re.findall(r"_(\d{3})", path))
+                got = np.asarray(pv._value_at(layer, bake.tile_attr(k, r, c, name), t), dtype=np.float64)
                 np.testing.assert_allclose(got, want, atol=1e-6, err_msg=f"{path} at {t}")
 
 
@@ -393,11 +396,11 @@ def test_tile_without_points_exits_1(drop, tmp_path, capsys):
     layer.Export(str(baked))
     (tmp_path / "ball_drop.usda").write_text((SAMPLES / "ball_drop.usda").read_text())
     broken = Sdf.Layer.FindOrOpen(str(baked))
-    broken.GetAttributeAtPath("/LayeredGround/Layer_003/Tile_001_001.points").ClearDefaultValue()
+    broken.GetAttributeAtPath("/LayeredGround/Rest/Tile_001_001.points").ClearDefaultValue()
     broken.Save()
     assert _run(baked, "--frame", 20, "--slice", "x=0", "-o", tmp_path / "a.png") == 1
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "</LayeredGround/Layer_003/Tile_001_001.points>" in err, err
+    assert err.count("\n") == 1 and "</LayeredGround/Rest/Tile_001_001.points>" in err, err
     assert not (tmp_path / "a.png").exists()
 
 

@@ -33,11 +33,14 @@ def test_collider_crossing_one_corner_writes_nothing_for_far_tiles(tmp_path):
                                      for a in ("primvars:displayOpacity", "holeIndices", "primvars:normals")}
     assert counts[(0, 0, 0)]["holeIndices"] > 1 and counts[(0, 0, 0)]["primvars:normals"] > 1
     for (k, r, c), n in counts.items():
-        if r >= 2 or c >= 2:  # far from the corner, past the rings' reach
-            assert n == {"primvars:displayOpacity": 1, "holeIndices": 1, "primvars:normals": 1}, (k, r, c, n)
-        far_points = layer.GetNumTimeSamplesForPath(f"/LayeredGround/Layer_000/Tile_{r:03d}_{c:03d}.points")
-        if r >= 2 or c >= 2:
-            assert far_points == 1
+        if r >= 2 or c >= 2:  # far from the corner, past the rings' reach: not even a spec
+            assert n == {"primvars:displayOpacity": 0, "holeIndices": 0, "primvars:normals": 0}, (k, r, c, n)
+            assert layer.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}/Tile_{r:03d}_{c:03d}") is None
+            assert layer.GetNumTimeSamplesForPath(f"/LayeredGround/Layer_000/Tile_{r:03d}_{c:03d}.points") == 0
+    # the rest class holds every tile once, with no samples at all
+    rest = layer.GetPrimAtPath("/LayeredGround/Rest")
+    assert len(rest.nameChildren) == 16
+    assert all(layer.GetNumTimeSamplesForPath(a.path) == 0 for t in rest.nameChildren for a in t.attributes)
 
 
 _MEASURE = textwrap.dedent("""

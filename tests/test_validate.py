@@ -21,7 +21,7 @@ from usd_layered_ground.validate import register_validators, validate_file, vali
 SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"
 SMALL = ["--cell", "0.05", "--layers", "4", "--tile", "8", "--frames", "1:20"]
 TOP = "/LayeredGround/Layer_000/Tile_002_002"  # under the ball: carved from frame 18
-DEEP = "/LayeredGround/Layer_001/Tile_000_000"  # static points, never carved
+DEEP = "/LayeredGround/Rest/Tile_000_000"  # the rest state every layer inherits: static
 
 
 @pytest.fixture(scope="module")
@@ -111,11 +111,17 @@ def test_opacity_length(baked, layer):
         f"<{TOP}.primvars:displayOpacity> at t={t:g}: 63 values for 64 faces (uniform: one per face)"]
 
 
+def set_default(path: str, fn, vt):
+    def edit(layer):
+        attr = layer.GetAttributeAtPath(path)
+        attr.default = vt.FromNumpy(np.ascontiguousarray(fn(np.asarray(attr.default).copy())))
+    return edit
+
+
 def test_normals_length(baked, layer):
-    n = sample(layer, f"{DEEP}.primvars:normals", 1)
-    bad = corrupt(baked, set_sample(f"{DEEP}.primvars:normals", 1, n[:-1], Vt.Vec3fArray))
+    bad = corrupt(baked, set_default(f"{DEEP}.primvars:normals", lambda n: n[:-1], Vt.Vec3fArray))
     assert validate_file(bad) == [
-        f"<{DEEP}.primvars:normals> at t=1: 80 values for 81 points (vertex: one per point)"]
+        f"<{DEEP}.primvars:normals>: 80 values for 81 points (vertex: one per point)"]
 
 
 def test_st_length(baked):
@@ -190,13 +196,14 @@ def test_hole_out_of_range(baked, layer):
 
 
 def test_extent_too_small(baked, layer):
-    ext = sample(layer, f"{TOP}.extent", 1)
+    t = times(layer, f"{TOP}.extent")[-1]
+    ext = sample(layer, f"{TOP}.extent", t)
     ext[1, 2] -= 0.01  # the top layer lies at height 0: every point is now above the box
-    bad = corrupt(baked, set_sample(f"{TOP}.extent", 1, ext, Vt.Vec3fArray))
+    bad = corrupt(baked, set_sample(f"{TOP}.extent", t, ext, Vt.Vec3fArray))
     problems = validate_file(bad)
     assert len(problems) == 1
-    assert re.fullmatch(rf"<{TOP}\.extent> at t=1: \[\(.*\), \(.*\)\] does not contain point 0 "
-                        r"\(.*\) \(and 80 more\)", problems[0]), problems[0]
+    assert re.fullmatch(rf"<{TOP}\.extent> at t={t:g}: \[\(.*\), \(.*\)\] does not contain point 0 "
+                        r"\(.*\) \(and \d+ more\)", problems[0]), problems[0]
 
 
 def test_static_extent_checked_too(baked):
@@ -208,14 +215,16 @@ def test_static_extent_checked_too(baked):
 
     problems = validate_file(corrupt(baked, edit))
     assert len(problems) == 1 and problems[0].startswith(f"<{DEEP}.extent>: [")
-    assert problems[0].endswith("does not contain point 0 (-1, -1, -0.05) (and 8 more)")
+    assert problems[0].endswith("does not contain point 0 (-1, -1, 0) (and 8 more)")
 
 
 def test_normal_not_unit(baked, layer):
-    n = sample(layer, f"{DEEP}.primvars:normals", 1)
-    n[3] *= 2
-    bad = corrupt(baked, set_sample(f"{DEEP}.primvars:normals", 1, n, Vt.Vec3fArray))
-    assert validate_file(bad) == [f"<{DEEP}.primvars:normals> at t=1: normal 3 has length 2, not 1"]
+    def double(n):
+        n[3] *= 2
+        return n
+
+    bad = corrupt(baked, set_default(f"{DEEP}.primvars:normals", double, Vt.Vec3fArray))
+    assert validate_file(bad) == [f"<{DEEP}.primvars:normals>: normal 3 has length 2, not 1"]
 
 
 @pytest.mark.parametrize("value", [1.5, -0.5, float("nan")])
@@ -229,28 +238,27 @@ def test_opacity_out_of_range(baked, layer, value):
         f"<{TOP}.primvars:displayOpacity> at t={t:g}: value {value:g} at face {face} is outside [0, 1]"]
 
 
-def test_missing_first_frame_sample(baked, layer):
-    # A tile whose opacity's second sample is a held key (equal to the first):
-    # dropping the first sample leaves every frame's value as it was.
-    for k in range(4):
-        for r in range(5):
-            for c in range(5):
-                path = f"/LayeredGround/Layer_{k:03d}/Tile_{r:03d}_{c:03d}.primvars:displayOpacity"
-                ts = times(layer, path)
-                if len(ts) >= 2 and np.array_equal(sample(layer, path, ts[0]), sample(layer, path, ts[1])):
-                    break
-            else:
-                continue
-            break
-        else:
-            continue
-        break
-    else:
-        pytest.fail("no held key in the bake")
-    assert ts[0] == 1
-    bad = corrupt(baked, lambda lyr: lyr.EraseTimeSample(Sdf.Path(path), 1))
-    assert validate_file(bad) == [
-        f"<{path}>: no time sample at the first baked frame t=1 (samples start at t={ts[1]:g})"]
+def test_first_sample_must_be_the_rest_state(baked, layer):
+    # TOP first changes after the first frame: its first opacity sample is a
+    # rest key. Dropping it leaves frames 1..t0 reading the changed state.
+    path = f"{TOP}.primvars:displayOpacity"
+    ts = times(layer, path)
+    assert ts[0] > 1 and np.all(sample(layer, path, ts[0]) == 1) and len(ts) >= 2
+    bad = corrupt(baked, lambda lyr: lyr.EraseTimeSample(Sdf.Path(path), ts[0]))
+    problems = validate_file(bad)
+    assert (f"<{path}> at t={ts[1]:g}: the first sample is not the rest value of "
+            f"</LayeredGround/Rest/Tile_002_002.primvars:displayOpacity>, so frames 1 to {ts[1]:g} read a "
+            f"changed state") in problems
+    # the rest key of holeIndices now disagrees with the opacity: also reported
+    assert len(problems) == 2 and problems[0].startswith(f"<{TOP}.holeIndices> at t={ts[0]:g}: face ")
+
+
+def test_a_sample_at_the_first_frame_needs_no_rest_key(baked, layer):
+    path = f"{TOP}.primvars:displayOpacity"
+    ts = times(layer, path)
+    value = sample(layer, path, ts[0])  # the rest key, copied to the first frame
+    bad = corrupt(baked, lambda lyr: lyr.SetTimeSample(Sdf.Path(path), 1, Vt.FloatArray.FromNumpy(value)))
+    assert validate_file(bad) == []
 
 
 # --- built-in validators, exit codes ------------------------------------

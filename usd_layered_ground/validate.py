@@ -127,7 +127,15 @@ class _Tile:
         return None if counts is None else len(counts)
 
     def where(self, name: str, t) -> str:
-        return f"<{self.path}.{name}>{_time_text(t)}"
+        """Where a value is authored: the tile's own spec, or the rest class's
+        for a value every layer inherits (so each fault is named once)."""
+        path = self.path
+        a = self.attr(name)
+        if a is not None:
+            node = (a.GetResolveInfo() if t is None else a.GetResolveInfo(t)).GetNode()
+            if node:
+                path = str(node.path)
+        return f"<{path}.{name}>{_time_text(t)}"
 
 
 def _first(indices: np.ndarray) -> tuple[int, str]:
@@ -428,8 +436,9 @@ def validate_stage(stage: Usd.Stage) -> ValidationReport:
             report.problems.append(line)
         elif kind == UsdValidation.ValidationErrorType.Warn:
             report.warnings.append(line)
-    report.problems.sort(key=_natural_key)
-    report.warnings.sort(key=_natural_key)
+    # A fault in the rest class is seen through every layer that inherits it: once is enough.
+    report.problems = sorted(set(report.problems), key=_natural_key)
+    report.warnings = sorted(set(report.warnings), key=_natural_key)
     return report
 
 
