@@ -1,10 +1,13 @@
-"""Writing the layer stack: the USD output contract v1 (see README).
+"""Writing the layer stack: the USD output contract v2 (see README).
 
-The output layer sublayers the input by a relative path and holds, under
-``/LayeredGround``, one Xform per layer with one ``UsdGeom.Mesh`` per tile.
-Per frame only the tiles the state reports dirty get samples; a float
-attribute that changes after a gap also gets a *held key* at ``t - 1``, a copy
-of its old value, so linear interpolation never blends across the gap.
+The output layer sublayers the input by a relative path. Under
+``/LayeredGround``, the class ``Rest`` holds every tile's rest state once,
+and one Xform per layer inherits it, offset down by its own translate. A tile
+gets an ``over`` in its layer only when it first changes; per frame only the
+tiles the state reports dirty get samples. An attribute's first sample after
+the first frame comes with a *rest key* at ``t - 1``, and a float attribute
+that changes again after a gap gets a *held key* at ``t - 1``, a copy of its
+old value, so linear interpolation never blends across the gap.
 
 The bake writes to a partial file beside OUT and moves it into place when it
 is complete, so a failed bake never leaves a half-written OUT.
