@@ -299,9 +299,10 @@ class Baker:
                         continue
                     fr.samples[src.path] = [ts for ts, _ in poses]
                     for _, posed in poses:
-                        for hit in collision.collide(g, self.face_heights, posed):
-                            fr.carved += state.carve(hit.layer, hit.window, hit.mask)
-                            cf.hits.append(hit)
+                        hits = collision.collide(g, self.face_heights, posed)
+                        if hits:  # consecutive layers over one window: carved as one stack
+                            fr.carved += state.carve_stack(hits[0].stack_start, hits[0].window, hits[0].stack)
+                            cf.hits.extend(hits)
                     if cf.hits:
                         run.touched.add(src.path)
                     frames_rules.append(cf)

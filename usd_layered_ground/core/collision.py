@@ -70,11 +70,23 @@ class Posed:
 
 @dataclass
 class LayerHit:
-    """Faces of one layer inside a collider, over a face window."""
+    """Faces of one layer inside a collider, over a face window.
+
+    The hits of one :func:`collide` call share ``stack``, the masks of layers
+    ``stack_start, stack_start + 1, ...`` over the window (empty layers included).
+    """
 
     layer: int
     window: tuple[int, int, int, int]  #: (j0, j1, i0, i1) half-open face window
     mask: np.ndarray  #: (j1 - j0, i1 - i0) bool — face centre inside
+    stack: np.ndarray | None = None  #: (layers, j1 - j0, i1 - i0) bool
+    stack_start: int = 0
+
+
+def _hits(ks: np.ndarray, win: tuple[int, int, int, int], inside: np.ndarray) -> list[LayerHit]:
+    any_k = inside.any(axis=(1, 2))
+    k0 = int(ks[0])
+    return [LayerHit(int(ks[n]), win, inside[n], inside, k0) for n in np.flatnonzero(any_k).tolist()]
 
 
 def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit]:
@@ -102,14 +114,13 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
     if getattr(shape, "deforming", False) and shape.watertight:
         tris = posed.extra["ground_vertices"][shape.triangles]
         heights = hc[None, :, :] - s * ks[:, None, None]
-        inside = columns_inside(tris, xs, ys, heights)
-        return [LayerHit(int(k), win, inside[n]) for n, k in enumerate(ks) if inside[n].any()]
+        return _hits(ks, win, columns_inside(tris, xs, ys, heights))
     pts = np.empty((nk, nj, ni, 3))
     pts[..., 0] = xs[None, None, :]
     pts[..., 1] = ys[None, :, None]
     pts[..., 2] = hc[None, :, :] - s * ks[:, None, None]
     inside = posed.shape.contains(posed.to_local_points(pts.reshape(-1, 3))).reshape(nk, nj, ni)
-    return [LayerHit(int(k), win, inside[n]) for n, k in enumerate(ks) if inside[n].any()]
+    return _hits(ks, win, inside)
 
 
 #: Column positions are nudged by this fraction of a cell (irrational ratios), so a

@@ -260,27 +260,28 @@ def apply_rim_normals(state: GroundState, frames: list[ColliderFrame], locked: n
         for k, vj, vi, n, d in propose_rim_normals(state, cf):
             by_layer.setdefault(k, []).append((vj, vi, n, d))
     g = state.grid
-    changed = 0
+    picked = []
     for k, props in sorted(by_layer.items()):
         if len(props) == 1:  # one collider: nothing to resolve
             vj, vi, n, _ = props[0]
-            changed += state.set_normals(k, vj, vi, n)
-            if k == 0:
-                locked[vj, vi] = True
-            continue
-        vj = np.concatenate([p[0] for p in props])
-        vi = np.concatenate([p[1] for p in props])
-        n = np.concatenate([p[2] for p in props])
-        d = np.concatenate([p[3] for p in props])
-        key = vj.astype(np.int64) * (g.nu + 1) + vi
-        # stable sort by (vertex, distance): the first of each vertex is the nearest
-        order = np.lexsort((d, key))
-        key, first = np.unique(key[order], return_index=True)
-        pick = order[first]
-        changed += state.set_normals(k, vj[pick], vi[pick], n[pick])
+        else:
+            vj = np.concatenate([p[0] for p in props])
+            vi = np.concatenate([p[1] for p in props])
+            n = np.concatenate([p[2] for p in props])
+            d = np.concatenate([p[3] for p in props])
+            key = vj.astype(np.int64) * (g.nu + 1) + vi
+            # stable sort by (vertex, distance): the first of each vertex is the nearest
+            order = np.lexsort((d, key))
+            key, first = np.unique(key[order], return_index=True)
+            pick = order[first]
+            vj, vi, n = vj[pick], vi[pick], n[pick]
+        picked.append((np.full(len(vj), k, dtype=np.int64), vj, vi, n))
         if k == 0:
-            locked[vj[pick], vi[pick]] = True
-    return changed
+            locked[vj, vi] = True
+    if not picked:
+        return 0
+    # Every layer in one call: one pass over the tiles they touch.
+    return state.set_normals_many(*(np.concatenate(x) for x in zip(*picked)))
 
 
 # ---------------------------------------------------------------------------

@@ -45,16 +45,23 @@ class GroundState:
 
         Carving only grows: a carved face never turns opaque again.
         """
+        return self.carve_stack(layer, window, mask[None])
+
+    def carve_stack(self, k0: int, window: tuple[int, int, int, int], masks: np.ndarray) -> int:
+        """:meth:`carve` of layers ``k0, k0 + 1, ...`` at once: masks (layers, nj, ni) bool."""
         j0, j1, i0, i1 = window
-        view = self.opacity[layer, j0:j1, i0:i1]
-        new = mask & (view != 0)
+        view = self.opacity[k0:k0 + len(masks), j0:j1, i0:i1]
+        new = masks & (view != 0)
         n = int(np.count_nonzero(new))
         if n:
             view[new] = 0
-            jj, ii = np.nonzero(new)
-            t = self.grid.tile
-            for r, c in set(zip(((jj + j0) // t).tolist(), ((ii + i0) // t).tolist())):
-                self._dirty[(layer, r, c)].add(OPACITY)
+            kk, jj, ii = np.nonzero(new)
+            g, t = self.grid, self.grid.tile
+            keys = np.unique(((kk + k0) * g.tiles_v + (jj + j0) // t) * g.tiles_u + (ii + i0) // t)
+            for key in keys.tolist():
+                kr, c = divmod(key, g.tiles_u)
+                k, r = divmod(kr, g.tiles_v)
+                self._dirty[(k, r, c)].add(OPACITY)
         return n
 
     def carved(self, layer: int) -> np.ndarray:
@@ -79,34 +86,51 @@ class GroundState:
         return (layer, r, c) in self._normals
 
     def set_normals(self, layer: int, vj: np.ndarray, vi: np.ndarray, normals: np.ndarray) -> int:
-        """Assign unit normals (N, 3) to vertices ``(vj, vi)`` of a layer.
+        """Assign unit normals (N, 3) to vertices ``(vj, vi)`` of one layer (see :meth:`set_normals_many`)."""
+        return self.set_normals_many(np.full(len(vj), layer, dtype=np.int64), vj, vi, normals)
+
+    def set_normals_many(self, layers: np.ndarray, vj: np.ndarray, vi: np.ndarray, normals: np.ndarray) -> int:
+        """Assign unit normals (N, 3) to vertices ``(layers, vj, vi)``, any layers at once.
 
         Seam vertices are written into every tile that holds them, so tiles
-        always agree. Returns the number of vertex values that changed.
+        always agree. Returns the number of tile vertex values that changed.
         """
         if len(vj) == 0:
             return 0
+        g, T = self.grid, self.grid.tile
         normals = np.asarray(normals, dtype=np.float32)
-        rows, cols = self.grid.tiles_of_vertices(int(vj.min()), int(vj.max()) + 1,
-                                                 int(vi.min()), int(vi.max()) + 1)
+        layers, vj, vi = (np.asarray(a, dtype=np.int64) for a in (layers, vj, vi))
+        # Every tile holding each vertex: its own, and the one before it across a seam.
+        r0, c0 = vj // T, vi // T
+        seam_j, seam_i = (vj % T == 0) & (vj > 0), (vi % T == 0) & (vi > 0)
+        idx = np.arange(len(vj))
+        picks = [idx, idx[seam_j], idx[seam_i], idx[seam_j & seam_i]]
+        rr = np.concatenate([r0, r0[picks[1]] - 1, r0[picks[2]], r0[picks[3]] - 1])
+        cc = np.concatenate([c0, c0[picks[1]], c0[picks[2]] - 1, c0[picks[3]] - 1])
+        src = np.concatenate(picks)
+        ok = (rr < g.tiles_v) & (cc < g.tiles_u)
+        rr, cc, src = rr[ok], cc[ok], src[ok]
+        key = (layers[src] * g.tiles_v + rr) * g.tiles_u + cc
+        order = np.argsort(key, kind="stable")
+        key, src, rr, cc = key[order], src[order], rr[order], cc[order]
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        ends = np.r_[starts[1:], len(key)]
+        lj_all, li_all = vj[src] - rr * T, vi[src] - cc * T
+        n_all = normals[src]
         changed = 0
-        for r in rows:
-            for c in cols:
-                j0, j1, i0, i1 = self._tile_vertex_range(r, c)
-                sel = (vj >= j0) & (vj < j1) & (vi >= i0) & (vi < i1)
-                if not sel.any():
-                    continue
-                tile = self.normals_tile(layer, r, c)
-                lj, li = vj[sel] - j0, vi[sel] - i0
-                diff = np.any(tile[lj, li] != normals[sel], axis=1)
-                if not diff.any():
-                    continue
-                if (layer, r, c) not in self._normals:
-                    tile = tile.copy()
-                    self._normals[(layer, r, c)] = tile
-                tile[lj[diff], li[diff]] = normals[sel][diff]
-                changed += int(diff.sum())
-                self._dirty[(layer, r, c)].add(NORMALS)
+        for a, b in zip(starts.tolist(), ends.tolist()):
+            k, r, c = int(layers[src[a]]), int(rr[a]), int(cc[a])
+            tile = self.normals_tile(k, r, c)
+            lj, li, n = lj_all[a:b], li_all[a:b], n_all[a:b]
+            diff = (tile[lj, li] != n).any(axis=1)
+            if not diff.any():
+                continue
+            if (k, r, c) not in self._normals:
+                tile = tile.copy()
+                self._normals[(k, r, c)] = tile
+            tile[lj[diff], li[diff]] = n[diff]
+            changed += int(diff.sum())
+            self._dirty[(k, r, c)].add(NORMALS)
         return changed
 
     # -- top-layer displacement -----------------------------------------
