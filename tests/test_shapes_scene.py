@@ -140,3 +140,30 @@ def test_deeper_collider_raises_a_higher_rim_up_to_the_maximum(tmp_path):
     assert 0 < heights[0.02] < heights[0.04] <= 2.0 * 0.02 + 1e-9
     assert heights[0.08] == pytest.approx(2.0 * 0.02, abs=1e-3) or heights[0.08] <= 2.0 * 0.02 + 1e-9
     assert max(heights.values()) <= 2.0 * 0.02 + 1e-9, "never above displacement_max x spacing"
+
+
+def test_mesh_closest_point_and_normal_match_trimesh():
+    ico = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    shape = shapes.MeshShape(ico.vertices, ico.faces)
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(400, 3))
+    p = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.3, 0.7, size=(400, 1))
+    q, n = shape.closest(p)
+    want_q, want_d, tri = trimesh.proximity.closest_point(ico, p)
+    np.testing.assert_allclose(np.linalg.norm(q - p, axis=1), want_d, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-12)
+    # the normal is the nearest face's (up to a tie between faces sharing the point)
+    agree = np.einsum("ij,ij->i", n, ico.face_normals[tri])
+    assert np.all(agree > 0.9) and np.mean(agree > 1 - 1e-9) > 0.95
+
+
+def test_folded_face_of_a_deforming_mesh_takes_the_query_direction():
+    """A later sample of a deforming mesh is not checked for zero-area faces; one
+    that is nearest still gives a unit normal, pointing from the mesh to the point."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0],  # folded flat onto a line
+                  [10, 10, 10], [11, 10, 10], [10, 11, 10]], dtype=np.float64)
+    f = np.array([[0, 1, 2], [3, 4, 5]])
+    shape = shapes.MeshShape(v, f, topology=shapes.Topology(False, False), deforming=True)
+    q, n = shape.closest(np.array([[1.0, 1.0, 0.0]]))
+    np.testing.assert_allclose(q, [[1.0, 0.0, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(n, [[0.0, 1.0, 0.0]], atol=1e-12)

@@ -217,9 +217,17 @@ class MeshShape:
         self.deforming = deforming
         v = np.asarray(vertices, dtype=np.float64)
         t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-        if len(t):
-            a = v[t[:, 0]]
-            e1, e2 = v[t[:, 1]] - a, v[t[:, 2]] - a
+        tris = None
+        if deforming and topology is not None:
+            # A deforming mesh at a later sample: its faces were checked at its
+            # first. A face folded to zero area adds nothing to the scanline or
+            # winding tests, and closest() takes its normal from the query
+            # direction; skipping the check saves a pass over every triangle.
+            self.degenerate_faces = 0
+        elif len(t):
+            tris = v[t]  # (T, 3, 3): gathered once, kept for closest()
+            a = tris[:, 0]
+            e1, e2 = tris[:, 1] - a, tris[:, 2] - a
             # squared doubled area, by components (np.cross is slow on long arrays)
             cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
             cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
@@ -228,7 +236,7 @@ class MeshShape:
             keep = cx * cx + cy * cy + cz * cz > (1e-12 * scale * scale) ** 2
             self.degenerate_faces = int(len(t) - np.count_nonzero(keep))
             if self.degenerate_faces:
-                t = t[keep]
+                t, tris = t[keep], tris[keep]
         else:
             self.degenerate_faces = 0
         if len(t) == 0:
@@ -240,12 +248,13 @@ class MeshShape:
         if topo.flip:
             # Inward-facing winding inverts the normal-sign test: flip it.
             t = t[:, ::-1].copy()
+            tris = None if tris is None else tris[:, ::-1]
         self.triangles = t
         self._lo = v.min(axis=0)
         self._hi = v.max(axis=0)
         self._scene = None
         self._centroids = None
-        self._tris = None
+        self._tris = tris
 
     @property
     def tris(self) -> np.ndarray:
@@ -315,7 +324,7 @@ class MeshShape:
             self._centroids = cKDTree((tris[:, 0] + tris[:, 1] + tris[:, 2]) / 3.0, leafsize=32,
                                       balanced_tree=False, compact_nodes=False)
         k = min(CLOSEST_CANDIDATES, len(tris))
-        _, idx = self._centroids.query(p, k=k)
+        _, idx = self._centroids.query(p, k=k, workers=-1)  # both cores
         cand = np.asarray(idx).reshape(len(p), k)  # (N, k)
         q, d2 = closest_on_triangles(np.repeat(p[:, None, :], k, axis=1),
                                      tris[cand, 0], tris[cand, 1], tris[cand, 2])
@@ -323,8 +332,17 @@ class MeshShape:
         rows = np.arange(len(p))
         tri = cand[rows, best]
         n = np.cross(tris[tri, 1] - tris[tri, 0], tris[tri, 2] - tris[tri, 0])
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), _TINY)
-        return q[rows, best], n
+        length = np.linalg.norm(n, axis=1)
+        q = q[rows, best]
+        flat = length < _TINY
+        if flat.any():
+            # A zero-area face (a deforming mesh can fold one): the outward normal at
+            # the closest point is the direction from it to the query point.
+            d = p[flat] - q[flat]
+            n[flat] = d
+            length[flat] = np.linalg.norm(d, axis=1)
+        n /= np.maximum(length, _TINY)[:, None]
+        return q, n
 
 
 #: Triangles, nearest by centroid, examined exactly for each closest-point query.
