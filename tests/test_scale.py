@@ -73,3 +73,22 @@ def test_peak_memory_does_not_grow_with_frame_count(tmp_path):
     """A leak guard, not a benchmark: ten times the frames, generous slack."""
     short, long = _peak(tmp_path, 60), _peak(tmp_path, 600)
     assert long < 1.25 * short + 40 * 2 ** 20, (short / 2 ** 20, long / 2 ** 20)
+
+
+def test_frame_log_spools_reports_and_reads_them_back():
+    from usd_layered_ground.bake import FrameLog, FrameReport
+
+    log = FrameLog()
+    assert len(log) == 0 and list(log) == [] and log == []
+    want = [FrameReport(float(t), t % 3, {"/Ball": [t - 0.5, float(t)]}, 0.1 * t, 0.01 * t, {"/Ball": "lateral"})
+            for t in range(1, 501)]
+    for fr in want:
+        log.append(fr)
+    assert len(log) == 500 and log == want
+    assert log[0] == want[0] and log[-1] == want[-1] and log[250] == want[250] and log[1::7] == want[1::7]
+    assert log.carved_faces == sum(f.carved for f in want)
+    assert abs(log.carved_volume - sum(f.carved_volume for f in want)) < 1e-9
+    log.append(FrameReport(501.0, 4))  # appending after reading continues the spool
+    assert len(log) == 501 and log[-1].time == 501.0 and list(log)[:500] == want
+    # only the last report is held in RAM
+    assert log._last is log[-1] and not hasattr(log, "_items")

@@ -24,12 +24,15 @@ import hashlib
 import json
 import math
 import os
+import pickle
 import signal
 import socket
+import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Iterator, Sequence
 from typing import Callable
 
 import numpy as np
@@ -83,11 +86,69 @@ class FrameReport:
     cases: dict[str, str] = field(default_factory=dict)  #: collider -> motion case
 
 
+class FrameLog(Sequence):
+    """The per-frame reports of a bake, spooled to an anonymous temporary file.
+
+    A long bake keeps nothing in RAM that grows with its frame count: each
+    report is pickled to the spool as it is appended, and read back when the
+    log is iterated or indexed. The totals and the last report stay at hand.
+    """
+
+    def __init__(self) -> None:
+        self._spool = None
+        self._n = 0
+        self._last: FrameReport | None = None
+        self.carved_faces = 0
+        self.carved_volume = 0.0
+
+    def append(self, fr: FrameReport) -> None:
+        if self._spool is None:
+            self._spool = tempfile.TemporaryFile()
+        pickle.dump(fr, self._spool, protocol=pickle.HIGHEST_PROTOCOL)
+        self._n += 1
+        self._last = fr
+        self.carved_faces += fr.carved
+        self.carved_volume += fr.carved_volume
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self) -> Iterator[FrameReport]:
+        if not self._n:
+            return
+        end = self._spool.tell()
+        self._spool.seek(0)
+        try:
+            for _ in range(self._n):
+                yield pickle.load(self._spool)
+        finally:
+            self._spool.seek(end)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return list(self)[i]
+        if i < 0:
+            i += self._n
+        if not 0 <= i < self._n:
+            raise IndexError("frame report index out of range")
+        if i == self._n - 1:
+            return self._last
+        for n, fr in enumerate(self):
+            if n == i:
+                return fr
+
+    def __eq__(self, other) -> bool:
+        return list(self) == list(other) if isinstance(other, (list, tuple, FrameLog)) else NotImplemented
+
+    def __repr__(self) -> str:
+        return f"FrameLog({self._n} frames)"
+
+
 @dataclass
 class BakeReport:
     output: str
     grid: Grid
-    frames: list[FrameReport] = field(default_factory=list)
+    frames: FrameLog = field(default_factory=FrameLog)
     seconds: dict[str, float] = field(default_factory=lambda: {"collision": 0.0, "rules": 0.0,
                                                                 "writing": 0.0})
     samples_written: int = 0
@@ -99,7 +160,12 @@ class BakeReport:
     @property
     def carved_volume(self) -> float:
         """Total volume carved: carved faces x face area x layer spacing."""
-        return sum(f.carved_volume for f in self.frames)
+        return self.frames.carved_volume
+
+    @property
+    def carved_faces(self) -> int:
+        """Faces carved by this run, all layers."""
+        return self.frames.carved_faces
 
     @property
     def displaced_volume(self) -> float:

@@ -273,7 +273,7 @@ def _cmd_bake(args: argparse.Namespace) -> int:
         total = sum(s.values())
         resumed = f" (resumed at frame {baker.frames[report.resumed_at]:g})" if report.resumed_at else ""
         print(f"usdlayer: wrote @{args.output}@{resumed}: {len(report.frames)} frames, "
-              f"{sum(f.carved for f in report.frames)} faces carved, {report.samples_written} samples, "
+              f"{report.carved_faces} faces carved, {report.samples_written} samples, "
               f"volume carved {report.carved_volume:.4g}, displaced {report.displaced_volume:.4g} "
               f"(stage units^3), "
               f"{1000 * total / max(1, len(report.frames)):.1f} ms/frame (collision "
@@ -283,22 +283,26 @@ def _cmd_bake(args: argparse.Namespace) -> int:
 
 
 def _write_report(path: str, report) -> None:
+    """Write the JSON report, streaming the frames: a long bake's list is never built in RAM."""
     import json
     import os
 
-    data = {
+    head = {
         "output": report.output, "colliders": report.colliders,
         "grid": {"nu": report.grid.nu, "nv": report.grid.nv, "du": report.grid.du,
                  "dv": report.grid.dv, "layers": report.grid.layers, "spacing": report.grid.spacing},
         "carved_volume": report.carved_volume, "displaced_volume": report.displaced_volume,
         "seconds": report.seconds, "samples_written": report.samples_written,
-        "frames": [{"time": f.time, "carved_faces": f.carved, "carved_volume": f.carved_volume,
-                    "displaced_volume": f.displaced_volume, "cases": f.cases,
-                    "substeps": {k: len(v) for k, v in f.samples.items()}} for f in report.frames],
     }
     tmp = f"{path}.tmp"
     with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=1)
+        fh.write(json.dumps(head, indent=1)[:-2] + ',\n "frames": [')
+        for n, f in enumerate(report.frames):
+            fh.write(("," if n else "") + "\n  " + json.dumps(
+                {"time": f.time, "carved_faces": f.carved, "carved_volume": f.carved_volume,
+                 "displaced_volume": f.displaced_volume, "cases": f.cases,
+                 "substeps": {k: len(v) for k, v in f.samples.items()}}))
+        fh.write("\n ]\n}\n")
     os.replace(tmp, path)
 
 

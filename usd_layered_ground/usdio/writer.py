@@ -263,17 +263,19 @@ class Writer:
         UsdGeom.Imageable(over).CreateVisibilityAttr().Set(UsdGeom.Tokens.invisible)
         self.layer = layer
         g = self.grid
+        # The layers first, while the class they inherit is still empty: each
+        # edit through the stage recomposes its prim, and that stays cheap.
+        for k in range(g.layers):
+            self._define_layer(stage, k)
+        # From here on only Sdf edits: tiles get specs of their own in a layer
+        # only once they change, and a live stage would recompose each.
+        self.stage = stage = None
         ground_spec = layer.GetPrimAtPath(tokens.GROUND_PATH)
         with Sdf.ChangeBlock():
             rest = Sdf.PrimSpec(ground_spec, tokens.REST_NAME, Sdf.SpecifierClass, "Xform")
             for r in range(g.tiles_v):
                 for c in range(g.tiles_u):
                     self._define_rest_tile(rest, r, c)
-        for k in range(g.layers):
-            self._define_layer(stage, k)
-        # Tiles get specs of their own in a layer only once they change; the
-        # stage is not needed for that, and a live stage would recompose each.
-        self.stage = None
         self._layer_specs = [layer.GetPrimAtPath(self.layer_path(k)) for k in range(g.layers)]
 
     def _define_layer(self, stage: Usd.Stage, k: int) -> None:
