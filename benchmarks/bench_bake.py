@@ -8,7 +8,9 @@ Run on purpose, not in the test suite::
 It prints the bake's wall time, ms per frame (split into collision, rules and
 writing), peak resident memory, output bytes and time samples, then the
 *writer floor* (the bake's own output replayed into a fresh layer and saved)
-and the ratio of the bake to it, measured in the same run. It writes
+and the ratio of the bake to it, measured in the same run, and the same for
+the *numpy floor* (that replay starting from numpy arrays, so it pays the
+conversion into USD arrays that every computed value needs). It writes
 ``benchmarks/results/bench_bake.json``. ``bench_workloads.py`` runs W1 to W5.
 """
 
@@ -39,6 +41,8 @@ def main() -> int:
         ("time samples", f"{r['samples']:,}"),
         ("writer floor", f"{r['floor_s']:.2f} s ({r['floor_bytes']:,} bytes)"),
         ("bake / floor", f"{r['bake_over_floor']:.2f}"),
+        ("numpy floor", f"{r['numpy_floor_s']:.2f} s (the same replay from numpy arrays)"),
+        ("bake / numpy floor", f"{r['bake_over_numpy_floor']:.2f}"),
     ]
     print(f"W1: {r['what']}")
     for k, v in rows:

@@ -106,7 +106,13 @@ def child_bake(inp: str, out: str, layers: int) -> dict:
 
 
 def child_floor(baked: str, out: str) -> dict:
-    """Replay every spec and sample of the bake's own layer into a fresh one, and save."""
+    """Replay every spec and sample of the bake's own layer into a fresh one, and save.
+
+    Twice: from the USD values as read (the writer floor: nothing computed,
+    nothing converted), and from numpy copies of them (the numpy floor: what
+    any bake that computes its values in numpy must also pay, the conversion
+    into USD arrays). Each replay is timed from an empty layer to a saved file.
+    """
     from pxr import Sdf
 
     src = Sdf.Layer.FindOrOpen(baked)
@@ -126,24 +132,37 @@ def child_floor(baked: str, out: str) -> dict:
     src.Traverse(Sdf.Path.absoluteRootPath, visit)
     specs.sort(key=lambda s: (s[0].pathElementCount, str(s[0])))
     n_samples = sum(len(s[3]) for s in specs if s[1] == "attr")
-    t0 = time.perf_counter()
-    dst = Sdf.Layer.CreateNew(out)
-    with Sdf.ChangeBlock():
-        for path, kind, info, samples in specs:
-            if kind == "prim":
-                parent = path.GetParentPath()
-                Sdf.PrimSpec(dst if parent == Sdf.Path.absoluteRootPath else dst.GetPrimAtPath(parent),
-                             path.name, info[0], info[1])
-            else:
-                a = Sdf.AttributeSpec(dst.GetPrimAtPath(path.GetPrimPath()), path.name, info[0], info[1])
-                if info[2] is not None:
-                    a.default = info[2]
-                if info[3]:
-                    a.SetInfo("interpolation", info[3])
-                for t, v in samples:
-                    dst.SetTimeSample(path, t, v)
-    dst.Save()
-    return {"wall_s": time.perf_counter() - t0, "samples": n_samples, "bytes": os.path.getsize(out),
+
+    def replay(dst_path: str, value) -> float:
+        t0 = time.perf_counter()
+        dst = Sdf.Layer.CreateNew(dst_path)
+        with Sdf.ChangeBlock():
+            for path, kind, info, samples in specs:
+                if kind == "prim":
+                    parent = path.GetParentPath()
+                    Sdf.PrimSpec(dst if parent == Sdf.Path.absoluteRootPath else dst.GetPrimAtPath(parent),
+                                 path.name, info[0], info[1])
+                else:
+                    a = Sdf.AttributeSpec(dst.GetPrimAtPath(path.GetPrimPath()), path.name, info[0], info[1])
+                    if info[2] is not None:
+                        a.default = info[2]
+                    if info[3]:
+                        a.SetInfo("interpolation", info[3])
+                    for t, v in samples:
+                        dst.SetTimeSample(path, t, value(v))
+        dst.Save()
+        return time.perf_counter() - t0
+
+    wall = replay(out, lambda v: v)
+    size = os.path.getsize(out)
+    # numpy copies, made before the clock starts; FromNumpy of each is timed
+    for s in specs:
+        if s[1] == "attr":
+            s[3][:] = [(t, (type(v), np.array(v)) if hasattr(type(v), "FromNumpy") else (None, v))
+                       for t, v in s[3]]
+    wall_np = replay(out + ".np.usdc", lambda tv: tv[0].FromNumpy(tv[1]) if tv[0] is not None else tv[1])
+    os.unlink(out + ".np.usdc")
+    return {"wall_s": wall, "numpy_wall_s": wall_np, "samples": n_samples, "bytes": size,
             "peak_rss": _peak_rss()}
 
 
@@ -179,16 +198,19 @@ def measure(name: str, workdir: Path) -> dict:
         "samples": bake["samples"], "frames": frames,
         "floor_s": fl["wall_s"], "floor_bytes": fl["bytes"],
         "bake_over_floor": bake["wall_s"] / fl["wall_s"],
+        "numpy_floor_s": fl["numpy_wall_s"], "bake_over_numpy_floor": bake["wall_s"] / fl["numpy_wall_s"],
     }
 
 
 def table(results: list[dict]) -> str:
     head = (f"{'':4} {'ms/frame':>9} {'collide':>8} {'rules':>7} {'write':>7} {'wall s':>7} "
-            f"{'floor s':>8} {'/floor':>7} {'peak MiB':>9} {'MB out':>8} {'samples':>8}")
+            f"{'floor s':>8} {'/floor':>7} {'np fl. s':>8} {'/np fl.':>7} {'peak MiB':>9} {'MB out':>8} "
+            f"{'samples':>8}")
     rows = [head]
     for r in results:
         sp = r["ms_per_frame_split"]
         rows.append(f"{r['workload']:4} {r['ms_per_frame']:9.2f} {sp['collision']:8.2f} {sp['rules']:7.2f} "
                     f"{sp['writing']:7.2f} {r['wall_s']:7.2f} {r['floor_s']:8.2f} {r['bake_over_floor']:7.2f} "
+                    f"{r['numpy_floor_s']:8.2f} {r['bake_over_numpy_floor']:7.2f} "
                     f"{r['peak_rss_mib']:9.0f} {r['output_bytes'] / 1e6:8.1f} {r['samples']:8,}")
     return "\n".join(rows)
