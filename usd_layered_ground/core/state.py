@@ -35,8 +35,11 @@ class GroundState:
         self.rest_normals = rest_normals(self.rest, grid.du, grid.dv)
         self.opacity = np.full((grid.layers, grid.nv, grid.nu), OPAQUE, dtype=np.uint8)
         self.displacement = np.zeros_like(self.rest)
-        # Normals that differ from the rest surface's, per (layer, tile row, tile col).
-        self._normals: dict[tuple[int, int, int], np.ndarray] = {}
+        # Normals of the tiles that ever differed from the rest surface's: one
+        # padded (tile + 1, tile + 1, 3) slot each in one store, found by
+        # (layer, tile row, tile col), so one frame's changes scatter at once.
+        self._slots: dict[tuple[int, int, int], int] = {}
+        self._store = np.empty((0, grid.tile + 1, grid.tile + 1, 3), dtype=np.float32)
         self._dirty: dict[tuple[int, int, int], set[str]] = defaultdict(set)
 
     # -- carving ---------------------------------------------------------
@@ -75,15 +78,27 @@ class GroundState:
 
     def normals_tile(self, layer: int, r: int, c: int) -> np.ndarray:
         """((fh + 1), (fw + 1), 3) float32 — vertex normals of one tile (read only)."""
-        got = self._normals.get((layer, r, c))
-        if got is not None:
-            return got
         j0, j1, i0, i1 = self._tile_vertex_range(r, c)
+        slot = self._slots.get((layer, r, c))
+        if slot is not None:
+            return self._store[slot, :j1 - j0, :i1 - i0]
         return self.rest_normals[j0:j1, i0:i1]
 
     def has_normal_overrides(self, layer: int, r: int, c: int) -> bool:
-        """Whether any normal of the tile differs from the rest surface's."""
-        return (layer, r, c) in self._normals
+        """Whether any normal of the tile ever differed from the rest surface's."""
+        return (layer, r, c) in self._slots
+
+    def _new_slot(self, key: tuple[int, int, int]) -> int:
+        n = len(self._slots)
+        if n == len(self._store):  # grow by doubling
+            grown = np.empty((max(16, 2 * n),) + self._store.shape[1:], dtype=np.float32)
+            grown[:n] = self._store
+            self._store = grown
+        k, r, c = key
+        j0, j1, i0, i1 = self._tile_vertex_range(r, c)
+        self._store[n, :j1 - j0, :i1 - i0] = self.rest_normals[j0:j1, i0:i1]
+        self._slots[key] = n
+        return n
 
     def set_normals(self, layer: int, vj: np.ndarray, vi: np.ndarray, normals: np.ndarray) -> int:
         """Assign unit normals (N, 3) to vertices ``(vj, vi)`` of one layer (see :meth:`set_normals_many`)."""
@@ -110,28 +125,28 @@ class GroundState:
         src = np.concatenate(picks)
         ok = (rr < g.tiles_v) & (cc < g.tiles_u)
         rr, cc, src = rr[ok], cc[ok], src[ok]
-        key = (layers[src] * g.tiles_v + rr) * g.tiles_u + cc
-        order = np.argsort(key, kind="stable")
-        key, src, rr, cc = key[order], src[order], rr[order], cc[order]
-        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-        ends = np.r_[starts[1:], len(key)]
-        lj_all, li_all = vj[src] - rr * T, vi[src] - cc * T
-        n_all = normals[src]
-        changed = 0
-        for a, b in zip(starts.tolist(), ends.tolist()):
-            k, r, c = int(layers[src[a]]), int(rr[a]), int(cc[a])
-            tile = self.normals_tile(k, r, c)
-            lj, li, n = lj_all[a:b], li_all[a:b], n_all[a:b]
-            diff = (tile[lj, li] != n).any(axis=1)
-            if not diff.any():
-                continue
-            if (k, r, c) not in self._normals:
-                tile = tile.copy()
-                self._normals[(k, r, c)] = tile
-            tile[lj[diff], li[diff]] = n[diff]
-            changed += int(diff.sum())
-            self._dirty[(k, r, c)].add(NORMALS)
-        return changed
+        kk = layers[src]
+        lj, li, n = vj[src] - rr * T, vi[src] - cc * T, normals[src]
+        keys, inv = np.unique((kk * g.tiles_v + rr) * g.tiles_u + cc, return_inverse=True)
+        tiles = [(int(x) // (g.tiles_v * g.tiles_u), int(x) // g.tiles_u % g.tiles_v, int(x) % g.tiles_u)
+                 for x in keys.tolist()]
+        slot = np.array([self._slots.get(t, -1) for t in tiles], dtype=np.int64)[inv]
+        # What each tile holds now: its slot's value, or the rest surface's.
+        now = self.rest_normals[vj[src], vi[src]]
+        has = slot >= 0
+        if has.any():
+            now[has] = self._store[slot[has], lj[has], li[has]]
+        diff = (now != n).any(axis=1)
+        if not diff.any():
+            return 0
+        changed_tiles = np.unique(inv[diff])
+        for u in changed_tiles.tolist():
+            if tiles[u] not in self._slots:
+                self._new_slot(tiles[u])
+            self._dirty[tiles[u]].add(NORMALS)
+        slot = np.array([self._slots.get(t, -1) for t in tiles], dtype=np.int64)[inv]
+        self._store[slot[diff], lj[diff], li[diff]] = n[diff]
+        return int(np.count_nonzero(diff))
 
     # -- top-layer displacement -----------------------------------------
     def set_displacement(self, vwindow: tuple[int, int, int, int], values: np.ndarray) -> int:
