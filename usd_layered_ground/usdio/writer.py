@@ -63,6 +63,9 @@ _CRATE_MAGIC = b"PXR-USDC"
 _CRATE_BOOTSTRAP = 88  # ident[8], version[8], tocOffset int64, reserved int64[8]
 
 
+#: displayOpacity of each stored uint8 opacity: value / 255, in float32.
+_OPACITY_LUT = np.arange(256, dtype=np.float32) / np.float32(255)
+
 #: Bytes per element of the arrays the writer authors, for the save budget.
 _ITEM_BYTES = {Vt.FloatArray: 4, Vt.IntArray: 4, Vt.Vec3fArray: 12, Vt.Vec2fArray: 8}
 
@@ -265,13 +268,15 @@ class Writer:
         g = self.grid
         # The layers first, while the class they inherit is still empty: each
         # edit through the stage recomposes its prim, and that stays cheap.
-        for k in range(g.layers):
+        for k in range(min(2, g.layers)):
             self._define_layer(stage, k)
         # From here on only Sdf edits: tiles get specs of their own in a layer
         # only once they change, and a live stage would recompose each.
         self.stage = stage = None
         ground_spec = layer.GetPrimAtPath(tokens.GROUND_PATH)
         with Sdf.ChangeBlock():
+            for k in range(2, g.layers):
+                self._copy_layer(1, k)
             rest = Sdf.PrimSpec(ground_spec, tokens.REST_NAME, Sdf.SpecifierClass, "Xform")
             for r in range(g.tiles_v):
                 for c in range(g.tiles_u):
@@ -313,6 +318,24 @@ class Writer:
             "nu": self.grid.nu, "nv": self.grid.nv, "du": self.grid.du, "dv": self.grid.dv,
             "x0": self.grid.x0, "y0": self.grid.y0, "tile": self.grid.tile})
         prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:groundPrim", self.scene.ground.path)
+
+    def _copy_layer(self, src: int, k: int) -> None:
+        """Layer k as a copy of layer ``src`` (k > src > 0): the same specs as
+        :meth:`_define_layer` writes, at the Sdf level, which is much faster."""
+        layer = self.layer
+        color = layer_color(k, self.grid.layers)
+        looks = f"{tokens.GROUND_PATH}/{tokens.LOOKS}"
+        mat_src, mat = f"{looks}/{tokens.LAYER_NAME.format(src)}", f"{looks}/{tokens.LAYER_NAME.format(k)}"
+        Sdf.CopySpec(layer, mat_src, layer, mat)  # connections inside it are remapped
+        layer.GetAttributeAtPath(f"{mat}/PreviewSurface.inputs:diffuseColor").default = color
+        path = self.layer_path(k)
+        Sdf.CopySpec(layer, self.layer_path(src), layer, path)
+        down = self._R @ np.array([0.0, 0.0, -k * self.grid.spacing])
+        layer.GetAttributeAtPath(f"{path}.xformOp:translate").default = Gf.Vec3d(*down.tolist())
+        layer.GetAttributeAtPath(f"{path}.{tokens.COLOR}").default = Vt.Vec3fArray([color])
+        binding = layer.GetRelationshipAtPath(f"{path}.material:binding")
+        binding.targetPathList.ClearEdits()
+        binding.targetPathList.explicitItems = [Sdf.Path(mat)]
 
     def _material(self, stage: Usd.Stage, k: int, color: Gf.Vec3f) -> UsdShade.Material:
         """Layer k's material: its display colour, and opacity read from displayOpacity."""
@@ -483,7 +506,7 @@ class Writer:
                     if op.min() == 255:
                         opacity, holes = self._shared_opaque(len(op))
                     else:
-                        opacity = Vt.FloatArray.FromNumpy(op.astype(np.float32) / np.float32(255))
+                        opacity = Vt.FloatArray.FromNumpy(_OPACITY_LUT[op])
                         holes = Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32))
                     self._set(attrs[OPACITY], opacity, t)
                     self._set(attrs["holes"], holes, t)
