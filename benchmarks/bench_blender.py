@@ -1,6 +1,6 @@
 """The peer: Blender's Dynamic Paint against our bake, on W1's grid and path.
 
-    python benchmarks/bench_blender.py [--frames 240]
+    python benchmarks/bench_blender.py [--frames 240] [--repeat 3]
 
 Blender runs from PyPI's ``bpy==5.0.1`` (Python 3.11), which this script
 installs into ``benchmarks/.venv-blender`` the first time. Its canvas is a
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -91,21 +92,32 @@ def run_blender(py: Path, frames: int, workdir: Path) -> dict:
 
 def main() -> int:
     frames = int(sys.argv[sys.argv.index("--frames") + 1]) if "--frames" in sys.argv else 240
+    repeat = int(sys.argv[sys.argv.index("--repeat") + 1]) if "--repeat" in sys.argv else 3
     py = ensure_bpy()
     out = {}
+    walls: dict[str, list[float]] = {"blender": [], 1: [], 32: []}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
-        blender = run_blender(py, frames, d)
-        if not blender["baked"]:
-            raise RuntimeError("Blender's point cache stayed empty")
         inp = d / "w1.usdc"
         workloads.make_w1(inp, frames=frames)
-        ours = {n: workloads.run_child("bake", str(inp), str(d / f"o{n}.usdc"), n) for n in (1, 32)}
-    b_ms = 1000 * blender["wall_s"] / frames
-    out = {"blender_ms_per_frame": b_ms, "frames": frames}
-    print(f"Blender Dynamic Paint (256 x 256 faces, vertex displace, {frames} frames): {b_ms:.2f} ms/frame")
-    for n, r in ours.items():
-        ms = 1000 * r["wall_s"] / r["frames"]
+        # Interleaved rounds, medians compared: this machine's speed drifts over
+        # tens of seconds, and each round sees every contender at about the same speed.
+        for _ in range(repeat):
+            blender = run_blender(py, frames, d)
+            if not blender["baked"]:
+                raise RuntimeError("Blender's point cache stayed empty")
+            walls["blender"].append(blender["wall_s"])
+            for n in (1, 32):
+                r = workloads.run_child("bake", str(inp), str(d / f"o{n}.usdc"), n)
+                walls[n].append(r["wall_s"])
+    med = {k: statistics.median(v) for k, v in walls.items()}
+    b_ms = 1000 * med["blender"] / frames
+    out = {"blender_ms_per_frame": b_ms, "frames": frames, "repeat": repeat,
+           "wall_s": {str(k): v for k, v in walls.items()}}
+    print(f"Blender Dynamic Paint (256 x 256 faces, vertex displace, {frames} frames): {b_ms:.2f} ms/frame "
+          f"(median of {repeat})")
+    for n in (1, 32):
+        ms = 1000 * med[n] / frames
         out[f"ours_{n}_layers_ms_per_frame"] = ms
         out[f"ratio_{n}_layers"] = ms / b_ms
         print(f"usd_layered_ground, {n:2d} layer(s): {ms:.2f} ms/frame   ours / Blender = {ms / b_ms:.2f}")

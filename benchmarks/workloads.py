@@ -177,17 +177,27 @@ def run_child(kind: str, a: str, b: str, layers: int = 32) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def measure(name: str, workdir: Path) -> dict:
+def measure(name: str, workdir: Path, repeat: int = 1) -> dict:
+    """Bake a workload and replay its floors; with ``repeat`` > 1, interleaved
+    rounds of both, and each figure is the round with the median bake time."""
     desc, kw = WORKLOADS[name]
     inp = workdir / f"{name}.usdc"
     out, floor = workdir / f"{name}_out.usdc", workdir / f"{name}_floor.usdc"
     t0 = time.perf_counter()
     meta = make_w1(inp, **kw)
     setup = time.perf_counter() - t0
-    bake = run_child("bake", str(inp), str(out), meta["layers"])
-    fl = run_child("floor", str(out), str(floor))
-    for p in (out, floor):
-        p.unlink()
+    rounds = []
+    for _ in range(repeat):
+        b = run_child("bake", str(inp), str(out), meta["layers"])
+        f = run_child("floor", str(out), str(floor))
+        rounds.append((b, f))
+        for p in (out, floor):
+            p.unlink()
+    bakes = sorted(r[0]["wall_s"] for r in rounds)
+    floors = sorted(r[1]["wall_s"] for r in rounds)
+    np_floors = sorted(r[1]["numpy_wall_s"] for r in rounds)
+    bake, fl = sorted(rounds, key=lambda r: r[0]["wall_s"])[len(rounds) // 2]
+    fl = dict(fl, wall_s=floors[len(floors) // 2], numpy_wall_s=np_floors[len(np_floors) // 2])
     frames = bake["frames"]
     s = bake["split_s"]
     return {
@@ -199,6 +209,7 @@ def measure(name: str, workdir: Path) -> dict:
         "floor_s": fl["wall_s"], "floor_bytes": fl["bytes"],
         "bake_over_floor": bake["wall_s"] / fl["wall_s"],
         "numpy_floor_s": fl["numpy_wall_s"], "bake_over_numpy_floor": bake["wall_s"] / fl["numpy_wall_s"],
+        "rounds": repeat, "bake_walls_s": bakes, "floor_walls_s": floors,
     }
 
 
