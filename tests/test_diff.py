@@ -198,3 +198,20 @@ def test_missing_or_unreadable_file(bakes, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "missing.usda" in err and "Traceback" not in err
     assert main(["diff", str(garbage), str(a)]) == 2
+
+
+@pytest.mark.parametrize("flag, value", [("--atol", "-1"), ("--rtol", "nan"), ("--max", "-1"), ("--rtol", "x")])
+def test_bad_tolerances_are_usage_errors(bakes, capsys, flag, value):
+    a = bakes[0]
+    with pytest.raises(SystemExit) as e:
+        main(["diff", str(a), str(a), flag, value])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"argument {flag}: '{value}'" in err, err
+
+
+def test_equal_bakes_say_so_on_stderr_only(bakes, capsys):
+    a, b, _ = bakes
+    assert main(["diff", str(a), str(b)]) == 0
+    out, err = capsys.readouterr()
+    assert out == "" and err == f"usdlayer: @{a}@ and @{b}@ match (rtol 1e-06, atol 1e-06)\n"

@@ -90,7 +90,9 @@ def test_flags_override_stage_attributes(tmp_path):
 def test_the_preset_can_be_chosen_at_any_level(tmp_path):
     inp = _stage(tmp_path / "in.usda", preset="snow")
     sand = [("parameter file", {"preset": "sand"})]
-    assert _params(inp, tmp_path, below=sand).preset == "snow"  # the attribute beats the file
+    with pytest.warns(UserWarning, match=r"preset from parameter file set no value: "
+                                         r"the attributes of </World/Ground> give them"):
+        assert _params(inp, tmp_path, below=sand).preset == "snow"  # the attribute beats the file
     p = _params(inp, tmp_path, below=sand, above=[("flag --preset", {"preset": "mud"})])
     assert p.preset == "mud" and p.rings == 7  # the flag beats the attribute
     plain = _stage(tmp_path / "plain.usda")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import traceback
@@ -34,9 +35,13 @@ beside itself as OUT's stem + '.partial' and moved into place when complete.
 Faults: SIGINT or SIGTERM stops the bake after the current frame and keeps
 the partial file (exit 130 or 143; a second signal stops at once). After a
 stop, a crash or a kill, the same command with --resume continues from the
-last saved frame (every save_every frames, or sooner once save_mib MiB are unsaved) and gives the same OUT as a bake
-that was never interrupted. While it runs, a bake holds OUT's name + '.lock'
-beside OUT; a second bake to the same OUT refuses.
+last saved frame (every save_every frames, or sooner once save_mib MiB are
+unsaved) and gives the same OUT as a bake that was never interrupted. While
+it runs, a bake holds OUT's name + '.lock' beside OUT; a second bake to the
+same OUT refuses.
+
+Frames before 0: write --frames=-5:30 (with '='), or the shell's option
+parser takes -5:30 for a flag.
 """
 
 
@@ -46,6 +51,26 @@ def _frames(text: str) -> tuple[float, float]:
         return float(a), float(b)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: expected A:B, for example 1:120") from None
+
+
+def _tolerance(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number >= 0, for example 1e-6")
+    return v
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number >= 0")
+    return v
 
 
 class _Parser(argparse.ArgumentParser):
@@ -144,9 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
     d.add_argument("a", metavar="A")
     d.add_argument("b", metavar="B")
-    d.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance (default 1e-6)")
-    d.add_argument("--atol", type=float, default=1e-6, help="absolute tolerance (default 1e-6)")
-    d.add_argument("--max", type=int, default=10, help="differences to print (default 10)")
+    d.add_argument("--rtol", type=_tolerance, default=1e-6, help="relative tolerance (default 1e-6)")
+    d.add_argument("--atol", type=_tolerance, default=1e-6, help="absolute tolerance (default 1e-6)")
+    d.add_argument("--max", type=_count, default=10, help="differences to print (default 10)")
 
     v = sub.add_parser("validate", help="check a bake against the output contract",
                        description="Run the project's validators (primvar lengths, hole indices, "
@@ -170,8 +195,10 @@ def build_parser() -> argparse.ArgumentParser:
     g = pv.add_mutually_exclusive_group(required=True)
     g.add_argument("--slice", metavar="AXIS=VALUE",
                    help="vertical section at a stage-axis coordinate, e.g. x=0.5 (stage units)")
-    g.add_argument("--top", action="store_true", help="top-down height map with holes marked")
-    pv.add_argument("-o", "--output", required=True, metavar="IMAGE", help="image file (.png, .exr, ...)")
+    g.add_argument("--top", action="store_true",
+                   help="top-down height map: dark low, light high, holes red, tunnels under an intact "
+                        "top blue")
+    pv.add_argument("-o", "--output", required=True, metavar="IMAGE", help="image file (.png, .exr, ...); an existing one is replaced")
     pv.add_argument("--width", type=int, default=800, help="image width in pixels (default 800)")
     return p
 
@@ -321,6 +348,8 @@ def _cmd_diff(args: argparse.Namespace) -> int:
         more = diffs.count - len(diffs.lines)
         print(f"{diffs.count} difference(s)" + (f" ({more} not shown)" if more > 0 else ""))
         return 1
+    print(f"usdlayer: @{args.a}@ and @{args.b}@ match (rtol {args.rtol:g}, atol {args.atol:g})",
+          file=sys.stderr)
     return 0
 
 

@@ -319,7 +319,7 @@ def _warn_if_file_is_moot(p: Params, sources) -> None:
     for origin, values in sources:
         if not origin.startswith("parameter file"):
             continue
-        hidden = [k for k, v in values.items() if v is not None and k != "preset"
+        hidden = [k for k, v in values.items() if v is not None
                   and p.origin.get(k, "").startswith("attribute ")]
         if hidden:
             prims = sorted({p.origin[k].split(" ", 1)[1].split(">", 1)[0] + ">" for k in hidden})
