@@ -88,3 +88,28 @@ def test_not_a_bake_or_missing(tmp_path, capsys):
     assert main(["info", str(src)]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("usdlayer: error: ")
+
+
+def test_a_contract_v1_layout_still_reads(baked, tmp_path):
+    """v1 held every tile in every layer, with no rest class: info counts the same."""
+    from pxr import Sdf
+
+    out, _ = baked
+    layer = Sdf.Layer.OpenAsAnonymous(str(out))
+    rest = layer.GetPrimAtPath("/LayeredGround/Rest")
+    for k in range(4):
+        lp = f"/LayeredGround/Layer_{k:03d}"
+        for tile in rest.nameChildren:
+            own = layer.GetPrimAtPath(f"{lp}/{tile.name}")
+            if not own:
+                Sdf.CopySpec(layer, tile.path, layer, f"{lp}/{tile.name}")
+                continue
+            for attr in tile.attributes:  # the static ones, into the tile's own spec
+                if attr.name not in own.attributes:
+                    Sdf.CopySpec(layer, attr.path, layer, own.path.AppendProperty(attr.name))
+    del layer.GetPrimAtPath("/LayeredGround").nameChildren["Rest"]
+    v1 = out.parent / "v1_layout.usdc"  # beside the bake: its sublayer still resolves
+    layer.Export(str(v1))
+    a, b = bake_info(out), bake_info(v1)
+    assert (b.layers, b.tile_rows, b.tile_cols, b.faces) == (a.layers, a.tile_rows, a.tile_cols, a.faces)
+    np.testing.assert_array_equal(b.carved, a.carved)

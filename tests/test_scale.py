@@ -92,3 +92,20 @@ def test_frame_log_spools_reports_and_reads_them_back():
     assert len(log) == 501 and log[-1].time == 501.0 and list(log)[:500] == want
     # only the last report is held in RAM
     assert log._last is log[-1] and not hasattr(log, "_items")
+
+
+def test_frame_log_pickles_as_its_reports_and_survives_appends_while_read():
+    import copy
+    import pickle
+
+    from usd_layered_ground.bake import FrameLog, FrameReport
+
+    log = FrameLog()
+    for t in range(5):
+        log.append(FrameReport(float(t), t))
+    assert pickle.loads(pickle.dumps(log)) == list(log) and copy.deepcopy(log) == list(log)
+    it = iter(log)
+    assert next(it).time == 0.0
+    log.append(FrameReport(99.0, 1))  # an open reader sees what was there when it began
+    assert [f.time for f in it] == [1.0, 2.0, 3.0, 4.0]
+    assert [f.time for f in log] == [0.0, 1.0, 2.0, 3.0, 4.0, 99.0]

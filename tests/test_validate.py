@@ -334,3 +334,16 @@ def test_moved_bake_reports_its_missing_input(baked, tmp_path, capfd):
     captured = capfd.readouterr()  # file descriptors: USD's C++ diagnostics too
     assert "[usdValidation:CompositionErrorTest.CompositionError]" in captured.out
     assert captured.err == ""  # USD's own warnings are not repeated on stderr
+
+
+def test_a_fault_in_a_changed_tile_names_the_tile_not_the_rest_class(baked):
+    def edit(layer):
+        for k in (0, 1):
+            tile = layer.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}/Tile_002_002")
+            tile.RemoveProperty(tile.attributes["holeIndices"])
+
+    problems = validate_file(corrupt(baked, edit))
+    assert problems and all(p.startswith(("</LayeredGround/Layer_000/Tile_002_002.holeIndices>",
+                                          "</LayeredGround/Layer_001/Tile_002_002.holeIndices>"))
+                            for p in problems), problems
+    assert any("Layer_001" in p for p in problems)

@@ -21,6 +21,7 @@ import datetime
 import errno
 import fcntl
 import hashlib
+import io
 import json
 import math
 import os
@@ -86,6 +87,26 @@ class FrameReport:
     cases: dict[str, str] = field(default_factory=dict)  #: collider -> motion case
 
 
+class _PReader(io.RawIOBase):
+    """Reads ``fd`` from offset 0 up to ``end`` with pread: its own position,
+    independent of the descriptor's, so an append never disturbs it."""
+
+    def __init__(self, fd: int, end: int):
+        self._fd, self._end, self._pos = fd, end, 0
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:
+        n = min(len(b), self._end - self._pos)
+        if n <= 0:
+            return 0
+        data = os.pread(self._fd, n, self._pos)
+        b[:len(data)] = data
+        self._pos += len(data)
+        return len(data)
+
+
 class FrameLog(Sequence):
     """The per-frame reports of a bake, spooled to an anonymous temporary file.
 
@@ -94,17 +115,22 @@ class FrameLog(Sequence):
     log is iterated or indexed. The totals and the last report stay at hand.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, reports=()) -> None:
         self._spool = None
+        self._end = 0  #: bytes spooled
         self._n = 0
         self._last: FrameReport | None = None
         self.carved_faces = 0
         self.carved_volume = 0.0
+        for fr in reports:
+            self.append(fr)
 
     def append(self, fr: FrameReport) -> None:
         if self._spool is None:
             self._spool = tempfile.TemporaryFile()
-        pickle.dump(fr, self._spool, protocol=pickle.HIGHEST_PROTOCOL)
+        data = pickle.dumps(fr, protocol=pickle.HIGHEST_PROTOCOL)
+        os.pwrite(self._spool.fileno(), data, self._end)  # at the end, whatever a reader is doing
+        self._end += len(data)
         self._n += 1
         self._last = fr
         self.carved_faces += fr.carved
@@ -114,17 +140,20 @@ class FrameLog(Sequence):
         return self._n
 
     def __iter__(self) -> Iterator[FrameReport]:
+        """The reports appended so far (an append during iteration is not seen)."""
         if not self._n:
             return
-        end = self._spool.tell()
-        self._spool.seek(0)
-        try:
-            for _ in range(self._n):
-                yield pickle.load(self._spool)
-        finally:
-            self._spool.seek(end)
+        n, end, fd = self._n, self._end, self._spool.fileno()
+        reader = io.BufferedReader(_PReader(fd, end), buffer_size=1 << 16)
+        for _ in range(n):
+            yield pickle.load(reader)
+
+    # Pickled (to another process, or by deepcopy) as the reports themselves.
+    def __reduce__(self):
+        return (FrameLog, (list(self),))
 
     def __getitem__(self, i):
+        """Index or slice; O(n), read back from the spool (the last report is at hand)."""
         if isinstance(i, slice):
             return list(self)[i]
         if i < 0:

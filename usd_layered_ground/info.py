@@ -100,15 +100,21 @@ def bake_info(path: str | os.PathLike) -> BakeInfo:
     cols: set[int] = set()
     faces = 0
     rest = ground.nameChildren.get(tokens.REST_NAME)
-    for tile in (rest.nameChildren if rest is not None else []):
-        m = _TILE_RE.match(tile.name)
-        if not m:
-            continue
-        rows.add(int(m.group(1)))
-        cols.add(int(m.group(2)))
-        counts = tile.attributes.get("faceVertexCounts")
-        if counts is not None and counts.HasInfo("default"):
-            faces += len(counts.default) * len(layer_specs)
+    # Contract v2 holds every tile once, in the rest class; v1 in every layer.
+    if rest is not None:
+        holders, per_tile = [rest], len(layer_specs)
+    else:
+        holders, per_tile = [spec for _, spec in layer_specs], 1
+    for holder in holders:
+        for tile in holder.nameChildren:
+            m = _TILE_RE.match(tile.name)
+            if not m:
+                continue
+            rows.add(int(m.group(1)))
+            cols.add(int(m.group(2)))
+            counts = tile.attributes.get("faceVertexCounts")
+            if counts is not None and counts.HasInfo("default"):
+                faces += len(counts.default) * per_tile
     # Tiles at rest have no spec in their layer, and no holes.
     hole_specs: list[Sdf.AttributeSpec] = []
     for _, spec in layer_specs:

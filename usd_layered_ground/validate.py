@@ -1,4 +1,4 @@
-"""``usdlayer validate``: check a bake against the USD output contract (v1).
+"""``usdlayer validate``: check a bake against the USD output contract (v2).
 
 The project's checks are USD validators, registered once per process with the
 ``UsdValidation`` framework under the keyword ``layeredGround``, and run in
@@ -21,7 +21,13 @@ at every authored time sample:
 - ``layeredGround:OpacityRange``: ``displayOpacity`` in ``[0, 1]``;
 - ``layeredGround:FirstFrameSamples``: every time-sampled attribute has a
   sample at the first baked frame (``customData`` ``layeredGround:frameRange``
-  on ``</LayeredGround>``, else the stage's ``startTimeCode``).
+  on ``</LayeredGround>``, else the stage's ``startTimeCode``), or its first
+  sample is the rest class's value (a rest key), so earlier frames read the
+  rest state.
+
+A fault in a value every layer inherits from ``</LayeredGround/Rest>`` is
+named once, at the class's path; a tile with a spec of its own in its layer
+is named at its own path.
 
 Messages are in USD notation, e.g.
 ``</LayeredGround/Layer_002/Tile_000_000.holeIndices> at t=14: index 70 is
@@ -131,11 +137,19 @@ class _Tile:
         for a value every layer inherits (so each fault is named once)."""
         path = self.path
         a = self.attr(name)
-        if a is not None:
+        if a is not None and not self.own_spec:
             node = (a.GetResolveInfo() if t is None else a.GetResolveInfo(t)).GetNode()
             if node:
                 path = str(node.path)
         return f"<{path}.{name}>{_time_text(t)}"
+
+    @property
+    def own_spec(self) -> bool:
+        """Whether the tile has a spec in its own layer (it changed at some frame)."""
+        got = getattr(self, "_own", None)
+        if got is None:
+            got = self._own = any(spec.path == self.prim.GetPath() for spec in self.prim.GetPrimStack())
+        return got
 
 
 def _first(indices: np.ndarray) -> tuple[int, str]:

@@ -223,7 +223,12 @@ class MeshShape:
             # first. A face folded to zero area adds nothing to the scanline or
             # winding tests, and closest() takes its normal from the query
             # direction; skipping the check saves a pass over every triangle.
+            # A mesh collapsed flat (onto a point, or a line along an axis) is
+            # still refused, from its bound alone.
             self.degenerate_faces = 0
+            size = v.max(axis=0) - v.min(axis=0) if len(v) else np.zeros(3)
+            if np.count_nonzero(size > 1e-12 * max(float(size.max()), _TINY)) < 2 or not size.any():
+                t = t[:0]
         elif len(t):
             tris = v[t]  # (T, 3, 3): gathered once, kept for closest()
             a = tris[:, 0]

@@ -120,8 +120,8 @@ class TileState:
     layer: int
     row: int
     col: int
-    opacity: np.ndarray
-    normals: np.ndarray
+    opacity: np.ndarray | None
+    normals: np.ndarray | None
     points: np.ndarray | None
 
 
@@ -658,6 +658,8 @@ class Writer:
             for tile_spec in list(self._layer_specs[k].nameChildren):
                 try:
                     r, c = (int(x) for x in tile_spec.name.split("_")[1:3])
+                    if not (0 <= r < g.tiles_v and 0 <= c < g.tiles_u):
+                        raise ValueError(tile_spec.name)
                     j0, j1, i0, i1 = g.tile_faces(r, c)
                 except (ValueError, IndexError):
                     raise ResumeError(f"the partial bake @{path}@ holds <{tile_spec.path}>, which is no "
