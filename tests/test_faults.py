@@ -426,7 +426,7 @@ def test_grid_too_large_for_memory_exit_2_before_allocating(tmp_path, monkeypatc
     monkeypatch.setattr(bake_mod, "GroundState", forbidden)
     monkeypatch.setattr(bake_mod, "face_centre_heights", forbidden)
     checked = []
-    monkeypatch.setattr(bake_mod, "check_memory", lambda g: (checked.append(g), check_memory(g)))
+    monkeypatch.setattr(bake_mod, "check_memory", lambda g, *a: (checked.append(g), check_memory(g, *a)))
     req = BakeRequest(str(inp), str(tmp_path / "o.usdc"), merge(("t", {"cell": 1e-5, "layers": 64})))
     with pytest.raises(UsageError, match="over the limit"):
         Baker(req)

@@ -50,15 +50,17 @@ from .usdio.writer import RESUME_FORMAT, Writer, lock_path, partial_path, read_r
 
 OUTPUT_SUFFIXES = (".usda", ".usdc", ".usd")
 #: Bytes per face per layer that a bake holds at its peak: the uint8 opacity,
-#: plus the first frame's samples (float opacity, normals and points) and the
-#: static UVs before the first save.
-_BYTES_PER_FACE_LAYER = 1 + 4 + 12 + 12 + 8
+#: and the float32 normals of a tile once its normals differ from rest (at
+#: worst, every tile of every layer: a collider that sweeps the whole stack).
+_BYTES_PER_FACE_LAYER = 1 + 12
 #: Bytes per top-layer vertex: rest and displacement (float64), rest normals
-#: (float32 x 3), the rim lock, and the float64 gradients and stack that
-#: computing the rest normals holds for a moment.
-_BYTES_PER_VERTEX = 8 + 8 + 12 + 1 + 8 * 6
-#: Bytes per tile mesh per layer: the specs of its prim and attributes
-#: (measured: about 7 KiB with usd-core 26.11).
+#: (float32 x 3), the rim lock, the float64 gradients and stack that computing
+#: the rest normals holds for a moment, and the rest class's points, UVs and
+#: normals before the first save.
+_BYTES_PER_VERTEX = 8 + 8 + 12 + 1 + 8 * 6 + 12 + 8 + 12
+#: Bytes per tile mesh: the specs of its rest-class prim and attributes, and
+#: of the overs a layer gets where it changes (measured: about 7 KiB each
+#: with usd-core 26.11), per layer at worst.
 _BYTES_PER_TILE_LAYER = 8 * 2**10
 #: Fraction of the machine's available memory a bake may plan to use.
 MEMORY_FRACTION = 0.8
@@ -238,12 +240,13 @@ def make_grid(scene: scene_io.Scene, params: Params) -> Grid:
                 spacing=spacing, tile=params.tile)
 
 
-def memory_estimate(grid: Grid) -> int:
-    """Bytes a bake of this grid holds at its peak (see the constants above)."""
+def memory_estimate(grid: Grid, save_mib: float = 96) -> int:
+    """Bytes a bake of this grid holds at its peak (see the constants above),
+    with up to ``save_mib`` MiB of samples authored between two saves."""
     faces = grid.nu * grid.nv
     verts = (grid.nu + 1) * (grid.nv + 1)
     return (faces * grid.layers * _BYTES_PER_FACE_LAYER + verts * _BYTES_PER_VERTEX + faces * 8
-            + grid.tiles_u * grid.tiles_v * grid.layers * _BYTES_PER_TILE_LAYER)
+            + grid.tiles_u * grid.tiles_v * grid.layers * _BYTES_PER_TILE_LAYER + int(save_mib * 2**20))
 
 
 def available_memory() -> int:
@@ -257,8 +260,8 @@ def available_memory() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
-def check_memory(grid: Grid) -> None:
-    need, have = memory_estimate(grid), int(available_memory() * MEMORY_FRACTION)
+def check_memory(grid: Grid, save_mib: float = 96) -> None:
+    need, have = memory_estimate(grid, save_mib), int(available_memory() * MEMORY_FRACTION)
     if need > have:
         raise UsageError(
             f"a {grid.nu} x {grid.nv}-face, {grid.layers}-layer ground needs about "
@@ -304,7 +307,7 @@ class Baker:
                               meters_per_unit=self.scene.meters_per_unit,
                               rectangle=scene_io.rect_from_ground(self.scene, self.scene.ground.rect))
         self.grid = make_grid(self.scene, self.params)
-        check_memory(self.grid)
+        check_memory(self.grid, self.params.save_mib)
         g = self.grid
         rest = scene_io.sample_rest_surface(self.scene.ground, g.vertex_x, g.vertex_y)
         self.state = GroundState(g, rest)

@@ -118,6 +118,10 @@ def rest_normals(rest: np.ndarray, du: float, dv: float) -> np.ndarray:
     Central differences inside, one-sided at the border; a flat surface gives
     exactly (0, 0, 1) everywhere.
     """
+    if rest.size and float(rest.min()) == float(rest.max()):
+        out = np.zeros(rest.shape + (3,), dtype=np.float32)  # flat: the same, without the passes
+        out[..., 2] = 1.0
+        return out
     dh_dx = np.gradient(rest, du, axis=1) if rest.shape[1] > 1 else np.zeros_like(rest)
     dh_dy = np.gradient(rest, dv, axis=0) if rest.shape[0] > 1 else np.zeros_like(rest)
     n = np.stack([-dh_dx, -dh_dy, np.ones_like(rest)], axis=-1)

@@ -227,6 +227,7 @@ class Writer:
         self._opaque: dict[int, tuple[Vt.FloatArray, Vt.IntArray]] = {}
         self._rest_normals: dict[bytes, Vt.Vec3fArray] = {}  # by content
         self._layer_specs: list[Sdf.PrimSpec] = []
+        self._uv: tuple[np.ndarray, np.ndarray] | None = None  # per-axis UVs of the grid's vertices
         self.samples_written = 0
         self.unsaved_bytes = 0  #: sample bytes authored since the last save
 
@@ -414,13 +415,22 @@ class Writer:
     def _column(self, r: int, c: int) -> tuple[np.ndarray, np.ndarray]:
         """What every layer's tile (r, c) shares: (N, 2) xy and (N, 2) float32 UVs.
 
-        Computed anew each time (it is cheap): a cache would grow with the ground.
+        Built from the grid's vertex coordinates and UVs per axis, so nothing
+        grid-sized is kept beyond them.
         """
         g = self.grid
         j0, j1, i0, i1 = g.tile_faces(r, c)
-        gx, gy = np.meshgrid(g.vertex_x[i0:i1 + 1], g.vertex_y[j0:j1 + 1])
-        st = np.stack([((gx - g.x0) / (g.du * g.nu)).ravel(), ((gy - g.y0) / (g.dv * g.nv)).ravel()], 1)
-        return np.stack([gx.ravel(), gy.ravel()], axis=1), st.astype(np.float32)
+        if self._uv is None:
+            self._uv = (((g.vertex_x - g.x0) / (g.du * g.nu)).astype(np.float32),
+                        ((g.vertex_y - g.y0) / (g.dv * g.nv)).astype(np.float32))
+        h, w = j1 - j0 + 1, i1 - i0 + 1
+        xy = np.empty((h, w, 2))
+        xy[..., 0] = g.vertex_x[i0:i1 + 1][None, :]
+        xy[..., 1] = g.vertex_y[j0:j1 + 1][:, None]
+        st = np.empty((h, w, 2), dtype=np.float32)
+        st[..., 0] = self._uv[0][i0:i1 + 1][None, :]
+        st[..., 1] = self._uv[1][j0:j1 + 1][:, None]
+        return xy.reshape(-1, 2), st.reshape(-1, 2)
 
     def _define_rest_tile(self, rest_spec: Sdf.PrimSpec, r: int, c: int) -> None:
         """Tile (r, c) of the rest class: the tile of every layer before it changes.
