@@ -196,8 +196,9 @@ def motion_gate(positions: np.ndarray, centre: np.ndarray, velocity: np.ndarray)
     return (positions - centre) @ velocity >= 0
 
 
-def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> list[tuple]:
-    """Rim normals one collider asks for: ``[(layer, vj, vi, normals, distance)]``.
+def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> tuple | None:
+    """Rim normals one collider asks for, every crossed layer at once:
+    ``(layer, vj, vi, normals, distance)`` arrays, or None.
 
     The normal is the inverse of the collider's outward normal at its point
     closest to the vertex; ``distance`` is how far that point is, which picks
@@ -206,11 +207,11 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> list[tuple]:
     g = state.grid
     vwin = _vertex_window(g, cf.posed, grow=2)
     if vwin is None:
-        return []
+        return None
     j0, j1, i0, i1 = vwin
     ks = np.array(sorted({h.layer for h in cf.hits}), dtype=np.int64)
     if len(ks) == 0:
-        return []
+        return None
     # Every crossed layer at once: (layers, faces j, faces i).
     carved = state.opacity[ks, j0:j1 - 1, i0:i1 - 1] == 0
     sel = rim_vertices_stack(carved)
@@ -225,28 +226,22 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> list[tuple]:
         sel[:, :, -1] = False
     kk, vj, vi = np.nonzero(sel)
     if len(kk) == 0:
-        return []
+        return None
     vj, vi, layer = vj + j0, vi + i0, ks[kk]
     h = state.rest[vj, vi] - layer * g.spacing
     top = layer == 0
     h[top] += state.displacement[vj[top], vi[top]]
     pos = np.stack([g.vertex_x[vi], g.vertex_y[vj], h], axis=1)
     keep = motion_gate(pos, cf.centre, cf.velocity)
-    found = [(int(k), vj[m], vi[m], pos[m]) for k in ks if (m := keep & (layer == k)).any()]
-    if not found:
-        return []
+    if not keep.any():
+        return None
+    layer, vj, vi, pos = layer[keep], vj[keep], vi[keep], pos[keep]
     # One closest-point query for every layer's rim at once.
-    pos = np.concatenate([f[3] for f in found])
     q_local, n_local = cf.posed.shape.closest(cf.posed.to_local_points(pos))
     q = q_local @ cf.posed.to_ground[:3, :3].T + cf.posed.to_ground[:3, 3]
     dist = np.linalg.norm(q - pos, axis=1)
     normals = 0.0 - cf.posed.normals_to_ground(n_local)  # the inverse faces the collider
-    out, at = [], 0
-    for k, vj, vi, p in found:
-        sl = slice(at, at + len(p))
-        out.append((k, vj, vi, normals[sl], dist[sl]))
-        at += len(p)
-    return out
+    return layer, vj, vi, normals, dist
 
 
 def apply_rim_normals(state: GroundState, frames: list[ColliderFrame], locked: np.ndarray) -> int:
@@ -255,33 +250,23 @@ def apply_rim_normals(state: GroundState, frames: list[ColliderFrame], locked: n
     Where several colliders claim a vertex, the one whose surface is nearest
     wins (ties: the first prim path in name order), whatever their order.
     """
-    by_layer: dict[int, list] = {}
-    for cf in sorted(frames, key=lambda f: f.posed.name):
-        for k, vj, vi, n, d in propose_rim_normals(state, cf):
-            by_layer.setdefault(k, []).append((vj, vi, n, d))
-    g = state.grid
-    picked = []
-    for k, props in sorted(by_layer.items()):
-        if len(props) == 1:  # one collider: nothing to resolve
-            vj, vi, n, _ = props[0]
-        else:
-            vj = np.concatenate([p[0] for p in props])
-            vi = np.concatenate([p[1] for p in props])
-            n = np.concatenate([p[2] for p in props])
-            d = np.concatenate([p[3] for p in props])
-            key = vj.astype(np.int64) * (g.nu + 1) + vi
-            # stable sort by (vertex, distance): the first of each vertex is the nearest
-            order = np.lexsort((d, key))
-            key, first = np.unique(key[order], return_index=True)
-            pick = order[first]
-            vj, vi, n = vj[pick], vi[pick], n[pick]
-        picked.append((np.full(len(vj), k, dtype=np.int64), vj, vi, n))
-        if k == 0:
-            locked[vj, vi] = True
-    if not picked:
+    props = [got for cf in sorted(frames, key=lambda f: f.posed.name)
+             if (got := propose_rim_normals(state, cf)) is not None]
+    if not props:
         return 0
-    # Every layer in one call: one pass over the tiles they touch.
-    return state.set_normals_many(*(np.concatenate(x) for x in zip(*picked)))
+    layer, vj, vi, n, d = (np.concatenate(x) for x in zip(*props))
+    if len(props) > 1:
+        g = state.grid
+        key = (layer * (g.nv + 1) + vj) * (g.nu + 1) + vi
+        # stable sort by (vertex, distance): the first of each vertex is the nearest,
+        # and between equals the earlier collider in name order
+        order = np.lexsort((d, key))
+        _, first = np.unique(key[order], return_index=True)
+        pick = order[first]
+        layer, vj, vi, n = layer[pick], vj[pick], vi[pick], n[pick]
+    top = layer == 0
+    locked[vj[top], vi[top]] = True
+    return state.set_normals_many(layer, vj, vi, n)
 
 
 # ---------------------------------------------------------------------------
