@@ -104,6 +104,17 @@ class Grid:
         return j0, j1, i0, i1
 
 
+def column_bounds(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) — per-column minimum and maximum of an (N, 3) array.
+
+    The same values as ``p.min(axis=0)`` and ``p.max(axis=0)``, which numpy
+    computes some 20 times slower on a short last axis.
+    """
+    cols = range(p.shape[1])
+    return (np.array([p[:, d].min() for d in cols], dtype=p.dtype),
+            np.array([p[:, d].max() for d in cols], dtype=p.dtype))
+
+
 def face_centre_heights(rest: np.ndarray) -> np.ndarray:
     """(nv, nu) float64 — mean rest height of each face's four corners.
 

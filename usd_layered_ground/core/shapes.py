@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BakeError
+from .grid import column_bounds
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 #: Guard against division by zero at a shape's exact centre or axis.
@@ -217,6 +218,8 @@ class MeshShape:
         self.deforming = deforming
         v = np.asarray(vertices, dtype=np.float64)
         t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        lo, hi = column_bounds(v) if len(v) else (np.zeros(3), np.zeros(3))
+        size = hi - lo
         tris = None
         if deforming and topology is not None:
             # A deforming mesh at a later sample: its faces were checked at its
@@ -226,18 +229,17 @@ class MeshShape:
             # A mesh collapsed flat (onto a point, or a line along an axis) is
             # still refused, from its bound alone.
             self.degenerate_faces = 0
-            size = v.max(axis=0) - v.min(axis=0) if len(v) else np.zeros(3)
             if np.count_nonzero(size > 1e-12 * max(float(size.max()), _TINY)) < 2 or not size.any():
                 t = t[:0]
         elif len(t):
-            tris = v[t]  # (T, 3, 3): gathered once, kept for closest()
+            tris = np.take(v, t, axis=0)  # (T, 3, 3): gathered once, kept for closest()
             a = tris[:, 0]
             e1, e2 = tris[:, 1] - a, tris[:, 2] - a
             # squared doubled area, by components (np.cross is slow on long arrays)
             cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
             cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
             cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-            scale = max(float((v.max(axis=0) - v.min(axis=0)).max()), _TINY)
+            scale = max(float(size.max()), _TINY)
             keep = cx * cx + cy * cy + cz * cz > (1e-12 * scale * scale) ** 2
             self.degenerate_faces = int(len(t) - np.count_nonzero(keep))
             if self.degenerate_faces:
@@ -255,8 +257,7 @@ class MeshShape:
             t = t[:, ::-1].copy()
             tris = None if tris is None else tris[:, ::-1]
         self.triangles = t
-        self._lo = v.min(axis=0)
-        self._hi = v.max(axis=0)
+        self._lo, self._hi = lo, hi
         self._scene = None
         self._centroids = None
         self._tris = tris
@@ -265,7 +266,7 @@ class MeshShape:
     def tris(self) -> np.ndarray:
         """(T, 3, 3) float64 — the triangles' corners, gathered once."""
         if self._tris is None:
-            self._tris = self.vertices[self.triangles]
+            self._tris = np.take(self.vertices, self.triangles, axis=0)
         return self._tris
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -331,8 +332,8 @@ class MeshShape:
         k = min(CLOSEST_CANDIDATES, len(tris))
         _, idx = self._centroids.query(p, k=k, workers=-1)  # both cores
         cand = np.asarray(idx).reshape(len(p), k)  # (N, k)
-        q, d2 = closest_on_triangles(np.repeat(p[:, None, :], k, axis=1),
-                                     tris[cand, 0], tris[cand, 1], tris[cand, 2])
+        ct = np.take(tris, cand, axis=0)  # (N, k, 3, 3)
+        q, d2 = closest_on_triangles(np.repeat(p[:, None, :], k, axis=1), ct[:, :, 0], ct[:, :, 1], ct[:, :, 2])
         best = np.argmin(d2, axis=1)
         rows = np.arange(len(p))
         tri = cand[rows, best]

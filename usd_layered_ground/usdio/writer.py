@@ -40,7 +40,7 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from .. import CONTRACT_VERSION, __version__
-from ..core.grid import Grid
+from ..core.grid import Grid, column_bounds
 from ..core.state import NORMALS, OPACITY, POINTS, GroundState
 from ..errors import ResumeError, WriteError
 from ..params import SPECS, Params
@@ -447,7 +447,7 @@ class Writer:
         pts = self._points(r, c, self.state.rest[j0:j1 + 1, i0:i1 + 1])
         layer.GetAttributeAtPath(f"{path}.{tokens.POINTS}").default = Vt.Vec3fArray.FromNumpy(pts)
         layer.GetAttributeAtPath(f"{path}.{tokens.EXTENT}").default = Vt.Vec3fArray.FromNumpy(
-            np.stack([pts.min(0), pts.max(0)]))
+            np.stack(column_bounds(pts)))
         layer.GetAttributeAtPath(f"{path}.{tokens.NORMALS}").default = self._rest_normals_value(r, c)
 
     #: What each kind of state writes: (state kind, [(key, attribute, type)]).
@@ -527,7 +527,7 @@ class Writer:
                     attrs = self._start_kind(key, POINTS, t)
                     pts = self._points(r, c, self.state.top_heights_tile(r, c))
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
-                    self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack([pts.min(0), pts.max(0)])), t)
+                    self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))), t)
 
     def _shared_opaque(self, faces: int) -> tuple[Vt.FloatArray, Vt.IntArray]:
         got = self._opaque.get(faces)
