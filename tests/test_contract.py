@@ -1,4 +1,4 @@
-"""The USD output contract v1: structure, sparse samples, held keys, seams."""
+"""The USD output contract v2: structure, sparse samples, rest and held keys, seams."""
 
 from __future__ import annotations
 
@@ -189,3 +189,51 @@ def test_sparse_output_only_tiles_under_the_ball(tmp_path):
                     untouched += 1
     assert touched >= 5 and untouched >= 15 * 16
     assert sum(len(layer.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}").nameChildren) for k in range(16)) < 40
+
+
+def test_every_frame_composes_to_the_ground_state(tmp_path, monkeypatch):
+    """Through the rest class, the layer offsets, rest keys and held keys, Usd's
+    Get(t) of every tile of every layer gives that frame's state: opacity,
+    holes, normals and world-space points, at every frame (two colliders, one
+    of them first touching long after the first frame)."""
+    from usd_layered_ground.usdio import writer as W
+
+    inp = tmp_path / "in.usda"
+    _stop_and_go(inp)
+    st = Usd.Stage.Open(str(inp))
+    A.add_sphere(st, "/World/Late", 0.08, [(1, (0.3, 0.3, 0.5)), (14, (0.3, 0.3, 0.5)), (22, (0.3, 0.3, 0.0)),
+                                            (30, (0.3, -0.3, 0.0))])
+    st.Save()
+    seen = {}
+    original = W.Writer.write_frame
+
+    def snapshot(self, t, dirty):
+        original(self, t, dirty)
+        g, state = self.grid, self.state
+        seen[t] = {(k, r, c): (state.opacity[k, j0:j1, i0:i1].copy(),
+                               state.normals_tile(k, r, c).copy(),
+                               state.rest[j0:j1 + 1, i0:i1 + 1] + (state.displacement[j0:j1 + 1, i0:i1 + 1]
+                                                                  if k == 0 else -k * g.spacing))
+                   for k in range(g.layers) for r in range(g.tiles_v) for c in range(g.tiles_u)
+                   for j0, j1, i0, i1 in [g.tile_faces(r, c)]}
+
+    monkeypatch.setattr(W.Writer, "write_frame", snapshot)
+    out = tmp_path / "out.usdc"
+    report = run_bake(inp, out, cell=0.05, layers=4, tile=8)
+    assert len(seen) == 30 and report.grid.tiles_u == 3
+    stage = Usd.Stage.Open(str(out))
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    specs = sum(len(layer.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}").nameChildren) for k in range(4))
+    assert 0 < specs < 4 * 9, "some tiles never change and have no spec in their layer"
+    for t, tiles_at_t in seen.items():
+        for (k, r, c), (op, normals, height) in tiles_at_t.items():
+            mesh = UsdGeom.Mesh(stage.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}/Tile_{r:03d}_{c:03d}"))
+            pv = UsdGeom.PrimvarsAPI(mesh)
+            where = f"{mesh.GetPath()} at {t}"
+            assert same(pv.GetPrimvar("displayOpacity").Get(t), op.ravel() / 255.0), where
+            np.testing.assert_array_equal(np.asarray(mesh.GetHoleIndicesAttr().Get(t)),
+                                          np.flatnonzero(op.ravel() == 0), err_msg=where)
+            assert same(pv.GetPrimvar("normals").Get(t), normals.reshape(-1, 3)), where
+            m = np.array(mesh.ComputeLocalToWorldTransform(t))
+            z = (np.asarray(mesh.GetPointsAttr().Get(t), np.float64) @ m[:3, :3] + m[3, :3])[:, 2]
+            np.testing.assert_allclose(z, height.ravel(), atol=1e-6, err_msg=where)
