@@ -2,7 +2,7 @@
 
     python benchmarks/bench_workloads.py            # all five
     python benchmarks/bench_workloads.py W1 W3      # some
-    python benchmarks/bench_workloads.py --repeat 5 W1  # W1 and W3 in 5 interleaved rounds (default 3)
+    python benchmarks/bench_workloads.py --repeat 5 W1  # W1, W2 and W3 in 5 rounds each (default 3)
 
 Prints the table and the target ratios, and writes
 ``benchmarks/results/workloads.json``.
@@ -36,8 +36,8 @@ def main(argv: list[str]) -> int:
     results = {}
     with tempfile.TemporaryDirectory() as d:
         for name in names:
-            # W1 and W3 carry the timed targets: interleaved rounds, medians; the rest once
-            results[name] = workloads.measure(name, Path(d), repeat if name in ("W1", "W3") else 1)
+            # W1, W2 and W3 carry the timed targets: repeated rounds, medians; the rest once
+            results[name] = workloads.measure(name, Path(d), repeat if name in ("W1", "W2", "W3") else 1)
             print(f"{name}: {results[name]['what']}: {results[name]['ms_per_frame']:.2f} ms/frame", flush=True)
     print()
     print(workloads.table(list(results.values())))
