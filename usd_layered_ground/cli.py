@@ -208,14 +208,20 @@ class _Progress:
         self.quiet = quiet
         self.bar = None
 
+    def start(self, total: int) -> None:
+        """Show the bar at once: a large ground spends seconds defining its
+        rest tiles before the first frame is done."""
+        if self.quiet or self.bar is not None:
+            return
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, unit="frame", file=sys.stderr, desc="baking",
+                        dynamic_ncols=True, leave=True)
+
     def __call__(self, done: int, total: int, t: float) -> None:
         if self.quiet:
             return
-        if self.bar is None:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, unit="frame", file=sys.stderr, desc="baking",
-                            dynamic_ncols=True, leave=True)
+        self.start(total)
         self.bar.set_postfix_str(f"t={t:g}", refresh=False)
         self.bar.update(done - self.bar.n)
 
@@ -284,6 +290,7 @@ def _cmd_bake(args: argparse.Namespace) -> int:
               f"{', '.join(f'<{c.path}>' for c in baker.colliders)}; frames "
               f"{baker.frames[0]:g}:{baker.frames[-1]:g}", file=sys.stderr)
     progress = _Progress(args.quiet)
+    progress.start(len(baker.frames))
     try:
         report = baker.run(progress)
     finally:
