@@ -167,3 +167,30 @@ def test_folded_face_of_a_deforming_mesh_takes_the_query_direction():
     q, n = shape.closest(np.array([[1.0, 1.0, 0.0]]))
     np.testing.assert_allclose(q, [[1.0, 0.0, 0.0]], atol=1e-12)
     np.testing.assert_allclose(n, [[0.0, 1.0, 0.0]], atol=1e-12)
+
+
+def _trimesh_topology(v, f):
+    tm = trimesh.Trimesh(v, f, process=False, validate=False)
+    closed = bool(tm.is_watertight and tm.is_winding_consistent)
+    return shapes.Topology(closed, bool(closed and tm.volume < 0))
+
+
+def test_mesh_topology_agrees_with_trimesh():
+    cap = trimesh.creation.capsule(height=0.3, radius=0.2, count=[24, 24])
+    ico = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    box = trimesh.creation.box(extents=(1, 2, 3))
+    one_flipped = ico.faces.copy()
+    one_flipped[5] = one_flipped[5, ::-1]
+    cases = {
+        "capsule": (cap.vertices, cap.faces),
+        "inward": (cap.vertices, cap.faces[:, ::-1]),
+        "far from the origin": (box.vertices + 1e4, box.faces),
+        "open": (ico.vertices, ico.faces[3:]),
+        "one face flipped": (ico.vertices, one_flipped),
+        "a face twice": (ico.vertices, np.vstack([ico.faces, ico.faces[:1]])),
+        "two closed parts": (np.vstack([box.vertices, box.vertices + 5]), np.vstack([box.faces, box.faces + 8])),
+    }
+    got = {name: shapes.mesh_topology(v, f) for name, (v, f) in cases.items()}
+    assert got == {name: _trimesh_topology(v, f) for name, (v, f) in cases.items()}
+    assert got["capsule"] == shapes.Topology(True, False) and got["inward"] == shapes.Topology(True, True)
+    assert got["open"].watertight is False and got["one face flipped"].watertight is False

@@ -192,11 +192,29 @@ class Topology:
 
 
 def mesh_topology(vertices: np.ndarray, triangles: np.ndarray) -> Topology:
-    import trimesh
+    """Whether a mesh is closed and consistently wound, and whether inward.
 
-    tm = trimesh.Trimesh(vertices, triangles, process=False, validate=False)
-    watertight = bool(tm.is_watertight and tm.is_winding_consistent)
-    return Topology(watertight, bool(watertight and tm.volume < 0))
+    Closed: every edge is shared by exactly two faces. Consistently wound:
+    those two faces traverse it in opposite directions, so no directed edge
+    appears twice. Inward: the signed volume (the divergence theorem, about
+    the centroid) is negative. The same answers as trimesh's is_watertight,
+    is_winding_consistent and volume (tested), without its half-second import.
+    """
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if len(t) == 0:
+        return Topology(False, False)
+    n = int(t.max()) + 1
+    a, b = np.concatenate([t[:, 0], t[:, 1], t[:, 2]]), np.concatenate([t[:, 1], t[:, 2], t[:, 0]])
+    _, uses = np.unique(np.minimum(a, b) * n + np.maximum(a, b), return_counts=True)
+    directed = a * n + b
+    watertight = bool(np.all(uses == 2)) and len(np.unique(directed)) == len(directed)
+    if not watertight:
+        return Topology(False, False)
+    v = np.asarray(vertices, dtype=np.float64)
+    v = v - v.mean(axis=0)
+    p0, p1, p2 = np.take(v, t[:, 0], axis=0), np.take(v, t[:, 1], axis=0), np.take(v, t[:, 2], axis=0)
+    volume = float(np.einsum("ij,ij->", p0, np.cross(p1, p2))) / 6.0
+    return Topology(True, volume < 0)
 
 
 class MeshShape:
