@@ -43,15 +43,12 @@ class GroundState:
         self._dirty: dict[tuple[int, int, int], set[str]] = defaultdict(set)
 
     # -- carving ---------------------------------------------------------
-    def carve(self, layer: int, window: tuple[int, int, int, int], mask: np.ndarray) -> int:
-        """Make the masked faces of a window transparent; return how many were new.
+    def carve_stack(self, k0: int, window: tuple[int, int, int, int], masks: np.ndarray) -> int:
+        """Make the masked faces of layers ``k0, k0 + 1, ...`` over a window
+        transparent; return how many were new. masks : (layers, nj, ni) bool.
 
         Carving only grows: a carved face never turns opaque again.
         """
-        return self.carve_stack(layer, window, mask[None])
-
-    def carve_stack(self, k0: int, window: tuple[int, int, int, int], masks: np.ndarray) -> int:
-        """:meth:`carve` of layers ``k0, k0 + 1, ...`` at once: masks (layers, nj, ni) bool."""
         j0, j1, i0, i1 = window
         view = self.opacity[k0:k0 + len(masks), j0:j1, i0:i1]
         new = masks & (view != 0)
