@@ -130,9 +130,10 @@ class FrameLog(Sequence):
     def append(self, fr: FrameReport) -> None:
         if self._spool is None:
             self._spool = tempfile.TemporaryFile()
-        data = pickle.dumps(fr, protocol=pickle.HIGHEST_PROTOCOL)
-        os.pwrite(self._spool.fileno(), data, self._end)  # at the end, whatever a reader is doing
-        self._end += len(data)
+        data = memoryview(pickle.dumps(fr, protocol=pickle.HIGHEST_PROTOCOL))
+        while data:  # at the end, whatever a reader is doing
+            n = os.pwrite(self._spool.fileno(), data, self._end)
+            data, self._end = data[n:], self._end + n
         self._n += 1
         self._last = fr
         self.carved_faces += fr.carved
