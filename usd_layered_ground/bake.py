@@ -23,7 +23,6 @@ import fcntl
 import hashlib
 import io
 import json
-import math
 import os
 import pickle
 import signal
@@ -42,11 +41,11 @@ from . import CONTRACT_VERSION, __version__
 from .core import collision, rules
 from .core.grid import Grid, face_centre_heights
 from .core.state import POINTS, GroundState
-from .errors import (BakeError, ColliderFrameError, Interrupted, LayeredGroundError,
-                     OutputLockedError, ResumeError, UsageError, WriteError)
+from .errors import (ColliderFrameError, Interrupted, OutputLockedError, ResumeError, UsageError,
+                     WriteError)
 from .params import DEFAULT_RESOLUTION, Params, parse_length
 from .usdio import scene as scene_io
-from .usdio.writer import RESUME_FORMAT, Writer, lock_path, partial_path, read_record
+from .usdio.writer import RESUME_FORMAT, Writer, lock_path, read_record
 
 OUTPUT_SUFFIXES = (".usda", ".usdc", ".usd")
 #: Bytes per face per layer that a bake holds at its peak: the uint8 opacity,

@@ -15,8 +15,8 @@ import traceback
 import warnings
 
 from . import __version__
-from .errors import Interrupted, LayeredGroundError, UsageError
-from .params import SPECS, load_params_file, merge, preset_names
+from .errors import Interrupted, LayeredGroundError
+from .params import SPECS, load_params_file, preset_names
 
 log = logging.getLogger("usdlayer")
 

@@ -29,7 +29,7 @@ from pathlib import PurePosixPath
 import numpy as np
 from pxr import Sdf, Tf
 
-from .errors import InputError
+from .errors import InputError, tf_reason
 
 #: Default tolerances, shared with the CLI: float32 samples of one bake
 #: repeated agree exactly, so these only absorb platform rounding.
@@ -66,14 +66,6 @@ class _Collector:
             self.result.lines.append(line)
 
 
-def tf_error_reason(exc: Tf.ErrorException) -> str:
-    """The message of the first Tf error in ``exc``, on one line, without the
-    C++ function, file and line that precede it."""
-    text = " ".join(str(exc).split())
-    first = text.split(" Error in '")[0]
-    return first.split(" : ", 1)[-1].strip().strip("'")
-
-
 def open_root_layer(path: str | os.PathLike) -> Sdf.Layer:
     """Open a file's root layer alone, fresh from disk, without composing it.
 
@@ -86,7 +78,7 @@ def open_root_layer(path: str | os.PathLike) -> Sdf.Layer:
     try:
         layer = Sdf.Layer.OpenAsAnonymous(path)
     except Tf.ErrorException as exc:
-        raise InputError(f"cannot open @{path}@: {tf_error_reason(exc)}") from None
+        raise InputError(f"cannot open @{path}@: {tf_reason(exc)}") from None
     if layer is None:
         raise InputError(f"cannot open @{path}@: not a USD layer (expected .usda, .usdc or .usd)")
     return layer

@@ -74,3 +74,12 @@ class Interrupted(BakeError):
         super().__init__(message)
         self.signum = signum
         self.exit_code = 128 + signum
+
+
+def tf_reason(exc: Exception) -> str:
+    """USD's own reason for a Tf error, on one line: the first error's message
+    without the C++ function, file and line that precede it."""
+    text = " ".join(str(exc).split())
+    first = text.split(" Error in '")[0]
+    reason = first.split(" : ", 1)[-1].strip().strip("'")
+    return (reason or type(exc).__name__)[:300]

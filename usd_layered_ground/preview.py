@@ -39,7 +39,7 @@ from pxr import Sdf, Tf
 
 from . import __version__
 from .core.grid import Grid
-from .errors import InputError, UsageError
+from .errors import InputError, UsageError, tf_reason
 from .usdio import tokens
 
 # --- look ----------------------------------------------------------------------------
@@ -197,15 +197,6 @@ def parse_slice(text: str, up: str | None = None) -> tuple[str, float]:
 
 
 # --- reading -----------------------------------------------------------------------------
-def _tf_message(exc: Exception) -> str:
-    """The message of a Tf error, on one line, without USD's source location."""
-    text = str(exc).strip()
-    m = re.search(r" in file \S+ : '(.*)'\s*$", text, re.DOTALL)
-    if m:
-        text = m.group(1)
-    return " ".join(text.split()) or type(exc).__name__
-
-
 def open_bake(path: str) -> Bake:
     """Open the root layer of a bake and read its grid, layers and frame range."""
     if not Path(path).is_file():
@@ -213,7 +204,7 @@ def open_bake(path: str) -> Bake:
     try:
         layer = Sdf.Layer.OpenAsAnonymous(str(path))
     except Tf.ErrorException as exc:
-        raise InputError(f"cannot read @{path}@: {_tf_message(exc)}") from None
+        raise InputError(f"cannot read @{path}@: {tf_reason(exc)}") from None
     if layer is None:
         raise InputError(f"cannot read @{path}@ as a USD layer")
     prim = layer.GetPrimAtPath(tokens.GROUND_PATH)

@@ -47,8 +47,8 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 from pxr import Tf, Usd, UsdGeom, UsdValidation
 
-from .diff import check_readable, tf_error_reason
-from .errors import InputError
+from .diff import check_readable
+from .errors import InputError, tf_reason
 from .usdio import tokens
 
 #: A normal is unit length when | |n| - 1 | is below this. normal3f is
@@ -462,7 +462,7 @@ def open_stage(path: str | os.PathLike) -> Usd.Stage:
     try:
         stage = Usd.Stage.Open(path)
     except Tf.ErrorException as exc:
-        raise InputError(f"cannot open @{path}@: {tf_error_reason(exc)}") from None
+        raise InputError(f"cannot open @{path}@: {tf_reason(exc)}") from None
     if stage is None:
         raise InputError(f"cannot open @{path}@: not a USD stage (expected .usda, .usdc or .usd)")
     return stage

@@ -16,7 +16,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom
 
 from ..core import shapes
 from ..core.collision import Posed
-from ..errors import BakeError, ColliderFrameError, InputError, SceneError, UsageError
+from ..errors import BakeError, ColliderFrameError, InputError, SceneError, UsageError, tf_reason
 from . import tokens
 from .parameters import collider_enabled, has_api
 
@@ -46,15 +46,6 @@ def open_stage(path: str) -> Usd.Stage:
     if stage is None:
         raise InputError(f"cannot open @{path}@: not a USD file USD can read")
     return stage
-
-
-def tf_reason(exc: Exception) -> str:
-    """USD's own reason for a Tf error, on one line: the first error's message
-    without the C++ function, file and line that precede it."""
-    text = " ".join(str(exc).split())
-    first = text.split(" Error in '")[0]
-    reason = first.split(" : ", 1)[-1].strip().strip("'")
-    return (reason or type(exc).__name__)[:300]
 
 
 def usd_matrix(m: Gf.Matrix4d) -> np.ndarray:

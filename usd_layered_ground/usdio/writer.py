@@ -43,7 +43,7 @@ from .. import CONTRACT_VERSION, __version__
 from ..core.grid import Grid, column_bounds
 from ..core.state import NORMALS, OPACITY, POINTS, GroundState
 from ..errors import ResumeError, WriteError
-from ..params import SPECS, Params
+from ..params import Params
 from . import tokens
 from .scene import Scene, tf_reason
 
