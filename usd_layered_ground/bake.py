@@ -187,6 +187,8 @@ class BakeReport:
     warnings: list[str] = field(default_factory=list)
     #: index of the first frame this run baked (0, or where --resume continued)
     resumed_at: int = 0
+    #: the stage's metersPerUnit: lengths are in stage units, volumes in stage units cubed
+    meters_per_unit: float = 1.0
 
     @property
     def carved_volume(self) -> float:
@@ -362,7 +364,8 @@ class Baker:
 
     def _run_locked(self, progress: ProgressFn | None) -> BakeReport:
         g, state = self.grid, self.state
-        report = BakeReport(self.request.output, g, colliders=[c.path for c in self.colliders])
+        report = BakeReport(self.request.output, g, colliders=[c.path for c in self.colliders],
+                            meters_per_unit=self.scene.meters_per_unit)
         writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames)
         run = _RunState(locked=np.zeros((g.nv + 1, g.nu + 1), dtype=bool))
         rp = rules.RuleParams.from_params(self.params, g)
