@@ -46,7 +46,7 @@ def _lerp(keys, t):
 def make_w1(path: Path, *, size=256, frames=240, slow=1, colliders=1, mesh=False) -> dict:
     from pxr import Gf, UsdGeom, Vt
 
-    from usd_layered_ground.usdio import authoring as A
+    from samples import authoring as A
 
     n = frames * slow
     st = A.new_stage(str(path), up="Z", start=1, end=n)

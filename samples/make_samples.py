@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 from pxr import Gf, UsdGeom  # noqa: E402
 
 from usd_layered_ground.params import merge  # noqa: E402
-from usd_layered_ground.usdio import authoring as A  # noqa: E402
+from samples import authoring as A  # noqa: E402
 from usd_layered_ground.usdio.parameters import author_collider_api, author_ground_params  # noqa: E402
 
 R = 0.25  # ball radius, metres

@@ -81,7 +81,7 @@ def test_usage_errors_exit_2(tmp_path):
 
 
 def test_ambiguous_ground_lists_candidates(tmp_path):
-    from usd_layered_ground.usdio import authoring as A
+    from samples import authoring as A
     inp = tmp_path / "in.usda"
     st = A.new_stage(str(inp), start=1, end=3)
     A.add_ground(st, "/World/GroundA", size=(1, 1))

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from pxr import Gf, Usd, UsdGeom
 
-from usd_layered_ground.usdio import authoring as A
+from samples import authoring as A
 
 from .conftest import carved_faces, face_centres, run_bake, tiles
 

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdShade
 
-from usd_layered_ground.usdio import authoring as A
+from samples import authoring as A
 
 from .conftest import run_bake, tiles
 

@@ -29,7 +29,7 @@ from usd_layered_ground.cli import main
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import UsageError
 from usd_layered_ground.params import merge
-from usd_layered_ground.usdio import authoring as A
+from samples import authoring as A
 from usd_layered_ground.validate import validate_file
 
 from .conftest import ROOT, read_layer, world_points

@@ -37,7 +37,7 @@ from usd_layered_ground.bake import Baker, BakeRequest
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import merge
-from usd_layered_ground.usdio import authoring as A
+from samples import authoring as A
 from usd_layered_ground.validate import validate_file
 
 from .conftest import world_points

@@ -18,7 +18,7 @@ from usd_layered_ground import cli
 from usd_layered_ground.bake import Baker, BakeRequest
 from usd_layered_ground.errors import ParameterError
 from usd_layered_ground.params import SPECS, Params, ParamSources, load_preset, merge
-from usd_layered_ground.usdio import authoring as A
+from samples import authoring as A
 from usd_layered_ground.usdio import parameters as param_io
 
 FAST = ["--cell", "0.1", "--tile", "8", "-q"]

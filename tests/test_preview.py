@@ -20,7 +20,7 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom, Vt
 
 from usd_layered_ground import cli, preview as pv
-from usd_layered_ground.usdio import authoring
+from samples import authoring
 
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"
 SMALL = ["--cell", "0.05", "--layers", "6", "--tile", "16", "-q"]

@@ -19,7 +19,7 @@ from usd_layered_ground.bake import Baker, BakeRequest
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import merge
-from usd_layered_ground.usdio import authoring as A
+from samples import authoring as A
 from usd_layered_ground.usdio.writer import RESUME_PATH, read_record
 from usd_layered_ground.validate import validate_file
 

@@ -10,7 +10,7 @@ from pxr import Usd
 
 from usd_layered_ground.core.rules import (ANGLED, DOWNWARD, LATERAL, NONE, UPWARD, classify,
                                            rim_vertices)
-from usd_layered_ground.usdio import authoring as A
+from samples import authoring as A
 
 from .conftest import SAMPLES, read_layer, run_bake
 

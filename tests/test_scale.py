@@ -9,7 +9,7 @@ import textwrap
 
 from pxr import Sdf
 
-from usd_layered_ground.usdio import authoring as A
+from samples import authoring as A
 
 from .conftest import ROOT, run_bake
 
@@ -48,7 +48,7 @@ _MEASURE = textwrap.dedent("""
     sys.path.insert(0, sys.argv[1])
     from usd_layered_ground.bake import BakeRequest, bake
     from usd_layered_ground.params import merge
-    from usd_layered_ground.usdio import authoring as A
+    from samples import authoring as A
     frames, inp, out = int(sys.argv[2]), sys.argv[3], sys.argv[4]
     st = A.new_stage(inp, start=1, end=frames)
     A.add_ground(st, "/World/Ground", size=(1.28, 1.28))

@@ -24,7 +24,7 @@ from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import ParameterError, SceneError
 from usd_layered_ground.params import (COLLIDER_SPECS, SPECS, Params, ParamSources, load_preset,
                                        merge)
-from usd_layered_ground.usdio import authoring as A
+from samples import authoring as A
 from usd_layered_ground.usdio import parameters as param_io
 from usd_layered_ground.usdio import plugin, tokens
 

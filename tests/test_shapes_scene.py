@@ -12,7 +12,7 @@ from pxr import Gf, Usd, UsdGeom
 
 from usd_layered_ground.core import shapes
 from usd_layered_ground.errors import BakeError
-from usd_layered_ground.usdio import authoring as A
+from samples import authoring as A
 
 from .conftest import carved_faces, face_centres, read_layer, run_bake, tiles
 

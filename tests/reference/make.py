@@ -64,7 +64,7 @@ def _make_w3_small(path: Path) -> None:
     from pxr import Vt
 
     from benchmarks import workloads as W
-    from usd_layered_ground.usdio import authoring as A
+    from samples import authoring as A
 
     frames = 24
     st = A.new_stage(str(path), up="Z", start=1, end=frames)
@@ -88,7 +88,7 @@ def _make_yup_cm_mesh(path: Path) -> None:
     import trimesh
     from pxr import Gf, UsdGeom
 
-    from usd_layered_ground.usdio import authoring as A
+    from samples import authoring as A
 
     st = A.new_stage(str(path), up="Y", meters_per_unit=0.01, start=1, end=16)
     A.add_ground(st, "/World/Ground", size=(160.0, 160.0))
