@@ -95,11 +95,11 @@ def _peak_rss() -> int:
 
 def child_bake(inp: str, out: str, layers: int) -> dict:
     from usd_layered_ground.bake import BakeRequest, bake
-    from usd_layered_ground.params import merge
+    from usd_layered_ground.params import ParamSources
 
-    p = merge(("benchmark", {"preset": "mud", "cell": CELL, "spacing": CELL, "layers": layers}))
+    p = ParamSources(above=[("benchmark", {"preset": "mud", "cell": CELL, "spacing": CELL, "layers": layers})])
     t0 = time.perf_counter()
-    report = bake(BakeRequest(inp, out, p, overwrite=True))
+    report = bake(BakeRequest(inp, out, p, stage_params=False, overwrite=True))
     wall = time.perf_counter() - t0
     return {"wall_s": wall, "frames": len(report.frames), "split_s": report.seconds,
             "samples": report.samples_written, "peak_rss": _peak_rss(), "bytes": os.path.getsize(out)}

@@ -16,7 +16,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from usd_layered_ground.bake import BakeRequest, bake  # noqa: E402
-from usd_layered_ground.params import merge  # noqa: E402
+from usd_layered_ground.params import ParamSources  # noqa: E402
 
 SAMPLES = ROOT / "samples"
 
@@ -33,8 +33,8 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 def run_bake(inp, out, *, ground=None, colliders=None, frames=None, **params):
     """Bake with parameters given as keyword arguments; returns the BakeReport."""
-    p = merge(("test", params))
-    return bake(BakeRequest(str(inp), str(out), p, ground=ground, colliders=colliders,
+    p = ParamSources(above=[("test", params)])
+    return bake(BakeRequest(str(inp), str(out), p, stage_params=False, ground=ground, colliders=colliders,
                             frames=frames, overwrite=True))
 
 

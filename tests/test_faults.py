@@ -28,7 +28,7 @@ from usd_layered_ground.bake import Baker, BakeRequest, check_memory
 from usd_layered_ground.cli import main
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import UsageError
-from usd_layered_ground.params import merge
+from usd_layered_ground.params import ParamSources
 from samples import authoring as A
 from usd_layered_ground.validate import validate_file
 
@@ -276,7 +276,8 @@ def test_static_collider_carves_once_at_the_first_frame_with_no_motion(tmp_path)
     UsdGeom.Xformable(rock).AddTranslateOp().Set(Gf.Vec3d(0, 0, 0.05))
     st.Save()
     out = tmp_path / "o.usdc"
-    req = BakeRequest(str(inp), str(out), merge(("test", {"cell": 0.05, "layers": 4, "tile": 8})))
+    req = BakeRequest(str(inp), str(out), ParamSources(above=[("test", {"cell": 0.05, "layers": 4, "tile": 8})]),
+                      stage_params=False)
     report = Baker(req).run()
     assert report.colliders == ["/World/Rock"]
     assert report.frames[0].carved > 0 and all(f.carved == 0 for f in report.frames[1:])
@@ -427,7 +428,8 @@ def test_grid_too_large_for_memory_exit_2_before_allocating(tmp_path, monkeypatc
     monkeypatch.setattr(bake_mod, "face_centre_heights", forbidden)
     checked = []
     monkeypatch.setattr(bake_mod, "check_memory", lambda g, *a: (checked.append(g), check_memory(g, *a)))
-    req = BakeRequest(str(inp), str(tmp_path / "o.usdc"), merge(("t", {"cell": 1e-5, "layers": 64})))
+    req = BakeRequest(str(inp), str(tmp_path / "o.usdc"), ParamSources(above=[("t", {"cell": 1e-5, "layers": 64})]),
+                      stage_params=False)
     with pytest.raises(UsageError, match="over the limit"):
         Baker(req)
     assert checked and checked[0].nu == 100_000

@@ -36,7 +36,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 from usd_layered_ground.bake import Baker, BakeRequest
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import Interrupted
-from usd_layered_ground.params import merge
+from usd_layered_ground.params import ParamSources
 from samples import authoring as A
 from usd_layered_ground.validate import validate_file
 
@@ -305,7 +305,8 @@ def check_invariants(out: Path, baker: Baker, case: Case) -> None:
 
 
 def bake(inp: Path, out: Path, case: Case, colliders: list[str], *, resume=False, stop_after=None):
-    req = BakeRequest(str(inp), str(out), merge(("fuzz", dict(case.params))), ground="/World/Ground",
+    req = BakeRequest(str(inp), str(out), ParamSources(above=[("fuzz", dict(case.params))]),
+                      stage_params=False, ground="/World/Ground",
                       colliders=colliders, frames=case.frames, overwrite=True, resume=resume)
     baker = Baker(req)
 

@@ -13,7 +13,7 @@ from usd_layered_ground.bake import BakeRequest, bake
 from usd_layered_ground.cli import main
 from usd_layered_ground.errors import InputError
 from usd_layered_ground.info import bake_info, carved_table, info_text
-from usd_layered_ground.params import merge
+from usd_layered_ground.params import ParamSources
 
 SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"
 
@@ -25,8 +25,8 @@ def baked(tmp_path_factory):
     src = root / "ball_drop.usda"
     shutil.copy(SAMPLE, src)
     out = root / "baked.usdc"
-    params = merge(("test", {"layers": 4, "cell": "0.05", "tile": 8}))
-    report = bake(BakeRequest(str(src), str(out), params, frames=(1, 24)))
+    params = ParamSources(above=[("test", {"layers": 4, "cell": "0.05", "tile": 8})])
+    report = bake(BakeRequest(str(src), str(out), params, stage_params=False, frames=(1, 24)))
     return out, report
 
 

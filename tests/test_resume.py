@@ -18,9 +18,9 @@ from pxr import Gf, Sdf, UsdGeom
 from usd_layered_ground.bake import Baker, BakeRequest
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import Interrupted
-from usd_layered_ground.params import merge
+from usd_layered_ground.params import ParamSources
 from samples import authoring as A
-from usd_layered_ground.usdio.writer import RESUME_PATH, read_record
+from usd_layered_ground.usdio.partial import RESUME_PATH, read_record
 from usd_layered_ground.validate import validate_file
 
 from .conftest import ROOT, SAMPLES
@@ -29,7 +29,7 @@ from .test_faults import FAST, cli, digest, leftovers, one_error_line, shot, sta
 
 def request(inp, out, *, resume=False, skip=False, frames=None, **params):
     p = {"cell": 0.05, "layers": 5, "tile": 8, "save_every": 4, **params}
-    return BakeRequest(str(inp), str(out), merge(("test", p)), frames=frames, overwrite=True,
+    return BakeRequest(str(inp), str(out), ParamSources(above=[("test", p)]), stage_params=False, frames=frames, overwrite=True,
                        resume=resume, skip_bad_frames=skip)
 
 

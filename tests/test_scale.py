@@ -47,7 +47,7 @@ _MEASURE = textwrap.dedent("""
     import json, resource, sys
     sys.path.insert(0, sys.argv[1])
     from usd_layered_ground.bake import BakeRequest, bake
-    from usd_layered_ground.params import merge
+    from usd_layered_ground.params import ParamSources
     from samples import authoring as A
     frames, inp, out = int(sys.argv[2]), sys.argv[3], sys.argv[4]
     st = A.new_stage(inp, start=1, end=frames)
@@ -57,7 +57,8 @@ _MEASURE = textwrap.dedent("""
                  0.0, 0.05)) for t in range(1, frames + 1)]
     A.add_sphere(st, "/World/Ball", 0.1, keys)
     st.Save()
-    bake(BakeRequest(inp, out, merge(("t", {"cell": 0.01, "layers": 8, "save_every": 25})), overwrite=True))
+    bake(BakeRequest(inp, out, ParamSources(above=[("t", {"cell": 0.01, "layers": 8, "save_every": 25})]),
+                     stage_params=False, overwrite=True))
     print(json.dumps({"peak": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
 """)
 

@@ -10,9 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .bake import Baker, BakeRequest
+import warnings
+
+from .bake import MEMORY_FRACTION, available_memory, check_output, memory_estimate
 from .params import Params, ParamSources, parse_length
 from .usdio import parameters as param_io
+from .usdio.read import read_input
 
 
 @dataclass
@@ -31,15 +34,24 @@ def init_stage(input: str, output: str, params: ParamSources | None = None, *,
 
     Everything a bake checks before its first frame is checked first (output
     path, ground, parameters, colliders), so the stage written is one that
-    bakes. Raises the same errors as :class:`usd_layered_ground.bake.Baker`.
+    bakes, except for its size: a grid too large for this machine's memory
+    gives a warning with the estimate, since the stage may be baked elsewhere.
+    Raises the same errors as :func:`usd_layered_ground.usdio.read.read_input`.
     """
-    baker = Baker(BakeRequest(input, output, params or ParamSources(), ground=ground,
-                              overwrite=overwrite))
-    merged = baker.merged
+    check_output(output, input=input, overwrite=overwrite, probe_lock=False)
+    got = read_input(input, params, ground=ground)
+    g = got.grid
+    need, have = memory_estimate(g, got.params.save_mib), int(available_memory() * MEMORY_FRACTION)
+    if need > have:
+        warnings.warn(f"a bake of this {g.nu} x {g.nv}-face, {g.layers}-layer ground would need "
+                      f"about {need / 2**30:.1f} GiB, over this machine's limit of "
+                      f"{have / 2**30:.1f} GiB; bake it on a larger machine, or raise "
+                      f"layeredGround:cellSize or lower layeredGround:layerCount", stacklevel=2)
+    merged = got.merged
     values = merged.values()
     for name in ("cell", "spacing"):  # unit suffixes from a parameter file: to stage units
         if isinstance(values[name], str):
-            values[name] = parse_length(values[name], baker.scene.meters_per_unit, what=name)
-    colliders = [c.path for c in baker.colliders]
-    param_io.write_init_stage(output, baker.scene, values, colliders)
-    return InitResult(baker.scene.ground.path, colliders, merged)
+            values[name] = parse_length(values[name], got.scene.meters_per_unit, what=name)
+    colliders = [c.path for c in got.colliders]
+    param_io.write_init_stage(output, got.scene, values, colliders)
+    return InitResult(got.scene.ground.path, colliders, merged)

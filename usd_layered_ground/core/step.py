@@ -1,0 +1,105 @@
+"""One frame of the method, on the ground state alone: pure numpy.
+
+The bake loop poses every collider at a frame (and at its sub-steps) and
+hands the poses to :func:`step`, which changes the :class:`GroundState`:
+
+1. carve every crossed layer under each pose (thesis III.2.1, III.2.2, IV.3:
+   :func:`.collision.collide`, :meth:`GroundState.carve_stack`);
+2. apply the rules (:func:`.rules.apply_rules`): the motion case from the
+   velocity (III.2.6, IV.6), rim normals (III.2.3, IV.4), rings and their
+   heights (IV.5.3), the adaptive filter (III.2.5) and conserve mode
+   (III.2.4).
+
+The velocity rule lives here too (:func:`velocity`): a collider's velocity is
+the centre of its ground-frame bound now minus one frame ago.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import collision, rules
+from .collision import Posed
+from .state import GroundState
+
+
+def centre(posed: Posed) -> np.ndarray:
+    """(3,) — a collider's reference point: the centre of its ground-frame bound."""
+    lo, hi = posed.ground_bounds
+    return 0.5 * (lo + hi)
+
+
+def velocity(before: Posed | None, now: Posed, after: Posed | None = None) -> np.ndarray:
+    """(3,) ground frame, stage units per frame: the centre now minus one frame
+    ago; at a collider's first frame (``before`` None), the centre at the next
+    frame minus now; zero when neither is known."""
+    if before is not None:
+        return centre(now) - centre(before)
+    if after is not None:
+        return centre(after) - centre(now)
+    return np.zeros(3)
+
+
+def substep_times(t_prev: float, t: float, n: int) -> list[float]:
+    """The ``n`` sample times after ``t_prev`` up to ``t``, evenly spaced, ``t`` last."""
+    return [t_prev + (t - t_prev) * s / n for s in range(1, n + 1)]
+
+
+@dataclass
+class ColliderMotion:
+    """One collider over one frame, as the bake loop posed it."""
+
+    posed: Posed  #: the pose at the frame's timecode
+    velocity: np.ndarray  #: (3,) ground frame, stage units per frame (see :func:`velocity`)
+    samples: list[tuple[float, Posed]]  #: (time, pose) of every sub-step, the frame's own last
+
+
+@dataclass
+class FrameStats:
+    """What one :func:`step` did."""
+
+    carved_faces_new: int = 0  #: faces newly carved at this frame, all layers
+    carved_volume_new: float = 0.0  #: their volume, stage units^3
+    displaced_delta: float = 0.0  #: change of the volume above the rest surface, stage units^3
+    cases: dict[str, str] = field(default_factory=dict)  #: collider -> motion case
+    touched: set[str] = field(default_factory=set)  #: colliders that hit some layer
+    seconds_collision: float = 0.0
+    seconds_rules: float = 0.0
+
+
+def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMotion],
+         rp: rules.RuleParams, locked: np.ndarray, *, carved_total: float,
+         displaced_total: float) -> FrameStats:
+    """Carve, then apply the rules, for one frame.
+
+    face_heights : (nv, nu) rest height of each face centre (top layer)
+    locked : (nv + 1, nu + 1) bool — top-layer vertices whose rim normal
+        persists; updated in place
+    carved_total, displaced_total : volumes before this frame, stage units^3
+        (for conserve mode)
+    """
+    g = state.grid
+    stats = FrameStats()
+    t0 = time.perf_counter()
+    frames = []
+    for m in motions:
+        cf = rules.ColliderFrame(m.posed, m.velocity)
+        for _, posed in m.samples:
+            hits = collision.collide(g, face_heights, posed)
+            if hits:  # consecutive layers over one window: carved as one stack
+                stats.carved_faces_new += state.carve_stack(hits[0].stack_start, hits[0].window,
+                                                            hits[0].stack)
+                cf.hits.extend(hits)
+        if cf.hits:
+            stats.touched.add(m.posed.name)
+        frames.append(cf)
+    stats.carved_volume_new = stats.carved_faces_new * (g.face_area * g.spacing)
+    t1 = time.perf_counter()
+    st = rules.apply_rules(state, frames, rp, locked, carved_total=carved_total + stats.carved_volume_new,
+                           displaced_total=displaced_total)
+    stats.displaced_delta, stats.cases = st.displaced_delta, st.cases
+    stats.seconds_collision, stats.seconds_rules = t1 - t0, time.perf_counter() - t1
+    return stats

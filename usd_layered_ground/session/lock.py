@@ -1,0 +1,110 @@
+"""OUT's lock: one bake per output at a time, safe against killed holders."""
+
+from __future__ import annotations
+
+import datetime
+import errno
+import fcntl
+import os
+import socket
+import warnings
+from pathlib import Path
+
+from ..errors import OutputLockedError, UsageError, WriteError
+from ..usdio.partial import lock_path
+
+
+class OutputLock:
+    """OUT's lock file, OUT's name + ``.lock`` beside it, held with ``flock``.
+
+    The kernel drops an flock when its holder dies, even by SIGKILL, so a lock
+    file whose holder is gone is stale by construction: the next bake takes
+    it over (with a warning naming the dead process). The file holds the
+    holder's pid, host and start time, for the message a second bake shows.
+    """
+
+    def __init__(self, out: str | os.PathLike):
+        self.out = Path(out)
+        self.path = lock_path(out)
+        self._fd: int | None = None
+
+    def _open(self, flags: int) -> int:
+        try:
+            return os.open(self.path, flags | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise UsageError(f"the lock @{self.path}@ is a symbolic link; a bake never follows "
+                                 f"one (remove it)") from None
+            raise UsageError(f"cannot create the lock @{self.path}@: {exc.strerror or exc}") from None
+
+    def _busy(self, fd: int) -> OutputLockedError:
+        try:
+            text = os.pread(fd, 4096, 0).decode("utf-8", "replace")
+        except OSError:
+            text = ""
+        owner = " ".join(text.split()) or "another process"
+        return OutputLockedError(f"@{self.out}@ is being baked by another usdlayer ({owner}); wait "
+                                 f"for it to finish or stop it (its lock is @{self.path}@)")
+
+    def probe(self) -> None:
+        """Raise OutputLockedError when a live bake holds the lock; take nothing."""
+        if not os.path.lexists(self.path):
+            return
+        if os.path.islink(self.path):
+            raise UsageError(f"the lock @{self.path}@ is a symbolic link; a bake never follows one "
+                             f"(remove it)")
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+        except OSError:
+            return  # gone meanwhile, or unreadable: acquire() says why
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise self._busy(fd) from None
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+
+    def acquire(self) -> None:
+        for _ in range(8):
+            fd = self._open(os.O_RDWR | os.O_CREAT)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                err = self._busy(fd)
+                os.close(fd)
+                raise err from None
+            # The previous holder unlinks the file before letting go: make sure
+            # the file we locked is still the one at the path.
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path, follow_symlinks=False))
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            old = os.pread(fd, 4096, 0).decode("utf-8", "replace").split()
+            if len(old) >= 2 and old[0] == "pid":
+                warnings.warn(f"took over the stale lock @{self.path}@ of {' '.join(old[:4])}, which "
+                              f"is no longer running", stacklevel=3)
+            started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+            self._fd = fd
+            try:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()} since {started}\n".encode(), 0)
+            except OSError as exc:
+                self.release()
+                raise WriteError(f"cannot write the lock @{self.path}@: {exc.strerror or exc}") from None
+            return
+        raise OutputLockedError(f"cannot take the lock @{self.path}@: other bakes keep replacing it")
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            os.unlink(self.path)  # while still holding it: see acquire()
+        except OSError:
+            pass
+        os.close(self._fd)
+        self._fd = None

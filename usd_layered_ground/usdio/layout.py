@@ -1,0 +1,315 @@
+"""The layer stack's layout in a new output layer: everything but the samples.
+
+:meth:`LayerStack.begin` creates the partial file and authors the contract's
+fixed part (see README, The output): stage metadata, ``/LayeredGround`` with
+every parameter used, the ``Rest`` class holding each tile's rest state once,
+and one Xform per layer that inherits it, offset down by its own translate,
+with its colour and material. :class:`.writer.Writer` adds the samples.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
+
+from .. import CONTRACT_VERSION, __version__
+from ..core.grid import Grid, column_bounds
+from ..core.state import NORMALS, OPACITY, POINTS, GroundState
+from ..errors import WriteError, tf_reason
+from ..params import Params
+from . import tokens
+from .partial import partial_path
+from .scene import Scene
+
+_BASE_COLOR = np.array([0.58, 0.45, 0.33])  # mud brown: the top layer's display colour
+_DEEPEST_SHADE = 0.35  # the bottom layer is this fraction as bright as the top
+
+
+def layer_color(k: int, layers: int) -> Gf.Vec3f:
+    f = 1.0 if layers == 1 else 1.0 - (1.0 - _DEEPEST_SHADE) * k / (layers - 1)
+    return Gf.Vec3f(*(_BASE_COLOR * f).tolist())
+
+
+class LayerStack:
+    """The output layer of a bake and its fixed layout (no samples)."""
+
+    def __init__(self, out: str, scene: Scene, grid: Grid, state: GroundState, params: Params,
+                 frames: list[float]):
+        self.out = Path(out)
+        self.partial = partial_path(self.out)
+        self.scene = scene
+        self.grid = grid
+        self.state = state
+        self.params = params
+        self.frames = frames
+        self.crate = self.out.suffix.lower() in (".usdc", ".usd")
+        self._R = scene.from_ground[:3, :3]  # ground -> stage rotation
+        self.stage: Usd.Stage | None = None
+        self.layer: Sdf.Layer | None = None
+        self._attrs: dict[tuple[int, int, int], dict[str, Sdf.Path]] = {}
+        shape = (grid.layers, grid.tiles_v, grid.tiles_u)
+        self._last = {OPACITY: np.full(shape, -np.inf), NORMALS: np.full(shape, -np.inf),
+                      POINTS: np.full(shape, -np.inf)}
+        self._topology: dict[tuple[int, int], tuple[Vt.IntArray, Vt.IntArray]] = {}
+        self._templates: dict[tuple[int, int, int], tuple[Sdf.Layer, str]] = {}
+        self._identity = bool(np.array_equal(self._R, np.eye(3)))
+        self._opaque: dict[int, tuple[Vt.FloatArray, Vt.IntArray]] = {}
+        self._rest_normals: dict[bytes, Vt.Vec3fArray] = {}  # by content
+        self._layer_specs: list[Sdf.PrimSpec] = []
+        self._uv: tuple[np.ndarray, np.ndarray] | None = None  # per-axis UVs of the grid's vertices
+        self.samples_written = 0
+        self.unsaved_bytes = 0  #: sample bytes authored since the last save
+
+    def begin(self) -> None:
+        """Create the partial file and author everything but the samples."""
+        try:
+            if os.path.lexists(self.partial):
+                self.partial.unlink()  # a symbolic link is removed, never followed
+            layer = Sdf.Layer.CreateNew(str(self.partial))
+        except OSError as exc:
+            raise WriteError(f"cannot create @{self.partial}@: {exc.strerror or exc}") from None
+        except Tf.ErrorException as exc:
+            raise WriteError(f"cannot create @{self.partial}@: {tf_reason(exc)}") from None
+        if layer is None:
+            raise WriteError(f"cannot create @{self.partial}@")
+        rel = os.path.relpath(os.path.abspath(self.scene.path), os.path.abspath(self.out.parent))
+        layer.subLayerPaths.append(Path(rel).as_posix())
+        stage = Usd.Stage.Open(layer)
+        self.stage = stage
+        src = self.scene.stage
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if self.scene.up_axis == "Z" else UsdGeom.Tokens.y)
+        UsdGeom.SetStageMetersPerUnit(stage, self.scene.meters_per_unit)
+        stage.SetTimeCodesPerSecond(src.GetTimeCodesPerSecond())
+        stage.SetFramesPerSecond(src.GetFramesPerSecond())
+        start, end = (src.GetStartTimeCode(), src.GetEndTimeCode()) if src.HasAuthoredTimeCodeRange() \
+            else (self.frames[0], self.frames[-1])
+        stage.SetStartTimeCode(start)
+        stage.SetEndTimeCode(end)
+
+        ground = UsdGeom.Xform.Define(stage, tokens.GROUND_PATH)
+        stage.SetDefaultPrim(ground.GetPrim())
+        self._author_params(ground.GetPrim())
+        UsdGeom.Scope.Define(stage, f"{tokens.GROUND_PATH}/{tokens.LOOKS}")
+        # The input's own ground mesh coincides with the top layer: hide it.
+        over = stage.OverridePrim(self.scene.ground.path)
+        UsdGeom.Imageable(over).CreateVisibilityAttr().Set(UsdGeom.Tokens.invisible)
+        self.layer = layer
+        g = self.grid
+        # The layers first, while the class they inherit is still empty: each
+        # edit through the stage recomposes its prim, and that stays cheap.
+        for k in range(min(2, g.layers)):
+            self._define_layer(stage, k)
+        # From here on only Sdf edits: tiles get specs of their own in a layer
+        # only once they change, and a live stage would recompose each.
+        self.stage = stage = None
+        ground_spec = layer.GetPrimAtPath(tokens.GROUND_PATH)
+        with Sdf.ChangeBlock():
+            for k in range(2, g.layers):
+                self._copy_layer(1, k)
+            rest = Sdf.PrimSpec(ground_spec, tokens.REST_NAME, Sdf.SpecifierClass, "Xform")
+            for r in range(g.tiles_v):
+                for c in range(g.tiles_u):
+                    self._define_rest_tile(rest, r, c)
+        self._layer_specs = [layer.GetPrimAtPath(self.layer_path(k)) for k in range(g.layers)]
+
+    def _define_layer(self, stage: Usd.Stage, k: int) -> None:
+        """Layer k: an Xform that inherits the rest tiles, k spacings down, with its material."""
+        prim = UsdGeom.Xform.Define(stage, self.layer_path(k)).GetPrim()
+        prim.GetInherits().AddInherit(Sdf.Path(tokens.REST_PATH))
+        if k:
+            down = self._R @ np.array([0.0, 0.0, -k * self.grid.spacing])
+            UsdGeom.Xformable(prim).AddTranslateOp().Set(Gf.Vec3d(*down.tolist()))
+        color = layer_color(k, self.grid.layers)
+        UsdGeom.PrimvarsAPI(prim).CreatePrimvar(
+            "displayColor", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([color]))
+        UsdShade.MaterialBindingAPI.Apply(prim).Bind(self._material(stage, k, color))
+
+    def _author_params(self, prim: Usd.Prim) -> None:
+        # Every value used, authored explicitly with the schema's types: readers
+        # without the plugin see no fallbacks. ApplyAPI when the plugin is loaded.
+        from .parameters import author_ground_params
+        from .scene import rect_from_ground
+
+        values = self.params.values()
+        for name, used in (("cell", self.grid.cell), ("spacing", self.grid.spacing)):
+            if not isinstance(values[name], float):  # Params not resolved by a Baker
+                values[name] = used
+        if values["rectangle"] is None:
+            g = self.grid
+            values["rectangle"] = rect_from_ground(self.scene, (g.x0, g.y0, g.x0 + g.nu * g.du,
+                                                                g.y0 + g.nv * g.dv))
+        author_ground_params(prim, values)
+        prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:toolVersion", __version__)
+        prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:contractVersion", CONTRACT_VERSION)
+        prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:frameRange",
+                                Gf.Vec2d(self.frames[0], self.frames[-1]))
+        prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:grid", {
+            "nu": self.grid.nu, "nv": self.grid.nv, "du": self.grid.du, "dv": self.grid.dv,
+            "x0": self.grid.x0, "y0": self.grid.y0, "tile": self.grid.tile})
+        prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:groundPrim", self.scene.ground.path)
+
+    def _copy_layer(self, src: int, k: int) -> None:
+        """Layer k as a copy of layer ``src`` (k > src > 0): the same specs as
+        :meth:`_define_layer` writes, at the Sdf level, which is much faster."""
+        layer = self.layer
+        color = layer_color(k, self.grid.layers)
+        looks = f"{tokens.GROUND_PATH}/{tokens.LOOKS}"
+        mat_src, mat = f"{looks}/{tokens.LAYER_NAME.format(src)}", f"{looks}/{tokens.LAYER_NAME.format(k)}"
+        Sdf.CopySpec(layer, mat_src, layer, mat)  # connections inside it are remapped
+        layer.GetAttributeAtPath(f"{mat}/PreviewSurface.inputs:diffuseColor").default = color
+        path = self.layer_path(k)
+        Sdf.CopySpec(layer, self.layer_path(src), layer, path)
+        down = self._R @ np.array([0.0, 0.0, -k * self.grid.spacing])
+        layer.GetAttributeAtPath(f"{path}.xformOp:translate").default = Gf.Vec3d(*down.tolist())
+        layer.GetAttributeAtPath(f"{path}.{tokens.COLOR}").default = Vt.Vec3fArray([color])
+        binding = layer.GetRelationshipAtPath(f"{path}.material:binding")
+        binding.targetPathList.ClearEdits()
+        binding.targetPathList.explicitItems = [Sdf.Path(mat)]
+
+    def _material(self, stage: Usd.Stage, k: int, color: Gf.Vec3f) -> UsdShade.Material:
+        """Layer k's material: its display colour, and opacity read from displayOpacity."""
+        base = f"{tokens.GROUND_PATH}/{tokens.LOOKS}/{tokens.LAYER_NAME.format(k)}"
+        mat = UsdShade.Material.Define(stage, base)
+        surf = UsdShade.Shader.Define(stage, f"{base}/PreviewSurface")
+        surf.CreateIdAttr("UsdPreviewSurface")
+        surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.9)
+        # The colour is a constant of the material: DCCs that do not inherit
+        # primvars (Blender) still tell the layers apart.
+        surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(color)
+        # Holes stay holes under a bound material: opacity reads displayOpacity.
+        surf.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
+        op = UsdShade.Shader.Define(stage, f"{base}/OpacityReader")
+        op.CreateIdAttr("UsdPrimvarReader_float")
+        op.CreateInput("varname", Sdf.ValueTypeNames.String).Set("displayOpacity")
+        op.CreateInput("fallback", Sdf.ValueTypeNames.Float).Set(1.0)
+        surf.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(
+            op.ConnectableAPI(), "result")
+        mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+        return mat
+
+    def layer_path(self, k: int) -> str:
+        return f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}"
+
+    def rest_path(self, r: int, c: int) -> str:
+        return f"{tokens.REST_PATH}/{tokens.TILE_NAME.format(r, c)}"
+
+    def tile_path(self, k: int, r: int, c: int) -> str:
+        return f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}/{tokens.TILE_NAME.format(r, c)}"
+
+    def _topo(self, fh: int, fw: int) -> tuple[Vt.IntArray, Vt.IntArray]:
+        got = self._topology.get((fh, fw))
+        if got is None:
+            j, i = np.meshgrid(np.arange(fh), np.arange(fw), indexing="ij")
+            v00 = (j * (fw + 1) + i).ravel()
+            # Counter-clockwise seen from above: the normal faces up.
+            idx = np.stack([v00, v00 + 1, v00 + fw + 2, v00 + fw + 1], axis=1).astype(np.int32)
+            got = (Vt.IntArray.FromNumpy(np.full(fh * fw, 4, np.int32)), Vt.IntArray.FromNumpy(idx.ravel()))
+            self._topology[(fh, fw)] = got
+        return got
+
+    def _template(self, fh: int, fw: int) -> tuple[Sdf.Layer, str]:
+        """A rest tile mesh with everything tiles of this size share, to copy."""
+        key = (fh, fw)
+        got = self._templates.get(key)
+        if got is not None:
+            return got
+        layer = Sdf.Layer.CreateAnonymous()
+        spec = Sdf.PrimSpec(layer, "Tile", Sdf.SpecifierDef, "Mesh")
+        T = Sdf.ValueTypeNames
+        uniform = Sdf.VariabilityUniform
+
+        def attr(name, typ, value=None, *, interpolation=None, variability=Sdf.VariabilityVarying):
+            a = Sdf.AttributeSpec(spec, name, typ, variability)
+            if interpolation:
+                a.SetInfo("interpolation", interpolation)
+            if value is not None:
+                a.default = value
+
+        attr("subdivisionScheme", T.Token, UsdGeom.Tokens.none, variability=uniform)
+        attr("doubleSided", T.Bool, True, variability=uniform)  # tunnel walls are seen from below
+        counts, idx = self._topo(fh, fw)
+        attr("faceVertexCounts", T.IntArray, counts)
+        attr("faceVertexIndices", T.IntArray, idx)
+        attr("primvars:st", T.TexCoord2fArray, interpolation=UsdGeom.Tokens.vertex)
+        opaque, no_holes = self._shared_opaque(fh * fw)
+        attr("primvars:displayOpacity", T.FloatArray, opaque, interpolation=UsdGeom.Tokens.uniform)
+        attr("holeIndices", T.IntArray, no_holes)
+        attr("primvars:normals", T.Normal3fArray, interpolation=UsdGeom.Tokens.vertex)
+        attr("points", T.Point3fArray)
+        attr("extent", T.Float3Array)
+        got = self._templates[key] = (layer, "/Tile")
+        return got
+
+    def _column(self, r: int, c: int) -> tuple[np.ndarray, np.ndarray]:
+        """What every layer's tile (r, c) shares: (N, 2) xy and (N, 2) float32 UVs.
+
+        Built from the grid's vertex coordinates and UVs per axis, so nothing
+        grid-sized is kept beyond them.
+        """
+        g = self.grid
+        j0, j1, i0, i1 = g.tile_faces(r, c)
+        if self._uv is None:
+            self._uv = (((g.vertex_x - g.x0) / (g.du * g.nu)).astype(np.float32),
+                        ((g.vertex_y - g.y0) / (g.dv * g.nv)).astype(np.float32))
+        h, w = j1 - j0 + 1, i1 - i0 + 1
+        xy = np.empty((h, w, 2))
+        xy[..., 0] = g.vertex_x[i0:i1 + 1][None, :]
+        xy[..., 1] = g.vertex_y[j0:j1 + 1][:, None]
+        st = np.empty((h, w, 2), dtype=np.float32)
+        st[..., 0] = self._uv[0][i0:i1 + 1][None, :]
+        st[..., 1] = self._uv[1][j0:j1 + 1][:, None]
+        return xy.reshape(-1, 2), st.reshape(-1, 2)
+
+    def _define_rest_tile(self, rest_spec: Sdf.PrimSpec, r: int, c: int) -> None:
+        """Tile (r, c) of the rest class: the tile of every layer before it changes.
+
+        Its points are the top layer's at rest; layer k sits k spacings below
+        through its own translate, so one array serves every layer.
+        """
+        g = self.grid
+        j0, j1, i0, i1 = g.tile_faces(r, c)
+        path = self.rest_path(r, c)
+        Sdf.CopySpec(*self._template(j1 - j0, i1 - i0), self.layer, path)
+        layer = self.layer
+        layer.GetAttributeAtPath(f"{path}.{tokens.ST}").default = Vt.Vec2fArray.FromNumpy(self._column(r, c)[1])
+        pts = self._points(r, c, self.state.rest[j0:j1 + 1, i0:i1 + 1])
+        layer.GetAttributeAtPath(f"{path}.{tokens.POINTS}").default = Vt.Vec3fArray.FromNumpy(pts)
+        layer.GetAttributeAtPath(f"{path}.{tokens.EXTENT}").default = Vt.Vec3fArray.FromNumpy(
+            np.stack(column_bounds(pts)))
+        layer.GetAttributeAtPath(f"{path}.{tokens.NORMALS}").default = self._rest_normals_value(r, c)
+
+    def _points(self, r: int, c: int, h: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 stage-frame points of tile (r, c) at ground heights h (fh + 1, fw + 1)."""
+        p = np.empty((h.size, 3))
+        p[:, :2] = self._column(r, c)[0]
+        p[:, 2] = h.ravel()
+        if self._identity:
+            return p.astype(np.float32)
+        return (p @ self._R.T).astype(np.float32)
+
+    def _shared_opaque(self, faces: int) -> tuple[Vt.FloatArray, Vt.IntArray]:
+        got = self._opaque.get(faces)
+        if got is None:
+            got = self._opaque[faces] = (Vt.FloatArray.FromNumpy(np.ones(faces, np.float32)), Vt.IntArray())
+        return got
+
+    def _rest_normals_value(self, r: int, c: int) -> Vt.Vec3fArray:
+        """Rest normals of tile (r, c). Tiles with equal rest normals (all of a
+        flat ground's) share one array, so RAM holds it once before a save."""
+        j0, j1, i0, i1 = self.grid.tile_faces(r, c)
+        n = self._to_stage(self.state.rest_normals[j0:j1 + 1, i0:i1 + 1].reshape(-1, 3))
+        key = hashlib.blake2b(n.tobytes(), digest_size=16).digest()
+        got = self._rest_normals.get(key)
+        if got is None:
+            got = self._rest_normals[key] = Vt.Vec3fArray.FromNumpy(n)
+        return got
+
+    def _to_stage(self, n: np.ndarray) -> np.ndarray:
+        if self._identity:
+            return np.ascontiguousarray(n, dtype=np.float32)
+        return (n @ self._R.T.astype(np.float32)).astype(np.float32)
+

@@ -1,0 +1,232 @@
+"""The partial file: what a bake writes before it moves it onto OUT, and its checkpoints.
+
+A bake writes ``out.partial.usdc`` beside ``out.usdc`` and holds ``out.usdc.lock``.
+Every checkpoint saves the partial file with a *resume record*: an ``over``
+prim ``</LayeredGroundResume>`` (never part of OUT: the writer removes it
+before the final save) whose ``customData`` holds the last complete frame,
+the input's fingerprint, the settings and the running totals as JSON, and
+whose attributes hold what the contract's float32 samples cannot give back
+exactly: each top-layer tile's float64 displacement and its rim-locked
+vertices, written only for the tiles that changed since the last
+checkpoint. Everything else is read back from the samples themselves
+(:func:`read_tiles`). A crate save appends in place; if it fails (disk full),
+the file is rolled back to its last checkpoint (:func:`crate_snapshot`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import struct
+from pathlib import Path
+
+
+import numpy as np
+from pxr import Sdf, Tf, Vt
+
+from ..core.grid import Grid
+from ..errors import ResumeError, tf_reason
+from . import tokens
+
+#: The over prim of a partial file that holds its resume record.
+RESUME_NAME = "LayeredGroundResume"
+RESUME_PATH = "/" + RESUME_NAME
+#: Version of the resume record; a partial with another version is not resumed.
+RESUME_FORMAT = 2
+#: A crate save rewrites the file's structural sections in place. Up to this
+#: many bytes of them are kept in RAM during a save, to roll a failed save back.
+ROLLBACK_MAX_BYTES = 256 * 2**20
+_CRATE_MAGIC = b"PXR-USDC"
+_CRATE_BOOTSTRAP = 88  # ident[8], version[8], tocOffset int64, reserved int64[8]
+
+
+def partial_path(out: str | os.PathLike) -> Path:
+    """The file a bake writes before moving it to OUT (same folder, same format)."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}.partial{out.suffix}")
+
+
+def lock_path(out: str | os.PathLike) -> Path:
+    """The lock file of a bake to OUT: OUT's name + ``.lock``, beside it."""
+    out = Path(out)
+    return out.with_name(out.name + ".lock")
+
+
+def read_record(path: str | os.PathLike) -> dict | None:
+    """The resume record saved in a partial file, or None when it holds none
+    (no checkpoint was saved yet, or it is a finished bake).
+
+    The file is read fresh from disk, whatever this process holds in memory.
+    Raises ResumeError when it cannot be read as USD at all.
+    """
+    path = os.fspath(path)
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(path)
+    except Tf.ErrorException as exc:
+        raise ResumeError(f"the partial bake @{path}@ is damaged: {tf_reason(exc)}") from None
+    if layer is None:
+        raise ResumeError(f"the partial bake @{path}@ is damaged: USD cannot read it")
+    spec = layer.GetPrimAtPath(RESUME_PATH)
+    if not spec:
+        return None
+    text = dict(spec.customData).get(tokens.NAMESPACE, {}).get("resume")
+    try:
+        record = json.loads(text)
+    except (TypeError, ValueError):
+        raise ResumeError(f"the partial bake @{path}@ has a damaged resume record") from None
+    record["sublayers"] = list(layer.subLayerPaths)
+    return record
+
+
+def crate_snapshot(path: Path) -> tuple[bytes, int, int, bytes] | None:
+    """What a crate save may overwrite: the bootstrap header and everything
+    from the first structural section to the end of the file.
+
+    Saving a crate file that is already on disk appends: it writes the new
+    data over its old structural sections and rewrites the header. Those
+    bytes, put back, restore the file as it was. None when the file is not a
+    crate file this code understands, or its tail is too large to hold.
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_CRATE_BOOTSTRAP)
+            if len(head) < _CRATE_BOOTSTRAP or head[:8] != _CRATE_MAGIC:
+                return None
+            toc = struct.unpack_from("<q", head, 16)[0]
+            size = os.fstat(f.fileno()).st_size
+            if not _CRATE_BOOTSTRAP <= toc < size:
+                return None
+            f.seek(toc)
+            count = struct.unpack("<Q", f.read(8))[0]
+            if count > 64:
+                return None
+            sections = [struct.unpack("<16sqq", f.read(32)) for _ in range(count)]
+            start = min((sec[1] for sec in sections), default=_CRATE_BOOTSTRAP)
+            if not _CRATE_BOOTSTRAP <= start <= toc or size - start > ROLLBACK_MAX_BYTES:
+                return None
+            f.seek(start)
+            return head, start, size, f.read(size - start)
+    except (OSError, struct.error):
+        return None
+
+
+def crate_restore(path: Path, snapshot: tuple[bytes, int, int, bytes]) -> bool:
+    """Put a :func:`crate_snapshot` back. Writes only inside the file's old
+    extent, so it needs no free space. True when it succeeded."""
+    head, start, size, tail = snapshot
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError:
+        return False
+    try:
+        os.ftruncate(fd, size)
+        os.pwrite(fd, tail, start)
+        os.pwrite(fd, head, 0)
+        os.fsync(fd)
+        return True
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+
+
+class SignalsHeld:
+    """Defers SIGINT and SIGTERM while a file is being saved, so a stop request
+    never lands between a save and its bookkeeping (main thread only)."""
+
+    _SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+    def __enter__(self):
+        try:
+            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, self._SIGNALS)
+        except (ValueError, OSError, AttributeError):
+            self._old = None
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
+        return False
+
+
+def write_record(layer: Sdf.Layer, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
+                 locked: dict[tuple[int, int], np.ndarray]) -> None:
+    """Author the resume record into the partial file's layer (saved by the caller).
+
+    record : JSON-able — the last complete frame, fingerprints, running totals
+    displacement : {(row, col): (fh + 1, fw + 1) float64} — top-layer tiles
+        whose displacement changed since the last checkpoint, stage units
+    locked : {(row, col): (fh + 1, fw + 1) bool} — top-layer tiles whose
+        rim-locked vertices changed since the last checkpoint
+    """
+    with Sdf.ChangeBlock():
+        spec = layer.GetPrimAtPath(RESUME_PATH) or Sdf.PrimSpec(layer, RESUME_NAME, Sdf.SpecifierOver)
+        for (r, c), d in displacement.items():
+            _resume_attr(spec, f"displacement_{r:03d}_{c:03d}", Sdf.ValueTypeNames.DoubleArray,
+                         Vt.DoubleArray.FromNumpy(np.ascontiguousarray(d, np.float64).ravel()))
+        for (r, c), m in locked.items():
+            _resume_attr(spec, f"locked_{r:03d}_{c:03d}", Sdf.ValueTypeNames.IntArray,
+                         Vt.IntArray.FromNumpy(np.flatnonzero(m).astype(np.int32)))
+        spec.SetInfo("customData", {tokens.NAMESPACE: {"resume": json.dumps(
+            {**record, "format": RESUME_FORMAT}, sort_keys=True)}})
+
+
+def drop_record(layer: Sdf.Layer) -> None:
+    """Remove the resume record: a finished bake holds none."""
+    if layer.GetPrimAtPath(RESUME_PATH):
+        del layer.pseudoRoot.nameChildren[RESUME_NAME]
+
+
+def _resume_attr(spec: Sdf.PrimSpec, name: str, typ, value) -> None:
+    attr = spec.attributes.get(name)
+    if attr is None:
+        attr = Sdf.AttributeSpec(spec, name, typ, Sdf.VariabilityVarying, True)
+    attr.default = value
+
+
+def reopen(path: str | os.PathLike) -> Sdf.Layer:
+    """Open the partial file again, to continue it (``--resume``)."""
+    path = os.fspath(path)
+    try:
+        layer = Sdf.Layer.Find(path)
+        if layer is not None:
+            layer.Reload(True)  # whatever this process still holds, the file is the truth
+        else:
+            layer = Sdf.Layer.FindOrOpen(path)
+    except Tf.ErrorException as exc:
+        raise ResumeError(f"the partial bake @{path}@ is damaged: {tf_reason(exc)}") from None
+    if layer is None:
+        raise ResumeError(f"the partial bake @{path}@ is damaged: USD cannot read it")
+    return layer
+
+
+def resume_arrays(layer: Sdf.Layer, g: Grid) -> tuple[dict[tuple[int, int], np.ndarray], dict[tuple[int, int], np.ndarray]]:
+    """The exact top-layer state saved with the resume record.
+
+    Returns ``(displacement, locked)``: {(row, col): (fh + 1, fw + 1)
+    float64 displacement, stage units} and {(row, col): (fh + 1, fw + 1)
+    bool}, for the tiles that ever had one.
+    """
+    spec = layer.GetPrimAtPath(RESUME_PATH)
+    disp: dict[tuple[int, int], np.ndarray] = {}
+    locked: dict[tuple[int, int], np.ndarray] = {}
+    if not spec:
+        return disp, locked
+    for attr in spec.attributes:
+        kind, _, rc = attr.name.partition("_")
+        try:
+            r, c = (int(x) for x in rc.split("_"))
+            j0, j1, i0, i1 = g.tile_faces(r, c)
+        except ValueError:
+            continue
+        shape = (j1 - j0 + 1, i1 - i0 + 1)
+        value = np.asarray(attr.default)
+        if kind == "displacement" and value.size == shape[0] * shape[1]:
+            disp[(r, c)] = value.astype(np.float64).reshape(shape)
+        elif kind == "locked":
+            m = np.zeros(shape[0] * shape[1], dtype=bool)
+            m[value[(value >= 0) & (value < m.size)]] = True
+            locked[(r, c)] = m.reshape(shape)
+    return disp, locked
+

@@ -1,0 +1,91 @@
+"""The input stage, read once: everything a bake needs before its first frame.
+
+:func:`read_input` opens the stage, finds the ground (:mod:`.scene`), merges
+and resolves the parameters with the ground prim's authored
+``layeredGround:*`` values (:mod:`.parameters`), lays out the grid, and finds
+the colliders (:mod:`.colliders`). It allocates nothing the size of the grid,
+so ``usdlayer init`` can read a ground far too large to bake on this machine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.grid import Grid
+from ..params import Params, ParamSources, resolve, where
+from . import parameters as param_io
+from . import scene as scene_io
+from .colliders import ColliderSource, find_colliders
+
+
+@dataclass(frozen=True)
+class BakeInput:
+    """A read, checked input: the scene, its frames, parameters, grid and colliders."""
+
+    scene: scene_io.Scene  #: the stage, its up axis and units, and the ground
+    frames: list[float]  #: the integer timecodes to bake, in order
+    #: the merged parameters with auto values still auto (what ``usdlayer init`` authors)
+    merged: Params
+    #: the parameters used, auto values resolved to stage units (what a bake records)
+    params: Params
+    grid: Grid
+    colliders: list[ColliderSource]
+
+    @property
+    def ground(self) -> scene_io.GroundSpec:
+        return self.scene.ground
+
+
+def read_input(path: str, sources: ParamSources | None = None, *, ground: str | None = None,
+               colliders: list[str] | None = None, frames: tuple[float, float] | None = None,
+               stage_params: bool = True) -> BakeInput:
+    """Read the input stage at ``path``.
+
+    sources : parameter values around the stage's own (see ParamSources).
+    stage_params : when False, the ground prim's ``layeredGround:*``
+        attributes are not read: ``sources`` alone, over the defaults and
+        the preset, give every value.
+    ground, colliders, frames : as ``--ground``, ``--collider`` and ``--frames``.
+
+    Raises InputError or SceneError for an input that cannot be baked, and
+    ParameterError for a bad value, naming where it came from.
+    """
+    sources = sources if sources is not None else ParamSources()
+    stage = scene_io.open_stage(path)
+    scene = scene_io.read_scene(stage, path, ground=ground)
+    times = scene_io.timecodes(stage, frames)
+    # The ground prim must be known before its attributes can be read:
+    # parameters merge here, after the scene.
+    authored = param_io.read_ground_params(stage.GetPrimAtPath(scene.ground.path)) if stage_params else []
+    merged = sources.merge(authored)
+    scene_io.set_rest_surface(scene, merged.rest_surface, merged.rest_mesh,
+                              origin=where(merged.origin.get("rest_mesh", "default"), "rest_mesh"))
+    if merged.rectangle is not None:
+        scene.ground.rect = scene_io.rect_to_ground(scene, merged.rectangle)
+    x0, y0, x1, y1 = scene.ground.rect
+    params = resolve(merged, size=(x1 - x0, y1 - y0), meters_per_unit=scene.meters_per_unit,
+                     rectangle=scene_io.rect_from_ground(scene, scene.ground.rect))
+    grid = make_grid(scene.ground.rect, params)
+    found = find_colliders(scene, colliders, times, layer_volume(scene.ground, grid))
+    return BakeInput(scene, times, merged, params, grid, found)
+
+
+def make_grid(rect: tuple[float, float, float, float], params: Params) -> Grid:
+    """The grid over ``rect`` (ground frame): faces of the resolved cell size,
+    adjusted so that a whole number of them covers each side."""
+    x0, y0, x1, y1 = rect
+    w, d = x1 - x0, y1 - y0
+    nu, nv = max(1, round(w / params.cell)), max(1, round(d / params.cell))
+    return Grid(x0=x0, y0=y0, du=w / nu, dv=d / nv, nu=nu, nv=nv, layers=params.layers,
+                spacing=params.spacing, tile=params.tile)
+
+
+def layer_volume(ground: scene_io.GroundSpec, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi), ground frame: the box the layer stack fills, half a spacing
+    beyond its top and bottom layers. A static gprim reaching into it collides."""
+    g = grid
+    lo = np.array([g.x0, g.y0, ground.bottom - (g.layers - 1) * g.spacing - 0.5 * g.spacing])
+    hi = np.array([g.x0 + g.nu * g.du, g.y0 + g.nv * g.dv, ground.top + 0.5 * g.spacing])
+    return lo, hi
