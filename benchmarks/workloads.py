@@ -94,7 +94,7 @@ def _peak_rss() -> int:
 
 
 def child_bake(inp: str, out: str, layers: int) -> dict:
-    from usd_layered_ground.bake import BakeRequest, bake
+    from usd_layered_ground.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
     p = ParamSources(above=[("benchmark", {"preset": "mud", "cell": CELL, "spacing": CELL, "layers": layers})])

@@ -30,7 +30,7 @@ def bake_sample(name: str, out: Path) -> None:
     """Bake samples/NAME.usda from a copy beside ``out``, so the relative
     sublayer path is the same wherever the bake is made."""
     sys.path.insert(0, str(ROOT))
-    from usd_layered_ground.bake import BakeRequest, bake
+    from usd_layered_ground.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
     src = out.parent / f"{name}.usda"

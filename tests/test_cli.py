@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from usd_layered_ground.cli import build_parser, main
@@ -113,10 +114,18 @@ def test_report_gives_the_mass_balance_per_frame(sample, tmp_path):
     rep = tmp_path / "r.json"
     assert main(["bake", str(sample("ball_drop")), str(tmp_path / "o.usdc"), "--report", str(rep), *FAST]) == 0
     data = json.loads(rep.read_text())
-    assert len(data["frames"]) == 36
-    carved = sum(f["carved_volume"] for f in data["frames"])
-    assert carved == pytest.approx(data["carved_volume"]) and carved > 0
+    assert data["schema_version"] == 1
+    assert data["units"] == {"meters_per_unit": 1.0, "length": "m", "volume": "m³"}
+    frames = data["frames"]
+    assert len(frames) == 36 == data["totals"]["frames"]
+    carved = sum(f["carved_volume_new"] for f in frames)
+    assert carved == pytest.approx(data["totals"]["carved_volume"]) and carved > 0
     g = data["grid"]
-    faces = sum(f["carved_faces"] for f in data["frames"])
+    faces = sum(f["carved_faces_new"] for f in frames)
+    assert faces == data["totals"]["carved_faces"] == frames[-1]["carved_faces_total"]
     assert carved == pytest.approx(faces * g["du"] * g["dv"] * g["spacing"])
-    assert data["frames"][-1]["displaced_volume"] == pytest.approx(data["displaced_volume"])
+    # _total keys are running totals of the _new ones, frame by frame
+    assert [f["carved_faces_total"] for f in frames] == list(np.cumsum([f["carved_faces_new"] for f in frames]))
+    np.testing.assert_allclose([f["carved_volume_total"] for f in frames],
+                               np.cumsum([f["carved_volume_new"] for f in frames]))
+    assert frames[-1]["displaced_volume_total"] == pytest.approx(data["totals"]["displaced_volume"])

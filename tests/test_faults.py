@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom
 
-from usd_layered_ground.bake import Baker, BakeRequest, check_memory
+from usd_layered_ground.baker import Baker, BakeRequest, check_memory
 from usd_layered_ground.cli import main
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import UsageError
@@ -417,7 +417,7 @@ def test_grid_too_large_for_memory_exit_2_before_allocating(tmp_path, monkeypatc
     assert leftovers(tmp_path, inp) == set()
 
     # In process: nothing grid-sized is allocated before the check refuses.
-    from usd_layered_ground import bake as bake_mod
+    from usd_layered_ground import baker as bake_mod
     from usd_layered_ground.usdio import scene as scene_io
 
     def forbidden(*a, **k):

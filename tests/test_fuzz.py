@@ -33,7 +33,7 @@ from hypothesis import event, given, note
 from hypothesis import strategies as st
 from pxr import Gf, Sdf, Usd, UsdGeom
 
-from usd_layered_ground.bake import Baker, BakeRequest
+from usd_layered_ground.baker import Baker, BakeRequest
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import ParamSources

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usd_layered_ground.bake import BakeRequest, bake
+from usd_layered_ground.baker import BakeRequest, bake
 from usd_layered_ground.cli import main
 from usd_layered_ground.errors import InputError
 from usd_layered_ground.info import bake_info, carved_table, info_text

@@ -15,9 +15,9 @@ import pytest
 from pxr import Sdf, Usd
 
 from usd_layered_ground import cli
-from usd_layered_ground.bake import Baker, BakeRequest
+from usd_layered_ground.baker import Baker, BakeRequest
 from usd_layered_ground.errors import ParameterError
-from usd_layered_ground.params import SPECS, Params, ParamSources, load_preset, merge
+from usd_layered_ground.params import SPECS, Params, ParamSources, load_params_file, load_preset, merge
 from samples import authoring as A
 from usd_layered_ground.usdio import parameters as param_io
 
@@ -65,7 +65,7 @@ def test_preset_overrides_defaults(tmp_path):
 def test_params_file_overrides_preset(tmp_path):
     inp = _stage(tmp_path / "in.usda", preset="snow")
     toml = _toml(tmp_path, "blend = 0.9\ncompression = 0.25\n")
-    p = _params(inp, tmp_path, below=[("parameter file", cli.load_params_file(toml))])
+    p = _params(inp, tmp_path, below=[("parameter file", load_params_file(toml))])
     assert load_preset("snow")["blend"] == 0.3 and p.blend == 0.9 and p.compression == 0.25
     assert p.origin["blend"] == "parameter file"
 
@@ -75,7 +75,7 @@ def test_stage_attributes_override_params_file(tmp_path):
     toml = _toml(tmp_path, "layers = 3\nblend = 0.2\n")
     with pytest.warns(UserWarning, match=r"layers, blend from parameter file set no value: "
                                          r"the attributes of </World/Ground> give them"):
-        p = _params(inp, tmp_path, below=[("parameter file", cli.load_params_file(toml))])
+        p = _params(inp, tmp_path, below=[("parameter file", load_params_file(toml))])
     assert p.layers == 5 and p.blend == 0.7
     assert p.origin["layers"] == "attribute </World/Ground>.layeredGround:layerCount"
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, UsdGeom
 
-from usd_layered_ground.bake import Baker, BakeRequest
+from usd_layered_ground.baker import Baker, BakeRequest
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import ParamSources

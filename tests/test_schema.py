@@ -19,7 +19,7 @@ import pytest
 from pxr import Plug, Sdf, Usd
 
 from usd_layered_ground import cli, schema_gen
-from usd_layered_ground.bake import Baker, BakeRequest
+from usd_layered_ground.baker import Baker, BakeRequest
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import ParameterError, SceneError
 from usd_layered_ground.params import (COLLIDER_SPECS, SPECS, Params, ParamSources, load_preset,

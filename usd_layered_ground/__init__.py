@@ -7,7 +7,7 @@ rim normals face the collider, and whose top layer is displaced by rings of
 heights smoothed with an adaptive box filter.
 
 ``usd_layered_ground.core`` is pure numpy; ``usd_layered_ground.usdio`` is the
-only code that touches ``pxr``; ``usd_layered_ground.bake`` joins the two.
+only code that touches ``pxr``; ``usd_layered_ground.baker`` joins the two.
 
 Importing the package registers the ``layeredGround`` USD schema plugin
 (``LayeredGroundAPI``, ``LayeredGroundColliderAPI``) with USD, before any

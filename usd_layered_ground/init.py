@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import warnings
 
-from .bake import MEMORY_FRACTION, available_memory, check_output, memory_estimate
+from .baker import MEMORY_FRACTION, available_memory, check_output, memory_estimate
 from .params import Params, ParamSources, parse_length
 from .usdio import parameters as param_io
 from .usdio.read import read_input

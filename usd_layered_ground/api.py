@@ -1,0 +1,102 @@
+"""The Python API: what pipelines call instead of the shell.
+
+    import usd_layered_ground as lg
+
+    report = lg.bake("shot.usda", "out.usdc", preset="snow", layers=24, overwrite=True)
+    shot = lg.read_input("shot.usda", cell="2cm")       # ground, grid, colliders, frames
+    lg.init("shot.usda", "shot_ground.usda", preset="sand")
+
+Keyword parameters are the TOML keys of the parameter table (README) and rank
+where the command line's flags rank: above a ``params_file`` and the ground
+prim's authored ``layeredGround:*`` values. Errors are the exceptions of
+:mod:`usd_layered_ground.errors`, which the CLI maps to its exit codes. No
+function here touches process state (signal handlers, ``warnings`` hooks,
+logging configuration, USD diagnostic delegates): it runs as well inside a
+Dask worker thread or a DCC's Python as in ``usdlayer``. Warnings are issued
+with :func:`warnings.warn`, under the caller's filters.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from .baker import BakeReport, BakeRequest, Baker, ProgressFn
+from .init import InitResult, init_stage
+from .errors import ParameterError
+from .params import SPEC_BY_NAME, ParamSources, Source, load_params_file
+from .usdio.read import BakeInput, read_input as _read_input
+
+PathLike = str | os.PathLike
+
+
+def param_sources(*, preset: str | None = None, params_file: PathLike | None = None,
+                  **params: Any) -> ParamSources:
+    """The parameter sources of a call: ``params_file`` below the stage's own
+    values, ``preset`` and every keyword above them (as flags rank)."""
+    unknown = sorted(set(params) - set(SPEC_BY_NAME))
+    if unknown:
+        raise ParameterError(f"unknown parameter keyword(s) {', '.join(unknown)}; known: "
+                             f"{', '.join(SPEC_BY_NAME)}")
+    below: list[Source] = []
+    if params_file is not None:
+        below.append((f"parameter file @{os.fspath(params_file)}@", load_params_file(params_file)))
+    above: list[Source] = [("keyword preset", {"preset": preset})] if preset is not None else []
+    above += [(f"keyword {k}", {k: v}) for k, v in params.items()]
+    return ParamSources(below, above)
+
+
+def read_input(input: PathLike, *, ground: str | None = None, colliders: list[str] | None = None,
+               frames: tuple[float, float] | None = None, preset: str | None = None,
+               params_file: PathLike | None = None, **params: Any) -> BakeInput:
+    """Read and check an input stage as a bake would, without baking or allocating the grid.
+
+    Returns a :class:`~usd_layered_ground.usdio.read.BakeInput`: the scene
+    (stage, up axis, units, ground), the frames, the merged and the resolved
+    parameters, the grid and the colliders.
+    """
+    sources = param_sources(preset=preset, params_file=params_file, **params)
+    return _read_input(os.fspath(input), sources, ground=ground, colliders=colliders, frames=frames)
+
+
+def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
+         colliders: list[str] | None = None, frames: tuple[float, float] | None = None,
+         preset: str | None = None, params_file: PathLike | None = None, overwrite: bool = False,
+         resume: bool = False, skip_bad_frames: bool = False, progress: ProgressFn | None = None,
+         **params: Any) -> BakeReport:
+    """Bake ``input`` into ``output`` (see README, The output) and return the report.
+
+    ground, colliders, frames : as ``--ground``, ``--collider`` (a list) and ``--frames A:B``.
+    overwrite, resume, skip_bad_frames : as the flags of the same names.
+    progress : called as ``progress(frames_done, frames_total, timecode)`` after each frame.
+    params : parameters by TOML key (``layers=24``, ``cell="2cm"``, ``ring_metric="euclidean"``).
+
+    To stop a bake from another thread, build a :class:`~usd_layered_ground.baker.Baker`
+    from a :class:`~usd_layered_ground.baker.BakeRequest` and call its
+    ``request_stop()``: the bake saves a checkpoint and raises
+    :class:`~usd_layered_ground.errors.Interrupted`.
+    """
+    return Baker(request(input, output, ground=ground, colliders=colliders, frames=frames,
+                         preset=preset, params_file=params_file, overwrite=overwrite, resume=resume,
+                         skip_bad_frames=skip_bad_frames, **params)).run(progress)
+
+
+def request(input: PathLike, output: PathLike, *, ground: str | None = None,
+            colliders: list[str] | None = None, frames: tuple[float, float] | None = None,
+            preset: str | None = None, params_file: PathLike | None = None, overwrite: bool = False,
+            resume: bool = False, skip_bad_frames: bool = False, **params: Any) -> BakeRequest:
+    """The :class:`~usd_layered_ground.baker.BakeRequest` that :func:`bake` runs."""
+    return BakeRequest(os.fspath(input), os.fspath(output),
+                       param_sources(preset=preset, params_file=params_file, **params),
+                       ground=ground, colliders=colliders, frames=frames, overwrite=overwrite,
+                       resume=resume, skip_bad_frames=skip_bad_frames)
+
+
+def init(input: PathLike, output: PathLike, *, ground: str | None = None, preset: str | None = None,
+         params_file: PathLike | None = None, overwrite: bool = False, **params: Any) -> InitResult:
+    """Write ``output``: a stage that sublayers ``input`` with every parameter
+    authored on its ground prim (LayeredGroundAPI) and LayeredGroundColliderAPI
+    on the colliders a bake would detect (``usdlayer init``)."""
+    return init_stage(os.fspath(input), os.fspath(output),
+                      param_sources(preset=preset, params_file=params_file, **params),
+                      ground=ground, overwrite=overwrite)

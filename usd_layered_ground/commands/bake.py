@@ -1,0 +1,163 @@
+"""``usdlayer bake``: bake a layered ground from an animated collider."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..baker import Baker, BakeReport, BakeRequest
+from ..params import SPECS, ParamSources, load_params_file, preset_names
+from . import args
+from .report import write_report, unit_names
+
+EPILOG_BAKE = """\
+examples:
+  usdlayer bake samples/ball_drop.usda out.usdc
+  usdlayer bake shot.usda out.usdc --ground /World/Mud --collider /World/Ball --frames 1:120
+  usdlayer bake shot.usda out.usdc --preset snow --layers 24 --spacing 1cm --cell 1cm
+
+Without --ground, the one static mesh lying flat across the up axis is the
+ground. Without --collider, every gprim that moves, or that reaches into the
+layer volume, collides. Lengths take stage units or a unit suffix (2cm, 0.5m).
+The output sublayers the input; the input is never modified. OUT is written
+beside itself as OUT's stem + '.partial' and moved into place when complete.
+
+Faults: SIGINT or SIGTERM stops the bake after the current frame and keeps
+the partial file (exit 130 or 143; a second signal stops at once). After a
+stop, a crash or a kill, the same command with --resume continues from the
+last saved frame (every save_every frames, or sooner once save_mib MiB are
+unsaved) and gives the same OUT as a bake that was never interrupted. While
+it runs, a bake holds OUT's name + '.lock' beside OUT; a second bake to the
+same OUT refuses.
+
+Frames before 0: write --frames=-5:30 (with '='), or the shell's option
+parser takes -5:30 for a flag.
+"""
+
+
+EPILOG_SCHEMA = """
+The stage can carry the parameters: without --ground, the prim carrying
+LayeredGroundAPI is the ground; without --collider, a gprim whose
+layeredGround:enabled (LayeredGroundColliderAPI) is true collides even where
+detection would miss it, and one whose value is false is left out.
+Parameters come from, weakest first: the defaults, the preset, the --params
+file, the layeredGround:* attributes authored on the input's ground prim
+(usdlayer init writes them all), and the flags.
+"""
+
+
+def add_parser(sub) -> None:
+    b = sub.add_parser("bake", help="bake a layered ground from an animated collider",
+                       description="Read an animated collider from IN, carve and deform a stack of "
+                                   "ground layers at every timecode, and write them to OUT as "
+                                   "time-sampled UsdGeom.Mesh tiles.",
+                       epilog=EPILOG_BAKE, formatter_class=argparse.RawDescriptionHelpFormatter)
+    b.add_argument("input", metavar="IN", help="input stage (.usda, .usdc, .usd)")
+    b.add_argument("output", metavar="OUT", help="output stage; its extension picks the format "
+                                                  "(.usdc or .usd: crate, .usda: text)")
+    b.add_argument("--ground", metavar="PRIM", help="path of the ground mesh, e.g. /World/Ground")
+    b.add_argument("--collider", metavar="PRIM", action="append",
+                   help="path of a collider gprim (Sphere, Cube, Capsule, Cylinder, Mesh); repeatable")
+    b.add_argument("--frames", metavar="A:B", type=args.frames,
+                   help="timecodes to bake, both ends included (default: the stage's start:end)")
+    b.add_argument("--preset", metavar="NAME", help=f"material preset: {', '.join(preset_names())} "
+                                                    f"(default mud, the thesis's values)")
+    b.add_argument("--params", metavar="FILE.toml", help="parameter file; keys as in the table below")
+    flags = {"layers": ("N", int), "spacing": ("S", str), "cell": ("SIZE", str), "tile": ("N", int)}
+    for name, (metavar, typ) in flags.items():
+        spec = next(s for s in SPECS if s.name == name)
+        b.add_argument(f"--{name}", metavar=metavar, type=typ, help=spec.doc)
+    b.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    b.add_argument("--report", metavar="FILE.json",
+                   help="write per-frame figures: faces carved, volume carved and displaced "
+                        "(the mass balance), motion case per collider")
+    b.add_argument("--resume", action="store_true",
+                   help="continue an interrupted bake from the last frame its partial file saved; "
+                        "IN and every parameter must be those of the interrupted bake (with no "
+                        "partial file, bake from the first frame)")
+    b.add_argument("--skip-bad-frames", action="store_true",
+                   help="ignore a collider, with a warning, at the frames where its transform, points "
+                        "or size are not finite, instead of failing")
+    verb = b.add_mutually_exclusive_group()
+    verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
+    verb.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
+    b.epilog = EPILOG_BAKE + EPILOG_SCHEMA + "\nparameters (TOML key, USD attribute: meaning):\n" + "\n".join(
+        f"  {s.name}, {s.usd}:\n      {s.doc}" for s in SPECS)
+
+
+class Progress:
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.bar = None
+
+    def start(self, total: int) -> None:
+        """Show the bar at once: a large ground spends seconds defining its
+        rest tiles before the first frame is done."""
+        if self.quiet or self.bar is not None:
+            return
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, unit="frame", file=sys.stderr, desc="baking",
+                        dynamic_ncols=True, leave=True)
+
+    def __call__(self, done: int, total: int, t: float) -> None:
+        if self.quiet:
+            return
+        self.start(total)
+        self.bar.set_postfix_str(f"t={t:g}", refresh=False)
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run(a: argparse.Namespace) -> int:
+    # The stage's own attributes go between the parameter file and the flags;
+    # the bake merges them once it has found the ground prim.
+    below = []
+    if a.params:
+        below.append((f"parameter file @{a.params}@", load_params_file(a.params)))
+    flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile")}
+    above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
+    request = BakeRequest(a.input, a.output, ParamSources(below, above), ground=a.ground,
+                          colliders=a.collider, frames=a.frames, overwrite=a.overwrite,
+                          resume=a.resume, skip_bad_frames=a.skip_bad_frames)
+    baker = Baker(request)
+    a.stops.baker = baker
+    g = baker.grid
+    if not a.quiet:
+        print(f"usdlayer: ground <{baker.scene.ground.path}>: {g.nu} x {g.nv} faces of "
+              f"{g.du:.4g} x {g.dv:.4g}, {g.layers} layers {g.spacing:.4g} apart; colliders: "
+              f"{', '.join(f'<{c.path}>' for c in baker.colliders)}; frames "
+              f"{baker.frames[0]:g}:{baker.frames[-1]:g}", file=sys.stderr)
+    progress = Progress(a.quiet)
+    progress.start(len(baker.frames))
+    try:
+        report = baker.run(progress)
+    finally:
+        progress.close()
+    for w in report.warnings:
+        if w.startswith("substeps:"):
+            print(f"usdlayer: warning: collider <{w[9:]}> moved faster than "
+                  f"{baker.params.max_substeps} sub-steps cover; its tunnel may have gaps "
+                  f"(raise max_substeps)", file=sys.stderr)
+    if a.report:
+        write_report(a.report, report)
+    if not a.quiet:
+        print(summary(a.output, report, baker.frames), file=sys.stderr)
+    return 0
+
+
+def summary(output: str, report: BakeReport, frames: list[float]) -> str:
+    """The line a bake ends with: what it wrote, carved and displaced, and where the time went."""
+    s = report.seconds
+    total = sum(s.values())
+    _, volume = unit_names(report.meters_per_unit)
+    resumed = f" (resumed at frame {frames[report.resumed_at]:g})" if report.resumed_at else ""
+    return (f"usdlayer: wrote @{output}@{resumed}: {len(report.frames)} frames, "
+            f"{report.carved_faces} faces carved, {report.samples_written} samples, "
+            f"volume carved {report.carved_volume:.4g} {volume}, displaced "
+            f"{report.displaced_volume:.4g} {volume}, "
+            f"{1000 * total / max(1, len(report.frames)):.1f} ms/frame (collision "
+            f"{s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)")

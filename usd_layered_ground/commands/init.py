@@ -1,0 +1,54 @@
+"""``usdlayer init``: write a stage whose ground carries every parameter."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..init import init_stage
+from ..params import ParamSources, load_params_file, preset_names
+
+EPILOG_INIT = """\
+examples:
+  usdlayer init shot.usda shot_ground.usda --ground /World/Mud --preset snow
+  usdlayer bake shot_ground.usda out.usdc
+
+OUT sublayers IN (which is never modified) and holds overs: LayeredGroundAPI on
+the ground prim with every parameter authored (0 for auto lengths), and
+LayeredGroundColliderAPI (layeredGround:enabled = true) on each collider that a
+bake would detect. Edit the values in a DCC, then bake OUT with no flags. Since
+every value is authored, a preset given to that bake only warns: choose the
+preset here.
+"""
+
+
+
+def add_parser(sub) -> None:
+    n = sub.add_parser("init", help="write a stage whose ground carries every parameter",
+                       description="Write OUT, a stage that sublayers IN and applies the "
+                                   "LayeredGroundAPI schema, with every parameter authored, to the "
+                                   "ground prim, and LayeredGroundColliderAPI to the colliders a "
+                                   "bake would detect.",
+                       epilog=EPILOG_INIT, formatter_class=argparse.RawDescriptionHelpFormatter)
+    n.add_argument("input", metavar="IN", help="input stage (.usda, .usdc, .usd)")
+    n.add_argument("output", metavar="OUT", help="stage to write (.usda for editing by hand)")
+    n.add_argument("--ground", metavar="PRIM", help="path of the ground mesh, e.g. /World/Ground "
+                                                    "(default: found as bake finds it)")
+    n.add_argument("--preset", metavar="NAME", help=f"material preset whose values are authored: "
+                                                    f"{', '.join(preset_names())} (default mud)")
+    n.add_argument("--params", metavar="FILE.toml", help="parameter file whose values are authored "
+                                                         "(over the preset's, as in bake)")
+    n.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+
+
+def run(a: argparse.Namespace) -> int:
+    below = [(f"parameter file @{a.params}@", load_params_file(a.params))] if a.params else []
+    above = [("flag --preset", {"preset": a.preset})] if a.preset else []
+    result = init_stage(a.input, a.output, ParamSources(below, above), ground=a.ground,
+                        overwrite=a.overwrite)
+    colliders = ", ".join(f"<{c}>" for c in result.colliders) or "none"
+    print(f"usdlayer: wrote @{a.output}@: LayeredGroundAPI on <{result.ground}> (preset "
+          f"{result.params.preset}); LayeredGroundColliderAPI on {colliders}", file=sys.stderr)
+    return 0
+
+

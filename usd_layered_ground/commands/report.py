@@ -1,0 +1,74 @@
+"""The ``--report`` JSON of a bake: its schema, written once, streamed frame by frame.
+
+Schema version 1::
+
+    {"schema_version": 1,
+     "output": "out.usdc", "colliders": ["/World/Ball"],
+     "units": {"meters_per_unit": 0.01, "length": "cm", "volume": "cm³"},
+     "grid": {"nu", "nv", "du", "dv", "layers", "spacing"},
+     "totals": {"frames", "carved_faces", "carved_volume", "displaced_volume", "samples_written"},
+     "seconds": {"collision", "rules", "writing"},
+     "frames": [{"time", "carved_faces_new", "carved_faces_total", "carved_volume_new",
+                 "carved_volume_total", "displaced_volume_total", "cases", "substeps"}, ...]}
+
+A key ending in ``_new`` is what that frame added; one ending in ``_total`` is
+the running total after it. Lengths are in the stage's unit and volumes in
+its cube (``units``, from ``metersPerUnit``). ``cases`` maps each collider to
+its motion case at the frame (``downward``, ``angled``, ``lateral``,
+``upward``, ``none``); ``substeps`` to the samples it was taken at (1: no
+sub-steps).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+from ..baker import BakeReport
+
+SCHEMA_VERSION = 1
+
+#: metersPerUnit -> the unit's name, for the units a stage commonly uses
+_UNIT_NAMES = {1.0: "m", 0.01: "cm", 0.001: "mm", 0.1: "dm", 1000.0: "km", 0.0254: "in", 0.3048: "ft"}
+
+
+def unit_names(meters_per_unit: float) -> tuple[str, str]:
+    """(length, volume) unit names of a stage: ``("cm", "cm³")``, or
+    ``("units of 0.05 m", "(units of 0.05 m)³")`` for an uncommon unit."""
+    for mpu, name in _UNIT_NAMES.items():
+        if abs(meters_per_unit - mpu) <= 1e-9 * mpu:
+            return name, f"{name}³"
+    name = f"units of {meters_per_unit:g} m"
+    return name, f"({name})³"
+
+
+def write_report(path: str, report: BakeReport) -> None:
+    """Write the JSON report, streaming the frames: a long bake's list is never built in RAM."""
+    length, volume = unit_names(report.meters_per_unit)
+    g = report.grid
+    head = {
+        "schema_version": SCHEMA_VERSION,
+        "output": report.output, "colliders": report.colliders,
+        "units": {"meters_per_unit": report.meters_per_unit, "length": length, "volume": volume},
+        "grid": {"nu": g.nu, "nv": g.nv, "du": g.du, "dv": g.dv, "layers": g.layers,
+                 "spacing": g.spacing},
+        "totals": {"frames": len(report.frames), "carved_faces": report.carved_faces,
+                   "carved_volume": report.carved_volume,
+                   "displaced_volume": report.displaced_volume,
+                   "samples_written": report.samples_written},
+        "seconds": report.seconds,
+    }
+    tmp = f"{path}.tmp"
+    faces = volume_total = 0.0
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(json.dumps(head, indent=1, ensure_ascii=False)[:-2] + ',\n "frames": [')
+        for n, f in enumerate(report.frames):
+            faces += f.carved
+            volume_total += f.carved_volume
+            fh.write(("," if n else "") + "\n  " + json.dumps(
+                {"time": f.time, "carved_faces_new": f.carved, "carved_faces_total": int(faces),
+                 "carved_volume_new": f.carved_volume, "carved_volume_total": volume_total,
+                 "displaced_volume_total": f.displaced_volume, "cases": f.cases,
+                 "substeps": {k: len(v) for k, v in f.samples.items()}}))
+        fh.write("\n ]\n}\n")
+    os.replace(tmp, path)
