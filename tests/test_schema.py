@@ -2,7 +2,7 @@
 record of every value, ``usdlayer init``, colliders and the samples.
 
 ``LayeredGroundAPI`` and ``LayeredGroundColliderAPI`` are codeless API schemas
-rendered from the parameter model by ``python -m usd_layered_ground.schema_gen``.
+rendered from the parameter model by ``python schemas/generate.py``.
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 from pxr import Plug, Sdf, Usd
 
-from usd_layered_ground import cli, schema_gen
+from schemas import generate as schema_gen
+from usd_layered_ground import cli
 from usd_layered_ground.bake import Baker, BakeRequest
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import ParameterError, SceneError
@@ -60,7 +61,7 @@ def _baker(inp, tmp_path, **kw) -> Baker:
 def test_generated_files_are_current():
     """schema.usda from SPECS, generatedSchema.usda and plugInfo.json from
     usdGenSchema, and the package's copies, all as a fresh generation makes them."""
-    assert schema_gen.stale_files() == [], "run: python -m usd_layered_ground.schema_gen"
+    assert schema_gen.stale_files() == [], f"run: {schema_gen.COMMAND}"
 
 
 def test_plug_info_loads_from_its_own_folder():

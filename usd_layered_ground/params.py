@@ -3,9 +3,9 @@ own attributes and flags.
 
 Every parameter is declared once in :data:`SPECS` with its USD name, type,
 default, units, valid range, doc string and display name. The USD schema
-(``schemas/layeredGround/schema.usda``, written by ``python -m
-usd_layered_ground.schema_gen``), ``usdlayer bake --help`` and README's table
-are rendered from it.
+(``schemas/layeredGround/schema.usda``, written by ``python
+schemas/generate.py`` in a checkout), ``usdlayer bake --help`` and README's
+table (``python docs/params_table.py``) are rendered from it.
 
 Sources are merged weakest first: the defaults, the preset, the ``--params``
 TOML file, the ``layeredGround:*`` attributes authored on the input's ground

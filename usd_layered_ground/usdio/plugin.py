@@ -7,9 +7,10 @@ package registers it, because USD only takes schemas registered before its
 schema registry is first used, which happens when the first stage is opened.
 
 A DCC (usdview, Houdini, Maya) finds it through ``PXR_PLUGINPATH_NAME``; see
-README. The files are generated from the parameter model by ``python -m
-usd_layered_ground.schema_gen``. (This is in ``usdio`` because it is the
-only part of the package that touches ``pxr``.)
+README. The files are generated from the parameter model by ``python
+schemas/generate.py``, a development tool of the source checkout. (This is
+in ``usdio`` because it is the only part of the package that touches
+``pxr``.)
 """
 
 from __future__ import annotations

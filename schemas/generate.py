@@ -1,7 +1,7 @@
 """Write the layeredGround USD schema from the parameter model.
 
-    python -m usd_layered_ground.schema_gen           # regenerate
-    python -m usd_layered_ground.schema_gen --check   # exit 1 when a file is stale
+    python schemas/generate.py           # regenerate
+    python schemas/generate.py --check   # write nothing; exit 1 when a file is stale
 
 :data:`usd_layered_ground.params.SPECS` is the one source of every property's
 name, type, fallback, ``doc`` (meaning, units, valid range) and
@@ -16,6 +16,9 @@ name, type, fallback, ``doc`` (meaning, units, valid range) and
   the plugin loads from its own folder;
 - a copy of those two in ``usd_layered_ground/schemas/layeredGround/``, the
   package data an installed package registers on import.
+
+It is a development tool: it lives beside the package, not in it, and writes
+only into this checkout.
 """
 
 from __future__ import annotations
@@ -31,11 +34,16 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from .params import COLLIDER_SPECS, SPECS, Spec, preset_names
-from .usdio import tokens
-from .usdio.plugin import SCHEMA_DIR as PACKAGE_DIR
-
 ROOT = Path(__file__).resolve().parents[1]
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))  # this checkout's package, even when another is installed
+
+from usd_layered_ground.params import COLLIDER_SPECS, SPECS, Spec, preset_names  # noqa: E402
+from usd_layered_ground.usdio import tokens  # noqa: E402
+from usd_layered_ground.usdio.plugin import SCHEMA_DIR as PACKAGE_DIR  # noqa: E402
+
+#: How to run this tool, for its messages.
+COMMAND = "python schemas/generate.py"
 #: The canonical schema folder of a source checkout (PXR_PLUGINPATH_NAME can name it).
 SOURCE_DIR = ROOT / "schemas" / "layeredGround"
 SCHEMA = "schema.usda"
@@ -121,7 +129,7 @@ def schema_text() -> str:
     return f'''#usda 1.0
 (
     """The layeredGround schemas: a layered ground's parameters and its colliders.
-    Generated from usd_layered_ground/params.py by python -m usd_layered_ground.schema_gen:
+    Generated from usd_layered_ground/params.py by {COMMAND}:
     edit params.py, not this file."""
     subLayers = [
         @usd/schema.usda@
@@ -209,21 +217,17 @@ def stale_files() -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m usd_layered_ground.schema_gen",
+    parser = argparse.ArgumentParser(prog=COMMAND,
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--check", action="store_true",
                         help="write nothing; exit 1 when a committed file is stale")
     args = parser.parse_args(argv)
-    if not SOURCE_DIR.parent.is_dir():
-        print(f"schema_gen: {SOURCE_DIR.parent} not found; run it in a source checkout",
-              file=sys.stderr)
-        return 2
     if args.check:
         stale = stale_files()
         for f in stale:
             print(f"stale: {f}")
         if stale:
-            print("run: python -m usd_layered_ground.schema_gen", file=sys.stderr)
+            print(f"run: {COMMAND}", file=sys.stderr)
         return 1 if stale else 0
     for f in generate(SOURCE_DIR):
         print(f"wrote {f.relative_to(ROOT)}")

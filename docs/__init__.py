@@ -1,0 +1,1 @@
+"""Documentation and the development tools that regenerate it (not part of the installed package)."""

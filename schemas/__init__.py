@@ -1,0 +1,1 @@
+"""The layeredGround USD schema plugin and its generator, ``python schemas/generate.py``."""
