@@ -5,20 +5,20 @@
 
 :data:`usd_layered_ground.params.SPECS` is the one source of every property's
 name, type, fallback, ``doc`` (meaning, units, valid range) and
-``displayName``. From it this writes, in a source checkout:
+``displayName``. From it this writes, into the one schema folder,
+``usd_layered_ground/schemas/layeredGround/`` (package data: the wheel ships
+it and the package registers it on import; ``schemas/layeredGround`` is a
+symbolic link to it, the checkout's path for ``PXR_PLUGINPATH_NAME``):
 
-- ``schemas/layeredGround/schema.usda``: the two codeless
-  (``skipCodeGeneration``) single-apply API schemas, ``LayeredGroundAPI`` and
-  ``LayeredGroundColliderAPI``;
-- ``schemas/layeredGround/generatedSchema.usda`` and ``plugInfo.json``, made
-  from it by the ``usdGenSchema`` that ships inside usd-core (it needs
-  ``jinja2``), with plugInfo.json's ``@PLUG_INFO_...@`` placeholders set so
-  the plugin loads from its own folder;
-- a copy of those two in ``usd_layered_ground/schemas/layeredGround/``, the
-  package data an installed package registers on import.
+- ``schema.usda``: the two codeless (``skipCodeGeneration``) single-apply API
+  schemas, ``LayeredGroundAPI`` and ``LayeredGroundColliderAPI``;
+- ``generatedSchema.usda`` and ``plugInfo.json``, made from it by the
+  ``usdGenSchema`` that ships inside usd-core (it needs ``jinja2``), with
+  plugInfo.json's ``@PLUG_INFO_...@`` placeholders set so the plugin loads
+  from its own folder.
 
 It is a development tool: it lives beside the package, not in it, and writes
-only into this checkout.
+only into the checkout it lives in.
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ import argparse
 import importlib.util
 import json
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -40,12 +39,13 @@ if __name__ == "__main__":
 
 from usd_layered_ground.params import COLLIDER_SPECS, SPECS, Spec, preset_names  # noqa: E402
 from usd_layered_ground.usdio import tokens  # noqa: E402
-from usd_layered_ground.usdio.plugin import SCHEMA_DIR as PACKAGE_DIR  # noqa: E402
 
 #: How to run this tool, for its messages.
 COMMAND = "python schemas/generate.py"
-#: The canonical schema folder of a source checkout (PXR_PLUGINPATH_NAME can name it).
-SOURCE_DIR = ROOT / "schemas" / "layeredGround"
+#: The one schema folder: package data of this checkout's package.
+SOURCE_DIR = ROOT / "usd_layered_ground" / "schemas" / "layeredGround"
+#: The checkout's path for PXR_PLUGINPATH_NAME: a symbolic link to SOURCE_DIR.
+LINK = ROOT / "schemas" / "layeredGround"
 SCHEMA = "schema.usda"
 GENERATED = ("generatedSchema.usda", "plugInfo.json")
 #: plugInfo.json placeholders and what makes the plugin load from its own folder.
@@ -209,10 +209,8 @@ def stale_files() -> list[str]:
         for f in fresh:
             if not _same(f, SOURCE_DIR / f.name):
                 stale.append(str((SOURCE_DIR / f.name).relative_to(ROOT)))
-        for name in GENERATED:
-            copy = PACKAGE_DIR / name
-            if not copy.is_file() or copy.read_bytes() != (SOURCE_DIR / name).read_bytes():
-                stale.append(str(copy.relative_to(ROOT)))
+    if LINK.resolve() != SOURCE_DIR.resolve():
+        stale.append(f"{LINK.relative_to(ROOT)} (not a link to {SOURCE_DIR.relative_to(ROOT)})")
     return stale
 
 
@@ -231,10 +229,9 @@ def main(argv: list[str] | None = None) -> int:
         return 1 if stale else 0
     for f in generate(SOURCE_DIR):
         print(f"wrote {f.relative_to(ROOT)}")
-    PACKAGE_DIR.mkdir(parents=True, exist_ok=True)
-    for name in GENERATED:
-        shutil.copyfile(SOURCE_DIR / name, PACKAGE_DIR / name)
-        print(f"wrote {(PACKAGE_DIR / name).relative_to(ROOT)}")
+    if not LINK.is_symlink() and not LINK.exists():
+        LINK.symlink_to(os.path.relpath(SOURCE_DIR, LINK.parent), target_is_directory=True)
+        print(f"linked {LINK.relative_to(ROOT)} -> {SOURCE_DIR.relative_to(ROOT)}")
     return 0
 
 

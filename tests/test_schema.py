@@ -12,6 +12,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,17 @@ def test_generated_files_are_current():
     """schema.usda from SPECS, generatedSchema.usda and plugInfo.json from
     usdGenSchema, and the package's copies, all as a fresh generation makes them."""
     assert schema_gen.stale_files() == [], f"run: {schema_gen.COMMAND}"
+
+
+def test_one_copy_of_the_plugin():
+    """The package's folder is the only copy; the checkout's schemas/layeredGround
+    (the README's PXR_PLUGINPATH_NAME path) links to it, and the wheel ships it."""
+    assert SOURCE.is_symlink() and SOURCE.resolve() == plugin.SCHEMA_DIR.resolve()
+    assert plugin.SCHEMA_DIR.resolve().parent.parent == ROOT / "usd_layered_ground"
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    shipped = {name for pattern in data["usd_layered_ground"]
+               for name in (p.name for p in (ROOT / "usd_layered_ground").glob(pattern))}
+    assert {"plugInfo.json", "generatedSchema.usda"} <= shipped
 
 
 def test_plug_info_loads_from_its_own_folder():

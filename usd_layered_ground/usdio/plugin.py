@@ -21,7 +21,9 @@ from . import tokens
 
 #: Name of the plugin in plugInfo.json.
 PLUGIN_NAME = tokens.PLUGIN_NAME
-#: The installed copy of the plugin: generatedSchema.usda and plugInfo.json.
+#: The plugin's folder (generatedSchema.usda and plugInfo.json): package data,
+#: the same path in a checkout (where ``schemas/layeredGround`` links to it) and
+#: in an installed wheel.
 SCHEMA_DIR = Path(__file__).resolve().parents[1] / "schemas" / "layeredGround"
 
 
