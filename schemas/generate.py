@@ -129,8 +129,8 @@ def schema_text() -> str:
     return f'''#usda 1.0
 (
     """The layeredGround schemas: a layered ground's parameters and its colliders.
-    Generated from usd_layered_ground/params.py by {COMMAND}:
-    edit params.py, not this file."""
+    Generated from usd_layered_ground/params/specs.py by {COMMAND}:
+    edit specs.py, not this file."""
     subLayers = [
         @usd/schema.usda@
     ]

@@ -1,0 +1,163 @@
+"""Validation of a merged parameter set: every value checked, the first bad
+one named with where it came from and what is allowed."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+from ..errors import ParameterError
+from .lengths import LENGTH_HINT, split_length
+from .specs import SPEC_BY_NAME, SPECS, Spec
+
+if TYPE_CHECKING:
+    from .specs import Params
+
+
+def _show(v: Any) -> str:
+    """A value as a user would write it: lists in brackets, text quoted, true/false."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, str):
+        return repr(v)
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_show(x) for x in v) + "]"
+    return repr(v)
+
+
+def where(origin: str, name: str) -> str:
+    """Where a value came from. An attribute names itself (prim and property);
+    other origins are prefixed with the parameter's names."""
+    if origin.startswith("attribute "):
+        return origin
+    return f"{name} ({SPEC_BY_NAME[name].usd}) from {origin}"
+
+
+def _fail(p: Params, name: str, msg: str) -> None:
+    origin = p.origin.get(name, "default")
+    raise ParameterError(f"{where(origin, name)} = {_show(getattr(p, name))}: {msg}")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_length(p: Params, spec: Spec, v: Any) -> None:
+    """A length: a number in stage units or text with a unit; 0 (in any unit) is auto."""
+    if v is None:
+        return
+    if isinstance(v, str):
+        parsed = split_length(v)
+        if parsed is None:
+            _fail(p, spec.name, LENGTH_HINT)
+        number = parsed[0]
+    elif _is_number(v):
+        number = float(v)
+    else:
+        _fail(p, spec.name, "must be a length > 0, or 0 for auto")
+    if number < 0 or not math.isfinite(number):
+        _fail(p, spec.name, "must be a length > 0, or 0 for auto")
+    if number == 0:
+        setattr(p, spec.name, None)
+    elif not isinstance(v, str):
+        setattr(p, spec.name, number)
+
+
+def _check_list(p: Params, spec: Spec, v: Any) -> None:
+    if isinstance(v, (str, bytes)):
+        _fail(p, spec.name, "must be a list of numbers")
+    try:
+        seq = tuple(v)
+    except TypeError:
+        _fail(p, spec.name, "must be a list of numbers")
+    if spec.kind == "ints":
+        if not all(isinstance(x, int) and not isinstance(x, bool) or
+                   (isinstance(x, float) and x.is_integer()) for x in seq):
+            _fail(p, spec.name, "must be a list of whole numbers")
+        seq = tuple(int(x) for x in seq)
+    else:
+        if not all(_is_number(x) for x in seq):
+            _fail(p, spec.name, "must be a list of finite numbers")
+        seq = tuple(float(x) for x in seq)
+    setattr(p, spec.name, seq)
+    if spec.each:
+        lo, hi = spec.each
+        bad = [x for x in seq if not lo <= x <= hi]
+        if bad:
+            _fail(p, spec.name, f"holds {_show(bad[0])}; each value must be {lo:g} to {hi:g}")
+
+
+def _check_rect(p: Params, spec: Spec, v: Any) -> None:
+    if v is None:
+        return
+    try:
+        seq = tuple(v)
+    except TypeError:
+        seq = ()
+    if len(seq) != 4 or not all(_is_number(x) for x in seq):
+        _fail(p, spec.name, "must be 4 finite numbers: x min, y min, x max, y max")
+    seq = tuple(float(x) for x in seq)
+    if seq == (0.0, 0.0, 0.0, 0.0):
+        setattr(p, spec.name, None)  # auto
+        return
+    if not (seq[2] > seq[0] and seq[3] > seq[1]):
+        _fail(p, spec.name, "each max must exceed its min (x min, y min, x max, y max), or all "
+                            "four 0 for auto")
+    setattr(p, spec.name, seq)
+
+
+def validate(p: Params) -> None:
+    """Check every value; raise :class:`ParameterError` naming the first bad one,
+    where it came from, and what is allowed.
+
+    Normalizes in place: whole floats to int, lists to tuples, lengths and
+    rectangles of 0 to None (auto).
+    """
+    for spec in SPECS:
+        v = getattr(p, spec.name)
+        if spec.kind == "int":
+            if isinstance(v, bool) or not isinstance(v, int):
+                if isinstance(v, float) and v.is_integer():
+                    setattr(p, spec.name, int(v))
+                else:
+                    _fail(p, spec.name, "must be a whole number")
+        elif spec.kind == "float":
+            if not _is_number(v):
+                _fail(p, spec.name, "must be a finite number")
+            setattr(p, spec.name, float(v))
+        elif spec.kind == "bool":
+            if not isinstance(v, bool):
+                _fail(p, spec.name, "must be true or false")
+        elif spec.kind == "str":
+            if not isinstance(v, str) or (spec.choices and spec.name != "preset" and v not in spec.choices):
+                _fail(p, spec.name, f"must be one of {', '.join(spec.choices)}")
+        elif spec.kind == "length":
+            _check_length(p, spec, v)
+        elif spec.kind == "rect":
+            _check_rect(p, spec, v)
+        elif spec.kind == "path":
+            if not isinstance(v, str) or (v and not v.startswith("/")):
+                _fail(p, spec.name, "must be an absolute prim path such as /World/Terrain, or empty")
+        elif spec.kind == "asset":
+            if not isinstance(v, str):
+                _fail(p, spec.name, "must be a file path, or empty")
+        elif spec.kind in ("floats", "ints"):
+            _check_list(p, spec, v)
+        if spec.range and not (spec.range[0] <= getattr(p, spec.name) <= spec.range[1]):
+            _fail(p, spec.name, f"must be {spec.range[0]:g} to {spec.range[1]:g}")
+    for name in ("ring_heights", "filter_sizes"):
+        n = len(getattr(p, name))
+        if n != p.rings:
+            _fail(p, name, f"has {n} value{'s' * (n != 1)} but rings = {p.rings} "
+                           f"({SPEC_BY_NAME['rings'].usd}, from {p.origin.get('rings', 'default')}); "
+                           f"give one value per ring")
+    if p.rest_surface == "mesh" and not p.rest_mesh:
+        _fail(p, "rest_surface", f"needs {SPEC_BY_NAME['rest_mesh'].usd} to target a mesh")
+    if p.rest_surface == "heightField":
+        _fail(p, "rest_surface", "height field images are not supported yet; use 'ground', "
+                                 "'flat' or 'mesh'")
+    if p.rest_height_field:
+        _fail(p, "rest_height_field", "height field images are not supported yet; clear it and "
+                                      "use restSurface 'ground', 'flat' or 'mesh'")

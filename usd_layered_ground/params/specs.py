@@ -1,0 +1,198 @@
+"""The parameter declarations: every parameter's names, type, default,
+documentation and valid range, once (:data:`SPECS`), and :class:`Params`, the
+merged set a bake uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+#: Faces along the ground's longer side when no cell size is given.
+DEFAULT_RESOLUTION = 128
+
+
+@dataclass(frozen=True)
+class Spec:
+    """Declaration of one parameter: the one source of its names, type, default
+    and documentation. The USD schema (``schemas/layeredGround/schema.usda``),
+    ``usdlayer bake --help`` and README's table are all rendered from it."""
+
+    name: str  #: Python and TOML name (snake_case)
+    usd: str  #: property name in LayeredGroundAPI (or LayeredGroundColliderAPI)
+    #: "int", "float", "length", "bool", "str", "floats", "ints", "rect", "path", "asset"
+    kind: str
+    default: Any
+    text: str  #: meaning and units; the valid range is appended from the fields below
+    display: str  #: displayName in the schema
+    choices: tuple[str, ...] = ()
+    range: tuple[float, float] | None = None  #: inclusive bounds of a number
+    each: tuple[float, float] | None = None  #: inclusive bounds of each value of a list
+
+    @property
+    def valid(self) -> str:
+        """The valid range, as one sentence."""
+        if self.choices:
+            return f"One of: {', '.join(self.choices)}."
+        if self.range:
+            return f"Valid range: {self.range[0]:g} to {self.range[1]:g}."
+        if self.each:
+            return f"Valid range: each value {self.each[0]:g} to {self.each[1]:g}."
+        return {"length": "Valid range: 0 (auto) or more.",
+                "bool": "Valid values: true, false.",
+                "rect": "Valid: each max greater than its min, or all four 0 (auto).",
+                "path": "Valid: one Mesh prim, or no target.",
+                "asset": "Valid: an image path, or empty."}.get(self.kind, "")
+
+    @property
+    def doc(self) -> str:
+        """The full documentation: meaning, units and valid range."""
+        return f"{self.text} {self.valid}".strip()
+
+
+SPECS: tuple[Spec, ...] = (
+    Spec("preset", "layeredGround:preset", "str", "mud",
+         "Material preset: its values sit above the defaults and below the parameter file, "
+         "the ground prim's attributes and the flags.",
+         "Preset", ("mud", "snow", "sand")),
+    Spec("rectangle", "layeredGround:rectangle", "rect", None,
+         "The ground rectangle (x min, y min, x max, y max), world space, stage units, along "
+         "the stage's horizontal axes (x and y on a Z-up stage, x and z on a Y-up one). "
+         "Auto: the ground mesh's world extent.",
+         "Rectangle"),
+    Spec("cell", "layeredGround:cellSize", "length", None,
+         "Edge length of one grid face, stage units (a parameter file or flag may add a unit "
+         "suffix: 2cm). Auto: the rectangle's longer side / resolution.",
+         "Cell Size"),
+    Spec("resolution", "layeredGround:resolution", "int", DEFAULT_RESOLUTION,
+         "Faces along the rectangle's longer side when the cell size is auto.",
+         "Resolution", range=(1, 65536)),
+    Spec("layers", "layeredGround:layerCount", "int", 16,
+         "Number of layers in the stack, top layer included.",
+         "Layer Count", range=(1, 1024)),
+    Spec("spacing", "layeredGround:layerSpacing", "length", None,
+         "Vertical distance between two layers, stage units (or with a unit suffix). "
+         "Auto: the cell size.",
+         "Layer Spacing"),
+    Spec("tile", "layeredGround:tileSize", "int", 32,
+         "Faces along a tile's side; one UsdGeom.Mesh per layer per tile.",
+         "Tile Size", range=(4, 4096)),
+    Spec("rest_surface", "layeredGround:restSurface", "str", "ground",
+         "The surface the top layer rests on; layer k lies k spacings below it. 'ground': "
+         "the ground mesh (flat if it is flat, else sampled by vertical rays); 'flat': a plane "
+         "at the ground's highest point; 'mesh': the mesh layeredGround:restMesh targets, "
+         "sampled by vertical rays; 'heightField': the image layeredGround:restHeightField "
+         "names (not supported yet: a bake fails).",
+         "Rest Surface", ("ground", "flat", "mesh", "heightField")),
+    Spec("rest_mesh", "layeredGround:restMesh", "path", "",
+         "The static mesh whose surface is the rest surface when restSurface is 'mesh'; "
+         "vertices that no ray hits take the height of the nearest one that did.",
+         "Rest Mesh"),
+    Spec("rest_height_field", "layeredGround:restHeightField", "asset", "",
+         "Height field image for restSurface 'heightField'. Not supported yet: a bake with "
+         "this set fails.",
+         "Rest Height Field"),
+    Spec("rings", "layeredGround:ringCount", "int", 7,
+         "Number of rings grown around the contact region of the top layer (thesis IV.5.3).",
+         "Ring Count", range=(0, 64)),
+    Spec("ring_heights", "layeredGround:ringHeights", "floats", (0.1, 0.3, 0.1, 0.0, 0.0, 0.0, 0.0),
+         "Translation height of each ring, as a fraction of the collider's penetration "
+         "depth below the top surface, before the displacement scale. One value per ring.",
+         "Ring Heights", each=(-10, 10)),
+    Spec("filter_sizes", "layeredGround:filterSizes", "ints", (1, 1, 2, 2, 3, 3, 3),
+         "Adaptive filter half-width s of each ring, in faces: a vertex of ring r becomes the "
+         "mean of the (2 s + 1)^2 vertices around it (thesis III.2.5). One value per ring.",
+         "Filter Sizes", each=(1, 32)),
+    Spec("displacement_scale", "layeredGround:displacementScale", "float", 2.0,
+         "Multiplier applied to every ring height (no unit).",
+         "Displacement Scale", range=(0, 100)),
+    Spec("displacement_max", "layeredGround:displacementMax", "float", 3.0,
+         "Highest rise of the top layer above its rest surface, in layer spacings.",
+         "Displacement Max", range=(0, 1000)),
+    Spec("ring_metric", "layeredGround:ringMetric", "str", "grid",
+         "How rings are measured: 'grid' grows them one vertex at a time as Maya's grow "
+         "selection does (the thesis's rings); 'euclidean' uses the exact distance to the "
+         "contact region and interpolates ring heights linearly (the cure for blocky rings "
+         "the thesis names).",
+         "Ring Metric", ("grid", "euclidean")),
+    Spec("blend", "layeredGround:blendFraction", "float", 0.5,
+         "Fraction of the displacement given to vertices toward the sides of a lateral "
+         "motion, averaged with the previous frame's height (thesis IV.6.2).",
+         "Blend Fraction", range=(0, 1)),
+    Spec("downward_angle", "layeredGround:downwardAngle", "float", 45.0,
+         "Motion steeper than this many degrees below the surface plane counts as "
+         "downward (thesis IV.6.1: 45 to 90 degrees).",
+         "Downward Angle", range=(0, 90)),
+    Spec("compression", "layeredGround:compression", "float", 0.0,
+         "Fraction of the carved volume that is compacted and not displaced upward.",
+         "Compression", range=(0, 1)),
+    Spec("conserve", "layeredGround:conserve", "bool", False,
+         "When true, ring heights are rescaled every frame so that the displaced volume "
+         "equals the carved volume times (1 - compression) (thesis III.2.4).",
+         "Conserve Mass"),
+    Spec("max_substeps", "layeredGround:maxSubsteps", "int", 256,
+         "Upper bound on the sub-frame samples taken for a collider that moves more than "
+         "half a cell between frames.",
+         "Max Sub-steps", range=(1, 100000)),
+    Spec("save_every", "layeredGround:saveEvery", "int", 500,
+         "Most frames between two saves of the partial file, each a point --resume can "
+         "continue from.",
+         "Save Every", range=(1, 100000)),
+    Spec("save_mib", "layeredGround:saveMiB", "int", 96,
+         "Samples, in MiB, authored since the last save that trigger the next one sooner: "
+         "a .usdc save appends, so this bounds the bake's memory whatever the frame count.",
+         "Save Budget", range=(1, 65536)),
+)
+
+#: LayeredGroundColliderAPI: per-collider properties the bake honours.
+COLLIDER_SPECS: tuple[Spec, ...] = (
+    Spec("enabled", "layeredGround:enabled", "bool", True,
+         "Whether this gprim collides with the layered ground. When true it collides even if "
+         "auto-detection would miss it (it neither moves nor reaches into the layers); when "
+         "false it is left out. Colliders named with --collider are used as named.",
+         "Enabled"),
+)
+
+SPEC_BY_NAME = {s.name: s for s in SPECS}
+SPEC_BY_USD = {s.usd: s for s in SPECS}
+
+#: A source of parameter values: (origin, values), origin as it appears in errors
+#: ("flag --layers", "parameter file @p.toml@", "attribute </World/Ground>.layeredGround:layerCount").
+Source = tuple[str, dict[str, Any]]
+
+
+@dataclass
+class Params:
+    """Merged, validated parameters. Lengths may still be text until resolved.
+
+    ``cell``, ``spacing`` and ``rectangle`` are None for auto.
+    """
+
+    preset: str = "mud"
+    rectangle: tuple[float, float, float, float] | None = None
+    cell: float | str | None = None
+    resolution: int = DEFAULT_RESOLUTION
+    layers: int = 16
+    spacing: float | str | None = None
+    tile: int = 32
+    rest_surface: str = "ground"
+    rest_mesh: str = ""
+    rest_height_field: str = ""
+    rings: int = 7
+    ring_heights: tuple[float, ...] = (0.1, 0.3, 0.1, 0.0, 0.0, 0.0, 0.0)
+    filter_sizes: tuple[int, ...] = (1, 1, 2, 2, 3, 3, 3)
+    displacement_scale: float = 2.0
+    displacement_max: float = 3.0
+    ring_metric: str = "grid"
+    blend: float = 0.5
+    downward_angle: float = 45.0
+    compression: float = 0.0
+    conserve: bool = False
+    max_substeps: int = 256
+    save_every: int = 500
+    save_mib: int = 96
+    #: where each value came from, for error messages ("flag --layers", "preset mud")
+    origin: dict[str, str] = field(default_factory=dict, repr=False, compare=False)
+
+    def values(self) -> dict[str, Any]:
+        return {s.name: getattr(self, s.name) for s in SPECS}
