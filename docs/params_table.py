@@ -42,10 +42,24 @@ def _default(spec) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
+def _key(spec) -> str:
+    """The TOML key (also the flag's and the Python name), with its alias where
+    it differs from the attribute's name."""
+    return f"`{spec.name}`" + (f" or `{spec.key}`" if spec.key != spec.name else "")
+
+
 def parameter_table() -> str:
-    rows = ["| TOML key | USD attribute | default (mud) | meaning |", "|---|---|---|---|"]
+    """Every parameter's names (TOML key and alias, USD attribute, display name),
+    default and meaning: the one table that pairs them."""
+    rows = ["Each parameter's names: its TOML key (also the Python name, and the flag's where there is one), "
+            "its USD attribute and the attribute's display name. Where the key differs from "
+            "the attribute's name, the attribute's name in snake_case is a second key that "
+            "means the same (`layer_count = 24` is `layers = 24`).", "",
+            "| TOML key | USD attribute (display name) | default (mud) | meaning |",
+            "|---|---|---|---|"]
     for s in SPECS:
-        rows.append(f"| `{s.name}` | `{s.usd}` | {_default(s)} | {s.doc.replace('|', '/')} |")
+        rows.append(f"| {_key(s)} | `{s.usd}` ({s.display}) | {_default(s)} | "
+                    f"{s.doc.replace('|', '/')} |")
     return "\n".join(rows)
 
 

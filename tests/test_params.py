@@ -17,7 +17,8 @@ from pxr import Sdf, Usd
 from usd_layered_ground import cli
 from usd_layered_ground.bake import Baker, BakeRequest
 from usd_layered_ground.errors import ParameterError
-from usd_layered_ground.params import SPECS, Params, ParamSources, load_preset, merge
+from usd_layered_ground.params import (ALIASES, SPEC_BY_NAME, SPECS, Params, ParamSources,
+                                       load_params_file, load_preset, merge)
 from samples import authoring as A
 from usd_layered_ground.usdio import parameters as param_io
 
@@ -135,6 +136,38 @@ def test_params_defaults_are_the_specs_defaults():
     for spec in SPECS:
         assert getattr(Params(), spec.name) == spec.default, spec.name
     assert merge().values() == Params().values()
+
+
+def test_one_name_per_parameter_with_its_attribute():
+    """Each key is the snake_case of its attribute, or else that snake_case is an
+    alias of it; the display name is the attribute's words; no alias shadows a key."""
+    assert ALIASES == {"cell_size": "cell", "layer_count": "layers", "layer_spacing": "spacing",
+                       "tile_size": "tile", "ring_count": "rings", "blend_fraction": "blend"}
+    assert not set(ALIASES) & set(SPEC_BY_NAME)
+    for spec in SPECS:
+        local = spec.usd.split(":", 1)[1]
+        assert spec.usd == f"layeredGround:{local}"
+        assert spec.display.replace(" ", "").lower() == local.lower(), spec.usd
+        assert spec.key == spec.name or ALIASES[spec.key] == spec.name
+    assert SPEC_BY_NAME["save_mib"].display == "Save MiB" and SPEC_BY_NAME["save_mib"].key == "save_mib"
+
+
+def test_aliases_mean_their_parameters_in_files_and_sources(tmp_path):
+    toml = tmp_path / "p.toml"
+    toml.write_text('layer_count = 4\ncell_size = "10cm"\nblend_fraction = 0.25\nring_count = 7\n')
+    values = load_params_file(toml)
+    assert values == {"layers": 4, "cell": "10cm", "blend": 0.25, "rings": 7}
+    p = merge(("parameter file", values), ("keywords", {"tile_size": 8, "layer_spacing": 0.05}))
+    assert (p.layers, p.cell, p.blend, p.tile, p.spacing) == (4, "10cm", 0.25, 8, 0.05)
+    assert p.origin["tile"] == "keywords"
+    assert merge(("a", {"layers": None, "layer_count": 3})).layers == 3  # None: not given
+    toml.write_text("layers = 4\nlayer_count = 5\n")
+    with pytest.raises(ParameterError, match=r"layers and layer_count are the same parameter "
+                                             r"\(layeredGround:layerCount\); give one"):
+        load_params_file(toml)
+    with pytest.raises(ParameterError, match=r"unknown parameter\(s\) layer_cuont; known: preset, "
+                                             r".*or an attribute's name in snake_case: cell_size"):
+        merge(("flags", {"layer_cuont": 2}))
 
 
 # ----------------------------------------------------------------------

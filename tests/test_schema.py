@@ -130,7 +130,8 @@ def test_help_and_readme_render_the_schema_docs():
     readme = README.read_text()
     for prop in cls.properties:
         assert prop.documentation in help_text, prop.name
-        assert f"`{prop.name}` |" in readme and prop.documentation.replace("|", "/") in readme
+        assert f"`{prop.name}` ({prop.GetInfo('displayName')}) |" in readme
+        assert prop.documentation.replace("|", "/") in readme
 
 
 _PROBE = """

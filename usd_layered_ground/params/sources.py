@@ -15,7 +15,7 @@ from typing import Any
 from ..errors import ParameterError
 from .check import validate, where
 from .lengths import parse_length
-from .specs import SPEC_BY_NAME, SPECS, Params, Source
+from .specs import ALIASES, SPEC_BY_NAME, SPECS, Params, Source
 
 
 @dataclass
@@ -62,12 +62,24 @@ def load_params_file(path: str | Path) -> dict[str, Any]:
 
 
 def _check_keys(data: dict[str, Any], where: str) -> dict[str, Any]:
-    unknown = sorted(set(data) - set(SPEC_BY_NAME))
+    """``data`` keyed by parameter name: each alias (:data:`ALIASES`) renamed to
+    its parameter. Raises for an unknown key, or a parameter given under both of
+    its spellings. A value of None is "not given" and never conflicts."""
+    unknown = sorted(set(data) - set(SPEC_BY_NAME) - set(ALIASES))
     if unknown:
         raise ParameterError(
             f"{where}: unknown parameter(s) {', '.join(unknown)}; "
-            f"known: {', '.join(SPEC_BY_NAME)}")
-    return data
+            f"known: {', '.join(SPEC_BY_NAME)} (or an attribute's name in snake_case: "
+            f"{', '.join(ALIASES)})")
+    out = {k: v for k, v in data.items() if k not in ALIASES}
+    for alias, name in ALIASES.items():
+        if data.get(alias) is None:
+            continue
+        if out.get(name) is not None:
+            raise ParameterError(f"{where}: {name} and {alias} are the same parameter "
+                                 f"({SPEC_BY_NAME[name].usd}); give one")
+        out[name] = data[alias]
+    return out
 
 
 def merge(*sources: Source) -> Params:
@@ -75,8 +87,10 @@ def merge(*sources: Source) -> Params:
 
     The preset named by the strongest source that names one is applied just
     above the defaults, whichever source named it. A value of None means "not
-    given" and is skipped.
+    given" and is skipped. A key may be a parameter's name or its alias
+    (:data:`ALIASES`).
     """
+    sources = tuple((origin, _check_keys(values, origin)) for origin, values in sources)
     preset = "mud"
     preset_origin = "default"
     for origin, values in sources:
@@ -93,9 +107,6 @@ def merge(*sources: Source) -> Params:
         for key, value in values.items():
             if value is None:
                 continue
-            if key not in SPEC_BY_NAME:
-                raise ParameterError(f"{origin}: unknown parameter {key!r}; "
-                                     f"known: {', '.join(SPEC_BY_NAME)}")
             setattr(p, key, value)
             p.origin[key] = origin
     p.preset = preset

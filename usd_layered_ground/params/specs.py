@@ -5,11 +5,16 @@ merged set a bake uses.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 #: Faces along the ground's longer side when no cell size is given.
 DEFAULT_RESOLUTION = 128
+
+#: Units written as one word inside an attribute's name (``saveMiB``).
+_UNITS = ("MiB",)
+_WORD = re.compile("|".join(_UNITS) + r"|[A-Z]?[a-z0-9]+|[A-Z]+(?![a-z])")
 
 
 @dataclass(frozen=True)
@@ -24,7 +29,6 @@ class Spec:
     kind: str
     default: Any
     text: str  #: meaning and units; the valid range is appended from the fields below
-    display: str  #: displayName in the schema
     choices: tuple[str, ...] = ()
     range: tuple[float, float] | None = None  #: inclusive bounds of a number
     each: tuple[float, float] | None = None  #: inclusive bounds of each value of a list
@@ -45,6 +49,22 @@ class Spec:
                 "asset": "Valid: an image path, or empty."}.get(self.kind, "")
 
     @property
+    def words(self) -> tuple[str, ...]:
+        """The words of the attribute's name: ``layeredGround:saveMiB`` -> save, MiB."""
+        return tuple(_WORD.findall(self.usd.split(":", 1)[1]))
+
+    @property
+    def key(self) -> str:
+        """The attribute's name in snake_case (``save_mib``): the TOML key, or else an
+        alias of it that parameter files and keyword arguments accept too."""
+        return "_".join(w.lower() for w in self.words)
+
+    @property
+    def display(self) -> str:
+        """displayName in the schema: the attribute's words (``Save MiB``)."""
+        return " ".join(w if w.isupper() or w in _UNITS else w.capitalize() for w in self.words)
+
+    @property
     def doc(self) -> str:
         """The full documentation: meaning, units and valid range."""
         return f"{self.text} {self.valid}".strip()
@@ -54,94 +74,88 @@ SPECS: tuple[Spec, ...] = (
     Spec("preset", "layeredGround:preset", "str", "mud",
          "Material preset: its values sit above the defaults and below the parameter file, "
          "the ground prim's attributes and the flags.",
-         "Preset", ("mud", "snow", "sand")),
+         choices=("mud", "snow", "sand")),
     Spec("rectangle", "layeredGround:rectangle", "rect", None,
          "The ground rectangle (x min, y min, x max, y max), world space, stage units, along "
          "the stage's horizontal axes (x and y on a Z-up stage, x and z on a Y-up one). "
-         "Auto: the ground mesh's world extent.",
-         "Rectangle"),
+         "Auto: the ground mesh's world extent."),
     Spec("cell", "layeredGround:cellSize", "length", None,
          "Edge length of one grid face, stage units (a parameter file or flag may add a unit "
-         "suffix: 2cm). Auto: the rectangle's longer side / resolution.",
-         "Cell Size"),
+         "suffix: 2cm). Auto: the rectangle's longer side / resolution."),
     Spec("resolution", "layeredGround:resolution", "int", DEFAULT_RESOLUTION,
          "Faces along the rectangle's longer side when the cell size is auto.",
-         "Resolution", range=(1, 65536)),
+         range=(1, 65536)),
     Spec("layers", "layeredGround:layerCount", "int", 16,
          "Number of layers in the stack, top layer included.",
-         "Layer Count", range=(1, 1024)),
+         range=(1, 1024)),
     Spec("spacing", "layeredGround:layerSpacing", "length", None,
          "Vertical distance between two layers, stage units (or with a unit suffix). "
-         "Auto: the cell size.",
-         "Layer Spacing"),
+         "Auto: the cell size."),
     Spec("tile", "layeredGround:tileSize", "int", 32,
          "Faces along a tile's side; one UsdGeom.Mesh per layer per tile.",
-         "Tile Size", range=(4, 4096)),
+         range=(4, 4096)),
     Spec("rest_surface", "layeredGround:restSurface", "str", "ground",
          "The surface the top layer rests on; layer k lies k spacings below it. 'ground': "
          "the ground mesh (flat if it is flat, else sampled by vertical rays); 'flat': a plane "
          "at the ground's highest point; 'mesh': the mesh layeredGround:restMesh targets, "
          "sampled by vertical rays; 'heightField': the image layeredGround:restHeightField "
          "names (not supported yet: a bake fails).",
-         "Rest Surface", ("ground", "flat", "mesh", "heightField")),
+         choices=("ground", "flat", "mesh", "heightField")),
     Spec("rest_mesh", "layeredGround:restMesh", "path", "",
          "The static mesh whose surface is the rest surface when restSurface is 'mesh'; "
-         "vertices that no ray hits take the height of the nearest one that did.",
-         "Rest Mesh"),
+         "vertices that no ray hits take the height of the nearest one that did."),
     Spec("rest_height_field", "layeredGround:restHeightField", "asset", "",
          "Height field image for restSurface 'heightField'. Not supported yet: a bake with "
-         "this set fails.",
-         "Rest Height Field"),
+         "this set fails."),
     Spec("rings", "layeredGround:ringCount", "int", 7,
          "Number of rings grown around the contact region of the top layer (thesis IV.5.3).",
-         "Ring Count", range=(0, 64)),
+         range=(0, 64)),
     Spec("ring_heights", "layeredGround:ringHeights", "floats", (0.1, 0.3, 0.1, 0.0, 0.0, 0.0, 0.0),
          "Translation height of each ring, as a fraction of the collider's penetration "
          "depth below the top surface, before the displacement scale. One value per ring.",
-         "Ring Heights", each=(-10, 10)),
+         each=(-10, 10)),
     Spec("filter_sizes", "layeredGround:filterSizes", "ints", (1, 1, 2, 2, 3, 3, 3),
          "Adaptive filter half-width s of each ring, in faces: a vertex of ring r becomes the "
          "mean of the (2 s + 1)^2 vertices around it (thesis III.2.5). One value per ring.",
-         "Filter Sizes", each=(1, 32)),
+         each=(1, 32)),
     Spec("displacement_scale", "layeredGround:displacementScale", "float", 2.0,
          "Multiplier applied to every ring height (no unit).",
-         "Displacement Scale", range=(0, 100)),
+         range=(0, 100)),
     Spec("displacement_max", "layeredGround:displacementMax", "float", 3.0,
          "Highest rise of the top layer above its rest surface, in layer spacings.",
-         "Displacement Max", range=(0, 1000)),
+         range=(0, 1000)),
     Spec("ring_metric", "layeredGround:ringMetric", "str", "grid",
          "How rings are measured: 'grid' grows them one vertex at a time as Maya's grow "
          "selection does (the thesis's rings); 'euclidean' uses the exact distance to the "
          "contact region and interpolates ring heights linearly (the cure for blocky rings "
          "the thesis names).",
-         "Ring Metric", ("grid", "euclidean")),
+         choices=("grid", "euclidean")),
     Spec("blend", "layeredGround:blendFraction", "float", 0.5,
          "Fraction of the displacement given to vertices toward the sides of a lateral "
          "motion, averaged with the previous frame's height (thesis IV.6.2).",
-         "Blend Fraction", range=(0, 1)),
+         range=(0, 1)),
     Spec("downward_angle", "layeredGround:downwardAngle", "float", 45.0,
          "Motion steeper than this many degrees below the surface plane counts as "
          "downward (thesis IV.6.1: 45 to 90 degrees).",
-         "Downward Angle", range=(0, 90)),
+         range=(0, 90)),
     Spec("compression", "layeredGround:compression", "float", 0.0,
          "Fraction of the carved volume that is compacted and not displaced upward.",
-         "Compression", range=(0, 1)),
+         range=(0, 1)),
     Spec("conserve", "layeredGround:conserve", "bool", False,
          "When true, ring heights are rescaled every frame so that the displaced volume "
-         "equals the carved volume times (1 - compression) (thesis III.2.4).",
-         "Conserve Mass"),
+         "equals the carved volume times (1 - compression) (thesis III.2.4)."),
     Spec("max_substeps", "layeredGround:maxSubsteps", "int", 256,
          "Upper bound on the sub-frame samples taken for a collider that moves more than "
          "half a cell between frames.",
-         "Max Sub-steps", range=(1, 100000)),
+         range=(1, 100000)),
     Spec("save_every", "layeredGround:saveEvery", "int", 500,
          "Most frames between two saves of the partial file, each a point --resume can "
          "continue from.",
-         "Save Every", range=(1, 100000)),
+         range=(1, 100000)),
     Spec("save_mib", "layeredGround:saveMiB", "int", 96,
          "Samples, in MiB, authored since the last save that trigger the next one sooner: "
          "a .usdc save appends, so this bounds the bake's memory whatever the frame count.",
-         "Save Budget", range=(1, 65536)),
+         range=(1, 65536)),
 )
 
 #: LayeredGroundColliderAPI: per-collider properties the bake honours.
@@ -149,12 +163,16 @@ COLLIDER_SPECS: tuple[Spec, ...] = (
     Spec("enabled", "layeredGround:enabled", "bool", True,
          "Whether this gprim collides with the layered ground. When true it collides even if "
          "auto-detection would miss it (it neither moves nor reaches into the layers); when "
-         "false it is left out. Colliders named with --collider are used as named.",
-         "Enabled"),
+         "false it is left out. Colliders named with --collider are used as named."),
 )
 
 SPEC_BY_NAME = {s.name: s for s in SPECS}
 SPEC_BY_USD = {s.usd: s for s in SPECS}
+#: Accepted spellings of a parameter besides its name: the snake_case of its
+#: attribute where the two differ (``layer_count`` for ``layers``, from
+#: ``layeredGround:layerCount``). Alias -> name. The README's parameter table
+#: lists every pair.
+ALIASES = {s.key: s.name for s in SPECS if s.key != s.name}
 
 #: A source of parameter values: (origin, values), origin as it appears in errors
 #: ("flag --layers", "parameter file @p.toml@", "attribute </World/Ground>.layeredGround:layerCount").
