@@ -2,7 +2,7 @@
 record of every value, ``usdlayer init``, colliders and the samples.
 
 ``LayeredGroundAPI`` and ``LayeredGroundColliderAPI`` are codeless API schemas
-rendered from the parameter model by ``python -m usd_layered_ground.schema_gen``.
+rendered from the parameter model by ``python schemas/generate.py``.
 """
 
 from __future__ import annotations
@@ -12,13 +12,15 @@ import os
 import shutil
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 from pxr import Plug, Sdf, Usd
 
-from usd_layered_ground import cli, schema_gen
+from schemas import generate as schema_gen
+from usd_layered_ground import cli
 from usd_layered_ground.baker import Baker, BakeRequest
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import ParameterError, SceneError
@@ -60,7 +62,18 @@ def _baker(inp, tmp_path, **kw) -> Baker:
 def test_generated_files_are_current():
     """schema.usda from SPECS, generatedSchema.usda and plugInfo.json from
     usdGenSchema, and the package's copies, all as a fresh generation makes them."""
-    assert schema_gen.stale_files() == [], "run: python -m usd_layered_ground.schema_gen"
+    assert schema_gen.stale_files() == [], f"run: {schema_gen.COMMAND}"
+
+
+def test_one_copy_of_the_plugin():
+    """The package's folder is the only copy; the checkout's schemas/layeredGround
+    (the README's PXR_PLUGINPATH_NAME path) links to it, and the wheel ships it."""
+    assert SOURCE.is_symlink() and SOURCE.resolve() == plugin.SCHEMA_DIR.resolve()
+    assert plugin.SCHEMA_DIR.resolve().parent.parent == ROOT / "usd_layered_ground"
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    shipped = {name for pattern in data["usd_layered_ground"]
+               for name in (p.name for p in (ROOT / "usd_layered_ground").glob(pattern))}
+    assert {"plugInfo.json", "generatedSchema.usda"} <= shipped
 
 
 def test_plug_info_loads_from_its_own_folder():
@@ -117,7 +130,8 @@ def test_help_and_readme_render_the_schema_docs():
     readme = README.read_text()
     for prop in cls.properties:
         assert prop.documentation in help_text, prop.name
-        assert f"`{prop.name}` |" in readme and prop.documentation.replace("|", "/") in readme
+        assert f"`{prop.name}` ({prop.GetInfo('displayName')}) |" in readme
+        assert prop.documentation.replace("|", "/") in readme
 
 
 _PROBE = """

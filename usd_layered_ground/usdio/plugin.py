@@ -7,9 +7,10 @@ package registers it, because USD only takes schemas registered before its
 schema registry is first used, which happens when the first stage is opened.
 
 A DCC (usdview, Houdini, Maya) finds it through ``PXR_PLUGINPATH_NAME``; see
-README. The files are generated from the parameter model by ``python -m
-usd_layered_ground.schema_gen``. (This is in ``usdio`` because it is the
-only part of the package that touches ``pxr``.)
+README. The files are generated from the parameter model by ``python
+schemas/generate.py``, a development tool of the source checkout. (This is
+in ``usdio`` because it is the only part of the package that touches
+``pxr``.)
 """
 
 from __future__ import annotations
@@ -20,7 +21,9 @@ from . import tokens
 
 #: Name of the plugin in plugInfo.json.
 PLUGIN_NAME = tokens.PLUGIN_NAME
-#: The installed copy of the plugin: generatedSchema.usda and plugInfo.json.
+#: The plugin's folder (generatedSchema.usda and plugInfo.json): package data,
+#: the same path in a checkout (where ``schemas/layeredGround`` links to it) and
+#: in an installed wheel.
 SCHEMA_DIR = Path(__file__).resolve().parents[1] / "schemas" / "layeredGround"
 
 

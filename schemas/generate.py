@@ -1,21 +1,24 @@
 """Write the layeredGround USD schema from the parameter model.
 
-    python -m usd_layered_ground.schema_gen           # regenerate
-    python -m usd_layered_ground.schema_gen --check   # exit 1 when a file is stale
+    python schemas/generate.py           # regenerate
+    python schemas/generate.py --check   # write nothing; exit 1 when a file is stale
 
 :data:`usd_layered_ground.params.SPECS` is the one source of every property's
 name, type, fallback, ``doc`` (meaning, units, valid range) and
-``displayName``. From it this writes, in a source checkout:
+``displayName``. From it this writes, into the one schema folder,
+``usd_layered_ground/schemas/layeredGround/`` (package data: the wheel ships
+it and the package registers it on import; ``schemas/layeredGround`` is a
+symbolic link to it, the checkout's path for ``PXR_PLUGINPATH_NAME``):
 
-- ``schemas/layeredGround/schema.usda``: the two codeless
-  (``skipCodeGeneration``) single-apply API schemas, ``LayeredGroundAPI`` and
-  ``LayeredGroundColliderAPI``;
-- ``schemas/layeredGround/generatedSchema.usda`` and ``plugInfo.json``, made
-  from it by the ``usdGenSchema`` that ships inside usd-core (it needs
-  ``jinja2``), with plugInfo.json's ``@PLUG_INFO_...@`` placeholders set so
-  the plugin loads from its own folder;
-- a copy of those two in ``usd_layered_ground/schemas/layeredGround/``, the
-  package data an installed package registers on import.
+- ``schema.usda``: the two codeless (``skipCodeGeneration``) single-apply API
+  schemas, ``LayeredGroundAPI`` and ``LayeredGroundColliderAPI``;
+- ``generatedSchema.usda`` and ``plugInfo.json``, made from it by the
+  ``usdGenSchema`` that ships inside usd-core (it needs ``jinja2``), with
+  plugInfo.json's ``@PLUG_INFO_...@`` placeholders set so the plugin loads
+  from its own folder.
+
+It is a development tool: it lives beside the package, not in it, and writes
+only into the checkout it lives in.
 """
 
 from __future__ import annotations
@@ -24,20 +27,25 @@ import argparse
 import importlib.util
 import json
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
-from .params import COLLIDER_SPECS, SPECS, Spec, preset_names
-from .usdio import tokens
-from .usdio.plugin import SCHEMA_DIR as PACKAGE_DIR
-
 ROOT = Path(__file__).resolve().parents[1]
-#: The canonical schema folder of a source checkout (PXR_PLUGINPATH_NAME can name it).
-SOURCE_DIR = ROOT / "schemas" / "layeredGround"
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))  # this checkout's package, even when another is installed
+
+from usd_layered_ground.params import COLLIDER_SPECS, SPECS, Spec, preset_names  # noqa: E402
+from usd_layered_ground.usdio import tokens  # noqa: E402
+
+#: How to run this tool, for its messages.
+COMMAND = "python schemas/generate.py"
+#: The one schema folder: package data of this checkout's package.
+SOURCE_DIR = ROOT / "usd_layered_ground" / "schemas" / "layeredGround"
+#: The checkout's path for PXR_PLUGINPATH_NAME: a symbolic link to SOURCE_DIR.
+LINK = ROOT / "schemas" / "layeredGround"
 SCHEMA = "schema.usda"
 GENERATED = ("generatedSchema.usda", "plugInfo.json")
 #: plugInfo.json placeholders and what makes the plugin load from its own folder.
@@ -121,8 +129,8 @@ def schema_text() -> str:
     return f'''#usda 1.0
 (
     """The layeredGround schemas: a layered ground's parameters and its colliders.
-    Generated from usd_layered_ground/params.py by python -m usd_layered_ground.schema_gen:
-    edit params.py, not this file."""
+    Generated from usd_layered_ground/params/specs.py by {COMMAND}:
+    edit specs.py, not this file."""
     subLayers = [
         @usd/schema.usda@
     ]
@@ -201,36 +209,29 @@ def stale_files() -> list[str]:
         for f in fresh:
             if not _same(f, SOURCE_DIR / f.name):
                 stale.append(str((SOURCE_DIR / f.name).relative_to(ROOT)))
-        for name in GENERATED:
-            copy = PACKAGE_DIR / name
-            if not copy.is_file() or copy.read_bytes() != (SOURCE_DIR / name).read_bytes():
-                stale.append(str(copy.relative_to(ROOT)))
+    if LINK.resolve() != SOURCE_DIR.resolve():
+        stale.append(f"{LINK.relative_to(ROOT)} (not a link to {SOURCE_DIR.relative_to(ROOT)})")
     return stale
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m usd_layered_ground.schema_gen",
+    parser = argparse.ArgumentParser(prog=COMMAND,
                                      description=__doc__.split("\n\n")[0])
     parser.add_argument("--check", action="store_true",
                         help="write nothing; exit 1 when a committed file is stale")
     args = parser.parse_args(argv)
-    if not SOURCE_DIR.parent.is_dir():
-        print(f"schema_gen: {SOURCE_DIR.parent} not found; run it in a source checkout",
-              file=sys.stderr)
-        return 2
     if args.check:
         stale = stale_files()
         for f in stale:
             print(f"stale: {f}")
         if stale:
-            print("run: python -m usd_layered_ground.schema_gen", file=sys.stderr)
+            print(f"run: {COMMAND}", file=sys.stderr)
         return 1 if stale else 0
     for f in generate(SOURCE_DIR):
         print(f"wrote {f.relative_to(ROOT)}")
-    PACKAGE_DIR.mkdir(parents=True, exist_ok=True)
-    for name in GENERATED:
-        shutil.copyfile(SOURCE_DIR / name, PACKAGE_DIR / name)
-        print(f"wrote {(PACKAGE_DIR / name).relative_to(ROOT)}")
+    if not LINK.is_symlink() and not LINK.exists():
+        LINK.symlink_to(os.path.relpath(SOURCE_DIR, LINK.parent), target_is_directory=True)
+        print(f"linked {LINK.relative_to(ROOT)} -> {SOURCE_DIR.relative_to(ROOT)}")
     return 0
 
 
