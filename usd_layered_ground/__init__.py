@@ -6,8 +6,13 @@ grid layers whose faces turn transparent where a collider carves them, whose
 rim normals face the collider, and whose top layer is displaced by rings of
 heights smoothed with an adaptive box filter.
 
-``usd_layered_ground.core`` is pure numpy; ``usd_layered_ground.usdio`` is the
-only code that touches ``pxr``; ``usd_layered_ground.baker`` joins the two.
+The Python API (:mod:`usd_layered_ground.api`, see docs/api.md)::
+
+    import usd_layered_ground as lg
+    report = lg.bake("shot.usda", "out.usdc", preset="snow", overwrite=True)
+
+``usd_layered_ground.core`` is pure numpy; only ``usd_layered_ground.usdio``
+imports ``pxr``; ``usd_layered_ground.baker`` joins the two (docs/architecture.md).
 
 Importing the package registers the ``layeredGround`` USD schema plugin
 (``LayeredGroundAPI``, ``LayeredGroundColliderAPI``) with USD, before any
@@ -23,3 +28,23 @@ from .usdio import plugin as _plugin  # noqa: E402
 
 # Before any stage is opened: USD reads schemas once, when its registry is built.
 _plugin.register()
+
+#: The API's names, imported on first use so that ``import usd_layered_ground``
+#: stays light (a DCC or a Dask worker may only want the parameters).
+_API = {"bake": "api", "read_input": "api", "init": "api", "BakeReport": "baker",
+        "BakeRequest": "baker", "Baker": "baker", "BakeInput": "usdio.read", "errors": None}
+
+__all__ = ["__version__", "CONTRACT_VERSION", *_API]
+
+
+def __getattr__(name: str):
+    if name in _API:
+        import importlib
+
+        module = _API[name]
+        if module is None:
+            return importlib.import_module(f"{__name__}.{name}")
+        value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -23,8 +23,7 @@ from typing import Any
 
 from .baker import BakeReport, BakeRequest, Baker, ProgressFn
 from .init import InitResult, init_stage
-from .errors import ParameterError
-from .params import SPEC_BY_NAME, ParamSources, Source, load_params_file
+from .params import ParamSources, Source, load_params_file
 from .usdio.read import BakeInput, read_input as _read_input
 
 PathLike = str | os.PathLike
@@ -34,10 +33,6 @@ def param_sources(*, preset: str | None = None, params_file: PathLike | None = N
                   **params: Any) -> ParamSources:
     """The parameter sources of a call: ``params_file`` below the stage's own
     values, ``preset`` and every keyword above them (as flags rank)."""
-    unknown = sorted(set(params) - set(SPEC_BY_NAME))
-    if unknown:
-        raise ParameterError(f"unknown parameter keyword(s) {', '.join(unknown)}; known: "
-                             f"{', '.join(SPEC_BY_NAME)}")
     below: list[Source] = []
     if params_file is not None:
         below.append((f"parameter file @{os.fspath(params_file)}@", load_params_file(params_file)))

@@ -1,0 +1,110 @@
+"""The Python API: the same bakes as the command line, the same exceptions, and
+no process state touched, so it runs in a worker thread or a DCC's Python."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import subprocess
+import sys
+import threading
+import warnings
+
+import pytest
+
+import usd_layered_ground as lg
+from usd_layered_ground.cli import main
+from usd_layered_ground.diff import diff_files
+from usd_layered_ground.errors import InputError, LayeredGroundError, ParameterError, UsageError
+
+SMALL = {"cell": 0.1, "layers": 3, "tile": 8}
+
+
+def test_api_bake_equals_the_command_line_bake(sample, tmp_path):
+    inp = sample("ball_drop")
+    a, b = tmp_path / "api.usdc", tmp_path / "cli.usdc"
+    report = lg.bake(inp, a, **SMALL)
+    assert isinstance(report, lg.BakeReport) and report.carved_faces > 0 and len(report.frames) == 36
+    assert main(["bake", str(inp), str(b), "--cell", "0.1", "--layers", "3", "--tile", "8", "-q"]) == 0
+    d = diff_files(str(a), str(b), rtol=0, atol=0)
+    assert d.count == 0, d.lines
+
+
+def test_keywords_rank_where_flags_rank(sample, tmp_path):
+    """Above a parameter file and the ground's authored layeredGround:* values, as flags are."""
+    inp = sample("ball_drop")  # its ground authors layerCount = 16
+    (tmp_path / "p.toml").write_text("layers = 9\nblend = 0.25\n")
+    got = lg.read_input(inp, params_file=tmp_path / "p.toml", layers=5)
+    assert got.params.layers == 5 and got.params.origin["layers"] == "keyword layers"
+    assert got.params.blend == 0.25  # the file's, where nothing stronger gives it
+    assert got.merged.cell is None and got.params.cell == pytest.approx(2.0 / 128)
+    assert got.ground.path == "/World/Ground" and [c.path for c in got.colliders] == ["/World/Ball"]
+    assert got.frames[0] == 1.0 and got.frames[-1] == 36.0
+    assert lg.read_input(inp, layer_count=7).params.layers == 7  # an attribute's name works too
+
+
+def test_api_errors_are_the_cli_exception_tree(sample, tmp_path):
+    with pytest.raises(InputError) as e:
+        lg.bake(tmp_path / "missing.usda", tmp_path / "o.usdc")
+    assert e.value.exit_code == 1 and "does not exist" in str(e.value)
+    with pytest.raises(ParameterError) as e:
+        lg.bake(sample("ball_drop"), tmp_path / "o.usdc", layers=0)
+    assert e.value.exit_code == 2 and "keyword layers" in str(e.value)
+    with pytest.raises(UsageError):
+        lg.bake(sample("ball_drop"), tmp_path / "o.usdc", no_such_parameter=1)
+    assert issubclass(UsageError, LayeredGroundError)
+    assert not (tmp_path / "o.usdc").exists() and not (tmp_path / "o.partial.usdc").exists()
+
+
+def _process_state():
+    return (warnings.showwarning, [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM,
+                                                                 signal.SIGPIPE)],
+            list(logging.getLogger().handlers), logging.getLogger().level)
+
+
+def test_a_bake_in_a_worker_thread_leaves_process_state_alone(sample, tmp_path):
+    """As a Dask worker thread would run it: no signal handler, warning hook or logging set up."""
+    before = _process_state()
+    box = {}
+
+    def work():
+        try:
+            with warnings.catch_warnings(record=True) as seen:
+                warnings.simplefilter("always")
+                box["report"] = lg.bake(sample("ball_drop"), tmp_path / "t.usdc", **SMALL)
+            box["warnings"] = seen
+        except BaseException as exc:  # pragma: no cover - shown by the assertion below
+            box["error"] = exc
+
+    t = threading.Thread(target=work)
+    t.start()
+    t.join()
+    assert "error" not in box, box.get("error")
+    assert box["report"].carved_faces > 0
+    assert _process_state() == before
+
+
+def test_the_cli_restores_the_process_state_it_sets(sample, tmp_path):
+    before = _process_state()
+    assert main(["bake", str(sample("ball_drop")), str(tmp_path / "o.usdc"), "--cell", "0.1",
+                 "--layers", "3", "-q"]) == 0
+    assert main(["info", str(tmp_path / "o.usdc")]) == 0
+    assert _process_state() == before
+
+
+def test_info_runs_with_sigpipe_at_its_default(sample, tmp_path, monkeypatch, capsys):
+    """`usdlayer info BAKE | head` ends quietly: SIGPIPE kills it as it kills usdcat."""
+    from usd_layered_ground.commands import info
+
+    seen, before = [], signal.getsignal(signal.SIGPIPE)
+    assert before != signal.SIG_DFL  # Python ignores SIGPIPE and raises BrokenPipeError instead
+    monkeypatch.setattr(info, "run", lambda a: seen.append(signal.getsignal(signal.SIGPIPE)) or 0)
+    assert main(["info", str(tmp_path / "any.usdc")]) == 0
+    assert seen == [signal.SIG_DFL]
+    assert signal.getsignal(signal.SIGPIPE) == before  # restored afterwards
+
+
+def test_python_dash_m_is_usdlayer():
+    got = subprocess.run([sys.executable, "-m", "usd_layered_ground", "--version"],
+                         capture_output=True, text=True)
+    assert got.returncode == 0 and got.stdout.strip() == f"usdlayer {lg.__version__}"
