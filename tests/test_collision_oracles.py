@@ -239,7 +239,7 @@ def test_mesh_rim_normals_face_the_mesh(tmp_path):
     """A mesh's rim normal is minus its nearest triangle's normal: on a fine
     icosphere, within a facet of minus the sphere's own normal."""
     from .conftest import read_layer
-    from usd_layered_ground.core.rules import rim_vertices
+    from usd_layered_ground.core.rules import rim_vertices_stack
 
     ball = trimesh.creation.icosphere(subdivisions=4, radius=0.15)
     inp = tmp_path / "in.usda"
@@ -253,7 +253,7 @@ def test_mesh_rim_normals_face_the_mesh(tmp_path):
     stage = Usd.Stage.Open(str(out))
     for k in (2, 4):
         _, carved, n = read_layer(stage, k, 2.0)
-        jj, ii = np.nonzero(rim_vertices(carved))
+        jj, ii = np.nonzero(rim_vertices_stack(carved[None])[0])
         p = np.stack([g.vertex_x[ii], g.vertex_y[jj], np.full(len(ii), -k * g.spacing)], axis=1)
         expect = -p / np.linalg.norm(p, axis=1, keepdims=True)
         assert len(jj) > 10

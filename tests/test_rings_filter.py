@@ -6,8 +6,20 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from usd_layered_ground.core.rings import (adaptive_filter, box_means, box_means_reference,
-                                           euclidean_distance, grid_rings, ring_lift)
+from usd_layered_ground.core.rings import adaptive_filter, box_means, euclidean_distance, grid_rings, ring_lift
+
+
+def box_means_reference(values: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """The slow, obvious loop that :func:`box_means` must agree with."""
+    v = np.asarray(values, dtype=np.float64)
+    out = v.copy()
+    nj, ni = v.shape
+    for j in range(nj):
+        for i in range(ni):
+            s = int(sizes[j, i])
+            if s > 0:
+                out[j, i] = v[max(j - s, 0):j + s + 1, max(i - s, 0):i + s + 1].mean()
+    return out
 
 
 def test_rings_on_a_5x5_grid_by_hand():

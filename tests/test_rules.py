@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 from pxr import Usd
 
+from scipy import ndimage
+
 from usd_layered_ground.core.rules import (ANGLED, DOWNWARD, LATERAL, NONE, UPWARD, classify,
-                                           rim_vertices)
+                                           rim_vertices_stack)
 from samples import authoring as A
 
 from .conftest import SAMPLES, read_layer, run_bake
@@ -42,17 +44,33 @@ def test_classify_motion_cases():
         classify(np.array([np.nan, 0, 0]), c, downward_angle=45)
 
 
+def rim_vertices(carved: np.ndarray) -> np.ndarray:
+    """The rim of one layer's carved faces plus one ring around it, the obvious
+    way: the vertices shared by a carved and an opaque face, and the opaque
+    vertices next to them (IV.4, Fig. 29)."""
+    nj, ni = carved.shape
+
+    def touch(faces):
+        v = np.zeros((nj + 1, ni + 1), dtype=bool)
+        for a in (0, 1):
+            for b in (0, 1):
+                v[a:a + nj, b:b + ni] |= faces
+        return v
+    rim = touch(carved) & touch(~carved)
+    return rim | (ndimage.binary_dilation(rim, structure=np.ones((3, 3), bool)) & ~touch(carved))
+
+
 def test_rim_vertices_by_hand():
     carved = np.zeros((4, 4), dtype=bool)
     carved[1:3, 1:3] = True  # a 2 x 2 hole: vertices 1..3 x 1..3, centre (2, 2) inside
-    sel = rim_vertices(carved)
+    sel = rim_vertices_stack(carved[None])[0]
+    assert np.array_equal(sel, rim_vertices(carved))
     assert not sel[2, 2], "a vertex of carved faces only is not on the rim"
     assert sel[1, 1] and sel[3, 3] and sel[1, 2], "the hole's outline is the rim"
     assert sel[0, 0] and sel[4, 4] and sel[0, 2], "one more ring around the rim"
 
 
 def test_stacked_rims_equal_one_layer_at_a_time():
-    from usd_layered_ground.core.rules import rim_vertices_stack
     rng = np.random.default_rng(5)
     carved = rng.random((6, 17, 23)) > 0.6
     assert np.array_equal(rim_vertices_stack(carved), np.stack([rim_vertices(c) for c in carved]))

@@ -51,12 +51,6 @@ class Posed:
     def ground_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self.corners.min(axis=0), self.corners.max(axis=0)
 
-    @property
-    def reference_point(self) -> np.ndarray:
-        """(3,) — the local origin in the ground frame: the point whose motion
-        gives the collider's velocity."""
-        return self.to_ground[:3, 3].copy()
-
     def to_local_points(self, p: np.ndarray) -> np.ndarray:
         """Ground-frame points (N, 3) float64 into the local frame, float64."""
         m = self.to_local

@@ -61,11 +61,6 @@ class Grid:
         t = self.tile
         return r * t, min(self.nv, (r + 1) * t), c * t, min(self.nu, (c + 1) * t)
 
-    def tiles_of_faces(self, j0: int, j1: int, i0: int, i1: int) -> tuple[range, range]:
-        """Tile rows and columns that hold any face of the half-open window."""
-        t = self.tile
-        return range(j0 // t, (j1 - 1) // t + 1), range(i0 // t, (i1 - 1) // t + 1)
-
     def tiles_of_vertices(self, j0: int, j1: int, i0: int, i1: int) -> tuple[range, range]:
         """Tile rows and columns holding any vertex of the half-open vertex window.
 

@@ -91,19 +91,6 @@ def box_means(values: np.ndarray, sizes: np.ndarray) -> np.ndarray:
     return out
 
 
-def box_means_reference(values: np.ndarray, sizes: np.ndarray) -> np.ndarray:
-    """The slow, obvious loop that :func:`box_means` must agree with."""
-    v = np.asarray(values, dtype=np.float64)
-    out = v.copy()
-    nj, ni = v.shape
-    for j in range(nj):
-        for i in range(ni):
-            s = int(sizes[j, i])
-            if s > 0:
-                out[j, i] = v[max(j - s, 0):j + s + 1, max(i - s, 0):i + s + 1].mean()
-    return out
-
-
 def adaptive_filter(heights: np.ndarray, rings: np.ndarray, *, sizes) -> np.ndarray:
     """Adaptive filtering (thesis III.2.5): each vertex of ring r becomes the
     mean of the (2 s_r + 1)^2 vertices around it; vertices outside the rings

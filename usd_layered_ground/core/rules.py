@@ -154,23 +154,15 @@ def _footprint(hits: list[LayerHit], vwin) -> np.ndarray | None:
 # Rim normals
 
 
-def rim_vertices(carved: np.ndarray) -> np.ndarray:
-    """(nj + 1, ni + 1) bool — rim of the carved faces plus one ring around it.
+def rim_vertices_stack(carved: np.ndarray) -> np.ndarray:
+    """(layers, nj + 1, ni + 1) bool — rim of the carved faces plus one ring
+    around it, in every layer of a stack at once.
 
-    carved : (nj, ni) bool — carved faces of one layer over a window
+    carved : (layers, nj, ni) bool — carved faces of each layer over a window
 
     The rim is the vertices shared by a carved and an opaque face (IV.4); the
     extra ring is the opaque vertices next to the rim (Fig. 29).
     """
-    touch_carved = _vertices_of_faces(carved)
-    touch_open = _vertices_of_faces(~carved)
-    rim = touch_carved & touch_open
-    around = ndimage.binary_dilation(rim, structure=np.ones((3, 3), bool)) & ~touch_carved
-    return rim | around
-
-
-def rim_vertices_stack(carved: np.ndarray) -> np.ndarray:
-    """:func:`rim_vertices` of every layer of a (layers, nj, ni) stack at once."""
     nk, nj, ni = carved.shape
     touch_carved = np.zeros((nk, nj + 1, ni + 1), dtype=bool)
     touch_open = np.zeros_like(touch_carved)

@@ -35,7 +35,7 @@ def _safe_unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 class Sphere:
-    kind = "Sphere"
+    """A sphere of ``radius`` about the local origin."""
 
     def __init__(self, radius: float):
         self.radius = float(radius)
@@ -53,7 +53,7 @@ class Sphere:
 
 
 class Cube:
-    kind = "Cube"
+    """An axis-aligned cube of edge ``size`` about the local origin."""
 
     def __init__(self, size: float):
         self.half = 0.5 * float(size)
@@ -113,7 +113,7 @@ class _Axial:
 
 
 class Cylinder(_Axial):
-    kind = "Cylinder"
+    """USD Cylinder: ``height`` along ``axis``, about the local origin."""
 
     def contains(self, p: np.ndarray) -> np.ndarray:
         a, rad = self._split(p)
@@ -138,8 +138,6 @@ class Cylinder(_Axial):
 
 class Capsule(_Axial):
     """USD Capsule: ``height`` is the spine length, without the two caps."""
-
-    kind = "Capsule"
 
     def _spine(self, p: np.ndarray) -> np.ndarray:
         a = np.clip(p[:, self.axis], -0.5 * self.height, 0.5 * self.height)
@@ -228,11 +226,9 @@ class MeshShape:
         instead of an embree scene rebuilt at every sample
     """
 
-    kind = "Mesh"
 
     def __init__(self, vertices: np.ndarray, triangles: np.ndarray, *, name: str = "mesh",
                  topology: Topology | None = None, deforming: bool = False):
-        self.name = name
         self.deforming = deforming
         v = np.asarray(vertices, dtype=np.float64)
         t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)

@@ -64,10 +64,6 @@ class GroundState:
                 self._dirty[(k, r, c)].add(OPACITY)
         return n
 
-    def carved(self, layer: int) -> np.ndarray:
-        """(nv, nu) bool — carved faces of a layer (a fresh array)."""
-        return self.opacity[layer] == 0
-
     # -- normals ---------------------------------------------------------
     def _tile_vertex_range(self, r: int, c: int) -> tuple[int, int, int, int]:
         j0, j1, i0, i1 = self.grid.tile_faces(r, c)
