@@ -1,27 +1,57 @@
 """Collider shapes in their own local frame.
 
-Every shape answers three questions about points given in its local frame, in
-float64 (thesis III.2.1: a face is in collision when its centre is inside):
+Every shape is a :class:`Shape`: it answers three questions about points
+given in its local frame, in float64 (thesis III.2.1: a face is in collision
+when its centre is inside).
 
-- ``contains(points) -> (N,) bool``
-- ``closest(points) -> (surface points (N, 3), outward unit normals (N, 3))``
-- ``bounds() -> (lo (3,), hi (3,))``
-
-The implicit shapes are exact and analytic. :class:`MeshShape` ray-casts with
-embree for watertight meshes (concave-safe: the sign of the first hit's normal
-along a ray) and falls back to the generalized winding number for open ones.
+The implicit shapes (:class:`Sphere`, :class:`Cube`, :class:`Cylinder`,
+:class:`Capsule`) are exact and analytic. :class:`MeshShape` ray-casts with
+embree for watertight meshes and falls back to the generalized winding number
+for open ones (the queries live in :mod:`.mesh`).
 """
 
 from __future__ import annotations
 
-import math
 import warnings
-from dataclasses import dataclass
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
 from ..errors import BakeError
 from .grid import column_bounds
+from .mesh import (Topology, closest_on_triangles, embree_scene, mesh_topology, ray_inside,
+                   require_embree, winding_numbers)
+
+__all__ = ["Bounds", "Capsule", "Closest", "Cube", "Cylinder", "MeshShape", "Shape", "Sphere",
+           "Topology", "mesh_topology", "require_embree", "warn_mesh_quality"]
+
+
+class Bounds(NamedTuple):
+    """An axis-aligned bound."""
+
+    lo: np.ndarray  #: (3,) float64 — lowest corner
+    hi: np.ndarray  #: (3,) float64 — highest corner
+
+
+class Closest(NamedTuple):
+    """Answer of :meth:`Shape.closest` for N query points."""
+
+    points: np.ndarray  #: (N, 3) float64 — the nearest surface point of each
+    normals: np.ndarray  #: (N, 3) float64 — the outward unit normal there
+
+
+class Shape(Protocol):
+    """What the core asks of a collider shape, all in its local frame."""
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        """(N,) bool — points (N, 3) inside the shape or on its surface."""
+
+    def closest(self, p: np.ndarray) -> Closest:
+        """The nearest surface point of each point (N, 3), and the outward normal there."""
+
+    def bounds(self) -> Bounds:
+        """The shape's local bound."""
+
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 #: Guard against division by zero at a shape's exact centre or axis.
@@ -43,13 +73,13 @@ class Sphere:
     def contains(self, p: np.ndarray) -> np.ndarray:
         return np.einsum("ij,ij->i", p, p) <= self.radius * self.radius
 
-    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def closest(self, p: np.ndarray) -> Closest:
         n = _safe_unit(p, np.array([0.0, 0.0, 1.0]))
-        return n * self.radius, n
+        return Closest(n * self.radius, n)
 
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def bounds(self) -> Bounds:
         r = self.radius
-        return np.full(3, -r), np.full(3, r)
+        return Bounds(np.full(3, -r), np.full(3, r))
 
 
 class Cube:
@@ -61,14 +91,14 @@ class Cube:
     def contains(self, p: np.ndarray) -> np.ndarray:
         return np.all(np.abs(p) <= self.half, axis=1)
 
-    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def closest(self, p: np.ndarray) -> Closest:
         return _box_closest(p, np.full(3, self.half))
 
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.full(3, -self.half), np.full(3, self.half)
+    def bounds(self) -> Bounds:
+        return Bounds(np.full(3, -self.half), np.full(3, self.half))
 
 
-def _box_closest(p: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _box_closest(p: np.ndarray, half: np.ndarray) -> Closest:
     """Closest surface point and outward normal of an axis-aligned box."""
     q = np.clip(p, -half, half)
     outside = np.any(np.abs(p) > half, axis=1)
@@ -88,7 +118,7 @@ def _box_closest(p: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarra
         ni[rows, ax] = sign
         q[ins] = qi
         n[ins] = ni
-    return q, n
+    return Closest(q, n)
 
 
 class _Axial:
@@ -119,7 +149,7 @@ class Cylinder(_Axial):
         a, rad = self._split(p)
         return (np.abs(a) <= 0.5 * self.height) & (np.einsum("ij,ij->i", rad, rad) <= self.radius ** 2)
 
-    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def closest(self, p: np.ndarray) -> Closest:
         a, rad = self._split(p)
         rho = np.linalg.norm(rad, axis=1)
         unit = _safe_unit(rad, np.array([1.0, 0.0]))
@@ -128,12 +158,12 @@ class Cylinder(_Axial):
                               np.array([self.radius, 0.5 * self.height, 1.0]))
         q = self._join(q2[:, 1], unit * q2[:, :1])
         n = self._join(n2[:, 1], unit * n2[:, :1])
-        return q, n
+        return Closest(q, n)
 
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def bounds(self) -> Bounds:
         hi = np.full(3, self.radius)
         hi[self.axis] = 0.5 * self.height
-        return -hi, hi
+        return Bounds(-hi, hi)
 
 
 class Capsule(_Axial):
@@ -149,70 +179,21 @@ class Capsule(_Axial):
         d = p - self._spine(p)
         return np.einsum("ij,ij->i", d, d) <= self.radius ** 2
 
-    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def closest(self, p: np.ndarray) -> Closest:
         s = self._spine(p)
         fallback = np.zeros(3)
         fallback[self._others[0]] = 1.0
         n = _safe_unit(p - s, fallback)
-        return s + n * self.radius, n
+        return Closest(s + n * self.radius, n)
 
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def bounds(self) -> Bounds:
         hi = np.full(3, self.radius)
         hi[self.axis] = 0.5 * self.height + self.radius
-        return -hi, hi
+        return Bounds(-hi, hi)
 
 
-def require_embree() -> None:
-    """Fail loudly when embree is missing: trimesh's fallback is pure Python
-    and takes gigabytes and seconds."""
-    try:
-        import embreex  # noqa: F401
-        from embreex import rtcore_scene  # noqa: F401
-    except Exception as exc:  # pragma: no cover - depends on the machine
-        raise BakeError(
-            f"mesh colliders need embree through the 'embreex' package, which failed to "
-            f"import ({exc}); reinstall it with: pip install embreex") from None
-
-
-#: Ray directions for the inside test: skewed so that rays from a regular grid
-#: rarely graze mesh edges; three rays vote, which also survives one edge hit.
-_RAY_DIRS = np.array([[0.2113, 0.3469, 0.9138], [-0.6081, 0.7433, -0.2786],
-                      [0.8124, -0.3279, -0.4821]])
-_RAY_DIRS /= np.linalg.norm(_RAY_DIRS, axis=1, keepdims=True)
-
-
-@dataclass(frozen=True)
-class Topology:
-    """What a mesh's connectivity says, checked once per topology (not per frame)."""
-
-    watertight: bool  #: closed and consistently wound
-    flip: bool  #: wound inward: flip every triangle
-
-
-def mesh_topology(vertices: np.ndarray, triangles: np.ndarray) -> Topology:
-    """Whether a mesh is closed and consistently wound, and whether inward.
-
-    Closed: every edge is shared by exactly two faces. Consistently wound:
-    those two faces traverse it in opposite directions, so no directed edge
-    appears twice. Inward: the signed volume (the divergence theorem, about
-    the centroid) is negative. The same answers as trimesh's is_watertight,
-    is_winding_consistent and volume (tested), without its half-second import.
-    """
-    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-    if len(t) == 0:
-        return Topology(False, False)
-    n = int(t.max()) + 1
-    a, b = np.concatenate([t[:, 0], t[:, 1], t[:, 2]]), np.concatenate([t[:, 1], t[:, 2], t[:, 0]])
-    _, uses = np.unique(np.minimum(a, b) * n + np.maximum(a, b), return_counts=True)
-    directed = a * n + b
-    watertight = bool(np.all(uses == 2)) and len(np.unique(directed)) == len(directed)
-    if not watertight:
-        return Topology(False, False)
-    v = np.asarray(vertices, dtype=np.float64)
-    v = v - v.mean(axis=0)
-    p0, p1, p2 = np.take(v, t[:, 0], axis=0), np.take(v, t[:, 1], axis=0), np.take(v, t[:, 2], axis=0)
-    volume = float(np.einsum("ij,ij->", p0, np.cross(p1, p2))) / 6.0
-    return Topology(True, volume < 0)
+#: Triangles, nearest by centroid, examined exactly for each closest-point query.
+CLOSEST_CANDIDATES = 16
 
 
 class MeshShape:
@@ -283,19 +264,12 @@ class MeshShape:
             self._tris = np.take(self.vertices, self.triangles, axis=0)
         return self._tris
 
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._lo.copy(), self._hi.copy()
+    def bounds(self) -> Bounds:
+        return Bounds(self._lo.copy(), self._hi.copy())
 
     def _embree(self):
         if self._scene is None:
-            require_embree()
-            from embreex import rtcore_scene
-            from embreex.mesh_construction import TriangleMesh
-
-            scene = rtcore_scene.EmbreeScene()
-            # Float32 is safe here: these are local-frame coordinates.
-            TriangleMesh(scene, self.vertices.astype(np.float32), self.triangles.astype(np.int32))
-            self._scene = scene
+            self._scene = embree_scene(self.vertices, self.triangles)
         return self._scene
 
     def contains(self, p: np.ndarray) -> np.ndarray:
@@ -306,24 +280,12 @@ class MeshShape:
             return out
         pc = p[cand]
         if self.watertight:
-            out[cand] = self._contains_rays(pc)
+            out[cand] = ray_inside(self._embree(), pc)
         else:
             out[cand] = winding_numbers(pc, self.vertices, self.triangles) > 0.5
         return out
 
-    def _contains_rays(self, p: np.ndarray) -> np.ndarray:
-        scene = self._embree()
-        origins = p.astype(np.float32)
-        votes = np.zeros(len(p), dtype=np.int8)
-        for d in _RAY_DIRS:
-            dirs = np.broadcast_to(d.astype(np.float32), origins.shape).copy()
-            res = scene.run(origins, dirs, output=1)
-            hit = res["geomID"] >= 0
-            # Hitting a face from behind means the ray started inside.
-            votes += (hit & (res["Ng"] @ d.astype(np.float32) > 0)).astype(np.int8)
-        return votes >= 2
-
-    def closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def closest(self, p: np.ndarray) -> Closest:
         """Nearest surface point and the unit normal of the nearest triangle.
 
         The candidates are the ``CLOSEST_CANDIDATES`` triangles whose centroids
@@ -337,7 +299,7 @@ class MeshShape:
 
         p = np.asarray(p, dtype=np.float64)
         if len(p) == 0:
-            return np.zeros((0, 3)), np.zeros((0, 3))
+            return Closest(np.zeros((0, 3)), np.zeros((0, 3)))
         tris = self.tris
         if self._centroids is None:
             # an unbalanced tree builds twice as fast and queries as fast
@@ -362,69 +324,8 @@ class MeshShape:
             n[flat] = d
             length[flat] = np.linalg.norm(d, axis=1)
         n /= np.maximum(length, _TINY)[:, None]
-        return q, n
+        return Closest(q, n)
 
-
-#: Triangles, nearest by centroid, examined exactly for each closest-point query.
-CLOSEST_CANDIDATES = 16
-
-
-def closest_on_triangles(p, a, b, c):
-    """Closest point on triangles (a, b, c) to points p, and its squared distance.
-
-    All arrays (..., 3) float64; Ericson's region test, vectorized.
-    """
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = np.einsum("...k,...k", ab, ap), np.einsum("...k,...k", ac, ap)
-    bp = p - b
-    d3, d4 = np.einsum("...k,...k", ab, bp), np.einsum("...k,...k", ac, bp)
-    cp = p - c
-    d5, d6 = np.einsum("...k,...k", ab, cp), np.einsum("...k,...k", ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = va + vb + vc
-        v = np.where(denom != 0, vb / denom, 0.0)
-        w = np.where(denom != 0, vc / denom, 0.0)
-        q = a + ab * v[..., None] + ac * w[..., None]  # inside the face
-        # edges
-        t_ab = np.where(d1 - d3 != 0, d1 / (d1 - d3), 0.0)
-        t_ac = np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0)
-        t_bc = np.where((d4 - d3) + (d5 - d6) != 0, (d4 - d3) / ((d4 - d3) + (d5 - d6)), 0.0)
-    on_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-    on_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-    on_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
-    q = np.where(on_bc[..., None], b + (c - b) * t_bc[..., None], q)
-    q = np.where(on_ac[..., None], a + ac * t_ac[..., None], q)
-    q = np.where(on_ab[..., None], a + ab * t_ab[..., None], q)
-    # vertices
-    q = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, q)
-    q = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, q)
-    q = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, q)
-    d = p - q
-    return q, np.einsum("...k,...k", d, d)
-
-
-def winding_numbers(p: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
-                    *, chunk: int = 1 << 22) -> np.ndarray:
-    """(N,) float64 — generalized winding number of each point (van Oosterom and
-    Strackee's solid angle). About 1 inside a closed mesh, 0 outside, and a
-    smooth, robust in-between near holes of an open one.
-    """
-    out = np.zeros(len(p))
-    tris = vertices[triangles]  # (T, 3, 3)
-    step = max(1, chunk // max(1, len(tris)))
-    for s in range(0, len(p), step):
-        a = tris[None, :, 0, :] - p[s:s + step, None, :]
-        b = tris[None, :, 1, :] - p[s:s + step, None, :]
-        c = tris[None, :, 2, :] - p[s:s + step, None, :]
-        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
-        det = np.einsum("ptk,ptk->pt", a, np.cross(b, c))
-        den = (la * lb * lc + np.einsum("ptk,ptk->pt", a, b) * lc
-               + np.einsum("ptk,ptk->pt", b, c) * la + np.einsum("ptk,ptk->pt", c, a) * lb)
-        out[s:s + step] = np.arctan2(det, den).sum(axis=1) / (2 * math.pi)
-    return out
 
 
 def warn_mesh_quality(shape: MeshShape, prim: str) -> None:
