@@ -9,13 +9,14 @@ grown by one face: the thesis's grown-selection window.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import NamedTuple
 
 import numpy as np
 
 from .grid import Grid
+from .shapes import Bounds, MeshShape, Shape
 
 #: A collider that moves more than this fraction of a cell between two samples
 #: is sampled again in between, so the tunnel it leaves has no gaps.
@@ -24,17 +25,21 @@ SUBSTEP_FRACTION = 0.5
 
 @dataclass
 class Posed:
-    """A collider at one instant, in the ground frame.
+    """A collider at one instant, in the ground frame."""
 
-    name : str — the prim path, for messages
-    shape : a shape from :mod:`.shapes`, in the collider's local frame
-    to_ground : (4, 4) float64 — local to ground frame, column vectors
-    """
+    name: str  #: the prim path, for messages and to order colliders
+    shape: Shape  #: in the collider's local frame
+    to_ground: np.ndarray  #: (4, 4) float64 — local to ground frame, column vectors
+    #: (V, 3) float64 — a mesh collider's points in the ground frame (None for
+    #: the analytic shapes): a deforming mesh is tested there, and sub-steps
+    #: follow the farthest moving point
+    ground_vertices: np.ndarray | None = None
 
-    name: str
-    shape: Any
-    to_ground: np.ndarray
-    extra: dict = field(default_factory=dict)
+    @property
+    def extra(self) -> "_ExtraSlots":
+        """``posed.extra["ground_vertices"] = v`` sets :attr:`ground_vertices`
+        (the spelling of earlier callers; prefer the attribute)."""
+        return _ExtraSlots(self)
 
     @cached_property
     def to_local(self) -> np.ndarray:
@@ -47,9 +52,17 @@ class Posed:
         c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         return c @ self.to_ground[:3, :3].T + self.to_ground[:3, 3]
 
+    @property
+    def centre(self) -> np.ndarray:
+        """(3,) float64 — the centre of :attr:`ground_bounds`: the point whose
+        motion between two frames is the collider's velocity."""
+        lo, hi = self.ground_bounds
+        return 0.5 * (lo + hi)
+
     @cached_property
-    def ground_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.corners.min(axis=0), self.corners.max(axis=0)
+    def ground_bounds(self) -> Bounds:
+        """The ground-frame bound of the local bound's corners."""
+        return Bounds(self.corners.min(axis=0), self.corners.max(axis=0))
 
     def to_local_points(self, p: np.ndarray) -> np.ndarray:
         """Ground-frame points (N, 3) float64 into the local frame, float64."""
@@ -60,6 +73,16 @@ class Posed:
         """Local-frame normals (N, 3) into unit ground-frame normals."""
         g = n @ self.to_local[:3, :3]  # inverse transpose of to_ground
         return g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-300)
+
+
+class _ExtraSlots:
+    def __init__(self, posed: Posed):
+        self._posed = posed
+
+    def __setitem__(self, key: str, value: np.ndarray) -> None:
+        if key != "ground_vertices":
+            raise KeyError(key)
+        self._posed.ground_vertices = value
 
 
 @dataclass
@@ -105,8 +128,8 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
     ks = np.arange(k0, k1 + 1)
     nj, ni, nk = j1 - j0, i1 - i0, len(ks)
     shape = posed.shape
-    if getattr(shape, "deforming", False) and shape.watertight:
-        tris = np.take(posed.extra["ground_vertices"], shape.triangles, axis=0)  # (T, 3, 3); take: 4x faster
+    if isinstance(shape, MeshShape) and shape.deforming and shape.watertight:
+        tris = np.take(posed.ground_vertices, shape.triangles, axis=0)  # (T, 3, 3); take: 4x faster
         heights = hc[None, :, :] - s * ks[:, None, None]
         return _hits(ks, win, columns_inside(tris, xs, ys, heights))
     pts = np.empty((nk, nj, ni, 3))
@@ -194,15 +217,18 @@ def columns_inside(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np
     return out
 
 
-def substep_count(prev: Posed, cur: Posed, cell: float, max_substeps: int) -> tuple[int, bool]:
-    """Samples needed between two poses so no point moves more than half a cell.
+class Substeps(NamedTuple):
+    """Answer of :func:`substep_count`."""
 
-    Returns ``(n, capped)``: sample at ``t_prev + k (t - t_prev) / n`` for
-    k = 1..n; ``capped`` is true when ``max_substeps`` limited n.
-    """
+    count: int  #: sample at ``t_prev + k (t - t_prev) / count`` for k = 1..count
+    capped: bool  #: true when ``max_substeps`` limited the count
+
+
+def substep_count(prev: Posed, cur: Posed, cell: float, max_substeps: int) -> Substeps:
+    """Samples needed between two poses so no point moves more than half a cell."""
     disp = float(np.max(np.linalg.norm(cur.corners - prev.corners, axis=1)))
-    pv, cv = prev.extra.get("ground_vertices"), cur.extra.get("ground_vertices")
+    pv, cv = prev.ground_vertices, cur.ground_vertices
     if pv is not None and cv is not None and pv.shape == cv.shape:
         disp = max(disp, float(np.max(np.linalg.norm(cv - pv, axis=1))))
     n = max(1, math.ceil(disp / (SUBSTEP_FRACTION * cell) - 1e-9))
-    return min(n, max_substeps), n > max_substeps
+    return Substeps(min(n, max_substeps), n > max_substeps)
