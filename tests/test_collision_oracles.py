@@ -239,7 +239,7 @@ def test_mesh_rim_normals_face_the_mesh(tmp_path):
     """A mesh's rim normal is minus its nearest triangle's normal: on a fine
     icosphere, within a facet of minus the sphere's own normal."""
     from .conftest import read_layer
-    from usd_layered_ground.core.rules import rim_vertices_stack
+    from usd_layered_ground.core.rim import rim_vertices_stack
 
     ball = trimesh.creation.icosphere(subdivisions=4, radius=0.15)
     inp = tmp_path / "in.usda"

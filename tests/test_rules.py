@@ -10,8 +10,8 @@ from pxr import Usd
 
 from scipy import ndimage
 
-from usd_layered_ground.core.rules import (ANGLED, DOWNWARD, LATERAL, NONE, UPWARD, classify,
-                                           rim_vertices_stack)
+from usd_layered_ground.core.motion import ANGLED, DOWNWARD, LATERAL, NONE, UPWARD, classify
+from usd_layered_ground.core.rim import rim_vertices_stack
 from samples import authoring as A
 
 from .conftest import SAMPLES, read_layer, run_bake

@@ -106,6 +106,47 @@ def _hits(ks: np.ndarray, win: tuple[int, int, int, int], inside: np.ndarray) ->
     return [LayerHit(int(ks[n]), win, inside[n], inside, k0) for n in np.flatnonzero(any_k).tolist()]
 
 
+def vertex_window(grid: Grid, posed: Posed, grow: int) -> tuple[int, int, int, int] | None:
+    """Vertices ``(j0, j1, i0, i1)`` (half-open) of the faces under a collider's
+    ground bound grown by ``grow`` faces, or None off the grid."""
+    lo, hi = posed.ground_bounds
+    fw = grid.face_window(lo[0], lo[1], hi[0], hi[1], grow=grow)
+    if fw is None:
+        return None
+    j0, j1, i0, i1 = fw
+    return j0, j1 + 1, i0, i1 + 1
+
+
+def hit_mask(hits: list[LayerHit], layer: int, vwin: tuple[int, int, int, int]) -> np.ndarray | None:
+    """(j1 - j0 - 1, i1 - i0 - 1) bool — faces of ``layer`` that any of ``hits``
+    covers, over the faces of the vertex window ``vwin``; None when no hit is
+    of that layer."""
+    j0, j1, i0, i1 = vwin
+    out = None
+    for h in hits:
+        if h.layer != layer:
+            continue
+        a0, a1, b0, b1 = h.window
+        if out is None:
+            out = np.zeros((j1 - j0 - 1, i1 - i0 - 1), dtype=bool)
+        ja, jb = max(a0, j0), min(a1, j1 - 1)
+        ia, ib = max(b0, i0), min(b1, i1 - 1)
+        if ja < jb and ia < ib:
+            out[ja - j0:jb - j0, ia - i0:ib - i0] |= h.mask[ja - a0:jb - a0, ia - b0:ib - b0]
+    return out
+
+
+def footprint(hits: list[LayerHit], vwin: tuple[int, int, int, int]) -> np.ndarray | None:
+    """Faces hit in any layer, projected onto the faces of the vertex window
+    ``vwin`` (as :func:`hit_mask`); None when there is no hit."""
+    out = None
+    for k in sorted({h.layer for h in hits}):
+        m = hit_mask(hits, k, vwin)
+        if m is not None:
+            out = m if out is None else out | m
+    return out
+
+
 def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit]:
     """Faces of every layer whose centre is inside ``posed``.
 

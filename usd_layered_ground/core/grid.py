@@ -110,6 +110,16 @@ def column_bounds(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             np.array([p[:, d].max() for d in cols], dtype=p.dtype))
 
 
+def vertices_of_faces(faces: np.ndarray) -> np.ndarray:
+    """(nj + 1, ni + 1) bool — vertices of any true face of (nj, ni)."""
+    v = np.zeros((faces.shape[0] + 1, faces.shape[1] + 1), dtype=bool)
+    v[:-1, :-1] |= faces
+    v[1:, :-1] |= faces
+    v[:-1, 1:] |= faces
+    v[1:, 1:] |= faces
+    return v
+
+
 def face_centre_heights(rest: np.ndarray) -> np.ndarray:
     """(nv, nu) float64 — mean rest height of each face's four corners.
 

@@ -1,0 +1,124 @@
+"""Top-layer displacement (thesis III.2.4, III.2.5, IV.5.3, IV.6).
+
+- Rings grown around the top layer's contact region are lifted by their
+  translation heights, scaled by the penetration depth (IV.6.1), smoothed by
+  the adaptive filter (III.2.5) and gated by the motion case (IV.6).
+- Upward motion from below (IV.6.3): the top layer bulges in the shape of the
+  collider's footprint before the collider breaks through.
+
+Each collider proposes heights from the frame's starting state;
+:func:`~.rules.apply_rules` combines the proposals.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy import ndimage
+
+from .collision import footprint, hit_mask, vertex_window
+from .grid import rest_normals, vertices_of_faces
+from .motion import DOWNWARD, UPWARD, ColliderFrame, gate_heights
+from .rings import adaptive_filter, euclidean_distance, grid_rings, ring_lift
+from .rule_params import RuleParams
+from .state import GroundState
+
+
+class DisplacementProposal(NamedTuple):
+    """The top-layer heights one collider asks for, over a vertex window."""
+
+    window: tuple[int, int, int, int]  #: (j0, j1, i0, i1) half-open vertex window
+    heights: np.ndarray  #: (j1 - j0, i1 - i0) float64 — displacement, never below the frame's start
+    changes: np.ndarray  #: (j1 - j0, i1 - i0) bool — the vertices this collider's rule may move
+
+
+def propose_displacement(state: GroundState, cf: ColliderFrame, rp: RuleParams,
+                         case: str) -> DisplacementProposal | None:
+    """This collider's proposed top-layer heights, or None when it asks for none.
+
+    A collider touching the top layer lifts rings around its contact; one
+    moving up (``case`` UPWARD) below the top layer, close enough, bulges it.
+    """
+    g = state.grid
+    vwin = vertex_window(g, cf.posed, grow=rp.margin)
+    if vwin is None or len(rp.ring_heights) == 0:
+        return None
+    top_faces = hit_mask(cf.hits, 0, vwin)
+    if top_faces is not None and top_faces.any():
+        return _ring_proposal(state, cf, rp, case, vwin, top_faces)
+    if case != UPWARD:
+        return None
+    return _bulge_proposal(state, cf, rp, vwin)
+
+
+def _ring_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams, case: str,
+                   vwin: tuple[int, int, int, int], top_faces: np.ndarray) -> DisplacementProposal:
+    """Rings around the top-layer contact, lifted, filtered and gated (IV.5.3, IV.6)."""
+    g = state.grid
+    j0, j1, i0, i1 = vwin
+    prev = state.displacement[j0:j1, i0:i1]
+    rest = state.rest[j0:j1, i0:i1]
+    xs, ys = g.vertex_x[i0:i1], g.vertex_y[j0:j1]
+    lo = cf.posed.ground_bounds.lo
+    contact = vertices_of_faces(top_faces)
+    # IV.6.1: the deeper the collider below the surface, the higher the rim.
+    depth = max(0.0, float(rest[contact].max()) - lo[2])
+    unit = depth * rp.scale * (1.0 - rp.compression)
+    if rp.euclidean:
+        dist = euclidean_distance(contact, g.du, g.dv, g.cell)
+        lift = ring_lift(dist, rp.ring_heights, euclidean=True) * unit
+        rings = np.where(contact, 0, np.minimum(np.ceil(dist), len(rp.ring_heights) + 1)).astype(np.int16)
+        rings[rings > len(rp.ring_heights)] = -1
+    else:
+        rings = grid_rings(contact, len(rp.ring_heights))
+        lift = ring_lift(rings, rp.ring_heights, euclidean=False) * unit
+    blocky = np.where(rings > 0, np.minimum(lift, rp.max_height), prev)
+    blocky[contact] = 0.0
+    target = np.minimum(adaptive_filter(blocky, rings, sizes=rp.filter_sizes), rp.max_height)
+    changes = rings > 0
+    gated = gate_heights(prev, target, DOWNWARD if case == UPWARD else case, xs, ys,
+                         cf.centre, cf.velocity, rp.blend)
+    return DisplacementProposal(vwin, np.where(changes, gated, prev), changes)
+
+
+def _bulge_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams,
+                    vwin: tuple[int, int, int, int]) -> DisplacementProposal | None:
+    """IV.6.3: from below, before breaching, bulge in the footprint's shape."""
+    g = state.grid
+    j0, j1, i0, i1 = vwin
+    foot = footprint(cf.hits, vwin)
+    if foot is None or not foot.any():
+        return None
+    prev = state.displacement[j0:j1, i0:i1]
+    rest = state.rest[j0:j1, i0:i1]
+    lo, hi = cf.posed.ground_bounds
+    fv = vertices_of_faces(foot)
+    gap = float(rest[fv].min()) - hi[2]
+    reach = max(hi[2] - lo[2], g.cell)
+    if gap <= 0 or gap >= reach:
+        return None
+    height = rp.max_height * (1.0 - gap / reach) * (1.0 - rp.compression)
+    inner = ndimage.distance_transform_edt(fv)
+    profile = inner / inner.max()  # highest at the centre, least at the edges
+    rings = grid_rings(fv, len(rp.ring_heights))
+    blocky = np.where(fv, height * profile, np.where(rings > 0, 0.0, prev))
+    # The footprint is filtered like ring 1; the rings around it like their own.
+    filt = adaptive_filter(blocky, np.where(fv, 1, rings), sizes=rp.filter_sizes)
+    target = np.minimum(filt, rp.max_height)
+    changes = fv | (rings > 0)
+    return DisplacementProposal(vwin, np.where(changes, np.maximum(prev, target), prev), changes)
+
+
+def top_normals(state: GroundState, vwin: tuple[int, int, int, int], locked: np.ndarray) -> None:
+    """Recompute the top layer's normals over a vertex window from its
+    displaced geometry, at the vertices ``locked`` does not hold."""
+    g = state.grid
+    j0, j1, i0, i1 = vwin
+    # one vertex more on each side, so the window's border takes central differences
+    a0, a1, b0, b1 = max(j0 - 1, 0), min(j1 + 1, g.nv + 1), max(i0 - 1, 0), min(i1 + 1, g.nu + 1)
+    h = state.rest[a0:a1, b0:b1] + state.displacement[a0:a1, b0:b1]
+    n = rest_normals(h, g.du, g.dv)[j0 - a0:j1 - a0, i0 - b0:i1 - b0]
+    free = ~locked[j0:j1, i0:i1]
+    vj, vi = np.nonzero(free)
+    state.set_normals(0, vj + j0, vi + i0, n[vj, vi])
