@@ -54,7 +54,7 @@ def test_ring_errors_and_empty_contact():
         grid_rings(np.ones((3, 3), bool), -1)
     assert (grid_rings(np.zeros((3, 3), bool), 3) == -1).all()
     with pytest.raises(ValueError):
-        adaptive_filter(np.zeros((3, 3)), np.zeros((3, 3), int), sizes=[0, 1])
+        adaptive_filter(np.zeros((3, 3)), np.zeros((3, 3), int), filter_sizes=[0, 1])
 
 
 def test_filter_on_a_delta():
@@ -63,12 +63,12 @@ def test_filter_on_a_delta():
     h = np.zeros((7, 7))
     h[3, 3] = 1.0
     rings = np.ones((7, 7), dtype=int)
-    out = adaptive_filter(h, rings, sizes=[1])
+    out = adaptive_filter(h, rings, filter_sizes=[1])
     assert out[3, 3] == pytest.approx(1 / 9)
     assert out[2, 2] == pytest.approx(1 / 9) and out[1, 1] == 0.0
     assert out.sum() == pytest.approx(1.0), "an interior box filter conserves the total"
     # ring 2 with size 2 spreads it over 25 vertices
-    out2 = adaptive_filter(h, np.full((7, 7), 2), sizes=[1, 2])
+    out2 = adaptive_filter(h, np.full((7, 7), 2), filter_sizes=[1, 2])
     assert out2[3, 3] == pytest.approx(1 / 25) and out2[2, 2] == pytest.approx(1 / 25)
     assert out2[1, 1] == pytest.approx(1 / 16), "boxes clip at the border and average what they hold"
 
@@ -79,7 +79,7 @@ def test_filter_leaves_contact_and_outside_untouched():
     rings = np.full((9, 9), -1)
     rings[3:6, 3:6] = 1
     rings[4, 4] = 0
-    out = adaptive_filter(h, rings, sizes=[2])
+    out = adaptive_filter(h, rings, filter_sizes=[2])
     untouched = rings <= 0
     assert np.array_equal(out[untouched], h[untouched])
     assert not np.allclose(out[rings == 1], h[rings == 1])

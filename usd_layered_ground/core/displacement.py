@@ -75,7 +75,7 @@ def _ring_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams, case: 
         lift = ring_lift(rings, rp.ring_heights, euclidean=False) * unit
     blocky = np.where(rings > 0, np.minimum(lift, rp.max_height), prev)
     blocky[contact] = 0.0
-    target = np.minimum(adaptive_filter(blocky, rings, sizes=rp.filter_sizes), rp.max_height)
+    target = np.minimum(adaptive_filter(blocky, rings, filter_sizes=rp.filter_sizes), rp.max_height)
     changes = rings > 0
     gated = gate_heights(prev, target, DOWNWARD if case == UPWARD else case, xs, ys,
                          cf.centre, cf.velocity, rp.blend)
@@ -104,7 +104,7 @@ def _bulge_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams,
     rings = grid_rings(fv, len(rp.ring_heights))
     blocky = np.where(fv, height * profile, np.where(rings > 0, 0.0, prev))
     # The footprint is filtered like ring 1; the rings around it like their own.
-    filt = adaptive_filter(blocky, np.where(fv, 1, rings), sizes=rp.filter_sizes)
+    filt = adaptive_filter(blocky, np.where(fv, 1, rings), filter_sizes=rp.filter_sizes)
     target = np.minimum(filt, rp.max_height)
     changes = fv | (rings > 0)
     return DisplacementProposal(vwin, np.where(changes, np.maximum(prev, target), prev), changes)
