@@ -61,11 +61,6 @@ class Grid:
         t = self.tile
         return r * t, min(self.nv, (r + 1) * t), c * t, min(self.nu, (c + 1) * t)
 
-    def tiles_of_faces(self, j0: int, j1: int, i0: int, i1: int) -> tuple[range, range]:
-        """Tile rows and columns that hold any face of the half-open window."""
-        t = self.tile
-        return range(j0 // t, (j1 - 1) // t + 1), range(i0 // t, (i1 - 1) // t + 1)
-
     def tiles_of_vertices(self, j0: int, j1: int, i0: int, i1: int) -> tuple[range, range]:
         """Tile rows and columns holding any vertex of the half-open vertex window.
 
@@ -113,6 +108,16 @@ def column_bounds(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     cols = range(p.shape[1])
     return (np.array([p[:, d].min() for d in cols], dtype=p.dtype),
             np.array([p[:, d].max() for d in cols], dtype=p.dtype))
+
+
+def vertices_of_faces(faces: np.ndarray) -> np.ndarray:
+    """(nj + 1, ni + 1) bool — vertices of any true face of (nj, ni)."""
+    v = np.zeros((faces.shape[0] + 1, faces.shape[1] + 1), dtype=bool)
+    v[:-1, :-1] |= faces
+    v[1:, :-1] |= faces
+    v[:-1, 1:] |= faces
+    v[1:, 1:] |= faces
+    return v
 
 
 def face_centre_heights(rest: np.ndarray) -> np.ndarray:
