@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from .core import collision, rules
+from .core import collision
+from .core.rule_params import RuleParams
 from .core.grid import Grid, face_centre_heights
 from .core.state import POINTS, GroundState
 from .core.step import ColliderMotion, step, substep_times, velocity
@@ -229,7 +230,7 @@ class Baker:
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
         run = session.run
-        rp = rules.RuleParams.from_params(self.params, g)
+        rp = RuleParams.from_params(self.params, g)
         try:
             report.warnings = session.start(self.request.resume)
             report.resumed_at = run.next

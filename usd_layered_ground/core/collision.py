@@ -35,12 +35,6 @@ class Posed:
     #: follow the farthest moving point
     ground_vertices: np.ndarray | None = None
 
-    @property
-    def extra(self) -> "_ExtraSlots":
-        """``posed.extra["ground_vertices"] = v`` sets :attr:`ground_vertices`
-        (the spelling of earlier callers; prefer the attribute)."""
-        return _ExtraSlots(self)
-
     @cached_property
     def to_local(self) -> np.ndarray:
         return np.linalg.inv(self.to_ground)
@@ -73,16 +67,6 @@ class Posed:
         """Local-frame normals (N, 3) into unit ground-frame normals."""
         g = n @ self.to_local[:3, :3]  # inverse transpose of to_ground
         return g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-300)
-
-
-class _ExtraSlots:
-    def __init__(self, posed: Posed):
-        self._posed = posed
-
-    def __setitem__(self, key: str, value: np.ndarray) -> None:
-        if key != "ground_vertices":
-            raise KeyError(key)
-        self._posed.ground_vertices = value
 
 
 @dataclass

@@ -11,7 +11,8 @@ hands the poses to :func:`step`, which changes the :class:`GroundState`:
    (III.2.4).
 
 The velocity rule lives here too (:func:`velocity`): a collider's velocity is
-the centre of its ground-frame bound now minus one frame ago.
+the centre of its ground-frame bound (:attr:`.collision.Posed.centre`) now
+minus one frame ago.
 """
 
 from __future__ import annotations
@@ -23,13 +24,9 @@ import numpy as np
 
 from . import collision, rules
 from .collision import Posed
+from .motion import ColliderFrame
+from .rule_params import RuleParams
 from .state import GroundState
-
-
-def centre(posed: Posed) -> np.ndarray:
-    """(3,) — a collider's reference point: the centre of its ground-frame bound."""
-    lo, hi = posed.ground_bounds
-    return 0.5 * (lo + hi)
 
 
 def velocity(before: Posed | None, now: Posed, after: Posed | None = None) -> np.ndarray:
@@ -37,9 +34,9 @@ def velocity(before: Posed | None, now: Posed, after: Posed | None = None) -> np
     ago; at a collider's first frame (``before`` None), the centre at the next
     frame minus now; zero when neither is known."""
     if before is not None:
-        return centre(now) - centre(before)
+        return now.centre - before.centre
     if after is not None:
-        return centre(after) - centre(now)
+        return after.centre - now.centre
     return np.zeros(3)
 
 
@@ -71,7 +68,7 @@ class FrameStats:
 
 
 def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMotion],
-         rp: rules.RuleParams, locked: np.ndarray, *, carved_total: float,
+         rp: RuleParams, locked: np.ndarray, *, carved_total: float,
          displaced_total: float) -> FrameStats:
     """Carve, then apply the rules, for one frame.
 
@@ -86,7 +83,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     t0 = time.perf_counter()
     frames = []
     for m in motions:
-        cf = rules.ColliderFrame(m.posed, m.velocity)
+        cf = ColliderFrame(m.posed, m.velocity)
         for _, posed in m.samples:
             hits = collision.collide(g, face_heights, posed)
             if hits:  # consecutive layers over one window: carved as one stack

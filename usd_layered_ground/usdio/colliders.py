@@ -138,7 +138,7 @@ class ColliderSource:
                                      f"at time {t:g} (its bound overflows)", path=self.path, time=t)
         if self.kind == "Mesh":
             v = shape.vertices
-            posed.extra["ground_vertices"] = v @ to_g[:3, :3].T + to_g[:3, 3]
+            posed.ground_vertices = v @ to_g[:3, :3].T + to_g[:3, 3]
         return posed
 
     def _bad_op(self, t: float) -> str:
