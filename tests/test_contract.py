@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdShade
 
 from samples import authoring as A
@@ -237,3 +238,101 @@ def test_every_frame_composes_to_the_ground_state(tmp_path, monkeypatch):
             m = np.array(mesh.ComputeLocalToWorldTransform(t))
             z = (np.asarray(mesh.GetPointsAttr().Get(t), np.float64) @ m[:3, :3] + m[3, :3])[:, 2]
             np.testing.assert_allclose(z, height.ravel(), atol=1e-6, err_msg=where)
+
+
+# --- usdio.contract: the names, and open_bake -------------------------------------------------
+def test_names_round_trip():
+    from usd_layered_ground.usdio import contract as C
+
+    for k in (0, 7, 999, 1234):
+        assert C.parse_layer_name(C.layer_name(k)) == k
+    for r, c in ((0, 0), (3, 12), (999, 1000)):
+        assert C.parse_tile_name(C.tile_name(r, c)) == (r, c)
+        for kind in ("displacement", "locked"):
+            assert C.parse_resume_attr_name(C.resume_attr_name(kind, r, c)) == (kind, r, c)
+    assert C.layer_name(2) == "Layer_002" and C.tile_name(1, 10) == "Tile_001_010"
+    assert C.tile_path(2, 1, 0) == "/LayeredGround/Layer_002/Tile_001_000"
+    assert C.rest_tile_path(1, 0) == "/LayeredGround/Rest/Tile_001_000"
+    assert C.material_path(3) == "/LayeredGround/Looks/Layer_003"
+    assert C.metadata_key(C.FRAME_RANGE) == "layeredGround:frameRange"
+    for other in ("Layer_", "Layer_01", "Layer_001x", "Rest", "Looks", "Tile_001", "Tile_001_002_003"):
+        assert C.parse_layer_name(other) is None and C.parse_tile_name(other) is None
+    assert C.layer_offset(0, 0.05) == 0.0 and C.layer_offset(3, 0.05) == -3 * 0.05
+    assert C.CONTRACT_VERSION in C.READ_VERSIONS
+
+
+def test_open_bake_reads_what_the_writer_wrote(tmp_path):
+    from usd_layered_ground.usdio import contract as C
+
+    inp = tmp_path / "in.usda"
+    _stop_and_go(inp)
+    out = tmp_path / "out.usdc"
+    report = run_bake(inp, out, cell=0.05, layers=3, tile=8)
+    bake = C.open_bake(out)
+    assert bake.grid == report.grid and bake.layers == 3 and bake.up == "Z"
+    assert bake.version == C.CONTRACT_VERSION and bake.has_rest and bake.frame_range == (1.0, 30.0)
+    assert bake.ground_prim == "/World/Ground" and bake.meters_per_unit == 1.0
+    assert bake.tiles() == [(r, c) for r in range(3) for c in range(3)]
+    assert bake.displacement_max_height == 3.0 * 0.05  # the default displacement_max, in spacings
+    stage = Usd.Stage.Open(str(out))
+    changed = {(k, r, c) for k in range(3) for r, c, _ in bake.tile_specs(k)}
+    assert changed and len(changed) < 3 * 9
+    for k in range(3):
+        assert bake.layer_offset(k) == C.layer_offset(k, bake.grid.spacing)
+        assert np.allclose(bake.layer_color(k), stage.GetAttributeAtPath(
+            f"{C.layer_path(k)}.primvars:displayColor").Get()[0])
+        for r, c in bake.tiles():
+            if (k, r, c) not in changed:  # at rest: the rest class's values
+                assert str(bake.tile_attr(k, r, c, "points").GetPrimPath()) == C.rest_tile_path(r, c)
+            # composed by Usd or read from the root layer alone, the same values
+            for name in ("holeIndices", "primvars:displayOpacity", "points"):
+                attr = stage.GetAttributeAtPath(f"{C.tile_path(k, r, c)}.{name}")
+                for t in (1.0, 12.0, 12.5, 30.0):
+                    got = np.asarray(bake.tile_value(k, r, c, name, t), np.float64)
+                    assert same(got, attr.Get(t)), f"{attr.GetPath()} at {t}"
+
+
+@pytest.mark.parametrize("edit, why", [
+    (lambda layer: layer.pseudoRoot.nameChildren.__delitem__("LayeredGround"),
+     "its root layer has no </LayeredGround> prim"),
+    (lambda layer: layer.GetPrimAtPath("/LayeredGround").ClearInfo("customData"),
+     "</LayeredGround> lacks the layeredGround:grid and layeredGround:frameRange customData"),
+    (lambda layer: layer.GetPrimAtPath("/LayeredGround").nameChildren.__delitem__("Layer_000"),
+     "</LayeredGround> has no </LayeredGround/Layer_000>"),
+])
+def test_open_bake_names_what_makes_a_file_no_bake(tmp_path, edit, why):
+    from usd_layered_ground.errors import InputError
+    from usd_layered_ground.usdio import contract as C
+
+    inp = tmp_path / "in.usda"
+    _stop_and_go(inp, end=4)
+    out = tmp_path / "out.usda"
+    run_bake(inp, out, cell=0.1, layers=2, tile=8)
+    layer = Sdf.Layer.OpenAsAnonymous(str(out))
+    edit(layer)
+    broken = tmp_path / "broken.usda"
+    layer.Export(str(broken))
+    with pytest.raises(InputError) as info:
+        C.open_bake(broken)
+    assert str(info.value) == f"@{broken}@ is not a usdlayer bake: {why}"
+    with pytest.raises(InputError, match=r"^cannot open @.*nope\.usdc@: no such file$"):
+        C.open_bake(tmp_path / "nope.usdc")
+
+
+def test_open_bake_refuses_a_newer_contract(tmp_path):
+    from usd_layered_ground.errors import InputError
+    from usd_layered_ground.usdio import contract as C
+
+    inp = tmp_path / "in.usda"
+    _stop_and_go(inp, end=4)
+    out = tmp_path / "out.usda"
+    run_bake(inp, out, cell=0.1, layers=2, tile=8)
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    ground = layer.GetPrimAtPath("/LayeredGround")
+    data = dict(ground.customData)
+    data["layeredGround"] = {**data["layeredGround"], "contractVersion": C.CONTRACT_VERSION + 1}
+    ground.SetInfo("customData", data)
+    layer.Save()
+    with pytest.raises(InputError, match=rf"contract v{C.CONTRACT_VERSION + 1}; this usdlayer reads v1 to "
+                                         rf"v{C.CONTRACT_VERSION}$"):
+        C.open_bake(out)

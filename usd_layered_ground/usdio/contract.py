@@ -1,0 +1,342 @@
+"""The USD output contract: the one place that knows how a bake is laid out.
+
+What a bake writes (README, "The output"), by name::
+
+    /LayeredGround                      GROUND_PATH: Xform, LayeredGroundAPI, customData
+        Looks/Layer_NNN                 material_path(k): layer k's material
+        Rest                            REST_PATH: class, every tile at rest (v2 on)
+            Tile_RRR_CCC                rest_tile_path(r, c)
+        Layer_NNN                       layer_path(k): inherits Rest, layer_offset(k) down
+            Tile_RRR_CCC                tile_path(k, r, c): an over once the tile changes
+    /LayeredGroundResume                RESUME_PATH: a partial file's resume record only
+
+Names are formatted and parsed here and nowhere else (:func:`layer_name`,
+:func:`parse_layer_name`, :func:`tile_name`, :func:`parse_tile_name`). The
+ground prim's ``customData`` holds, under ``layeredGround``, the keys
+``METADATA_KEYS``; :func:`metadata_key` gives the ``layeredGround:key`` form
+``SetCustomDataByKey`` takes.
+
+Versions. :data:`CONTRACT_VERSION` is what a bake writes today; every change
+to what a bake writes bumps it and is described in the README in the same
+change. :data:`READ_VERSIONS` are those :func:`open_bake` reads: v1 held every
+tile in every layer, with no rest class; v2 holds tiles at rest once, in
+``Rest``.
+
+Reading. :func:`open_bake` opens a bake's root layer alone with Sdf, without
+composing the input it sublayers (no warnings when the input has moved away,
+nothing of a large shot loaded), and returns a :class:`Bake`. Values at a time
+are resolved as ``Usd`` resolves one layer: a sample at the time if there is
+one, held before the first and after the last sample, linear between the two
+bracketing samples for float arrays of equal length, held for int arrays; a
+tile with no spec of its own in its layer reads the rest class.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass
+
+import numpy as np
+from pxr import Sdf
+
+from ..core.grid import Grid
+from ..errors import InputError
+from . import tokens
+from .stage_files import open_layer
+
+#: Version of the output contract a bake writes (customData layeredGround:contractVersion).
+CONTRACT_VERSION = 2
+#: Contract versions :func:`open_bake` reads.
+READ_VERSIONS = (1, 2)
+
+# --- names and paths -------------------------------------------------------------------
+GROUND_PATH = "/LayeredGround"
+#: The class prim every layer inherits: the rest state of every tile (v2 on).
+REST_NAME = "Rest"
+REST_PATH = f"{GROUND_PATH}/{REST_NAME}"
+#: The scope of the per-layer materials.
+LOOKS_NAME = "Looks"
+LOOKS_PATH = f"{GROUND_PATH}/{LOOKS_NAME}"
+#: The over prim of a partial file that holds its resume record; never part of a finished bake.
+RESUME_NAME = "LayeredGroundResume"
+RESUME_PATH = "/" + RESUME_NAME
+
+_LAYER = "Layer_{:03d}"
+_TILE = "Tile_{:03d}_{:03d}"
+_LAYER_RE = re.compile(r"^Layer_(\d{3,})$")
+_TILE_RE = re.compile(r"^Tile_(\d{3,})_(\d{3,})$")
+_RESUME_ATTR = "{}_{:03d}_{:03d}"
+_RESUME_ATTR_RE = re.compile(r"^([A-Za-z]+)_(\d{3,})_(\d{3,})$")
+
+
+def layer_name(k: int) -> str:
+    """``Layer_NNN``: layer k, 0 the top."""
+    return _LAYER.format(k)
+
+
+def parse_layer_name(name: str) -> int | None:
+    """k of ``Layer_NNN``; None for any other name."""
+    m = _LAYER_RE.match(name)
+    return int(m.group(1)) if m else None
+
+
+def tile_name(r: int, c: int) -> str:
+    """``Tile_RRR_CCC``: tile row r, column c."""
+    return _TILE.format(r, c)
+
+
+def parse_tile_name(name: str) -> tuple[int, int] | None:
+    """(r, c) of ``Tile_RRR_CCC``; None for any other name."""
+    m = _TILE_RE.match(name)
+    return (int(m.group(1)), int(m.group(2))) if m else None
+
+
+def layer_path(k: int) -> str:
+    return f"{GROUND_PATH}/{layer_name(k)}"
+
+
+def tile_path(k: int, r: int, c: int) -> str:
+    return f"{GROUND_PATH}/{layer_name(k)}/{tile_name(r, c)}"
+
+
+def rest_tile_path(r: int, c: int) -> str:
+    return f"{REST_PATH}/{tile_name(r, c)}"
+
+
+def material_path(k: int) -> str:
+    return f"{LOOKS_PATH}/{layer_name(k)}"
+
+
+def resume_attr_name(kind: str, r: int, c: int) -> str:
+    """``displacement_RRR_CCC``: a resume-record attribute of kind ``kind`` for tile (r, c)."""
+    return _RESUME_ATTR.format(kind, r, c)
+
+
+def parse_resume_attr_name(name: str) -> tuple[str, int, int] | None:
+    """(kind, r, c) of a :func:`resume_attr_name`; None for any other name."""
+    m = _RESUME_ATTR_RE.match(name)
+    return (m.group(1), int(m.group(2)), int(m.group(3))) if m else None
+
+
+def layer_offset(k: int, spacing: float) -> float:
+    """Height of layer k's frame above the ground frame: k spacings down."""
+    return -k * spacing
+
+
+# --- metadata ----------------------------------------------------------------------------
+#: The ground prim's customData dictionary that holds the keys below.
+CUSTOM_DATA_KEY = tokens.NAMESPACE
+TOOL_VERSION = "toolVersion"
+CONTRACT_VERSION_KEY = "contractVersion"
+FRAME_RANGE = "frameRange"  #: (first, last) baked timecodes, a double2
+GRID = "grid"  #: a dictionary of GRID_FIELDS
+GROUND_PRIM = "groundPrim"  #: the input's ground prim, a path string
+METADATA_KEYS = (TOOL_VERSION, CONTRACT_VERSION_KEY, FRAME_RANGE, GRID, GROUND_PRIM)
+#: Fields of the grid dictionary (core.grid.Grid's, but layers and spacing).
+GRID_FIELDS = ("nu", "nv", "du", "dv", "x0", "y0", "tile")
+
+
+def metadata_key(key: str) -> str:
+    """``layeredGround:key``, the key path ``SetCustomDataByKey`` and ``GetCustomDataByKey`` take."""
+    return f"{CUSTOM_DATA_KEY}:{key}"
+
+
+def grid_metadata(grid: Grid) -> dict:
+    """The grid dictionary a bake records."""
+    return {name: getattr(grid, name) for name in GRID_FIELDS}
+
+
+def param_attr(name: str) -> str:
+    """``layeredGround:name``, the ground prim's attribute of a parameter (USD name)."""
+    return f"{tokens.NAMESPACE}:{name}"
+
+
+# --- reading -----------------------------------------------------------------------------
+def not_a_bake(path: str, why: str) -> InputError:
+    """The one error every reader raises for a file that is no bake: it names the file and why."""
+    return InputError(f"@{path}@ is not a usdlayer bake: {why}")
+
+
+@dataclass
+class Bake:
+    """A bake's root layer, read through the contract.
+
+    layer : the root Sdf.Layer, opened anonymously (read from disk, never cached)
+    grid : the grid of faces in the ground frame, with the layer count and spacing
+    up : "Y" or "Z", the stage's up axis
+    frame_range : (first, last) baked timecodes
+    version : customData contractVersion (None when the bake records none)
+    has_rest : whether the tiles at rest live in the rest class (v2) or in every layer (v1)
+    """
+
+    path: str
+    layer: Sdf.Layer
+    grid: Grid
+    up: str
+    frame_range: tuple[float, float]
+    version: int | None
+    has_rest: bool
+    meters_per_unit: float | None
+    tool_version: str | None
+    ground_prim: str | None
+
+    @property
+    def layers(self) -> int:
+        return self.grid.layers
+
+    @property
+    def displacement_max_height(self) -> float:
+        """Highest rise of the top layer the bake allows, stage units: its
+        ``displacement_max`` parameter (in layer spacings) times the spacing."""
+        value = self.param("displacementMax")
+        return 0.0 if value is None else float(value) * self.grid.spacing
+
+    def tiles(self) -> list[tuple[int, int]]:
+        """Every (row, col) of the grid's tiles, row by row."""
+        return [(r, c) for r in range(self.grid.tiles_v) for c in range(self.grid.tiles_u)]
+
+    def param(self, name: str):
+        """The authored value of parameter attribute ``layeredGround:name``, or None."""
+        return _authored(self.layer, param_attr(name))
+
+    def tile_attr(self, k: int, r: int, c: int, name: str) -> Sdf.Path:
+        """The attribute of tile (r, c) of layer k that holds its value: the layer's
+        own when it was ever authored there, else the rest class's."""
+        own = Sdf.Path(tile_path(k, r, c)).AppendProperty(name)
+        if not self.has_rest or self.layer.GetAttributeAtPath(own) is not None:
+            return own
+        return Sdf.Path(rest_tile_path(r, c)).AppendProperty(name)
+
+    def value_at(self, path: Sdf.Path | str, t: float):
+        """The value of attribute ``path`` at time t, resolved as Usd resolves one layer.
+
+        Returns a Vt value (held samples, defaults), a numpy array (interpolated), or None.
+        """
+        layer = self.layer
+        path = Sdf.Path(path)
+        if layer.GetNumTimeSamplesForPath(path) == 0:
+            spec = layer.GetAttributeAtPath(path)
+            return None if spec is None else spec.default
+        _, lo, hi = layer.GetBracketingTimeSamplesForPath(path, t)
+        a = layer.QueryTimeSample(path, lo)
+        if lo == hi:
+            return a
+        b = layer.QueryTimeSample(path, hi)
+        if isinstance(a, Sdf.ValueBlock) or isinstance(b, Sdf.ValueBlock):
+            return a
+        na, nb = np.asarray(a), np.asarray(b)
+        if na.shape != nb.shape or not np.issubdtype(na.dtype, np.floating):
+            return a  # Usd holds int arrays and arrays whose length changes
+        u = (t - lo) / (hi - lo)
+        return (1.0 - u) * na + u * nb
+
+    def tile_value(self, k: int, r: int, c: int, name: str, t: float):
+        """Tile (r, c) of layer k's attribute ``name`` at t (see :meth:`value_at`)."""
+        return self.value_at(self.tile_attr(k, r, c, name), t)
+
+    def tile_array(self, k: int, r: int, c: int, name: str, t: float, shape: tuple[int, ...],
+                   fill: float | None) -> np.ndarray:
+        """float64 array of ``shape`` — one tile attribute at t.
+
+        Where the attribute has no value: ``fill`` everywhere, or InputError when fill is None.
+        """
+        path = self.tile_attr(k, r, c, name)
+        v = self.value_at(path, t)
+        if v is None:
+            if fill is None:
+                raise InputError(f"<{path}> in @{self.path}@ has no value at frame {t:g}")
+            return np.full(shape, fill, dtype=np.float64)
+        arr = np.asarray(v, dtype=np.float64)
+        if arr.size != math.prod(shape):
+            got = arr.shape[0] if arr.ndim else 0
+            raise InputError(f"<{path}> in @{self.path}@ has {got} values at frame {t:g}, "
+                             f"expected {shape[0] * shape[1]}")
+        return arr.reshape(shape)
+
+    def layer_offset(self, k: int) -> float:
+        """Height of layer k's frame above the ground's, as authored: its translate
+        along the up axis."""
+        a = self.layer.GetAttributeAtPath(f"{layer_path(k)}.xformOp:translate")
+        if a is None or a.default is None:
+            return 0.0
+        return float(a.default[2] if self.up == "Z" else a.default[1])
+
+    def layer_color(self, k: int) -> np.ndarray:
+        """(3,) float64 — linear displayColor of layer k (authored on the layer, constant);
+        mid-grey where there is none."""
+        v = self.value_at(f"{layer_path(k)}.{tokens.COLOR}", self.frame_range[0])
+        if v is None or len(v) == 0:
+            return np.array([0.5, 0.5, 0.5])
+        return np.asarray(v, dtype=np.float64).reshape(-1, 3)[0]
+
+    def tile_specs(self, k: int) -> list[tuple[int, int, Sdf.PrimSpec]]:
+        """(r, c, spec) of every tile layer k holds a spec of (v1: all; v2: those that changed)."""
+        spec = self.layer.GetPrimAtPath(layer_path(k))
+        return [(*rc, child) for child in spec.nameChildren if (rc := parse_tile_name(child.name))]
+
+    def rest_specs(self) -> list[tuple[int, int, Sdf.PrimSpec]]:
+        """(r, c, spec) of every tile of the rest class (empty for v1)."""
+        spec = self.layer.GetPrimAtPath(REST_PATH)
+        if spec is None:
+            return []
+        return [(*rc, child) for child in spec.nameChildren if (rc := parse_tile_name(child.name))]
+
+
+def open_bake(path: str | os.PathLike) -> Bake:
+    """Open the root layer of a bake and read its grid, layers and frame range.
+
+    Raises InputError: the file's own when it cannot be read, :func:`not_a_bake`'s when it is
+    no bake of a contract version in READ_VERSIONS.
+    """
+    path = os.fspath(path)
+    return read_bake(open_layer(path), path)
+
+
+def read_bake(layer: Sdf.Layer, path: str) -> Bake:
+    """A :class:`Bake` of an open root layer (see :func:`open_bake`)."""
+    prim = layer.GetPrimAtPath(GROUND_PATH)
+    if prim is None:
+        raise not_a_bake(path, f"its root layer has no <{GROUND_PATH}> prim")
+    data = dict(prim.customData).get(CUSTOM_DATA_KEY, {})
+    version = data.get(CONTRACT_VERSION_KEY)
+    if version is not None and version not in READ_VERSIONS:
+        raise InputError(f"@{path}@ is a bake of contract v{version}; this usdlayer reads "
+                         f"v{READ_VERSIONS[0]} to v{READ_VERSIONS[-1]}")
+    g, rng = data.get(GRID), data.get(FRAME_RANGE)
+    if not g or rng is None:
+        raise not_a_bake(path, f"<{GROUND_PATH}> lacks the {metadata_key(GRID)} and "
+                               f"{metadata_key(FRAME_RANGE)} customData")
+    names = set(prim.nameChildren.keys())
+    layers = 0
+    while layer_name(layers) in names:
+        layers += 1
+    if layers == 0:
+        raise not_a_bake(path, f"<{GROUND_PATH}> has no <{layer_path(0)}>")
+    spacing = _authored(layer, param_attr("layerSpacing"))
+    try:
+        du, dv = float(g["du"]), float(g["dv"])
+        grid = Grid(x0=float(g["x0"]), y0=float(g["y0"]), du=du, dv=dv, nu=int(g["nu"]), nv=int(g["nv"]),
+                    layers=layers, spacing=min(du, dv) if spacing is None else float(spacing),
+                    tile=int(g["tile"]))
+    except (KeyError, TypeError, ValueError):
+        raise not_a_bake(path, f"its {metadata_key(GRID)} customData is incomplete "
+                               f"(needs {', '.join(GRID_FIELDS)})") from None
+    root = layer.pseudoRoot
+    bake = Bake(path=path, layer=layer, grid=grid,
+                up="Z" if root.GetInfo("upAxis") == "Z" else "Y",  # USD's fallback is Y
+                frame_range=(float(rng[0]), float(rng[1])), version=version,
+                has_rest=REST_NAME in names,
+                meters_per_unit=float(root.GetInfo("metersPerUnit")) if root.HasInfo("metersPerUnit") else None,
+                tool_version=data.get(TOOL_VERSION), ground_prim=data.get(GROUND_PRIM))
+    first = rest_tile_path(0, 0) if bake.has_rest else tile_path(0, 0, 0)
+    if layer.GetPrimAtPath(first) is None:
+        raise not_a_bake(path, f"it has no tile meshes (no <{first}>)")
+    return bake
+
+
+def _authored(layer: Sdf.Layer, name: str):
+    """The default value of the ground prim's attribute ``name``, or None."""
+    a = layer.GetAttributeAtPath(Sdf.Path(f"{GROUND_PATH}.{name}"))
+    return a.default if a is not None and a.HasInfo("default") else None

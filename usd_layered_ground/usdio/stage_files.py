@@ -1,0 +1,64 @@
+"""Opening USD files, with every failure said in one line.
+
+:func:`open_layer` opens a file's root layer alone (no composition);
+:func:`open_stage` opens it composed. Both raise one exception, by default
+:class:`~usd_layered_ground.errors.InputError`, whose message is
+``"<prefix>: <reason>"``: the prefix names the file (``cannot open @f.usda@``
+unless the caller gives its own), the reason is a few words (``no such
+file``) or USD's own (:func:`~usd_layered_ground.errors.tf_reason`).
+"""
+
+from __future__ import annotations
+
+import os
+
+from pxr import Sdf, Tf, Usd
+
+from ..errors import InputError, LayeredGroundError, tf_reason
+
+
+def _prefix(path: str, prefix: str | None) -> str:
+    return f"cannot open @{path}@" if prefix is None else prefix
+
+
+def check_readable(path: str | os.PathLike, *, error: type[LayeredGroundError] = InputError,
+                   prefix: str | None = None) -> str:
+    """The path as text, once it names a readable file; ``error`` naming it otherwise."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise error(f"{_prefix(path, prefix)}: no such file")
+    if os.path.isdir(path):
+        raise error(f"{_prefix(path, prefix)}: it is a directory")
+    if not os.access(path, os.R_OK):
+        raise error(f"{_prefix(path, prefix)}: permission denied")
+    return path
+
+
+def open_layer(path: str | os.PathLike, *, error: type[LayeredGroundError] = InputError,
+               prefix: str | None = None) -> Sdf.Layer:
+    """A file's root layer alone, fresh from disk, without composing it.
+
+    The layer is opened anonymously, so a layer of the same file already held
+    (and maybe edited) elsewhere in the process is not reused.
+    """
+    path = check_readable(path, error=error, prefix=prefix)
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(path)
+    except Tf.ErrorException as exc:
+        raise error(f"{_prefix(path, prefix)}: {tf_reason(exc)}") from None
+    if layer is None:
+        raise error(f"{_prefix(path, prefix)}: not a USD layer (expected .usda, .usdc or .usd)")
+    return layer
+
+
+def open_stage(path: str | os.PathLike, *, load=Usd.Stage.LoadAll,
+               error: type[LayeredGroundError] = InputError, prefix: str | None = None) -> Usd.Stage:
+    """A file opened as a composed stage (payloads loaded unless ``load`` says otherwise)."""
+    path = check_readable(path, error=error, prefix=prefix)
+    try:
+        stage = Usd.Stage.Open(path, load)
+    except Tf.ErrorException as exc:
+        raise error(f"{_prefix(path, prefix)}: {tf_reason(exc)}") from None
+    if stage is None:
+        raise error(f"{_prefix(path, prefix)}: not a USD stage (expected .usda, .usdc or .usd)")
+    return stage
