@@ -81,7 +81,7 @@ def test_carved_table():
 def test_not_a_bake_or_missing(tmp_path, capsys):
     src = tmp_path / "ball_drop.usda"
     shutil.copy(SAMPLE, src)
-    with pytest.raises(InputError, match=r"has no </LayeredGround> prim"):
+    with pytest.raises(InputError, match=r"^@.*ball_drop\.usda@ is not a usdlayer bake: its root layer has no </LayeredGround> prim$"):
         info_text(src)
     with pytest.raises(InputError, match=r"no such file"):
         info_text(tmp_path / "missing.usda")

@@ -8,18 +8,13 @@ faces carved per frame, time samples and file size.
 from __future__ import annotations
 
 import os
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
-from pxr import Sdf
 
-from .diff import open_root_layer
-from .errors import InputError
-from .usdio import tokens
+from .usdio import summary
+from .usdio.contract import open_bake
 
-_TILE_RE = re.compile(r"^Tile_(\d+)_(\d+)$")
-_LAYER_RE = re.compile(r"^Layer_(\d+)$")
 #: Frames per row of the carved-faces table.
 _PER_ROW = 10
 
@@ -38,18 +33,18 @@ class BakeInfo:
     layers: int
     tile_rows: int
     tile_cols: int
-    tile_size: int | None
-    grid_nu: int | None
-    grid_nv: int | None
-    cell: tuple[float, float] | None
+    tile_size: int
+    grid_nu: int
+    grid_nv: int
+    cell: tuple[float, float]
     faces: int  #: faces of all tiles of all layers, counted from faceVertexCounts
-    spacing: float | None
+    spacing: float | None  #: the authored layer spacing
     first_frame: float
     last_frame: float
     frames: np.ndarray = field(repr=False)  #: (F,) float64 — the integer frames in the range
     carved: np.ndarray = field(repr=False)
     time_samples: int = 0
-    up_axis: str = ""
+    up_axis: str = "Y"
     meters_per_unit: float | None = None
     contract_version: int | None = None
     tool_version: str | None = None
@@ -60,100 +55,24 @@ class BakeInfo:
         return self.layers * self.tile_rows * self.tile_cols
 
 
-def _count_time_samples(layer: Sdf.Layer, prim: Sdf.PrimSpec) -> int:
-    n = 0
-    for p in prim.properties:
-        n += layer.GetNumTimeSamplesForPath(p.path)
-    for child in prim.nameChildren:
-        n += _count_time_samples(layer, child)
-    return n
-
-
-def _holes_at(layer: Sdf.Layer, spec: Sdf.AttributeSpec, frames: np.ndarray) -> np.ndarray:
-    """(F,) int64 — len(holeIndices) of one tile at each frame, held as USD
-    holds int arrays: the last sample at or before the frame, the first sample
-    before it, the default when there are no samples."""
-    times = layer.ListTimeSamplesForPath(spec.path)
-    if not times:
-        default = spec.default if spec.HasInfo("default") else None
-        return np.full(frames.shape, 0 if default is None else len(default), np.int64)
-    lengths = np.array([len(layer.QueryTimeSample(spec.path, t)) for t in times], np.int64)
-    i = np.searchsorted(np.asarray(times), frames, side="right") - 1
-    return lengths[np.clip(i, 0, None)]
-
-
 def bake_info(path: str | os.PathLike) -> BakeInfo:
     """Read the summary of a bake. Raises InputError if it cannot be opened
-    or holds no layered ground."""
-    path = os.fspath(path)
-    layer = open_root_layer(path)
-    ground = layer.GetPrimAtPath(tokens.GROUND_PATH)
-    if ground is None:
-        raise InputError(f"@{path}@ has no <{tokens.GROUND_PATH}> prim; is it a usdlayer bake?")
-    data = ground.GetInfo("customData") if ground.HasInfo("customData") else {}
-    ours = data.get(tokens.CUSTOM_DATA_KEY, {})
-    grid = ours.get("grid", {})
-
-    layer_specs = sorted((int(m.group(1)), c) for c in ground.nameChildren
-                         if (m := _LAYER_RE.match(c.name)))
-    rows: set[int] = set()
-    cols: set[int] = set()
-    faces = 0
-    rest = ground.nameChildren.get(tokens.REST_NAME)
-    # Contract v2 holds every tile once, in the rest class; v1 in every layer.
-    if rest is not None:
-        holders, per_tile = [rest], len(layer_specs)
-    else:
-        holders, per_tile = [spec for _, spec in layer_specs], 1
-    for holder in holders:
-        for tile in holder.nameChildren:
-            m = _TILE_RE.match(tile.name)
-            if not m:
-                continue
-            rows.add(int(m.group(1)))
-            cols.add(int(m.group(2)))
-            counts = tile.attributes.get("faceVertexCounts")
-            if counts is not None and counts.HasInfo("default"):
-                faces += len(counts.default) * per_tile
-    # Tiles at rest have no spec in their layer, and no holes.
-    hole_specs: list[Sdf.AttributeSpec] = []
-    for _, spec in layer_specs:
-        for tile in spec.nameChildren:
-            holes = tile.attributes.get(tokens.HOLES) if _TILE_RE.match(tile.name) else None
-            if holes is not None:
-                hole_specs.append(holes)
-    if not layer_specs or not rows:
-        raise InputError(f"@{path}@ has no tile meshes under <{tokens.GROUND_PATH}>; is it a usdlayer bake?")
-
-    root = layer.pseudoRoot
-    frame_range = ours.get("frameRange")
-    if frame_range is not None:
-        first, last = float(frame_range[0]), float(frame_range[1])
-    else:
-        first, last = layer.startTimeCode, layer.endTimeCode
+    or is no bake (see :func:`usd_layered_ground.usdio.contract.open_bake`)."""
+    b = open_bake(path)
+    g = b.grid
+    first, last = b.frame_range
     frames = np.arange(np.ceil(first), np.floor(last) + 1, dtype=np.float64)  # (F,)
-    carved = np.zeros(frames.shape, np.int64)
-    for spec in hole_specs:
-        carved += _holes_at(layer, spec, frames)
-
-    def param(name: str):
-        a = ground.attributes.get(f"{tokens.NAMESPACE}:{name}")
-        return a.default if a is not None and a.HasInfo("default") else None
-
-    spacing = param("layerSpacing")
-    du, dv = grid.get("du"), grid.get("dv")
+    spacing = b.param("layerSpacing")
     return BakeInfo(
-        path=path, file_format=layer.GetFileFormat().formatId, file_bytes=os.path.getsize(path),
-        layers=len(layer_specs), tile_rows=len(rows), tile_cols=len(cols), tile_size=grid.get("tile"),
-        grid_nu=grid.get("nu"), grid_nv=grid.get("nv"),
-        cell=(float(du), float(dv)) if du is not None and dv is not None else None,
-        faces=faces, spacing=None if spacing is None else float(spacing),
-        first_frame=first, last_frame=last, frames=frames, carved=carved,
-        time_samples=_count_time_samples(layer, root),
-        up_axis=str(root.GetInfo("upAxis")) if root.HasInfo("upAxis") else "",
-        meters_per_unit=float(root.GetInfo("metersPerUnit")) if root.HasInfo("metersPerUnit") else None,
-        contract_version=ours.get("contractVersion"), tool_version=ours.get("toolVersion"),
-        ground_prim=ours.get("groundPrim"))
+        path=b.path, file_format=summary.file_format(b), file_bytes=os.path.getsize(b.path),
+        layers=b.layers, tile_rows=g.tiles_v, tile_cols=g.tiles_u, tile_size=g.tile,
+        grid_nu=g.nu, grid_nv=g.nv, cell=(g.du, g.dv), faces=summary.face_count(b),
+        spacing=None if spacing is None else float(spacing),
+        first_frame=first, last_frame=last, frames=frames, carved=summary.carved_per_frame(b, frames),
+        time_samples=summary.time_sample_count(b),
+        up_axis=b.up,
+        meters_per_unit=b.meters_per_unit, contract_version=b.version, tool_version=b.tool_version,
+        ground_prim=b.ground_prim)
 
 
 def carved_table(frames: np.ndarray, carved: np.ndarray, *, per_row: int = _PER_ROW) -> list[str]:
@@ -192,15 +111,10 @@ def info_text(path: str | os.PathLike) -> str:
         lines.append("  " + ", ".join(about))
     spacing = f", {b.spacing:g} apart" if b.spacing is not None else ""
     lines.append(f"layers: {b.layers}{spacing}")
-    size = f" of up to {b.tile_size} x {b.tile_size} faces" if b.tile_size else ""
-    lines.append(f"tiles: {b.tile_rows} x {b.tile_cols} per layer (rows x cols){size}, {b.tiles} in all")
-    if b.grid_nu is not None and b.grid_nv is not None:
-        cell = f" of {b.cell[0]:.4g} x {b.cell[1]:.4g}" if b.cell else ""
-        per_layer = b.grid_nu * b.grid_nv
-        lines.append(f"grid: {b.grid_nu} x {b.grid_nv} faces{cell} ({per_layer} per layer, "
-                     f"{b.faces} in all tiles)")
-    else:
-        lines.append(f"grid: {b.faces} faces in all tiles")
+    lines.append(f"tiles: {b.tile_rows} x {b.tile_cols} per layer (rows x cols) of up to "
+                 f"{b.tile_size} x {b.tile_size} faces, {b.tiles} in all")
+    lines.append(f"grid: {b.grid_nu} x {b.grid_nv} faces of {b.cell[0]:.4g} x {b.cell[1]:.4g} "
+                 f"({b.grid_nu * b.grid_nv} per layer, {b.faces} in all tiles)")
     n = b.frames.size
     lines.append(f"frames: {b.first_frame:g}:{b.last_frame:g} ({n} frame{'s' if n != 1 else ''})")
     lines.append(f"time samples: {b.time_samples}")

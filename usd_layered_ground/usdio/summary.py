@@ -1,0 +1,70 @@
+"""What ``usdlayer info`` counts in a bake's root layer: faces, time samples,
+and the faces carved at each frame (see :mod:`usd_layered_ground.info`)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pxr import Sdf
+
+from . import tokens
+from .contract import Bake
+
+
+def file_format(bake: Bake) -> str:
+    """``usda``, ``usdc``, ...: the file format USD read the bake with."""
+    return bake.layer.GetFileFormat().formatId
+
+
+def time_sample_count(bake: Bake) -> int:
+    """Time samples of every attribute in the root layer, held keys included."""
+    layer = bake.layer
+
+    def count(prim: Sdf.PrimSpec) -> int:
+        n = sum(layer.GetNumTimeSamplesForPath(p.path) for p in prim.properties)
+        return n + sum(count(child) for child in prim.nameChildren)
+
+    return count(layer.pseudoRoot)
+
+
+def face_count(bake: Bake) -> int:
+    """Faces of all tiles of all layers, counted from their faceVertexCounts.
+
+    Contract v2 holds every tile once, in the rest class; v1 in every layer.
+    """
+    if bake.has_rest:
+        holders, per_tile = [bake.rest_specs()], bake.layers
+    else:
+        holders, per_tile = [bake.tile_specs(k) for k in range(bake.layers)], 1
+    faces = 0
+    for specs in holders:
+        for _, _, tile in specs:
+            counts = tile.attributes.get("faceVertexCounts")
+            if counts is not None and counts.HasInfo("default"):
+                faces += len(counts.default) * per_tile
+    return faces
+
+
+def carved_per_frame(bake: Bake, frames: np.ndarray) -> np.ndarray:
+    """(F,) int64 — total ``len(holeIndices)`` over every tile of every layer at each
+    of ``frames``: the faces carved so far. Tiles at rest have no spec in their layer,
+    and no holes."""
+    carved = np.zeros(frames.shape, np.int64)
+    for k in range(bake.layers):
+        for _, _, tile in bake.tile_specs(k):
+            holes = tile.attributes.get(tokens.HOLES)
+            if holes is not None:
+                carved += _holes_at(bake.layer, holes, frames)
+    return carved
+
+
+def _holes_at(layer: Sdf.Layer, spec: Sdf.AttributeSpec, frames: np.ndarray) -> np.ndarray:
+    """(F,) int64 — len(holeIndices) of one tile at each frame, held as USD
+    holds int arrays: the last sample at or before the frame, the first sample
+    before it, the default when there are no samples."""
+    times = layer.ListTimeSamplesForPath(spec.path)
+    if not times:
+        default = spec.default if spec.HasInfo("default") else None
+        return np.full(frames.shape, 0 if default is None else len(default), np.int64)
+    lengths = np.array([len(layer.QueryTimeSample(spec.path, t)) for t in times], np.int64)
+    i = np.searchsorted(np.asarray(times), frames, side="right") - 1
+    return lengths[np.clip(i, 0, None)]
