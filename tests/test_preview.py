@@ -19,7 +19,8 @@ import OpenImageIO as oiio
 import pytest
 from pxr import Sdf, Usd, UsdGeom, Vt
 
-from usd_layered_ground import cli, preview as pv
+from usd_layered_ground import cli, image, preview as pv
+from usd_layered_ground.usdio.contract import open_bake
 from samples import authoring
 
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"
@@ -62,7 +63,7 @@ def _read(path: Path) -> np.ndarray:
 def _read_slice(path: Path) -> np.ndarray:
     """Pixels of a slice above its caption band."""
     img = _read(path)
-    return img[:-pv.CAPTION_PX] if img.shape[1] >= pv.CAPTION_MIN_WIDTH else img
+    return img[:-image.CAPTION_PX] if img.shape[1] >= image.CAPTION_MIN_WIDTH else img
 
 
 def _description(path: Path) -> str:
@@ -162,11 +163,11 @@ def test_slice_png_is_srgb_encoded(drop, tmp_path):
     assert _run(drop, "--frame", SUNK, "--slice", "y=0", "-o", out) == 0
     img = _read_slice(out)
     assert img.shape[1] == 800
-    far = _runs(img[:, _column(800, -0.9)], pv.srgb_encode(pv.BACKGROUND))
+    far = _runs(img[:, _column(800, -0.9)], image.srgb_encode(pv.BACKGROUND))
     assert len(far) == 6
     r0, r1 = far[5]
     np.testing.assert_allclose(img[(r0 + r1) // 2, _column(800, -0.9)],
-                               pv.srgb_encode(_layer_colors(drop)[5]), atol=1.5 / 255)
+                               image.srgb_encode(_layer_colors(drop)[5]), atol=1.5 / 255)
     assert "slice y = 0" in _description(out)
 
 
@@ -213,8 +214,7 @@ def test_values_match_usd_between_sparse_samples(drop, tmp_path):
     shutil.copy(drop, baked)
     (tmp_path / "ball_drop.usda").write_text((SAMPLES / "ball_drop.usda").read_text())
     _displace(baked, 25, 0.05)
-    bake = pv.open_bake(str(baked))
-    layer = bake.layer
+    bake = open_bake(str(baked))
     stage = Usd.Stage.Open(str(baked))
     tile = "/LayeredGround/Layer_001/Tile_001_001"
     for name in ("primvars:displayOpacity", "holeIndices", "points"):
@@ -223,7 +223,7 @@ def test_values_match_usd_between_sparse_samples(drop, tmp_path):
             for t in (1, 5, 16.5, 17, 17.25, 18, 24.5, 25, 30, 36):
                 want = np.asarray(attr.Get(Usd.TimeCode(t)), dtype=np.float64)
                 k, r, c = (int(x) for x in re.findall(r"_(\d{3})", path))
-                got = np.asarray(pv._value_at(layer, bake.tile_attr(k, r, c, name), t), dtype=np.float64)
+                got = np.asarray(bake.tile_value(k, r, c, name, t), dtype=np.float64)
                 np.testing.assert_allclose(got, want, atol=1e-6, err_msg=f"{path} at {t}")
 
 
@@ -233,7 +233,7 @@ def test_top_view_marks_the_hole(drop, tmp_path):
     assert _run(drop, "--frame", SUNK, "--top", "-o", out, "--width", 300) == 0
     img = _read(out)
     assert img.shape == (300, 300, 3)  # a square ground stays square
-    hole = pv.srgb_encode(pv.HOLE_COLOR)
+    hole = image.srgb_encode(pv.HOLE_COLOR)
     np.testing.assert_allclose(img[150, 150], hole, atol=1.5 / 255)
     for corner in (img[0, 0], img[0, -1], img[-1, 0], img[-1, -1]):
         assert np.abs(corner - hole).max() > 0.2
@@ -256,7 +256,7 @@ def test_top_view_tints_faces_carved_only_below(tmp_path):
     centre, corner = img[50, 50], img[0, 0]
     assert centre[2] > centre[0] + 0.2  # blue tint
     np.testing.assert_allclose(corner, pv.GREY_FLAT, atol=1.5 / 255)
-    assert np.abs(centre - pv.srgb_encode(pv.HOLE_COLOR)).max() > 0.2
+    assert np.abs(centre - image.srgb_encode(pv.HOLE_COLOR)).max() > 0.2
 
 
 # --- Y-up: ground (x, y, h) = stage (X, -Z, Y) ---------------------------------------------
@@ -303,7 +303,7 @@ def test_yup_top_view_orientation(yup, tmp_path):
     assert _run(yup, "--frame", 4, "--top", "-o", out, "--width", 200) == 0
     img = _read(out)
     assert img.shape[:2] == (100, 200)
-    hole = pv.srgb_encode(pv.HOLE_COLOR)
+    hole = image.srgb_encode(pv.HOLE_COLOR)
     # ground (0.3, 0.2) -> column (0.3 + 1) / 2 * 200, row (0.5 - 0.2) * 100: up is -Z
     np.testing.assert_allclose(img[30, 130], hole, atol=1.5 / 255)
     assert np.abs(img[70, 130] - hole).max() > 0.2
@@ -332,7 +332,7 @@ def test_deep_stacks_are_squashed_to_fit(tmp_path):
     assert _run(baked, "--frame", SUNK, "--slice", "x=0", "-o", out, "--width", 200) == 0
     img = _read(out)
     assert img.shape[1] == 200
-    assert img.shape[0] <= pv.MAX_HEIGHT_RATIO * 200 + pv.TOP_MARGIN_PX + pv.CAPTION_PX + 2
+    assert img.shape[0] <= pv.MAX_HEIGHT_RATIO * 200 + pv.TOP_MARGIN_PX + image.CAPTION_PX + 2
     assert "squashed" in _description(out)
 
 

@@ -11,36 +11,26 @@ drawn along its displaced profile, from its time-sampled ``points``.
 top layer in red, and faces carved only in lower layers (a tunnel under an
 intact surface) tinted blue, the more the deeper the tunnel reaches.
 
-Reading. Only the bake's root layer is read, with Sdf, without composing the
-input it sublayers: no warnings when the input has moved away, and nothing of
-a large shot is loaded. Values at the frame are resolved as ``Usd`` does for
-one layer: a sample at the frame if there is one, held before the first and
-after the last sample, linear between the two bracketing samples for float
-arrays of equal length, held for int arrays (``holeIndices``). Our writer
-writes held keys, so integer frames are exact.
-
-Colour. ``primvars:displayColor`` is linear, as in any USD viewer. Display
-formats (.png, .jpg, .tif, ...) are written sRGB-encoded in 8 bits, so they
-look like the colours usdview shows; float formats (.exr, .hdr) stay linear.
+Reading goes through :func:`usd_layered_ground.usdio.contract.open_bake`: the
+bake's root layer alone, values resolved at the frame as ``Usd`` resolves one
+layer (our writer writes held keys, so integer frames are exact). Writing goes
+through :mod:`usd_layered_ground.image` (linear colour in, sRGB-encoded 8 bits
+for display formats, linear half floats for .exr and .hdr).
 """
 
 from __future__ import annotations
 
 import math
-import os
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import OpenImageIO as oiio
-from pxr import Sdf, Tf
 
-from . import __version__
-from .core.grid import Grid
-from .errors import InputError, UsageError, tf_reason
+from .errors import UsageError
+from .image import CAPTION_MIN_WIDTH, CAPTION_PX, check_image_path, srgb_decode, write_image
 from .usdio import tokens
+from .usdio.contract import Bake, open_bake
 
 # --- look ----------------------------------------------------------------------------
 #: Linear RGB behind the layers and in the holes: a pale blue-grey, far from any mud colour.
@@ -55,8 +45,6 @@ TUNNEL_TINT_MIN, TUNNEL_TINT_RANGE = 0.35, 0.45
 #: Display grey of the lowest and highest point of the top layer in the top view; a flat
 #: top layer is mid-grey. Not 0 and 1, so red and blue still stand out at both ends.
 GREY_LOW, GREY_HIGH, GREY_FLAT = 0.10, 0.95, 0.5
-#: Linear RGB of the caption under a slice.
-CAPTION_COLOR = (0.03, 0.03, 0.035)
 
 # --- slice geometry --------------------------------------------------------------------
 #: A layer's line is this fraction of the layer pitch thick; the rest is the gap that
@@ -73,52 +61,11 @@ MARGIN_FRACTION = 0.02
 MIN_MARGIN_PX = 4
 #: Space above the highest possible top-layer point, pixels.
 TOP_MARGIN_PX = 8
-#: Band under the stack that holds the caption, pixels (none below CAPTION_MIN_WIDTH).
-CAPTION_PX, CAPTION_FONT_PX, CAPTION_MIN_WIDTH = 22, 13, 240
 
 #: Accepted image widths, pixels.
 MIN_WIDTH, MAX_WIDTH = 16, 16384
-#: Extensions written as linear float (everything else: sRGB, 8 bits per channel).
-FLOAT_FORMATS = (".exr", ".hdr", ".pfm")
 
 _SLICE_RE = re.compile(r"^\s*([A-Za-z])\s*=\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*$")
-
-
-@dataclass
-class Bake:
-    """What a preview needs of a baked layer.
-
-    layer : the bake's root Sdf.Layer, opened anonymously (read from disk, never cached)
-    grid : the shared grid of faces, in the ground frame
-    up : "Y" or "Z", the stage's up axis
-    frame_range : (first, last) baked timecodes
-    colors : (layers, 3) float64 — linear displayColor of each layer
-    displacement_max : float — highest rise of the top layer allowed by the bake, stage units
-    """
-
-    path: str
-    layer: Sdf.Layer
-    grid: Grid
-    up: str
-    frame_range: tuple[float, float]
-    colors: np.ndarray
-    displacement_max: float
-
-    def tile_attr(self, k: int, r: int, c: int, name: str) -> Sdf.Path:
-        """The attribute of tile (r, c) of layer k that holds its value: the layer's
-        own when it was ever sampled there, else the rest class's."""
-        own = Sdf.Path(f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}/"
-                       f"{tokens.TILE_NAME.format(r, c)}.{name}")
-        if self.layer.GetAttributeAtPath(own) is not None:
-            return own
-        return Sdf.Path(f"{tokens.REST_PATH}/{tokens.TILE_NAME.format(r, c)}.{name}")
-
-    def layer_offset(self, k: int) -> float:
-        """Height of layer k's frame above the ground's: its translate along the up axis."""
-        a = self.layer.GetAttributeAtPath(f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}.xformOp:translate")
-        if a is None or a.default is None:
-            return 0.0
-        return float(a.default[2] if self.up == "Z" else a.default[1])
 
 
 # --- entry point -------------------------------------------------------------------------
@@ -141,7 +88,7 @@ def preview(baked: str, *, frame: float, slice_spec: str | None, top: bool, outp
         raise UsageError(f"--width {width}: expected {MIN_WIDTH} to {MAX_WIDTH} pixels")
     if slice_spec is not None:
         parse_slice(slice_spec)  # syntax first: it needs no file
-    _check_output(output, baked)
+    check_image_path(output, baked)
     bake = open_bake(baked)
     lo, hi = bake.frame_range
     if not (math.isfinite(frame) and lo <= frame <= hi):
@@ -155,21 +102,6 @@ def preview(baked: str, *, frame: float, slice_spec: str | None, top: bool, outp
         rgb, caption = render_slice(bake, frame, axis, value, width=width)
         desc = f"slice {axis} = {value:g} of @{Path(baked).name}@ at frame {frame:g}: {caption}"
     write_image(rgb, output, caption=caption, description=desc)
-
-
-def _check_output(output: str, baked: str) -> None:
-    out = Path(output)
-    if out.suffix == "":
-        raise UsageError(f"-o {output}: give the image an extension (.png, .exr, .jpg, .tif)")
-    if not out.parent.resolve().is_dir():
-        raise UsageError(f"-o {output}: folder @{out.parent}@ does not exist")
-    if out.exists() and Path(baked).exists() and out.resolve() == Path(baked).resolve():
-        raise UsageError(f"-o {output}: that is the bake itself; name an image file")
-    probe = oiio.ImageOutput.create(str(out))
-    if probe is None:
-        oiio.geterror()  # clear OpenImageIO's pending message
-        raise UsageError(f"-o {output}: OpenImageIO cannot write '{out.suffix}' files "
-                         f"(use .png, .exr, .jpg or .tif)")
 
 
 def parse_slice(text: str, up: str | None = None) -> tuple[str, float]:
@@ -197,109 +129,10 @@ def parse_slice(text: str, up: str | None = None) -> tuple[str, float]:
 
 
 # --- reading -----------------------------------------------------------------------------
-def open_bake(path: str) -> Bake:
-    """Open the root layer of a bake and read its grid, layers and frame range."""
-    if not Path(path).is_file():
-        raise InputError(f"cannot read @{path}@: no such file")
-    try:
-        layer = Sdf.Layer.OpenAsAnonymous(str(path))
-    except Tf.ErrorException as exc:
-        raise InputError(f"cannot read @{path}@: {tf_reason(exc)}") from None
-    if layer is None:
-        raise InputError(f"cannot read @{path}@ as a USD layer")
-    prim = layer.GetPrimAtPath(tokens.GROUND_PATH)
-    if prim is None:
-        raise InputError(f"@{path}@ has no <{tokens.GROUND_PATH}> in its root layer "
-                         f"(is it the output of usdlayer bake?)")
-    data = dict(prim.customData).get(tokens.CUSTOM_DATA_KEY, {})
-    g = data.get("grid")
-    rng = data.get("frameRange")
-    if not g or rng is None:
-        raise InputError(f"<{tokens.GROUND_PATH}> in @{path}@ lacks the layeredGround:grid and "
-                         f"frameRange customData of a usdlayer bake")
-    names = set(prim.nameChildren.keys())
-    layers = 0
-    while tokens.LAYER_NAME.format(layers) in names:
-        layers += 1
-    if layers == 0:
-        raise InputError(f"<{tokens.GROUND_PATH}> in @{path}@ has no "
-                         f"<{tokens.LAYER_NAME.format(0)}>")
-
-    def param(name: str, fallback: float) -> float:
-        a = layer.GetAttributeAtPath(Sdf.Path(f"{tokens.GROUND_PATH}.{tokens.NAMESPACE}:{name}"))
-        return float(a.default) if a is not None and a.default is not None else fallback
-
-    try:
-        grid = Grid(x0=float(g["x0"]), y0=float(g["y0"]), du=float(g["du"]), dv=float(g["dv"]),
-                    nu=int(g["nu"]), nv=int(g["nv"]), layers=layers, spacing=0.0, tile=int(g["tile"]))
-    except (KeyError, TypeError, ValueError):
-        raise InputError(f"<{tokens.GROUND_PATH}> in @{path}@: layeredGround:grid customData is "
-                         f"incomplete (needs nu, nv, du, dv, x0, y0, tile)") from None
-    spacing = param("layerSpacing", grid.cell)
-    grid = Grid(grid.x0, grid.y0, grid.du, grid.dv, grid.nu, grid.nv, layers, spacing, grid.tile)
-    up = "Z" if layer.pseudoRoot.GetInfo("upAxis") == "Z" else "Y"  # USD's fallback is Y
-    bake = Bake(path=str(path), layer=layer, grid=grid, up=up,
-                frame_range=(float(rng[0]), float(rng[1])), colors=np.zeros((layers, 3)),
-                displacement_max=param("displacementMax", 0.0) * spacing)
-    bake.colors = np.array([_layer_color(bake, k) for k in range(layers)], dtype=np.float64)
-    return bake
-
-
-def _layer_color(bake: Bake, k: int) -> np.ndarray:
-    """(3,) float64 — linear displayColor of layer k (authored on the layer, constant)."""
-    v = _value_at(bake.layer, Sdf.Path(f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}.{tokens.COLOR}"),
-                  bake.frame_range[0])
-    if v is None or len(v) == 0:
-        return np.array([0.5, 0.5, 0.5])
-    return np.asarray(v, dtype=np.float64).reshape(-1, 3)[0]
-
-
-def _value_at(layer: Sdf.Layer, path: Sdf.Path, t: float):
-    """The value of attribute ``path`` at time t, resolved as Usd resolves one layer.
-
-    Returns a Vt array (held samples, defaults), a numpy array (interpolated), or None.
-    """
-    if layer.GetNumTimeSamplesForPath(path) == 0:
-        spec = layer.GetAttributeAtPath(path)
-        return None if spec is None else spec.default
-    _, lo, hi = layer.GetBracketingTimeSamplesForPath(path, t)
-    a = layer.QueryTimeSample(path, lo)
-    if lo == hi:
-        return a
-    b = layer.QueryTimeSample(path, hi)
-    if isinstance(a, (Sdf.ValueBlock,)) or isinstance(b, (Sdf.ValueBlock,)):
-        return a
-    na, nb = np.asarray(a), np.asarray(b)
-    if na.shape != nb.shape or not np.issubdtype(na.dtype, np.floating):
-        return a  # Usd holds int arrays and arrays whose length changes
-    u = (t - lo) / (hi - lo)
-    return (1.0 - u) * na + u * nb
-
-
-def _tile_array(bake: Bake, k: int, r: int, c: int, name: str, t: float, shape: tuple[int, ...],
-                fill: float | None) -> np.ndarray:
-    """float64 array of ``shape`` — one tile attribute at t.
-
-    Where the attribute has no value: ``fill`` everywhere, or InputError when fill is None.
-    """
-    path = bake.tile_attr(k, r, c, name)
-    v = _value_at(bake.layer, path, t)
-    if v is None:
-        if fill is None:
-            raise InputError(f"<{path}> in @{bake.path}@ has no value at frame {t:g}")
-        return np.full(shape, fill, dtype=np.float64)
-    arr = np.asarray(v, dtype=np.float64)
-    if arr.size != math.prod(shape):
-        got = arr.shape[0] if arr.ndim else 0
-        raise InputError(f"<{path}> in @{bake.path}@ has {got} values at frame {t:g}, "
-                         f"expected {shape[0] * shape[1]}")
-    return arr.reshape(shape)
-
-
 def _tile_heights(bake: Bake, k: int, r: int, c: int, t: float) -> np.ndarray:
     """(fh + 1, fw + 1) float64 — ground-frame height of a tile's vertices at t."""
     j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
-    pts = _tile_array(bake, k, r, c, tokens.POINTS, t, (j1 - j0 + 1, i1 - i0 + 1, 3), None)
+    pts = bake.tile_array(k, r, c, tokens.POINTS, t, (j1 - j0 + 1, i1 - i0 + 1, 3), None)
     # Ground height is stage Z for a Z-up stage and stage Y for a Y-up stage.
     return (pts[..., 2] if bake.up == "Z" else pts[..., 1]) + bake.layer_offset(k)
 
@@ -307,7 +140,7 @@ def _tile_heights(bake: Bake, k: int, r: int, c: int, t: float) -> np.ndarray:
 def _tile_opacity(bake: Bake, k: int, r: int, c: int, t: float) -> np.ndarray:
     """(fh, fw) float64 — displayOpacity of a tile's faces at t (1 where unauthored)."""
     j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
-    return _tile_array(bake, k, r, c, tokens.OPACITY, t, (j1 - j0, i1 - i0), 1.0)
+    return bake.tile_array(k, r, c, tokens.OPACITY, t, (j1 - j0, i1 - i0), 1.0)
 
 
 def layer_heights(bake: Bake, k: int, t: float) -> np.ndarray:
@@ -434,7 +267,7 @@ def render_slice(bake: Bake, t: float, axis: str, value: float, *,
 
     # Vertical: room for every layer and the top layer's highest allowed rise.
     rest_top = profile[1].max() + g.spacing if g.layers > 1 else profile[0].max()
-    z_top = max(profile.max(), rest_top + bake.displacement_max)
+    z_top = max(profile.max(), rest_top + bake.displacement_max_height)
     z_bot = profile.min()
     span = max(z_top - z_bot, g.spacing, 1e-12)
     vscale, note = scale, "1:1"
@@ -472,7 +305,7 @@ def render_slice(bake: Bake, t: float, axis: str, value: float, *,
         # Exact vertical coverage of each pixel row by the band: anti-aliased edges.
         cover = np.clip(np.minimum(y1[None, :], r + 1) - np.maximum(y0[None, :], r), 0.0, 1.0)
         a = (cover * alpha_col[None, :]).astype(np.float32)[..., None]
-        rgb[r0:r1] = rgb[r0:r1] * (1 - a) + bake.colors[k].astype(np.float32) * a
+        rgb[r0:r1] = rgb[r0:r1] * (1 - a) + bake.layer_color(k).astype(np.float32) * a
     caption = (f"{Path(bake.path).name}  frame {t:g}  slice {axis} = {value:g}  "
                f"({line.across} to the right)  {g.layers} layers  "
                f"1 px = {scale:.3g} stage units  ({note})")
@@ -521,56 +354,3 @@ def render_top(bake: Bake, t: float, *, width: int) -> np.ndarray:
     hole = (1.0 - top_op[J, I])[..., None]  # opacity 0: fully the hole colour
     rgb = rgb * (1 - hole) + np.asarray(HOLE_COLOR) * hole
     return rgb.astype(np.float32)
-
-
-# --- writing -------------------------------------------------------------------------------
-def srgb_encode(linear) -> np.ndarray:
-    """The sRGB transfer function: linear [0, 1] -> display [0, 1], same shape."""
-    x = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-
-
-def srgb_decode(display) -> np.ndarray:
-    """Inverse of :func:`srgb_encode`: display [0, 1] -> linear [0, 1], same shape."""
-    x = np.clip(np.asarray(display, dtype=np.float64), 0.0, 1.0)
-    return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))
-
-
-def write_image(rgb: np.ndarray, output: str, *, caption: str | None = None,
-                description: str = "") -> None:
-    """Write rgb : (height, width, 3) linear float to ``output``, atomically.
-
-    Display formats get sRGB-encoded 8-bit pixels, float formats linear half floats.
-    ``caption`` is drawn in the bottom CAPTION_PX rows when it fits.
-    """
-    out = Path(output)
-    is_float = out.suffix.lower() in FLOAT_FORMATS
-    pixels = rgb if is_float else srgb_encode(rgb)
-    h, w = rgb.shape[:2]
-    spec = oiio.ImageSpec(w, h, 3, oiio.FLOAT)
-    buf = oiio.ImageBuf(spec)
-    buf.set_pixels(oiio.ROI(0, w, 0, h, 0, 1, 0, 3), np.ascontiguousarray(pixels, dtype=np.float32))
-    if caption and w >= CAPTION_MIN_WIDTH and h > CAPTION_PX:
-        color = list(CAPTION_COLOR) if is_float else srgb_encode(CAPTION_COLOR).tolist()
-        # A missing font only loses the caption; the image is still right.
-        oiio.ImageBufAlgo.render_text(buf, 6, h - (CAPTION_PX - CAPTION_FONT_PX) // 2 - 2,
-                                      caption, CAPTION_FONT_PX, "", color)
-        buf.geterror()
-    buf.specmod().attribute("ImageDescription", description)
-    buf.specmod().attribute("Software", f"usdlayer {__version__}")
-    buf.specmod().attribute("oiio:ColorSpace", "lin_rec709" if is_float else "sRGB")
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=out.suffix, dir=out.parent.resolve())
-    os.close(fd)
-    try:
-        if not buf.write(tmp, oiio.HALF if is_float else oiio.UINT8):
-            raise OSError(f"cannot write image @{output}@: {buf.geterror() or oiio.geterror()}")
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; an image is not
-        os.replace(tmp, out)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
