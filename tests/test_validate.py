@@ -16,7 +16,8 @@ from pxr import Sdf, UsdValidation, Vt
 
 from usd_layered_ground.cli import main
 from usd_layered_ground.errors import InputError
-from usd_layered_ground.validate import register_validators, validate_file, validator_names
+from usd_layered_ground.usdio.validation import register_validators, validator_names
+from usd_layered_ground.validate import validate_file
 
 SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"
 SMALL = ["--cell", "0.05", "--layers", "4", "--tile", "8", "--frames", "1:20"]
@@ -307,10 +308,15 @@ def test_problems_exit_1(baked, layer, capsys):
     assert all(line.startswith(f"<{TOP}.holeIndices> at t={t:g}: ") for line in out[:-1])
 
 
-def test_not_a_bake(tmp_path):
+def test_not_a_bake_exit_2(tmp_path, capsys):
     src = tmp_path / "ball_drop.usda"
     shutil.copy(SAMPLE, src)
-    assert validate_file(src) == ["</LayeredGround>: no such prim; this is not a usdlayer bake"]
+    with pytest.raises(InputError, match=r"^@.*ball_drop\.usda@ is not a usdlayer bake: its root layer has "
+                                         r"no </LayeredGround> prim$"):
+        validate_file(src)
+    assert main(["validate", str(src)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is not a usdlayer bake" in err
 
 
 def test_unreadable_exit_2(tmp_path, capsys):

@@ -1,0 +1,139 @@
+"""Running the project's tile checks as USD validators.
+
+The checks (:mod:`usd_layered_ground.usdio.tile_checks`) are registered once
+per process with the ``UsdValidation`` framework under the keyword
+``layeredGround``, and run in one :class:`UsdValidation.ValidationContext`
+with USD's built-in validators. Built-in errors count as problems too;
+built-in warnings are reported apart and do not fail.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import threading
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+from pxr import Tf, Usd, UsdGeom, UsdValidation
+
+from . import contract, tokens
+from .stage_files import open_stage
+from .tile_checks import CHECKS, Problem, Tile
+
+#: Keyword every project validator carries.
+KEYWORD = tokens.NAMESPACE
+
+
+@dataclass
+class ValidationReport:
+    """What :func:`validate_stage` found.
+
+    problems : one line per error (the project's checks and built-in errors).
+    warnings : one line per built-in warning; these do not make a bake invalid.
+    """
+
+    problems: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def validator_names() -> list[str]:
+    return [f"{KEYWORD}:{name}" for name, _, _ in CHECKS]
+
+
+def is_tile(prim: Usd.Prim) -> bool:
+    """A tile mesh of the layered ground: </LayeredGround/Layer_NNN/Tile_RRR_CCC>."""
+    path = prim.GetPath()
+    return (path.pathElementCount == 3 and path.HasPrefix(contract.GROUND_PATH)
+            and contract.parse_layer_name(path.GetParentPath().name) is not None
+            and prim.IsA(UsdGeom.Mesh))
+
+
+def _task(name: str, check: Callable[[Tile], Iterable[Problem]]):
+    Err = UsdValidation.ValidationError
+    kind = UsdValidation.ValidationErrorType.Error
+
+    def task(prim: Usd.Prim, time_range: UsdValidation.ValidationTimeRange):
+        if not is_tile(prim):
+            return []
+        stage = prim.GetStage()
+        try:
+            tile = Tile(prim, time_range)
+            return [Err(name, kind, [UsdValidation.ValidationErrorSite(stage, prim.GetPath().AppendProperty(a))],
+                        f"{tile.where(a, t)}: {msg}")
+                    for a, t, msg in check(tile)]
+        except Exception as exc:  # a bug here must fail validation, not vanish into a Tf error
+            return [Err("InternalError", kind, [UsdValidation.ValidationErrorSite(stage, prim.GetPath())],
+                        f"<{prim.GetPath()}>: validator {KEYWORD}:{name} failed: "
+                        f"{type(exc).__name__}: {exc}")]
+
+    return task
+
+
+_lock = threading.Lock()
+
+
+def register_validators() -> list[UsdValidation.Validator]:
+    """Register the project's validators (once per process) and return them."""
+    registry = UsdValidation.ValidationRegistry()
+    with _lock:
+        for name, doc, check in CHECKS:
+            full = f"{KEYWORD}:{name}"
+            if registry.HasValidator(full):
+                continue
+            metadata = UsdValidation.ValidatorMetadata(
+                name=full, doc=doc, keywords=[KEYWORD], schemaTypes=["UsdGeomMesh"],
+                isTimeDependent=name != "FirstFrameSamples")
+            registry.RegisterPrimValidator(metadata, _task(name, check))
+    return [registry.GetOrLoadValidatorByName(n) for n in validator_names()]
+
+
+def _natural_key(line: str):
+    # t=2 before t=14, Tile_000_002 before Tile_000_010.
+    return [int(s) if s.isdigit() else s for s in re.split(r"(\d+)", line)]
+
+
+def validate_stage(stage: Usd.Stage) -> ValidationReport:
+    """Run the project's validators with every built-in one on ``stage``, a bake
+    (see :func:`validate_path`).
+
+    The stage must stay alive until this returns: error sites hold weak
+    pointers to it.
+    """
+    register_validators()
+    report = ValidationReport()
+    own = set(validator_names())
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    for e in errors:
+        kind = e.GetType()
+        validator = e.GetValidator()
+        vname = validator.GetMetadata().name if validator else ""
+        line = e.GetMessage() if vname in own else f"{e.GetMessage()} [{e.GetIdentifier()}]"
+        if kind == UsdValidation.ValidationErrorType.Error:
+            report.problems.append(line)
+        elif kind == UsdValidation.ValidationErrorType.Warn:
+            report.warnings.append(line)
+    # A fault in the rest class is seen through every layer that inherits it: once is enough.
+    report.problems = sorted(set(report.problems), key=_natural_key)
+    report.warnings = sorted(set(report.warnings), key=_natural_key)
+    return report
+
+
+def validate_path(path: str | os.PathLike) -> ValidationReport:
+    """Open a bake, composed, and validate it.
+
+    Raises InputError when the file cannot be opened or is no bake
+    (:func:`usd_layered_ground.usdio.contract.read_bake`).
+    """
+    path = os.fspath(path)
+    with Tf.DiagnosticTrap() as trap:
+        stage = open_stage(path)
+        contract.read_bake(stage.GetRootLayer(), path)
+        report = validate_stage(stage)
+        # USD's own warnings (an unresolved sublayer, ...) repeat what the
+        # composition and reference validators report as problems; drop them
+        # rather than let them reach stderr as multi-line C++ diagnostics.
+        trap.ClearWarnings()
+        trap.ClearStatuses()
+    return report
