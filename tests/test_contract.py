@@ -255,6 +255,7 @@ def test_names_round_trip():
     assert C.rest_tile_path(1, 0) == "/LayeredGround/Rest/Tile_001_000"
     assert C.material_path(3) == "/LayeredGround/Looks/Layer_003"
     assert C.metadata_key(C.FRAME_RANGE) == "layeredGround:frameRange"
+    assert (C.RESUME_PATH, C.RESUME_RECORD) == ("/LayeredGroundResume", "resume")
     for other in ("Layer_", "Layer_01", "Layer_001x", "Rest", "Looks", "Tile_001", "Tile_001_002_003"):
         assert C.parse_layer_name(other) is None and C.parse_tile_name(other) is None
     assert C.layer_offset(0, 0.05) == 0.0 and C.layer_offset(3, 0.05) == -3 * 0.05

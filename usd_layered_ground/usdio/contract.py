@@ -62,6 +62,8 @@ LOOKS_PATH = f"{GROUND_PATH}/{LOOKS_NAME}"
 #: The over prim of a partial file that holds its resume record; never part of a finished bake.
 RESUME_NAME = "LayeredGroundResume"
 RESUME_PATH = "/" + RESUME_NAME
+#: The key, in that prim's ``layeredGround`` customData, of the resume record (JSON text).
+RESUME_RECORD = "resume"
 
 _LAYER = "Layer_{:03d}"
 _TILE = "Tile_{:03d}_{:03d}"
