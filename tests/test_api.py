@@ -46,7 +46,7 @@ def test_keywords_rank_where_flags_rank(sample, tmp_path):
 def test_api_errors_are_the_cli_exception_tree(sample, tmp_path):
     with pytest.raises(InputError) as e:
         lg.bake(tmp_path / "missing.usda", tmp_path / "o.usdc")
-    assert e.value.exit_code == 1 and "does not exist" in str(e.value)
+    assert e.value.exit_code == 1 and "no such file" in str(e.value)
     with pytest.raises(ParameterError) as e:
         lg.bake(sample("ball_drop"), tmp_path / "o.usdc", layers=0)
     assert e.value.exit_code == 2 and "keyword layers" in str(e.value)

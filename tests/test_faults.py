@@ -155,8 +155,8 @@ def test_input_missing_directory_or_unreadable_exit_1_naming_it(tmp_path, case):
     assert code == 1, err
     line = one_error_line(err)
     assert f"@{inp}@" in line
-    assert {"missing": "does not exist", "directory": "is a directory",
-            "unreadable": "not readable"}[case] in line
+    assert {"missing": "no such file", "directory": "it is a directory",
+            "unreadable": "permission denied"}[case] in line
     assert leftovers(tmp_path, inp) == set()
 
 

@@ -20,7 +20,8 @@ from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import ParamSources
 from samples import authoring as A
-from usd_layered_ground.usdio.partial import RESUME_PATH, read_record
+from usd_layered_ground.usdio.contract import RESUME_PATH
+from usd_layered_ground.usdio.partial import read_record
 from usd_layered_ground.validate import validate_file
 
 from .conftest import ROOT, SAMPLES

@@ -28,7 +28,7 @@ from usd_layered_ground.params import (COLLIDER_SPECS, SPECS, Params, ParamSourc
                                        merge)
 from samples import authoring as A
 from usd_layered_ground.usdio import parameters as param_io
-from usd_layered_ground.usdio import plugin, tokens
+from usd_layered_ground.usdio import contract, plugin, tokens
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCE = ROOT / "schemas" / "layeredGround"
@@ -179,7 +179,7 @@ def test_output_records_every_value_used_with_the_schema_types(tmp_path):
     out = tmp_path / "o.usda"
     assert cli.main(["bake", str(inp), str(out), "--layers", "3", "--tile", "8", "-q"]) == 0
     stage = Usd.Stage.Open(str(out))
-    prim = stage.GetPrimAtPath(tokens.GROUND_PATH)
+    prim = stage.GetPrimAtPath(contract.GROUND_PATH)
     assert prim.HasAPI(tokens.GROUND_API)
     for s in SPECS:
         prop = prim.GetProperty(s.usd)

@@ -21,9 +21,6 @@ stage is opened; see :mod:`usd_layered_ground.usdio.plugin`.
 
 __version__ = "0.1.0"
 
-#: Version of the USD output contract written into every bake's customData.
-CONTRACT_VERSION = 2
-
 from .usdio import plugin as _plugin  # noqa: E402
 
 # Before any stage is opened: USD reads schemas once, when its registry is built.
@@ -32,9 +29,10 @@ _plugin.register()
 #: The API's names, imported on first use so that ``import usd_layered_ground``
 #: stays light (a DCC or a Dask worker may only want the parameters).
 _API = {"bake": "api", "read_input": "api", "init": "api", "BakeReport": "baker",
-        "BakeRequest": "baker", "Baker": "baker", "BakeInput": "usdio.read", "errors": None}
+        "BakeRequest": "baker", "Baker": "baker", "BakeInput": "usdio.read", "open_bake": "usdio.contract", "Bake": "usdio.contract",
+        "CONTRACT_VERSION": "usdio.contract", "errors": None}
 
-__all__ = ["__version__", "CONTRACT_VERSION", *_API]
+__all__ = ["__version__", *_API]
 
 
 def __getattr__(name: str):

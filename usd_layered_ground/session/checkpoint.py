@@ -22,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import CONTRACT_VERSION, __version__
+from .. import __version__
 from ..core import collision
 from ..core.state import GroundState
 from ..errors import Interrupted, ResumeError, WriteError
+from ..usdio import contract
 from ..usdio.partial import RESUME_FORMAT, read_record
 from ..usdio.read import BakeInput
 from ..usdio.writer import Writer
@@ -99,7 +100,7 @@ class Session:
                "frames": [self.frames[0], self.frames[-1]],
                "skip_bad_frames": self.skip_bad_frames,
                "output_format": Path(self.output).suffix.lower(),
-               "tool_version": __version__, "contract_version": CONTRACT_VERSION}
+               "tool_version": __version__, "contract_version": contract.CONTRACT_VERSION}
         return json.loads(json.dumps(out))
 
     def checkpoint(self, warnings_so_far: list[str]) -> None:
@@ -209,7 +210,7 @@ class Session:
         # The exact float64 state must give back the float32 points the file holds.
         for (r, c), pts in tops.items():
             if not np.array_equal(writer.expected_points(r, c), pts):
-                raise ResumeError(f"{why}: the top layer's points in <{writer.tile_path(0, r, c)}> do not "
+                raise ResumeError(f"{why}: the top layer's points in <{contract.tile_path(0, r, c)}> do not "
                                   f"match its resume record; it is damaged; bake again without --resume")
         state.take_dirty()  # what was read back is already in the file
         run.next = run.saved = nxt

@@ -16,11 +16,12 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
-from .. import CONTRACT_VERSION, __version__
+from .. import __version__
 from ..core.grid import Grid, column_bounds
 from ..core.state import NORMALS, OPACITY, POINTS, GroundState
 from ..errors import WriteError, tf_reason
 from ..params import Params
+from . import contract as C
 from . import tokens
 from .partial import partial_path
 from .scene import Scene
@@ -90,10 +91,10 @@ class LayerStack:
         stage.SetStartTimeCode(start)
         stage.SetEndTimeCode(end)
 
-        ground = UsdGeom.Xform.Define(stage, tokens.GROUND_PATH)
+        ground = UsdGeom.Xform.Define(stage, C.GROUND_PATH)
         stage.SetDefaultPrim(ground.GetPrim())
         self._author_params(ground.GetPrim())
-        UsdGeom.Scope.Define(stage, f"{tokens.GROUND_PATH}/{tokens.LOOKS}")
+        UsdGeom.Scope.Define(stage, C.LOOKS_PATH)
         # The input's own ground mesh coincides with the top layer: hide it.
         over = stage.OverridePrim(self.scene.ground.path)
         UsdGeom.Imageable(over).CreateVisibilityAttr().Set(UsdGeom.Tokens.invisible)
@@ -106,20 +107,20 @@ class LayerStack:
         # From here on only Sdf edits: tiles get specs of their own in a layer
         # only once they change, and a live stage would recompose each.
         self.stage = stage = None
-        ground_spec = layer.GetPrimAtPath(tokens.GROUND_PATH)
+        ground_spec = layer.GetPrimAtPath(C.GROUND_PATH)
         with Sdf.ChangeBlock():
             for k in range(2, g.layers):
                 self._copy_layer(1, k)
-            rest = Sdf.PrimSpec(ground_spec, tokens.REST_NAME, Sdf.SpecifierClass, "Xform")
+            rest = Sdf.PrimSpec(ground_spec, C.REST_NAME, Sdf.SpecifierClass, "Xform")
             for r in range(g.tiles_v):
                 for c in range(g.tiles_u):
                     self._define_rest_tile(rest, r, c)
-        self._layer_specs = [layer.GetPrimAtPath(self.layer_path(k)) for k in range(g.layers)]
+        self._layer_specs = [layer.GetPrimAtPath(C.layer_path(k)) for k in range(g.layers)]
 
     def _define_layer(self, stage: Usd.Stage, k: int) -> None:
         """Layer k: an Xform that inherits the rest tiles, k spacings down, with its material."""
-        prim = UsdGeom.Xform.Define(stage, self.layer_path(k)).GetPrim()
-        prim.GetInherits().AddInherit(Sdf.Path(tokens.REST_PATH))
+        prim = UsdGeom.Xform.Define(stage, C.layer_path(k)).GetPrim()
+        prim.GetInherits().AddInherit(Sdf.Path(C.REST_PATH))
         if k:
             down = self._R @ np.array([0.0, 0.0, -k * self.grid.spacing])
             UsdGeom.Xformable(prim).AddTranslateOp().Set(Gf.Vec3d(*down.tolist()))
@@ -143,26 +144,23 @@ class LayerStack:
             values["rectangle"] = rect_from_ground(self.scene, (g.x0, g.y0, g.x0 + g.nu * g.du,
                                                                 g.y0 + g.nv * g.dv))
         author_ground_params(prim, values)
-        prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:toolVersion", __version__)
-        prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:contractVersion", CONTRACT_VERSION)
-        prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:frameRange",
+        prim.SetCustomDataByKey(C.metadata_key(C.TOOL_VERSION), __version__)
+        prim.SetCustomDataByKey(C.metadata_key(C.CONTRACT_VERSION_KEY), C.CONTRACT_VERSION)
+        prim.SetCustomDataByKey(C.metadata_key(C.FRAME_RANGE),
                                 Gf.Vec2d(self.frames[0], self.frames[-1]))
-        prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:grid", {
-            "nu": self.grid.nu, "nv": self.grid.nv, "du": self.grid.du, "dv": self.grid.dv,
-            "x0": self.grid.x0, "y0": self.grid.y0, "tile": self.grid.tile})
-        prim.SetCustomDataByKey(f"{tokens.CUSTOM_DATA_KEY}:groundPrim", self.scene.ground.path)
+        prim.SetCustomDataByKey(C.metadata_key(C.GRID), C.grid_metadata(self.grid))
+        prim.SetCustomDataByKey(C.metadata_key(C.GROUND_PRIM), self.scene.ground.path)
 
     def _copy_layer(self, src: int, k: int) -> None:
         """Layer k as a copy of layer ``src`` (k > src > 0): the same specs as
         :meth:`_define_layer` writes, at the Sdf level, which is much faster."""
         layer = self.layer
         color = layer_color(k, self.grid.layers)
-        looks = f"{tokens.GROUND_PATH}/{tokens.LOOKS}"
-        mat_src, mat = f"{looks}/{tokens.LAYER_NAME.format(src)}", f"{looks}/{tokens.LAYER_NAME.format(k)}"
+        mat_src, mat = C.material_path(src), C.material_path(k)
         Sdf.CopySpec(layer, mat_src, layer, mat)  # connections inside it are remapped
         layer.GetAttributeAtPath(f"{mat}/PreviewSurface.inputs:diffuseColor").default = color
-        path = self.layer_path(k)
-        Sdf.CopySpec(layer, self.layer_path(src), layer, path)
+        path = C.layer_path(k)
+        Sdf.CopySpec(layer, C.layer_path(src), layer, path)
         down = self._R @ np.array([0.0, 0.0, -k * self.grid.spacing])
         layer.GetAttributeAtPath(f"{path}.xformOp:translate").default = Gf.Vec3d(*down.tolist())
         layer.GetAttributeAtPath(f"{path}.{tokens.COLOR}").default = Vt.Vec3fArray([color])
@@ -172,7 +170,7 @@ class LayerStack:
 
     def _material(self, stage: Usd.Stage, k: int, color: Gf.Vec3f) -> UsdShade.Material:
         """Layer k's material: its display colour, and opacity read from displayOpacity."""
-        base = f"{tokens.GROUND_PATH}/{tokens.LOOKS}/{tokens.LAYER_NAME.format(k)}"
+        base = C.material_path(k)
         mat = UsdShade.Material.Define(stage, base)
         surf = UsdShade.Shader.Define(stage, f"{base}/PreviewSurface")
         surf.CreateIdAttr("UsdPreviewSurface")
@@ -190,15 +188,6 @@ class LayerStack:
             op.ConnectableAPI(), "result")
         mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
         return mat
-
-    def layer_path(self, k: int) -> str:
-        return f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}"
-
-    def rest_path(self, r: int, c: int) -> str:
-        return f"{tokens.REST_PATH}/{tokens.TILE_NAME.format(r, c)}"
-
-    def tile_path(self, k: int, r: int, c: int) -> str:
-        return f"{tokens.GROUND_PATH}/{tokens.LAYER_NAME.format(k)}/{tokens.TILE_NAME.format(r, c)}"
 
     def _topo(self, fh: int, fw: int) -> tuple[Vt.IntArray, Vt.IntArray]:
         got = self._topology.get((fh, fw))
@@ -272,7 +261,7 @@ class LayerStack:
         """
         g = self.grid
         j0, j1, i0, i1 = g.tile_faces(r, c)
-        path = self.rest_path(r, c)
+        path = C.rest_tile_path(r, c)
         Sdf.CopySpec(*self._template(j1 - j0, i1 - i0), self.layer, path)
         layer = self.layer
         layer.GetAttributeAtPath(f"{path}.{tokens.ST}").default = Vt.Vec2fArray.FromNumpy(self._column(r, c)[1])

@@ -27,11 +27,9 @@ from pxr import Sdf, Tf, Vt
 
 from ..core.grid import Grid
 from ..errors import ResumeError, tf_reason
-from . import tokens
+from . import contract as C
+from .stage_files import open_layer
 
-#: The over prim of a partial file that holds its resume record.
-RESUME_NAME = "LayeredGroundResume"
-RESUME_PATH = "/" + RESUME_NAME
 #: Version of the resume record; a partial with another version is not resumed.
 RESUME_FORMAT = 2
 #: A crate save rewrites the file's structural sections in place. Up to this
@@ -61,16 +59,11 @@ def read_record(path: str | os.PathLike) -> dict | None:
     Raises ResumeError when it cannot be read as USD at all.
     """
     path = os.fspath(path)
-    try:
-        layer = Sdf.Layer.OpenAsAnonymous(path)
-    except Tf.ErrorException as exc:
-        raise ResumeError(f"the partial bake @{path}@ is damaged: {tf_reason(exc)}") from None
-    if layer is None:
-        raise ResumeError(f"the partial bake @{path}@ is damaged: USD cannot read it")
-    spec = layer.GetPrimAtPath(RESUME_PATH)
+    layer = open_layer(path, error=ResumeError, prefix=f"the partial bake @{path}@ is damaged")
+    spec = layer.GetPrimAtPath(C.RESUME_PATH)
     if not spec:
         return None
-    text = dict(spec.customData).get(tokens.NAMESPACE, {}).get("resume")
+    text = dict(spec.customData).get(C.CUSTOM_DATA_KEY, {}).get(C.RESUME_RECORD)
     try:
         record = json.loads(text)
     except (TypeError, ValueError):
@@ -161,21 +154,21 @@ def write_record(layer: Sdf.Layer, record: dict, *, displacement: dict[tuple[int
         rim-locked vertices changed since the last checkpoint
     """
     with Sdf.ChangeBlock():
-        spec = layer.GetPrimAtPath(RESUME_PATH) or Sdf.PrimSpec(layer, RESUME_NAME, Sdf.SpecifierOver)
+        spec = layer.GetPrimAtPath(C.RESUME_PATH) or Sdf.PrimSpec(layer, C.RESUME_NAME, Sdf.SpecifierOver)
         for (r, c), d in displacement.items():
-            _resume_attr(spec, f"displacement_{r:03d}_{c:03d}", Sdf.ValueTypeNames.DoubleArray,
+            _resume_attr(spec, C.resume_attr_name("displacement", r, c), Sdf.ValueTypeNames.DoubleArray,
                          Vt.DoubleArray.FromNumpy(np.ascontiguousarray(d, np.float64).ravel()))
         for (r, c), m in locked.items():
-            _resume_attr(spec, f"locked_{r:03d}_{c:03d}", Sdf.ValueTypeNames.IntArray,
+            _resume_attr(spec, C.resume_attr_name("locked", r, c), Sdf.ValueTypeNames.IntArray,
                          Vt.IntArray.FromNumpy(np.flatnonzero(m).astype(np.int32)))
-        spec.SetInfo("customData", {tokens.NAMESPACE: {"resume": json.dumps(
+        spec.SetInfo("customData", {C.CUSTOM_DATA_KEY: {C.RESUME_RECORD: json.dumps(
             {**record, "format": RESUME_FORMAT}, sort_keys=True)}})
 
 
 def drop_record(layer: Sdf.Layer) -> None:
     """Remove the resume record: a finished bake holds none."""
-    if layer.GetPrimAtPath(RESUME_PATH):
-        del layer.pseudoRoot.nameChildren[RESUME_NAME]
+    if layer.GetPrimAtPath(C.RESUME_PATH):
+        del layer.pseudoRoot.nameChildren[C.RESUME_NAME]
 
 
 def _resume_attr(spec: Sdf.PrimSpec, name: str, typ, value) -> None:
@@ -208,18 +201,17 @@ def resume_arrays(layer: Sdf.Layer, g: Grid) -> tuple[dict[tuple[int, int], np.n
     float64 displacement, stage units} and {(row, col): (fh + 1, fw + 1)
     bool}, for the tiles that ever had one.
     """
-    spec = layer.GetPrimAtPath(RESUME_PATH)
+    spec = layer.GetPrimAtPath(C.RESUME_PATH)
     disp: dict[tuple[int, int], np.ndarray] = {}
     locked: dict[tuple[int, int], np.ndarray] = {}
     if not spec:
         return disp, locked
     for attr in spec.attributes:
-        kind, _, rc = attr.name.partition("_")
-        try:
-            r, c = (int(x) for x in rc.split("_"))
-            j0, j1, i0, i1 = g.tile_faces(r, c)
-        except ValueError:
+        parsed = C.parse_resume_attr_name(attr.name)
+        if parsed is None or not (0 <= parsed[1] < g.tiles_v and 0 <= parsed[2] < g.tiles_u):
             continue
+        kind, r, c = parsed
+        j0, j1, i0, i1 = g.tile_faces(r, c)
         shape = (j1 - j0 + 1, i1 - i0 + 1)
         value = np.asarray(attr.default)
         if kind == "displacement" and value.size == shape[0] * shape[1]:

@@ -18,6 +18,7 @@ from ..params import Params, ParamSources, resolve, where
 from . import parameters as param_io
 from . import scene as scene_io
 from .colliders import ColliderSource, find_colliders
+from .stage_files import open_stage
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,7 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     ParameterError for a bad value, naming where it came from.
     """
     sources = sources if sources is not None else ParamSources()
-    stage = scene_io.open_stage(path)
+    stage = open_stage(path)
     scene = scene_io.read_scene(stage, path, ground=ground)
     times = scene_io.timecodes(stage, frames)
     # The ground prim must be known before its attributes can be read:

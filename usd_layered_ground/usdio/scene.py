@@ -7,16 +7,15 @@ horizontal, h up, stage units) so the core never sees the up axis.
 from __future__ import annotations
 
 import math
-import os
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom
+from pxr import Gf, Sdf, Usd, UsdGeom
 
 from ..core import shapes
-from ..errors import InputError, SceneError, UsageError, tf_reason
-from . import tokens
+from ..errors import InputError, SceneError, UsageError
+from . import contract, tokens
 from .parameters import has_api
 
 #: A mesh counts as lying flat when its thickness along the up axis is at most
@@ -26,23 +25,6 @@ FLAT_RATIO = 0.25
 FLAT_EPS = 1e-6
 
 _Y_UP_TO_GROUND = np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]])
-
-
-def open_stage(path: str) -> Usd.Stage:
-    """Open a stage, turning every failure into a one-line :class:`InputError`."""
-    if not os.path.exists(path):
-        raise InputError(f"input @{path}@ does not exist")
-    if os.path.isdir(path):
-        raise InputError(f"input @{path}@ is a directory, not a USD file")
-    if not os.access(path, os.R_OK):
-        raise InputError(f"input @{path}@ is not readable (permission denied)")
-    try:
-        stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
-    except Tf.ErrorException as exc:
-        raise InputError(f"cannot open @{path}@: {tf_reason(exc)}") from None
-    if stage is None:
-        raise InputError(f"cannot open @{path}@: not a USD file USD can read")
-    return stage
 
 
 def usd_matrix(m: Gf.Matrix4d) -> np.ndarray:
@@ -184,7 +166,7 @@ def _ground_candidates(scene: Scene, t: float) -> list[tuple[Usd.Prim, tuple]]:
     out = []
     cache = UsdGeom.BBoxCache(t, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
     for prim in scene.stage.Traverse():
-        if not prim.IsA(UsdGeom.Mesh) or str(prim.GetPath()).startswith(tokens.GROUND_PATH + "/"):
+        if not prim.IsA(UsdGeom.Mesh) or str(prim.GetPath()).startswith(contract.GROUND_PATH + "/"):
             continue
         if not _mesh_static(prim):
             continue
@@ -212,7 +194,7 @@ def _api_grounds(scene: Scene) -> list[Usd.Prim]:
 
 
 def _in_output(path: str) -> bool:
-    return path == tokens.GROUND_PATH or path.startswith(tokens.GROUND_PATH + "/")
+    return path == contract.GROUND_PATH or path.startswith(contract.GROUND_PATH + "/")
 
 
 def find_ground(scene: Scene, ground: str | None) -> GroundSpec:

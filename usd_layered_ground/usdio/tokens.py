@@ -1,12 +1,5 @@
-"""USD-facing names, in one place."""
+"""USD names of the schema and the tile attributes (the output layout's names: :mod:`.contract`)."""
 
-GROUND_PATH = "/LayeredGround"
-LAYER_NAME = "Layer_{:03d}"
-TILE_NAME = "Tile_{:03d}_{:03d}"
-#: The class prim every layer inherits: the rest state of every tile.
-REST_NAME = "Rest"
-REST_PATH = GROUND_PATH + "/" + REST_NAME
-LOOKS = "Looks"
 GROUND_API = "LayeredGroundAPI"
 COLLIDER_API = "LayeredGroundColliderAPI"
 NAMESPACE = "layeredGround"
@@ -17,7 +10,6 @@ POINTS = "points"
 EXTENT = "extent"
 ST = "primvars:st"
 COLOR = "primvars:displayColor"
-CUSTOM_DATA_KEY = "layeredGround"
 #: Name of the schema plugin (plugInfo.json) that declares both API schemas.
 PLUGIN_NAME = "layeredGround"
 #: USD value type of each parameter kind (params.Spec.kind). Kind "path" is a

@@ -38,6 +38,7 @@ from ..core.grid import column_bounds
 from ..core.state import NORMALS, OPACITY, POINTS
 from ..errors import ResumeError, WriteError, tf_reason
 from . import partial as partial_io
+from . import contract as C
 from . import tokens
 from .layout import LayerStack
 
@@ -89,11 +90,11 @@ class Writer(LayerStack):
         paths = self._attrs.get(key)
         k, r, c = key
         if paths is None:
-            spec = Sdf.PrimSpec(self._layer_specs[k], tokens.TILE_NAME.format(r, c), Sdf.SpecifierOver)
+            spec = Sdf.PrimSpec(self._layer_specs[k], C.tile_name(r, c), Sdf.SpecifierOver)
             paths = self._attrs[key] = {"spec": spec}
         if self._last[kind][key] == -np.inf:
             spec = paths["spec"]
-            rest = self.rest_path(r, c)
+            rest = C.rest_tile_path(r, c)
             for name, prop, typ in self._KIND_ATTRS[kind]:
                 Sdf.AttributeSpec(spec, prop, typ)
                 paths[name] = spec.path.AppendProperty(prop)
@@ -209,21 +210,19 @@ class Writer(LayerStack):
         R = self._R.astype(np.float32)
         self._layer_specs = []
         for k in range(g.layers):
-            spec = layer.GetPrimAtPath(self.layer_path(k))
-            if spec is None or not layer.GetPrimAtPath(self.rest_path(g.tiles_v - 1, g.tiles_u - 1)):
-                raise ResumeError(f"the partial bake @{path}@ lacks <{self.layer_path(k)}> or its rest "
+            spec = layer.GetPrimAtPath(C.layer_path(k))
+            if spec is None or not layer.GetPrimAtPath(C.rest_tile_path(g.tiles_v - 1, g.tiles_u - 1)):
+                raise ResumeError(f"the partial bake @{path}@ lacks <{C.layer_path(k)}> or its rest "
                                   f"tiles; it is damaged or from another version")
             self._layer_specs.append(spec)
         for k in range(g.layers):
             for tile_spec in list(self._layer_specs[k].nameChildren):
-                try:
-                    r, c = (int(x) for x in tile_spec.name.split("_")[1:3])
-                    if not (0 <= r < g.tiles_v and 0 <= c < g.tiles_u):
-                        raise ValueError(tile_spec.name)
-                    j0, j1, i0, i1 = g.tile_faces(r, c)
-                except (ValueError, IndexError):
+                rc = C.parse_tile_name(tile_spec.name)
+                if rc is None or not (0 <= rc[0] < g.tiles_v and 0 <= rc[1] < g.tiles_u):
                     raise ResumeError(f"the partial bake @{path}@ holds <{tile_spec.path}>, which is no "
-                                      f"tile of this grid; it is damaged or from another bake") from None
+                                      f"tile of this grid; it is damaged or from another bake")
+                r, c = rc
+                j0, j1, i0, i1 = g.tile_faces(r, c)
                 key = (k, r, c)
                 paths = self._attrs[key] = {"spec": tile_spec}
                 values = {}
