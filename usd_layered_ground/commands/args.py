@@ -44,3 +44,12 @@ def count(text: str) -> int:
 
 def add_verbose(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
+
+
+def reader(sub, name: str, help: str, description: str, *,
+           formatter_class=argparse.HelpFormatter) -> argparse.ArgumentParser:
+    """The parser of a subcommand that reads one bake (BAKED), with -v."""
+    p = sub.add_parser(name, help=help, description=description, formatter_class=formatter_class)
+    add_verbose(p)
+    p.add_argument("baked", metavar="BAKED", help="a bake written by usdlayer bake")
+    return p

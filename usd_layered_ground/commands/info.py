@@ -8,10 +8,9 @@ from . import args
 
 
 def add_parser(sub) -> None:
-    i = sub.add_parser("info", help="summarize a bake",
-                       description="Print layers, tiles, frames, faces carved per frame and file size.")
-    args.add_verbose(i)
-    i.add_argument("baked", metavar="BAKED")
+    args.reader(sub, "info", help="summarize a bake",
+                description="Print layers, tiles, frames, the faces carved so far at each frame "
+                            "(cumulative, all layers) and the file size.")
 
 
 def run(a: argparse.Namespace) -> int:

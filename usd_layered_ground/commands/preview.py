@@ -9,12 +9,10 @@ from . import args
 
 
 def add_parser(sub) -> None:
-    pv = sub.add_parser("preview", help="render a slice or a top view of a bake to an image",
-                        description="Write an image of a baked frame with OpenImageIO: a cross-"
-                                    "section through every layer (--slice) or a top-down height "
-                                    "map with holes marked (--top).")
-    args.add_verbose(pv)
-    pv.add_argument("baked", metavar="BAKED")
+    pv = args.reader(sub, "preview", help="render a slice or a top view of a bake to an image",
+                     description="Write an image of a baked frame with OpenImageIO: a cross-section "
+                                 "through every layer (--slice) or a top-down height map with holes "
+                                 "marked (--top).")
     pv.add_argument("--frame", type=float, required=True, metavar="F", help="the timecode to draw")
     g = pv.add_mutually_exclusive_group(required=True)
     g.add_argument("--slice", metavar="AXIS=VALUE",

@@ -9,12 +9,10 @@ from . import args
 
 
 def add_parser(sub) -> None:
-    v = sub.add_parser("validate", help="check a bake against the output contract",
-                       description="Run the project's validators (primvar lengths, hole indices, "
-                                   "extents, unit normals, opacity range, first-frame samples) with "
-                                   "USD's built-in validators. Exit 0 valid, 1 problems, 2 error.")
-    args.add_verbose(v)
-    v.add_argument("baked", metavar="BAKED")
+    args.reader(sub, "validate", help="check a bake against the output contract",
+                description="Run the project's validators (primvar lengths, hole indices, extents, "
+                            "unit normals, opacity range, first-frame samples) with USD's built-in "
+                            "validators. Exit 0 valid, 1 problems, 2 error.")
 
 
 def run(a: argparse.Namespace) -> int:

@@ -23,12 +23,12 @@ from pathlib import Path
 
 
 import numpy as np
-from pxr import Sdf, Tf, Vt
+from pxr import Sdf, Vt
 
 from ..core.grid import Grid
-from ..errors import ResumeError, tf_reason
+from ..errors import ResumeError
 from . import contract as C
-from .stage_files import open_layer
+from .stage_files import open_layer, reopen_layer
 
 #: Version of the resume record; a partial with another version is not resumed.
 RESUME_FORMAT = 2
@@ -181,17 +181,7 @@ def _resume_attr(spec: Sdf.PrimSpec, name: str, typ, value) -> None:
 def reopen(path: str | os.PathLike) -> Sdf.Layer:
     """Open the partial file again, to continue it (``--resume``)."""
     path = os.fspath(path)
-    try:
-        layer = Sdf.Layer.Find(path)
-        if layer is not None:
-            layer.Reload(True)  # whatever this process still holds, the file is the truth
-        else:
-            layer = Sdf.Layer.FindOrOpen(path)
-    except Tf.ErrorException as exc:
-        raise ResumeError(f"the partial bake @{path}@ is damaged: {tf_reason(exc)}") from None
-    if layer is None:
-        raise ResumeError(f"the partial bake @{path}@ is damaged: USD cannot read it")
-    return layer
+    return reopen_layer(path, error=ResumeError, prefix=f"the partial bake @{path}@ is damaged")
 
 
 def resume_arrays(layer: Sdf.Layer, g: Grid) -> tuple[dict[tuple[int, int], np.ndarray], dict[tuple[int, int], np.ndarray]]:

@@ -41,24 +41,36 @@ def open_layer(path: str | os.PathLike, *, error: type[LayeredGroundError] = Inp
     The layer is opened anonymously, so a layer of the same file already held
     (and maybe edited) elsewhere in the process is not reused.
     """
-    path = check_readable(path, error=error, prefix=prefix)
-    try:
-        layer = Sdf.Layer.OpenAsAnonymous(path)
-    except Tf.ErrorException as exc:
-        raise error(f"{_prefix(path, prefix)}: {tf_reason(exc)}") from None
-    if layer is None:
-        raise error(f"{_prefix(path, prefix)}: not a USD layer (expected .usda, .usdc or .usd)")
-    return layer
+    return _open(path, Sdf.Layer.OpenAsAnonymous, "layer", error, prefix)
+
+
+def reopen_layer(path: str | os.PathLike, *, error: type[LayeredGroundError] = InputError,
+                 prefix: str | None = None) -> Sdf.Layer:
+    """A file's layer to edit and save in place: the one this process holds,
+    reloaded from disk (the file is the truth), or else opened."""
+    def find_or_open(p: str) -> Sdf.Layer | None:
+        layer = Sdf.Layer.Find(p)
+        if layer is None:
+            return Sdf.Layer.FindOrOpen(p)
+        layer.Reload(True)
+        return layer
+
+    return _open(path, find_or_open, "layer", error, prefix)
 
 
 def open_stage(path: str | os.PathLike, *, load=Usd.Stage.LoadAll,
                error: type[LayeredGroundError] = InputError, prefix: str | None = None) -> Usd.Stage:
     """A file opened as a composed stage (payloads loaded unless ``load`` says otherwise)."""
+    return _open(path, lambda p: Usd.Stage.Open(p, load), "stage", error, prefix)
+
+
+def _open(path, opener, what: str, error: type[LayeredGroundError], prefix: str | None):
+    """``opener(path)`` once the file is readable, any failure as one ``error``."""
     path = check_readable(path, error=error, prefix=prefix)
     try:
-        stage = Usd.Stage.Open(path, load)
+        got = opener(path)
     except Tf.ErrorException as exc:
         raise error(f"{_prefix(path, prefix)}: {tf_reason(exc)}") from None
-    if stage is None:
-        raise error(f"{_prefix(path, prefix)}: not a USD stage (expected .usda, .usdc or .usd)")
-    return stage
+    if got is None:
+        raise error(f"{_prefix(path, prefix)}: not a USD {what} (expected .usda, .usdc or .usd)")
+    return got
