@@ -43,7 +43,7 @@ def _check_sphere_oracle(out, report, centre_at, radius, layers, *, up, rest):
             ever = np.zeros(len(fc), dtype=bool)
             ambiguous = np.zeros(len(fc), dtype=bool)
             for fr in report.frames:
-                for ts in fr.samples["/World/Ball" if "/World/Ball" in fr.samples else next(iter(fr.samples))]:
+                for ts in fr.sample_times["/World/Ball" if "/World/Ball" in fr.sample_times else next(iter(fr.sample_times))]:
                     d = np.linalg.norm(fc - centre_at(ts), axis=1)
                     ever |= d <= radius
                     ambiguous |= np.abs(d - radius) < 1e-5 * cell
@@ -66,7 +66,7 @@ def test_sphere_oracle_y_up_metres(tmp_path):
     out = tmp_path / "out.usda"
     report = run_bake(inp, out, cell=0.025, layers=8, tile=16)
     stage_keys = [(t, tuple(A.to_stage(st, *p))) for t, p in keys]
-    assert any(len(f.samples["/World/Ball"]) > 1 for f in report.frames), "expected sub-steps"
+    assert any(len(f.sample_times["/World/Ball"]) > 1 for f in report.frames), "expected sub-steps"
     _check_sphere_oracle(out, report, lambda t: _lerp_keys(stage_keys, t), 0.15, 8, up=1, rest=0.0)
 
 
@@ -154,7 +154,7 @@ def test_fast_ball_leaves_no_gaps(tmp_path):
     st.Save()
     out = tmp_path / "out.usdc"
     report = run_bake(inp, out, cell=0.02, layers=6, spacing=0.02, tile=64)
-    assert max(len(f.samples["/World/Ball"]) for f in report.frames) >= 60 / 0.5 / 2
+    assert max(len(f.sample_times["/World/Ball"]) for f in report.frames) >= 60 / 0.5 / 2
     stage = Usd.Stage.Open(str(out))
     # Along the row through the path, layer 3 (h = -0.06) is carved end to end.
     carved_x = []
@@ -186,7 +186,7 @@ def test_deforming_mesh_carves_where_its_points_are(tmp_path):
             fc[:, 2] = -k * report.grid.spacing
             ever = np.zeros(len(fc), dtype=bool)
             for fr in report.frames:
-                for ts in fr.samples["/World/Blob"]:
+                for ts in fr.sample_times["/World/Blob"]:
                     # points interpolate linearly between samples, as USD does
                     a, b = math.floor(ts), math.ceil(ts)
                     u = ts - a
@@ -197,7 +197,7 @@ def test_deforming_mesh_carves_where_its_points_are(tmp_path):
                     ever |= inside & ~edge
                 got = carved_faces(m, fr.time)
                 assert np.all(got[ever]), f"{m.GetPath()} t={fr.time}: box interior not carved"
-    assert sum(f.carved for f in report.frames[1:]) > 0, "the moving mesh carved nothing new"
+    assert sum(f.carved_faces_new for f in report.frames[1:]) > 0, "the moving mesh carved nothing new"
 
 
 def test_deforming_concave_mesh_matches_trimesh_contains(tmp_path):
@@ -211,7 +211,7 @@ def test_deforming_concave_mesh_matches_trimesh_contains(tmp_path):
     st.Save()
     out = tmp_path / "out.usda"
     report = run_bake(inp, out, cell=0.02, layers=6, spacing=0.02, tile=32)
-    assert all(len(f.samples["/World/Peanut"]) == 1 for f in report.frames), "slow enough: no sub-steps"
+    assert all(len(f.sample_times["/World/Peanut"]) == 1 for f in report.frames), "slow enough: no sub-steps"
     stage = Usd.Stage.Open(str(out))
     cell = report.grid.cell
     checked = 0

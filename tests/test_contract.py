@@ -94,7 +94,7 @@ def test_every_frame_round_trips_without_blending_across_gaps(tmp_path):
     stage = Usd.Stage.Open(str(out))
     nu = report.grid.nu
     # Rebuild each frame's carved set from the report's own per-frame counts.
-    totals = np.cumsum([f.carved for f in report.frames])
+    totals = np.cumsum([f.carved_faces_new for f in report.frames])
     gaps_seen = 0
     for fi, fr in enumerate(report.frames):
         t = fr.time

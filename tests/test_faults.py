@@ -280,7 +280,7 @@ def test_static_collider_carves_once_at_the_first_frame_with_no_motion(tmp_path)
                       stage_params=False)
     report = Baker(req).run()
     assert report.colliders == ["/World/Rock"]
-    assert report.frames[0].carved > 0 and all(f.carved == 0 for f in report.frames[1:])
+    assert report.frames[0].carved_faces_new > 0 and all(f.carved_faces_new == 0 for f in report.frames[1:])
     assert all(f.cases == {"/World/Rock": "none"} for f in report.frames)
     stage = Usd.Stage.Open(str(out))
     carved_tiles = 0

@@ -33,7 +33,7 @@ def baked(tmp_path_factory):
 def test_carved_per_frame_matches_the_bake_report(baked):
     out, report = baked
     info = bake_info(out)
-    expected = np.cumsum([f.carved for f in report.frames])  # faces carved so far, all layers
+    expected = np.cumsum([f.carved_faces_new for f in report.frames])  # faces carved so far, all layers
     assert expected[-1] > 0 and expected[0] == 0  # the ball lands during the range
     np.testing.assert_array_equal(info.frames, [f.time for f in report.frames])
     np.testing.assert_array_equal(info.carved, expected)
@@ -57,7 +57,7 @@ def test_text(baked, capsys):
     out, report = baked
     text = info_text(out)
     size = os.path.getsize(out)
-    total = int(np.sum([f.carved for f in report.frames]))
+    total = int(np.sum([f.carved_faces_new for f in report.frames]))
     assert text.splitlines()[0] == f"@{out}@: usdc, {size} bytes ({size / 2**20:.2f} MiB)"
     for line in ["layers: 4, 0.05 apart",
                  "tiles: 5 x 5 per layer (rows x cols) of up to 8 x 8 faces, 100 in all",

@@ -254,7 +254,7 @@ def test_conserve_mode_balances_mass_within_5_percent(baked, name):
 def test_mass_balance_reported_per_frame(baked):
     _, report = baked("ball_drop")
     g = report.grid
-    total = sum(f.carved for f in report.frames) * g.face_area * g.spacing
+    total = sum(f.carved_faces_new for f in report.frames) * g.face_area * g.spacing
     assert report.carved_volume == pytest.approx(total)
-    vols = [f.displaced_volume for f in report.frames]
+    vols = [f.displaced_volume_total for f in report.frames]
     assert vols[-1] > 0 and all(b >= a - 1e-12 for a, b in zip(vols, vols[1:]))

@@ -87,8 +87,8 @@ def test_frame_log_spools_reports_and_reads_them_back():
         log.append(fr)
     assert len(log) == 500 and log == want
     assert log[0] == want[0] and log[-1] == want[-1] and log[250] == want[250] and log[1::7] == want[1::7]
-    assert log.carved_faces == sum(f.carved for f in want)
-    assert abs(log.carved_volume - sum(f.carved_volume for f in want)) < 1e-9
+    assert log.carved_faces == sum(f.carved_faces_new for f in want)
+    assert abs(log.carved_volume - sum(f.carved_volume_new for f in want)) < 1e-9
     log.append(FrameReport(501.0, 4))  # appending after reading continues the spool
     assert len(log) == 501 and log[-1].time == 501.0 and list(log)[:500] == want
     # only the last report is held in RAM

@@ -87,7 +87,7 @@ def test_open_mesh_warns_and_falls_back_to_winding_numbers(tmp_path):
             wrong += int((got != (d < 0.15))[clear].sum())
             total += int((d < 0.15).sum())
     assert total > 100 and wrong == 0
-    assert report.frames[0].carved > 0
+    assert report.frames[0].carved_faces_new > 0
 
 
 def test_missing_embree_fails_loudly(monkeypatch):

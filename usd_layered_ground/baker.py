@@ -100,7 +100,7 @@ class BakeReport:
     @property
     def displaced_volume(self) -> float:
         """Volume above the rest surface at the last frame."""
-        return self.frames[-1].displaced_volume if self.frames else 0.0
+        return self.frames[-1].displaced_volume_total if self.frames else 0.0
 
 
 ProgressFn = Callable[[int, int, float], None]
@@ -251,7 +251,7 @@ class Baker:
                 run.carved_volume += st.carved_volume_new
                 run.carved_faces += st.carved_faces_new
                 run.displaced += st.displaced_delta
-                fr.displaced_volume = run.displaced
+                fr.displaced_volume_total = run.displaced
                 report.seconds["collision"] += t1 - t0 + st.seconds_collision
                 report.seconds["rules"] += st.seconds_rules
                 t2 = time.perf_counter()

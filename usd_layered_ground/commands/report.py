@@ -63,12 +63,12 @@ def write_report(path: str, report: BakeReport) -> None:
     with open(tmp, "w", encoding="utf-8") as fh:
         fh.write(json.dumps(head, indent=1, ensure_ascii=False)[:-2] + ',\n "frames": [')
         for n, f in enumerate(report.frames):
-            faces += f.carved
-            volume_total += f.carved_volume
+            faces += f.carved_faces_new
+            volume_total += f.carved_volume_new
             fh.write(("," if n else "") + "\n  " + json.dumps(
-                {"time": f.time, "carved_faces_new": f.carved, "carved_faces_total": int(faces),
-                 "carved_volume_new": f.carved_volume, "carved_volume_total": volume_total,
-                 "displaced_volume_total": f.displaced_volume, "cases": f.cases,
-                 "substeps": {k: len(v) for k, v in f.samples.items()}}))
+                {"time": f.time, "carved_faces_new": f.carved_faces_new, "carved_faces_total": int(faces),
+                 "carved_volume_new": f.carved_volume_new, "carved_volume_total": volume_total,
+                 "displaced_volume_total": f.displaced_volume_total, "cases": f.cases,
+                 "substeps": {k: len(v) for k, v in f.sample_times.items()}}))
         fh.write("\n ]\n}\n")
     os.replace(tmp, path)

@@ -12,11 +12,13 @@ from dataclasses import dataclass, field
 
 @dataclass
 class FrameReport:
+    """What one frame did. ``_new``: this frame's increment; ``_total``: the running total after it."""
+
     time: float
-    carved: int  #: faces newly carved at this frame, all layers
-    samples: dict[str, list[float]] = field(default_factory=dict)  #: collider -> sample times
-    carved_volume: float = 0.0  #: volume carved at this frame, stage units^3
-    displaced_volume: float = 0.0  #: volume above the rest surface after this frame (total)
+    carved_faces_new: int  #: faces newly carved at this frame, all layers
+    sample_times: dict[str, list[float]] = field(default_factory=dict)  #: collider -> its sub-step times
+    carved_volume_new: float = 0.0  #: volume carved at this frame, stage units^3
+    displaced_volume_total: float = 0.0  #: volume above the rest surface after this frame, stage units^3
     cases: dict[str, str] = field(default_factory=dict)  #: collider -> motion case
 
 
@@ -67,8 +69,8 @@ class FrameLog(Sequence):
             data, self._end = data[n:], self._end + n
         self._n += 1
         self._last = fr
-        self.carved_faces += fr.carved
-        self.carved_volume += fr.carved_volume
+        self.carved_faces += fr.carved_faces_new
+        self.carved_volume += fr.carved_volume_new
 
     def __len__(self) -> int:
         return self._n
