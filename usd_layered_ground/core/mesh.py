@@ -18,8 +18,8 @@ from ..errors import BakeError
 
 
 def require_embree() -> None:
-    """Fail loudly when embree is missing: trimesh's fallback is pure Python
-    and takes gigabytes and seconds."""
+    """Fail loudly when embree is missing: mesh colliders and non-flat grounds
+    are ray-tested with it, and nothing slower stands in for it."""
     try:
         import embreex  # noqa: F401
         from embreex import rtcore_scene  # noqa: F401

@@ -42,6 +42,7 @@ import numpy as np
 from pxr import Sdf
 
 from ..core.grid import Grid
+from ..core.rule_params import max_height
 from ..errors import InputError
 from . import tokens
 from .stage_files import open_layer
@@ -193,7 +194,7 @@ class Bake:
         """Highest rise of the top layer the bake allows, stage units: its
         ``displacement_max`` parameter (in layer spacings) times the spacing."""
         value = self.param("displacementMax")
-        return 0.0 if value is None else float(value) * self.grid.spacing
+        return 0.0 if value is None else max_height(float(value), self.grid.spacing)
 
     def tiles(self) -> list[tuple[int, int]]:
         """Every (row, col) of the grid's tiles, row by row."""
