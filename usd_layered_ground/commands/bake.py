@@ -81,8 +81,10 @@ def add_parser(sub) -> None:
     verb = b.add_mutually_exclusive_group()
     verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
     verb.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
-    b.epilog = EPILOG_BAKE + EPILOG_SCHEMA + "\nparameters (TOML key, USD attribute: meaning):\n" + "\n".join(
-        f"  {s.name}, {s.usd}:\n      {s.doc}" for s in SPECS)
+    b.epilog = EPILOG_BAKE + EPILOG_SCHEMA + (
+        "\nparameters (TOML key [or its alias, the attribute's name in snake_case], USD attribute: "
+        "meaning):\n") + "\n".join(
+        f"  {s.name}{f' [or {s.key}]' if s.key != s.name else ''}, {s.usd}:\n      {s.doc}" for s in SPECS)
 
 
 class Progress:
