@@ -19,7 +19,7 @@ Importing the package registers the ``layeredGround`` USD schema plugin
 stage is opened; see :mod:`usd_layered_ground.usdio.plugin`.
 """
 
-__version__ = "0.1.0"
+from .version import __version__  # noqa: E402,F401
 
 from .usdio import plugin as _plugin  # noqa: E402
 

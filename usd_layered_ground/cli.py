@@ -19,7 +19,7 @@ import sys
 import traceback
 import warnings
 
-from . import __version__
+from .version import __version__
 from .commands import COMMANDS
 from .commands.args import Parser
 from .errors import Interrupted, LayeredGroundError

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from . import __version__
+from .version import __version__
 from .errors import UsageError
 
 #: Extensions written as linear float (everything else: sRGB, 8 bits per channel).

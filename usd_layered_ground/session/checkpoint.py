@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
+from ..version import __version__
 from ..core import collision
 from ..core.state import GroundState
 from ..errors import Interrupted, ResumeError, WriteError

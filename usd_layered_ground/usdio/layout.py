@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
-from .. import __version__
+from ..version import __version__
 from ..core.grid import Grid, column_bounds
 from ..core.state import NORMALS, OPACITY, POINTS, GroundState
 from ..errors import WriteError, tf_reason
