@@ -22,7 +22,7 @@ import os
 from typing import Any
 
 from .baker import BakeReport, BakeRequest, Baker, ProgressFn
-from .init import InitResult, init_stage
+from .init_stage import InitResult, init_stage
 from .params import ParamSources, Source, load_params_file
 from .usdio.read import BakeInput, read_input as _read_input
 

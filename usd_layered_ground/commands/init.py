@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..init import init_stage
+from ..init_stage import init_stage
 from ..params import ParamSources, load_params_file, preset_names
 
 EPILOG_INIT = """\

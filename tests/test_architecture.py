@@ -1,0 +1,88 @@
+"""The structure docs/architecture.md describes, checked from the code's own imports."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PKG = Path(__file__).resolve().parents[1] / "usd_layered_ground"
+MODULES = {p: ".".join(p.relative_to(PKG.parent).with_suffix("").parts).removesuffix(".__init__")
+           for p in sorted(PKG.rglob("*.py"))}
+#: Lines a module may hold before it is a sign of two jobs in one room.
+MAX_LINES = 400
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module the file imports, relative imports resolved (names inside
+    functions included: a lazy import is still a dependency)."""
+    name = MODULES[path]
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[:len(base) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module
+            subs = {f"{mod}.{a.name}" for a in node.names} & set(MODULES.values())
+            out |= subs  # "from . import x": the module x
+            if len(subs) < len(node.names):
+                out.add(mod)  # "from .m import name": the module m
+    return out
+
+
+def _internal(path: Path) -> set[str]:
+    names = set(MODULES.values())
+    return {m for m in _imports(path) if m in names and m != MODULES[path]}
+
+
+def test_core_is_pure_numpy():
+    for path, name in MODULES.items():
+        if ".core" in name:
+            bad = {m for m in _imports(path) if m.startswith(("pxr", "usd_layered_ground.usdio",
+                                                              "usd_layered_ground.session"))}
+            assert not bad, f"{name} imports {bad}"
+
+
+def test_only_usdio_imports_pxr():
+    offenders = [name for path, name in MODULES.items()
+                 if ".usdio" not in name and any(m.startswith("pxr") for m in _imports(path))]
+    assert offenders == []
+
+
+def test_the_import_graph_has_no_cycle():
+    graph = {MODULES[p]: _internal(p) for p in MODULES}
+    state: dict[str, int] = {}
+
+    def visit(n: str, stack: list[str]) -> None:
+        state[n] = 1
+        for m in graph.get(n, ()):
+            if state.get(m) == 1:
+                pytest.fail("import cycle: " + " -> ".join(stack[stack.index(m):] + [m]))
+            if m not in state:
+                visit(m, stack + [m])
+        state[n] = 2
+
+    for n in graph:
+        if n not in state:
+            visit(n, [n])
+
+
+def test_no_module_is_a_house_of_its_own():
+    big = {name: n for path, name in MODULES.items() if (n := len(path.read_text().splitlines())) > MAX_LINES}
+    assert big == {}
+
+
+def test_only_the_cli_touches_process_state():
+    """Signal handlers, the warning display and logging configuration are the CLI's."""
+    needles = ("signal.signal(", "warnings.showwarning =", "logging.basicConfig", "SetDiagnosticDelegate",
+               "DiagnosticDelegate(")
+    offenders = [(name, n) for path, name in MODULES.items() if not name.endswith(".cli")
+                 for n in needles if n in path.read_text()]
+    assert offenders == []
