@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Iterable, Sequence
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+from pxr import Gf, Usd, UsdGeom, Vt
 
 
 def new_stage(path: str | None, *, up: str = "Z", meters_per_unit: float = 1.0,
@@ -98,7 +98,3 @@ def add_mesh(stage: Usd.Stage, path: str, vertices: np.ndarray, faces: np.ndarra
     else:
         attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(vertices, dtype=np.float32)))
     return m
-
-
-def sdf_path(path: str) -> Sdf.Path:
-    return Sdf.Path(path)

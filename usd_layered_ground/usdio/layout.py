@@ -111,10 +111,10 @@ class LayerStack:
         with Sdf.ChangeBlock():
             for k in range(2, g.layers):
                 self._copy_layer(1, k)
-            rest = Sdf.PrimSpec(ground_spec, C.REST_NAME, Sdf.SpecifierClass, "Xform")
+            Sdf.PrimSpec(ground_spec, C.REST_NAME, Sdf.SpecifierClass, "Xform")
             for r in range(g.tiles_v):
                 for c in range(g.tiles_u):
-                    self._define_rest_tile(rest, r, c)
+                    self._define_rest_tile(r, c)
         self._layer_specs = [layer.GetPrimAtPath(C.layer_path(k)) for k in range(g.layers)]
 
     def _define_layer(self, stage: Usd.Stage, k: int) -> None:
@@ -133,17 +133,8 @@ class LayerStack:
         # Every value used, authored explicitly with the schema's types: readers
         # without the plugin see no fallbacks. ApplyAPI when the plugin is loaded.
         from .parameters import author_ground_params
-        from .scene import rect_from_ground
 
-        values = self.params.values()
-        for name, used in (("cell", self.grid.cell), ("spacing", self.grid.spacing)):
-            if not isinstance(values[name], float):  # Params not resolved by a Baker
-                values[name] = used
-        if values["rectangle"] is None:
-            g = self.grid
-            values["rectangle"] = rect_from_ground(self.scene, (g.x0, g.y0, g.x0 + g.nu * g.du,
-                                                                g.y0 + g.nv * g.dv))
-        author_ground_params(prim, values)
+        author_ground_params(prim, self.params.values())  # resolved: no auto value is left
         prim.SetCustomDataByKey(C.metadata_key(C.TOOL_VERSION), __version__)
         prim.SetCustomDataByKey(C.metadata_key(C.CONTRACT_VERSION_KEY), C.CONTRACT_VERSION)
         prim.SetCustomDataByKey(C.metadata_key(C.FRAME_RANGE),
@@ -253,7 +244,7 @@ class LayerStack:
         st[..., 1] = self._uv[1][j0:j1 + 1][:, None]
         return xy.reshape(-1, 2), st.reshape(-1, 2)
 
-    def _define_rest_tile(self, rest_spec: Sdf.PrimSpec, r: int, c: int) -> None:
+    def _define_rest_tile(self, r: int, c: int) -> None:
         """Tile (r, c) of the rest class: the tile of every layer before it changes.
 
         Its points are the top layer's at rest; layer k sits k spacings below
