@@ -25,7 +25,7 @@ from .core import collision
 from .core.rule_params import RuleParams
 from .core.grid import Grid, face_centre_heights
 from .core.state import POINTS, GroundState
-from .core.step import ColliderMotion, step, substep_times, velocity
+from .core.step import ColliderMotion, same_pose, step, substep_times, velocity
 from .errors import ColliderFrameError, Interrupted, UsageError
 from .params import ParamSources
 from .session.checkpoint import RunState, Session
@@ -243,10 +243,13 @@ class Baker:
                 motions = self._pose_all(fi, run, report)
                 t1 = time.perf_counter()
                 st = step(state, self.face_heights, motions, rp, run.locked,
-                          carved_total=run.carved_volume, displaced_total=run.displaced)
+                          carved_total=run.carved_volume, displaced_total=run.displaced,
+                          previous=run.windows)
+                run.windows = st.windows
                 fr = FrameReport(self.frames[fi], st.carved_faces_new,
                                  {m.posed.name: [ts for ts, _ in m.samples] for m in motions},
-                                 st.carved_volume_new, cases=st.cases)
+                                 st.carved_volume_new, cases=st.cases,
+                                 inside_queries=st.inside_queries)
                 run.touched |= st.touched
                 run.carved_volume += st.carved_volume_new
                 run.carved_faces += st.carved_faces_new
@@ -303,12 +306,14 @@ class Baker:
         g, t = self.grid, self.frames[fi]
         cur = src.pose(t)
         before = run.prev.get(src.path)
+        still = False
         if before is not None:
             n, capped = collision.substep_count(before, cur, g.cell, self.params.max_substeps)
             if capped and f"substeps:{src.path}" not in report.warnings:
                 report.warnings.append(f"substeps:{src.path}")
             times = substep_times(self.frames[fi - 1], t, n)
             v = velocity(before, cur)
+            still = n == 1 and same_pose(before, cur)
         else:
             times, after = [t], None
             if fi + 1 < len(self.frames):
@@ -318,7 +323,7 @@ class Baker:
                     if not self.request.skip_bad_frames:
                         raise
             v = velocity(None, cur, after)
-        return ColliderMotion(cur, v, [(ts, cur if ts == t else src.pose(ts)) for ts in times])
+        return ColliderMotion(cur, v, [(ts, cur if ts == t else src.pose(ts)) for ts in times], still)
 
     def _skip(self, run: RunState, src: scene_io.ColliderSource, t: float,
               exc: ColliderFrameError) -> None:

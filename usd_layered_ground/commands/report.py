@@ -9,14 +9,16 @@ Schema version 1::
      "totals": {"frames", "carved_faces", "carved_volume", "displaced_volume", "samples_written"},
      "seconds": {"collision", "rules", "writing"},
      "frames": [{"time", "carved_faces_new", "carved_faces_total", "carved_volume_new",
-                 "carved_volume_total", "displaced_volume_total", "cases", "substeps"}, ...]}
+                 "carved_volume_total", "displaced_volume_total", "cases", "substeps",
+                 "inside_queries"}, ...]}
 
 A key ending in ``_new`` is what that frame added; one ending in ``_total`` is
 the running total after it. Lengths are in the stage's unit and volumes in
 its cube (``units``, from ``metersPerUnit``). ``cases`` maps each collider to
 its motion case at the frame (``downward``, ``angled``, ``lateral``,
 ``upward``, ``none``); ``substeps`` to the samples it was taken at (1: no
-sub-steps).
+sub-steps); ``inside_queries`` to the inside tests it cost (0: a still
+collider whose result is already in the ground).
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ def write_report(path: str, report: BakeReport) -> None:
                 {"time": f.time, "carved_faces_new": f.carved_faces_new, "carved_faces_total": int(faces),
                  "carved_volume_new": f.carved_volume_new, "carved_volume_total": volume_total,
                  "displaced_volume_total": f.displaced_volume_total, "cases": f.cases,
-                 "substeps": {k: len(v) for k, v in f.sample_times.items()}}))
+                 "substeps": {k: len(v) for k, v in f.sample_times.items()},
+                 "inside_queries": f.inside_queries}))
         fh.write("\n ]\n}\n")
     os.replace(tmp, path)

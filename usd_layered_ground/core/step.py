@@ -24,7 +24,7 @@ import numpy as np
 
 from . import collision, rules
 from .collision import Posed
-from .motion import ColliderFrame
+from .motion import ColliderFrame, classify
 from .rule_params import RuleParams
 from .state import GroundState
 
@@ -45,6 +45,23 @@ def substep_times(t_prev: float, t: float, n: int) -> list[float]:
     return [t_prev + (t - t_prev) * s / n for s in range(1, n + 1)]
 
 
+def same_pose(a: Posed, b: Posed) -> bool:
+    """Whether two poses are the same collider in the same place: equal
+    transforms, and equal shapes (sizes, or a mesh's points)."""
+    if not np.array_equal(a.to_ground, b.to_ground) or type(a.shape) is not type(b.shape):
+        return False
+    if a.shape is b.shape:
+        return True
+    va, vb = vars(a.shape), vars(b.shape)
+    return va.keys() == vb.keys() and all(
+        np.array_equal(va[k], vb[k]) if isinstance(va[k], np.ndarray) else va[k] == vb[k] for k in va)
+
+
+def _apart(a: tuple[int, int, int, int] | None, b: tuple[int, int, int, int] | None) -> bool:
+    """Whether two vertex windows share no vertex."""
+    return a is None or b is None or a[1] <= b[0] or b[1] <= a[0] or a[3] <= b[2] or b[3] <= a[2]
+
+
 @dataclass
 class ColliderMotion:
     """One collider over one frame, as the bake loop posed it."""
@@ -52,6 +69,8 @@ class ColliderMotion:
     posed: Posed  #: the pose at the frame's timecode
     velocity: np.ndarray  #: (3,) ground frame, stage units per frame (see :func:`velocity`)
     samples: list[tuple[float, Posed]]  #: (time, pose) of every sub-step, the frame's own last
+    #: the same pose as at the previous frame, with no sub-step (see :func:`same_pose`)
+    still: bool = False
 
 
 @dataclass
@@ -63,13 +82,18 @@ class FrameStats:
     displaced_delta: float = 0.0  #: change of the volume above the rest surface, stage units^3
     cases: dict[str, str] = field(default_factory=dict)  #: collider -> motion case
     touched: set[str] = field(default_factory=set)  #: colliders that hit some layer
+    #: collider -> inside tests run (one per pose sample; 0 for a collider whose
+    #: result is already in the state, see :func:`step`)
+    inside_queries: dict[str, int] = field(default_factory=dict)
+    #: collider -> the vertex window its rules may reach at this frame
+    windows: dict[str, tuple[int, int, int, int] | None] = field(default_factory=dict)
     seconds_collision: float = 0.0
     seconds_rules: float = 0.0
 
 
 def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMotion],
-         rp: RuleParams, locked: np.ndarray, *, carved_total: float,
-         displaced_total: float) -> FrameStats:
+         rp: RuleParams, locked: np.ndarray, *, carved_total: float, displaced_total: float,
+         previous: dict[str, tuple[int, int, int, int] | None] | None = None) -> FrameStats:
     """Carve, then apply the rules, for one frame.
 
     face_heights : (nv, nu) rest height of each face centre (top layer)
@@ -77,12 +101,31 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
         persists; updated in place
     carved_total, displaced_total : volumes before this frame, stage units^3
         (for conserve mode)
+    previous : the previous frame's :attr:`FrameStats.windows`
+
+    A collider whose result is already in the state is left out, with no
+    inside test: it is still (the same pose as at the previous frame, where it
+    took part), conserve mode is off (its gain couples every collider), and no
+    other collider's window, at this frame or the previous one, shares a
+    vertex with its own. Its carving and rules would then change nothing:
+    the faces it covers are carved, its proposed heights are those it
+    proposed before, over the same heights, and they combine by their maximum.
     """
     g = state.grid
     stats = FrameStats()
     t0 = time.perf_counter()
+    previous = previous or {}
+    grow = rp.margin + 2  # the rings and the filter, and the rim's one ring beyond the carving
+    stats.windows = {m.posed.name: collision.vertex_window(g, m.posed, grow) for m in motions}
     frames = []
     for m in motions:
+        name = m.posed.name
+        if m.still and not rp.conserve and name in previous and all(
+                _apart(stats.windows[name], w) for other in stats.windows if other != name
+                for w in (stats.windows[other], previous.get(other))):
+            stats.inside_queries[name] = 0
+            continue
+        stats.inside_queries[name] = len(m.samples)
         cf = ColliderFrame(m.posed, m.velocity)
         for _, posed in m.samples:
             hits = collision.collide(g, face_heights, posed)
@@ -97,6 +140,9 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     t1 = time.perf_counter()
     st = rules.apply_rules(state, frames, rp, locked, carved_total=carved_total + stats.carved_volume_new,
                            displaced_total=displaced_total)
-    stats.displaced_delta, stats.cases = st.displaced_delta, st.cases
+    stats.displaced_delta = st.displaced_delta
+    # A collider left out is still: its case is that of no motion.
+    stats.cases = {m.posed.name: st.cases.get(m.posed.name) or classify(
+        m.velocity, g.cell, downward_angle=rp.downward_angle) for m in motions}
     stats.seconds_collision, stats.seconds_rules = t1 - t0, time.perf_counter() - t1
     return stats

@@ -46,6 +46,8 @@ class RunState:
     touched: set[str] = field(default_factory=set)  #: colliders that hit some layer
     skipped: dict[str, list] = field(default_factory=dict)  #: collider -> [frames, first, last]
     displaced_tiles: set[tuple[int, int]] = field(default_factory=set)  #: since the last checkpoint
+    #: collider -> the vertex window its rules reached at the last frame (core.step.FrameStats.windows)
+    windows: dict = field(default_factory=dict)
     locked_saved: np.ndarray | None = None  #: ``locked`` as of the last checkpoint
 
     def __post_init__(self):

@@ -20,6 +20,8 @@ class FrameReport:
     carved_volume_new: float = 0.0  #: volume carved at this frame, stage units^3
     displaced_volume_total: float = 0.0  #: volume above the rest surface after this frame, stage units^3
     cases: dict[str, str] = field(default_factory=dict)  #: collider -> motion case
+    #: collider -> inside tests run at this frame (0: still, its result already in the state)
+    inside_queries: dict[str, int] = field(default_factory=dict)
 
 
 class _PReader(io.RawIOBase):
