@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Callable
 
 from .core import collision
+from .core.contact import contact_displacement
 from .core.rule_params import RuleParams
 from .core.grid import Grid, face_centre_heights
 from .core.state import POINTS, GroundState
@@ -177,6 +178,8 @@ class Baker:
         rest = scene_io.sample_rest_surface(self.scene.ground, g.vertex_x, g.vertex_y)
         self.state = GroundState(g, rest)
         self.face_heights = face_centre_heights(rest)
+        #: the top of the layer volume: a deforming collider's points below it are in the ground
+        self.ceiling = float(rest.max()) + 0.5 * g.spacing
 
     # ------------------------------------------------------------------
     # Stopping
@@ -244,7 +247,7 @@ class Baker:
                 t1 = time.perf_counter()
                 st = step(state, self.face_heights, motions, rp, run.locked,
                           carved_total=run.carved_volume, displaced_total=run.displaced,
-                          previous=run.windows)
+                          previous=run.windows, ceiling=self.ceiling)
                 run.windows = st.windows
                 fr = FrameReport(self.frames[fi], st.carved_faces_new,
                                  {m.posed.name: [ts for ts, _ in m.samples] for m in motions},
@@ -308,7 +311,10 @@ class Baker:
         before = run.prev.get(src.path)
         still = False
         if before is not None:
-            n, capped = collision.substep_count(before, cur, g.cell, self.params.max_substeps)
+            deforming = getattr(cur.shape, "deforming", False)
+            n, capped = collision.substep_count(
+                before, cur, g.cell, self.params.max_substeps,
+                displacement=contact_displacement(before, cur, self.ceiling) if deforming else None)
             if capped and f"substeps:{src.path}" not in report.warnings:
                 report.warnings.append(f"substeps:{src.path}")
             times = substep_times(self.frames[fi - 1], t, n)
@@ -323,7 +329,8 @@ class Baker:
                     if not self.request.skip_bad_frames:
                         raise
             v = velocity(None, cur, after)
-        return ColliderMotion(cur, v, [(ts, cur if ts == t else src.pose(ts)) for ts in times], still)
+        return ColliderMotion(cur, v, [(ts, cur if ts == t else src.pose(ts)) for ts in times], still,
+                              before)
 
     def _skip(self, run: RunState, src: scene_io.ColliderSource, t: float,
               exc: ColliderFrameError) -> None:

@@ -249,11 +249,21 @@ class Substeps(NamedTuple):
     capped: bool  #: true when ``max_substeps`` limited the count
 
 
-def substep_count(prev: Posed, cur: Posed, cell: float, max_substeps: int) -> Substeps:
-    """Samples needed between two poses so no point moves more than half a cell."""
-    disp = float(np.max(np.linalg.norm(cur.corners - prev.corners, axis=1)))
-    pv, cv = prev.ground_vertices, cur.ground_vertices
-    if pv is not None and cv is not None and pv.shape == cv.shape:
-        disp = max(disp, float(np.max(np.linalg.norm(cv - pv, axis=1))))
+def substep_count(prev: Posed, cur: Posed, cell: float, max_substeps: int, *,
+                  displacement: float | None = None) -> Substeps:
+    """Samples needed between two poses so no point moves more than half a cell.
+
+    displacement : the largest motion to cover, when the caller knows which
+        points matter (a deforming collider's points in the ground,
+        :func:`.contact.contact_displacement`); by default every corner of the
+        bound and every mesh vertex.
+    """
+    if displacement is not None:
+        disp = displacement
+    else:
+        disp = float(np.max(np.linalg.norm(cur.corners - prev.corners, axis=1)))
+        pv, cv = prev.ground_vertices, cur.ground_vertices
+        if pv is not None and cv is not None and pv.shape == cv.shape:
+            disp = max(disp, float(np.max(np.linalg.norm(cv - pv, axis=1))))
     n = max(1, math.ceil(disp / (SUBSTEP_FRACTION * cell) - 1e-9))
     return Substeps(min(n, max_substeps), n > max_substeps)

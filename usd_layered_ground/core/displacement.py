@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy import ndimage
 
-from .collision import footprint, hit_mask, vertex_window
+from .collision import footprint, hit_mask
 from .grid import rest_normals, vertices_of_faces
 from .motion import DOWNWARD, UPWARD, ColliderFrame, gate_heights
 from .rings import adaptive_filter, euclidean_distance, grid_rings, ring_lift
@@ -41,7 +41,7 @@ def propose_displacement(state: GroundState, cf: ColliderFrame, rp: RuleParams,
     moving up (``case`` UPWARD) below the top layer, close enough, bulges it.
     """
     g = state.grid
-    vwin = vertex_window(g, cf.posed, grow=rp.margin)
+    vwin = cf.window(g, grow=rp.margin)
     if vwin is None or len(rp.ring_heights) == 0:
         return None
     top_faces = hit_mask(cf.hits, 0, vwin)
@@ -60,10 +60,9 @@ def _ring_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams, case: 
     prev = state.displacement[j0:j1, i0:i1]
     rest = state.rest[j0:j1, i0:i1]
     xs, ys = g.vertex_x[i0:i1], g.vertex_y[j0:j1]
-    lo = cf.posed.ground_bounds.lo
     contact = vertices_of_faces(top_faces)
     # IV.6.1: the deeper the collider below the surface, the higher the rim.
-    depth = max(0.0, float(rest[contact].max()) - lo[2])
+    depth = max(0.0, float(rest[contact].max()) - cf.bottom)
     unit = depth * rp.scale * (1.0 - rp.compression)
     if rp.euclidean:
         dist = euclidean_distance(contact, g.du, g.dv, g.cell)

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .collision import LayerHit, Posed
+from .collision import LayerHit, Posed, vertex_window
+from .grid import Grid
 
 #: Motion slower than this many cells per frame counts as no motion.
 STILL = 1e-6
@@ -29,16 +30,44 @@ NONE, DOWNWARD, ANGLED, LATERAL, UPWARD = "none", "downward", "angled", "lateral
 
 @dataclass
 class ColliderFrame:
-    """What the rules need of one collider at one frame."""
+    """What the rules need of one collider at one frame, or of one of its
+    contacts with the ground (:mod:`.contact`): a deforming collider touching
+    it in several places moves differently at each."""
 
     posed: Posed  #: pose at the frame's timecode
     velocity: np.ndarray  #: (3,) ground frame, per timecode
     hits: list[LayerHit] = field(default_factory=list)  #: every layer hit this frame, all sub-steps
+    #: a contact's own: (j0, j1, i0, i1) faces it covers, its centre (3,) and lowest point,
+    #: and its name in reports; None for the whole collider
+    region: tuple[int, int, int, int] | None = None
+    contact_centre: np.ndarray | None = None
+    contact_bottom: float | None = None
+    label: str | None = None
+
+    @property
+    def name(self) -> str:
+        """The collider's prim path, or a contact's label (``</World/Walker> (contact 2)``)."""
+        return self.label or self.posed.name
 
     @property
     def centre(self) -> np.ndarray:
-        """(3,) — the centre of the pose's ground-frame bound."""
-        return self.posed.centre
+        """(3,) — the contact's centre, or else the centre of the pose's ground-frame bound."""
+        return self.posed.centre if self.contact_centre is None else self.contact_centre
+
+    @property
+    def bottom(self) -> float:
+        """The lowest point, ground-frame height: the contact's, or the pose's bound's."""
+        return float(self.posed.ground_bounds.lo[2]) if self.contact_bottom is None else self.contact_bottom
+
+    def window(self, grid: Grid, grow: int) -> tuple[int, int, int, int] | None:
+        """Vertices (j0, j1, i0, i1), half-open, of the faces under the collider's
+        ground bound, or its contact's faces, grown by ``grow`` faces."""
+        if self.region is None:
+            return vertex_window(grid, self.posed, grow)
+        j0, j1, i0, i1 = self.region
+        j0, i0 = max(j0 - grow, 0), max(i0 - grow, 0)
+        j1, i1 = min(j1 + grow, grid.nv), min(i1 + grow, grid.nu)
+        return j0, j1 + 1, i0, i1 + 1
 
 
 def classify(velocity: np.ndarray, cell: float, *, downward_angle: float) -> str:

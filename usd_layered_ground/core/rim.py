@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .collision import vertex_window
+
 from .motion import ColliderFrame, motion_gate
 from .state import GroundState
 
@@ -63,7 +63,7 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> RimProposal | 
     collider's outward normal at its point closest to the vertex.
     """
     g = state.grid
-    vwin = vertex_window(g, cf.posed, grow=2)
+    vwin = cf.window(g, grow=2)
     if vwin is None:
         return None
     j0, j1, i0, i1 = vwin
@@ -108,7 +108,7 @@ def apply_rim_normals(state: GroundState, frames: list[ColliderFrame], locked: n
     Where several colliders claim a vertex, the one whose surface is nearest
     wins (ties: the first prim path in name order), whatever their order.
     """
-    props = [got for cf in sorted(frames, key=lambda f: f.posed.name)
+    props = [got for cf in sorted(frames, key=lambda f: f.name)
              if (got := propose_rim_normals(state, cf)) is not None]
     if not props:
         return 0

@@ -47,11 +47,11 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
     """
     g = state.grid
     stats = RuleStats()
-    stats.cases = {cf.posed.name: classify(cf.velocity, g.cell, downward_angle=rp.downward_angle)
+    stats.cases = {cf.name: classify(cf.velocity, g.cell, downward_angle=rp.downward_angle)
                    for cf in frames}
     # Every proposal reads the frame's starting state ...
     proposals = [got for cf in frames
-                 if (got := propose_displacement(state, cf, rp, stats.cases[cf.posed.name])) is not None]
+                 if (got := propose_displacement(state, cf, rp, stats.cases[cf.name])) is not None]
     if proposals:
         ncols = g.nu + 1
         windows = [p.window for p in proposals]

@@ -24,6 +24,7 @@ import numpy as np
 
 from . import collision, rules
 from .collision import Posed
+from .contact import split_contacts
 from .motion import ColliderFrame, classify
 from .rule_params import RuleParams
 from .state import GroundState
@@ -71,6 +72,8 @@ class ColliderMotion:
     samples: list[tuple[float, Posed]]  #: (time, pose) of every sub-step, the frame's own last
     #: the same pose as at the previous frame, with no sub-step (see :func:`same_pose`)
     still: bool = False
+    #: the pose one frame ago, for a deforming collider's motion per contact (:mod:`.contact`)
+    before: Posed | None = None
 
 
 @dataclass
@@ -93,7 +96,8 @@ class FrameStats:
 
 def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMotion],
          rp: RuleParams, locked: np.ndarray, *, carved_total: float, displaced_total: float,
-         previous: dict[str, tuple[int, int, int, int] | None] | None = None) -> FrameStats:
+         previous: dict[str, tuple[int, int, int, int] | None] | None = None,
+         ceiling: float = np.inf) -> FrameStats:
     """Carve, then apply the rules, for one frame.
 
     face_heights : (nv, nu) rest height of each face centre (top layer)
@@ -102,6 +106,8 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     carved_total, displaced_total : volumes before this frame, stage units^3
         (for conserve mode)
     previous : the previous frame's :attr:`FrameStats.windows`
+    ceiling : the top of the layer volume, ground-frame height: a deforming
+        collider's points below it are in the ground (:mod:`.contact`)
 
     A collider whose result is already in the state is left out, with no
     inside test: it is still (the same pose as at the previous frame, where it
@@ -135,14 +141,19 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
                 cf.hits.extend(hits)
         if cf.hits:
             stats.touched.add(m.posed.name)
-        frames.append(cf)
+        if m.before is not None and getattr(m.posed.shape, "deforming", False):
+            frames.extend(split_contacts(g, cf, m.before, ceiling))
+        else:
+            frames.append(cf)
     stats.carved_volume_new = stats.carved_faces_new * (g.face_area * g.spacing)
     t1 = time.perf_counter()
     st = rules.apply_rules(state, frames, rp, locked, carved_total=carved_total + stats.carved_volume_new,
                            displaced_total=displaced_total)
     stats.displaced_delta = st.displaced_delta
     # A collider left out is still: its case is that of no motion.
-    stats.cases = {m.posed.name: st.cases.get(m.posed.name) or classify(
-        m.velocity, g.cell, downward_angle=rp.downward_angle) for m in motions}
+    stats.cases = {m.posed.name: classify(m.velocity, g.cell, downward_angle=rp.downward_angle)
+                   for m in motions if m.posed.name not in st.cases and not any(
+                       c.startswith(m.posed.name + " (contact ") for c in st.cases)}
+    stats.cases.update(st.cases)
     stats.seconds_collision, stats.seconds_rules = t1 - t0, time.perf_counter() - t1
     return stats
