@@ -83,6 +83,10 @@ def test_only_the_cli_touches_process_state():
     """Signal handlers, the warning display and logging configuration are the CLI's."""
     needles = ("signal.signal(", "warnings.showwarning =", "logging.basicConfig", "SetDiagnosticDelegate",
                "DiagnosticDelegate(")
-    offenders = [(name, n) for path, name in MODULES.items() if not name.endswith(".cli")
+    # usdio.diagnostics wraps USD's coalescing delegate in a context manager, for the CLI alone.
+    cli_only = ("usd_layered_ground.cli", "usd_layered_ground.usdio.diagnostics")
+    offenders = [(name, n) for path, name in MODULES.items() if name not in cli_only
                  for n in needles if n in path.read_text()]
     assert offenders == []
+    users = [name for path, name in MODULES.items() if "usd_layered_ground.usdio.diagnostics" in _imports(path)]
+    assert users == ["usd_layered_ground.cli"]

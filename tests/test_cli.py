@@ -10,7 +10,7 @@ import pytest
 
 from usd_layered_ground.cli import build_parser, main
 
-FAST = ["--cell", "0.1", "--layers", "3", "--tile", "8", "-q"]
+FAST = ["--cell", "0.1", "--layers", "3", "--tile", "8", "-qq"]
 
 
 def _run(*args):
@@ -22,12 +22,21 @@ def test_bake_succeeds_and_prints_progress_to_stderr(sample, tmp_path):
     inp = sample("ball_drop")
     res = _run("bake", inp, tmp_path / "o.usdc", "--cell", "0.1", "--layers", "3")
     assert res.returncode == 0, res.stderr
-    assert res.stdout == "" and "baking" in res.stderr and "wrote" in res.stderr
+    assert res.stdout == "" and "wrote" in res.stderr
+    # stderr is no terminal here: progress lines in a stable format, never a carriage return
+    assert "\r" not in res.stderr
+    lines = res.stderr.splitlines()
+    assert lines[-2].startswith("usdlayer: progress: frame 36/36 (100%), ") and " frames/s, ETA " in lines[-2]
+    assert all(line.startswith("usdlayer: ") for line in lines), res.stderr
     assert (tmp_path / "o.usdc").exists() and not (tmp_path / "o.partial.usdc").exists()
 
 
-def test_quiet_bake_is_silent(sample, tmp_path):
-    res = _run("bake", sample("ball_drop"), tmp_path / "o.usdc", *FAST)
+def test_quiet_bake_says_only_its_summary_and_qq_nothing(sample, tmp_path):
+    flags = [f for f in FAST if f != "-qq"]
+    res = _run("bake", sample("ball_drop"), tmp_path / "o.usdc", *flags, "-q")
+    assert res.returncode == 0 and res.stderr.startswith("usdlayer: wrote @"), res.stderr
+    assert len(res.stderr.splitlines()) == 1
+    res = _run("bake", sample("ball_drop"), tmp_path / "o.usdc", *flags, "-qq", "--overwrite")
     assert res.returncode == 0 and res.stderr == ""
 
 

@@ -34,7 +34,7 @@ from usd_layered_ground.validate import validate_file
 
 from .conftest import ROOT, read_layer, world_points
 
-FAST = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-q"]
+FAST = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
 DRIVER = ROOT / "tests" / "driver.py"
 
 

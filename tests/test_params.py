@@ -22,7 +22,7 @@ from usd_layered_ground.params import (ALIASES, SPEC_BY_NAME, SPECS, Params, Par
 from samples import authoring as A
 from usd_layered_ground.usdio import parameters as param_io
 
-FAST = ["--cell", "0.1", "--tile", "8", "-q"]
+FAST = ["--cell", "0.1", "--tile", "8", "-qq"]
 
 
 def _stage(path, **attrs):

@@ -22,7 +22,9 @@ import warnings
 from .version import __version__
 from .commands import COMMANDS
 from .commands.args import Parser
+from .commands.console import Console
 from .errors import Interrupted, LayeredGroundError
+from .usdio.diagnostics import Diagnostics
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,13 +73,26 @@ class StopSignals:
 
 
 @contextlib.contextmanager
-def _process_state(command: str):
-    """The process-wide settings of one command, restored when it ends."""
+def _process_state(args: argparse.Namespace):
+    """The process-wide settings of one command, restored when it ends: how
+    warnings show (each on its own line, above a live progress bar), USD's
+    diagnostics (gathered, one line per kind), SIGPIPE and the stop signals."""
+    command = args.command
+    console = Console(quiet=getattr(args, "quiet", 0) > 0, every=getattr(args, "progress_every", 10.0))
+    verbose = getattr(args, "verbose", False)
+
     def show_warning(message, category, filename, lineno, file=None, line=None):
-        print(f"usdlayer: warning: {message}", file=sys.stderr)
+        console.say(f"usdlayer: warning: {message}")
 
     old_show = warnings.showwarning
     warnings.showwarning = show_warning
+    diagnostics = Diagnostics().__enter__()
+
+    def flush_usd() -> None:
+        for line in diagnostics.lines(verbose=verbose):
+            console.say(f"usdlayer: warning: {line}")
+
+    args.console, args.flush_usd = console, flush_usd
     old_pipe = None
     if command != "bake" and hasattr(signal, "SIGPIPE"):
         try:  # as usdcat does: a closed pipe ends the command quietly
@@ -85,13 +100,17 @@ def _process_state(command: str):
         except ValueError:  # not the main thread
             old_pipe = None
     stops = StopSignals()
+    args.stops = stops
     try:
         if command == "bake":
             with stops:
-                yield stops
+                yield
         else:
-            yield stops
+            yield
     finally:
+        console.close()
+        flush_usd()
+        diagnostics.__exit__(None, None, None)
         warnings.showwarning = old_show
         if old_pipe is not None:
             signal.signal(signal.SIGPIPE, old_pipe)
@@ -105,8 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     verbose = getattr(args, "verbose", False)
     try:
-        with _process_state(args.command) as stops:
-            args.stops = stops
+        with _process_state(args):
             return COMMANDS[args.command].run(args)
     except Interrupted as exc:
         print(f"usdlayer: {exc}", file=sys.stderr)

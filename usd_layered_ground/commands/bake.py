@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 from ..baker import Baker, BakeReport, BakeRequest
 from ..params import SPECS, ParamSources, load_params_file, preset_names
 from . import args
+from .console import LOG_EVERY
 from .report import write_report, unit_names
 
 EPILOG_BAKE = """\
@@ -80,38 +80,17 @@ def add_parser(sub) -> None:
                         "or size are not finite, instead of failing")
     verb = b.add_mutually_exclusive_group()
     verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
-    verb.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
+    verb.add_argument("-q", "--quiet", action="count", default=0,
+                      help="-q: no progress, only warnings and the final summary line; -qq: "
+                           "warnings only")
+    b.add_argument("--progress-every", metavar="SECONDS", type=float, default=LOG_EVERY,
+                   help=f"when stderr is not a terminal (a farm's log), one progress line every "
+                        f"SECONDS (default {LOG_EVERY:g}): 'usdlayer: progress: frame 120/240 "
+                        f"(50%%), 35.2 frames/s, ETA 3.4 s'")
     b.epilog = EPILOG_BAKE + EPILOG_SCHEMA + (
         "\nparameters (TOML key [or its alias, the attribute's name in snake_case], USD attribute: "
         "meaning):\n") + "\n".join(
         f"  {s.name}{f' [or {s.key}]' if s.key != s.name else ''}, {s.usd}:\n      {s.doc}" for s in SPECS)
-
-
-class Progress:
-    def __init__(self, quiet: bool):
-        self.quiet = quiet
-        self.bar = None
-
-    def start(self, total: int) -> None:
-        """Show the bar at once: a large ground spends seconds defining its
-        rest tiles before the first frame is done."""
-        if self.quiet or self.bar is not None:
-            return
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=total, unit="frame", file=sys.stderr, desc="baking",
-                        dynamic_ncols=True, leave=True)
-
-    def __call__(self, done: int, total: int, t: float) -> None:
-        if self.quiet:
-            return
-        self.start(total)
-        self.bar.set_postfix_str(f"t={t:g}", refresh=False)
-        self.bar.update(done - self.bar.n)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 def run(a: argparse.Namespace) -> int:
@@ -127,27 +106,28 @@ def run(a: argparse.Namespace) -> int:
                           resume=a.resume, skip_bad_frames=a.skip_bad_frames)
     baker = Baker(request)
     a.stops.baker = baker
+    a.flush_usd()  # what USD said reading the input, before the progress starts
+    console = a.console
     g = baker.grid
     if not a.quiet:
-        print(f"usdlayer: ground <{baker.scene.ground.path}>: {g.nu} x {g.nv} faces of "
-              f"{g.du:.4g} x {g.dv:.4g}, {g.layers} layers {g.spacing:.4g} apart; colliders: "
-              f"{', '.join(f'<{c.path}>' for c in baker.colliders)}; frames "
-              f"{baker.frames[0]:g}:{baker.frames[-1]:g}", file=sys.stderr)
-    progress = Progress(a.quiet)
-    progress.start(len(baker.frames))
+        console.say(f"usdlayer: ground <{baker.scene.ground.path}>: {g.nu} x {g.nv} faces of "
+                    f"{g.du:.4g} x {g.dv:.4g}, {g.layers} layers {g.spacing:.4g} apart; colliders: "
+                    f"{', '.join(f'<{c.path}>' for c in baker.colliders)}; frames "
+                    f"{baker.frames[0]:g}:{baker.frames[-1]:g}")
+    console.start(len(baker.frames))
     try:
-        report = baker.run(progress)
+        report = baker.run(console)
     finally:
-        progress.close()
+        console.close()
     for w in report.warnings:
         if w.startswith("substeps:"):
-            print(f"usdlayer: warning: collider <{w[9:]}> moved faster than "
-                  f"{baker.params.max_substeps} sub-steps cover; its tunnel may have gaps "
-                  f"(raise max_substeps)", file=sys.stderr)
+            console.say(f"usdlayer: warning: collider <{w[9:]}> moved faster than "
+                        f"{baker.params.max_substeps} sub-steps cover; its tunnel may have gaps "
+                        f"(raise max_substeps)")
     if a.report:
         write_report(a.report, report)
-    if not a.quiet:
-        print(summary(a.output, report, baker.frames), file=sys.stderr)
+    if a.quiet < 2:
+        console.say(summary(a.output, report, baker.frames))
     return 0
 
 

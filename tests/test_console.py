@@ -1,0 +1,78 @@
+"""What a bake writes to stderr: every message on its own line, in a terminal and in a log;
+USD's own diagnostics once per kind, with a count."""
+
+from __future__ import annotations
+
+import io
+import re
+import subprocess
+import sys
+
+from usd_layered_ground.commands.console import Console, progress_line
+
+SMALL = ["--cell", "0.1", "--layers", "3", "--tile", "8"]
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_a_message_during_a_live_bar_starts_on_its_own_line():
+    out = _Terminal()
+    console = Console(stream=out)
+    console.start(10)
+    console(3, 10, 3.0)
+    console.say("usdlayer: warning: something odd")
+    console(4, 10, 4.0)
+    console.close()
+    text = out.getvalue()
+    assert re.search(r"(^|[\r\n])usdlayer: warning: something odd\n", text), repr(text)
+    assert "baking" in text  # the bar itself
+
+
+def test_progress_in_a_log_is_one_parseable_line_and_no_carriage_return():
+    out = io.StringIO()
+    console = Console(stream=out, every=0.0)
+    console.start(4)
+    for n in range(1, 5):
+        console(n, 4, float(n))
+    text = out.getvalue()
+    assert "\r" not in text
+    lines = text.splitlines()
+    assert len(lines) == 4
+    pattern = re.compile(r"^usdlayer: progress: frame (\d+)/4 \((\d+)%\), [\d.]+ frames/s, ETA [\d.na]+ s$")
+    assert [pattern.match(line).group(1) for line in lines] == ["1", "2", "3", "4"]
+    assert progress_line(120, 240, 10.0) == "usdlayer: progress: frame 120/240 (50%), 12.0 frames/s, ETA 10.0 s"
+
+
+def _run(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "usd_layered_ground", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd)
+
+
+def test_warnings_of_a_bake_start_their_own_lines_in_a_log(sample, tmp_path):
+    """--frames 48:48 past the stage's range warns while the bake runs."""
+    res = _run("bake", sample("ball_drop"), tmp_path / "o.usdc", *SMALL, "--frames", "30:40",
+               "--progress-every", "0", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "\r" not in res.stderr
+    assert all(line.startswith("usdlayer: ") for line in res.stderr.splitlines()), res.stderr
+
+
+def test_usd_diagnostics_are_said_once_per_kind_with_a_count(sample, tmp_path):
+    """A look layer referencing a MaterialX file usd-core cannot open, four times."""
+    sample("ball_drop")  # copied into tmp_path
+    (tmp_path / "look.usda").write_text('#usda 1.0\n' + "".join(
+        f'def Xform "Look{n}" ( references = @Knight_mat.mtlx@ ) {{}}\n' for n in range(4)))
+    (tmp_path / "shot.usda").write_text('#usda 1.0\n(\n    subLayers = [@look.usda@, @ball_drop.usda@]\n'
+                                        '    startTimeCode = 1\n    endTimeCode = 36\n    upAxis = "Z"\n    metersPerUnit = 1\n)\n')
+    res = _run("bake", "shot.usda", "o.usdc", *SMALL, "-q", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    lines = res.stderr.splitlines()
+    usd = [line for line in lines if "Knight_mat.mtlx" in line]
+    assert usd == ["usdlayer: warning: USD could not open @Knight_mat.mtlx@ (materials are not needed "
+                   "for collision; 3 more like it)"], res.stderr
+    assert not any("_ReportErrors" in line or line.startswith("Warning") for line in lines)
+    verbose = _run("bake", "shot.usda", "o.usdc", *SMALL, "--overwrite", "-v", cwd=tmp_path)
+    assert sum("Could not open asset @Knight_mat.mtlx@" in line for line in verbose.stderr.splitlines()) >= 4
