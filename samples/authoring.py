@@ -98,3 +98,115 @@ def add_mesh(stage: Usd.Stage, path: str, vertices: np.ndarray, faces: np.ndarra
     else:
         attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(vertices, dtype=np.float32)))
     return m
+
+
+# -- meshes built from pieces, and UsdSkel ------------------------------------------------------
+
+class Pieces:
+    """A triangle mesh assembled from pieces (tubes, caps, ellipsoids), each
+    vertex with two joint influences: ``(joint a, joint b, weight of a)``."""
+
+    def __init__(self) -> None:
+        self.points: list[np.ndarray] = []
+        self.faces: list[np.ndarray] = []
+        self.influences: list[np.ndarray] = []
+        self.n = 0
+
+    def add(self, points: np.ndarray, faces: np.ndarray, influences: np.ndarray) -> int:
+        """Append vertices (V, 3), triangles (F, 3) indexing them, and influences
+        (V, 3) as (a, b, weight of a); returns the first vertex's index."""
+        first = self.n
+        self.points.append(np.asarray(points, dtype=np.float64))
+        self.faces.append(np.asarray(faces, dtype=np.int64) + first)
+        self.influences.append(np.asarray(influences, dtype=np.float64))
+        self.n += len(points)
+        return first
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.concatenate(self.points), np.concatenate(self.faces), np.concatenate(self.influences)
+
+
+def tube_faces(rings: int, around: int, *, skip=None) -> np.ndarray:
+    """Triangles between ``rings`` rings of ``around`` points (ring-major), each
+    ring counterclockwise about the direction from the first ring to the last,
+    so the faces point outward. ``skip(ring, j)``, given arrays of ring and
+    point numbers, is true for the quads to leave out (a hole)."""
+    i, j = (a.ravel() for a in np.meshgrid(np.arange(rings - 1), np.arange(around), indexing="ij"))
+    if skip is not None:
+        keep = ~np.asarray(skip(i, j), dtype=bool)
+        i, j = i[keep], j[keep]
+    a, b = i * around + j, i * around + (j + 1) % around
+    c, d = b + around, a + around
+    return np.stack([np.stack([a, b, c], -1), np.stack([a, c, d], -1)], 1).reshape(-1, 3).astype(np.int64)
+
+
+def cap_faces(ring: int, around: int, centre: int, *, outward_is_forward: bool) -> np.ndarray:
+    """A fan closing ring ``ring`` (of a :func:`tube_faces` layout) around vertex ``centre``."""
+    base = ring * around
+    tri = [(centre, base + j, base + (j + 1) % around) if outward_is_forward
+           else (centre, base + (j + 1) % around, base + j) for j in range(around)]
+    return np.array(tri, dtype=np.int64)
+
+
+def ellipsoid(centre, radii, around: int, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """A closed ellipsoid with outward faces: (points, triangles)."""
+    theta = np.linspace(-np.pi / 2, np.pi / 2, rows + 1)[1:-1]
+    phi = 2 * np.pi * np.arange(around) / around
+    ring = np.stack([np.cos(theta)[:, None] * np.cos(phi), np.cos(theta)[:, None] * np.sin(phi),
+                     np.repeat(np.sin(theta)[:, None], around, 1)], -1).reshape(-1, 3)
+    pts = np.concatenate([ring, [[0, 0, -1], [0, 0, 1]]]) * np.asarray(radii) + np.asarray(centre)
+    n = len(ring)
+    faces = np.concatenate([tube_faces(rows - 1, around),
+                            cap_faces(0, around, n, outward_is_forward=False),
+                            cap_faces(rows - 2, around, n + 1, outward_is_forward=True)])
+    return pts, faces
+
+
+def add_skeleton(stage: Usd.Stage, path: str, joints: Sequence[str], bind_world: np.ndarray):
+    """A UsdSkel.Skeleton whose joints (paths like ``Hips/LeftUpLeg``) are bound
+    at translations ``bind_world`` (J, 3), skeleton space, without rotation; its
+    rest pose is the bind pose."""
+    from pxr import UsdSkel
+
+    skel = UsdSkel.Skeleton.Define(stage, path)
+    skel.CreateJointsAttr(list(joints))
+    index = {j: k for k, j in enumerate(joints)}
+    bind, rest = [], []
+    for j, p in zip(joints, np.asarray(bind_world, dtype=np.float64)):
+        parent = j.rpartition("/")[0]
+        local = p - (bind_world[index[parent]] if parent else 0.0)
+        bind.append(Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(*p.tolist())))
+        rest.append(Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(*local.tolist())))
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray(bind))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray(rest))
+    return skel
+
+
+def add_skel_animation(stage: Usd.Stage, path: str, joints: Sequence[str],
+                       samples: Iterable[tuple[float, np.ndarray, np.ndarray]]):
+    """A UsdSkel.Animation with, per time, joint-local translations (J, 3) and
+    rotations (J, 4) as (real, i, j, k) quaternions; scales are 1."""
+    from pxr import UsdSkel
+
+    anim = UsdSkel.Animation.Define(stage, path)
+    anim.CreateJointsAttr(list(joints))
+    tr, rot = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr()
+    for t, translations, quats in samples:
+        tr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(translations, dtype=np.float32)), t)
+        rot.Set(Vt.QuatfArray([Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3])) for q in quats]), t)
+    anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)] * len(joints)))
+    return anim
+
+
+def bind_skinned_mesh(mesh: UsdGeom.Mesh, skeleton, indices: np.ndarray, weights: np.ndarray,
+                      geom_bind: Gf.Matrix4d) -> None:
+    """Bind ``mesh`` to ``skeleton`` with UsdSkel.BindingAPI: vertex-interpolated
+    jointIndices and jointWeights (V, k), k influences a point (elementSize k)."""
+    from pxr import UsdSkel
+
+    api = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    api.CreateSkeletonRel().SetTargets([skeleton.GetPath()])
+    k = int(np.asarray(indices).shape[1])
+    api.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(np.asarray(indices, np.int32).ravel()))
+    api.CreateJointWeightsPrimvar(False, k).Set(Vt.FloatArray.FromNumpy(np.asarray(weights, np.float32).ravel()))
+    api.CreateGeomBindTransformAttr(geom_bind)

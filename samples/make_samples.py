@@ -32,12 +32,12 @@ R = 0.25  # ball radius, metres
 AUTHORED = ("preset", "layers", "cell", "spacing", "tile")
 
 
-def _stage(name: str, end: int):
-    path = os.path.join(HERE, f"{name}.usda")
+def _stage(name: str, end: int, *, path: str | None = None, size=(2.0, 2.0), fps: float = 24.0):
+    path = path or os.path.join(HERE, f"{name}.usda")
     if os.path.exists(path):
         os.remove(path)
-    stage = A.new_stage(path, up="Z", start=1, end=end)
-    ground = A.add_ground(stage, "/World/Ground", size=(2.0, 2.0))
+    stage = A.new_stage(path, up="Z", start=1, end=end, fps=fps)
+    ground = A.add_ground(stage, "/World/Ground", size=size)
     defaults = merge().values()
     author_ground_params(ground.GetPrim(), {k: defaults[k] for k in AUTHORED})
     return stage
@@ -134,8 +134,245 @@ def xing():
     _save(st, ["/World/Twig"] + [f"/World/Worm/Segment_{s}" for s in range(5)])
 
 
+# -- the walker: a biped of its own, skinned with UsdSkel --------------------------------------
+
+#: The walker's joints, parent before child; left is +y (it faces +x).
+JOINTS = ("Hips", "Hips/Spine", "Hips/Spine/Head") + tuple(
+    f"Hips/{s}UpLeg" + tail for s in ("Left", "Right")
+    for tail in ("", f"/{s}Leg", f"/{s}Leg/{s}Foot", f"/{s}Leg/{s}Foot/{s}Toe"))
+HIPS, SPINE, HEAD = 0, 1, 2
+LEGS = {1: (3, 4, 5, 6), -1: (7, 8, 9, 10)}  # side -> up leg, leg, foot, toe
+#: Proportions, in heights: thigh and shin, ankle above the sole, hip joints
+#: either side of the middle, foot length (a quarter of it behind the ankle),
+#: the ball of the foot ahead of the ankle.
+THIGH, SHIN, ANKLE, HIP_SIDE, FOOT, BALL = 0.24, 0.24, 0.045, 0.06, 0.16, 0.08
+HIP = THIGH + SHIN + ANKLE
+#: The walk, as fractions of a cycle from heel strike: foot flat, heel off, toe off.
+FLAT, HEEL_OFF, TOE_OFF = 0.1, 0.4, 0.62
+MID_STANCE = 0.25  # the ankle is under the hip joint here
+TOES_UP, HEEL_UP = math.radians(20), math.radians(40)
+
+
+def _ring(c, rx, ry, around):
+    """Points around a vertical axis through ``c``, counterclockwise about +z: (around, 3)."""
+    th = 2 * np.pi * np.arange(around) / around
+    return c + np.stack([rx * np.cos(th), ry * np.sin(th), np.zeros(around)], -1)
+
+
+def _vertical(pieces, zs, centre_xy, rx, ry, around, infl, *, caps=(False, False), skip=None, low=None):
+    """A tube of rings at heights ``zs`` (radii rx(z), ry(z)) around a vertical axis."""
+    ring = np.concatenate([_ring(np.array([*centre_xy, z]), rx(z), ry(z), around) for z in zs])
+    faces = [A.tube_faces(len(zs), around, skip=skip)]
+    extra = []
+    for end, (cap, z, forward) in enumerate(((caps[0], zs[0], False), (caps[1], zs[-1], True))):
+        if cap:
+            z_c = low if (end == 0 and low is not None) else z
+            extra.append([*centre_xy, z_c])
+            faces.append(A.cap_faces(0 if end == 0 else len(zs) - 1, around,
+                                     len(ring) + len(extra) - 1, outward_is_forward=forward))
+    pts = np.concatenate([ring, np.array(extra).reshape(-1, 3)])
+    pieces.add(pts, np.concatenate(faces), infl(pts))
+
+
+def _body(h: float, triangles: int, closed: bool):
+    """The body in the bind pose, skeleton space: points, triangles and two
+    influences a point. Open unless ``closed``: the trouser legs are tubes open
+    at both ends (cuffs at the ankles), the torso is open at the neck and has a
+    hole in its back, the belt is an open band; the head, eyes, shoes and belt
+    are shells of their own. ``closed`` caps every one of those openings."""
+    def build(a, closed=closed):
+        P = A.Pieces()
+        hip = HIP * h
+        # torso: bottom capped below the hips, open at the neck
+        zs = np.linspace(hip - 0.06 * h, 0.82 * h, max(4, round(0.36 / (2 * np.pi * 0.09 / a))) + 1)
+        knots = np.array([0.465, 0.62, 0.72, 0.80, 0.82]) * h
+        rx = lambda z: np.interp(z, knots, np.array([0.07, 0.06, 0.075, 0.05, 0.035]) * h)  # noqa: E731
+        ry = lambda z: np.interp(z, knots, np.array([0.11, 0.095, 0.115, 0.08, 0.035]) * h)  # noqa: E731
+        hole_ring = len(zs) * 2 // 3
+        hole = None if closed else (lambda i, j: (abs(i - hole_ring + 0.5) < 1) & (abs(j - a // 2 + 0.5) < 1))
+
+        def torso_w(p):
+            u = np.clip((p[:, 2] - hip - 0.06 * h) / (0.12 * h), 0, 1)
+            return np.stack([np.full(len(p), SPINE), np.full(len(p), HIPS), u], -1)
+        _vertical(P, zs, (0, 0), rx, ry, a, torso_w, caps=(True, closed), skip=hole, low=hip - 0.08 * h)
+        # belt: a band around the hips
+        zb = np.array([hip - 0.01 * h, hip + 0.025 * h])
+        _vertical(P, zb, (0, 0), lambda z: 1.08 * rx(z), lambda z: 1.08 * ry(z), a,
+                  lambda p: np.tile([HIPS, HIPS, 1.0], (len(p), 1)), caps=(closed, closed))
+        al = max(6, round(0.6 * a))
+        knee = (HIP - THIGH) * h
+        for side, (up, low, foot, toe) in LEGS.items():
+            # a trouser leg from the ankle cuff up into the torso
+            zs = np.linspace(ANKLE * h + 0.015 * h, hip + 0.02 * h,
+                             max(4, round(0.48 / (2 * np.pi * 0.045 / al))) + 1)
+            r = lambda z: np.interp(z, np.array([ANKLE + 0.015, HIP - THIGH, HIP + 0.02]) * h,  # noqa: E731
+                                  np.array([0.03, 0.038, 0.058]) * h)
+
+            def leg_w(p, up=up, low=low):
+                z = p[:, 2]
+                w_low = np.clip((knee + 0.03 * h - z) / (0.06 * h), 0, 1)
+                w_up = 1 - 0.5 * np.clip((z - hip + 0.04 * h) / (0.06 * h), 0, 1)
+                below = z < knee + 0.03 * h
+                return np.stack([np.where(below, low, up), np.where(below, up, HIPS),
+                                 np.where(below, w_low, w_up)], -1)
+            _vertical(P, zs, (0, side * HIP_SIDE * h), r, r, al, leg_w, caps=(closed, closed))
+            # a shoe along x, heel to toe, its sole flat at z = 0, open at the ankle
+            n = max(5, round(FOOT / (2 * np.pi * 0.03 / al))) + 1
+            xs = np.linspace(-0.25 * FOOT, 0.75 * FOOT, n) * h
+            u = np.linspace(0, 1, n)
+            shrink = np.maximum(0.25, np.sin(np.pi * u) ** 0.35)
+            top = h * np.interp(xs / h / FOOT, [-0.25, 0.0, 0.3, 0.75], [0.07, 0.075, 0.045, 0.035])
+            th = 2 * np.pi * np.arange(al) / al
+            cs, sn = np.cos(th), np.sin(th)
+            cs, sn = np.sign(cs) * np.abs(cs) ** 0.5, np.sign(sn) * np.abs(sn) ** 0.5
+            # the print of a shoe: a heel, a narrower waist, a wide ball and toe
+            half = 0.04 * h * np.interp(xs / h / FOOT, [-0.25, 0.0, 0.2, 0.45, 0.75], [0.8, 0.8, 0.65, 1.0, 0.8])
+            ring = []
+            for x, sk, t, wy in zip(xs, shrink, top, half):
+                z = np.maximum(0.4 * t + sk * 0.6 * t * sn, 0.0)
+                ring.append(np.stack([np.full(al, x), side * HIP_SIDE * h + sk * wy * cs, z], -1))
+            ring = np.concatenate(ring)
+            collar = None if closed else (lambda i, j: (xs[i] >= -0.02 * h) & (xs[i] <= 0.03 * h) & (sn[j] > 0.8))
+            ends = np.array([ring[:al].mean(0), ring[-al:].mean(0)])
+            faces = np.concatenate([A.tube_faces(n, al, skip=collar),
+                                    A.cap_faces(0, al, len(ring), outward_is_forward=False),
+                                    A.cap_faces(n - 1, al, len(ring) + 1, outward_is_forward=True)])
+            pts = np.concatenate([ring, ends])
+            w_toe = np.clip((pts[:, 0] - BALL * h + 0.015 * h) / (0.03 * h), 0, 1)
+            P.add(pts, faces, np.stack([np.full(len(pts), toe), np.full(len(pts), foot), w_toe], -1))
+        # head and eyes: shells of their own
+        ah = max(8, round(0.8 * a))
+        for c, r, n_a, rows in (((0, 0, 0.905), (0.07, 0.062, 0.09), ah, max(6, ah // 2)),
+                                ((0.06, 0.024, 0.93), (0.012,) * 3, 8, 6),
+                                ((0.06, -0.024, 0.93), (0.012,) * 3, 8, 6)):
+            pts, faces = A.ellipsoid(np.array(c) * h, np.array(r) * h, n_a, rows)
+            P.add(pts, faces, np.tile([HEAD, HEAD, 1.0], (len(pts), 1)))
+        return P.arrays()
+
+    # the count grows as the square of the segments around: guess, then look either side
+    # (of the open body: the closed one is the same body, its openings capped)
+    guess = max(6, round(20 * math.sqrt(triangles / len(build(20, False)[1]))))
+    best = min(range(max(6, guess - 3), guess + 4), key=lambda a: abs(len(build(a, False)[1]) - triangles))
+    return build(best)
+
+
+def _rot_y(v, b):
+    c, s = math.cos(b), math.sin(b)
+    return np.array([v[0] * c + v[2] * s, v[1], -v[0] * s + v[2] * c])
+
+
+def _foot(q, lead, h, speed, period, sink):
+    """The ankle, foot pitch and toe pitch at cycle position ``q``, for a foot
+    whose cycle leads the hips' by ``lead`` (plant k = floor(q) from heel strike). The heel strikes toes up and the
+    foot rolls down about the heel, lies flat (its sole ``sink`` under the
+    ground), rolls up about the ball with the toes flat, and swings to the
+    next plant. Pitch is about +y: positive lifts the heel."""
+    k = math.floor(q)
+    phase = q - k
+
+    def stance(k, phase):
+        flat = np.array([speed * (k + MID_STANCE - lead) * period, 0.0, (ANKLE * h) - sink])
+        heel, ball = np.array([-0.2 * FOOT * h, 0, -ANKLE * h]), np.array([BALL * h, 0, -ANKLE * h])
+        if phase < FLAT:
+            b = -TOES_UP * (1 - _smooth(phase / FLAT))
+            return flat + heel - _rot_y(heel, b), b, 0.0
+        if phase < HEEL_OFF:
+            return flat, 0.0, 0.0
+        b = HEEL_UP * _smooth(min(1.0, (phase - HEEL_OFF) / (TOE_OFF - HEEL_OFF)))
+        return flat + ball - _rot_y(ball, b), b, -b
+
+    if phase < TOE_OFF:
+        return stance(k, phase)
+    (a0, b0, t0), (a1, b1, _) = stance(k, TOE_OFF), stance(k + 1, 0.0)
+    u = (phase - TOE_OFF) / (1 - TOE_OFF)
+    ankle = a0 + (a1 - a0) * _smooth(u) + np.array([0, 0, 0.07 * h * math.sin(math.pi * u)])
+    return ankle, b0 + (b1 - b0) * _smooth(u), t0 * (1 - _smooth(min(1.0, u / 0.4)))
+
+
+def _smooth(u):
+    return u * u * (3 - 2 * u)
+
+
+def _walk_pose(t, h, speed, period, sink):
+    """Joint-local translations (J, 3) and rotations (J, 4) at time ``t`` seconds."""
+    bind = _bind(h)
+    local = np.array([bind[k] - (bind[JOINTS.index(j.rpartition("/")[0])] if "/" in j else 0)
+                      for k, j in enumerate(JOINTS)])
+    q = t / period
+    # the hips ride highest over the planted ankle, lowest as the weight changes feet
+    leg = (THIGH + SHIN) * h
+    bob = math.cos(4 * math.pi * (q - MID_STANCE))
+    hips = np.array([speed * t, 0.0, ANKLE * h - sink + (0.955 + 0.02 * bob) * leg])
+    local[HIPS] = hips
+    quats = np.tile([1.0, 0, 0, 0], (len(JOINTS), 1))
+    twist = math.radians(4) * math.sin(2 * math.pi * q)
+    quats[SPINE] = [math.cos(twist / 2), 0, 0, math.sin(twist / 2)]
+    quats[HEAD] = [math.cos(twist / 2), 0, 0, -math.sin(twist / 2)]
+    for side, (up, low, foot, toe) in LEGS.items():
+        lead = 0.0 if side == 1 else 0.5
+        ankle, pitch, toe_pitch = _foot(q + lead, lead, h, speed, period, sink)
+        d = ankle[[0, 2]] - hips[[0, 2]]
+        dist = math.hypot(*d)
+        if dist >= (THIGH + SHIN) * h:
+            raise ValueError(f"the walk asks the leg to reach {dist:.3f} at t={t:.3f}: shorten the stride")
+        bend = math.acos((THIGH ** 2 * h * h + dist * dist - SHIN ** 2 * h * h) / (2 * THIGH * h * dist))
+        thigh = math.atan2(-d[0], -d[1]) - bend  # about +y: (0, 0, -1) turns to (-sin, 0, -cos)
+        knee = hips[[0, 2]] + THIGH * h * np.array([-math.sin(thigh), -math.cos(thigh)])
+        e = ankle[[0, 2]] - knee
+        shin = math.atan2(-e[0], -e[1])
+        for j, angle in ((up, thigh), (low, shin - thigh), (foot, pitch - shin), (toe, toe_pitch)):
+            quats[j] = [math.cos(angle / 2), 0, math.sin(angle / 2), 0]
+    return local, quats
+
+
+def _bind(h):
+    pts = {"Hips": (0, 0, HIP), "Spine": (0, 0, HIP + 0.12), "Head": (0, 0, 0.82)}
+    for side, s in ((1, "Left"), (-1, "Right")):
+        y = side * HIP_SIDE
+        pts.update({f"{s}UpLeg": (0, y, HIP), f"{s}Leg": (0, y, HIP - THIGH), f"{s}Foot": (0, y, ANKLE),
+                    f"{s}Toe": (BALL, y, 0)})
+    return np.array([pts[j.rpartition("/")[2]] for j in JOINTS], dtype=np.float64) * h
+
+
+def make_walk(path: str, *, triangles: int = 1500, height: float = 1.0, speed: float = 0.5,
+              frames: int = 60, fps: float = 24.0, ground=(2.0, 1.0), sink: float = 0.03,
+              stride: float | None = None, closed: bool = False) -> dict:
+    """Write a stage of a biped ``height`` tall walking along +x at ``speed`` (m/s)
+    with root motion across a flat ground of ``ground`` (x, y) metres, centred on
+    it, its feet planting ``sink`` under the ground. ``stride`` (two steps) is
+    0.7 heights unless given. The body is one mesh of about ``triangles``
+    triangles, open (see :func:`_body`) unless ``closed``. Returns what was built."""
+    from pxr import UsdSkel
+
+    stride = stride or 0.7 * height
+    period = stride / speed
+    stage = _stage("walk", frames, path=path, size=tuple(ground), fps=fps)
+    root = UsdSkel.Root.Define(stage, "/World/Walker")
+    span = speed * (frames - 1) / fps
+    root.AddTranslateOp().Set(Gf.Vec3d(-span / 2, 0.0, 0.0))
+    skel = A.add_skeleton(stage, "/World/Walker/Skeleton", JOINTS, _bind(height))
+    anim = A.add_skel_animation(stage, "/World/Walker/Walk", JOINTS, [
+        (f, *_walk_pose((f - 1) / fps, height, speed, period, sink)) for f in range(1, frames + 1)])
+    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    pts, faces, infl = _body(height, triangles, closed)
+    # the mesh's own space has its origin at the hips: geomBindTransform puts it in place
+    offset = np.array([0.0, 0.0, HIP * height])
+    body = A.add_mesh(stage, "/World/Walker/Body", pts - offset, faces)
+    body.CreateExtentAttr([Gf.Vec3f(*(pts - offset).min(0).tolist()), Gf.Vec3f(*(pts - offset).max(0).tolist())])
+    indices = infl[:, :2].astype(np.int32)
+    weights = np.stack([infl[:, 2], 1 - infl[:, 2]], -1)
+    A.bind_skinned_mesh(body, skel, indices, weights, Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(*offset.tolist())))
+    _save(stage, ["/World/Walker/Body"])
+    return {"triangles": len(faces), "points": len(pts), "period_s": period, "stride": stride}
+
+
+def walk():
+    """A biped walks across mud: a line of footprints, heel strike to toe off."""
+    make_walk(os.path.join(HERE, "walk.usda"))
+
+
 def main() -> int:
-    for fn in (ball_drop, ball_angle, ball_slide, ball_surface, ball_tunnel, xing):
+    for fn in (ball_drop, ball_angle, ball_slide, ball_surface, ball_tunnel, xing, walk):
         fn()
         print(f"wrote samples/{fn.__name__}.usda")
     return 0
