@@ -1,4 +1,4 @@
-"""The benchmark workloads W1-W5 and the harness that measures them.
+"""The benchmark workloads W1-W6 and the harness that measures them.
 
 Each workload builds its own input stage, bakes it in a child process (so the
 peak resident memory is its own), then replays the bake's own output into a
@@ -78,6 +78,54 @@ def make_w1(path: Path, *, size=256, frames=240, slow=1, colliders=1, mesh=False
     return {"layers": 32}
 
 
+def make_w6(path: Path, *, closed: bool = False, frames: int = 96) -> dict:
+    """The walker of samples/walk.usda at W6's size: a 20,000-triangle biped
+    1.7 m tall, skinned by UsdSkel, walking at 1.2 m/s with root motion, its
+    feet planting 3 cm deep, across a 512 x 512-face ground. Its body is open
+    (cuffs, neck, a hole, separate shells) unless ``closed`` (every opening capped)."""
+    from samples.make_samples import make_walk
+
+    info = make_walk(str(path), triangles=20_000, height=1.7, speed=1.2, frames=frames, fps=24.0,
+                     ground=(512 * CELL, 512 * CELL), sink=0.03, closed=closed)
+    return {"layers": 32, **info}
+
+
+def usdskel_floor(path: Path) -> dict:
+    """usd-core's own skinning of a stage's skinned meshes at every frame, alone:
+    UsdSkel.Cache, ComputeSkinningTransforms and ComputeSkinnedPoints, then the
+    skeleton's world transform applied with numpy. The least any bake that
+    skins with UsdSkel pays per frame."""
+    from pxr import Usd, UsdGeom, UsdSkel, Vt
+
+    t0 = time.perf_counter()
+    stage = Usd.Stage.Open(str(path))
+    opened = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cache, targets = UsdSkel.Cache(), []
+    for prim in stage.Traverse():
+        if prim.IsA(UsdSkel.Root):
+            cache.Populate(UsdSkel.Root(prim), Usd.PrimDefaultPredicate)
+            for b in cache.ComputeSkelBindings(UsdSkel.Root(prim), Usd.PrimDefaultPredicate):
+                q = cache.GetSkelQuery(b.GetSkeleton())
+                targets += [(b.GetSkeleton(), q, s, UsdGeom.Mesh(s.GetPrim()).GetPointsAttr().Get())
+                            for s in b.GetSkinningTargets()]
+    setup = time.perf_counter() - t0
+    frames = range(int(stage.GetStartTimeCode()), int(stage.GetEndTimeCode()) + 1)
+    t0 = time.perf_counter()
+    n = 0
+    for t in frames:
+        for skel, q, s, rest in targets:
+            p = Vt.Vec3fArray(rest)
+            if not s.ComputeSkinnedPoints(q.ComputeSkinningTransforms(t), p, t):
+                raise RuntimeError(f"UsdSkel could not skin <{s.GetPrim().GetPath()}> at {t}")
+            m = np.asarray(skel.ComputeLocalToWorldTransform(t))
+            world = np.asarray(p, dtype=np.float64) @ m[:3, :3] + m[3, :3]
+            n += len(world)
+    skin = time.perf_counter() - t0
+    return {"open_s": opened, "setup_s": setup, "frames": len(frames), "points_skinned": n,
+            "ms_per_frame": 1000 * skin / len(frames)}
+
+
 WORKLOADS = {
     "W1": ("a sphere tunnels down, under and up; 256 x 256 faces, 32 layers, 240 frames",
            dict(size=256, frames=240)),
@@ -86,7 +134,12 @@ WORKLOADS = {
            dict(size=256, frames=240, mesh=True)),
     "W4": ("W1 slowed ten times: 2,400 frames", dict(size=256, frames=240, slow=10)),
     "W5": ("1024 x 1024 faces, 32 layers, 8 colliders at once", dict(size=1024, frames=240, colliders=8)),
+    "W6": ("a skinned, open 20,000-triangle biped walks 96 frames at 1.2 m/s; 512 x 512 faces, 32 layers",
+           dict(closed=False)),
+    "W6c": ("W6 with the body closed (its openings capped)", dict(closed=True)),
 }
+#: How each workload's input is built (make_w1 unless named here).
+BUILDERS = {"W6": make_w6, "W6c": make_w6}
 
 
 def _peak_rss() -> int:
@@ -184,8 +237,9 @@ def measure(name: str, workdir: Path, repeat: int = 1) -> dict:
     inp = workdir / f"{name}.usdc"
     out, floor = workdir / f"{name}_out.usdc", workdir / f"{name}_floor.usdc"
     t0 = time.perf_counter()
-    meta = make_w1(inp, **kw)
+    meta = BUILDERS.get(name, make_w1)(inp, **kw)
     setup = time.perf_counter() - t0
+    skel = usdskel_floor(inp) if name in BUILDERS else None
     rounds = []
     for _ in range(repeat):
         b = run_child("bake", str(inp), str(out), meta["layers"])
@@ -210,6 +264,7 @@ def measure(name: str, workdir: Path, repeat: int = 1) -> dict:
         "bake_over_floor": bake["wall_s"] / fl["wall_s"],
         "numpy_floor_s": fl["numpy_wall_s"], "bake_over_numpy_floor": bake["wall_s"] / fl["numpy_wall_s"],
         "rounds": repeat, "bake_walls_s": bakes, "floor_walls_s": floors,
+        **({"usdskel_floor": skel} if skel else {}),
     }
 
 
