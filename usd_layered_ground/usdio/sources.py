@@ -1,0 +1,188 @@
+"""One collider gprim, posed on demand in the ground frame at any, also
+fractional, timecode (:class:`ColliderSource`).
+
+Skinned meshes (:mod:`.skinning`) and PointInstancer instances
+(:mod:`.instancing`) are sources of their own kinds; :mod:`.colliders` finds
+them all.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+from pxr import Gf, Usd, UsdGeom
+
+from ..core import shapes
+from ..core.collision import Posed
+from ..errors import BakeError, ColliderFrameError
+from .scene import Scene, _ancestors_static, triangulate, usd_matrix
+
+IMPLICIT = ("Sphere", "Cube", "Capsule", "Cylinder")
+SUPPORTED = IMPLICIT + ("Mesh",)
+
+
+
+class ColliderSource:
+    """One collider prim, posed on demand at any (fractional) timecode."""
+
+    def __init__(self, scene: Scene, prim: Usd.Prim, name: str | None = None):
+        self.scene = scene
+        self.prim = prim
+        #: the collider's name in messages and reports: its prim path (an
+        #: instance proxy's path for a gprim inside an instance)
+        self.path = name or str(prim.GetPath())
+        self.kind = prim.GetTypeName()
+        self._mesh_cache: tuple[float, object] | None = None
+        self._static_shape = None
+        self._topology = None
+        self._topology_info = None
+
+    def __repr__(self) -> str:
+        return f"<{self.path}>"
+
+    def shape_attrs(self) -> list[Usd.Attribute]:
+        names = {"Sphere": ["radius"], "Cube": ["size"], "Capsule": ["radius", "height", "axis"],
+                 "Cylinder": ["radius", "height", "axis"], "Mesh": ["points"]}[self.kind]
+        return [self.prim.GetAttribute(n) for n in names]
+
+    def is_animated(self) -> bool:
+        return (not _ancestors_static(self.prim)
+                or any(a.ValueMightBeTimeVarying() for a in self.shape_attrs()))
+
+    def points_deforming(self) -> bool:
+        """Whether a mesh collider's points (in its local frame) change over time."""
+        return UsdGeom.Mesh(self.prim).GetPointsAttr().ValueMightBeTimeVarying()
+
+    def points(self, t: float, xf: UsdGeom.XformCache) -> np.ndarray:
+        """(V, 3) float64 — a mesh collider's points at t, in its local frame."""
+        pts = UsdGeom.Mesh(self.prim).GetPointsAttr().Get(t)
+        if pts is None or len(pts) == 0:
+            raise ColliderFrameError(f"collider <{self.path}> has no points at time {t:g}",
+                                     path=self.path, time=t)
+        return np.asarray(pts, dtype=np.float64)
+
+    def world(self, t: float, xf: UsdGeom.XformCache) -> Gf.Matrix4d:
+        """The collider's local-to-world transform at t (USD's row-vector matrix)."""
+        return xf.GetLocalToWorldTransform(self.prim)
+
+    def _shape(self, t: float, xf: UsdGeom.XformCache):
+        p = self.prim
+        if self.kind == "Sphere":
+            return shapes.Sphere(self._num(UsdGeom.Sphere(p).GetRadiusAttr(), t))
+        if self.kind == "Cube":
+            return shapes.Cube(self._num(UsdGeom.Cube(p).GetSizeAttr(), t))
+        if self.kind in ("Capsule", "Cylinder"):
+            g = UsdGeom.Capsule(p) if self.kind == "Capsule" else UsdGeom.Cylinder(p)
+            cls = shapes.Capsule if self.kind == "Capsule" else shapes.Cylinder
+            return cls(self._num(g.GetRadiusAttr(), t), self._num(g.GetHeightAttr(), t),
+                       str(g.GetAxisAttr().Get(t)))
+        return self._mesh_shape(t, xf)
+
+    def _num(self, attr: Usd.Attribute, t: float) -> float:
+        v = attr.Get(t)
+        if v is None or not math.isfinite(v) or v < 0:
+            raise ColliderFrameError(f"collider <{self.path}> has {attr.GetName()} = {v} at time {t:g}; "
+                                     f"it must be a finite number >= 0", path=self.path, time=t)
+        return float(v)
+
+    def _mesh_shape(self, t: float, xf: UsdGeom.XformCache):
+        deforming = self.points_deforming()
+        if not deforming and self._static_shape is not None:
+            return self._static_shape
+        if deforming and self._mesh_cache is not None and self._mesh_cache[0] == t:
+            return self._mesh_cache[1]
+        v = self.points(t, xf)
+        if not np.all(np.isfinite(v)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(v), axis=1))[0])
+            raise ColliderFrameError(f"collider <{self.path}> has a non-finite point (index {bad}: "
+                                     f"{_vec(v[bad])}) at time {t:g}", path=self.path, time=t)
+        if self._topology is None or UsdGeom.Mesh(self.prim).GetFaceVertexIndicesAttr().ValueMightBeTimeVarying():
+            self._topology = triangulate(self.prim, t)
+            self._topology_info = None
+        tri = self._topology
+        if len(tri) and (tri.max() >= len(v) or tri.min() < 0):
+            raise ColliderFrameError(f"collider <{self.path}> has a face vertex index out of range "
+                                     f"(0..{len(v) - 1}) at time {t:g}", path=self.path, time=t)
+        try:
+            shape = shapes.MeshShape(v, tri, name=f"<{self.path}>", topology=self._topology_info,
+                                     deforming=deforming)
+        except BakeError:
+            # Every face has zero area (all points coincide, or lie on a line):
+            # the mesh has no inside at this time.
+            raise ColliderFrameError(f"collider <{self.path}> has no face of non-zero area at time "
+                                     f"{t:g} (do all its points coincide?)", path=self.path,
+                                     time=t) from None
+        # Closedness and winding follow the connectivity: check them once per topology.
+        if self._topology_info is None:
+            self._topology_info = shapes.Topology(shape.watertight, shape.flipped)
+        if self._static_shape is None and self._mesh_cache is None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("default")
+                shapes.warn_mesh_quality(shape, f"<{self.path}>")
+        if deforming:
+            self._mesh_cache = (t, shape)
+        else:
+            self._static_shape = shape
+        return shape
+
+    def pose(self, t: float) -> Posed:
+        """The collider at time t, in the ground frame.
+
+        Raises :class:`ColliderFrameError` when its data at t is unusable: a
+        non-finite or singular transform, non-finite points or sizes.
+        """
+        xf = UsdGeom.XformCache(t)
+        return self.posed(t, usd_matrix(self.world(t, xf)), lambda: self._shape(t, xf))
+
+    def posed(self, t: float, m: np.ndarray, shape_at) -> Posed:
+        """The collider with local-to-world ``m`` ((4, 4), column vectors) and
+        the shape ``shape_at()``, checked: a finite, invertible transform and a
+        finite bound."""
+        if not np.all(np.isfinite(m)):
+            raise ColliderFrameError(f"collider <{self.path}> has a non-finite transform at time "
+                                     f"{t:g}{self._bad_op(t)}", path=self.path, time=t)
+        to_g = self.scene.to_ground @ m
+        det = np.linalg.det(to_g[:3, :3])
+        if not math.isfinite(det) or abs(det) < 1e-300:
+            raise ColliderFrameError(f"collider <{self.path}> has a singular (zero-scale) transform "
+                                     f"at time {t:g}", path=self.path, time=t)
+        shape = shape_at()
+        posed = Posed(self.path, shape, to_g)
+        lo, hi = posed.ground_bounds
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ColliderFrameError(f"collider <{self.path}> is too large or too far away to pose "
+                                     f"at time {t:g} (its bound overflows)", path=self.path, time=t)
+        if isinstance(shape, shapes.MeshShape):
+            v = shape.vertices
+            posed.ground_vertices = v @ to_g[:3, :3].T + to_g[:3, 3]
+        return posed
+
+    def _bad_op(self, t: float) -> str:
+        """``": </World/Ball.xformOp:translate> = (nan, 0, 1)"``: the first
+        transform op, on the collider or an ancestor, with a non-finite value at t."""
+        p = self.prim
+        while p and not p.IsPseudoRoot():
+            xf = UsdGeom.Xformable(p)
+            if xf:
+                for op in xf.GetOrderedXformOps():
+                    v = op.Get(t)
+                    if v is None:
+                        continue
+                    try:
+                        arr = np.asarray(v, dtype=np.float64)
+                    except (TypeError, ValueError):
+                        continue
+                    if not np.all(np.isfinite(arr)):
+                        return f": <{op.GetAttr().GetPath()}> = {_vec(arr)}"
+            p = p.GetParent()
+        return ""
+
+
+def _vec(v) -> str:
+    """A value for a message: ``(nan, 0, 1.5)``, or one number."""
+    arr = np.asarray(v, dtype=np.float64)
+    if arr.ndim == 0:
+        return f"{float(arr):g}"
+    return "(" + ", ".join(_vec(x) for x in arr) + ")"
