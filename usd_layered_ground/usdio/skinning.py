@@ -52,7 +52,8 @@ class SkelBindings:
             elif p.IsA(UsdGeom.Imageable) and p.HasAPI(UsdSkel.BindingAPI):
                 rel = UsdSkel.BindingAPI(p).GetSkeletonRel()
                 for target in rel.GetForwardedTargets() if rel else []:
-                    if not p.GetStage().GetPrimAtPath(target).IsA(UsdSkel.Skeleton):
+                    skel = p.GetStage().GetPrimAtPath(target)
+                    if not skel or not skel.IsA(UsdSkel.Skeleton):
                         raise SceneError(f"<{p.GetPath()}> is bound (skel:skeleton) to <{target}>, "
                                          f"which is not a Skeleton in {where}")
         with Tf.DiagnosticTrap() as trap:
