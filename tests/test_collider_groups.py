@@ -174,3 +174,39 @@ def test_point_instancer_instances_collide_each_at_its_transform(tmp_path):
     assert sum(f.carved_faces_new for f in ra.frames) > 0
     d = diff_files(str(tmp_path / "a" / "o.usdc"), str(tmp_path / "b" / "o.usdc"), rtol=0, atol=0)
     assert d.count == 0, "\n".join(d.lines)
+
+
+def _skinned_crowd(path, char, *, instanceable: bool):
+    """Two references of a skinned character, placed apart."""
+    st = A.new_stage(str(path), start=1, end=6)
+    A.add_ground(st, "/World/Ground", size=(1, 1))
+    for name, x in (("A", -0.1), ("B", 0.15)):
+        prim = st.DefinePrim(f"/World/{name}")  # typed by the reference: a SkelRoot
+        prim.GetReferences().AddReference(char.name, "/World/Char")
+        prim.SetInstanceable(instanceable)
+        UsdGeom.Xformable(prim).AddTranslateOp(opSuffix="place").Set(Gf.Vec3d(x, 0.05, 0))
+    st.Save()
+    return path
+
+
+def test_instanced_skelroots_skin_each_instance_where_it_stands(tmp_path):
+    char = tmp_path / "char.usda"
+    skinned_stage(char)
+    inst = _skinned_crowd(tmp_path / "inst.usda", char, instanceable=True)
+    plain = _skinned_crowd(tmp_path / "plain.usda", char, instanceable=False)
+    a, b = read_input(str(inst)).colliders, read_input(str(plain)).colliders
+    assert [c.path for c in a] == [c.path for c in b] == ["/World/A/Body", "/World/B/Body"]
+    for t in (1.0, 2.5, 4.0):
+        pa = [c.pose(t).ground_vertices for c in a]
+        pb = [c.pose(t).ground_vertices for c in b]
+        for x, y in zip(pa, pb):
+            assert (x == y).all()
+        assert abs((pa[1] - pa[0])[:, 0].mean() - 0.25) < 1e-9  # each where it stands
+
+
+def test_an_unknown_purpose_rule_is_a_parameter_error(tmp_path):
+    from usd_layered_ground.errors import ParameterError
+
+    inp = _board(tmp_path / "shot.usda", instanceable=True)
+    with pytest.raises(ParameterError, match=r"collider purpose 'guide': must be one of proxy-if-present, render"):
+        _find(inp, "guide")

@@ -24,7 +24,7 @@ import warnings
 
 from pxr import Usd, UsdGeom, UsdSkel
 
-from ..errors import SceneError
+from ..errors import ParameterError, SceneError
 from .instancing import Instancer, InstanceSource
 from .parameters import collider_enabled
 from .scene import Scene, _ancestors_static
@@ -52,7 +52,7 @@ class Collector:
 
     def __init__(self, scene: Scene, t0: float, purpose: str = "proxy-if-present"):
         if purpose not in PURPOSE_RULES:
-            raise ValueError(f"purpose rule {purpose!r}: one of {', '.join(PURPOSE_RULES)}")
+            raise ParameterError(f"collider purpose {purpose!r}: must be one of {', '.join(PURPOSE_RULES)}")
         self.scene, self.t0, self.purpose = scene, t0, purpose
         self.skel = SkelBindings()
         self._has_proxy: dict[str, bool] = {}

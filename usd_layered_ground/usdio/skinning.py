@@ -31,11 +31,11 @@ class SkelBindings:
 
     def __init__(self):
         self.cache = UsdSkel.Cache()
-        self._roots: dict[str, dict[str, tuple[UsdSkel.SkeletonQuery, UsdSkel.SkinningQuery]]] = {}
+        self._roots: dict[str, dict[str, tuple]] = {}
 
-    def binding(self, prim: Usd.Prim) -> tuple[UsdSkel.SkeletonQuery, UsdSkel.SkinningQuery] | None:
-        """The skeleton and skinning queries of a mesh that UsdSkel deforms, or
-        None. Raises SceneError for a binding that can never be computed."""
+    def binding(self, prim: Usd.Prim) -> tuple | None:
+        """(skeleton query, skinning query, skeleton prim) of a mesh that
+        UsdSkel deforms, or None. Raises SceneError for a binding that can never be computed."""
         root = UsdSkel.Root.Find(prim)
         if not root:
             return None
@@ -65,7 +65,10 @@ class SkelBindings:
             skel_query = self.cache.GetSkelQuery(b.GetSkeleton())
             for q in b.GetSkinningTargets():
                 if q.HasJointInfluences() or q.HasBlendShapes():
-                    out[str(q.GetPrim().GetPath())] = (skel_query, q)
+                    # The skeleton's own prim (an instance proxy inside an
+                    # instance), for its world transform: the query's prim
+                    # is the prototype's, shared by every instance.
+                    out[str(q.GetPrim().GetPath())] = (skel_query, q, b.GetSkeleton().GetPrim())
         return out
 
 
@@ -116,10 +119,10 @@ class SkinnedSource(ColliderSource):
     or, bound rigidly, its own points moved as a whole."""
 
     def __init__(self, scene: Scene, prim: Usd.Prim, skel_query: UsdSkel.SkeletonQuery,
-                 skinning: UsdSkel.SkinningQuery):
+                 skinning: UsdSkel.SkinningQuery, skel_prim: Usd.Prim):
         super().__init__(scene, prim)
         self.skel_query, self.skinning = skel_query, skinning
-        self.skel_prim = skel_query.GetPrim()
+        self.skel_prim = skel_prim
         self.rigid = skinning.IsRigidlyDeformed() and skinning.HasJointInfluences()
         self.anim = skel_query.GetAnimQuery()
         self._blend = None
