@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .grid import Grid
+from .mesh import Caps, cap_bound, cap_boundary, soup_winding_numbers
 from .shapes import Bounds, MeshShape, Shape
 
 #: A collider that moves more than this fraction of a cell between two samples
@@ -157,12 +158,121 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
         tris = np.take(posed.ground_vertices, shape.triangles, axis=0)  # (T, 3, 3); take: 4x faster
         heights = hc[None, :, :] - s * ks[:, None, None]
         return _hits(ks, win, columns_inside(tris, xs, ys, heights))
+    if isinstance(shape, MeshShape) and not shape.watertight:
+        heights = hc[None, :, :] - s * ks[:, None, None]
+        return _hits(ks, win, open_columns_inside(posed, xs, ys, heights))
+    inside = posed.shape.contains(posed.to_local_points(_column_points(xs, ys, hc[None, :, :] - s * ks[:, None, None])))
+    return _hits(ks, win, inside.reshape(nk, nj, ni))
+
+
+def _column_points(xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
+    """(nk * nj * ni, 3) float64 — the points of columns ``xs`` x ``ys`` at ``heights`` (nk, nj, ni)."""
+    nk, nj, ni = heights.shape
     pts = np.empty((nk, nj, ni, 3))
     pts[..., 0] = xs[None, None, :]
     pts[..., 1] = ys[None, :, None]
-    pts[..., 2] = hc[None, :, :] - s * ks[:, None, None]
-    inside = posed.shape.contains(posed.to_local_points(pts.reshape(-1, 3))).reshape(nk, nj, ni)
-    return _hits(ks, win, inside)
+    pts[..., 2] = heights
+    return pts.reshape(-1, 3)
+
+
+#: At a point where the caps are not summed, they add less than this to the
+#: winding number all together, so the scanline's integer decides there.
+_CAP_SLACK = 0.4
+
+
+def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
+    """Inside test of an open or badly wound mesh at points in vertical columns:
+    its exact winding number above one half.
+
+    The winding number is the mesh's as posed in the ground frame, its sign
+    turned by a mirroring pose: under rotations, translations and uniform
+    scales it is the local frame's, which :meth:`MeshShape.contains` takes,
+    and under any pose it depends only on where the mesh is, not on how its
+    points and transform share the pose (solid angles, so an open mesh's
+    winding numbers near its holes, change under a non-uniform scale).
+
+    The mesh is closed by a fan of caps over each boundary loop
+    (:func:`~usd_layered_ground.core.mesh.cap_boundary`). The scanline of
+    :func:`columns_winding` counts the winding number of mesh and caps, an
+    integer; the mesh's is that minus the caps'. A cap seen from a point adds
+    at most its area over 4 pi times the squared distance to its nearest
+    point (:func:`~usd_layered_ground.core.mesh.cap_bound`), so each loop's
+    cap is summed exactly only at the points near it (:func:`_near_caps`),
+    where it could add more than its share of ``_CAP_SLACK``. Where the sum is nearer than ``_CAP_SLACK`` to one
+    half and the bound of the caps left out does not settle it, every cap is
+    summed. Points outside the shape's local bound are outside, as in
+    :meth:`MeshShape.contains`.
+    """
+    shape = posed.shape
+    gv = posed.ground_vertices
+    if gv is None:
+        gv = shape.vertices @ posed.to_ground[:3, :3].T + posed.to_ground[:3, 3]
+    loops = shape.boundary
+    caps = cap_boundary(gv, loops)
+    nt = len(shape.triangles)
+    tris = np.empty((nt + len(caps.tris), 3, 3))
+    np.take(gv, shape.triangles, axis=0, out=tris[:nt])
+    tris[nt:] = caps.tris
+    # A mirroring pose turns the winding number's sign in the ground frame.
+    m = posed.to_ground[:3, :3]
+    sign = -1 if float(np.dot(m[:, 0], np.cross(m[:, 1], m[:, 2]))) < 0 else 1
+    whole = sign * columns_winding(tris, xs, ys, heights).reshape(-1)
+    winding = whole.astype(np.float64)
+    pts = _column_points(xs, ys, heights)
+    near = _near_caps(caps, xs, ys, heights)
+    for n, idx in enumerate(near):
+        if len(idx):
+            winding[idx] -= sign * soup_winding_numbers(pts[idx], caps.tris[loops.loop_edges(n)])
+    unsure = np.flatnonzero(np.abs(winding - 0.5) <= _CAP_SLACK)
+    if len(unsure):
+        left = np.zeros(len(winding))  # the bound of the caps left out
+        for n, idx in enumerate(near):
+            out = np.ones(len(winding), dtype=bool)
+            out[idx] = False
+            out = unsure[out[unsure]]
+            left[out] += cap_bound(caps, n, np.linalg.norm(pts[out] - caps.apex[n], axis=1))
+        unsure = unsure[np.abs(winding[unsure] - 0.5) <= left[unsure]]
+        if len(unsure):
+            winding[unsure] = whole[unsure] - sign * soup_winding_numbers(pts[unsure], caps.tris)
+    inside = winding > 0.5
+    hit = np.flatnonzero(inside)
+    lo, hi = shape.bounds()
+    local = posed.to_local_points(pts[hit])
+    inside[hit] = np.all((local >= lo) & (local <= hi), axis=1)
+    return inside.reshape(heights.shape)
+
+
+def _near_caps(caps: Caps, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> list[np.ndarray]:
+    """For each loop, the flat indices of the column points (nk, nj, ni) where
+    its cap may add its share of ``_CAP_SLACK`` or more to the winding number.
+
+    The loops far from every point (whose bounds over the points' box add up
+    to a quarter of the slack at most) take that much and are never summed;
+    the others share the rest equally, and each is near within its radius and
+    then ``sqrt(area / (4 pi share))`` of its apex.
+    """
+    nk, nj, ni = heights.shape
+    box_lo = np.array([xs[0], ys[0], heights.min()])
+    box_hi = np.array([xs[-1], ys[-1], heights.max()])
+    reach = np.linalg.norm(caps.apex - np.clip(caps.apex, box_lo, box_hi), axis=1)
+    most = cap_bound(caps, slice(None), reach)
+    order = np.argsort(most, kind="stable")
+    far = order[:int(np.searchsorted(np.cumsum(most[order]), 0.25 * _CAP_SLACK, side="right"))]
+    share = (_CAP_SLACK - float(most[far].sum())) / max(1, len(caps.apex) - len(far))
+    reach = caps.radius + np.sqrt(caps.area / (4 * math.pi * share))
+    reach[far] = -1.0
+    out = []
+    for (cx, cy, cz), r in zip(caps.apex.tolist(), reach.tolist()):
+        i0, i1 = np.searchsorted(xs, [cx - r, cx + r])
+        j0, j1 = np.searchsorted(ys, [cy - r, cy + r])
+        if r < 0 or i0 == i1 or j0 == j1:
+            out.append(np.zeros(0, dtype=np.int64))
+            continue
+        dx, dy = xs[i0:i1] - cx, ys[j0:j1] - cy
+        dz = heights[:, j0:j1, i0:i1] - cz
+        k, j, i = np.nonzero(dz * dz + (dy * dy)[:, None] + (dx * dx)[None, :] < r * r)
+        out.append((k * nj + j + j0) * ni + i + i0)
+    return out
 
 
 #: Column positions are nudged by this fraction of a cell (irrational ratios), so a
@@ -171,7 +281,13 @@ _COLUMN_NUDGE = (1.4142135623e-7, 1.7320508075e-7)
 
 
 def columns_inside(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
-    """Inside test of a closed mesh at points stacked in vertical columns.
+    """(nk, nj, ni) bool — inside test of a closed mesh at points stacked in
+    vertical columns: :func:`columns_winding` above zero."""
+    return columns_winding(tris, xs, ys, heights) > 0
+
+
+def columns_winding(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
+    """(nk, nj, ni) int32 — winding number of a closed mesh at points stacked in vertical columns.
 
     tris : (T, 3, 3) float64 — the mesh's triangles in the ground frame,
         counter-clockwise seen from outside
@@ -180,13 +296,14 @@ def columns_inside(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np
     Every layer's test points share the grid's columns, so one vertical
     scanline per column answers them all: each triangle is rasterized onto
     the columns under it, giving the height where it crosses the column and
-    whether it faces up (an exit, going up) or down (an entry). A point is
-    inside when the exits above it outnumber the entries. Exact for closed,
-    consistently wound meshes, concave ones included, and it needs no
-    acceleration structure: a deforming mesh costs the same at every sample.
+    whether it faces up (an exit, going up) or down (an entry). The winding
+    number is the exits above a point minus the entries. Exact for triangles
+    without boundary (closed, consistently wound), concave ones included, and
+    it needs no acceleration structure: a deforming mesh costs the same at
+    every sample.
     """
     nk, nj, ni = heights.shape
-    out = np.zeros((nk, nj, ni), dtype=bool)
+    out = np.zeros((nk, nj, ni), dtype=np.int32)
     if len(tris) == 0 or ni == 0 or nj == 0:
         return out
     du = (xs[-1] - xs[0]) / (ni - 1) if ni > 1 else 1.0
@@ -238,7 +355,7 @@ def columns_inside(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np
     h = heights.reshape(nk, nj * ni)[:, cols]  # (nk, C)
     winding = np.einsum("kcw,cw->kc", (Z[None, :, :] > h[:, :, None]).astype(np.int32), S)
     flat = out.reshape(nk, nj * ni)
-    flat[:, cols] = winding > 0
+    flat[:, cols] = winding
     return out
 
 

@@ -3,14 +3,20 @@
 - :func:`mesh_topology`: closed, consistently wound, inward (once per topology);
 - :func:`embree_scene` and :func:`ray_inside`: the inside test of a watertight
   mesh by rays (concave-safe: the sign of the first hit's normal along a ray);
-- :func:`winding_numbers`: the inside test of an open mesh;
+- :func:`mesh_boundary` and :func:`cap_boundary`: what closes an open or badly
+  wound mesh, for the inside test of such a mesh by vertical scanlines
+  (:func:`~usd_layered_ground.core.collision.collide`);
+- :func:`fast_winding_numbers` (libigl's hierarchical approximation),
+  :func:`exact_winding_numbers` (libigl's, all pairs) and :func:`winding_numbers`
+  (the same in numpy, the tests' oracle): the inside of an open mesh at any points;
 - :func:`closest_on_triangles`: the exact closest point on triangles.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -63,11 +69,33 @@ def ray_inside(scene, p: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class Boundary:
+    """The boundary of a mesh as a chain of directed edges.
+
+    An edge whose uses in the triangles do not cancel (a hole's rim, a seam
+    where two faces traverse it the same way) is in the boundary, once per
+    use left over, in the direction of those uses. Every vertex starts as
+    many boundary edges as end there, so the edges fall into closed loops.
+    """
+
+    edges: np.ndarray  #: (B, 2) int64 — directed edges (start, end), loop after loop
+    loops: np.ndarray  #: (B,) int64 — the loop (connected component) of each edge, ascending
+    count: int  #: the number of loops
+
+    def loop_edges(self, n: int) -> slice:
+        """The rows of :attr:`edges` that make loop ``n``."""
+        lo, hi = np.searchsorted(self.loops, [n, n + 1])
+        return slice(int(lo), int(hi))
+
+
+@dataclass(frozen=True)
 class Topology:
     """What a mesh's connectivity says, checked once per topology (not per frame)."""
 
     watertight: bool  #: closed and consistently wound
     flip: bool  #: wound inward: flip every triangle
+    #: an open or badly wound mesh's :class:`Boundary` (None: not computed yet)
+    boundary: Boundary | None = field(default=None, compare=False)
 
 
 def mesh_topology(vertices: np.ndarray, triangles: np.ndarray) -> Topology:
@@ -88,12 +116,92 @@ def mesh_topology(vertices: np.ndarray, triangles: np.ndarray) -> Topology:
     directed = a * n + b
     watertight = bool(np.all(uses == 2)) and len(np.unique(directed)) == len(directed)
     if not watertight:
-        return Topology(False, False)
+        return Topology(False, False, mesh_boundary(t))
     v = np.asarray(vertices, dtype=np.float64)
     v = v - v.mean(axis=0)
     p0, p1, p2 = np.take(v, t[:, 0], axis=0), np.take(v, t[:, 1], axis=0), np.take(v, t[:, 2], axis=0)
     volume = float(np.einsum("ij,ij->", p0, np.cross(p1, p2))) / 6.0
     return Topology(True, volume < 0)
+
+
+def mesh_boundary(triangles: np.ndarray) -> Boundary:
+    """The :class:`Boundary` of triangles (T, 3): per undirected edge, its
+    uses one way minus its uses the other way; each loop is a connected
+    component of the edges left over."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    n = int(t.max()) + 1 if len(t) else 1
+    a, b = np.concatenate([t[:, 0], t[:, 1], t[:, 2]]), np.concatenate([t[:, 1], t[:, 2], t[:, 0]])
+    # undirected edge key, and its direction in the lowest bit: one plain sort
+    # groups the uses of each edge (np.unique with its inverse is four times slower)
+    uses = np.sort((np.minimum(a, b) * n + np.maximum(a, b)) * 2 + (a < b))
+    edge = uses >> 1
+    first = np.flatnonzero(np.concatenate([[True], edge[1:] != edge[:-1]]))
+    keys, net = edge[first], np.add.reduceat((uses & 1) * 2 - 1, first)
+    left = np.flatnonzero(net)
+    lo, hi, m = keys[left] // n, keys[left] % n, net[left]
+    edges = np.repeat(np.stack([np.where(m > 0, lo, hi), np.where(m > 0, hi, lo)], axis=1),
+                      np.abs(m), axis=0)
+    if len(edges) == 0:
+        return Boundary(np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64), 0)
+    verts, ends = np.unique(edges, return_inverse=True)
+    ends = ends.reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(ends)), (ends[:, 0], ends[:, 1])), shape=(len(verts), len(verts)))
+    count, label = connected_components(graph, directed=False)
+    loops = label[ends[:, 0]].astype(np.int64)
+    order = np.argsort(loops, kind="stable")
+    return Boundary(edges[order], loops[order], int(count))
+
+
+class Caps(NamedTuple):
+    """Answer of :func:`cap_boundary`: the triangles that close a mesh."""
+
+    tris: np.ndarray  #: (B, 3, 3) float64 — one triangle per boundary edge
+    apex: np.ndarray  #: (L, 3) float64 — each loop's apex: the mean of its vertices
+    radius: np.ndarray  #: (L,) float64 — the loop's farthest vertex from its apex
+    area: np.ndarray  #: (L,) float64 — the area of the loop's cap
+
+
+def cap_boundary(vertices: np.ndarray, boundary: Boundary) -> Caps:
+    """A fan of triangles over each boundary loop, from the loop's apex.
+
+    The triangle of a boundary edge (u, v) is (v, u, apex): it cancels the
+    edge, and its two other edges cancel between neighbours of the loop. The
+    mesh and its caps together have no boundary, so along any ray the signed
+    count of their crossings is their winding number, an integer; the mesh's
+    own winding number is that count minus the caps'.
+    """
+    e, loop = boundary.edges, boundary.loops
+    if boundary.count == 0:  # every edge's uses cancel (a non-manifold, closed mesh)
+        return Caps(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+    start = np.take(vertices, e[:, 0], axis=0)
+    # the edges come loop after loop: each loop's sums are one reduceat
+    first = np.searchsorted(loop, np.arange(boundary.count))
+    apex = np.add.reduceat(start, first, axis=0) / np.diff(np.append(first, len(e)))[:, None]
+    tris = np.empty((len(e), 3, 3))
+    tris[:, 0] = np.take(vertices, e[:, 1], axis=0)
+    tris[:, 1] = start
+    tris[:, 2] = apex[loop]
+    d = start - tris[:, 2]
+    radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", d, d), first))
+    u, w = tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    cx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
+    cy = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
+    cz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+    area = 0.5 * np.add.reduceat(np.sqrt(cx * cx + cy * cy + cz * cz), first)
+    return Caps(tris, apex, radius, area)
+
+
+def cap_bound(caps: Caps, n, d) -> np.ndarray:
+    """The most loop ``n``'s cap (or each loop's, n a slice) adds to the
+    winding number at distance ``d`` from its apex: its area over 4 pi times
+    the squared distance beyond its radius (a face's solid angle is at most
+    its area over its squared distance), inf within it."""
+    gap = np.asarray(d, dtype=np.float64) - caps.radius[n]
+    return np.where(gap > 0, caps.area[n] / (4 * math.pi * np.maximum(gap, 1e-150) ** 2),
+                    np.where(caps.area[n] > 0, np.inf, 0.0))
 
 
 def closest_on_triangles(p, a, b, c):
@@ -133,11 +241,41 @@ def closest_on_triangles(p, a, b, c):
     return q, np.einsum("...k,...k", d, d)
 
 
+def fast_winding_numbers(p: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(N,) float64 — the generalized winding number of each point, by libigl's
+    hierarchical approximation (Barill et al. 2018): near triangles exactly,
+    far clusters by their expansion. Within a few thousandths of
+    :func:`winding_numbers`, so it answers ``> 0.5`` the same but next to a
+    hole's rim."""
+    import igl
+
+    return igl.fast_winding_number(np.ascontiguousarray(vertices, dtype=np.float64),
+                                   np.ascontiguousarray(triangles, dtype=np.int64),
+                                   np.ascontiguousarray(p, dtype=np.float64))
+
+
+def exact_winding_numbers(p: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(N,) float64 — :func:`winding_numbers`, by libigl (``igl.winding_number``):
+    the same sum over every triangle for every point, a hundred times faster."""
+    import igl
+
+    return igl.winding_number(np.ascontiguousarray(vertices, dtype=np.float64),
+                              np.ascontiguousarray(triangles, dtype=np.int64),
+                              np.ascontiguousarray(p, dtype=np.float64))
+
+
+def soup_winding_numbers(p: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """:func:`exact_winding_numbers` of triangles given by their corners (T, 3, 3)."""
+    flat = tris.reshape(-1, 3)
+    return exact_winding_numbers(p, flat, np.arange(len(flat)).reshape(-1, 3))
+
+
 def winding_numbers(p: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
                     *, chunk: int = 1 << 22) -> np.ndarray:
     """(N,) float64 — generalized winding number of each point (van Oosterom and
-    Strackee's solid angle). About 1 inside a closed mesh, 0 outside, and a
-    smooth, robust in-between near holes of an open one.
+    Strackee's solid angle), exact, over every triangle for every point. About
+    1 inside a closed mesh, 0 outside, and a smooth, robust in-between near
+    holes of an open one.
     """
     out = np.zeros(len(p))
     tris = vertices[triangles]  # (T, 3, 3)

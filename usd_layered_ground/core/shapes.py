@@ -6,8 +6,8 @@ when its centre is inside).
 
 The implicit shapes (:class:`Sphere`, :class:`Cube`, :class:`Cylinder`,
 :class:`Capsule`) are exact and analytic. :class:`MeshShape` ray-casts with
-embree for watertight meshes and falls back to the generalized winding number
-for open ones (the queries live in :mod:`.mesh`).
+embree for watertight meshes and takes the generalized winding number of open
+ones (the queries live in :mod:`.mesh`).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import numpy as np
 
 from ..errors import BakeError
 from .grid import column_bounds
-from .mesh import (Topology, closest_on_triangles, embree_scene, mesh_topology, ray_inside,
-                   require_embree, winding_numbers)
+from .mesh import (Boundary, Topology, closest_on_triangles, embree_scene, fast_winding_numbers,
+                   mesh_boundary, mesh_topology, ray_inside, require_embree)
 
 __all__ = ["Bounds", "Capsule", "Closest", "Cube", "Cylinder", "MeshShape", "Shape", "Sphere",
            "Topology", "mesh_topology", "require_embree", "warn_mesh_quality"]
@@ -205,6 +205,12 @@ class MeshShape:
     deforming : true when the points change over time; such a mesh is tested
         by vertical scanlines (:func:`~usd_layered_ground.core.collision.columns_inside`)
         instead of an embree scene rebuilt at every sample
+
+    An open or badly wound mesh (``watertight`` false), rigid or deforming, is
+    tested by the same scanlines in :func:`~usd_layered_ground.core.collision.collide`,
+    closed by caps over its :attr:`boundary`
+    (:func:`~usd_layered_ground.core.collision.open_columns_inside`);
+    :meth:`contains` answers it at any points by the fast winding number.
     """
 
 
@@ -252,6 +258,7 @@ class MeshShape:
             t = t[:, ::-1].copy()
             tris = None if tris is None else tris[:, ::-1]
         self.triangles = t
+        self._boundary = topo.boundary
         self._lo, self._hi = lo, hi
         self._scene = None
         self._centroids = None
@@ -263,6 +270,24 @@ class MeshShape:
         if self._tris is None:
             self._tris = np.take(self.vertices, self.triangles, axis=0)
         return self._tris
+
+    @property
+    def boundary(self) -> Boundary:
+        """The :class:`~usd_layered_ground.core.mesh.Boundary` of the triangles
+        (empty for a watertight mesh), found once per shape, or passed in its
+        :class:`Topology`."""
+        if self._boundary is None:
+            self._boundary = mesh_boundary(self.triangles)
+        return self._boundary
+
+    @property
+    def topology(self) -> Topology:
+        """What the connectivity says, to pass to the next sample of a deforming
+        mesh: its boundary is then not looked for again. Not when zero-area
+        faces were dropped here: the next sample keeps them, so its boundary
+        differs."""
+        whole = not self.watertight and self.degenerate_faces == 0
+        return Topology(self.watertight, self.flipped, self.boundary if whole else None)
 
     def bounds(self) -> Bounds:
         return Bounds(self._lo.copy(), self._hi.copy())
@@ -282,7 +307,7 @@ class MeshShape:
         if self.watertight:
             out[cand] = ray_inside(self._embree(), pc)
         else:
-            out[cand] = winding_numbers(pc, self.vertices, self.triangles) > 0.5
+            out[cand] = fast_winding_numbers(pc, self.vertices, self.triangles) > 0.5
         return out
 
     def closest(self, p: np.ndarray) -> Closest:
@@ -332,7 +357,7 @@ def warn_mesh_quality(shape: MeshShape, prim: str) -> None:
     if not shape.watertight:
         warnings.warn(
             f"collider {prim} is not a closed, consistently wound mesh; its inside is taken "
-            f"from the generalized winding number (slower, robust to holes)", stacklevel=2)
+            f"from the generalized winding number (robust to holes)", stacklevel=2)
     if shape.degenerate_faces:
         warnings.warn(f"collider {prim} has {shape.degenerate_faces} zero-area face(s); they are ignored",
                       stacklevel=2)
