@@ -154,14 +154,13 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
     ks = np.arange(k0, k1 + 1)
     nj, ni, nk = j1 - j0, i1 - i0, len(ks)
     shape = posed.shape
+    heights = hc[None, :, :] - s * ks[:, None, None]
     if isinstance(shape, MeshShape) and shape.deforming and shape.watertight:
         tris = np.take(posed.ground_vertices, shape.triangles, axis=0)  # (T, 3, 3); take: 4x faster
-        heights = hc[None, :, :] - s * ks[:, None, None]
         return _hits(ks, win, columns_inside(tris, xs, ys, heights))
     if isinstance(shape, MeshShape) and not shape.watertight:
-        heights = hc[None, :, :] - s * ks[:, None, None]
         return _hits(ks, win, open_columns_inside(posed, xs, ys, heights))
-    inside = posed.shape.contains(posed.to_local_points(_column_points(xs, ys, hc[None, :, :] - s * ks[:, None, None])))
+    inside = posed.shape.contains(posed.to_local_points(_column_points(xs, ys, heights)))
     return _hits(ks, win, inside.reshape(nk, nj, ni))
 
 
@@ -198,10 +197,10 @@ def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: n
     at most its area over 4 pi times the squared distance to its nearest
     point (:func:`~usd_layered_ground.core.mesh.cap_bound`), so each loop's
     cap is summed exactly only at the points near it (:func:`_near_caps`),
-    where it could add more than its share of ``_CAP_SLACK``. Where the sum is nearer than ``_CAP_SLACK`` to one
-    half and the bound of the caps left out does not settle it, every cap is
-    summed. Points outside the shape's local bound are outside, as in
-    :meth:`MeshShape.contains`.
+    where it could add more than its share of ``_CAP_SLACK``. Where the sum
+    is nearer than ``_CAP_SLACK`` to one half and the bound of the caps left
+    out does not settle it, every cap is summed. Points outside the shape's
+    local bound are outside, as in :meth:`MeshShape.contains`.
     """
     shape = posed.shape
     gv = posed.ground_vertices
@@ -211,7 +210,7 @@ def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: n
     caps = cap_boundary(gv, loops)
     nt = len(shape.triangles)
     tris = np.empty((nt + len(caps.tris), 3, 3))
-    np.take(gv, shape.triangles, axis=0, out=tris[:nt])
+    np.take(gv, shape.triangles, axis=0, out=tris[:nt], mode="clip")  # 'raise' would buffer
     tris[nt:] = caps.tris
     # A mirroring pose turns the winding number's sign in the ground frame.
     m = posed.to_ground[:3, :3]
@@ -261,10 +260,11 @@ def _near_caps(caps: Caps, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) 
     share = (_CAP_SLACK - float(most[far].sum())) / max(1, len(caps.apex) - len(far))
     reach = caps.radius + np.sqrt(caps.area / (4 * math.pi * share))
     reach[far] = -1.0
+    ax, ay = caps.apex[:, 0], caps.apex[:, 1]
+    i = np.searchsorted(xs, np.concatenate([ax - reach, ax + reach])).reshape(2, -1).T.tolist()
+    j = np.searchsorted(ys, np.concatenate([ay - reach, ay + reach])).reshape(2, -1).T.tolist()
     out = []
-    for (cx, cy, cz), r in zip(caps.apex.tolist(), reach.tolist()):
-        i0, i1 = np.searchsorted(xs, [cx - r, cx + r])
-        j0, j1 = np.searchsorted(ys, [cy - r, cy + r])
+    for (cx, cy, cz), r, (i0, i1), (j0, j1) in zip(caps.apex.tolist(), reach.tolist(), i, j):
         if r < 0 or i0 == i1 or j0 == j1:
             out.append(np.zeros(0, dtype=np.int64))
             continue
