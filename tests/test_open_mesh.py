@@ -187,3 +187,13 @@ def test_closed_meshes_keep_their_paths(deforming, monkeypatch):
     g, fh = _grid(0.0)
     got, pts = _carved(g, fh, Posed("ball", sh, np.eye(4), ico.vertices))
     assert got.sum() > 1000
+
+
+def test_a_mirrored_deforming_closed_mesh_carves_as_the_rigid_one():
+    ico = trimesh.creation.icosphere(subdivisions=2, radius=R)
+    g, fh = _grid()
+    m = np.diag([1.0, -1.0, 1.0, 1.0])
+    m[:3, 3] = [0.01, 0.0, -0.01]
+    got = [_carved(g, fh, Posed("ball", MeshShape(ico.vertices, ico.faces, deforming=d), m,
+                                ico.vertices @ m[:3, :3].T + m[:3, 3]))[0] for d in (False, True)]
+    assert got[0].sum() > 3000 and np.array_equal(got[0], got[1])

@@ -157,11 +157,19 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
     heights = hc[None, :, :] - s * ks[:, None, None]
     if isinstance(shape, MeshShape) and shape.deforming and shape.watertight:
         tris = np.take(posed.ground_vertices, shape.triangles, axis=0)  # (T, 3, 3); take: 4x faster
+        if _mirrors(posed):  # wound inward in the ground frame: its winding number is -1 inside
+            return _hits(ks, win, columns_winding(tris, xs, ys, heights) < 0)
         return _hits(ks, win, columns_inside(tris, xs, ys, heights))
     if isinstance(shape, MeshShape) and not shape.watertight:
         return _hits(ks, win, open_columns_inside(posed, xs, ys, heights))
     inside = posed.shape.contains(posed.to_local_points(_column_points(xs, ys, heights)))
     return _hits(ks, win, inside.reshape(nk, nj, ni))
+
+
+def _mirrors(posed: Posed) -> bool:
+    """Whether the pose mirrors: it turns the sign of winding numbers in the ground frame."""
+    m = posed.to_ground[:3, :3]
+    return float(np.dot(m[:, 0], np.cross(m[:, 1], m[:, 2]))) < 0
 
 
 def _column_points(xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
@@ -212,9 +220,7 @@ def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: n
     tris = np.empty((nt + len(caps.tris), 3, 3))
     np.take(gv, shape.triangles, axis=0, out=tris[:nt], mode="clip")  # 'raise' would buffer
     tris[nt:] = caps.tris
-    # A mirroring pose turns the winding number's sign in the ground frame.
-    m = posed.to_ground[:3, :3]
-    sign = -1 if float(np.dot(m[:, 0], np.cross(m[:, 1], m[:, 2]))) < 0 else 1
+    sign = -1 if _mirrors(posed) else 1
     whole = sign * columns_winding(tris, xs, ys, heights).reshape(-1)
     winding = whole.astype(np.float64)
     pts = _column_points(xs, ys, heights)
