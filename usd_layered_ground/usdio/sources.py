@@ -9,7 +9,6 @@ them all.
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 from pxr import Gf, Usd, UsdGeom
@@ -116,11 +115,9 @@ class ColliderSource:
                                      time=t) from None
         # Closedness and winding follow the connectivity: check them once per topology.
         if self._topology_info is None:
-            self._topology_info = shapes.Topology(shape.watertight, shape.flipped)
+            self._topology_info = shape.topology  # with its boundary, for the next sample
         if self._static_shape is None and self._mesh_cache is None:
-            with warnings.catch_warnings():
-                warnings.simplefilter("default")
-                shapes.warn_mesh_quality(shape, f"<{self.path}>")
+            shapes.warn_mesh_quality(shape, f"<{self.path}>")  # under the caller's filters
         if deforming:
             self._mesh_cache = (t, shape)
         else:
