@@ -78,7 +78,9 @@ class BakeReport:
     output: str
     grid: Grid
     frames: FrameLog = field(default_factory=FrameLog)
-    seconds: dict[str, float] = field(default_factory=lambda: {"collision": 0.0, "rules": 0.0,
+    #: posing: reading every collider's pose from USD (skinning included); collision:
+    #: the inside tests and carving; rules; writing: authoring and saving
+    seconds: dict[str, float] = field(default_factory=lambda: {"posing": 0.0, "collision": 0.0, "rules": 0.0,
                                                                 "writing": 0.0})
     samples_written: int = 0
     colliders: list[str] = field(default_factory=list)
@@ -258,7 +260,8 @@ class Baker:
                 run.carved_faces += st.carved_faces_new
                 run.displaced += st.displaced_delta
                 fr.displaced_volume_total = run.displaced
-                report.seconds["collision"] += t1 - t0 + st.seconds_collision
+                report.seconds["posing"] += t1 - t0
+                report.seconds["collision"] += st.seconds_collision
                 report.seconds["rules"] += st.seconds_rules
                 t2 = time.perf_counter()
                 dirty = state.take_dirty()

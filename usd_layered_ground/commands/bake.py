@@ -141,5 +141,5 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
             f"{report.carved_faces} faces carved, {report.samples_written} samples, "
             f"volume carved {report.carved_volume:.4g} {volume}, displaced "
             f"{report.displaced_volume:.4g} {volume}, "
-            f"{1000 * total / max(1, len(report.frames)):.1f} ms/frame (collision "
-            f"{s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)")
+            f"{1000 * total / max(1, len(report.frames)):.1f} ms/frame (posing {s['posing']:.2f} s, "
+            f"collision {s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)")

@@ -7,7 +7,7 @@ Schema version 1::
      "units": {"meters_per_unit": 0.01, "length": "cm", "volume": "cm³"},
      "grid": {"nu", "nv", "du", "dv", "layers", "spacing"},
      "totals": {"frames", "carved_faces", "carved_volume", "displaced_volume", "samples_written"},
-     "seconds": {"collision", "rules", "writing"},
+     "seconds": {"posing", "collision", "rules", "writing"},
      "frames": [{"time", "carved_faces_new", "carved_faces_total", "carved_volume_new",
                  "carved_volume_total", "displaced_volume_total", "cases", "substeps",
                  "inside_queries"}, ...]}
