@@ -18,7 +18,7 @@ from usd_layered_ground import cli  # noqa: E402
 
 WIDTH = 800
 
-#: sample, frame, slice, and what the frame shows (thesis figure it echoes)
+#: sample, frame, slice (or "top" for a top view), and what the frame shows (thesis figure it echoes)
 SHOTS = [
     ("ball_drop", 36, "x=0", "the ball at rest, half its radius in: a bowl through the top "
                              "layers, the layers below it whole (Fig. 38)"),
@@ -33,6 +33,8 @@ SHOTS = [
                                "tunnel and whole layers below it (Fig. 49)"),
     ("xing", 96, "y=0", "the inchworm's path: a surface trail, a dive under the twig with top "
                         "layers left standing over the tunnel, and the way back up"),
+    ("walk", 60, "top", "a skinned biped's walk across mud: a line of footprints, each foot "
+                        "pressed in heel first and pushed off at the toe, with raised rims"),
 ]
 
 
@@ -42,11 +44,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="usdlayer-docs-") as tmp:
         for name, frame, slice_spec, _ in SHOTS:
             baked = Path(tmp) / f"{name}.usdc"
-            rc = cli.main(["bake", str(ROOT / "samples" / f"{name}.usda"), str(baked), "-q"])
+            rc = cli.main(["bake", str(ROOT / "samples" / f"{name}.usda"), str(baked), "-qq"])
             if rc:
                 return rc
             image = out_dir / f"{name}.png"
-            rc = cli.main(["preview", str(baked), "--frame", str(frame), "--slice", slice_spec,
+            view = ["--top"] if slice_spec == "top" else ["--slice", slice_spec]
+            rc = cli.main(["preview", str(baked), "--frame", str(frame), *view,
                            "-o", str(image), "--width", str(WIDTH)])
             if rc:
                 return rc

@@ -19,7 +19,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden"
-SAMPLE_NAMES = ("ball_drop", "ball_angle", "ball_slide", "ball_surface", "ball_tunnel", "xing")
+SAMPLE_NAMES = ("ball_drop", "ball_angle", "ball_slide", "ball_surface", "ball_tunnel", "xing", "walk")
 #: Small grids keep the goldens small; every rule still acts on them.
 PARAMS = {"cell": 0.05, "layers": 6, "tile": 16}
 #: Tolerances of the comparison: float32 noise between machines, far below a cell.
