@@ -108,3 +108,26 @@ def test_python_dash_m_is_usdlayer():
     got = subprocess.run([sys.executable, "-m", "usd_layered_ground", "--version"],
                          capture_output=True, text=True)
     assert got.returncode == 0 and got.stdout.strip() == f"usdlayer {lg.__version__}"
+
+
+def test_collider_purpose_picks_a_models_proxy_or_render_geometry(tmp_path):
+    """A character shipping both: its proxy collides by default, its render geometry on request."""
+    from pxr import UsdGeom
+
+    from samples import authoring as A
+
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), up="Z", start=1, end=4)
+    A.add_ground(st, "/World/Ground", size=(2.0, 2.0))
+    UsdGeom.Xform.Define(st, "/World/Hero")
+    for name, x, purpose in (("Render", -0.5, UsdGeom.Tokens.render), ("Proxy", 0.5, UsdGeom.Tokens.proxy)):
+        s = A.add_sphere(st, f"/World/Hero/{name}", 0.2, [(1, (x, 0.0, 0.3)), (4, (x, 0.0, 0.0))])
+        s.CreatePurposeAttr(purpose)
+    st.Save()
+    assert lg.read_input(inp, colliders=["/World/Hero"]).colliders[0].path == "/World/Hero/Proxy"
+    got = lg.read_input(inp, colliders=["/World/Hero"], collider_purpose="render")
+    assert [c.path for c in got.colliders] == ["/World/Hero/Render"]
+    assert main(["bake", str(inp), str(tmp_path / "o.usdc"), "--collider", "/World/Hero", "--cell", "0.1",
+                 "--layers", "3", "-qq", "--collider-purpose", "render", "--report", str(tmp_path / "r.json")]) == 0
+    import json
+    assert json.loads((tmp_path / "r.json").read_text())["colliders"] == ["/World/Hero/Render"]

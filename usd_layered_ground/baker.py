@@ -71,6 +71,8 @@ class BakeRequest:
     overwrite: bool = False
     resume: bool = False  #: continue the partial file from its last checkpoint
     skip_bad_frames: bool = False  #: ignore a collider at frames where its data is unusable
+    #: which of a model's render and proxy gprims collide (usdio.colliders.PURPOSE_RULES)
+    collider_purpose: str = "proxy-if-present"
 
 
 @dataclass
@@ -168,7 +170,8 @@ class Baker:
         self.request = request
         self.input: BakeInput = read_input(request.input, request.params, ground=request.ground,
                                            colliders=request.colliders, frames=request.frames,
-                                           stage_params=request.stage_params)
+                                           stage_params=request.stage_params,
+                                           purpose=request.collider_purpose)
         self.scene, self.frames, self.grid = self.input.scene, self.input.frames, self.input.grid
         #: the parameters used, auto values resolved: the output records these
         self.params = self.input.params

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..baker import Baker, BakeReport, BakeRequest
+from ..usdio.colliders import PURPOSE_RULES
 from ..params import SPECS, ParamSources, load_params_file, preset_names
 from . import args
 from .console import LOG_EVERY
@@ -57,7 +58,10 @@ def add_parser(sub) -> None:
                                                   "(.usdc or .usd: crate, .usda: text)")
     b.add_argument("--ground", metavar="PRIM", help="path of the ground mesh, e.g. /World/Ground")
     b.add_argument("--collider", metavar="PRIM", action="append",
-                   help="path of a collider gprim (Sphere, Cube, Capsule, Cylinder, Mesh); repeatable")
+                   help="path of a collider gprim (Sphere, Cube, Capsule, Cylinder, Mesh, a skinned "
+                        "Mesh), or of a group standing for every collidable gprim under it (a "
+                        "SkelRoot, an Xform, an asset's root, an instanceable prim, a "
+                        "PointInstancer); repeatable")
     b.add_argument("--frames", metavar="A:B", type=args.frames,
                    help="timecodes to bake, both ends included (default: the stage's start:end)")
     b.add_argument("--preset", metavar="NAME", help=f"material preset: {', '.join(preset_names())} "
@@ -67,6 +71,10 @@ def add_parser(sub) -> None:
     for name, (metavar, typ) in flags.items():
         spec = next(s for s in SPECS if s.name == name)
         b.add_argument(f"--{name}", metavar=metavar, type=typ, help=spec.doc)
+    b.add_argument("--collider-purpose", choices=PURPOSE_RULES, default="proxy-if-present",
+                   help="which of a model's gprims collide: 'proxy-if-present' (default: its proxy "
+                        "geometry when it ships any, else its render geometry) or 'render'; guide "
+                        "geometry never collides")
     b.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     b.add_argument("--report", metavar="FILE.json",
                    help="write per-frame figures: faces carved, volume carved and displaced "
@@ -103,7 +111,8 @@ def run(a: argparse.Namespace) -> int:
     above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
     request = BakeRequest(a.input, a.output, ParamSources(below, above), ground=a.ground,
                           colliders=a.collider, frames=a.frames, overwrite=a.overwrite,
-                          resume=a.resume, skip_bad_frames=a.skip_bad_frames)
+                          resume=a.resume, skip_bad_frames=a.skip_bad_frames,
+                          collider_purpose=a.collider_purpose)
     baker = Baker(request)
     a.stops.baker = baker
     a.flush_usd()  # what USD said reading the input, before the progress starts

@@ -41,7 +41,7 @@ class BakeInput:
 
 def read_input(path: str, sources: ParamSources | None = None, *, ground: str | None = None,
                colliders: list[str] | None = None, frames: tuple[float, float] | None = None,
-               stage_params: bool = True) -> BakeInput:
+               stage_params: bool = True, purpose: str = "proxy-if-present") -> BakeInput:
     """Read the input stage at ``path``.
 
     sources : parameter values around the stage's own (see ParamSources).
@@ -49,6 +49,8 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
         attributes are not read: ``sources`` alone, over the defaults and
         the preset, give every value.
     ground, colliders, frames : as ``--ground``, ``--collider`` and ``--frames``.
+    purpose : which of a model's render and proxy gprims collide, as
+        ``--collider-purpose`` (:data:`.colliders.PURPOSE_RULES`).
 
     Raises InputError or SceneError for an input that cannot be baked, and
     ParameterError for a bad value, naming where it came from.
@@ -69,7 +71,7 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     params = resolve(merged, size=(x1 - x0, y1 - y0), meters_per_unit=scene.meters_per_unit,
                      rectangle=scene_io.rect_from_ground(scene, scene.ground.rect))
     grid = make_grid(scene.ground.rect, params)
-    found = find_colliders(scene, colliders, times, layer_volume(scene.ground, grid))
+    found = find_colliders(scene, colliders, times, layer_volume(scene.ground, grid), purpose=purpose)
     return BakeInput(scene, times, merged, params, grid, found)
 
 
