@@ -224,11 +224,17 @@ def test_resume_refuses_a_partial_of_another_bake(tmp_path, stopped, case, needl
     code, err = cli("bake", src, out, *flags)
     assert code == 2, err
     line = one_error_line(err)
-    assert line.startswith(f"usdlayer: error: cannot resume @{partial}@: ") or \
+    assert line.startswith(f"usdlayer: error: the partial bake @{partial}@ is not this bake's: ") or \
         (case == "damaged" and f"the partial bake @{partial}@ is damaged" in line)
     assert needle in line, line
+    assert line.endswith("pass --restart to bake from the first frame"), line
     assert digest(partial) == before, "a refused resume leaves the partial file as it was"
     assert not out.exists() and not (tmp_path / "o.usdc.lock").exists()
+    # Without --resume, and with --overwrite (which concerns OUT only), the same refusal.
+    flags.remove("--resume")
+    code, again = cli("bake", src, out, *flags, "--overwrite")
+    assert code == 2 and one_error_line(again) == line
+    assert digest(partial) == before
 
 
 def test_resume_with_the_same_command_continues(tmp_path, stopped):
@@ -243,17 +249,32 @@ def test_resume_without_a_partial_bakes_from_the_first_frame(tmp_path):
     out = tmp_path / "o.usdc"
     code, err = cli("bake", inp, out, *FAST, "--resume")
     assert code == 0
-    assert err == f"usdlayer: warning: --resume: there is no partial bake @{tmp_path / 'o.partial.usdc'}@ " \
-                  f"to continue; baking from the first frame\n"
+    assert err == f"usdlayer: warning: --resume: the partial bake @{tmp_path / 'o.partial.usdc'}@ " \
+                  f"does not exist; baking from the first frame\n"
     code, err = cli("bake", inp, tmp_path / "p.usdc", *FAST)
     assert code == 0 and same(out, tmp_path / "p.usdc")
 
 
-def test_a_fresh_bake_over_a_resumable_partial_warns(tmp_path, stopped):
+def test_the_same_command_again_continues_its_partial_and_says_so(tmp_path, stopped):
+    """A farm's retry that forgets --resume, and passes --overwrite on every attempt, loses nothing."""
     inp, out, partial, _ = stopped
-    code, err = cli("bake", inp, out, *BASE, "--params", _params(tmp_path))
-    assert code == 0
-    assert f"usdlayer: warning: replacing the partial bake @{partial}@, which holds frames up to 10" in err
+    code, err = cli("bake", inp, out, *BASE, "--params", _params(tmp_path), "--overwrite")
+    assert code == 0, err
+    assert f"usdlayer: warning: continuing the partial bake @{partial}@ after frame 10, which an " \
+           f"earlier run of this bake left (pass --restart to bake from the first frame instead)" in err
+    assert "(resumed at frame 11)" in err
+    assert leftovers(tmp_path, inp, out, tmp_path / "p.toml") == set()
+    code, _ = cli("bake", inp, tmp_path / "whole.usdc", *BASE, "--params", _params(tmp_path))
+    assert code == 0 and same(out, tmp_path / "whole.usdc")
+
+
+def test_restart_discards_the_partial_and_bakes_from_the_first_frame(tmp_path, stopped):
+    inp, out, partial, _ = stopped
+    code, err = cli("bake", inp, out, *BASE, "--params", _params(tmp_path), "--restart")
+    assert code == 0, err
+    assert f"usdlayer: warning: --restart: discarding the partial bake @{partial}@, which holds frames " \
+           f"up to 10" in err
+    assert "resumed" not in err
     assert leftovers(tmp_path, inp, out, tmp_path / "p.toml") == set()
 
 

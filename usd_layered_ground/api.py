@@ -59,14 +59,17 @@ def read_input(input: PathLike, *, ground: str | None = None, colliders: list[st
 def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
          colliders: list[str] | None = None, frames: tuple[float, float] | None = None,
          preset: str | None = None, params_file: PathLike | None = None, overwrite: bool = False,
-         resume: bool = False, skip_bad_frames: bool = False, progress: ProgressFn | None = None,
-         collider_purpose: str = "proxy-if-present", **params: Any) -> BakeReport:
+         resume: bool = False, restart: bool = False, skip_bad_frames: bool = False,
+         progress: ProgressFn | None = None, collider_purpose: str = "proxy-if-present",
+         **params: Any) -> BakeReport:
     """Bake ``input`` into ``output`` (see README, The output) and return the report.
 
     ground, colliders, frames : as ``--ground``, ``--collider`` (a list) and ``--frames A:B``.
     collider_purpose : as ``--collider-purpose``: "proxy-if-present" (a model's proxy
         gprims collide when it has any, else its render ones) or "render".
-    overwrite, resume, skip_bad_frames : as the flags of the same names.
+    overwrite, resume, restart, skip_bad_frames : as the flags of the same names: a
+        partial file that an interrupted run of the same bake left is continued unless
+        ``restart``; one of another bake is refused (ResumeError) and kept.
     progress : called as ``progress(frames_done, frames_total, timecode)`` after each frame.
     params : parameters by TOML key (``layers=24``, ``cell="2cm"``, ``ring_metric="euclidean"``).
 
@@ -77,20 +80,22 @@ def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
     """
     return Baker(request(input, output, ground=ground, colliders=colliders, frames=frames,
                          preset=preset, params_file=params_file, overwrite=overwrite, resume=resume,
-                         skip_bad_frames=skip_bad_frames, collider_purpose=collider_purpose,
+                         restart=restart, skip_bad_frames=skip_bad_frames,
+                         collider_purpose=collider_purpose,
                          **params)).run(progress)
 
 
 def request(input: PathLike, output: PathLike, *, ground: str | None = None,
             colliders: list[str] | None = None, frames: tuple[float, float] | None = None,
             preset: str | None = None, params_file: PathLike | None = None, overwrite: bool = False,
-            resume: bool = False, skip_bad_frames: bool = False,
+            resume: bool = False, restart: bool = False, skip_bad_frames: bool = False,
             collider_purpose: str = "proxy-if-present", **params: Any) -> BakeRequest:
     """The :class:`~usd_layered_ground.baker.BakeRequest` that :func:`bake` runs."""
     return BakeRequest(os.fspath(input), os.fspath(output),
                        param_sources(preset=preset, params_file=params_file, **params),
                        ground=ground, colliders=colliders, frames=frames, overwrite=overwrite,
-                       resume=resume, skip_bad_frames=skip_bad_frames, collider_purpose=collider_purpose)
+                       resume=resume, restart=restart, skip_bad_frames=skip_bad_frames,
+                       collider_purpose=collider_purpose)
 
 
 def init(input: PathLike, output: PathLike, *, ground: str | None = None, preset: str | None = None,

@@ -69,7 +69,10 @@ class BakeRequest:
     colliders: list[str] | None = None
     frames: tuple[float, float] | None = None
     overwrite: bool = False
-    resume: bool = False  #: continue the partial file from its last checkpoint
+    #: continue the partial file from its last checkpoint (a matching one is continued anyway;
+    #: this only makes it explicit, and warns when there is none)
+    resume: bool = False
+    restart: bool = False  #: discard a partial file and bake from the first frame
     skip_bad_frames: bool = False  #: ignore a collider at frames where its data is unusable
     #: which of a model's render and proxy gprims collide (usdio.colliders.PURPOSE_RULES)
     collider_purpose: str = "proxy-if-present"
@@ -240,7 +243,7 @@ class Baker:
         run = session.run
         rp = RuleParams.from_params(self.params, g)
         try:
-            report.warnings = session.start(self.request.resume)
+            report.warnings = session.start(self.request.resume, self.request.restart)
             report.resumed_at = run.next
             for fi in range(run.next, len(self.frames)):
                 if self._stop is not None:  # a stop request: save what is done, then stop

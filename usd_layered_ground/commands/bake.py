@@ -25,9 +25,11 @@ beside itself as OUT's stem + '.partial' and moved into place when complete.
 
 Faults: SIGINT or SIGTERM stops the bake after the current frame and keeps
 the partial file (exit 130 or 143; a second signal stops at once). After a
-stop, a crash or a kill, the same command with --resume continues from the
-last saved frame (every save_every frames, or sooner once save_mib MiB are
-unsaved) and gives the same OUT as a bake that was never interrupted. While
+stop, a crash or a kill, the same command again continues from the last
+saved frame (every save_every frames, or sooner once save_mib MiB are
+unsaved) and gives the same OUT as a bake that was never interrupted;
+--restart bakes from the first frame instead, and a partial file of another
+bake is refused (exit 2) and kept. --overwrite concerns OUT only. While
 it runs, a bake holds OUT's name + '.lock' beside OUT; a second bake to the
 same OUT refuses.
 
@@ -79,10 +81,15 @@ def add_parser(sub) -> None:
     b.add_argument("--report", metavar="FILE.json",
                    help="write per-frame figures: faces carved, volume carved and displaced "
                         "(the mass balance), motion case per collider")
-    b.add_argument("--resume", action="store_true",
-                   help="continue an interrupted bake from the last frame its partial file saved; "
-                        "IN and every parameter must be those of the interrupted bake (with no "
-                        "partial file, bake from the first frame)")
+    again = b.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue the partial file an interrupted run of this bake left (the "
+                            "default whenever its input, parameters and frames match); with none, "
+                            "warn and bake from the first frame")
+    again.add_argument("--restart", action="store_true",
+                       help="discard the partial file an interrupted bake left and bake from the "
+                            "first frame (without it, a partial file of another bake is refused, "
+                            "exit 2, and kept)")
     b.add_argument("--skip-bad-frames", action="store_true",
                    help="ignore a collider, with a warning, at the frames where its transform, points "
                         "or size are not finite, instead of failing")
@@ -111,7 +118,7 @@ def run(a: argparse.Namespace) -> int:
     above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
     request = BakeRequest(a.input, a.output, ParamSources(below, above), ground=a.ground,
                           colliders=a.collider, frames=a.frames, overwrite=a.overwrite,
-                          resume=a.resume, skip_bad_frames=a.skip_bad_frames,
+                          resume=a.resume, restart=a.restart, skip_bad_frames=a.skip_bad_frames,
                           collider_purpose=a.collider_purpose)
     baker = Baker(request)
     a.stops.baker = baker

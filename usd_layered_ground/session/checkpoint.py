@@ -75,14 +75,51 @@ class Session:
         self.settings = self._settings()
         self.fingerprint = input_fingerprint(self.scene.stage)
 
-    def start(self, resume: bool) -> list[str]:
-        """Begin the partial file, or with ``resume`` continue it from its last
-        checkpoint when it has one. Returns the warnings carried over."""
-        if resume and self._resumable():
-            return self._resume()
-        self._warn_replacing()
+    def start(self, resume: bool, restart: bool = False) -> list[str]:
+        """Begin the partial file, or continue it from its last checkpoint.
+
+        A partial file left by an interrupted bake of the same input,
+        parameters and frames is continued by default (``resume`` only makes
+        that explicit); ``restart`` discards it. One of another bake, or a
+        damaged one, is kept and refused (ResumeError, exit 2) unless
+        ``restart``. Returns the warnings the interrupted bake had given.
+        """
+        partial = self.writer.partial
+        if os.path.islink(partial) and resume:
+            raise ResumeError(f"the partial bake @{partial}@ is a symbolic link; a bake never "
+                              f"follows one (remove it, or bake again without --resume)")
+        record = None
+        if os.path.isfile(partial) and not os.path.islink(partial):  # a link is removed, unread
+            if restart:
+                self._warn_discarding()
+            else:
+                try:
+                    record = read_record(partial)
+                except ResumeError as exc:
+                    raise ResumeError(f"{exc}; it is kept: remove it, or pass --restart to bake "
+                                      f"from the first frame") from None
+        if record is not None:
+            self._check(record)
+            if not resume:
+                warnings.warn(f"continuing the partial bake @{partial}@ after frame "
+                              f"{record['last_frame']:g}, which an earlier run of this bake left "
+                              f"(pass --restart to bake from the first frame instead)", stacklevel=2)
+            return self._restore(record)
+        if resume:
+            what = "holds no complete frame yet" if os.path.isfile(partial) else "does not exist"
+            warnings.warn(f"--resume: the partial bake @{partial}@ {what}; baking from the first "
+                          f"frame", stacklevel=2)
         self.writer.begin()
         return []
+
+    def _warn_discarding(self) -> None:
+        partial = self.writer.partial
+        try:
+            record = read_record(partial)
+        except ResumeError:
+            record = None
+        held = f", which holds frames up to {record['last_frame']:g}" if record else ""
+        warnings.warn(f"--restart: discarding the partial bake @{partial}@{held}", stacklevel=3)
 
     def due(self) -> bool:
         """Whether a checkpoint is due after the frame just written."""
@@ -134,46 +171,17 @@ class Session:
         run.locked_saved[changed[:, 0], changed[:, 1]] = run.locked[changed[:, 0], changed[:, 1]]
         run.saved = run.next
 
-    def _resumable(self) -> bool:
-        """Whether --resume has something to continue; warns when it has not."""
-        partial = self.writer.partial
-        if os.path.islink(partial):
-            raise ResumeError(f"the partial bake @{partial}@ is a symbolic link; a bake never "
-                              f"follows one (remove it, or bake again without --resume)")
-        if not os.path.lexists(partial):
-            warnings.warn(f"--resume: there is no partial bake @{partial}@ to continue; "
-                          f"baking from the first frame", stacklevel=2)
-            return False
-        if read_record(partial) is None:
-            warnings.warn(f"--resume: the partial bake @{partial}@ holds no complete frame yet; "
-                          f"baking from the first frame", stacklevel=2)
-            return False
-        return True
-
-    def _warn_replacing(self) -> None:
-        partial = self.writer.partial
-        if os.path.isfile(partial) and not os.path.islink(partial):
-            try:
-                record = read_record(partial)
-            except ResumeError:
-                return
-            if record is not None:
-                warnings.warn(f"replacing the partial bake @{partial}@, which holds frames up to "
-                              f"{record.get('last_frame')}; pass --resume to continue it instead",
-                              stacklevel=2)
-
-    def _resume(self) -> list[str]:
-        """Read the state back from the partial file and check that it belongs to this bake.
-
-        Returns the warnings the interrupted bake had given."""
-        writer, run, settings, fingerprint = self.writer, self.run, self.settings, self.fingerprint
+    def _check(self, record: dict) -> None:
+        """Raise ResumeError, naming the partial file and the first difference,
+        unless its record belongs to this bake (input, files, settings, frames)."""
+        writer, settings, fingerprint = self.writer, self.settings, self.fingerprint
         partial = writer.partial
-        record = read_record(partial)
-        why = f"cannot resume @{partial}@"
-        fix = "run the interrupted bake's command again, or bake again without --resume"
+        why = f"the partial bake @{partial}@ is not this bake's"
+        fix = ("it is kept: run its own command to continue it, or pass --restart to bake from "
+               "the first frame")
         if record.get("format") != RESUME_FORMAT:
             raise ResumeError(f"{why}: its resume record has format {record.get('format')}, "
-                              f"not {RESUME_FORMAT}; bake again without --resume")
+                              f"not {RESUME_FORMAT}; {fix}")
         rel = os.path.relpath(os.path.abspath(self.scene.path), os.path.abspath(writer.out.parent))
         if record["sublayers"] != [Path(rel).as_posix()]:
             got = ", ".join(f"@{x}@" for x in record["sublayers"]) or "nothing"
@@ -183,10 +191,20 @@ class Session:
             raise ResumeError(f"{why}: it was baked with {diff}; {fix}")
         if record.get("fingerprint") != fingerprint:
             raise ResumeError(f"{why}: the input @{self.scene.path}@, or a layer it uses, changed "
-                              f"since the partial bake began; bake again without --resume")
+                              f"since the partial bake began; {fix}")
         nxt = int(record["next"])
         if not 0 < nxt <= len(self.frames) or record.get("last_frame") != self.frames[nxt - 1]:
-            raise ResumeError(f"{why}: its resume record is damaged (frame {record.get('last_frame')})")
+            raise ResumeError(f"{why}: its resume record is damaged (frame {record.get('last_frame')}); "
+                              f"{fix}")
+
+    def _restore(self, record: dict) -> list[str]:
+        """Read the state back from the partial file (checked by :meth:`_check`).
+
+        Returns the warnings the interrupted bake had given."""
+        writer, run = self.writer, self.run
+        partial = writer.partial
+        why = f"cannot continue @{partial}@"
+        nxt = int(record["next"])
         g, state = self.grid, self.state
         writer.reopen()
         last = self.frames[nxt - 1]
@@ -213,7 +231,7 @@ class Session:
         for (r, c), pts in tops.items():
             if not np.array_equal(writer.expected_points(r, c), pts):
                 raise ResumeError(f"{why}: the top layer's points in <{contract.tile_path(0, r, c)}> do not "
-                                  f"match its resume record; it is damaged; bake again without --resume")
+                                  f"match its resume record; it is damaged; remove it or pass --restart")
         state.take_dirty()  # what was read back is already in the file
         run.next = run.saved = nxt
         run.displaced = float(record["displaced"])
@@ -253,7 +271,7 @@ class Session:
             return exc
         if keep:
             kept = (f"the partial bake @{partial}@ is kept with frames {self.frames[0]:g} to "
-                    f"{record['last_frame']:g}: run the same command with --resume to continue")
+                    f"{record['last_frame']:g}: run the same command again to continue")
         else:
             kept = "no partial bake was kept"
         if isinstance(exc, KeyboardInterrupt):
