@@ -518,7 +518,7 @@ def test_disk_full_mid_bake_keeps_the_partial_at_its_checkpoint_and_old_out(tmp_
     assert res.returncode == 1, res.stderr
     line = one_error_line(res.stderr.replace("driver: ready\n", ""))
     assert f"cannot save @{tmp_path / 'o.partial.usdc'}@: " in line and "File too large" in line
-    assert "is kept with frames 1 to 3: run the same command with --resume" in line
+    assert "is kept with frames 1 to 3: run the same command again" in line
     assert out.read_text() == "the previous bake"
     assert leftovers(tmp_path, inp, out, tmp_path / "save3.toml") == {"o.partial.usdc"}
     # The space is back: --resume continues from frame 4 and gives the same bake.
