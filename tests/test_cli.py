@@ -138,3 +138,16 @@ def test_report_gives_the_mass_balance_per_frame(sample, tmp_path):
     np.testing.assert_allclose([f["carved_volume_total"] for f in frames],
                                np.cumsum([f["carved_volume_new"] for f in frames]))
     assert frames[-1]["displaced_volume_total"] == pytest.approx(data["totals"]["displaced_volume"])
+
+
+@pytest.mark.parametrize("case", ["input", "out", "partial", "nodir"])
+def test_a_report_path_that_would_clobber_or_fail_is_refused_before_any_work(sample, tmp_path, case):
+    inp = sample("ball_drop")
+    before = inp.read_bytes()
+    out = tmp_path / "o.usdc"
+    report = {"input": inp, "out": out, "partial": tmp_path / "o.partial.usdc",
+              "nodir": tmp_path / "missing" / "r.json"}[case]
+    res = _run("bake", inp, out, *FAST, "--report", report)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.count("\n") == 1 and res.stderr.startswith(f"usdlayer: error: --report @{report}@")
+    assert inp.read_bytes() == before and not out.exists() and not (tmp_path / "o.partial.usdc").exists()

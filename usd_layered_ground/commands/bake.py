@@ -9,7 +9,7 @@ from ..usdio.colliders import PURPOSE_RULES
 from ..params import SPECS, ParamSources, load_params_file, preset_names
 from . import args
 from .console import LOG_EVERY
-from .report import write_report, unit_names
+from .report import check_report_path, unit_names, write_report
 
 EPILOG_BAKE = """\
 examples:
@@ -79,8 +79,9 @@ def add_parser(sub) -> None:
                         "geometry never collides")
     b.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     b.add_argument("--report", metavar="FILE.json",
-                   help="write per-frame figures: faces carved, volume carved and displaced "
-                        "(the mass balance), motion case per collider")
+                   help="write per-frame figures (faces and volume carved, volume displaced: the "
+                        "mass balance; each collider's motion case and cost) as JSON, schema in the "
+                        "README; an existing file is replaced, never IN, OUT or OUT's partial or lock")
     again = b.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
                        help="continue the partial file an interrupted run of this bake left (the "
@@ -116,6 +117,8 @@ def run(a: argparse.Namespace) -> int:
         below.append((f"parameter file @{a.params}@", load_params_file(a.params)))
     flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile")}
     above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
+    if a.report:
+        check_report_path(a.report, input=a.input, output=a.output)
     request = BakeRequest(a.input, a.output, ParamSources(below, above), ground=a.ground,
                           colliders=a.collider, frames=a.frames, overwrite=a.overwrite,
                           resume=a.resume, restart=a.restart, skip_bad_frames=a.skip_bad_frames,

@@ -23,10 +23,14 @@ collider whose result is already in the ground).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+from pathlib import Path
 
 from ..baker import BakeReport
+from ..errors import UsageError, WriteError
+from ..usdio.partial import lock_path, partial_path
 
 SCHEMA_VERSION = 1
 
@@ -42,6 +46,25 @@ def unit_names(meters_per_unit: float) -> tuple[str, str]:
             return name, f"{name}³"
     name = f"units of {meters_per_unit:g} m"
     return name, f"({name})³"
+
+
+def check_report_path(path: str, *, input: str, output: str) -> None:
+    """Refuse, before any work, a report path that would replace the input,
+    OUT, its partial file or lock, or that lies in a folder the bake cannot write."""
+    report = Path(path)
+    out = Path(output)
+    for what, other in (("the input", Path(input)), ("OUT", out), ("OUT's partial file", partial_path(out)),
+                        ("OUT's lock", lock_path(out))):
+        if os.path.abspath(report) == os.path.abspath(other) or (
+                report.exists() and other.exists() and os.path.samefile(report, other)):
+            raise UsageError(f"--report @{path}@ is {what}; give the report a file of its own")
+    parent = report.parent if str(report.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"--report @{path}@: its folder @{parent}@ does not exist")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"--report @{path}@: its folder @{parent}@ is not writable")
+    if report.is_dir():
+        raise UsageError(f"--report @{path}@ is a directory")
 
 
 def write_report(path: str, report: BakeReport) -> None:
@@ -61,6 +84,16 @@ def write_report(path: str, report: BakeReport) -> None:
         "seconds": report.seconds,
     }
     tmp = f"{path}.tmp"
+    try:
+        _write(tmp, head, report)
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise WriteError(f"cannot write the report @{path}@: {exc.strerror or exc}") from None
+
+
+def _write(tmp: str, head: dict, report: BakeReport) -> None:
     faces = volume_total = 0.0
     with open(tmp, "w", encoding="utf-8") as fh:
         fh.write(json.dumps(head, indent=1, ensure_ascii=False)[:-2] + ',\n "frames": [')
@@ -74,4 +107,3 @@ def write_report(path: str, report: BakeReport) -> None:
                  "substeps": {k: len(v) for k, v in f.sample_times.items()},
                  "inside_queries": f.inside_queries}))
         fh.write("\n ]\n}\n")
-    os.replace(tmp, path)
