@@ -151,3 +151,55 @@ def test_a_report_path_that_would_clobber_or_fail_is_refused_before_any_work(sam
     assert res.returncode == 2, res.stderr
     assert res.stderr.count("\n") == 1 and res.stderr.startswith(f"usdlayer: error: --report @{report}@")
     assert inp.read_bytes() == before and not out.exists() and not (tmp_path / "o.partial.usdc").exists()
+
+
+def test_a_cell_larger_than_the_ground_is_refused(sample, tmp_path):
+    res = _run("bake", sample("ball_drop"), tmp_path / "o.usdc", "--cell", "3m", "-qq")
+    assert res.returncode == 2 and res.stderr.count("\n") == 1, res.stderr
+    assert "flag --cell = 3 is larger than the ground's 2 x 2 rectangle" in res.stderr
+    assert not (tmp_path / "o.usdc").exists()
+
+
+def test_a_cell_that_does_not_divide_the_ground_warns_and_spacing_follows_the_cell_used(tmp_path):
+    """--cell 30 on a 100 cm ground: 3 faces of 33.33 cm, layers 33.33 cm apart (auto spacing)."""
+    import usd_layered_ground as lg
+    from samples import authoring as A
+
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), up="Z", meters_per_unit=0.01, start=1, end=3)
+    A.add_ground(st, "/World/Ground", size=(100.0, 100.0))
+    A.add_sphere(st, "/World/Ball", 20.0, [(1, (0.0, 0.0, 30.0)), (3, (0.0, 0.0, 0.0))])
+    st.Save()
+    with pytest.warns(UserWarning, match=r"keyword cell = 30 does not divide the 100 x 100 rectangle: "
+                                         r"its 3 x 3 faces are 33\.3333 x 33\.3333"):
+        got = lg.read_input(inp, cell=30, layers=3)
+    assert got.grid.du == pytest.approx(100 / 3) and got.grid.spacing == got.grid.du == got.params.spacing
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a cell that divides the ground gives no warning
+        assert lg.read_input(inp, cell=25, layers=3).grid.spacing == 25.0
+
+
+def test_frames_wholly_outside_the_stage_are_refused_unless_insisted_on(sample, tmp_path):
+    inp = sample("ball_drop")  # frames 1:36
+    res = _run("bake", inp, tmp_path / "o.usdc", *FAST, "--frames", "100:200")
+    assert res.returncode == 2 and res.stderr.count("\n") == 1
+    assert "--frames 100:200 lies wholly outside the stage's 1:36" in res.stderr and "--frames-outside" in res.stderr
+    assert not (tmp_path / "o.usdc").exists()
+    res = _run("bake", inp, tmp_path / "o.usdc", *FAST, "--frames", "100:102", "--frames-outside")
+    assert res.returncode == 0, res.stderr
+
+
+def test_fractional_frames_say_which_whole_timecodes_they_bake(sample, tmp_path):
+    res = _run("bake", sample("ball_drop"), tmp_path / "o.usdc", *FAST, "--frames", "1.5:3")
+    assert res.returncode == 0
+    assert "usdlayer: warning: --frames 1.5:3 bakes whole timecodes only: 2:3" in res.stderr
+
+
+def test_the_api_refuses_a_malformed_frame_range_with_its_own_error(sample, tmp_path):
+    import usd_layered_ground as lg
+    from usd_layered_ground.errors import UsageError
+
+    with pytest.raises(UsageError, match="frames = 'x': give"):
+        lg.read_input(sample("ball_drop"), frames="x")
+    assert lg.read_input(sample("ball_drop"), frames="2:4").frames == [2.0, 3.0, 4.0]

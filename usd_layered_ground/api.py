@@ -23,6 +23,7 @@ from typing import Any
 
 from .baker import BakeReport, BakeRequest, Baker, ProgressFn
 from .init_stage import InitResult, init_stage
+from .errors import UsageError
 from .params import ParamSources, Source, load_params_file
 from .usdio.read import BakeInput, read_input as _read_input
 
@@ -41,10 +42,28 @@ def param_sources(*, preset: str | None = None, params_file: PathLike | None = N
     return ParamSources(below, above)
 
 
+def frame_range(frames) -> tuple[float, float] | None:
+    """``frames`` as ``(first, last)``: a pair of numbers, or text ``"A:B"``."""
+    if frames is None:
+        return None
+    if isinstance(frames, str):
+        parts = frames.split(":")
+    else:
+        try:
+            parts = list(frames)
+        except TypeError:
+            parts = []
+    try:
+        a, b = (float(x) for x in parts)
+    except (TypeError, ValueError):
+        raise UsageError(f"frames = {frames!r}: give (first, last), both included, or 'A:B'") from None
+    return a, b
+
+
 def read_input(input: PathLike, *, ground: str | None = None, colliders: list[str] | None = None,
                frames: tuple[float, float] | None = None, preset: str | None = None,
                params_file: PathLike | None = None, collider_purpose: str = "proxy-if-present",
-               **params: Any) -> BakeInput:
+               frames_outside: bool = False, **params: Any) -> BakeInput:
     """Read and check an input stage as a bake would, without baking or allocating the grid.
 
     Returns a :class:`~usd_layered_ground.usdio.read.BakeInput`: the scene
@@ -52,8 +71,9 @@ def read_input(input: PathLike, *, ground: str | None = None, colliders: list[st
     parameters, the grid and the colliders.
     """
     sources = param_sources(preset=preset, params_file=params_file, **params)
-    return _read_input(os.fspath(input), sources, ground=ground, colliders=colliders, frames=frames,
-                       purpose=collider_purpose)
+    return _read_input(os.fspath(input), sources, ground=ground, colliders=colliders,
+                       frames=frame_range(frames), purpose=collider_purpose,
+                       frames_outside=frames_outside)
 
 
 def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
@@ -61,7 +81,7 @@ def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
          preset: str | None = None, params_file: PathLike | None = None, overwrite: bool = False,
          resume: bool = False, restart: bool = False, skip_bad_frames: bool = False,
          progress: ProgressFn | None = None, collider_purpose: str = "proxy-if-present",
-         **params: Any) -> BakeReport:
+         frames_outside: bool = False, **params: Any) -> BakeReport:
     """Bake ``input`` into ``output`` (see README, The output) and return the report.
 
     ground, colliders, frames : as ``--ground``, ``--collider`` (a list) and ``--frames A:B``.
@@ -81,7 +101,7 @@ def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
     return Baker(request(input, output, ground=ground, colliders=colliders, frames=frames,
                          preset=preset, params_file=params_file, overwrite=overwrite, resume=resume,
                          restart=restart, skip_bad_frames=skip_bad_frames,
-                         collider_purpose=collider_purpose,
+                         collider_purpose=collider_purpose, frames_outside=frames_outside,
                          **params)).run(progress)
 
 
@@ -89,11 +109,13 @@ def request(input: PathLike, output: PathLike, *, ground: str | None = None,
             colliders: list[str] | None = None, frames: tuple[float, float] | None = None,
             preset: str | None = None, params_file: PathLike | None = None, overwrite: bool = False,
             resume: bool = False, restart: bool = False, skip_bad_frames: bool = False,
-            collider_purpose: str = "proxy-if-present", **params: Any) -> BakeRequest:
+            collider_purpose: str = "proxy-if-present", frames_outside: bool = False,
+            **params: Any) -> BakeRequest:
     """The :class:`~usd_layered_ground.baker.BakeRequest` that :func:`bake` runs."""
     return BakeRequest(os.fspath(input), os.fspath(output),
                        param_sources(preset=preset, params_file=params_file, **params),
-                       ground=ground, colliders=colliders, frames=frames, overwrite=overwrite,
+                       ground=ground, colliders=colliders, frames=frame_range(frames),
+                       frames_outside=frames_outside, overwrite=overwrite,
                        resume=resume, restart=restart, skip_bad_frames=skip_bad_frames,
                        collider_purpose=collider_purpose)
 

@@ -68,6 +68,7 @@ class BakeRequest:
     ground: str | None = None
     colliders: list[str] | None = None
     frames: tuple[float, float] | None = None
+    frames_outside: bool = False  #: bake ``frames`` even wholly outside the stage's time range
     overwrite: bool = False
     #: continue the partial file from its last checkpoint (a matching one is continued anyway;
     #: this only makes it explicit, and warns when there is none)
@@ -174,7 +175,8 @@ class Baker:
         self.input: BakeInput = read_input(request.input, request.params, ground=request.ground,
                                            colliders=request.colliders, frames=request.frames,
                                            stage_params=request.stage_params,
-                                           purpose=request.collider_purpose)
+                                           purpose=request.collider_purpose,
+                                           frames_outside=request.frames_outside)
         self.scene, self.frames, self.grid = self.input.scene, self.input.frames, self.input.grid
         #: the parameters used, auto values resolved: the output records these
         self.params = self.input.params

@@ -66,6 +66,9 @@ def add_parser(sub) -> None:
                         "PointInstancer); repeatable")
     b.add_argument("--frames", metavar="A:B", type=args.frames,
                    help="timecodes to bake, both ends included (default: the stage's start:end)")
+    b.add_argument("--frames-outside", action="store_true",
+                   help="bake --frames even where they lie wholly outside the stage's time range "
+                        "(the colliders then hold their first or last pose)")
     b.add_argument("--preset", metavar="NAME", help=f"material preset: {', '.join(preset_names())} "
                                                     f"(default mud, the thesis's values)")
     b.add_argument("--params", metavar="FILE.toml", help="parameter file; keys as in the table below")
@@ -120,7 +123,8 @@ def run(a: argparse.Namespace) -> int:
     if a.report:
         check_report_path(a.report, input=a.input, output=a.output)
     request = BakeRequest(a.input, a.output, ParamSources(below, above), ground=a.ground,
-                          colliders=a.collider, frames=a.frames, overwrite=a.overwrite,
+                          colliders=a.collider, frames=a.frames, frames_outside=a.frames_outside,
+                          overwrite=a.overwrite,
                           resume=a.resume, restart=a.restart, skip_bad_frames=a.skip_bad_frames,
                           collider_purpose=a.collider_purpose)
     baker = Baker(request)

@@ -9,12 +9,15 @@ so ``usdlayer init`` can read a ground far too large to bake on this machine.
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..core.grid import Grid
-from ..params import Params, ParamSources, resolve, where
+from ..errors import ParameterError
+from ..params import Params, ParamSources, replace, resolve, where
 from . import parameters as param_io
 from . import scene as scene_io
 from .colliders import ColliderSource, find_colliders
@@ -41,7 +44,8 @@ class BakeInput:
 
 def read_input(path: str, sources: ParamSources | None = None, *, ground: str | None = None,
                colliders: list[str] | None = None, frames: tuple[float, float] | None = None,
-               stage_params: bool = True, purpose: str = "proxy-if-present") -> BakeInput:
+               stage_params: bool = True, purpose: str = "proxy-if-present",
+               frames_outside: bool = False) -> BakeInput:
     """Read the input stage at ``path``.
 
     sources : parameter values around the stage's own (see ParamSources).
@@ -49,6 +53,8 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
         attributes are not read: ``sources`` alone, over the defaults and
         the preset, give every value.
     ground, colliders, frames : as ``--ground``, ``--collider`` and ``--frames``.
+    frames_outside : bake ``frames`` even when they lie wholly outside the
+        stage's time range (``--frames-outside``).
     purpose : which of a model's render and proxy gprims collide, as
         ``--collider-purpose`` (:data:`.colliders.PURPOSE_RULES`).
 
@@ -58,7 +64,7 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     sources = sources if sources is not None else ParamSources()
     stage = open_stage(path)
     scene = scene_io.read_scene(stage, path, ground=ground)
-    times = scene_io.timecodes(stage, frames)
+    times = scene_io.timecodes(stage, frames, outside=frames_outside)
     # The ground prim must be known before its attributes can be read:
     # parameters merge here, after the scene.
     authored = param_io.read_ground_params(stage.GetPrimAtPath(scene.ground.path)) if stage_params else []
@@ -70,18 +76,35 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     x0, y0, x1, y1 = scene.ground.rect
     params = resolve(merged, size=(x1 - x0, y1 - y0), meters_per_unit=scene.meters_per_unit,
                      rectangle=scene_io.rect_from_ground(scene, scene.ground.rect))
-    grid = make_grid(scene.ground.rect, params)
+    grid = make_grid(scene.ground.rect, params, where(params.origin.get("cell", "default"), "cell"))
+    if merged.spacing is None:  # auto: the cell used, not the one asked for
+        used = grid.du if grid.nu * grid.du >= grid.nv * grid.dv else grid.dv
+        if used != params.spacing:
+            params = replace(params, spacing=used)
+            grid = dataclasses.replace(grid, spacing=used)
     found = find_colliders(scene, colliders, times, layer_volume(scene.ground, grid), purpose=purpose)
     return BakeInput(scene, times, merged, params, grid, found)
 
 
-def make_grid(rect: tuple[float, float, float, float], params: Params) -> Grid:
-    """The grid over ``rect`` (ground frame): faces of the resolved cell size,
-    adjusted so that a whole number of them covers each side."""
+def make_grid(rect: tuple[float, float, float, float], params: Params, origin: str = "cell") -> Grid:
+    """The grid over ``rect`` (ground frame): the rectangle stays, and the
+    resolved cell size is adjusted so that a whole number of faces covers
+    each side, with a warning when that moves it by more than 0.1 %.
+
+    Raises ParameterError for a cell larger than the rectangle's longer side.
+    """
     x0, y0, x1, y1 = rect
     w, d = x1 - x0, y1 - y0
-    nu, nv = max(1, round(w / params.cell)), max(1, round(d / params.cell))
-    return Grid(x0=x0, y0=y0, du=w / nu, dv=d / nv, nu=nu, nv=nv, layers=params.layers,
+    cell = params.cell
+    if cell > max(w, d) * (1 + 1e-3):  # within the 0.1 % any cell is adjusted by silently
+        raise ParameterError(f"{origin} = {cell:g} is larger than the ground's {w:g} x {d:g} "
+                             f"rectangle; give a cell that fits it (at most {max(w, d):g})")
+    nu, nv = max(1, round(w / cell)), max(1, round(d / cell))
+    du, dv = w / nu, d / nv
+    if max(abs(du - cell), abs(dv - cell)) > 1e-3 * cell:
+        warnings.warn(f"{origin} = {cell:g} does not divide the {w:g} x {d:g} rectangle: its "
+                      f"{nu} x {nv} faces are {du:.6g} x {dv:.6g}", stacklevel=3)
+    return Grid(x0=x0, y0=y0, du=du, dv=dv, nu=nu, nv=nv, layers=params.layers,
                 spacing=params.spacing, tile=params.tile)
 
 

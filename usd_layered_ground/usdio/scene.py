@@ -37,8 +37,14 @@ def usd_matrix(m: Gf.Matrix4d) -> np.ndarray:
 MAX_FRAMES = 10_000_000
 
 
-def timecodes(stage: Usd.Stage, frames: tuple[float, float] | None) -> list[float]:
-    """Integer timecodes to bake, inclusive of both ends."""
+def timecodes(stage: Usd.Stage, frames: tuple[float, float] | None, *,
+              outside: bool = False) -> list[float]:
+    """Integer timecodes to bake, inclusive of both ends.
+
+    A range wholly outside the stage's time range is a usage error unless
+    ``outside`` (``--frames-outside``): every collider would only hold its
+    first or last pose there. One partly outside gives a warning.
+    """
     if frames is None:
         if not stage.HasAuthoredTimeCodeRange():
             raise InputError(
@@ -56,12 +62,18 @@ def timecodes(stage: Usd.Stage, frames: tuple[float, float] | None) -> list[floa
                              f"{MAX_FRAMES:,}; bake it in parts")
         if stage.HasAuthoredTimeCodeRange():
             s0, s1 = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+            if (b < s0 or a > s1) and not outside:
+                raise UsageError(f"--frames {a:g}:{b:g} lies wholly outside the stage's {s0:g}:{s1:g}, "
+                                 f"where the colliders only hold their first or last pose; give "
+                                 f"frames inside it, or pass --frames-outside to bake them anyway")
             if a < s0 or b > s1:
                 warnings.warn(f"--frames {a:g}:{b:g} reaches outside the stage's {s0:g}:{s1:g}; "
                               f"there the colliders hold their first or last pose", stacklevel=2)
     first, last = math.ceil(a), math.floor(b)
     if last < first:
         raise UsageError(f"frame range {a:g}:{b:g} holds no whole timecode")
+    if frames is not None and (first != a or last != b):
+        warnings.warn(f"--frames {a:g}:{b:g} bakes whole timecodes only: {first}:{last}", stacklevel=2)
     return [float(t) for t in range(first, last + 1)]
 
 
