@@ -16,11 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.grid import Grid
-from ..errors import ParameterError
+from ..errors import ParameterError, SceneError
 from ..params import Params, ParamSources, replace, resolve, where
 from . import parameters as param_io
 from . import scene as scene_io
 from .colliders import ColliderSource, find_colliders
+from .contract import GROUND_PATH
 from .stage_files import open_stage
 
 
@@ -63,6 +64,7 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     """
     sources = sources if sources is not None else ParamSources()
     stage = open_stage(path)
+    _refuse_an_earlier_bake(stage, path)
     scene = scene_io.read_scene(stage, path, ground=ground)
     times = scene_io.timecodes(stage, frames, outside=frames_outside)
     # The ground prim must be known before its attributes can be read:
@@ -84,6 +86,19 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
             grid = dataclasses.replace(grid, spacing=used)
     found = find_colliders(scene, colliders, times, layer_volume(scene.ground, grid), purpose=purpose)
     return BakeInput(scene, times, merged, params, grid, found)
+
+
+def _refuse_an_earlier_bake(stage, path: str) -> None:
+    """A stage that already holds a bake (one sublayering or referencing an
+    earlier output) cannot be baked again over it: its layers would compose
+    under the new ones. Say so in one line, naming where the earlier bake is."""
+    prim = stage.GetPrimAtPath(GROUND_PATH)
+    if not prim:
+        return
+    layers = sorted({spec.layer.identifier for spec in prim.GetPrimStack()})
+    where = ", ".join(f"@{x}@" for x in layers)
+    raise SceneError(f"@{path}@ already holds a bake at <{GROUND_PATH}> (from {where}); bake the shot "
+                     f"that bake was made from, without the baked layer")
 
 
 def make_grid(rect: tuple[float, float, float, float], params: Params, origin: str = "cell") -> Grid:
