@@ -262,7 +262,7 @@ def test_the_same_command_again_continues_its_partial_and_says_so(tmp_path, stop
     assert code == 0, err
     assert f"usdlayer: warning: continuing the partial bake @{partial}@ after frame 10, which an " \
            f"earlier run of this bake left (pass --restart to bake from the first frame instead)" in err
-    assert "(resumed at frame 11)" in err
+    assert "resumed at frame 11, 62 frames this run" in err
     assert leftovers(tmp_path, inp, out, tmp_path / "p.toml") == set()
     code, _ = cli("bake", inp, tmp_path / "whole.usdc", *BASE, "--params", _params(tmp_path))
     assert code == 0 and same(out, tmp_path / "whole.usdc")
@@ -298,7 +298,7 @@ def test_sigkill_mid_bake_then_resume_equals_an_uninterrupted_bake(tmp_path):
     res = subprocess.run([sys.executable, "-m", "usd_layered_ground.cli", "bake", str(inp), str(out),
                           *flags[:-1], "--resume"], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr
-    assert "took over the stale lock" in res.stderr and "(resumed at frame 21)" in res.stderr
+    assert "took over the stale lock" in res.stderr and "resumed at frame 21, " in res.stderr
     ref = reference(tmp_path, inp, "o.usdc", layers=6, save_every=5)
     assert same(out, ref)
     res = subprocess.run([sys.executable, "-m", "usd_layered_ground.cli", "diff", str(out), str(ref),

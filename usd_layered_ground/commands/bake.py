@@ -21,7 +21,8 @@ Without --ground, the one static mesh lying flat across the up axis is the
 ground. Without --collider, every gprim that moves, or that reaches into the
 layer volume, collides. Lengths take stage units or a unit suffix (2cm, 0.5m).
 The output sublayers the input; the input is never modified. OUT is written
-beside itself as OUT's stem + '.partial' and moved into place when complete.
+beside itself as OUT's stem + '.partial' + its extension (out.partial.usdc) and
+moved into place when complete.
 
 Faults: SIGINT or SIGTERM stops the bake after the current frame and keeps
 the partial file (exit 130 or 143; a second signal stops at once). After a
@@ -159,10 +160,15 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     s = report.seconds
     total = sum(s.values())
     _, volume = unit_names(report.meters_per_unit)
-    resumed = f" (resumed at frame {frames[report.resumed_at]:g})" if report.resumed_at else ""
-    return (f"usdlayer: wrote @{output}@{resumed}: {len(report.frames)} frames, "
-            f"{report.carved_faces} faces carved, {report.samples_written} samples, "
-            f"volume carved {report.carved_volume:.4g} {volume}, displaced "
-            f"{report.displaced_volume:.4g} {volume}, "
-            f"{1000 * total / max(1, len(report.frames)):.1f} ms/frame (posing {s['posing']:.2f} s, "
+    n = len(report.frames)
+    carved = f"{report.carved_faces} faces carved, volume carved {report.carved_volume:.4g} {volume}"
+    whole = (f"{report.samples_written} samples, volume displaced {report.displaced_volume:.4g} "
+             f"{volume}")
+    if report.resumed_at:  # what this run baked, and what the whole bake holds
+        what = (f"resumed at frame {frames[report.resumed_at]:g}, {n} frames this run, {carved} in "
+                f"them; in all the bake, {whole}")
+    else:
+        what = f"{n} frames, {carved}, {whole}"
+    return (f"usdlayer: wrote @{output}@: {what}, "
+            f"{1000 * total / max(1, n):.1f} ms/frame (posing {s['posing']:.2f} s, "
             f"collision {s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)")
