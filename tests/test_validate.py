@@ -80,7 +80,8 @@ def last_carved_time(layer: Sdf.Layer) -> float:
 def test_fresh_bake_is_valid(baked, capsys):
     assert validate_file(baked) == []
     assert main(["validate", str(baked)]) == 0
-    assert capsys.readouterr().out == f"@{baked}@ is valid\n"
+    got = capsys.readouterr()  # data on stdout (none), messages on stderr, as diff's "match"
+    assert got.out == "" and got.err == f"usdlayer: @{baked}@ is valid\n"
 
 
 def test_fresh_usdc_bake_is_valid(baked, tmp_path):
@@ -295,7 +296,7 @@ def test_builtin_warnings_do_not_fail(baked, capsys):
     assert main(["validate", str(odd)]) == 0
     captured = capsys.readouterr()
     assert "usdlayer: warning: </WarnMe>: a warning [layeredGroundTest:Warn.W]" in captured.err
-    assert captured.out.endswith("is valid\n")
+    assert captured.err.endswith("is valid\n") and captured.out == ""
 
 
 def test_problems_exit_1(baked, layer, capsys):

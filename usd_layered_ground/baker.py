@@ -123,7 +123,8 @@ def check_output(output: str, *, input: str, overwrite: bool, probe_lock: bool =
         raise UsageError(f"output @{out}@ must end in {', '.join(OUTPUT_SUFFIXES)}")
     if os.path.exists(input) and os.path.abspath(out) == os.path.abspath(input) or (
             out.exists() and os.path.exists(input) and os.path.samefile(out, input)):
-        raise UsageError(f"output @{out}@ is the input; a bake never overwrites its input")
+        raise UsageError(f"output @{out}@ is the input; the input is never overwritten: give "
+                         f"another OUT")
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
         raise UsageError(f"output folder @{parent}@ does not exist")

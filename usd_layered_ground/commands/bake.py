@@ -165,10 +165,14 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     whole = (f"{report.samples_written} samples, volume displaced {report.displaced_volume:.4g} "
              f"{volume}")
     if report.resumed_at:  # what this run baked, and what the whole bake holds
-        what = (f"resumed at frame {frames[report.resumed_at]:g}, {n} frames this run, {carved} in "
+        what = (f"resumed at frame {frames[report.resumed_at]:g}, {_frames(n)} this run, {carved} in "
                 f"them; in all the bake, {whole}")
     else:
-        what = f"{n} frames, {carved}, {whole}"
+        what = f"{_frames(n)}, {carved}, {whole}"
     return (f"usdlayer: wrote @{output}@: {what}, "
             f"{1000 * total / max(1, n):.1f} ms/frame (posing {s['posing']:.2f} s, "
             f"collision {s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)")
+
+
+def _frames(n: int) -> str:
+    return f"{n} frame" if n == 1 else f"{n} frames"

@@ -29,5 +29,5 @@ def run(a: argparse.Namespace) -> int:
     if problems:
         print(f"{len(problems)} problem(s) in @{a.baked}@")
         return 1
-    print(f"@{a.baked}@ is valid")
+    print(f"usdlayer: @{a.baked}@ is valid", file=sys.stderr)  # a message, as diff's "match"
     return 0
