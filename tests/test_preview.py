@@ -231,8 +231,10 @@ def test_values_match_usd_between_sparse_samples(drop, tmp_path):
 def test_top_view_marks_the_hole(drop, tmp_path):
     out = tmp_path / "top.png"
     assert _run(drop, "--frame", SUNK, "--top", "-o", out, "--width", 300) == 0
-    img = _read(out)
-    assert img.shape == (300, 300, 3)  # a square ground stays square
+    full = _read(out)
+    assert full.shape == (300 + image.CAPTION_PX, 300, 3)  # a square ground stays square, a caption below
+    img = full[:300]
+    np.testing.assert_allclose(full[-1, -1], image.srgb_encode(pv.BACKGROUND), atol=1.5 / 255)
     hole = image.srgb_encode(pv.HOLE_COLOR)
     np.testing.assert_allclose(img[150, 150], hole, atol=1.5 / 255)
     for corner in (img[0, 0], img[0, -1], img[-1, 0], img[-1, -1]):
@@ -411,3 +413,11 @@ def test_preview_requires_one_mode(drop, tmp_path):
         pv.preview(str(drop), frame=1, slice_spec=None, top=False, output=str(tmp_path / "a.png"),
                    width=100)
     assert math.isclose(pv.parse_slice(" X = -0.25 ", "Z")[1], -0.25)
+
+
+def test_top_view_caption_states_orientation_and_scale(drop, yup):
+    """Z up: image up is +y; Y up: image up is -z; the caption says so, with the size and heights."""
+    z = pv.top_caption(pv.open_bake(str(drop)), SUNK)
+    assert z.startswith(f"from above at frame {SUNK:g}: x right, y up; 2 x 2 m; height ") and "red holes" in z
+    y = pv.top_caption(pv.open_bake(str(yup)), 4)
+    assert "x right, -z up;" in y

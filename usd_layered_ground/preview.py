@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import UsageError
+from .params.lengths import unit_names
 from .image import CAPTION_MIN_WIDTH, CAPTION_PX, check_image_path, srgb_decode, write_image
 from .usdio import tokens
 from .usdio.contract import Bake, open_bake
@@ -95,7 +96,10 @@ def preview(baked: str, *, frame: float, slice_spec: str | None, top: bool, outp
         raise UsageError(f"--frame {frame:g} is outside the baked range {lo:g}:{hi:g} of @{baked}@")
     if top:
         rgb = render_top(bake, frame, width=width)
-        caption = None
+        caption = top_caption(bake, frame)
+        if width >= CAPTION_MIN_WIDTH:  # a band below the view for it
+            band = np.broadcast_to(np.asarray(BACKGROUND), (CAPTION_PX, width, 3))
+            rgb = np.concatenate([rgb, band.astype(np.float32)])
         desc = f"top view of @{Path(baked).name}@ at frame {frame:g}"  # the name: reruns stay identical
     else:
         axis, value = parse_slice(slice_spec, bake.up)
@@ -313,6 +317,17 @@ def render_slice(bake: Bake, t: float, axis: str, value: float, *,
 
 
 # --- top view ------------------------------------------------------------------------------
+def top_caption(bake: Bake, t: float) -> str:
+    """What a top view shows, its orientation and scale, in one line."""
+    g = bake.grid
+    h = layer_heights(bake, 0, t)
+    unit = unit_names(bake.meters_per_unit or 1.0)[0]
+    up = "y up" if bake.up == "Z" else "-z up"
+    return (f"from above at frame {t:g}: x right, {up}; {g.du * g.nu:.3g} x {g.dv * g.nv:.3g} {unit}; "
+            f"height {float(np.nanmin(h)):.3g} dark to {float(np.nanmax(h)):.3g} light; red holes, "
+            f"blue tunnels")
+
+
 def render_top(bake: Bake, t: float, *, width: int) -> np.ndarray:
     """The top layer seen from above at frame t.
 

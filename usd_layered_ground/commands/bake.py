@@ -9,7 +9,8 @@ from ..usdio.colliders import PURPOSE_RULES
 from ..params import SPECS, ParamSources, load_params_file, preset_names
 from . import args
 from .console import LOG_EVERY
-from .report import check_report_path, unit_names, write_report
+from ..params.lengths import unit_names
+from .report import check_report_path, write_report
 
 EPILOG_BAKE = """\
 examples:

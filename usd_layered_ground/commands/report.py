@@ -30,23 +30,10 @@ from pathlib import Path
 
 from ..baker import BakeReport
 from ..errors import UsageError, WriteError
+from ..params.lengths import unit_names
 from ..usdio.partial import lock_path, partial_path
 
 SCHEMA_VERSION = 1
-
-#: metersPerUnit -> the unit's name, for the units a stage commonly uses
-_UNIT_NAMES = {1.0: "m", 0.01: "cm", 0.001: "mm", 0.1: "dm", 1000.0: "km", 0.0254: "in", 0.3048: "ft"}
-
-
-def unit_names(meters_per_unit: float) -> tuple[str, str]:
-    """(length, volume) unit names of a stage: ``("cm", "cm³")``, or
-    ``("units of 0.05 m", "(units of 0.05 m)³")`` for an uncommon unit."""
-    for mpu, name in _UNIT_NAMES.items():
-        if abs(meters_per_unit - mpu) <= 1e-9 * mpu:
-            return name, f"{name}³"
-    name = f"units of {meters_per_unit:g} m"
-    return name, f"({name})³"
-
 
 def check_report_path(path: str, *, input: str, output: str) -> None:
     """Refuse, before any work, a report path that would replace the input,

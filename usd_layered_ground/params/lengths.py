@@ -38,3 +38,17 @@ def parse_length(value: float | str, meters_per_unit: float, *, what: str) -> fl
     if not math.isfinite(out) or out <= 0:
         raise ParameterError(f"{what} = {value!r}: must be a length > 0")
     return out
+
+
+#: metersPerUnit -> the unit's name, for the units a stage commonly uses
+_UNIT_NAMES = {1.0: "m", 0.01: "cm", 0.001: "mm", 0.1: "dm", 1000.0: "km", 0.0254: "in", 0.3048: "ft"}
+
+
+def unit_names(meters_per_unit: float) -> tuple[str, str]:
+    """(length, volume) unit names of a stage: ``("cm", "cm³")``, or
+    ``("units of 0.05 m", "(units of 0.05 m)³")`` for an uncommon unit."""
+    for mpu, name in _UNIT_NAMES.items():
+        if abs(meters_per_unit - mpu) <= 1e-9 * mpu:
+            return name, f"{name}³"
+    name = f"units of {meters_per_unit:g} m"
+    return name, f"({name})³"
