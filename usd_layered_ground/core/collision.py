@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .grid import Grid
-from .mesh import Caps, cap_bound, cap_boundary, soup_winding_numbers
+from .mesh import Caps, cap_bound, cap_boundary, columns_inside, columns_winding, soup_winding_numbers
 from .shapes import Bounds, MeshShape, Shape
 
 #: A collider that moves more than this fraction of a cell between two samples
@@ -157,9 +157,10 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
     heights = hc[None, :, :] - s * ks[:, None, None]
     if isinstance(shape, MeshShape) and shape.deforming and shape.watertight:
         tris = np.take(posed.ground_vertices, shape.triangles, axis=0)  # (T, 3, 3); take: 4x faster
+        sealed = shape.sealed
         if _mirrors(posed):  # wound inward in the ground frame: its winding number is -1 inside
-            return _hits(ks, win, columns_winding(tris, xs, ys, heights) < 0)
-        return _hits(ks, win, columns_inside(tris, xs, ys, heights))
+            return _hits(ks, win, columns_winding(tris, xs, ys, heights, sealed=sealed) < 0)
+        return _hits(ks, win, columns_inside(tris, xs, ys, heights, sealed=sealed))
     if isinstance(shape, MeshShape) and not shape.watertight:
         return _hits(ks, win, open_columns_inside(posed, xs, ys, heights))
     inside = posed.shape.contains(posed.to_local_points(_column_points(xs, ys, heights)))
@@ -221,7 +222,7 @@ def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: n
     np.take(gv, shape.triangles, axis=0, out=tris[:nt], mode="clip")  # 'raise' would buffer
     tris[nt:] = caps.tris
     sign = -1 if _mirrors(posed) else 1
-    whole = sign * columns_winding(tris, xs, ys, heights).reshape(-1)
+    whole = sign * columns_winding(tris, xs, ys, heights, sealed=True).reshape(-1)
     winding = whole.astype(np.float64)
     pts = _column_points(xs, ys, heights)
     near = _near_caps(caps, xs, ys, heights)
@@ -278,90 +279,6 @@ def _near_caps(caps: Caps, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) 
         dz = heights[:, j0:j1, i0:i1] - cz
         k, j, i = np.nonzero(dz * dz + (dy * dy)[:, None] + (dx * dx)[None, :] < r * r)
         out.append((k * nj + j + j0) * ni + i + i0)
-    return out
-
-
-#: Column positions are nudged by this fraction of a cell (irrational ratios), so a
-#: column never passes exactly through a mesh edge or vertex shared by two triangles.
-_COLUMN_NUDGE = (1.4142135623e-7, 1.7320508075e-7)
-
-
-def columns_inside(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
-    """(nk, nj, ni) bool — inside test of a closed mesh at points stacked in
-    vertical columns: :func:`columns_winding` above zero."""
-    return columns_winding(tris, xs, ys, heights) > 0
-
-
-def columns_winding(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
-    """(nk, nj, ni) int32 — winding number of a closed mesh at points stacked in vertical columns.
-
-    tris : (T, 3, 3) float64 — the mesh's triangles in the ground frame,
-        counter-clockwise seen from outside
-    xs, ys : (ni,), (nj,) — column positions; heights : (nk, nj, ni) — test heights
-
-    Every layer's test points share the grid's columns, so one vertical
-    scanline per column answers them all: each triangle is rasterized onto
-    the columns under it, giving the height where it crosses the column and
-    whether it faces up (an exit, going up) or down (an entry). The winding
-    number is the exits above a point minus the entries. Exact for triangles
-    without boundary (closed, consistently wound), concave ones included, and
-    it needs no acceleration structure: a deforming mesh costs the same at
-    every sample.
-    """
-    nk, nj, ni = heights.shape
-    out = np.zeros((nk, nj, ni), dtype=np.int32)
-    if len(tris) == 0 or ni == 0 or nj == 0:
-        return out
-    du = (xs[-1] - xs[0]) / (ni - 1) if ni > 1 else 1.0
-    dv = (ys[-1] - ys[0]) / (nj - 1) if nj > 1 else 1.0
-    px = xs[0] + _COLUMN_NUDGE[0] * du
-    py = ys[0] + _COLUMN_NUDGE[1] * dv
-    ax, ay, bx, by, cx, cy = (tris[:, m, d] for m in range(3) for d in range(2))
-    # elementwise min/max: numpy reduces a length-3 axis slowly
-    i_lo = np.maximum(np.ceil((np.minimum(np.minimum(ax, bx), cx) - px) / du), 0).astype(np.int64)
-    i_hi = np.minimum(np.floor((np.maximum(np.maximum(ax, bx), cx) - px) / du), ni - 1).astype(np.int64)
-    j_lo = np.maximum(np.ceil((np.minimum(np.minimum(ay, by), cy) - py) / dv), 0).astype(np.int64)
-    j_hi = np.minimum(np.floor((np.maximum(np.maximum(ay, by), cy) - py) / dv), nj - 1).astype(np.int64)
-    cnt_i, cnt_j = i_hi - i_lo + 1, j_hi - j_lo + 1
-    keep = (cnt_i > 0) & (cnt_j > 0)
-    if not keep.any():
-        return out
-    t_idx = np.flatnonzero(keep)
-    per = (cnt_i * cnt_j)[t_idx]
-    tri = np.repeat(t_idx, per)
-    local = np.arange(per.sum()) - np.repeat(np.cumsum(per) - per, per)
-    ci = i_lo[tri] + local % cnt_i[tri]
-    cj = j_lo[tri] + local // cnt_i[tri]
-    x = px + ci * du
-    y = py + cj * dv
-    a, b, c = tris[tri, 0], tris[tri, 1], tris[tri, 2]
-    # signed areas of the sub-triangles: the point is inside when all share the sign
-    def edge(p, q):
-        return (q[:, 0] - p[:, 0]) * (y - p[:, 1]) - (q[:, 1] - p[:, 1]) * (x - p[:, 0])
-    w0, w1, w2 = edge(b, c), edge(c, a), edge(a, b)
-    area = w0 + w1 + w2
-    hit = (area != 0) & (((w0 >= 0) & (w1 >= 0) & (w2 >= 0)) | ((w0 <= 0) & (w1 <= 0) & (w2 <= 0)))
-    if not hit.any():
-        return out
-    w0, w1, w2, area = w0[hit], w1[hit], w2[hit], area[hit]
-    z = (w0 * a[hit, 2] + w1 * b[hit, 2] + w2 * c[hit, 2]) / area
-    sign = np.where(area > 0, 1, -1).astype(np.int32)  # faces up: an exit going up
-    col = cj[hit] * ni + ci[hit]
-    # per column, the crossings as a padded table: (columns hit, most crossings)
-    order = np.lexsort((z, col))
-    col, z, sign = col[order], z[order], sign[order]
-    cols, start, counts = np.unique(col, return_index=True, return_counts=True)
-    width = int(counts.max())
-    slot = np.arange(len(col)) - np.repeat(start, counts)
-    row = np.repeat(np.arange(len(cols)), counts)
-    Z = np.full((len(cols), width), -np.inf)
-    S = np.zeros((len(cols), width), dtype=np.int32)
-    Z[row, slot] = z
-    S[row, slot] = sign
-    h = heights.reshape(nk, nj * ni)[:, cols]  # (nk, C)
-    winding = np.einsum("kcw,cw->kc", (Z[None, :, :] > h[:, :, None]).astype(np.int32), S)
-    flat = out.reshape(nk, nj * ni)
-    flat[:, cols] = winding
     return out
 
 

@@ -252,6 +252,10 @@ class MeshShape:
         self.vertices = v
         topo = topology if topology is not None else mesh_topology(v, t)
         self.watertight = topo.watertight
+        #: closed, consistently wound, and known so of these very triangles:
+        #: every edge's uses cancel (not so of a topology found on fewer)
+        self.sealed = topo.watertight and topo.whole
+        self._whole = topo.whole and self.degenerate_faces == 0
         self.flipped = topo.flip
         if topo.flip:
             # Inward-facing winding inverts the normal-sign test: flip it.
@@ -287,7 +291,7 @@ class MeshShape:
         faces were dropped here: the next sample keeps them, so its boundary
         differs."""
         whole = not self.watertight and self.degenerate_faces == 0
-        return Topology(self.watertight, self.flipped, self.boundary if whole else None)
+        return Topology(self.watertight, self.flipped, self.boundary if whole else None, self._whole)
 
     def bounds(self) -> Bounds:
         return Bounds(self._lo.copy(), self._hi.copy())
