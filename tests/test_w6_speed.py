@@ -98,3 +98,27 @@ def test_sealed_only_of_the_triangles_checked():
     later = MeshShape(v, ico.faces, topology=shape.topology, deforming=True)
     assert later.watertight == shape.watertight and not later.sealed
     assert Topology(True, False) == Topology(True, False, whole=False)
+
+
+@pytest.mark.parametrize("lift", [0.0, 0.06, 0.12, 0.2])
+def test_caps_left_out_where_they_cannot_settle_anything(monkeypatch, lift):
+    """Where all the caps together add less than 0.45 to the winding number,
+    the open path answers by the scanline's integer: the same answers as
+    summing the caps there, whatever the body's height over the layers."""
+    from tests.test_open_mesh import _carved, _grid, _holed_body
+    from usd_layered_ground.core import collision as C
+    from usd_layered_ground.core.collision import Posed
+
+    v, f = _holed_body()
+    v = v * [1.0, 1.0, 1.3] + [0.0, 0.0, lift]
+    sh = MeshShape(v, f, deforming=True)
+    posed = Posed("body", sh, np.eye(4), v)
+    g, fh = _grid()
+    settled = []
+    real = C._settled
+    monkeypatch.setattr(C, "_settled", lambda *a: settled.append(len(r := real(*a))) or r)
+    got, _ = _carved(g, fh, posed)
+    monkeypatch.setattr(C, "_settled", lambda caps, loops, pts, idx: idx[:0])
+    every, _ = _carved(g, fh, posed)
+    assert np.array_equal(got, every) and got.any()
+    assert sum(settled) > 50

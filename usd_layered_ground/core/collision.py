@@ -208,8 +208,10 @@ def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: n
     cap is summed exactly only at the points near it (:func:`_near_caps`),
     where it could add more than its share of ``_CAP_SLACK``. Where the sum
     is nearer than ``_CAP_SLACK`` to one half and the bound of the caps left
-    out does not settle it, every cap is summed. Points outside the shape's
-    local bound are outside, as in :meth:`MeshShape.contains`.
+    out does not settle it, every cap is summed. A point where every cap
+    together adds less than ``_SETTLED`` (:func:`_settled`) is answered by
+    the integer alone, as any of those sums would answer it. Points outside
+    the shape's local bound are outside, as in :meth:`MeshShape.contains`.
     """
     shape = posed.shape
     gv = posed.ground_vertices
@@ -226,6 +228,12 @@ def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: n
     winding = whole.astype(np.float64)
     pts = _column_points(xs, ys, heights)
     near = _near_caps(caps, xs, ys, heights)
+    if any(len(idx) for idx in near):
+        keep = np.zeros(len(pts), dtype=bool)
+        for idx in near:
+            keep[idx] = True
+        keep[_settled(caps, loops, pts, np.flatnonzero(keep))] = False
+        near = [idx[keep[idx]] for idx in near]
     for n, idx in enumerate(near):
         if len(idx):
             winding[idx] -= sign * soup_winding_numbers(pts[idx], caps.tris[loops.loop_edges(n)])
@@ -246,6 +254,39 @@ def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: n
     local = posed.to_local_points(pts[hit])
     inside[hit] = np.all((local >= lo) & (local <= hi), axis=1)
     return inside.reshape(heights.shape)
+
+
+#: Where the caps together add less than this (in magnitude) to the winding
+#: number, the scanline's integer, at least one half away, decides: so would
+#: any sum of the caps, whatever its rounding.
+_SETTLED = 0.45
+
+
+def _settled(caps: Caps, loops, pts: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """The points ``pts[idx]`` where all the caps together add less than
+    ``_SETTLED`` to the winding number: each cap at most its area over 4 pi
+    times the squared distance to its nearest point, here bounded below by
+    the distances to its loop's box and to its ball (:func:`cap_bound`). The
+    caps far from all those points add their most over the points' box."""
+    first = np.searchsorted(loops.loops, np.arange(loops.count))
+    lo = np.minimum.reduceat(caps.tris[:, 1], first)  # each loop's vertices (its apex is their mean)
+    hi = np.maximum.reduceat(caps.tris[:, 1], first)
+    q = pts[idx]
+    gap = np.maximum(np.maximum(lo - q.max(axis=0), q.min(axis=0) - hi), 0)
+    most = _cap_most(caps.area, np.sqrt(np.einsum("ij,ij->i", gap, gap)))
+    far = most < 0.01 / len(most)
+    total = np.zeros(len(idx)) + float(most[far].sum())
+    for n in np.flatnonzero(~far).tolist():
+        g = np.maximum(np.maximum(lo[n] - q, q - hi[n]), 0)
+        a = q - caps.apex[n]
+        d = np.maximum(np.sqrt(np.einsum("ij,ij->i", g, g)), np.sqrt(np.einsum("ij,ij->i", a, a)) - caps.radius[n])
+        total += _cap_most(caps.area[n], d)
+    return idx[total < _SETTLED]
+
+
+def _cap_most(area, d):
+    """The most a cap of ``area`` adds to the winding number at distance ``d`` from it."""
+    return np.where(d > 0, area / (4 * math.pi * np.maximum(d, 1e-150) ** 2), np.where(area > 0, np.inf, 0.0))
 
 
 def _near_caps(caps: Caps, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> list[np.ndarray]:
