@@ -156,8 +156,10 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
     shape = posed.shape
     heights = hc[None, :, :] - s * ks[:, None, None]
     if isinstance(shape, MeshShape) and shape.deforming and shape.watertight:
-        tris = np.take(posed.ground_vertices, shape.triangles, axis=0)  # (T, 3, 3); take: 4x faster
-        sealed = shape.sealed
+        sealed, t = shape.sealed, shape.triangles
+        if sealed:
+            t = t[_reaching(posed.ground_vertices, t, float(heights.max()))]
+        tris = np.take(posed.ground_vertices, t, axis=0)  # (T, 3, 3); take: 4x faster
         if _mirrors(posed):  # wound inward in the ground frame: its winding number is -1 inside
             return _hits(ks, win, columns_winding(tris, xs, ys, heights, sealed=sealed) < 0)
         return _hits(ks, win, columns_inside(tris, xs, ys, heights, sealed=sealed))
@@ -165,6 +167,15 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
         return _hits(ks, win, open_columns_inside(posed, xs, ys, heights))
     inside = posed.shape.contains(posed.to_local_points(_column_points(xs, ys, heights)))
     return _hits(ks, win, inside.reshape(nk, nj, ni))
+
+
+def _reaching(gv: np.ndarray, triangles: np.ndarray, top: float) -> np.ndarray:
+    """The rows of ``triangles`` with a corner below ``top``, give or take a
+    billionth of the highest point: every triangle that the scanline of a
+    sealed mesh (:func:`columns_winding`) keeps, and a few more."""
+    z = gv[:, 2]
+    low = z - 1e-9 * float(np.abs(z).max()) <= top
+    return np.flatnonzero(low[triangles[:, 0]] | low[triangles[:, 1]] | low[triangles[:, 2]])
 
 
 def _mirrors(posed: Posed) -> bool:
@@ -219,9 +230,10 @@ def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: n
         gv = shape.vertices @ posed.to_ground[:3, :3].T + posed.to_ground[:3, 3]
     loops = shape.boundary
     caps = cap_boundary(gv, loops)
-    nt = len(shape.triangles)
+    low = shape.triangles[_reaching(gv, shape.triangles, float(heights.max()))]
+    nt = len(low)
     tris = np.empty((nt + len(caps.tris), 3, 3))
-    np.take(gv, shape.triangles, axis=0, out=tris[:nt], mode="clip")  # 'raise' would buffer
+    np.take(gv, low, axis=0, out=tris[:nt], mode="clip")  # 'raise' would buffer
     tris[nt:] = caps.tris
     sign = -1 if _mirrors(posed) else 1
     whole = sign * columns_winding(tris, xs, ys, heights, sealed=True).reshape(-1)
@@ -275,12 +287,14 @@ def _settled(caps: Caps, loops, pts: np.ndarray, idx: np.ndarray) -> np.ndarray:
     gap = np.maximum(np.maximum(lo - q.max(axis=0), q.min(axis=0) - hi), 0)
     most = _cap_most(caps.area, np.sqrt(np.einsum("ij,ij->i", gap, gap)))
     far = most < 0.01 / len(most)
-    total = np.zeros(len(idx)) + float(most[far].sum())
+    total = np.full(len(idx), float(most[far].sum()))
+    qx, qy, qz = (np.ascontiguousarray(q[:, k]) for k in range(3))
     for n in np.flatnonzero(~far).tolist():
-        g = np.maximum(np.maximum(lo[n] - q, q - hi[n]), 0)
-        a = q - caps.apex[n]
-        d = np.maximum(np.sqrt(np.einsum("ij,ij->i", g, g)), np.sqrt(np.einsum("ij,ij->i", a, a)) - caps.radius[n])
-        total += _cap_most(caps.area[n], d)
+        (lx, ly, lz), (hx, hy, hz), (ax, ay, az) = lo[n].tolist(), hi[n].tolist(), caps.apex[n].tolist()
+        gx, gy, gz = (np.maximum(np.maximum(a - c, c - b), 0) for a, b, c in ((lx, hx, qx), (ly, hy, qy), (lz, hz, qz)))
+        box = np.sqrt(gx * gx + gy * gy + gz * gz)
+        ball = np.sqrt((qx - ax) ** 2 + (qy - ay) ** 2 + (qz - az) ** 2) - float(caps.radius[n])
+        total += _cap_most(caps.area[n], np.maximum(box, ball))
     return idx[total < _SETTLED]
 
 
