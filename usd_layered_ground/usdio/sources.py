@@ -37,6 +37,11 @@ class ColliderSource:
         self._static_shape = None
         self._topology = None
         self._topology_info = None
+        #: what the stage says once, asked at the first sample: whether the
+        #: points and whether the faces are time-varying, and the vertex count
+        #: the topology's indices were checked against
+        self._varying: tuple[bool, bool] | None = None
+        self._checked = -1
 
     def __repr__(self) -> str:
         return f"<{self.path}>"
@@ -87,7 +92,10 @@ class ColliderSource:
         return float(v)
 
     def _mesh_shape(self, t: float, xf: UsdGeom.XformCache):
-        deforming = self.points_deforming()
+        if self._varying is None:
+            self._varying = (self.points_deforming(),
+                             UsdGeom.Mesh(self.prim).GetFaceVertexIndicesAttr().ValueMightBeTimeVarying())
+        deforming, faces_vary = self._varying
         if not deforming and self._static_shape is not None:
             return self._static_shape
         if deforming and self._mesh_cache is not None and self._mesh_cache[0] == t:
@@ -97,13 +105,15 @@ class ColliderSource:
             bad = int(np.flatnonzero(~np.all(np.isfinite(v), axis=1))[0])
             raise ColliderFrameError(f"collider <{self.path}> has a non-finite point (index {bad}: "
                                      f"{_vec(v[bad])}) at time {t:g}", path=self.path, time=t)
-        if self._topology is None or UsdGeom.Mesh(self.prim).GetFaceVertexIndicesAttr().ValueMightBeTimeVarying():
+        if self._topology is None or faces_vary:
             self._topology = triangulate(self.prim, t)
             self._topology_info = None
+            self._checked = -1
         tri = self._topology
-        if len(tri) and (tri.max() >= len(v) or tri.min() < 0):
+        if self._checked != len(v) and len(tri) and (tri.max() >= len(v) or tri.min() < 0):
             raise ColliderFrameError(f"collider <{self.path}> has a face vertex index out of range "
                                      f"(0..{len(v) - 1}) at time {t:g}", path=self.path, time=t)
+        self._checked = len(v)
         try:
             shape = shapes.MeshShape(v, tri, name=f"<{self.path}>", topology=self._topology_info,
                                      deforming=deforming)
