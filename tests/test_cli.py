@@ -203,19 +203,3 @@ def test_the_api_refuses_a_malformed_frame_range_with_its_own_error(sample, tmp_
     with pytest.raises(UsageError, match="frames = 'x': give"):
         lg.read_input(sample("ball_drop"), frames="x")
     assert lg.read_input(sample("ball_drop"), frames="2:4").frames == [2.0, 3.0, 4.0]
-
-
-@pytest.mark.parametrize("how", ["sublayer", "init-then-bake"])
-def test_baking_a_stage_that_holds_a_bake_says_so_in_one_line(sample, tmp_path, how):
-    inp = sample("ball_drop")
-    first = tmp_path / "first.usdc"
-    assert _run("bake", inp, first, *FAST).returncode == 0
-    shot = tmp_path / "shot.usda"
-    shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{first.name}@]\n)\n')
-    if how == "sublayer":
-        res = _run("bake", shot, tmp_path / "again.usdc", *FAST)
-    else:  # init reads its input as a bake does
-        res = _run("init", first, tmp_path / "again.usdc")
-    assert res.returncode == 1 and res.stderr.count("\n") == 1, res.stderr
-    assert "already holds a bake at </LayeredGround> (from @" in res.stderr and "first.usdc@" in res.stderr
-    assert "internal error" not in res.stderr and not (tmp_path / "again.usdc").exists()

@@ -77,8 +77,9 @@ class LayerStack:
             raise WriteError(f"cannot create @{self.partial}@: {tf_reason(exc)}") from None
         if layer is None:
             raise WriteError(f"cannot create @{self.partial}@")
-        rel = os.path.relpath(os.path.abspath(self.scene.path), os.path.abspath(self.out.parent))
-        layer.subLayerPaths.append(Path(rel).as_posix())
+        # The stage authors the layout before the layer sublayers the input, so
+        # nothing of the input composes under the edits (an earlier bake in it
+        # would): the specs are the same either way.
         stage = Usd.Stage.Open(layer)
         self.stage = stage
         src = self.scene.stage
@@ -116,6 +117,11 @@ class LayerStack:
                 for c in range(g.tiles_u):
                     self._define_rest_tile(r, c)
         self._layer_specs = [layer.GetPrimAtPath(C.layer_path(k)) for k in range(g.layers)]
+        rel = os.path.relpath(os.path.abspath(self.scene.path), os.path.abspath(self.out.parent))
+        layer.subLayerPaths.append(Path(rel).as_posix())
+        earlier = self.scene.stage.GetPrimAtPath(C.GROUND_PATH)
+        if earlier:
+            override_earlier_bake(layer, earlier, self.grid)
 
     def _define_layer(self, stage: Usd.Stage, k: int) -> None:
         """Layer k: an Xform that inherits the rest tiles, k spacings down, with its material."""
@@ -293,3 +299,54 @@ class LayerStack:
             return np.ascontiguousarray(n, dtype=np.float32)
         return (n @ self._R.T.astype(np.float32)).astype(np.float32)
 
+
+def override_earlier_bake(layer: Sdf.Layer, earlier: Usd.Prim, grid: Grid) -> None:
+    """Make an earlier bake that the input composes at ``/LayeredGround`` show
+    nothing through this bake's layer.
+
+    Its local opinions would otherwise beat the rest class a tile inherits:
+    every attribute it authored on a tile of this grid gets a default here,
+    the rest value, which this layer's own samples override where the tile
+    changes; every other attribute it authored that this layer does not is
+    blocked; every prim of it that this layout lacks is deactivated.
+    """
+    with Sdf.ChangeBlock():
+        for prim in Usd.PrimRange(earlier):
+            path = prim.GetPath()
+            if path == earlier.GetPath():
+                continue
+            spec = layer.GetPrimAtPath(path)
+            rest = _rest_tile(path, grid)
+            if spec is None and rest is None:
+                if not layer.GetPrimAtPath(path.GetParentPath()) or _inactive_above(layer, path):
+                    continue  # under a prim this layer already deactivates
+                Sdf.CreatePrimInLayer(layer, path).SetInfo("active", False)
+                continue
+            spec = spec or Sdf.CreatePrimInLayer(layer, path)
+            for attr in prim.GetAuthoredAttributes():
+                name = attr.GetName()
+                if spec.attributes.get(name) is not None:
+                    continue
+                a = Sdf.AttributeSpec(spec, name, attr.GetTypeName(), attr.GetVariability())
+                value = None if rest is None else layer.GetAttributeAtPath(rest.AppendProperty(name))
+                a.default = value.default if value is not None and value.default is not None else Sdf.ValueBlock()
+
+
+def _rest_tile(path: Sdf.Path, grid: Grid) -> Sdf.Path | None:
+    """The rest class tile a layer's tile at ``path`` inherits, when it is one of this grid's."""
+    parent = path.GetParentPath()
+    k = C.parse_layer_name(parent.name) if parent.GetParentPath() == Sdf.Path(C.GROUND_PATH) else None
+    rc = C.parse_tile_name(path.name)
+    if k is None or rc is None or not (k < grid.layers and rc[0] < grid.tiles_v and rc[1] < grid.tiles_u):
+        return None
+    return Sdf.Path(C.rest_tile_path(*rc))
+
+
+def _inactive_above(layer: Sdf.Layer, path: Sdf.Path) -> bool:
+    p = path.GetParentPath()
+    while p != Sdf.Path.absoluteRootPath:
+        spec = layer.GetPrimAtPath(p)
+        if spec is not None and spec.HasInfo("active") and not spec.GetInfo("active"):
+            return True
+        p = p.GetParentPath()
+    return False

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.grid import Grid
-from ..errors import ParameterError, SceneError
+from ..errors import ParameterError
 from ..params import Params, ParamSources, replace, resolve, where
 from . import parameters as param_io
 from . import scene as scene_io
@@ -64,7 +64,7 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     """
     sources = sources if sources is not None else ParamSources()
     stage = open_stage(path)
-    _refuse_an_earlier_bake(stage, path)
+    _warn_of_an_earlier_bake(stage, path)
     scene = scene_io.read_scene(stage, path, ground=ground)
     times = scene_io.timecodes(stage, frames, outside=frames_outside)
     # The ground prim must be known before its attributes can be read:
@@ -88,17 +88,17 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     return BakeInput(scene, times, merged, params, grid, found)
 
 
-def _refuse_an_earlier_bake(stage, path: str) -> None:
-    """A stage that already holds a bake (one sublayering or referencing an
-    earlier output) cannot be baked again over it: its layers would compose
-    under the new ones. Say so in one line, naming where the earlier bake is."""
+def _warn_of_an_earlier_bake(stage, path: str) -> None:
+    """A stage that already holds a bake (one sublayering an earlier output):
+    the new bake replaces it (:func:`.layout.override_earlier_bake`); say so
+    once, naming the earlier bake's layer."""
     prim = stage.GetPrimAtPath(GROUND_PATH)
     if not prim:
         return
     layers = sorted({spec.layer.identifier for spec in prim.GetPrimStack()})
     where = ", ".join(f"@{x}@" for x in layers)
-    raise SceneError(f"@{path}@ already holds a bake at <{GROUND_PATH}> (from {where}); bake the shot "
-                     f"that bake was made from, without the baked layer")
+    warnings.warn(f"@{path}@ already holds a bake at <{GROUND_PATH}> (from {where}): it is ignored "
+                  f"for detection, and this bake overrides it in full", stacklevel=3)
 
 
 def make_grid(rect: tuple[float, float, float, float], params: Params, origin: str = "cell") -> Grid:

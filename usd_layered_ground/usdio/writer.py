@@ -89,14 +89,16 @@ class Writer(LayerStack):
         """
         paths = self._attrs.get(key)
         k, r, c = key
-        if paths is None:
-            spec = Sdf.PrimSpec(self._layer_specs[k], C.tile_name(r, c), Sdf.SpecifierOver)
+        if paths is None:  # (an earlier bake's tile may have an over here already)
+            spec = self.layer.GetPrimAtPath(C.tile_path(k, r, c)) or \
+                Sdf.PrimSpec(self._layer_specs[k], C.tile_name(r, c), Sdf.SpecifierOver)
             paths = self._attrs[key] = {"spec": spec}
         if self._last[kind][key] == -np.inf:
             spec = paths["spec"]
             rest = C.rest_tile_path(r, c)
             for name, prop, typ in self._KIND_ATTRS[kind]:
-                Sdf.AttributeSpec(spec, prop, typ)
+                if spec.attributes.get(prop) is None:
+                    Sdf.AttributeSpec(spec, prop, typ)
                 paths[name] = spec.path.AppendProperty(prop)
                 if t > self.frames[0]:
                     self._set(paths[name], self.layer.GetAttributeAtPath(f"{rest}.{prop}").default, t - 1)
@@ -230,8 +232,9 @@ class Writer(LayerStack):
                     if kind == POINTS and k:
                         continue
                     main = tile_spec.path.AppendProperty(attrs[0][1])
-                    if layer.GetAttributeAtPath(main) is None:
-                        continue
+                    spec = layer.GetAttributeAtPath(main)
+                    if spec is None or (spec.HasDefaultValue() and not layer.ListTimeSamplesForPath(main)):
+                        continue  # never sampled (a default only overrides an earlier bake)
                     for name, prop, _ in attrs:
                         p = paths[name] = tile_spec.path.AppendProperty(prop)
                         for t in layer.ListTimeSamplesForPath(p):

@@ -1,0 +1,56 @@
+"""Baking a stage that holds an earlier bake: the earlier one is ignored for detection and
+fully overridden, so the composed result is that of a bake of the clean shot."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pxr import Usd
+
+from usd_layered_ground.cli import main
+
+
+def _composed(path):
+    """{prim path: {attribute: [value at every frame]}} of every active prim under /LayeredGround."""
+    st = Usd.Stage.Open(str(path))
+    frames = range(int(st.GetStartTimeCode()), int(st.GetEndTimeCode()) + 1)
+    out = {}
+    for prim in Usd.PrimRange(st.GetPrimAtPath("/LayeredGround")):
+        if prim.GetPath().name == "Rest":  # a class: what inherits it is compared
+            continue
+        attrs = {}
+        for a in prim.GetAttributes():
+            if a.HasValue():
+                attrs[a.GetName()] = [a.Get(t) for t in frames]
+        out[str(prim.GetPath())] = attrs
+    return out
+
+
+def _same(a, b):
+    assert set(a) == set(b), (sorted(set(a) - set(b))[:5], sorted(set(b) - set(a))[:5])
+    for path in a:
+        assert set(a[path]) == set(b[path]), path
+        for name, va in a[path].items():
+            for t, (x, y) in enumerate(zip(va, b[path][name])):
+                assert (np.array_equal(np.asarray(x), np.asarray(y)) if x is not None and y is not None
+                        else x is y), f"{path}.{name} differs at frame index {t}"
+
+
+@pytest.mark.parametrize("old", [["--cell", "0.05", "--layers", "6"], ["--cell", "0.1", "--layers", "3"]],
+                         ids=["finer-deeper-earlier-bake", "same-grid-earlier-bake"])
+def test_a_rebake_of_a_shot_holding_a_bake_composes_as_a_bake_of_the_clean_shot(sample, tmp_path, capsys, old):
+    inp = sample("ball_drop")
+    first = tmp_path / "first.usdc"
+    assert main(["bake", str(inp), str(first), *old, "--tile", "8", "-qq"]) == 0
+    shot = tmp_path / "shot.usda"  # a shot that sublayers last week's bake
+    shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{first.name}@]\n    upAxis = "Z"\n    metersPerUnit = 1\n'
+                    f'    startTimeCode = 1\n    endTimeCode = 36\n    framesPerSecond = 24\n'
+                    f'    timeCodesPerSecond = 24\n)\n')
+    new = ["--cell", "0.1", "--layers", "3", "--tile", "8", "-qq"]
+    capsys.readouterr()
+    assert main(["bake", str(shot), str(tmp_path / "again.usdc"), *new]) == 0
+    err = capsys.readouterr().err
+    assert err.count("already holds a bake at </LayeredGround>") == 1 and "first.usdc@" in err
+    assert main(["bake", str(inp), str(tmp_path / "clean.usdc"), *new]) == 0
+    _same(_composed(tmp_path / "clean.usdc"), _composed(tmp_path / "again.usdc"))
+    assert main(["validate", str(tmp_path / "again.usdc")]) == 0
