@@ -36,16 +36,24 @@ def _same(a, b):
                         else x is y), f"{path}.{name} differs at frame index {t}"
 
 
+_HEAD = ('    upAxis = "Z"\n    metersPerUnit = 1\n    startTimeCode = 1\n    endTimeCode = 36\n'
+         '    framesPerSecond = 24\n    timeCodesPerSecond = 24\n)\n')
+
+
+@pytest.mark.parametrize("how", ["sublayered", "referenced"])
 @pytest.mark.parametrize("old", [["--cell", "0.05", "--layers", "6"], ["--cell", "0.1", "--layers", "3"]],
                          ids=["finer-deeper-earlier-bake", "same-grid-earlier-bake"])
-def test_a_rebake_of_a_shot_holding_a_bake_composes_as_a_bake_of_the_clean_shot(sample, tmp_path, capsys, old):
+def test_a_rebake_of_a_shot_holding_a_bake_composes_as_a_bake_of_the_clean_shot(sample, tmp_path, capsys, old,
+                                                                                  how):
     inp = sample("ball_drop")
     first = tmp_path / "first.usdc"
     assert main(["bake", str(inp), str(first), *old, "--tile", "8", "-qq"]) == 0
-    shot = tmp_path / "shot.usda"  # a shot that sublayers last week's bake
-    shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{first.name}@]\n    upAxis = "Z"\n    metersPerUnit = 1\n'
-                    f'    startTimeCode = 1\n    endTimeCode = 36\n    framesPerSecond = 24\n'
-                    f'    timeCodesPerSecond = 24\n)\n')
+    shot = tmp_path / "shot.usda"
+    if how == "sublayered":  # a shot that sublayers last week's bake
+        shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{first.name}@]\n' + _HEAD)
+    else:  # the clean shot, with last week's bake referenced in at /LayeredGround
+        shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{inp.name}@]\n' + _HEAD +
+                        f'\nover "LayeredGround" (\n    prepend references = @{first.name}@\n)\n{{\n}}\n')
     new = ["--cell", "0.1", "--layers", "3", "--tile", "8", "-qq"]
     capsys.readouterr()
     assert main(["bake", str(shot), str(tmp_path / "again.usdc"), *new]) == 0
