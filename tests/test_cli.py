@@ -203,3 +203,15 @@ def test_the_api_refuses_a_malformed_frame_range_with_its_own_error(sample, tmp_
     with pytest.raises(UsageError, match="frames = 'x': give"):
         lg.read_input(sample("ball_drop"), frames="x")
     assert lg.read_input(sample("ball_drop"), frames="2:4").frames == [2.0, 3.0, 4.0]
+
+
+def test_smaller_argument_checks(sample, tmp_path):
+    """No abbreviated flag; --progress-every > 0; diff names a file that is no bake."""
+    inp = sample("ball_drop")
+    res = _run("bake", inp, tmp_path / "o.usdc", "--layer", "3", "-qq")
+    assert res.returncode == 2 and "unrecognized arguments: --layer" in res.stderr
+    res = _run("bake", inp, tmp_path / "o.usdc", "--progress-every", "0", "-qq")
+    assert res.returncode == 2 and "expected a number of seconds > 0" in res.stderr
+    assert _run("bake", inp, tmp_path / "o.usdc", *FAST).returncode == 0
+    res = _run("diff", tmp_path / "o.usdc", inp)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "is not a usdlayer bake" in res.stderr

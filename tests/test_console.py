@@ -54,7 +54,7 @@ def _run(*args, cwd):
 def test_warnings_of_a_bake_start_their_own_lines_in_a_log(sample, tmp_path):
     """--frames 48:48 past the stage's range warns while the bake runs."""
     res = _run("bake", sample("ball_drop"), tmp_path / "o.usdc", *SMALL, "--frames", "30:40",
-               "--progress-every", "0", cwd=tmp_path)
+               "--progress-every", "0.001", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert "\r" not in res.stderr
     assert all(line.startswith("usdlayer: ") for line in res.stderr.splitlines()), res.stderr

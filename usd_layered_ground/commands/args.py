@@ -7,7 +7,12 @@ import math
 
 
 class Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line and exit 2."""
+    """An argument parser whose errors are one line and exit 2, and that takes
+    no abbreviated flag (``--layer`` is not ``--layers``)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         self.exit(2, f"usdlayer: error: {message} (see {self.prog} --help)\n")
@@ -29,6 +34,17 @@ def tolerance(text: str) -> float:
         v = math.nan
     if not (math.isfinite(v) and v >= 0):
         raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number >= 0, for example 1e-6")
+    return v
+
+
+def seconds(text: str) -> float:
+    """A duration in seconds, more than 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number of seconds > 0, for example 10")
     return v
 
 

@@ -104,7 +104,7 @@ def add_parser(sub) -> None:
     verb.add_argument("-q", "--quiet", action="count", default=0,
                       help="-q: no progress, only warnings and the final summary line; -qq: "
                            "warnings only")
-    b.add_argument("--progress-every", metavar="SECONDS", type=float, default=LOG_EVERY,
+    b.add_argument("--progress-every", metavar="SECONDS", type=args.seconds, default=LOG_EVERY,
                    help=f"when stderr is not a terminal (a farm's log), one progress line every "
                         f"SECONDS (default {LOG_EVERY:g}): 'usdlayer: progress: frame 120/240 "
                         f"(50%%), 35.2 frames/s, ETA 3.4 s'")

@@ -14,8 +14,8 @@ def add_parser(sub) -> None:
                                    "time sample. Exit 0 when equal within tolerance, 1 when they "
                                    "differ, 2 on error.")
     args.add_verbose(d)
-    d.add_argument("a", metavar="A")
-    d.add_argument("b", metavar="B")
+    d.add_argument("a", metavar="A", help="a bake written by usdlayer bake")
+    d.add_argument("b", metavar="B", help="another bake, compared with A")
     d.add_argument("--rtol", type=args.tolerance, default=1e-6, help="relative tolerance (default 1e-6)")
     d.add_argument("--atol", type=args.tolerance, default=1e-6, help="absolute tolerance (default 1e-6)")
     d.add_argument("--max", type=args.count, default=10, help="differences to print (default 10)")
@@ -24,8 +24,11 @@ def add_parser(sub) -> None:
 def run(a: argparse.Namespace) -> int:
     from ..diff import diff_files
     from ..errors import InputError
+    from ..usdio.contract import open_bake
 
     try:
+        for path in (a.a, a.b):
+            open_bake(path)  # two bakes, or one line saying which is none
         diffs = diff_files(a.a, a.b, rtol=a.rtol, atol=a.atol, limit=a.max)
     except InputError as exc:  # exit 2: neither "same" nor "different"
         print(f"usdlayer: error: {exc}", file=sys.stderr)
