@@ -356,12 +356,11 @@ class MeshShape:
         return Closest(q, n)
 
 
-
 def warn_mesh_quality(shape: MeshShape, prim: str) -> None:
     if not shape.watertight:
         warnings.warn(
-            f"collider {prim} is not a closed, consistently wound mesh; its inside is taken "
-            f"from the generalized winding number (robust to holes)", stacklevel=2)
+            f"collider {prim} is not a closed, consistently wound mesh; its inside is its exact "
+            f"winding number's, taken with its holes capped (robust to holes)", stacklevel=2)
     if shape.degenerate_faces:
         warnings.warn(f"collider {prim} has {shape.degenerate_faces} zero-area face(s); they are ignored",
                       stacklevel=2)
