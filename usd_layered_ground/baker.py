@@ -219,9 +219,9 @@ class Baker:
     def run(self, progress: ProgressFn | None = None) -> BakeReport:
         """Bake every frame into the partial file, then move it onto OUT.
 
-        With ``request.resume``, continue the partial file from its last
-        checkpoint instead (or from the first frame, with a warning, when there
-        is none).
+        A partial file that an interrupted run of this same bake left is
+        continued from its last checkpoint (:meth:`.session.checkpoint.Session.start`);
+        ``request.restart`` discards it instead, and one of another bake is refused.
         """
         lock = OutputLock(self.request.output)
         self._running = True
