@@ -27,11 +27,17 @@ def frames(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"{text!r}: expected A:B, for example 1:120") from None
 
 
-def tolerance(text: str) -> float:
+def _finite(text: str) -> float:
+    """The number ``text`` says, or NaN when it says none."""
     try:
-        v = float(text)
+        return float(text)
     except ValueError:
-        v = math.nan
+        return math.nan
+
+
+def tolerance(text: str) -> float:
+    """A tolerance: a finite number >= 0."""
+    v = _finite(text)
     if not (math.isfinite(v) and v >= 0):
         raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number >= 0, for example 1e-6")
     return v
@@ -39,10 +45,7 @@ def tolerance(text: str) -> float:
 
 def seconds(text: str) -> float:
     """A duration in seconds, more than 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
+    v = _finite(text)
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"{text!r}: expected a number of seconds > 0, for example 10")
     return v
