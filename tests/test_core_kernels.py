@@ -125,3 +125,23 @@ def test_rule_params_convert_displacement_max_from_layer_spacings_to_stage_units
     assert rp.euclidean is True and rp.scale == 2.0 and rp.compression == 0.25 and rp.conserve
     assert rp.ring_heights.tolist() == [0.1, 0.3] and rp.filter_sizes.tolist() == [1, 2]
     assert rp.margin == 2 + 2 + 2  # rings + widest filter + 2
+
+
+@pytest.mark.parametrize("spread", [0.05, 3.0])
+def test_centroid_index_near_a_contact_answers_as_a_tree_over_every_centroid(spread):
+    """The local index (a deforming mesh's) finds the same k nearest triangles,
+    in the same order, as a brute-force sort of every centroid by (distance,
+    index): queries bunched near one spot, and queries spread so far that the
+    margin has to grow."""
+    from usd_layered_ground.core.nearest import CentroidIndex
+
+    rng = np.random.default_rng(7)
+    v = rng.random((400, 3))
+    t = rng.integers(0, 400, size=(700, 3))
+    p = 0.5 + spread * (rng.random((60, 3)) - 0.5)
+    c = (v[t[:, 0]] + v[t[:, 1]] + v[t[:, 2]]) / 3.0
+    d = np.linalg.norm(p[:, None, :] - c[None, :, :], axis=2)
+    order = np.lexsort((np.broadcast_to(np.arange(len(t)), d.shape), d), axis=-1)[:, :16]
+    for local in (True, False):
+        got = CentroidIndex(v, t, local=local).nearest(p, 16)
+        assert np.array_equal(got, order)

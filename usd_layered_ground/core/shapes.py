@@ -21,6 +21,7 @@ from ..errors import BakeError
 from .grid import column_bounds
 from .mesh import (Boundary, Topology, closest_on_triangles, embree_scene, fast_winding_numbers,
                    mesh_boundary, mesh_topology, ray_inside, require_embree)
+from .nearest import CentroidIndex
 
 __all__ = ["Bounds", "Capsule", "Closest", "Cube", "Cylinder", "MeshShape", "Shape", "Sphere",
            "Topology", "mesh_topology", "require_embree", "warn_mesh_quality"]
@@ -265,7 +266,7 @@ class MeshShape:
         self._boundary = topo.boundary
         self._lo, self._hi = lo, hi
         self._scene = None
-        self._centroids = None
+        self._centroids = None  # a CentroidIndex, for closest()
         self._tris = tris
 
     @property
@@ -318,25 +319,20 @@ class MeshShape:
         """Nearest surface point and the unit normal of the nearest triangle.
 
         The candidates are the ``CLOSEST_CANDIDATES`` triangles whose centroids
-        are nearest the point (one k-d tree per shape), and the exact closest
+        are nearest the point (:class:`~.nearest.CentroidIndex`), and the exact closest
         point on each picks the winner. On meshes whose triangles are small
         against the query distance this is the true nearest triangle; on long
         slivers the chosen triangle can be a neighbour of it. Rim vertices only
         need its normal, which then agrees with the exact one (tested).
         """
-        from scipy.spatial import cKDTree
-
         p = np.asarray(p, dtype=np.float64)
         if len(p) == 0:
             return Closest(np.zeros((0, 3)), np.zeros((0, 3)))
         tris = self.tris
-        if self._centroids is None:
-            # an unbalanced tree builds twice as fast and queries as fast
-            self._centroids = cKDTree((tris[:, 0] + tris[:, 1] + tris[:, 2]) / 3.0, leafsize=32,
-                                      balanced_tree=False, compact_nodes=False)
         k = min(CLOSEST_CANDIDATES, len(tris))
-        _, idx = self._centroids.query(p, k=k, workers=-1)  # both cores
-        cand = np.asarray(idx).reshape(len(p), k)  # (N, k)
+        if self._centroids is None:
+            self._centroids = CentroidIndex(self.vertices, self.triangles, local=self.deforming)
+        cand = self._centroids.nearest(p, k)  # (N, k)
         ct = np.take(tris, cand, axis=0)  # (N, k, 3, 3)
         q, d2 = closest_on_triangles(np.repeat(p[:, None, :], k, axis=1), ct[:, :, 0], ct[:, :, 1], ct[:, :, 2])
         best = np.argmin(d2, axis=1)

@@ -23,6 +23,7 @@ from .scene import Scene, _ancestors_static
 from .sources import ColliderSource
 
 _PROXIES = Usd.TraverseInstanceProxies()
+_IDENTITY = np.eye(4)
 
 
 class SkelBindings:
@@ -217,9 +218,15 @@ class SkinnedSource(ColliderSource):
                                      path=self.path, time=t)
         # Skel space to the mesh's frame, as BakeSkinning computes it: each
         # component in double in GfMatrix4d::Transform's order, then float.
+        # The usual rig (skeleton and mesh under one SkelRoot, neither with a
+        # transform of its own) has the identity here, and x*1 + y*0 + z*0 + 0
+        # is x: the float points are the answer.
+        p = np.asarray(pts, dtype=np.float32)
         m = np.array(xf.GetLocalToWorldTransform(self.skel_prim)
                      * xf.GetLocalToWorldTransform(self.prim).GetInverse(), dtype=np.float64)
-        p = np.asarray(pts, dtype=np.float32).astype(np.float64)
+        if np.array_equal(m, _IDENTITY):
+            return p.astype(np.float64)
+        p = p.astype(np.float64)
         x, y, z = p[:, 0], p[:, 1], p[:, 2]
         out = np.empty_like(p)
         for i in range(3):

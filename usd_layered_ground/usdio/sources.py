@@ -20,6 +20,7 @@ from .scene import Scene, _ancestors_static, triangulate, usd_matrix
 
 IMPLICIT = ("Sphere", "Cube", "Capsule", "Cylinder")
 SUPPORTED = IMPLICIT + ("Mesh",)
+_EYE3 = np.eye(3)
 
 
 
@@ -162,8 +163,10 @@ class ColliderSource:
             raise ColliderFrameError(f"collider <{self.path}> is too large or too far away to pose "
                                      f"at time {t:g} (its bound overflows)", path=self.path, time=t)
         if isinstance(shape, shapes.MeshShape):
-            v = shape.vertices
-            posed.ground_vertices = v @ to_g[:3, :3].T + to_g[:3, 3]
+            v, r = shape.vertices, to_g[:3, :3]
+            # v @ I is v, exactly: a collider that is only moved (the usual
+            # character under its SkelRoot) skips the product
+            posed.ground_vertices = (v if np.array_equal(r, _EYE3) else v @ r.T) + to_g[:3, 3]
         return posed
 
     def _bad_op(self, t: float) -> str:

@@ -1,0 +1,75 @@
+"""The triangles of a mesh nearest a set of points, by their centroids."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .grid import column_bounds
+
+#: threads pay off from about this many queries on
+_THREADED = 2000
+
+
+class CentroidIndex:
+    """The centroids of a mesh's triangles, and the k nearest of them to points.
+
+    ``local`` suits a mesh that is a new shape at every sample (a deforming
+    one) and is asked near one contact: each query builds a k-d tree over the
+    centroids within a margin of the points' bound only. That is the answer a
+    tree over every centroid gives whenever each point's k-th distance is below
+    the margin, since a centroid outside is farther than the margin from every
+    point; otherwise the margin grows until it is. Without ``local`` one tree
+    over every centroid serves every query (a rigid mesh, for all its frames).
+    """
+
+    def __init__(self, vertices: np.ndarray, triangles: np.ndarray, *, local: bool):
+        v, t = vertices, triangles
+        # by coordinate, (3, T): the same sums as the corners' (a + b + c) / 3
+        self.centroids = np.stack([(v[t[:, 0], d] + v[t[:, 1], d] + v[t[:, 2], d]) / 3.0
+                                   for d in range(3)])
+        self.local = local
+        lo, hi = column_bounds(v)
+        size = hi - lo
+        #: a few triangles' widths: the first margin of a local query
+        self.margin = 4.0 * float(np.sqrt(size @ size)) / math.sqrt(max(len(t), 1))
+        self._tree = None
+
+    def nearest(self, p: np.ndarray, k: int) -> np.ndarray:
+        """(N, k) int64 — the k triangles whose centroids are nearest each point
+        (N, 3), nearest first, equal distances in triangle order."""
+        c, n = self.centroids, self.centroids.shape[1]
+        workers = -1 if len(p) >= _THREADED else 1
+        if not self.local:
+            if self._tree is None:
+                self._tree = _tree(c.T)
+            d, idx = self._tree.query(p, k=k, workers=workers)
+            return _nearest_first(np.asarray(d).reshape(len(p), k), np.asarray(idx).reshape(len(p), k))
+        lo, hi = column_bounds(p)
+        margin = self.margin
+        while True:
+            near = np.ones(n, dtype=bool)
+            for dim in range(3):
+                near &= (c[dim] >= lo[dim] - margin) & (c[dim] <= hi[dim] + margin)
+            sel = np.flatnonzero(near)
+            if len(sel) >= k:
+                d, idx = _tree(c[:, sel].T).query(p, k=k, workers=workers)
+                d = np.asarray(d).reshape(len(p), k)
+                if len(sel) == n or float(d[:, -1].max()) < margin:
+                    return _nearest_first(d, sel[np.asarray(idx).reshape(len(p), k)])
+            margin *= 4.0
+
+
+def _tree(points: np.ndarray) -> cKDTree:
+    # an unbalanced tree builds twice as fast and queries as fast
+    return cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
+
+
+def _nearest_first(d: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Each row of ``idx`` ordered by distance ``d``, equal distances by index:
+    the same order whatever tree found them."""
+    order = np.lexsort((idx, d), axis=-1)
+    return np.take_along_axis(idx, order, axis=-1)
+
