@@ -269,13 +269,14 @@ def measure(name: str, workdir: Path, repeat: int = 1) -> dict:
 
 
 def table(results: list[dict]) -> str:
-    head = (f"{'':4} {'ms/frame':>9} {'pose':>7} {'collide':>8} {'rules':>7} {'write':>7} {'wall s':>7} "
+    head = (f"{'':4} {'ms/frame':>9} {'pose':>7} {'(skin)':>7} {'collide':>8} {'rules':>7} {'write':>7} {'wall s':>7} "
             f"{'floor s':>8} {'/floor':>7} {'np fl. s':>8} {'/np fl.':>7} {'peak MiB':>9} {'MB out':>8} "
             f"{'samples':>8}")
     rows = [head]
     for r in results:
         sp = r["ms_per_frame_split"]
         rows.append(f"{r['workload']:4} {r['ms_per_frame']:9.2f} {sp.get('posing', 0.0):7.2f} "
+                    f"{sp.get('skinning', 0.0):7.2f} "
                     f"{sp['collision']:8.2f} {sp['rules']:7.2f} "
                     f"{sp['writing']:7.2f} {r['wall_s']:7.2f} {r['floor_s']:8.2f} {r['bake_over_floor']:7.2f} "
                     f"{r['numpy_floor_s']:8.2f} {r['bake_over_numpy_floor']:7.2f} "

@@ -144,6 +144,9 @@ def test_bake_equals_the_bake_of_its_bakeskinning_copy(tmp_path, case):
     rb = run_bake(copy, b, **GRID)
     assert ra.colliders == rb.colliders == ["/World/Char/Body"]
     assert sum(f.carved_faces_new for f in ra.frames) > 0  # the oracle has something to compare
+    # the skinned stage's posing time includes its skinning; the copy skins nothing
+    assert 0 < ra.seconds["skinning"] <= ra.seconds["posing"]
+    assert rb.seconds["skinning"] == 0
     d = diff_files(str(a), str(b), rtol=0, atol=0)
     assert d.count == 0, "\n".join(d.lines)
 

@@ -84,10 +84,12 @@ class BakeReport:
     output: str
     grid: Grid
     frames: FrameLog = field(default_factory=FrameLog)
-    #: posing: reading every collider's pose from USD (skinning included); collision:
-    #: the inside tests and carving; rules; writing: authoring and saving
-    seconds: dict[str, float] = field(default_factory=lambda: {"posing": 0.0, "collision": 0.0, "rules": 0.0,
-                                                                "writing": 0.0})
+    #: posing: reading every collider's pose from USD; skinning: the part of
+    #: posing spent skinning UsdSkel meshes (usd-core's skinning and the skinned
+    #: points into the mesh's frame); collision: the inside tests and carving;
+    #: rules; writing: authoring and saving
+    seconds: dict[str, float] = field(default_factory=lambda: {"posing": 0.0, "skinning": 0.0, "collision": 0.0,
+                                                                "rules": 0.0, "writing": 0.0})
     samples_written: int = 0
     colliders: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
@@ -290,6 +292,7 @@ class Baker:
         except BaseException as exc:
             raise session.fail(exc) from None
         report.samples_written = writer.samples_written
+        report.seconds["skinning"] = sum(src.skinning_seconds for src in self.colliders)
         report.warnings = run.warnings(report.warnings)
         self._warn_at_end(run)
         return report

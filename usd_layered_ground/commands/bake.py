@@ -170,8 +170,9 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
                 f"them; in all the bake, {whole}")
     else:
         what = f"{_frames(n)}, {carved}, {whole}"
+    skin = f" of which skinning {s['skinning']:.2f} s" if s.get("skinning") else ""
     return (f"usdlayer: wrote @{output}@: {what}, "
-            f"{1000 * total / max(1, n):.1f} ms/frame (posing {s['posing']:.2f} s, "
+            f"{1000 * total / max(1, n):.1f} ms/frame (posing {s['posing']:.2f} s{skin}, "
             f"collision {s['collision']:.2f} s, rules {s['rules']:.2f} s, writing {s['writing']:.2f} s)")
 
 

@@ -7,13 +7,14 @@ Schema version 1::
      "units": {"meters_per_unit": 0.01, "length": "cm", "volume": "cm³"},
      "grid": {"nu", "nv", "du", "dv", "layers", "spacing"},
      "totals": {"frames", "carved_faces", "carved_volume", "displaced_volume", "samples_written"},
-     "seconds": {"posing", "collision", "rules", "writing"},
+     "seconds": {"posing", "skinning", "collision", "rules", "writing"},
      "frames": [{"time", "carved_faces_new", "carved_faces_total", "carved_volume_new",
                  "carved_volume_total", "displaced_volume_total", "cases", "substeps",
                  "inside_queries"}, ...]}
 
 A key ending in ``_new`` is what that frame added; one ending in ``_total`` is
-the running total after it. Lengths are in the stage's unit and volumes in
+the running total after it. ``seconds.skinning`` is the part of ``posing``
+spent skinning UsdSkel meshes. Lengths are in the stage's unit and volumes in
 its cube (``units``, from ``metersPerUnit``). ``cases`` maps each collider to
 its motion case at the frame (``downward``, ``angled``, ``lateral``,
 ``upward``, ``none``); ``substeps`` to the samples it was taken at (1: no

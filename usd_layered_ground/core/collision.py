@@ -353,6 +353,8 @@ def substep_count(prev: Posed, cur: Posed, cell: float, max_substeps: int, *,
         :func:`.contact.contact_displacement`); by default every corner of the
         bound and every mesh vertex.
     """
+    if prev is cur:
+        return Substeps(1, False)
     if displacement is not None:
         disp = displacement
     else:

@@ -105,9 +105,10 @@ def column_bounds(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     The same values as ``p.min(axis=0)`` and ``p.max(axis=0)``, which numpy
     computes some 20 times slower on a short last axis.
     """
-    cols = range(p.shape[1])
-    return (np.array([p[:, d].min() for d in cols], dtype=p.dtype),
-            np.array([p[:, d].max() for d in cols], dtype=p.dtype))
+    if len(p) == 0:
+        raise ValueError("column_bounds of no rows")
+    q = np.ascontiguousarray(p.T)  # contiguous rows reduce fastest
+    return q.min(axis=1), q.max(axis=1)
 
 
 def vertices_of_faces(faces: np.ndarray) -> np.ndarray:

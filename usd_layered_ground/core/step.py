@@ -49,6 +49,8 @@ def substep_times(t_prev: float, t: float, n: int) -> list[float]:
 def same_pose(a: Posed, b: Posed) -> bool:
     """Whether two poses are the same collider in the same place: equal
     transforms, and equal shapes (sizes, or a mesh's points)."""
+    if a is b:
+        return True
     if not np.array_equal(a.to_ground, b.to_ground) or type(a.shape) is not type(b.shape):
         return False
     if a.shape is b.shape:

@@ -15,6 +15,8 @@ moves as a whole by ``ComputeSkinnedTransform``.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from pxr import Gf, Tf, Usd, UsdGeom, UsdSkel
 
@@ -201,6 +203,13 @@ class SkinnedSource(ColliderSource):
                                      f"points at time {t:g}", path=self.path, time=t)
 
     def points(self, t: float, xf: UsdGeom.XformCache) -> np.ndarray:
+        t0 = time.perf_counter()
+        try:
+            return self._skinned_points(t, xf)
+        finally:
+            self.skinning_seconds += time.perf_counter() - t0
+
+    def _skinned_points(self, t: float, xf: UsdGeom.XformCache) -> np.ndarray:
         pts = UsdGeom.Mesh(self.prim).GetPointsAttr().Get(t)
         if pts is None or len(pts) == 0:
             raise ColliderFrameError(f"collider <{self.path}> has no points at time {t:g}",

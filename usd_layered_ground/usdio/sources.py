@@ -43,6 +43,10 @@ class ColliderSource:
         #: the topology's indices were checked against
         self._varying: tuple[bool, bool] | None = None
         self._checked = -1
+        self._still: Posed | None = None
+        self._animated: bool | None = None
+        #: seconds spent skinning this collider's points (a UsdSkel mesh's)
+        self.skinning_seconds = 0.0
 
     def __repr__(self) -> str:
         return f"<{self.path}>"
@@ -141,8 +145,16 @@ class ColliderSource:
         Raises :class:`ColliderFrameError` when its data at t is unusable: a
         non-finite or singular transform, non-finite points or sizes.
         """
+        if self._still is not None:
+            return self._still
         xf = UsdGeom.XformCache(t)
-        return self.posed(t, usd_matrix(self.world(t, xf)), lambda: self._shape(t, xf))
+        posed = self.posed(t, usd_matrix(self.world(t, xf)), lambda: self._shape(t, xf))
+        if self._animated is None:
+            self._animated = self.is_animated()
+        if not self._animated:
+            # nothing about it is time-varying: the same pose at every time
+            self._still = posed
+        return posed
 
     def posed(self, t: float, m: np.ndarray, shape_at) -> Posed:
         """The collider with local-to-world ``m`` ((4, 4), column vectors) and
@@ -152,7 +164,7 @@ class ColliderSource:
             raise ColliderFrameError(f"collider <{self.path}> has a non-finite transform at time "
                                      f"{t:g}{self._bad_op(t)}", path=self.path, time=t)
         to_g = self.scene.to_ground @ m
-        det = np.linalg.det(to_g[:3, :3])
+        det = _det3(to_g[:3, :3])
         if not math.isfinite(det) or abs(det) < 1e-300:
             raise ColliderFrameError(f"collider <{self.path}> has a singular (zero-scale) transform "
                                      f"at time {t:g}", path=self.path, time=t)
@@ -166,7 +178,11 @@ class ColliderSource:
             v, r = shape.vertices, to_g[:3, :3]
             # v @ I is v, exactly: a collider that is only moved (the usual
             # character under its SkelRoot) skips the product
-            posed.ground_vertices = (v if np.array_equal(r, _EYE3) else v @ r.T) + to_g[:3, 3]
+            rv = v if np.array_equal(r, _EYE3) else v @ r.T
+            gv = np.empty_like(rv)
+            for d in range(3):  # by column: numpy adds a (3,) row to (N, 3) slowly
+                np.add(rv[:, d], to_g[d, 3], out=gv[:, d])
+            posed.ground_vertices = gv
         return posed
 
     def _bad_op(self, t: float) -> str:
@@ -188,6 +204,12 @@ class ColliderSource:
                         return f": <{op.GetAttr().GetPath()}> = {_vec(arr)}"
             p = p.GetParent()
         return ""
+
+
+def _det3(m: np.ndarray) -> float:
+    """The determinant of a 3 x 3 matrix, for the singular-transform check."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def _vec(v) -> str:
