@@ -10,9 +10,12 @@ from pxr import Usd
 from usd_layered_ground.cli import main
 
 
-def _composed(path):
-    """{prim path: {attribute: [value at every frame]}} of every active prim under /LayeredGround."""
+def _composed(path, variant=None):
+    """{prim path: {attribute: [value at every frame]}} of every active prim under /LayeredGround,
+    with the ``holes`` variant ``variant`` selected (a bake of holes "both")."""
     st = Usd.Stage.Open(str(path))
+    if variant is not None:
+        st.GetPrimAtPath("/LayeredGround").GetVariantSet("holes").SetVariantSelection(variant)
     frames = range(int(st.GetStartTimeCode()), int(st.GetEndTimeCode()) + 1)
     out = {}
     for prim in Usd.PrimRange(st.GetPrimAtPath("/LayeredGround")):
@@ -62,3 +65,35 @@ def test_a_rebake_of_a_shot_holding_a_bake_composes_as_a_bake_of_the_clean_shot(
     assert main(["bake", str(inp), str(tmp_path / "clean.usdc"), *new]) == 0
     _same(_composed(tmp_path / "clean.usdc"), _composed(tmp_path / "again.usdc"))
     assert main(["validate", str(tmp_path / "again.usdc")]) == 0
+
+
+@pytest.mark.parametrize("old,new", [("both", "opacity"), ("both", "topology"), ("both", "both"),
+                                     ("topology", "opacity")])
+def test_a_rebake_over_an_earlier_bake_of_another_hole_form(sample, tmp_path, capsys, old, new):
+    """Every hole form over every other: each variant of the re-bake composes as
+    that variant of a bake of the clean shot."""
+    inp = sample("ball_drop")
+    first = tmp_path / "first.usdc"
+    assert main(["bake", str(inp), str(first), "--cell", "0.05", "--layers", "6", "--tile", "8",
+                 "--holes", old, "-qq"]) == 0
+    shot = tmp_path / "shot.usda"
+    shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{first.name}@]\n' + _HEAD)
+    args = ["--cell", "0.1", "--layers", "3", "--tile", "8", "--holes", new, "-qq"]
+    assert main(["bake", str(shot), str(tmp_path / "again.usdc"), *args]) == 0
+    assert main(["bake", str(inp), str(tmp_path / "clean.usdc"), *args]) == 0
+    for variant in (["opacity", "topology"] if new == "both" else [None]):
+        _same(_composed(tmp_path / "clean.usdc", variant), _composed(tmp_path / "again.usdc", variant))
+    assert main(["validate", str(tmp_path / "again.usdc")]) == 0
+
+
+def test_holes_both_refuses_to_override_an_earlier_bake_of_local_holes(sample, tmp_path, capsys):
+    inp = sample("ball_drop")
+    first = tmp_path / "first.usdc"
+    assert main(["bake", str(inp), str(first), "--cell", "0.1", "--layers", "3", "--tile", "8", "-qq"]) == 0
+    shot = tmp_path / "shot.usda"
+    shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{first.name}@]\n' + _HEAD)
+    capsys.readouterr()
+    assert main(["bake", str(shot), str(tmp_path / "again.usdc"), "--holes", "both", "-qq"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert len(err) == 1 and "holes = both cannot override" in err[0] and "'opacity'" in err[0]
+    assert not (tmp_path / "again.usdc").exists()

@@ -91,6 +91,8 @@ SCENARIOS = {
     "every-frame": ("ball_angle", "o.usdc", 5, {"save_every": 1}),
     "y-up-mesh-sand": ("y_up_mesh", "o.usdc", 7, {"preset": "sand", "cell": 5, "save_every": 3}),
     "surface-euclidean": ("ball_surface", "o.usdc", 20, {"ring_metric": "euclidean", "save_every": 6}),
+    "tunnel-holes-topology": ("ball_tunnel", "o.usdc", 40, {"holes": "topology", "save_every": 7}),
+    "tunnel-holes-both": ("ball_tunnel", "o.usda", 40, {"holes": "both", "save_every": 7}),
 }
 
 

@@ -142,9 +142,8 @@ def _tile_heights(bake: Bake, k: int, r: int, c: int, t: float) -> np.ndarray:
 
 
 def _tile_opacity(bake: Bake, k: int, r: int, c: int, t: float) -> np.ndarray:
-    """(fh, fw) float64 — displayOpacity of a tile's faces at t (1 where unauthored)."""
-    j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
-    return bake.tile_array(k, r, c, tokens.OPACITY, t, (j1 - j0, i1 - i0), 1.0)
+    """(fh, fw) float64 — the opacity of a tile's faces at t, in every hole form."""
+    return bake.tile_opacity(k, r, c, t)
 
 
 def layer_heights(bake: Bake, k: int, t: float) -> np.ndarray:

@@ -78,6 +78,8 @@ def add_parser(sub) -> None:
     for name, (metavar, typ) in flags.items():
         spec = next(s for s in SPECS if s.name == name)
         b.add_argument(f"--{name}", metavar=metavar, type=typ, help=spec.doc)
+    holes = next(s for s in SPECS if s.name == "holes")
+    b.add_argument("--holes", choices=holes.choices, help=holes.text + " Default: opacity.")
     b.add_argument("--collider-purpose", choices=PURPOSE_RULES, default="proxy-if-present",
                    help="which of a model's gprims collide: 'proxy-if-present' (default: its proxy "
                         "geometry when it ships any, else its render geometry) or 'render'; guide "
@@ -120,7 +122,7 @@ def run(a: argparse.Namespace) -> int:
     below = []
     if a.params:
         below.append((f"parameter file @{a.params}@", load_params_file(a.params)))
-    flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile")}
+    flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile", "holes")}
     above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
     if a.report:
         check_report_path(a.report, input=a.input, output=a.output)

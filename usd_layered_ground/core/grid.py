@@ -144,3 +144,20 @@ def rest_normals(rest: np.ndarray, du: float, dv: float) -> np.ndarray:
     n = np.stack([-dh_dx, -dh_dy, np.ones_like(rest)], axis=-1)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     return (n + 0.0).astype(np.float32)  # + 0.0 turns -0 into 0
+
+
+def quad_indices(fh: int, fw: int) -> np.ndarray:
+    """(fh * fw, 4) int32 — the vertex indices of a tile's quads, row by row,
+    counter-clockwise seen from above (the normal faces up)."""
+    j, i = np.meshgrid(np.arange(fh), np.arange(fw), indexing="ij")
+    v00 = (j * (fw + 1) + i).ravel()
+    return np.stack([v00, v00 + 1, v00 + fw + 2, v00 + fw + 1], axis=1).astype(np.int32)
+
+
+def faces_present(indices, fh: int, fw: int) -> np.ndarray:
+    """(fh, fw) bool — the faces a tile's faceVertexIndices (quads of
+    :func:`quad_indices`, some left out) still holds."""
+    out = np.zeros((fh, fw), dtype=bool)
+    idx = np.asarray(indices if indices is not None else [], dtype=np.int64).reshape(-1, 4)[:, 0]
+    out[idx // (fw + 1), idx % (fw + 1)] = True
+    return out

@@ -94,6 +94,14 @@ SPECS: tuple[Spec, ...] = (
     Spec("tile", "layeredGround:tileSize", "int", 32,
          "Faces along a tile's side; one UsdGeom.Mesh per layer per tile.",
          range=(4, 4096)),
+    Spec("holes", "layeredGround:holes", "str", "opacity",
+         "How a carved face is written. 'opacity': displayOpacity 0 and holeIndices, read "
+         "by the layers' materials (the smaller file); 'topology': the face is left out of "
+         "the tile's time-sampled faceVertexCounts and faceVertexIndices, so every client "
+         "shows the hole with no material and no transparency depth (Blender's Solid view, "
+         "Cycles at default bounces, game engines); 'both': a variant set 'holes' on "
+         "/LayeredGround with both forms, 'topology' selected.",
+         choices=("opacity", "topology", "both")),
     Spec("rest_surface", "layeredGround:restSurface", "str", "ground",
          "The surface the top layer rests on; layer k lies k spacings below it. 'ground': "
          "the ground mesh (flat if it is flat, else sampled by vertical rays); 'flat': a plane "
@@ -193,6 +201,7 @@ class Params:
     layers: int = 16
     spacing: float | str | None = None
     tile: int = 32
+    holes: str = "opacity"
     rest_surface: str = "ground"
     rest_mesh: str = ""
     rest_height_field: str = ""

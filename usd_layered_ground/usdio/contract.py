@@ -8,6 +8,8 @@ What a bake writes (README, "The output"), by name::
             Tile_RRR_CCC                rest_tile_path(r, c)
         Layer_NNN                       layer_path(k): inherits Rest, layer_offset(k) down
             Tile_RRR_CCC                tile_path(k, r, c): an over once the tile changes
+    /LayeredGround{holes=FORM}Layer_NNN/Tile_RRR_CCC   holes "both" (v3): a form's hole
+                                        attributes, variant_tile_path(form, k, r, c)
     /LayeredGroundResume                RESUME_PATH: a partial file's resume record only
 
 Names are formatted and parsed here and nowhere else (:func:`layer_name`,
@@ -20,7 +22,9 @@ Versions. :data:`CONTRACT_VERSION` is what a bake writes today; every change
 to what a bake writes bumps it and is described in the README in the same
 change. :data:`READ_VERSIONS` are those :func:`open_bake` reads: v1 held every
 tile in every layer, with no rest class; v2 holds tiles at rest once, in
-``Rest``.
+``Rest``; v3 adds the ``holes`` forms (:data:`HOLE_FORMS`): carved faces left
+out of a tile's topology, or both forms in a variant set. A v3 bake of the
+opacity form is laid out as a v2 bake.
 
 Reading. :func:`open_bake` opens a bake's root layer alone with Sdf, without
 composing the input it sublayers (no warnings when the input has moved away,
@@ -41,16 +45,28 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Sdf
 
-from ..core.grid import Grid
+from ..core.grid import Grid, faces_present
 from ..core.rule_params import max_height
 from ..errors import InputError
 from . import tokens
 from .stage_files import open_layer
 
 #: Version of the output contract a bake writes (customData layeredGround:contractVersion).
-CONTRACT_VERSION = 2
+CONTRACT_VERSION = 3
 #: Contract versions :func:`open_bake` reads.
-READ_VERSIONS = (1, 2)
+READ_VERSIONS = (1, 2, 3)
+
+#: The ``layeredGround:holes`` forms (v3), and the variant set of form "both"
+#: (whose layers specialize Rest: an inherited class beats a variant's opinion).
+HOLE_FORMS = ("opacity", "topology", "both")
+HOLES_VARIANT_SET = "holes"
+#: The variants of HOLES_VARIANT_SET; the first is selected.
+HOLES_VARIANTS = ("topology", "opacity")
+#: The time-sampled tile attributes of each form: what a carved face changes.
+#: A tile of the topology form also holds a constant displayOpacity of 1 (its
+#: faces are all opaque, and a uniform primvar would need one per face).
+FORM_ATTRS = {"opacity": (tokens.OPACITY, tokens.HOLES),
+              "topology": (tokens.COUNTS, tokens.INDICES)}
 
 # --- names and paths -------------------------------------------------------------------
 GROUND_PATH = "/LayeredGround"
@@ -106,6 +122,21 @@ def tile_path(k: int, r: int, c: int) -> str:
 
 def rest_tile_path(r: int, c: int) -> str:
     return f"{REST_PATH}/{tile_name(r, c)}"
+
+
+def variant_tile_path(form: str, k: int, r: int, c: int) -> str:
+    """Tile (r, c) of layer k inside the ``holes`` variant ``form`` (holes "both")."""
+    return f"{GROUND_PATH}{{{HOLES_VARIANT_SET}={form}}}{_LAYER.format(k)}/{_TILE.format(r, c)}"
+
+
+def form_tile_path(holes: str, k: int, r: int, c: int, name: str) -> str:
+    """Where a bake of hole form ``holes`` authors attribute ``name`` of tile (r, c) of
+    layer k: in a variant for the hole attributes of form "both", else in the layer."""
+    if holes == "both":
+        for form in HOLES_VARIANTS:
+            if name in FORM_ATTRS[form]:
+                return variant_tile_path(form, k, r, c)
+    return tile_path(k, r, c)
 
 
 def material_path(k: int) -> str:
@@ -184,6 +215,8 @@ class Bake:
     meters_per_unit: float | None
     tool_version: str | None
     ground_prim: str | None
+    #: the hole form (HOLE_FORMS): "opacity" for v1 and v2
+    holes: str = "opacity"
 
     @property
     def layers(self) -> int:
@@ -207,7 +240,7 @@ class Bake:
     def tile_attr(self, k: int, r: int, c: int, name: str) -> Sdf.Path:
         """The attribute of tile (r, c) of layer k that holds its value: the layer's
         own when it was ever authored there, else the rest class's."""
-        own = Sdf.Path(tile_path(k, r, c)).AppendProperty(name)
+        own = Sdf.Path(form_tile_path(self.holes, k, r, c, name)).AppendProperty(name)
         if not self.has_rest or self.layer.GetAttributeAtPath(own) is not None:
             return own
         return Sdf.Path(rest_tile_path(r, c)).AppendProperty(name)
@@ -258,6 +291,15 @@ class Bake:
                              f"expected {shape[0] * shape[1]}")
         return arr.reshape(shape)
 
+    def tile_opacity(self, k: int, r: int, c: int, t: float) -> np.ndarray:
+        """(fh, fw) float64 — tile (r, c)'s face opacity in layer k at t, in every hole form:
+        displayOpacity (1 where unauthored), or 1 where its topology holds the face, else 0."""
+        j0, j1, i0, i1 = self.grid.tile_faces(r, c)
+        if self.holes == "topology":
+            idx = self.value_at(self.tile_attr(k, r, c, tokens.INDICES), t)
+            return faces_present(idx, j1 - j0, i1 - i0).astype(np.float64)
+        return self.tile_array(k, r, c, tokens.OPACITY, t, (j1 - j0, i1 - i0), 1.0)
+
     def layer_offset(self, k: int) -> float:
         """Height of layer k's frame above the ground's, as authored: its translate
         along the up axis."""
@@ -276,15 +318,23 @@ class Bake:
 
     def tile_specs(self, k: int) -> list[tuple[int, int, Sdf.PrimSpec]]:
         """(r, c, spec) of every tile layer k holds a spec of (v1: all; v2: those that changed)."""
-        spec = self.layer.GetPrimAtPath(layer_path(k))
-        return [(*rc, child) for child in spec.nameChildren if (rc := parse_tile_name(child.name))]
+        return self._tiles_under(layer_path(k))
+
+    def hole_specs(self, k: int) -> list[tuple[int, int, Sdf.PrimSpec]]:
+        """(r, c, spec) of every tile spec of layer k that holds hole attributes:
+        the layer's own, or the opacity variant's (holes "both")."""
+        if self.holes != "both":
+            return self.tile_specs(k)
+        return self._tiles_under(variant_tile_path("opacity", k, 0, 0).rsplit("/", 1)[0])
 
     def rest_specs(self) -> list[tuple[int, int, Sdf.PrimSpec]]:
         """(r, c, spec) of every tile of the rest class (empty for v1)."""
-        spec = self.layer.GetPrimAtPath(REST_PATH)
-        if spec is None:
-            return []
-        return [(*rc, child) for child in spec.nameChildren if (rc := parse_tile_name(child.name))]
+        return self._tiles_under(REST_PATH)
+
+    def _tiles_under(self, path: str) -> list[tuple[int, int, Sdf.PrimSpec]]:
+        spec = self.layer.GetPrimAtPath(path)
+        kids = spec.nameChildren if spec is not None else []
+        return [(*rc, child) for child in kids if (rc := parse_tile_name(child.name))]
 
 
 def open_bake(path: str | os.PathLike) -> Bake:
@@ -333,6 +383,9 @@ def read_bake(layer: Sdf.Layer, path: str) -> Bake:
                 has_rest=REST_NAME in names,
                 meters_per_unit=float(root.GetInfo("metersPerUnit")) if root.HasInfo("metersPerUnit") else None,
                 tool_version=data.get(TOOL_VERSION), ground_prim=data.get(GROUND_PRIM))
+    bake.holes = str(_authored(layer, param_attr("holes")) or "opacity")
+    if bake.holes not in HOLE_FORMS:
+        raise not_a_bake(path, f"its {param_attr('holes')} is {bake.holes!r}, not one of {', '.join(HOLE_FORMS)}")
     first = rest_tile_path(0, 0) if bake.has_rest else tile_path(0, 0, 0)
     if layer.GetPrimAtPath(first) is None:
         raise not_a_bake(path, f"it has no tile meshes (no <{first}>)")

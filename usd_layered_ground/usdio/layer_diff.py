@@ -70,6 +70,7 @@ class _Comparer:
         if pa.path != Sdf.Path.absoluteRootPath:
             self.metadata(pa, pb, str(pa.path))
             self.properties(pa, pb)
+            self.variants(pa, pb)
         ca, cb = pa.nameChildren, pb.nameChildren
         names_a = list(ca.keys())
         set_a = set(names_a)
@@ -83,6 +84,20 @@ class _Comparer:
         for name in names_b:
             if name not in set_a:
                 self.add(f"<{cb[name].path}>: prim only in B")
+
+    def variants(self, pa: Sdf.PrimSpec, pb: Sdf.PrimSpec) -> None:
+        """Every variant of every variant set, compared as prims."""
+        sets_a, sets_b = pa.variantSets, pb.variantSets
+        for name in list(sets_a.keys()) + [n for n in sets_b.keys() if n not in sets_a]:
+            va = sets_a[name].variants if name in sets_a else {}
+            vb = sets_b[name].variants if name in sets_b else {}
+            for v in list(va.keys()) + [n for n in vb.keys() if n not in va]:
+                if v not in vb:
+                    self.add(f"<{va[v].primSpec.path}>: variant only in A")
+                elif v not in va:
+                    self.add(f"<{vb[v].primSpec.path}>: variant only in B")
+                else:
+                    self.prim(va[v].primSpec, vb[v].primSpec)
 
     def properties(self, pa: Sdf.PrimSpec, pb: Sdf.PrimSpec) -> None:
         props_a, props_b = pa.properties, pb.properties

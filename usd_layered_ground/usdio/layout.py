@@ -17,7 +17,7 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from ..version import __version__
-from ..core.grid import Grid, column_bounds
+from ..core.grid import Grid, column_bounds, quad_indices
 from ..core.state import NORMALS, OPACITY, POINTS, GroundState
 from ..errors import WriteError, tf_reason
 from ..params import Params
@@ -47,6 +47,8 @@ class LayerStack:
         self.state = state
         self.params = params
         self.frames = frames
+        #: how carved faces are written (contract.HOLE_FORMS)
+        self.holes = getattr(params, "holes", "opacity")
         self.crate = self.out.suffix.lower() in (".usdc", ".usd")
         self._R = scene.from_ground[:3, :3]  # ground -> stage rotation
         self.stage: Usd.Stage | None = None
@@ -96,9 +98,12 @@ class LayerStack:
         stage.SetDefaultPrim(ground.GetPrim())
         self._author_params(ground.GetPrim())
         UsdGeom.Scope.Define(stage, C.LOOKS_PATH)
-        # The input's own ground mesh coincides with the top layer: hide it.
-        over = stage.OverridePrim(self.scene.ground.path)
-        UsdGeom.Imageable(over).CreateVisibilityAttr().Set(UsdGeom.Tokens.invisible)
+        # The input's own ground mesh coincides with the top layer: hidden, and
+        # a guide, which Hydra, Houdini and Blender's importer leave out by
+        # default. Not deactivated: a re-bake of this bake still finds it.
+        over = UsdGeom.Imageable(stage.OverridePrim(self.scene.ground.path))
+        over.CreateVisibilityAttr().Set(UsdGeom.Tokens.invisible)
+        over.CreatePurposeAttr().Set(UsdGeom.Tokens.guide)
         self.layer = layer
         g = self.grid
         # The layers first, while the class they inherit is still empty: each
@@ -116,17 +121,35 @@ class LayerStack:
             for r in range(g.tiles_v):
                 for c in range(g.tiles_u):
                     self._define_rest_tile(r, c)
+            if self.holes == "both":
+                self._define_hole_variants(ground_spec)
         self._layer_specs = [layer.GetPrimAtPath(C.layer_path(k)) for k in range(g.layers)]
         rel = os.path.relpath(os.path.abspath(self.scene.path), os.path.abspath(self.out.parent))
         layer.subLayerPaths.append(Path(rel).as_posix())
         earlier = self.scene.stage.GetPrimAtPath(C.GROUND_PATH)
         if earlier:
-            override_earlier_bake(layer, earlier, self.grid)
+            override_earlier_bake(layer, earlier, self.grid, self.holes)
+
+    def _define_hole_variants(self, ground_spec: Sdf.PrimSpec) -> None:
+        """Holes "both": the variant set ``holes`` on /LayeredGround, one variant
+        per form with an over of every layer, its first variant selected."""
+        vset = Sdf.VariantSetSpec(ground_spec, C.HOLES_VARIANT_SET)
+        for form in C.HOLES_VARIANTS:
+            variant = Sdf.VariantSpec(vset, form)
+            for k in range(self.grid.layers):
+                Sdf.PrimSpec(variant.primSpec, C.layer_name(k), Sdf.SpecifierOver)
+        ground_spec.variantSetNameList.prependedItems.append(C.HOLES_VARIANT_SET)
+        ground_spec.variantSelections[C.HOLES_VARIANT_SET] = C.HOLES_VARIANTS[0]
 
     def _define_layer(self, stage: Usd.Stage, k: int) -> None:
-        """Layer k: an Xform that inherits the rest tiles, k spacings down, with its material."""
+        """Layer k: an Xform that inherits the rest tiles (specializes them, for
+        holes "both", so that the variants' opinions are the stronger), k
+        spacings down, with its material."""
         prim = UsdGeom.Xform.Define(stage, C.layer_path(k)).GetPrim()
-        prim.GetInherits().AddInherit(Sdf.Path(C.REST_PATH))
+        if self.holes == "both":
+            prim.GetSpecializes().AddSpecialize(Sdf.Path(C.REST_PATH))
+        else:
+            prim.GetInherits().AddInherit(Sdf.Path(C.REST_PATH))
         if k:
             down = self._R @ np.array([0.0, 0.0, -k * self.grid.spacing])
             UsdGeom.Xformable(prim).AddTranslateOp().Set(Gf.Vec3d(*down.tolist()))
@@ -189,10 +212,7 @@ class LayerStack:
     def _topo(self, fh: int, fw: int) -> tuple[Vt.IntArray, Vt.IntArray]:
         got = self._topology.get((fh, fw))
         if got is None:
-            j, i = np.meshgrid(np.arange(fh), np.arange(fw), indexing="ij")
-            v00 = (j * (fw + 1) + i).ravel()
-            # Counter-clockwise seen from above: the normal faces up.
-            idx = np.stack([v00, v00 + 1, v00 + fw + 2, v00 + fw + 1], axis=1).astype(np.int32)
+            idx = quad_indices(fh, fw)
             got = (Vt.IntArray.FromNumpy(np.full(fh * fw, 4, np.int32)), Vt.IntArray.FromNumpy(idx.ravel()))
             self._topology[(fh, fw)] = got
         return got
@@ -300,7 +320,7 @@ class LayerStack:
         return (n @ self._R.T.astype(np.float32)).astype(np.float32)
 
 
-def override_earlier_bake(layer: Sdf.Layer, earlier: Usd.Prim, grid: Grid) -> None:
+def override_earlier_bake(layer: Sdf.Layer, earlier: Usd.Prim, grid: Grid, holes: str = "opacity") -> None:
     """Make an earlier bake that the input composes at ``/LayeredGround`` show
     nothing through this bake's layer.
 
@@ -308,8 +328,12 @@ def override_earlier_bake(layer: Sdf.Layer, earlier: Usd.Prim, grid: Grid) -> No
     every attribute it authored on a tile of this grid gets a default here,
     the rest value, which this layer's own samples override where the tile
     changes; every other attribute it authored that this layer does not is
-    blocked; every prim of it that this layout lacks is deactivated.
+    blocked; every prim of it that this layout lacks is deactivated. For holes
+    "both", the hole attributes get their rest defaults in each variant instead
+    (a local opinion would hide this bake's own variants; the earlier bake is
+    of holes "both" too, :func:`.read.read_input` checks).
     """
+    hole_names = {n for names in C.FORM_ATTRS.values() for n in names} | {tokens.OPACITY}
     with Sdf.ChangeBlock():
         for prim in Usd.PrimRange(earlier):
             path = prim.GetPath()
@@ -323,13 +347,35 @@ def override_earlier_bake(layer: Sdf.Layer, earlier: Usd.Prim, grid: Grid) -> No
                 Sdf.CreatePrimInLayer(layer, path).SetInfo("active", False)
                 continue
             spec = spec or Sdf.CreatePrimInLayer(layer, path)
+            in_variants = holes == "both" and rest is not None
+            if in_variants:
+                k = C.parse_layer_name(path.GetParentPath().name)
+                r, c = C.parse_tile_name(path.name)
+                for form in C.HOLES_VARIANTS:
+                    vspec = Sdf.CreatePrimInLayer(layer, C.variant_tile_path(form, k, r, c))
+                    for name in set(C.FORM_ATTRS[form]) | {tokens.OPACITY}:
+                        if vspec.attributes.get(name) is None:
+                            _rest_default(vspec, layer.GetAttributeAtPath(rest.AppendProperty(name)))
             for attr in prim.GetAuthoredAttributes():
                 name = attr.GetName()
-                if spec.attributes.get(name) is not None:
+                if spec.attributes.get(name) is not None or in_variants and name in hole_names:
                     continue
-                a = Sdf.AttributeSpec(spec, name, attr.GetTypeName(), attr.GetVariability())
                 value = None if rest is None else layer.GetAttributeAtPath(rest.AppendProperty(name))
-                a.default = value.default if value is not None and value.default is not None else Sdf.ValueBlock()
+                if value is not None and value.default is not None:
+                    _rest_default(spec, value)
+                else:
+                    a = Sdf.AttributeSpec(spec, name, attr.GetTypeName(), attr.GetVariability())
+                    a.default = Sdf.ValueBlock()
+
+
+def _rest_default(spec: Sdf.PrimSpec, rest: Sdf.AttributeSpec) -> None:
+    """An attribute of ``spec`` with the rest class attribute's type, default and
+    interpolation: an earlier bake's opinions on it (a constant displayOpacity
+    of holes "topology") do not show through."""
+    a = Sdf.AttributeSpec(spec, rest.name, rest.typeName, rest.variability)
+    a.default = rest.default
+    if rest.HasInfo("interpolation"):
+        a.SetInfo("interpolation", rest.GetInfo("interpolation"))
 
 
 def _rest_tile(path: Sdf.Path, grid: Grid) -> Sdf.Path | None:

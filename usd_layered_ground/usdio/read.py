@@ -21,6 +21,7 @@ from ..params import Params, ParamSources, replace, resolve, where
 from . import parameters as param_io
 from . import scene as scene_io
 from .colliders import ColliderSource, find_colliders
+from . import tokens
 from .contract import GROUND_PATH
 from .stage_files import open_stage
 
@@ -84,8 +85,25 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
         if used != params.spacing:
             params = replace(params, spacing=used)
             grid = dataclasses.replace(grid, spacing=used)
+    _check_holes_over_an_earlier_bake(scene.stage, scene.path, params.holes)
     found = find_colliders(scene, colliders, times, layer_volume(scene.ground, grid), purpose=purpose)
     return BakeInput(scene, times, merged, params, grid, found)
+
+
+def _check_holes_over_an_earlier_bake(stage, path: str, holes: str) -> None:
+    """A bake of holes "both" writes its hole attributes in variants, and every
+    local opinion is stronger than a variant's: it cannot override an earlier
+    bake the shot composes whose hole attributes are local (any form but "both")."""
+    prim = stage.GetPrimAtPath(GROUND_PATH)
+    if holes != "both" or not prim:
+        return
+    attr = prim.GetAttribute(f"{tokens.NAMESPACE}:holes")
+    earlier = str(attr.Get()) if attr and attr.HasAuthoredValue() else "opacity"
+    if earlier != "both":
+        raise ParameterError(f"holes = both cannot override the earlier bake that @{path}@ holds at "
+                             f"<{GROUND_PATH}>: its holes are '{earlier}', written as local opinions, "
+                             f"which are stronger than any variant; bake the clean shot, or bake "
+                             f"with holes opacity or topology")
 
 
 def _warn_of_an_earlier_bake(stage, path: str) -> None:

@@ -174,9 +174,15 @@ def triangulate(prim: Usd.Prim, t: float) -> np.ndarray:
     return tri
 
 
-def _ground_candidates(scene: Scene, t: float) -> list[tuple[Usd.Prim, tuple]]:
+#: Purposes a ground's extent is computed with: a bake makes the input's ground
+#: a guide (out of every client's way), and a re-bake of the bake still finds it.
+_GROUND_PURPOSES = [UsdGeom.Tokens.default_, UsdGeom.Tokens.render, UsdGeom.Tokens.guide]
+
+
+def _ground_candidates(scene: Scene, t: float, *, guides: bool = False) -> list[tuple[Usd.Prim, tuple]]:
+    """Static meshes lying flat across the up axis; guide meshes only with ``guides``."""
     out = []
-    cache = UsdGeom.BBoxCache(t, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
+    cache = UsdGeom.BBoxCache(t, _GROUND_PURPOSES if guides else _GROUND_PURPOSES[:2])
     for prim in scene.stage.Traverse():
         if not prim.IsA(UsdGeom.Mesh) or str(prim.GetPath()).startswith(contract.GROUND_PATH + "/"):
             continue
@@ -231,7 +237,7 @@ def find_ground(scene: Scene, ground: str | None) -> GroundSpec:
             raise SceneError(f"{what} is a {prim.GetTypeName() or 'typeless prim'}, not a Mesh")
         if not _mesh_static(prim):
             raise SceneError(f"{what} is animated; the ground must be static")
-        cache = UsdGeom.BBoxCache(t, [UsdGeom.Tokens.default_, UsdGeom.Tokens.render])
+        cache = UsdGeom.BBoxCache(t, _GROUND_PURPOSES)
         rng = cache.ComputeWorldBound(prim).ComputeAlignedRange()
         if rng.IsEmpty():
             raise SceneError(f"{what} has an empty extent")
@@ -239,7 +245,7 @@ def find_ground(scene: Scene, ground: str | None) -> GroundSpec:
         if min(hi[0] - lo[0], hi[1] - lo[1]) <= 0:
             raise SceneError(f"{what} has no area across the {scene.up_axis} up axis")
     else:
-        cands = _ground_candidates(scene, t)
+        cands = _ground_candidates(scene, t) or _ground_candidates(scene, t, guides=True)
         if not cands:
             raise SceneError(
                 f"no ground found in @{scene.path}@: no static Mesh lies flat across the "

@@ -46,14 +46,20 @@ def face_count(bake: Bake) -> int:
 
 def carved_per_frame(bake: Bake, frames: np.ndarray) -> np.ndarray:
     """(F,) int64 — total ``len(holeIndices)`` over every tile of every layer at each
-    of ``frames``: the faces carved so far. Tiles at rest have no spec in their layer,
-    and no holes."""
+    of ``frames`` (holes "topology": the faces its faceVertexCounts leaves out):
+    the faces carved so far. Tiles at rest have no spec in their layer, and no holes."""
     carved = np.zeros(frames.shape, np.int64)
+    topology = bake.holes == "topology"
     for k in range(bake.layers):
-        for _, _, tile in bake.tile_specs(k):
-            holes = tile.attributes.get(tokens.HOLES)
-            if holes is not None:
-                carved += _holes_at(bake.layer, holes, frames)
+        for r, c, tile in bake.hole_specs(k):
+            attr = tile.attributes.get(tokens.COUNTS if topology else tokens.HOLES)
+            if attr is None:
+                continue
+            n = _holes_at(bake.layer, attr, frames)
+            if topology:
+                j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
+                n = (j1 - j0) * (i1 - i0) - n
+            carved += n
     return carved
 
 

@@ -6,10 +6,11 @@ validators), on every tile mesh ``</LayeredGround/Layer_NNN/Tile_RRR_CCC>`` and
 at every authored time sample:
 
 - ``layeredGround:PrimvarLengths``: ``primvars:displayOpacity`` is uniform
-  (one value per face), ``primvars:normals`` and ``primvars:st`` are vertex
+  (one value per face), or constant ``[1]`` (holes "topology"), ``primvars:normals`` and ``primvars:st`` are vertex
   (one value per point);
 - ``layeredGround:Topology``: ``faceVertexIndices`` lie in ``[0, points)``
-  and number ``sum(faceVertexCounts)``;
+  and number ``sum(faceVertexCounts)``, and the faces are the tile's grid
+  quads in order, some perhaps left out (holes "topology");
 - ``layeredGround:HoleIndices``: ``holeIndices`` are sorted ascending,
   unique, in ``[0, faces)``, and exactly the faces whose ``displayOpacity``
   is 0 (both evaluated at every time either has a sample);
@@ -149,6 +150,14 @@ def check_primvar_lengths(tile: Tile) -> Iterator[Problem]:
             continue
         primvar = UsdGeom.Primvar(attr)
         interp = primvar.GetInterpolation()
+        if name == tokens.OPACITY and interp == UsdGeom.Tokens.constant:
+            # holes "topology": carved faces are left out, every face kept is opaque
+            for t in tile.times(name):
+                v = tile.get(name, t)
+                if v is not None and (len(v) != 1 or v[0] != 1):
+                    yield name, t, (f"a constant displayOpacity must be [1] (the topology form: "
+                                    f"every face kept is opaque), not {len(v)} value(s)")
+            continue
         if interp != wanted:
             yield name, None, f"interpolation is {interp}, the contract requires {wanted}"
             continue
@@ -187,6 +196,29 @@ def check_topology(tile: Tile) -> Iterator[Problem]:
                 i, more = _first(bad)
                 yield "faceVertexIndices", t, (f"index {int(idx[i])} at position {i} is out of range "
                                                 f"[0, {len(pts)}){more}")
+                continue
+        yield from _grid_quads(idx, counts, t)
+
+
+def _grid_quads(idx: np.ndarray, counts: np.ndarray, t) -> Iterator[Problem]:
+    """Faces that are the tile's grid quads, in grid order, some perhaps left
+    out (holes "topology"): each [a, a + 1, a + w + 2, a + w + 1] for one row
+    width w, with a ascending."""
+    if len(counts) == 0 or len(idx) != int(counts.sum()):
+        return
+    bad = np.flatnonzero(counts != 4)
+    if bad.size:
+        i, more = _first(bad)
+        yield "faceVertexCounts", t, f"face {i} has {int(counts[i])} vertices; every tile face is a quad{more}"
+        return
+    q = idx.reshape(-1, 4).astype(np.int64)
+    w = int(np.median(q[:, 2] - q[:, 0])) - 2  # the row width most faces agree on
+    want = q[:, :1] + np.array([0, 1, w + 2, w + 1])
+    off = np.flatnonzero(np.any(q != want, axis=1) | np.r_[False, np.diff(q[:, 0]) <= 0])
+    if off.size:
+        i, more = _first(off)
+        yield "faceVertexIndices", t, (f"face {i} ({', '.join(map(str, q[i]))}) is not the next quad of "
+                                        f"the tile's grid{more}")
 
 
 def check_hole_indices(tile: Tile) -> Iterator[Problem]:

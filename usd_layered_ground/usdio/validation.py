@@ -15,7 +15,8 @@ import threading
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
-from pxr import Tf, Usd, UsdGeom, UsdValidation
+import numpy as np
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation
 
 from . import contract, tokens
 from .stage_files import open_stage
@@ -120,6 +121,29 @@ def validate_stage(stage: Usd.Stage) -> ValidationReport:
     return report
 
 
+def hole_forms_agree(bake: contract.Bake):
+    """Problems where a bake of holes "both" carves other faces in its two
+    variants: at every sample time of either, the topology variant's faces are
+    those of non-zero opacity in the opacity variant."""
+    layer, g = bake.layer, bake.grid
+    for k in range(g.layers):
+        for r, c in bake.tiles():
+            topo = Sdf.Path(contract.variant_tile_path("topology", k, r, c)).AppendProperty(tokens.INDICES)
+            opac = Sdf.Path(contract.variant_tile_path("opacity", k, r, c)).AppendProperty(tokens.OPACITY)
+            times = sorted(set(layer.ListTimeSamplesForPath(topo)) | set(layer.ListTimeSamplesForPath(opac)))
+            j0, j1, i0, i1 = g.tile_faces(r, c)
+            for t in times:
+                kept = contract.faces_present(bake.value_at(bake.tile_attr(k, r, c, tokens.INDICES), t),
+                                              j1 - j0, i1 - i0)
+                opaque = bake.tile_array(k, r, c, tokens.OPACITY, t, (j1 - j0, i1 - i0), 1.0) > 0
+                if not np.array_equal(kept, opaque):
+                    f = int(np.flatnonzero((kept != opaque).ravel())[0])
+                    yield (f"<{contract.tile_path(k, r, c)}> at t={t:g}: face {f} is "
+                           f"{'kept' if kept.ravel()[f] else 'left out'} in variant holes=topology but "
+                           f"{'opaque' if opaque.ravel()[f] else 'carved'} in variant holes=opacity")
+                    break
+
+
 def validate_path(path: str | os.PathLike) -> ValidationReport:
     """Open a bake, composed, and validate it.
 
@@ -129,8 +153,19 @@ def validate_path(path: str | os.PathLike) -> ValidationReport:
     path = os.fspath(path)
     with Tf.DiagnosticTrap() as trap:
         stage = open_stage(path)
-        contract.read_bake(stage.GetRootLayer(), path)
+        bake = contract.read_bake(stage.GetRootLayer(), path)
         report = validate_stage(stage)
+        if bake.holes == "both":
+            # the other variant too, and the two forms carve the same faces
+            ground = stage.GetPrimAtPath(contract.GROUND_PATH)
+            with Usd.EditContext(stage, stage.GetSessionLayer()):
+                for form in contract.HOLES_VARIANTS[1:]:
+                    ground.GetVariantSet(contract.HOLES_VARIANT_SET).SetVariantSelection(form)
+                    other = validate_stage(stage)
+                    report.problems += [f"{p} (variant {contract.HOLES_VARIANT_SET}={form})"
+                                        for p in other.problems]
+                    report.warnings += [w for w in other.warnings if w not in report.warnings]
+            report.problems += list(hole_forms_agree(bake))
         # USD's own warnings (an unresolved sublayer, ...) repeat what the
         # composition and reference validators report as problems; drop them
         # rather than let them reach stderr as multi-line C++ diagnostics.

@@ -1,4 +1,4 @@
-"""Writing the layer stack's samples: the USD output contract v2 (see README).
+"""Writing the layer stack's samples: the USD output contract v3 (see README).
 
 The output layer sublayers the input by a relative path. Under
 ``/LayeredGround``, the class ``Rest`` holds every tile's rest state once,
@@ -34,7 +34,7 @@ from typing import Iterator
 import numpy as np
 from pxr import Sdf, Tf, Vt
 
-from ..core.grid import column_bounds
+from ..core.grid import column_bounds, faces_present, quad_indices
 from ..core.state import NORMALS, OPACITY, POINTS
 from ..errors import ResumeError, WriteError, tf_reason
 from . import partial as partial_io
@@ -69,17 +69,53 @@ class TileState:
 class Writer(LayerStack):
     """Authors the layered ground into a new layer, frame by frame."""
 
-    #: What each kind of state writes: (state kind, [(key, attribute, type)]).
+    #: What each kind of state writes: (state kind, [(key, attribute, type)]);
+    #: what OPACITY writes follows the hole form (:data:`_HOLE_ATTRS`).
     _KIND_ATTRS = {
-        OPACITY: ((OPACITY, tokens.OPACITY, Sdf.ValueTypeNames.FloatArray),
-                  ("holes", tokens.HOLES, Sdf.ValueTypeNames.IntArray)),
         NORMALS: ((NORMALS, tokens.NORMALS, Sdf.ValueTypeNames.Normal3fArray),),
         POINTS: ((POINTS, tokens.POINTS, Sdf.ValueTypeNames.Point3fArray),
                  ("extent", tokens.EXTENT, Sdf.ValueTypeNames.Float3Array)),
     }
+    _HOLE_ATTRS = {
+        "opacity": ((OPACITY, tokens.OPACITY, Sdf.ValueTypeNames.FloatArray),
+                    ("holes", tokens.HOLES, Sdf.ValueTypeNames.IntArray)),
+        "topology": (("counts", tokens.COUNTS, Sdf.ValueTypeNames.IntArray),
+                     ("indices", tokens.INDICES, Sdf.ValueTypeNames.IntArray)),
+    }
+
+    def kind_attrs(self, kind: str) -> tuple:
+        """The (key, attribute, type) a state kind writes in this bake's hole form."""
+        if kind != OPACITY:
+            return self._KIND_ATTRS[kind]
+        if self.holes == "both":
+            return self._HOLE_ATTRS["opacity"] + self._HOLE_ATTRS["topology"]
+        return self._HOLE_ATTRS[self.holes]
+
+    def _tile_spec(self, paths: dict, key: tuple[int, int, int], prop: str) -> Sdf.PrimSpec:
+        """The spec of tile ``key`` that holds attribute ``prop``: its ``over`` in
+        its layer, or in a ``holes`` variant (holes "both"), made when missing
+        (an earlier bake's tile may have one here already). A tile spec of the
+        topology form holds a constant displayOpacity of 1 as well."""
+        k, r, c = key
+        where = C.form_tile_path(self.holes, k, r, c, prop)
+        spec = paths.get(where)
+        if spec is None:
+            spec = self.layer.GetPrimAtPath(where)
+            if spec is None:
+                spec = (Sdf.PrimSpec(self._layer_specs[k], C.tile_name(r, c), Sdf.SpecifierOver)
+                        if where == C.tile_path(k, r, c) else Sdf.CreatePrimInLayer(self.layer, where))
+            paths[where] = spec
+        if prop == tokens.COUNTS:
+            # (a re-bake may have given it the rest value already, to override an earlier bake)
+            a = spec.attributes.get(tokens.OPACITY) or \
+                Sdf.AttributeSpec(spec, tokens.OPACITY, Sdf.ValueTypeNames.FloatArray)
+            if not (a.HasInfo("interpolation") and a.GetInfo("interpolation") == "constant"):
+                a.SetInfo("interpolation", "constant")
+                a.default = Vt.FloatArray([1.0])
+        return spec
 
     def _start_kind(self, key: tuple[int, int, int], kind: str, t: float) -> dict[str, Sdf.Path]:
-        """Make sure the tile's attributes of ``kind`` exist in its layer, ready for a sample at t.
+        """Make sure the tile's attributes of ``kind`` exist, ready for a sample at t.
 
         A tile's first change makes an ``over`` of it in its layer. An attribute
         sampled for the first time after the first frame gets a *rest key* at
@@ -89,22 +125,20 @@ class Writer(LayerStack):
         """
         paths = self._attrs.get(key)
         k, r, c = key
-        if paths is None:  # (an earlier bake's tile may have an over here already)
-            spec = self.layer.GetPrimAtPath(C.tile_path(k, r, c)) or \
-                Sdf.PrimSpec(self._layer_specs[k], C.tile_name(r, c), Sdf.SpecifierOver)
-            paths = self._attrs[key] = {"spec": spec}
+        if paths is None:
+            paths = self._attrs[key] = {}
         if self._last[kind][key] == -np.inf:
-            spec = paths["spec"]
             rest = C.rest_tile_path(r, c)
-            for name, prop, typ in self._KIND_ATTRS[kind]:
+            for name, prop, typ in self.kind_attrs(kind):
+                spec = self._tile_spec(paths, key, prop)
                 if spec.attributes.get(prop) is None:
                     Sdf.AttributeSpec(spec, prop, typ)
                 paths[name] = spec.path.AppendProperty(prop)
                 if t > self.frames[0]:
                     self._set(paths[name], self.layer.GetAttributeAtPath(f"{rest}.{prop}").default, t - 1)
         elif self._last[kind][key] < t - 1:
-            for name, _, _ in self._KIND_ATTRS[kind]:
-                if name != "holes":  # int arrays hold without a held key
+            for name, _, typ in self.kind_attrs(kind):
+                if typ != Sdf.ValueTypeNames.IntArray:  # int arrays hold without a held key
                     self._set(paths[name], self.layer.QueryTimeSample(paths[name], self._last[kind][key]), t - 1)
         self._last[kind][key] = t
         return paths
@@ -124,13 +158,24 @@ class Writer(LayerStack):
                     attrs = self._start_kind(key, OPACITY, t)
                     j0, j1, i0, i1 = g.tile_faces(r, c)
                     op = self.state.opacity[k, j0:j1, i0:i1].ravel()
-                    if op.min() == 255:
-                        opacity, holes = self._shared_opaque(len(op))
-                    else:
-                        opacity = Vt.FloatArray.FromNumpy(_OPACITY_LUT[op])
-                        holes = Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32))
-                    self._set(attrs[OPACITY], opacity, t)
-                    self._set(attrs["holes"], holes, t)
+                    whole = op.min() == 255
+                    if self.holes != "topology":
+                        if whole:
+                            opacity, holes = self._shared_opaque(len(op))
+                        else:
+                            opacity = Vt.FloatArray.FromNumpy(_OPACITY_LUT[op])
+                            holes = Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32))
+                        self._set(attrs[OPACITY], opacity, t)
+                        self._set(attrs["holes"], holes, t)
+                    if self.holes != "opacity":
+                        # a carved face (opacity 0) is left out; every face kept is opaque
+                        counts, indices = self._topo(j1 - j0, i1 - i0)
+                        if not whole:
+                            quads = quad_indices(j1 - j0, i1 - i0)[op > 0]
+                            counts = Vt.IntArray.FromNumpy(np.full(len(quads), 4, np.int32))
+                            indices = Vt.IntArray.FromNumpy(quads.ravel())
+                        self._set(attrs["counts"], counts, t)
+                        self._set(attrs["indices"], indices, t)
                 if NORMALS in what:
                     attrs = self._start_kind(key, NORMALS, t)
                     self._set(attrs[NORMALS], self._normals_value(k, r, c), t)
@@ -218,25 +263,37 @@ class Writer(LayerStack):
                                   f"tiles; it is damaged or from another version")
             self._layer_specs.append(spec)
         for k in range(g.layers):
-            for tile_spec in list(self._layer_specs[k].nameChildren):
-                rc = C.parse_tile_name(tile_spec.name)
+            holders = [self._layer_specs[k]]
+            if self.holes == "both":
+                for form in C.HOLES_VARIANTS:
+                    where = C.variant_tile_path(form, k, 0, 0).rsplit("/", 1)[0]
+                    spec = layer.GetPrimAtPath(where)
+                    if spec is None:
+                        raise ResumeError(f"the partial bake @{path}@ lacks <{where}>; it is damaged "
+                                          f"or from another version")
+                    holders.append(spec)
+            names = sorted({child.name for spec in holders for child in spec.nameChildren})
+            for tile_name in names:
+                rc = C.parse_tile_name(tile_name)
                 if rc is None or not (0 <= rc[0] < g.tiles_v and 0 <= rc[1] < g.tiles_u):
-                    raise ResumeError(f"the partial bake @{path}@ holds <{tile_spec.path}>, which is no "
-                                      f"tile of this grid; it is damaged or from another bake")
+                    raise ResumeError(f"the partial bake @{path}@ holds <{C.layer_path(k)}/{tile_name}>, "
+                                      f"which is no tile of this grid; it is damaged or from another bake")
                 r, c = rc
                 j0, j1, i0, i1 = g.tile_faces(r, c)
                 key = (k, r, c)
-                paths = self._attrs[key] = {"spec": tile_spec}
+                paths = self._attrs[key] = {}
                 values = {}
-                for kind, attrs in self._KIND_ATTRS.items():
+                for kind in (OPACITY, NORMALS, POINTS):
                     if kind == POINTS and k:
                         continue
-                    main = tile_spec.path.AppendProperty(attrs[0][1])
+                    attrs = self.kind_attrs(kind)
+                    first = tokens.INDICES if kind == OPACITY and self.holes == "topology" else attrs[0][1]
+                    main = Sdf.Path(C.form_tile_path(self.holes, k, r, c, first)).AppendProperty(first)
                     spec = layer.GetAttributeAtPath(main)
                     if spec is None or (spec.HasDefaultValue() and not layer.ListTimeSamplesForPath(main)):
                         continue  # never sampled (a default only overrides an earlier bake)
                     for name, prop, _ in attrs:
-                        p = paths[name] = tile_spec.path.AppendProperty(prop)
+                        p = paths[name] = Sdf.Path(C.form_tile_path(self.holes, k, r, c, prop)).AppendProperty(prop)
                         for t in layer.ListTimeSamplesForPath(p):
                             if t > last:
                                 layer.EraseTimeSample(p, t)
@@ -247,7 +304,9 @@ class Writer(LayerStack):
                     self._last[kind][key] = times[-1]
                     values[kind] = np.asarray(layer.QueryTimeSample(main, times[-1]))
                 opacity = normals = points = None
-                if OPACITY in values:
+                if OPACITY in values and self.holes == "topology":
+                    opacity = np.where(faces_present(values[OPACITY], j1 - j0, i1 - i0), 255, 0).astype(np.uint8)
+                elif OPACITY in values:
                     opacity = np.rint(values[OPACITY].astype(np.float64) * 255).astype(np.uint8).reshape(
                         j1 - j0, i1 - i0)
                 if NORMALS in values:
