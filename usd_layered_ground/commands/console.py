@@ -26,6 +26,7 @@ class Console:
         self.stream = stream if stream is not None else sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.bar = None
+        self.desc = "baking"  #: what the bar says is going on
         self._total = 0
         self._start = self._last = 0.0
 
@@ -46,7 +47,7 @@ class Console:
         if self.tty:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, unit="frame", file=self.stream, desc="baking",
+            self.bar = tqdm(total=total, unit="frame", file=self.stream, desc=self.desc,
                             dynamic_ncols=True, leave=True)
 
     def __call__(self, done: int, total: int, t: float) -> None:
