@@ -174,7 +174,10 @@ def frame_maps(bake: Bake, t: float, rest: np.ndarray) -> dict[str, np.ndarray]:
     normal = layer_normals(bake, 0, t)
     opacity = np.stack([layer_opacity(bake, k, t) for k in range(g.layers)])
     d_open, d_carved = depths(opacity, g.spacing)
-    maps = {"height": height, "normal": normal, "mask": opacity[0],
+    # The bake stores opacity in steps of 1/255: the mask is snapped to them, so that a
+    # value read between two equal samples is the stored one, 1 exactly where opaque.
+    mask = np.rint(opacity[0] * 255).astype(np.float32) / np.float32(255)
+    maps = {"height": height, "normal": normal, "mask": mask,
             "depth_open": d_open, "depth_carved": d_carved}
     return {name: np.asarray(a, dtype=np.float32).reshape(a.shape[0], a.shape[1], -1)
             for name, a in maps.items()}
