@@ -301,6 +301,31 @@ def test_yup_centimetre_stage(yup, tmp_path):
     assert mask[o.nv - 1 - j, i, 0] == 0
 
 
+def test_a_contract_v1_layout_gives_the_same_maps(tunnel, tunnel_maps, tmp_path):
+    """v1 held every tile in every layer, with no rest class; the rest is layer 1's points."""
+    layer = Sdf.Layer.OpenAsAnonymous(str(tunnel))
+    rest = layer.GetPrimAtPath("/LayeredGround/Rest")
+    for k in range(8):
+        lp = f"/LayeredGround/Layer_{k:03d}"
+        for tile in rest.nameChildren:
+            own = layer.GetPrimAtPath(f"{lp}/{tile.name}")
+            if not own:
+                Sdf.CopySpec(layer, tile.path, layer, f"{lp}/{tile.name}")
+                continue
+            for attr in tile.attributes:
+                if attr.name not in own.attributes:
+                    Sdf.CopySpec(layer, attr.path, layer, own.path.AppendProperty(attr.name))
+    del layer.GetPrimAtPath("/LayeredGround").nameChildren["Rest"]
+    shutil.copy(SAMPLES / "ball_tunnel.usda", tmp_path / "ball_tunnel.usda")
+    v1 = tmp_path / "v1.usdc"
+    layer.Export(str(v1))
+    out = tmp_path / "m"
+    assert _run(v1, "--frames", f"{TUNNEL}:{TUNNEL}", "-o", out, "-q") == 0
+    for name in MAPS:
+        got, want = (_read(d / f"{name}.{TUNNEL:04d}.exr")[0] for d in (out, tunnel_maps))
+        np.testing.assert_array_equal(got, want, err_msg=name)
+
+
 # --- frames, progress, overwriting -------------------------------------------------------------
 def test_frames_subset_writes_only_those_and_reports_progress(tunnel, tmp_path):
     out = tmp_path / "sub"
