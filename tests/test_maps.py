@@ -452,3 +452,12 @@ def test_a_failed_write_leaves_no_partial_file(tunnel, tmp_path, capsys, monkeyp
     assert names == sorted([f"{m}.0001.exr" for m in MAPS] + ["height.0002.exr"])
     for n in names:
         assert _read(out / n)[0].size > 0
+
+
+def test_depths_of_a_hand_made_stack():
+    """Columns: a tunnel under an intact top, a hole through every layer, a hole down to
+    layer 1 over a cavity in layer 2, a dent in the bottom layer only."""
+    op = np.array([[[1, 0, 0, 1]], [[0, 0, 1, 1]], [[1, 0, 0, 0]]], dtype=float)  # (layers, 1, 4)
+    d_open, d_carved = maps_module.depths(iter(op), 0.5)
+    np.testing.assert_array_equal(d_open, [[0.0, 1.5, 0.5, 0.0]])
+    np.testing.assert_array_equal(d_carved, [[1.0, 1.5, 1.5, 1.5]])

@@ -151,19 +151,27 @@ def layer_normals(bake: Bake, k: int, t: float) -> np.ndarray:
     return out
 
 
-def depths(opacity: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """(depth_open, depth_carved), each (nv, nu) float64, of opacity : (layers, nv, nu).
+def depths(opacities: Iterable[np.ndarray], spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """(depth_open, depth_carved), each (nv, nu) float64, of each layer's (nv, nu) opacity,
+    top layer first (one layer at a time: a deep stack is never held whole).
 
     depth_open : k x spacing for the first layer k (from the top) whose face is opaque;
         layers x spacing where every layer is carved
     depth_carved : (k + 1) x spacing for the deepest carved layer k; 0 where none is
     A face is carved when its opacity is below CARVED_BELOW.
     """
-    layers = opacity.shape[0]
-    carved = opacity < CARVED_BELOW
-    opaque = ~carved
-    first_open = np.where(opaque.any(axis=0), np.argmax(opaque, axis=0), layers)
-    deepest = np.where(carved.any(axis=0), layers - np.argmax(carved[::-1], axis=0), 0)
+    first_open = deepest = None
+    k = -1
+    for k, op in enumerate(opacities):
+        carved = op < CARVED_BELOW
+        if first_open is None:
+            first_open = np.full(op.shape, -1, dtype=np.int64)
+            deepest = np.zeros(op.shape, dtype=np.int64)
+        first_open[(first_open < 0) & ~carved] = k
+        deepest[carved] = k + 1
+    if first_open is None:
+        raise ValueError("depths of no layer")
+    first_open[first_open < 0] = k + 1  # every layer carved
     return first_open * spacing, deepest * spacing
 
 
@@ -172,11 +180,12 @@ def frame_maps(bake: Bake, t: float, rest: np.ndarray) -> dict[str, np.ndarray]:
     g = bake.grid
     height = layer_heights(bake, 0, t) - rest
     normal = layer_normals(bake, 0, t)
-    opacity = np.stack([layer_opacity(bake, k, t) for k in range(g.layers)])
-    d_open, d_carved = depths(opacity, g.spacing)
+    top = layer_opacity(bake, 0, t)
+    d_open, d_carved = depths((top if k == 0 else layer_opacity(bake, k, t) for k in range(g.layers)),
+                              g.spacing)
     # The bake stores opacity in steps of 1/255: the mask is snapped to them, so that a
     # value read between two equal samples is the stored one, 1 exactly where opaque.
-    mask = np.rint(opacity[0] * 255).astype(np.float32) / np.float32(255)
+    mask = np.rint(top * 255).astype(np.float32) / np.float32(255)
     maps = {"height": height, "normal": normal, "mask": mask,
             "depth_open": d_open, "depth_carved": d_carved}
     return {name: np.asarray(a, dtype=np.float32).reshape(a.shape[0], a.shape[1], -1)

@@ -20,8 +20,9 @@ files, per frame NNNN (whole frames, 4 digits), float32 EXR, no colour transform
   depth_carved.NNNN.exr  per face: (k + 1) x spacing for the deepest carved layer k,
                          0 where nothing is carved; more than depth_open under tunnels
 
-Image up is ground +y (row 0 is the last grid row), x to the right. Per vertex, a
-pixel's centre is a vertex; per face, a face's centre. Every file's header says so
+Image up is ground +y (stage +y on a Z-up stage, -z on a Y-up one; row 0 is the
+last grid row), x to the right. Per vertex, a pixel's centre is a vertex; per face,
+a face's centre. Depths are below the top layer's rest surface, in stage units. Every file's header says so
 (usdlayer:registration, usdlayer:rowOrder, usdlayer:groundRect, usdlayer:frame, ...):
 see docs/maps.md.
 
@@ -43,7 +44,7 @@ def add_parser(sub) -> None:
     m.add_argument("--frames", type=args.frames, metavar="A:B",
                    help="whole frames A to B, both included (default: every baked frame)")
     m.add_argument("--overwrite", action="store_true", help="replace map files that exist")
-    m.add_argument("-q", "--quiet", action="count", default=0, help="no progress")
+    m.add_argument("-q", "--quiet", action="count", default=0, help="no progress lines (the summary line stays)")
 
 
 def run(a: argparse.Namespace) -> int:
