@@ -172,3 +172,17 @@ def test_an_unknown_hole_form_is_a_usage_error(tmp_path, capsys):
     assert exit_.value.code == 2
     assert "--holes" in capsys.readouterr().err
     assert not (tmp_path / "o.usdc").exists()
+
+
+def test_maps_of_every_form_are_the_same(bakes, tmp_path):
+    import OpenImageIO as oiio
+
+    for form, path in bakes.items():
+        assert main(["maps", str(path), "--frames", "40:44", "-o", str(tmp_path / form), "-q"]) == 0
+    names = sorted(p.name for p in (tmp_path / "opacity").iterdir())
+    assert len(names) == 25
+    for name in names:
+        ref = oiio.ImageBuf(str(tmp_path / "opacity" / name)).get_pixels(oiio.FLOAT)
+        for form in ("topology", "both"):
+            got = oiio.ImageBuf(str(tmp_path / form / name)).get_pixels(oiio.FLOAT)
+            assert np.array_equal(ref, got), (form, name)

@@ -11,6 +11,8 @@ from .grid import column_bounds
 
 #: threads pay off from about this many queries on
 _THREADED = 2000
+#: points of a large query whose k-th distances set its margin
+_SAMPLE = 64
 
 
 class CentroidIndex:
@@ -21,8 +23,10 @@ class CentroidIndex:
     centroids within a margin of the points' bound only. That is the answer a
     tree over every centroid gives whenever each point's k-th distance is below
     the margin, since a centroid outside is farther than the margin from every
-    point; otherwise the margin grows until it is. Without ``local`` one tree
-    over every centroid serves every query (a rigid mesh, for all its frames).
+    point. The points farther than that are asked again of the centroids
+    within their k-th distance found, which bounds the true one. Without
+    ``local`` one tree over every centroid serves every query (a rigid mesh,
+    for all its frames).
     """
 
     def __init__(self, vertices: np.ndarray, triangles: np.ndarray, *, local: bool):
@@ -49,17 +53,36 @@ class CentroidIndex:
             return _nearest_first(np.asarray(d).reshape(len(p), k), np.asarray(idx).reshape(len(p), k))
         lo, hi = column_bounds(p)
         margin = self.margin
-        while True:
-            near = np.ones(n, dtype=bool)
-            for dim in range(3):
-                near &= (c[dim] >= lo[dim] - margin) & (c[dim] <= hi[dim] + margin)
-            sel = np.flatnonzero(near)
-            if len(sel) >= k:
-                d, idx = _tree(c[:, sel].T).query(p, k=k, workers=workers)
-                d = np.asarray(d).reshape(len(p), k)
-                if len(sel) == n or float(d[:, -1].max()) < margin:
-                    return _nearest_first(d, sel[np.asarray(idx).reshape(len(p), k)])
-            margin *= 4.0
+        sel = self._within(lo, hi, margin)
+        if len(p) > _SAMPLE and len(sel) >= k:
+            # a margin that most points' k nearest fit in: a sample's k-th distances
+            sample = p[:: len(p) // _SAMPLE]
+            sd, _ = _tree(c[:, sel].T).query(sample, k=k)
+            margin = max(margin, float(np.max(sd)) * 1.25)
+            sel = self._within(lo, hi, margin)
+        if len(sel) < k:
+            sel = np.arange(n)
+        d, idx = _tree(c[:, sel].T).query(p, k=k, workers=workers)
+        d, idx = np.asarray(d).reshape(len(p), k), sel[np.asarray(idx).reshape(len(p), k)]
+        far = np.flatnonzero(d[:, -1] >= margin) if len(sel) < n else []
+        if len(far):
+            # The k-th distance found bounds the true one: every centroid that
+            # can be among a far point's k nearest lies within it.
+            q = p[far]
+            reach = float(d[far, -1].max()) * (1 + 1e-9) + 1e-300
+            flo, fhi = column_bounds(q)
+            sel = self._within(flo, fhi, reach)
+            fd, fidx = _tree(c[:, sel].T).query(q, k=k, workers=-1 if len(q) >= _THREADED else 1)
+            d[far], idx[far] = np.asarray(fd).reshape(len(q), k), sel[np.asarray(fidx).reshape(len(q), k)]
+        return _nearest_first(d, idx)
+
+    def _within(self, lo: np.ndarray, hi: np.ndarray, margin: float) -> np.ndarray:
+        """Indices of the centroids in the box [lo - margin, hi + margin]."""
+        c = self.centroids
+        near = np.ones(c.shape[1], dtype=bool)
+        for dim in range(3):
+            near &= (c[dim] >= lo[dim] - margin) & (c[dim] <= hi[dim] + margin)
+        return np.flatnonzero(near)
 
 
 def _tree(points: np.ndarray) -> cKDTree:

@@ -58,6 +58,7 @@ class LayerStack:
         self._last = {OPACITY: np.full(shape, -np.inf), NORMALS: np.full(shape, -np.inf),
                       POINTS: np.full(shape, -np.inf)}
         self._topology: dict[tuple[int, int], tuple[Vt.IntArray, Vt.IntArray]] = {}
+        self._quad_cache: dict[tuple[int, int], np.ndarray] = {}
         self._templates: dict[tuple[int, int, int], tuple[Sdf.Layer, str]] = {}
         self._identity = bool(np.array_equal(self._R, np.eye(3)))
         self._opaque: dict[int, tuple[Vt.FloatArray, Vt.IntArray]] = {}

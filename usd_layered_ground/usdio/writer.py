@@ -171,7 +171,7 @@ class Writer(LayerStack):
                         # a carved face (opacity 0) is left out; every face kept is opaque
                         counts, indices = self._topo(j1 - j0, i1 - i0)
                         if not whole:
-                            quads = quad_indices(j1 - j0, i1 - i0)[op > 0]
+                            quads = self._quads(j1 - j0, i1 - i0)[op > 0]
                             counts = Vt.IntArray.FromNumpy(np.full(len(quads), 4, np.int32))
                             indices = Vt.IntArray.FromNumpy(quads.ravel())
                         self._set(attrs["counts"], counts, t)
@@ -184,6 +184,13 @@ class Writer(LayerStack):
                     pts = self._points(r, c, self.state.top_heights_tile(r, c))
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
                     self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))), t)
+
+    def _quads(self, fh: int, fw: int) -> np.ndarray:
+        """(fh * fw, 4) int32 — a tile's quads (:func:`.grid.quad_indices`), made once per size."""
+        got = self._quad_cache.get((fh, fw))
+        if got is None:
+            got = self._quad_cache[(fh, fw)] = quad_indices(fh, fw)
+        return got
 
     def _normals_value(self, k: int, r: int, c: int) -> Vt.Vec3fArray:
         """A tile's normals in stage axes; rest normals are shared by every layer."""
