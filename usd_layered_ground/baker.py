@@ -13,6 +13,7 @@ checkpoint. The bake installs no signal handler: the CLI does.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import time
@@ -21,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from . import regions
 from .core import collision
 from .core.contact import contact_displacement
 from .core.rule_params import RuleParams
@@ -77,6 +79,9 @@ class BakeRequest:
     skip_bad_frames: bool = False  #: ignore a collider at frames where its data is unusable
     #: which of a model's render and proxy gprims collide (usdio.colliders.PURPOSE_RULES)
     collider_purpose: str = "proxy-if-present"
+    #: (k, n): bake region k of an n-region split into ``output``, a region
+    #: file (:mod:`.regions`); None bakes the whole ground
+    region: tuple[int, int] | None = None
 
 
 @dataclass
@@ -187,12 +192,26 @@ class Baker:
         self.merged = self.input.merged
         self.colliders: list[ColliderSource] = self.input.colliders
         check_memory(self.grid, self.params.save_mib)
+        self.region_record: dict | None = None
+        if request.region is not None:
+            self._restrict_to_region(*request.region)
         g = self.grid
         rest = scene_io.sample_rest_surface(self.scene.ground, g.vertex_x, g.vertex_y)
         self.state = GroundState(g, rest)
         self.face_heights = face_centre_heights(rest)
         #: the top of the layer volume: a deforming collider's points below it are in the ground
         self.ceiling = float(rest.max()) + 0.5 * g.spacing
+
+    def _restrict_to_region(self, k: int, n: int) -> None:
+        """Keep the colliders of region k of the n-region split (:func:`.regions.plan`)."""
+        regions.check_region_params(self.params)
+        rp = RuleParams.from_params(self.params, self.grid)
+        plan = regions.plan(self.grid, self.frames, self.colliders, rp.margin, n)
+        keep = set(plan.colliders(k))
+        self.colliders = [c for c in self.colliders if c.path in keep]
+        self.input = dataclasses.replace(self.input, colliders=self.colliders)
+        self.region_record = {"k": k, "n": n, "plan": plan.fingerprint}
+        self.plan = plan
 
     # ------------------------------------------------------------------
     # Stopping
@@ -245,6 +264,9 @@ class Baker:
         writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames)
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
+        if self.region_record is not None:
+            writer.extra_metadata["region"] = dict(self.region_record, fingerprint=session.fingerprint)
+            session.settings["region"] = self.region_record
         run = session.run
         rp = RuleParams.from_params(self.params, g)
         try:

@@ -67,6 +67,8 @@ class LayerStack:
         self._uv: tuple[np.ndarray, np.ndarray] | None = None  # per-axis UVs of the grid's vertices
         self.samples_written = 0
         self.unsaved_bytes = 0  #: sample bytes authored since the last save
+        #: more ``layeredGround`` customData of the ground prim (a region file's record)
+        self.extra_metadata: dict = {}
 
     def begin(self) -> None:
         """Create the partial file and author everything but the samples."""
@@ -171,6 +173,8 @@ class LayerStack:
                                 Gf.Vec2d(self.frames[0], self.frames[-1]))
         prim.SetCustomDataByKey(C.metadata_key(C.GRID), C.grid_metadata(self.grid))
         prim.SetCustomDataByKey(C.metadata_key(C.GROUND_PRIM), self.scene.ground.path)
+        for key, value in self.extra_metadata.items():
+            prim.SetCustomDataByKey(C.metadata_key(key), value)
 
     def _copy_layer(self, src: int, k: int) -> None:
         """Layer k as a copy of layer ``src`` (k > src > 0): the same specs as

@@ -1,0 +1,192 @@
+"""A bake split into regions that bake apart and merge into the serial result.
+
+Every step of a bake is local: a collider changes the ground only within its
+*reach*, the vertex window of its ground bound grown by the rings, the filter
+and the rim (``RuleParams.margin + 2`` faces, the window
+:func:`.core.step.step` gives each collider). Two colliders whose reaches
+never share a tile over the whole frame range, sub-steps included, never
+change a common tile and never see each other's changes, so they bake apart
+to the very same samples.
+
+:func:`plan` poses every collider at every frame and at the midpoint of each
+frame step (its reach there, grown by the distance its bound moves in a
+step, covers its sub-steps), takes the tiles each one's reach touches, and
+joins colliders that share a tile, transitively, into *groups*. The groups
+go to ``n`` regions, largest first to the least loaded, by cost (faces of
+reach summed over the frames). The plan depends on the input and the
+parameters alone, so every task computes the same one.
+
+Region ``k`` of ``n`` is a bake of its groups' colliders into
+:func:`region_path` (``OUT.region2of4.usdc``); it resumes like any bake.
+Its tiles are disjoint from every other region's, so :func:`merge` puts the
+regions together by copying each one's changed tiles into the first one's
+layer, which is then the serial bake. Conserve mode balances the volume over
+the whole ground, which couples every collider: a region bake refuses it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .core import collision
+from .core.grid import Grid
+from .errors import ColliderFrameError, InputError, ParameterError, UsageError
+
+#: Key of a region file's record in its ground prim's ``layeredGround`` customData.
+REGION_KEY = "region"
+
+
+@dataclass
+class Group:
+    """Colliders whose reaches share tiles, and the tiles they touch."""
+
+    colliders: list[str]
+    tiles: set[tuple[int, int]] = field(default_factory=set)
+    cost: float = 0.0
+
+
+@dataclass
+class Plan:
+    """The split of a bake into ``n`` regions."""
+
+    n: int
+    groups: list[Group]
+    region_of: list[int]  #: the region (0-based) of each group
+    fingerprint: str  #: of the grouping: equal plans have equal fingerprints
+
+    def colliders(self, k: int) -> list[str]:
+        """The colliders of region ``k`` (1-based), in name order."""
+        return sorted(c for g, r in zip(self.groups, self.region_of) if r == k - 1 for c in g.colliders)
+
+    def tiles(self, k: int) -> set[tuple[int, int]]:
+        return {t for g, r in zip(self.groups, self.region_of) if r == k - 1 for t in g.tiles}
+
+    def cost(self, k: int) -> float:
+        return sum(g.cost for g, r in zip(self.groups, self.region_of) if r == k - 1)
+
+
+def parse_region(text: str) -> tuple[int, int]:
+    """``"2/4"`` -> (2, 4); UsageError unless 1 <= K <= N."""
+    try:
+        k, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise UsageError(f"--region {text}: give K/N, region K of an N-region split (e.g. 2/4)") from None
+    if not 1 <= k <= n:
+        raise UsageError(f"--region {text}: K must be 1 to N (here N = {n})")
+    return k, n
+
+
+def region_path(output: str | os.PathLike, k: int, n: int) -> Path:
+    """Where region k of n of a bake into ``output`` is written: beside it."""
+    out = Path(output)
+    return out.with_name(f"{out.stem}.region{k}of{n}{out.suffix}")
+
+
+def _reach(grid: Grid, posed, grow: int) -> tuple[int, int, int, int] | None:
+    return collision.vertex_window(grid, posed, grow)
+
+
+def _tiles_of(grid: Grid, win: tuple[int, int, int, int]) -> set[tuple[int, int]]:
+    """Tiles holding any vertex of a half-open vertex window (a vertex on a seam is in both)."""
+    j0, j1, i0, i1 = win
+    t = grid.tile
+    rows = range(max(0, (j0 - 1) // t), min(grid.tiles_v - 1, (j1 - 1) // t) + 1)
+    cols = range(max(0, (i0 - 1) // t), min(grid.tiles_u - 1, (i1 - 1) // t) + 1)
+    return {(r, c) for r in rows for c in cols}
+
+
+def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int) -> Plan:
+    """Group the colliders (sources with ``path`` and ``pose(t)``) and split them into n regions."""
+    reach: dict[str, set[tuple[int, int]]] = {}
+    cost: dict[str, float] = {}
+    for src in colliders:
+        tiles, area, before = set(), 0.0, None
+        times = [t for i, t in enumerate(frames) for t in ((frames[i - 1] + t) / 2, t)][1:]
+        for t in times:
+            try:
+                posed = src.pose(t)
+            except ColliderFrameError:
+                before = None
+                continue  # a bad frame poses nothing (the bake says so)
+            step = 0
+            if before is not None:
+                lo0, hi0 = before.ground_bounds
+                lo1, hi1 = posed.ground_bounds
+                moved = float(np.max(np.abs(np.concatenate([lo1 - lo0, hi1 - hi0]))))
+                step = math.ceil(moved / min(grid.du, grid.dv)) if math.isfinite(moved) else 0
+            win = _reach(grid, posed, margin + 2 + step + 1)
+            if win is not None:
+                tiles |= _tiles_of(grid, win)
+                area += (win[1] - win[0]) * (win[3] - win[2])
+            before = posed
+        reach[src.path], cost[src.path] = tiles, area
+    # Colliders sharing a tile, transitively: union-find over tiles.
+    parent = {p: p for p in reach}
+
+    def find(p: str) -> str:
+        while parent[p] != p:
+            parent[p] = parent[parent[p]]
+            p = parent[p]
+        return p
+
+    owner: dict[tuple[int, int], str] = {}
+    for p in sorted(reach):
+        for tile in sorted(reach[p]):
+            if tile in owner:
+                a, b = find(owner[tile]), find(p)
+                if a != b:
+                    parent[max(a, b)] = min(a, b)
+            else:
+                owner[tile] = p
+    by_root: dict[str, Group] = {}
+    for p in sorted(reach):
+        g = by_root.setdefault(find(p), Group([]))
+        g.colliders.append(p)
+        g.tiles |= reach[p]
+        g.cost += cost[p]
+    groups = sorted(by_root.values(), key=lambda g: (-g.cost, g.colliders[0]))
+    load = [0.0] * n
+    region_of = []
+    for g in groups:
+        r = min(range(n), key=lambda i: (load[i], i))
+        region_of.append(r)
+        load[r] += g.cost
+    text = json.dumps([[g.colliders, sorted(g.tiles), r] for g, r in zip(groups, region_of)])
+    return Plan(n, groups, region_of, hashlib.blake2b(text.encode(), digest_size=12).hexdigest())
+
+
+def check_region_params(params) -> None:
+    if params.conserve:
+        raise ParameterError("a region bake cannot use conserve mode: it balances the volume over "
+                             "the whole ground, which couples every collider; bake it whole")
+
+
+def merge(output: str | os.PathLike, n: int | None = None, *, overwrite: bool = False) -> list[Path]:
+    """Put the region files of a bake into ``output``; returns the region files used.
+
+    n : the split's region count; by default the one the region files beside
+        ``output`` name (all of one split). InputError, naming them, for a
+        region missing, unfinished, of another split or of another bake.
+    """
+    from .usdio import regions_io
+
+    output = Path(output)
+    if n is None:
+        n = regions_io.region_count(output)
+    paths = [region_path(output, k, n) for k in range(1, n + 1)]
+    missing = [p for p in paths if not p.exists()]
+    if missing:
+        names = ", ".join(f"@{p.name}@" for p in missing)
+        raise InputError(f"cannot merge @{output}@: region file(s) {names} of the {n}-region split "
+                         f"are missing (unfinished: bake them with --region K/{n})")
+    if output.exists() and not overwrite:
+        raise UsageError(f"@{output}@ exists; use --overwrite to replace it")
+    regions_io.merge_files(output, paths, n)
+    return paths

@@ -1,0 +1,132 @@
+"""Region files of a split bake, read and merged (see :mod:`usd_layered_ground.regions`).
+
+A region file is a complete bake of one region's colliders whose ground prim
+records, under ``layeredGround:region`` in its customData, the region
+(``k``, ``n``), the split's ``plan`` fingerprint and the input's
+``fingerprint``. :func:`merge_files` checks that every region file is of one
+split of one bake of the input as it is now, copies each region's changed
+tiles into the first one's layout, drops the records, and moves the result
+onto OUT through a partial file, so OUT is never half-written.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+from pxr import Sdf, Tf
+
+from ..errors import InputError, WriteError, tf_reason
+from . import contract as C
+from .stage_files import open_layer, open_stage
+
+_REGION_NAME = re.compile(r"^(?P<stem>.+)\.region(?P<k>\d+)of(?P<n>\d+)(?P<suffix>\.[^.]+)$")
+
+
+def region_record(layer: Sdf.Layer, path: Path) -> dict:
+    """The region record of a region file; InputError when it has none."""
+    prim = layer.GetPrimAtPath(C.GROUND_PATH)
+    data = dict(prim.customData).get(C.CUSTOM_DATA_KEY, {}) if prim else {}
+    record = data.get("region")
+    if not record:
+        raise InputError(f"@{path}@ is no region file of a split bake (no {C.metadata_key('region')} "
+                         f"customData on <{C.GROUND_PATH}>)")
+    return dict(record)
+
+
+def region_count(output: Path) -> int:
+    """The N of the region files beside ``output`` (``OUT.regionKofN.ext``); InputError
+    when there are none, or files of several splits."""
+    counts = set()
+    for p in output.parent.iterdir() if output.parent.is_dir() else []:
+        m = _REGION_NAME.match(p.name)
+        if m and m["stem"] == output.stem and m["suffix"] == output.suffix:
+            counts.add(int(m["n"]))
+    if not counts:
+        raise InputError(f"cannot merge @{output}@: no region files beside it "
+                         f"(@{output.stem}.regionKofN{output.suffix}@; bake them with --region K/N)")
+    if len(counts) > 1:
+        raise InputError(f"cannot merge @{output}@: region files of several splits lie beside it "
+                         f"(N = {', '.join(map(str, sorted(counts)))}); name one with --regions N")
+    return counts.pop()
+
+
+def _changed_tiles(layer: Sdf.Layer, bake: C.Bake) -> list[str]:
+    """Paths of the tile specs of a region file that hold time samples: the tiles
+    its colliders changed (variant specs of holes "both" included)."""
+    holders = [C.layer_path(k) for k in range(bake.layers)]
+    if bake.holes == "both":
+        holders += [C.variant_tile_path(f, k, 0, 0).rsplit("/", 1)[0]
+                    for f in C.HOLES_VARIANTS for k in range(bake.layers)]
+    out = []
+    for where in holders:
+        spec = layer.GetPrimAtPath(where)
+        for tile in spec.nameChildren if spec is not None else []:
+            if any(layer.GetNumTimeSamplesForPath(p.path) for p in tile.properties):
+                out.append(str(tile.path))
+    return out
+
+
+def merge_files(output: Path, paths: list[Path], n: int) -> None:
+    """Merge region files ``paths`` (regions 1..n, in order) into ``output``."""
+    from ..session.checkpoint import input_fingerprint
+
+    layers, records = [], []
+    for k, p in enumerate(paths, start=1):
+        layer = open_layer(str(p))
+        record = region_record(layer, p)
+        if (record.get("k"), record.get("n")) != (k, n):
+            raise InputError(f"@{p}@ records region {record.get('k')} of {record.get('n')}, not {k} of {n}")
+        layers.append(layer)
+        records.append(record)
+    for p, r in zip(paths[1:], records[1:]):
+        if r.get("plan") != records[0].get("plan") or r.get("fingerprint") != records[0].get("fingerprint"):
+            raise InputError(f"@{p}@ is of another split or another bake than @{paths[0]}@ (its plan or "
+                             f"input differ): bake every region again with the same input and parameters")
+    base = layers[0]
+    inp = paths[0].parent / base.subLayerPaths[0] if base.subLayerPaths else None
+    if inp is None or not inp.exists():
+        raise InputError(f"cannot merge @{output}@: the input @{inp}@ its regions sublayer is missing")
+    with Tf.DiagnosticTrap() as trap:
+        now = input_fingerprint(open_stage(str(inp)))
+        trap.Clear()
+    if now != records[0].get("fingerprint"):
+        raise InputError(f"the region files of @{output}@ are stale: the input they sublayer changed "
+                         f"since they were baked; bake every region again")
+    bake = C.read_bake(base, str(paths[0]))
+    partial = output.with_name(f"{output.stem}.partial{output.suffix}")
+    try:
+        if os.path.lexists(partial):
+            partial.unlink()
+        out = Sdf.Layer.CreateNew(str(partial))
+        out.TransferContent(base)
+        owner = {t: paths[0] for t in _changed_tiles(base, bake)}
+        for p, layer in zip(paths[1:], layers[1:]):
+            for tile in _changed_tiles(layer, C.read_bake(layer, str(p))):
+                if tile in owner:
+                    raise InputError(f"regions @{owner[tile].name}@ and @{p.name}@ both change <{tile}>: "
+                                     f"they are not of one split")
+                owner[tile] = p
+                Sdf.CreatePrimInLayer(out, tile)
+                if not Sdf.CopySpec(layer, tile, out, tile):
+                    raise WriteError(f"cannot copy <{tile}> from @{p}@ into @{partial}@")
+        prim = out.GetPrimAtPath(C.GROUND_PATH)
+        data = dict(prim.customData)
+        inner = dict(data.get(C.CUSTOM_DATA_KEY, {}))
+        inner.pop("region", None)
+        data[C.CUSTOM_DATA_KEY] = inner
+        prim.customData = data
+        if not out.Save():
+            raise WriteError(f"cannot save @{partial}@")
+        os.replace(partial, output)
+    except OSError as exc:
+        raise WriteError(f"cannot write @{output}@: {exc.strerror or exc}") from None
+    except Tf.ErrorException as exc:
+        raise WriteError(f"cannot write @{output}@: {tf_reason(exc)}") from None
+    finally:
+        if os.path.lexists(partial):
+            try:
+                partial.unlink()
+            except OSError:
+                pass
