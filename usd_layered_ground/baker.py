@@ -204,14 +204,9 @@ class Baker:
 
     def _restrict_to_region(self, k: int, n: int) -> None:
         """Keep the colliders of region k of the n-region split (:func:`.regions.plan`)."""
-        regions.check_region_params(self.params)
-        rp = RuleParams.from_params(self.params, self.grid)
-        plan = regions.plan(self.grid, self.frames, self.colliders, rp.margin, n)
-        keep = set(plan.colliders(k))
-        self.colliders = [c for c in self.colliders if c.path in keep]
+        self.plan, self.colliders = regions.region_colliders(self.input, self.params, k, n)
         self.input = dataclasses.replace(self.input, colliders=self.colliders)
-        self.region_record = {"k": k, "n": n, "plan": plan.fingerprint}
-        self.plan = plan
+        self.region_record = {"k": k, "n": n, "plan": self.plan.fingerprint}
 
     # ------------------------------------------------------------------
     # Stopping
@@ -265,7 +260,7 @@ class Baker:
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
         if self.region_record is not None:
-            writer.extra_metadata["region"] = dict(self.region_record, fingerprint=session.fingerprint)
+            writer.extra_metadata["region"] = regions.record(self.region_record, session)
             session.settings["region"] = self.region_record
         run = session.run
         rp = RuleParams.from_params(self.params, g)

@@ -37,7 +37,7 @@ import numpy as np
 
 from .core import collision
 from .core.grid import Grid
-from .errors import ColliderFrameError, InputError, ParameterError, UsageError
+from .errors import ColliderFrameError, ParameterError, UsageError
 
 #: Key of a region file's record in its ground prim's ``layeredGround`` customData.
 REGION_KEY = "region"
@@ -162,18 +162,33 @@ def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int) -> Pla
     return Plan(n, groups, region_of, hashlib.blake2b(text.encode(), digest_size=12).hexdigest())
 
 
-def check_region_params(params) -> None:
+def region_colliders(bake_input, params, k: int, n: int) -> tuple[Plan, list]:
+    """The split of a bake's input into n regions, and region k's colliders (sources)."""
+    from .core.rule_params import RuleParams
+
     if params.conserve:
         raise ParameterError("a region bake cannot use conserve mode: it balances the volume over "
                              "the whole ground, which couples every collider; bake it whole")
+    g = bake_input.grid
+    split = plan(g, bake_input.frames, bake_input.colliders, RuleParams.from_params(params, g).margin, n)
+    keep = set(split.colliders(k))
+    return split, [c for c in bake_input.colliders if c.path in keep]
+
+
+def record(region: dict, session) -> dict:
+    """A region file's record: the region, and what every region of one bake
+    shares, the input's fingerprint and a digest of the settings but the colliders."""
+    shared = {key: v for key, v in session.settings.items() if key not in ("colliders", "region")}
+    digest = hashlib.blake2b(json.dumps(shared, sort_keys=True).encode(), digest_size=12).hexdigest()
+    return dict(region, fingerprint=session.fingerprint, settings=digest)
 
 
 def merge(output: str | os.PathLike, n: int | None = None, *, overwrite: bool = False) -> list[Path]:
     """Put the region files of a bake into ``output``; returns the region files used.
 
     n : the split's region count; by default the one the region files beside
-        ``output`` name (all of one split). InputError, naming them, for a
-        region missing, unfinished, of another split or of another bake.
+        ``output`` name (all of one split). UsageError, naming them, for a
+        region missing, unfinished, of another split or bake, or stale.
     """
     from .usdio import regions_io
 
@@ -184,7 +199,7 @@ def merge(output: str | os.PathLike, n: int | None = None, *, overwrite: bool = 
     missing = [p for p in paths if not p.exists()]
     if missing:
         names = ", ".join(f"@{p.name}@" for p in missing)
-        raise InputError(f"cannot merge @{output}@: region file(s) {names} of the {n}-region split "
+        raise UsageError(f"cannot merge @{output}@: region file(s) {names} of the {n}-region split "
                          f"are missing (unfinished: bake them with --region K/{n})")
     if output.exists() and not overwrite:
         raise UsageError(f"@{output}@ exists; use --overwrite to replace it")

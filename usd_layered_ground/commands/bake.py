@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import time
 
+from .. import farm, regions
 from ..baker import Baker, BakeReport, BakeRequest
+from ..errors import UsageError
 from ..usdio.colliders import PURPOSE_RULES
 from ..params import SPECS, ParamSources, load_params_file, preset_names
 from . import args
@@ -98,6 +101,21 @@ def add_parser(sub) -> None:
                        help="discard the partial file an interrupted bake left and bake from the "
                             "first frame (without it, a partial file of another bake is refused, "
                             "exit 2, and kept)")
+    split = b.add_mutually_exclusive_group()
+    split.add_argument("--region", metavar="K/N", type=_region,
+                       help="bake region K of an N-region split of the ground into OUT.regionKofN "
+                            "beside OUT, as one task of a farm job (every task computes the same "
+                            "split); 'usdlayer merge OUT' then puts the N regions together into "
+                            "OUT, identical to a bake of the whole")
+    split.add_argument("--workers", metavar="N", type=int,
+                       help="run the regions on a local Dask cluster of N worker processes and "
+                            "merge them into OUT")
+    split.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run the regions on the Dask cluster at ADDRESS (tcp://host:8786); its "
+                            "workers must see OUT's folder on a shared filesystem")
+    b.add_argument("--regions", metavar="N", type=int,
+                   help="regions of the split with --workers or --scheduler (default: twice the "
+                        "workers)")
     b.add_argument("--skip-bad-frames", action="store_true",
                    help="ignore a collider, with a warning, at the frames where its transform, points "
                         "or size are not finite, instead of failing")
@@ -116,6 +134,13 @@ def add_parser(sub) -> None:
         f"  {s.name}{f' [or {s.key}]' if s.key != s.name else ''}, {s.usd}:\n      {s.doc}" for s in SPECS)
 
 
+def _region(text: str) -> tuple[int, int]:
+    try:
+        return regions.parse_region(text)
+    except UsageError as exc:
+        raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[-1]) from None
+
+
 def run(a: argparse.Namespace) -> int:
     # The stage's own attributes go between the parameter file and the flags;
     # the bake merges them once it has found the ground prim.
@@ -126,11 +151,17 @@ def run(a: argparse.Namespace) -> int:
     above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
     if a.report:
         check_report_path(a.report, input=a.input, output=a.output)
-    request = BakeRequest(a.input, a.output, ParamSources(below, above), ground=a.ground,
+    output = a.output if a.region is None else str(regions.region_path(a.output, *a.region))
+    request = BakeRequest(a.input, output, ParamSources(below, above), ground=a.ground,
                           colliders=a.collider, frames=a.frames, frames_outside=a.frames_outside,
                           overwrite=a.overwrite,
                           resume=a.resume, restart=a.restart, skip_bad_frames=a.skip_bad_frames,
-                          collider_purpose=a.collider_purpose)
+                          collider_purpose=a.collider_purpose, region=a.region)
+    if a.workers is not None or a.scheduler is not None:
+        return _run_on_dask(a, request)
+    if a.regions is not None:
+        raise UsageError("--regions goes with --workers or --scheduler (a farm task names its own "
+                         "region with --region K/N)")
     baker = Baker(request)
     a.stops.baker = baker
     a.flush_usd()  # what USD said reading the input, before the progress starts
@@ -154,14 +185,33 @@ def run(a: argparse.Namespace) -> int:
     if a.report:
         write_report(a.report, report)
     if a.quiet < 2:
-        console.say(summary(a.output, report, baker.frames))
+        console.say(summary(output, report, baker.frames))
+    return 0
+
+
+def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
+    if a.workers is not None and a.workers < 1:
+        raise UsageError(f"--workers {a.workers}: give at least 1")
+    if a.report:
+        raise UsageError("--report describes one bake's frames; a split bake has none of its own "
+                         "(give --report to each --region task instead)")
+    n = a.regions if a.regions is not None else farm.default_regions(a.workers)
+    if n < 1:
+        raise UsageError(f"--regions {n}: give at least 1")
+    say = a.console.say if not a.quiet else (lambda line: None)
+    t0 = time.perf_counter()
+    done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say)
+    if a.quiet < 2:
+        carved = sum(d["carved_faces"] for d in done)
+        a.console.say(f"usdlayer: wrote @{a.output}@ from {n} regions on Dask: {carved} faces "
+                      f"carved, {time.perf_counter() - t0:.1f} s")
     return 0
 
 
 def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     """The line a bake ends with: what it wrote, carved and displaced, and where the time went."""
     s = report.seconds
-    total = sum(s.values())
+    total = sum(v for k, v in s.items() if k != "skinning")  # skinning is part of posing
     _, volume = unit_names(report.meters_per_unit)
     n = len(report.frames)
     carved = f"{report.carved_faces} faces carved, volume carved {report.carved_volume:.4g} {volume}"

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from pxr import Sdf, Tf
 
-from ..errors import InputError, WriteError, tf_reason
+from ..errors import UsageError, WriteError, tf_reason
 from . import contract as C
 from .stage_files import open_layer, open_stage
 
@@ -30,7 +30,7 @@ def region_record(layer: Sdf.Layer, path: Path) -> dict:
     data = dict(prim.customData).get(C.CUSTOM_DATA_KEY, {}) if prim else {}
     record = data.get("region")
     if not record:
-        raise InputError(f"@{path}@ is no region file of a split bake (no {C.metadata_key('region')} "
+        raise UsageError(f"@{path}@ is no region file of a split bake (no {C.metadata_key('region')} "
                          f"customData on <{C.GROUND_PATH}>)")
     return dict(record)
 
@@ -44,10 +44,10 @@ def region_count(output: Path) -> int:
         if m and m["stem"] == output.stem and m["suffix"] == output.suffix:
             counts.add(int(m["n"]))
     if not counts:
-        raise InputError(f"cannot merge @{output}@: no region files beside it "
+        raise UsageError(f"cannot merge @{output}@: no region files beside it "
                          f"(@{output.stem}.regionKofN{output.suffix}@; bake them with --region K/N)")
     if len(counts) > 1:
-        raise InputError(f"cannot merge @{output}@: region files of several splits lie beside it "
+        raise UsageError(f"cannot merge @{output}@: region files of several splits lie beside it "
                          f"(N = {', '.join(map(str, sorted(counts)))}); name one with --regions N")
     return counts.pop()
 
@@ -77,22 +77,22 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
         layer = open_layer(str(p))
         record = region_record(layer, p)
         if (record.get("k"), record.get("n")) != (k, n):
-            raise InputError(f"@{p}@ records region {record.get('k')} of {record.get('n')}, not {k} of {n}")
+            raise UsageError(f"@{p}@ records region {record.get('k')} of {record.get('n')}, not {k} of {n}")
         layers.append(layer)
         records.append(record)
     for p, r in zip(paths[1:], records[1:]):
-        if r.get("plan") != records[0].get("plan") or r.get("fingerprint") != records[0].get("fingerprint"):
-            raise InputError(f"@{p}@ is of another split or another bake than @{paths[0]}@ (its plan or "
-                             f"input differ): bake every region again with the same input and parameters")
+        if any(r.get(key) != records[0].get(key) for key in ("plan", "fingerprint", "settings")):
+            raise UsageError(f"@{p}@ is of another split or another bake than @{paths[0]}@ (its plan, "
+                             f"input or parameters differ): bake every region again with the same input and parameters")
     base = layers[0]
     inp = paths[0].parent / base.subLayerPaths[0] if base.subLayerPaths else None
     if inp is None or not inp.exists():
-        raise InputError(f"cannot merge @{output}@: the input @{inp}@ its regions sublayer is missing")
+        raise UsageError(f"cannot merge @{output}@: the input @{inp}@ its regions sublayer is missing")
     with Tf.DiagnosticTrap() as trap:
         now = input_fingerprint(open_stage(str(inp)))
         trap.Clear()
     if now != records[0].get("fingerprint"):
-        raise InputError(f"the region files of @{output}@ are stale: the input they sublayer changed "
+        raise UsageError(f"the region files of @{output}@ are stale: the input they sublayer changed "
                          f"since they were baked; bake every region again")
     bake = C.read_bake(base, str(paths[0]))
     partial = output.with_name(f"{output.stem}.partial{output.suffix}")
@@ -105,7 +105,7 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
         for p, layer in zip(paths[1:], layers[1:]):
             for tile in _changed_tiles(layer, C.read_bake(layer, str(p))):
                 if tile in owner:
-                    raise InputError(f"regions @{owner[tile].name}@ and @{p.name}@ both change <{tile}>: "
+                    raise UsageError(f"regions @{owner[tile].name}@ and @{p.name}@ both change <{tile}>: "
                                      f"they are not of one split")
                 owner[tile] = p
                 Sdf.CreatePrimInLayer(out, tile)

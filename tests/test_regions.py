@@ -1,0 +1,165 @@
+"""Region bakes (``--region K/N``, ``merge``, ``--workers``): a shot split into
+regions, baked apart and merged, is identical to the bake of the whole
+(``diff --rtol 0 --atol 0``), whatever the split; region tasks resume like
+any bake; bad or missing region files are refused in one line."""
+
+from __future__ import annotations
+
+import shutil
+import signal
+
+import pytest
+from pxr import Usd
+
+from samples import authoring as A
+from usd_layered_ground import regions
+from usd_layered_ground.baker import Baker, BakeRequest
+from usd_layered_ground.cli import main
+from usd_layered_ground.diff import diff_files
+from usd_layered_ground.errors import Interrupted, ParameterError
+from usd_layered_ground.params import ParamSources
+
+from .test_faults import cli, one_error_line
+
+GRID = {"cell": 0.05, "layers": 4, "tile": 8}
+
+
+def crowd(path):
+    """Four balls far apart at the corners, and two crossing near each other in the middle."""
+    st = A.new_stage(str(path), up="Z", start=1, end=16)
+    A.add_ground(st, "/World/Ground", size=(8.0, 8.0))
+    for i, (x, y) in enumerate([(-3.2, -3.2), (3.0, -3.2), (-3.2, 3.0), (3.0, 3.0)]):
+        A.add_sphere(st, f"/World/Ball{i}", 0.25, [(1, (x, y, 0.6)), (8, (x + 0.2, y, -0.1)),
+                                                   (16, (x + 0.6, y + 0.1, -0.1))])
+    A.add_sphere(st, "/World/PairA", 0.2, [(1, (-0.4, 0.0, 0.5)), (16, (0.4, 0.0, -0.1))])
+    A.add_sphere(st, "/World/PairB", 0.2, [(1, (0.4, 0.3, 0.5)), (16, (-0.3, 0.1, -0.1))])
+    st.Save()
+    return path
+
+
+def req(inp, out, region=None, **kw):
+    return BakeRequest(str(inp), str(out), ParamSources(above=[("test", {**GRID, **kw})]), overwrite=True,
+                       region=region)
+
+
+@pytest.fixture(scope="module")
+def shot(tmp_path_factory):
+    d = tmp_path_factory.mktemp("regions")
+    inp = crowd(d / "crowd.usda")
+    Baker(req(inp, d / "serial.usdc")).run()
+    return d, inp
+
+
+def _same(a, b):
+    d = diff_files(str(a), str(b), rtol=0, atol=0)
+    assert d.count == 0, "\n".join(d.lines)
+
+
+@pytest.mark.parametrize("n", [1, 3, 8])
+def test_regions_merged_are_the_serial_bake(shot, tmp_path, n):
+    d, inp = shot
+    out = d / f"split{n}.usdc"
+    baked = []
+    for k in range(1, n + 1):
+        b = Baker(req(inp, regions.region_path(out, k, n), region=(k, n)))
+        baked += [c.path for c in b.colliders]
+        b.run()
+    assert sorted(baked) == sorted(f"/World/{p}" for p in ("Ball0", "Ball1", "Ball2", "Ball3", "PairA",
+                                                           "PairB"))  # each collider in one region
+    regions.merge(out)
+    _same(d / "serial.usdc", out)
+
+
+def test_the_plan_keeps_colliders_that_meet_together_and_balances_the_rest(shot):
+    d, inp = shot
+    b = Baker(req(inp, d / "plan.region1of3.usdc", region=(1, 3)))
+    groups = [g.colliders for g in b.plan.groups]
+    assert ["/World/PairA", "/World/PairB"] in groups  # they carve near each other
+    assert sum(len(g) for g in groups) == 6 and len(groups) == 5
+    assert all(b.plan.colliders(k) for k in (1, 2, 3))
+    # every task computes the same split
+    again = Baker(req(inp, d / "plan.region2of3.usdc", region=(2, 3))).plan
+    assert again.fingerprint == b.plan.fingerprint and again.region_of == b.plan.region_of
+
+
+def test_a_stopped_region_resumes_and_the_merge_is_still_the_serial_bake(shot, tmp_path):
+    d, inp = shot
+    out = tmp_path / "out.usdc"
+    shutil.copy(inp, tmp_path / inp.name)
+    inp = tmp_path / inp.name
+    Baker(req(inp, d / "ref.usdc")).run() if not (d / "ref.usdc").exists() else None
+    for k in (1, 2):
+        rp = regions.region_path(out, k, 2)
+        b = Baker(req(inp, rp, region=(k, 2), save_every=3))
+        if k == 2:
+            b2 = b
+
+            def stop(done, total, t):
+                if done == 7:
+                    b2.request_stop(signal.SIGTERM)
+
+            with pytest.raises(Interrupted):
+                b.run(stop)
+            report = Baker(req(inp, rp, region=(k, 2), save_every=3)).run()
+            assert report.resumed_at == 7
+        else:
+            b.run()
+    regions.merge(out)
+    ref = tmp_path / "ref" / "serial.usdc"
+    ref.parent.mkdir()
+    shutil.copy(inp, ref.parent / inp.name)
+    Baker(req(ref.parent / inp.name, ref, save_every=3)).run()
+    _same(ref, out)
+
+
+def test_merge_refuses_missing_mismatched_and_stale_regions(shot, tmp_path):
+    d, inp = shot
+    shutil.copy(inp, tmp_path / inp.name)
+    inp = tmp_path / inp.name
+    out = tmp_path / "out.usdc"
+    Baker(req(inp, regions.region_path(out, 1, 2), region=(1, 2))).run()
+    code, err = cli("merge", out)
+    assert code == 2 and "out.region2of2.usdc" in one_error_line(err) and "missing" in err
+    Baker(req(inp, regions.region_path(out, 2, 2), region=(2, 2), layers=3)).run()  # another bake
+    code, err = cli("merge", out)
+    assert code == 2 and "another split or another bake" in one_error_line(err)
+    Baker(req(inp, regions.region_path(out, 2, 2), region=(2, 2))).run()
+    stage = Usd.Stage.Open(str(inp))  # the input changes: a ball grows
+    stage.GetPrimAtPath("/World/Ball0").GetAttribute("radius").Set(0.3)
+    stage.Save()
+    code, err = cli("merge", out)
+    assert code == 2 and "stale" in one_error_line(err)
+    assert not out.exists()
+
+
+def test_a_region_bake_refuses_conserve_mode(shot, tmp_path):
+    d, inp = shot
+    with pytest.raises(ParameterError, match="conserve"):
+        Baker(req(inp, tmp_path / "o.region1of2.usdc", region=(1, 2), conserve=True))
+
+
+def test_region_flags_from_the_command_line(shot, tmp_path):
+    d, inp = shot
+    shutil.copy(inp, tmp_path / inp.name)
+    inp = tmp_path / inp.name
+    out = tmp_path / "out.usdc"
+    flags = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
+    for k in (1, 2):
+        assert main(["bake", str(inp), str(out), "--region", f"{k}/2", *flags]) == 0
+    assert main(["merge", str(out), "-q"]) == 0
+    assert not regions.region_path(out, 1, 2).exists()  # merged, then removed
+    _same(d / "serial.usdc", out)
+    with pytest.raises(SystemExit) as exit_:
+        main(["bake", str(inp), str(tmp_path / "x.usdc"), "--region", "3/2"])
+    assert exit_.value.code == 2
+
+
+def test_a_local_dask_cluster_bakes_the_serial_result(shot, tmp_path):
+    pytest.importorskip("dask.distributed")
+    d, inp = shot
+    shutil.copy(inp, tmp_path / inp.name)
+    out = tmp_path / "out.usdc"
+    assert main(["bake", str(tmp_path / inp.name), str(out), "--workers", "2", "--regions", "3",
+                 "--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]) == 0
+    _same(d / "serial.usdc", out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["crowd.usda", "out.usdc"]

@@ -1,0 +1,37 @@
+"""``usdlayer merge``: put the region files of a split bake together into OUT."""
+
+from __future__ import annotations
+
+import argparse
+
+from .. import regions
+
+
+def add_parser(sub) -> None:
+    m = sub.add_parser(
+        "merge", help="put the region files of a split bake together into OUT",
+        description="Merge the region files that 'usdlayer bake IN OUT --region K/N' wrote beside OUT "
+                    "(OUT.region1ofN, ...) into OUT: the same file as a bake of the whole ground. "
+                    "Refused, in one line naming them, when a region file is missing, unfinished, "
+                    "of another split or bake, or stale (its input changed since).",
+        epilog="example, on any farm scheduler:\n"
+               "  for k in 1 2 3 4; do usdlayer bake shot.usda out.usdc --region $k/4; done   # 4 tasks\n"
+               "  usdlayer merge out.usdc                                                   # then this",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    m.add_argument("output", metavar="OUT", help="the bake to write; its region files lie beside it")
+    m.add_argument("--regions", metavar="N", type=int,
+                   help="the split's region count (default: the one the region files name)")
+    m.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    m.add_argument("--keep", action="store_true", help="keep the region files (default: remove them)")
+    m.add_argument("-q", "--quiet", action="store_true", help="no summary line")
+
+
+def run(a: argparse.Namespace) -> int:
+    used = regions.merge(a.output, a.regions, overwrite=a.overwrite)
+    if not a.keep:
+        for p in used:
+            p.unlink(missing_ok=True)
+    if not a.quiet:
+        a.console.say(f"usdlayer: wrote @{a.output}@ from {len(used)} region file(s)"
+                      + ("" if a.keep else "; removed them"))
+    return 0

@@ -1,0 +1,93 @@
+"""Region bakes on a Dask cluster: every region of a split as one task, then the merge.
+
+:func:`bake_on_dask` starts a local cluster (``workers`` processes, one
+thread each) or joins the one at ``scheduler``, checks that the workers see
+OUT's folder (their region files go beside OUT, so a remote cluster needs a
+shared filesystem), runs region k of n for every k, each retried by Dask when
+its worker is lost (a retried region resumes its own partial file), and
+merges them into OUT (:func:`.regions.merge`). A task runs the library's bake
+alone: no signal handler, no child process of its own.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import time
+import dataclasses
+from pathlib import Path
+from typing import Callable
+
+from .baker import Baker, BakeRequest
+from .errors import UsageError
+from .regions import merge, region_path
+
+#: Times Dask runs a region task again after its worker is lost.
+RETRIES = 3
+
+
+def _sees(path: str, token: str) -> bool:
+    """On a worker: whether it reads ``token`` in ``path``."""
+    try:
+        return Path(path).read_text() == token
+    except OSError:
+        return False
+
+
+def _bake_region(fields: dict, k: int, n: int) -> dict:
+    """On a worker: bake region k of n; a small summary (a report holds open files)."""
+    fields = dict(fields, output=str(region_path(fields["output"], k, n)), region=(k, n), overwrite=True)
+    report = Baker(BakeRequest(**fields)).run()
+    return {"k": k, "frames": len(report.frames), "colliders": report.colliders,
+            "carved_faces": report.carved_faces, "samples": report.samples_written}
+
+
+def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, scheduler: str | None = None,
+                 say: Callable[[str], None] = lambda line: None) -> list[dict]:
+    """Bake ``request`` as ``n`` region tasks on Dask and merge them into its output."""
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:  # pragma: no cover - a dependency of the package
+        raise UsageError("--workers and --scheduler need dask.distributed (pip install 'dask[distributed]')") from None
+    out = Path(request.output)
+    if out.exists() and not request.overwrite:
+        raise UsageError(f"@{out}@ exists; use --overwrite to replace it")
+    fields = {f.name: getattr(request, f.name) for f in dataclasses.fields(request)}
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+    try:
+        with Client(cluster if cluster is not None else scheduler) as client:
+            token = secrets.token_hex(8)
+            probe = out.parent / f".{out.name}.probe-{token}"
+            probe.write_text(token)
+            try:
+                if not client.submit(_sees, str(probe.resolve()), token, pure=False).result():
+                    raise UsageError(f"the Dask workers at {scheduler or 'the local cluster'} cannot read "
+                                     f"@{out.parent.resolve()}@: region files go beside OUT, so the "
+                                     f"workers need it on a shared filesystem")
+            finally:
+                probe.unlink(missing_ok=True)
+            t0 = time.perf_counter()
+            futures = [client.submit(_bake_region, fields, k, n, retries=RETRIES, pure=False)
+                       for k in range(1, n + 1)]
+            done = []
+            for fut in as_completed(futures):
+                got = fut.result()
+                done.append(got)
+                frames = sum(d["frames"] for d in done)
+                rate = frames / max(time.perf_counter() - t0, 1e-9)
+                say(f"usdlayer: progress: region {got['k']} done, {len(done)}/{n} regions, "
+                    f"{rate:.1f} frames/s overall")
+    finally:
+        if cluster is not None:
+            cluster.close()
+    for p in merge(out, n, overwrite=True):
+        p.unlink(missing_ok=True)
+    return sorted(done, key=lambda d: d["k"])
+
+
+def default_regions(workers: int | None) -> int:
+    """Regions of a split run on ``workers`` workers: two per worker, so a slow one does not hold the rest."""
+    return max(1, 2 * (workers or os.cpu_count() or 1))
