@@ -90,3 +90,15 @@ def test_only_the_cli_touches_process_state():
     assert offenders == []
     users = [name for path, name in MODULES.items() if "usd_layered_ground.usdio.diagnostics" in _imports(path)]
     assert users == ["usd_layered_ground.cli"]
+
+
+def test_dcc_scripts_stand_alone():
+    """usd_layered_ground/dcc/ runs inside a DCC's own Python: it imports nothing of the
+    package and no USD module, and nothing in the package imports it."""
+    for path, name in MODULES.items():
+        internal = {m for m in _internal(path) if m != "usd_layered_ground.dcc"}
+        if name.startswith("usd_layered_ground.dcc"):
+            assert internal == set(), f"{name} imports {internal}"
+            assert not {m for m in _imports(path) if m.startswith("pxr")}, name
+        else:
+            assert not {m for m in internal if m.startswith("usd_layered_ground.dcc")}, name

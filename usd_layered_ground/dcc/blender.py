@@ -65,43 +65,38 @@ def tile_name(prim_path: str) -> str | None:
 
 
 def transparent_bounces(layers: int) -> int:
+    """Cycles' transparent bounces for a stack of this many layers."""
     return min(2 * layers + 8, MAX_TRANSPARENT_BOUNCES)
 
 
 # -- what the file holds, read without USD ------------------------------------------
 
+def _lz4_length(src: bytes, i: int, n: int) -> tuple[int, int]:
+    """An LZ4 length of nibble n, extended by 255-bytes: (length, next index)."""
+    if n == 15:
+        while True:
+            b = src[i]
+            i += 1
+            n += b
+            if b != 255:
+                break
+    return n, i
+
+
 def _lz4_block(src: bytes, size: int) -> bytes:
     """Decompress one LZ4 block (the format of TfFastCompression's chunks)."""
-    out = bytearray()
-    i, n = 0, len(src)
-    while i < n:
+    out, i = bytearray(), 0
+    while i < len(src):
         tok = src[i]
-        i += 1
-        lit = tok >> 4
-        if lit == 15:
-            while True:
-                b = src[i]
-                i += 1
-                lit += b
-                if b != 255:
-                    break
+        lit, i = _lz4_length(src, i + 1, tok >> 4)
         out += src[i:i + lit]
         i += lit
-        if i >= n:
+        if i >= len(src):
             break
         off = src[i] | src[i + 1] << 8
-        i += 2
-        ml = tok & 15
-        if ml == 15:
-            while True:
-                b = src[i]
-                i += 1
-                ml += b
-                if b != 255:
-                    break
-        ml += 4
+        ml, i = _lz4_length(src, i + 2, tok & 15)
         start = len(out) - off
-        for k in range(ml):  # may overlap itself
+        for k in range(ml + 4):  # a match may overlap its own output
             out.append(out[start + k])
     if len(out) != size:
         raise ValueError("bad LZ4 block")
@@ -177,13 +172,11 @@ def write_wrapper(path: str, selection: str, meta: dict, folder: str | None = No
     """
     out = wrapper_path(path, selection, folder)
     out.parent.mkdir(parents=True, exist_ok=True)
-    lines = ["#usda 1.0", "(", f'    defaultPrim = "{GROUND[1:]}"']
-    for key in ("upAxis",):
-        lines.append(f'    {key} = "{meta[key]}"')
+    lines = ["#usda 1.0", "(", f'    defaultPrim = "{GROUND[1:]}"', f'    upAxis = "{meta["upAxis"]}"']
     for key in ("metersPerUnit", "startTimeCode", "endTimeCode", "framesPerSecond", "timeCodesPerSecond"):
         lines.append(f"    {key} = {meta[key]!r}")
     lines += [f"    subLayers = [@{Path(path).resolve().as_posix()}@]", ")", "",
-              f'over "{GROUND[1:]}" (', f'    variants = {{ string holes = "{selection}" }}', ")", "{", "}", ""]
+              f'over "{GROUND[1:]}" (variants = {{ string holes = "{selection}" }})', "{", "}", ""]
     tmp = out.with_suffix(".tmp")
     tmp.write_text("\n".join(lines))
     os.replace(tmp, out)
@@ -292,9 +285,7 @@ def import_bake(path: str, *, holes: str = "auto", set_bounces: bool = True, set
             dest = top if p == GROUND or p.startswith(GROUND + "/") else colliders
         name = tile_name(p)
         if name:
-            obj.name = name
-            if obj.data is not None:
-                obj.data.name = name
+            obj.name = obj.data.name = name
             tiles += 1
             animated += any(mod.type == "MESH_SEQUENCE_CACHE" for mod in obj.modifiers)
             materials.update(mat for mat in obj.data.materials if mat is not None)
@@ -302,9 +293,8 @@ def import_bake(path: str, *, holes: str = "auto", set_bounces: bool = True, set
             coll.objects.unlink(obj)
         dest.objects.link(obj)
     for k in sorted(layer_colls):  # layer collections in depth order
-        coll = layer_colls[k]
-        top.children.unlink(coll)
-        top.children.link(coll)
+        top.children.unlink(layer_colls[k])
+        top.children.link(layer_colls[k])
     layers = len(layer_colls)
     form = "topology" if source != path else ("opacity" if _reads_opacity(materials) else "topology")
     summary = {"path": path, "source": source, "form": form, "holes_variant": variant, "layers": layers,
@@ -370,8 +360,7 @@ def _menu(self, context):
 
 
 def register():
-    if not _CLASSES:
-        _CLASSES.extend(_build_classes())
+    _CLASSES[:] = _CLASSES or _build_classes()
     for cls in _CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.TOPBAR_MT_file_import.append(_menu)
@@ -390,7 +379,7 @@ def _main(argv: list[str]) -> int:
                                  description="Import a usdlayer bake into Blender, set up to show its holes.")
     ap.add_argument("--path", action="store_true", help="print this file's path and exit")
     ap.add_argument("bake", nargs="?", help="the bake (.usd, .usda, .usdc)")
-    ap.add_argument("--holes", choices=("auto", "topology", "opacity"), default="auto")
+    ap.add_argument("--holes", choices=("auto", "topology", "opacity"), default="auto", help="see import_bake")
     ap.add_argument("--save", metavar="BLEND", help="save the scene as this .blend")
     args = ap.parse_args(argv)
     if args.path:
@@ -400,8 +389,7 @@ def _main(argv: list[str]) -> int:
         ap.error("run inside Blender: blender --background --python " + str(Path(__file__).resolve()) + " -- BAKE")
     if not args.bake:
         ap.error("give the bake to import")
-    summary = import_bake(args.bake, holes=args.holes)
-    print("usdlayer:", summary)
+    print("usdlayer:", import_bake(args.bake, holes=args.holes))
     if args.save:
         bpy.ops.wm.save_as_mainfile(filepath=str(Path(args.save).resolve()))
     return 0

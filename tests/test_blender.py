@@ -1,0 +1,226 @@
+"""The Blender add-on (usd_layered_ground/dcc/blender.py) in Blender 5.0.1, from PyPI's bpy.
+
+bpy runs in its own venv and process (it must not share one with usd-core's
+pxr): ``benchmarks/.venv-blender``, or ``$USDLAYER_BPY_VENV``, created and
+filled on first use (``$USDLAYER_BPY_WHEEL`` may name a local wheel). The test
+skips only when bpy cannot be installed. It bakes the tunnel sample small,
+imports it with the add-on, and renders one frame from straight above at 64 x 64:
+where the bake's own data says the hole is, the pixels must show it, and its
+deepest terrace must not be black.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Usd
+from scipy import ndimage
+
+from tests.conftest import ROOT, SAMPLES, read_layer, run_bake
+from usd_layered_ground.dcc import blender as addon
+
+BPY = "bpy==5.0.1"
+VENV = Path(os.environ.get("USDLAYER_BPY_VENV") or ROOT / "benchmarks" / ".venv-blender")
+ADDON = Path(addon.__file__).resolve()
+FRAME, RES = 72, 64
+
+JOB = textwrap.dedent("""
+    import importlib.util, json, sys
+    import bpy
+    spec = importlib.util.spec_from_file_location("usdlayer_blender", sys.argv[1])
+    addon = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(addon)
+    out = []
+    for job in json.loads(sys.argv[2]):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        scene = bpy.context.scene
+        summary = addon.import_bake(job["bake"], holes=job["holes"], set_bounces=job["set_bounces"])
+        res = {"summary": summary, "bounces": scene.cycles.transparent_max_bounces,
+               "names": sorted(o.name for o in bpy.data.objects),
+               "collections": {c.name: sorted(o.name for o in c.objects) for c in bpy.data.collections},
+               "shading": sorted({s.shading.type for sc in bpy.data.screens for a in sc.areas
+                                  for s in a.spaces if s.type == "VIEW_3D"})}
+        if job.get("register"):
+            addon.register()
+            res["operator"] = hasattr(bpy.ops.import_scene, "usdlayer_bake") and \\
+                bpy.ops.import_scene.usdlayer_bake.get_rna_type() is not None
+            addon.unregister()
+        bpy.data.collections["Colliders"].hide_render = True
+        cx, cy, size = job["camera"]
+        cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+        cam.data.type, cam.data.ortho_scale, cam.data.clip_end = "ORTHO", size, 100.0
+        cam.location = (cx, cy, 5.0)
+        sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+        sun.data.energy = 3.0
+        for o in (cam, sun):
+            scene.collection.objects.link(o)
+        scene.camera = cam
+        scene.frame_set(job["frame"])
+        r = scene.render
+        r.engine = job["engine"]
+        r.resolution_x = r.resolution_y = job["res"]
+        r.resolution_percentage = 100
+        r.filepath = job["png"]
+        r.image_settings.file_format = "PNG"
+        scene.view_settings.view_transform = "Standard"
+        if job["engine"] == "CYCLES":
+            scene.cycles.device, scene.cycles.samples, scene.cycles.use_denoising = "CPU", 8, False
+        bpy.ops.render.render(write_still=True)
+        out.append(res)
+    print("RESULT " + json.dumps(out))
+""")
+
+
+def _find_python311() -> str | None:
+    if sys.version_info[:2] == (3, 11):
+        return sys.executable
+    return shutil.which("python3.11")
+
+
+@pytest.fixture(scope="module")
+def bpy_python() -> Path:
+    """The venv python that imports bpy 5.0.1, installed on first use; skip when it cannot be."""
+    py = VENV / "bin" / "python"
+    if py.exists() and subprocess.run([str(py), "-c", "import bpy"], capture_output=True).returncode == 0:
+        return py
+    base = _find_python311()
+    if base is None:
+        pytest.skip(f"{BPY} needs Python 3.11, and there is none here (this is {sys.version.split()[0]})")
+    if not py.exists():
+        made = subprocess.run([base, "-m", "venv", str(VENV)], capture_output=True, text=True)
+        if made.returncode:
+            pytest.skip(f"cannot make a venv for {BPY} at {VENV}: {made.stderr.strip()[-300:]}")
+    wheel = os.environ.get("USDLAYER_BPY_WHEEL") or BPY
+    print(f"installing {wheel} into {VENV} (once) ...", file=sys.stderr)
+    got = subprocess.run([str(py), "-m", "pip", "install", "--quiet", wheel], capture_output=True, text=True)
+    if got.returncode or subprocess.run([str(py), "-c", "import bpy"], capture_output=True).returncode:
+        pytest.skip(f"cannot install {BPY} into {VENV}: {(got.stderr or got.stdout).strip()[-300:]}")
+    return py
+
+
+@pytest.fixture(scope="module")
+def tunnel(tmp_path_factory):
+    """The tunnel sample, baked small but 16 layers deep enough for 13 carved layers."""
+    d = tmp_path_factory.mktemp("blender")
+    inp = d / "ball_tunnel.usda"
+    shutil.copy(SAMPLES / "ball_tunnel.usda", inp)
+    out = d / "tunnel.usdc"
+    run_bake(inp, out, cell=0.04, spacing=0.0156, tile=16)
+    return out
+
+
+def hole_view(bake: Path, frame: int = FRAME, res: int = RES):
+    """From the bake's own data: a camera over the hole with the deepest terrace, and, per pixel of
+    its res x res image (row 0 at the top), the depth of the first layer not carved there (-1: no
+    face under the pixel, or one within 0.3 faces of a different depth)."""
+    stage = Usd.Stage.Open(str(bake))
+    grid = stage.GetPrimAtPath("/LayeredGround").GetCustomDataByKey("layeredGround:grid")
+    layers = len([p for p in stage.GetPrimAtPath("/LayeredGround").GetChildren() if p.GetName().startswith("Layer_")])
+    carved = np.stack([read_layer(stage, k, frame)[1] for k in range(layers)])
+    depth = np.argmin(carved, axis=0)  # first layer not carved (0: the surface)
+    assert not carved.all(axis=0).any()
+    labels, _ = ndimage.label(depth > 0)
+    deepest = labels[np.unravel_index(np.argmax(depth), depth.shape)]
+    vs, us = np.nonzero(labels == deepest)
+    du, dv, x0, y0 = grid["du"], grid["dv"], grid["x0"], grid["y0"]
+    cx, cy = x0 + (us.min() + us.max() + 1) / 2 * du, y0 + (vs.min() + vs.max() + 1) / 2 * dv
+    size = (max(np.ptp(us), np.ptp(vs)) + 1 + 6) * max(du, dv)
+    t = (np.arange(res) + 0.5) / res * size - size / 2
+    xs, ys = np.meshgrid(cx + t, cy - t)
+    per_pixel = np.full((res, res), -1)
+    for ox in (-0.3, 0.0, 0.3):
+        for oy in (-0.3, 0.0, 0.3):
+            u = np.clip(np.floor((xs - x0) / du + ox).astype(int), 0, grid["nu"] - 1)
+            v = np.clip(np.floor((ys - y0) / dv + oy).astype(int), 0, grid["nv"] - 1)
+            d = depth[v, u]
+            per_pixel = np.where(ox == oy == 0.0, d, np.where(per_pixel == d, d, -2))
+    per_pixel[per_pixel == -2] = -1
+    return (cx, cy, size), per_pixel, int(depth.max())
+
+
+def render(py: Path, jobs: list[dict], tmp: Path) -> tuple[list[dict], list[np.ndarray]]:
+    import OpenImageIO as oiio
+
+    for i, job in enumerate(jobs):
+        job.setdefault("png", str(tmp / f"render_{i}.png"))
+        job.setdefault("frame", FRAME)
+        job.setdefault("res", RES)
+    res = subprocess.run([str(py), "-c", JOB, str(ADDON), json.dumps(jobs)], capture_output=True, text=True,
+                         timeout=300)
+    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    assert line, f"Blender failed: {(res.stderr or res.stdout).strip()[-3000:]}"
+    images = []
+    for job in jobs:
+        img = oiio.ImageBuf(job["png"])
+        images.append(img.get_pixels(oiio.FLOAT)[..., :3].mean(axis=2))  # grey, 0-1, row 0 at the top
+    return json.loads(line[7:]), images
+
+
+def test_crate_tokens_and_tile_names(tunnel):
+    tokens = addon.crate_tokens(str(tunnel))
+    assert {"LayeredGround", "Layer_000", "Tile_000_000", "holeIndices"} <= set(tokens)
+    assert addon.has_holes_variant(str(tunnel)) is False
+    assert addon.tile_name("/LayeredGround/Layer_003/Tile_001_002") == "L003_Tile_001_002"
+    assert addon.tile_name("/World/Ball") is None
+    assert addon.transparent_bounces(16) == 40 and addon.transparent_bounces(1024) == addon.MAX_TRANSPARENT_BOUNCES
+
+
+def test_opacity_holes_render_in_cycles_as_the_addon_sets_them_up(bpy_python, tunnel, tmp_path):
+    camera, depth, dmax = hole_view(tunnel)
+    assert dmax > 8, "the test needs a hole deeper than Cycles' 8 default transparent bounces"
+    base = {"bake": str(tunnel), "holes": "auto", "engine": "CYCLES", "camera": camera}
+    (setup, control), (img, img_control) = render(bpy_python, [
+        dict(base, set_bounces=True, register=True), dict(base, set_bounces=False)], tmp_path)
+    s = setup["summary"]
+    assert s["form"] == "opacity" and s["layers"] == 16 and s["tiles"] == 16 * 16 and s["frame_range"] == [1, 72]
+    assert setup["bounces"] == 40 and control["bounces"] == 8
+    assert setup["shading"] == ["MATERIAL"] and setup["operator"]
+    names = setup["names"]
+    assert "L000_Tile_000_000" in names and "L015_Tile_003_003" in names
+    assert not [n for n in names if n.startswith("Tile_") or "." in n]
+    colls = setup["collections"]
+    assert [c for c in colls if c.startswith("Layer_")] == [f"Layer_{k:03d}" for k in range(16)]
+    assert len(colls["Layer_003"]) == 16 + 1  # its tiles and its Xform
+    assert "Ball" in colls["Colliders"] and "Ground" not in names  # hidden ground stays out
+
+    deep, surface, hole = depth == dmax, depth == 0, depth > 0
+    assert deep.sum() >= 8 and surface.sum() >= 50
+    lit = np.median(img[surface])
+    # The add-on's bounces reach the deepest terrace; Cycles' default 8 leave it black.
+    assert np.median(img[deep]) > 0.25 * lit, (np.median(img[deep]), lit)
+    assert np.median(img_control[deep]) < 0.02
+    # From above, the hole is darker (deeper layers are darker) than the surface around it.
+    assert np.median(img[hole]) < 0.9 * lit
+
+
+def test_topology_holes_show_at_default_bounces_and_in_solid(bpy_python, tunnel, tmp_path):
+    if "--holes" not in " ".join(_bake_flags()):
+        pytest.skip("usdlayer bake has no --holes yet")
+    both = tunnel.with_name("tunnel_both.usdc")
+    run_bake(tunnel.with_name("ball_tunnel.usda"), both, cell=0.04, spacing=0.0156, tile=16, holes="both")
+    assert addon.has_holes_variant(str(both)) is True
+    camera, depth, dmax = hole_view(both)
+    base = {"bake": str(both), "holes": "auto", "set_bounces": True, "camera": camera}
+    (cyc, solid), (img, img_solid) = render(bpy_python, [dict(base, engine="CYCLES"),
+                                                         dict(base, engine="BLENDER_WORKBENCH")], tmp_path)
+    for r in (cyc, solid):
+        assert r["summary"]["form"] == "topology" and r["summary"]["holes_variant"] is True
+        assert r["bounces"] == 8  # topology needs no transparent bounce
+    deep, surface, hole = depth == dmax, depth == 0, depth > 0
+    lit = np.median(img[surface])
+    assert np.median(img[deep]) > 0.25 * lit
+    assert np.median(img[hole]) < 0.9 * lit
+    flat = np.median(img_solid[surface])
+    assert np.median(img_solid[hole]) < 0.9 * flat and np.median(img_solid[deep]) < np.median(img_solid[hole])
+
+
+def _bake_flags() -> list[str]:
+    res = subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", "--help"], capture_output=True,
+                         text=True, cwd=ROOT)
+    return res.stdout.split()
