@@ -224,3 +224,41 @@ def _bake_flags() -> list[str]:
     res = subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", "--help"], capture_output=True,
                          text=True, cwd=ROOT)
     return res.stdout.split()
+
+
+LEAN_JOB = textwrap.dedent("""
+    import importlib.util, json, sys
+    import bpy
+    spec = importlib.util.spec_from_file_location("usdlayer_blender", sys.argv[1])
+    addon = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(addon)
+    out = {}
+    for lean in (False, True):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        s = addon.import_bake(sys.argv[2], lean=lean)
+        scene, seen = bpy.context.scene, {}
+        for f in (20, 40, 72):
+            scene.frame_set(f)
+            dg = bpy.context.evaluated_depsgraph_get()
+            for o in bpy.data.objects:
+                if o.type == "MESH" and o.name.startswith("L"):
+                    e = o.evaluated_get(dg).data
+                    op = e.attributes.get("displayOpacity")
+                    seen[f"{o.name}@{f}"] = [sum(d.value == 0 for d in op.data) if op else None,
+                                             round(sum(v.co.z for v in e.vertices), 4),
+                                             round(sum(n.vector.z for n in e.corner_normals), 3),
+                                             o.active_material.name, len(e.polygons), len(e.uv_layers)]
+        out[str(lean)] = {"seen": seen, "meshes": len(bpy.data.meshes), "lean": s.get("lean")}
+    print("RESULT " + json.dumps(out))
+""")
+
+
+def test_lean_import_evaluates_as_the_full_one(bpy_python, tunnel):
+    res = subprocess.run([str(bpy_python), "-c", LEAN_JOB, str(ADDON), str(tunnel)], capture_output=True,
+                         text=True, timeout=300)
+    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    assert line, f"Blender failed: {(res.stderr or res.stdout).strip()[-3000:]}"
+    full, lean = (json.loads(line[7:])[k] for k in ("False", "True"))
+    assert lean["seen"] == full["seen"]  # carved faces, heights, normals, material, faces, UVs
+    assert sum(v[0] for v in full["seen"].values()) > 0
+    assert lean["meshes"] < full["meshes"] / 3 and lean["lean"]["trimmed_modifiers"] > 0

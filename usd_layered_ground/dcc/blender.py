@@ -1,32 +1,12 @@
-"""Open a usdlayer bake in Blender, set up to show its holes.
+"""Open a usdlayer bake in Blender (4.2 or later; tested with 5.0.1), set up to show its holes.
 
-Three ways to use it (Blender 4.2 or later; tested with 5.0.1):
-
-* Add-on: Edit > Preferences > Add-ons > Install from Disk, pick this file, then
-  File > Import > usdlayer bake (.usd*).
-* Headless: ``blender --background --python blender.py -- OUT.usdc [--holes topology] [--save shot.blend]``.
-* From Blender's Python: load this file as a module and call ``import_bake(path)``.
-
-``python -m usd_layered_ground.dcc.blender --path`` prints where this file is.
-
-The import runs Blender's USD importer (visible prims only, no guides), then names
-every tile after its layer (``/LayeredGround/Layer_003/Tile_001_002`` becomes
-``L003_Tile_001_002``), files the layers into one collection each and everything
-else (the colliders) into ``Colliders``, and makes the holes show:
-
-* opacity holes (faces of ``displayOpacity`` 0): Cycles' transparent bounces are
-  raised to 2 x layers + 8 (a ray down a tunnel crosses every layer above it),
-  the layer materials render dithered in EEVEE (exact for 0/1 alpha, no sorting),
-  and every 3D view is set to Material Preview (Solid shading ignores opacity);
-* a bake with both forms (``--holes both``: a ``holes`` variant set on
-  ``/LayeredGround``) is imported through a small .usda that sublayers it with
-  ``holes = "topology"`` selected, where carved faces are gone from the mesh and
-  every viewport and engine shows them at default settings. That file is kept
-  in ``~/.cache/usdlayer/blender/`` (``$XDG_CACHE_HOME``), because the imported
-  animation keeps reading it.
-
-This file imports nothing of usd_layered_ground and no USD Python module: Blender
-ships none. It is self-contained, so Blender can load it alone.
+Add-on: Edit > Preferences > Add-ons > Install from Disk, this file; then File > Import >
+usdlayer bake (.usd*). Headless: ``blender --background --python blender.py -- OUT.usdc
+[--holes topology] [--lean] [--save shot.blend]``. From Blender's Python: load this file as a
+module and call ``import_bake(path)``. ``python -m usd_layered_ground.dcc.blender --path``
+prints where this file is. README.md ("Open the bake in Blender") says what the import sets
+up. The file is self-contained: it imports nothing of usd_layered_ground and no USD module
+(Blender ships none); it reads a crate file's token table itself.
 """
 
 import hashlib
@@ -41,15 +21,9 @@ try:
 except ImportError:  # outside Blender: only --path and the helpers without bpy work
     bpy = None
 
-bl_info = {
-    "name": "usdlayer bake import",
-    "author": "usd_layered_ground",
-    "version": (0, 1, 0),
-    "blender": (4, 2, 0),
-    "location": "File > Import > usdlayer bake (.usd*)",
-    "description": "Import a usd_layered_ground bake: named tiles, layer collections, holes that show",
-    "category": "Import-Export",
-}
+bl_info = {"name": "usdlayer bake import", "author": "usd_layered_ground", "version": (0, 1, 0),
+           "blender": (4, 2, 0), "location": "File > Import > usdlayer bake (.usd*)", "category": "Import-Export",
+           "description": "Import a usd_layered_ground bake: named tiles, layer collections, holes that show"}
 
 GROUND = "/LayeredGround"
 _TILE = re.compile(r"^/LayeredGround/Layer_(\d+)/(Tile_\d+_\d+)$")
@@ -104,16 +78,10 @@ def _lz4_block(src: bytes, size: int) -> bytes:
 
 
 def _fast_decompress(src: bytes, size: int) -> bytes:
-    chunks = src[0]
-    if chunks == 0:
-        return _lz4_block(src[1:], size)
-    out, i = bytearray(), 1
-    for _ in range(chunks):
-        (csize,) = struct.unpack_from("<i", src, i)
-        i += 4
-        out += _lz4_block(src[i:i + csize], min(size - len(out), 0x7E000000))
-        i += csize
-    return bytes(out)
+    """TfFastCompression's buffer: a chunk count of 0, then one LZ4 block (more chunks: over 2 GB)."""
+    if src[0] != 0:
+        raise ValueError("a token table of more than one chunk")
+    return _lz4_block(src[1:], size)
 
 
 def crate_tokens(path: str) -> list[str]:
@@ -225,14 +193,10 @@ def _probe_metadata(path: str) -> dict:
 
 
 def _set_viewports(shading: str) -> int:
-    n = 0
-    for screen in bpy.data.screens:
-        for area in screen.areas:
-            for space in area.spaces:
-                if space.type == "VIEW_3D":
-                    space.shading.type = shading
-                    n += 1
-    return n
+    views = [s for screen in bpy.data.screens for a in screen.areas for s in a.spaces if s.type == "VIEW_3D"]
+    for space in views:
+        space.shading.type = shading
+    return len(views)
 
 
 def _collection(name: str, parent):
@@ -242,15 +206,15 @@ def _collection(name: str, parent):
 
 
 def import_bake(path: str, *, holes: str = "auto", set_bounces: bool = True, set_viewport: bool = True,
-                wrapper_dir: str | None = None, **importer_options) -> dict:
+                lean: bool = False, wrapper_dir: str | None = None, **importer_options) -> dict:
     """Import the bake at ``path`` into the current scene and set it up; returns a summary.
 
     holes: "auto" selects the topology variant when the bake has one (``--holes
     both``), "topology" always composes it (a no-op without the variant set),
     "opacity" imports the file as its default selection has it. set_bounces:
     raise Cycles' transparent bounces for opacity holes. set_viewport: Material
-    Preview in every 3D view for opacity holes. Other keywords go to
-    ``bpy.ops.wm.usd_import``.
+    Preview in every 3D view for opacity holes. lean: see ``make_lean``. Other
+    keywords go to ``bpy.ops.wm.usd_import``.
     """
     if holes not in ("auto", "topology", "opacity"):
         raise ValueError(f"holes must be auto, topology or opacity, not {holes!r}")
@@ -261,6 +225,7 @@ def import_bake(path: str, *, holes: str = "auto", set_bounces: bool = True, set
         source = str(write_wrapper(path, "topology", _probe_metadata(path), wrapper_dir))
     scene = bpy.context.scene
     before = set(bpy.data.objects)
+    landed = {bpy.context.collection, scene.collection}  # where the importer links what it makes
     options = dict(set_frame_range=True, import_visible_only=True, import_guide=False, import_proxy=False,
                    import_render=True, import_subdivision=False, read_mesh_attributes=True,
                    read_mesh_colors=True, create_collection=False)
@@ -272,9 +237,10 @@ def import_bake(path: str, *, holes: str = "auto", set_bounces: bool = True, set
     top = _collection(Path(path).stem, scene.collection)
     colliders = _collection("Colliders", top)
     layer_colls: dict[int, object] = {}
-    tiles, animated, materials = 0, 0, set()
+    tiles, animated, materials, paths = 0, 0, set(), []
     for obj in new:
         p = prim_path(obj)
+        paths.append((obj, p))
         m = _TILE.match(p) or _LAYER.match(p)
         if m:
             k = int(m.group(1))
@@ -289,9 +255,9 @@ def import_bake(path: str, *, holes: str = "auto", set_bounces: bool = True, set
             tiles += 1
             animated += any(mod.type == "MESH_SEQUENCE_CACHE" for mod in obj.modifiers)
             materials.update(mat for mat in obj.data.materials if mat is not None)
-        for coll in list(obj.users_collection):
-            coll.objects.unlink(obj)
         dest.objects.link(obj)
+        for coll in (c for c in landed if obj.name in c.objects):  # not users_collection: it scans all
+            coll.objects.unlink(obj)
     for k in sorted(layer_colls):  # layer collections in depth order
         top.children.unlink(layer_colls[k])
         top.children.link(layer_colls[k])
@@ -314,8 +280,39 @@ def import_bake(path: str, *, holes: str = "auto", set_bounces: bool = True, set
             summary["viewports_set"] = views
             if not views:
                 summary["note"] = "no 3D view open: use Material Preview or Rendered shading to see the holes"
+    if lean:
+        summary["lean"] = make_lean(paths, form)
     scene["usdlayer"] = {k: v for k, v in summary.items() if v is not None}
     return summary
+
+
+def make_lean(objects, form: str) -> dict:
+    """Lighter tiles for a large bake, from (object, prim path) pairs: animated tiles' cache
+    modifiers read only what changes (points and normals, attributes; faces and UVs only for
+    topology holes), and tiles that never change share one mesh per tile position, their
+    layer's material linked to the object."""
+    shared, freed, trimmed = {}, 0, 0
+    for obj, path in objects:
+        m = _TILE.match(path)
+        if not m:
+            continue
+        cache = [mod for mod in obj.modifiers if mod.type == "MESH_SEQUENCE_CACHE"]
+        if cache:
+            for mod in cache:
+                mod.read_data = {"VERT", "ATTRIBUTES"} | ({"POLY", "UV"} if form == "topology" else set())
+            trimmed += 1
+            continue
+        mesh = shared.setdefault(m.group(2), obj.data)
+        if mesh is not obj.data:
+            old, slot = obj.data, obj.material_slots[0] if obj.material_slots else None
+            mat = slot.material if slot else None
+            obj.data = mesh
+            if mat is not None:
+                obj.material_slots[0].link = "OBJECT"
+                obj.material_slots[0].material = mat
+            bpy.data.meshes.remove(old)
+            freed += 1
+    return {"trimmed_modifiers": trimmed, "shared_meshes": len(shared), "meshes_freed": freed}
 
 
 def _reads_opacity(materials) -> bool:
@@ -380,6 +377,7 @@ def _main(argv: list[str]) -> int:
     ap.add_argument("--path", action="store_true", help="print this file's path and exit")
     ap.add_argument("bake", nargs="?", help="the bake (.usd, .usda, .usdc)")
     ap.add_argument("--holes", choices=("auto", "topology", "opacity"), default="auto", help="see import_bake")
+    ap.add_argument("--lean", action="store_true", help="lighter tiles for large bakes (see make_lean)")
     ap.add_argument("--save", metavar="BLEND", help="save the scene as this .blend")
     args = ap.parse_args(argv)
     if args.path:
@@ -389,7 +387,7 @@ def _main(argv: list[str]) -> int:
         ap.error("run inside Blender: blender --background --python " + str(Path(__file__).resolve()) + " -- BAKE")
     if not args.bake:
         ap.error("give the bake to import")
-    print("usdlayer:", import_bake(args.bake, holes=args.holes))
+    print("usdlayer:", import_bake(args.bake, holes=args.holes, lean=args.lean))
     if args.save:
         bpy.ops.wm.save_as_mainfile(filepath=str(Path(args.save).resolve()))
     return 0
