@@ -291,7 +291,7 @@ def make_lean(objects, form: str) -> dict:
     modifiers read only what changes (points and normals, attributes; faces and UVs only for
     topology holes), and tiles that never change share one mesh per tile position, their
     layer's material linked to the object."""
-    shared, freed, trimmed = {}, 0, 0
+    shared, freed, trimmed = {}, [], 0
     for obj, path in objects:
         m = _TILE.match(path)
         if not m:
@@ -310,9 +310,9 @@ def make_lean(objects, form: str) -> dict:
             if mat is not None:
                 obj.material_slots[0].link = "OBJECT"
                 obj.material_slots[0].material = mat
-            bpy.data.meshes.remove(old)
-            freed += 1
-    return {"trimmed_modifiers": trimmed, "shared_meshes": len(shared), "meshes_freed": freed}
+            freed.append(old)
+    bpy.data.batch_remove(freed)  # one pass over the file's users, not one per mesh
+    return {"trimmed_modifiers": trimmed, "shared_meshes": len(shared), "meshes_freed": len(freed)}
 
 
 def _reads_opacity(materials) -> bool:
