@@ -52,7 +52,8 @@ def test_core_is_pure_numpy():
 
 def test_only_usdio_imports_pxr():
     offenders = [name for path, name in MODULES.items()
-                 if ".usdio" not in name and any(m.startswith("pxr") for m in _imports(path))]
+                 if ".usdio" not in name and not name.startswith("usd_layered_ground.dcc")
+                 and any(m.startswith("pxr") for m in _imports(path))]
     assert offenders == []
 
 
@@ -92,13 +93,28 @@ def test_only_the_cli_touches_process_state():
     assert users == ["usd_layered_ground.cli"]
 
 
+def _module_level_imports(path: Path) -> set[str]:
+    """The modules a file imports outside any function (at import time)."""
+    out, todo = set(), list(ast.parse(path.read_text()).body)
+    while todo:
+        node = todo.pop()
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            out.add(node.module)
+        elif not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            todo.extend(ast.iter_child_nodes(node))
+    return out
+
+
 def test_dcc_scripts_stand_alone():
     """usd_layered_ground/dcc/ runs inside a DCC's own Python: it imports nothing of the
-    package and no USD module, and nothing in the package imports it."""
+    package, and USD (pxr) only inside functions, where it is the DCC's own copy at run
+    time; nothing in the package imports it."""
     for path, name in MODULES.items():
         internal = {m for m in _internal(path) if m != "usd_layered_ground.dcc"}
         if name.startswith("usd_layered_ground.dcc"):
             assert internal == set(), f"{name} imports {internal}"
-            assert not {m for m in _imports(path) if m.startswith("pxr")}, name
+            assert not {m for m in _module_level_imports(path) if m.startswith("pxr")}, name
         else:
             assert not {m for m in internal if m.startswith("usd_layered_ground.dcc")}, name

@@ -2,17 +2,17 @@
 
 Add-on: Edit > Preferences > Add-ons > Install from Disk, this file; then File > Import >
 usdlayer bake (.usd*). Headless: ``blender --background --python blender.py -- OUT.usdc
-[--holes topology] [--lean] [--save shot.blend]``. From Blender's Python: load this file as a
-module and call ``import_bake(path)``. ``python -m usd_layered_ground.dcc.blender --path``
-prints where this file is. README.md ("Open the bake in Blender") says what the import sets
-up. The file is self-contained: it imports nothing of usd_layered_ground and no USD module
-(Blender ships none); it reads a crate file's token table itself.
+[--holes topology] [--layout tiles] [--lean] [--save shot.blend]``. From Blender's Python: load
+this file as a module and call ``import_bake(path)``. ``python -m usd_layered_ground.dcc.blender
+--path`` prints where this file is. README.md ("Open the bake in Blender") says what the import
+sets up. The file is self-contained: it imports nothing of usd_layered_ground, and USD only as
+Blender's own ``pxr`` (see ``blender_pxr``), inside functions, at run time.
 """
 
+import glob
 import hashlib
 import os
 import re
-import struct
 import sys
 from pathlib import Path
 
@@ -21,15 +21,19 @@ try:
 except ImportError:  # outside Blender: only --path and the helpers without bpy work
     bpy = None
 
-bl_info = {"name": "usdlayer bake import", "author": "usd_layered_ground", "version": (0, 1, 0),
+bl_info = {"name": "usdlayer bake import", "author": "usd_layered_ground", "version": (0, 2, 0),
            "blender": (4, 2, 0), "location": "File > Import > usdlayer bake (.usd*)", "category": "Import-Export",
            "description": "Import a usd_layered_ground bake: named tiles, layer collections, holes that show"}
 
 GROUND = "/LayeredGround"
+REST = GROUND + "/Rest"
+LOOKS = GROUND + "/Looks"
 _TILE = re.compile(r"^/LayeredGround/Layer_(\d+)/(Tile_\d+_\d+)$")
 _LAYER = re.compile(r"^/LayeredGround/Layer_(\d+)$")
+_LAYER_NAME = re.compile(r"^Layer_(\d+)$")
 #: Cycles' transparent bounces: 2 per layer (in and out of a tunnel) + 8, at most this.
 MAX_TRANSPARENT_BOUNCES = 256
+LAYOUTS = ("merged", "tiles")
 
 
 def tile_name(prim_path: str) -> str | None:
@@ -43,123 +47,108 @@ def transparent_bounces(layers: int) -> int:
     return min(2 * layers + 8, MAX_TRANSPARENT_BOUNCES)
 
 
-# -- what the file holds, read without USD ------------------------------------------
+# -- what the file holds, read with Blender's own USD -------------------------------
 
-def _lz4_length(src: bytes, i: int, n: int) -> tuple[int, int]:
-    """An LZ4 length of nibble n, extended by 255-bytes: (length, next index)."""
-    if n == 15:
-        while True:
-            b = src[i]
-            i += 1
-            n += b
-            if b != 255:
-                break
-    return n, i
+def _pxr_dirs() -> list[str]:
+    """Blender's Python site-packages, which hold its ``pxr``: ``<version>/python/lib/python3.*/
+    site-packages`` (Windows: ``lib/site-packages``) of the Blender binary or the bpy module."""
+    roots = [bpy.utils.system_resource("PYTHON"), os.path.join(bpy.utils.resource_path("LOCAL"), "python"),
+             os.path.join(Path(bpy.__file__).resolve().parents[3], "python")] if bpy else []  # 5.0/scripts/modules/bpy
+    dirs = [d for r in filter(None, roots) for d in glob.glob(os.path.join(r, "lib", "python3*", "site-packages"))
+            + [os.path.join(r, "lib", "site-packages")] if os.path.isdir(os.path.join(d, "pxr"))]
+    return list(dict.fromkeys(dirs))
 
 
-def _lz4_block(src: bytes, size: int) -> bytes:
-    """Decompress one LZ4 block (the format of TfFastCompression's chunks)."""
-    out, i = bytearray(), 0
-    while i < len(src):
-        tok = src[i]
-        lit, i = _lz4_length(src, i + 1, tok >> 4)
-        out += src[i:i + lit]
-        i += lit
-        if i >= len(src):
-            break
-        off = src[i] | src[i + 1] << 8
-        ml, i = _lz4_length(src, i + 2, tok & 15)
-        start = len(out) - off
-        for k in range(ml + 4):  # a match may overlap its own output
-            out.append(out[start + k])
-    if len(out) != size:
-        raise ValueError("bad LZ4 block")
-    return bytes(out)
-
-
-def _fast_decompress(src: bytes, size: int) -> bytes:
-    """TfFastCompression's buffer: a chunk count of 0, then one LZ4 block (more chunks: over 2 GB)."""
-    if src[0] != 0:
-        raise ValueError("a token table of more than one chunk")
-    return _lz4_block(src[1:], size)
-
-
-def crate_tokens(path: str) -> list[str]:
-    """The token table of a .usdc (crate) file: every name it uses, in no useful order."""
-    with open(path, "rb") as f:
-        head = f.read(24)
-        if head[:8] != b"PXR-USDC":
-            raise ValueError("not a crate file")
-        (toc,) = struct.unpack_from("<Q", head, 16)
-        f.seek(toc)
-        (count,) = struct.unpack("<Q", f.read(8))
-        sections = {}
-        for _ in range(count):
-            rec = f.read(32)
-            sections[rec[:16].rstrip(b"\0").decode()] = struct.unpack_from("<qq", rec, 16)
-        start, _ = sections["TOKENS"]
-        f.seek(start)
-        n, usize = struct.unpack("<QQ", f.read(16))
-        if head[8:11] < bytes((0, 4, 0)):  # before 0.4: tokens stored plain
-            raw = f.read(usize)
-        else:
-            (csize,) = struct.unpack("<Q", f.read(8))
-            raw = _fast_decompress(f.read(csize), usize)
-    return raw.decode("utf-8", "replace").split("\0")[:n]
-
-
-def has_holes_variant(path: str) -> bool | None:
-    """Whether the bake carries the ``holes`` variant set (``--holes both``); None: cannot tell.
-
-    Crate files: the token table names the set, its two variants and the
-    ``variantSetNames`` field. Text files: the ``variantSet "holes"`` block.
-    """
+def blender_pxr():
+    """Sdf of Blender's own USD (the libraries its importer runs on), imported on first use. Inside
+    Blender its site-packages is on sys.path already; for the bpy module it is put first, so
+    that no other copy of USD (usd-core) loads into Blender's process."""
+    if "pxr" not in sys.modules and (dirs := _pxr_dirs()) and dirs[0] not in sys.path:
+        sys.path.insert(0, dirs[0])
     try:
-        with open(path, "rb") as f:
-            magic = f.read(8)
-        if magic == b"PXR-USDC":
-            tokens = set(crate_tokens(path))
-            return {"holes", "opacity", "topology", "variantSetNames"} <= tokens
-        text = Path(path).read_text(errors="replace")
-        return re.search(r'variantSet\s+"holes"', text) is not None
-    except (OSError, ValueError, KeyError, IndexError, struct.error):
-        return None
+        from pxr import Sdf
+    except ImportError as exc:
+        raise ImportError(f"this Blender has no USD Python module (pxr): {exc}") from exc
+    return Sdf
 
 
-def wrapper_path(path: str, selection: str, folder: str | None = None) -> Path:
-    root = Path(folder) if folder else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "usdlayer" / "blender"
-    digest = hashlib.sha1(str(Path(path).resolve()).encode()).hexdigest()[:12]
-    return root / f"{Path(path).stem}.{digest}.holes-{selection}.usda"
+def _children(spec) -> dict:
+    return {c.name: c for c in spec.nameChildren} if spec else {}
+
+
+def bake_info(path: str) -> dict:
+    """What the import needs from the bake's root layer, read with Sdf (nothing composed): the
+    hole form, the variant set and its selection, the stage metadata, each layer's translate
+    and the tiles that change in it (an ``over`` of its own, or one in a ``holes`` variant),
+    the rest tiles, and the root prims of the layers below (the colliders)."""
+    Sdf = blender_pxr()
+    layer = Sdf.Layer.FindOrOpen(path)
+    if layer is None:
+        raise ValueError(f"cannot open {path}")
+    root, ground = layer.pseudoRoot, layer.GetPrimAtPath(GROUND)
+    form = ground.attributes.get("layeredGround:holes") if ground else None
+    info = {"form": str(form.default) if form and form.default else "opacity",
+            "holes_variant": bool(ground and "holes" in ground.variantSets.keys()),
+            "selection": ground.variantSelections.get("holes") if ground else None,
+            "meta": {"upAxis": str(root.GetInfo("upAxis")) if root.HasInfo("upAxis") else "Y",
+                     "metersPerUnit": float(root.GetInfo("metersPerUnit")) if root.HasInfo("metersPerUnit") else 0.01,
+                     **{k: getattr(layer, k) for k in ("startTimeCode", "endTimeCode", "framesPerSecond",
+                                                       "timeCodesPerSecond")}},
+            "layers": {}, "rest_tiles": sorted(_children(layer.GetPrimAtPath(REST))), "_layer": layer, "_open": []}
+    specs = [_children(ground)] + ([_children(v.primSpec) for v in ground.variantSets["holes"].variants.values()]
+                                   if info["holes_variant"] else [])
+    for name, spec in specs[0].items():
+        if m := _LAYER_NAME.match(name):
+            t = spec.attributes.get("xformOp:translate")
+            info["layers"][int(m.group(1))] = tuple(t.default) if t and t.default is not None else (0.0, 0.0, 0.0)
+    info["changing"] = {k: sorted({t for s in specs for t in _children(s.get(f"Layer_{k:03d}"))})
+                        for k in info["layers"]}
+    roots, todo = {p.name for p in layer.rootPrims}, [layer]
+    while todo:  # the layers below stay open (in _open): Blender's importer finds them in USD's registry
+        lay = todo.pop()
+        for sub in lay.subLayerPaths:
+            below = Sdf.Layer.FindOrOpen(lay.ComputeAbsolutePath(sub))
+            if below is not None and below not in info["_open"]:
+                info["_open"].append(below)
+                roots |= {p.name for p in below.rootPrims}
+                todo.append(below)
+    info["roots"] = sorted("/" + r for r in roots if "/" + r != GROUND)
+    return info
 
 
 def write_wrapper(path: str, selection: str, meta: dict, folder: str | None = None) -> Path:
-    """A .usda that sublayers the bake (absolute path) with ``holes = selection`` on /LayeredGround.
-
-    A stage's metadata comes from its root layer only, so ``meta`` (upAxis,
-    metersPerUnit, the time codes and rates) is copied onto the wrapper.
-    """
-    out = wrapper_path(path, selection, folder)
+    """A .usda, written with Sdf, that sublayers the bake (absolute path) with ``holes = selection``
+    on /LayeredGround. A stage's metadata comes from its root layer only, so ``meta`` (upAxis,
+    metersPerUnit, the time codes and rates, from ``bake_info``) is copied onto it. It is kept
+    in ``folder`` (default ~/.cache/usdlayer/blender), since the animation keeps reading it."""
+    Sdf = blender_pxr()
+    root = Path(folder) if folder else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "usdlayer" / "blender"
+    out = root / f"{Path(path).stem}.{hashlib.sha1(path.encode()).hexdigest()[:12]}.holes-{selection}.usda"
     out.parent.mkdir(parents=True, exist_ok=True)
-    lines = ["#usda 1.0", "(", f'    defaultPrim = "{GROUND[1:]}"', f'    upAxis = "{meta["upAxis"]}"']
-    for key in ("metersPerUnit", "startTimeCode", "endTimeCode", "framesPerSecond", "timeCodesPerSecond"):
-        lines.append(f"    {key} = {meta[key]!r}")
-    lines += [f"    subLayers = [@{Path(path).resolve().as_posix()}@]", ")", "",
-              f'over "{GROUND[1:]}" (variants = {{ string holes = "{selection}" }})', "{", "}", ""]
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text("\n".join(lines))
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    layer.defaultPrim = GROUND[1:]
+    for key in ("startTimeCode", "endTimeCode", "framesPerSecond", "timeCodesPerSecond"):
+        setattr(layer, key, float(meta[key]))
+    layer.pseudoRoot.SetInfo("upAxis", meta["upAxis"])
+    layer.pseudoRoot.SetInfo("metersPerUnit", float(meta["metersPerUnit"]))
+    layer.subLayerPaths.append(Path(path).resolve().as_posix())
+    over = Sdf.PrimSpec(layer.pseudoRoot, GROUND[1:], Sdf.SpecifierOver)
+    over.variantSelections["holes"] = selection
+    tmp = out.with_name(out.stem + ".tmp.usda")
+    if not layer.Export(str(tmp)):
+        raise OSError(f"cannot write {tmp}")
     os.replace(tmp, out)
+    if (stale := Sdf.Layer.Find(str(out))) is not None:
+        stale.Reload()  # an earlier import in this process holds the old text
     return out
 
 
 # -- Blender ----------------------------------------------------------------------
 
 def prim_path(obj) -> str:
-    """The USD prim an imported object came from.
-
-    Blender keeps it only on animated meshes (the Mesh Sequence Cache modifier's
-    ``object_path``); for the rest it is the chain of parents, each name without
-    the ``.NNN`` Blender adds on a clash (USD names hold no dot).
-    """
+    """The USD prim an imported object came from: Blender keeps it only on animated meshes (the
+    Mesh Sequence Cache modifier's ``object_path``); for the rest it is the chain of parents,
+    each name without the ``.NNN`` Blender adds on a clash (USD names hold no dot)."""
     for mod in obj.modifiers:
         if mod.type == "MESH_SEQUENCE_CACHE" and mod.object_path:
             return mod.object_path
@@ -170,33 +159,66 @@ def prim_path(obj) -> str:
     return "/" + "/".join(reversed(parts))
 
 
-def _probe_metadata(path: str) -> dict:
-    """The stage metadata, as Blender's importer reads it, from an import of one small prim."""
-    scene = bpy.context.scene
-    before = set(bpy.data.objects)
-    keep = (scene.frame_start, scene.frame_end, scene.render.fps, scene.render.fps_base)
-    bpy.ops.wm.usd_import(filepath=path, set_frame_range=True, prim_path_mask=GROUND + "/Looks",
-                          import_materials=False, import_visible_only=False, create_world_material=False)
-    new = [o for o in bpy.data.objects if o not in before]
-    root = next((o for o in new if o.parent is None), None)
-    fps = scene.render.fps / scene.render.fps_base
-    meta = {"startTimeCode": float(scene.frame_start), "endTimeCode": float(scene.frame_end),
-            "framesPerSecond": fps, "timeCodesPerSecond": fps, "upAxis": "Z", "metersPerUnit": 1.0}
-    if root is not None:
-        m = root.matrix_world
-        meta["upAxis"] = "Y" if abs(m[2][1]) > 0.5 else "Z"  # Blender turns a Y-up stage's roots +90° about x
-        meta["metersPerUnit"] = float(m.to_scale()[0]) * scene.unit_settings.scale_length
-    for o in new:
-        bpy.data.objects.remove(o)
-    scene.frame_start, scene.frame_end, scene.render.fps, scene.render.fps_base = keep
-    return meta
+def _rest_arrays(layer, names: list[str]) -> dict:
+    """Each rest tile's points (V, 3), face sizes, corner vertices and per-corner st, as numpy."""
+    import numpy as np
+
+    out = {}
+    for name in names:
+        attrs = layer.GetPrimAtPath(f"{REST}/{name}").attributes
+        pts, counts, idx, st = (np.asarray(attrs[a].default, dtype=np.int32 if "face" in a else np.float32) for a in
+                                ("points", "faceVertexCounts", "faceVertexIndices", "primvars:st"))
+        faceting = str(attrs["primvars:st"].GetInfo("interpolation")) == "faceVarying"
+        out[name] = (pts.reshape(-1, 3), counts, idx, st.reshape(-1, 2) if faceting else st.reshape(-1, 2)[idx])
+    return out
 
 
-def _set_viewports(shading: str) -> int:
-    views = [s for screen in bpy.data.screens for a in screen.areas for s in a.spaces if s.type == "VIEW_3D"]
-    for space in views:
-        space.shading.type = shading
-    return len(views)
+def static_mesh(name: str, parts: list):
+    """One mesh of the rest tiles ``parts`` (from ``_rest_arrays``), built with bulk array copies;
+    its faces carry ``displayOpacity`` 1, as an imported tile's, for the layer material."""
+    import numpy as np
+
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
+    pts, counts = (np.concatenate([p[i] for p in parts]) for i in (0, 1))
+    idx = np.concatenate([p[2] + o for p, o in zip(parts, offsets)]).astype(np.int32)
+    me = bpy.data.meshes.new(name)
+    for items, key, values in ((me.vertices, "co", pts), (me.loops, "vertex_index", idx),
+                               (me.polygons, "loop_start", (np.cumsum(counts) - counts).astype(np.int32))):
+        items.add(len(values))
+        items.foreach_set(key, values.ravel())
+    me.update(calc_edges=True)
+    me.uv_layers.new(name="st").uv.foreach_set("vector", np.concatenate([p[3] for p in parts]).ravel())
+    me.attributes.new("displayOpacity", "FLOAT", "FACE").data.foreach_set("value", np.ones(len(counts), np.float32))
+    return me
+
+
+def build_static(info: dict, objects: dict, layer_colls: dict, materials: dict) -> dict:
+    """Every layer's tiles that never change as one mesh object ``L003_static`` under the layer's
+    Xform (made here when the import has none), its material linked to the object; layers with
+    the same static tiles share the mesh."""
+    ground = objects.get(GROUND)
+    rest = _rest_arrays(info["_layer"], info["rest_tiles"])
+    meshes, made = {}, 0
+    for k, translate in sorted(info["layers"].items()):
+        changing = set(info["changing"][k])
+        static = tuple(t for t in info["rest_tiles"] if t not in changing)
+        if not static:
+            continue
+        parent = objects.get(f"{GROUND}/Layer_{k:03d}")
+        if parent is None:
+            parent = bpy.data.objects.new(f"Layer_{k:03d}", None)
+            parent.parent, parent.location = ground, translate
+            layer_colls[k].objects.link(parent)
+        if static not in meshes:
+            meshes[static] = static_mesh(f"L{k:03d}_static", [rest[t] for t in static])
+        obj = bpy.data.objects.new(f"L{k:03d}_static", meshes[static])
+        obj.parent, obj["usdlayer_tiles"] = parent, len(static)
+        layer_colls[k].objects.link(obj)
+        if (mat := materials.get(f"Layer_{k:03d}")) is not None:
+            obj.data.materials.append(mat) if not obj.data.materials else None
+            obj.material_slots[0].link, obj.material_slots[0].material = "OBJECT", mat
+        made += len(static)
+    return {"static_tiles": made, "static_meshes": len(meshes)}
 
 
 def _collection(name: str, parent):
@@ -205,81 +227,85 @@ def _collection(name: str, parent):
     return coll
 
 
-def import_bake(path: str, *, holes: str = "auto", set_bounces: bool = True, set_viewport: bool = True,
-                lean: bool = False, wrapper_dir: str | None = None, **importer_options) -> dict:
+def import_bake(path: str, *, holes: str = "auto", layout: str = "merged", set_bounces: bool = True,
+                set_viewport: bool = True, lean: bool = False, wrapper_dir: str | None = None,
+                **importer_options) -> dict:
     """Import the bake at ``path`` into the current scene and set it up; returns a summary.
 
-    holes: "auto" selects the topology variant when the bake has one (``--holes
-    both``), "topology" always composes it (a no-op without the variant set),
-    "opacity" imports the file as its default selection has it. set_bounces:
-    raise Cycles' transparent bounces for opacity holes. set_viewport: Material
-    Preview in every 3D view for opacity holes. lean: see ``make_lean``. Other
-    keywords go to ``bpy.ops.wm.usd_import``.
-    """
-    if holes not in ("auto", "topology", "opacity"):
-        raise ValueError(f"holes must be auto, topology or opacity, not {holes!r}")
+    holes: for a bake with both forms (a ``holes`` variant set), "auto" and "topology" compose
+    the topology variant, "opacity" the opacity one, through a wrapper layer; other bakes import
+    as baked. layout: "merged" imports only the tiles that change, as Blender's animated meshes,
+    and each layer's other tiles as one static mesh (``build_static``); "tiles" imports every
+    tile, as Blender alone does. set_bounces, set_viewport: Cycles' transparent bounces and
+    Material Preview for opacity holes. lean: see ``make_lean``. Other keywords go to
+    ``bpy.ops.wm.usd_import``."""
+    if holes not in ("auto", "topology", "opacity") or layout not in LAYOUTS:
+        raise ValueError(f"holes must be auto, topology or opacity, and layout merged or tiles: {holes!r}, {layout!r}")
     path = str(Path(path).resolve())
-    variant = has_holes_variant(path) if holes != "opacity" else False
-    source = path
-    if holes == "topology" or (holes == "auto" and variant):
-        source = str(write_wrapper(path, "topology", _probe_metadata(path), wrapper_dir))
+    info = bake_info(path)
+    source, form = path, info["form"]
+    if info["holes_variant"]:
+        form = "opacity" if holes == "opacity" else "topology"
+        source = str(write_wrapper(path, form, info["meta"], wrapper_dir))
+    elif form == "both":
+        form = info["selection"] or "opacity"
+    merged = layout == "merged" and bool(info["rest_tiles"])  # a v1 bake has no rest class
     scene = bpy.context.scene
-    before = set(bpy.data.objects)
+    before, mats_before = set(bpy.data.objects), set(bpy.data.materials)
     landed = {bpy.context.collection, scene.collection}  # where the importer links what it makes
     options = dict(set_frame_range=True, import_visible_only=True, import_guide=False, import_proxy=False,
                    import_render=True, import_subdivision=False, read_mesh_attributes=True,
                    read_mesh_colors=True, create_collection=False)
+    if merged:
+        mask = [f"{GROUND}/Layer_{k:03d}/{t}" for k, ts in sorted(info["changing"].items()) for t in ts]
+        options.update(prim_path_mask=";".join(mask + [LOOKS] + info["roots"]), merge_parent_xform=False,
+                       import_all_materials=True)
     options.update(importer_options)
-    result = bpy.ops.wm.usd_import(filepath=source, **options)
-    if "FINISHED" not in result:
+    if "FINISHED" not in (result := bpy.ops.wm.usd_import(filepath=source, **options)):
         raise RuntimeError(f"Blender's USD import of {source} failed: {result}")
     new = [o for o in bpy.data.objects if o not in before]
     top = _collection(Path(path).stem, scene.collection)
     colliders = _collection("Colliders", top)
-    layer_colls: dict[int, object] = {}
-    tiles, animated, materials, paths = 0, 0, set(), []
+    layer_colls = {k: _collection(f"Layer_{k:03d}", top) for k in sorted(info["layers"])}  # in depth order
+    tiles, animated, paths, by_path = 0, 0, [], {}
     for obj in new:
-        p = prim_path(obj)
-        paths.append((obj, p))
-        m = _TILE.match(p) or _LAYER.match(p)
-        if m:
-            k = int(m.group(1))
-            if k not in layer_colls:
-                layer_colls[k] = _collection(f"Layer_{m.group(1)}", top)
-            dest = layer_colls[k]
+        paths.append((obj, p := prim_path(obj)))
+        by_path.setdefault(p, obj)
+        if m := _TILE.match(p) or _LAYER.match(p):
+            dest = layer_colls.get(int(m.group(1))) or top
         else:
             dest = top if p == GROUND or p.startswith(GROUND + "/") else colliders
-        name = tile_name(p)
-        if name:
+        if name := tile_name(p):
             obj.name = obj.data.name = name
             tiles += 1
             animated += any(mod.type == "MESH_SEQUENCE_CACHE" for mod in obj.modifiers)
-            materials.update(mat for mat in obj.data.materials if mat is not None)
         dest.objects.link(obj)
         for coll in (c for c in landed if obj.name in c.objects):  # not users_collection: it scans all
             coll.objects.unlink(obj)
-    for k in sorted(layer_colls):  # layer collections in depth order
-        top.children.unlink(layer_colls[k])
-        top.children.link(layer_colls[k])
-    layers = len(layer_colls)
-    form = "topology" if source != path else ("opacity" if _reads_opacity(materials) else "topology")
-    summary = {"path": path, "source": source, "form": form, "holes_variant": variant, "layers": layers,
-               "tiles": tiles, "animated_tiles": animated, "objects": len(new), "collection": top.name,
+    materials = {}  # the layer materials, by their prim's name
+    for mat in (m for m in bpy.data.materials if m not in mats_before and _LAYER_NAME.match(m.name.split(".")[0])):
+        materials.setdefault(mat.name.split(".")[0], mat)
+    summary = {"path": path, "source": source, "form": form, "holes_variant": info["holes_variant"],
+               "layout": "merged" if merged else "tiles", "layers": len(layer_colls), "tiles": tiles,
+               "animated_tiles": animated, "objects": len(new), "collection": top.name,
                "frame_range": [scene.frame_start, scene.frame_end], "fps": scene.render.fps / scene.render.fps_base}
+    if merged:
+        summary.update(build_static(info, by_path, layer_colls, materials))
+        summary["tiles"] += summary["static_tiles"]
     if form == "opacity":
-        for mat in materials:
+        for mat in materials.values():
             if hasattr(mat, "surface_render_method"):
                 mat.surface_render_method = "DITHERED"
         if set_bounces:
-            bounces = transparent_bounces(layers)
-            if scene.cycles.transparent_max_bounces < bounces:
-                scene.cycles.transparent_max_bounces = bounces
-            summary["transparent_max_bounces"] = scene.cycles.transparent_max_bounces
-        if set_viewport:
-            views = _set_viewports("MATERIAL")
-            summary["viewports_set"] = views
-            if not views:
-                summary["note"] = "no 3D view open: use Material Preview or Rendered shading to see the holes"
+            cycles = scene.cycles
+            cycles.transparent_max_bounces = max(cycles.transparent_max_bounces, transparent_bounces(len(layer_colls)))
+            summary["transparent_max_bounces"] = cycles.transparent_max_bounces
+        views = [s for sc in bpy.data.screens for a in sc.areas for s in a.spaces if s.type == "VIEW_3D"]
+        for space in views if set_viewport else ():
+            space.shading.type = "MATERIAL"
+        if set_viewport and not views:
+            summary["note"] = "no 3D view open: use Material Preview or Rendered shading to see the holes"
+        summary["viewports_set"] = len(views) if set_viewport else 0
     if lean:
         summary["lean"] = make_lean(paths, form)
     scene["usdlayer"] = {k: v for k, v in summary.items() if v is not None}
@@ -287,41 +313,15 @@ def import_bake(path: str, *, holes: str = "auto", set_bounces: bool = True, set
 
 
 def make_lean(objects, form: str) -> dict:
-    """Lighter tiles for a large bake, from (object, prim path) pairs: animated tiles' cache
-    modifiers read only what changes (points and normals, attributes; faces and UVs only for
-    topology holes), and tiles that never change share one mesh per tile position, their
-    layer's material linked to the object."""
-    shared, freed, trimmed = {}, [], 0
+    """Animated tiles' cache modifiers, from (object, prim path) pairs, read only what changes:
+    points and normals, attributes; faces and UVs only for topology holes."""
+    trimmed = 0
     for obj, path in objects:
-        m = _TILE.match(path)
-        if not m:
-            continue
-        cache = [mod for mod in obj.modifiers if mod.type == "MESH_SEQUENCE_CACHE"]
-        if cache:
-            for mod in cache:
-                mod.read_data = {"VERT", "ATTRIBUTES"} | ({"POLY", "UV"} if form == "topology" else set())
-            trimmed += 1
-            continue
-        mesh = shared.setdefault(m.group(2), obj.data)
-        if mesh is not obj.data:
-            old, slot = obj.data, obj.material_slots[0] if obj.material_slots else None
-            mat = slot.material if slot else None
-            obj.data = mesh
-            if mat is not None:
-                obj.material_slots[0].link = "OBJECT"
-                obj.material_slots[0].material = mat
-            freed.append(old)
-    bpy.data.batch_remove(freed)  # one pass over the file's users, not one per mesh
-    return {"trimmed_modifiers": trimmed, "shared_meshes": len(shared), "meshes_freed": len(freed)}
-
-
-def _reads_opacity(materials) -> bool:
-    """Whether any layer material feeds the displayOpacity attribute into its alpha."""
-    for mat in materials:
-        for node in mat.node_tree.nodes if mat.node_tree else ():
-            if node.type == "ATTRIBUTE" and node.attribute_name == "displayOpacity":
-                return True
-    return False
+        cache = [mod for mod in obj.modifiers if mod.type == "MESH_SEQUENCE_CACHE"] if _TILE.match(path) else []
+        for mod in cache:
+            mod.read_data = {"VERT", "ATTRIBUTES"} | ({"POLY", "UV"} if form == "topology" else set())
+        trimmed += bool(cache)
+    return {"trimmed_modifiers": trimmed}
 
 
 # -- the add-on -------------------------------------------------------------------
@@ -330,7 +330,7 @@ _CLASSES: list = []
 
 
 def _build_classes() -> list:
-    from bpy.props import EnumProperty, StringProperty
+    from bpy.props import BoolProperty, EnumProperty, StringProperty
     from bpy_extras.io_utils import ImportHelper
 
     class IMPORT_SCENE_OT_usdlayer_bake(bpy.types.Operator, ImportHelper):
@@ -342,10 +342,14 @@ def _build_classes() -> list:
         holes: EnumProperty(name="Holes", default="auto", items=[
             ("auto", "Auto", "Cut faces (topology) when the bake has both forms, else as baked"),
             ("topology", "Topology", "Select the topology variant: carved faces removed"),
-            ("opacity", "Opacity", "As baked: carved faces have displayOpacity 0")])
+            ("opacity", "Opacity", "Select the opacity variant: carved faces have displayOpacity 0")])
+        layout: EnumProperty(name="Layout", default="merged", items=[
+            ("merged", "Merged", "Tiles that change as animated meshes, the rest one mesh per layer"),
+            ("tiles", "Tiles", "Every tile an object, as Blender's own USD import")])
+        lean: BoolProperty(name="Lean", default=False, description="Cache modifiers read only what changes")
 
         def execute(self, context):
-            s = import_bake(self.filepath, holes=self.holes)
+            s = import_bake(self.filepath, holes=self.holes, layout=self.layout, lean=self.lean)
             self.report({"INFO"}, f"usdlayer: {s['tiles']} tiles in {s['layers']} layers, {s['form']} holes")
             return {"FINISHED"}
 
@@ -377,17 +381,15 @@ def _main(argv: list[str]) -> int:
     ap.add_argument("--path", action="store_true", help="print this file's path and exit")
     ap.add_argument("bake", nargs="?", help="the bake (.usd, .usda, .usdc)")
     ap.add_argument("--holes", choices=("auto", "topology", "opacity"), default="auto", help="see import_bake")
+    ap.add_argument("--layout", choices=LAYOUTS, default="merged", help="see import_bake")
     ap.add_argument("--lean", action="store_true", help="lighter tiles for large bakes (see make_lean)")
     ap.add_argument("--save", metavar="BLEND", help="save the scene as this .blend")
     args = ap.parse_args(argv)
     if args.path:
-        print(Path(__file__).resolve())
-        return 0
-    if bpy is None:
-        ap.error("run inside Blender: blender --background --python " + str(Path(__file__).resolve()) + " -- BAKE")
-    if not args.bake:
-        ap.error("give the bake to import")
-    print("usdlayer:", import_bake(args.bake, holes=args.holes, lean=args.lean))
+        return print(Path(__file__).resolve()) or 0
+    if bpy is None or not args.bake:
+        ap.error(f"give the bake, inside Blender: blender --background --python {Path(__file__).resolve()} -- BAKE")
+    print("usdlayer:", import_bake(args.bake, holes=args.holes, layout=args.layout, lean=args.lean))
     if args.save:
         bpy.ops.wm.save_as_mainfile(filepath=str(Path(args.save).resolve()))
     return 0
