@@ -40,7 +40,8 @@ JOB = textwrap.dedent("""
     for job in json.loads(sys.argv[2]):
         bpy.ops.wm.read_factory_settings(use_empty=True)
         scene = bpy.context.scene
-        summary = addon.import_bake(job["bake"], holes=job["holes"], set_bounces=job["set_bounces"])
+        summary = addon.import_bake(job["bake"], holes=job["holes"], set_bounces=job["set_bounces"],
+                                    layout=job.get("layout", "merged"))
         res = {"summary": summary, "bounces": scene.cycles.transparent_max_bounces,
                "names": sorted(o.name for o in bpy.data.objects),
                "collections": {c.name: sorted(o.name for o in c.objects) for c in bpy.data.collections},
@@ -162,13 +163,11 @@ def render(py: Path, jobs: list[dict], tmp: Path) -> tuple[list[dict], list[np.n
     return json.loads(line[7:]), images
 
 
-def test_crate_tokens_and_tile_names(tunnel):
-    tokens = addon.crate_tokens(str(tunnel))
-    assert {"LayeredGround", "Layer_000", "Tile_000_000", "holeIndices"} <= set(tokens)
-    assert addon.has_holes_variant(str(tunnel)) is False
+def test_tile_names_and_bounces():
     assert addon.tile_name("/LayeredGround/Layer_003/Tile_001_002") == "L003_Tile_001_002"
     assert addon.tile_name("/World/Ball") is None
     assert addon.transparent_bounces(16) == 40 and addon.transparent_bounces(1024) == addon.MAX_TRANSPARENT_BOUNCES
+    assert "pxr" not in {m.split(".")[0] for m in vars(addon) if not m.startswith("_")}
 
 
 def test_opacity_holes_render_in_cycles_as_the_addon_sets_them_up(bpy_python, tunnel, tmp_path):
@@ -179,14 +178,16 @@ def test_opacity_holes_render_in_cycles_as_the_addon_sets_them_up(bpy_python, tu
         dict(base, set_bounces=True, register=True), dict(base, set_bounces=False)], tmp_path)
     s = setup["summary"]
     assert s["form"] == "opacity" and s["layers"] == 16 and s["tiles"] == 16 * 16 and s["frame_range"] == [1, 72]
+    assert s["layout"] == "merged" and s["holes_variant"] is False and 0 < s["animated_tiles"] < s["tiles"] / 2
+    assert s["static_tiles"] + s["animated_tiles"] == s["tiles"] and s["static_meshes"] < 16
     assert setup["bounces"] == 40 and control["bounces"] == 8
     assert setup["shading"] == ["MATERIAL"] and setup["operator"]
     names = setup["names"]
-    assert "L000_Tile_000_000" in names and "L015_Tile_003_003" in names
+    assert "L000_Tile_001_001" in names and "L015_static" in names and "L000_static" in names
     assert not [n for n in names if n.startswith("Tile_") or "." in n]
     colls = setup["collections"]
     assert [c for c in colls if c.startswith("Layer_")] == [f"Layer_{k:03d}" for k in range(16)]
-    assert len(colls["Layer_003"]) == 16 + 1  # its tiles and its Xform
+    assert colls["Layer_015"] == ["L015_static", "Layer_015"]  # no tile changes that deep: one mesh, its Xform
     assert "Ball" in colls["Colliders"] and "Ground" not in names  # hidden ground stays out
 
     deep, surface, hole = depth == dmax, depth == 0, depth > 0
@@ -200,65 +201,112 @@ def test_opacity_holes_render_in_cycles_as_the_addon_sets_them_up(bpy_python, tu
 
 
 def test_topology_holes_show_at_default_bounces_and_in_solid(bpy_python, tunnel, tmp_path):
-    if "--holes" not in " ".join(_bake_flags()):
-        pytest.skip("usdlayer bake has no --holes yet")
-    both = tunnel.with_name("tunnel_both.usdc")
-    run_bake(tunnel.with_name("ball_tunnel.usda"), both, cell=0.04, spacing=0.0156, tile=16, holes="both")
-    assert addon.has_holes_variant(str(both)) is True
-    camera, depth, dmax = hole_view(both)
-    base = {"bake": str(both), "holes": "auto", "set_bounces": True, "camera": camera}
-    (cyc, solid), (img, img_solid) = render(bpy_python, [dict(base, engine="CYCLES"),
-                                                         dict(base, engine="BLENDER_WORKBENCH")], tmp_path)
-    for r in (cyc, solid):
-        assert r["summary"]["form"] == "topology" and r["summary"]["holes_variant"] is True
-        assert r["bounces"] == 8  # topology needs no transparent bounce
+    """--holes topology, and --holes both through the wrapper's variant selection: the carved faces
+    are gone from Blender's meshes, so Cycles at its default 8 transparent bounces lights the
+    deepest terrace, and Workbench (Solid) shows the hole, darker with depth."""
+    camera, depth, dmax = hole_view(tunnel)  # same shot and parameters: the same carving
+    src = tunnel.with_name("ball_tunnel.usda")
+    jobs = []
+    for form in ("topology", "both"):
+        bake = tunnel.with_name(f"tunnel_{form}.usdc")
+        run_bake(src, bake, cell=0.04, spacing=0.0156, tile=16, holes=form)
+        base = {"bake": str(bake), "holes": "auto", "set_bounces": True, "camera": camera}
+        jobs += [dict(base, engine="CYCLES"), dict(base, engine="BLENDER_WORKBENCH")]
+    # The control: opacity holes in Workbench, which ignores opacity, so the top layer covers them.
+    jobs.append({"bake": str(tunnel), "holes": "auto", "set_bounces": True, "camera": camera,
+                 "engine": "BLENDER_WORKBENCH"})
+    results, images = render(bpy_python, jobs, tmp_path)
+    covered = images[-1]
     deep, surface, hole = depth == dmax, depth == 0, depth > 0
-    lit = np.median(img[surface])
-    assert np.median(img[deep]) > 0.25 * lit
-    assert np.median(img[hole]) < 0.9 * lit
-    flat = np.median(img_solid[surface])
-    assert np.median(img_solid[hole]) < 0.9 * flat and np.median(img_solid[deep]) < np.median(img_solid[hole])
+    for i, form in enumerate(("topology", "both")):
+        (cyc, solid), (img, img_solid) = results[2 * i:2 * i + 2], images[2 * i:2 * i + 2]
+        for r in (cyc, solid):
+            s = r["summary"]
+            assert s["form"] == "topology" and s["holes_variant"] is (form == "both"), s
+            assert (s["source"] != s["path"]) is (form == "both") and s["source"].endswith(
+                ".holes-topology.usda" if form == "both" else ".usdc")
+            assert r["bounces"] == 8 and r["shading"] != ["MATERIAL"]  # no transparency needed
+        lit = np.median(img[surface])
+        assert np.median(img[deep]) > 0.25 * lit, (form, np.median(img[deep]), lit)
+        assert np.median(img[hole]) < 0.9 * lit, form
+        # Solid shows the layer colours (darker with depth): the deepest terrace faces up as the
+        # surface does, in a darker colour, and it is not what covers it when the faces stay.
+        flat, shown, top = np.median(img_solid[surface]), np.median(img_solid[deep]), np.median(covered[deep])
+        assert np.median(img_solid[hole]) < 0.9 * flat, (form, np.median(img_solid[hole]), flat)
+        assert 0.5 * flat < shown < 0.9 * flat and abs(shown - top) > 0.1, (form, shown, top, flat)
 
 
-def _bake_flags() -> list[str]:
-    res = subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", "--help"], capture_output=True,
-                         text=True, cwd=ROOT)
-    return res.stdout.split()
-
-
-LEAN_JOB = textwrap.dedent("""
-    import importlib.util, json, sys
+LAYOUT_JOB = textwrap.dedent("""
+    import hashlib, importlib.util, json, sys
     import bpy
+    import numpy as np
     spec = importlib.util.spec_from_file_location("usdlayer_blender", sys.argv[1])
     addon = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(addon)
     out = {}
-    for lean in (False, True):
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        s = addon.import_bake(sys.argv[2], lean=lean)
-        scene, seen = bpy.context.scene, {}
-        for f in (20, 40, 72):
-            scene.frame_set(f)
-            dg = bpy.context.evaluated_depsgraph_get()
-            for o in bpy.data.objects:
-                if o.type == "MESH" and o.name.startswith("L"):
-                    e = o.evaluated_get(dg).data
-                    op = e.attributes.get("displayOpacity")
-                    seen[f"{o.name}@{f}"] = [sum(d.value == 0 for d in op.data) if op else None,
-                                             round(sum(v.co.z for v in e.vertices), 4),
-                                             round(sum(n.vector.z for n in e.corner_normals), 3),
-                                             o.active_material.name, len(e.polygons), len(e.uv_layers)]
-        out[str(lean)] = {"seen": seen, "meshes": len(bpy.data.meshes), "lean": s.get("lean")}
+    for bake in sys.argv[2:]:
+        for layout, lean in (("tiles", False), ("merged", False), ("merged", True)):
+            bpy.ops.wm.read_factory_settings(use_empty=True)
+            s = addon.import_bake(bake, layout=layout, lean=lean)
+            scene, seen = bpy.context.scene, {}
+            for f in (1, 40, 72):
+                scene.frame_set(f)
+                dg = bpy.context.evaluated_depsgraph_get()
+                for coll in bpy.data.collections:
+                    if not coll.name.startswith("Layer_"):
+                        continue
+                    centres, opaque, mats = [], 0, set()
+                    for o in coll.objects:
+                        if o.type != "MESH":
+                            continue
+                        e = o.evaluated_get(dg).data
+                        co = np.empty(3 * len(e.vertices), np.float32)
+                        e.vertices.foreach_get("co", co)
+                        co = co.reshape(-1, 3) @ np.array(o.matrix_world)[:3, :3].T + np.array(o.matrix_world)[:3, 3]
+                        corner = np.empty(len(e.loops), np.int32)
+                        e.loops.foreach_get("vertex_index", corner)
+                        start = np.empty(len(e.polygons), np.int32)
+                        e.polygons.foreach_get("loop_start", start)
+                        c = np.add.reduceat(co[corner], start, axis=0) / np.diff(np.append(start, len(corner)))[:, None]
+                        op = e.attributes.get("displayOpacity")
+                        alpha = np.ones(len(op.data) if op else len(c), np.float32)
+                        if op is not None:
+                            op.data.foreach_get("value", alpha)
+                        if op is not None and op.domain != "FACE":  # a constant displayOpacity [1]
+                            assert (alpha == 1).all(), (o.name, op.domain)
+                            alpha = np.ones(len(c), np.float32)
+                        centres.append(np.column_stack([c, alpha]))
+                        mats.add(o.active_material.name)
+                    c = np.concatenate(centres)
+                    c = c[np.lexsort(c.T[::-1])].round(5) + 0.0
+                    seen[f"{coll.name}@{f}"] = [len(c), int((c[:, 3] == 0).sum()), round(float(c[:, 2].sum()), 3),
+                                                hashlib.sha1(c.astype(np.float32).tobytes()).hexdigest(), sorted(mats)]
+            out[f"{bake}|{layout}|{lean}"] = {"seen": seen, "summary": {k: s.get(k) for k in (
+                "form", "tiles", "animated_tiles", "static_tiles", "objects")}}
     print("RESULT " + json.dumps(out))
 """)
 
 
-def test_lean_import_evaluates_as_the_full_one(bpy_python, tunnel):
-    res = subprocess.run([str(bpy_python), "-c", LEAN_JOB, str(ADDON), str(tunnel)], capture_output=True,
-                         text=True, timeout=300)
+def test_merged_layout_evaluates_as_every_tile_imported(bpy_python, tunnel):
+    """Per layer and frame, the merged layout (and it with lean modifiers) holds the faces of
+    Blender's own one-object-per-tile import: their count, the carved ones (displayOpacity 0),
+    every face centre's world position and the layer's material; for opacity and topology holes."""
+    topo = tunnel.with_name("tunnel_layout_topology.usdc")
+    run_bake(tunnel.with_name("ball_tunnel.usda"), topo, cell=0.04, spacing=0.0156, tile=16, holes="topology")
+    res = subprocess.run([str(bpy_python), "-c", LAYOUT_JOB, str(ADDON), str(tunnel), str(topo)],
+                         capture_output=True, text=True, timeout=300)
     line = next((ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")), None)
     assert line, f"Blender failed: {(res.stderr or res.stdout).strip()[-3000:]}"
-    full, lean = (json.loads(line[7:])[k] for k in ("False", "True"))
-    assert lean["seen"] == full["seen"]  # carved faces, heights, normals, material, faces, UVs
-    assert sum(v[0] for v in full["seen"].values()) > 0
-    assert lean["meshes"] < full["meshes"] / 3 and lean["lean"]["trimmed_modifiers"] > 0
+    out = json.loads(line[7:])
+    for bake, form in ((tunnel, "opacity"), (topo, "topology")):
+        full, merged, lean = (out[f"{bake}|{k}"] for k in ("tiles|False", "merged|False", "merged|True"))
+        assert merged["seen"] == full["seen"] and lean["seen"] == full["seen"], form
+        assert len(full["seen"]) == 16 * 3 and full["summary"]["form"] == merged["summary"]["form"] == form
+        assert merged["summary"]["tiles"] == full["summary"]["tiles"] == 256
+        assert merged["summary"]["objects"] < full["summary"]["objects"] / 3
+        faces_1, faces_72 = (sum(v[0] for k, v in full["seen"].items() if k.endswith(f"@{f}")) for f in (1, 72))
+        carved = sum(v[1] for k, v in full["seen"].items() if k.endswith("@72"))
+        if form == "opacity":
+            assert carved > 0 and faces_72 == faces_1
+        else:
+            assert carved == 0 and faces_72 < faces_1  # carved faces are gone from the meshes
