@@ -1,6 +1,6 @@
 """A large bake in Blender: import time, peak memory and scrub time per frame. Run on purpose.
 
-    python benchmarks/bench_blender_scale.py [--size 500] [--frames 240] [--tiles 32,64,128] [--modes plain,addon,lean]
+    python benchmarks/bench_blender_scale.py [--size 500] [--frames 240] [--tiles 32] [--modes plain,tiles-full,merged,merged-full]
 
 Bakes W1's path on a size x size-face, 32-layer ground (1 cm faces) at each
 tile size, then, for each bake and each import mode, in a fresh headless bpy
@@ -10,13 +10,16 @@ wall time of ``scene.frame_set(f)`` + ``evaluated_depsgraph_get()`` over 24
 consecutive frames in the middle of the shot (the scrub). Modes:
 
 * ``plain``: ``bpy.ops.wm.usd_import`` as a user runs it (default options);
-* ``addon``: ``import_bake`` of usd_layered_ground/dcc/blender.py;
-* ``lean``: ``import_bake(..., lean=True)``: the add-on, then the animated tiles'
-  cache modifiers read only what changes and static tiles share one mesh per
-  tile position.
+* ``tiles``: ``import_bake(..., layout="tiles")`` of usd_layered_ground/dcc/blender.py:
+  every tile an object, as Blender's own import, named and sorted;
+* ``merged``: ``import_bake`` as it defaults: only the tiles that change are
+  imported, as animated meshes, each layer's other tiles are one static mesh,
+  and the cache modifiers read only what changes (``lean``);
+* ``tiles-full``, ``merged-full``: the same with ``lean=False`` (the cache
+  modifiers read everything, as Blender alone sets them).
 
 There is no GPU here: this measures bpy's evaluation, not a viewport's drawing.
-Writes ``benchmarks/results/blender_scale.json``.
+Writes ``benchmarks/results/blender_scale.json`` (``blender_scale_HOLES.json`` for ``--holes``).
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ JOB = textwrap.dedent("""
         bpy.ops.wm.usd_import(filepath=bake)
         summary = {}
     else:
-        summary = addon.import_bake(bake, lean=(mode == "lean"))
+        summary = addon.import_bake(bake, layout=mode.split("-")[0], lean=not mode.endswith("-full"))
     t_import = time.perf_counter() - t0
     scene.frame_set(f0 - 1)
     bpy.context.evaluated_depsgraph_get()
@@ -68,7 +71,7 @@ JOB = textwrap.dedent("""
         "import_s": t_import, "scrub_ms": 1000 * sum(walls) / len(walls), "scrub_max_ms": 1000 * max(walls),
         "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "mesh_objects": len(objs), "animated": animated, "meshes": len(bpy.data.meshes),
-        "summary": {k: summary.get(k) for k in ("layers", "tiles", "animated_tiles", "form")}}))
+        "summary": {k: summary.get(k) for k in ("layers", "tiles", "animated_tiles", "static_meshes", "form")}}))
 """)
 
 
@@ -85,8 +88,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--size", type=int, default=500)
     ap.add_argument("--frames", type=int, default=240)
-    ap.add_argument("--tiles", default="32,64,128")
-    ap.add_argument("--modes", default="plain,addon,lean")
+    ap.add_argument("--tiles", default="32")
+    ap.add_argument("--modes", default="plain,tiles-full,merged,merged-full")
+    ap.add_argument("--holes", default="opacity", help="the bake's --holes")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of each mode, interleaved")
     ap.add_argument("--workdir", help="keep the bakes here (default: a temporary folder)")
     args = ap.parse_args()
     py = ensure_bpy()
@@ -99,23 +104,24 @@ def main() -> int:
             workloads.make_w1(inp, size=args.size, frames=args.frames)
         f0, n = args.frames // 2 - 12, 24
         for tile in (int(t) for t in args.tiles.split(",")):
-            bake = d / f"w1_{args.size}_t{tile}.usdc"
+            bake = d / f"w1_{args.size}_t{tile}_{args.holes}.usdc"
             if not bake.exists():
                 t = time.perf_counter()
                 subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", str(inp), str(bake), "-q",
-                                "--cell", str(workloads.CELL), "--layers", "32", "--tile", str(tile)],
+                                "--cell", str(workloads.CELL), "--layers", "32", "--tile", str(tile),
+                                "--holes", args.holes],
                                check=True, cwd=ROOT)
                 print(f"baked tile {tile} in {time.perf_counter() - t:.1f} s: {bake.stat().st_size / 1e6:.0f} MB",
                       flush=True)
-            for mode in args.modes.split(","):
+            for mode in [m for _ in range(args.repeat) for m in args.modes.split(",")]:
                 r = run(py, bake, mode, f0, n)
-                r.update(tile=tile, mode=mode, bytes=bake.stat().st_size)
+                r.update(tile=tile, mode=mode, holes=args.holes, bytes=bake.stat().st_size)
                 out["runs"].append(r)
-                print(f"{args.size}x{args.size}x32, tile {tile:4d}, {mode:6s}: import {r['import_s']:6.2f} s, "
+                print(f"{args.size}x{args.size}x32, {args.holes}, tile {tile:4d}, {mode:11s}: import {r['import_s']:6.2f} s, "
                       f"peak {r['peak_mib']:6.0f} MiB, scrub {r['scrub_ms']:7.1f} ms/frame "
                       f"(max {r['scrub_max_ms']:.0f}), {r['mesh_objects']} mesh objects, "
                       f"{r['animated']} animated, {r['meshes']} meshes", flush=True)
-    path = HERE / "results" / "blender_scale.json"
+    path = HERE / "results" / ("blender_scale.json" if args.holes == "opacity" else f"blender_scale_{args.holes}.json")
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(out, indent=2))
     print(f"wrote {path}")

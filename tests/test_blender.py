@@ -255,7 +255,7 @@ LAYOUT_JOB = textwrap.dedent("""
                 for coll in bpy.data.collections:
                     if not coll.name.startswith("Layer_"):
                         continue
-                    centres, opaque, mats = [], 0, set()
+                    centres, normals, mats = [], [], set()
                     for o in coll.objects:
                         if o.type != "MESH":
                             continue
@@ -277,10 +277,14 @@ LAYOUT_JOB = textwrap.dedent("""
                             alpha = np.ones(len(c), np.float32)
                         centres.append(np.column_stack([c, alpha]))
                         mats.add(o.active_material.name)
+                        nz = np.empty(3 * len(e.loops), np.float32)
+                        e.corner_normals.foreach_get("vector", nz)
+                        normals.append(nz[2::3])
                     c = np.concatenate(centres)
                     c = c[np.lexsort(c.T[::-1])].round(5) + 0.0
                     seen[f"{coll.name}@{f}"] = [len(c), int((c[:, 3] == 0).sum()), round(float(c[:, 2].sum()), 3),
-                                                hashlib.sha1(c.astype(np.float32).tobytes()).hexdigest(), sorted(mats)]
+                                                hashlib.sha1(c.astype(np.float32).tobytes()).hexdigest(), sorted(mats),
+                                                round(float(np.concatenate(normals).sum()), 2)]
             out[f"{bake}|{layout}|{lean}"] = {"seen": seen, "summary": {k: s.get(k) for k in (
                 "form", "tiles", "animated_tiles", "static_tiles", "objects")}}
     print("RESULT " + json.dumps(out))
@@ -290,7 +294,8 @@ LAYOUT_JOB = textwrap.dedent("""
 def test_merged_layout_evaluates_as_every_tile_imported(bpy_python, tunnel):
     """Per layer and frame, the merged layout (and it with lean modifiers) holds the faces of
     Blender's own one-object-per-tile import: their count, the carved ones (displayOpacity 0),
-    every face centre's world position and the layer's material; for opacity and topology holes."""
+    every face centre's world position, the corner normals' z and the layer's material; for
+    opacity and topology holes."""
     topo = tunnel.with_name("tunnel_layout_topology.usdc")
     run_bake(tunnel.with_name("ball_tunnel.usda"), topo, cell=0.04, spacing=0.0156, tile=16, holes="topology")
     res = subprocess.run([str(bpy_python), "-c", LAYOUT_JOB, str(ADDON), str(tunnel), str(topo)],

@@ -2,7 +2,7 @@
 
 Add-on: Edit > Preferences > Add-ons > Install from Disk, this file; then File > Import >
 usdlayer bake (.usd*). Headless: ``blender --background --python blender.py -- OUT.usdc
-[--holes topology] [--layout tiles] [--lean] [--save shot.blend]``. From Blender's Python: load
+[--holes topology] [--layout tiles] [--no-lean] [--save shot.blend]``. From Blender's Python: load
 this file as a module and call ``import_bake(path)``. ``python -m usd_layered_ground.dcc.blender
 --path`` prints where this file is. README.md ("Open the bake in Blender") says what the import
 sets up. The file is self-contained: it imports nothing of usd_layered_ground, and USD only as
@@ -228,7 +228,7 @@ def _collection(name: str, parent):
 
 
 def import_bake(path: str, *, holes: str = "auto", layout: str = "merged", set_bounces: bool = True,
-                set_viewport: bool = True, lean: bool = False, wrapper_dir: str | None = None,
+                set_viewport: bool = True, lean: bool = True, wrapper_dir: str | None = None,
                 **importer_options) -> dict:
     """Import the bake at ``path`` into the current scene and set it up; returns a summary.
 
@@ -237,7 +237,7 @@ def import_bake(path: str, *, holes: str = "auto", layout: str = "merged", set_b
     as baked. layout: "merged" imports only the tiles that change, as Blender's animated meshes,
     and each layer's other tiles as one static mesh (``build_static``); "tiles" imports every
     tile, as Blender alone does. set_bounces, set_viewport: Cycles' transparent bounces and
-    Material Preview for opacity holes. lean: see ``make_lean``. Other keywords go to
+    Material Preview for opacity holes. lean: see ``make_lean`` (False: read all). Other keywords go to
     ``bpy.ops.wm.usd_import``."""
     if holes not in ("auto", "topology", "opacity") or layout not in LAYOUTS:
         raise ValueError(f"holes must be auto, topology or opacity, and layout merged or tiles: {holes!r}, {layout!r}")
@@ -346,7 +346,7 @@ def _build_classes() -> list:
         layout: EnumProperty(name="Layout", default="merged", items=[
             ("merged", "Merged", "Tiles that change as animated meshes, the rest one mesh per layer"),
             ("tiles", "Tiles", "Every tile an object, as Blender's own USD import")])
-        lean: BoolProperty(name="Lean", default=False, description="Cache modifiers read only what changes")
+        lean: BoolProperty(name="Lean", default=True, description="Cache modifiers read only what changes")
 
         def execute(self, context):
             s = import_bake(self.filepath, holes=self.holes, layout=self.layout, lean=self.lean)
@@ -382,7 +382,7 @@ def _main(argv: list[str]) -> int:
     ap.add_argument("bake", nargs="?", help="the bake (.usd, .usda, .usdc)")
     ap.add_argument("--holes", choices=("auto", "topology", "opacity"), default="auto", help="see import_bake")
     ap.add_argument("--layout", choices=LAYOUTS, default="merged", help="see import_bake")
-    ap.add_argument("--lean", action="store_true", help="lighter tiles for large bakes (see make_lean)")
+    ap.add_argument("--lean", action=argparse.BooleanOptionalAction, default=True, help="see make_lean")
     ap.add_argument("--save", metavar="BLEND", help="save the scene as this .blend")
     args = ap.parse_args(argv)
     if args.path:
