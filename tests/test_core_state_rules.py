@@ -157,3 +157,28 @@ def test_apply_rules_conserve_mode_ends_of_the_gain():
     assert np.array_equal(most.displacement, 50.0 * free.displacement)
     capped, _ = _touch_top(True, carved_total=1e6, max_height=0.01)
     assert capped.displacement.max() == 0.01
+
+
+def test_conserve_mode_balances_each_collider_on_its_own():
+    """Two balls apart, each carving one face, with different carved volumes on the
+    books: each one's rise displaces its own need, whatever the other carved."""
+    from usd_layered_ground.core.rules import Ledger
+
+    grid = Grid(x0=-10.5, y0=-4.5, du=1.0, dv=1.0, nu=21, nv=9, layers=3, spacing=1.0, tile=4)
+    state = _state(grid)
+    frames = []
+    for name, x in (("/A", -6.0), ("/B", 6.0)):
+        m = np.eye(4)
+        m[:3, 3] = (x, 0.0, -0.2)
+        cf = ColliderFrame(Posed(name, Sphere(0.6), m), np.array([0.0, 0.0, -1.0]))
+        cf.hits = collide(grid, face_centre_heights(state.rest), cf.posed)
+        state.carve_stack(cf.hits[0].stack_start, cf.hits[0].window, cf.hits[0].stack)
+        frames.append(cf)
+    rp = RuleParams(np.array([0.5, 0.25]), np.array([1, 1]), 1.0, 1e9, False, 0.5, 45.0, 0.0, True)
+    ledger = Ledger({"/A": 0.3, "/B": 1.2}, {})
+    stats = apply_rules(state, frames, rp, np.zeros((grid.nv + 1, grid.nu + 1), dtype=bool), ledger=ledger)
+    assert ledger.displaced["/A"] == pytest.approx(0.3, abs=1e-9)
+    assert ledger.displaced["/B"] == pytest.approx(1.2, abs=1e-9)
+    left, right = state.displacement[:, :11].sum(), state.displacement[:, 11:].sum()
+    assert left == pytest.approx(0.3, abs=1e-9) and right == pytest.approx(1.2, abs=1e-9)
+    assert stats.displaced_delta == pytest.approx(1.5, abs=1e-9)

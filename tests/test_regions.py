@@ -16,7 +16,7 @@ from usd_layered_ground import regions
 from usd_layered_ground.baker import Baker, BakeRequest
 from usd_layered_ground.cli import main
 from usd_layered_ground.diff import diff_files
-from usd_layered_ground.errors import Interrupted, ParameterError
+from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import ParamSources
 
 from .test_faults import cli, one_error_line
@@ -55,7 +55,7 @@ def _same(a, b):
     assert d.count == 0, "\n".join(d.lines)
 
 
-@pytest.mark.parametrize("n", [1, 3, 8])
+@pytest.mark.parametrize("n", [1, 2, 5])
 def test_regions_merged_are_the_serial_bake(shot, tmp_path, n):
     d, inp = shot
     out = d / f"split{n}.usdc"
@@ -132,10 +132,17 @@ def test_merge_refuses_missing_mismatched_and_stale_regions(shot, tmp_path):
     assert not out.exists()
 
 
-def test_a_region_bake_refuses_conserve_mode(shot, tmp_path):
+def test_sand_conserve_mode_splits_like_the_rest(shot, tmp_path):
+    """Conserve mode balances each collider on its own, so sand splits too."""
     d, inp = shot
-    with pytest.raises(ParameterError, match="conserve"):
-        Baker(req(inp, tmp_path / "o.region1of2.usdc", region=(1, 2), conserve=True))
+    shutil.copy(inp, tmp_path / inp.name)
+    inp = tmp_path / inp.name
+    Baker(req(inp, tmp_path / "serial.usdc", preset="sand")).run()
+    out = tmp_path / "out.usdc"
+    for k in (1, 2, 3):
+        Baker(req(inp, regions.region_path(out, k, 3), region=(k, 3), preset="sand")).run()
+    regions.merge(out)
+    _same(tmp_path / "serial.usdc", out)
 
 
 def test_region_flags_from_the_command_line(shot, tmp_path):

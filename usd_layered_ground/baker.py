@@ -276,7 +276,7 @@ class Baker:
                 motions = self._pose_all(fi, run, report)
                 t1 = time.perf_counter()
                 st = step(state, self.face_heights, motions, rp, run.locked,
-                          carved_total=run.carved_volume, displaced_total=run.displaced,
+                          ledger=run.ledger,
                           previous=run.windows, ceiling=self.ceiling)
                 run.windows = st.windows
                 fr = FrameReport(self.frames[fi], st.carved_faces_new,

@@ -20,8 +20,8 @@ Region ``k`` of ``n`` is a bake of its groups' colliders into
 :func:`region_path` (``OUT.region2of4.usdc``); it resumes like any bake.
 Its tiles are disjoint from every other region's, so :func:`merge` puts the
 regions together by copying each one's changed tiles into the first one's
-layer, which is then the serial bake. Conserve mode balances the volume over
-the whole ground, which couples every collider: a region bake refuses it.
+layer, which is then the serial bake. Conserve mode balances each collider's
+volume on its own (:mod:`.core.rules`), so it splits like the rest.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ import numpy as np
 
 from .core import collision
 from .core.grid import Grid
-from .errors import ColliderFrameError, ParameterError, UsageError
+from .errors import ColliderFrameError, UsageError
 
 #: Key of a region file's record in its ground prim's ``layeredGround`` customData.
 REGION_KEY = "region"
@@ -166,9 +166,6 @@ def region_colliders(bake_input, params, k: int, n: int) -> tuple[Plan, list]:
     """The split of a bake's input into n regions, and region k's colliders (sources)."""
     from .core.rule_params import RuleParams
 
-    if params.conserve:
-        raise ParameterError("a region bake cannot use conserve mode: it balances the volume over "
-                             "the whole ground, which couples every collider; bake it whole")
     g = bake_input.grid
     split = plan(g, bake_input.frames, bake_input.colliders, RuleParams.from_params(params, g).margin, n)
     keep = set(split.colliders(k))

@@ -3,7 +3,13 @@
 - Rim normals (III.2.3, IV.4): :mod:`.rim`.
 - Top-layer displacement (III.2.4, III.2.5, IV.5.3, IV.6), the upward bulge
   (IV.6.3): :mod:`.displacement`, gated by the motion cases of :mod:`.motion`.
-- Mass balance (III.2.4, conserve mode): here, over every collider's rise.
+- Mass balance (III.2.4, conserve mode): here, per collider. Each collider's
+  rise is scaled by a gain of its own so that the volume it displaced follows
+  the volume it carved (a :class:`Ledger` keeps both), then the scaled rises
+  combine by their maximum. A collider's balance depends on nothing but its
+  own carving and the ground it meets, so colliders apart from one another
+  bake apart to the same result (region bakes); with one collider it is the
+  balance of the whole ground.
 
 Several colliders: every collider's proposal is computed from the state at
 the start of the frame and the proposals are combined by their maximum, so the
@@ -30,6 +36,15 @@ CONSERVE_MAX_SCALE = 50.0
 
 
 @dataclass
+class Ledger:
+    """Conserve mode's books, per collider (prim path): the volume it carved and the
+    volume its rise displaced so far, stage units^3."""
+
+    carved: dict[str, float] = field(default_factory=dict)
+    displaced: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
 class RuleStats:
     """What one frame's rules did."""
 
@@ -38,20 +53,24 @@ class RuleStats:
 
 
 def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
-                locked: np.ndarray, *, carved_total: float, displaced_total: float) -> RuleStats:
+                locked: np.ndarray, *, ledger: Ledger | None = None, carved_total: float = 0.0,
+                displaced_total: float = 0.0) -> RuleStats:
     """Apply every rule for one frame.
 
     locked : (nv + 1, nu + 1) bool — top-layer vertices whose normal faces a
         collider (rim normals persist; the geometry does not overwrite them)
-    carved_total, displaced_total : volumes so far (stage units^3), for conserve mode
+    ledger : for conserve mode, each collider's volumes so far, this frame's
+        carving included; updated with the volume each one displaces. Without
+        one, every collider starts from ``carved_total`` and ``displaced_total``.
     """
     g = state.grid
     stats = RuleStats()
     stats.cases = {cf.name: classify(cf.velocity, g.cell, downward_angle=rp.downward_angle)
                    for cf in frames}
     # Every proposal reads the frame's starting state ...
-    proposals = [got for cf in frames
-                 if (got := propose_displacement(state, cf, rp, stats.cases[cf.name])) is not None]
+    owned = [(cf.posed.name, got) for cf in frames
+             if (got := propose_displacement(state, cf, rp, stats.cases[cf.name])) is not None]
+    proposals = [p for _, p in owned]
     if proposals:
         ncols = g.nu + 1
         windows = [p.window for p in proposals]
@@ -80,21 +99,13 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
         def volume(h: np.ndarray) -> float:
             return float((np.maximum(h, 0) - np.maximum(start, 0)).sum()) * area
 
-        new = settle(1.0)
         if rp.conserve:
-            # III.2.4: scale the frame's rim so the displaced volume follows the
-            # carved one; the rise grows monotonically with the gain: bisect it.
-            need = (1.0 - rp.compression) * carved_total - displaced_total
-            lo, hi = 0.0, CONSERVE_MAX_SCALE
-            if volume(settle(hi)) <= need:
-                new = settle(hi)
-            elif volume(settle(lo)) >= need:
-                new = settle(lo)
-            else:
-                for _ in range(40):
-                    mid = 0.5 * (lo + hi)
-                    lo, hi = (mid, hi) if volume(settle(mid)) < need else (lo, mid)
-                new = settle(hi)
+            if ledger is None:
+                ledger = Ledger({cf.posed.name: carved_total for cf in frames},
+                                {cf.posed.name: displaced_total for cf in frames})
+            new = _conserved(start, positions, owned, carved_pos, rp, area, ledger)
+        else:
+            new = settle(1.0)
         stats.displaced_delta = volume(new)
         for pos, w in zip(positions, windows):
             j0, j1, i0, i1 = w
@@ -103,3 +114,49 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
     for p in proposals:
         top_normals(state, p.window, locked)
     return stats
+
+
+def _conserved(start: np.ndarray, positions: list[np.ndarray], owned: list, carved_pos: np.ndarray,
+               rp: RuleParams, area: float, ledger: Ledger) -> np.ndarray:
+    """Conserve mode (III.2.4): each collider's rise scaled by its own gain, so
+    that the volume it displaces follows the volume it carved; the rise grows
+    monotonically with the gain, which is bisected. The scaled rises combine
+    by their maximum, and carved faces of the top layer keep their vertices at
+    rest. Returns the heights over the union of windows."""
+    new = start.copy()
+    names = sorted({name for name, _ in owned})
+    for name in names:
+        mine = [i for i, (n, _) in enumerate(owned) if n == name]
+        pos = np.unique(np.concatenate([positions[i] for i in mine]))
+        at = {int(v): k for k, v in enumerate(pos)}
+        raw, moving = start[pos].copy(), np.zeros(len(pos), dtype=bool)
+        for i in mine:
+            local = np.fromiter((at[int(v)] for v in positions[i]), dtype=np.int64, count=len(positions[i]))
+            np.maximum.at(raw, local, owned[i][1].heights.ravel())
+            moving[local[owned[i][1].changes.ravel()]] = True
+        s0 = start[pos]
+        carved = np.isin(pos, carved_pos)
+
+        def settle(gain: float) -> np.ndarray:
+            out = np.where(moving, np.maximum(s0, np.minimum(gain * raw, rp.max_height)), s0)
+            out[carved] = 0.0
+            return out
+
+        def volume(h: np.ndarray) -> float:
+            return float((np.maximum(h, 0) - np.maximum(s0, 0)).sum()) * area
+
+        need = (1.0 - rp.compression) * ledger.carved.get(name, 0.0) - ledger.displaced.get(name, 0.0)
+        lo, hi = 0.0, CONSERVE_MAX_SCALE
+        if volume(settle(hi)) <= need:
+            mine_new = settle(hi)
+        elif volume(settle(lo)) >= need:
+            mine_new = settle(lo)
+        else:
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if volume(settle(mid)) < need else (lo, mid)
+            mine_new = settle(hi)
+        ledger.displaced[name] = ledger.displaced.get(name, 0.0) + volume(mine_new)
+        new[pos] = np.maximum(new[pos], mine_new)
+    new[carved_pos] = 0.0
+    return new

@@ -97,7 +97,7 @@ class FrameStats:
 
 
 def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMotion],
-         rp: RuleParams, locked: np.ndarray, *, carved_total: float, displaced_total: float,
+         rp: RuleParams, locked: np.ndarray, *, ledger: rules.Ledger,
          previous: dict[str, tuple[int, int, int, int] | None] | None = None,
          ceiling: float = np.inf) -> FrameStats:
     """Carve, then apply the rules, for one frame.
@@ -105,7 +105,8 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     face_heights : (nv, nu) rest height of each face centre (top layer)
     locked : (nv + 1, nu + 1) bool — top-layer vertices whose rim normal
         persists; updated in place
-    carved_total, displaced_total : volumes before this frame, stage units^3
+    ledger : each collider's carved and displaced volumes before this frame
+        (conserve mode); updated with this frame's
         (for conserve mode)
     previous : the previous frame's :attr:`FrameStats.windows`
     ceiling : the top of the layer volume, ground-frame height: a deforming
@@ -113,7 +114,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
 
     A collider whose result is already in the state is left out, with no
     inside test: it is still (the same pose as at the previous frame, where it
-    took part), conserve mode is off (its gain couples every collider), and no
+    took part), conserve mode is off (its balance is taken anew each frame), and no
     other collider's window, at this frame or the previous one, shares a
     vertex with its own. Its carving and rules would then change nothing:
     the faces it covers are carved, its proposed heights are those it
@@ -135,12 +136,14 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
             continue
         stats.inside_queries[name] = len(m.samples)
         cf = ColliderFrame(m.posed, m.velocity)
+        carved = 0
         for _, posed in m.samples:
             hits = collision.collide(g, face_heights, posed)
             if hits:  # consecutive layers over one window: carved as one stack
-                stats.carved_faces_new += state.carve_stack(hits[0].stack_start, hits[0].window,
-                                                            hits[0].stack)
+                carved += state.carve_stack(hits[0].stack_start, hits[0].window, hits[0].stack)
                 cf.hits.extend(hits)
+        stats.carved_faces_new += carved
+        ledger.carved[name] = ledger.carved.get(name, 0.0) + carved * (g.face_area * g.spacing)
         if cf.hits:
             stats.touched.add(m.posed.name)
         if m.before is not None and getattr(m.posed.shape, "deforming", False):
@@ -149,8 +152,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
             frames.append(cf)
     stats.carved_volume_new = stats.carved_faces_new * (g.face_area * g.spacing)
     t1 = time.perf_counter()
-    st = rules.apply_rules(state, frames, rp, locked, carved_total=carved_total + stats.carved_volume_new,
-                           displaced_total=displaced_total)
+    st = rules.apply_rules(state, frames, rp, locked, ledger=ledger)
     stats.displaced_delta = st.displaced_delta
     # A collider left out is still: its case is that of no motion.
     stats.cases = {m.posed.name: classify(m.velocity, g.cell, downward_angle=rp.downward_angle)

@@ -150,8 +150,9 @@ SPECS: tuple[Spec, ...] = (
          "Fraction of the carved volume that is compacted and not displaced upward.",
          range=(0, 1)),
     Spec("conserve", "layeredGround:conserve", "bool", False,
-         "When true, ring heights are rescaled every frame so that the displaced volume "
-         "equals the carved volume times (1 - compression) (thesis III.2.4)."),
+         "When true, each collider's ring heights are rescaled every frame so that the volume "
+         "it displaced equals the volume it carved times (1 - compression) (thesis III.2.4); "
+         "colliders apart from one another balance apart."),
     Spec("max_substeps", "layeredGround:maxSubsteps", "int", 256,
          "Upper bound on the sub-frame samples taken for a collider that moves more than "
          "half a cell between frames.",

@@ -24,6 +24,7 @@ import numpy as np
 
 from ..version import __version__
 from ..core import collision
+from ..core.rules import Ledger
 from ..core.state import GroundState
 from ..errors import Interrupted, ResumeError, WriteError
 from ..usdio import contract
@@ -49,6 +50,8 @@ class RunState:
     #: collider -> the vertex window its rules reached at the last frame (core.step.FrameStats.windows)
     windows: dict = field(default_factory=dict)
     locked_saved: np.ndarray | None = None  #: ``locked`` as of the last checkpoint
+    #: each collider's carved and displaced volumes (conserve mode's books)
+    ledger: Ledger = field(default_factory=Ledger)
 
     def __post_init__(self):
         if self.locked_saved is None:
@@ -163,6 +166,7 @@ class Session:
                 locked[(r, c)] = run.locked[j0:j1 + 1, i0:i1 + 1]
         record = {"next": run.next, "last_frame": self.frames[run.next - 1], "fingerprint": self.fingerprint,
                   "settings": self.settings, "displaced": run.displaced, "carved_volume": run.carved_volume,
+                  "ledger": {"carved": run.ledger.carved, "displaced": run.ledger.displaced},
                   "carved_faces": run.carved_faces, "prev": sorted(run.prev), "touched": sorted(run.touched),
                   "skipped": run.skipped, "warnings": warnings_so_far,
                   "samples_written": writer.samples_written}
@@ -236,6 +240,9 @@ class Session:
         run.next = run.saved = nxt
         run.displaced = float(record["displaced"])
         run.carved_volume = float(record["carved_volume"])
+        books = record.get("ledger", {})
+        run.ledger = Ledger({p: float(v) for p, v in books.get("carved", {}).items()},
+                            {p: float(v) for p, v in books.get("displaced", {}).items()})
         run.carved_faces = int(record["carved_faces"])
         run.touched = set(record["touched"])
         run.skipped = {p: list(v) for p, v in record["skipped"].items()}
