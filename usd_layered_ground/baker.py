@@ -138,7 +138,8 @@ def check_output(output: str, *, input: str, overwrite: bool, probe_lock: bool =
     if not os.access(parent, os.W_OK):
         raise UsageError(f"output folder @{parent}@ is not writable")
     if out.exists() and not overwrite:
-        raise UsageError(f"output @{out}@ exists; pass --overwrite to replace it")
+        raise UsageError(f"output @{out}@ exists; pass --overwrite (overwrite=True from Python) to "
+                         f"replace it")
     if out.is_dir():
         raise UsageError(f"output @{out}@ is a directory")
     if probe_lock:

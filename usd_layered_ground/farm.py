@@ -58,7 +58,12 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
         cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
                                dashboard_address=None)
     try:
-        with Client(cluster if cluster is not None else scheduler) as client:
+        try:
+            client = Client(cluster if cluster is not None else scheduler, timeout="20s")
+        except (OSError, ValueError, TypeError) as exc:
+            raise UsageError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({exc}); "
+                             f"give its address as tcp://host:8786") from None
+        with client:
             token = secrets.token_hex(8)
             probe = out.parent / f".{out.name}.probe-{token}"
             probe.write_text(token)

@@ -49,6 +49,7 @@ class BakeInfo:
     contract_version: int | None = None
     tool_version: str | None = None
     ground_prim: str | None = None
+    holes: str = "opacity"  #: the hole form (contract v3, ``--holes``)
 
     @property
     def tiles(self) -> int:
@@ -72,7 +73,7 @@ def bake_info(path: str | os.PathLike) -> BakeInfo:
         time_samples=summary.time_sample_count(b),
         up_axis=b.up,
         meters_per_unit=b.meters_per_unit, contract_version=b.version, tool_version=b.tool_version,
-        ground_prim=b.ground_prim)
+        ground_prim=b.ground_prim, holes=b.holes)
 
 
 def carved_table(frames: np.ndarray, carved: np.ndarray, *, per_row: int = _PER_ROW) -> list[str]:
@@ -109,6 +110,11 @@ def info_text(path: str | os.PathLike) -> str:
         about.append(f"ground <{b.ground_prim}>")
     if about:
         lines.append("  " + ", ".join(about))
+    if b.holes == "both":
+        lines.append("holes: both forms, in the variant set 'holes' (topology selected, opacity)")
+    else:
+        lines.append(f"holes: {b.holes}" + (" (carved faces left out of the topology)"
+                                             if b.holes == "topology" else " (displayOpacity 0 and holeIndices)"))
     spacing = f", {b.spacing:g} apart" if b.spacing is not None else ""
     lines.append(f"layers: {b.layers}{spacing}")
     lines.append(f"tiles: {b.tile_rows} x {b.tile_cols} per layer (rows x cols) of up to "

@@ -26,7 +26,8 @@ class InitResult:
 
 
 def init_stage(input: str, output: str, params: ParamSources | None = None, *,
-               ground: str | None = None, overwrite: bool = False) -> InitResult:
+               ground: str | None = None, overwrite: bool = False,
+               frames: tuple[float, float] | None = None) -> InitResult:
     """Write ``output``: see the module docstring.
 
     params : sources of the values to author; the input's own authored
@@ -39,7 +40,7 @@ def init_stage(input: str, output: str, params: ParamSources | None = None, *,
     Raises the same errors as :func:`usd_layered_ground.usdio.read.read_input`.
     """
     check_output(output, input=input, overwrite=overwrite, probe_lock=False)
-    got = read_input(input, params, ground=ground)
+    got = read_input(input, params, ground=ground, frames=frames)
     g = got.grid
     need, have = memory_estimate(g, got.params.save_mib), int(available_memory() * MEMORY_FRACTION)
     if need > have:

@@ -190,6 +190,10 @@ def merge(output: str | os.PathLike, n: int | None = None, *, overwrite: bool = 
     from .usdio import regions_io
 
     output = Path(output)
+    if n is not None and n < 1:
+        raise UsageError(f"--regions {n}: a split has at least 1 region")
+    if not output.parent.is_dir():
+        raise UsageError(f"cannot merge @{output}@: no folder @{output.parent}@")
     if n is None:
         n = regions_io.region_count(output)
     paths = [region_path(output, k, n) for k in range(1, n + 1)]

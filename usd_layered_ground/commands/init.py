@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from ..init_stage import init_stage
+from . import args
 from ..params import ParamSources, load_params_file, preset_names
 
 EPILOG_INIT = """\
@@ -38,14 +39,18 @@ def add_parser(sub) -> None:
                                                     f"{', '.join(preset_names())} (default mud)")
     n.add_argument("--params", metavar="FILE.toml", help="parameter file whose values are authored "
                                                          "(over the preset's, as in bake)")
+    n.add_argument("--frames", metavar="A:B", type=args.frames,
+                   help="timecodes over which colliders are found moving (default: the stage's "
+                        "start:end)")
     n.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    n.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
 
 
 def run(a: argparse.Namespace) -> int:
     below = [(f"parameter file @{a.params}@", load_params_file(a.params))] if a.params else []
     above = [("flag --preset", {"preset": a.preset})] if a.preset else []
     result = init_stage(a.input, a.output, ParamSources(below, above), ground=a.ground,
-                        overwrite=a.overwrite)
+                        overwrite=a.overwrite, frames=a.frames)
     colliders = ", ".join(f"<{c}>" for c in result.colliders) or "none"
     print(f"usdlayer: wrote @{a.output}@: LayeredGroundAPI on <{result.ground}> (preset "
           f"{result.params.preset}); LayeredGroundColliderAPI on {colliders}", file=sys.stderr)

@@ -24,6 +24,7 @@ def add_parser(sub) -> None:
     m.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     m.add_argument("--keep", action="store_true", help="keep the region files (default: remove them)")
     m.add_argument("-q", "--quiet", action="store_true", help="no summary line")
+    m.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
 
 
 def run(a: argparse.Namespace) -> int:

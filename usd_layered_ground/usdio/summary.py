@@ -16,11 +16,12 @@ def file_format(bake: Bake) -> str:
 
 
 def time_sample_count(bake: Bake) -> int:
-    """Time samples of every attribute in the root layer, held keys included."""
+    """Time samples of every attribute in the root layer, held keys and variants included."""
     layer = bake.layer
 
     def count(prim: Sdf.PrimSpec) -> int:
         n = sum(layer.GetNumTimeSamplesForPath(p.path) for p in prim.properties)
+        n += sum(count(v.primSpec) for vset in prim.variantSets.values() for v in vset.variants.values())
         return n + sum(count(child) for child in prim.nameChildren)
 
     return count(layer.pseudoRoot)
