@@ -5,14 +5,16 @@ records, under ``layeredGround:region`` in its customData, the region
 (``k``, ``n``), the split's ``plan`` fingerprint and the input's
 ``fingerprint``. :func:`merge_files` checks that every region file is of one
 split of one bake of the input as it is now, copies each region's changed
-tiles into the first one's layout, drops the records, and moves the result
-onto OUT through a partial file, so OUT is never half-written.
+tiles into a copy of the first one (a crate save then appends only them),
+drops the records, and moves the result onto OUT through a partial file, so
+OUT is never half-written.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import shutil
 from pathlib import Path
 
 from pxr import Sdf, Tf
@@ -99,8 +101,16 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
     try:
         if os.path.lexists(partial):
             partial.unlink()
-        out = Sdf.Layer.CreateNew(str(partial))
-        out.TransferContent(base)
+        # The first region's file as it is, then the others' tiles added: a
+        # crate save appends what changed, so the merge costs what the other
+        # regions wrote, not the whole layout again.
+        shutil.copyfile(paths[0], partial)
+        cached = Sdf.Layer.Find(str(partial)) is not None  # an earlier merge's, in this process
+        out = Sdf.Layer.FindOrOpen(str(partial))
+        if out is not None and cached:
+            out.Reload(force=True)
+        if out is None:
+            raise WriteError(f"cannot open @{partial}@")
         owner = {t: paths[0] for t in _changed_tiles(base, bake)}
         for p, layer in zip(paths[1:], layers[1:]):
             for tile in _changed_tiles(layer, C.read_bake(layer, str(p))):
