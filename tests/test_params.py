@@ -187,9 +187,9 @@ INVALID = {
     "unknown preset": (
         {"preset": "clay"},
         ["</World/Ground>.layeredGround:preset", "unknown preset 'clay'", "mud, sand, snow"]),
-    "height field image": (
-        {"rest_height_field": "terrain.exr"},
-        ["</World/Ground>.layeredGround:restHeightField", "terrain.exr", "not supported"]),
+    "height field without an image": (
+        {"rest_surface": "heightField"},
+        ["</World/Ground>.layeredGround:restSurface", "needs layeredGround:restHeightField"]),
 }
 
 

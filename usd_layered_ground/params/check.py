@@ -155,9 +155,5 @@ def validate(p: Params) -> None:
                            f"give one value per ring")
     if p.rest_surface == "mesh" and not p.rest_mesh:
         _fail(p, "rest_surface", f"needs {SPEC_BY_NAME['rest_mesh'].usd} to target a mesh")
-    if p.rest_surface == "heightField":
-        _fail(p, "rest_surface", "height field images are not supported yet; use 'ground', "
-                                 "'flat' or 'mesh'")
-    if p.rest_height_field:
-        _fail(p, "rest_height_field", "height field images are not supported yet; clear it and "
-                                      "use restSurface 'ground', 'flat' or 'mesh'")
+    if p.rest_surface == "heightField" and not p.rest_height_field:
+        _fail(p, "rest_surface", f"needs {SPEC_BY_NAME['rest_height_field'].usd} to name an image")

@@ -107,14 +107,27 @@ SPECS: tuple[Spec, ...] = (
          "the ground mesh (flat if it is flat, else sampled by vertical rays); 'flat': a plane "
          "at the ground's highest point; 'mesh': the mesh layeredGround:restMesh targets, "
          "sampled by vertical rays; 'heightField': the image layeredGround:restHeightField "
-         "names (not supported yet: a bake fails).",
+         "names, sampled bilinearly over the ground rectangle (docs/maps.md: the registration "
+         "usdlayer maps writes).",
          choices=("ground", "flat", "mesh", "heightField")),
     Spec("rest_mesh", "layeredGround:restMesh", "path", "",
          "The static mesh whose surface is the rest surface when restSurface is 'mesh'; "
          "vertices that no ray hits take the height of the nearest one that did."),
     Spec("rest_height_field", "layeredGround:restHeightField", "asset", "",
-         "Height field image for restSurface 'heightField'. Not supported yet: a bake with "
-         "this set fails."),
+         "Height field image for restSurface 'heightField' (EXR, TIFF, PNG; 8-, 16-bit or float; "
+         "8- and 16-bit read as 0 to 1): the rest height is the ground's own height plus "
+         "restHeightOffset plus restHeightScale times the pixel value. Pixel centres are the "
+         "grid's vertices at the rectangle's corners and image up is ground +y, unless the "
+         "header's usdlayer:registration and usdlayer:rowOrder say otherwise."),
+    Spec("rest_height_scale", "layeredGround:restHeightScale", "float", 1.0,
+         "Stage units of rest height per unit of the height field's pixel values.",
+         range=(-1e9, 1e9)),
+    Spec("rest_height_offset", "layeredGround:restHeightOffset", "float", 0.0,
+         "Stage units added to every rest height sampled from the height field.",
+         range=(-1e9, 1e9)),
+    Spec("rest_height_channel", "layeredGround:restHeightChannel", "int", 0,
+         "The height field image's channel to read (0: the first).",
+         range=(0, 63)),
     Spec("rings", "layeredGround:ringCount", "int", 7,
          "Number of rings grown around the contact region of the top layer (thesis IV.5.3).",
          range=(0, 64)),
@@ -206,6 +219,9 @@ class Params:
     rest_surface: str = "ground"
     rest_mesh: str = ""
     rest_height_field: str = ""
+    rest_height_scale: float = 1.0
+    rest_height_offset: float = 0.0
+    rest_height_channel: int = 0
     rings: int = 7
     ring_heights: tuple[float, ...] = (0.1, 0.3, 0.1, 0.0, 0.0, 0.0, 0.0)
     filter_sizes: tuple[int, ...] = (1, 1, 2, 2, 3, 3, 3)

@@ -76,7 +76,8 @@ def _read_attribute(attr: Usd.Attribute, origin: str) -> Any:
     type_name = attr.GetTypeName()
     single = type_name.scalarType in (Sdf.ValueTypeNames.Float, Sdf.ValueTypeNames.Half)
     if isinstance(value, Sdf.AssetPath):
-        return value.path
+        # an image beside the layer that names it: its resolved path, when it resolves
+        return value.resolvedPath or value.path
     if isinstance(value, (str, bool, int, float)):
         return _number(value, single)
     try:

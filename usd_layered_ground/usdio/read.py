@@ -73,7 +73,8 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     authored = param_io.read_ground_params(stage.GetPrimAtPath(scene.ground.path)) if stage_params else []
     merged = sources.merge(authored)
     scene_io.set_rest_surface(scene, merged.rest_surface, merged.rest_mesh,
-                              origin=where(merged.origin.get("rest_mesh", "default"), "rest_mesh"))
+                              origin=where(merged.origin.get("rest_mesh", "default"), "rest_mesh"),
+                              params=merged)
     if merged.rectangle is not None:
         scene.ground.rect = scene_io.rect_to_ground(scene, merged.rectangle)
     x0, y0, x1, y1 = scene.ground.rect

@@ -85,6 +85,8 @@ class GroundSpec:
     bottom: float  #: lowest point, ground frame h
     triangles: np.ndarray | None = None  #: (T, 3, 3) ground-frame triangles, for ray sampling
     rest_mesh: str | None = None  #: the mesh sampled for the rest surface, when not the ground
+    #: (field, scale, offset, base): the image the rest surface is sampled from
+    height_field: tuple | None = None
 
     @property
     def flat(self) -> bool:
@@ -278,17 +280,28 @@ def rect_from_ground(scene: Scene, rect: tuple[float, float, float, float]) -> t
     return x0, y0, x1, y1
 
 
-def set_rest_surface(scene: Scene, kind: str, mesh: str, *, origin: str) -> None:
+def set_rest_surface(scene: Scene, kind: str, mesh: str, *, origin: str, params=None) -> None:
     """Choose the ground's rest surface (``layeredGround:restSurface``).
 
     kind : "ground" (the ground mesh as read), "flat" (a plane at its highest
-        point) or "mesh" (the static mesh at path ``mesh``, sampled by rays).
+        point), "mesh" (the static mesh at path ``mesh``, sampled by rays) or
+        "heightField" (the image ``params.rest_height_field``, sampled over the
+        rectangle, :mod:`usd_layered_ground.heightfield`).
     origin : where ``mesh`` came from, for error messages.
     """
     from ..errors import ParameterError
 
     spec = scene.ground
-    if kind == "flat":
+    if kind == "heightField":
+        from ..heightfield import height_range, read_height_field
+
+        field = read_height_field(params.rest_height_field, int(params.rest_height_channel),
+                                  origin=str(params.origin.get("rest_height_field", "restHeightField")))
+        base = spec.top  # the ground's own height: a flat ground's plane
+        spec.height_field = (field, float(params.rest_height_scale), float(params.rest_height_offset), base)
+        spec.triangles = None
+        spec.bottom, spec.top = height_range(field, *spec.height_field[1:])
+    elif kind == "flat":
         spec.triangles = None
         spec.bottom = spec.top
     elif kind == "mesh":
@@ -315,6 +328,9 @@ def sample_rest_surface(spec: GroundSpec, xs: np.ndarray, ys: np.ndarray) -> np.
     vertical rays cast down onto the ground mesh with embree; vertices that no
     ray hits take the height of the nearest vertex that one did.
     """
+    if spec.height_field is not None:
+        field, scale, offset, base = spec.height_field
+        return base + offset + scale * field.sample(spec.rect, np.asarray(xs), np.asarray(ys))
     if spec.triangles is None:
         return np.full((len(ys), len(xs)), spec.top)
     shapes.require_embree()
