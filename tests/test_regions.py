@@ -170,3 +170,27 @@ def test_a_local_dask_cluster_bakes_the_serial_result(shot, tmp_path):
                  "--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]) == 0
     _same(d / "serial.usdc", out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["crowd.usda", "out.usdc"]
+
+
+def test_any_split_of_any_crowd_merges_to_the_serial_bake(tmp_path_factory):
+    """Hypothesis picks which balls take part, where, and the region count."""
+    from hypothesis import given, settings, strategies as st
+
+    @settings(max_examples=6, deadline=None)
+    @given(st.lists(st.tuples(st.floats(-3.4, 3.2), st.floats(-3.4, 3.2)), min_size=1, max_size=5),
+           st.integers(1, 6))
+    def check(spots, n):
+        d = tmp_path_factory.mktemp("split")
+        stage = A.new_stage(str(d / "shot.usda"), up="Z", start=1, end=8)
+        A.add_ground(stage, "/World/Ground", size=(8.0, 8.0))
+        for i, (x, y) in enumerate(spots):
+            A.add_sphere(stage, f"/World/B{i}", 0.25, [(1, (x, y, 0.5)), (8, (x + 0.3, y, -0.1))])
+        stage.Save()
+        Baker(req(d / "shot.usda", d / "serial.usdc")).run()
+        out = d / "out.usdc"
+        for k in range(1, n + 1):
+            Baker(req(d / "shot.usda", regions.region_path(out, k, n), region=(k, n))).run()
+        regions.merge(out)
+        _same(d / "serial.usdc", out)
+
+    check()
