@@ -104,7 +104,8 @@ def _property(spec: Spec) -> str:
     if spec.kind == "path":
         head = f"rel {spec.usd}"
     else:
-        head = f"uniform {tokens.USD_TYPES[spec.kind]} {spec.usd} = {_value(spec, spec.default)}"
+        uniform = "" if spec.keyable else "uniform "  # a keyable parameter may have time samples
+        head = f"{uniform}{tokens.USD_TYPES[spec.kind]} {spec.usd} = {_value(spec, spec.default)}"
     body = "\n".join(f"        {line}" for line in meta)
     return f"    {head} (\n{body}\n    )"
 

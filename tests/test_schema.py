@@ -186,7 +186,8 @@ def test_output_records_every_value_used_with_the_schema_types(tmp_path):
         if s.kind == "path":
             assert prop.HasAuthoredTargets(), s.usd
         else:
-            assert prop.HasAuthoredValue() and prop.GetVariability() == Sdf.VariabilityUniform, s.usd
+            want = Sdf.VariabilityVarying if s.keyable else Sdf.VariabilityUniform  # keyable: varying
+            assert prop.HasAuthoredValue() and prop.GetVariability() == want, s.usd
             assert str(prop.GetTypeName()) == tokens.USD_TYPES[s.kind], s.usd
             assert prop.GetDocumentation() == s.doc  # for readers without the plugin
     # Read back as a stage's attributes, the record reproduces the parameters used.

@@ -30,7 +30,9 @@ from .core.grid import Grid, face_centre_heights
 from .core.state import POINTS, GroundState
 from .core.step import ColliderMotion, same_pose, step, substep_times, velocity
 from .errors import ColliderFrameError, Interrupted, UsageError
+from .memory import check_memory
 from .params import ParamSources
+from .params.keyed import Keyed, at_time
 from .session.checkpoint import RunState, Session
 from .session.lock import OutputLock
 from .session.spool import FrameLog, FrameReport
@@ -40,22 +42,6 @@ from .usdio.read import BakeInput, read_input
 from .usdio.writer import Writer
 
 OUTPUT_SUFFIXES = (".usda", ".usdc", ".usd")
-#: Bytes per face per layer that a bake holds at its peak: the uint8 opacity,
-#: and the float32 normals of a tile once its normals differ from rest (at
-#: worst, every tile of every layer: a collider that sweeps the whole stack).
-_BYTES_PER_FACE_LAYER = 1 + 12
-#: Bytes per top-layer vertex: rest and displacement (float64), rest normals
-#: (float32 x 3), the rim lock, the float64 gradients and stack that computing
-#: the rest normals holds for a moment, and the rest class's points, UVs and
-#: normals before the first save.
-_BYTES_PER_VERTEX = 8 + 8 + 12 + 1 + 8 * 6 + 12 + 8 + 12
-#: Bytes per tile mesh: the specs of its rest-class prim and attributes, and
-#: of the overs a layer gets where it changes (measured: about 7 KiB each
-#: with usd-core 26.11), per layer at worst.
-_BYTES_PER_TILE_LAYER = 8 * 2**10
-#: Fraction of the machine's available memory a bake may plan to use.
-MEMORY_FRACTION = 0.8
-
 
 @dataclass
 class BakeRequest:
@@ -144,35 +130,6 @@ def check_output(output: str, *, input: str, overwrite: bool, probe_lock: bool =
         raise UsageError(f"output @{out}@ is a directory")
     if probe_lock:
         OutputLock(out).probe()
-
-
-def memory_estimate(grid: Grid, save_mib: float = 96) -> int:
-    """Bytes a bake of this grid holds at its peak (see the constants above),
-    with up to ``save_mib`` MiB of samples authored between two saves."""
-    faces = grid.nu * grid.nv
-    verts = (grid.nu + 1) * (grid.nv + 1)
-    return (faces * grid.layers * _BYTES_PER_FACE_LAYER + verts * _BYTES_PER_VERTEX + faces * 8
-            + grid.tiles_u * grid.tiles_v * grid.layers * _BYTES_PER_TILE_LAYER + int(save_mib * 2**20))
-
-
-def available_memory() -> int:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
-def check_memory(grid: Grid, save_mib: float = 96) -> None:
-    need, have = memory_estimate(grid, save_mib), int(available_memory() * MEMORY_FRACTION)
-    if need > have:
-        raise UsageError(
-            f"a {grid.nu} x {grid.nv}-face, {grid.layers}-layer ground needs about "
-            f"{need / 2**30:.1f} GiB, over the limit of {have / 2**30:.1f} GiB "
-            f"({MEMORY_FRACTION:.0%} of available memory); use a larger --cell or fewer --layers")
 
 
 class Baker:
@@ -264,7 +221,8 @@ class Baker:
             writer.extra_metadata["region"] = regions.record(self.region_record, session)
             session.settings["region"] = self.region_record
         run = session.run
-        rp = RuleParams.from_params(self.params, g)
+        keyed = any(isinstance(v, Keyed) for v in vars(self.params).values())
+        rp = RuleParams.from_params(at_time(self.params, self.frames[0]), g)
         try:
             report.warnings = session.start(self.request.resume, self.request.restart)
             report.resumed_at = run.next
@@ -276,9 +234,14 @@ class Baker:
                 t0 = time.perf_counter()
                 motions = self._pose_all(fi, run, report)
                 t1 = time.perf_counter()
+                changed = False
+                if keyed:  # the rules' parameters at this frame; a change wakes still colliders
+                    rp = RuleParams.from_params(at_time(self.params, self.frames[fi]), g)
+                    before = RuleParams.from_params(at_time(self.params, self.frames[max(fi - 1, 0)]), g)
+                    changed = not rp.same_as(before)
                 st = step(state, self.face_heights, motions, rp, run.locked,
-                          ledger=run.ledger,
-                          previous=run.windows, ceiling=self.ceiling)
+                          ledger=run.ledger, previous=run.windows, ceiling=self.ceiling,
+                          rules_changed=changed)
                 run.windows = st.windows
                 fr = FrameReport(self.frames[fi], st.carved_faces_new,
                                  {m.posed.name: [ts for ts, _ in m.samples] for m in motions},

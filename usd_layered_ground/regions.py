@@ -165,9 +165,11 @@ def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int) -> Pla
 def region_colliders(bake_input, params, k: int, n: int) -> tuple[Plan, list]:
     """The split of a bake's input into n regions, and region k's colliders (sources)."""
     from .core.rule_params import RuleParams
+    from .params.keyed import at_time
 
     g = bake_input.grid
-    split = plan(g, bake_input.frames, bake_input.colliders, RuleParams.from_params(params, g).margin, n)
+    rp = RuleParams.from_params(at_time(params, bake_input.frames[0]), g)  # the margin: ring count, filters
+    split = plan(g, bake_input.frames, bake_input.colliders, rp.margin, n)
     keep = set(split.colliders(k))
     return split, [c for c in bake_input.colliders if c.path in keep]
 

@@ -9,6 +9,8 @@ nothing past it sees a layer-spacing value.
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,3 +50,7 @@ class RuleParams:
     def margin(self) -> int:
         """Vertices around a collider's footprint that its rings and filter can reach."""
         return len(self.ring_heights) + int(self.filter_sizes.max(initial=0)) + 2
+
+    def same_as(self, other: "RuleParams") -> bool:
+        """Whether two frames' rules are the same (keyed parameters can change them)."""
+        return all(np.array_equal(a, b) for a, b in zip(dataclasses.astuple(self), dataclasses.astuple(other)))

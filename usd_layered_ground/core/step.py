@@ -99,7 +99,7 @@ class FrameStats:
 def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMotion],
          rp: RuleParams, locked: np.ndarray, *, ledger: rules.Ledger,
          previous: dict[str, tuple[int, int, int, int] | None] | None = None,
-         ceiling: float = np.inf) -> FrameStats:
+         ceiling: float = np.inf, rules_changed: bool = False) -> FrameStats:
     """Carve, then apply the rules, for one frame.
 
     face_heights : (nv, nu) rest height of each face centre (top layer)
@@ -111,6 +111,8 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     previous : the previous frame's :attr:`FrameStats.windows`
     ceiling : the top of the layer volume, ground-frame height: a deforming
         collider's points below it are in the ground (:mod:`.contact`)
+    rules_changed : the rules' parameters differ from the previous frame's (a
+        keyed parameter): no collider is left out as still
 
     A collider whose result is already in the state is left out, with no
     inside test: it is still (the same pose as at the previous frame, where it
@@ -129,7 +131,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     frames = []
     for m in motions:
         name = m.posed.name
-        if m.still and not rp.conserve and name in previous and all(
+        if m.still and not rp.conserve and not rules_changed and name in previous and all(
                 _apart(stats.windows[name], w) for other in stats.windows if other != name
                 for w in (stats.windows[other], previous.get(other))):
             stats.inside_queries[name] = 0

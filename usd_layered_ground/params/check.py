@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..errors import ParameterError
 from .lengths import LENGTH_HINT, split_length
+from .keyed import Keyed
 from .specs import SPEC_BY_NAME, SPECS, Spec
 
 if TYPE_CHECKING:
@@ -108,6 +109,40 @@ def _check_rect(p: Params, spec: Spec, v: Any) -> None:
     setattr(p, spec.name, seq)
 
 
+def _check_value(p: Params, spec: Spec, v: Any) -> None:
+    """Check and normalize one parameter's value ``v``."""
+    if spec.kind == "int":
+        if isinstance(v, bool) or not isinstance(v, int):
+            if isinstance(v, float) and v.is_integer():
+                setattr(p, spec.name, int(v))
+            else:
+                _fail(p, spec.name, "must be a whole number")
+    elif spec.kind == "float":
+        if not _is_number(v):
+            _fail(p, spec.name, "must be a finite number")
+        setattr(p, spec.name, float(v))
+    elif spec.kind == "bool":
+        if not isinstance(v, bool):
+            _fail(p, spec.name, "must be true or false")
+    elif spec.kind == "str":
+        if not isinstance(v, str) or (spec.choices and spec.name != "preset" and v not in spec.choices):
+            _fail(p, spec.name, f"must be one of {', '.join(spec.choices)}")
+    elif spec.kind == "length":
+        _check_length(p, spec, v)
+    elif spec.kind == "rect":
+        _check_rect(p, spec, v)
+    elif spec.kind == "path":
+        if not isinstance(v, str) or (v and not v.startswith("/")):
+            _fail(p, spec.name, "must be an absolute prim path such as /World/Terrain, or empty")
+    elif spec.kind == "asset":
+        if not isinstance(v, str):
+            _fail(p, spec.name, "must be a file path, or empty")
+    elif spec.kind in ("floats", "ints"):
+        _check_list(p, spec, v)
+    if spec.range and not (spec.range[0] <= getattr(p, spec.name) <= spec.range[1]):
+        _fail(p, spec.name, f"must be {spec.range[0]:g} to {spec.range[1]:g}")
+
+
 def validate(p: Params) -> None:
     """Check every value; raise :class:`ParameterError` naming the first bad one,
     where it came from, and what is allowed.
@@ -117,38 +152,21 @@ def validate(p: Params) -> None:
     """
     for spec in SPECS:
         v = getattr(p, spec.name)
-        if spec.kind == "int":
-            if isinstance(v, bool) or not isinstance(v, int):
-                if isinstance(v, float) and v.is_integer():
-                    setattr(p, spec.name, int(v))
-                else:
-                    _fail(p, spec.name, "must be a whole number")
-        elif spec.kind == "float":
-            if not _is_number(v):
-                _fail(p, spec.name, "must be a finite number")
-            setattr(p, spec.name, float(v))
-        elif spec.kind == "bool":
-            if not isinstance(v, bool):
-                _fail(p, spec.name, "must be true or false")
-        elif spec.kind == "str":
-            if not isinstance(v, str) or (spec.choices and spec.name != "preset" and v not in spec.choices):
-                _fail(p, spec.name, f"must be one of {', '.join(spec.choices)}")
-        elif spec.kind == "length":
-            _check_length(p, spec, v)
-        elif spec.kind == "rect":
-            _check_rect(p, spec, v)
-        elif spec.kind == "path":
-            if not isinstance(v, str) or (v and not v.startswith("/")):
-                _fail(p, spec.name, "must be an absolute prim path such as /World/Terrain, or empty")
-        elif spec.kind == "asset":
-            if not isinstance(v, str):
-                _fail(p, spec.name, "must be a file path, or empty")
-        elif spec.kind in ("floats", "ints"):
-            _check_list(p, spec, v)
-        if spec.range and not (spec.range[0] <= getattr(p, spec.name) <= spec.range[1]):
-            _fail(p, spec.name, f"must be {spec.range[0]:g} to {spec.range[1]:g}")
+        if isinstance(v, Keyed):
+            # each sample checked (and normalized) as a value of its own
+            samples = []
+            for t, value in v.samples:
+                setattr(p, spec.name, value)
+                _check_value(p, spec, value)
+                samples.append((t, getattr(p, spec.name)))
+            setattr(p, spec.name, Keyed(tuple(samples)))
+            continue
+        _check_value(p, spec, v)
     for name in ("ring_heights", "filter_sizes"):
-        n = len(getattr(p, name))
+        v = getattr(p, name)
+        n = max(len(x) for _, x in v.samples) if isinstance(v, Keyed) else len(v)
+        if isinstance(v, Keyed) and any(len(x) != p.rings for _, x in v.samples):
+            n = next(len(x) for _, x in v.samples if len(x) != p.rings)
         if n != p.rings:
             _fail(p, name, f"has {n} value{'s' * (n != 1)} but rings = {p.rings} "
                            f"({SPEC_BY_NAME['rings'].usd}, from {p.origin.get('rings', 'default')}); "

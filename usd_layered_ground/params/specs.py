@@ -32,6 +32,8 @@ class Spec:
     choices: tuple[str, ...] = ()
     range: tuple[float, float] | None = None  #: inclusive bounds of a number
     each: tuple[float, float] | None = None  #: inclusive bounds of each value of a list
+    #: may be authored with time samples, read at every frame (params.keyed)
+    keyable: bool = False
 
     @property
     def valid(self) -> str:
@@ -134,17 +136,20 @@ SPECS: tuple[Spec, ...] = (
     Spec("ring_heights", "layeredGround:ringHeights", "floats", (0.1, 0.3, 0.1, 0.0, 0.0, 0.0, 0.0),
          "Translation height of each ring, as a fraction of the collider's penetration "
          "depth below the top surface, before the displacement scale. One value per ring.",
-         each=(-10, 10)),
+         each=(-10, 10),
+         keyable=True),
     Spec("filter_sizes", "layeredGround:filterSizes", "ints", (1, 1, 2, 2, 3, 3, 3),
          "Adaptive filter half-width s of each ring, in faces: a vertex of ring r becomes the "
          "mean of the (2 s + 1)^2 vertices around it (thesis III.2.5). One value per ring.",
          each=(1, 32)),
     Spec("displacement_scale", "layeredGround:displacementScale", "float", 2.0,
          "Multiplier applied to every ring height (no unit).",
-         range=(0, 100)),
+         range=(0, 100),
+         keyable=True),
     Spec("displacement_max", "layeredGround:displacementMax", "float", 3.0,
          "Highest rise of the top layer above its rest surface, in layer spacings.",
-         range=(0, 1000)),
+         range=(0, 1000),
+         keyable=True),
     Spec("ring_metric", "layeredGround:ringMetric", "str", "grid",
          "How rings are measured: 'grid' grows them one vertex at a time as Maya's grow "
          "selection does (the thesis's rings); 'euclidean' uses the exact distance to the "
@@ -154,18 +159,21 @@ SPECS: tuple[Spec, ...] = (
     Spec("blend", "layeredGround:blendFraction", "float", 0.5,
          "Fraction of the displacement given to vertices toward the sides of a lateral "
          "motion, averaged with the previous frame's height (thesis IV.6.2).",
-         range=(0, 1)),
+         range=(0, 1),
+         keyable=True),
     Spec("downward_angle", "layeredGround:downwardAngle", "float", 45.0,
          "Motion steeper than this many degrees below the surface plane counts as "
          "downward (thesis IV.6.1: 45 to 90 degrees).",
          range=(0, 90)),
     Spec("compression", "layeredGround:compression", "float", 0.0,
          "Fraction of the carved volume that is compacted and not displaced upward.",
-         range=(0, 1)),
+         range=(0, 1),
+         keyable=True),
     Spec("conserve", "layeredGround:conserve", "bool", False,
          "When true, each collider's ring heights are rescaled every frame so that the volume "
          "it displaced equals the volume it carved times (1 - compression) (thesis III.2.4); "
-         "colliders apart from one another balance apart."),
+         "colliders apart from one another balance apart.",
+         keyable=True),
     Spec("max_substeps", "layeredGround:maxSubsteps", "int", 256,
          "Upper bound on the sub-frame samples taken for a collider that moves more than "
          "half a cell between frames.",

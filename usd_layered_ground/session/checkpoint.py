@@ -25,6 +25,7 @@ import numpy as np
 from ..version import __version__
 from ..core import collision
 from ..core.rules import Ledger
+from ..params.keyed import Keyed
 from ..core.state import GroundState
 from ..errors import Interrupted, ResumeError, WriteError
 from ..usdio import contract
@@ -133,7 +134,7 @@ class Session:
         """Everything a resumed bake must share with the bake that began the
         partial file, as JSON values."""
         g = self.grid
-        values = self.params.values()
+        values = {k: v.to_json() if isinstance(v, Keyed) else v for k, v in self.params.values().items()}
         values["cell"], values["spacing"] = g.cell, g.spacing  # as the writer authors them
         out = {"params": values,
                "grid": {"x0": g.x0, "y0": g.y0, "du": g.du, "dv": g.dv, "nu": g.nu, "nv": g.nv,

@@ -23,6 +23,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from ..errors import ParameterError
 from ..params import COLLIDER_SPECS, SPEC_BY_USD, SPECS, Source, Spec
+from ..params.keyed import Keyed
 from . import tokens
 
 _ENABLED = COLLIDER_SPECS[0]
@@ -63,13 +64,20 @@ def _number(value: Any, single: bool) -> Any:
     return value
 
 
-def _read_attribute(attr: Usd.Attribute, origin: str) -> Any:
-    """The authored default value of ``attr`` as a plain Python value."""
+def _read_attribute(attr: Usd.Attribute, origin: str, spec: Spec | None = None) -> Any:
+    """The authored value of ``attr`` as a plain Python value; a :class:`Keyed`
+    of its time samples for a keyable parameter that has some."""
     n = attr.GetNumTimeSamples()
+    if n and spec is not None and spec.keyable:
+        return Keyed(tuple((float(t), _plain(attr, attr.Get(t), origin)) for t in attr.GetTimeSamples()))
     if n:
-        raise ParameterError(f"{origin} has {n} time sample{'s' * (n != 1)}; parameters cannot "
-                             f"be animated: author a single value")
-    value = attr.Get()
+        raise ParameterError(f"{origin} has {n} time sample{'s' * (n != 1)}; it shapes the grid or "
+                             f"the bake, so it cannot be keyed: author a single value (keyable: "
+                             f"{', '.join(s.usd.split(':')[1] for s in SPECS if s.keyable)})")
+    return _plain(attr, attr.Get(), origin)
+
+
+def _plain(attr: Usd.Attribute, value: Any, origin: str) -> Any:
     if value is None:
         raise ParameterError(f"{origin} has no value USD can read (its type is "
                              f"{attr.GetTypeName()})")
@@ -119,7 +127,7 @@ def read_ground_params(prim: Usd.Prim) -> list[Source]:
             raise ParameterError(f"{origin} must be an attribute of type {tokens.USD_TYPES[spec.kind]}")
         if not prop.HasAuthoredValue():
             continue
-        out.append((origin, {spec.name: _read_attribute(prop, origin)}))
+        out.append((origin, {spec.name: _read_attribute(prop, origin, spec)}))
     return out
 
 
@@ -160,11 +168,16 @@ def _author(prim: Usd.Prim, spec: Spec, value: Any, *, doc: bool) -> None:
             rel.SetDocumentation(spec.doc)
         return
     attr = prim.CreateAttribute(spec.usd, Sdf.ValueTypeNames.Find(tokens.USD_TYPES[spec.kind]),
-                                custom=False, variability=Sdf.VariabilityUniform)
+                                custom=False,
+                                variability=Sdf.VariabilityVarying if spec.keyable else Sdf.VariabilityUniform)
     if doc:
         # For readers without the plugin: the file documents itself.
         attr.SetDocumentation(spec.doc)
-    attr.Set(_usd_value(spec, value))
+    if isinstance(value, Keyed):
+        for t, v in value.samples:
+            attr.Set(_usd_value(spec, v), t)
+    else:
+        attr.Set(_usd_value(spec, value))
 
 
 def author_ground_params(prim: Usd.Prim, values: dict[str, Any], *, doc: bool = True) -> None:
