@@ -143,3 +143,22 @@ def test_a_slice_preview_shows_the_ramp(tmp_path):
                      str(tmp_path / f"s{t}.png")]) == 0
     a, b = (oiio.ImageBuf(str(tmp_path / f"s{t}.png")).get_pixels(oiio.FLOAT) for t in (20, 48))
     assert a.shape == b.shape and np.abs(a - b).max() > 0.1  # the rim risen in the slice
+
+
+def test_a_keyed_enabled_switches_a_collider_on_and_off(tmp_path):
+    d = tmp_path / "e"
+    d.mkdir()
+    inp = d / "ball_slide.usda"
+    shutil.copy(SAMPLES / "ball_slide.usda", inp)
+    st = Usd.Stage.Open(str(inp))
+    attr = st.GetPrimAtPath("/World/Ball").CreateAttribute("layeredGround:enabled", Sdf.ValueTypeNames.Bool)
+    attr.Set(False, 1)
+    attr.Set(True, 12)
+    attr.Set(False, 30)
+    st.Save()
+    report = bake(inp, d / "o.usdc")
+    carved = {f.time: f.carved_faces_new for f in report.frames}
+    assert all(carved[t] == 0 for t in range(1, 12)) and all(carved[t] == 0 for t in range(30, 49))
+    assert sum(carved[t] for t in range(12, 30)) > 0
+    queries = {f.time: f.inside_queries for f in report.frames}
+    assert "/World/Ball" not in queries[5] and "/World/Ball" in queries[20]

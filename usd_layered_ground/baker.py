@@ -284,6 +284,9 @@ class Baker:
         skipped (``--skip-bad-frames``) or fails the bake."""
         motions = []
         for src in self.colliders:
+            if not src.enabled_at(self.frames[fi]):  # keyed off: it starts afresh when keyed on
+                run.prev.pop(src.path, None)
+                continue
             try:
                 m = self._pose_collider(src, fi, run, report)
             except ColliderFrameError as exc:

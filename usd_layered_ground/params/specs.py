@@ -193,7 +193,9 @@ COLLIDER_SPECS: tuple[Spec, ...] = (
     Spec("enabled", "layeredGround:enabled", "bool", True,
          "Whether this gprim collides with the layered ground. When true it collides even if "
          "auto-detection would miss it (it neither moves nor reaches into the layers); when "
-         "false it is left out. Colliders named with --collider are used as named."),
+         "false it is left out. Keyed, it switches the collider on and off over the shot (held "
+         "between keys). Colliders named with --collider are used as named.",
+         keyable=True),
 )
 
 SPEC_BY_NAME = {s.name: s for s in SPECS}

@@ -137,12 +137,29 @@ def collider_enabled(prim: Usd.Prim) -> bool | None:
     attr = prim.GetAttribute(_ENABLED.usd)
     if attr and attr.HasAuthoredValue():
         origin = _origin(prim, _ENABLED.usd)
+        if attr.GetNumTimeSamples():  # keyed: a collider wherever one key enables it
+            keys = [attr.Get(t) for t in attr.GetTimeSamples()]
+            if not all(isinstance(v, bool) for v in keys):
+                raise ParameterError(f"{origin}: every key must be true or false")
+            return any(keys)
         value = _read_attribute(attr, origin)
         if not isinstance(value, bool):
             raise ParameterError(f"{origin} = {value!r}: must be true or false")
         return value
     if has_api(prim, tokens.COLLIDER_API):
         return bool(_ENABLED.default)
+    return None
+
+
+def enabled_keys(prim: Usd.Prim) -> Usd.Attribute | None:
+    """The keyed ``layeredGround:enabled`` that switches a collider on and off over
+    the shot: the nearest one on the prim or an ancestor, or None."""
+    p = prim
+    while p and not p.IsPseudoRoot():
+        attr = p.GetAttribute(_ENABLED.usd)
+        if attr and attr.HasAuthoredValue():
+            return attr if attr.GetNumTimeSamples() else None
+        p = p.GetParent()
     return None
 
 

@@ -44,9 +44,17 @@ class ColliderSource:
         self._varying: tuple[bool, bool] | None = None
         self._checked = -1
         self._still: Posed | None = None
+        from .parameters import enabled_keys
+
+        #: a keyed layeredGround:enabled that switches this collider on and off, or None
+        self._enabled = enabled_keys(prim) if name is None else None
         self._animated: bool | None = None
         #: seconds spent skinning this collider's points (a UsdSkel mesh's)
         self.skinning_seconds = 0.0
+
+    def enabled_at(self, t: float) -> bool:
+        """Whether the collider takes part at time t (a keyed layeredGround:enabled)."""
+        return True if self._enabled is None else bool(self._enabled.Get(t))
 
     def __repr__(self) -> str:
         return f"<{self.path}>"
