@@ -337,3 +337,31 @@ def test_open_bake_refuses_a_newer_contract(tmp_path):
     with pytest.raises(InputError, match=rf"contract v{C.CONTRACT_VERSION + 1}; this usdlayer reads v1 to "
                                          rf"v{C.CONTRACT_VERSION}$"):
         C.open_bake(out)
+
+
+def test_value_at_interpolates_float_arrays_exactly_as_usd_does():
+    """Between two samples, Bake.value_at gives Usd's own value, element for element,
+    and two equal samples give that value back."""
+    import numpy as np
+    from pxr import Sdf, Usd, Vt
+
+    from usd_layered_ground.usdio.contract import Bake
+
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    stage = Usd.Stage.Open(layer)
+    attr = stage.DefinePrim("/P").CreateAttribute("x", Sdf.ValueTypeNames.FloatArray)
+    rng = np.random.default_rng(3)
+    v0, v1 = rng.random(2000).astype(np.float32), rng.random(2000).astype(np.float32)
+    for t, v in ((1, v0), (4, v1), (6, v1), (9, v1)):
+        attr.Set(Vt.FloatArray.FromNumpy(v), t)
+    bake = Bake.__new__(Bake)
+    bake.layer = layer
+    for t in (1.3, 2.0, 2.77, 3.9, 5.5, 7.25):
+        assert np.array_equal(np.asarray(bake.value_at("/P.x", t)), np.asarray(attr.Get(t))), t
+    assert np.array_equal(np.asarray(bake.value_at("/P.x", 7.25)), v1)
+    normals = stage.GetPrimAtPath("/P").CreateAttribute("n", Sdf.ValueTypeNames.Normal3fArray)
+    n0, n1 = rng.random((500, 3)).astype(np.float32), rng.random((500, 3)).astype(np.float32)
+    normals.Set(Vt.Vec3fArray.FromNumpy(n0), 1)
+    normals.Set(Vt.Vec3fArray.FromNumpy(n1), 4)
+    for t in (1.3, 2.0, 2.77, 3.9):
+        assert np.array_equal(np.asarray(bake.value_at("/P.n", t)), np.asarray(normals.Get(t))), t

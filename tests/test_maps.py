@@ -162,19 +162,9 @@ def test_vertex_maps_have_a_pixel_per_vertex_and_face_maps_one_per_face(tunnel_m
     assert (oracle.nv + 1, oracle.nu + 1) == (41, 41)
 
 
-#: Frames at which every changed top tile has a sample of its own (or none yet): the
-#: values are the stored ones. At other frames a tile lies between two equal samples
-#: (a value that comes back after a gap, without a held key), which Usd reads as the
-#: stored value and usdio.contract.Bake.value_at as (1 - u) a + u a in float32: up to two
-#: float32 ulps off. The maps read through the contract, so there they match to 2 ulps.
-SAMPLED = (1, 12)
-
-
 def _equal(got: np.ndarray, want: np.ndarray, frame: int) -> None:
-    if frame in SAMPLED:
-        np.testing.assert_array_equal(got, want)
-    else:
-        np.testing.assert_array_max_ulp(got, want, maxulp=2)
+    # the contract's reader interpolates as Usd does, so the maps are exact at every frame
+    np.testing.assert_array_equal(got, want, err_msg=f"frame {frame}")
 
 
 @pytest.mark.parametrize("frame", [1, 12, 20, TUNNEL, 72])

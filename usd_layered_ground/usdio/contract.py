@@ -49,6 +49,7 @@ from ..core.grid import Grid, faces_present
 from ..core.rule_params import max_height
 from ..errors import InputError
 from . import tokens
+from .interpolate import usd_lerp
 from .stage_files import open_layer
 
 #: Version of the output contract a bake writes (customData layeredGround:contractVersion).
@@ -265,8 +266,7 @@ class Bake:
         na, nb = np.asarray(a), np.asarray(b)
         if na.shape != nb.shape or not np.issubdtype(na.dtype, np.floating):
             return a  # Usd holds int arrays and arrays whose length changes
-        u = (t - lo) / (hi - lo)
-        return (1.0 - u) * na + u * nb
+        return usd_lerp(na, nb, (t - lo) / (hi - lo))
 
     def tile_value(self, k: int, r: int, c: int, name: str, t: float):
         """Tile (r, c) of layer k's attribute ``name`` at t (see :meth:`value_at`)."""
