@@ -194,3 +194,14 @@ def test_any_split_of_any_crowd_merges_to_the_serial_bake(tmp_path_factory):
         _same(d / "serial.usdc", out)
 
     check()
+
+
+def test_a_region_tasks_error_crosses_to_the_dask_client_whole():
+    import pickle
+
+    from usd_layered_ground.errors import ColliderFrameError, Interrupted, WriteError
+
+    e = pickle.loads(pickle.dumps(ColliderFrameError("bad point", path="/World/B0", time=3.5)))
+    assert (type(e), str(e), e.path, e.time) == (ColliderFrameError, "bad point", "/World/B0", 3.5)
+    assert pickle.loads(pickle.dumps(Interrupted("stop", signum=15))).exit_code == 143
+    assert pickle.loads(pickle.dumps(WriteError("disk", kept=True))).kept is True

@@ -160,6 +160,10 @@ class Baker:
         #: the top of the layer volume: a deforming collider's points below it are in the ground
         self.ceiling = float(rest.max()) + 0.5 * g.spacing
 
+    def _rules_at(self, fi: int) -> RuleParams:
+        """The rules' parameters at frame ``fi``, keyed ones resolved there."""
+        return RuleParams.from_params(at_time(self.params, self.frames[fi]), self.grid)
+
     def _restrict_to_region(self, k: int, n: int) -> None:
         """Keep the colliders of region k of the n-region split (:func:`.regions.plan`)."""
         self.plan, self.colliders = regions.region_colliders(self.input, self.params, k, n)
@@ -222,7 +226,7 @@ class Baker:
             session.settings["region"] = self.region_record
         run = session.run
         keyed = any(isinstance(v, Keyed) for v in vars(self.params).values())
-        rp = RuleParams.from_params(at_time(self.params, self.frames[0]), g)
+        rp = self._rules_at(0)
         try:
             report.warnings = session.start(self.request.resume, self.request.restart)
             report.resumed_at = run.next
@@ -236,8 +240,8 @@ class Baker:
                 t1 = time.perf_counter()
                 changed = False
                 if keyed:  # the rules' parameters at this frame; a change wakes still colliders
-                    rp = RuleParams.from_params(at_time(self.params, self.frames[fi]), g)
-                    before = RuleParams.from_params(at_time(self.params, self.frames[max(fi - 1, 0)]), g)
+                    before = rp if fi > run.next else self._rules_at(max(fi - 1, 0))
+                    rp = self._rules_at(fi)
                     changed = not rp.same_as(before)
                 st = step(state, self.face_heights, motions, rp, run.locked,
                           ledger=run.ledger, previous=run.windows, ceiling=self.ceiling,

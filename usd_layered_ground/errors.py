@@ -44,6 +44,9 @@ class ColliderFrameError(SceneError):
         self.path = path
         self.time = time
 
+    def __reduce__(self):  # a region task's error reaches the Dask client whole
+        return _rebuild, (type(self), str(self), {"path": self.path, "time": self.time})
+
 
 class OutputLockedError(UsageError):
     """Another bake holds OUT's lock file: nothing was computed or written."""
@@ -65,6 +68,9 @@ class WriteError(BakeError):
         super().__init__(message)
         self.kept = kept
 
+    def __reduce__(self):
+        return _rebuild, (type(self), str(self), {"kept": self.kept})
+
 
 class Interrupted(BakeError):
     """The bake stopped on a signal. Exit code 128 + the signal number (130 for
@@ -75,6 +81,9 @@ class Interrupted(BakeError):
         self.signum = signum
         self.exit_code = 128 + signum
 
+    def __reduce__(self):
+        return _rebuild, (type(self), str(self), {"signum": self.signum})
+
 
 def tf_reason(exc: Exception) -> str:
     """USD's own reason for a Tf error, on one line: the first error's message
@@ -83,3 +92,8 @@ def tf_reason(exc: Exception) -> str:
     first = text.split(" Error in '")[0]
     reason = first.split(" : ", 1)[-1].strip().strip("'")
     return (reason or type(exc).__name__)[:300]
+
+
+def _rebuild(cls, message: str, kw: dict):
+    """Unpickle an error whose constructor takes keyword arguments."""
+    return cls(message, **kw)

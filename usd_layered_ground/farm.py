@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Callable
 
 from .baker import Baker, BakeRequest
-from .errors import UsageError
+from .errors import BakeError, LayeredGroundError, UsageError
 from .regions import merge, region_path
 
 #: Times Dask runs a region task again after its worker is lost.
@@ -79,7 +79,14 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                        for k in range(1, n + 1)]
             done = []
             for fut in as_completed(futures):
-                got = fut.result()
+                try:
+                    got = fut.result()
+                except LayeredGroundError:
+                    raise  # the region's own one-line error
+                except Exception as exc:  # the cluster's: a worker lost past its retries, ...
+                    raise BakeError(f"a region task failed on Dask ({type(exc).__name__}: "
+                                    f"{' '.join(str(exc).split())}); its partial file is kept: "
+                                    f"bake again to resume it") from None
                 done.append(got)
                 frames = sum(d["frames"] for d in done)
                 rate = frames / max(time.perf_counter() - t0, 1e-9)

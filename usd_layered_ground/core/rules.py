@@ -89,24 +89,14 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
             pos[vertices_of_faces(state.opacity[0, w[0]:w[1] - 1, w[2]:w[3] - 1] == 0).ravel()]
             for pos, w in zip(positions, windows)])
         area = g.du * g.dv
-
-        def settle(gain: float) -> np.ndarray:
-            out = np.where(moving, np.maximum(start, np.minimum(gain * raw, rp.max_height)), start)
-            # Carved faces of the top layer keep their vertices at rest (IV.5.3).
-            out[carved_pos] = 0.0
-            return out
-
-        def volume(h: np.ndarray) -> float:
-            return float((np.maximum(h, 0) - np.maximum(start, 0)).sum()) * area
-
         if rp.conserve:
             if ledger is None:
                 ledger = Ledger({cf.posed.name: carved_total for cf in frames},
                                 {cf.posed.name: displaced_total for cf in frames})
             new = _conserved(start, positions, owned, carved_pos, rp, area, ledger)
         else:
-            new = settle(1.0)
-        stats.displaced_delta = volume(new)
+            new = _settle(start, raw, moving, carved_pos, 1.0, rp.max_height)
+        stats.displaced_delta = _volume(new, start, area)
         for pos, w in zip(positions, windows):
             j0, j1, i0, i1 = w
             state.set_displacement(w, new[pos].reshape(j1 - j0, i1 - i0))
@@ -138,12 +128,10 @@ def _conserved(start: np.ndarray, positions: list[np.ndarray], owned: list, carv
         carved = np.isin(pos, carved_pos)
 
         def settle(gain: float) -> np.ndarray:
-            out = np.where(moving, np.maximum(s0, np.minimum(gain * raw, rp.max_height)), s0)
-            out[carved] = 0.0
-            return out
+            return _settle(s0, raw, moving, carved, gain, rp.max_height)
 
         def volume(h: np.ndarray) -> float:
-            return float((np.maximum(h, 0) - np.maximum(s0, 0)).sum()) * area
+            return _volume(h, s0, area)
 
         need = (1.0 - rp.compression) * ledger.carved.get(name, 0.0) - ledger.displaced.get(name, 0.0)
         lo, hi = 0.0, CONSERVE_MAX_SCALE
@@ -160,3 +148,18 @@ def _conserved(start: np.ndarray, positions: list[np.ndarray], owned: list, carv
         new[pos] = np.maximum(new[pos], mine_new)
     new[carved_pos] = 0.0
     return new
+
+
+def _settle(start: np.ndarray, raw: np.ndarray, moving: np.ndarray, carved, gain: float,
+            max_height: float) -> np.ndarray:
+    """Heights where the rise ``raw`` scaled by ``gain`` lifts the moving vertices,
+    never below the start nor above ``max_height``; carved faces of the top
+    layer keep their vertices (``carved``: indices or a mask) at rest (IV.5.3)."""
+    out = np.where(moving, np.maximum(start, np.minimum(gain * raw, max_height)), start)
+    out[carved] = 0.0
+    return out
+
+
+def _volume(h: np.ndarray, start: np.ndarray, area: float) -> float:
+    """The volume ``h`` raises above the rest surface beyond ``start``, stage units^3."""
+    return float((np.maximum(h, 0) - np.maximum(start, 0)).sum()) * area

@@ -9,7 +9,6 @@ for number lists of equal length, held for booleans.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -46,6 +45,3 @@ def at_time(params, t: float):
     keyed = {name: v.at(t) for name, v in vars(params).items() if isinstance(v, Keyed)}
     return replace(params, **keyed) if keyed else params
 
-
-def is_finite_time(t: float) -> bool:
-    return math.isfinite(t)

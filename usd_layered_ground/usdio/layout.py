@@ -49,7 +49,7 @@ class LayerStack:
         self.params = params
         self.frames = frames
         #: how carved faces are written (contract.HOLE_FORMS)
-        self.holes = getattr(params, "holes", "opacity")
+        self.holes = params.holes
         self.crate = self.out.suffix.lower() in (".usdc", ".usd")
         self._R = scene.from_ground[:3, :3]  # ground -> stage rotation
         self.stage: Usd.Stage | None = None
@@ -218,9 +218,16 @@ class LayerStack:
     def _topo(self, fh: int, fw: int) -> tuple[Vt.IntArray, Vt.IntArray]:
         got = self._topology.get((fh, fw))
         if got is None:
-            idx = quad_indices(fh, fw)
+            idx = self._quads(fh, fw)
             got = (Vt.IntArray.FromNumpy(np.full(fh * fw, 4, np.int32)), Vt.IntArray.FromNumpy(idx.ravel()))
             self._topology[(fh, fw)] = got
+        return got
+
+    def _quads(self, fh: int, fw: int) -> np.ndarray:
+        """(fh * fw, 4) int32 — a tile's quads (:func:`.grid.quad_indices`), made once per size."""
+        got = self._quad_cache.get((fh, fw))
+        if got is None:
+            got = self._quad_cache[(fh, fw)] = quad_indices(fh, fw)
         return got
 
     def _template(self, fh: int, fw: int) -> tuple[Sdf.Layer, str]:

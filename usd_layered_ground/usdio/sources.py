@@ -16,6 +16,7 @@ from pxr import Gf, Usd, UsdGeom
 from ..core import shapes
 from ..core.collision import Posed
 from ..errors import BakeError, ColliderFrameError
+from .parameters import enabled_keys
 from .scene import Scene, _ancestors_static, triangulate, usd_matrix
 
 IMPLICIT = ("Sphere", "Cube", "Capsule", "Cylinder")
@@ -44,8 +45,6 @@ class ColliderSource:
         self._varying: tuple[bool, bool] | None = None
         self._checked = -1
         self._still: Posed | None = None
-        from .parameters import enabled_keys
-
         #: a keyed layeredGround:enabled that switches this collider on and off, or None
         self._enabled = enabled_keys(prim) if name is None else None
         self._animated: bool | None = None

@@ -34,7 +34,7 @@ from typing import Iterator
 import numpy as np
 from pxr import Sdf, Tf, Vt
 
-from ..core.grid import column_bounds, faces_present, quad_indices
+from ..core.grid import column_bounds, faces_present
 from ..core.state import NORMALS, OPACITY, POINTS
 from ..errors import ResumeError, WriteError, tf_reason
 from . import partial as partial_io
@@ -184,13 +184,6 @@ class Writer(LayerStack):
                     pts = self._points(r, c, self.state.top_heights_tile(r, c))
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
                     self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))), t)
-
-    def _quads(self, fh: int, fw: int) -> np.ndarray:
-        """(fh * fw, 4) int32 — a tile's quads (:func:`.grid.quad_indices`), made once per size."""
-        got = self._quad_cache.get((fh, fw))
-        if got is None:
-            got = self._quad_cache[(fh, fw)] = quad_indices(fh, fw)
-        return got
 
     def _normals_value(self, k: int, r: int, c: int) -> Vt.Vec3fArray:
         """A tile's normals in stage axes; rest normals are shared by every layer."""
