@@ -2,7 +2,7 @@
 
 Regenerate them, only on purpose and with the reason in the commit message::
 
-    python -m tests.goldens
+    python -m tests.goldens [NAME ...]
 
 The test suite bakes the same samples with the same parameters and compares
 them with ``tests/golden/`` through the code of ``usdlayer diff``. The samples'
@@ -22,27 +22,36 @@ GOLDEN = ROOT / "tests" / "golden"
 SAMPLE_NAMES = ("ball_drop", "ball_angle", "ball_slide", "ball_surface", "ball_tunnel", "xing", "walk")
 #: Small grids keep the goldens small; every rule still acts on them.
 PARAMS = {"cell": 0.05, "layers": 6, "tile": 16}
+#: Goldens of a sample under other parameters: name -> (sample, parameters over PARAMS).
+#: The sand preset is conserve mode, whose balance is per collider: ``xing-sand``
+#: has several colliders in one frame, ``ball_drop-sand`` one.
+VARIANTS = {"ball_drop-sand": ("ball_drop", {"preset": "sand"}),
+            "xing-sand": ("xing", {"preset": "sand"})}
+#: Every golden's name: one per sample, then the variants.
+GOLDEN_NAMES = SAMPLE_NAMES + tuple(VARIANTS)
 #: Tolerances of the comparison: float32 noise between machines, far below a cell.
 RTOL, ATOL = 1e-5, 1e-6
 
 
 def bake_sample(name: str, out: Path) -> None:
-    """Bake samples/NAME.usda from a copy beside ``out``, so the relative
-    sublayer path is the same wherever the bake is made."""
+    """Bake the golden NAME (a sample, or one of ``VARIANTS``) from a copy of
+    its sample beside ``out``, so the relative sublayer path is the same
+    wherever the bake is made."""
     sys.path.insert(0, str(ROOT))
     from usd_layered_ground.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
-    src = out.parent / f"{name}.usda"
-    shutil.copy(ROOT / "samples" / f"{name}.usda", src)
-    params = ParamSources(above=[("golden", dict(PARAMS))])
+    sample, extra = VARIANTS.get(name, (name, {}))
+    src = out.parent / f"{sample}.usda"
+    shutil.copy(ROOT / "samples" / f"{sample}.usda", src)
+    params = ParamSources(above=[("golden", {**PARAMS, **extra})])
     bake(BakeRequest(str(src), str(out), params, overwrite=True))
 
 
 def main() -> int:
     GOLDEN.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as d:
-        for name in SAMPLE_NAMES:
+        for name in sys.argv[1:] or GOLDEN_NAMES:
             out = GOLDEN / f"{name}.usdc"
             bake_sample(name, Path(d) / out.name)
             shutil.copy(Path(d) / out.name, out)

@@ -11,13 +11,13 @@ import pytest
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.validate import validate_file
 
-from .goldens import ATOL, GOLDEN, RTOL, SAMPLE_NAMES, bake_sample
+from .goldens import ATOL, GOLDEN, GOLDEN_NAMES, RTOL, bake_sample
 
 
-@pytest.mark.parametrize("name", SAMPLE_NAMES)
+@pytest.mark.parametrize("name", GOLDEN_NAMES)
 def test_sample_matches_golden(name, tmp_path):
     out = tmp_path / f"{name}.usdc"
-    if name == "xing":
+    if name.startswith("xing"):
         # At the goldens' coarse 5 cm cells no face centre falls inside the thin
         # twig (2.5 cm at the surface), so the bake says it leaves no imprint.
         with pytest.warns(UserWarning, match=r"</World/Twig> never touched the ground"):
