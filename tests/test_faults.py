@@ -427,7 +427,7 @@ def test_grid_too_large_for_memory_exit_2_before_allocating(tmp_path, monkeypatc
     monkeypatch.setattr(bake_mod, "GroundState", forbidden)
     monkeypatch.setattr(bake_mod, "face_centre_heights", forbidden)
     checked = []
-    monkeypatch.setattr(bake_mod, "check_memory", lambda g, *a: (checked.append(g), check_memory(g, *a)))
+    monkeypatch.setattr(bake_mod, "check_memory", lambda g, *a, **kw: (checked.append(g), check_memory(g, *a, **kw)))
     req = BakeRequest(str(inp), str(tmp_path / "o.usdc"), ParamSources(above=[("t", {"cell": 1e-5, "layers": 64})]),
                       stage_params=False)
     with pytest.raises(UsageError, match="over the limit"):

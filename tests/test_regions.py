@@ -8,6 +8,7 @@ from __future__ import annotations
 import shutil
 import signal
 
+import numpy as np
 import pytest
 from pxr import Usd
 
@@ -205,3 +206,74 @@ def test_a_region_tasks_error_crosses_to_the_dask_client_whole():
     assert (type(e), str(e), e.path, e.time) == (ColliderFrameError, "bad point", "/World/B0", 3.5)
     assert pickle.loads(pickle.dumps(Interrupted("stop", signum=15))).exit_code == 143
     assert pickle.loads(pickle.dumps(WriteError("disk", kept=True))).kept is True
+
+
+def test_a_region_bake_allocates_its_window_of_the_ground_only(shot, tmp_path):
+    """Each region's state covers the rectangle of its tiles, far less than the
+    ground for balls at the corners, and still holds every tile it writes."""
+    d, inp = shot
+    from usd_layered_ground.memory import memory_estimate
+
+    whole = Baker(req(inp, tmp_path / "whole.usdc"))
+    assert whole.state.grid == whole.grid and whole.state.opacity.shape == (4, 160, 160)
+    sizes = []
+    for k in range(1, 6):
+        b = Baker(req(inp, regions.region_path(tmp_path / "o.usdc", k, 5), region=(k, 5)))
+        w = b.state.grid
+        r0, c0 = w.tile_origin
+        for r, c in b.plan.tiles(k):
+            assert r0 <= r < r0 + w.tiles_v and c0 <= c < c0 + w.tiles_u
+        assert b.state.opacity.shape == (4, w.nv, w.nu)
+        assert memory_estimate(b.grid, 96, w) < memory_estimate(b.grid, 96)
+        sizes.append(w.nu * w.nv)
+    assert max(sizes) <= 0.3 * 160 * 160, sizes  # the corner balls' regions are small
+
+
+def test_a_bumpy_mesh_ground_splits_like_a_flat_one(tmp_path):
+    """Rest heights and normals of a window are the whole ground's there: a
+    mesh ground's heights are sampled vertex by vertex, its normals with the
+    vertices around the window."""
+    st = A.new_stage(str(tmp_path / "bumpy.usda"), up="Z", start=1, end=10)
+    A.add_ground(st, "/World/Ground", size=(8.0, 8.0), divisions=24,
+                 heights=lambda x, y: 0.15 * np.sin(1.3 * x) * np.cos(0.9 * y))
+    for i, (x, y) in enumerate([(-3.0, -3.0), (2.9, -2.8), (0.2, 3.0)]):
+        A.add_sphere(st, f"/World/B{i}", 0.3, [(1, (x, y, 0.6)), (10, (x + 0.5, y, -0.05))])
+    st.Save()
+    inp = tmp_path / "bumpy.usda"
+    Baker(req(inp, tmp_path / "serial.usdc", rest_surface="mesh", rest_mesh="/World/Ground")).run()
+    out = tmp_path / "out.usdc"
+    for k in (1, 2, 3):
+        b = Baker(req(inp, regions.region_path(out, k, 3), region=(k, 3), rest_surface="mesh",
+                      rest_mesh="/World/Ground"))
+        assert b.state.grid.nu * b.state.grid.nv < b.grid.nu * b.grid.nv
+        b.run()
+    regions.merge(out)
+    _same(tmp_path / "serial.usdc", out)
+
+
+def test_a_ground_too_large_for_memory_names_the_region_count_that_fits(shot, tmp_path, monkeypatch):
+    from usd_layered_ground import memory
+
+    d, inp = shot
+    grid = Baker(req(inp, tmp_path / "a.usdc")).grid
+    windows = [Baker(req(inp, regions.region_path(tmp_path / "w.usdc", k, 5), region=(k, 5))).window
+               for k in range(1, 6)]
+    need = memory.memory_estimate(grid, 96)
+    fixed = memory.memory_estimate(grid, 96, grid.window(0, 0, 0, 0))
+    sizes = sorted(memory.memory_estimate(grid, 96, w) for w in windows)
+    have = (sizes[0] + sizes[-1]) // 2  # the smallest region fits, the largest does not
+    n = -(-(need - fixed) // (have - fixed))
+    monkeypatch.setattr(memory, "available_memory", lambda: have / memory.MEMORY_FRACTION)
+    flags = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *flags)
+    assert code == 2 and f"bake it in regions (--region K/N, --workers), about {n} or more" in one_error_line(err)
+    # each region bakes when its window fits, and is refused naming itself when not
+    verdicts = []
+    for k, w in enumerate(windows, 1):
+        fits = memory.memory_estimate(grid, 96, w) <= int(have)
+        code, err = cli("bake", inp, tmp_path / "o.usdc", "--region", f"{k}/5", *flags)
+        assert code == (0 if fits else 2), err
+        if not fits:
+            assert f"region {k}/5 ({w.nu} x {w.nv} faces)" in one_error_line(err)
+        verdicts.append(fits)
+    assert True in verdicts and False in verdicts  # both cases are seen

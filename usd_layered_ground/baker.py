@@ -39,6 +39,7 @@ from .session.spool import FrameLog, FrameReport
 from .usdio import scene as scene_io
 from .usdio.colliders import ColliderSource
 from .usdio.read import BakeInput, read_input
+from .usdio.rest import RestSurface
 from .usdio.writer import Writer
 
 OUTPUT_SUFFIXES = (".usda", ".usdc", ".usd")
@@ -149,16 +150,19 @@ class Baker:
         #: the merged parameters, auto values still auto
         self.merged = self.input.merged
         self.colliders: list[ColliderSource] = self.input.colliders
-        check_memory(self.grid, self.params.save_mib)
         self.region_record: dict | None = None
+        #: the window of the ground the state covers: the whole, or a region's tiles
+        self.window: Grid = self.grid
         if request.region is not None:
             self._restrict_to_region(*request.region)
+        check_memory(self.grid, self.params.save_mib, window=self.window, region=request.region)
         g = self.grid
-        rest = scene_io.sample_rest_surface(self.scene.ground, g.vertex_x, g.vertex_y)
-        self.state = GroundState(g, rest)
+        self.rest = RestSurface(self.scene.ground, g)
+        rest, normals = self.rest.window(self.window)
+        self.state = GroundState(self.window, rest, normals)
         self.face_heights = face_centre_heights(rest)
         #: the top of the layer volume: a deforming collider's points below it are in the ground
-        self.ceiling = float(rest.max()) + 0.5 * g.spacing
+        self.ceiling = self.rest.maximum() + 0.5 * g.spacing
 
     def _rules_at(self, fi: int) -> RuleParams:
         """The rules' parameters at frame ``fi``, keyed ones resolved there."""
@@ -168,6 +172,7 @@ class Baker:
         """Keep the colliders of region k of the n-region split (:func:`.regions.plan`)."""
         self.plan, self.colliders = regions.region_colliders(self.input, self.params, k, n)
         self.input = dataclasses.replace(self.input, colliders=self.colliders)
+        self.window = self.plan.window(self.grid, k)
         self.region_record = {"k": k, "n": n, "plan": self.plan.fingerprint}
 
     # ------------------------------------------------------------------
@@ -218,7 +223,7 @@ class Baker:
         g, state = self.grid, self.state
         report = BakeReport(self.request.output, g, colliders=[c.path for c in self.colliders],
                             meters_per_unit=self.scene.meters_per_unit)
-        writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames)
+        writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames, rest=self.rest)
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
         if self.region_record is not None:

@@ -71,6 +71,15 @@ class Plan:
     def cost(self, k: int) -> float:
         return sum(g.cost for g, r in zip(self.groups, self.region_of) if r == k - 1)
 
+    def window(self, grid: Grid, k: int) -> Grid:
+        """The window of ``grid`` a region ``k`` bake allocates: the rectangle
+        of whole tiles around its tiles (the first tile for a region with none)."""
+        tiles = self.tiles(k)
+        if not tiles:
+            return grid.window(0, 1, 0, 1)
+        rows, cols = [t[0] for t in tiles], [t[1] for t in tiles]
+        return grid.window(min(rows), max(rows) + 1, min(cols), max(cols) + 1)
+
 
 def parse_region(text: str) -> tuple[int, int]:
     """``"2/4"`` -> (2, 4); UsageError unless 1 <= K <= N."""
@@ -151,15 +160,41 @@ def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int) -> Pla
         g.colliders.append(p)
         g.tiles |= reach[p]
         g.cost += cost[p]
-    groups = sorted(by_root.values(), key=lambda g: (-g.cost, g.colliders[0]))
-    load = [0.0] * n
-    region_of = []
-    for g in groups:
-        r = min(range(n), key=lambda i: (load[i], i))
-        region_of.append(r)
-        load[r] += g.cost
+    groups = sorted(by_root.values(), key=lambda g: g.colliders[0])
+    region_of = [0] * len(groups)
+    _bisect(groups, list(range(len(groups))), 0, n, region_of)
     text = json.dumps([[g.colliders, sorted(g.tiles), r] for g, r in zip(groups, region_of)])
     return Plan(n, groups, region_of, hashlib.blake2b(text.encode(), digest_size=12).hexdigest())
+
+
+def _bisect(groups: list[Group], members: list[int], first: int, n: int, region_of: list[int]) -> None:
+    """Give the groups ``members`` to regions ``first .. first + n - 1``, near ones together.
+
+    Recursive bisection: the groups are ordered along the longer side of the
+    tiles they span (by the centre of their tiles), and cut where the cost
+    on either side best matches the regions it gets (n // 2 and the rest), so
+    each region's tiles stay in a compact rectangle, the window its bake
+    allocates (:meth:`Plan.window`).
+    """
+    if n == 1 or len(members) <= 1:
+        for m in members:
+            region_of[m] = first
+        return
+    centre = {m: np.mean(sorted(groups[m].tiles), axis=0) if groups[m].tiles else np.zeros(2) for m in members}
+    span = np.ptp(np.array([centre[m] for m in members]), axis=0)
+    axis = 0 if span[0] >= span[1] else 1
+    members = sorted(members, key=lambda m: (float(centre[m][axis]), float(centre[m][1 - axis]),
+                                             groups[m].colliders[0]))
+    n1 = n // 2
+    costs = [max(groups[m].cost, 1.0) for m in members]
+    total, left, best, cut = sum(costs), 0.0, math.inf, 1
+    for i in range(1, len(members)):  # the cut whose busier side has the least cost per region
+        left += costs[i - 1]
+        worst = max(left / n1, (total - left) / (n - n1))
+        if worst < best:
+            best, cut = worst, i
+    _bisect(groups, members[:cut], first, n1, region_of)
+    _bisect(groups, members[cut:], first + n1, n - n1, region_of)
 
 
 def region_colliders(bake_input, params, k: int, n: int) -> tuple[Plan, list]:

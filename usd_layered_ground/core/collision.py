@@ -149,8 +149,7 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
     k1 = min(grid.layers - 1, math.floor((float(hc.max()) - lo[2]) / s + 1e-9))
     if k0 > k1:
         return []
-    xs = grid.x0 + grid.du * (np.arange(i0, i1) + 0.5)
-    ys = grid.y0 + grid.dv * (np.arange(j0, j1) + 0.5)
+    xs, ys = grid.face_x(i0, i1), grid.face_y(j0, j1)
     ks = np.arange(k0, k1 + 1)
     nj, ni, nk = j1 - j0, i1 - i0, len(ks)
     shape = posed.shape

@@ -92,6 +92,7 @@ def _restrict(hits: list[LayerHit], mask: np.ndarray, origin: tuple[int, int]) -
 def _contact(grid: Grid, cf: ColliderFrame, region: tuple[int, int, int, int], hits: list[LayerHit],
              now: np.ndarray, prev: np.ndarray, ceiling: float) -> ColliderFrame:
     j0, j1, i0, i1 = region
+    i0, i1, j0, j1 = i0 + grid.i_off, i1 + grid.i_off, j0 + grid.j_off, j1 + grid.j_off
     x0, x1 = grid.x0 + (i0 - 1) * grid.du, grid.x0 + (i1 + 1) * grid.du
     y0, y1 = grid.y0 + (j0 - 1) * grid.dv, grid.y0 + (j1 + 1) * grid.dv
     over = (now[:, 0] >= x0) & (now[:, 0] <= x1) & (now[:, 1] >= y0) & (now[:, 1] <= y1)

@@ -27,6 +27,14 @@ class Grid:
     layers : int — number of layers (top layer included)
     spacing : float — vertical distance between layers, stage units
     tile : int — faces along a tile's side
+    j_off, i_off : int — where this grid's first face sits in the ground's
+        grid, in faces (0 for the whole ground; see :meth:`window`)
+
+    A *window* of the ground's grid (:meth:`window`) is a rectangle of whole
+    tiles with the same ``x0``, ``y0`` and cells: its indices start at its own
+    corner, and every coordinate it computes (vertices, face centres, the
+    faces under a box) is computed from the ground's index, so it is the very
+    float the whole grid computes there.
     """
 
     x0: float
@@ -38,6 +46,29 @@ class Grid:
     layers: int
     spacing: float
     tile: int
+    j_off: int = 0
+    i_off: int = 0
+
+    def window(self, r0: int, r1: int, c0: int, c1: int) -> "Grid":
+        """The window of tile rows ``r0:r1`` and columns ``c0:c1`` (half-open) of this grid."""
+        t = self.tile
+        j0, j1 = r0 * t, min(self.nv, r1 * t)
+        i0, i1 = c0 * t, min(self.nu, c1 * t)
+        return Grid(self.x0, self.y0, self.du, self.dv, i1 - i0, j1 - j0, self.layers, self.spacing, t,
+                    self.j_off + j0, self.i_off + i0)
+
+    @property
+    def tile_origin(self) -> tuple[int, int]:
+        """The ground's tile (row, column) of this grid's tile (0, 0)."""
+        return self.j_off // self.tile, self.i_off // self.tile
+
+    def face_x(self, i0: int, i1: int) -> np.ndarray:
+        """x of the centres of face columns ``i0:i1``."""
+        return self.x0 + self.du * (np.arange(i0 + self.i_off, i1 + self.i_off) + 0.5)
+
+    def face_y(self, j0: int, j1: int) -> np.ndarray:
+        """y of the centres of face rows ``j0:j1``."""
+        return self.y0 + self.dv * (np.arange(j0 + self.j_off, j1 + self.j_off) + 0.5)
 
     @property
     def cell(self) -> float:
@@ -74,12 +105,12 @@ class Grid:
     @cached_property
     def vertex_x(self) -> np.ndarray:
         """(nu + 1,) float64 — x of each vertex column."""
-        return self.x0 + self.du * np.arange(self.nu + 1, dtype=np.float64)
+        return self.x0 + self.du * np.arange(self.i_off, self.i_off + self.nu + 1, dtype=np.float64)
 
     @cached_property
     def vertex_y(self) -> np.ndarray:
         """(nv + 1,) float64 — y of each vertex row."""
-        return self.y0 + self.dv * np.arange(self.nv + 1, dtype=np.float64)
+        return self.y0 + self.dv * np.arange(self.j_off, self.j_off + self.nv + 1, dtype=np.float64)
 
     def face_window(self, lo_x: float, lo_y: float, hi_x: float, hi_y: float,
                     grow: int = 1) -> tuple[int, int, int, int] | None:
@@ -88,10 +119,10 @@ class Grid:
         This is the thesis's grown-selection window (IV.3). Returns ``(j0, j1,
         i0, i1)`` half-open, or None when the box misses the grid.
         """
-        i0 = int(np.floor((lo_x - self.x0) / self.du)) - grow
-        i1 = int(np.ceil((hi_x - self.x0) / self.du)) + grow
-        j0 = int(np.floor((lo_y - self.y0) / self.dv)) - grow
-        j1 = int(np.ceil((hi_y - self.y0) / self.dv)) + grow
+        i0 = int(np.floor((lo_x - self.x0) / self.du)) - grow - self.i_off
+        i1 = int(np.ceil((hi_x - self.x0) / self.du)) + grow - self.i_off
+        j0 = int(np.floor((lo_y - self.y0) / self.dv)) - grow - self.j_off
+        j1 = int(np.ceil((hi_y - self.y0) / self.dv)) + grow - self.j_off
         i0, i1 = max(i0, 0), min(i1, self.nu)
         j0, j1 = max(j0, 0), min(j1, self.nv)
         if i0 >= i1 or j0 >= j1:

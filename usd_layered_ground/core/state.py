@@ -5,6 +5,11 @@ from the rest surface's, and the top layer's displacement, and it records
 which tiles changed since the writer last took them. Every setter compares
 new values with old ones, so a tile is dirty only when something really
 changed: the writer then samples exactly the tiles that need it.
+
+The state covers its grid, which may be a window of the ground's
+(:meth:`.grid.Grid.window`, a region bake's tiles): the core indexes it in the
+window's own indices, and the tile methods the writer and the checkpoints
+use (``*_tile``, :meth:`take_dirty`) name tiles by the ground's (row, column).
 """
 
 from __future__ import annotations
@@ -26,13 +31,17 @@ class GroundState:
     rest : (nv + 1, nu + 1) float64 — rest height of the top layer's vertices
     opacity : (layers, nv, nu) uint8 — 255 opaque, 0 carved
     displacement : (nv + 1, nu + 1) float64 — top-layer height above rest, stage units
+    normals : (nv + 1, nu + 1, 3) float32 — the rest surface's normals; by
+        default those of ``rest``, whose border is one-sided (give a window's
+        the ground's own, computed with the vertices around it)
     """
 
-    def __init__(self, grid: Grid, rest: np.ndarray):
+    def __init__(self, grid: Grid, rest: np.ndarray, normals: np.ndarray | None = None):
         self.grid = grid
         self.rest = np.asarray(rest, dtype=np.float64)
         assert self.rest.shape == (grid.nv + 1, grid.nu + 1)
-        self.rest_normals = rest_normals(self.rest, grid.du, grid.dv)
+        self.rest_normals = rest_normals(self.rest, grid.du, grid.dv) if normals is None else normals
+        self._r0, self._c0 = grid.tile_origin
         self.opacity = np.full((grid.layers, grid.nv, grid.nu), OPAQUE, dtype=np.uint8)
         self.displacement = np.zeros_like(self.rest)
         # Normals of the tiles that ever differed from the rest surface's: one
@@ -69,8 +78,30 @@ class GroundState:
         j0, j1, i0, i1 = self.grid.tile_faces(r, c)
         return j0, j1 + 1, i0, i1 + 1
 
+    def _local(self, r: int, c: int) -> tuple[int, int]:
+        """The ground's tile (r, c) in this state's grid."""
+        r, c = r - self._r0, c - self._c0
+        if not (0 <= r < self.grid.tiles_v and 0 <= c < self.grid.tiles_u):
+            raise IndexError(f"tile {r + self._r0}, {c + self._c0} is outside this state's window")
+        return r, c
+
+    def tile_faces(self, r: int, c: int) -> tuple[int, int, int, int]:
+        """Face range, in this state's indices, of the ground's tile (r, c)."""
+        return self.grid.tile_faces(*self._local(r, c))
+
+    def opacity_tile(self, layer: int, r: int, c: int) -> np.ndarray:
+        """(fh, fw) uint8 — the opacity of the ground's tile (r, c) of one layer (a view)."""
+        j0, j1, i0, i1 = self.tile_faces(r, c)
+        return self.opacity[layer, j0:j1, i0:i1]
+
+    def displacement_tile(self, r: int, c: int) -> np.ndarray:
+        """((fh + 1), (fw + 1)) float64 — the top layer's displacement over the ground's tile (r, c) (a view)."""
+        j0, j1, i0, i1 = self.tile_faces(r, c)
+        return self.displacement[j0:j1 + 1, i0:i1 + 1]
+
     def normals_tile(self, layer: int, r: int, c: int) -> np.ndarray:
-        """((fh + 1), (fw + 1), 3) float32 — vertex normals of one tile (read only)."""
+        """((fh + 1), (fw + 1), 3) float32 — vertex normals of the ground's tile (r, c) (read only)."""
+        r, c = self._local(r, c)
         j0, j1, i0, i1 = self._tile_vertex_range(r, c)
         slot = self._slots.get((layer, r, c))
         if slot is not None:
@@ -78,8 +109,8 @@ class GroundState:
         return self.rest_normals[j0:j1, i0:i1]
 
     def has_normal_overrides(self, layer: int, r: int, c: int) -> bool:
-        """Whether any normal of the tile ever differed from the rest surface's."""
-        return (layer, r, c) in self._slots
+        """Whether any normal of the ground's tile (r, c) ever differed from the rest surface's."""
+        return (layer, *self._local(r, c)) in self._slots
 
     def _new_slot(self, key: tuple[int, int, int]) -> int:
         n = len(self._slots)
@@ -161,13 +192,14 @@ class GroundState:
         return n
 
     def top_heights_tile(self, r: int, c: int) -> np.ndarray:
-        """((fh + 1), (fw + 1)) float64 — displaced top-layer heights of one tile."""
-        j0, j1, i0, i1 = self._tile_vertex_range(r, c)
+        """((fh + 1), (fw + 1)) float64 — displaced top-layer heights of the ground's tile (r, c)."""
+        j0, j1, i0, i1 = self._tile_vertex_range(*self._local(r, c))
         return self.rest[j0:j1, i0:i1] + self.displacement[j0:j1, i0:i1]
 
     # -- dirty tiles -----------------------------------------------------
     def take_dirty(self) -> dict[tuple[int, int, int], set[str]]:
-        """Tiles changed since the last call, with what changed in each."""
-        out = dict(self._dirty)
+        """Tiles changed since the last call, as the ground's (layer, row, column), with what changed in each."""
+        r0, c0 = self._r0, self._c0
+        out = {(k, r + r0, c + c0): what for (k, r, c), what in self._dirty.items()}
         self._dirty.clear()
         return out

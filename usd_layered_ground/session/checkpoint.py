@@ -74,8 +74,8 @@ class Session:
         self.scene, self.colliders = bake_input.scene, bake_input.colliders
         self.state, self.writer = state, writer
         self.output, self.skip_bad_frames = output, skip_bad_frames
-        g = self.grid
-        self.run = RunState(locked=np.zeros((g.nv + 1, g.nu + 1), dtype=bool))
+        lg = state.grid  # the state's window of the ground
+        self.run = RunState(locked=np.zeros((lg.nv + 1, lg.nu + 1), dtype=bool))
         self.settings = self._settings()
         self.fingerprint = input_fingerprint(self.scene.stage)
 
@@ -148,23 +148,22 @@ class Session:
 
     def checkpoint(self, warnings_so_far: list[str]) -> None:
         """Save the partial file with the resume record of every frame baked so far."""
-        g, run, writer = self.grid, self.run, self.writer
-        disp = {}
-        for r, c in run.displaced_tiles:
-            j0, j1, i0, i1 = g.tile_faces(r, c)
-            disp[(r, c)] = self.state.displacement[j0:j1 + 1, i0:i1 + 1]
+        run, writer, state = self.run, self.writer, self.state
+        disp = {(r, c): state.displacement_tile(r, c) for r, c in run.displaced_tiles}
         locked = {}
         changed = np.argwhere(run.locked != run.locked_saved)  # one pass per checkpoint, not per frame
         if len(changed):
-            t = g.tile
+            lg = state.grid  # ``locked`` covers the state's window; the record names the ground's tiles
+            r0, c0 = lg.tile_origin
+            t = lg.tile
             vj, vi = changed[:, 0], changed[:, 1]
             tiles = set()
-            for rr in (np.clip((vj - 1) // t, 0, g.tiles_v - 1), np.clip(vj // t, 0, g.tiles_v - 1)):
-                for cc in (np.clip((vi - 1) // t, 0, g.tiles_u - 1), np.clip(vi // t, 0, g.tiles_u - 1)):
+            for rr in (np.clip((vj - 1) // t, 0, lg.tiles_v - 1), np.clip(vj // t, 0, lg.tiles_v - 1)):
+                for cc in (np.clip((vi - 1) // t, 0, lg.tiles_u - 1), np.clip(vi // t, 0, lg.tiles_u - 1)):
                     tiles.update(zip(rr.tolist(), cc.tolist()))
             for r, c in tiles:
-                j0, j1, i0, i1 = g.tile_faces(r, c)
-                locked[(r, c)] = run.locked[j0:j1 + 1, i0:i1 + 1]
+                j0, j1, i0, i1 = lg.tile_faces(r, c)
+                locked[(r + r0, c + c0)] = run.locked[j0:j1 + 1, i0:i1 + 1]
         record = {"next": run.next, "last_frame": self.frames[run.next - 1], "fingerprint": self.fingerprint,
                   "settings": self.settings, "displaced": run.displaced, "carved_volume": run.carved_volume,
                   "ledger": {"carved": run.ledger.carved, "displaced": run.ledger.displaced},
@@ -210,13 +209,13 @@ class Session:
         partial = writer.partial
         why = f"cannot continue @{partial}@"
         nxt = int(record["next"])
-        g, state = self.grid, self.state
+        state = self.state
         writer.reopen()
         last = self.frames[nxt - 1]
         tops = {}
         for tile in writer.tiles(last):
             k, r, c = tile.layer, tile.row, tile.col
-            j0, j1, i0, i1 = g.tile_faces(r, c)
+            j0, j1, i0, i1 = state.tile_faces(r, c)  # in the state's window
             if tile.opacity is not None:
                 state.opacity[k, j0:j1, i0:i1] = tile.opacity
             if tile.normals is not None and not np.array_equal(tile.normals, state.normals_tile(k, r, c)):
@@ -226,10 +225,9 @@ class Session:
                 tops[(r, c)] = tile.points
         disp, locked = writer.resume_arrays()
         for (r, c), d in disp.items():
-            j0, j1, i0, i1 = g.tile_faces(r, c)
-            state.displacement[j0:j1 + 1, i0:i1 + 1] = d
+            state.displacement_tile(r, c)[...] = d
         for (r, c), m in locked.items():
-            j0, j1, i0, i1 = g.tile_faces(r, c)
+            j0, j1, i0, i1 = state.tile_faces(r, c)
             run.locked[j0:j1 + 1, i0:i1 + 1] |= m
         run.locked_saved[:] = run.locked
         # The exact float64 state must give back the float32 points the file holds.

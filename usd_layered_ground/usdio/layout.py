@@ -40,8 +40,10 @@ class LayerStack:
     """The output layer of a bake and its fixed layout (no samples)."""
 
     def __init__(self, out: str, scene: Scene, grid: Grid, state: GroundState, params: Params,
-                 frames: list[float]):
+                 frames: list[float], rest=None):
         self.out = Path(out)
+        #: the rest surface of the tiles outside the state's window (a .rest.RestSurface)
+        self.rest = rest
         self.partial = partial_path(self.out)
         self.scene = scene
         self.grid = grid
@@ -295,11 +297,19 @@ class LayerStack:
         Sdf.CopySpec(*self._template(j1 - j0, i1 - i0), self.layer, path)
         layer = self.layer
         layer.GetAttributeAtPath(f"{path}.{tokens.ST}").default = Vt.Vec2fArray.FromNumpy(self._column(r, c)[1])
-        pts = self._points(r, c, self.state.rest[j0:j1 + 1, i0:i1 + 1])
+        pts = self._points(r, c, self._rest_tile(r, c)[0])
         layer.GetAttributeAtPath(f"{path}.{tokens.POINTS}").default = Vt.Vec3fArray.FromNumpy(pts)
         layer.GetAttributeAtPath(f"{path}.{tokens.EXTENT}").default = Vt.Vec3fArray.FromNumpy(
             np.stack(column_bounds(pts)))
         layer.GetAttributeAtPath(f"{path}.{tokens.NORMALS}").default = self._rest_normals_value(r, c)
+
+    def _rest_tile(self, r: int, c: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rest heights and normals of tile (r, c): the state's, or sampled where it has none."""
+        try:
+            j0, j1, i0, i1 = self.state.tile_faces(r, c)
+        except IndexError:
+            return self.rest.tile(r, c)
+        return self.state.rest[j0:j1 + 1, i0:i1 + 1], self.state.rest_normals[j0:j1 + 1, i0:i1 + 1]
 
     def _points(self, r: int, c: int, h: np.ndarray) -> np.ndarray:
         """(N, 3) float32 stage-frame points of tile (r, c) at ground heights h (fh + 1, fw + 1)."""
@@ -319,8 +329,7 @@ class LayerStack:
     def _rest_normals_value(self, r: int, c: int) -> Vt.Vec3fArray:
         """Rest normals of tile (r, c). Tiles with equal rest normals (all of a
         flat ground's) share one array, so RAM holds it once before a save."""
-        j0, j1, i0, i1 = self.grid.tile_faces(r, c)
-        n = self._to_stage(self.state.rest_normals[j0:j1 + 1, i0:i1 + 1].reshape(-1, 3))
+        n = self._to_stage(self._rest_tile(r, c)[1].reshape(-1, 3))
         key = hashlib.blake2b(n.tobytes(), digest_size=16).digest()
         got = self._rest_normals.get(key)
         if got is None:

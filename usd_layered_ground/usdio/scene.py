@@ -321,12 +321,14 @@ def set_rest_surface(scene: Scene, kind: str, mesh: str, *, origin: str, params=
         raise ParameterError(f"{origin}: rest surface {kind!r} is not supported")
 
 
-def sample_rest_surface(spec: GroundSpec, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+def sample_rest_surface(spec: GroundSpec, xs: np.ndarray, ys: np.ndarray, *, fill: bool = True):
     """(len(ys), len(xs)) float64 — rest height of the top layer at each vertex.
 
     Flat grounds give their top height everywhere. Others are sampled by
     vertical rays cast down onto the ground mesh with embree; vertices that no
-    ray hits take the height of the nearest vertex that one did.
+    ray hits take the height of the nearest vertex that one did. With
+    ``fill=False`` a mesh's heights come back as ``(heights, complete)``,
+    unfilled: ``complete`` says whether every ray hit.
     """
     if spec.height_field is not None:
         field, scale, offset, base = spec.height_field
@@ -353,6 +355,8 @@ def sample_rest_surface(spec: GroundSpec, xs: np.ndarray, ys: np.ndarray) -> np.
     h = (lift - res["tfar"].astype(np.float64)) + origin[2]
     h = h.reshape(gx.shape)
     hit = hit.reshape(gx.shape)
+    if not fill:
+        return h, bool(hit.all())
     if not hit.any():
         raise SceneError(f"ground <{spec.path}>: no vertical ray hit its surface")
     if not hit.all():

@@ -157,7 +157,7 @@ class Writer(LayerStack):
                 if OPACITY in what:
                     attrs = self._start_kind(key, OPACITY, t)
                     j0, j1, i0, i1 = g.tile_faces(r, c)
-                    op = self.state.opacity[k, j0:j1, i0:i1].ravel()
+                    op = self.state.opacity_tile(k, r, c).ravel()
                     whole = op.min() == 255
                     if self.holes != "topology":
                         if whole:
