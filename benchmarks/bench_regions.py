@@ -1,13 +1,20 @@
-"""Region bakes against the serial bake on W5 (1024 x 1024 faces, 32 layers,
-8 colliders), measured side by side in interleaved rounds.
+"""Region bakes against the serial bake, measured side by side in interleaved rounds.
 
     python benchmarks/bench_regions.py [--rounds N] [--frames F]
+    python benchmarks/bench_regions.py --big
 
-Each round bakes W5 serially, as 2 regions in two processes at once followed by
-``usdlayer merge``, and with ``--workers 2`` (a local Dask cluster; its merge
-included), each as its own process, and checks that every merged bake is
-identical to the serial one. Prints the medians and the speed-ups, and writes
-``benchmarks/results/regions.json``.
+W5 (1024 x 1024 faces, 32 layers, 8 colliders): each round bakes it serially,
+as 2 regions in two processes at once followed by ``usdlayer merge``, and
+with ``--workers 2`` (a local Dask cluster; its merge included), each as its
+own process, and checks that every merged bake is identical to the serial
+one. Prints the medians, the speed-ups and every process's peak memory
+(``ru_maxrss``), and writes ``benchmarks/results/regions.json``.
+
+``--big``: a 4096 x 4096-face, 32-layer ground with 16 colliders over 96
+frames, serially and in 8 regions run one after another (as farm tasks on
+eight machines would), then merged: each region's peak memory against the
+serial bake's, and the merge's time against the serial bake's
+(``benchmarks/results/regions-big.json``).
 """
 
 from __future__ import annotations
@@ -26,44 +33,68 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT))
 
-CLI = [sys.executable, "-m", "usd_layered_ground"]
 FLAGS = ["--preset", "mud", "--cell", "0.01", "--spacing", "0.01", "--layers", "32", "-qq", "--overwrite"]
 
 
-def _run(*args: str) -> None:
-    res = subprocess.run([*CLI, *args], capture_output=True, text=True)
+#: Runs usdlayer and prints the process's peak resident memory (KiB) last on stderr.
+PEAK = ("import resource, sys; from usd_layered_ground.cli import main; rc = main(sys.argv[1:]); "
+        "print('peak-kib', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); "
+        "sys.exit(rc)")
+
+
+def _cmd(*args: str) -> list[str]:
+    return [sys.executable, "-c", PEAK, *args]
+
+
+def _peak(stderr: str) -> float:
+    """MiB, from the last line PEAK prints."""
+    return int(stderr.strip().splitlines()[-1].split()[1]) / 1024
+
+
+def _run(*args: str) -> float:
+    """Run usdlayer; its peak memory in MiB."""
+    res = subprocess.run(_cmd(*args), capture_output=True, text=True)
     if res.returncode:
         raise SystemExit(f"{' '.join(args[:3])} failed: {res.stderr.strip()[-400:]}")
+    return _peak(res.stderr)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--frames", type=int, default=240)
+    ap.add_argument("--big", action="store_true", help="the 4096 x 4096, 16-collider, 8-region case")
     args = ap.parse_args()
+    if args.big:
+        return big()
     import workloads
 
     from usd_layered_ground.diff import diff_files
 
-    times: dict[str, list[float]] = {"serial": [], "2 regions + merge": [], "merge": [], "--workers 2": []}
+    times: dict[str, list[float]] = {"serial": [], "2 regions": [], "2 regions + merge": [], "merge": [],
+                                     "--workers 2": []}
+    peaks: dict[str, list[float]] = {"serial": [], "region 1": [], "region 2": [], "merge": []}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         inp = d / "W5.usdc"
         workloads.make_w1(inp, size=1024, frames=args.frames, colliders=8)
         for _ in range(args.rounds):
             t0 = time.perf_counter()
-            _run("bake", str(inp), str(d / "serial.usdc"), *FLAGS)
+            peaks["serial"].append(_run("bake", str(inp), str(d / "serial.usdc"), *FLAGS))
             times["serial"].append(time.perf_counter() - t0)
 
             t0 = time.perf_counter()
-            procs = [subprocess.Popen([*CLI, "bake", str(inp), str(d / "split.usdc"), "--region", f"{k}/2",
-                                       *FLAGS], stderr=subprocess.PIPE) for k in (1, 2)]
-            for p in procs:
-                if p.wait():
-                    raise SystemExit(f"a region failed: {p.stderr.read().decode()[-400:]}")
+            procs = [subprocess.Popen(_cmd("bake", str(inp), str(d / "split.usdc"), "--region", f"{k}/2",
+                                           *FLAGS), stderr=subprocess.PIPE, text=True) for k in (1, 2)]
+            for k, p in enumerate(procs, 1):
+                err = p.communicate()[1]
+                if p.returncode:
+                    raise SystemExit(f"a region failed: {err[-400:]}")
+                peaks[f"region {k}"].append(_peak(err))
             t1 = time.perf_counter()
-            _run("merge", str(d / "split.usdc"), "--overwrite", "-q")
+            peaks["merge"].append(_run("merge", str(d / "split.usdc"), "--overwrite", "-q"))
             t2 = time.perf_counter()
+            times["2 regions"].append(t1 - t0)
             times["2 regions + merge"].append(t2 - t0)
             times["merge"].append(t2 - t1)
 
@@ -75,16 +106,63 @@ def main() -> int:
                 if diff.count:
                     raise SystemExit(f"{other} differs from the serial bake: {diff.lines[0]}")
     med = {k: statistics.median(v) for k, v in times.items()}
+    peak = {k: max(v) for k, v in peaks.items()}
     out = {"rounds": args.rounds, "frames": args.frames, "seconds": times, "median_s": med,
+           "peak_mib": peak,
+           "speedup_2_regions_alone": med["serial"] / med["2 regions"],
            "speedup_2_regions": med["serial"] / med["2 regions + merge"],
            "speedup_workers_2": med["serial"] / med["--workers 2"],
            "merge_over_serial": med["merge"] / med["serial"], "identical": True}
     for k, v in med.items():
         print(f"  {k:20} {v:7.2f} s")
-    print(f"  speed-up, 2 regions + merge: {out['speedup_2_regions']:.2f}x; --workers 2: "
+    for k, v in peak.items():
+        print(f"  peak, {k:14} {v:7.0f} MiB")
+    print(f"  speed-up, 2 regions alone: {out['speedup_2_regions_alone']:.2f}x; "
+          f"2 regions + merge: {out['speedup_2_regions']:.2f}x; --workers 2: "
           f"{out['speedup_workers_2']:.2f}x; merge / serial: {out['merge_over_serial']:.2f}; "
           f"every merged bake identical to the serial one")
     path = HERE / "results" / "regions.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2))
+    print(f"wrote {path}")
+    return 0
+
+
+def big() -> int:
+    """4096 x 4096 faces, 32 layers, 16 colliders, 96 frames: serial, then 8 regions one by one, merged."""
+    import workloads
+
+    from usd_layered_ground.diff import diff_files
+
+    n = 8
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        inp = d / "big.usdc"
+        workloads.make_w1(inp, size=4096, frames=96, colliders=16)
+        t0 = time.perf_counter()
+        serial_peak = _run("bake", str(inp), str(d / "serial.usdc"), *FLAGS)
+        serial = time.perf_counter() - t0
+        region_s, region_peak = [], []
+        for k in range(1, n + 1):
+            t0 = time.perf_counter()
+            region_peak.append(_run("bake", str(inp), str(d / "split.usdc"), "--region", f"{k}/{n}", *FLAGS))
+            region_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        merge_peak = _run("merge", str(d / "split.usdc"), "--overwrite", "-q")
+        merge = time.perf_counter() - t0
+        diff = diff_files(str(d / "serial.usdc"), str(d / "split.usdc"), rtol=0, atol=0)
+        if diff.count:
+            raise SystemExit(f"the merged bake differs from the serial one: {diff.lines[0]}")
+    out = {"serial_s": serial, "serial_peak_mib": serial_peak, "region_s": region_s,
+           "region_peak_mib": region_peak, "merge_s": merge, "merge_peak_mib": merge_peak,
+           "worst_region_peak_over_serial": max(region_peak) / serial_peak,
+           "merge_over_serial": merge / serial, "identical": True}
+    print(f"  serial      {serial:7.2f} s, peak {serial_peak:6.0f} MiB")
+    for k, (s_, p) in enumerate(zip(region_s, region_peak), 1):
+        print(f"  region {k}/{n}  {s_:7.2f} s, peak {p:6.0f} MiB ({p / serial_peak:.2f} of serial)")
+    print(f"  merge       {merge:7.2f} s, peak {merge_peak:6.0f} MiB ({merge / serial:.2f} of serial time)")
+    print("  the merged bake is identical to the serial one")
+    path = HERE / "results" / "regions-big.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=2))
     print(f"wrote {path}")

@@ -168,9 +168,17 @@ def test_a_local_dask_cluster_bakes_the_serial_result(shot, tmp_path):
     shutil.copy(inp, tmp_path / inp.name)
     out = tmp_path / "out.usdc"
     assert main(["bake", str(tmp_path / inp.name), str(out), "--workers", "2", "--regions", "3",
-                 "--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]) == 0
+                 "--report", str(tmp_path / "r.json"), "--cell", "0.05", "--layers", "4", "--tile", "8",
+                 "-qq"]) == 0
     _same(d / "serial.usdc", out)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["crowd.usda", "out.usdc"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["crowd.usda", "out.usdc", "r.json"]
+    import json
+
+    got = json.loads((tmp_path / "r.json").read_text())
+    serial = Baker(req(tmp_path / inp.name, tmp_path / "s.usdc")).run()
+    assert got["totals"]["carved_faces"] == serial.carved_faces > 0
+    assert [f["carved_faces_new"] for f in got["frames"]] == [f.carved_faces_new for f in serial.frames]
+    assert got["colliders"] == serial.colliders
 
 
 def test_any_split_of_any_crowd_merges_to_the_serial_bake(tmp_path_factory):
@@ -277,3 +285,57 @@ def test_a_ground_too_large_for_memory_names_the_region_count_that_fits(shot, tm
             assert f"region {k}/5 ({w.nu} x {w.nv} faces)" in one_error_line(err)
         verdicts.append(fits)
     assert True in verdicts and False in verdicts  # both cases are seen
+
+
+def test_the_merged_report_is_the_serial_report(shot, tmp_path):
+    """Counts and per-collider entries equal; volumes equal but for float64 rounding;
+    a resumed region's report, which lacks frames, is refused."""
+    import json
+
+    d, inp = shot
+    shutil.copy(inp, tmp_path / inp.name)
+    inp = tmp_path / inp.name
+    flags = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
+    assert main(["bake", str(inp), str(tmp_path / "serial.usdc"), "--report", str(tmp_path / "serial.json"),
+                 *flags]) == 0
+    out = tmp_path / "out.usdc"
+    for k in (1, 2, 3):
+        assert main(["bake", str(inp), str(out), "--region", f"{k}/3", *flags]) == 0
+    assert main(["merge", str(out), "--report", str(tmp_path / "merged.json"), "-q"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["crowd.usda", "merged.json", "out.usdc", "serial.json",
+                                                          "serial.usdc"]
+    a, b = (json.loads((tmp_path / f).read_text()) for f in ("serial.json", "merged.json"))
+    assert b["output"] == str(out)
+    for key in ("seconds", "output"):
+        a.pop(key), b.pop(key)
+
+    def split(x, vols):
+        """x without its displaced volumes, which go to ``vols``."""
+        if isinstance(x, dict):
+            vols += [v for k, v in x.items() if k == "displaced_volume_total"]
+            return {k: split(v, vols) for k, v in x.items() if k != "displaced_volume_total"}
+        if isinstance(x, list):
+            return [split(v, vols) for v in x]
+        return x
+
+    va, vb = [], []
+    sa, sb = split(a, va), split(b, vb)
+    sa["totals"].pop("displaced_volume"), sb["totals"].pop("displaced_volume")
+    assert sa == sb  # every count, case, sub-step and carved volume exactly
+    assert len(va) == len(vb) == 16 and np.allclose(va, vb, rtol=1e-12, atol=0)
+    assert a["frames"][-1]["carved_faces_total"] > 0 and max(va) > 0
+
+    # a region stopped and resumed reports its frames from the resume only: refused
+    rp = regions.region_path(out, 2, 3)
+    b2 = Baker(req(inp, rp, region=(2, 3), save_every=3))
+    with pytest.raises(Interrupted):
+        b2.run(lambda done, total, t: done == 7 and b2.request_stop(signal.SIGTERM))
+    for k in (1, 3):
+        assert main(["bake", str(inp), str(out), "--region", f"{k}/3", *flags]) == 0
+    again = Baker(req(inp, rp, region=(2, 3), save_every=3))
+    from usd_layered_ground.report import write_region_report
+
+    write_region_report(again, again.run())
+    code, err = cli("merge", out, "--report", tmp_path / "m2.json", "--overwrite")
+    assert code == 2 and "out.region2of3.usdc.report.json" in one_error_line(err) and "resume" in err
+    assert not (tmp_path / "m2.json").exists()

@@ -170,6 +170,8 @@ class Baker:
 
     def _restrict_to_region(self, k: int, n: int) -> None:
         """Keep the colliders of region k of the n-region split (:func:`.regions.plan`)."""
+        #: every collider of the bake, in its order, for the merged report
+        self.collider_order = [c.path for c in self.input.colliders]
         self.plan, self.colliders = regions.region_colliders(self.input, self.params, k, n)
         self.input = dataclasses.replace(self.input, colliders=self.colliders)
         self.window = self.plan.window(self.grid, k)

@@ -5,8 +5,9 @@ thread each) or joins the one at ``scheduler``, checks that the workers see
 OUT's folder (their region files go beside OUT, so a remote cluster needs a
 shared filesystem), runs region k of n for every k, each retried by Dask when
 its worker is lost (a retried region resumes its own partial file), and
-merges them into OUT (:func:`.regions.merge`). A task runs the library's bake
-alone: no signal handler, no child process of its own.
+merges them into OUT (:func:`merge_with_report`: the region files, and their
+reports when a report is asked for). A task runs the library's bake alone: no
+signal handler, no child process of its own.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import Callable
 from .baker import Baker, BakeRequest
 from .errors import BakeError, LayeredGroundError, UsageError
 from .regions import merge, region_path
+from .report import merge_reports, region_report_path, write_json, write_region_report
 
 #: Times Dask runs a region task again after its worker is lost.
 RETRIES = 3
@@ -37,14 +39,17 @@ def _sees(path: str, token: str) -> bool:
 def _bake_region(fields: dict, k: int, n: int) -> dict:
     """On a worker: bake region k of n; a small summary (a report holds open files)."""
     fields = dict(fields, output=str(region_path(fields["output"], k, n)), region=(k, n), overwrite=True)
-    report = Baker(BakeRequest(**fields)).run()
+    baker = Baker(BakeRequest(**fields))
+    report = baker.run()
+    write_region_report(baker, report)
     return {"k": k, "frames": len(report.frames), "colliders": report.colliders,
             "carved_faces": report.carved_faces, "samples": report.samples_written}
 
 
 def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, scheduler: str | None = None,
-                 say: Callable[[str], None] = lambda line: None) -> list[dict]:
-    """Bake ``request`` as ``n`` region tasks on Dask and merge them into its output."""
+                 say: Callable[[str], None] = lambda line: None, report: str | None = None) -> list[dict]:
+    """Bake ``request`` as ``n`` region tasks on Dask and merge them into its output
+    (and their reports into ``report``, a JSON file, when given)."""
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError:  # pragma: no cover - a dependency of the package
@@ -95,9 +100,30 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     finally:
         if cluster is not None:
             cluster.close()
-    for p in merge(out, n, overwrite=True):
-        p.unlink(missing_ok=True)
+    merge_with_report(out, n, overwrite=True, report=report, keep=False)
     return sorted(done, key=lambda d: d["k"])
+
+
+def merge_with_report(out: str | os.PathLike, n: int | None, *, overwrite: bool, report: str | None,
+                      keep: bool) -> list[Path]:
+    """Merge the region files beside ``out`` (:func:`.regions.merge`) and, when
+    ``report`` is given, their reports into it; the reports are checked first,
+    so a refused one writes nothing. Removes the region files and their reports
+    unless ``keep``; returns the region files."""
+    from .usdio.regions_io import region_count
+
+    if report is not None:
+        count = n if n is not None else region_count(Path(out))
+        merged = merge_reports([region_report_path(region_path(out, k, count)) for k in range(1, count + 1)],
+                               str(out))
+    used = merge(out, n, overwrite=overwrite)
+    if report is not None:
+        write_json(report, merged)
+    if not keep:
+        for p in used:
+            p.unlink(missing_ok=True)
+            region_report_path(p).unlink(missing_ok=True)
+    return used
 
 
 def default_regions(workers: int | None) -> int:

@@ -12,7 +12,7 @@ to the very same samples.
 frame step (its reach there, grown by the distance its bound moves in a
 step, covers its sub-steps), takes the tiles each one's reach touches, and
 joins colliders that share a tile, transitively, into *groups*. The groups
-go to ``n`` regions, largest first to the least loaded, by cost (faces of
+go to ``n`` regions by recursive bisection, near ones together, balanced by cost (faces of
 reach summed over the frames). The plan depends on the input and the
 parameters alone, so every task computes the same one.
 

@@ -13,7 +13,7 @@ from ..params import SPECS, ParamSources, load_params_file, preset_names
 from . import args
 from .console import LOG_EVERY
 from ..params.lengths import unit_names
-from .report import check_report_path, write_report
+from ..report import check_report_path, write_region_report, write_report
 
 EPILOG_BAKE = """\
 examples:
@@ -184,6 +184,8 @@ def run(a: argparse.Namespace) -> int:
                         f"(raise max_substeps)")
     if a.report:
         write_report(a.report, report)
+    if a.region is not None:  # for 'usdlayer merge --report'
+        write_region_report(baker, report)
     if a.quiet < 2:
         console.say(summary(output, report, baker.frames))
     return 0
@@ -192,15 +194,12 @@ def run(a: argparse.Namespace) -> int:
 def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
     if a.workers is not None and a.workers < 1:
         raise UsageError(f"--workers {a.workers}: give at least 1")
-    if a.report:
-        raise UsageError("--report describes one bake's frames; a split bake has none of its own "
-                         "(give --report to each --region task instead)")
     n = a.regions if a.regions is not None else farm.default_regions(a.workers)
     if n < 1:
         raise UsageError(f"--regions {n}: give at least 1")
     say = a.console.say if not a.quiet else (lambda line: None)
     t0 = time.perf_counter()
-    done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say)
+    done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say, report=a.report)
     if a.quiet < 2:
         carved = sum(d["carved_faces"] for d in done)
         a.console.say(f"usdlayer: wrote @{a.output}@ from {n} regions on Dask: {carved} faces "

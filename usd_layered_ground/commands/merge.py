@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from .. import regions
+from .. import farm
+from ..report import check_report_path
 
 
 def add_parser(sub) -> None:
@@ -22,16 +23,20 @@ def add_parser(sub) -> None:
     m.add_argument("--regions", metavar="N", type=int,
                    help="the split's region count (default: the one the region files name)")
     m.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
-    m.add_argument("--keep", action="store_true", help="keep the region files (default: remove them)")
+    m.add_argument("--keep", action="store_true", help="keep the region files and their reports "
+                                                       "(default: remove them)")
+    m.add_argument("--report", metavar="FILE.json",
+                   help="also merge the reports the region tasks wrote beside their files "
+                        "(OUT.regionKofN.usdc.report.json) into the report of the whole bake, as "
+                        "'bake --report' writes it")
     m.add_argument("-q", "--quiet", action="store_true", help="no summary line")
     m.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")
 
 
 def run(a: argparse.Namespace) -> int:
-    used = regions.merge(a.output, a.regions, overwrite=a.overwrite)
-    if not a.keep:
-        for p in used:
-            p.unlink(missing_ok=True)
+    if a.report:
+        check_report_path(a.report, input=None, output=a.output)
+    used = farm.merge_with_report(a.output, a.regions, overwrite=a.overwrite, report=a.report, keep=a.keep)
     if not a.quiet:
         a.console.say(f"usdlayer: wrote @{a.output}@ from {len(used)} region file(s)"
                       + ("" if a.keep else "; removed them"))

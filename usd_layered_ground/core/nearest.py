@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .grid import column_bounds
 
@@ -85,7 +84,9 @@ class CentroidIndex:
         return np.flatnonzero(near)
 
 
-def _tree(points: np.ndarray) -> cKDTree:
+def _tree(points: np.ndarray):
+    from scipy.spatial import cKDTree  # imported on first use: 0.2 s of every start-up otherwise
+
     # an unbalanced tree builds twice as fast and queries as fast
     return cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
 
