@@ -1,4 +1,4 @@
-"""Regenerate the slice images in docs/images/: ``python docs/make_images.py``.
+"""Regenerate the slice images in docs/images/: ``python docs/make_images.py [NAME ...]``.
 
 Each sample in samples/ is baked with default settings into a temporary folder
 and previewed at one telling frame with ``usdlayer preview --slice``. Run it
@@ -33,6 +33,11 @@ SHOTS = [
                                "tunnel and whole layers below it (Fig. 49)"),
     ("xing", 96, "y=0", "the inchworm's path: a surface trail, a dive under the twig with top "
                         "layers left standing over the tunnel, and the way back up"),
+    ("rim_ramp", 48, "y=0.25", "a keyed parameter: displacementScale keyed from 0 at frame 1 to 4 "
+                               "at frame 48, sliced beside the trail: the rim the ball pushed up "
+                               "grows from nothing where it started to its full height where it is"),
+    ("hill_roll", 48, "y=0", "a height-field rest surface (hill.exr): the layers follow the hill, "
+                             "and the ball's trench follows them over the crest"),
     ("walk", 60, "top", "a skinned biped's walk across mud: a line of footprints, each foot "
                         "pressed in heel first and pushed off at the toe, with raised rims"),
 ]
@@ -43,6 +48,8 @@ def main() -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="usdlayer-docs-") as tmp:
         for name, frame, slice_spec, _ in SHOTS:
+            if sys.argv[1:] and name not in sys.argv[1:]:
+                continue
             baked = Path(tmp) / f"{name}.usdc"
             rc = cli.main(["bake", str(ROOT / "samples" / f"{name}.usda"), str(baked), "-qq"])
             if rc:

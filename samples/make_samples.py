@@ -21,7 +21,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))  # this checkout's package, even when another is installed
 
 import numpy as np  # noqa: E402
-from pxr import Gf, UsdGeom  # noqa: E402
+from pxr import Gf, Sdf, UsdGeom  # noqa: E402
 
 from usd_layered_ground.params import merge  # noqa: E402
 from samples import authoring as A  # noqa: E402
@@ -70,6 +70,47 @@ def ball_slide():
     st = _stage("ball_slide", 48)
     keys = [(t, (-0.6 + 1.2 * (t - 1) / 47, 0.0, R / 2)) for t in range(1, 49)]
     A.add_sphere(st, "/World/Ball", R, keys)
+    _save(st, ["/World/Ball"])
+
+
+def rim_ramp():
+    """A keyed parameter: the ball slides as in ball_slide while the rim it
+    pushes up is keyed from nothing to twice the mud's (displacementScale 0 at
+    frame 1, 4 at frame 48), so the trail's rim grows along the path."""
+    st = _stage("rim_ramp", 48)
+    keys = [(t, (-0.7 + 1.4 * (t - 1) / 47, 0.0, R / 2)) for t in range(1, 49)]
+    A.add_sphere(st, "/World/Ball", R, keys)
+    attr = st.GetPrimAtPath("/World/Ground").CreateAttribute("layeredGround:displacementScale",
+                                                            Sdf.ValueTypeNames.Float, False,
+                                                            Sdf.VariabilityVarying)
+    attr.Set(0.0, 1)
+    attr.Set(4.0, 48)
+    _save(st, ["/World/Ball"])
+
+
+def hill_roll():
+    """A height-field rest surface: the ground's rest heights come from
+    ``hill.exr`` beside the stage (a 65 x 65 float image of a 12 cm hill,
+    vertex-registered over the ground), and a ball rolls over its crest."""
+    import OpenImageIO as oiio
+
+    n = 65
+    u = np.linspace(-1.0, 1.0, n)
+    xx, yy = np.meshgrid(u, u)
+    hill = (0.12 * np.exp(-(xx ** 2 + (yy * 1.4) ** 2) / 0.3)).astype(np.float32)
+    image = os.path.join(HERE, "hill.exr")
+    spec = oiio.ImageSpec(n, n, 1, oiio.FLOAT)
+    out = oiio.ImageOutput.create(image)
+    out.open(image, spec)
+    out.write_image(hill[::-1].copy())  # image row 0 is the ground's +y edge
+    out.close()
+    st = _stage("hill_roll", 48)
+    ground = st.GetPrimAtPath("/World/Ground")
+    author_ground_params(ground, {"rest_surface": "heightField", "rest_height_field": "hill.exr"})
+    path = [(t, (-0.7 + 1.4 * (t - 1) / 47, 0.0)) for t in range(1, 49)]
+    top = lambda x, y: 0.12 * math.exp(-(x ** 2 + (y * 1.4) ** 2) / 0.3)  # noqa: E731
+    keys = [(t, (x, y, top(x, y) + R * 0.3)) for t, (x, y) in path]  # half its radius in
+    A.add_sphere(st, "/World/Ball", R * 0.6, keys)
     _save(st, ["/World/Ball"])
 
 
@@ -372,7 +413,7 @@ def walk():
 
 
 def main() -> int:
-    for fn in (ball_drop, ball_angle, ball_slide, ball_surface, ball_tunnel, xing, walk):
+    for fn in (ball_drop, ball_angle, ball_slide, rim_ramp, ball_surface, ball_tunnel, xing, walk, hill_roll):
         fn()
         print(f"wrote samples/{fn.__name__}.usda")
     return 0

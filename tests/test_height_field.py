@@ -142,3 +142,34 @@ def _toml(tmp_path, text: str) -> str:
     p = tmp_path / "p.toml"
     p.write_text(text)
     return str(p)
+
+
+def test_the_hill_roll_sample_carves_a_trench_that_follows_the_hill(tmp_path):
+    """samples/hill_roll.usda rests its ground on hill.exr; the ball, half its
+    radius in all along, carves as deep on the crest as on the flat."""
+    import shutil
+
+    from usd_layered_ground.usdio.contract import open_bake
+
+    from .conftest import SAMPLES
+
+    for f in ("hill_roll.usda", "hill.exr"):
+        shutil.copy(SAMPLES / f, tmp_path / f)
+    from usd_layered_ground.baker import BakeRequest, bake
+
+    out = tmp_path / "hill.usdc"
+    bake(BakeRequest(str(tmp_path / "hill_roll.usda"), str(out)))  # the stage's own parameters
+    b = open_bake(out)
+    g = b.grid
+    deepest = {}
+    for k in range(g.layers):
+        for r, c in b.tiles():
+            op = b.tile_opacity(k, r, c, 48)
+            if op is not None and (op == 0).any():
+                j0, j1, i0, i1 = g.tile_faces(r, c)
+                jj, ii = np.nonzero(op.reshape(j1 - j0, i1 - i0) == 0)
+                for x in g.x0 + g.du * (ii + i0 + 0.5):
+                    key = "crest" if abs(x) < 0.1 else "flat" if abs(x) > 0.55 else None
+                    if key:
+                        deepest[key] = max(deepest.get(key, 0), k + 1)
+    assert deepest["crest"] >= 3 and abs(deepest["crest"] - deepest["flat"]) <= 1, deepest

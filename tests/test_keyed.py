@@ -162,3 +162,26 @@ def test_a_keyed_enabled_switches_a_collider_on_and_off(tmp_path):
     assert sum(carved[t] for t in range(12, 30)) > 0
     queries = {f.time: f.inside_queries for f in report.frames}
     assert "/World/Ball" not in queries[5] and "/World/Ball" in queries[20]
+
+
+def test_the_rim_ramp_sample_grows_its_rim_along_the_path(tmp_path):
+    """samples/rim_ramp.usda keys displacementScale from 0 (frame 1) to 4 (frame
+    48) while the ball slides along x: where it passed early the rim is flat,
+    where it passed late the rim stands; keyed at 4 throughout, the early rim stands too."""
+    shutil.copy(SAMPLES / "rim_ramp.usda", tmp_path / "rim_ramp.usda")
+
+    def rims(out):
+        st = Usd.Stage.Open(str(out))
+        pts = np.concatenate([np.asarray(UsdGeom.Mesh(p).GetPointsAttr().Get(48))
+                              for p in st.GetPrimAtPath("/LayeredGround/Layer_000").GetChildren()])
+        side = (np.abs(pts[:, 1]) > 0.24) & (np.abs(pts[:, 1]) < 0.45)
+        early = side & (pts[:, 0] > -0.6) & (pts[:, 0] < -0.4)
+        late = side & (pts[:, 0] > 0.3) & (pts[:, 0] < 0.5)
+        return float(pts[early, 2].max()), float(pts[late, 2].max())
+
+    bake(tmp_path / "rim_ramp.usda", tmp_path / "ramp.usdc")
+    early, late = rims(tmp_path / "ramp.usdc")
+    assert late > 0.01 and early < 0.1 * late, (early, late)
+    bake(tmp_path / "rim_ramp.usda", tmp_path / "flat.usdc", displacement_scale=4.0)  # a flag: one value
+    early4, late4 = rims(tmp_path / "flat.usdc")
+    assert early4 > 0.02 and early / late < 0.25 * (early4 / late4), (early, late, early4, late4)
