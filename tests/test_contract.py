@@ -134,16 +134,23 @@ def test_seams_match_between_tiles(tmp_path):
             na = np.asarray(UsdGeom.PrimvarsAPI(m["Tile_001_000"]).GetPrimvar("normals").Get(t)).reshape(9, 9, 3)
             nb = np.asarray(UsdGeom.PrimvarsAPI(m["Tile_001_001"]).GetPrimvar("normals").Get(t)).reshape(9, 9, 3)
             assert np.array_equal(na[:, -1], nb[:, 0])
+        def world(mesh, t):
+            """(9, 9, 3) float64 world-space points: v4 tiles are in their own frame."""
+            x = np.asarray(UsdGeom.Xformable(mesh).ComputeLocalToWorldTransform(t))
+            return (np.asarray(mesh.GetPointsAttr().Get(t), np.float64) @ x[:3, :3] + x[3, :3]).reshape(9, 9, 3)
+
         for t in (1.0, 15.0, 30.0):
             a, b = m["Tile_001_000"], m["Tile_001_001"]
-            pa = np.asarray(a.GetPointsAttr().Get(t)).reshape(9, 9, 3)
-            pb = np.asarray(b.GetPointsAttr().Get(t)).reshape(9, 9, 3)
+            pa, pb = world(a, t), world(b, t)
             na = np.asarray(UsdGeom.PrimvarsAPI(a).GetPrimvar("normals").Get(t)).reshape(9, 9, 3)
             nb = np.asarray(UsdGeom.PrimvarsAPI(b).GetPrimvar("normals").Get(t)).reshape(9, 9, 3)
-            assert same(pa[:, -1], pb[:, 0]) and same(na[:, -1], nb[:, 0])
-            c = m["Tile_000_001"]
-            pc = np.asarray(c.GetPointsAttr().Get(t)).reshape(9, 9, 3)
-            assert same(pc[-1], pb[0])
+            # heights to the bit (a tile's translate has no up component); x and y within
+            # the float32 rounding of a tile-local coordinate
+            assert np.array_equal(pa[:, -1, 2], pb[:, 0, 2]) and same(na[:, -1], nb[:, 0])
+            np.testing.assert_allclose(pa[:, -1], pb[:, 0], rtol=0, atol=1e-7)
+            pc = world(m["Tile_000_001"], t)
+            assert np.array_equal(pc[-1, :, 2], pb[0, :, 2])
+            np.testing.assert_allclose(pc[-1], pb[0], rtol=0, atol=1e-7)
 
 
 def test_output_reopens_in_a_fresh_process(tmp_path):

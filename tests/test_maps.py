@@ -116,11 +116,16 @@ class UsdGround:
         """Stage axes -> ground (x, y, up): Y up is (X, -Z, Y)."""
         return v if self.up == "Z" else np.stack([v[..., 0], -v[..., 2], v[..., 1]], axis=-1)
 
+    @staticmethod
+    def _placed(mesh, t) -> np.ndarray:
+        """A tile's points in its layer's frame: its own translate applied (v4 tile frames)."""
+        return np.asarray(mesh.GetPointsAttr().Get(t), np.float64) + np.asarray(mesh.GetLocalTransformation(t))[3, :3]
+
     def points(self, t: float) -> np.ndarray:
-        return self.to_ground(self._vertex("/LayeredGround/Layer_000", lambda m: m.GetPointsAttr().Get(t)))
+        return self.to_ground(self._vertex("/LayeredGround/Layer_000", lambda m: self._placed(m, t)))
 
     def rest_points(self) -> np.ndarray:
-        return self.to_ground(self._vertex("/LayeredGround/Rest", lambda m: m.GetPointsAttr().Get()))
+        return self.to_ground(self._vertex("/LayeredGround/Rest", lambda m: self._placed(m, Usd.TimeCode.Default())))
 
     def normals(self, t: float) -> np.ndarray:
         return self.to_ground(self._vertex(

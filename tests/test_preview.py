@@ -179,7 +179,8 @@ def _displace(baked: Path, t: float, dz: float) -> None:
         times = attr.GetTimeSamples()
         pts = np.array(attr.Get(times[0] if times else Usd.TimeCode.Default()), dtype=np.float32)
         up = pts.copy()
-        up[pts[:, 1] > 0.5, 2] += dz
+        y = pts[:, 1] + UsdGeom.Xformable(prim).GetLocalTransformation()[3][1]  # v4: tile-local points
+        up[y > 0.5, 2] += dz
         attr.Set(Vt.Vec3fArray.FromNumpy(pts), t - 1)
         attr.Set(Vt.Vec3fArray.FromNumpy(up), t)
     stage.GetRootLayer().Save()

@@ -217,7 +217,7 @@ def test_static_extent_checked_too(baked):
 
     problems = validate_file(corrupt(baked, edit))
     assert len(problems) == 1 and problems[0].startswith(f"<{DEEP}.extent>: [")
-    assert problems[0].endswith("does not contain point 0 (-1, -1, 0) (and 8 more)")
+    assert problems[0].endswith("does not contain point 0 (0, 0, 0) (and 8 more)")  # tile-local (v4)
 
 
 def test_normal_not_unit(baked, layer):

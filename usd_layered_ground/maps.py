@@ -134,7 +134,7 @@ def rest_heights(bake: Bake) -> np.ndarray:
         if pts.size != 3 * shape[0] * shape[1]:
             raise InputError(f"<{path}> in @{bake.path}@ has {len(pts)} points, expected "
                              f"{shape[0] * shape[1]}")
-        out[j0:j1 + 1, i0:i1 + 1] = _up(bake, pts.reshape(*shape, 3))
+        out[j0:j1 + 1, i0:i1 + 1] = _up(bake, pts.reshape(*shape, 3) + bake.tile_offset(r, c))
     return out + bake.layer_offset(0)  # layer 1's points are in its own frame, as the top's
 
 

@@ -30,7 +30,6 @@ import numpy as np
 from .errors import UsageError
 from .params.lengths import unit_names
 from .image import CAPTION_MIN_WIDTH, CAPTION_PX, check_image_path, srgb_decode, write_image
-from .usdio import tokens
 from .usdio.contract import Bake, open_bake
 
 # --- look ----------------------------------------------------------------------------
@@ -135,8 +134,7 @@ def parse_slice(text: str, up: str | None = None) -> tuple[str, float]:
 # --- reading -----------------------------------------------------------------------------
 def _tile_heights(bake: Bake, k: int, r: int, c: int, t: float) -> np.ndarray:
     """(fh + 1, fw + 1) float64 — ground-frame height of a tile's vertices at t."""
-    j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
-    pts = bake.tile_array(k, r, c, tokens.POINTS, t, (j1 - j0 + 1, i1 - i0 + 1, 3), None)
+    pts = bake.tile_points(k, r, c, t)  # in the layer's frame: v4's tile translate applied
     # Ground height is stage Z for a Z-up stage and stage Y for a Y-up stage.
     return (pts[..., 2] if bake.up == "Z" else pts[..., 1]) + bake.layer_offset(k)
 

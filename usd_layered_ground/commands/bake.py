@@ -83,6 +83,9 @@ def add_parser(sub) -> None:
         b.add_argument(f"--{name}", metavar=metavar, type=typ, help=spec.doc)
     holes = next(s for s in SPECS if s.name == "holes")
     b.add_argument("--holes", choices=holes.choices, help=holes.text + " Default: opacity.")
+    b.add_argument("--no-uvs", dest="uvs", action="store_const", const=False,
+                   help="leave the ground-wide texture coordinates (primvars:st) out of the tiles "
+                        "(parameter uvs = false; about 134 MB at 4096 x 4096 faces)")
     b.add_argument("--collider-purpose", choices=PURPOSE_RULES, default="proxy-if-present",
                    help="which of a model's gprims collide: 'proxy-if-present' (default: its proxy "
                         "geometry when it ships any, else its render geometry) or 'render'; guide "
@@ -147,7 +150,7 @@ def run(a: argparse.Namespace) -> int:
     below = []
     if a.params:
         below.append((f"parameter file @{a.params}@", load_params_file(a.params)))
-    flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile", "holes")}
+    flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile", "holes", "uvs")}
     above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
     if a.report:
         check_report_path(a.report, input=a.input, output=a.output)

@@ -104,6 +104,12 @@ SPECS: tuple[Spec, ...] = (
          "Cycles at default bounces, game engines); 'both': a variant set 'holes' on "
          "/LayeredGround with both forms, 'topology' selected.",
          choices=("opacity", "topology", "both")),
+    Spec("uvs", "layeredGround:uvs", "bool", True,
+         "Whether every tile carries ground-wide texture coordinates, primvars:st (0 to 1 "
+         "across the ground rectangle), so a texture spans the whole ground. Flat tiles at rest "
+         "share one points array in the file; st differs from tile to tile, so it is the one "
+         "rest value whose bytes grow with the ground's area (about 134 MB at 4096 x 4096 "
+         "faces). false leaves it out."),
     Spec("rest_surface", "layeredGround:restSurface", "str", "ground",
          "The surface the top layer rests on; layer k lies k spacings below it. 'ground': "
          "the ground mesh (flat if it is flat, else sampled by vertical rays); 'flat': a plane "
@@ -226,6 +232,7 @@ class Params:
     spacing: float | str | None = None
     tile: int = 32
     holes: str = "opacity"
+    uvs: bool = True
     rest_surface: str = "ground"
     rest_mesh: str = ""
     rest_height_field: str = ""

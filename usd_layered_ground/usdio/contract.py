@@ -5,34 +5,30 @@ What a bake writes (README, "The output"), by name::
     /LayeredGround                      GROUND_PATH: Xform, LayeredGroundAPI, customData
         Looks/Layer_NNN                 material_path(k): layer k's material
         Rest                            REST_PATH: class, every tile at rest (v2 on)
-            Tile_RRR_CCC                rest_tile_path(r, c)
+            Tile_RRR_CCC                rest_tile_path(r, c); v4: in its own frame, TILE_TRANSLATE
         Layer_NNN                       layer_path(k): inherits Rest, layer_offset(k) down
             Tile_RRR_CCC                tile_path(k, r, c): an over once the tile changes
     /LayeredGround{holes=FORM}Layer_NNN/Tile_RRR_CCC   holes "both" (v3): a form's hole
                                         attributes, variant_tile_path(form, k, r, c)
     /LayeredGroundResume                RESUME_PATH: a partial file's resume record only
 
-Names are formatted and parsed here and nowhere else (:func:`layer_name`,
-:func:`parse_layer_name`, :func:`tile_name`, :func:`parse_tile_name`). The
-ground prim's ``customData`` holds, under ``layeredGround``, the keys
-``METADATA_KEYS``; :func:`metadata_key` gives the ``layeredGround:key`` form
-``SetCustomDataByKey`` takes.
+Names are formatted and parsed here and nowhere else. The ground prim's
+``customData`` holds, under ``layeredGround``, the keys ``METADATA_KEYS``
+(:func:`metadata_key`: the ``layeredGround:key`` form ``SetCustomDataByKey`` takes).
 
 Versions. :data:`CONTRACT_VERSION` is what a bake writes today; every change
 to what a bake writes bumps it and is described in the README in the same
 change. :data:`READ_VERSIONS` are those :func:`open_bake` reads: v1 held every
 tile in every layer, with no rest class; v2 holds tiles at rest once, in
 ``Rest``; v3 adds the ``holes`` forms (:data:`HOLE_FORMS`): carved faces left
-out of a tile's topology, or both forms in a variant set. A v3 bake of the
-opacity form is laid out as a v2 bake.
+out of a tile's topology, or both forms in a variant set; v4 puts every tile in
+its own frame, a translate on its rest tile (:meth:`Bake.tile_offset`), so
+flat tiles share one points array, and may leave ``primvars:st`` out.
 
-Reading. :func:`open_bake` opens a bake's root layer alone with Sdf, without
-composing the input it sublayers (no warnings when the input has moved away,
-nothing of a large shot loaded), and returns a :class:`Bake`. Values at a time
-are resolved as ``Usd`` resolves one layer: a sample at the time if there is
-one, held before the first and after the last sample, linear between the two
-bracketing samples for float arrays of equal length, held for int arrays; a
-tile with no spec of its own in its layer reads the rest class.
+Reading. :func:`open_bake` opens a bake's root layer alone with Sdf (the input
+it sublayers is not composed) and returns a :class:`Bake`, which resolves values
+at a time as ``Usd`` resolves one layer; a tile with no spec of its own in its
+layer reads the rest class.
 """
 
 from __future__ import annotations
@@ -53,9 +49,11 @@ from .interpolate import usd_lerp
 from .stage_files import open_layer
 
 #: Version of the output contract a bake writes (customData layeredGround:contractVersion).
-CONTRACT_VERSION = 3
+CONTRACT_VERSION = 4
 #: Contract versions :func:`open_bake` reads.
-READ_VERSIONS = (1, 2, 3)
+READ_VERSIONS = (1, 2, 3, 4)
+#: A v4 tile's frame: the translate of its rest tile, stage axes, the tile's corner at height 0.
+TILE_TRANSLATE = "xformOp:translate"
 
 #: The ``layeredGround:holes`` forms (v3), and the variant set of form "both"
 #: (whose layers specialize Rest: an inherited class beats a variant's opinion).
@@ -63,9 +61,8 @@ HOLE_FORMS = ("opacity", "topology", "both")
 HOLES_VARIANT_SET = "holes"
 #: The variants of HOLES_VARIANT_SET; the first is selected.
 HOLES_VARIANTS = ("topology", "opacity")
-#: The time-sampled tile attributes of each form: what a carved face changes.
-#: A tile of the topology form also holds a constant displayOpacity of 1 (its
-#: faces are all opaque, and a uniform primvar would need one per face).
+#: The time-sampled tile attributes of each form: what a carved face changes (a tile of
+#: the topology form also holds a constant displayOpacity of 1: every face kept is opaque).
 FORM_ATTRS = {"opacity": (tokens.OPACITY, tokens.HOLES),
               "topology": (tokens.COUNTS, tokens.INDICES)}
 
@@ -196,15 +193,10 @@ def not_a_bake(path: str, why: str) -> InputError:
 
 @dataclass
 class Bake:
-    """A bake's root layer, read through the contract.
-
-    layer : the root Sdf.Layer, opened anonymously (read from disk, never cached)
-    grid : the grid of faces in the ground frame, with the layer count and spacing
-    up : "Y" or "Z", the stage's up axis
-    frame_range : (first, last) baked timecodes
-    version : customData contractVersion (None when the bake records none)
-    has_rest : whether the tiles at rest live in the rest class (v2) or in every layer (v1)
-    """
+    """A bake's root layer (``layer``, opened anonymously, never cached), read through the
+    contract: its ``grid`` in the ground frame with the layer count and spacing, ``up``
+    "Y" or "Z", the (first, last) baked timecodes, the customData contract ``version``
+    (None when it records none), ``has_rest``: tiles at rest in the rest class (v2 on)."""
 
     path: str
     layer: Sdf.Layer
@@ -247,10 +239,8 @@ class Bake:
         return Sdf.Path(rest_tile_path(r, c)).AppendProperty(name)
 
     def value_at(self, path: Sdf.Path | str, t: float):
-        """The value of attribute ``path`` at time t, resolved as Usd resolves one layer.
-
-        Returns a Vt value (held samples, defaults), a numpy array (interpolated), or None.
-        """
+        """The value of attribute ``path`` at time t, resolved as Usd resolves one layer:
+        a Vt value (held samples, defaults), a numpy array (interpolated), or None."""
         layer = self.layer
         path = Sdf.Path(path)
         if layer.GetNumTimeSamplesForPath(path) == 0:
@@ -274,10 +264,8 @@ class Bake:
 
     def tile_array(self, k: int, r: int, c: int, name: str, t: float, shape: tuple[int, ...],
                    fill: float | None) -> np.ndarray:
-        """float64 array of ``shape`` — one tile attribute at t.
-
-        Where the attribute has no value: ``fill`` everywhere, or InputError when fill is None.
-        """
+        """float64 array of ``shape`` — one tile attribute at t. Where the attribute has
+        no value: ``fill`` everywhere, or InputError when fill is None."""
         path = self.tile_attr(k, r, c, name)
         v = self.value_at(path, t)
         if v is None:
@@ -290,6 +278,20 @@ class Bake:
             raise InputError(f"<{path}> in @{self.path}@ has {got} values at frame {t:g}, "
                              f"expected {shape[0] * shape[1]}")
         return arr.reshape(shape)
+
+    def tile_offset(self, r: int, c: int) -> np.ndarray:
+        """(3,) float64 — the translate of tile (r, c) in its layer's frame, stage axes:
+        zero before v4, whose tile points are in the tile's own frame."""
+        path = f"{rest_tile_path(r, c) if self.has_rest else tile_path(0, r, c)}.{TILE_TRANSLATE}"
+        v = self.value_at(path, self.frame_range[0])
+        return np.zeros(3) if v is None else np.asarray(v, dtype=np.float64)
+
+    def tile_points(self, k: int, r: int, c: int, t: float) -> np.ndarray:
+        """(fh + 1, fw + 1, 3) float64 — tile (r, c)'s points in layer k at t, in its
+        layer's frame (stage axes): the tile's translate applied, in every version."""
+        j0, j1, i0, i1 = self.grid.tile_faces(r, c)
+        pts = self.tile_array(k, r, c, tokens.POINTS, t, (j1 - j0 + 1, i1 - i0 + 1, 3), None)
+        return pts + self.tile_offset(r, c)
 
     def tile_opacity(self, k: int, r: int, c: int, t: float) -> np.ndarray:
         """(fh, fw) float64 — tile (r, c)'s face opacity in layer k at t, in every hole form:
@@ -304,9 +306,7 @@ class Bake:
         """Height of layer k's frame above the ground's, as authored: its translate
         along the up axis."""
         a = self.layer.GetAttributeAtPath(f"{layer_path(k)}.xformOp:translate")
-        if a is None or a.default is None:
-            return 0.0
-        return float(a.default[2] if self.up == "Z" else a.default[1])
+        return 0.0 if a is None or a.default is None else float(a.default[2 if self.up == "Z" else 1])
 
     def layer_color(self, k: int) -> np.ndarray:
         """(3,) float64 — linear displayColor of layer k (authored on the layer, constant);

@@ -2,14 +2,13 @@
 
 :meth:`LayerStack.begin` creates the partial file and authors the contract's
 fixed part (see README, The output): stage metadata, ``/LayeredGround`` with
-every parameter used, the ``Rest`` class holding each tile's rest state once,
-and one Xform per layer that inherits it, offset down by its own translate,
+every parameter used, the ``Rest`` class holding each tile's rest state once
+(each tile in its own frame: :mod:`.rest_tiles`), and one Xform per layer that inherits it, offset down by its own translate,
 with its colour and material. :class:`.writer.Writer` adds the samples.
 """
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from ..version import __version__
-from ..core.grid import Grid, column_bounds, quad_indices
+from ..core.grid import Grid
 from ..core.state import NORMALS, OPACITY, POINTS, GroundState
 from ..errors import WriteError, tf_reason
 from ..params import Params
@@ -25,6 +24,7 @@ from . import contract as C
 from . import tokens
 from .partial import partial_path
 from .rebake import override_earlier_bake
+from .rest_tiles import RestTiles
 from .scene import Scene
 
 _BASE_COLOR = np.array([0.58, 0.45, 0.33])  # mud brown: the top layer's display colour
@@ -58,14 +58,9 @@ class LayerStack:
         shape = (grid.layers, grid.tiles_v, grid.tiles_u)
         self._last = {OPACITY: np.full(shape, -np.inf), NORMALS: np.full(shape, -np.inf),
                       POINTS: np.full(shape, -np.inf)}
-        self._topology: dict[tuple[int, int], tuple[Vt.IntArray, Vt.IntArray]] = {}
-        self._quad_cache: dict[tuple[int, int], np.ndarray] = {}
-        self._templates: dict[tuple[int, int, int], tuple[Sdf.Layer, str]] = {}
-        self._identity = bool(np.array_equal(self._R, np.eye(3)))
-        self._opaque: dict[int, tuple[Vt.FloatArray, Vt.IntArray]] = {}
-        self._rest_normals: dict[bytes, Vt.Vec3fArray] = {}  # by content
+        #: the rest tiles: tile frames, rest values, shared arrays (contract v4)
+        self.rest = RestTiles(grid, state, self._R, params.uvs)
         self._layer_specs: list[Sdf.PrimSpec] = []
-        self._uv: tuple[np.ndarray, np.ndarray] | None = None  # per-axis UVs of the grid's vertices
         self.samples_written = 0
         self.unsaved_bytes = 0  #: sample bytes authored since the last save
         #: more ``layeredGround`` customData of the ground prim (a region file's record)
@@ -122,9 +117,7 @@ class LayerStack:
             for k in range(2, g.layers):
                 self._copy_layer(1, k)
             Sdf.PrimSpec(ground_spec, C.REST_NAME, Sdf.SpecifierClass, "Xform")
-            for r in range(g.tiles_v):
-                for c in range(g.tiles_u):
-                    self._define_rest_tile(r, c)
+            self.rest.define(layer)
             if self.holes == "both":
                 self._define_hole_variants(ground_spec)
         self._layer_specs = [layer.GetPrimAtPath(C.layer_path(k)) for k in range(g.layers)]
@@ -214,120 +207,3 @@ class LayerStack:
             op.ConnectableAPI(), "result")
         mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
         return mat
-
-    def _topo(self, fh: int, fw: int) -> tuple[Vt.IntArray, Vt.IntArray]:
-        got = self._topology.get((fh, fw))
-        if got is None:
-            idx = self._quads(fh, fw)
-            got = (Vt.IntArray.FromNumpy(np.full(fh * fw, 4, np.int32)), Vt.IntArray.FromNumpy(idx.ravel()))
-            self._topology[(fh, fw)] = got
-        return got
-
-    def _quads(self, fh: int, fw: int) -> np.ndarray:
-        """(fh * fw, 4) int32 — a tile's quads (:func:`.grid.quad_indices`), made once per size."""
-        got = self._quad_cache.get((fh, fw))
-        if got is None:
-            got = self._quad_cache[(fh, fw)] = quad_indices(fh, fw)
-        return got
-
-    def _template(self, fh: int, fw: int) -> tuple[Sdf.Layer, str]:
-        """A rest tile mesh with everything tiles of this size share, to copy."""
-        key = (fh, fw)
-        got = self._templates.get(key)
-        if got is not None:
-            return got
-        layer = Sdf.Layer.CreateAnonymous()
-        spec = Sdf.PrimSpec(layer, "Tile", Sdf.SpecifierDef, "Mesh")
-        T = Sdf.ValueTypeNames
-        uniform = Sdf.VariabilityUniform
-
-        def attr(name, typ, value=None, *, interpolation=None, variability=Sdf.VariabilityVarying):
-            a = Sdf.AttributeSpec(spec, name, typ, variability)
-            if interpolation:
-                a.SetInfo("interpolation", interpolation)
-            if value is not None:
-                a.default = value
-
-        attr("subdivisionScheme", T.Token, UsdGeom.Tokens.none, variability=uniform)
-        attr("doubleSided", T.Bool, True, variability=uniform)  # tunnel walls are seen from below
-        counts, idx = self._topo(fh, fw)
-        attr("faceVertexCounts", T.IntArray, counts)
-        attr("faceVertexIndices", T.IntArray, idx)
-        attr("primvars:st", T.TexCoord2fArray, interpolation=UsdGeom.Tokens.vertex)
-        opaque, no_holes = self._shared_opaque(fh * fw)
-        attr("primvars:displayOpacity", T.FloatArray, opaque, interpolation=UsdGeom.Tokens.uniform)
-        attr("holeIndices", T.IntArray, no_holes)
-        attr("primvars:normals", T.Normal3fArray, interpolation=UsdGeom.Tokens.vertex)
-        attr("points", T.Point3fArray)
-        attr("extent", T.Float3Array)
-        got = self._templates[key] = (layer, "/Tile")
-        return got
-
-    def _column(self, r: int, c: int) -> tuple[np.ndarray, np.ndarray]:
-        """What every layer's tile (r, c) shares: (N, 2) xy and (N, 2) float32 UVs.
-
-        Built from the grid's vertex coordinates and UVs per axis, so nothing
-        grid-sized is kept beyond them.
-        """
-        g = self.grid
-        j0, j1, i0, i1 = g.tile_faces(r, c)
-        if self._uv is None:
-            self._uv = (((g.vertex_x - g.x0) / (g.du * g.nu)).astype(np.float32),
-                        ((g.vertex_y - g.y0) / (g.dv * g.nv)).astype(np.float32))
-        h, w = j1 - j0 + 1, i1 - i0 + 1
-        xy = np.empty((h, w, 2))
-        xy[..., 0] = g.vertex_x[i0:i1 + 1][None, :]
-        xy[..., 1] = g.vertex_y[j0:j1 + 1][:, None]
-        st = np.empty((h, w, 2), dtype=np.float32)
-        st[..., 0] = self._uv[0][i0:i1 + 1][None, :]
-        st[..., 1] = self._uv[1][j0:j1 + 1][:, None]
-        return xy.reshape(-1, 2), st.reshape(-1, 2)
-
-    def _define_rest_tile(self, r: int, c: int) -> None:
-        """Tile (r, c) of the rest class: the tile of every layer before it changes.
-
-        Its points are the top layer's at rest; layer k sits k spacings below
-        through its own translate, so one array serves every layer.
-        """
-        g = self.grid
-        j0, j1, i0, i1 = g.tile_faces(r, c)
-        path = C.rest_tile_path(r, c)
-        Sdf.CopySpec(*self._template(j1 - j0, i1 - i0), self.layer, path)
-        layer = self.layer
-        layer.GetAttributeAtPath(f"{path}.{tokens.ST}").default = Vt.Vec2fArray.FromNumpy(self._column(r, c)[1])
-        pts = self._points(r, c, self.state.rest[j0:j1 + 1, i0:i1 + 1])
-        layer.GetAttributeAtPath(f"{path}.{tokens.POINTS}").default = Vt.Vec3fArray.FromNumpy(pts)
-        layer.GetAttributeAtPath(f"{path}.{tokens.EXTENT}").default = Vt.Vec3fArray.FromNumpy(
-            np.stack(column_bounds(pts)))
-        layer.GetAttributeAtPath(f"{path}.{tokens.NORMALS}").default = self._rest_normals_value(r, c)
-
-    def _points(self, r: int, c: int, h: np.ndarray) -> np.ndarray:
-        """(N, 3) float32 stage-frame points of tile (r, c) at ground heights h (fh + 1, fw + 1)."""
-        p = np.empty((h.size, 3))
-        p[:, :2] = self._column(r, c)[0]
-        p[:, 2] = h.ravel()
-        if self._identity:
-            return p.astype(np.float32)
-        return (p @ self._R.T).astype(np.float32)
-
-    def _shared_opaque(self, faces: int) -> tuple[Vt.FloatArray, Vt.IntArray]:
-        got = self._opaque.get(faces)
-        if got is None:
-            got = self._opaque[faces] = (Vt.FloatArray.FromNumpy(np.ones(faces, np.float32)), Vt.IntArray())
-        return got
-
-    def _rest_normals_value(self, r: int, c: int) -> Vt.Vec3fArray:
-        """Rest normals of tile (r, c). Tiles with equal rest normals (all of a
-        flat ground's) share one array, so RAM holds it once before a save."""
-        j0, j1, i0, i1 = self.grid.tile_faces(r, c)
-        n = self._to_stage(self.state.rest_normals[j0:j1 + 1, i0:i1 + 1].reshape(-1, 3))
-        key = hashlib.blake2b(n.tobytes(), digest_size=16).digest()
-        got = self._rest_normals.get(key)
-        if got is None:
-            got = self._rest_normals[key] = Vt.Vec3fArray.FromNumpy(n)
-        return got
-
-    def _to_stage(self, n: np.ndarray) -> np.ndarray:
-        if self._identity:
-            return np.ascontiguousarray(n, dtype=np.float32)
-        return (n @ self._R.T.astype(np.float32)).astype(np.float32)

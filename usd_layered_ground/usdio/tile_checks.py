@@ -7,7 +7,7 @@ at every authored time sample:
 
 - ``layeredGround:PrimvarLengths``: ``primvars:displayOpacity`` is uniform
   (one value per face), or constant ``[1]`` (holes "topology"), ``primvars:normals`` and ``primvars:st`` are vertex
-  (one value per point);
+  (one value per point); st may be missing where ``layeredGround:uvs`` is false (v4);
 - ``layeredGround:Topology``: ``faceVertexIndices`` lie in ``[0, points)``
   and number ``sum(faceVertexCounts)``, and the faces are the tile's grid
   quads in order, some perhaps left out (holes "topology");
@@ -145,6 +145,8 @@ def check_primvar_lengths(tile: Tile) -> Iterator[Problem]:
     """Primvar lengths against faces (uniform) and points (vertex)."""
     for name, wanted in CONTRACT_INTERPOLATION.items():
         attr = tile.attr(name)
+        if attr is None and name == tokens.ST and not _uvs(tile.prim.GetStage()):
+            continue  # parameter uvs = false (v4): the bake leaves st out
         if attr is None:
             yield name, None, f"missing (the contract requires a {wanted} primvar)"
             continue
@@ -178,6 +180,14 @@ def check_primvar_lengths(tile: Tile) -> Iterator[Problem]:
                 expected, what = (None if pts is None else len(pts)), "points"
             if expected is not None and n != expected:
                 yield name, t, f"{n} values for {expected} {what} ({wanted}: one per {what[:-1]})"
+
+
+def _uvs(stage: Usd.Stage) -> bool:
+    """Whether the bake carries primvars:st: its ground prim's layeredGround:uvs, true
+    when unauthored (before v4 every bake did)."""
+    ground = stage.GetPrimAtPath(contract.GROUND_PATH)
+    a = ground.GetAttribute(contract.param_attr("uvs")) if ground else None
+    return not (a and a.HasAuthoredValue() and a.Get() is False)
 
 
 def check_topology(tile: Tile) -> Iterator[Problem]:

@@ -1,4 +1,4 @@
-"""Writing the layer stack's samples: the USD output contract v3 (see README).
+"""Writing the layer stack's samples: the USD output contract v4 (see README).
 
 The output layer sublayers the input by a relative path. Under
 ``/LayeredGround``, the class ``Rest`` holds every tile's rest state once,
@@ -55,7 +55,7 @@ class TileState:
 
     opacity : (fh, fw) uint8 — 255 opaque, 0 carved; None: never sampled (at rest)
     normals : (fh + 1, fw + 1, 3) float32 — ground-frame unit normals; None: at rest
-    points : (fh + 1, fw + 1, 3) float32 — stage-frame points (top layer only); None: at rest
+    points : (fh + 1, fw + 1, 3) float32 — tile-local stage-axis points (top layer only); None: at rest
     """
 
     layer: int
@@ -161,7 +161,7 @@ class Writer(LayerStack):
                     whole = op.min() == 255
                     if self.holes != "topology":
                         if whole:
-                            opacity, holes = self._shared_opaque(len(op))
+                            opacity, holes = self.rest.opaque(len(op))
                         else:
                             opacity = Vt.FloatArray.FromNumpy(_OPACITY_LUT[op])
                             holes = Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32))
@@ -169,9 +169,9 @@ class Writer(LayerStack):
                         self._set(attrs["holes"], holes, t)
                     if self.holes != "opacity":
                         # a carved face (opacity 0) is left out; every face kept is opaque
-                        counts, indices = self._topo(j1 - j0, i1 - i0)
+                        counts, indices = self.rest.topo(j1 - j0, i1 - i0)
                         if not whole:
-                            quads = self._quads(j1 - j0, i1 - i0)[op > 0]
+                            quads = self.rest.quads(j1 - j0, i1 - i0)[op > 0]
                             counts = Vt.IntArray.FromNumpy(np.full(len(quads), 4, np.int32))
                             indices = Vt.IntArray.FromNumpy(quads.ravel())
                         self._set(attrs["counts"], counts, t)
@@ -181,15 +181,15 @@ class Writer(LayerStack):
                     self._set(attrs[NORMALS], self._normals_value(k, r, c), t)
                 if POINTS in what and k == 0:
                     attrs = self._start_kind(key, POINTS, t)
-                    pts = self._points(r, c, self.state.top_heights_tile(r, c))
+                    pts = self.rest.points(r, c, self.state.top_heights_tile(r, c))
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
                     self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))), t)
 
     def _normals_value(self, k: int, r: int, c: int) -> Vt.Vec3fArray:
         """A tile's normals in stage axes; rest normals are shared by every layer."""
         if self.state.has_normal_overrides(k, r, c):
-            return Vt.Vec3fArray.FromNumpy(self._to_stage(self.state.normals_tile(k, r, c).reshape(-1, 3)))
-        return self._rest_normals_value(r, c)
+            return Vt.Vec3fArray.FromNumpy(self.rest.to_stage(self.state.normals_tile(k, r, c).reshape(-1, 3)))
+        return self.rest.rest_normals(r, c)
 
     def checkpoint(self, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
                    locked: dict[tuple[int, int], np.ndarray]) -> None:
@@ -326,6 +326,7 @@ class Writer(LayerStack):
         return partial_io.resume_arrays(self.layer, self.grid)
 
     def expected_points(self, r: int, c: int) -> np.ndarray:
-        """(fh + 1, fw + 1, 3) float32 — top-layer points of a tile, as written from the state."""
+        """(fh + 1, fw + 1, 3) float32 — top-layer points of a tile, as written from the state
+        (tile-local: :mod:`.rest_tiles`)."""
         j0, j1, i0, i1 = self.grid.tile_faces(r, c)
-        return self._points(r, c, self.state.top_heights_tile(r, c)).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
+        return self.rest.points(r, c, self.state.top_heights_tile(r, c)).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
