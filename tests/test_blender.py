@@ -280,8 +280,8 @@ LAYOUT_JOB = textwrap.dedent("""
                         nz = np.empty(3 * len(e.loops), np.float32)
                         e.corner_normals.foreach_get("vector", nz)
                         normals.append(nz[2::3])
-                    c = np.concatenate(centres)
-                    c = c[np.lexsort(c.T[::-1])].round(5) + 0.0
+                    c = np.concatenate(centres).round(5) + 0.0  # rounded first: v4 tiles place their
+                    c = c[np.lexsort(c.T[::-1])]  # local points, equal to float32 rounding only
                     seen[f"{coll.name}@{f}"] = [len(c), int((c[:, 3] == 0).sum()), round(float(c[:, 2].sum()), 3),
                                                 hashlib.sha1(c.astype(np.float32).tobytes()).hexdigest(), sorted(mats),
                                                 round(float(np.concatenate(normals).sum()), 2)]

@@ -1,13 +1,11 @@
 """Open a usdlayer bake in Blender (4.2 or later; tested with 5.0.1), set up to show its holes.
 
-Add-on: Edit > Preferences > Add-ons > Install from Disk, this file; then File > Import >
-usdlayer bake (.usd*). Headless: ``blender --background --python blender.py -- OUT.usdc
-[--holes topology] [--layout tiles] [--no-lean] [--save shot.blend]``. From Blender's Python: load
-this file as a module and call ``import_bake(path)``. ``python -m usd_layered_ground.dcc.blender
---path`` prints where this file is. README.md ("Open the bake in Blender") says what the import
-sets up. The file is self-contained: it imports nothing of usd_layered_ground, and USD only as
-Blender's own ``pxr`` (see ``blender_pxr``), inside functions, at run time.
-"""
+Add-on: Edit > Preferences > Add-ons > Install from Disk, this file; then File > Import > usdlayer
+bake (.usd*). Headless: ``blender --background --python blender.py -- OUT.usdc [--holes topology]
+[--layout tiles] [--no-lean] [--save shot.blend]``. From Blender's Python: ``import_bake(path)``.
+``python -m usd_layered_ground.dcc.blender --path`` prints where this file is; README.md ("Open the
+bake in Blender") says what the import sets up. Self-contained: it imports nothing of
+usd_layered_ground, and USD only as Blender's own ``pxr`` (``blender_pxr``), inside functions."""
 
 import glob
 import hashlib
@@ -160,22 +158,25 @@ def prim_path(obj) -> str:
 
 
 def _rest_arrays(layer, names: list[str]) -> dict:
-    """Each rest tile's points (V, 3), face sizes, corner vertices and per-corner st, as numpy."""
+    """Each rest tile's points (V, 3) in its layer's frame (contract v4: the tile's own translate
+    added), face sizes, corner vertices and per-corner st (None when the bake has none), as numpy."""
     import numpy as np
 
     out = {}
     for name in names:
         attrs = layer.GetPrimAtPath(f"{REST}/{name}").attributes
-        pts, counts, idx, st = (np.asarray(attrs[a].default, dtype=np.int32 if "face" in a else np.float32) for a in
-                                ("points", "faceVertexCounts", "faceVertexIndices", "primvars:st"))
-        faceting = str(attrs["primvars:st"].GetInfo("interpolation")) == "faceVarying"
-        out[name] = (pts.reshape(-1, 3), counts, idx, st.reshape(-1, 2) if faceting else st.reshape(-1, 2)[idx])
+        pts, counts, idx = (np.asarray(attrs[a].default, dtype=np.int32 if "face" in a else np.float32) for a in
+                            ("points", "faceVertexCounts", "faceVertexIndices"))
+        t, st = attrs.get("xformOp:translate"), attrs.get("primvars:st")
+        pts = pts.reshape(-1, 3) + (np.asarray(t.default) if t and t.default is not None else 0.0)
+        uv = np.asarray(st.default, np.float32).reshape(-1, 2) if st and st.default is not None else None
+        out[name] = (pts, counts, idx, uv if uv is None or str(st.GetInfo("interpolation")) == "faceVarying" else uv[idx])
     return out
 
 
 def static_mesh(name: str, parts: list):
-    """One mesh of the rest tiles ``parts`` (from ``_rest_arrays``), built with bulk array copies;
-    its faces carry ``displayOpacity`` 1, as an imported tile's, for the layer material."""
+    """One mesh of the rest tiles ``parts`` (``_rest_arrays``), built with bulk array copies; its
+    faces carry ``displayOpacity`` 1, as an imported tile's, for the layer material."""
     import numpy as np
 
     offsets = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
@@ -187,7 +188,8 @@ def static_mesh(name: str, parts: list):
         items.add(len(values))
         items.foreach_set(key, values.ravel())
     me.update(calc_edges=True)
-    me.uv_layers.new(name="st").uv.foreach_set("vector", np.concatenate([p[3] for p in parts]).ravel())
+    if all(p[3] is not None for p in parts):  # contract v4 may leave st out (uvs = false)
+        me.uv_layers.new(name="st").uv.foreach_set("vector", np.concatenate([p[3] for p in parts]).ravel())
     me.attributes.new("displayOpacity", "FLOAT", "FACE").data.foreach_set("value", np.ones(len(counts), np.float32))
     return me
 
@@ -236,9 +238,8 @@ def import_bake(path: str, *, holes: str = "auto", layout: str = "merged", set_b
     the topology variant, "opacity" the opacity one, through a wrapper layer; other bakes import
     as baked. layout: "merged" imports only the tiles that change, as Blender's animated meshes,
     and each layer's other tiles as one static mesh (``build_static``); "tiles" imports every
-    tile, as Blender alone does. set_bounces, set_viewport: Cycles' transparent bounces and
-    Material Preview for opacity holes. lean: see ``make_lean`` (False: read all). Other keywords go to
-    ``bpy.ops.wm.usd_import``."""
+    tile, as Blender alone does. set_bounces, set_viewport: Cycles' transparent bounces and Material
+    Preview for opacity holes. lean: ``make_lean`` (False: read all). Others: ``wm.usd_import``'s."""
     if holes not in ("auto", "topology", "opacity") or layout not in LAYOUTS:
         raise ValueError(f"holes must be auto, topology or opacity, and layout merged or tiles: {holes!r}, {layout!r}")
     path = str(Path(path).resolve())

@@ -97,6 +97,10 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
         raise UsageError(f"the region files of @{output}@ are stale: the input they sublayer changed "
                          f"since they were baked; bake every region again")
     bake = C.read_bake(base, str(paths[0]))
+    for p, layer in zip(paths[1:], layers[1:]):  # tile frames differ between contract versions (v4)
+        if (v := C.read_bake(layer, str(p)).version) != bake.version:
+            raise UsageError(f"@{p}@ is a bake of contract v{v}, @{paths[0]}@ of v{bake.version}: bake every "
+                             f"region again with one usdlayer")
     partial = output.with_name(f"{output.stem}.partial{output.suffix}")
     try:
         if os.path.lexists(partial):
