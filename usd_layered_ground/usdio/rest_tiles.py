@@ -175,6 +175,10 @@ class RestTiles:
         flat = bool(rest.size) and float(rest.min()) == float(rest.max())
         templates: dict[tuple[int, int], tuple[Sdf.Layer, str]] = {}
         translate = f".{C.TILE_TRANSLATE}"
+        corners = [[g.vertex_x[c * g.tile], g.vertex_y[r * g.tile], 0.0] for r in range(g.tiles_v)
+                   for c in range(g.tiles_u)]
+        corners = np.asarray(corners).reshape(-1, 3) @ (np.eye(3) if self._identity else self._R.T)
+        offsets = iter(corners.tolist())  # the rows of self.offset(r, c), in tile order
         for r in range(g.tiles_v):
             for c in range(g.tiles_u):
                 j0, j1, i0, i1 = g.tile_faces(r, c)
@@ -185,7 +189,7 @@ class RestTiles:
                     tpl = templates[size] = self._template(*size, self.rest_values(r, c) if flat else None)
                 path = C.rest_tile_path(r, c)
                 Sdf.CopySpec(*tpl, layer, path)
-                layer.GetAttributeAtPath(path + translate).default = Gf.Vec3d(*self.offset(r, c).tolist())
+                layer.GetAttributeAtPath(path + translate).default = Gf.Vec3d(*next(offsets))
                 if self.uvs:
                     layer.GetAttributeAtPath(f"{path}.{tokens.ST}").default = Vt.Vec2fArray.FromNumpy(self.st(r, c))
                 if not flat:
