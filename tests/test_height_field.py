@@ -13,7 +13,7 @@ from pxr import Usd, UsdGeom
 from samples import authoring as A
 from usd_layered_ground.cli import main
 
-from .conftest import run_bake
+from .conftest import run_bake, world_points
 from .test_faults import cli, one_error_line
 
 N = 16  # faces a side: cell 0.125 over a 2 m ground
@@ -51,7 +51,7 @@ def _rest_heights(out) -> np.ndarray:
     h = np.full((N + 1, N + 1), np.nan)
     x0 = y0 = -1.0
     for prim in st.GetPrimAtPath("/LayeredGround/Rest").GetAllChildren():
-        pts = np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(), dtype=np.float64)
+        pts = world_points(UsdGeom.Mesh(prim))  # v4: tile-local points, placed by the tile's translate
         i = np.rint((pts[:, 0] - x0) / 0.125).astype(int)
         j = np.rint((pts[:, 1] - y0) / 0.125).astype(int)
         h[j, i] = pts[:, 2]
@@ -115,7 +115,7 @@ def test_a_height_map_fed_back_as_the_rest_surface_reproduces_the_ground(tmp_pat
     st = Usd.Stage.Open(str(first))
     top = np.full((N + 1, N + 1), np.nan)
     for prim in st.GetPrimAtPath("/LayeredGround/Layer_000").GetChildren():
-        pts = np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(12), dtype=np.float64)
+        pts = world_points(UsdGeom.Mesh(prim), 12)
         i = np.rint((pts[:, 0] + 1.0) / 0.125).astype(int)
         j = np.rint((pts[:, 1] + 1.0) / 0.125).astype(int)
         top[j, i] = pts[:, 2]

@@ -75,10 +75,9 @@ def _children(spec) -> dict:
 
 
 def bake_info(path: str) -> dict:
-    """What the import needs from the bake's root layer, read with Sdf (nothing composed): the
-    hole form, the variant set and its selection, the stage metadata, each layer's translate
-    and the tiles that change in it (an ``over`` of its own, or one in a ``holes`` variant),
-    the rest tiles, and the root prims of the layers below (the colliders)."""
+    """What the import needs from the bake's root layer, read with Sdf (nothing composed): hole form,
+    variant set and selection, stage metadata, each layer's translate and the tiles that change in it
+    (an ``over`` of its own, or in a ``holes`` variant), rest tiles, the root prims of the layers below."""
     Sdf = blender_pxr()
     layer = Sdf.Layer.FindOrOpen(path)
     if layer is None:
@@ -158,8 +157,8 @@ def prim_path(obj) -> str:
 
 
 def _rest_arrays(layer, names: list[str]) -> dict:
-    """Each rest tile's points (V, 3) in its layer's frame (contract v4: the tile's own translate
-    added), face sizes, corner vertices and per-corner st (None when the bake has none), as numpy."""
+    """Each rest tile's points (V, 3) in its layer's frame (v4: its translate added), face sizes, corner
+    vertices and per-corner st (None when the bake has none), as numpy."""
     import numpy as np
 
     out = {}
@@ -167,7 +166,7 @@ def _rest_arrays(layer, names: list[str]) -> dict:
         attrs = layer.GetPrimAtPath(f"{REST}/{name}").attributes
         pts, counts, idx = (np.asarray(attrs[a].default, dtype=np.int32 if "face" in a else np.float32) for a in
                             ("points", "faceVertexCounts", "faceVertexIndices"))
-        t, st = attrs.get("xformOp:translate"), attrs.get("primvars:st")
+        t, st = attrs.get("xformOp:translate"), attrs.get("primvars:st")  # t: contract v4's tile frame
         pts = pts.reshape(-1, 3) + (np.asarray(t.default) if t and t.default is not None else 0.0)
         uv = np.asarray(st.default, np.float32).reshape(-1, 2) if st and st.default is not None else None
         out[name] = (pts, counts, idx, uv if uv is None or str(st.GetInfo("interpolation")) == "faceVarying" else uv[idx])
@@ -188,7 +187,7 @@ def static_mesh(name: str, parts: list):
         items.add(len(values))
         items.foreach_set(key, values.ravel())
     me.update(calc_edges=True)
-    if all(p[3] is not None for p in parts):  # contract v4 may leave st out (uvs = false)
+    if all(p[3] is not None for p in parts):  # v4 may leave st out (uvs = false)
         me.uv_layers.new(name="st").uv.foreach_set("vector", np.concatenate([p[3] for p in parts]).ravel())
     me.attributes.new("displayOpacity", "FLOAT", "FACE").data.foreach_set("value", np.ones(len(counts), np.float32))
     return me
