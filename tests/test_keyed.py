@@ -172,8 +172,12 @@ def test_the_rim_ramp_sample_grows_its_rim_along_the_path(tmp_path):
 
     def rims(out):
         st = Usd.Stage.Open(str(out))
-        pts = np.concatenate([np.asarray(UsdGeom.Mesh(p).GetPointsAttr().Get(48))
-                              for p in st.GetPrimAtPath("/LayeredGround/Layer_000").GetChildren()])
+        def world(p):  # tile-local points (contract v4) through the tile's transform
+            m = np.asarray(UsdGeom.Xformable(p).ComputeLocalToWorldTransform(48))
+            q = np.asarray(UsdGeom.Mesh(p).GetPointsAttr().Get(48), dtype=np.float64)
+            return q @ m[:3, :3] + m[3, :3]
+
+        pts = np.concatenate([world(p) for p in st.GetPrimAtPath("/LayeredGround/Layer_000").GetChildren()])
         side = (np.abs(pts[:, 1]) > 0.24) & (np.abs(pts[:, 1]) < 0.45)
         early = side & (pts[:, 0] > -0.6) & (pts[:, 0] < -0.4)
         late = side & (pts[:, 0] > 0.3) & (pts[:, 0] < 0.5)

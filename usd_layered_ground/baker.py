@@ -225,7 +225,7 @@ class Baker:
         g, state = self.grid, self.state
         report = BakeReport(self.request.output, g, colliders=[c.path for c in self.colliders],
                             meters_per_unit=self.scene.meters_per_unit)
-        writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames, rest=self.rest)
+        writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames, surface=self.rest)
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
         if self.region_record is not None:

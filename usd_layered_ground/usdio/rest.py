@@ -69,6 +69,18 @@ class RestSurface:
                                 for j in range(0, g.nv, band * g.tile))
         return self._max
 
+    def flat(self) -> bool:
+        """Whether every rest height of the whole ground is the same."""
+        if self._whole is not None:
+            return bool(self._whole.size) and float(self._whole.min()) == float(self._whole.max())
+        if self.spec.triangles is None and self.spec.height_field is None:
+            return True
+        g = self.grid
+        band = max(1, (1 << 22) // ((g.nu + 1) * g.tile))
+        lo = min(float(self.heights(j, min(j + band * g.tile, g.nv) + 1, 0, g.nu + 1).min())
+                 for j in range(0, g.nv, band * g.tile))
+        return lo == self.maximum()
+
     def _patch(self, j0: int, j1: int, i0: int, i1: int) -> tuple[np.ndarray, np.ndarray]:
         g = self.grid
         if (j0, j1, i0, i1) == (0, g.nv + 1, 0, g.nu + 1):
