@@ -35,6 +35,7 @@ from .params import ParamSources
 from .params.keyed import Keyed, at_time
 from .session.checkpoint import RunState, Session
 from .session.lock import OutputLock
+from .session.rebake import Rebake
 from .session.spool import FrameLog, FrameReport
 from .usdio import scene as scene_io
 from .usdio.colliders import ColliderSource
@@ -68,6 +69,8 @@ class BakeRequest:
     #: (k, n): bake region k of an n-region split into ``output``, a region
     #: file (:mod:`.regions`); None bakes the whole ground
     region: tuple[int, int] | None = None
+    #: an artist's edits layer over OUT: re-bake OUT from its first edited frame (:mod:`.session.rebake`)
+    edits: str | None = None
 
 
 @dataclass
@@ -88,6 +91,8 @@ class BakeReport:
     resumed_at: int = 0
     #: the stage's metersPerUnit: lengths are in stage units, volumes in stage units cubed
     meters_per_unit: float = 1.0
+    #: a re-bake's edits (:class:`.usdio.edits_io.EditSet`), None for a bake
+    edits: object | None = None
 
     @property
     def carved_volume(self) -> float:
@@ -136,7 +141,8 @@ class Baker:
     """Holds everything a bake needs once the input is read and checked."""
 
     def __init__(self, request: BakeRequest):
-        check_output(request.output, input=request.input, overwrite=request.overwrite)
+        check_output(request.output, input=request.input,
+                     overwrite=request.overwrite or request.edits is not None)
         self.request = request
         self.input: BakeInput = read_input(request.input, request.params, ground=request.ground,
                                            colliders=request.colliders, frames=request.frames,
@@ -150,6 +156,11 @@ class Baker:
         self.merged = self.input.merged
         self.colliders: list[ColliderSource] = self.input.colliders
         check_memory(self.grid, self.params.save_mib)
+        self.rebake: Rebake | None = None
+        if request.edits is not None:  # read and checked before anything is written
+            if request.region is not None:
+                raise UsageError("--edits re-bakes a whole bake; it does not go with --region")
+            self.rebake = Rebake(request.edits, request.output, self.input, restart=request.restart)
         self.region_record: dict | None = None
         if request.region is not None:
             self._restrict_to_region(*request.region)
@@ -207,7 +218,7 @@ class Baker:
             lock.acquire()
             try:
                 check_output(self.request.output, input=self.request.input,
-                             overwrite=self.request.overwrite, probe_lock=False)  # OUT may have appeared meanwhile
+                             overwrite=self.request.overwrite or self.rebake is not None, probe_lock=False)  # OUT may have appeared meanwhile
                 return self._run_locked(progress)
             finally:
                 lock.release()
@@ -227,8 +238,13 @@ class Baker:
         run = session.run
         keyed = any(isinstance(v, Keyed) for v in vars(self.params).values())
         rp = self._rules_at(0)
+        rebake = self.rebake
         try:
-            report.warnings = session.start(self.request.resume, self.request.restart)
+            if rebake is not None:
+                rebake.start(session)
+                report.edits = rebake.edits
+            else:
+                report.warnings = session.start(self.request.resume, self.request.restart)
             report.resumed_at = run.next
             for fi in range(run.next, len(self.frames)):
                 if self._stop is not None:  # a stop request: save what is done, then stop
@@ -247,6 +263,8 @@ class Baker:
                           ledger=run.ledger, previous=run.windows, ceiling=self.ceiling,
                           rules_changed=changed)
                 run.windows = st.windows
+                if rebake is not None:  # the artist's edits at this frame are its state
+                    rebake.apply(session, self.frames[fi])
                 fr = FrameReport(self.frames[fi], st.carved_faces_new,
                                  {m.posed.name: [ts for ts, _ in m.samples] for m in motions},
                                  st.carved_volume_new, cases=st.cases,
@@ -275,7 +293,7 @@ class Baker:
             writer.finish()
             report.seconds["writing"] += time.perf_counter() - t3
         except BaseException as exc:
-            raise session.fail(exc) from None
+            raise (session.fail(exc) if rebake is None else rebake.fail(session, exc)) from None
         report.samples_written = writer.samples_written
         report.seconds["skinning"] = sum(src.skinning_seconds for src in self.colliders)
         report.warnings = run.warnings(report.warnings)

@@ -57,6 +57,11 @@ class ResumeError(UsageError):
     or other parameters, or it is damaged. The partial file is left as it is."""
 
 
+class EditsError(UsageError):
+    """An edits layer (``usdlayer bake --edits``, ``usdlayer edits``) holds an
+    edit that does not fit the output contract: nothing was written."""
+
+
 class WriteError(BakeError):
     """Writing the partial file or moving it onto OUT failed (disk full, I/O).
 

@@ -14,6 +14,7 @@ from . import args
 from .console import LOG_EVERY
 from ..params.lengths import unit_names
 from .report import check_report_path, write_report
+from ..session.rebake import note as rebake_note
 
 EPILOG_BAKE = """\
 examples:
@@ -116,6 +117,13 @@ def add_parser(sub) -> None:
     b.add_argument("--regions", metavar="N", type=int,
                    help="regions of the split with --workers or --scheduler (default: twice the "
                         "workers)")
+    b.add_argument("--edits", metavar="EDITS.usda",
+                   help="re-bake OUT (which must exist) with an artist's edits layer over it: the "
+                        "layer's samples of tiles' primvars:displayOpacity and the top layer's points "
+                        "that differ from OUT's at their frames. Frames before the first edit are "
+                        "kept from OUT, each edited frame is the edited state, later frames continue "
+                        "from it; the edits layer is never written ('usdlayer edits OUT EDITS' lists "
+                        "what it changes). OUT is replaced without --overwrite")
     b.add_argument("--skip-bad-frames", action="store_true",
                    help="ignore a collider, with a warning, at the frames where its transform, points "
                         "or size are not finite, instead of failing")
@@ -156,8 +164,11 @@ def run(a: argparse.Namespace) -> int:
                           colliders=a.collider, frames=a.frames, frames_outside=a.frames_outside,
                           overwrite=a.overwrite,
                           resume=a.resume, restart=a.restart, skip_bad_frames=a.skip_bad_frames,
-                          collider_purpose=a.collider_purpose, region=a.region)
+                          collider_purpose=a.collider_purpose, region=a.region, edits=a.edits)
     if a.workers is not None or a.scheduler is not None:
+        if a.edits is not None:
+            raise UsageError("--edits re-bakes in one process; it does not go with --workers or "
+                             "--scheduler")
         return _run_on_dask(a, request)
     if a.regions is not None:
         raise UsageError("--regions goes with --workers or --scheduler (a farm task names its own "
@@ -186,6 +197,8 @@ def run(a: argparse.Namespace) -> int:
         write_report(a.report, report)
     if a.quiet < 2:
         console.say(summary(output, report, baker.frames))
+    if report.edits is not None and report.edits.frames:
+        console.say(f"usdlayer: note: {rebake_note(report.edits, output)}")
     return 0
 
 
@@ -217,7 +230,14 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     carved = f"{report.carved_faces} faces carved, volume carved {report.carved_volume:.4g} {volume}"
     whole = (f"{report.samples_written} samples, volume displaced {report.displaced_volume:.4g} "
              f"{volume}")
-    if report.resumed_at:  # what this run baked, and what the whole bake holds
+    if report.edits is not None:  # a re-bake: what it kept, and what it baked again
+        kept = report.resumed_at - (1 if report.edits.frames else 0)
+        what = (f"re-baked with the edits of @{report.edits.path}@ at "
+                f"{_frames(len(report.edits.frames))}, {_frames(kept)} kept from OUT, "
+                f"{_frames(n + 1)} baked again, {carved} in them; "
+                f"in all the bake, {whole}") if report.edits.frames else \
+            f"the edits layer @{report.edits.path}@ changes nothing: OUT is as it was, {whole}"
+    elif report.resumed_at:  # what this run baked, and what the whole bake holds
         what = (f"resumed at frame {frames[report.resumed_at]:g}, {_frames(n)} this run, {carved} in "
                 f"them; in all the bake, {whole}")
     else:

@@ -64,6 +64,21 @@ class GroundState:
                 self._dirty[(k, r, c)].add(OPACITY)
         return n
 
+    def set_opacity(self, layer: int, window: tuple[int, int, int, int], values: np.ndarray) -> np.ndarray:
+        """An artist's edit (``usdlayer bake --edits``): set the faces of one
+        layer over a face window to ``values`` (uint8), restoring carved faces
+        as readily as carving. Returns the (nj, ni) mask of faces that changed."""
+        j0, j1, i0, i1 = window
+        view = self.opacity[layer, j0:j1, i0:i1]
+        diff = view != values
+        if diff.any():
+            view[diff] = np.asarray(values)[diff]
+            jj, ii = np.nonzero(diff)
+            t = self.grid.tile
+            for r, c in {(int(a), int(b)) for a, b in zip((jj + j0) // t, (ii + i0) // t)}:
+                self._dirty[(layer, r, c)].add(OPACITY)
+        return diff
+
     # -- normals ---------------------------------------------------------
     def _tile_vertex_range(self, r: int, c: int) -> tuple[int, int, int, int]:
         j0, j1, i0, i1 = self.grid.tile_faces(r, c)

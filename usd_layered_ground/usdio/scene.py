@@ -108,6 +108,11 @@ class Scene:
         return self.to_ground.T.copy()  # a rotation: its inverse is its transpose
 
 
+def to_ground_rotation(up: str) -> np.ndarray:
+    """(3, 3) — the rotation from a stage of up axis ``up`` ("Y" or "Z") to the ground frame."""
+    return (np.eye(4) if up == "Z" else _Y_UP_TO_GROUND)[:3, :3].copy()
+
+
 def up_to_ground(stage: Usd.Stage) -> tuple[str, np.ndarray]:
     up = UsdGeom.GetStageUpAxis(stage)
     if up == UsdGeom.Tokens.z:
