@@ -210,3 +210,60 @@ def bind_skinned_mesh(mesh: UsdGeom.Mesh, skeleton, indices: np.ndarray, weights
     api.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(np.asarray(indices, np.int32).ravel()))
     api.CreateJointWeightsPrimvar(False, k).Set(Vt.FloatArray.FromNumpy(np.asarray(weights, np.float32).ravel()))
     api.CreateGeomBindTransformAttr(geom_bind)
+
+
+# -- an artist's edits over a bake ----------------------------------------------------------
+
+def fill_edits(bake: str, edits: str, frame: float, centre: tuple[float, float], radius: float, *,
+               sublayer: str | None = None, flatten: bool = True) -> int:
+    """Write ``edits``, a layer over the bake ``bake`` as a DCC would: at ``frame``, every face
+    of every layer whose centre lies within ``radius`` of ``centre`` (ground x, y) made opaque
+    (``primvars:displayOpacity`` 1), and with ``flatten`` the top layer's points there put back
+    on the rest surface (the rest class's points), so the footprint is filled. Only tiles
+    whose values change get samples. ``sublayer``: the path the layer names the bake by
+    (default: ``bake`` relative to the edits layer's folder). Returns the samples written."""
+    import os
+
+    from pxr import Sdf
+
+    stage = Usd.Stage.Open(bake)
+    z_up = UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
+    rel = sublayer or os.path.relpath(os.path.abspath(bake), os.path.dirname(os.path.abspath(edits)))
+    layer = Sdf.Layer.CreateNew(edits)
+    layer.subLayerPaths.append(rel)
+    written = 0
+    ground = stage.GetPrimAtPath("/LayeredGround")
+    for prim in ground.GetChildren():
+        if not prim.GetName().startswith("Layer_"):
+            continue
+        top = prim.GetName() == "Layer_000"
+        for tile in prim.GetChildren():
+            mesh = UsdGeom.Mesh(tile)
+            pts = np.asarray(mesh.GetPointsAttr().Get(frame), dtype=np.float32)
+            xy = pts[:, [0, 1]] if z_up else np.stack([pts[:, 0], -pts[:, 2]], -1)
+            ring = np.hypot(xy[:, 0] - centre[0], xy[:, 1] - centre[1]) <= radius
+            face_vertices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(Usd.TimeCode.EarliestTime()))
+            quads = face_vertices.reshape(-1, 4)
+            inside = np.hypot(xy[quads, 0].mean(1) - centre[0], xy[quads, 1].mean(1) - centre[1]) <= radius
+            path = tile.GetPath()
+            op_attr = UsdGeom.PrimvarsAPI(tile).GetPrimvar("displayOpacity")
+            op = np.asarray(op_attr.Get(frame), dtype=np.float32)
+            if len(op) == len(inside) and (op[inside] < 1).any():
+                spec = Sdf.CreatePrimInLayer(layer, path)
+                a = Sdf.AttributeSpec(spec, "primvars:displayOpacity", Sdf.ValueTypeNames.FloatArray)
+                new = op.copy()
+                new[inside] = 1.0
+                layer.SetTimeSample(a.path, frame, Vt.FloatArray.FromNumpy(new))
+                written += 1
+            if top and flatten:
+                rest = np.asarray(stage.GetPrimAtPath(f"/LayeredGround/Rest/{tile.GetName()}")
+                                  .GetAttribute("points").Get(), dtype=np.float32)
+                new = pts.copy()
+                new[ring] = rest[ring]
+                if (new != pts).any():
+                    spec = Sdf.CreatePrimInLayer(layer, path)
+                    a = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
+                    layer.SetTimeSample(a.path, frame, Vt.Vec3fArray.FromNumpy(new))
+                    written += 1
+    layer.Save()
+    return written

@@ -134,6 +134,41 @@ def xing():
     _save(st, ["/World/Twig"] + [f"/World/Worm/Segment_{s}" for s in range(5)])
 
 
+#: The edited frame of ball_revisit: the first ball has left, the second has not come yet.
+REVISIT_EDIT = 18
+REVISIT_PRESS = (-0.25, 0.0)  # where the first ball presses in
+
+
+def make_revisit(path: str, *, frames: int = 48) -> None:
+    """A ball presses into the ground and lifts out again; a second ball, half sunk,
+    later rolls across the footprint. ``frames`` scales the timing."""
+    st = _stage("ball_revisit", frames, path=path)
+    f = frames / 48
+    x, y = REVISIT_PRESS
+    A.add_sphere(st, "/World/Press", R, [(1, (x, y, 0.6)), (round(10 * f), (x, y, R - 0.05)),
+                                        (round(13 * f), (x, y, R - 0.05)), (round(17 * f), (x, y, 1.0))])
+    A.add_sphere(st, "/World/Roller", R, [(1, (-0.95, 0.05, 1.0)), (round(20 * f), (-0.95, 0.05, 1.0)),
+                                         (round(24 * f), (-0.95, 0.05, R / 2)), (frames, (0.45, 0.05, R / 2))])
+    _save(st, ["/World/Press", "/World/Roller"])
+
+
+def ball_revisit():
+    """Editing a baked frame: the first ball's footprint is filled at frame 18
+    (ball_revisit_edits.usda, over the bake ball_revisit.usdc), and the second ball
+    carves it again as it rolls over it."""
+    import tempfile
+
+    from usd_layered_ground.baker import BakeRequest, bake
+
+    shot = os.path.join(HERE, "ball_revisit.usda")
+    make_revisit(shot)
+    with tempfile.TemporaryDirectory() as d:  # the bake the edits were made over
+        out = os.path.join(d, "ball_revisit.usdc")
+        bake(BakeRequest(shot, out))
+        A.fill_edits(out, os.path.join(HERE, "ball_revisit_edits.usda"), REVISIT_EDIT,
+                     REVISIT_PRESS, 0.3, sublayer="ball_revisit.usdc")
+
+
 # -- the walker: a biped of its own, skinned with UsdSkel --------------------------------------
 
 #: The walker's joints, parent before child; left is +y (it faces +x).
@@ -372,7 +407,7 @@ def walk():
 
 
 def main() -> int:
-    for fn in (ball_drop, ball_angle, ball_slide, ball_surface, ball_tunnel, xing, walk):
+    for fn in (ball_drop, ball_angle, ball_slide, ball_surface, ball_tunnel, xing, walk, ball_revisit):
         fn()
         print(f"wrote samples/{fn.__name__}.usda")
     return 0

@@ -290,6 +290,8 @@ class Baker:
                 if progress:
                     progress(fi + 1, len(self.frames), fr.time)
             t3 = time.perf_counter()
+            if rebake is not None:
+                rebake.finish(session)
             writer.finish()
             report.seconds["writing"] += time.perf_counter() - t3
         except BaseException as exc:

@@ -6,8 +6,8 @@ dispatches, and owns the process state (warning display, SIGPIPE, stop
 signals) and the mapping of errors to exit codes.
 """
 
-from . import bake, diff, info, init, maps, merge, preview, validate
+from . import bake, diff, edits, info, init, maps, merge, preview, validate
 
 #: subcommand name -> module, in the order ``usdlayer --help`` lists them
 COMMANDS = {"bake": bake, "init": init, "diff": diff, "validate": validate, "info": info,
-            "preview": preview, "maps": maps, "merge": merge}
+            "edits": edits, "preview": preview, "maps": maps, "merge": merge}

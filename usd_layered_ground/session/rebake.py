@@ -26,7 +26,7 @@ from ..core.state import POINTS
 from ..errors import ColliderFrameError, Interrupted, ResumeError, UsageError, WriteError
 from ..params.keyed import Keyed
 from ..usdio import contract
-from ..usdio.edits_io import EditSet, param_difference, read_edits, trim_after
+from ..usdio.edits_io import EditSet, keep_gaps, param_difference, read_edits, trim_after
 
 
 class Rebake:
@@ -87,7 +87,8 @@ class Rebake:
         writer.reopen()
         frames = session.frames
         t = frames[min(self.first, len(frames) - 1)]
-        writer.samples_written = trim_after(writer.layer, t)
+        self._gaps: dict = {}
+        writer.samples_written = trim_after(writer.layer, t, self._gaps)
         if self.first == len(frames):  # no edit: OUT as it is
             run.next = run.saved = len(frames)
             return
@@ -122,6 +123,12 @@ class Rebake:
             except ColliderFrameError:
                 if not session.skip_bad_frames:
                     raise
+
+    def finish(self, session) -> None:
+        """Before the final save: the frames before the first edit read as in OUT, to the ulp."""
+        if self.first < len(session.frames):
+            session.writer.samples_written += keep_gaps(session.writer.layer, self._gaps,
+                                                        session.frames[self.first])
 
     def apply(self, session, t: float) -> bool:
         """Make the edits at frame ``t`` (if any) the state; True when there were some."""

@@ -170,7 +170,7 @@ class _Reader:
             i = int(side.argmax())
             raise self.fail(where, f"moves vertex {i} sideways by {side[i]:.3g} at frame {t:g}; "
                                    f"only the heights of the top layer's points can be edited")
-        diff = (a != theirs).any(axis=1)
+        diff = mine_g[:, 2] != theirs_g[:, 2]  # heights alone: a sideways ulp is no edit
         if not diff.any():
             return
         self.out.frames.setdefault(t, FrameEdits()).heights[(r, c)] = mine_g[:, 2].reshape(fh + 1, fw + 1)
@@ -240,13 +240,19 @@ def _plain(v):
     return str(v) if v is not None and not isinstance(v, (bool, int, float, str)) else v
 
 
-def trim_after(layer: Sdf.Layer, t: float) -> int:
+def trim_after(layer: Sdf.Layer, t: float, gaps: dict | None = None) -> int:
     """Erase every tile sample after time ``t`` from a copy of a bake, as if it had been
     baked up to ``t``: an attribute left with no value goes, and a tile ``over`` left
     with nothing goes too (the writer makes them again when the tile changes).
-    Returns the tile samples left."""
+    Returns the tile samples left.
+
+    gaps : filled with what :func:`keep_gaps` needs to give the frames before ``t``
+        back exactly: {attribute path: (last sample up to t, its value, the first
+        sample after t, its value)} of the vector arrays with frames in between.
+    """
     holders = [C.GROUND_PATH]
     left = 0
+    gaps = {} if gaps is None else gaps
     with Sdf.ChangeBlock():
         while holders:
             spec = layer.GetPrimAtPath(holders.pop())
@@ -258,17 +264,24 @@ def trim_after(layer: Sdf.Layer, t: float) -> int:
                 if C.parse_layer_name(child.name) is not None:
                     holders.append(str(child.path))
                 elif C.parse_tile_name(child.name) is not None and C.parse_layer_name(spec.name) is not None:
-                    left += _trim_tile(layer, spec, child, t)
+                    left += _trim_tile(layer, spec, child, t, gaps)
     return left
 
 
-def _trim_tile(layer: Sdf.Layer, parent: Sdf.PrimSpec, tile: Sdf.PrimSpec, t: float) -> int:
+def _trim_tile(layer: Sdf.Layer, parent: Sdf.PrimSpec, tile: Sdf.PrimSpec, t: float, gaps: dict) -> int:
     left = 0
     for attr in list(tile.attributes):
         times = layer.ListTimeSamplesForPath(attr.path)
-        left += sum(1 for ts in times if ts <= t)
+        kept = [ts for ts in times if ts <= t]
+        left += len(kept)
         if not times or times[-1] <= t:
             continue
+        after = times[len(kept)]
+        if kept and kept[-1] < t - 1 and attr.typeName.type.pythonClass and \
+                attr.typeName in (Sdf.ValueTypeNames.Point3fArray, Sdf.ValueTypeNames.Normal3fArray,
+                                  Sdf.ValueTypeNames.Float3Array):
+            gaps[attr.path] = (kept[-1], layer.QueryTimeSample(attr.path, kept[-1]), after,
+                               layer.QueryTimeSample(attr.path, after))
         for ts in times:
             if ts > t:
                 layer.EraseTimeSample(attr.path, ts)
@@ -277,3 +290,29 @@ def _trim_tile(layer: Sdf.Layer, parent: Sdf.PrimSpec, tile: Sdf.PrimSpec, t: fl
     if not tile.attributes and not tile.nameChildren:
         del parent.nameChildren[tile.name]
     return left
+
+
+def keep_gaps(layer: Sdf.Layer, gaps: dict, t: float) -> int:
+    """Give the frames before ``t`` back exactly as the bake read them.
+
+    USD interpolates a vector array between two equal samples to within a float32
+    ulp of their value, so a frame in a gap reads a value that depends on where
+    the next sample lies. Where the re-bake moved the sample after a gap that
+    holds frames before ``t`` (see :func:`trim_after`), those frames get samples
+    of the values they read in the bake. Returns the samples added.
+    """
+    from .interpolate import usd_lerp
+
+    added = 0
+    for path, (s, vs, after, va) in gaps.items():
+        times = layer.ListTimeSamplesForPath(path)
+        nxt = next((x for x in times if x > s), None)
+        if nxt == after and layer.QueryTimeSample(path, nxt) == va:
+            continue
+        a, b = np.asarray(vs), np.asarray(va)
+        f = s + 1
+        while f < t:  # every frame of the gap: one sample less would move the others' rounding
+            layer.SetTimeSample(path, f, type(vs).FromNumpy(usd_lerp(a, b, (f - s) / (after - s))))
+            added += 1
+            f += 1
+    return added

@@ -1,0 +1,232 @@
+"""Edits that survive a re-bake: ``usdlayer bake IN OUT --edits EDITS`` and ``usdlayer edits``.
+
+Oracles: the bake before the edit (frames before it, tiles it does not reach),
+a bake from scratch of the shot without the collider whose footprint the edit
+fills (carving after the edit), the edited values themselves, the rest surface.
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd, UsdGeom, Vt
+
+import usd_layered_ground as lg
+from usd_layered_ground.cli import main
+from samples import authoring as A
+from samples.make_samples import make_revisit
+
+from .conftest import read_layer
+
+GRID = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
+FRAMES = 24
+F = 9  #: the edited frame: the first ball has left, the second is not there yet
+PRESS = (-0.25, 0.0)
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory):
+    """The shot, its bake (kept as ``orig.usdc``) and the same shot with the first ball off."""
+    d = tmp_path_factory.mktemp("edits")
+    shot = d / "shot.usda"
+    make_revisit(str(shot), frames=FRAMES)
+    assert main(["bake", str(shot), str(d / "orig.usdc"), *GRID]) == 0
+    alone = d / "alone.usda"  # the oracle: the second ball alone
+    make_revisit(str(alone), frames=FRAMES)
+    st = Usd.Stage.Open(str(alone))
+    st.GetPrimAtPath("/World/Press").GetAttribute("layeredGround:enabled").Set(False)
+    st.Save()
+    assert main(["bake", str(alone), str(d / "alone.usdc"), *GRID]) == 0
+    return d
+
+
+def _fresh(baked, tmp_path):
+    """A copy of the shot and its bake to edit, in tmp_path."""
+    shutil.copy(baked / "shot.usda", tmp_path / "shot.usda")
+    shutil.copy(baked / "orig.usdc", tmp_path / "out.usdc")
+    return tmp_path / "shot.usda", tmp_path / "out.usdc"
+
+
+def _layers(path, t, layers=4):
+    st = Usd.Stage.Open(str(path))
+    return [read_layer(st, k, t) for k in range(layers)]
+
+
+def test_an_edit_that_fills_a_footprint_is_the_state_and_a_later_pass_carves_it_again(baked, tmp_path, capsys):
+    shot, out = _fresh(baked, tmp_path)
+    edits = tmp_path / "edits.usda"
+    assert A.fill_edits(str(out), str(edits), F, PRESS, 0.3) > 0
+    before = _layers(out, F)
+    assert any(c.any() for _, c, _ in before), "the first ball left a footprint to fill"
+    text = edits.read_bytes()
+    assert main(["bake", str(shot), str(out), *GRID[:-1], "-q", "--edits", str(edits)]) == 0
+    err = capsys.readouterr().err
+    assert "still holds its values at every frame" in err and "mute or remove" in err
+    assert edits.read_bytes() == text  # the edits layer is the artist's: never written
+    assert main(["validate", str(out)]) == 0
+    # Every frame before the edit is OUT's, exactly.
+    for t in range(1, F):
+        for (h0, c0, n0), (h1, c1, n1) in zip(_layers(baked / "orig.usdc", t), _layers(out, t)):
+            assert np.array_equal(h0, h1, equal_nan=True) and np.array_equal(c0, c1), t
+            assert np.array_equal(n0, n1, equal_nan=True), t
+    # At the edited frame the state is the edited one: the footprint filled, the top layer
+    # back on the rest surface there, the rim normals below gone back to the rest's.
+    g = lg.open_bake(out).grid
+    fx, fy = np.meshgrid(g.x0 + (np.arange(g.nu) + 0.5) * g.du, g.y0 + (np.arange(g.nv) + 0.5) * g.dv)
+    inside = np.hypot(fx - PRESS[0], fy - PRESS[1]) <= 0.3
+    vx, vy = np.meshgrid(g.x0 + np.arange(g.nu + 1) * g.du, g.y0 + np.arange(g.nv + 1) * g.dv)
+    ring = np.hypot(vx - PRESS[0], vy - PRESS[1]) <= 0.3
+    at_f = _layers(out, F)
+    for k, ((h0, c0, _), (h1, c1, n1)) in enumerate(zip(before, at_f)):
+        assert not c1[inside].any() and np.array_equal(c1[~inside], c0[~inside]), k
+        if k:
+            assert np.array_equal(n1[ring], np.tile([0, 0, 1], (ring.sum(), 1))), k
+    assert np.array_equal(at_f[0][0][ring], np.zeros(ring.sum()))
+    # Later frames: carving is the second ball's alone, as a bake without the first gives,
+    # and its pass carves the filled footprint again.
+    for t in range(F + 1, FRAMES + 1):
+        for k, ((_, c0, _), (_, c1, _)) in enumerate(zip(_layers(baked / "alone.usdc", t), _layers(out, t))):
+            assert np.array_equal(c0, c1), (t, k)
+    assert not _layers(out, F + 1)[0][1][inside].any()
+    assert _layers(out, FRAMES)[0][1][inside].sum() > 10
+    # Composed over the new OUT, the edits layer changes nothing at its own frame.
+    assert main(["edits", str(out), str(edits)]) == 0
+    assert "0 edits at 0 frames" in capsys.readouterr().out
+
+
+def _corner_edit(path, out, frame, faces=(0, 1, 8, 9)):
+    """An edits layer carving a few faces of the top layer's far corner tile, away from both balls."""
+    layer = Sdf.Layer.CreateNew(str(path))
+    layer.subLayerPaths.append(out.name)
+    spec = Sdf.CreatePrimInLayer(layer, "/LayeredGround/Layer_000/Tile_004_004")
+    a = Sdf.AttributeSpec(spec, "primvars:displayOpacity", Sdf.ValueTypeNames.FloatArray)
+    v = np.ones(64, np.float32)
+    v[list(faces)] = 0.0
+    layer.SetTimeSample(a.path, frame, Vt.FloatArray.FromNumpy(v))
+    layer.Save()
+
+
+def test_the_rebake_continues_the_simulation_as_the_bake_did_where_the_edit_does_not_reach(baked, tmp_path):
+    """The state read back from OUT (float32 heights, rim locks found in the normals) continues
+    the method: away from the edit, every later frame is the original bake's (float32 rounding)."""
+    shot, out = _fresh(baked, tmp_path)
+    edits = tmp_path / "edits.usda"
+    _corner_edit(edits, out, F)
+    report = lg.bake(shot, out, edits=edits, cell=0.05, layers=4, tile=8)  # the API's keyword
+    assert list(report.edits.frames) == [F] and main(["validate", str(out)]) == 0
+    for t in range(1, FRAMES + 1):
+        for k, ((h0, c0, n0), (h1, c1, n1)) in enumerate(zip(_layers(baked / "orig.usdc", t), _layers(out, t))):
+            if k == 0 and t >= F:  # the edited corner faces are carved from the edit on, and only they
+                assert c1[32:34, 32:34].all() and not c0[32:34, 32:34].any()
+                c1 = c1.copy()
+                c1[32:34, 32:34] = False
+            assert np.array_equal(c0, c1), (t, k)
+            np.testing.assert_allclose(h1, h0, rtol=0, atol=1e-6, err_msg=f"heights, frame {t}, layer {k}")
+            np.testing.assert_allclose(n1, n0, rtol=0, atol=1e-5, err_msg=f"normals, frame {t}, layer {k}")
+
+
+def test_an_empty_edits_layer_rebakes_to_the_bake_itself(baked, tmp_path):
+    shot, out = _fresh(baked, tmp_path)
+    empty = tmp_path / "empty.usda"
+    empty.write_text(f"#usda 1.0\n(\n    subLayers = [@{out.name}@]\n)\n")
+    same = tmp_path / "same.usda"  # a DCC that wrote OUT's own values back: no edit either
+    layer = Sdf.Layer.CreateNew(str(same))
+    spec = Sdf.CreatePrimInLayer(layer, "/LayeredGround/Layer_000/Tile_002_001")
+    a = Sdf.AttributeSpec(spec, "primvars:displayOpacity", Sdf.ValueTypeNames.FloatArray)
+    st = Usd.Stage.Open(str(out))
+    value = st.GetPrimAtPath(spec.path).GetAttribute(a.name).Get(F)
+    layer.SetTimeSample(a.path, F, value)
+    layer.Save()
+    for edits in (empty, same):
+        assert main(["bake", str(shot), str(out), *GRID, "--edits", str(edits)]) == 0
+        assert main(["diff", str(baked / "orig.usdc"), str(out), "--rtol", "0", "--atol", "0"]) == 0
+    assert not list(tmp_path.glob("*.partial.*"))
+
+
+def test_sculpted_points_are_the_top_layer_and_its_normals_follow(baked, tmp_path, capsys):
+    shot, out = _fresh(baked, tmp_path)
+    path = "/LayeredGround/Layer_000/Tile_004_000"  # far from both balls
+    st = Usd.Stage.Open(str(out))
+    pts = np.asarray(st.GetPrimAtPath(path).GetAttribute("points").Get(F), np.float32)
+    del st
+    bump = pts.copy()
+    x, y = bump[:, 0] - bump[:, 0].mean(), bump[:, 1] - bump[:, 1].mean()
+    bump[:, 2] += (0.05 * np.exp(-(x * x + y * y) / 0.01)).astype(np.float32)
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "edits.usda"))
+    spec = Sdf.CreatePrimInLayer(layer, path)
+    a = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
+    layer.SetTimeSample(a.path, F, Vt.Vec3fArray.FromNumpy(bump))
+    layer.Save()
+    assert main(["edits", str(out), layer.realPath]) == 0
+    assert f"{path}.points  frame {F}  " in capsys.readouterr().out
+    assert main(["bake", str(shot), str(out), *GRID, "--edits", layer.realPath]) == 0
+    st = Usd.Stage.Open(str(out))
+    tile = st.GetPrimAtPath(path)
+    for t in (F, F + 1):  # the sculpt is the state, and the next frame holds it (no collider near)
+        assert np.array_equal(np.asarray(tile.GetAttribute("points").Get(t)), bump), t
+    # later, the second ball's rim rises over the sculpt: heights only grow (the rules' maximum)
+    assert (np.asarray(tile.GetAttribute("points").Get(FRAMES))[:, 2] >= bump[:, 2]).all()
+    assert np.array_equal(np.asarray(tile.GetAttribute("points").Get(F - 1)), pts)
+    # the normals are the sculpted geometry's (central differences, inside the tile)
+    h = bump[:, 2].astype(np.float64).reshape(9, 9)
+    dx, dy = np.gradient(h, 0.05, axis=1), np.gradient(h, 0.05, axis=0)
+    n = np.stack([-dx, -dy, np.ones_like(h)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    got = np.asarray(UsdGeom.Mesh(tile).GetPrim().GetAttribute("primvars:normals").Get(F)).reshape(9, 9, 3)
+    np.testing.assert_allclose(got[1:-1, 1:-1], n[1:-1, 1:-1], atol=1e-6)
+
+
+def _bad(tmp_path, out, tile, attr, typ, value, t=F, default=False):
+    p = tmp_path / "bad.usda"
+    layer = Sdf.Layer.CreateNew(str(p)) if not p.exists() else Sdf.Layer.FindOrOpen(str(p))
+    layer.Clear()
+    spec = Sdf.CreatePrimInLayer(layer, tile)
+    a = Sdf.AttributeSpec(spec, attr, typ)
+    value = (Vt.FloatArray if typ == _OP else Vt.Vec3fArray)(value)
+    if default:
+        a.default = value
+    else:
+        layer.SetTimeSample(a.path, t, value)
+    layer.Save()
+    return p
+
+
+_OP, _PTS = Sdf.ValueTypeNames.FloatArray, Sdf.ValueTypeNames.Point3fArray
+
+
+@pytest.mark.parametrize("tile, attr, typ, value, t, default, needle", [
+    ("Layer_000/Tile_001_001", "primvars:displayOpacity", _OP, [1.0] * 63, F, False, "has 63 values"),
+    ("Layer_000/Tile_001_001", "primvars:displayOpacity", _OP, [1.5] * 64, F, False, "opacity 1.5 at face 0"),
+    ("Layer_000/Tile_009_000", "primvars:displayOpacity", _OP, [1.0] * 64, F, False, "is no tile"),
+    ("Layer_007/Tile_000_000", "primvars:displayOpacity", _OP, [1.0] * 64, F, False, "is no layer"),
+    ("Layer_000/Tile_001_001", "primvars:displayOpacity", _OP, [1.0] * 64, F + 0.5, False, "no baked frame"),
+    ("Layer_000/Tile_001_001", "primvars:displayOpacity", _OP, [1.0] * 64, F, True, "default value"),
+    ("Layer_001/Tile_001_001", "points", _PTS, [(0, 0, 0)] * 81, F, False, "below the top one"),
+    ("Layer_000/Tile_001_001", "points", _PTS, [(0, 0, 0)] * 81, F, False, "sideways"),
+], ids=["length", "range", "tile", "layer", "time", "default", "lower-points", "sideways"])
+def test_edits_that_do_not_fit_the_contract_are_refused_before_anything_is_written(
+        baked, tmp_path, capsys, tile, attr, typ, value, t, default, needle):
+    shot, out = _fresh(baked, tmp_path)
+    bad = _bad(tmp_path, out, f"/LayeredGround/{tile}", attr, typ, value, t, default)
+    text, held = bad.read_bytes(), out.read_bytes()
+    for argv in (["bake", str(shot), str(out), *GRID, "--edits", str(bad)], ["edits", str(out), str(bad)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0] and f"</LayeredGround/{tile.split('/')[0]}" in err[0], err
+    assert out.read_bytes() == held and bad.read_bytes() == text
+    assert not list(tmp_path.glob("*.partial.*"))
+
+
+def test_edits_need_the_bake_of_this_shot(baked, tmp_path, capsys):
+    shot, out = _fresh(baked, tmp_path)
+    edits = tmp_path / "edits.usda"
+    _corner_edit(edits, out, F)
+    assert main(["bake", str(shot), str(tmp_path / "none.usdc"), *GRID, "--edits", str(edits)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["bake", str(shot), str(out), "--cell", "0.05", "--layers", "5", "--tile", "8", "-qq",
+                 "--edits", str(edits)]) == 2
+    assert "is not this bake" in capsys.readouterr().err
+    assert main(["bake", str(shot), str(out), *GRID, "--preset", "sand", "--edits", str(edits)]) == 2
+    assert "conserve" in capsys.readouterr().err

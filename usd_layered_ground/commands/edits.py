@@ -1,0 +1,56 @@
+"""``usdlayer edits``: what an artist's edits layer changes in a bake."""
+
+from __future__ import annotations
+
+import argparse
+
+from . import args
+
+EPILOG = """\
+An edit is a time sample, in the edits layer's own specs, of a tile's
+primvars:displayOpacity (any layer) or of the top layer's points whose value
+differs from BAKED's at its frame; opacities compare as a bake stores them,
+in steps of 1/255. One line per tile, frame and attribute:
+
+  /LayeredGround/Layer_000/Tile_001_002.primvars:displayOpacity  frame 120  12 faces restored
+
+'usdlayer bake IN BAKED --edits EDITS' re-bakes BAKED with them. An edit that
+does not fit the output contract (a tile or layer BAKED lacks, a sample at no
+baked frame, an array of the wrong length, an opacity outside [0, 1], a point
+moved sideways, a default value) is refused with one line (exit 2). Other
+attributes the layer authors on tiles (holeIndices, normals, extent) are not
+read: the bake derives them.
+
+example:
+  usdlayer edits out.usdc edits.usda
+"""
+
+
+def add_parser(sub) -> None:
+    p = args.reader(sub, "edits", help="list what an edits layer over a bake changes",
+                    description="List, by tile, frame and attribute, the edits an artist's layer "
+                                "over BAKED holds: what 'usdlayer bake IN BAKED --edits EDITS' "
+                                "would make the state at those frames.",
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("edits", metavar="EDITS", help="the edits layer (.usda, .usdc, .usd)")
+    p.epilog = EPILOG
+
+
+def run(a: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ..usdio.contract import open_bake
+    from ..usdio.edits_io import read_edits
+
+    bake = open_bake(a.baked)
+    lo, hi = bake.frame_range
+    found = read_edits(a.edits, bake, [float(t) for t in np.arange(lo, hi + 0.5)])
+    for e in found.entries:
+        print(f"{e.path}  frame {e.frame:g}  {e.what}")
+    if found.ignored:
+        print(f"not read (the bake derives them): {len(found.ignored)} attributes, "
+              f"{', '.join(f'<{p}>' for p in found.ignored[:3])}{' ...' if len(found.ignored) > 3 else ''}")
+    n = len(found.frames)
+    first = f", the first at frame {found.first:g}" if n else ""
+    print(f"@{a.edits}@: {len(found.entries)} edits at {n} frame{'s' if n != 1 else ''}{first}")
+    return 0
