@@ -38,6 +38,48 @@ SHOTS = [
 ]
 
 
+#: The re-bake with edits (README, Editing a frame): ball_revisit as baked at frame 17, the
+#: frame the edits fill (18), and frame 40, where the second ball has carved it again.
+EDIT_FRAMES = (("as baked", 17), ("edited", 18), ("re-baked", 40))
+
+
+def edit_images(tmp: Path, out_dir: Path) -> int:
+    """docs/images/ball_revisit_edit.png: three slices through y = 0, one above the other."""
+    import shutil
+
+    import numpy as np
+    import OpenImageIO as oiio
+
+    shot, baked = Path(tmp) / "ball_revisit.usda", Path(tmp) / "ball_revisit.usdc"
+    for name in ("ball_revisit.usda", "ball_revisit_edits.usda"):
+        shutil.copy(ROOT / "samples" / name, Path(tmp) / name)
+    rc = cli.main(["bake", str(shot), str(baked), "-qq"])
+    if rc:
+        return rc
+    before = Path(tmp) / "ball_revisit_as_baked.usdc"
+    shutil.copy(baked, before)
+    rc = cli.main(["bake", str(shot), str(baked), "--edits", str(Path(tmp) / "ball_revisit_edits.usda"), "-qq"])
+    if rc:
+        return rc
+    pixels = []
+    for i, (_, frame) in enumerate(EDIT_FRAMES):
+        png = Path(tmp) / f"edit_{i}.png"
+        rc = cli.main(["preview", str(before if i == 0 else baked), "--frame", str(frame), "--slice",
+                       "y=0", "-o", str(png), "--width", str(WIDTH)])
+        if rc:
+            return rc
+        pixels.append(oiio.ImageBuf(str(png)).get_pixels(oiio.FLOAT))
+    w = max(p.shape[1] for p in pixels)
+    row = np.concatenate([np.pad(p, ((0, 8), (0, w - p.shape[1]), (0, 0)), constant_values=1.0)
+                          for p in pixels], axis=0)[:-8]
+    out = oiio.ImageBuf(oiio.ImageSpec(row.shape[1], row.shape[0], row.shape[2], oiio.FLOAT))
+    out.set_pixels(oiio.ROI(), np.ascontiguousarray(row))
+    image = out_dir / "ball_revisit_edit.png"
+    out.write(str(image), oiio.UINT8)
+    print(f"wrote {image.relative_to(ROOT)} ({image.stat().st_size // 1024} KB)")
+    return 0
+
+
 def main() -> int:
     out_dir = ROOT / "docs" / "images"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -54,7 +96,7 @@ def main() -> int:
             if rc:
                 return rc
             print(f"wrote {image.relative_to(ROOT)} ({image.stat().st_size // 1024} KB)")
-    return 0
+        return edit_images(Path(tmp), out_dir)
 
 
 if __name__ == "__main__":

@@ -197,7 +197,7 @@ def run(a: argparse.Namespace) -> int:
         write_report(a.report, report)
     if a.quiet < 2:
         console.say(summary(output, report, baker.frames))
-    if report.edits is not None and report.edits.frames:
+    if report.edits is not None and report.edits.frames and a.quiet < 2:
         console.say(f"usdlayer: note: {rebake_note(report.edits, output)}")
     return 0
 

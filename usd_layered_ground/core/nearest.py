@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .grid import column_bounds
 
@@ -85,7 +84,11 @@ class CentroidIndex:
         return np.flatnonzero(near)
 
 
-def _tree(points: np.ndarray) -> cKDTree:
+def _tree(points: np.ndarray):
+    # scipy.spatial is imported here, when a mesh collider first needs it: importing it
+    # costs a third of a second of every usdlayer command's start-up
+    from scipy.spatial import cKDTree
+
     # an unbalanced tree builds twice as fast and queries as fast
     return cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
 

@@ -108,6 +108,16 @@ class GroundState:
         self._slots[key] = n
         return n
 
+    def load_normals(self, layer: int, r: int, c: int, normals: np.ndarray) -> None:
+        """Put back one tile's normals ((fh + 1), (fw + 1), 3) as a file holds them (a
+        re-bake reading OUT): no tile is marked dirty, and the seams are the file's."""
+        if (layer, r, c) not in self._slots and np.array_equal(normals, self.normals_tile(layer, r, c)):
+            return
+        slot = self._slots.get((layer, r, c))
+        if slot is None:
+            slot = self._new_slot((layer, r, c))
+        self._store[slot, :normals.shape[0], :normals.shape[1]] = normals
+
     def set_normals(self, layer: int, vj: np.ndarray, vi: np.ndarray, normals: np.ndarray) -> int:
         """Assign unit normals (N, 3) to vertices ``(vj, vi)`` of one layer (see :meth:`set_normals_many`)."""
         return self.set_normals_many(np.full(len(vj), layer, dtype=np.int64), vj, vi, normals)

@@ -98,9 +98,8 @@ class Rebake:
             j0, j1, i0, i1 = g.tile_faces(r, c)
             if tile.opacity is not None:
                 state.opacity[k, j0:j1, i0:i1] = tile.opacity
-            if tile.normals is not None and not np.array_equal(tile.normals, state.normals_tile(k, r, c)):
-                vj, vi = np.mgrid[j0:j1 + 1, i0:i1 + 1]
-                state.set_normals(k, vj.ravel(), vi.ravel(), tile.normals.reshape(-1, 3))
+            if tile.normals is not None:
+                state.load_normals(k, r, c, tile.normals)
             if tile.points is not None:
                 h = (tile.points.reshape(-1, 3).astype(np.float64) @ R)[:, 2].reshape(j1 - j0 + 1, i1 - i0 + 1)
                 state.displacement[j0:j1 + 1, i0:i1 + 1] = h - state.rest[j0:j1 + 1, i0:i1 + 1]
