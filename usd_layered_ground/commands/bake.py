@@ -21,6 +21,7 @@ examples:
   usdlayer bake samples/ball_drop.usda out.usdc
   usdlayer bake shot.usda out.usdc --ground /World/Mud --collider /World/Ball --frames 1:120
   usdlayer bake shot.usda out.usdc --preset snow --layers 24 --spacing 1cm --cell 1cm
+  usdlayer bake shot.usda out.usdc --edits edits.usda   # re-bake with an artist's edits over OUT
 
 Without --ground, the one static mesh lying flat across the up axis is the
 ground. Without --collider, every gprim that moves, or that reaches into the
