@@ -230,3 +230,54 @@ def test_edits_need_the_bake_of_this_shot(baked, tmp_path, capsys):
     assert "is not this bake" in capsys.readouterr().err
     assert main(["bake", str(shot), str(out), *GRID, "--preset", "sand", "--edits", str(edits)]) == 2
     assert "conserve" in capsys.readouterr().err
+
+
+def test_rim_locks_are_found_again_in_the_normals_and_a_restored_face_loses_its_rim():
+    """core.edits alone: the locks a bake holds in memory come back from its normals."""
+    from usd_layered_ground.core.displacement import top_normals
+    from usd_layered_ground.core.edits import FrameEdits, apply_edits, infer_locked
+    from usd_layered_ground.core.grid import Grid, rest_normals
+    from usd_layered_ground.core.state import GroundState
+
+    g = Grid(x0=0.0, y0=0.0, du=0.1, dv=0.1, nu=16, nv=16, layers=3, spacing=0.1, tile=8)
+    state = GroundState(g, np.zeros((17, 17)))
+    vj, vi = np.mgrid[0:17, 0:17]
+    bump = 0.05 * np.exp(-((vj - 8.0) ** 2 + (vi - 8.0) ** 2) / 6.0)
+    state.set_displacement((0, 17, 0, 17), bump)
+    locked = np.zeros((17, 17), dtype=bool)
+    top_normals(state, (0, 17, 0, 17), locked)  # the geometry's normals everywhere
+    rim = [(6, 7), (6, 8), (7, 6), (9, 10), (8, 7)]  # some vertices turned toward a collider
+    for k in (0, 1):
+        state.set_normals(k, np.array([a for a, _ in rim]), np.array([b for _, b in rim]),
+                          np.tile([0.6, 0.0, 0.8], (len(rim), 1)))
+    for a, b in rim:
+        locked[a, b] = True
+    assert np.array_equal(infer_locked(state), locked)
+    # carve the face between (6, 7) and (7, 8) on layers 0 and 1, then restore it by an edit
+    state.opacity[:2, 6, 7] = 0
+    state.take_dirty()
+    fe = FrameEdits(opacity={(k, 0, 0): np.full((8, 8), 255, np.uint8) for k in (0, 1)})
+    apply_edits(state, locked, fe)
+    freed = [(6, 7), (6, 8), (7, 7), (7, 8)]  # the restored face's vertices
+    for a, b in freed:
+        assert not locked[a, b]
+        np.testing.assert_array_equal(state.normals_tile(1, 0, 0)[a, b], [0, 0, 1])  # rest, below
+    assert locked[7, 6] and locked[9, 10]  # other rims stay
+    # the top layer's freed vertices take their geometry's normal again
+    np.testing.assert_allclose(state.normals_tile(0, 0, 0)[6, 7], rest_normals(bump, 0.1, 0.1)[6, 7], atol=1e-7)
+    assert {(0, 0, 0), (1, 0, 0)} <= set(state.take_dirty())  # (and the tile across the seam at vi = 8)
+
+
+def test_a_stopped_rebake_leaves_out_as_it_was_and_no_partial_file(baked, tmp_path):
+    from usd_layered_ground import api
+    from usd_layered_ground.baker import Baker
+    from usd_layered_ground.errors import Interrupted
+
+    shot, out = _fresh(baked, tmp_path)
+    edits = tmp_path / "edits.usda"
+    _corner_edit(edits, out, F)
+    held = out.read_bytes()
+    baker = Baker(api.request(shot, out, edits=edits, cell=0.05, layers=4, tile=8))
+    with pytest.raises(Interrupted, match="is as it was"):
+        baker.run(lambda done, total, t: baker.request_stop() if t >= F + 3 else None)
+    assert out.read_bytes() == held and not list(tmp_path.glob("*.partial.*"))

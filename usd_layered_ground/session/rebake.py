@@ -84,6 +84,8 @@ class Rebake:
             os.unlink(partial)
         self._copied = True
         shutil.copyfile(self.output, partial)
+        # a checkpoint of a re-bake is no checkpoint of the bake: its record says so
+        session.settings["edits"] = os.path.abspath(self.edits.path)
         writer.reopen()
         frames = session.frames
         t = frames[min(self.first, len(frames) - 1)]
