@@ -281,3 +281,42 @@ def test_a_stopped_rebake_leaves_out_as_it_was_and_no_partial_file(baked, tmp_pa
     with pytest.raises(Interrupted, match="is as it was"):
         baker.run(lambda done, total, t: baker.request_stop() if t >= F + 3 else None)
     assert out.read_bytes() == held and not list(tmp_path.glob("*.partial.*"))
+
+
+@pytest.mark.parametrize("which", ["rest-key", "held-key"])
+def test_an_edit_where_the_bake_keyed_the_edited_frame_for_a_later_change_keeps_earlier_frames(
+        baked, tmp_path, which):
+    """The bake keys a tile at F for a change at F + 1: a rest key (its first change) or a held
+    key (a change after a gap). An edit at F replaces that key; the frames before F still read
+    the bake's values, and the result validates."""
+    shot, out = _fresh(baked, tmp_path)
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    found = []
+    for k in range(4):
+        for tile in layer.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}").nameChildren:
+            p = tile.path.AppendProperty("primvars:displayOpacity")
+            times = layer.ListTimeSamplesForPath(p)
+            for i, t in enumerate(times[:-1]):
+                if times[i + 1] == t + 1 and ((i == 0) if which == "rest-key" else (i > 0 and times[i - 1] < t - 1)):
+                    found.append((t, p))
+    assert found, f"the bake keys no tile's opacity at a frame for a change at the next ({which})"
+    t_edit, pick = min(found)
+    F = int(t_edit)
+    value = np.asarray(layer.QueryTimeSample(pick, F), np.float32).copy()
+    del layer
+    value[:4] = 0.5
+    edits = Sdf.Layer.CreateNew(str(tmp_path / "edits.usda"))
+    a = Sdf.AttributeSpec(Sdf.CreatePrimInLayer(edits, pick.GetPrimPath()), pick.name, Sdf.ValueTypeNames.FloatArray)
+    edits.SetTimeSample(a.path, F, Vt.FloatArray.FromNumpy(value))
+    edits.Save()
+    assert main(["bake", str(shot), str(out), *GRID, "--edits", edits.realPath]) == 0
+    assert main(["validate", str(out)]) == 0
+    st0, st1 = Usd.Stage.Open(str(baked / "orig.usdc")), Usd.Stage.Open(str(out))
+    for t in range(1, F):
+        for prim in Usd.PrimRange(st0.GetPrimAtPath("/LayeredGround")):
+            for attr in prim.GetAttributes():
+                x, y = attr.Get(t), st1.GetPrimAtPath(prim.GetPath()).GetAttribute(attr.GetName()).Get(t)
+                assert (x is None) == (y is None) and (x is None or np.array_equal(np.asarray(x), np.asarray(y))), \
+                    (str(attr.GetPath()), t)
+    got = np.asarray(st1.GetAttributeAtPath(pick).Get(F))
+    assert np.array_equal(got[:4], np.full(4, np.float32(128 / 255)))  # 0.5 as a bake stores it

@@ -90,7 +90,7 @@ class Rebake:
         frames = session.frames
         t = frames[min(self.first, len(frames) - 1)]
         self._gaps: dict = {}
-        writer.samples_written = trim_after(writer.layer, t, self._gaps)
+        writer.samples_written = trim_after(writer.layer, t, self._gaps, first=frames[0])
         if self.first == len(frames):  # no edit: OUT as it is
             run.next = run.saved = len(frames)
             return

@@ -240,15 +240,18 @@ def _plain(v):
     return str(v) if v is not None and not isinstance(v, (bool, int, float, str)) else v
 
 
-def trim_after(layer: Sdf.Layer, t: float, gaps: dict | None = None) -> int:
+def trim_after(layer: Sdf.Layer, t: float, gaps: dict | None = None, *, first: float | None = None) -> int:
     """Erase every tile sample after time ``t`` from a copy of a bake, as if it had been
     baked up to ``t``: an attribute left with no value goes, and a tile ``over`` left
     with nothing goes too (the writer makes them again when the tile changes).
-    Returns the tile samples left.
+    An attribute whose one sample left is at ``t`` (after ``first``, the first baked
+    frame) held the rest key of a change after ``t``: it goes too, so that a sample
+    the re-bake writes at ``t`` comes with its rest key before it. Returns the tile
+    samples left.
 
     gaps : filled with what :func:`keep_gaps` needs to give the frames before ``t``
-        back exactly: {attribute path: (last sample up to t, its value, the first
-        sample after t, its value)} of the vector arrays with frames in between.
+        back exactly: {attribute path: (last sample before t, its value, the sample
+        after it, its value)} of the interpolated attributes with frames in between.
     """
     holders = [C.GROUND_PATH]
     left = 0
@@ -264,28 +267,35 @@ def trim_after(layer: Sdf.Layer, t: float, gaps: dict | None = None) -> int:
                 if C.parse_layer_name(child.name) is not None:
                     holders.append(str(child.path))
                 elif C.parse_tile_name(child.name) is not None and C.parse_layer_name(spec.name) is not None:
-                    left += _trim_tile(layer, spec, child, t, gaps)
+                    left += _trim_tile(layer, spec, child, t, gaps, first)
     return left
 
 
-def _trim_tile(layer: Sdf.Layer, parent: Sdf.PrimSpec, tile: Sdf.PrimSpec, t: float, gaps: dict) -> int:
+#: The attribute types USD interpolates: a frame in a gap reads a blend of the samples around it.
+_INTERPOLATED = (Sdf.ValueTypeNames.FloatArray, Sdf.ValueTypeNames.Point3fArray,
+                 Sdf.ValueTypeNames.Normal3fArray, Sdf.ValueTypeNames.Float3Array)
+
+
+def _trim_tile(layer: Sdf.Layer, parent: Sdf.PrimSpec, tile: Sdf.PrimSpec, t: float, gaps: dict,
+               first: float | None) -> int:
     left = 0
     for attr in list(tile.attributes):
         times = layer.ListTimeSamplesForPath(attr.path)
         kept = [ts for ts in times if ts <= t]
-        left += len(kept)
-        if not times or times[-1] <= t:
-            continue
-        after = times[len(kept)]
-        if kept and kept[-1] < t - 1 and attr.typeName.type.pythonClass and \
-                attr.typeName in (Sdf.ValueTypeNames.Point3fArray, Sdf.ValueTypeNames.Normal3fArray,
-                                  Sdf.ValueTypeNames.Float3Array):
-            gaps[attr.path] = (kept[-1], layer.QueryTimeSample(attr.path, kept[-1]), after,
+        if kept == [t] and first is not None and t > first and len(times) > 1:
+            kept = []  # the rest key of a later change
+        before = [ts for ts in kept if ts < t]
+        if before and before[-1] < t - 1 and len(before) < len(times) and attr.typeName in _INTERPOLATED:
+            # frames before t in a gap: what they read depends on the sample after it
+            after = times[len(before)]
+            gaps[attr.path] = (before[-1], layer.QueryTimeSample(attr.path, before[-1]), after,
                                layer.QueryTimeSample(attr.path, after))
-        for ts in times:
-            if ts > t:
-                layer.EraseTimeSample(attr.path, ts)
-        if not layer.ListTimeSamplesForPath(attr.path) and not attr.HasDefaultValue():
+        left += len(kept)
+        if len(kept) == len(times):
+            continue
+        for ts in times[len(kept):]:
+            layer.EraseTimeSample(attr.path, ts)
+        if not kept and not attr.HasDefaultValue():
             tile.RemoveProperty(attr)
     if not tile.attributes and not tile.nameChildren:
         del parent.nameChildren[tile.name]
@@ -295,11 +305,12 @@ def _trim_tile(layer: Sdf.Layer, parent: Sdf.PrimSpec, tile: Sdf.PrimSpec, t: fl
 def keep_gaps(layer: Sdf.Layer, gaps: dict, t: float) -> int:
     """Give the frames before ``t`` back exactly as the bake read them.
 
-    USD interpolates a vector array between two equal samples to within a float32
-    ulp of their value, so a frame in a gap reads a value that depends on where
-    the next sample lies. Where the re-bake moved the sample after a gap that
-    holds frames before ``t`` (see :func:`trim_after`), those frames get samples
-    of the values they read in the bake. Returns the samples added.
+    A frame in a gap reads a blend of the samples around it (a vector array blends
+    two equal samples to within a float32 ulp of their value), so it depends on
+    the sample after the gap. Where the re-bake moved or changed the sample after
+    a gap that holds frames before ``t`` (see :func:`trim_after`: a held key at
+    ``t`` that an edit overwrote, a sample after ``t`` erased), those frames get
+    samples of the values they read in the bake. Returns the samples added.
     """
     from .interpolate import usd_lerp
 
@@ -307,7 +318,7 @@ def keep_gaps(layer: Sdf.Layer, gaps: dict, t: float) -> int:
     for path, (s, vs, after, va) in gaps.items():
         times = layer.ListTimeSamplesForPath(path)
         nxt = next((x for x in times if x > s), None)
-        if nxt == after and layer.QueryTimeSample(path, nxt) == va:
+        if nxt == after and np.array_equal(np.asarray(layer.QueryTimeSample(path, nxt)), np.asarray(va)):
             continue
         a, b = np.asarray(vs), np.asarray(va)
         f = s + 1
