@@ -73,6 +73,21 @@ class GroundState:
                 self._dirty[(k, r, c)].add(OPACITY)
         return n
 
+    def set_opacity(self, layer: int, window: tuple[int, int, int, int], values: np.ndarray) -> np.ndarray:
+        """An artist's edit (``usdlayer bake --edits``): set the faces of one
+        layer over a face window to ``values`` (uint8), restoring carved faces
+        as readily as carving. Returns the (nj, ni) mask of faces that changed."""
+        j0, j1, i0, i1 = window
+        view = self.opacity[layer, j0:j1, i0:i1]
+        diff = view != values
+        if diff.any():
+            view[diff] = np.asarray(values)[diff]
+            jj, ii = np.nonzero(diff)
+            t = self.grid.tile
+            for r, c in {(int(a), int(b)) for a, b in zip((jj + j0) // t, (ii + i0) // t)}:
+                self._dirty[(layer, r, c)].add(OPACITY)
+        return diff
+
     # -- normals ---------------------------------------------------------
     def _tile_vertex_range(self, r: int, c: int) -> tuple[int, int, int, int]:
         j0, j1, i0, i1 = self.grid.tile_faces(r, c)
@@ -123,6 +138,16 @@ class GroundState:
         self._store[n, :j1 - j0, :i1 - i0] = self.rest_normals[j0:j1, i0:i1]
         self._slots[key] = n
         return n
+
+    def load_normals(self, layer: int, r: int, c: int, normals: np.ndarray) -> None:
+        """Put back one tile's normals ((fh + 1), (fw + 1), 3) as a file holds them (a
+        re-bake reading OUT): no tile is marked dirty, and the seams are the file's."""
+        if (layer, r, c) not in self._slots and np.array_equal(normals, self.normals_tile(layer, r, c)):
+            return
+        slot = self._slots.get((layer, r, c))
+        if slot is None:
+            slot = self._new_slot((layer, r, c))
+        self._store[slot, :normals.shape[0], :normals.shape[1]] = normals
 
     def set_normals(self, layer: int, vj: np.ndarray, vi: np.ndarray, normals: np.ndarray) -> int:
         """Assign unit normals (N, 3) to vertices ``(vj, vi)`` of one layer (see :meth:`set_normals_many`)."""
