@@ -38,6 +38,10 @@ SHOTS = [
                                "grows from nothing where it started to its full height where it is"),
     ("hill_roll", 48, "y=0", "a height-field rest surface (hill.exr): the layers follow the hill, "
                              "and the ball's trench follows them over the crest"),
+    ("double_step", 40, "y=0", "refill: a ball presses a footprint and lifts out, a second presses "
+                               "beside it, and the mud it pushes up runs back into the first"),
+    ("sand_burrow", 72, "y=0", "settling in sand: the ball burrowed in, along and out; its tunnel's "
+                               "roof fell in behind it and the holes slumped to the angle of repose"),
     ("walk", 60, "top", "a skinned biped's walk across mud: a line of footprints, each foot "
                         "pressed in heel first and pushed off at the toe, with raised rims"),
 ]

@@ -114,6 +114,40 @@ def hill_roll():
     _save(st, ["/World/Ball"])
 
 
+def double_step():
+    """Refill on revisit (refill 0.6 on the ground): a ball presses a footprint and
+    lifts out; a second presses beside it, overlapping it, and the mud it pushes
+    up runs back into the first footprint."""
+    st = _stage("double_step", 40)
+    author_ground_params(st.GetPrimAtPath("/World/Ground"), {"refill": 0.6})
+    A.add_sphere(st, "/World/StepA", R * 0.8, [(1, (-0.15, 0.0, 0.6)), (8, (-0.15, 0.0, R * 0.35)),
+                                                (12, (-0.15, 0.0, R * 0.35)), (18, (-0.15, 0.0, 1.2))])
+    A.add_sphere(st, "/World/StepB", R * 0.8, [(1, (0.15, 0.0, 1.2)), (20, (0.15, 0.0, 0.6)),
+                                                (28, (0.15, 0.0, R * 0.35)), (32, (0.15, 0.0, R * 0.35)),
+                                                (40, (0.15, 0.0, 1.2))])
+    _save(st, ["/World/StepA", "/World/StepB"])
+
+
+def sand_burrow():
+    """Settling in sand (the sand preset: reposeAngle 34, settleRate 12): a ball
+    burrows in, along under the surface and out; the tunnel's roof drops behind
+    it and the entry hole slumps to the angle of repose."""
+    st = _stage("sand_burrow", 72)
+    author_ground_params(st.GetPrimAtPath("/World/Ground"), {"preset": "sand"})
+    pts = [(1, (-0.7, 0.0, 0.2)), (16, (-0.45, 0.0, -0.1)), (44, (0.35, 0.0, -0.1)), (56, (0.6, 0.0, 0.25))]
+    keys = []
+    for t in range(1, 73):
+        for (ta, a), (tb, b) in zip(pts, pts[1:]):
+            if ta <= t <= tb:
+                u = (t - ta) / (tb - ta)
+                keys.append((t, tuple(a[i] + (b[i] - a[i]) * u for i in range(3))))
+                break
+        else:
+            keys.append((t, (0.6, 0.0, 0.25 + 0.05 * (t - 56))))  # out, and away
+    A.add_sphere(st, "/World/Ball", R * 0.32, keys)
+    _save(st, ["/World/Ball"])
+
+
 def ball_surface():
     """Figs. 46-48: the ball rises from below, bulges the top, then breaks through."""
     st = _stage("ball_surface", 40)
@@ -449,7 +483,7 @@ def walk():
 
 def main() -> int:
     for fn in (ball_drop, ball_angle, ball_slide, rim_ramp, ball_surface, ball_tunnel, xing, walk, hill_roll,
-               ball_revisit):
+               ball_revisit, double_step, sand_burrow):
         fn()
         print(f"wrote samples/{fn.__name__}.usda")
     return 0

@@ -272,6 +272,13 @@ def check_invariants(out: Path, baker: Baker, case: Case) -> None:
     g, frames = baker.grid, baker.frames
     up = 2 if case.up == "Z" else 1
     cap = case.params["displacement_max"] * g.spacing
+    # Opacity rises only by refill and settling (contract v5), each counted in the report:
+    # per frame, the faces that turned opaque again are at most the cells they restored.
+    p = baker.params
+    moves = p.refill > 0 or (p.settle_rate > 0 and p.repose_angle < 90)
+    cell = g.face_area * g.spacing
+    allowed = {f.time: round((f.refilled_volume_new + f.settled_volume_new) / cell) for f in baker.report.frames}
+    rose = dict.fromkeys(frames, 0)
     for prim in stage.Traverse():
         if not (prim.IsA(UsdGeom.Mesh) and prim.GetPath().HasPrefix("/LayeredGround")):
             continue
@@ -291,8 +298,11 @@ def check_invariants(out: Path, baker: Baker, case: Case) -> None:
             assert holes.size == 0 or (holes[0] >= 0 and holes[-1] < nfaces)
             assert np.array_equal(holes, np.flatnonzero(op == 0)), f"{prim.GetPath()} holes != opacity 0 at {t}"
             if before_op is not None:
-                assert np.all(op <= before_op + 1e-7), f"{prim.GetPath()} uncarved at {t}"
-                assert set(before_holes.tolist()) <= set(holes.tolist())
+                if moves:
+                    rose[t] += int(np.count_nonzero(op > before_op + 1e-7))
+                else:
+                    assert np.all(op <= before_op + 1e-7), f"{prim.GetPath()} uncarved at {t}"
+                    assert set(before_holes.tolist()) <= set(holes.tolist())
             before_op, before_holes = op, holes
             pts = np.asarray(mesh.GetPointsAttr().Get(t), dtype=np.float64)
             ext = np.asarray(mesh.GetExtentAttr().Get(t), dtype=np.float64)
@@ -301,6 +311,8 @@ def check_invariants(out: Path, baker: Baker, case: Case) -> None:
             rise = world_points(mesh, t)[:, up] - rest
             assert np.all(rise >= -slack) and np.all(rise <= cap + slack), \
                 f"{prim.GetPath()} displacement {rise.min():g}..{rise.max():g} outside [0, {cap:g}] at {t}"
+    for t, n in rose.items():  # (a resumed run reports its own frames only)
+        assert t not in allowed or n <= allowed[t], f"{n} faces turned opaque again at {t}, but refill and settling restored {allowed[t]}"
     assert validate_file(out) == []
 
 
@@ -315,7 +327,7 @@ def bake(inp: Path, out: Path, case: Case, colliders: list[str], *, resume=False
             baker.request_stop(signal.SIGTERM)
 
     try:
-        baker.run(progress)
+        baker.report = baker.run(progress)
     except Interrupted:
         assert stop_after is not None
         return None

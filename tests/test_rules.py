@@ -242,11 +242,13 @@ def test_several_colliders_are_order_independent(tmp_path):
 
 @pytest.mark.parametrize("name", ["ball_drop", "ball_slide"])
 def test_conserve_mode_balances_mass_within_5_percent(baked, name):
-    """The sand preset as shipped: conserve mode, 10 % of the carved volume compacted."""
+    """The sand preset as shipped: conserve mode, 10 % of the carved volume compacted;
+    what a rise refilled into an old hole counts as displaced."""
     _, report = baked(name, preset="sand")
     target = 0.9 * report.carved_volume
     assert report.carved_volume > 0
-    assert abs(report.displaced_volume - target) / target < 0.05, (target, report.displaced_volume)
+    got = report.displaced_volume + sum(f.refilled_volume_new for f in report.frames)
+    assert abs(got - target) / target < 0.05, (target, got)
     _, mud = baked(name)
     assert mud.displaced_volume < 0.5 * mud.carved_volume, "without conserve mode the rim is the preset's own"
 

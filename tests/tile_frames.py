@@ -55,12 +55,13 @@ def unexpected_differences(old_path: str, new_path: str) -> list[str]:
         if m and m.group(1).startswith(C.REST_PATH) and m.group(4) in (C.TILE_TRANSLATE, "xformOpOrder") \
                 and line.endswith("only in B"):
             continue  # the rest tile's frame
-        if line.startswith(f"<{C.GROUND_PATH}.{C.param_attr('uvs')}>: attribute only in B"):
+        if any(line.startswith(f"<{C.GROUND_PATH}.{C.param_attr(n)}>: attribute only in B")
+               for n in ("uvs", "refill", "reposeAngle", "settleRate")):  # v4's, and v5's (off here)
             continue
         if line.startswith(f"<{C.GROUND_PATH}> customData differs"):
             da = dict(la.GetPrimAtPath(C.GROUND_PATH).customData[C.CUSTOM_DATA_KEY])
             db = dict(lb.GetPrimAtPath(C.GROUND_PATH).customData[C.CUSTOM_DATA_KEY])
-            if (da.pop(C.CONTRACT_VERSION_KEY), db.pop(C.CONTRACT_VERSION_KEY)) == (3, 4) and \
+            if (da.pop(C.CONTRACT_VERSION_KEY), db.pop(C.CONTRACT_VERSION_KEY)) in ((3, 4), (3, 5)) and \
                     describe_difference(da, db, rtol=0, atol=0) is None:
                 continue
         if m and m.group(4) in ("points", "extent") and (" default differs" in line or " at t=" in line):

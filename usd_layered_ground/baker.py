@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Callable
 
 from . import regions
-from .core import collision
+from .core import collision, settle
 from .core.contact import contact_displacement
 from .core.rule_params import RuleParams
 from .core.grid import Grid, face_centre_heights
@@ -174,6 +174,8 @@ class Baker:
         self.face_heights = face_centre_heights(rest)
         #: the top of the layer volume: a deforming collider's points below it are in the ground
         self.ceiling = self.rest.maximum() + 0.5 * g.spacing
+        #: timecodes per second: settling steps fall at fixed shot times (core.settle)
+        self.fps = float(self.scene.stage.GetTimeCodesPerSecond())
 
     def _rules_at(self, fi: int) -> RuleParams:
         """The rules' parameters at frame ``fi``, keyed ones resolved there."""
@@ -245,6 +247,7 @@ class Baker:
         run = session.run
         keyed = any(isinstance(v, Keyed) for v in vars(self.params).values())
         rp = self._rules_at(0)
+        cell = g.face_area * g.spacing
         rebake = self.rebake
         try:
             if rebake is not None:
@@ -266,16 +269,20 @@ class Baker:
                     before = rp if fi > run.next else self._rules_at(max(fi - 1, 0))
                     rp = self._rules_at(fi)
                     changed = not rp.same_as(before)
+                steps = settle.steps_between(self.frames[fi - 1] if fi else None, self.frames[fi],
+                                             rp.settle_rate, self.fps)
                 st = step(state, self.face_heights, motions, rp, run.locked,
                           ledger=run.ledger, previous=run.windows, ceiling=self.ceiling,
-                          rules_changed=changed)
+                          rules_changed=changed, settle_steps=steps, active=run.active)
                 run.windows = st.windows
                 if rebake is not None:  # the artist's edits at this frame are its state
                     rebake.apply(session, self.frames[fi])
                 fr = FrameReport(self.frames[fi], st.carved_faces_new,
                                  {m.posed.name: [ts for ts, _ in m.samples] for m in motions},
                                  st.carved_volume_new, cases=st.cases,
-                                 inside_queries=st.inside_queries)
+                                 inside_queries=st.inside_queries,
+                                 refilled_volume_new=st.refilled_cells * cell,
+                                 settled_volume_new=st.settled_cells * cell)
                 run.touched |= st.touched
                 run.carved_volume += st.carved_volume_new
                 run.carved_faces += st.carved_faces_new
@@ -362,8 +369,7 @@ class Baker:
         return ColliderMotion(cur, v, [(ts, cur if ts == t else src.pose(ts)) for ts in times], still,
                               before)
 
-    def _skip(self, run: RunState, src: scene_io.ColliderSource, t: float,
-              exc: ColliderFrameError) -> None:
+    def _skip(self, run: RunState, src: scene_io.ColliderSource, t: float, exc: ColliderFrameError) -> None:
         # The collider starts afresh at its next good frame: no velocity or
         # sub-steps across the bad ones.
         run.prev.pop(src.path, None)
@@ -387,7 +393,6 @@ class Baker:
             if src.path not in run.touched:
                 warnings.warn(f"collider <{src.path}> never touched the ground <{self.scene.ground.path}> "
                               f"over frames {span}; it leaves the ground untouched", stacklevel=2)
-
 
 
 def bake(request: BakeRequest, progress: ProgressFn | None = None) -> BakeReport:

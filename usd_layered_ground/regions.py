@@ -111,8 +111,14 @@ def _tiles_of(grid: Grid, win: tuple[int, int, int, int]) -> set[tuple[int, int]
     return {(r, c) for r in rows for c in cols}
 
 
-def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int) -> Plan:
-    """Group the colliders (sources with ``path`` and ``pose(t)``) and split them into n regions."""
+def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int, settle_reach: int = 0) -> Plan:
+    """Group the colliders (sources with ``path`` and ``pose(t)``) and split them into n regions.
+
+    settle_reach : faces settling reaches beyond a collider's rules window
+        (:func:`.core.settle.settle_reach`); with settling, the reach grows by
+        it and one face, and colliders whose tiles touch (not only share a
+        tile) are joined, since settling moves matter across a tile seam.
+    """
     reach: dict[str, set[tuple[int, int]]] = {}
     cost: dict[str, float] = {}
     for src in colliders:
@@ -130,7 +136,7 @@ def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int) -> Pla
                 lo1, hi1 = posed.ground_bounds
                 moved = float(np.max(np.abs(np.concatenate([lo1 - lo0, hi1 - hi0]))))
                 step = math.ceil(moved / min(grid.du, grid.dv)) if math.isfinite(moved) else 0
-            win = _reach(grid, posed, margin + 2 + step + 1)
+            win = _reach(grid, posed, margin + 2 + step + 1 + (settle_reach + 1 if settle_reach else 0))
             if win is not None:
                 tiles |= _tiles_of(grid, win)
                 area += (win[1] - win[0]) * (win[3] - win[2])
@@ -147,7 +153,10 @@ def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int) -> Pla
 
     owner: dict[tuple[int, int], str] = {}
     for p in sorted(reach):
-        for tile in sorted(reach[p]):
+        near = reach[p]
+        if settle_reach:  # tiles that touch count as shared
+            near = {(r + a, c + b) for r, c in near for a in (-1, 0, 1) for b in (-1, 0, 1)}
+        for tile in sorted(near):
             if tile in owner:
                 a, b = find(owner[tile]), find(p)
                 if a != b:
@@ -200,11 +209,12 @@ def _bisect(groups: list[Group], members: list[int], first: int, n: int, region_
 def region_colliders(bake_input, params, k: int, n: int) -> tuple[Plan, list]:
     """The split of a bake's input into n regions, and region k's colliders (sources)."""
     from .core.rule_params import RuleParams
+    from .core.settle import settle_reach
     from .params.keyed import at_time
 
     g = bake_input.grid
     rp = RuleParams.from_params(at_time(params, bake_input.frames[0]), g)  # the margin: ring count, filters
-    split = plan(g, bake_input.frames, bake_input.colliders, rp.margin, n)
+    split = plan(g, bake_input.frames, bake_input.colliders, rp.margin, n, settle_reach(g, rp))
     keep = set(split.colliders(k))
     return split, [c for c in bake_input.colliders if c.path in keep]
 

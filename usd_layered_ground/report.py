@@ -1,16 +1,24 @@
 """The ``--report`` JSON of a bake: its schema, written once, streamed frame by frame.
 
-Schema version 1::
+Schema version 2 (version 1 had no ``refilled_*`` and ``settled_*`` keys)::
 
     {"schema_version": 1,
      "output": "out.usdc", "colliders": ["/World/Ball"],
      "units": {"meters_per_unit": 0.01, "length": "cm", "volume": "cm³"},
      "grid": {"nu", "nv", "du", "dv", "layers", "spacing"},
-     "totals": {"frames", "carved_faces", "carved_volume", "displaced_volume", "samples_written"},
+     "totals": {"frames", "carved_faces", "carved_volume", "displaced_volume", "refilled_volume",
+                "settled_volume", "samples_written"},
      "seconds": {"posing", "skinning", "collision", "rules", "writing"},
      "frames": [{"time", "carved_faces_new", "carved_faces_total", "carved_volume_new",
-                 "carved_volume_total", "displaced_volume_total", "cases", "substeps",
-                 "inside_queries"}, ...]}
+                 "carved_volume_total", "displaced_volume_total", "refilled_volume_new",
+                 "settled_volume_new", "cases", "substeps", "inside_queries"}, ...]}
+
+``refilled_volume_new`` is carved volume a collider's rise refilled (``refill``),
+``settled_volume_new`` the volume settling moved from walls and roofs into holes
+(``settleRate``); settling moves matter without making or losing any. Per
+frame, the volume the ground holds (its opaque cells and the top layer's rise)
+changes by ``refilled_volume_new - carved_volume_new`` plus the change of
+``displaced_volume_total``.
 
 A region bake (``--region K/N``) writes its report beside its region file as
 well (:func:`region_report_path`), with ``"region": {"k", "n", "plan",
@@ -41,7 +49,7 @@ from .errors import UsageError, WriteError
 from .params.lengths import unit_names
 from .usdio.partial import lock_path, partial_path
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 def check_report_path(path: str, *, input: str | None, output: str) -> None:
     """Refuse, before any work, a report path that would replace the input,
@@ -90,6 +98,8 @@ def write_report(path: str, report: BakeReport, region: dict | None = None) -> N
         "totals": {"frames": len(report.frames), "carved_faces": report.carved_faces,
                    "carved_volume": report.carved_volume,
                    "displaced_volume": report.displaced_volume,
+                   "refilled_volume": sum(f.refilled_volume_new for f in report.frames),
+                   "settled_volume": sum(f.settled_volume_new for f in report.frames),
                    "samples_written": report.samples_written},
         "seconds": report.seconds,
     }
@@ -115,7 +125,9 @@ def _write(tmp: str, head: dict, report) -> None:
             fh.write(("," if n else "") + "\n  " + json.dumps(
                 {"time": f.time, "carved_faces_new": f.carved_faces_new, "carved_faces_total": int(faces),
                  "carved_volume_new": f.carved_volume_new, "carved_volume_total": volume_total,
-                 "displaced_volume_total": f.displaced_volume_total, "cases": f.cases,
+                 "displaced_volume_total": f.displaced_volume_total,
+                 "refilled_volume_new": f.refilled_volume_new, "settled_volume_new": f.settled_volume_new,
+                 "cases": f.cases,
                  "substeps": {k: len(v) for k, v in f.sample_times.items()},
                  "inside_queries": f.inside_queries}))
         fh.write("\n ]\n}\n")
@@ -159,7 +171,10 @@ def merge_reports(paths: list[Path], output: str) -> dict:
         volume_total += vol
         row = {"time": rows[0]["time"], "carved_faces_new": new, "carved_faces_total": int(faces),
                "carved_volume_new": vol, "carved_volume_total": volume_total,
-               "displaced_volume_total": sum(r["displaced_volume_total"] for r in rows)}
+               "displaced_volume_total": sum(r["displaced_volume_total"] for r in rows),
+               # whole cells, counted as the serial bake counts them
+               "refilled_volume_new": sum(round(r.get("refilled_volume_new", 0.0) / per_face) for r in rows) * per_face,
+               "settled_volume_new": sum(round(r.get("settled_volume_new", 0.0) / per_face) for r in rows) * per_face}
         for key in ("cases", "substeps", "inside_queries"):
             got = {c: v for r in rows for c, v in r[key].items()}
             row[key] = {c: got[c] for c in sorted(got, key=lambda c: rank.get(c, len(rank)))}
@@ -169,6 +184,8 @@ def merge_reports(paths: list[Path], output: str) -> dict:
             "units": first["units"], "grid": g,
             "totals": {"frames": len(frames), "carved_faces": int(faces), "carved_volume": volume_total,
                        "displaced_volume": frames[-1]["displaced_volume_total"] if frames else 0.0,
+                       "refilled_volume": sum(f["refilled_volume_new"] for f in frames),
+                       "settled_volume": sum(f["settled_volume_new"] for f in frames),
                        "samples_written": sum(h["totals"]["samples_written"] for h in heads)},
             "seconds": seconds, "frames": frames}
 

@@ -37,6 +37,9 @@ class RuleParams:
     downward_angle: float  #: degrees below the horizontal from which motion is downward
     compression: float  #: fraction of the carved volume compacted, not displaced
     conserve: bool  #: rescale each frame's rise so displaced volume follows carved volume
+    refill: float = 0.0  #: fraction of a rise next to an old hole that falls into it (core.settle)
+    repose_angle: float = 90.0  #: degrees: walls steeper than this slump (core.settle)
+    settle_rate: float = 0.0  #: settling steps per second of shot time (0: none)
 
     @classmethod
     def from_params(cls, p, grid: Grid) -> "RuleParams":
@@ -44,7 +47,9 @@ class RuleParams:
         (duck-typed: the core does not import it) on ``grid``."""
         return cls(np.asarray(p.ring_heights, float), np.asarray(p.filter_sizes, int),
                    p.displacement_scale, max_height(p.displacement_max, grid.spacing),
-                   p.ring_metric == "euclidean", p.blend, p.downward_angle, p.compression, p.conserve)
+                   p.ring_metric == "euclidean", p.blend, p.downward_angle, p.compression, p.conserve,
+                   float(getattr(p, "refill", 0.0)), float(getattr(p, "repose_angle", 90.0)),
+                   float(getattr(p, "settle_rate", 0.0)))
 
     @property
     def margin(self) -> int:

@@ -27,6 +27,7 @@ from .grid import vertices_of_faces
 from .motion import ColliderFrame, classify
 from .rim import apply_rim_normals
 from .rule_params import RuleParams
+from .settle import refill
 from .state import GroundState
 
 __all__ = ["CONSERVE_MAX_SCALE", "ColliderFrame", "RuleParams", "RuleStats", "apply_rules"]
@@ -50,6 +51,7 @@ class RuleStats:
 
     displaced_delta: float = 0.0  #: change of the volume above the rest surface, stage units^3
     cases: dict[str, str] = field(default_factory=dict)  #: collider -> motion case
+    refilled_cells: int = 0  #: carved cells the rise refilled (core.settle.refill)
 
 
 def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
@@ -96,6 +98,17 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
             new = _conserved(start, positions, owned, carved_pos, rp, area, ledger)
         else:
             new = _settle(start, raw, moving, carved_pos, 1.0, rp.max_height)
+        if rp.refill > 0:  # each collider's rise next to an old hole falls into it, in name order
+            hits = [h for cf in frames for h in cf.hits]
+            for name, pos, p in sorted(((n, pos, p) for (n, p), pos in zip(owned, positions)),
+                                       key=lambda x: x[0]):
+                j0, j1, i0, i1 = p.window
+                shape = (j1 - j0, i1 - i0)
+                got, n = refill(state, p.window, start[pos].reshape(shape), new[pos].reshape(shape), hits,
+                                rp.refill, locked, len(rp.ring_heights))
+                if n:  # (conserve mode: the ledger's displaced volume already holds the refill)
+                    new[pos] = got.ravel()
+                    stats.refilled_cells += n
         stats.displaced_delta = _volume(new, start, area)
         for pos, w in zip(positions, windows):
             j0, j1, i0, i1 = w

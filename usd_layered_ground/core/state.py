@@ -56,7 +56,8 @@ class GroundState:
         """Make the masked faces of layers ``k0, k0 + 1, ...`` over a window
         transparent; return how many were new. masks : (layers, nj, ni) bool.
 
-        Carving only grows: a carved face never turns opaque again.
+        Carving only carves; refill and settling (:meth:`set_cells`) and an
+        artist's edit (:meth:`set_opacity`) turn faces opaque again.
         """
         j0, j1, i0, i1 = window
         view = self.opacity[k0:k0 + len(masks), j0:j1, i0:i1]
@@ -87,6 +88,21 @@ class GroundState:
             for r, c in {(int(a), int(b)) for a, b in zip((jj + j0) // t, (ii + i0) // t)}:
                 self._dirty[(layer, r, c)].add(OPACITY)
         return diff
+
+    def set_cells(self, kk: np.ndarray, jj: np.ndarray, ii: np.ndarray, value: int) -> int:
+        """Set the opacity of cells ``(kk, jj, ii)`` (layer, face row, column) to ``value``;
+        return how many changed. Refill and settling turn carved cells opaque again."""
+        kk, jj, ii = (np.asarray(a, dtype=np.int64) for a in (kk, jj, ii))
+        diff = self.opacity[kk, jj, ii] != value
+        kk, jj, ii = kk[diff], jj[diff], ii[diff]
+        if len(kk):
+            self.opacity[kk, jj, ii] = value
+            g, t = self.grid, self.grid.tile
+            for key in np.unique((kk * g.tiles_v + jj // t) * g.tiles_u + ii // t).tolist():
+                kr, c = divmod(key, g.tiles_u)
+                k, r = divmod(kr, g.tiles_v)
+                self._dirty[(k, r, c)].add(OPACITY)
+        return int(len(kk))
 
     # -- normals ---------------------------------------------------------
     def _tile_vertex_range(self, r: int, c: int) -> tuple[int, int, int, int]:

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import collision, rules
+from . import collision, rules, settle
 from .collision import Posed
 from .contact import split_contacts
 from .motion import ColliderFrame, classify
@@ -92,6 +92,8 @@ class FrameStats:
     inside_queries: dict[str, int] = field(default_factory=dict)
     #: collider -> the vertex window its rules may reach at this frame
     windows: dict[str, tuple[int, int, int, int] | None] = field(default_factory=dict)
+    refilled_cells: int = 0  #: carved cells made opaque again by refill (core.settle)
+    settled_cells: int = 0  #: cells settling moved, each from a wall or roof into a hole
     seconds_collision: float = 0.0
     seconds_rules: float = 0.0
 
@@ -99,7 +101,8 @@ class FrameStats:
 def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMotion],
          rp: RuleParams, locked: np.ndarray, *, ledger: rules.Ledger,
          previous: dict[str, tuple[int, int, int, int] | None] | None = None,
-         ceiling: float = np.inf, rules_changed: bool = False) -> FrameStats:
+         ceiling: float = np.inf, rules_changed: bool = False, settle_steps: int = 0,
+         active: set | None = None) -> FrameStats:
     """Carve, then apply the rules, for one frame.
 
     face_heights : (nv, nu) rest height of each face centre (top layer)
@@ -113,6 +116,9 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
         collider's points below it are in the ground (:mod:`.contact`)
     rules_changed : the rules' parameters differ from the previous frame's (a
         keyed parameter): no collider is left out as still
+    settle_steps : settling steps due at this frame (:func:`.settle.steps_between`)
+    active : the tiles settling acts on (:func:`.settle.settle`), grown here
+        around every collider's window; updated in place
 
     A collider whose result is already in the state is left out, with no
     inside test: it is still (the same pose as at the previous frame, where it
@@ -127,11 +133,12 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     t0 = time.perf_counter()
     previous = previous or {}
     grow = rp.margin + 2  # the rings and the filter, and the rim's one ring beyond the carving
+    moves = rp.refill > 0 or settle.settles(rp)  # matter moves back: every collider is tested
     stats.windows = {m.posed.name: collision.vertex_window(g, m.posed, grow) for m in motions}
     frames = []
     for m in motions:
         name = m.posed.name
-        if m.still and not rp.conserve and not rules_changed and name in previous and all(
+        if m.still and not rp.conserve and not rules_changed and not moves and name in previous and all(
                 _apart(stats.windows[name], w) for other in stats.windows if other != name
                 for w in (stats.windows[other], previous.get(other))):
             stats.inside_queries[name] = 0
@@ -156,6 +163,16 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     t1 = time.perf_counter()
     st = rules.apply_rules(state, frames, rp, locked, ledger=ledger)
     stats.displaced_delta = st.displaced_delta
+    stats.refilled_cells = st.refilled_cells
+    if settle.settles(rp) and active is not None:
+        reach = settle.settle_reach(g, rp)
+        for w in stats.windows.values():
+            if w is not None:
+                rows, cols = g.tiles_of_vertices(max(w[0] - reach, 0), min(w[1] + reach, g.nv + 1),
+                                                 max(w[2] - reach, 0), min(w[3] + reach, g.nu + 1))
+                active.update((r, c) for r in rows for c in cols)
+        stats.settled_cells = settle.settle(state, settle_steps, active, [h for cf in frames for h in cf.hits],
+                                            rp, face_heights, locked)
     # A collider left out is still: its case is that of no motion.
     stats.cases = {m.posed.name: classify(m.velocity, g.cell, downward_angle=rp.downward_angle)
                    for m in motions if m.posed.name not in st.cases and not any(

@@ -180,6 +180,22 @@ SPECS: tuple[Spec, ...] = (
          "it displaced equals the volume it carved times (1 - compression) (thesis III.2.4); "
          "colliders apart from one another balance apart.",
          keyable=True),
+    Spec("refill", "layeredGround:refill", "float", 0.0,
+         "Fraction of the volume a collider pushes up next to an old hole that falls back into "
+         "it instead, refilling its faces from the bottom of the hole up (a second footprint "
+         "beside a first, a wheel across an old rut). 0 keeps every hole as carved.",
+         range=(0, 1)),
+    Spec("repose_angle", "layeredGround:reposeAngle", "float", 90.0,
+         "Angle of repose, degrees: a wall of the carved ground steeper than this slumps, one "
+         "face-layer cell at a time, into the hole beside it, and an unsupported tunnel roof "
+         "drops (settleRate sets how fast). 90 never slumps.",
+         range=(1, 90)),
+    Spec("settle_rate", "layeredGround:settleRate", "float", 0.0,
+         "Settling steps per second of shot time (the stage's timeCodesPerSecond): at each, every "
+         "wall steeper than reposeAngle moves one cell down into the hole and every tunnel roof "
+         "drops one layer. Steps fall at fixed times, so the result does not depend on the frame "
+         "rate. 0: no settling.",
+         range=(0, 1000)),
     Spec("max_substeps", "layeredGround:maxSubsteps", "int", 256,
          "Upper bound on the sub-frame samples taken for a collider that moves more than "
          "half a cell between frames.",
@@ -249,6 +265,9 @@ class Params:
     downward_angle: float = 45.0
     compression: float = 0.0
     conserve: bool = False
+    refill: float = 0.0
+    repose_angle: float = 90.0
+    settle_rate: float = 0.0
     max_substeps: int = 256
     save_every: int = 500
     save_mib: int = 96

@@ -53,6 +53,8 @@ class RunState:
     locked_saved: np.ndarray | None = None  #: ``locked`` as of the last checkpoint
     #: each collider's carved and displaced volumes (conserve mode's books)
     ledger: Ledger = field(default_factory=Ledger)
+    #: the tiles settling acts on (core.settle), in the state's window's tile indices
+    active: set = field(default_factory=set)
 
     def __post_init__(self):
         if self.locked_saved is None:
@@ -149,6 +151,7 @@ class Session:
     def checkpoint(self, warnings_so_far: list[str]) -> None:
         """Save the partial file with the resume record of every frame baked so far."""
         run, writer, state = self.run, self.writer, self.state
+        r0, c0 = state.grid.tile_origin
         disp = {(r, c): state.displacement_tile(r, c) for r, c in run.displaced_tiles}
         locked = {}
         changed = np.argwhere(run.locked != run.locked_saved)  # one pass per checkpoint, not per frame
@@ -168,6 +171,7 @@ class Session:
                   "settings": self.settings, "displaced": run.displaced, "carved_volume": run.carved_volume,
                   "ledger": {"carved": run.ledger.carved, "displaced": run.ledger.displaced},
                   "carved_faces": run.carved_faces, "prev": sorted(run.prev), "touched": sorted(run.touched),
+                  "settle_tiles": sorted([r + r0, c + c0] for r, c in run.active),
                   "skipped": run.skipped, "warnings": warnings_so_far,
                   "samples_written": writer.samples_written}
         writer.checkpoint(record, displacement=disp, locked=locked)
@@ -243,6 +247,8 @@ class Session:
         run.ledger = Ledger({p: float(v) for p, v in books.get("carved", {}).items()},
                             {p: float(v) for p, v in books.get("displaced", {}).items()})
         run.carved_faces = int(record["carved_faces"])
+        r0, c0 = state.grid.tile_origin
+        run.active = {(int(r) - r0, int(c) - c0) for r, c in record.get("settle_tiles", [])}
         run.touched = set(record["touched"])
         run.skipped = {p: list(v) for p, v in record["skipped"].items()}
         writer.samples_written = int(record["samples_written"])

@@ -45,6 +45,9 @@ class Rebake:
                                  else [conserve])):
             raise UsageError("--edits cannot continue a conserve-mode bake: each collider's mass "
                              "balance is not in OUT; bake again without --edits")
+        if params.settle_rate > 0 and params.repose_angle < 90:
+            raise UsageError("--edits cannot continue a settling bake (settleRate > 0): the tiles "
+                             "settling acts on are not in OUT; bake again without --edits")
         bake = contract.open_bake(output)
         why = f"@{output}@ is not this bake of @{bake_input.scene.path}@"
         rel = Path(os.path.relpath(os.path.abspath(bake_input.scene.path),

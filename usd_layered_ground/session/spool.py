@@ -22,6 +22,8 @@ class FrameReport:
     cases: dict[str, str] = field(default_factory=dict)  #: collider -> motion case
     #: collider -> inside tests run at this frame (0: still, its result already in the state)
     inside_queries: dict[str, int] = field(default_factory=dict)
+    refilled_volume_new: float = 0.0  #: carved volume refilled at this frame (core.settle), stage units^3
+    settled_volume_new: float = 0.0  #: volume settling moved into holes at this frame, stage units^3
 
 
 class _PReader(io.RawIOBase):

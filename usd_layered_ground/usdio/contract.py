@@ -49,9 +49,9 @@ from .interpolate import usd_lerp
 from .stage_files import open_layer
 
 #: Version of the output contract a bake writes (customData layeredGround:contractVersion).
-CONTRACT_VERSION = 4
+CONTRACT_VERSION = 5
 #: Contract versions :func:`open_bake` reads.
-READ_VERSIONS = (1, 2, 3, 4)
+READ_VERSIONS = (1, 2, 3, 4, 5)
 #: A v4 tile's frame: the translate of its rest tile, stage axes, the tile's corner at height 0.
 TILE_TRANSLATE = "xformOp:translate"
 
