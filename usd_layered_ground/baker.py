@@ -45,6 +45,7 @@ from .usdio.writer import Writer
 
 OUTPUT_SUFFIXES = (".usda", ".usdc", ".usd")
 
+
 @dataclass
 class BakeRequest:
     """What to bake: the files, the parameter sources and the flags."""
@@ -199,11 +200,8 @@ class Baker:
         return self._running
 
     def request_stop(self, signum: int = signal.SIGTERM) -> None:
-        """Ask a running bake to stop after its current frame, saving a checkpoint.
-
-        Safe to call from a signal handler. :meth:`run` then raises
-        :class:`Interrupted` (exit code 128 + ``signum``).
-        """
+        """Ask a running bake to stop after its current frame, saving a checkpoint. Safe to
+        call from a signal handler; :meth:`run` then raises :class:`Interrupted` (exit 128 + ``signum``)."""
         self._stop = signum
 
     @property
@@ -238,7 +236,8 @@ class Baker:
         g, state = self.grid, self.state
         report = BakeReport(self.request.output, g, colliders=[c.path for c in self.colliders],
                             meters_per_unit=self.scene.meters_per_unit)
-        writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames, surface=self.rest)
+        writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames, surface=self.rest,
+                        uvs=False if self.region_record else None)  # a region's UVs: the merge's
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
         if self.region_record is not None:

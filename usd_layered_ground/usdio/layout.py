@@ -40,7 +40,7 @@ class LayerStack:
     """The output layer of a bake and its fixed layout (no samples)."""
 
     def __init__(self, out: str, scene: Scene, grid: Grid, state: GroundState, params: Params,
-                 frames: list[float], surface=None):
+                 frames: list[float], surface=None, uvs: bool | None = None):
         self.out = Path(out)
         self.partial = partial_path(self.out)
         self.scene = scene
@@ -60,7 +60,8 @@ class LayerStack:
                       POINTS: np.full(shape, -np.inf)}
         #: the rest tiles: tile frames, rest values, shared arrays (contract v4)
         #: (``surface``: the rest surface of the tiles outside the state's window, a .rest.RestSurface)
-        self.rest = RestTiles(grid, state, self._R, params.uvs, surface)
+        #: (``uvs``: whether the layout holds UVs; a region file's leaves them to the merge)
+        self.rest = RestTiles(grid, state, self._R, params.uvs if uvs is None else uvs, surface)
         self._layer_specs: list[Sdf.PrimSpec] = []
         self.samples_written = 0
         self.unsaved_bytes = 0  #: sample bytes authored since the last save

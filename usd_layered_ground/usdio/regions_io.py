@@ -21,6 +21,7 @@ from pxr import Sdf, Tf
 
 from ..errors import UsageError, WriteError, tf_reason
 from . import contract as C
+from .rest_tiles import define_st
 from .stage_files import open_layer, open_stage
 
 _REGION_NAME = re.compile(r"^(?P<stem>.+)\.region(?P<k>\d+)of(?P<n>\d+)(?P<suffix>\.[^.]+)$")
@@ -125,6 +126,9 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
                 Sdf.CreatePrimInLayer(out, tile)
                 if not Sdf.CopySpec(layer, tile, out, tile):
                     raise WriteError(f"cannot copy <{tile}> from @{p}@ into @{partial}@")
+        uvs = out.GetAttributeAtPath(f"{C.GROUND_PATH}.{C.param_attr('uvs')}")
+        if uvs is not None and uvs.default:  # region files leave the ground-wide UVs to the merge
+            define_st(out, bake.grid)
         prim = out.GetPrimAtPath(C.GROUND_PATH)
         data = dict(prim.customData)
         inner = dict(data.get(C.CUSTOM_DATA_KEY, {}))

@@ -205,3 +205,21 @@ class RestTiles:
                 if not flat:
                     for name, value in zip((tokens.POINTS, tokens.EXTENT, tokens.NORMALS), self.rest_values(r, c)):
                         layer.GetAttributeAtPath(f"{path}.{name}").default = value
+
+
+def define_st(layer: Sdf.Layer, grid: Grid) -> None:
+    """Author every rest tile's ground-wide UVs, as a bake with ``uvs`` on does: the
+    merge of a split bake, whose region files leave them to it (each region would
+    otherwise hold the whole ground's UVs in memory)."""
+    tiles = RestTiles(grid, None, np.eye(3), True)
+    with Sdf.ChangeBlock():
+        for r in range(grid.tiles_v):
+            for c in range(grid.tiles_u):
+                prim = layer.GetPrimAtPath(C.rest_tile_path(r, c))
+                a = prim.attributes.get(tokens.ST) if prim else None
+                if prim is None:
+                    continue
+                if a is None:
+                    a = Sdf.AttributeSpec(prim, tokens.ST, T.TexCoord2fArray, Sdf.VariabilityVarying)
+                    a.SetInfo("interpolation", UsdGeom.Tokens.vertex)
+                a.default = Vt.Vec2fArray.FromNumpy(tiles.st(r, c))
