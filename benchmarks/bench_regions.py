@@ -51,6 +51,12 @@ def _peak(stderr: str) -> float:
     return int(stderr.strip().splitlines()[-1].split()[1]) / 1024
 
 
+def _same(a: Path, b: Path) -> None:
+    res = subprocess.run(_cmd("diff", str(a), str(b), "--rtol", "0", "--atol", "0"), capture_output=True, text=True)
+    if res.returncode:
+        raise SystemExit(f"{b.name} differs from the serial bake: {res.stdout.strip()[:300]} {res.stderr.strip()[-300:]}")
+
+
 def _run(*args: str) -> float:
     """Run usdlayer; its peak memory in MiB."""
     res = subprocess.run(_cmd(*args), capture_output=True, text=True)
@@ -68,8 +74,6 @@ def main() -> int:
     if args.big:
         return big()
     import workloads
-
-    from usd_layered_ground.diff import diff_files
 
     times: dict[str, list[float]] = {"serial": [], "2 regions": [], "2 regions + merge": [], "merge": [],
                                      "--workers 2": []}
@@ -101,10 +105,8 @@ def main() -> int:
             t0 = time.perf_counter()
             _run("bake", str(inp), str(d / "dask.usdc"), "--workers", "2", "--regions", "2", *FLAGS)
             times["--workers 2"].append(time.perf_counter() - t0)
-            for other in ("split.usdc", "dask.usdc"):
-                diff = diff_files(str(d / "serial.usdc"), str(d / other), rtol=0, atol=0)
-                if diff.count:
-                    raise SystemExit(f"{other} differs from the serial bake: {diff.lines[0]}")
+            for other in ("split.usdc", "dask.usdc"):  # in a process of its own: this one stays small,
+                _same(d / "serial.usdc", d / other)   # so the bakes it forks start small (ru_maxrss)
     med = {k: statistics.median(v) for k, v in times.items()}
     peak = {k: max(v) for k, v in peaks.items()}
     out = {"rounds": args.rounds, "frames": args.frames, "seconds": times, "median_s": med,
@@ -132,8 +134,6 @@ def big() -> int:
     """4096 x 4096 faces, 32 layers, 16 colliders, 96 frames: serial, then 8 regions one by one, merged."""
     import workloads
 
-    from usd_layered_ground.diff import diff_files
-
     n = 8
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
@@ -150,9 +150,7 @@ def big() -> int:
         t0 = time.perf_counter()
         merge_peak = _run("merge", str(d / "split.usdc"), "--overwrite", "-q")
         merge = time.perf_counter() - t0
-        diff = diff_files(str(d / "serial.usdc"), str(d / "split.usdc"), rtol=0, atol=0)
-        if diff.count:
-            raise SystemExit(f"the merged bake differs from the serial one: {diff.lines[0]}")
+        _same(d / "serial.usdc", d / "split.usdc")
     out = {"serial_s": serial, "serial_peak_mib": serial_peak, "region_s": region_s,
            "region_peak_mib": region_peak, "merge_s": merge, "merge_peak_mib": merge_peak,
            "worst_region_peak_over_serial": max(region_peak) / serial_peak,
