@@ -263,3 +263,15 @@ def test_length_zero_is_auto_and_units_convert(tmp_path):
     assert p.cell == pytest.approx(1 / 20) and p.spacing == p.cell
     p = _params(inp, tmp_path, above=[("flag --spacing", {"spacing": "2cm"})])
     assert p.spacing == pytest.approx(0.02)
+
+
+def test_a_bad_value_is_refused_even_where_a_stronger_source_outranks_it():
+    """A parameter file's typo is an error, not a silently hidden value, even when the
+    stage's authored attribute (which ranks above the file) sets that parameter."""
+    from usd_layered_ground.errors import ParameterError
+    from usd_layered_ground.params.sources import merge
+
+    with pytest.raises(ParameterError, match=r"layers .* from parameter file @p.toml@ = 'lots': must be a whole number"):
+        merge(("parameter file @p.toml@", {"layers": "lots"}), ("attribute </World/Ground>.layeredGround:layerCount",
+                                                                {"layers": 8}))
+    assert merge(("parameter file @p.toml@", {"layers": 4}), ("flag --layers", {"layers": 8})).layers == 8

@@ -254,7 +254,7 @@ class Baker:
                 report.edits = rebake.edits
             else:
                 report.warnings = session.start(self.request.resume, self.request.restart)
-            report.resumed_at = run.next
+            report.resumed_at = run.saved_from = run.next
             for fi in range(run.next, len(self.frames)):
                 if self._stop is not None:  # a stop request: save what is done, then stop
                     if run.next > run.saved:
@@ -388,7 +388,8 @@ class Baker:
                               f"to {last:g}, where its data is not usable (--skip-bad-frames)",
                               stacklevel=2)
         span = f"{self.frames[0]:g}:{self.frames[-1]:g}"
-        for src in self.colliders:
+        # (a re-bake from an edit knows the colliders' touches of its own frames only)
+        for src in self.colliders if self.rebake is None or run.saved_from == 0 else []:
             if src.path not in run.touched:
                 warnings.warn(f"collider <{src.path}> never touched the ground <{self.scene.ground.path}> "
                               f"over frames {span}; it leaves the ground untouched", stacklevel=2)

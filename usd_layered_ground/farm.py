@@ -56,7 +56,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
         raise UsageError("--workers and --scheduler need dask.distributed (pip install 'dask[distributed]')") from None
     out = Path(request.output)
     if out.exists() and not request.overwrite:
-        raise UsageError(f"@{out}@ exists; use --overwrite to replace it")
+        raise UsageError(f"output @{out}@ exists; pass --overwrite (overwrite=True from Python) to replace it")
     fields = {f.name: getattr(request, f.name) for f in dataclasses.fields(request)}
     cluster = None
     if scheduler is None:

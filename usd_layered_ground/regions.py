@@ -250,6 +250,6 @@ def merge(output: str | os.PathLike, n: int | None = None, *, overwrite: bool = 
         raise UsageError(f"cannot merge @{output}@: region file(s) {names} of the {n}-region split "
                          f"are missing (unfinished: bake them with --region K/{n})")
     if output.exists() and not overwrite:
-        raise UsageError(f"@{output}@ exists; use --overwrite to replace it")
+        raise UsageError(f"output @{output}@ exists; pass --overwrite (overwrite=True from Python) to replace it")
     regions_io.merge_files(output, paths, n)
     return paths

@@ -185,7 +185,7 @@ def run(a: argparse.Namespace) -> int:
     if not a.quiet:
         console.say(f"usdlayer: ground <{baker.scene.ground.path}>: {g.nu} x {g.nv} faces of "
                     f"{g.du:.4g} x {g.dv:.4g}, {g.layers} layers {g.spacing:.4g} apart; colliders: "
-                    f"{', '.join(f'<{c.path}>' for c in baker.colliders)}; frames "
+                    f"{', '.join(f'<{c.path}>' for c in baker.colliders) or _no_group(a.region)}; frames "
                     f"{baker.frames[0]:g}:{baker.frames[-1]:g}")
     console.start(len(baker.frames))
     try:
@@ -222,6 +222,12 @@ def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
         a.console.say(f"usdlayer: wrote @{a.output}@ from {n} regions on Dask: {carved} faces "
                       f"carved, {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+def _no_group(region) -> str:
+    k, n = region or (1, 1)
+    return (f"none (region {k} of {n} holds no collider group: it merges to nothing; colliders that "
+            f"meet bake in one region, so a split pays off for crowds)")
 
 
 def summary(output: str, report: BakeReport, frames: list[float]) -> str:

@@ -143,6 +143,21 @@ def _check_value(p: Params, spec: Spec, v: Any) -> None:
         _fail(p, spec.name, f"must be {spec.range[0]:g} to {spec.range[1]:g}")
 
 
+def check_source(origin: str, values: dict) -> None:
+    """Check each value of one source on its own (its type and range), so a bad
+    value is refused even where a stronger source outranks it."""
+    for key, v in values.items():
+        spec = SPEC_BY_NAME.get(key)
+        if spec is None or v is None or isinstance(v, Keyed):
+            continue  # (keyed values come from the stage, checked where they count)
+        from .specs import Params
+
+        scratch = Params()
+        scratch.origin = {key: origin}
+        setattr(scratch, key, v)
+        _check_value(scratch, spec, v)
+
+
 def validate(p: Params) -> None:
     """Check every value; raise :class:`ParameterError` naming the first bad one,
     where it came from, and what is allowed.

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ParameterError
-from .check import validate, where
+from .check import check_source, validate, where
 from .lengths import parse_length
 from .specs import ALIASES, SPEC_BY_NAME, SPECS, Params, Source
 
@@ -91,6 +91,8 @@ def merge(*sources: Source) -> Params:
     (:data:`ALIASES`).
     """
     sources = tuple((origin, _check_keys(values, origin)) for origin, values in sources)
+    for origin, values in sources:
+        check_source(origin, values)
     preset = "mud"
     preset_origin = "default"
     for origin, values in sources:

@@ -55,6 +55,7 @@ class RunState:
     ledger: Ledger = field(default_factory=Ledger)
     #: the tiles settling acts on (core.settle), in the state's window's tile indices
     active: set = field(default_factory=set)
+    saved_from: int = 0  #: the first frame this run bakes
 
     def __post_init__(self):
         if self.locked_saved is None:
