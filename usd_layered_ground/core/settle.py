@@ -180,6 +180,18 @@ def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: li
     for r, c in tiles:
         a0, a1, b0, b1 = g.tile_faces(r, c)
         active[a0 - j0:a1 - j0, b0 - i0:b1 - i0] = True
+    # Only columns with a carved cell take part (a cell moves only into a hole, and only
+    # a column beside one gives), and each step reaches one column further: the steps
+    # run over the rectangle around them, grown by the steps, alone.
+    live = (state.opacity[:, j0:j1, i0:i1] == 0).any(axis=0)
+    if not live.any():
+        return 0
+    rows, cols = np.flatnonzero(live.any(axis=1)), np.flatnonzero(live.any(axis=0))
+    grow = steps + 1
+    a0, a1 = max(int(rows[0]) - grow, 0), min(int(rows[-1]) + 1 + grow, j1 - j0)
+    b0, b1 = max(int(cols[0]) - grow, 0), min(int(cols[-1]) + 1 + grow, i1 - i0)
+    active = active[a0:a1, b0:b1]
+    j0, j1, i0, i1 = j0 + a0, j0 + a1, i0 + b0, i0 + b1
     occ = occupied_top(hits, (j0, j1, i0, i1), g.layers)
     base = face_heights[j0:j1, i0:i1]
     thr = math.tan(math.radians(rp.repose_angle)) * g.cell
