@@ -44,10 +44,13 @@ import json
 import os
 from pathlib import Path
 
-from .baker import BakeReport
+from typing import TYPE_CHECKING
 from .errors import UsageError, WriteError
 from .params.lengths import unit_names
 from .usdio.partial import lock_path, partial_path
+
+if TYPE_CHECKING:
+    from .baker import BakeReport
 
 SCHEMA_VERSION = 2
 

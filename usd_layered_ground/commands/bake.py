@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import TYPE_CHECKING
 
-from .. import farm, regions
-from ..baker import Baker, BakeReport, BakeRequest
 from ..errors import UsageError
 from ..usdio.colliders import PURPOSE_RULES
 from ..params import SPECS, ParamSources, load_params_file, preset_names
 from . import args
 from .console import LOG_EVERY
 from ..params.lengths import unit_names
-from ..report import check_report_path, write_region_report, write_report
-from ..session.rebake import note as rebake_note
+
+if TYPE_CHECKING:
+    from ..baker import BakeReport, BakeRequest
+
+# The bake's own modules are imported when it runs: every other subcommand
+# (merge, info, diff, ...) builds this parser too, and starts faster without them.
 
 EPILOG_BAKE = """\
 examples:
@@ -148,12 +151,19 @@ def add_parser(sub) -> None:
 
 def _region(text: str) -> tuple[int, int]:
     try:
+        from .. import regions
+
         return regions.parse_region(text)
     except UsageError as exc:
         raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[-1]) from None
 
 
 def run(a: argparse.Namespace) -> int:
+    from .. import regions
+    from ..baker import Baker, BakeRequest
+    from ..report import check_report_path, write_region_report, write_report
+    from ..session.rebake import note as rebake_note
+
     # The stage's own attributes go between the parameter file and the flags;
     # the bake merges them once it has found the ground prim.
     below = []
@@ -209,6 +219,8 @@ def run(a: argparse.Namespace) -> int:
 
 
 def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
+    from .. import farm
+
     if a.workers is not None and a.workers < 1:
         raise UsageError(f"--workers {a.workers}: give at least 1")
     n = a.regions if a.regions is not None else farm.default_regions(a.workers)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..init_stage import init_stage
 from . import args
 from ..params import ParamSources, load_params_file, preset_names
 
@@ -49,6 +48,8 @@ def add_parser(sub) -> None:
 def run(a: argparse.Namespace) -> int:
     below = [(f"parameter file @{a.params}@", load_params_file(a.params))] if a.params else []
     above = [("flag --preset", {"preset": a.preset})] if a.preset else []
+    from ..init_stage import init_stage
+
     result = init_stage(a.input, a.output, ParamSources(below, above), ground=a.ground,
                         overwrite=a.overwrite, frames=a.frames)
     colliders = ", ".join(f"<{c}>" for c in result.colliders) or "none"

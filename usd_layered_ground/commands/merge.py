@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from .. import farm
-from ..report import check_report_path
 
 
 def add_parser(sub) -> None:
@@ -34,6 +32,9 @@ def add_parser(sub) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
+    from .. import farm
+    from ..report import check_report_path
+
     if a.report:
         check_report_path(a.report, input=None, output=a.output)
     used = farm.merge_with_report(a.output, a.regions, overwrite=a.overwrite, report=a.report, keep=a.keep)
