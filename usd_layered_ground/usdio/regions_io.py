@@ -24,6 +24,10 @@ from . import contract as C
 from .rest_tiles import define_st
 from .stage_files import open_layer, open_stage
 
+#: A crate merge saves (appends) once the region files it copied since its last
+#: save hold this many bytes, so its memory stays bounded whatever the ground.
+MERGE_SAVE_BYTES = 256 * 2**20
+
 _REGION_NAME = re.compile(r"^(?P<stem>.+)\.region(?P<k>\d+)of(?P<n>\d+)(?P<suffix>\.[^.]+)$")
 
 
@@ -72,23 +76,36 @@ def _changed_tiles(layer: Sdf.Layer, bake: C.Bake) -> list[str]:
 
 
 def merge_files(output: Path, paths: list[Path], n: int) -> None:
-    """Merge region files ``paths`` (regions 1..n, in order) into ``output``."""
+    """Merge region files ``paths`` (regions 1..n, in order) into ``output``.
+
+    Each region file is released once its tiles are copied, and a crate
+    output is saved (appended) whenever :data:`MERGE_SAVE_BYTES` of region
+    files were copied since the last save, so the samples the merge holds in
+    memory stay bounded whatever the ground.
+    """
     from ..session.checkpoint import input_fingerprint
 
-    layers, records = [], []
+    records, tiles, versions, layers = [], [], [], []
+    base_info = None
     for k, p in enumerate(paths, start=1):
         layer = open_layer(str(p))
+        layers.append(layer if k > 1 else None)
         record = region_record(layer, p)
         if (record.get("k"), record.get("n")) != (k, n):
             raise UsageError(f"@{p}@ records region {record.get('k')} of {record.get('n')}, not {k} of {n}")
-        layers.append(layer)
+        bake = C.read_bake(layer, str(p))
         records.append(record)
+        versions.append(bake.version)
+        tiles.append(_changed_tiles(layer, bake))
+        if k == 1:
+            base_info = (list(layer.subLayerPaths), bake)
+        del layer
     for p, r in zip(paths[1:], records[1:]):
         if any(r.get(key) != records[0].get(key) for key in ("plan", "fingerprint", "settings")):
             raise UsageError(f"@{p}@ is of another split or another bake than @{paths[0]}@ (its plan, "
                              f"input or parameters differ): bake every region again with the same input and parameters")
-    base = layers[0]
-    inp = paths[0].parent / base.subLayerPaths[0] if base.subLayerPaths else None
+    sublayers, bake = base_info
+    inp = paths[0].parent / sublayers[0] if sublayers else None
     if inp is None or not inp.exists():
         raise UsageError(f"cannot merge @{output}@: the input @{inp}@ its regions sublayer is missing")
     with Tf.DiagnosticTrap() as trap:
@@ -97,11 +114,17 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
     if now != records[0].get("fingerprint"):
         raise UsageError(f"the region files of @{output}@ are stale: the input they sublayer changed "
                          f"since they were baked; bake every region again")
-    bake = C.read_bake(base, str(paths[0]))
-    for p, layer in zip(paths[1:], layers[1:]):  # tile frames differ between contract versions (v4)
-        if (v := C.read_bake(layer, str(p)).version) != bake.version:
+    for p, v in zip(paths[1:], versions[1:]):  # tile frames differ between contract versions (v4)
+        if v != bake.version:
             raise UsageError(f"@{p}@ is a bake of contract v{v}, @{paths[0]}@ of v{bake.version}: bake every "
                              f"region again with one usdlayer")
+    owner: dict[str, Path] = {}
+    for p, got in zip(paths, tiles):
+        for tile in got:
+            if tile in owner:
+                raise UsageError(f"regions @{owner[tile].name}@ and @{p.name}@ both change <{tile}>: "
+                                 f"they are not of one split")
+            owner[tile] = p
     partial = output.with_name(f"{output.stem}.partial{output.suffix}")
     try:
         if os.path.lexists(partial):
@@ -116,16 +139,20 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
             out.Reload(force=True)
         if out is None:
             raise WriteError(f"cannot open @{partial}@")
-        owner = {t: paths[0] for t in _changed_tiles(base, bake)}
-        for p, layer in zip(paths[1:], layers[1:]):
-            for tile in _changed_tiles(layer, C.read_bake(layer, str(p))):
-                if tile in owner:
-                    raise UsageError(f"regions @{owner[tile].name}@ and @{p.name}@ both change <{tile}>: "
-                                     f"they are not of one split")
-                owner[tile] = p
+        crate = output.suffix.lower() in (".usdc", ".usd")
+        unsaved = 0
+        for i, (p, got) in enumerate(zip(paths[1:], tiles[1:]), start=1):
+            layer, layers[i] = layers[i], None  # released once copied: its samples with it
+            for tile in got:
                 Sdf.CreatePrimInLayer(out, tile)
                 if not Sdf.CopySpec(layer, tile, out, tile):
                     raise WriteError(f"cannot copy <{tile}> from @{p}@ into @{partial}@")
+            del layer
+            unsaved += p.stat().st_size
+            if crate and unsaved >= MERGE_SAVE_BYTES:  # appended: those samples leave memory
+                if not out.Save():
+                    raise WriteError(f"cannot save @{partial}@")
+                unsaved = 0
         uvs = out.GetAttributeAtPath(f"{C.GROUND_PATH}.{C.param_attr('uvs')}")
         if uvs is not None and uvs.default:  # region files leave the ground-wide UVs to the merge
             define_st(out, bake.grid)
