@@ -29,7 +29,11 @@ every settling step
   is computed;
 - drops every unsupported tunnel roof by one layer: in a column with no
   collider in it, the top cell of its first opaque run is carved and the cell
-  under that run is restored.
+  under that run is restored;
+- flattens every rim steeper than the angle: between neighbouring top-layer
+  vertices on opaque faces, half the excess height moves from the higher to
+  the lower (never below rest), so the displacement's sum, the rim's volume,
+  is kept.
 
 Settling moves matter and never makes or loses any: a step moves as many
 cells in as out. It acts only on *active* tiles: those within
@@ -49,6 +53,7 @@ from scipy import ndimage
 
 from .collision import LayerHit
 from .grid import Grid, vertices_of_faces
+from .displacement import top_normals
 from .state import OPAQUE, GroundState
 
 
@@ -184,6 +189,8 @@ def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: li
     # a column beside one gives), and each step reaches one column further: the steps
     # run over the rectangle around them, grown by the steps, alone.
     live = (state.opacity[:, j0:j1, i0:i1] == 0).any(axis=0)
+    raised = state.displacement[j0:j1 + 1, i0:i1 + 1] > 0
+    live |= raised[:-1, :-1] | raised[1:, :-1] | raised[:-1, 1:] | raised[1:, 1:]  # a rim flattens too
     if not live.any():
         return 0
     rows, cols = np.flatnonzero(live.any(axis=1)), np.flatnonzero(live.any(axis=0))
@@ -201,7 +208,53 @@ def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: li
             for parity in (0, 1):
                 moved += _slump(state, (j0, j1, i0, i1), active, occ, base, thr, axis, parity, locked)
         moved += _drop_roofs(state, (j0, j1, i0, i1), active, occ, locked)
+        flat = False
+        for axis in (1, 0):
+            for parity in (0, 1):
+                flat |= _flatten(state, (j0, j1, i0, i1), active, thr, axis, parity)
+        if flat:
+            top_normals(state, (j0, j1 + 1, i0, i1 + 1), locked)
     return moved
+
+
+def _flatten(state, win, active, thr, axis, parity) -> bool:
+    """One pass of rim flattening: between neighbouring top-layer vertices, both on
+    opaque faces only, whose heights differ by more than the angle allows, half the
+    excess of displacement moves from the higher to the lower (never below rest), so
+    the sum of displacement, the rim's volume, stays what it was."""
+    g = state.grid
+    j0, j1, i0, i1 = win
+    fa = active & (state.opacity[0, j0:j1, i0:i1] != 0)
+    # a vertex takes part when every face around it in the window is active and opaque
+    ok = np.ones((j1 - j0 + 1, i1 - i0 + 1), dtype=bool)
+    ok[:-1, :-1] &= fa
+    ok[1:, :-1] &= fa
+    ok[:-1, 1:] &= fa
+    ok[1:, 1:] &= fa
+    disp = state.displacement[j0:j1 + 1, i0:i1 + 1]
+    h = state.rest[j0:j1 + 1, i0:i1 + 1] + disp
+    n = h.shape[axis]
+    first = ((g.i_off + i0) if axis == 1 else (g.j_off + j0)) % 2
+    start = (parity - first) % 2
+    a = [slice(None)] * 2
+    b = [slice(None)] * 2
+    a[axis] = slice(start, n - 1, 2)
+    b[axis] = slice(start + 1, n, 2)
+    a, b = tuple(a), tuple(b)
+    diff = h[a] - h[b]
+    step = g.du if axis == 1 else g.dv
+    limit = thr * step / g.cell  # the angle's rise over one edge
+    pair = ok[a] & ok[b] & (np.abs(diff) > limit)
+    if not pair.any():
+        return False
+    move = np.where(pair, 0.5 * (np.abs(diff) - limit), 0.0)
+    move = np.where(diff > 0, np.minimum(move, disp[a]), np.minimum(move, disp[b]))
+    new = disp.copy()
+    give = np.where(diff > 0, move, -move)  # from a to b where a is higher
+    new[a] -= give
+    new[b] += give
+    return state.set_displacement((j0, j1 + 1, i0, i1 + 1), np.maximum(new, 0.0)) > 0
+
 
 
 def _slump(state, win, active, occ, base, thr, axis, parity, locked) -> int:
