@@ -76,7 +76,7 @@ def main() -> int:
     import workloads
 
     times: dict[str, list[float]] = {"serial": [], "2 regions": [], "2 regions + merge": [], "merge": [],
-                                     "--workers 2": []}
+                                     "--workers 2": [], "--workers 2: regions": []}
     peaks: dict[str, list[float]] = {"serial": [], "region 1": [], "region 2": [], "merge": []}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
@@ -103,8 +103,13 @@ def main() -> int:
             times["merge"].append(t2 - t1)
 
             t0 = time.perf_counter()
-            _run("bake", str(inp), str(d / "dask.usdc"), "--workers", "2", "--regions", "2", *FLAGS)
+            res = subprocess.run(_cmd("bake", str(inp), str(d / "dask.usdc"), "--workers", "2", "--regions", "2",
+                                      *[f for f in FLAGS if f != "-qq"], "-q"), capture_output=True, text=True)
+            if res.returncode:
+                raise SystemExit(f"--workers 2 failed: {res.stderr.strip()[-400:]}")
             times["--workers 2"].append(time.perf_counter() - t0)
+            line = next(ln for ln in res.stderr.splitlines() if "regions on Dask" in ln)
+            times["--workers 2: regions"].append(float(line.split("regions ")[-1].split(" s")[0]))
             for other in ("split.usdc", "dask.usdc"):  # in a process of its own: this one stays small,
                 _same(d / "serial.usdc", d / other)   # so the bakes it forks start small (ru_maxrss)
     med = {k: statistics.median(v) for k, v in times.items()}
@@ -114,13 +119,15 @@ def main() -> int:
            "speedup_2_regions_alone": med["serial"] / med["2 regions"],
            "speedup_2_regions": med["serial"] / med["2 regions + merge"],
            "speedup_workers_2": med["serial"] / med["--workers 2"],
+           "speedup_workers_2_regions": med["serial"] / med["--workers 2: regions"],
            "merge_over_serial": med["merge"] / med["serial"], "identical": True}
     for k, v in med.items():
         print(f"  {k:20} {v:7.2f} s")
     for k, v in peak.items():
         print(f"  peak, {k:14} {v:7.0f} MiB")
     print(f"  speed-up, 2 regions alone: {out['speedup_2_regions_alone']:.2f}x; "
-          f"2 regions + merge: {out['speedup_2_regions']:.2f}x; --workers 2: "
+          f"2 regions + merge: {out['speedup_2_regions']:.2f}x; --workers 2's region tasks: "
+          f"{out['speedup_workers_2_regions']:.2f}x; --workers 2: "
           f"{out['speedup_workers_2']:.2f}x; merge / serial: {out['merge_over_serial']:.2f}; "
           f"every merged bake identical to the serial one")
     path = HERE / "results" / "regions.json"

@@ -47,9 +47,14 @@ def _bake_region(fields: dict, k: int, n: int) -> dict:
 
 
 def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, scheduler: str | None = None,
-                 say: Callable[[str], None] = lambda line: None, report: str | None = None) -> list[dict]:
+                 say: Callable[[str], None] = lambda line: None, report: str | None = None,
+                 seconds: dict | None = None) -> list[dict]:
     """Bake ``request`` as ``n`` region tasks on Dask and merge them into its output
-    (and their reports into ``report``, a JSON file, when given)."""
+    (and their reports into ``report``, a JSON file, when given). ``seconds``, a dict,
+    gets the time each phase took: ``cluster`` (starting it and checking the
+    workers), ``regions`` (the region tasks), ``merge``."""
+    seconds = {} if seconds is None else seconds
+    started = time.perf_counter()
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError:  # pragma: no cover - a dependency of the package
@@ -80,6 +85,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
             finally:
                 probe.unlink(missing_ok=True)
             t0 = time.perf_counter()
+            seconds["cluster"] = t0 - started
             futures = [client.submit(_bake_region, fields, k, n, retries=RETRIES, pure=False)
                        for k in range(1, n + 1)]
             done = []
@@ -97,10 +103,13 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                 rate = frames / max(time.perf_counter() - t0, 1e-9)
                 say(f"usdlayer: progress: region {got['k']} done, {len(done)}/{n} regions, "
                     f"{rate:.1f} frames/s overall")
+            seconds["regions"] = time.perf_counter() - t0
     finally:
         if cluster is not None:
             cluster.close()
+    t2 = time.perf_counter()
     merge_with_report(out, n, overwrite=True, report=report, keep=False)
+    seconds["merge"] = time.perf_counter() - t2
     return sorted(done, key=lambda d: d["k"])
 
 

@@ -228,11 +228,14 @@ def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
         raise UsageError(f"--regions {n}: give at least 1")
     say = a.console.say if not a.quiet else (lambda line: None)
     t0 = time.perf_counter()
-    done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say, report=a.report)
+    seconds: dict = {}
+    done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say, report=a.report,
+                             seconds=seconds)
     if a.quiet < 2:
         carved = sum(d["carved_faces"] for d in done)
         a.console.say(f"usdlayer: wrote @{a.output}@ from {n} regions on Dask: {carved} faces "
-                      f"carved, {time.perf_counter() - t0:.1f} s")
+                      f"carved, {time.perf_counter() - t0:.1f} s (cluster {seconds['cluster']:.1f} s, "
+                      f"regions {seconds['regions']:.1f} s, merge {seconds['merge']:.1f} s)")
     return 0
 
 
@@ -249,15 +252,20 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     _, volume = unit_names(report.meters_per_unit)
     n = len(report.frames)
     carved = f"{report.carved_faces} faces carved, volume carved {report.carved_volume:.4g} {volume}"
+    refilled = sum(f.refilled_volume_new for f in report.frames)
+    settled = sum(f.settled_volume_new for f in report.frames)
+    if refilled or settled:  # matter that moved back (refill, settling)
+        carved += f", refilled {refilled:.4g} {volume}, settled {settled:.4g} {volume}"
     whole = (f"{report.samples_written} samples, volume displaced {report.displaced_volume:.4g} "
              f"{volume}")
     if report.edits is not None:  # a re-bake: what it kept, and what it baked again
         kept = report.resumed_at - (1 if report.edits.frames else 0)
+        first = min(report.edits.frames) if report.edits.frames else None
         what = (f"re-baked with the edits of @{report.edits.path}@ at "
-                f"{_frames(len(report.edits.frames))}, {_frames(kept)} kept from OUT, "
-                f"{_frames(n + 1)} baked again, {carved} in them; "
+                f"{_frames(len(report.edits.frames))}, {_frames(kept)} kept from OUT, the edited frame "
+                f"{first:g} written and {_frames(n)} after it baked again, {carved} in them; "
                 f"in all the bake, {whole}") if report.edits.frames else \
-            f"the edits layer @{report.edits.path}@ changes nothing: OUT is as it was, {whole}"
+            f"the edits layer @{report.edits.path}@ changes nothing: OUT is as it was"
     elif report.resumed_at:  # what this run baked, and what the whole bake holds
         what = (f"resumed at frame {frames[report.resumed_at]:g}, {_frames(n)} this run, {carved} in "
                 f"them; in all the bake, {whole}")
