@@ -149,7 +149,7 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
                     raise WriteError(f"cannot copy <{tile}> from @{p}@ into @{partial}@")
             del layer
             unsaved += p.stat().st_size
-            if crate and unsaved >= MERGE_SAVE_BYTES:  # appended: those samples leave memory
+            if crate and unsaved >= MERGE_SAVE_BYTES and i < len(paths) - 1:  # appended: they leave memory
                 if not out.Save():
                     raise WriteError(f"cannot save @{partial}@")
                 unsaved = 0
