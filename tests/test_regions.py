@@ -339,3 +339,23 @@ def test_the_merged_report_is_the_serial_report(shot, tmp_path):
     code, err = cli("merge", out, "--report", tmp_path / "m2.json", "--overwrite")
     assert code == 2 and "out.region2of3.usdc.report.json" in one_error_line(err) and "resume" in err
     assert not (tmp_path / "m2.json").exists()
+
+
+@pytest.mark.parametrize("extra", [{}, {"preset": "sand"}])
+def test_a_large_grounds_bake_holds_only_what_its_colliders_reach(shot, tmp_path, monkeypatch, extra):
+    """On a ground past LARGE_GROUND_CELLS the serial bake's state covers the
+    rectangle of tiles its colliders reach (a one-region plan), and the bake is
+    the very bake of the whole ground's state."""
+    st = A.new_stage(str(tmp_path / "corner.usda"), up="Z", start=1, end=12)
+    A.add_ground(st, "/World/Ground", size=(8.0, 8.0))
+    A.add_sphere(st, "/World/B0", 0.25, [(1, (-2.5, -2.0, 0.5)), (12, (-1.8, -2.0, -0.05))])
+    A.add_sphere(st, "/World/B1", 0.2, [(1, (-1.0, -2.8, 0.5)), (12, (-1.2, -2.2, 0.0))])
+    st.Save()
+    inp = tmp_path / "corner.usda"
+    Baker(req(inp, tmp_path / "whole.usdc", **extra)).run()
+    monkeypatch.setattr(regions, "LARGE_GROUND_CELLS", 1)
+    b = Baker(req(inp, tmp_path / "reach.usdc", **extra))
+    w = b.state.grid
+    assert w.nu * w.nv < 0.4 * b.grid.nu * b.grid.nv and b.state.opacity.shape == (4, w.nv, w.nu)
+    b.run()
+    _same(tmp_path / "whole.usdc", tmp_path / "reach.usdc")

@@ -163,10 +163,12 @@ class Baker:
                 raise UsageError("--edits re-bakes a whole bake; it does not go with --region")
             self.rebake = Rebake(request.edits, request.output, self.input, restart=request.restart)
         self.region_record: dict | None = None
-        #: the window of the ground the state covers: the whole, or a region's tiles
+        #: the window of the ground the state covers: the whole, a large ground's reach, a region's
         self.window: Grid = self.grid
         if request.region is not None:
             self._restrict_to_region(*request.region)
+        elif self.rebake is None:  # (an edit may change any tile)
+            self.window = regions.reach_window(self.input, self.params)
         check_memory(self.grid, self.params.save_mib, window=self.window, region=request.region)
         g = self.grid
         self.rest = RestSurface(self.scene.ground, g)
@@ -175,8 +177,7 @@ class Baker:
         self.face_heights = face_centre_heights(rest)
         #: the top of the layer volume: a deforming collider's points below it are in the ground
         self.ceiling = self.rest.maximum() + 0.5 * g.spacing
-        #: timecodes per second: settling steps fall at fixed shot times (core.settle)
-        self.fps = float(self.scene.stage.GetTimeCodesPerSecond())
+        self.fps = float(self.scene.stage.GetTimeCodesPerSecond())  # settling's steps fall at shot times
 
     def _rules_at(self, fi: int) -> RuleParams:
         """The rules' parameters at frame ``fi``, keyed ones resolved there."""
@@ -184,8 +185,7 @@ class Baker:
 
     def _restrict_to_region(self, k: int, n: int) -> None:
         """Keep the colliders of region k of the n-region split (:func:`.regions.plan`)."""
-        #: every collider of the bake, in its order, for the merged report
-        self.collider_order = [c.path for c in self.input.colliders]
+        self.collider_order = [c.path for c in self.input.colliders]  # every one, for the merged report
         self.plan, self.colliders = regions.region_colliders(self.input, self.params, k, n)
         self.input = dataclasses.replace(self.input, colliders=self.colliders)
         self.window = self.plan.window(self.grid, k)

@@ -206,6 +206,22 @@ def _bisect(groups: list[Group], members: list[int], first: int, n: int, region_
     _bisect(groups, members[cut:], first + n1, n - n1, region_of)
 
 
+#: A ground whose state holds at least this many cells (faces x layers) bakes over
+#: the window its colliders reach alone (:func:`reach_window`): 2048 x 2048 x 16.
+LARGE_GROUND_CELLS = 1 << 26
+
+
+def reach_window(bake_input, params) -> Grid:
+    """The window of the ground a serial bake's state covers: the whole ground, or on a
+    large one the rectangle of tiles its colliders reach over the shot (the plan of a
+    one-region split), so its memory and set-up follow the colliders, not the ground."""
+    g = bake_input.grid
+    if g.nu * g.nv * g.layers < LARGE_GROUND_CELLS or not bake_input.colliders:
+        return g
+    split, _ = region_colliders(bake_input, params, 1, 1)
+    return split.window(g, 1)
+
+
 def region_colliders(bake_input, params, k: int, n: int) -> tuple[Plan, list]:
     """The split of a bake's input into n regions, and region k's colliders (sources)."""
     from .core.rule_params import RuleParams
