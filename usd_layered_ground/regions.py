@@ -209,6 +209,9 @@ def _bisect(groups: list[Group], members: list[int], first: int, n: int, region_
 #: A ground whose state holds at least this many cells (faces x layers) bakes over
 #: the window its colliders reach alone (:func:`reach_window`): 2048 x 2048 x 16.
 LARGE_GROUND_CELLS = 1 << 26
+#: Past this many tiles a ground's plan is not made for its serial bake (its layout
+#: alone would not fit: the memory check refuses it, naming the estimate).
+MAX_PLAN_TILES = 1 << 20
 
 
 def reach_window(bake_input, params) -> Grid:
@@ -216,7 +219,8 @@ def reach_window(bake_input, params) -> Grid:
     large one the rectangle of tiles its colliders reach over the shot (the plan of a
     one-region split), so its memory and set-up follow the colliders, not the ground."""
     g = bake_input.grid
-    if g.nu * g.nv * g.layers < LARGE_GROUND_CELLS or not bake_input.colliders:
+    if g.nu * g.nv * g.layers < LARGE_GROUND_CELLS or not bake_input.colliders or \
+            g.tiles_u * g.tiles_v > MAX_PLAN_TILES:  # a layout of millions of tiles is refused anyway
         return g
     split, _ = region_colliders(bake_input, params, 1, 1)
     return split.window(g, 1)
