@@ -153,3 +153,23 @@ def test_a_settling_bake_splits_into_regions_like_the_rest(tmp_path):
     regions.merge(out)
     d = diff_files(str(tmp_path / "serial.usdc"), str(out), rtol=0, atol=0)
     assert d.count == 0, "\n".join(d.lines)
+
+
+def test_a_settling_bake_stopped_and_resumed_is_the_uninterrupted_bake(tmp_path):
+    """The tiles settling acts on are in the resume record, and the steps fall at
+    shot times: a sand bake stopped mid-shot and resumed equals one baked straight."""
+    import signal
+
+    from usd_layered_ground.errors import Interrupted
+
+    for f in ("sand_burrow.usda",):
+        shutil.copy(SAMPLES / f, tmp_path / f)
+    inp = tmp_path / "sand_burrow.usda"
+    Baker(_req(inp, tmp_path / "straight.usdc", save_every=5)).run()
+    b = Baker(_req(inp, tmp_path / "resumed.usdc", save_every=5))
+    with pytest.raises(Interrupted):
+        b.run(lambda done, total, t: done == 33 and b.request_stop(signal.SIGTERM))
+    report = Baker(_req(inp, tmp_path / "resumed.usdc", save_every=5)).run()
+    assert report.resumed_at == 33 and sum(f.settled_volume_new for f in report.frames) > 0
+    d = diff_files(str(tmp_path / "straight.usdc"), str(tmp_path / "resumed.usdc"), rtol=0, atol=0)
+    assert d.count == 0, "\n".join(d.lines)
