@@ -151,23 +151,26 @@ def _rest_normals_where_whole(state: GroundState, kk, jj, ii, locked: np.ndarray
     """Vertices of restored cells whose faces in their layer are all opaque again
     take the rest surface's normal; top-layer ones are no longer rim-locked."""
     g = state.grid
-    for k in np.unique(kk).tolist():
-        sel = kk == k
-        vj = np.concatenate([jj[sel] + a for a in (0, 0, 1, 1)])
-        vi = np.concatenate([ii[sel] + b for b in (0, 1, 0, 1)])
-        key = np.unique(vj * (g.nu + 1) + vi)
-        vj, vi = key // (g.nu + 1), key % (g.nu + 1)
-        whole = np.ones(len(vj), dtype=bool)
-        for a in (0, 1):
-            for b in (0, 1):
-                fj, fi = vj - a, vi - b
-                ok = (fj >= 0) & (fj < g.nv) & (fi >= 0) & (fi < g.nu)
-                whole[ok] &= state.opacity[k, fj[ok], fi[ok]] != 0
-        vj, vi = vj[whole], vi[whole]
-        if len(vj):
-            state.set_normals(k, vj, vi, state.rest_normals[vj, vi])
-            if k == 0:
-                locked[vj, vi] = False
+    if not len(kk):
+        return
+    kk = np.asarray(kk, dtype=np.int64)
+    vk = np.tile(kk, 4)
+    vj = np.concatenate([jj, jj, jj + 1, jj + 1])
+    vi = np.concatenate([ii, ii + 1, ii, ii + 1])
+    key = np.unique((vk * (g.nv + 1) + vj) * (g.nu + 1) + vi)
+    vk, rem = np.divmod(key, (g.nv + 1) * (g.nu + 1))
+    vj, vi = np.divmod(rem, g.nu + 1)
+    whole = np.ones(len(key), dtype=bool)
+    for a in (0, 1):
+        for b in (0, 1):
+            fj, fi = vj - a, vi - b
+            ok = (fj >= 0) & (fj < g.nv) & (fi >= 0) & (fi < g.nu)
+            whole[ok] &= state.opacity[vk[ok], fj[ok], fi[ok]] != 0
+    vk, vj, vi = vk[whole], vj[whole], vi[whole]
+    if len(vk):
+        state.set_normals_many(vk, vj, vi, state.rest_normals[vj, vi])
+        top = vk == 0
+        locked[vj[top], vi[top]] = False
 
 
 def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: list[LayerHit], rp,
