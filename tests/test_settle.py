@@ -31,9 +31,9 @@ from .conftest import SAMPLES
 GRID = {"cell": 0.03, "layers": 8, "tile": 16}
 
 
-def _req(inp, out, region=None, **kw):
+def _req(inp, out, region=None, ground=None, **kw):
     return BakeRequest(str(inp), str(out), ParamSources(above=[("test", {**GRID, **kw})]), overwrite=True,
-                       region=region)
+                       region=region, ground=ground)
 
 
 def _held(state, cell, area):
@@ -172,4 +172,34 @@ def test_a_settling_bake_stopped_and_resumed_is_the_uninterrupted_bake(tmp_path)
     report = Baker(_req(inp, tmp_path / "resumed.usdc", save_every=5)).run()
     assert report.resumed_at == 33 and sum(f.settled_volume_new for f in report.frames) > 0
     d = diff_files(str(tmp_path / "straight.usdc"), str(tmp_path / "resumed.usdc"), rtol=0, atol=0)
+    assert d.count == 0, "\n".join(d.lines)
+
+
+def test_fast_settling_on_a_slope_splits_into_regions_like_the_serial_bake(tmp_path, monkeypatch):
+    """Several settling steps a frame (settleRate 60 at 24 fps), on a tilted, bumpy
+    ground steeper in places than the angle of repose, with colliders far apart: the
+    region bakes, and a serial bake over its colliders' reach alone, are the bake of
+    the whole ground."""
+    st = A.new_stage(str(tmp_path / "slope.usda"), up="Z", start=1, end=14)
+    A.add_ground(st, "/World/Ground", size=(6.0, 6.0), divisions=30,
+                 heights=lambda x, y: 0.9 * x + 0.08 * np.sin(3 * y))
+    for i, (x, y) in enumerate([(-2.2, -2.2), (2.0, 2.1), (-2.0, 2.0)]):
+        z = 0.9 * x + 0.08 * np.sin(3 * y)
+        A.add_sphere(st, f"/World/B{i}", 0.3, [(1, (x, y, z + 0.5)), (7, (x + 0.2, y, z - 0.05)),
+                                              (14, (x + 0.5, y, z + 0.6))])
+    st.Save()
+    inp = tmp_path / "slope.usda"
+    kw = {"preset": "sand", "settle_rate": 60.0, "cell": 0.05, "layers": 6, "tile": 8,
+          "rest_surface": "mesh", "rest_mesh": "/World/Ground", "ground": "/World/Ground"}
+    report = Baker(_req(inp, tmp_path / "serial.usdc", **kw)).run()
+    assert sum(f.settled_volume_new for f in report.frames) > 0
+    out = tmp_path / "out.usdc"
+    for k in (1, 2, 3):
+        Baker(_req(inp, regions.region_path(out, k, 3), region=(k, 3), **kw)).run()
+    regions.merge(out)
+    d = diff_files(str(tmp_path / "serial.usdc"), str(out), rtol=0, atol=0)
+    assert d.count == 0, "\n".join(d.lines)
+    monkeypatch.setattr(regions, "LARGE_GROUND_CELLS", 1)
+    Baker(_req(inp, tmp_path / "reach.usdc", **kw)).run()
+    d = diff_files(str(tmp_path / "serial.usdc"), str(tmp_path / "reach.usdc"), rtol=0, atol=0)
     assert d.count == 0, "\n".join(d.lines)

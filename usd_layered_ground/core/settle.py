@@ -10,8 +10,8 @@ at this frame), that fraction of the volume of the rise there (within the
 rings' width of the hole) falls into the hole instead. It restores the hole's cells from the bottom up, deepest
 first, and the rise next to it is lowered by exactly the volume restored.
 Restored faces lose their rim normals (a vertex whose faces in its layer are
-all opaque again takes the rest surface's normal) and the top layer's
-vertices there are no longer rim-locked.
+all opaque again takes the rest surface's normal; in the top layer, its
+geometry's) and the top layer's vertices there are no longer rim-locked.
 
 **Settling** (``repose_angle``, ``settle_rate``): at fixed times, ``settle_rate``
 per second of shot time (so the result does not depend on the frame rate),
@@ -118,11 +118,16 @@ def refill(state: GroundState, vwin: tuple[int, int, int, int], start: np.ndarra
     carved = state.opacity[:, j0:j1 - 1, i0:i1 - 1] == 0
     d = depth(carved)
     holes = (d > 0) & (occupied_top(hits, fw, g.layers) == g.layers)
-    rise = np.maximum(new - start, 0.0)
+    rise = np.maximum(np.maximum(new, 0.0) - np.maximum(start, 0.0), 0.0)  # what rose above rest
     rising = rise > 0
     if not holes.any() or not rising.any():
         return new, 0
     near = rising & ndimage.binary_dilation(vertices_of_faces(holes), iterations=max(1, reach))
+    if not near.any():
+        return new, 0
+    # the holes it refills: those within the same reach of that rise
+    beside = near[:-1, :-1] | near[1:, :-1] | near[:-1, 1:] | near[1:, 1:]
+    holes &= ndimage.binary_dilation(beside, iterations=max(1, reach))
     volume = float(rise[near].sum()) * g.face_area
     cell = g.face_area * g.spacing
     n = min(int(math.floor(fraction * volume / cell)), int(d[holes].sum()))
@@ -143,7 +148,7 @@ def refill(state: GroundState, vwin: tuple[int, int, int, int], start: np.ndarra
     _rest_normals_where_whole(state, kk, jj, ii, locked)
     out = new.copy()
     keep = 1.0 - n * cell / volume  # the rise next to the holes gives up exactly n cells
-    out[near] = start[near] + rise[near] * keep
+    out[near] = np.maximum(start[near], 0.0) + rise[near] * keep
     return out, n
 
 
@@ -170,7 +175,10 @@ def _rest_normals_where_whole(state: GroundState, kk, jj, ii, locked: np.ndarray
     if len(vk):
         state.set_normals_many(vk, vj, vi, state.rest_normals[vj, vi])
         top = vk == 0
-        locked[vj[top], vi[top]] = False
+        if top.any():  # the top layer's: no longer rim-locked, they take their geometry's normal
+            tj, ti = vj[top], vi[top]
+            locked[tj, ti] = False
+            top_normals(state, (int(tj.min()), int(tj.max()) + 1, int(ti.min()), int(ti.max()) + 1), locked)
 
 
 def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: list[LayerHit], rp,
@@ -189,15 +197,15 @@ def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: li
         a0, a1, b0, b1 = g.tile_faces(r, c)
         active[a0 - j0:a1 - j0, b0 - i0:b1 - i0] = True
     # Only columns with a carved cell take part (a cell moves only into a hole, and only
-    # a column beside one gives), and each step reaches one column further: the steps
-    # run over the rectangle around them, grown by the steps, alone.
+    # a column beside one gives), and each step reaches no more than two columns
+    # further: the steps run over the rectangle around them, grown by that, alone.
     live = (state.opacity[:, j0:j1, i0:i1] == 0).any(axis=0)
     raised = state.displacement[j0:j1 + 1, i0:i1 + 1] > 0
     live |= raised[:-1, :-1] | raised[1:, :-1] | raised[:-1, 1:] | raised[1:, 1:]  # a rim flattens too
     if not live.any():
         return 0
     rows, cols = np.flatnonzero(live.any(axis=1)), np.flatnonzero(live.any(axis=0))
-    grow = steps + 1
+    grow = 2 * steps + 2  # a step's passes reach two columns along an axis, and its stair test one more
     a0, a1 = max(int(rows[0]) - grow, 0), min(int(rows[-1]) + 1 + grow, j1 - j0)
     b0, b1 = max(int(cols[0]) - grow, 0), min(int(cols[-1]) + 1 + grow, i1 - i0)
     active = active[a0:a1, b0:b1]
@@ -211,16 +219,18 @@ def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: li
             for parity in (0, 1):
                 moved += _slump(state, (j0, j1, i0, i1), active, occ, base, thr, axis, parity, locked)
         moved += _drop_roofs(state, (j0, j1, i0, i1), active, occ, locked)
-        flat = False
+        changed = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=bool)
         for axis in (1, 0):
             for parity in (0, 1):
-                flat |= _flatten(state, (j0, j1, i0, i1), active, thr, axis, parity)
-        if flat:
-            top_normals(state, (j0, j1 + 1, i0, i1 + 1), locked)
+                changed |= _flatten(state, (j0, j1, i0, i1), active, thr, axis, parity)
+        if changed.any():  # the normals of the flattened vertices and of those beside them
+            vj, vi = np.nonzero(ndimage.binary_dilation(changed))
+            top_normals(state, (int(vj.min()) + j0, int(vj.max()) + j0 + 1,
+                                int(vi.min()) + i0, int(vi.max()) + i0 + 1), locked)
     return moved
 
 
-def _flatten(state, win, active, thr, axis, parity) -> bool:
+def _flatten(state, win, active, thr, axis, parity) -> np.ndarray:
     """One pass of rim flattening: between neighbouring top-layer vertices, both on
     opaque faces only, whose heights differ by more than the angle allows, half the
     excess of displacement moves from the higher to the lower (never below rest), so
@@ -228,12 +238,10 @@ def _flatten(state, win, active, thr, axis, parity) -> bool:
     g = state.grid
     j0, j1, i0, i1 = win
     fa = active & (state.opacity[0, j0:j1, i0:i1] != 0)
-    # a vertex takes part when every face around it in the window is active and opaque
-    ok = np.ones((j1 - j0 + 1, i1 - i0 + 1), dtype=bool)
-    ok[:-1, :-1] &= fa
-    ok[1:, :-1] &= fa
-    ok[:-1, 1:] &= fa
-    ok[1:, 1:] &= fa
+    # a vertex takes part when its four faces are active and opaque (a face past the
+    # window is not: the window ends where the active tiles do, or far from any change)
+    ok = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=bool)
+    ok[1:-1, 1:-1] = fa[:-1, :-1] & fa[1:, :-1] & fa[:-1, 1:] & fa[1:, 1:]
     disp = state.displacement[j0:j1 + 1, i0:i1 + 1]
     h = state.rest[j0:j1 + 1, i0:i1 + 1] + disp
     n = h.shape[axis]
@@ -249,14 +257,17 @@ def _flatten(state, win, active, thr, axis, parity) -> bool:
     limit = thr * step / g.cell  # the angle's rise over one edge
     pair = ok[a] & ok[b] & (np.abs(diff) > limit)
     if not pair.any():
-        return False
+        return np.zeros(h.shape, dtype=bool)
     move = np.where(pair, 0.5 * (np.abs(diff) - limit), 0.0)
     move = np.where(diff > 0, np.minimum(move, disp[a]), np.minimum(move, disp[b]))
     new = disp.copy()
     give = np.where(diff > 0, move, -move)  # from a to b where a is higher
     new[a] -= give
     new[b] += give
-    return state.set_displacement((j0, j1 + 1, i0, i1 + 1), np.maximum(new, 0.0)) > 0
+    new = np.maximum(new, 0.0)
+    changed = new != disp
+    state.set_displacement((j0, j1 + 1, i0, i1 + 1), new)
+    return changed
 
 
 
@@ -272,7 +283,7 @@ def _slump(state, win, active, occ, base, thr, axis, parity, locked) -> int:
     # layer's displacement, which a slump would carve away
     disp = state.displacement[j0:j1 + 1, i0:i1 + 1] > 0
     capped = (d == 0) & (disp[:-1, :-1] | disp[1:, :-1] | disp[:-1, 1:] | disp[1:, 1:])
-    can_give = active & (d < L) & ~capped
+    can_give = active & (d < occ) & ~capped  # its top cell lies above any collider in it
     can_take = active & (floor > 0)
     # Pairs (a, b), b the next column along the axis, a's ground index of the parity.
     n = surface.shape[axis]
@@ -289,12 +300,15 @@ def _slump(state, win, active, occ, base, thr, axis, parity, locked) -> int:
     pad = [(0, 0), (0, 0)]
     pad[axis] = (1, 1)
     wide = np.pad(surface, pad, mode="edge")
+    wact = np.pad(active, pad, constant_values=False)
     before = [slice(None)] * 2
     after = [slice(None)] * 2
     before[axis] = slice(start, n - 1, 2)  # a - 1, in the padded array
     after[axis] = slice(start + 3, n + 2, 2)  # b + 1
-    up, down = wide[tuple(before)], wide[tuple(after)]
     sa, sb = surface[a], surface[b]
+    # a neighbour that is no active column (or past the window) stands for the column itself
+    up = np.where(wact[tuple(before)], wide[tuple(before)], sa)
+    down = np.where(wact[tuple(after)], wide[tuple(after)], sb)
     diff = sa - sb
     eps = 1e-9 * sp
     big = np.abs(diff) > max(thr, 2 * sp - eps)
