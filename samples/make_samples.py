@@ -43,6 +43,16 @@ def _stage(name: str, end: int, *, path: str | None = None, size=(2.0, 2.0), fps
     return stage
 
 
+def _along(pts, t):
+    """The point at frame t of the polyline through keys ``pts`` [(frame, xyz)], linear
+    between keys; None past its last key."""
+    for (ta, a), (tb, b) in zip(pts, pts[1:]):
+        if ta <= t <= tb:
+            u = (t - ta) / (tb - ta)
+            return tuple(a[i] + (b[i] - a[i]) * u for i in range(3))
+    return None
+
+
 def _save(stage, colliders: list[str]) -> None:
     for path in colliders:
         author_collider_api(stage.GetPrimAtPath(path))
@@ -135,15 +145,7 @@ def sand_burrow():
     st = _stage("sand_burrow", 72)
     author_ground_params(st.GetPrimAtPath("/World/Ground"), {"preset": "sand"})
     pts = [(1, (-0.7, 0.0, 0.2)), (16, (-0.45, 0.0, -0.1)), (44, (0.35, 0.0, -0.1)), (56, (0.6, 0.0, 0.25))]
-    keys = []
-    for t in range(1, 73):
-        for (ta, a), (tb, b) in zip(pts, pts[1:]):
-            if ta <= t <= tb:
-                u = (t - ta) / (tb - ta)
-                keys.append((t, tuple(a[i] + (b[i] - a[i]) * u for i in range(3))))
-                break
-        else:
-            keys.append((t, (0.6, 0.0, 0.25 + 0.05 * (t - 56))))  # out, and away
+    keys = [(t, _along(pts, t) or (0.6, 0.0, 0.25 + 0.05 * (t - 56))) for t in range(1, 73)]  # then away
     A.add_sphere(st, "/World/Ball", R * 0.32, keys)
     _save(st, ["/World/Ball"])
 
@@ -162,13 +164,7 @@ def ball_tunnel():
     # The default stack is 16 layers of 1/128 of the ground: 0.25 m deep.
     pts = [(1, (-0.7, 0.0, 0.2)), (18, (-0.45, 0.0, -0.12)), (54, (0.45, 0.0, -0.12)),
            (72, (0.7, 0.0, 0.2))]
-    keys = []
-    for t in range(1, 73):
-        for (ta, a), (tb, b) in zip(pts, pts[1:]):
-            if ta <= t <= tb:
-                u = (t - ta) / (tb - ta)
-                keys.append((t, tuple(a[i] + (b[i] - a[i]) * u for i in range(3))))
-                break
+    keys = [(t, _along(pts, t)) for t in range(1, 73)]
     A.add_sphere(st, "/World/Ball", R * 0.32, keys)
     _save(st, ["/World/Ball"])
 

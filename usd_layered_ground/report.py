@@ -101,8 +101,8 @@ def write_report(path: str, report: BakeReport, region: dict | None = None) -> N
         "totals": {"frames": len(report.frames), "carved_faces": report.carved_faces,
                    "carved_volume": report.carved_volume,
                    "displaced_volume": report.displaced_volume,
-                   "refilled_volume": sum(f.refilled_volume_new for f in report.frames),
-                   "settled_volume": sum(f.settled_volume_new for f in report.frames),
+                   "refilled_volume": report.frames.refilled_volume,
+                   "settled_volume": report.frames.settled_volume,
                    "samples_written": report.samples_written},
         "seconds": report.seconds,
     }

@@ -252,8 +252,7 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     _, volume = unit_names(report.meters_per_unit)
     n = len(report.frames)
     carved = f"{report.carved_faces} faces carved, volume carved {report.carved_volume:.4g} {volume}"
-    refilled = sum(f.refilled_volume_new for f in report.frames)
-    settled = sum(f.settled_volume_new for f in report.frames)
+    refilled, settled = report.frames.refilled_volume, report.frames.settled_volume
     if refilled or settled:  # matter that moved back (refill, settling)
         carved += f", refilled {refilled:.4g} {volume}, settled {settled:.4g} {volume}"
     whole = (f"{report.samples_written} samples, volume displaced {report.displaced_volume:.4g} "

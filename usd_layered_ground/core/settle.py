@@ -230,6 +230,21 @@ def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: li
     return moved
 
 
+def _pairs(g: Grid, win, n: int, axis: int, parity: int) -> tuple[tuple, tuple, int]:
+    """Index pairs (a, b) of neighbours along ``axis`` (1: x, 0: y) over ``n`` entries
+    of a window starting at ``win``'s corner: b is the next entry, and a's ground
+    index has the ``parity``, so every window pairs the ground the same way.
+    Returns a, b and the first entry of a."""
+    j0, _, i0, _ = win
+    first = ((g.i_off + i0) if axis == 1 else (g.j_off + j0)) % 2
+    start = (parity - first) % 2
+    a = [slice(None)] * 2
+    b = [slice(None)] * 2
+    a[axis] = slice(start, n - 1, 2)
+    b[axis] = slice(start + 1, n, 2)
+    return tuple(a), tuple(b), start
+
+
 def _flatten(state, win, active, thr, axis, parity) -> np.ndarray:
     """One pass of rim flattening: between neighbouring top-layer vertices, both on
     opaque faces only, whose heights differ by more than the angle allows, half the
@@ -244,14 +259,7 @@ def _flatten(state, win, active, thr, axis, parity) -> np.ndarray:
     ok[1:-1, 1:-1] = fa[:-1, :-1] & fa[1:, :-1] & fa[:-1, 1:] & fa[1:, 1:]
     disp = state.displacement[j0:j1 + 1, i0:i1 + 1]
     h = state.rest[j0:j1 + 1, i0:i1 + 1] + disp
-    n = h.shape[axis]
-    first = ((g.i_off + i0) if axis == 1 else (g.j_off + j0)) % 2
-    start = (parity - first) % 2
-    a = [slice(None)] * 2
-    b = [slice(None)] * 2
-    a[axis] = slice(start, n - 1, 2)
-    b[axis] = slice(start + 1, n, 2)
-    a, b = tuple(a), tuple(b)
+    a, b, _ = _pairs(g, win, h.shape[axis], axis, parity)
     diff = h[a] - h[b]
     step = g.du if axis == 1 else g.dv
     limit = thr * step / g.cell  # the angle's rise over one edge
@@ -285,15 +293,8 @@ def _slump(state, win, active, occ, base, thr, axis, parity, locked) -> int:
     capped = (d == 0) & (disp[:-1, :-1] | disp[1:, :-1] | disp[:-1, 1:] | disp[1:, 1:])
     can_give = active & (d < occ) & ~capped  # its top cell lies above any collider in it
     can_take = active & (floor > 0)
-    # Pairs (a, b), b the next column along the axis, a's ground index of the parity.
     n = surface.shape[axis]
-    first = ((g.i_off + i0) if axis == 1 else (g.j_off + j0)) % 2
-    start = (parity - first) % 2
-    a = [slice(None)] * 2
-    b = [slice(None)] * 2
-    a[axis] = slice(start, n - 1, 2)
-    b[axis] = slice(start + 1, n, 2)
-    a, b = tuple(a), tuple(b)
+    a, b, start = _pairs(g, win, n, axis, parity)
     # A step of two layers or more slumps where it is steeper than the angle; a step
     # of one layer only where the stair goes on beside it (a one-layer stair may be
     # gentler than it looks pair by pair), so no cell moves back uphill.

@@ -61,6 +61,8 @@ class FrameLog(Sequence):
         self._last: FrameReport | None = None
         self.carved_faces = 0
         self.carved_volume = 0.0
+        self.refilled_volume = 0.0  #: refill's, every frame (core.settle)
+        self.settled_volume = 0.0  #: settling's, every frame
         for fr in reports:
             self.append(fr)
 
@@ -75,6 +77,8 @@ class FrameLog(Sequence):
         self._last = fr
         self.carved_faces += fr.carved_faces_new
         self.carved_volume += fr.carved_volume_new
+        self.refilled_volume += fr.refilled_volume_new
+        self.settled_volume += fr.settled_volume_new
 
     def __len__(self) -> int:
         return self._n
