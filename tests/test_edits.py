@@ -229,7 +229,107 @@ def test_edits_need_the_bake_of_this_shot(baked, tmp_path, capsys):
                  "--edits", str(edits)]) == 2
     assert "is not this bake" in capsys.readouterr().err
     assert main(["bake", str(shot), str(out), *GRID, "--preset", "sand", "--edits", str(edits)]) == 2
-    assert "conserve" in capsys.readouterr().err
+    assert "it was baked with" in capsys.readouterr().err  # a mud bake, re-baked as sand
+
+
+@pytest.fixture(scope="module")
+def sand(baked):
+    """The shot baked with sand: conserve mode, refill and settling on."""
+    assert main(["bake", str(baked / "shot.usda"), str(baked / "sand.usdc"), *GRID, "--preset", "sand"]) == 0
+    return baked / "sand.usdc"
+
+
+def _bump_edit(path, out, frame, tile="/LayeredGround/Layer_000/Tile_004_004"):
+    """An edits layer sculpting a steep bump into the top layer's far corner tile, away from both balls."""
+    st = Usd.Stage.Open(str(out))
+    pts = np.asarray(st.GetPrimAtPath(tile).GetAttribute("points").Get(frame), np.float32)
+    del st
+    bump = pts.copy()
+    x, y = bump[:, 0] - bump[:, 0].mean(), bump[:, 1] - bump[:, 1].mean()
+    bump[:, 2] += (0.1 * np.exp(-(x * x + y * y) / 0.002)).astype(np.float32)
+    layer = Sdf.Layer.CreateNew(str(path))
+    layer.subLayerPaths.append(out.name)
+    a = Sdf.AttributeSpec(Sdf.CreatePrimInLayer(layer, tile), "points", Sdf.ValueTypeNames.Point3fArray)
+    layer.SetTimeSample(a.path, frame, Vt.Vec3fArray.FromNumpy(bump))
+    layer.Save()
+    return bump
+
+
+def test_a_sand_rebake_computes_the_frames_before_the_edit_again_to_the_last_bit(baked, sand, tmp_path,
+                                                                                monkeypatch):
+    """Conserve mode's books and settling's active tiles are not in OUT: the re-bake computes
+    the frames before the edit again. Oracle: the sand bake itself, in this process. At every
+    frame up to the edit, the re-bake's ground state, each collider's books and the tiles
+    settling acts on are the bake's, exactly; OUT keeps its frames before the edit; at the
+    edit its state is the edit; after it the sculpted bump settles, as a collider's rim does."""
+    import usd_layered_ground.baker as baker_mod
+    from usd_layered_ground import api
+
+    seen: dict[str, list] = {}
+    real_step = baker_mod.step
+
+    def recording(key):
+        def step(state, *args, ledger=None, active=None, **kw):
+            got = real_step(state, *args, ledger=ledger, active=active, **kw)
+            seen[key].append((state.displacement.copy(), state.opacity.copy(), state.normals_tile(1, 2, 2).copy(),
+                              dict(ledger.carved), dict(ledger.displaced), set(active)))
+            return got
+        return step
+
+    def bake(out, key, edits=None):
+        seen[key] = []
+        monkeypatch.setattr(baker_mod, "step", recording(key))
+        baker_mod.Baker(api.request(tmp_path / "shot.usda", out, edits=edits, cell=0.05, layers=4, tile=8,
+                                    preset="sand", overwrite=True)).run()
+
+    shutil.copy(baked / "shot.usda", tmp_path / "shot.usda")
+    bake(tmp_path / "again.usdc", "bake")
+    assert main(["diff", str(sand), str(tmp_path / "again.usdc"), "--rtol", "0", "--atol", "0"]) == 0
+    out = tmp_path / "out.usdc"
+    shutil.copy(sand, out)
+    bump = _bump_edit(tmp_path / "edits.usda", out, F)
+    bake(out, "re-bake", tmp_path / "edits.usda")
+    assert len(seen["re-bake"]) == FRAMES == len(seen["bake"])
+    assert any(b[4] for b in seen["bake"][:F]) and any(b[5] for b in seen["bake"][:F])  # books, settling
+    for t, (a, b) in enumerate(zip(seen["bake"][:F], seen["re-bake"][:F]), start=1):
+        assert all(np.array_equal(x, y) for x, y in zip(a[:3], b[:3])) and a[3:] == b[3:], t
+    assert main(["validate", str(out)]) == 0
+    for t in range(1, F):
+        for k, ((h0, c0, n0), (h1, c1, n1)) in enumerate(zip(_layers(sand, t), _layers(out, t))):
+            assert np.array_equal(c0, c1) and np.array_equal(h0, h1, equal_nan=True), (t, k)
+            assert np.array_equal(n0, n1, equal_nan=True), (t, k)
+    st = Usd.Stage.Open(str(out))
+    tile = st.GetPrimAtPath("/LayeredGround/Layer_000/Tile_004_004")
+    at = [np.asarray(tile.GetAttribute("points").Get(t))[:, 2] for t in (F, FRAMES)]
+    assert np.array_equal(at[0], bump[:, 2])  # the edit, exactly
+    # then its steep sides flatten, as settling does to a rim (a collider's rise only adds)
+    assert at[1].max() < 0.9 * at[0].max()
+
+
+def test_a_rebake_computed_again_agrees_with_one_read_back(baked, tmp_path):
+    """The two ways a re-bake reaches its state at the edit, on a bake where both apply: read
+    back from OUT's samples, or computed again from the first frame. Opacities agree exactly,
+    heights and normals to float32 rounding (what OUT's points hold)."""
+    from usd_layered_ground import api
+    from usd_layered_ground.baker import Baker
+
+    outs = []
+    for recompute in (False, True):
+        d = tmp_path / str(recompute)
+        d.mkdir()
+        shot, out = _fresh(baked, d)
+        edits = d / "edits.usda"
+        _corner_edit(edits, out, F)
+        baker = Baker(api.request(shot, out, edits=edits, cell=0.05, layers=4, tile=8))
+        assert baker.rebake.recompute is False
+        baker.rebake.recompute = recompute
+        baker.run()
+        outs.append(out)
+    for t in range(1, FRAMES + 1):
+        for k, ((h0, c0, n0), (h1, c1, n1)) in enumerate(zip(_layers(outs[0], t), _layers(outs[1], t))):
+            assert np.array_equal(c0, c1), (t, k)
+            np.testing.assert_allclose(h1, h0, rtol=0, atol=1e-6, err_msg=f"heights, frame {t}, layer {k}")
+            np.testing.assert_allclose(n1, n0, rtol=0, atol=1e-5, err_msg=f"normals, frame {t}, layer {k}")
 
 
 def test_rim_locks_are_found_again_in_the_normals_and_a_restored_face_loses_its_rim():
@@ -320,3 +420,31 @@ def test_an_edit_where_the_bake_keyed_the_edited_frame_for_a_later_change_keeps_
                     (str(attr.GetPath()), t)
     got = np.asarray(st1.GetAttributeAtPath(pick).Get(F))
     assert np.array_equal(got[:4], np.full(4, np.float32(128 / 255)))  # 0.5 as a bake stores it
+
+
+def test_settling_acts_around_the_tiles_an_edit_changes_from_then_on():
+    """An edit in a settling bake makes its tiles, and those within settling's reach of
+    them, tiles settling acts on (as a collider's rules window does); none without settling."""
+    from types import SimpleNamespace
+
+    from usd_layered_ground.core import settle
+    from usd_layered_ground.core.edits import FrameEdits
+    from usd_layered_ground.core.grid import Grid
+    from usd_layered_ground.core.state import GroundState
+    from usd_layered_ground.session.rebake import Rebake
+
+    g = Grid(x0=0.0, y0=0.0, du=0.05, dv=0.05, nu=64, nv=64, layers=4, spacing=0.05, tile=8)
+    sand_rp = SimpleNamespace(settle_rate=12.0, repose_angle=34.0)
+    reach = settle.settle_reach(g, sand_rp)
+    assert 0 < reach < g.tile
+    h = np.zeros((9, 9))
+    h[4, 4] = 0.1
+    for rp, want in ((sand_rp, {(r, c) for r in (3, 4, 5) for c in (2, 3, 4)}),
+                     (SimpleNamespace(settle_rate=0.0, repose_angle=34.0), set())):
+        state = GroundState(g, np.zeros((65, 65)))
+        run = SimpleNamespace(locked=np.zeros((65, 65), bool), windows={}, active=set())
+        rebake = Rebake.__new__(Rebake)
+        rebake.edits = SimpleNamespace(frames={5.0: FrameEdits(heights={(4, 3): h})})
+        assert rebake.apply(SimpleNamespace(state=state, run=run), 5.0, rp)
+        assert run.active == want
+        assert state.displacement[36, 28] == 0.1

@@ -34,7 +34,7 @@ from .memory import check_memory
 from .params import ParamSources
 from .params.keyed import Keyed, at_time
 from .session.checkpoint import RunState, Session
-from .session.lock import OutputLock
+from .session.lock import OUTPUT_SUFFIXES, OutputLock, check_output  # noqa: F401 (the API's)
 from .session.rebake import Rebake
 from .session.spool import FrameLog, FrameReport
 from .usdio import scene as scene_io
@@ -42,9 +42,6 @@ from .usdio.colliders import ColliderSource
 from .usdio.read import BakeInput, read_input
 from .usdio.rest import RestSurface
 from .usdio.writer import Writer
-
-OUTPUT_SUFFIXES = (".usda", ".usdc", ".usd")
-
 
 @dataclass
 class BakeRequest:
@@ -113,30 +110,6 @@ class BakeReport:
 
 
 ProgressFn = Callable[[int, int, float], None]
-
-
-def check_output(output: str, *, input: str, overwrite: bool, probe_lock: bool = True) -> None:
-    """Refuse outputs that would damage the input or an existing file, or that
-    another bake is writing (``probe_lock``)."""
-    out = Path(output)
-    if out.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise UsageError(f"output @{out}@ must end in {', '.join(OUTPUT_SUFFIXES)}")
-    if os.path.exists(input) and os.path.abspath(out) == os.path.abspath(input) or (
-            out.exists() and os.path.exists(input) and os.path.samefile(out, input)):
-        raise UsageError(f"output @{out}@ is the input; the input is never overwritten: give "
-                         f"another OUT")
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError(f"output folder @{parent}@ does not exist")
-    if not os.access(parent, os.W_OK):
-        raise UsageError(f"output folder @{parent}@ is not writable")
-    if out.exists() and not overwrite:
-        raise UsageError(f"output @{out}@ exists; pass --overwrite (overwrite=True from Python) to "
-                         f"replace it")
-    if out.is_dir():
-        raise UsageError(f"output @{out}@ is a directory")
-    if probe_lock:
-        OutputLock(out).probe()
 
 
 class Baker:
@@ -255,6 +228,10 @@ class Baker:
             else:
                 report.warnings = session.start(self.request.resume, self.request.restart)
             report.resumed_at = run.saved_from = run.next
+            #: a re-bake computes frames before its edit again, unwritten, when OUT lacks its state
+            first = rebake.first if rebake is not None else 0
+            if rebake is not None:
+                report.resumed_at = min(first + 1, len(self.frames))
             for fi in range(run.next, len(self.frames)):
                 if self._stop is not None:  # a stop request: save what is done, then stop
                     if run.next > run.saved:
@@ -275,7 +252,7 @@ class Baker:
                           rules_changed=changed, settle_steps=steps, active=run.active)
                 run.windows = st.windows
                 if rebake is not None:  # the artist's edits at this frame are its state
-                    rebake.apply(session, self.frames[fi])
+                    rebake.apply(session, self.frames[fi], rp)
                 fr = FrameReport(self.frames[fi], st.carved_faces_new,
                                  {m.posed.name: [ts for ts, _ in m.samples] for m in motions},
                                  st.carved_volume_new, cases=st.cases,
@@ -294,12 +271,14 @@ class Baker:
                 dirty = state.take_dirty()
                 run.displaced_tiles.update((r, c) for (k, r, c), what in dirty.items()
                                            if k == 0 and POINTS in what)
-                writer.write_frame(fr.time, dirty)
+                if fi >= first:  # (a frame before a re-bake's edit is OUT's, kept)
+                    writer.write_frame(fr.time, dirty)
                 run.next = fi + 1
-                if session.due():
+                if fi >= first and session.due():
                     session.checkpoint(report.warnings)
                 report.seconds["writing"] += time.perf_counter() - t2
-                report.frames.append(fr)
+                if rebake is None or fi > first:
+                    report.frames.append(fr)
                 if progress:
                     progress(fi + 1, len(self.frames), fr.time)
             t3 = time.perf_counter()

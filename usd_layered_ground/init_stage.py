@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import warnings
 
-from .baker import check_output
+from .session.lock import check_output
 from .memory import MEMORY_FRACTION, available_memory, memory_estimate
 from .params import Params, ParamSources, parse_length
 from .usdio import parameters as param_io

@@ -108,3 +108,30 @@ class OutputLock:
             pass
         os.close(self._fd)
         self._fd = None
+
+
+OUTPUT_SUFFIXES = (".usda", ".usdc", ".usd")
+
+
+def check_output(output: str, *, input: str, overwrite: bool, probe_lock: bool = True) -> None:
+    """Refuse outputs that would damage the input or an existing file, or that
+    another bake is writing (``probe_lock``)."""
+    out = Path(output)
+    if out.suffix.lower() not in OUTPUT_SUFFIXES:
+        raise UsageError(f"output @{out}@ must end in {', '.join(OUTPUT_SUFFIXES)}")
+    if os.path.exists(input) and os.path.abspath(out) == os.path.abspath(input) or (
+            out.exists() and os.path.exists(input) and os.path.samefile(out, input)):
+        raise UsageError(f"output @{out}@ is the input; the input is never overwritten: give "
+                         f"another OUT")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"output folder @{parent}@ does not exist")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"output folder @{parent}@ is not writable")
+    if out.exists() and not overwrite:
+        raise UsageError(f"output @{out}@ exists; pass --overwrite (overwrite=True from Python) to "
+                         f"replace it")
+    if out.is_dir():
+        raise UsageError(f"output @{out}@ is a directory")
+    if probe_lock:
+        OutputLock(out).probe()

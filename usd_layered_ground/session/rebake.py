@@ -9,7 +9,11 @@ layer's displacement to float32 (the points OUT holds), and the rim-locked
 vertices are found in the normals (:func:`.core.edits.infer_locked`). At
 every edited frame the edits are made the state (:func:`.core.edits.apply_edits`)
 before the frame is written; later frames continue from it. Conserve mode's
-per-collider books are not in OUT, so a conserve bake is refused.
+per-collider books and settling's active tiles are not in OUT: a re-bake of
+such a bake computes the frames before the edit again, writing none of them
+(``recompute``), so its state there is the bake's own, to the last bit; its
+cost then follows the frames before the edit too (their compute, not their
+writing).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core import settle
 from ..core.edits import apply_edits, infer_locked
 from ..core.state import POINTS
 from ..errors import ColliderFrameError, Interrupted, ResumeError, UsageError, WriteError
@@ -41,13 +46,11 @@ class Rebake:
         if os.path.exists(edits) and os.path.samefile(edits, output):
             raise UsageError(f"--edits @{edits}@ is OUT itself; give the layer of edits over it")
         conserve = params.conserve
-        if any(bool(v) for v in ([v for _, v in conserve.samples] if isinstance(conserve, Keyed)
-                                 else [conserve])):
-            raise UsageError("--edits cannot continue a conserve-mode bake: each collider's mass "
-                             "balance is not in OUT; bake again without --edits")
-        if params.settle_rate > 0 and params.repose_angle < 90:
-            raise UsageError("--edits cannot continue a settling bake (settleRate > 0): the tiles "
-                             "settling acts on are not in OUT; bake again without --edits")
+        #: conserve mode's per-collider books and settling's active tiles are not in OUT: such a
+        #: re-bake computes the frames before the edit again (not writing them) to reach its state
+        self.recompute = (any(bool(v) for v in ([v for _, v in conserve.samples] if isinstance(conserve, Keyed)
+                                                else [conserve]))
+                          or params.settle_rate > 0 and params.repose_angle < 90)
         bake = contract.open_bake(output)
         why = f"@{output}@ is not this bake of @{bake_input.scene.path}@"
         rel = Path(os.path.relpath(os.path.abspath(bake_input.scene.path),
@@ -97,6 +100,10 @@ class Rebake:
         if self.first == len(frames):  # no edit: OUT as it is
             run.next = run.saved = len(frames)
             return
+        if self.recompute:  # the bake's loop computes frames 0 .. first again, writing from first on
+            for _ in writer.tiles(t):  # (the writer's held-key books, as if it had written OUT)
+                pass
+            return
         R = writer._R.astype(np.float64)
         for tile in writer.tiles(t):
             k, r, c = tile.layer, tile.row, tile.col
@@ -134,13 +141,22 @@ class Rebake:
             session.writer.samples_written += keep_gaps(session.writer.layer, self._gaps,
                                                         session.frames[self.first])
 
-    def apply(self, session, t: float) -> bool:
-        """Make the edits at frame ``t`` (if any) the state; True when there were some."""
+    def apply(self, session, t: float, rp=None) -> bool:
+        """Make the edits at frame ``t`` (if any) the state; True when there were some.
+        With settling on (``rp``, the rules' parameters), settling acts around the edited
+        tiles from then on, as around a collider's work."""
         fe = self.edits.frames.get(t)
         if fe is None:
             return False
         apply_edits(session.state, session.run.locked, fe)
         session.run.windows = {}  # every collider is tested at the next frame: the edit may undo its work
+        if rp is not None and settle.settles(rp):
+            g, reach = session.state.grid, settle.settle_reach(session.state.grid, rp)
+            for r, c in {(r, c) for _, r, c in fe.opacity} | set(fe.heights):
+                j0, j1, i0, i1 = g.tile_faces(r, c)
+                rows, cols = g.tiles_of_vertices(max(j0 - reach, 0), min(j1 + 1 + reach, g.nv + 1),
+                                                 max(i0 - reach, 0), min(i1 + 1 + reach, g.nu + 1))
+                session.run.active.update((a, b) for a in rows for b in cols)
         return True
 
     def fail(self, session, exc: BaseException) -> BaseException:
