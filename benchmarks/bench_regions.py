@@ -15,6 +15,10 @@ frames, serially and in 8 regions run one after another (as farm tasks on
 eight machines would), then merged: each region's peak memory against the
 serial bake's, and the merge's time against the serial bake's
 (``benchmarks/results/regions-big.json``).
+
+Both report the *writer floor* (:func:`workloads.child_floor`: the serial
+bake's own specs and samples authored into an empty layer and saved, nothing
+computed) beside the merge, which must write the same samples into one file.
 """
 
 from __future__ import annotations
@@ -57,6 +61,17 @@ def _same(a: Path, b: Path) -> None:
         raise SystemExit(f"{b.name} differs from the serial bake: {res.stdout.strip()[:300]} {res.stderr.strip()[-300:]}")
 
 
+def _floor(baked: Path, out: Path) -> float:
+    """The writer floor of a bake (:func:`workloads.child_floor`): its every spec and sample
+    authored into an empty layer and saved, from the values as read, in a process of its own.
+    A merge writes the same samples into one file, so this bounds it from below."""
+    import workloads
+
+    got = workloads.run_child("floor", str(baked), str(out))
+    out.unlink(missing_ok=True)
+    return got["wall_s"]
+
+
 def _run(*args: str) -> float:
     """Run usdlayer; its peak memory in MiB."""
     res = subprocess.run(_cmd(*args), capture_output=True, text=True)
@@ -76,7 +91,7 @@ def main() -> int:
     import workloads
 
     times: dict[str, list[float]] = {"serial": [], "2 regions": [], "2 regions + merge": [], "merge": [],
-                                     "--workers 2": [], "--workers 2: regions": []}
+                                     "writer floor": [], "--workers 2": [], "--workers 2: regions": []}
     peaks: dict[str, list[float]] = {"serial": [], "region 1": [], "region 2": [], "merge": []}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
@@ -101,6 +116,7 @@ def main() -> int:
             times["2 regions"].append(t1 - t0)
             times["2 regions + merge"].append(t2 - t0)
             times["merge"].append(t2 - t1)
+            times["writer floor"].append(_floor(d / "serial.usdc", d / "floor.usdc"))
 
             t0 = time.perf_counter()
             res = subprocess.run(_cmd("bake", str(inp), str(d / "dask.usdc"), "--workers", "2", "--regions", "2",
@@ -120,7 +136,8 @@ def main() -> int:
            "speedup_2_regions": med["serial"] / med["2 regions + merge"],
            "speedup_workers_2": med["serial"] / med["--workers 2"],
            "speedup_workers_2_regions": med["serial"] / med["--workers 2: regions"],
-           "merge_over_serial": med["merge"] / med["serial"], "identical": True}
+           "merge_over_serial": med["merge"] / med["serial"],
+           "merge_over_writer_floor": med["merge"] / med["writer floor"], "identical": True}
     for k, v in med.items():
         print(f"  {k:20} {v:7.2f} s")
     for k, v in peak.items():
@@ -129,6 +146,7 @@ def main() -> int:
           f"2 regions + merge: {out['speedup_2_regions']:.2f}x; --workers 2's region tasks: "
           f"{out['speedup_workers_2_regions']:.2f}x; --workers 2: "
           f"{out['speedup_workers_2']:.2f}x; merge / serial: {out['merge_over_serial']:.2f}; "
+          f"merge / writer floor: {out['merge_over_writer_floor']:.2f}; "
           f"every merged bake identical to the serial one")
     path = HERE / "results" / "regions.json"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -158,14 +176,17 @@ def big() -> int:
         merge_peak = _run("merge", str(d / "split.usdc"), "--overwrite", "-q")
         merge = time.perf_counter() - t0
         _same(d / "serial.usdc", d / "split.usdc")
+        floor = _floor(d / "serial.usdc", d / "floor.usdc")
     out = {"serial_s": serial, "serial_peak_mib": serial_peak, "region_s": region_s,
            "region_peak_mib": region_peak, "merge_s": merge, "merge_peak_mib": merge_peak,
            "worst_region_peak_over_serial": max(region_peak) / serial_peak,
-           "merge_over_serial": merge / serial, "identical": True}
+           "merge_over_serial": merge / serial, "writer_floor_s": floor,
+           "merge_over_writer_floor": merge / floor, "floor_over_serial": floor / serial, "identical": True}
     print(f"  serial      {serial:7.2f} s, peak {serial_peak:6.0f} MiB")
     for k, (s_, p) in enumerate(zip(region_s, region_peak), 1):
         print(f"  region {k}/{n}  {s_:7.2f} s, peak {p:6.0f} MiB ({p / serial_peak:.2f} of serial)")
     print(f"  merge       {merge:7.2f} s, peak {merge_peak:6.0f} MiB ({merge / serial:.2f} of serial time)")
+    print(f"  writer floor {floor:6.2f} s ({floor / serial:.2f} of serial time; merge / floor {merge / floor:.2f})")
     print("  the merged bake is identical to the serial one")
     path = HERE / "results" / "regions-big.json"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import secrets
+import threading
 import time
 import dataclasses
 from pathlib import Path
@@ -104,12 +105,21 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                 say(f"usdlayer: progress: region {got['k']} done, {len(done)}/{n} regions, "
                     f"{rate:.1f} frames/s overall")
             seconds["regions"] = time.perf_counter() - t0
-    finally:
+    except BaseException:
         if cluster is not None:
             cluster.close()
+        raise
+    # A local cluster's workers take a second or so to stop: they stop while the merge runs.
+    closing = threading.Thread(target=cluster.close, name="usdlayer-cluster-close") if cluster else None
+    if closing is not None:
+        closing.start()
     t2 = time.perf_counter()
-    merge_with_report(out, n, overwrite=True, report=report, keep=False)
-    seconds["merge"] = time.perf_counter() - t2
+    try:
+        merge_with_report(out, n, overwrite=True, report=report, keep=False)
+        seconds["merge"] = time.perf_counter() - t2
+    finally:
+        if closing is not None:
+            closing.join()
     return sorted(done, key=lambda d: d["k"])
 
 

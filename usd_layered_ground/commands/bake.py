@@ -130,7 +130,8 @@ def add_parser(sub) -> None:
                         "that differ from OUT's at their frames. Frames before the first edit are "
                         "kept from OUT, each edited frame is the edited state, later frames continue "
                         "from it; the edits layer is never written ('usdlayer edits OUT EDITS' lists "
-                        "what it changes). OUT is replaced without --overwrite")
+                        "what it changes). OUT is replaced without --overwrite. A conserve-mode or "
+                        "settling bake (sand) computes its frames before the edit again, unwritten")
     b.add_argument("--skip-bad-frames", action="store_true",
                    help="ignore a collider, with a warning, at the frames where its transform, points "
                         "or size are not finite, instead of failing")
