@@ -181,6 +181,23 @@ def test_a_local_dask_cluster_bakes_the_serial_result(shot, tmp_path):
     assert got["colliders"] == serial.colliders
 
 
+def test_a_region_tasks_warnings_reach_the_client_once_each_in_its_words(tmp_path, capfd):
+    """A Dask worker's own stderr would print a task's warnings raw (with their source line),
+    once per worker: the client gives each once, as the CLI gives any warning."""
+    pytest.importorskip("dask.distributed")
+    st = A.new_stage(str(tmp_path / "shot.usda"), up="Z", start=1, end=4)
+    A.add_ground(st, "/World/Ground", size=(4.0, 4.0))
+    A.add_sphere(st, "/World/Ball", 0.25, [(1, (-1.2, 0.0, 0.5)), (4, (-1.0, 0.0, -0.1))])
+    A.add_sphere(st, "/World/High", 0.25, [(1, (1.2, 0.0, 3.0)), (4, (1.0, 0.0, 3.0))])
+    st.Save()
+    assert main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "out.usdc"), "--workers", "2",
+                 "--regions", "2", "--cell", "0.1", "--layers", "3", "--tile", "8", "-q"]) == 0
+    err = capfd.readouterr().err
+    lines = [ln for ln in err.splitlines() if "never touched the ground" in ln]
+    assert len(lines) == 1 and lines[0].startswith("usdlayer: warning: collider </World/High>"), err
+    assert "UserWarning" not in err and "warnings.warn" not in err, err
+
+
 def test_any_split_of_any_crowd_merges_to_the_serial_bake(tmp_path_factory):
     """Hypothesis picks which balls take part, where, and the region count."""
     from hypothesis import given, settings, strategies as st

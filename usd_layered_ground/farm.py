@@ -16,6 +16,7 @@ import os
 import secrets
 import threading
 import time
+import warnings
 import dataclasses
 from pathlib import Path
 from typing import Callable
@@ -38,13 +39,18 @@ def _sees(path: str, token: str) -> bool:
 
 
 def _bake_region(fields: dict, k: int, n: int) -> dict:
-    """On a worker: bake region k of n; a small summary (a report holds open files)."""
+    """On a worker: bake region k of n; a small summary (a report holds open files), with
+    the warnings the bake gave, for the client to give in its own words (a worker's
+    own stderr would print them raw, once per worker)."""
     fields = dict(fields, output=str(region_path(fields["output"], k, n)), region=(k, n), overwrite=True)
-    baker = Baker(BakeRequest(**fields))
-    report = baker.run()
+    with warnings.catch_warnings(record=True) as caught:  # (a task's thread; one per worker here)
+        warnings.simplefilter("always")
+        baker = Baker(BakeRequest(**fields))
+        report = baker.run()
     write_region_report(baker, report)
     return {"k": k, "frames": len(report.frames), "colliders": report.colliders,
-            "carved_faces": report.carved_faces, "samples": report.samples_written}
+            "carved_faces": report.carved_faces, "samples": report.samples_written,
+            "warnings": [str(w.message) for w in caught]}
 
 
 def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, scheduler: str | None = None,
@@ -89,7 +95,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
             seconds["cluster"] = t0 - started
             futures = [client.submit(_bake_region, fields, k, n, retries=RETRIES, pure=False)
                        for k in range(1, n + 1)]
-            done = []
+            done, warned = [], set()
             for fut in as_completed(futures):
                 try:
                     got = fut.result()
@@ -100,6 +106,10 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                                     f"{' '.join(str(exc).split())}); its partial file is kept: "
                                     f"bake again to resume it") from None
                 done.append(got)
+                for line in got.pop("warnings", []):  # once each, however many regions gave it
+                    if line not in warned:
+                        warned.add(line)
+                        warnings.warn(line, stacklevel=2)
                 frames = sum(d["frames"] for d in done)
                 rate = frames / max(time.perf_counter() - t0, 1e-9)
                 say(f"usdlayer: progress: region {got['k']} done, {len(done)}/{n} regions, "
