@@ -120,10 +120,44 @@ def test_a_settled_pit_slopes_at_its_angle_of_repose_and_no_roof_is_left_hanging
     assert d[:, 24].max() < 10  # the trench's floor rose as its walls slumped
 
 
+def test_a_wall_under_a_raised_rim_slumps_and_the_rim_flattens_to_its_edge():
+    """A trench whose edges carry a raised rim (the top layer's displacement, as a collider
+    leaves it): the walls under the rim slump to the angle as bare ones do, the rim's lip at
+    the trench's edge flattens too, and no cell or rim volume is made or lost."""
+    g = Grid(0.0, 0.0, 0.01, 0.01, 48, 48, 12, 0.01, 16)
+    rp = RuleParams.from_params(_sand(), g)
+    state = GroundState(g, np.zeros((49, 49)))
+    jj, ii = np.mgrid[0:48, 0:48]
+    state.opacity[:10][:, np.abs(ii - 24) < 3] = 0  # a trench 10 layers deep, 5 faces wide
+    vi = np.arange(49)[None, :].repeat(49, 0)
+    rim = np.where((vi >= 18) & (vi <= 21) | (vi >= 28) & (vi <= 31), 0.03, 0.0)  # up to the edge
+    state.set_displacement((0, 49, 0, 49), rim)
+    cells, volume = np.count_nonzero(state.opacity), state.displacement.sum()
+    tiles = {(r, c) for r in range(3) for c in range(3)}
+    settle.settle(state, 400, tiles, [], rp, np.zeros((48, 48)), np.zeros((49, 49), dtype=bool))
+    assert np.count_nonzero(state.opacity) == cells
+    assert state.displacement.sum() == pytest.approx(volume, rel=1e-12)
+    d = settle.depth(state.opacity == 0)
+    slope = np.abs(np.diff(d * g.spacing, axis=1)) / g.du
+    limit = math.tan(math.radians(rp.repose_angle))
+    assert slope.max() <= max(limit, 2 * g.spacing / g.du - limit) + 1e-9, "a wall under the rim stands"
+    assert d[:, 24].max() < 10
+    # the rim flattened everywhere on the surface, its edge too: no edge of an opaque top face
+    # rises more steeply than the angle (vertices on the grid's border take no part)
+    h = state.displacement
+    top = state.opacity[0] > 0
+    surf_x = np.zeros((49, 48), dtype=bool)
+    surf_x[:-1] |= top
+    surf_x[1:] |= top
+    steep = (np.abs(np.diff(h, axis=1)) > limit * g.du + 1e-12) & surf_x
+    steep[[0, -1], :] = False
+    steep[:, [0, -1]] = False
+    assert not steep.any()
+
+
 def test_sand_closes_over_a_ball_sitting_in_it(tmp_path):
     """A ball sinks 0.13 m into sand and stays: the shaft it sank through slumps in
-    and sand lies over the ball again, while the ball's own cells stay carved.
-    (With no rim: a wall under a raised rim stands, see core.settle.)"""
+    and sand lies over the ball again, while the ball's own cells stay carved."""
     st = A.new_stage(str(tmp_path / "sit.usda"), up="Z", start=1, end=48)
     A.add_ground(st, "/World/Ground", size=(1.2, 1.2))
     A.add_sphere(st, "/World/Ball", 0.12, [(1, (0.0, 0.0, 0.3)), (8, (0.0, 0.0, -0.25)), (48, (0.0, 0.0, -0.25))])

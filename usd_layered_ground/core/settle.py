@@ -17,9 +17,9 @@ geometry's) and the top layer's vertices there are no longer rim-locked.
 per second of shot time (so the result does not depend on the frame rate),
 every settling step
 
-- lets each wall steeper than the angle of repose slump (but a top-layer face
-  under a raised rim, whose volume is the top layer's displacement): between two
-  neighbouring columns whose surfaces (rest height less the carved layers
+- lets each wall steeper than the angle of repose slump (under a raised rim
+  too: the rim's volume is the top layer's displacement, which stays on its
+  vertices when the face under it is carved): between two neighbouring columns whose surfaces (rest height less the carved layers
   from the top; a collider in the column is a floor) differ by more than
   ``tan(repose) * cell``, one cell moves from the top of the higher column to
   the bottom of the hole in the lower one, above any collider in it, so
@@ -30,10 +30,10 @@ every settling step
 - drops every unsupported tunnel roof by one layer: in a column with no
   collider in it, the top cell of its first opaque run is carved and the cell
   under that run is restored;
-- flattens every rim steeper than the angle: between neighbouring top-layer
-  vertices on opaque faces, half the excess height moves from the higher to
-  the lower (never below rest), so the displacement's sum, the rim's volume,
-  is kept.
+- flattens every rim steeper than the angle: between the two ends of an edge
+  of an opaque top-layer face (a hole's rim included), half the excess height
+  moves from the higher to the lower (never below rest), so the displacement's
+  sum, the rim's volume, is kept.
 
 Settling moves matter and never makes or loses any: a step moves as many
 cells in as out. It acts only on *active* tiles: those within
@@ -246,24 +246,32 @@ def _pairs(g: Grid, win, n: int, axis: int, parity: int) -> tuple[tuple, tuple, 
 
 
 def _flatten(state, win, active, thr, axis, parity) -> np.ndarray:
-    """One pass of rim flattening: between neighbouring top-layer vertices, both on
-    opaque faces only, whose heights differ by more than the angle allows, half the
+    """One pass of rim flattening: between the two ends of an edge of an opaque
+    top-layer face whose heights differ by more than the angle allows, half the
     excess of displacement moves from the higher to the lower (never below rest), so
     the sum of displacement, the rim's volume, stays what it was."""
     g = state.grid
     j0, j1, i0, i1 = win
     fa = active & (state.opacity[0, j0:j1, i0:i1] != 0)
-    # a vertex takes part when its four faces are active and opaque (a face past the
-    # window is not: the window ends where the active tiles do, or far from any change)
-    ok = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=bool)
-    ok[1:-1, 1:-1] = fa[:-1, :-1] & fa[1:, :-1] & fa[:-1, 1:] & fa[1:, 1:]
+    # Matter flows along the surface: between the two ends of an edge of an active,
+    # opaque face, the rim of a hole included. Vertices on the window's border take
+    # no part (the window ends where the active tiles do, or far from any change).
+    inner = np.zeros((j1 - j0 + 1, i1 - i0 + 1), dtype=bool)
+    inner[1:-1, 1:-1] = True
     disp = state.displacement[j0:j1 + 1, i0:i1 + 1]
     h = state.rest[j0:j1 + 1, i0:i1 + 1] + disp
     a, b, _ = _pairs(g, win, h.shape[axis], axis, parity)
+    # the faces either side of each edge (a, b): on an x edge the faces below and above
+    pad = np.pad(fa, 1, constant_values=False)
+    if axis == 1:
+        surf = pad[:-1, 1:-1] | pad[1:, 1:-1]  # (nj + 1, ni): edge (j, i)-(j, i + 1)
+    else:
+        surf = pad[1:-1, :-1] | pad[1:-1, 1:]  # (nj, ni + 1): edge (j, i)-(j + 1, i)
+    edge = surf[a]
     diff = h[a] - h[b]
     step = g.du if axis == 1 else g.dv
     limit = thr * step / g.cell  # the angle's rise over one edge
-    pair = ok[a] & ok[b] & (np.abs(diff) > limit)
+    pair = inner[a] & inner[b] & edge & (np.abs(diff) > limit)
     if not pair.any():
         return np.zeros(h.shape, dtype=bool)
     move = np.where(pair, 0.5 * (np.abs(diff) - limit), 0.0)
@@ -287,11 +295,7 @@ def _slump(state, win, active, occ, base, thr, axis, parity, locked) -> int:
     d = depth(state.opacity[:, j0:j1, i0:i1] == 0)
     floor = np.minimum(d, occ)  # a collider in the column is a floor
     surface = base - floor * sp
-    # a face of the top layer under a raised rim holds: the rim's volume is the top
-    # layer's displacement, which a slump would carve away
-    disp = state.displacement[j0:j1 + 1, i0:i1 + 1] > 0
-    capped = (d == 0) & (disp[:-1, :-1] | disp[1:, :-1] | disp[:-1, 1:] | disp[1:, 1:])
-    can_give = active & (d < occ) & ~capped  # its top cell lies above any collider in it
+    can_give = active & (d < occ)  # its top cell lies above any collider in it
     can_take = active & (floor > 0)
     n = surface.shape[axis]
     a, b, start = _pairs(g, win, n, axis, parity)
