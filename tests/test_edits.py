@@ -368,19 +368,47 @@ def test_rim_locks_are_found_again_in_the_normals_and_a_restored_face_loses_its_
     assert {(0, 0, 0), (1, 0, 0)} <= set(state.take_dirty())  # (and the tile across the seam at vi = 8)
 
 
-def test_a_stopped_rebake_leaves_out_as_it_was_and_no_partial_file(baked, tmp_path):
+@pytest.mark.parametrize("preset", ["mud", "sand"])
+def test_a_stopped_rebake_leaves_out_as_it_was_and_run_again_continues_it(baked, sand, tmp_path, preset):
+    """Stopped, a re-bake leaves OUT as it was and its partial file at its last checkpoint;
+    the same re-bake run again continues it, to the re-bake that was never stopped (for sand,
+    whose frames before the edit are computed again, too). A partial re-bake of other edits
+    is discarded with a warning, and the re-bake starts again from OUT."""
     from usd_layered_ground import api
     from usd_layered_ground.baker import Baker
     from usd_layered_ground.errors import Interrupted
 
-    shot, out = _fresh(baked, tmp_path)
+    shutil.copy(baked / "shot.usda", tmp_path / "shot.usda")
+    orig = baked / "orig.usdc" if preset == "mud" else sand
+    shot, out, whole = tmp_path / "shot.usda", tmp_path / "out.usdc", tmp_path / "whole.usdc"
     edits = tmp_path / "edits.usda"
-    _corner_edit(edits, out, F)
+    shutil.copy(orig, whole)
+    _corner_edit(edits, whole, F)
+    kw = dict(edits=edits, cell=0.05, layers=4, tile=8, preset=preset)
+    lg.bake(shot, whole, **kw)  # never stopped
+    shutil.copy(orig, out)
     held = out.read_bytes()
-    baker = Baker(api.request(shot, out, edits=edits, cell=0.05, layers=4, tile=8))
-    with pytest.raises(Interrupted, match="is as it was"):
+    baker = Baker(api.request(shot, out, **kw))
+    with pytest.raises(Interrupted, match="is as it was; its partial re-bake .* run the same re-bake again"):
         baker.run(lambda done, total, t: baker.request_stop() if t >= F + 3 else None)
-    assert out.read_bytes() == held and not list(tmp_path.glob("*.partial.*"))
+    assert out.read_bytes() == held
+    partial = tmp_path / "out.partial.usdc"
+    assert partial.exists()
+    report = lg.bake(shot, out, **kw)
+    assert report.resumed_at == F + 3 and not partial.exists()
+    assert main(["diff", str(whole), str(out), "--rtol", "0", "--atol", "0"]) == 0
+    # stopped again, then run with other edits: the partial is of the old edits, and goes
+    shutil.copy(orig, out)
+    baker = Baker(api.request(shot, out, **kw))
+    with pytest.raises(Interrupted):
+        baker.run(lambda done, total, t: baker.request_stop() if t >= F + 3 else None)
+    _corner_edit(edits, orig, F, faces=(0, 9))
+    with pytest.warns(UserWarning, match="discarding the partial re-bake"):
+        report = lg.bake(shot, out, **kw)
+    assert report.resumed_at == F
+    shutil.copy(orig, whole)
+    lg.bake(shot, whole, **kw)
+    assert main(["diff", str(whole), str(out), "--rtol", "0", "--atol", "0"]) == 0
 
 
 @pytest.mark.parametrize("which", ["rest-key", "held-key"])

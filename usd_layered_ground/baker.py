@@ -230,8 +230,8 @@ class Baker:
             report.resumed_at = run.saved_from = run.next
             #: a re-bake computes frames before its edit again, unwritten, when OUT lacks its state
             first = rebake.first if rebake is not None else 0
-            if rebake is not None:
-                report.resumed_at = min(first + 1, len(self.frames))
+            if rebake is not None:  # (run.next is later when it continues a stopped re-bake)
+                report.resumed_at = max(run.next, min(first + 1, len(self.frames)))
             for fi in range(run.next, len(self.frames)):
                 if self._stop is not None:  # a stop request: save what is done, then stop
                     if run.next > run.saved:

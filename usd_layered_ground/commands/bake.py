@@ -259,12 +259,15 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     whole = (f"{report.samples_written} samples, volume displaced {report.displaced_volume:.4g} "
              f"{volume}")
     if report.edits is not None:  # a re-bake: what it kept, and what it baked again
-        kept = report.resumed_at - (1 if report.edits.frames else 0)
         first = min(report.edits.frames) if report.edits.frames else None
+        kept = frames.index(first) if first is not None else len(frames)
+        again = report.resumed_at > kept + 1  # it continued a stopped run of this re-bake
         what = (f"re-baked with the edits of @{report.edits.path}@ at "
                 f"{_frames(len(report.edits.frames))}, {_frames(kept)} kept from OUT, the edited frame "
-                f"{first:g} written and {_frames(n)} after it baked again, {carved} in them; "
-                f"in all the bake, {whole}") if report.edits.frames else \
+                f"{first:g} written and "
+                + (f"the stopped re-bake continued after frame {frames[report.resumed_at - 1]:g}, "
+                   f"{_frames(n)} this run" if again else f"{_frames(n)} after it baked again")
+                + f", {carved} in them; in all the bake, {whole}") if report.edits.frames else \
             f"the edits layer @{report.edits.path}@ changes nothing: OUT is as it was"
     elif report.resumed_at:  # what this run baked, and what the whole bake holds
         what = (f"resumed at frame {frames[report.resumed_at]:g}, {_frames(n)} this run, {carved} in "

@@ -180,6 +180,14 @@ class Session:
         run.locked_saved[changed[:, 0], changed[:, 1]] = run.locked[changed[:, 0], changed[:, 1]]
         run.saved = run.next
 
+    def check_record(self, record: dict) -> None:
+        """ResumeError unless the partial file's ``record`` is of this bake (:meth:`_check`)."""
+        self._check(record)
+
+    def continue_from(self, record: dict) -> list[str]:
+        """Continue the partial file from its checked ``record`` (:meth:`_restore`)."""
+        return self._restore(record)
+
     def _check(self, record: dict) -> None:
         """Raise ResumeError, naming the partial file and the first difference,
         unless its record belongs to this bake (input, files, settings, frames)."""

@@ -18,9 +18,11 @@ writing).
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import signal
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +33,8 @@ from ..core.state import POINTS
 from ..errors import ColliderFrameError, Interrupted, ResumeError, UsageError, WriteError
 from ..params.keyed import Keyed
 from ..usdio import contract
-from ..usdio.edits_io import EditSet, keep_gaps, param_difference, read_edits, trim_after
+from ..usdio.edits_io import EditSet, gaps_before, keep_gaps, param_difference, read_edits, trim_after
+from ..usdio.partial import read_record
 
 
 class Rebake:
@@ -76,22 +79,63 @@ class Rebake:
         self.edits: EditSet = read_edits(edits, bake, frames)
         self.restart = restart
         self._copied = False  #: whether the partial file is this re-bake's copy of OUT
+        self.continued: float | None = None  #: the frame a stopped run of this re-bake had reached
         #: index of the first edited frame (len(frames) when the layer changes nothing)
         self.first = frames.index(self.edits.first) if self.edits.first is not None else len(frames)
 
+    def _settings(self) -> dict:
+        """What a checkpoint of this re-bake records, beside the bake's settings: the edits
+        layer (path and content) and OUT as it was when the re-bake began."""
+        with open(self.edits.path, "rb") as f:
+            digest = hashlib.blake2b(f.read(), digest_size=16).hexdigest()
+        st = os.stat(self.output)
+        return {"edits": os.path.abspath(self.edits.path), "edits_digest": digest,
+                "out_stat": [st.st_size, st.st_mtime_ns]}
+
+    def _continue(self, session) -> bool:
+        """Continue the partial file a stopped run of this same re-bake left; True when it
+        did. A partial re-bake of other edits, or of OUT as it was before, is discarded
+        with a warning (OUT is as it was: nothing is lost); any other partial file is
+        refused unless ``restart``."""
+        partial = session.writer.partial
+        try:
+            record = read_record(partial)
+        except ResumeError:
+            record = None
+        mine = (record or {}).get("settings", {}).get("edits")
+        if record is None or mine is None:
+            if self.restart:
+                return False
+            raise ResumeError(f"a partial bake @{partial}@ is beside OUT; --edits starts from OUT "
+                              f"itself: finish or remove it, or pass --restart to discard it")
+        if self.restart:
+            return False
+        try:
+            session.check_record(record)
+        except ResumeError as exc:
+            warnings.warn(f"discarding the partial re-bake @{partial}@ of @{mine}@: {str(exc).split(': ', 1)[-1]}",
+                          stacklevel=3)
+            return False
+        session.continue_from(record)
+        self._copied = True
+        self.continued = session.frames[int(record["next"]) - 1]
+        frames = session.frames
+        self._gaps = gaps_before(self.output, frames[self.first], frames[0])
+        return True
+
     def start(self, session) -> None:
-        """Begin the partial file as OUT up to the first edit, with the state there edited."""
+        """Begin the partial file as OUT up to the first edit, with the state there edited,
+        or continue a stopped run of this re-bake from its last checkpoint."""
         writer, run, state, g = session.writer, session.run, session.state, session.grid
         partial = writer.partial
+        # a checkpoint of a re-bake is no checkpoint of the bake: its record says so
+        session.settings.update(self._settings())
+        if self.first < len(session.frames) and os.path.lexists(partial) and self._continue(session):
+            return
         if os.path.lexists(partial):
-            if not self.restart:
-                raise ResumeError(f"a partial bake @{partial}@ is beside OUT; --edits starts from OUT "
-                                  f"itself: finish or remove it, or pass --restart to discard it")
             os.unlink(partial)
         self._copied = True
         shutil.copyfile(self.output, partial)
-        # a checkpoint of a re-bake is no checkpoint of the bake: its record says so
-        session.settings["edits"] = os.path.abspath(self.edits.path)
         writer.reopen()
         frames = session.frames
         t = frames[min(self.first, len(frames) - 1)]
@@ -115,13 +159,14 @@ class Rebake:
             if tile.points is not None:
                 h = (tile.points.reshape(-1, 3).astype(np.float64) @ R)[:, 2].reshape(j1 - j0 + 1, i1 - i0 + 1)
                 state.displacement[j0:j1 + 1, i0:i1 + 1] = h - state.rest[j0:j1 + 1, i0:i1 + 1]
+                run.displaced_tiles.add((r, c))  # the first checkpoint records it (a resume reads it)
         state.take_dirty()  # what was read back is already in the file
         run.locked[:] = infer_locked(state)
         self.apply(session, t)
         dirty = state.take_dirty()
         run.displaced_tiles.update((r, c) for (k, r, c), what in dirty.items() if k == 0 and POINTS in what)
         writer.write_frame(t, dirty)
-        run.locked_saved[:] = run.locked
+        run.locked_saved[:] = False  # the first checkpoint records every lock read back
         run.next = run.saved = self.first + 1
         area = g.du * g.dv
         run.displaced = float(np.maximum(state.displacement, 0).sum()) * area
@@ -160,16 +205,26 @@ class Rebake:
         return True
 
     def fail(self, session, exc: BaseException) -> BaseException:
-        """A re-bake that stops or fails leaves OUT as it was and removes its partial file
-        (a re-bake starts from OUT, never from a partial file)."""
+        """A re-bake that stops or fails leaves OUT as it was. Stopped after a checkpoint,
+        it keeps its partial file, which the same re-bake run again continues; otherwise
+        the partial file goes."""
         if not self._copied:  # a partial file that is not ours: kept
             session.writer.abort(keep=True)
             return exc
         finished = isinstance(exc, WriteError) and exc.kept  # complete, only the move failed
-        session.writer.abort(keep=finished)
+        partial = session.writer.partial
+        saved = None
+        if isinstance(exc, Interrupted) and os.path.isfile(partial):
+            try:
+                saved = read_record(partial)
+            except ResumeError:
+                saved = None
+        session.writer.abort(keep=finished or saved is not None)
         if isinstance(exc, Interrupted):
+            held = (f"; its partial re-bake @{partial}@ holds frames up to {saved['last_frame']:g}: run "
+                    f"the same re-bake again to continue it") if saved else ": run the re-bake again"
             return Interrupted(f"stopped by {signal.Signals(exc.signum).name}; @{self.output}@ is as "
-                               f"it was: run the re-bake again", signum=exc.signum)
+                               f"it was{held}", signum=exc.signum)
         return exc
 
 

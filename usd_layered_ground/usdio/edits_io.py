@@ -327,3 +327,13 @@ def keep_gaps(layer: Sdf.Layer, gaps: dict, t: float) -> int:
             added += 1
             f += 1
     return added
+
+
+def gaps_before(output: str, t: float, first: float) -> dict:
+    """The gaps :func:`trim_after` finds in the bake ``output`` before ``t`` (what
+    :func:`keep_gaps` needs), read from a copy in memory: ``output`` is not changed."""
+    from .stage_files import open_layer
+
+    gaps: dict = {}
+    trim_after(open_layer(output), t, gaps, first=first)
+    return gaps
