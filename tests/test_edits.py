@@ -222,6 +222,13 @@ def test_edits_that_do_not_fit_the_contract_are_refused_before_anything_is_writt
 def test_edits_need_the_bake_of_this_shot(baked, tmp_path, capsys):
     shot, out = _fresh(baked, tmp_path)
     edits = tmp_path / "edits.usda"
+    other = tmp_path / "other.usdc"  # a layer of edits made over another bake
+    shutil.copy(out, other)
+    _corner_edit(edits, other, F)
+    for cmd in (["bake", str(shot), str(out), *GRID, "--edits", str(edits)], ["edits", str(out), str(edits)]):
+        assert main(cmd) == 2
+        assert "sublayers @other.usdc@, not the bake" in capsys.readouterr().err
+    assert out.read_bytes() == (baked / "orig.usdc").read_bytes()
     _corner_edit(edits, out, F)
     assert main(["bake", str(shot), str(tmp_path / "none.usdc"), *GRID, "--edits", str(edits)]) == 2
     assert "does not exist" in capsys.readouterr().err
@@ -381,33 +388,37 @@ def test_a_stopped_rebake_leaves_out_as_it_was_and_run_again_continues_it(baked,
     shutil.copy(baked / "shot.usda", tmp_path / "shot.usda")
     orig = baked / "orig.usdc" if preset == "mud" else sand
     shot, out, whole = tmp_path / "shot.usda", tmp_path / "out.usdc", tmp_path / "whole.usdc"
+    kw = dict(cell=0.05, layers=4, tile=8, preset=preset)
+
+    def never_stopped(faces):
+        shutil.copy(orig, whole)
+        _corner_edit(tmp_path / "whole_edits.usda", whole, F, faces)
+        lg.bake(shot, whole, edits=tmp_path / "whole_edits.usda", **kw)
+
+    def stopped():
+        shutil.copy(orig, out)
+        baker = Baker(api.request(shot, out, edits=edits, **kw))
+        with pytest.raises(Interrupted, match="is as it was; its partial re-bake .* run the same re-bake again"):
+            baker.run(lambda done, total, t: baker.request_stop() if t >= F + 3 else None)
+
     edits = tmp_path / "edits.usda"
-    shutil.copy(orig, whole)
-    _corner_edit(edits, whole, F)
-    kw = dict(edits=edits, cell=0.05, layers=4, tile=8, preset=preset)
-    lg.bake(shot, whole, **kw)  # never stopped
-    shutil.copy(orig, out)
+    _corner_edit(edits, out, F)
+    never_stopped((0, 1, 8, 9))
+    stopped()
     held = out.read_bytes()
-    baker = Baker(api.request(shot, out, **kw))
-    with pytest.raises(Interrupted, match="is as it was; its partial re-bake .* run the same re-bake again"):
-        baker.run(lambda done, total, t: baker.request_stop() if t >= F + 3 else None)
-    assert out.read_bytes() == held
     partial = tmp_path / "out.partial.usdc"
-    assert partial.exists()
-    report = lg.bake(shot, out, **kw)
+    assert partial.exists() and held == orig.read_bytes()
+    report = lg.bake(shot, out, edits=edits, **kw)
     assert report.resumed_at == F + 3 and not partial.exists()
     assert main(["diff", str(whole), str(out), "--rtol", "0", "--atol", "0"]) == 0
     # stopped again, then run with other edits: the partial is of the old edits, and goes
-    shutil.copy(orig, out)
-    baker = Baker(api.request(shot, out, **kw))
-    with pytest.raises(Interrupted):
-        baker.run(lambda done, total, t: baker.request_stop() if t >= F + 3 else None)
-    _corner_edit(edits, orig, F, faces=(0, 9))
+    stopped()
+    edits.unlink()
+    _corner_edit(edits, out, F, faces=(0, 9))
     with pytest.warns(UserWarning, match="discarding the partial re-bake"):
-        report = lg.bake(shot, out, **kw)
+        report = lg.bake(shot, out, edits=edits, **kw)
     assert report.resumed_at == F
-    shutil.copy(orig, whole)
-    lg.bake(shot, whole, **kw)
+    never_stopped((0, 9))
     assert main(["diff", str(whole), str(out), "--rtol", "0", "--atol", "0"]) == 0
 
 

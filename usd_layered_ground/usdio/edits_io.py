@@ -62,6 +62,7 @@ def read_edits(path: str | os.PathLike, bake: C.Bake, frames: list[float]) -> Ed
     """The edits of the layer at ``path`` over ``bake``, whose baked frames are ``frames``."""
     path = os.fspath(path)
     layer = open_layer(path, error=EditsError, prefix=f"cannot open the edits layer @{path}@")
+    _check_over(layer, path, bake.path)
     out = EditSet(path)
     reader = _Reader(layer, path, bake, set(frames), out)
     ground = layer.GetPrimAtPath(C.GROUND_PATH)
@@ -73,6 +74,22 @@ def read_edits(path: str | os.PathLike, bake: C.Bake, frames: list[float]) -> Ed
     out.frames = {t: fe for t, fe in sorted(out.frames.items()) if fe.opacity or fe.heights}
     out.entries.sort(key=lambda e: (e.frame, e.path))
     return out
+
+
+def _check_over(layer: Sdf.Layer, path: str, bake_path: str) -> None:
+    """EditsError when the edits layer sublayers files, none of them the bake: it was made
+    over another bake (a layer of overs with no sublayer, stronger in the shot, is fine)."""
+    subs = list(layer.subLayerPaths)
+    if not subs:
+        return
+    here = os.path.dirname(os.path.abspath(path))
+    mine = os.path.abspath(bake_path)
+    resolved = [os.path.abspath(os.path.join(here, s)) for s in subs]
+    if any(os.path.exists(r) and os.path.exists(mine) and os.path.samefile(r, mine) for r in resolved):
+        return
+    names = ", ".join(f"@{s}@" for s in subs)
+    raise EditsError(f"edits layer @{path}@ sublayers {names}, not the bake @{bake_path}@ it would "
+                     f"re-bake: it was made over another bake; nothing was written")
 
 
 class _Reader:
