@@ -107,7 +107,14 @@ def test_a_grid_parameter_with_time_samples_is_one_line(tmp_path):
     assert code == 2 and "layerCount" in line and "cannot be keyed" in line and "displacementScale" in line
     bad = keyed_shot(tmp_path, "ball_slide", "displacementScale", {1: 1.0, 10: -5.0}, folder="bad")
     code, err = cli("bake", bad, tmp_path / "o.usdc")
-    assert code == 2 and "displacementScale" in one_error_line(err)  # every key checked
+    line = one_error_line(err)  # every key checked, and the one at fault named with its time
+    assert code == 2 and "layeredGround:displacementScale at time 10 = -5: must be" in line, line
+    bad = keyed_shot(tmp_path, "ball_slide", "ringHeights", {1: [0.1] * 7, 20: [0.1, 0.3]},
+                     Sdf.ValueTypeNames.FloatArray, folder="bad2")
+    code, err = cli("bake", bad, tmp_path / "o.usdc")
+    line = one_error_line(err)
+    assert code == 2 and "ringHeights at time 20 = [0.1, 0.3]: has 2 values but rings = 7" in line, line
+    assert "Keyed" not in line
 
 
 def test_a_keyed_bake_stopped_and_resumed_is_the_uninterrupted_one(tmp_path):

@@ -36,6 +36,21 @@ def where(origin: str, name: str) -> str:
     return f"{name} ({SPEC_BY_NAME[name].usd}) from {origin}"
 
 
+class _at_time:
+    """Within it, a ParameterError names the time sample ``t`` at fault (None: a plain value)."""
+
+    def __init__(self, t):
+        self.t = t
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        if self.t is not None and isinstance(exc, ParameterError) and " = " in str(exc):
+            raise ParameterError(str(exc).replace(" = ", f" at time {self.t:g} = ", 1)) from None
+        return False
+
+
 def _fail(p: Params, name: str, msg: str) -> None:
     origin = p.origin.get(name, "default")
     raise ParameterError(f"{where(origin, name)} = {_show(getattr(p, name))}: {msg}")
@@ -172,20 +187,23 @@ def validate(p: Params) -> None:
             samples = []
             for t, value in v.samples:
                 setattr(p, spec.name, value)
-                _check_value(p, spec, value)
+                with _at_time(t):
+                    _check_value(p, spec, value)
                 samples.append((t, getattr(p, spec.name)))
             setattr(p, spec.name, Keyed(tuple(samples)))
             continue
         _check_value(p, spec, v)
     for name in ("ring_heights", "filter_sizes"):
         v = getattr(p, name)
-        n = max(len(x) for _, x in v.samples) if isinstance(v, Keyed) else len(v)
-        if isinstance(v, Keyed) and any(len(x) != p.rings for _, x in v.samples):
-            n = next(len(x) for _, x in v.samples if len(x) != p.rings)
-        if n != p.rings:
-            _fail(p, name, f"has {n} value{'s' * (n != 1)} but rings = {p.rings} "
-                           f"({SPEC_BY_NAME['rings'].usd}, from {p.origin.get('rings', 'default')}); "
-                           f"give one value per ring")
+        bad = [(t, x) for t, x in v.samples if len(x) != p.rings] if isinstance(v, Keyed) else \
+            ([(None, v)] if len(v) != p.rings else [])
+        if bad:
+            t, x = bad[0]
+            setattr(p, name, x)  # the sample at fault, for the message
+            with _at_time(t):
+                _fail(p, name, f"has {len(x)} value{'s' * (len(x) != 1)} but rings = {p.rings} "
+                               f"({SPEC_BY_NAME['rings'].usd}, from {p.origin.get('rings', 'default')}); "
+                               f"give one value per ring")
     if p.rest_surface == "mesh" and not p.rest_mesh:
         _fail(p, "rest_surface", f"needs {SPEC_BY_NAME['rest_mesh'].usd} to target a mesh")
     if p.rest_surface == "heightField" and not p.rest_height_field:
