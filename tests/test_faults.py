@@ -225,6 +225,20 @@ def test_ground_missing_or_ambiguous_lists_candidates(tmp_path, case):
     assert leftovers(tmp_path, inp) == set()
 
 
+def test_a_layer_of_ones_own_without_the_shots_up_axis_says_so(tmp_path):
+    """USD reads an up axis from the root layer alone (Y when it authors none): a layer over
+    a Z-up shot that lacks the metadata sees the ground on edge, and the error says why."""
+    from .conftest import SAMPLES
+
+    shutil.copy(SAMPLES / "ball_slide.usda", tmp_path / "shot.usda")
+    mine = tmp_path / "mine.usda"
+    mine.write_text('#usda 1.0\n(\n    subLayers = [@shot.usda@]\n)\n')
+    code, err = cli("bake", mine, tmp_path / "o.usdc", *FAST)
+    line = one_error_line(err)
+    assert code == 1 and "@mine.usda@ authors no upAxis, so USD reads Y" in line
+    assert "@shot.usda@ says Z: copy the shot's stage metadata into it" in line
+
+
 @pytest.mark.parametrize("case", ["none", "missing", "xform", "scope"])
 def test_no_collider_or_a_bad_collider_flag_exit_1(tmp_path, case):
     inp = shot(tmp_path / "in.usda", collider=None if case == "none" else "ball")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 from dataclasses import dataclass
 
 import numpy as np
@@ -118,6 +119,21 @@ def up_to_ground(stage: Usd.Stage) -> tuple[str, np.ndarray]:
     if up == UsdGeom.Tokens.z:
         return "Z", np.eye(4)
     return "Y", _Y_UP_TO_GROUND.copy()
+
+
+def _up_axis_hint(scene: Scene) -> str:
+    """Why the up axis may be wrong: the root layer authors none (USD then reads Y) while a
+    layer it uses does; "" otherwise."""
+    root = scene.stage.GetRootLayer()
+    if root.pseudoRoot.HasInfo("upAxis"):
+        return ""
+    for layer in scene.stage.GetUsedLayers():
+        axis = layer.pseudoRoot.GetInfo("upAxis") if layer.pseudoRoot.HasInfo("upAxis") else None
+        if layer != root and axis and axis != scene.up_axis:
+            return (f" (@{Path(root.identifier).name}@ authors no upAxis, so USD reads {scene.up_axis}, "
+                    f"while its layer @{Path(layer.identifier).name}@ says {axis}: copy the shot's stage "
+                    f"metadata into it)")
+    return ""
 
 
 def read_scene(stage: Usd.Stage, path: str, *, ground: str | None) -> Scene:
@@ -250,13 +266,13 @@ def find_ground(scene: Scene, ground: str | None) -> GroundSpec:
             raise SceneError(f"{what} has an empty extent")
         lo, hi = _range_to_ground(scene, rng)
         if min(hi[0] - lo[0], hi[1] - lo[1]) <= 0:
-            raise SceneError(f"{what} has no area across the {scene.up_axis} up axis")
+            raise SceneError(f"{what} has no area across the {scene.up_axis} up axis{_up_axis_hint(scene)}")
     else:
         cands = _ground_candidates(scene, t) or _ground_candidates(scene, t, guides=True)
         if not cands:
             raise SceneError(
                 f"no ground found in @{scene.path}@: no static Mesh lies flat across the "
-                f"{scene.up_axis} up axis; name one with --ground PRIM")
+                f"{scene.up_axis} up axis{_up_axis_hint(scene)}; name one with --ground PRIM")
         if len(cands) > 1:
             names = ", ".join(f"<{p.GetPath()}>" for p, _ in cands)
             raise SceneError(f"several ground candidates in @{scene.path}@: {names}; "
