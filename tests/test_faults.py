@@ -575,6 +575,15 @@ def test_failed_move_onto_out_leaves_the_complete_bake_in_the_partial(tmp_path, 
     assert validate_file(tmp_path / "o.partial.usdc") == []
 
 
+def _acknowledged(err: str, sig) -> str:
+    """The stderr of a bake stopped by ``sig``, less the line that says at once that it will
+    stop after the current frame (checked to be there, first)."""
+    lines = err.splitlines()
+    assert lines and lines[0] == (f"usdlayer: {sig.name}: stopping after the current frame, with a "
+                                  f"checkpoint (interrupt again to stop at once)"), err
+    return "\n".join(lines[1:])
+
+
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_sigint_or_sigterm_stops_after_the_frame_and_keeps_a_resumable_partial(tmp_path, sig, code):
     inp = shot(tmp_path / "in.usda")
@@ -583,7 +592,7 @@ def test_sigint_or_sigterm_stops_after_the_frame_and_keeps_a_resumable_partial(t
     flags = _flags(tmp_path, SLOW)
     proc = start("bake", inp, out, *flags, "--overwrite", env={"DRIVER_AT": "frame:4", "DRIVER_DO": "sleep:0.2"})
     proc.send_signal(sig)
-    err = proc.stderr.read()
+    err = _acknowledged(proc.stderr.read(), sig)
     assert proc.wait(30) == code, err
     line = one_error_line(err)
     assert line.startswith(f"usdlayer: stopped by {sig.name}; the partial bake @{tmp_path / 'o.partial.usdc'}@ "
@@ -604,7 +613,7 @@ def test_a_second_sigint_stops_at_once_and_keeps_the_last_checkpoint(tmp_path):
     time.sleep(0.3)
     assert proc.poll() is None, "the first SIGINT waits for the frame to end"
     proc.send_signal(signal.SIGINT)
-    err = proc.stderr.read()
+    err = _acknowledged(proc.stderr.read(), signal.SIGINT)
     assert proc.wait(30) == 130, err
     assert "kept with frames 1 to 6" in one_error_line(err)
     assert not out.exists()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 import traceback
@@ -66,6 +67,13 @@ class StopSignals:
         baker = self.baker
         if baker is not None and baker.running and baker.stop_requested is None:
             baker.request_stop(signum)
+            # os.write: a handler may run while the console is writing to stderr
+            line = (f"usdlayer: {signal.Signals(signum).name}: stopping after the current frame, with a "
+                    f"checkpoint (interrupt again to stop at once)\n")
+            try:
+                os.write(2, (("\r\x1b[K" if os.isatty(2) else "") + line).encode())
+            except OSError:
+                pass
             return
         raise Interrupted(f"stopped by {signal.Signals(signum).name}", signum=signum)
 
