@@ -140,17 +140,20 @@ def test_report_gives_the_mass_balance_per_frame(sample, tmp_path):
     assert frames[-1]["displaced_volume_total"] == pytest.approx(data["totals"]["displaced_volume"])
 
 
-@pytest.mark.parametrize("case", ["input", "out", "partial", "nodir"])
+@pytest.mark.parametrize("case", ["input", "out", "partial", "nodir", "usd"])
 def test_a_report_path_that_would_clobber_or_fail_is_refused_before_any_work(sample, tmp_path, case):
     inp = sample("ball_drop")
     before = inp.read_bytes()
     out = tmp_path / "o.usdc"
+    other = tmp_path / "other_bake.usdc"  # --report given another bake's name by mistake
+    other.write_bytes(b"another bake")
     report = {"input": inp, "out": out, "partial": tmp_path / "o.partial.usdc",
-              "nodir": tmp_path / "missing" / "r.json"}[case]
+              "nodir": tmp_path / "missing" / "r.json", "usd": other}[case]
     res = _run("bake", inp, out, *FAST, "--report", report)
     assert res.returncode == 2, res.stderr
     assert res.stderr.count("\n") == 1 and res.stderr.startswith(f"usdlayer: error: --report @{report}@")
     assert inp.read_bytes() == before and not out.exists() and not (tmp_path / "o.partial.usdc").exists()
+    assert other.read_bytes() == b"another bake"
 
 
 def test_a_cell_larger_than_the_ground_is_refused(sample, tmp_path):

@@ -237,6 +237,12 @@ def test_edits_need_the_bake_of_this_shot(baked, tmp_path, capsys):
     assert "is not this bake" in capsys.readouterr().err
     assert main(["bake", str(shot), str(out), *GRID, "--preset", "sand", "--edits", str(edits)]) == 2
     assert "it was baked with" in capsys.readouterr().err  # a mud bake, re-baked as sand
+    moved = tmp_path / "moved"  # a copy of the bake away from its input
+    moved.mkdir()
+    shutil.copy(out, moved / "out.usdc")
+    _corner_edit(moved / "edits.usda", moved / "out.usdc", F)
+    assert main(["bake", str(shot), str(moved / "out.usdc"), *GRID, "--edits", str(moved / "edits.usda")]) == 2
+    assert "its sublayer @shot.usda@ does not resolve from its folder" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")

@@ -65,7 +65,7 @@ def test_text(baked, capsys):
                  "frames: 1:24 (24 frames)",
                  f"time samples: {report.samples_written}"]:
         assert line in text.splitlines()
-    assert f"faces carved: {total} at the end, {100 * total / 6400:.2f}% of all faces" in text
+    assert f"faces open: {total} at the end, {100 * total / 6400:.2f}% of all faces" in text
     assert main(["info", str(out)]) == 0
     assert capsys.readouterr().out == text + "\n"
 

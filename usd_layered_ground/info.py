@@ -126,6 +126,7 @@ def info_text(path: str | os.PathLike) -> str:
     lines.append(f"time samples: {b.time_samples}")
     final = int(b.carved[-1]) if n else 0
     share = f", {100 * final / b.faces:.2f}% of all faces" if b.faces else ""
-    lines.append(f"faces carved: {final} at the end{share}; so far at each frame (cumulative, all layers):")
+    lines.append(f"faces open: {final} at the end{share}; at each frame (carved and not refilled or "
+                 f"settled back, all layers):")
     lines.extend(carved_table(b.frames, b.carved))
     return "\n".join(lines)

@@ -59,6 +59,9 @@ def check_report_path(path: str, *, input: str | None, output: str) -> None:
     OUT, its partial file or lock, or that lies in a folder the bake cannot write."""
     report = Path(path)
     out = Path(output)
+    if report.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz"):
+        raise UsageError(f"--report @{path}@ names a USD file; the report is JSON: give it a name of "
+                         f"its own, such as @{report.with_suffix('.json').name}@")
     others = [("OUT", out), ("OUT's partial file", partial_path(out)), ("OUT's lock", lock_path(out))]
     for what, other in ([("the input", Path(input))] if input is not None else []) + others:
         if os.path.abspath(report) == os.path.abspath(other) or (

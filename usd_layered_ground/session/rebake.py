@@ -61,8 +61,16 @@ class Rebake:
         if bake.version != contract.CONTRACT_VERSION:
             raise UsageError(f"@{output}@ is a bake of contract v{bake.version}; --edits continues "
                              f"v{contract.CONTRACT_VERSION} bakes: bake it again first")
-        if list(bake.layer.subLayerPaths) != [rel]:
-            raise UsageError(f"{why}: it sublayers {list(bake.layer.subLayerPaths)}, not [{rel!r}]")
+        subs = list(bake.layer.subLayerPaths)
+        if subs != [rel]:
+            here = Path(output).parent
+            lost = [x for x in subs if not (here / x).exists()]
+            if lost:  # copied or moved away from its input
+                raise UsageError(f"{why}: its sublayer @{lost[0]}@ does not resolve from its folder @{here}@ "
+                                 f"(a bake moved or copied away from its input); bake it again there, or "
+                                 f"re-bake it where it was made")
+            names = ", ".join(f"@{x}@" for x in subs) or "nothing"
+            raise UsageError(f"{why}: it sublayers {names}, not @{rel}@")
         mine = (g.x0, g.y0, g.du, g.dv, g.nu, g.nv, g.tile, g.layers, g.spacing)
         theirs = bake.grid
         if mine != (theirs.x0, theirs.y0, theirs.du, theirs.dv, theirs.nu, theirs.nv, theirs.tile,
