@@ -46,6 +46,25 @@ def test_progress_in_a_log_is_one_parseable_line_and_no_carriage_return():
     assert progress_line(120, 240, 10.0) == "usdlayer: progress: frame 120/240 (50%), 12.0 frames/s, ETA 10.0 s"
 
 
+def test_a_frame_longer_than_the_progress_interval_says_it_is_running():
+    """A large ground's first frame can take minutes: the log is not silent meanwhile."""
+    import time
+
+    out = io.StringIO()
+    console = Console(stream=out, every=0.05)
+    console.start(24)
+    time.sleep(0.3)  # the first frame, still running
+    console(1, 24, 1.0)
+    console.close()
+    lines = out.getvalue().splitlines()
+    running = [ln for ln in lines if " running for " in ln]
+    assert running and re.match(r"^usdlayer: progress: frame 1/24 running for \d+ s, 0/24 done$", running[0])
+    assert "\r" not in out.getvalue()
+    n = len(out.getvalue())
+    time.sleep(0.15)
+    assert len(out.getvalue()) == n  # closed: the ticker is gone
+
+
 def _run(*args, cwd):
     return subprocess.run([sys.executable, "-m", "usd_layered_ground", *map(str, args)],
                           capture_output=True, text=True, cwd=cwd)
