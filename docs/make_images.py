@@ -89,6 +89,35 @@ def edit_images(tmp: Path, out_dir: Path) -> int:
     return 0
 
 
+#: Refinement (README, The output): ball_drop_high_rim at frame 36, sliced through the ball
+#: (y = 0.5), baked with refine 1 (the carving grid alone) above and refine 4 below.
+REFINE_SHOT = ("ball_drop_high_rim", 36, "y=0.5", ("1", "4"))
+
+
+def refine_images(tmp: Path, out_dir: Path) -> int:
+    """docs/images/ball_drop_high_rim.png: the high rim off (refine 1) over on (refine 4)."""
+    import numpy as np
+    import OpenImageIO as oiio
+
+    name, frame, slice_spec, factors = REFINE_SHOT
+    pixels = []
+    for f in factors:
+        baked, png = Path(tmp) / f"{name}_{f}.usdc", Path(tmp) / f"{name}_{f}.png"
+        rc = cli.main(["bake", str(ROOT / "samples" / f"{name}.usda"), str(baked), "--refine", f, "-qq"])
+        rc = rc or cli.main(["preview", str(baked), "--frame", str(frame), "--slice", slice_spec,
+                             "-o", str(png), "--width", str(WIDTH)])
+        if rc:
+            return rc
+        pixels.append(oiio.ImageBuf(str(png)).get_pixels(oiio.FLOAT))
+    row = np.concatenate([np.pad(pixels[0], ((0, 8), (0, 0), (0, 0)), constant_values=1.0), pixels[1]])
+    out = oiio.ImageBuf(oiio.ImageSpec(row.shape[1], row.shape[0], row.shape[2], oiio.FLOAT))
+    out.set_pixels(oiio.ROI(), np.ascontiguousarray(row))
+    image = out_dir / f"{name}.png"
+    out.write(str(image), oiio.UINT8)
+    print(f"wrote {image.relative_to(ROOT)} ({image.stat().st_size // 1024} KB)")
+    return 0
+
+
 def main() -> int:
     out_dir = ROOT / "docs" / "images"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -107,6 +136,10 @@ def main() -> int:
             if rc:
                 return rc
             print(f"wrote {image.relative_to(ROOT)} ({image.stat().st_size // 1024} KB)")
+        if not sys.argv[1:] or REFINE_SHOT[0] in sys.argv[1:]:
+            rc = refine_images(Path(tmp), out_dir)
+            if rc or sys.argv[1:] == [REFINE_SHOT[0]]:
+                return rc
         return edit_images(Path(tmp), out_dir)
 
 

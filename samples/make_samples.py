@@ -67,6 +67,18 @@ def ball_drop():
     _save(st, ["/World/Ball"])
 
 
+def ball_drop_high_rim():
+    """ball_drop with a high rim (displacementScale 4, displacementMax 8 spacings) set in one
+    64-face tile (tileSize 64, the ball at its centre), refined 4x where it stretches
+    (refine 4; bake with --refine 1 for the carving grid alone)."""
+    st = _stage("ball_drop_high_rim", 36)
+    author_ground_params(st.GetPrimAtPath("/World/Ground"), {"tile": 64, "displacement_scale": 4.0,
+                                                              "displacement_max": 8.0, "refine": 4})
+    keys = [(t, (0.5, 0.5, 0.6 + (R / 2 - 0.6) * min(1.0, (t - 1) / 19) ** 2)) for t in range(1, 37)]
+    A.add_sphere(st, "/World/Ball", R, keys)
+    _save(st, ["/World/Ball"])
+
+
 def ball_angle():
     """Figs. 40-42: the ball enters at an angle from above and moves forward."""
     st = _stage("ball_angle", 36)
@@ -479,7 +491,7 @@ def walk():
 
 def main() -> int:
     for fn in (ball_drop, ball_angle, ball_slide, rim_ramp, ball_surface, ball_tunnel, xing, walk, hill_roll,
-               ball_revisit, double_step, sand_burrow):
+               ball_revisit, double_step, sand_burrow, ball_drop_high_rim):
         fn()
         print(f"wrote samples/{fn.__name__}.usda")
     return 0

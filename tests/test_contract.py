@@ -278,7 +278,7 @@ def test_open_bake_reads_what_the_writer_wrote(tmp_path):
     report = run_bake(inp, out, cell=0.05, layers=3, tile=8)
     bake = C.open_bake(out)
     assert bake.grid == report.grid and bake.layers == 3 and bake.up == "Z"
-    assert bake.version == C.CONTRACT_VERSION and bake.has_rest and bake.frame_range == (1.0, 30.0)
+    assert bake.version == C.UNREFINED_VERSION and bake.has_rest and bake.frame_range == (1.0, 30.0)
     assert bake.ground_prim == "/World/Ground" and bake.meters_per_unit == 1.0
     assert bake.tiles() == [(r, c) for r in range(3) for c in range(3)]
     assert bake.displacement_max_height == 3.0 * 0.05  # the default displacement_max, in spacings

@@ -174,6 +174,9 @@ def test_fresh_process_with_plugin_path_sees_the_schema(folder, tmp_path):
 # Bakes
 
 
+from usd_layered_ground.usdio.refined_io import REFINE_PARAMS  # noqa: E402
+
+
 def test_output_records_every_value_used_with_the_schema_types(tmp_path):
     inp = _shot(tmp_path / "in.usda", api={"preset": "sand", "resolution": 10, "cell": 0.0})
     out = tmp_path / "o.usda"
@@ -183,6 +186,9 @@ def test_output_records_every_value_used_with_the_schema_types(tmp_path):
     assert prim.HasAPI(tokens.GROUND_API)
     for s in SPECS:
         prop = prim.GetProperty(s.usd)
+        if s.name in REFINE_PARAMS:  # authored only by a refined bake (refine > 1): this is a v5 bake
+            assert not (prop and prop.HasAuthoredValue()), s.usd
+            continue
         if s.kind == "path":
             assert prop.HasAuthoredTargets(), s.usd
         else:

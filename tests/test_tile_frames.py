@@ -39,7 +39,7 @@ def pair(request, tmp_path_factory):
 
 def test_world_points_of_every_tile_equal_the_v3_bake(pair):
     old, new = pair
-    assert C.open_bake(old).version == 3 and C.open_bake(new).version == C.CONTRACT_VERSION >= 4
+    assert C.open_bake(old).version == 3 and C.open_bake(new).version == C.UNREFINED_VERSION >= 4
     assert unexpected_differences(str(old), str(new)) == []
     sa, sb = Usd.Stage.Open(str(old)), Usd.Stage.Open(str(new))
     bake = C.open_bake(new)
@@ -67,7 +67,7 @@ def test_every_reader_reads_the_v3_bake(pair, tmp_path):
     old, new = pair
     assert validate_path(old).problems == [] and validate_path(new).problems == []
     a, b = bake_info(old), bake_info(new)
-    assert (a.contract_version, b.contract_version) == (3, C.CONTRACT_VERSION)
+    assert (a.contract_version, b.contract_version) == (3, C.UNREFINED_VERSION)
     np.testing.assert_array_equal(a.carved, b.carved)
     import OpenImageIO as oiio
 

@@ -31,6 +31,7 @@ from .errors import UsageError
 from .params.lengths import unit_names
 from .image import CAPTION_MIN_WIDTH, CAPTION_PX, check_image_path, srgb_decode, write_image
 from .usdio.contract import Bake, open_bake
+from .usdio.refined_io import top_profile
 
 # --- look ----------------------------------------------------------------------------
 #: Linear RGB behind the layers and in the holes: a pale blue-grey, far from any mud colour.
@@ -265,6 +266,9 @@ def render_slice(bake: Bake, t: float, axis: str, value: float, *,
     v0 = np.minimum(np.floor(fv).astype(np.int64), n - 1)
     u = fv - v0
     h_edges = profile[:, v0] * (1.0 - u) + profile[:, v0 + 1] * u  # (layers, width + 1)
+    fine = top_profile(bake, line.ground_axis, line.coord, t)  # refined top-layer tiles (v6)
+    if fine is not None:
+        h_edges[0] = np.interp(p_edges, *fine)
 
     # Vertical: room for every layer and the top layer's highest allowed rise.
     rest_top = profile[1].max() + g.spacing if g.layers > 1 else profile[0].max()

@@ -233,6 +233,9 @@ def region_colliders(bake_input, params, k: int, n: int) -> tuple[Plan, list]:
     from .params.keyed import at_time
 
     g = bake_input.grid
+    if params.refine > 1 and n > 1:  # a refined tile's written surface reads the fine top layer around it
+        raise UsageError(f"--region {k}/{n}: a refined bake (refine {params.refine}) bakes whole; "
+                         f"bake without --region, --workers and --scheduler, or with --refine 1")
     rp = RuleParams.from_params(at_time(params, bake_input.frames[0]), g)  # the margin: ring count, filters
     split = plan(g, bake_input.frames, bake_input.colliders, rp.margin, n, settle_reach(g, rp))
     keep = set(split.colliders(k))

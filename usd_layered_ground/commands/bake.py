@@ -82,7 +82,8 @@ def add_parser(sub) -> None:
     b.add_argument("--preset", metavar="NAME", help=f"material preset: {', '.join(preset_names())} "
                                                     f"(default mud, the thesis's values)")
     b.add_argument("--params", metavar="FILE.toml", help="parameter file; keys as in the table below")
-    flags = {"layers": ("N", int), "spacing": ("S", str), "cell": ("SIZE", str), "tile": ("N", int)}
+    flags = {"layers": ("N", int), "spacing": ("S", str), "cell": ("SIZE", str), "tile": ("N", int),
+             "refine": ("F", int)}
     for name, (metavar, typ) in flags.items():
         spec = next(s for s in SPECS if s.name == name)
         b.add_argument(f"--{name}", metavar=metavar, type=typ, help=spec.doc)
@@ -169,7 +170,8 @@ def run(a: argparse.Namespace) -> int:
     below = []
     if a.params:
         below.append((f"parameter file @{a.params}@", load_params_file(a.params)))
-    flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile", "holes", "uvs")}
+    flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile", "holes", "uvs",
+                                             "refine")}
     above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
     if a.report:
         check_report_path(a.report, input=a.input, output=a.output)

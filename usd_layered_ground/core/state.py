@@ -23,6 +23,8 @@ from .grid import Grid, rest_normals
 OPAQUE = 255  #: opacity is stored as uint8; the output is value / 255
 
 OPACITY, NORMALS, POINTS = "opacity", "normals", "points"
+#: a top-layer tile refined at this frame (core.refine): its topology and UVs change
+REFINED = "refined"
 
 
 class GroundState:
@@ -50,6 +52,8 @@ class GroundState:
         self._slots: dict[tuple[int, int, int], int] = {}
         self._store = np.empty((0, grid.tile + 1, grid.tile + 1, 3), dtype=np.float32)
         self._dirty: dict[tuple[int, int, int], set[str]] = defaultdict(set)
+        #: the fine top layer (parameter refine > 1: a core.refine.FineTop), else None
+        self.fine = None
 
     # -- carving ---------------------------------------------------------
     def carve_stack(self, k0: int, window: tuple[int, int, int, int], masks: np.ndarray) -> int:
@@ -237,7 +241,19 @@ class GroundState:
         j0, j1, i0, i1 = self._tile_vertex_range(*self._local(r, c))
         return self.rest[j0:j1, i0:i1] + self.displacement[j0:j1, i0:i1]
 
+    def refined(self, r: int, c: int) -> bool:
+        """Whether the ground's top-layer tile (r, c) is written refined (:mod:`.refine`)."""
+        return self.fine is not None and self._local(r, c) in self.fine.refined
+
     # -- dirty tiles -----------------------------------------------------
+    def mark_dirty(self, key: tuple[int, int, int], kinds) -> None:
+        """Mark this state's (layer, row, column) tile changed in ``kinds`` (:mod:`.refine`)."""
+        self._dirty[key].update(kinds)
+
+    def dirty_tiles(self, layer: int, kind: str) -> set[tuple[int, int]]:
+        """This state's (row, column) of the tiles of ``layer`` changed in ``kind`` since the last take."""
+        return {(r, c) for (k, r, c), what in self._dirty.items() if k == layer and kind in what}
+
     def take_dirty(self) -> dict[tuple[int, int, int], set[str]]:
         """Tiles changed since the last call, as the ground's (layer, row, column), with what changed in each."""
         r0, c0 = self._r0, self._c0

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import collision, rules, settle
+from . import collision, refine, rules, settle
 from .collision import Posed
 from .contact import split_contacts
 from .motion import ColliderFrame, classify
@@ -162,6 +162,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     stats.carved_volume_new = stats.carved_faces_new * (g.face_area * g.spacing)
     t1 = time.perf_counter()
     st = rules.apply_rules(state, frames, rp, locked, ledger=ledger)
+    refine.refine_step(state, frames, rp, st.cases)  # refine > 1: the fine top layer, on the same rules
     stats.displaced_delta = st.displaced_delta
     stats.refilled_cells = st.refilled_cells
     if settle.settles(rp) and active is not None:

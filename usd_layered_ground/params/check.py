@@ -186,7 +186,27 @@ def validate(p: Params) -> None:
             _fail(p, name, f"has {n} value{'s' * (n != 1)} but rings = {p.rings} "
                            f"({SPEC_BY_NAME['rings'].usd}, from {p.origin.get('rings', 'default')}); "
                            f"give one value per ring")
+    _check_refine(p)
     if p.rest_surface == "mesh" and not p.rest_mesh:
         _fail(p, "rest_surface", f"needs {SPEC_BY_NAME['rest_mesh'].usd} to target a mesh")
     if p.rest_surface == "heightField" and not p.rest_height_field:
         _fail(p, "rest_surface", f"needs {SPEC_BY_NAME['rest_height_field'].usd} to name an image")
+
+
+def _check_refine(p: Params) -> None:
+    """refine is 1, 2 or 4, and refines only what the fine top layer follows (core.refine):
+    the rules of the carving grid, with nothing that moves matter after them."""
+    if p.refine not in (1, 2, 4):
+        _fail(p, "refine", "must be 1 (off), 2 or 4")
+    if p.refine == 1:
+        return
+    conserve = p.conserve
+    others = {"holes": p.holes != "opacity",
+              "conserve": any(bool(v) for v in ([v for _, v in conserve.samples] if isinstance(conserve, Keyed)
+                                                else [conserve])),
+              "refill": p.refill > 0, "settle_rate": p.settle_rate > 0 and p.repose_angle < 90}
+    for name, clash in others.items():
+        if clash:
+            _fail(p, "refine", f"refinement needs {SPEC_BY_NAME[name].usd} off, not {getattr(p, name)!r} "
+                               f"(from {p.origin.get(name, 'default')}; off: holes 'opacity', conserve "
+                               f"false, refill 0, settleRate 0); set refine = 1, or turn that off")

@@ -196,6 +196,17 @@ SPECS: tuple[Spec, ...] = (
          "drops one layer. Steps fall at fixed times, so the result does not depend on the frame "
          "rate. 0: no settling.",
          range=(0, 1000)),
+    Spec("refine", "layeredGround:refine", "int", 1,
+         "Refinement of the stretched top layer: a top-layer tile whose faces stretch past "
+         "refineStretch is written from then on with this many times finer faces along each "
+         "side, the displacement rules evaluated at the new vertices; its border keeps the "
+         "carving grid's vertices, so seams stay whole. The lower layers keep the carving grid. "
+         "1: off; 2 or 4. Needs holes 'opacity', and no conserve mode, refill or settling.",
+         range=(1, 4)),
+    Spec("refine_stretch", "layeredGround:refineStretch", "float", 1.5,
+         "When a top-layer tile refines (refine > 1): once one of its face edges is longer than "
+         "this many cells.",
+         range=(1, 100)),
     Spec("max_substeps", "layeredGround:maxSubsteps", "int", 256,
          "Upper bound on the sub-frame samples taken for a collider that moves more than "
          "half a cell between frames.",
@@ -268,6 +279,8 @@ class Params:
     refill: float = 0.0
     repose_angle: float = 90.0
     settle_rate: float = 0.0
+    refine: int = 1
+    refine_stretch: float = 1.5
     max_substeps: int = 256
     save_every: int = 500
     save_mib: int = 96

@@ -105,7 +105,13 @@ class Session:
                 except ResumeError as exc:
                     raise ResumeError(f"{exc}; it is kept: remove it, or pass --restart to bake "
                                       f"from the first frame") from None
-        if record is not None:
+        if record is not None and self.writer.params.refine > 1:
+            # the fine top layer (core.refine) is in no resume record
+            warnings.warn(f"cannot continue the partial bake @{partial}@ of a refined bake (refine > 1: "
+                          f"its fine top layer is not in the resume record); baking from the first "
+                          f"frame", stacklevel=2)
+            record, resume = None, False
+        elif record is not None:
             self._check(record)
             if not resume:
                 warnings.warn(f"continuing the partial bake @{partial}@ after frame "

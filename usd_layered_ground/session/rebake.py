@@ -27,6 +27,7 @@ from ..errors import ColliderFrameError, Interrupted, ResumeError, UsageError, W
 from ..params.keyed import Keyed
 from ..usdio import contract
 from ..usdio.edits_io import EditSet, keep_gaps, param_difference, read_edits, trim_after
+from ..usdio.refined_io import written
 
 
 class Rebake:
@@ -48,13 +49,17 @@ class Rebake:
         if params.settle_rate > 0 and params.repose_angle < 90:
             raise UsageError("--edits cannot continue a settling bake (settleRate > 0): the tiles "
                              "settling acts on are not in OUT; bake again without --edits")
+        if params.refine > 1:
+            raise UsageError("--edits cannot continue a refined bake (refine > 1): the fine top layer "
+                             "is not in OUT; bake again without --edits, or with refine = 1")
         bake = contract.open_bake(output)
         why = f"@{output}@ is not this bake of @{bake_input.scene.path}@"
         rel = Path(os.path.relpath(os.path.abspath(bake_input.scene.path),
                                    os.path.abspath(Path(output).parent))).as_posix()
-        if bake.version != contract.CONTRACT_VERSION:
+        values, version = written(params.values())
+        if bake.version != version:
             raise UsageError(f"@{output}@ is a bake of contract v{bake.version}; --edits continues "
-                             f"v{contract.CONTRACT_VERSION} bakes: bake it again first")
+                             f"v{version} bakes: bake it again first")
         if list(bake.layer.subLayerPaths) != [rel]:
             raise UsageError(f"{why}: it sublayers {list(bake.layer.subLayerPaths)}, not [{rel!r}]")
         mine = (g.x0, g.y0, g.du, g.dv, g.nu, g.nv, g.tile, g.layers, g.spacing)
@@ -67,7 +72,7 @@ class Rebake:
         if bake.frame_range != (frames[0], frames[-1]):
             raise UsageError(f"{why}: it holds frames {bake.frame_range[0]:g}:{bake.frame_range[1]:g}, "
                              f"not {frames[0]:g}:{frames[-1]:g}")
-        diff = param_difference(bake, params.values())
+        diff = param_difference(bake, values)
         if diff:
             raise UsageError(f"{why}: it was baked with {diff}")
         self.edits: EditSet = read_edits(edits, bake, frames)

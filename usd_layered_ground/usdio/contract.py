@@ -17,13 +17,9 @@ Names are formatted and parsed here and nowhere else. The ground prim's
 (:func:`metadata_key`: the ``layeredGround:key`` form ``SetCustomDataByKey`` takes).
 
 Versions. :data:`CONTRACT_VERSION` is what a bake writes today; every change
-to what a bake writes bumps it and is described in the README in the same
-change. :data:`READ_VERSIONS` are those :func:`open_bake` reads: v1 held every
-tile in every layer, with no rest class; v2 holds tiles at rest once, in
-``Rest``; v3 adds the ``holes`` forms (:data:`HOLE_FORMS`): carved faces left
-out of a tile's topology, or both forms in a variant set; v4 puts every tile in
-its own frame, a translate on its rest tile (:meth:`Bake.tile_offset`), so
-flat tiles share one points array, and may leave ``primvars:st`` out.
+to what a bake writes bumps it and is described in the README ("The output")
+in the same change. :data:`READ_VERSIONS` are those :func:`open_bake` reads;
+v6 adds refined top-layer tiles (:mod:`.refined_io`).
 
 Reading. :func:`open_bake` opens a bake's root layer alone with Sdf (the input
 it sublayers is not composed) and returns a :class:`Bake`, which resolves values
@@ -42,6 +38,7 @@ import numpy as np
 from pxr import Sdf
 
 from ..core.grid import Grid, faces_present
+from ..core.refine import coarse_of
 from ..core.rule_params import max_height
 from ..errors import InputError
 from . import tokens
@@ -49,9 +46,10 @@ from .interpolate import usd_lerp
 from .stage_files import open_layer
 
 #: Version of the output contract a bake writes (customData layeredGround:contractVersion).
-CONTRACT_VERSION = 5
+CONTRACT_VERSION = 6
 #: Contract versions :func:`open_bake` reads.
-READ_VERSIONS = (1, 2, 3, 4, 5)
+READ_VERSIONS = (1, 2, 3, 4, 5, 6)
+UNREFINED_VERSION = 5  #: the version a bake with refine 1 is stamped with (:mod:`.refined_io`)
 #: A v4 tile's frame: the translate of its rest tile, stage axes, the tile's corner at height 0.
 TILE_TRANSLATE = "xformOp:translate"
 
@@ -273,6 +271,10 @@ class Bake:
                 raise InputError(f"<{path}> in @{self.path}@ has no value at frame {t:g}")
             return np.full(shape, fill, dtype=np.float64)
         arr = np.asarray(v, dtype=np.float64)
+        if arr.size != math.prod(shape) and len(arr) and self.holes == "opacity":  # v6: a refined tile
+            j0, j1, i0, i1 = self.grid.tile_faces(r, c)
+            arr = coarse_of(arr, j1 - j0, i1 - i0, faces=name == tokens.OPACITY)
+            arr = np.asarray(v, dtype=np.float64) if arr is None else arr
         if arr.size != math.prod(shape):
             got = arr.shape[0] if arr.ndim else 0
             raise InputError(f"<{path}> in @{self.path}@ has {got} values at frame {t:g}, "

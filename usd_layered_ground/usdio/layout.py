@@ -17,13 +17,14 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from ..version import __version__
 from ..core.grid import Grid
-from ..core.state import NORMALS, OPACITY, POINTS, GroundState
+from ..core.state import NORMALS, OPACITY, POINTS, REFINED, GroundState
 from ..errors import WriteError, tf_reason
 from ..params import Params
 from . import contract as C
 from . import tokens
 from .partial import partial_path
 from .rebake import override_earlier_bake
+from .refined_io import written
 from .rest_tiles import RestTiles
 from .scene import Scene
 
@@ -57,7 +58,7 @@ class LayerStack:
         self._attrs: dict[tuple[int, int, int], dict[str, Sdf.Path]] = {}
         shape = (grid.layers, grid.tiles_v, grid.tiles_u)
         self._last = {OPACITY: np.full(shape, -np.inf), NORMALS: np.full(shape, -np.inf),
-                      POINTS: np.full(shape, -np.inf)}
+                      POINTS: np.full(shape, -np.inf), REFINED: np.full(shape, -np.inf)}
         #: the rest tiles: tile frames, rest values, shared arrays (contract v4)
         #: (``surface``: the rest surface of the tiles outside the state's window, a .rest.RestSurface)
         #: (``uvs``: whether the layout holds UVs; a region file's leaves them to the merge)
@@ -162,9 +163,10 @@ class LayerStack:
         # without the plugin see no fallbacks. ApplyAPI when the plugin is loaded.
         from .parameters import author_ground_params
 
-        author_ground_params(prim, self.params.values())  # resolved: no auto value is left
+        values, version = written(self.params.values())
+        author_ground_params(prim, values)  # resolved: no auto value is left
         prim.SetCustomDataByKey(C.metadata_key(C.TOOL_VERSION), __version__)
-        prim.SetCustomDataByKey(C.metadata_key(C.CONTRACT_VERSION_KEY), C.CONTRACT_VERSION)
+        prim.SetCustomDataByKey(C.metadata_key(C.CONTRACT_VERSION_KEY), version)
         prim.SetCustomDataByKey(C.metadata_key(C.FRAME_RANGE),
                                 Gf.Vec2d(self.frames[0], self.frames[-1]))
         prim.SetCustomDataByKey(C.metadata_key(C.GRID), C.grid_metadata(self.grid))

@@ -41,6 +41,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdValidation
 
 from . import contract, tokens
+from .refined_io import rest_size, topology_problem
 
 #: A normal is unit length when | |n| - 1 | is below this. normal3f is
 #: float32 (about 7 digits); 1e-3 still catches any unnormalized vector.
@@ -207,7 +208,18 @@ def check_topology(tile: Tile) -> Iterator[Problem]:
                 yield "faceVertexIndices", t, (f"index {int(idx[i])} at position {i} is out of range "
                                                 f"[0, {len(pts)}){more}")
                 continue
+        if pts is not None and (np.any(counts != 4) or len(idx) != 4 * len(counts) or not _quads_fit(tile, pts)):
+            why = topology_problem(tile.prim, idx, counts, len(pts))  # contract v6: a refined top-layer tile
+            if why:
+                yield "faceVertexIndices", t, why
+            continue
         yield from _grid_quads(idx, counts, t)
+
+
+def _quads_fit(tile: Tile, pts: np.ndarray) -> bool:
+    """Whether the tile has its rest tile's point count (else it may be refined)."""
+    size = rest_size(tile.prim)
+    return size is None or len(pts) == (size[0] + 1) * (size[1] + 1)
 
 
 def _grid_quads(idx: np.ndarray, counts: np.ndarray, t) -> Iterator[Problem]:

@@ -19,6 +19,7 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation
 
 from . import contract, tokens
+from .refined_io import seams_agree
 from .stage_files import open_stage
 from .tile_checks import CHECKS, Problem, Tile
 
@@ -166,6 +167,8 @@ def validate_path(path: str | os.PathLike) -> ValidationReport:
                                         for p in other.problems]
                     report.warnings += [w for w in other.warnings if w not in report.warnings]
             report.problems += list(hole_forms_agree(bake))
+        if bake.version is not None and bake.version >= 6:  # refined top-layer tiles (v6)
+            report.problems += list(seams_agree(bake))
         # USD's own warnings (an unresolved sublayer, ...) repeat what the
         # composition and reference validators report as problems; drop them
         # rather than let them reach stderr as multi-line C++ diagnostics.

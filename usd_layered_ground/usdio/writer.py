@@ -35,12 +35,13 @@ import numpy as np
 from pxr import Sdf, Tf, Vt
 
 from ..core.grid import column_bounds, faces_present
-from ..core.state import NORMALS, OPACITY, POINTS
+from ..core.state import NORMALS, OPACITY, POINTS, REFINED
 from ..errors import ResumeError, WriteError, tf_reason
 from . import partial as partial_io
 from . import contract as C
 from . import tokens
 from .layout import LayerStack
+from .refined_io import refined_arrays, refined_values
 
 #: displayOpacity of each stored uint8 opacity: value / 255, in float32.
 _OPACITY_LUT = np.arange(256, dtype=np.float32) / np.float32(255)
@@ -85,6 +86,9 @@ class Writer(LayerStack):
 
     def kind_attrs(self, kind: str) -> tuple:
         """The (key, attribute, type) a state kind writes in this bake's hole form."""
+        if kind == REFINED:  # a refined top-layer tile's mesh (contract v6)
+            return self._HOLE_ATTRS["topology"] + (
+                (("st", tokens.ST, Sdf.ValueTypeNames.TexCoord2fArray),) if self.rest.uvs else ())
         if kind != OPACITY:
             return self._KIND_ATTRS[kind]
         if self.holes == "both":
@@ -105,7 +109,7 @@ class Writer(LayerStack):
                 spec = (Sdf.PrimSpec(self._layer_specs[k], C.tile_name(r, c), Sdf.SpecifierOver)
                         if where == C.tile_path(k, r, c) else Sdf.CreatePrimInLayer(self.layer, where))
             paths[where] = spec
-        if prop == tokens.COUNTS:
+        if prop == tokens.COUNTS and self.holes != "opacity":
             # (a re-bake may have given it the rest value already, to override an earlier bake)
             a = spec.attributes.get(tokens.OPACITY) or \
                 Sdf.AttributeSpec(spec, tokens.OPACITY, Sdf.ValueTypeNames.FloatArray)
@@ -154,6 +158,9 @@ class Writer(LayerStack):
         with Sdf.ChangeBlock():
             for key, what in sorted(dirty.items()):
                 k, r, c = key
+                if k == 0 and self.state.refined(r, c):
+                    self._write_refined(key, what, t)
+                    continue
                 if OPACITY in what:
                     attrs = self._start_kind(key, OPACITY, t)
                     j0, j1, i0, i1 = g.tile_faces(r, c)
@@ -184,6 +191,16 @@ class Writer(LayerStack):
                     pts = self.rest.points(r, c, self.state.top_heights_tile(r, c))
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
                     self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))), t)
+
+    def _write_refined(self, key: tuple[int, int, int], what: set[str], t: float) -> None:
+        """A refined top-layer tile's samples (:mod:`.refined_io`): its mesh once, when it
+        refines, then what changed, every array of the refined length."""
+        values = refined_values(refined_arrays(self.state, self.rest, key[1], key[2]), _OPACITY_LUT)
+        for kind in (REFINED, OPACITY, NORMALS, POINTS):
+            if kind in what:
+                attrs = self._start_kind(key, kind, t)
+                for name, _, _ in self.kind_attrs(kind):
+                    self._set(attrs[name], values[name], t)
 
     def _normals_value(self, k: int, r: int, c: int) -> Vt.Vec3fArray:
         """A tile's normals in stage axes; rest normals are shared by every layer."""

@@ -1,0 +1,382 @@
+"""Refinement of the stretched top layer (parameters ``refine``, ``refineStretch``).
+
+The thesis's top layer is the carving grid, so a high rim stands on few
+vertices and reads blocky (VI.1, VI.2 name the stretched top layer as the
+method's limit). With ``refine`` = f > 1 the top layer also carries a *fine*
+displacement, f times finer along each side, in every tile a collider's rules
+reach (:class:`FineTop`). Each frame the rules are evaluated again at the fine
+vertices themselves (:func:`refine_step`): the contact set is the carving
+grid's carved top faces, the rings and the filter keep their widths in stage
+units (a ring is f fine vertices wide, a filter of half-width s takes s * f),
+and the motion gate is evaluated at the fine positions; the proposals combine
+by their maximum over the frame's starting fine heights, as the carving grid's
+do (:mod:`.rules`). Nothing is interpolated but the rest surface between its
+vertices and, once, the heights of a tile first reached (they are the rest
+surface's there, as no rule reached it before).
+
+A top-layer tile *refines* for the rest of the shot at the first frame one of
+its carving-grid face edges is longer than ``refine_stretch`` cells; only
+then is it written fine (:func:`refined_topology`). Its border keeps the
+carving grid's vertices only, at the carving grid's heights and normals, so
+its seams with every neighbour, refined or not, are the same vertices: no
+crack, no T-junction. The carving grid's state (every layer's opacity and
+normals, the top layer's coarse heights) goes on as without refinement, so
+every other rule, the report and the lower layers are unchanged.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import NamedTuple
+
+import numpy as np
+from scipy import ndimage
+
+from .collision import footprint, hit_mask
+from .grid import Grid, rest_normals, vertices_of_faces
+from .motion import DOWNWARD, UPWARD, ColliderFrame, gate_heights
+from .rings import adaptive_filter, box_means, euclidean_distance, ring_lift
+from .rule_params import RuleParams
+from .state import NORMALS, OPACITY, POINTS, REFINED, GroundState
+
+#: The factors ``refine`` allows (1: off). Powers of two, so a fine vertex on the carving
+#: grid has exactly the carving grid's coordinate (m * f / f == m in floating point).
+FACTORS = (1, 2, 4)
+
+
+def upsample(values: np.ndarray, f: int) -> np.ndarray:
+    """(f (nj - 1) + 1, f (ni - 1) + 1) float64 — bilinear interpolation of a vertex
+    window (nj, ni); at the window's own vertices exactly its values (a + u (b - a), u = 0)."""
+    v = np.asarray(values, dtype=np.float64)
+    if f == 1:
+        return v.copy()
+    nj, ni = v.shape
+    u = np.arange(f) / f
+    row = (v[:, :-1, None] + u * (v[:, 1:, None] - v[:, :-1, None])).reshape(nj, -1)
+    row = np.concatenate([row, v[:, -1:]], axis=1)
+    col = (row[:-1, None, :] + u[:, None] * (row[1:, None, :] - row[:-1, None, :])).reshape(-1, row.shape[1])
+    return np.concatenate([col, row[-1:]], axis=0)
+
+
+def _up_faces(mask: np.ndarray, f: int) -> np.ndarray:
+    """(f nj, f ni) bool — each face of an (nj, ni) face mask as its f x f fine faces."""
+    return np.repeat(np.repeat(mask, f, axis=0), f, axis=1)
+
+
+def _rings(contact: np.ndarray, f: int, count: int) -> np.ndarray:
+    """Grid rings (:func:`.rings.grid_rings`) counted in carving-grid faces on the fine
+    lattice: a fine vertex ceil(d / f) carving-grid steps from the contact set (d its
+    chessboard distance in fine steps) is in that ring; a vertex of the carving grid gets
+    exactly the carving grid's ring."""
+    if not contact.any():
+        return np.full(contact.shape, -1, dtype=np.int16)
+    d = ndimage.distance_transform_cdt(~contact, metric="chessboard")
+    r = (d + f - 1) // f
+    out = r.astype(np.int16)
+    out[r > count] = -1
+    return out
+
+
+class Topology(NamedTuple):
+    """A refined top-layer tile's mesh: the fine lattice's vertices, less the border's
+    that are not the carving grid's, row by row; then its faces."""
+
+    index: np.ndarray  #: (f fh + 1, f fw + 1) int64 — each lattice vertex's point index, -1 left out
+    counts: np.ndarray  #: (faces,) int32 — faceVertexCounts
+    indices: np.ndarray  #: (sum(counts),) int32 — faceVertexIndices, counter-clockwise from above
+    parents: np.ndarray  #: (faces,) int64 — the carving-grid face (j * fw + i) each face lies in
+    coarse: np.ndarray  #: (fh + 1, fw + 1) int64 — the point index of each carving-grid vertex
+    first_child: np.ndarray  #: (fh * fw,) int64 — one face of each carving-grid face
+
+    @property
+    def points(self) -> int:
+        return int(self.index.max()) + 1
+
+
+@lru_cache(maxsize=64)
+def refined_topology(fh: int, fw: int, f: int) -> Topology:
+    """The contract's refined tile of fh x fw carving-grid faces at factor f (fh, fw >= 2).
+
+    Faces: first the fine quads that touch no border, row by row; then one polygon per
+    carving-grid border edge, bottom (ground -y) edges by x, right by y, top by x, left
+    by y: the edge's two carving-grid vertices and the fine vertices of the first inner
+    row or column along it (f + 3 vertices; the corners' polygons share the diagonal to
+    the inner corner). No vertex lies on a border but the carving grid's, so a
+    neighbour's edge meets exactly the vertices it has.
+    """
+    Fv, Fu = f * fh, f * fw
+    J, I = np.meshgrid(np.arange(Fv + 1), np.arange(Fu + 1), indexing="ij")
+    border = (J == 0) | (J == Fv) | (I == 0) | (I == Fu)
+    keep = ~border | ((J % f == 0) & (I % f == 0))
+    index = np.full(J.shape, -1, dtype=np.int64)
+    index[keep] = np.arange(int(keep.sum()))
+    jj, ii = np.meshgrid(np.arange(1, Fv - 1), np.arange(1, Fu - 1), indexing="ij")
+    quads = np.stack([index[jj, ii], index[jj, ii + 1], index[jj + 1, ii + 1], index[jj + 1, ii]], -1)
+    faces = list(quads.reshape(-1, 4))
+    parents = list(((jj // f) * fw + ii // f).ravel())
+    for a in range(fw):  # bottom: +x along the border, back along the inner row
+        lo, hi = max(a * f, 1), min((a + 1) * f, Fu - 1)
+        faces.append([index[0, a * f], index[0, (a + 1) * f]] + [index[1, i] for i in range(hi, lo - 1, -1)])
+        parents.append(a)
+    for b in range(fh):  # right
+        lo, hi = max(b * f, 1), min((b + 1) * f, Fv - 1)
+        faces.append([index[b * f, Fu], index[(b + 1) * f, Fu]] + [index[j, Fu - 1] for j in range(hi, lo - 1, -1)])
+        parents.append(b * fw + fw - 1)
+    for a in range(fw):  # top
+        lo, hi = max(a * f, 1), min((a + 1) * f, Fu - 1)
+        faces.append([index[Fv, (a + 1) * f], index[Fv, a * f]] + [index[Fv - 1, i] for i in range(lo, hi + 1)])
+        parents.append((fh - 1) * fw + a)
+    for b in range(fh):  # left
+        lo, hi = max(b * f, 1), min((b + 1) * f, Fv - 1)
+        faces.append([index[(b + 1) * f, 0], index[b * f, 0]] + [index[j, 1] for j in range(lo, hi + 1)])
+        parents.append(b * fw)
+    counts = np.array([len(p) for p in faces], dtype=np.int32)
+    indices = np.concatenate([np.asarray(p) for p in faces]).astype(np.int32)
+    parents = np.asarray(parents, dtype=np.int64)
+    _, first = np.unique(parents, return_index=True)
+    return Topology(index, counts, indices, parents, index[::f, ::f].copy(), first.astype(np.int64))
+
+
+def refine_factor(count: int, fh: int, fw: int, *, faces: bool) -> int:
+    """The factor whose refined tile of fh x fw faces has ``count`` points (or faces);
+    1 for the carving grid's own count, 0 for none."""
+    if count == (fh * fw if faces else (fh + 1) * (fw + 1)):
+        return 1
+    for f in FACTORS[1:]:
+        if fh >= 2 and fw >= 2:
+            topo = refined_topology(fh, fw, f)
+            if count == (len(topo.counts) if faces else topo.points):
+                return f
+    return 0
+
+
+def coarse_of(values: np.ndarray, fh: int, fw: int, *, faces: bool) -> np.ndarray | None:
+    """The carving grid's values of a refined tile's per-point (or per-face) ``values``,
+    (N, ...) in the contract's order: each carving-grid vertex's own (a face's: any of its
+    faces', which all hold its value); None when N is no refined tile's count."""
+    f = refine_factor(len(values), fh, fw, faces=faces)
+    if f == 0:
+        return None
+    if f == 1:
+        return values
+    topo = refined_topology(fh, fw, f)
+    return values[topo.first_child] if faces else values[topo.coarse.ravel()]
+
+
+def lattice_heights(heights: np.ndarray, fh: int, fw: int, f: int) -> np.ndarray:
+    """(f fh + 1, f fw + 1) float64 — a refined tile's surface on its whole fine lattice,
+    from its points' heights (N,): the border's left-out vertices on the straight edge
+    between the carving-grid vertices beside them."""
+    topo = refined_topology(fh, fw, f)
+    out = np.zeros(topo.index.shape)
+    keep = topo.index >= 0
+    out[keep] = np.asarray(heights, dtype=np.float64)[topo.index[keep]]
+    u = np.arange(f) / f
+    for line in (out[0], out[-1], out[:, 0], out[:, -1]):
+        a, b = line[:-1:f], line[f::f]
+        line[:-1] = (a[:, None] + u * (b - a)[:, None]).ravel()
+    return out
+
+
+class FineTop:
+    """The fine top layer (factor ``f``) of the tiles a collider's rules reached.
+
+    tiles : {(r, c): (f fh + 1, f fw + 1) float64} — fine displacement above the rest
+        surface, stage units, by the state's tile (row, column)
+    refined : the tiles written refined (they stretched past ``refine_stretch``)
+    """
+
+    def __init__(self, grid: Grid, f: int):
+        if f not in FACTORS[1:]:
+            raise ValueError(f"refine factor must be one of {FACTORS[1:]}, got {f}")
+        self.grid, self.f = grid, f
+        self.tiles: dict[tuple[int, int], np.ndarray] = {}
+        self.refined: set[tuple[int, int]] = set()
+
+    def _vertex_range(self, r: int, c: int) -> tuple[int, int, int, int]:
+        j0, j1, i0, i1 = self.grid.tile_faces(r, c)
+        return j0, j1 + 1, i0, i1 + 1
+
+    def _tile(self, state: GroundState, r: int, c: int) -> np.ndarray:
+        got = self.tiles.get((r, c))
+        if got is None:  # first reached: its heights so far (the rest surface's) on the lattice
+            a0, a1, b0, b1 = self._vertex_range(r, c)
+            got = self.tiles[(r, c)] = upsample(state.displacement[a0:a1, b0:b1], self.f)
+        return got
+
+    def _overlaps(self, vwin):
+        j0, j1, i0, i1 = vwin
+        f = self.f
+        rows, cols = self.grid.tiles_of_vertices(j0, j1, i0, i1)
+        for r in rows:
+            for c in cols:
+                a0, a1, b0, b1 = self._vertex_range(r, c)
+                ja, jb, ia, ib = max(a0, j0), min(a1, j1), max(b0, i0), min(b1, i1)
+                if ja < jb and ia < ib:
+                    yield (r, c), (slice(f * (ja - a0), f * (jb - 1 - a0) + 1), slice(f * (ia - b0), f * (ib - 1 - b0) + 1)), \
+                        (slice(f * (ja - j0), f * (jb - 1 - j0) + 1), slice(f * (ia - i0), f * (ib - 1 - i0) + 1))
+
+    def gather(self, state: GroundState, vwin: tuple[int, int, int, int]) -> np.ndarray:
+        """(f (nj - 1) + 1, f (ni - 1) + 1) float64 — the fine displacement over a vertex window."""
+        j0, j1, i0, i1 = vwin
+        out = np.empty((self.f * (j1 - j0 - 1) + 1, self.f * (i1 - i0 - 1) + 1))
+        for rc, mine, theirs in self._overlaps(vwin):
+            out[theirs] = self._tile(state, *rc)[mine]
+        return out
+
+    def scatter(self, state: GroundState, vwin: tuple[int, int, int, int], values: np.ndarray) -> set:
+        """Set the fine displacement over a vertex window; return the tiles that changed."""
+        changed = set()
+        for rc, mine, theirs in self._overlaps(vwin):
+            t = self._tile(state, *rc)
+            if not np.array_equal(t[mine], values[theirs]):
+                t[mine] = values[theirs]
+                changed.add(rc)
+        return changed
+
+    # --- what a refined tile writes ------------------------------------------------
+    def surface(self, state: GroundState, r: int, c: int) -> np.ndarray:
+        """(N,) float64 — the ground heights of a refined tile's points (state tile r, c):
+        the carving grid's on the border; inside, the fine displacement box-filtered over
+        one carving-grid cell (half-width f / 2 fine vertices: no crease of the written
+        surface is sharper than the carving grid can say where it is), carved faces'
+        vertices at rest. Only what is written is filtered; the fine state is the rules'."""
+        g, f = self.grid, self.f
+        a0, a1, b0, b1 = self._vertex_range(r, c)
+        topo = refined_topology(a1 - a0 - 1, b1 - b0 - 1, f)
+        e0, e1, d0, d1 = max(a0 - 1, 0), min(a1 + 1, g.nv + 1), max(b0 - 1, 0), min(b1 + 1, g.nu + 1)
+        wide = self.gather(state, (e0, e1, d0, d1))
+        disp = box_means(wide, np.full(wide.shape, f // 2))[f * (a0 - e0):f * (a1 - 1 - e0) + 1,
+                                                            f * (b0 - d0):f * (b1 - 1 - d0) + 1]
+        disp[vertices_of_faces(_up_faces(state.opacity[0, a0:a1 - 1, b0:b1 - 1] == 0, f))] = 0.0
+        h = upsample(state.rest[a0:a1, b0:b1], f) + disp
+        coarse = state.rest[a0:a1, b0:b1] + state.displacement[a0:a1, b0:b1]
+        h[0, ::f], h[-1, ::f], h[::f, 0], h[::f, -1] = coarse[0], coarse[-1], coarse[:, 0], coarse[:, -1]
+        return h[topo.index >= 0]
+
+    def normals(self, state: GroundState, r: int, c: int, heights: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 — ground-frame unit normals of a refined tile's points: the
+        carving grid's on the border (so seams agree with any neighbour), the fine
+        surface's geometry inside (central differences over the lattice)."""
+        a0, a1, b0, b1 = self._vertex_range(r, c)
+        fh, fw, f = a1 - a0 - 1, b1 - b0 - 1, self.f
+        topo = refined_topology(fh, fw, f)
+        n = rest_normals(lattice_heights(heights, fh, fw, f), self.grid.du / f, self.grid.dv / f)
+        coarse = state.normals_tile(0, *_ground(state, r, c))
+        n[0, ::f], n[-1, ::f], n[::f, 0], n[::f, -1] = coarse[0], coarse[-1], coarse[:, 0], coarse[:, -1]
+        return n[topo.index >= 0]
+
+
+def _ground(state: GroundState, r: int, c: int) -> tuple[int, int]:
+    r0, c0 = state.grid.tile_origin
+    return r + r0, c + c0
+
+
+def stretched(state: GroundState, r: int, c: int, k: float) -> bool:
+    """Whether a carving-grid face edge of the state's top-layer tile (r, c) is longer
+    than k cells (3D length, over the displaced surface)."""
+    g = state.grid
+    j0, j1, i0, i1 = g.tile_faces(r, c)
+    h = state.rest[j0:j1 + 1, i0:i1 + 1] + state.displacement[j0:j1 + 1, i0:i1 + 1]
+    longest = max(float(np.hypot(g.du, np.diff(h, axis=1)).max(initial=0.0)),
+                  float(np.hypot(g.dv, np.diff(h, axis=0)).max(initial=0.0)))
+    return longest > k * g.cell
+
+
+def _proposal(state: GroundState, fine: FineTop, cf: ColliderFrame, rp: RuleParams, case: str,
+              vwin: tuple[int, int, int, int]):
+    """(heights, changes) over the fine lattice of ``vwin``: :mod:`.displacement`'s ring
+    rule, or its upward bulge, evaluated at the fine vertices; None when it asks for none."""
+    g, f = state.grid, fine.f
+    j0, j1, i0, i1 = vwin
+    top_faces = hit_mask(cf.hits, 0, vwin)
+    ring = top_faces is not None and top_faces.any()
+    foot = None if ring else footprint(cf.hits, vwin)
+    if not ring and (case != UPWARD or foot is None or not foot.any()):
+        return None
+    prev = fine.gather(state, vwin)
+    rest = upsample(state.rest[j0:j1, i0:i1], f)
+    sizes, R = rp.filter_sizes * f, len(rp.ring_heights)  # III.2.5: the same widths, in fine vertices
+    if ring:  # IV.5.3, IV.6.1
+        xs = g.x0 + g.du * ((g.i_off + i0) + np.arange(prev.shape[1]) / f)
+        ys = g.y0 + g.dv * ((g.j_off + j0) + np.arange(prev.shape[0]) / f)
+        contact = vertices_of_faces(_up_faces(top_faces, f))
+        depth = max(0.0, float(rest[contact].max()) - cf.bottom)
+        unit = depth * rp.scale * (1.0 - rp.compression)
+        # A fine vertex's ring is where it lies between the rings, in carving-grid steps (the
+        # grid rings' chessboard distance, or the exact one): its lift and filter half-width
+        # are its two rings' blended, as euclidean rings blend lifts (the thesis's cure for
+        # blocky rings); on a carving-grid vertex, exactly that vertex's ring, lift and width.
+        if rp.euclidean:
+            rho = euclidean_distance(contact, g.du / f, g.dv / f, g.cell)
+        else:
+            rho = ndimage.distance_transform_cdt(~contact, metric="chessboard") / f
+        inside = (rho > 0) & (rho <= R)
+        lift = ring_lift(rho, rp.ring_heights, euclidean=True) * unit
+        blocky = np.where(inside, np.minimum(lift, rp.max_height), prev)
+        blocky[contact] = 0.0
+        half = np.rint(f * np.interp(rho, np.arange(1, R + 1), rp.filter_sizes)).astype(np.int64)
+        target = np.minimum(box_means(blocky, np.where(inside, half, 0)), rp.max_height)
+        changes = inside
+        gated = gate_heights(prev, target, DOWNWARD if case == UPWARD else case, xs, ys,
+                             cf.centre, cf.velocity, rp.blend)
+        return np.where(changes, gated, prev), changes
+    lo, hi = cf.posed.ground_bounds  # IV.6.3: the bulge from below
+    fv = vertices_of_faces(_up_faces(foot, f))
+    gap = float(rest[fv].min()) - hi[2]
+    reach = max(hi[2] - lo[2], g.cell)
+    if gap <= 0 or gap >= reach:
+        return None
+    height = rp.max_height * (1.0 - gap / reach) * (1.0 - rp.compression)
+    inner = ndimage.distance_transform_edt(fv)
+    rings = _rings(fv, f, R)
+    blocky = np.where(fv, height * inner / inner.max(), np.where(rings > 0, 0.0, prev))
+    target = np.minimum(adaptive_filter(blocky, np.where(fv, 1, rings), filter_sizes=sizes), rp.max_height)
+    changes = fv | (rings > 0)
+    return np.where(changes, np.maximum(prev, target), prev), changes
+
+
+def refine_step(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
+                cases: dict[str, str]) -> set[tuple[int, int]]:
+    """The frame's rules on the fine top layer (after :func:`.rules.apply_rules` on the
+    carving grid, whose carving and normals it reads), then the tiles that refine now.
+
+    Marks refined tiles dirty where their fine heights changed, and a tile that refines
+    at this frame dirty in every kind. Returns the tiles that refined at this frame.
+    """
+    if rp.refine <= 1:
+        return set()
+    if state.fine is None:
+        state.fine = FineTop(state.grid, rp.refine)
+    fine, g, f = state.fine, state.grid, state.fine.f
+    props = []
+    for cf in frames:
+        vwin = cf.window(g, grow=rp.margin)
+        if vwin is not None and len(rp.ring_heights):
+            got = _proposal(state, fine, cf, rp, cases[cf.name], vwin)
+            if got is not None:
+                props.append((vwin, *got))
+    changed: set[tuple[int, int]] = set()
+    if props:
+        U = (min(p[0][0] for p in props), max(p[0][1] for p in props),
+             min(p[0][2] for p in props), max(p[0][3] for p in props))
+        start = fine.gather(state, U)
+        raw, moving, carved = start.copy(), np.zeros(start.shape, bool), np.zeros(start.shape, bool)
+        for (j0, j1, i0, i1), heights, changes in props:  # combined by their maximum (core.rules)
+            sl = (slice(f * (j0 - U[0]), f * (j1 - 1 - U[0]) + 1), slice(f * (i0 - U[2]), f * (i1 - 1 - U[2]) + 1))
+            raw[sl] = np.maximum(raw[sl], heights)
+            moving[sl] |= changes
+            carved[sl] |= vertices_of_faces(_up_faces(state.opacity[0, j0:j1 - 1, i0:i1 - 1] == 0, f))
+        new = np.where(moving, np.maximum(start, np.minimum(raw, rp.max_height)), start)
+        new[carved] = 0.0  # IV.5.3: carved faces of the top layer keep their vertices at rest
+        changed = fine.scatter(state, U, new)
+    now = set()
+    for rc in sorted((changed | state.dirty_tiles(0, POINTS)) - fine.refined):
+        j0, j1, i0, i1 = g.tile_faces(*rc)
+        if j1 - j0 >= 2 and i1 - i0 >= 2 and rc in fine.tiles and stretched(state, *rc, rp.refine_stretch):
+            fine.refined.add(rc)
+            now.add(rc)
+            state.mark_dirty((0, *rc), (OPACITY, NORMALS, POINTS, REFINED))
+    for rc in changed & fine.refined:
+        state.mark_dirty((0, *rc), (POINTS, NORMALS))
+    return now

@@ -1,0 +1,177 @@
+"""Refined top-layer tiles in the output (contract v6, parameter ``refine`` > 1).
+
+A top-layer tile that refines at frame F (:mod:`..core.refine`) gets, from F on,
+the mesh of :func:`..core.refine.refined_topology`: samples of
+``faceVertexCounts``, ``faceVertexIndices`` and ``primvars:st`` at F (with the
+rest class's value as a key at F - 1 when F is not the first frame), and
+``points``, ``extent``, ``primvars:normals``, ``primvars:displayOpacity`` and
+``holeIndices`` of the refined length at F and at every later frame the tile
+changes. So its point count changes once, at F, and ``Get(t)`` at every
+integer frame is that frame's mesh. Its border keeps the carving grid's vertices
+with the carving grid's points and normals, exactly as an unrefined neighbour
+writes them; each face takes the opacity of the carving-grid face it lies in.
+
+A bake with ``refine`` 1 authors neither refinement parameter and is stamped
+v5: it is laid out exactly as a v5 bake (:func:`written`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pxr import Sdf, Vt
+
+from ..core.grid import column_bounds
+from ..core.refine import lattice_heights, refined_topology
+from ..core.state import GroundState
+from . import contract as C
+
+#: The parameters a bake authors only with refinement on.
+REFINE_PARAMS = ("refine", "refine_stretch")
+
+
+def written(values: dict) -> tuple[dict, int]:
+    """The parameter values a bake with ``values`` authors, and the contract version it is stamped with."""
+    if values.get("refine", 1) > 1:
+        return values, C.CONTRACT_VERSION
+    return {k: v for k, v in values.items() if k not in REFINE_PARAMS}, C.UNREFINED_VERSION
+
+
+def refined_arrays(state: GroundState, rest, r: int, c: int) -> dict[str, np.ndarray]:
+    """The arrays of the ground's refined top-layer tile (r, c), as the writer authors them.
+
+    rest : the writer's :class:`.rest_tiles.RestTiles` (the tile frames, the ground's grid)
+    Returns counts, indices (int32), points (N, 3) float32 tile-local stage axes, normals
+    (N, 3) float32 stage axes, st (N, 2) float32, opacity (faces,) uint8.
+    """
+    g, fine = rest.grid, state.fine
+    f = fine.f
+    j0, j1, i0, i1 = g.tile_faces(r, c)
+    fh, fw = j1 - j0, i1 - i0
+    topo = refined_topology(fh, fw, f)
+    keep = topo.index >= 0
+    r0, c0 = state.grid.tile_origin
+    heights = fine.surface(state, r - r0, c - c0)
+    a, b = np.arange(f * fw + 1) / f, np.arange(f * fh + 1) / f  # lattice steps in cells: m * f / f == m
+    p = np.empty((len(heights), 3))
+    p[:, 0] = np.broadcast_to(g.du * a, keep.shape)[keep]
+    p[:, 1] = np.broadcast_to((g.dv * b)[:, None], keep.shape)[keep]
+    p[:, 2] = heights
+    R = rest._R
+    points = p.astype(np.float32) if rest._identity else (p @ R.T).astype(np.float32)
+    normals = rest.to_stage(fine.normals(state, r - r0, c - c0, heights))
+    xs, ys = g.x0 + g.du * (i0 + a), g.y0 + g.dv * (j0 + b)  # as RestTiles.st: (x - x0) / width
+    st = np.empty((len(heights), 2), dtype=np.float32)
+    st[:, 0] = np.broadcast_to(((xs - g.x0) / (g.du * g.nu)).astype(np.float32), keep.shape)[keep]
+    st[:, 1] = np.broadcast_to(((ys - g.y0) / (g.dv * g.nv)).astype(np.float32)[:, None], keep.shape)[keep]
+    opacity = state.opacity_tile(0, r, c).ravel()[topo.parents]
+    return {"counts": topo.counts, "indices": topo.indices, "points": points, "normals": normals,
+            "st": st, "opacity": opacity}
+
+
+def refined_values(arrays: dict[str, np.ndarray], lut: np.ndarray) -> dict:
+    """Vt values of :func:`refined_arrays`, by the writer's attribute keys."""
+    pts, op = arrays["points"], arrays["opacity"]
+    return {"counts": Vt.IntArray.FromNumpy(arrays["counts"]), "indices": Vt.IntArray.FromNumpy(arrays["indices"]),
+            "st": Vt.Vec2fArray.FromNumpy(arrays["st"]), "points": Vt.Vec3fArray.FromNumpy(pts),
+            "extent": Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))),
+            "normals": Vt.Vec3fArray.FromNumpy(arrays["normals"]),
+            "opacity": Vt.FloatArray.FromNumpy(lut[op]),
+            "holes": Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32))}
+
+
+# --- reading and checking -------------------------------------------------------------
+def rest_size(prim) -> tuple[int, int] | None:
+    """(fh, fw) — the faces of a tile prim's rest tile (its rest class's grid quads)."""
+    rest = prim.GetStage().GetPrimAtPath(Sdf.Path(C.REST_PATH).AppendChild(prim.GetName()))
+    idx = rest.GetAttribute("faceVertexIndices").Get() if rest else None
+    if idx is None or len(idx) < 4:
+        return None
+    q = np.asarray(idx).reshape(-1, 4)
+    fw = int(q[0, 3] - q[0, 0]) - 1
+    return len(q) // fw, fw
+
+
+def topology_problem(prim, idx: np.ndarray, counts: np.ndarray, points: int) -> str | None:
+    """Why a tile mesh with n-gons or another point count than its rest tile is no
+    refined top-layer tile of the contract (:func:`..core.refine.refined_topology`), or None."""
+    from ..core.refine import refine_factor
+
+    size = rest_size(prim)
+    if size is None:
+        return "the tile's rest tile in </LayeredGround/Rest> has no grid quads to refine"
+    fh, fw = size
+    f = refine_factor(points, fh, fw, faces=False)
+    if f < 2 or not prim.GetPath().pathString.startswith(C.layer_path(0) + "/"):
+        return (f"{points} points with faces that are not quads: no refined top-layer tile of "
+                f"{fh} x {fw} faces (refine 2: {refined_topology(fh, fw, 2).points} points, "
+                f"4: {refined_topology(fh, fw, 4).points}; lower layers never refine)")
+    topo = refined_topology(fh, fw, f)
+    if not (np.array_equal(counts, topo.counts) and np.array_equal(idx, topo.indices)):
+        return f"faces of {points} points that are not the refined tile's (refine {f}) of the contract"
+    return None
+
+
+def seams_agree(bake: C.Bake):
+    """Problems where a refined top-layer tile's border does not hold its neighbour's seam
+    vertices: at every sample time of its points, the heights and normals of the carving-grid
+    vertices on each shared edge equal the neighbour's, bit for bit."""
+    from . import tokens
+
+    g, up = bake.grid, 2 if bake.up == "Z" else 1
+    for r, c, spec in bake.tile_specs(0):
+        path = Sdf.Path(C.tile_path(0, r, c)).AppendProperty(tokens.COUNTS)
+        if not bake.layer.ListTimeSamplesForPath(path):
+            continue
+        for t in bake.layer.ListTimeSamplesForPath(Sdf.Path(C.tile_path(0, r, c)).AppendProperty(tokens.POINTS)):
+            mine = _edges(bake, r, c, t, up)
+            for (dr, dc), side, other in (((0, 1), "right", "left"), ((0, -1), "left", "right"),
+                                          ((1, 0), "top", "bottom"), ((-1, 0), "bottom", "top")):
+                if 0 <= r + dr < g.tiles_v and 0 <= c + dc < g.tiles_u:
+                    theirs = _edges(bake, r + dr, c + dc, t, up)
+                    for what, a, b in (("height", mine[0][side], theirs[0][other]),
+                                       ("normal", mine[1][side], theirs[1][other])):
+                        if not np.array_equal(a, b):
+                            yield (f"<{C.tile_path(0, r, c)}> at t={t:g}: its {side} seam's {what}s differ "
+                                   f"from <{C.tile_path(0, r + dr, c + dc)}>'s")
+
+
+def _edges(bake: C.Bake, r: int, c: int, t: float, up: int):
+    """({side: heights}, {side: normals}) of a top-layer tile's carving-grid border vertices at t."""
+    from . import tokens
+
+    j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
+    h = bake.tile_array(0, r, c, tokens.POINTS, t, (j1 - j0 + 1, i1 - i0 + 1, 3), None)[..., up]
+    n = bake.tile_array(0, r, c, tokens.NORMALS, t, (j1 - j0 + 1, i1 - i0 + 1, 3), None)
+    return tuple({"bottom": a[0], "top": a[-1], "left": a[:, 0], "right": a[:, -1]} for a in (h, n))
+
+
+def top_profile(bake: C.Bake, ground_axis: int, coord: float, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The top layer's ground heights along a slice at fixed ground x (``ground_axis`` 0) or y
+    (1) = ``coord``, at t, at every vertex the refined tiles it crosses hold: (positions along
+    the slice, increasing; heights), both (M,) float64. None when the slice crosses no refined tile."""
+    from ..core.refine import refine_factor
+    from . import tokens
+
+    g, up = bake.grid, 2 if bake.up == "Z" else 1
+    fixed0, dfix = (g.x0, g.du) if ground_axis == 0 else (g.y0, g.dv)
+    index = min(max(int(np.floor((coord - fixed0) / dfix)), 0), (g.nu if ground_axis == 0 else g.nv) - 1)
+    pos, hts, refined = [], [], False
+    for s in range(g.tiles_v if ground_axis == 0 else g.tiles_u):
+        r, c = (s, index // g.tile) if ground_axis == 0 else (index // g.tile, s)
+        j0, j1, i0, i1 = g.tile_faces(r, c)
+        v = bake.tile_value(0, r, c, tokens.POINTS, t)
+        v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
+        f = refine_factor(len(v), j1 - j0, i1 - i0, faces=False)
+        refined |= f > 1
+        h = lattice_heights(v[:, up], j1 - j0, i1 - i0, f) if f > 1 else v[:, up].reshape(j1 - j0 + 1, i1 - i0 + 1)
+        if ground_axis == 0:
+            h = h.T  # rows along the slice's fixed axis
+        a0, b0 = (i0, j0) if ground_axis == 0 else (j0, i0)
+        along0, dalong = (g.y0, g.dv) if ground_axis == 0 else (g.x0, g.du)
+        q = np.clip((coord - (fixed0 + a0 * dfix)) / (dfix / f), 0, h.shape[0] - 1)
+        a = min(int(q), h.shape[0] - 2)
+        line = h[a] + (q - a) * (h[a + 1] - h[a])
+        p = along0 + dalong * (b0 + np.arange(len(line)) / f)
+        pos.append(p if not pos else p[1:])
+        hts.append(line if not hts else line[1:])
+    return (np.concatenate(pos), np.concatenate(hts)) if refined else None
