@@ -50,6 +50,8 @@ class BakeInfo:
     tool_version: str | None = None
     ground_prim: str | None = None
     holes: str = "opacity"  #: the hole form (contract v3, ``--holes``)
+    #: (row, col, frame, factor) of each refined top-layer tile (contract v6, ``refine``)
+    refined: list = field(default_factory=list)
 
     @property
     def tiles(self) -> int:
@@ -73,7 +75,7 @@ def bake_info(path: str | os.PathLike) -> BakeInfo:
         time_samples=summary.time_sample_count(b),
         up_axis=b.up,
         meters_per_unit=b.meters_per_unit, contract_version=b.version, tool_version=b.tool_version,
-        ground_prim=b.ground_prim, holes=b.holes)
+        ground_prim=b.ground_prim, holes=b.holes, refined=summary.refined_tiles(b))
 
 
 def carved_table(frames: np.ndarray, carved: np.ndarray, *, per_row: int = _PER_ROW) -> list[str]:
@@ -124,6 +126,12 @@ def info_text(path: str | os.PathLike) -> str:
     n = b.frames.size
     lines.append(f"frames: {b.first_frame:g}:{b.last_frame:g} ({n} frame{'s' if n != 1 else ''})")
     lines.append(f"time samples: {b.time_samples}")
+    if b.refined:  # contract v6
+        first = min(t for _, _, t, _ in b.refined)
+        factors = "/".join(f"{f}x" for f in sorted({f for *_, f in b.refined}))
+        lines.append(f"refined: {len(b.refined)} top-layer tile{'s' * (len(b.refined) != 1)} ({factors} finer "
+                     f"faces along each side), the first from frame {first:g}; faces carved below count "
+                     f"carving-grid faces")
     final = int(b.carved[-1]) if n else 0
     share = f", {100 * final / b.faces:.2f}% of all faces" if b.faces else ""
     lines.append(f"faces carved: {final} at the end{share}; so far at each frame (cumulative, all layers):")

@@ -7,11 +7,7 @@ bake (.usd*). Headless: ``blender --background --python blender.py -- OUT.usdc [
 bake in Blender") says what the import sets up. Self-contained: it imports nothing of
 usd_layered_ground, and USD only as Blender's own ``pxr`` (``blender_pxr``), inside functions."""
 
-import glob
-import hashlib
-import os
-import re
-import sys
+import glob, hashlib, os, re, sys  # noqa: E401 (the add-on is one file, kept under 400 lines)
 from pathlib import Path
 
 try:
@@ -100,6 +96,8 @@ def bake_info(path: str) -> dict:
             info["layers"][int(m.group(1))] = tuple(t.default) if t and t.default is not None else (0.0, 0.0, 0.0)
     info["changing"] = {k: sorted({t for s in specs for t in _children(s.get(f"Layer_{k:03d}"))})
                         for k in info["layers"]}
+    info["refined"] = {p for t in info["changing"].get(0, [])  # contract v6: topology changes once
+                       if layer.ListTimeSamplesForPath(f"{(p := f'{GROUND}/Layer_000/{t}')}.faceVertexCounts")}
     roots, todo = {p.name for p in layer.rootPrims}, [layer]
     while todo:  # the layers below stay open (in _open): Blender's importer finds them in USD's registry
         lay = todo.pop()
@@ -307,19 +305,19 @@ def import_bake(path: str, *, holes: str = "auto", layout: str = "merged", set_b
             summary["note"] = "no 3D view open: use Material Preview or Rendered shading to see the holes"
         summary["viewports_set"] = len(views) if set_viewport else 0
     if lean:
-        summary["lean"] = make_lean(paths, form)
+        summary["lean"] = make_lean(paths, form, info["refined"])
     scene["usdlayer"] = {k: v for k, v in summary.items() if v is not None}
     return summary
 
 
-def make_lean(objects, form: str) -> dict:
+def make_lean(objects, form: str, refined=frozenset()) -> dict:
     """Animated tiles' cache modifiers, from (object, prim path) pairs, read only what changes:
-    points and normals, attributes; faces and UVs only for topology holes."""
+    points and normals, attributes; faces and UVs only for topology holes and refined tiles."""
     trimmed = 0
     for obj, path in objects:
         cache = [mod for mod in obj.modifiers if mod.type == "MESH_SEQUENCE_CACHE"] if _TILE.match(path) else []
-        for mod in cache:
-            mod.read_data = {"VERT", "ATTRIBUTES"} | ({"POLY", "UV"} if form == "topology" else set())
+        for mod in cache:  # a refined top-layer tile's faces and UVs change once (contract v6)
+            mod.read_data = {"VERT", "ATTRIBUTES"} | ({"POLY", "UV"} if form == "topology" or path in refined else set())
         trimmed += bool(cache)
     return {"trimmed_modifiers": trimmed}
 

@@ -23,6 +23,7 @@ import numpy as np
 from pxr import Sdf
 
 from ..core.edits import FrameEdits, quantize
+from ..core.refine import refine_factor
 from ..errors import EditsError
 from . import contract as C
 from . import tokens
@@ -127,10 +128,24 @@ class _Reader:
                 raise self.fail(where, f"has a sample at time {t:g}, which is no baked frame "
                                        f"({lo:g} to {hi:g})")
             value = self.layer.QueryTimeSample(attr.path, t)
+            if k == 0 and self.refined(where, r, c, name, t, value, fh, fw):
+                continue
             if name == tokens.OPACITY:
                 self.opacity(where, k, r, c, t, value, fh, fw)
             else:
                 self.points(where, r, c, t, value, fh, fw)
+
+    def refined(self, where, r, c, name, t, value, fh, fw) -> bool:
+        """Whether a sample of a top-layer tile has a refined tile's length (contract v6) and
+        equals the bake's (a DCC writing every value back: no edit); any other is refused."""
+        n = len(value) if value is not None else 0
+        if refine_factor(n, fh, fw, faces=name == tokens.OPACITY) < 2:
+            return False
+        theirs = self.bake.tile_value(0, r, c, name, t)
+        if theirs is not None and np.array_equal(np.asarray(theirs), np.asarray(value)):
+            return True
+        raise self.fail(where, f"edits a refined tile at frame {t:g} (refine > 1: its fine top layer is "
+                               f"no state a re-bake continues); edit a bake made with --refine 1")
 
     def opacity(self, where, k, r, c, t, value, fh, fw) -> None:
         a = np.asarray(value, dtype=np.float64).ravel() if value is not None else np.zeros(0)

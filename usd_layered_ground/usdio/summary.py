@@ -7,6 +7,7 @@ import numpy as np
 from pxr import Sdf
 
 from . import tokens
+from ..core.refine import coarse_of, refine_factor
 from .contract import Bake
 
 
@@ -56,15 +57,45 @@ def carved_per_frame(bake: Bake, frames: np.ndarray) -> np.ndarray:
             attr = tile.attributes.get(tokens.COUNTS if topology else tokens.HOLES)
             if attr is None:
                 continue
-            n = _holes_at(bake.layer, attr, frames)
+            j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
+            n = _holes_at(bake.layer, attr, frames, _coarse_holes(bake, tile, j1 - j0, i1 - i0)
+                          if k == 0 and not topology else len)
             if topology:
-                j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
                 n = (j1 - j0) * (i1 - i0) - n
             carved += n
     return carved
 
 
-def _holes_at(layer: Sdf.Layer, spec: Sdf.AttributeSpec, frames: np.ndarray) -> np.ndarray:
+def _coarse_holes(bake: Bake, tile: Sdf.PrimSpec, fh: int, fw: int):
+    """len(holeIndices) of a top-layer tile's sample at t, in carving-grid faces: a refined
+    sample's (contract v6) counted from its displayOpacity sample at t."""
+    opacity = tile.attributes.get(tokens.OPACITY)
+
+    def count(value, t) -> int:
+        op = bake.layer.QueryTimeSample(opacity.path, t) if opacity is not None and len(value) else None
+        if op is None or len(op) == fh * fw:
+            return len(value)
+        got = coarse_of(np.asarray(op), fh, fw, faces=True)
+        return len(value) if got is None else int(np.count_nonzero(got == 0))
+    return count
+
+
+def refined_tiles(bake: Bake) -> list[tuple[int, int, float, int]]:
+    """(row, col, frame, factor) of every refined top-layer tile (contract v6): the frame its
+    faceVertexCounts first hold the refined tile's faces."""
+    out = []
+    for r, c, tile in bake.tile_specs(0):
+        attr = tile.attributes.get(tokens.COUNTS)
+        j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
+        for t in bake.layer.ListTimeSamplesForPath(attr.path) if attr is not None else ():
+            n = len(bake.layer.QueryTimeSample(attr.path, t))
+            if n != (j1 - j0) * (i1 - i0):
+                out.append((r, c, t, refine_factor(n, j1 - j0, i1 - i0, faces=True)))
+                break
+    return out
+
+
+def _holes_at(layer: Sdf.Layer, spec: Sdf.AttributeSpec, frames: np.ndarray, count=None) -> np.ndarray:
     """(F,) int64 — len(holeIndices) of one tile at each frame, held as USD
     holds int arrays: the last sample at or before the frame, the first sample
     before it, the default when there are no samples."""
@@ -72,6 +103,7 @@ def _holes_at(layer: Sdf.Layer, spec: Sdf.AttributeSpec, frames: np.ndarray) -> 
     if not times:
         default = spec.default if spec.HasInfo("default") else None
         return np.full(frames.shape, 0 if default is None else len(default), np.int64)
-    lengths = np.array([len(layer.QueryTimeSample(spec.path, t)) for t in times], np.int64)
+    count = count if count is not None and count is not len else (lambda v, t: len(v))
+    lengths = np.array([count(layer.QueryTimeSample(spec.path, t), t) for t in times], np.int64)
     i = np.searchsorted(np.asarray(times), frames, side="right") - 1
     return lengths[np.clip(i, 0, None)]

@@ -1,0 +1,269 @@
+"""Refinement of the stretched top layer (core/refine.py, usdio/refined_io.py; contract v6).
+
+The figures these tests hold (``ball_drop_high_rim`` at frame 36, the rim's faces: every
+vertex raised above rest, none carved):
+
+- the largest angle between neighbouring top-layer face normals in the rim (faces fan-
+  triangulated, as Hydra draws them) is 124 degrees on the carving grid (refine 1) and
+  79 with refine 4: the bound is RIM_ANGLE_ON = 85 degrees, against more than
+  RIM_ANGLE_OFF = 110 without;
+- at a cost of 5.2x the bytes (6.1 MB against 1.17 MB): the bound is BYTES_RATIO = 6.
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from pxr import Usd
+
+from samples import authoring as A
+from tests.conftest import ROOT, SAMPLES
+from tests.goldens import GOLDEN, PARAMS
+from usd_layered_ground import cli
+from usd_layered_ground.core.grid import Grid
+from usd_layered_ground.core.refine import (FineTop, coarse_of, lattice_heights, refine_factor,
+                                            refined_topology, upsample)
+from usd_layered_ground.diff import diff_files
+from usd_layered_ground.errors import ParameterError
+from usd_layered_ground.params import merge
+from usd_layered_ground.usdio import contract as C
+from usd_layered_ground.usdio.parameters import author_collider_api, author_ground_params
+from usd_layered_ground.usdio.refined_io import seams_agree
+from usd_layered_ground.usdio.summary import refined_tiles
+
+RIM_ANGLE_ON, RIM_ANGLE_OFF, BYTES_RATIO = 85.0, 110.0, 6.0
+TILE = "/LayeredGround/Layer_000/Tile_{:03d}_{:03d}"
+
+
+# --- the refined tile's mesh: hand-checkable ------------------------------------------
+@pytest.mark.parametrize("fh, fw, f", [(2, 2, 2), (3, 5, 2), (4, 2, 4), (6, 6, 4)])
+def test_refined_topology_covers_the_tile_once_with_only_carving_grid_vertices_on_its_border(fh, fw, f):
+    topo = refined_topology(fh, fw, f)
+    J, I = np.nonzero(topo.index >= 0)
+    xy = np.zeros((topo.points, 2))
+    xy[topo.index[J, I]] = np.stack([I / f, J / f], axis=1)  # in cells
+    on_border = (xy[:, 0] % fw == 0) | (xy[:, 1] % fh == 0)
+    assert np.all((xy[on_border] == np.round(xy[on_border])))  # no vertex on a border but the grid's
+    assert on_border.sum() == 2 * (fh + fw)
+    faces = np.split(topo.indices, np.cumsum(topo.counts)[:-1])
+    area = [0.5 * np.sum(xy[p, 0] * np.roll(xy[p, 1], -1) - np.roll(xy[p, 0], -1) * xy[p, 1]) for p in faces]
+    assert min(area) > 0 and np.isclose(sum(area), fh * fw)  # counter-clockwise from above, no overlap
+    edges = {}
+    for p in faces:
+        for a, b in zip(p, np.roll(p, -1)):
+            edges[tuple(sorted((a, b)))] = edges.get(tuple(sorted((a, b))), 0) + 1
+    assert max(edges.values()) == 2  # a closed, manifold mesh: no T-junction inside
+    outer = [e for e, n in edges.items() if n == 1]
+    assert len(outer) == 2 * (fh + fw)  # the border is the carving grid's edges, each once
+    # every face lies in its parent carving-grid face; each parent has one
+    for p, parent in zip(faces, topo.parents):
+        j, i = divmod(int(parent), fw)
+        c = xy[p].mean(axis=0)
+        assert i <= c[0] <= i + 1 and j <= c[1] <= j + 1
+    assert sorted(set(topo.parents.tolist())) == list(range(fh * fw))
+
+
+def test_counts_name_the_factor_and_readers_get_the_carving_grid_back():
+    topo = refined_topology(4, 3, 2)
+    assert refine_factor(topo.points, 4, 3, faces=False) == 2
+    assert refine_factor(len(topo.counts), 4, 3, faces=True) == 2
+    assert refine_factor(20, 4, 3, faces=False) == 1 and refine_factor(19, 4, 3, faces=False) == 0
+    values = np.arange(topo.points, dtype=float)
+    assert np.array_equal(coarse_of(values, 4, 3, faces=False), topo.coarse.ravel())
+    per_face = np.arange(12.0)[topo.parents]
+    assert np.array_equal(coarse_of(per_face, 4, 3, faces=True), np.arange(12.0))
+
+
+def test_upsample_keeps_the_carving_grid_values_and_lattice_heights_keep_the_border_straight():
+    v = np.array([[0.0, 1.0, 3.0], [2.0, 5.0, 4.0]])
+    up = upsample(v, 4)
+    assert up.shape == (5, 9) and np.array_equal(up[::4, ::4], v)
+    assert up[0, 2] == 0.5 and up[2, 0] == 1.0
+    topo = refined_topology(2, 2, 2)
+    h = np.zeros(topo.points)
+    h[topo.coarse[0, 1]] = 2.0  # a border vertex of the carving grid, between two others at 0
+    lat = lattice_heights(h, 2, 2, 2)
+    assert lat[0, 1] == 1.0 and lat[0, 3] == 1.0  # left-out vertices on the straight edge
+
+
+def test_bad_factors_and_clashing_parameters_are_refused():
+    with pytest.raises(ValueError, match="refine factor"):
+        FineTop(Grid(0, 0, 1, 1, 4, 4, 1, 1, 4), 3)
+    with pytest.raises(ParameterError, match=r"from flag --refine = 3: must be 1 \(off\), 2 or 4"):
+        merge(("flag --refine", {"refine": 3}))
+    with pytest.raises(ParameterError, match="refinement needs layeredGround:conserve off, not True"):
+        merge(("file", {"refine": 2, "conserve": True}))
+    with pytest.raises(ParameterError, match="refinement needs layeredGround:holes off, not 'topology'"):
+        merge(("flag --holes", {"refine": 2, "holes": "topology"}))
+
+
+# --- bakes ----------------------------------------------------------------------------
+def _shot(path, *, refine: int):
+    """A ball pressed in across the seam of a 2 x 2-tile ground (1 m, 64 faces, tile 32): its
+    rim stretches two tiles, which refine, and changes the two others, which do not."""
+    st = A.new_stage(str(path), up="Z", start=1, end=20, fps=24)
+    ground = A.add_ground(st, "/World/Ground", size=(1.0, 1.0))
+    author_ground_params(ground.GetPrim(), {"resolution": 64, "tile": 32, "layers": 6, "displacement_scale": 4.0,
+                                            "displacement_max": 8.0, "refine": refine})
+    r = 0.125
+    A.add_sphere(st, "/World/Ball", r, [(t, (0.16, 0.14, 0.3 + (r / 2 - 0.3) * min(1.0, (t - 1) / 12) ** 2))
+                                        for t in range(1, 21)])
+    author_collider_api(st.GetPrimAtPath("/World/Ball"))
+    st.Save()
+
+
+@pytest.fixture(scope="module")
+def seam_bake(tmp_path_factory):
+    d = tmp_path_factory.mktemp("refine")
+    _shot(d / "shot.usda", refine=2)
+    assert cli.main(["bake", str(d / "shot.usda"), str(d / "out.usdc"), "-qq"]) == 0
+    return d / "out.usdc"
+
+
+@pytest.fixture(scope="module")
+def high_rim(tmp_path_factory):
+    d = tmp_path_factory.mktemp("high_rim")
+    shutil.copy(SAMPLES / "ball_drop_high_rim.usda", d / "s.usda")
+    for f in ("1", "4"):
+        assert cli.main(["bake", str(d / "s.usda"), str(d / f"r{f}.usdc"), "--refine", f, "-qq"]) == 0
+    return d / "r1.usdc", d / "r4.usdc"
+
+
+def test_a_refined_bake_validates_and_says_which_tiles_refined(seam_bake):
+    assert cli.main(["validate", str(seam_bake)]) == 0
+    bake = C.open_bake(seam_bake)
+    assert bake.version == 6 and bake.param("refine") == 2
+    assert [(r, c, f) for r, c, _, f in refined_tiles(bake)] == [(0, 1, 2), (1, 1, 2)]
+    assert sorted((r, c) for r, c, _ in bake.tile_specs(0)) == [(0, 0), (0, 1), (1, 0), (1, 1)]
+
+
+def test_seams_of_refined_and_unrefined_neighbours_are_the_same_vertices(seam_bake):
+    bake = C.open_bake(seam_bake)
+    assert list(seams_agree(bake)) == []
+    stage = Usd.Stage.Open(str(seam_bake))
+    t = 20.0
+    refined, plain = stage.GetPrimAtPath(TILE.format(0, 1)), stage.GetPrimAtPath(TILE.format(0, 0))
+    a = np.asarray(refined.GetAttribute("points").Get(t), float) + refined.GetAttribute("xformOp:translate").Get()
+    b = np.asarray(plain.GetAttribute("points").Get(t), float) + plain.GetAttribute("xformOp:translate").Get()
+    seam_x = float(a[:, 0].min())
+    on_a, on_b = a[np.isclose(a[:, 0], seam_x, atol=1e-6)], b[np.isclose(b[:, 0], seam_x, atol=1e-6)]
+    on_a, on_b = on_a[np.argsort(on_a[:, 1])], on_b[np.argsort(on_b[:, 1])]
+    assert len(on_a) == len(on_b) == 33  # the carving grid's 33 seam vertices, no more: no T-junction
+    assert np.allclose(on_a[:, :2], on_b[:, :2], rtol=0, atol=1e-6)
+    assert np.array_equal(on_a[:, 2], on_b[:, 2])  # heights bit for bit
+    assert np.ptp(on_b[:, 2]) > 0  # the seam carries the rim: a real test
+
+
+def test_get_at_every_frame_is_that_frames_mesh(seam_bake):
+    stage = Usd.Stage.Open(str(seam_bake))
+    layer = stage.GetRootLayer()
+    prim = stage.GetPrimAtPath(TILE.format(1, 1))
+    points = prim.GetAttribute("points")
+    lengths = set()
+    for t in range(1, 21):
+        pts, counts, idx = (np.asarray(prim.GetAttribute(n).Get(t)) for n in
+                            ("points", "faceVertexCounts", "faceVertexIndices"))
+        assert idx.max() + 1 == len(pts) == len(prim.GetAttribute("primvars:normals").Get(t)) \
+            == len(prim.GetAttribute("primvars:st").Get(t))
+        assert counts.sum() == len(idx) and len(prim.GetAttribute("primvars:displayOpacity").Get(t)) == len(counts)
+        times = [s for s in layer.ListTimeSamplesForPath(points.GetPath()) if s <= t]
+        if times:  # exact: the sample at or before t, never a blend
+            assert np.array_equal(pts, np.asarray(layer.QueryTimeSample(points.GetPath(), times[-1])))
+        lengths.add(len(pts))
+        refined = t >= 13
+        assert (len(pts) == refined_topology(32, 32, 2).points) == refined and (len(pts) == 33 * 33) != refined
+    assert len(lengths) == 2
+
+
+def test_the_fine_top_layer_is_the_rules_at_its_vertices_not_the_carving_grids_interpolated(tmp_path):
+    from usd_layered_ground.api import read_input  # noqa: F401  (the package, as a bake uses it)
+    from usd_layered_ground.baker import BakeRequest, Baker
+    from usd_layered_ground.params import ParamSources
+
+    shutil.copy(SAMPLES / "ball_drop_high_rim.usda", tmp_path / "s.usda")
+    baker = Baker(BakeRequest(str(tmp_path / "s.usda"), str(tmp_path / "o.usdc"), ParamSources()))
+    baker.run()
+    state = baker.state
+    fine = state.fine.tiles[(1, 1)]
+    coarse = upsample(state.displacement[64:129, 64:129], 4)
+    assert np.abs(fine - coarse).max() > 0.1 * np.abs(coarse).max()
+    # the ball falls at the tile's centre: the fine rules keep the mirror symmetries
+    assert np.allclose(fine, fine[::-1], atol=1e-12) and np.allclose(fine, fine[:, ::-1], atol=1e-12)
+    assert np.allclose(fine, fine.T, atol=1e-12)
+
+
+def _rim_angle(path, t: float = 36, tile=TILE.format(1, 1)) -> float:
+    """The largest angle, degrees, between the normals of two fan triangles sharing an edge, over
+    the tile's rim faces: not carved, every vertex above rest."""
+    stage = Usd.Stage.Open(str(path))
+    prim = stage.GetPrimAtPath(tile)
+    pts = np.asarray(prim.GetAttribute("points").Get(t), float)
+    counts, idx, op = (np.asarray(prim.GetAttribute(n).Get(t)) for n in
+                       ("faceVertexCounts", "faceVertexIndices", "primvars:displayOpacity"))
+    tris = [(p[0], p[k], p[k + 1]) for p, o in zip(np.split(idx, np.cumsum(counts)[:-1]), op)
+            if o > 0 and np.all(pts[p, 2] > 0) for k in range(1, len(p) - 1)]
+    tris = np.array(tris)
+    n = np.cross(pts[tris[:, 1]] - pts[tris[:, 0]], pts[tris[:, 2]] - pts[tris[:, 0]])
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    e = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    key, tid = e[:, 0] * len(pts) + e[:, 1], np.tile(np.arange(len(tris)), 3)
+    order = np.argsort(key, kind="stable")
+    key, tid = key[order], tid[order]
+    same = key[1:] == key[:-1]
+    cos = np.clip((n[tid[:-1][same]] * n[tid[1:][same]]).sum(axis=1), -1, 1)
+    return float(np.degrees(np.arccos(cos)).max())
+
+
+def test_refinement_takes_the_blockiness_out_of_a_high_rim_at_a_stated_cost(high_rim):
+    off, on = high_rim
+    angle_off, angle_on = _rim_angle(off), _rim_angle(on)
+    assert angle_off > RIM_ANGLE_OFF and angle_on < RIM_ANGLE_ON, (angle_off, angle_on)
+    assert on.stat().st_size < BYTES_RATIO * off.stat().st_size
+    assert cli.main(["validate", str(on)]) == 0
+
+
+def test_refine_off_is_the_bake_of_before(tmp_path):
+    from usd_layered_ground.baker import BakeRequest, bake
+    from usd_layered_ground.params import ParamSources
+
+    shutil.copy(ROOT / "samples" / "ball_drop.usda", tmp_path / "ball_drop.usda")
+    out = tmp_path / "ball_drop.usdc"
+    bake(BakeRequest(str(tmp_path / "ball_drop.usda"), str(out),
+                     ParamSources(above=[("golden", {**PARAMS, "refine": 1})]), overwrite=True))
+    assert diff_files(str(GOLDEN / "ball_drop.usdc"), str(out), rtol=0, atol=0).count == 0
+    assert C.open_bake(out).version == 5 and C.open_bake(out).param("refine") is None
+
+
+def test_readers_read_a_refined_bake_on_the_carving_grid(seam_bake, tmp_path, capsys):
+    assert cli.main(["info", str(seam_bake)]) == 0
+    assert "refined: 2 top-layer tiles (2x finer" in capsys.readouterr().out
+    assert cli.main(["maps", str(seam_bake), "-o", str(tmp_path / "maps"), "--frames", "20:20"]) == 0
+    assert cli.main(["preview", str(seam_bake), "--frame", "20", "--slice", "y=0.14", "-o",
+                     str(tmp_path / "s.png")]) == 0
+    bake = C.open_bake(seam_bake)
+    assert bake.tile_points(0, 1, 1, 20).shape == (33, 33, 3) and bake.tile_opacity(0, 1, 1, 20).shape == (32, 32)
+
+
+def test_edits_and_resume_of_a_refined_bake(seam_bake, tmp_path, capsys):
+    shot = seam_bake.parent / "shot.usda"
+    edits = seam_bake.parent / "edits.usda"
+    layer = Usd.Stage.CreateNew(str(edits))
+    layer.GetRootLayer().subLayerPaths.append("out.usdc")
+    layer.GetRootLayer().Save()
+    assert cli.main(["bake", str(shot), str(seam_bake), "--edits", str(edits), "-qq"]) == 2
+    assert "--edits cannot continue a refined bake" in capsys.readouterr().err
+    # a DCC that writes a refined tile's values back unchanged edits nothing
+    stage = Usd.Stage.Open(str(edits))
+    prim = stage.GetPrimAtPath(TILE.format(1, 1))
+    pts = prim.GetAttribute("points")
+    pts.Set(pts.Get(20), 20)
+    stage.GetRootLayer().Save()
+    assert cli.main(["edits", str(seam_bake), str(edits)]) == 0
+    moved = np.array(pts.Get(20))
+    moved[5, 2] += 0.01
+    pts.Set(moved, 20)
+    stage.GetRootLayer().Save()
+    assert cli.main(["edits", str(seam_bake), str(edits)]) == 2
+    assert "edits a refined tile at frame 20" in capsys.readouterr().err
