@@ -315,3 +315,43 @@ def test_merged_layout_evaluates_as_every_tile_imported(bpy_python, tunnel):
             assert carved > 0 and faces_72 == faces_1
         else:
             assert carved == 0 and faces_72 < faces_1  # carved faces are gone from the meshes
+
+
+REFINED_JOB = textwrap.dedent("""
+    import importlib.util, json, sys
+    import bpy
+    spec = importlib.util.spec_from_file_location("usdlayer_blender", sys.argv[1])
+    addon = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(addon)
+    out = {}
+    for lean in (True, False):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        summary = addon.import_bake(sys.argv[2], lean=lean)
+        obj = bpy.data.objects["L000_Tile_001_001"]
+        seen = {}
+        for frame in (10, 20):
+            bpy.context.scene.frame_set(frame)
+            mesh = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).data
+            seen[frame] = [len(mesh.vertices), len(mesh.polygons), "st" in mesh.uv_layers]
+        out[str(lean)] = {"seen": seen, "lean": summary.get("lean")}
+    print("RESULT " + json.dumps(out))
+""")
+
+
+def test_a_refined_tile_imports_with_its_topology_changing_once(bpy_python, tmp_path):
+    """Contract v6: a refined top-layer tile's mesh in Blender is the carving grid's before it
+    refines and the refined one after, with the add-on's lean modifiers too."""
+    from tests.test_refine import _shot
+    from usd_layered_ground import cli
+    from usd_layered_ground.core.refine import refined_topology
+
+    _shot(tmp_path / "shot.usda", refine=2)
+    assert cli.main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "out.usdc"), "-qq"]) == 0
+    res = subprocess.run([str(bpy_python), "-c", REFINED_JOB, str(ADDON), str(tmp_path / "out.usdc")],
+                         capture_output=True, text=True, timeout=300)
+    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    assert line, f"Blender failed: {(res.stderr or res.stdout).strip()[-3000:]}"
+    topo = refined_topology(32, 32, 2)
+    for lean, got in json.loads(line[7:]).items():
+        assert got["seen"]["10"][:2] == [33 * 33, 32 * 32], lean
+        assert got["seen"]["20"][:2] == [topo.points, len(topo.counts)], lean
