@@ -1,7 +1,7 @@
 """Refinement of the stretched top layer (parameters ``refine``, ``refineStretch``).
 
 The thesis's top layer is the carving grid, so a high rim stands on few
-vertices and reads blocky (VI.1, VI.2 name the stretched top layer as the
+vertices and reads blocky (VI.1 names the stretched top layer as the
 method's limit). With ``refine`` = f > 1 the top layer also carries a *fine*
 displacement, f times finer along each side, in every tile a collider's rules
 reach (:class:`FineTop`). Each frame the rules are evaluated again at the fine
