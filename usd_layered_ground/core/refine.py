@@ -15,8 +15,8 @@ vertices and, once, the heights of a tile first reached (they are the rest
 surface's there, as no rule reached it before).
 
 A top-layer tile *refines* for the rest of the shot at the first frame one of
-its carving-grid face edges is longer than ``refine_stretch`` cells; only
-then is it written fine (:func:`refined_topology`). Its border keeps the
+its carving-grid face edges is longer than ``refine_stretch`` times its length
+at rest; only then is it written fine (:func:`refined_topology`). Its border keeps the
 carving grid's vertices only, at the carving grid's heights and normals, so
 its seams with every neighbour, refined or not, are the same vertices: no
 crack, no T-junction. The carving grid's state (every layer's opacity and
@@ -273,14 +273,17 @@ def _ground(state: GroundState, r: int, c: int) -> tuple[int, int]:
 
 
 def stretched(state: GroundState, r: int, c: int, k: float) -> bool:
-    """Whether a carving-grid face edge of the state's top-layer tile (r, c) is longer
-    than k cells (3D length, over the displaced surface)."""
+    """Whether a carving-grid face edge of the state's top-layer tile (r, c), over the displaced
+    surface, is longer than k times its length at rest (3D lengths: a rest surface's own slope
+    stretches nothing)."""
     g = state.grid
     j0, j1, i0, i1 = g.tile_faces(r, c)
-    h = state.rest[j0:j1 + 1, i0:i1 + 1] + state.displacement[j0:j1 + 1, i0:i1 + 1]
-    longest = max(float(np.hypot(g.du, np.diff(h, axis=1)).max(initial=0.0)),
-                  float(np.hypot(g.dv, np.diff(h, axis=0)).max(initial=0.0)))
-    return longest > k * g.cell
+    rest = state.rest[j0:j1 + 1, i0:i1 + 1]
+    h = rest + state.displacement[j0:j1 + 1, i0:i1 + 1]
+    for axis, d in ((1, g.du), (0, g.dv)):
+        if np.any(np.hypot(d, np.diff(h, axis=axis)) > k * np.hypot(d, np.diff(rest, axis=axis))):
+            return True
+    return False
 
 
 def _proposal(state: GroundState, fine: FineTop, cf: ColliderFrame, rp: RuleParams, case: str,

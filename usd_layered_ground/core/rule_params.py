@@ -41,7 +41,7 @@ class RuleParams:
     repose_angle: float = 90.0  #: degrees: walls steeper than this slump (core.settle)
     settle_rate: float = 0.0  #: settling steps per second of shot time (0: none)
     refine: int = 1  #: the top layer's refinement factor in stretched tiles (core.refine); 1: off
-    refine_stretch: float = 1.5  #: a tile refines once a face edge is longer than this many cells
+    refine_stretch: float = 1.5  #: a tile refines once a face edge is this many times its rest length
 
     @classmethod
     def from_params(cls, p, grid: Grid) -> "RuleParams":

@@ -204,8 +204,9 @@ SPECS: tuple[Spec, ...] = (
          "1: off; 2 or 4. Needs holes 'opacity', and no conserve mode, refill or settling.",
          range=(1, 4)),
     Spec("refine_stretch", "layeredGround:refineStretch", "float", 1.5,
-         "When a top-layer tile refines (refine > 1): once one of its face edges is longer than "
-         "this many cells.",
+         "When a top-layer tile refines (refine > 1): at the first frame one of its face edges is "
+         "longer than this many times its length at rest (1.5 on a flat ground: a slope of 48 "
+         "degrees).",
          range=(1, 100)),
     Spec("max_substeps", "layeredGround:maxSubsteps", "int", 256,
          "Upper bound on the sub-frame samples taken for a collider that moves more than "
