@@ -343,7 +343,7 @@ def test_a_refined_tile_imports_with_its_topology_changing_once(bpy_python, tmp_
     refines and the refined one after, with the add-on's lean modifiers too."""
     from tests.test_refine import _shot
     from usd_layered_ground import cli
-    from usd_layered_ground.core.refine import refined_topology
+    from usd_layered_ground.core.refined_mesh import BOTTOM, refined_topology
 
     _shot(tmp_path / "shot.usda", refine=2)
     assert cli.main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "out.usdc"), "-qq"]) == 0
@@ -351,7 +351,7 @@ def test_a_refined_tile_imports_with_its_topology_changing_once(bpy_python, tmp_
                          capture_output=True, text=True, timeout=300)
     line = next((ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")), None)
     assert line, f"Blender failed: {(res.stderr or res.stdout).strip()[-3000:]}"
-    topo = refined_topology(32, 32, 2)
+    topo = refined_topology(32, 32, 2, BOTTOM)  # tile (1, 1), over refined (0, 1)
     for lean, got in json.loads(line[7:]).items():
         assert got["seen"]["10"][:2] == [33 * 33, 32 * 32], lean
         assert got["seen"]["20"][:2] == [topo.points, len(topo.counts)], lean

@@ -23,8 +23,9 @@ from tests.conftest import ROOT, SAMPLES
 from tests.goldens import GOLDEN, PARAMS
 from usd_layered_ground import cli
 from usd_layered_ground.core.grid import Grid
-from usd_layered_ground.core.refine import (FineTop, coarse_of, lattice_heights, refine_factor,
-                                            refined_topology, upsample)
+from usd_layered_ground.core.refine import FineTop, upsample
+from usd_layered_ground.core.refined_mesh import (BOTTOM, LEFT, RIGHT, TOP, coarse_of, identify, is_refined_count,
+                                                  lattice_heights, refined_topology)
 from usd_layered_ground.diff import diff_files
 from usd_layered_ground.errors import ParameterError
 from usd_layered_ground.params import merge
@@ -39,14 +40,19 @@ TILE = "/LayeredGround/Layer_000/Tile_{:03d}_{:03d}"
 
 # --- the refined tile's mesh: hand-checkable ------------------------------------------
 @pytest.mark.parametrize("fh, fw, f", [(2, 2, 2), (3, 5, 2), (4, 2, 4), (6, 6, 4)])
-def test_refined_topology_covers_the_tile_once_with_only_carving_grid_vertices_on_its_border(fh, fw, f):
-    topo = refined_topology(fh, fw, f)
+@pytest.mark.parametrize("sides", [0, BOTTOM, RIGHT | TOP, LEFT | BOTTOM, BOTTOM | RIGHT | TOP | LEFT])
+def test_refined_topology_covers_the_tile_once_with_only_carving_grid_vertices_on_its_coarse_sides(fh, fw, f, sides):
+    topo = refined_topology(fh, fw, f, sides)
     J, I = np.nonzero(topo.index >= 0)
     xy = np.zeros((topo.points, 2))
     xy[topo.index[J, I]] = np.stack([I / f, J / f], axis=1)  # in cells
-    on_border = (xy[:, 0] % fw == 0) | (xy[:, 1] % fh == 0)
-    assert np.all((xy[on_border] == np.round(xy[on_border])))  # no vertex on a border but the grid's
-    assert on_border.sum() == 2 * (fh + fw)
+    lines = {BOTTOM: xy[:, 1] == 0, TOP: xy[:, 1] == fh, LEFT: xy[:, 0] == 0, RIGHT: xy[:, 0] == fw}
+    for bit, on in lines.items():
+        n = fw if bit in (BOTTOM, TOP) else fh
+        # a coarse side holds the carving grid's vertices only; a fine side every fine one
+        assert on.sum() == (n * f + 1 if sides & bit else n + 1)
+        if not sides & bit:
+            assert np.all(xy[on] == np.round(xy[on]))
     faces = np.split(topo.indices, np.cumsum(topo.counts)[:-1])
     area = [0.5 * np.sum(xy[p, 0] * np.roll(xy[p, 1], -1) - np.roll(xy[p, 0], -1) * xy[p, 1]) for p in faces]
     assert min(area) > 0 and np.isclose(sum(area), fh * fw)  # counter-clockwise from above, no overlap
@@ -56,24 +62,26 @@ def test_refined_topology_covers_the_tile_once_with_only_carving_grid_vertices_o
             edges[tuple(sorted((a, b)))] = edges.get(tuple(sorted((a, b))), 0) + 1
     assert max(edges.values()) == 2  # a closed, manifold mesh: no T-junction inside
     outer = [e for e, n in edges.items() if n == 1]
-    assert len(outer) == 2 * (fh + fw)  # the border is the carving grid's edges, each once
+    assert len(outer) == sum(on.sum() - 1 for on in lines.values())  # the border's own edges, each once
     # every face lies in its parent carving-grid face; each parent has one
     for p, parent in zip(faces, topo.parents):
         j, i = divmod(int(parent), fw)
         c = xy[p].mean(axis=0)
         assert i <= c[0] <= i + 1 and j <= c[1] <= j + 1
     assert sorted(set(topo.parents.tolist())) == list(range(fh * fw))
+    assert identify(fh, fw, topo.indices) is topo
+    assert is_refined_count(topo.points, fh, fw, faces=False) and is_refined_count(len(topo.counts), fh, fw, faces=True)
 
 
-def test_counts_name_the_factor_and_readers_get_the_carving_grid_back():
-    topo = refined_topology(4, 3, 2)
-    assert refine_factor(topo.points, 4, 3, faces=False) == 2
-    assert refine_factor(len(topo.counts), 4, 3, faces=True) == 2
-    assert refine_factor(20, 4, 3, faces=False) == 1 and refine_factor(19, 4, 3, faces=False) == 0
+def test_readers_get_the_carving_grid_back_from_a_refined_tile():
+    topo = refined_topology(4, 3, 2, RIGHT)
     values = np.arange(topo.points, dtype=float)
-    assert np.array_equal(coarse_of(values, 4, 3, faces=False), topo.coarse.ravel())
+    assert np.array_equal(coarse_of(values, 4, 3, faces=False, indices=topo.indices), topo.coarse.ravel())
     per_face = np.arange(12.0)[topo.parents]
-    assert np.array_equal(coarse_of(per_face, 4, 3, faces=True), np.arange(12.0))
+    assert np.array_equal(coarse_of(per_face, 4, 3, faces=True, indices=topo.indices), np.arange(12.0))
+    coarse = np.arange(20.0)
+    assert coarse_of(coarse, 4, 3, faces=False, indices=None) is coarse  # the carving grid's own
+    assert not is_refined_count(20, 4, 3, faces=False) and identify(4, 3, topo.indices[:-1]) is None
 
 
 def test_upsample_keeps_the_carving_grid_values_and_lattice_heights_keep_the_border_straight():
@@ -84,7 +92,7 @@ def test_upsample_keeps_the_carving_grid_values_and_lattice_heights_keep_the_bor
     topo = refined_topology(2, 2, 2)
     h = np.zeros(topo.points)
     h[topo.coarse[0, 1]] = 2.0  # a border vertex of the carving grid, between two others at 0
-    lat = lattice_heights(h, 2, 2, 2)
+    lat = lattice_heights(h, topo)
     assert lat[0, 1] == 1.0 and lat[0, 3] == 1.0  # left-out vertices on the straight edge
 
 
@@ -139,21 +147,33 @@ def test_a_refined_bake_validates_and_says_which_tiles_refined(seam_bake):
     assert sorted((r, c) for r, c, _ in bake.tile_specs(0)) == [(0, 0), (0, 1), (1, 0), (1, 1)]
 
 
-def test_seams_of_refined_and_unrefined_neighbours_are_the_same_vertices(seam_bake):
+def _seam(stage, tile_a, tile_b, t, axis):
+    """The vertices of two tiles on the line where they meet (axis 0: x = const, 1: y = const),
+    in their layer's frame, sorted along it."""
+    out = []
+    for tile in (tile_a, tile_b):
+        prim = stage.GetPrimAtPath(tile)
+        p = np.asarray(prim.GetAttribute("points").Get(t), float) + prim.GetAttribute("xformOp:translate").Get()
+        n = np.asarray(prim.GetAttribute("primvars:normals").Get(t))
+        out.append((p, n))
+    (pa, na), (pb, nb) = out
+    line = pa[:, axis].min() if np.isclose(pa[:, axis].min(), pb[:, axis].max(), atol=1e-6) else pa[:, axis].max()
+    sel = [np.isclose(p[:, axis], line, atol=1e-6) for p in (pa, pb)]
+    order = [np.argsort(p[s][:, 1 - axis]) for p, s in zip((pa, pb), sel)]
+    return [(p[s][o], n[s][o]) for (p, n), s, o in zip(((pa, na), (pb, nb)), sel, order)]
+
+
+@pytest.mark.parametrize("a, b, axis, count", [((0, 1), (0, 0), 0, 33),   # refined | unrefined: the carving grid's
+                                               ((1, 1), (0, 1), 1, 65)])  # refined | refined: every fine vertex
+def test_seams_are_the_same_vertices_on_both_sides(seam_bake, a, b, axis, count):
     bake = C.open_bake(seam_bake)
     assert list(seams_agree(bake)) == []
     stage = Usd.Stage.Open(str(seam_bake))
-    t = 20.0
-    refined, plain = stage.GetPrimAtPath(TILE.format(0, 1)), stage.GetPrimAtPath(TILE.format(0, 0))
-    a = np.asarray(refined.GetAttribute("points").Get(t), float) + refined.GetAttribute("xformOp:translate").Get()
-    b = np.asarray(plain.GetAttribute("points").Get(t), float) + plain.GetAttribute("xformOp:translate").Get()
-    seam_x = float(a[:, 0].min())
-    on_a, on_b = a[np.isclose(a[:, 0], seam_x, atol=1e-6)], b[np.isclose(b[:, 0], seam_x, atol=1e-6)]
-    on_a, on_b = on_a[np.argsort(on_a[:, 1])], on_b[np.argsort(on_b[:, 1])]
-    assert len(on_a) == len(on_b) == 33  # the carving grid's 33 seam vertices, no more: no T-junction
-    assert np.allclose(on_a[:, :2], on_b[:, :2], rtol=0, atol=1e-6)
-    assert np.array_equal(on_a[:, 2], on_b[:, 2])  # heights bit for bit
-    assert np.ptp(on_b[:, 2]) > 0  # the seam carries the rim: a real test
+    (pa, na), (pb, nb) = _seam(stage, TILE.format(*a), TILE.format(*b), 20.0, axis)
+    assert len(pa) == len(pb) == count  # no T-junction
+    assert np.allclose(pa[:, :2], pb[:, :2], rtol=0, atol=1e-6)
+    assert np.array_equal(pa[:, 2], pb[:, 2]) and np.array_equal(na, nb)  # heights and normals bit for bit
+    assert np.ptp(pb[:, 2]) > 0  # the seam carries the rim: a real test
 
 
 def test_get_at_every_frame_is_that_frames_mesh(seam_bake):
@@ -172,8 +192,9 @@ def test_get_at_every_frame_is_that_frames_mesh(seam_bake):
         if times:  # exact: the sample at or before t, never a blend
             assert np.array_equal(pts, np.asarray(layer.QueryTimeSample(points.GetPath(), times[-1])))
         lengths.add(len(pts))
-        refined = t >= 13
-        assert (len(pts) == refined_topology(32, 32, 2).points) == refined and (len(pts) == 33 * 33) != refined
+        topo = identify(32, 32, idx)
+        assert (topo is not None) == (t >= 13) and (len(pts) == 33 * 33) == (topo is None)
+        assert topo is None or (topo.f, topo.sides) == (2, BOTTOM)  # its neighbour below refined too
     assert len(lengths) == 2
 
 

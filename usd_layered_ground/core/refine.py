@@ -16,33 +16,28 @@ surface's there, as no rule reached it before).
 
 A top-layer tile *refines* for the rest of the shot at the first frame one of
 its carving-grid face edges is longer than ``refine_stretch`` times its length
-at rest; only then is it written fine (:func:`refined_topology`). Its border keeps the
-carving grid's vertices only, at the carving grid's heights and normals, so
-its seams with every neighbour, refined or not, are the same vertices: no
-crack, no T-junction. The carving grid's state (every layer's opacity and
+at rest; only then is it written fine (:mod:`.refined_mesh`). A side it shares
+with a refined neighbour is fine: both tiles hold every fine vertex of the seam,
+at heights and normals each computes alike, bit for bit (:meth:`FineTop._wide`).
+Every other side keeps the carving grid's vertices only, at the carving grid's
+heights and normals, as the unrefined neighbour writes them. So seams are the
+same vertices on both sides: no crack, no T-junction. The carving grid's state (every layer's opacity and
 normals, the top layer's coarse heights) goes on as without refinement, so
 every other rule, the report and the lower layers are unchanged.
 """
 
 from __future__ import annotations
 
-from functools import lru_cache
-from typing import NamedTuple
-
 import numpy as np
 from scipy import ndimage
 
 from .collision import footprint, hit_mask
 from .grid import Grid, rest_normals, vertices_of_faces
+from .refined_mesh import BOTTOM, FACTORS, LEFT, RIGHT, TOP, Topology, refined_topology
 from .motion import DOWNWARD, UPWARD, ColliderFrame, gate_heights
 from .rings import adaptive_filter, box_means, euclidean_distance, ring_lift
 from .rule_params import RuleParams
 from .state import NORMALS, OPACITY, POINTS, REFINED, GroundState
-
-#: The factors ``refine`` allows (1: off). Powers of two, so a fine vertex on the carving
-#: grid has exactly the carving grid's coordinate (m * f / f == m in floating point).
-FACTORS = (1, 2, 4)
-
 
 def upsample(values: np.ndarray, f: int) -> np.ndarray:
     """(f (nj - 1) + 1, f (ni - 1) + 1) float64 — bilinear interpolation of a vertex
@@ -74,107 +69,6 @@ def _rings(contact: np.ndarray, f: int, count: int) -> np.ndarray:
     r = (d + f - 1) // f
     out = r.astype(np.int16)
     out[r > count] = -1
-    return out
-
-
-class Topology(NamedTuple):
-    """A refined top-layer tile's mesh: the fine lattice's vertices, less the border's
-    that are not the carving grid's, row by row; then its faces."""
-
-    index: np.ndarray  #: (f fh + 1, f fw + 1) int64 — each lattice vertex's point index, -1 left out
-    counts: np.ndarray  #: (faces,) int32 — faceVertexCounts
-    indices: np.ndarray  #: (sum(counts),) int32 — faceVertexIndices, counter-clockwise from above
-    parents: np.ndarray  #: (faces,) int64 — the carving-grid face (j * fw + i) each face lies in
-    coarse: np.ndarray  #: (fh + 1, fw + 1) int64 — the point index of each carving-grid vertex
-    first_child: np.ndarray  #: (fh * fw,) int64 — one face of each carving-grid face
-
-    @property
-    def points(self) -> int:
-        return int(self.index.max()) + 1
-
-
-@lru_cache(maxsize=64)
-def refined_topology(fh: int, fw: int, f: int) -> Topology:
-    """The contract's refined tile of fh x fw carving-grid faces at factor f (fh, fw >= 2).
-
-    Faces: first the fine quads that touch no border, row by row; then one polygon per
-    carving-grid border edge, bottom (ground -y) edges by x, right by y, top by x, left
-    by y: the edge's two carving-grid vertices and the fine vertices of the first inner
-    row or column along it (f + 3 vertices; the corners' polygons share the diagonal to
-    the inner corner). No vertex lies on a border but the carving grid's, so a
-    neighbour's edge meets exactly the vertices it has.
-    """
-    Fv, Fu = f * fh, f * fw
-    J, I = np.meshgrid(np.arange(Fv + 1), np.arange(Fu + 1), indexing="ij")
-    border = (J == 0) | (J == Fv) | (I == 0) | (I == Fu)
-    keep = ~border | ((J % f == 0) & (I % f == 0))
-    index = np.full(J.shape, -1, dtype=np.int64)
-    index[keep] = np.arange(int(keep.sum()))
-    jj, ii = np.meshgrid(np.arange(1, Fv - 1), np.arange(1, Fu - 1), indexing="ij")
-    quads = np.stack([index[jj, ii], index[jj, ii + 1], index[jj + 1, ii + 1], index[jj + 1, ii]], -1)
-    faces = list(quads.reshape(-1, 4))
-    parents = list(((jj // f) * fw + ii // f).ravel())
-    for a in range(fw):  # bottom: +x along the border, back along the inner row
-        lo, hi = max(a * f, 1), min((a + 1) * f, Fu - 1)
-        faces.append([index[0, a * f], index[0, (a + 1) * f]] + [index[1, i] for i in range(hi, lo - 1, -1)])
-        parents.append(a)
-    for b in range(fh):  # right
-        lo, hi = max(b * f, 1), min((b + 1) * f, Fv - 1)
-        faces.append([index[b * f, Fu], index[(b + 1) * f, Fu]] + [index[j, Fu - 1] for j in range(hi, lo - 1, -1)])
-        parents.append(b * fw + fw - 1)
-    for a in range(fw):  # top
-        lo, hi = max(a * f, 1), min((a + 1) * f, Fu - 1)
-        faces.append([index[Fv, (a + 1) * f], index[Fv, a * f]] + [index[Fv - 1, i] for i in range(lo, hi + 1)])
-        parents.append((fh - 1) * fw + a)
-    for b in range(fh):  # left
-        lo, hi = max(b * f, 1), min((b + 1) * f, Fv - 1)
-        faces.append([index[(b + 1) * f, 0], index[b * f, 0]] + [index[j, 1] for j in range(lo, hi + 1)])
-        parents.append(b * fw)
-    counts = np.array([len(p) for p in faces], dtype=np.int32)
-    indices = np.concatenate([np.asarray(p) for p in faces]).astype(np.int32)
-    parents = np.asarray(parents, dtype=np.int64)
-    _, first = np.unique(parents, return_index=True)
-    return Topology(index, counts, indices, parents, index[::f, ::f].copy(), first.astype(np.int64))
-
-
-def refine_factor(count: int, fh: int, fw: int, *, faces: bool) -> int:
-    """The factor whose refined tile of fh x fw faces has ``count`` points (or faces);
-    1 for the carving grid's own count, 0 for none."""
-    if count == (fh * fw if faces else (fh + 1) * (fw + 1)):
-        return 1
-    for f in FACTORS[1:]:
-        if fh >= 2 and fw >= 2:
-            topo = refined_topology(fh, fw, f)
-            if count == (len(topo.counts) if faces else topo.points):
-                return f
-    return 0
-
-
-def coarse_of(values: np.ndarray, fh: int, fw: int, *, faces: bool) -> np.ndarray | None:
-    """The carving grid's values of a refined tile's per-point (or per-face) ``values``,
-    (N, ...) in the contract's order: each carving-grid vertex's own (a face's: any of its
-    faces', which all hold its value); None when N is no refined tile's count."""
-    f = refine_factor(len(values), fh, fw, faces=faces)
-    if f == 0:
-        return None
-    if f == 1:
-        return values
-    topo = refined_topology(fh, fw, f)
-    return values[topo.first_child] if faces else values[topo.coarse.ravel()]
-
-
-def lattice_heights(heights: np.ndarray, fh: int, fw: int, f: int) -> np.ndarray:
-    """(f fh + 1, f fw + 1) float64 — a refined tile's surface on its whole fine lattice,
-    from its points' heights (N,): the border's left-out vertices on the straight edge
-    between the carving-grid vertices beside them."""
-    topo = refined_topology(fh, fw, f)
-    out = np.zeros(topo.index.shape)
-    keep = topo.index >= 0
-    out[keep] = np.asarray(heights, dtype=np.float64)[topo.index[keep]]
-    u = np.arange(f) / f
-    for line in (out[0], out[-1], out[:, 0], out[:, -1]):
-        a, b = line[:-1:f], line[f::f]
-        line[:-1] = (a[:, None] + u * (b - a)[:, None]).ravel()
     return out
 
 
@@ -235,36 +129,73 @@ class FineTop:
         return changed
 
     # --- what a refined tile writes ------------------------------------------------
-    def surface(self, state: GroundState, r: int, c: int) -> np.ndarray:
-        """(N,) float64 — the ground heights of a refined tile's points (state tile r, c):
-        the carving grid's on the border; inside, the fine displacement box-filtered over
-        one carving-grid cell (half-width f / 2 fine vertices: no crease of the written
-        surface is sharper than the carving grid can say where it is), carved faces'
-        vertices at rest. Only what is written is filtered; the fine state is the rules'."""
+    def sides(self, r: int, c: int) -> int:
+        """The fine sides (:mod:`.refined_mesh` bits) of the state's tile (r, c): those with a
+        refined neighbour across them."""
+        return sum(bit for bit, (dr, dc) in ((BOTTOM, (-1, 0)), (RIGHT, (0, 1)), (TOP, (1, 0)), (LEFT, (0, -1)))
+                   if (r + dr, c + dc) in self.refined)
+
+    def topology(self, r: int, c: int) -> Topology:
+        j0, j1, i0, i1 = self.grid.tile_faces(r, c)
+        return refined_topology(j1 - j0, i1 - i0, self.f, self.sides(r, c))
+
+    def _wide(self, state: GroundState, r: int, c: int):
+        """(h, crop): the fine surface over the tile's vertices grown by one carving-grid
+        vertex (clipped to the grid) — the fine displacement box-filtered over one cell
+        (:func:`_box`), carved faces' vertices at rest, on the rest surface — and the
+        tile's part of it. Every value is computed from its own neighbourhood alone, in
+        one order, so two tiles compute their seam's bit for bit alike."""
         g, f = self.grid, self.f
         a0, a1, b0, b1 = self._vertex_range(r, c)
-        topo = refined_topology(a1 - a0 - 1, b1 - b0 - 1, f)
         e0, e1, d0, d1 = max(a0 - 1, 0), min(a1 + 1, g.nv + 1), max(b0 - 1, 0), min(b1 + 1, g.nu + 1)
-        wide = self.gather(state, (e0, e1, d0, d1))
-        disp = box_means(wide, np.full(wide.shape, f // 2))[f * (a0 - e0):f * (a1 - 1 - e0) + 1,
-                                                            f * (b0 - d0):f * (b1 - 1 - d0) + 1]
-        disp[vertices_of_faces(_up_faces(state.opacity[0, a0:a1 - 1, b0:b1 - 1] == 0, f))] = 0.0
-        h = upsample(state.rest[a0:a1, b0:b1], f) + disp
-        coarse = state.rest[a0:a1, b0:b1] + state.displacement[a0:a1, b0:b1]
-        h[0, ::f], h[-1, ::f], h[::f, 0], h[::f, -1] = coarse[0], coarse[-1], coarse[:, 0], coarse[:, -1]
-        return h[topo.index >= 0]
+        disp = _box(self.gather(state, (e0, e1, d0, d1)), f // 2)
+        disp[vertices_of_faces(_up_faces(state.opacity[0, e0:e1 - 1, d0:d1 - 1] == 0, f))] = 0.0
+        crop = (slice(f * (a0 - e0), f * (a1 - 1 - e0) + 1), slice(f * (b0 - d0), f * (b1 - 1 - d0) + 1))
+        return upsample(state.rest[e0:e1, d0:d1], f) + disp, crop
 
-    def normals(self, state: GroundState, r: int, c: int, heights: np.ndarray) -> np.ndarray:
-        """(N, 3) float32 — ground-frame unit normals of a refined tile's points: the
-        carving grid's on the border (so seams agree with any neighbour), the fine
-        surface's geometry inside (central differences over the lattice)."""
+    def _coarse_sides(self, r: int, c: int, out: np.ndarray, coarse: np.ndarray) -> None:
+        """Put the carving grid's ``coarse`` values on ``out``'s coarse sides and its corners."""
+        f, sides = self.f, self.sides(r, c)
+        for bit, line, value in ((BOTTOM, out[0, ::f], coarse[0]), (TOP, out[-1, ::f], coarse[-1]),
+                                 (LEFT, out[::f, 0], coarse[:, 0]), (RIGHT, out[::f, -1], coarse[:, -1])):
+            if not sides & bit:
+                line[...] = value
+        for j in (0, -1):
+            for i in (0, -1):
+                out[j, i] = coarse[j, i]
+
+    def surface(self, state: GroundState, r: int, c: int) -> np.ndarray:
+        """(N,) float64 — the ground heights of a refined tile's points (state tile r, c): the
+        fine surface of :meth:`_wide` inside and on its fine sides; the carving grid's on its
+        coarse sides and corners. Only what is written is filtered; the state is the rules'."""
         a0, a1, b0, b1 = self._vertex_range(r, c)
-        fh, fw, f = a1 - a0 - 1, b1 - b0 - 1, self.f
-        topo = refined_topology(fh, fw, f)
-        n = rest_normals(lattice_heights(heights, fh, fw, f), self.grid.du / f, self.grid.dv / f)
-        coarse = state.normals_tile(0, *_ground(state, r, c))
-        n[0, ::f], n[-1, ::f], n[::f, 0], n[::f, -1] = coarse[0], coarse[-1], coarse[:, 0], coarse[:, -1]
-        return n[topo.index >= 0]
+        h, crop = self._wide(state, r, c)
+        h = h[crop].copy()
+        self._coarse_sides(r, c, h, state.rest[a0:a1, b0:b1] + state.displacement[a0:a1, b0:b1])
+        return h[self.topology(r, c).index >= 0]
+
+    def normals(self, state: GroundState, r: int, c: int) -> np.ndarray:
+        """(N, 3) float32 — ground-frame unit normals of a refined tile's points: the fine
+        surface's geometry (central differences, across the seams too) inside and on its fine
+        sides; the carving grid's on its coarse sides and corners, so every seam agrees."""
+        h, crop = self._wide(state, r, c)
+        n = rest_normals(h, self.grid.du / self.f, self.grid.dv / self.f)[crop].copy()
+        self._coarse_sides(r, c, n, state.normals_tile(0, *_ground(state, r, c)))
+        return n[self.topology(r, c).index >= 0]
+
+
+def _box(v: np.ndarray, s: int) -> np.ndarray:
+    """(nj, ni) float64 — the mean of the (2 s + 1)^2 box around each vertex, clipped at the
+    border, summed offset by offset in one order: a vertex's mean depends on its box alone,
+    not on the window around it (a summed-area table's would)."""
+    nj, ni = v.shape
+    total, count = np.zeros((nj, ni)), np.zeros((nj, ni))
+    padded, ones = np.pad(v, s), np.pad(np.ones((nj, ni)), s)
+    for dj in range(2 * s + 1):
+        for di in range(2 * s + 1):
+            total += padded[dj:dj + nj, di:di + ni]
+            count += ones[dj:dj + nj, di:di + ni]
+    return total / count
 
 
 def _ground(state: GroundState, r: int, c: int) -> tuple[int, int]:
@@ -379,7 +310,12 @@ def refine_step(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
         if j1 - j0 >= 2 and i1 - i0 >= 2 and rc in fine.tiles and stretched(state, *rc, rp.refine_stretch):
             fine.refined.add(rc)
             now.add(rc)
-            state.mark_dirty((0, *rc), (OPACITY, NORMALS, POINTS, REFINED))
-    for rc in changed & fine.refined:
+    # A refined tile's mesh changes with its refined neighbours (its fine sides); its written
+    # surface reads the fine top layer one carving-grid vertex around it.
+    near = {(r + dr, c + dc) for r, c in now for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1))}
+    for rc in now | (near & fine.refined):
+        state.mark_dirty((0, *rc), (OPACITY, NORMALS, POINTS, REFINED))
+    near = {(r + dr, c + dc) for r, c in changed for dr in (-1, 0, 1) for dc in (-1, 0, 1)}
+    for rc in near & fine.refined:
         state.mark_dirty((0, *rc), (POINTS, NORMALS))
     return now

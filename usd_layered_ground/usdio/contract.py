@@ -38,7 +38,7 @@ import numpy as np
 from pxr import Sdf
 
 from ..core.grid import Grid, faces_present
-from ..core.refine import coarse_of
+from ..core.refined_mesh import coarse_of
 from ..core.rule_params import max_height
 from ..errors import InputError
 from . import tokens
@@ -273,8 +273,8 @@ class Bake:
         arr = np.asarray(v, dtype=np.float64)
         if arr.size != math.prod(shape) and len(arr) and self.holes == "opacity":  # v6: a refined tile
             j0, j1, i0, i1 = self.grid.tile_faces(r, c)
-            arr = coarse_of(arr, j1 - j0, i1 - i0, faces=name == tokens.OPACITY)
-            arr = np.asarray(v, dtype=np.float64) if arr is None else arr
+            arr = coarse_of(arr, j1 - j0, i1 - i0, faces=name == tokens.OPACITY,
+                            indices=self.value_at(self.tile_attr(k, r, c, tokens.INDICES), t))
         if arr.size != math.prod(shape):
             got = arr.shape[0] if arr.ndim else 0
             raise InputError(f"<{path}> in @{self.path}@ has {got} values at frame {t:g}, "

@@ -23,7 +23,7 @@ import numpy as np
 from pxr import Sdf
 
 from ..core.edits import FrameEdits, quantize
-from ..core.refine import refine_factor
+from ..core.refined_mesh import is_refined_count
 from ..errors import EditsError
 from . import contract as C
 from . import tokens
@@ -139,7 +139,7 @@ class _Reader:
         """Whether a sample of a top-layer tile has a refined tile's length (contract v6) and
         equals the bake's (a DCC writing every value back: no edit); any other is refused."""
         n = len(value) if value is not None else 0
-        if refine_factor(n, fh, fw, faces=name == tokens.OPACITY) < 2:
+        if not is_refined_count(n, fh, fw, faces=name == tokens.OPACITY):
             return False
         theirs = self.bake.tile_value(0, r, c, name, t)
         if theirs is not None and np.array_equal(np.asarray(theirs), np.asarray(value)):

@@ -1,15 +1,18 @@
 """Refined top-layer tiles in the output (contract v6, parameter ``refine`` > 1).
 
 A top-layer tile that refines at frame F (:mod:`..core.refine`) gets, from F on,
-the mesh of :func:`..core.refine.refined_topology`: samples of
-``faceVertexCounts``, ``faceVertexIndices`` and ``primvars:st`` at F (with the
-rest class's value as a key at F - 1 when F is not the first frame), and
+the mesh of :func:`..core.refined_mesh.refined_topology`: samples of
+``faceVertexCounts``, ``faceVertexIndices`` and ``primvars:st`` at F and at each
+later frame a neighbour refines (its fine sides change), the first with the
+rest class's value as a key at F - 1 when F is not the first frame; and
 ``points``, ``extent``, ``primvars:normals``, ``primvars:displayOpacity`` and
-``holeIndices`` of the refined length at F and at every later frame the tile
-changes. So its point count changes once, at F, and ``Get(t)`` at every
-integer frame is that frame's mesh. Its border keeps the carving grid's vertices
-with the carving grid's points and normals, exactly as an unrefined neighbour
-writes them; each face takes the opacity of the carving-grid face it lies in.
+``holeIndices`` of the current length at those frames and at every other frame
+the tile changes. ``Get(t)`` at every integer frame is that frame's mesh;
+readers tell the mesh from its ``faceVertexIndices``. A coarse side keeps the
+carving grid's vertices with the carving grid's points and normals, exactly as
+an unrefined neighbour writes them; a fine side holds the same fine vertices
+as the refined neighbour's. Each face takes the opacity of the carving-grid
+face it lies in.
 
 A bake with ``refine`` 1 authors neither refinement parameter and is stamped
 v5: it is laid out exactly as a v5 bake (:func:`written`).
@@ -21,7 +24,7 @@ import numpy as np
 from pxr import Sdf, Vt
 
 from ..core.grid import column_bounds
-from ..core.refine import lattice_heights, refined_topology
+from ..core.refined_mesh import identify, is_refined_count, lattice_heights
 from ..core.state import GroundState
 from . import contract as C
 
@@ -47,9 +50,9 @@ def refined_arrays(state: GroundState, rest, r: int, c: int) -> dict[str, np.nda
     f = fine.f
     j0, j1, i0, i1 = g.tile_faces(r, c)
     fh, fw = j1 - j0, i1 - i0
-    topo = refined_topology(fh, fw, f)
-    keep = topo.index >= 0
     r0, c0 = state.grid.tile_origin
+    topo = fine.topology(r - r0, c - c0)
+    keep = topo.index >= 0
     heights = fine.surface(state, r - r0, c - c0)
     a, b = np.arange(f * fw + 1) / f, np.arange(f * fh + 1) / f  # lattice steps in cells: m * f / f == m
     p = np.empty((len(heights), 3))
@@ -58,7 +61,7 @@ def refined_arrays(state: GroundState, rest, r: int, c: int) -> dict[str, np.nda
     p[:, 2] = heights
     R = rest._R
     points = p.astype(np.float32) if rest._identity else (p @ R.T).astype(np.float32)
-    normals = rest.to_stage(fine.normals(state, r - r0, c - c0, heights))
+    normals = rest.to_stage(fine.normals(state, r - r0, c - c0))
     xs, ys = g.x0 + g.du * (i0 + a), g.y0 + g.dv * (j0 + b)  # as RestTiles.st: (x - x0) / width
     st = np.empty((len(heights), 2), dtype=np.float32)
     st[:, 0] = np.broadcast_to(((xs - g.x0) / (g.du * g.nu)).astype(np.float32), keep.shape)[keep]
@@ -93,28 +96,26 @@ def rest_size(prim) -> tuple[int, int] | None:
 
 def topology_problem(prim, idx: np.ndarray, counts: np.ndarray, points: int) -> str | None:
     """Why a tile mesh with n-gons or another point count than its rest tile is no
-    refined top-layer tile of the contract (:func:`..core.refine.refined_topology`), or None."""
-    from ..core.refine import refine_factor
-
+    refined top-layer tile of the contract (:func:`..core.refined_mesh.refined_topology`), or None."""
     size = rest_size(prim)
     if size is None:
         return "the tile's rest tile in </LayeredGround/Rest> has no grid quads to refine"
     fh, fw = size
-    f = refine_factor(points, fh, fw, faces=False)
-    if f < 2 or not prim.GetPath().pathString.startswith(C.layer_path(0) + "/"):
-        return (f"{points} points with faces that are not quads: no refined top-layer tile of "
-                f"{fh} x {fw} faces (refine 2: {refined_topology(fh, fw, 2).points} points, "
-                f"4: {refined_topology(fh, fw, 4).points}; lower layers never refine)")
-    topo = refined_topology(fh, fw, f)
-    if not (np.array_equal(counts, topo.counts) and np.array_equal(idx, topo.indices)):
-        return f"faces of {points} points that are not the refined tile's (refine {f}) of the contract"
+    topo = identify(fh, fw, idx)
+    if topo is None or not prim.GetPath().pathString.startswith(C.layer_path(0) + "/"):
+        return (f"faces of {points} points that are no refined top-layer tile of {fh} x {fw} faces "
+                f"(core.refined_mesh.refined_topology; lower layers never refine)")
+    if not np.array_equal(counts, topo.counts) or points != topo.points:
+        return (f"{points} points and {len(counts)} faces, not the {topo.points} and {len(topo.counts)} of "
+                f"its faceVertexIndices' refined tile (refine {topo.f}, fine sides {topo.sides})")
     return None
 
 
 def seams_agree(bake: C.Bake):
-    """Problems where a refined top-layer tile's border does not hold its neighbour's seam
-    vertices: at every sample time of its points, the heights and normals of the carving-grid
-    vertices on each shared edge equal the neighbour's, bit for bit."""
+    """Problems where a refined top-layer tile's border and a neighbour's disagree: at every
+    sample time of its points, the vertices on each shared edge must be the same ones (no
+    T-junction: a fine side against a fine side, the carving grid's against the carving
+    grid's), with the same heights and normals, bit for bit."""
     from . import tokens
 
     g, up = bake.grid, 2 if bake.up == "Z" else 1
@@ -128,28 +129,38 @@ def seams_agree(bake: C.Bake):
                                           ((1, 0), "top", "bottom"), ((-1, 0), "bottom", "top")):
                 if 0 <= r + dr < g.tiles_v and 0 <= c + dc < g.tiles_u:
                     theirs = _edges(bake, r + dr, c + dc, t, up)
-                    for what, a, b in (("height", mine[0][side], theirs[0][other]),
-                                       ("normal", mine[1][side], theirs[1][other])):
-                        if not np.array_equal(a, b):
-                            yield (f"<{C.tile_path(0, r, c)}> at t={t:g}: its {side} seam's {what}s differ "
-                                   f"from <{C.tile_path(0, r + dr, c + dc)}>'s")
+                    a, b = mine[side], theirs[other]
+                    why = "its vertices are not the neighbour's (a T-junction)" if a.keys() != b.keys() else \
+                        next((f"its {w}s differ from the neighbour's" for w, i in (("height", 0), ("normal", 1))
+                              if not all(np.array_equal(a[k][i], b[k][i]) for k in a)), None)
+                    if why:
+                        yield f"<{C.tile_path(0, r, c)}> at t={t:g}: on its {side} seam with " \
+                              f"<{C.tile_path(0, r + dr, c + dc)}>, {why}"
 
 
-def _edges(bake: C.Bake, r: int, c: int, t: float, up: int):
-    """({side: heights}, {side: normals}) of a top-layer tile's carving-grid border vertices at t."""
+def _edges(bake: C.Bake, r: int, c: int, t: float, up: int) -> dict:
+    """{side: {position: (height, normal)}} of a top-layer tile's border vertices at t, the
+    positions along each side in quarter cells (the finest refinement's steps)."""
+    from ..core.refined_mesh import FACTORS
     from . import tokens
 
     j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
-    h = bake.tile_array(0, r, c, tokens.POINTS, t, (j1 - j0 + 1, i1 - i0 + 1, 3), None)[..., up]
-    n = bake.tile_array(0, r, c, tokens.NORMALS, t, (j1 - j0 + 1, i1 - i0 + 1, 3), None)
-    return tuple({"bottom": a[0], "top": a[-1], "left": a[:, 0], "right": a[:, -1]} for a in (h, n))
+    fh, fw = j1 - j0, i1 - i0
+    pts = np.asarray(bake.tile_value(0, r, c, tokens.POINTS, t)).reshape(-1, 3)
+    nrm = np.asarray(bake.tile_value(0, r, c, tokens.NORMALS, t)).reshape(-1, 3)
+    topo = identify(fh, fw, bake.value_at(bake.tile_attr(0, r, c, tokens.INDICES), t))
+    index = np.arange((fh + 1) * (fw + 1)).reshape(fh + 1, fw + 1) if topo is None else topo.index
+    step = FACTORS[-1] // (1 if topo is None else topo.f)
+    out = {}
+    for side, line in (("bottom", index[0]), ("top", index[-1]), ("left", index[:, 0]), ("right", index[:, -1])):
+        out[side] = {step * k: (pts[v, up], nrm[v]) for k, v in enumerate(line.tolist()) if v >= 0}
+    return out
 
 
 def top_profile(bake: C.Bake, ground_axis: int, coord: float, t: float) -> tuple[np.ndarray, np.ndarray] | None:
     """The top layer's ground heights along a slice at fixed ground x (``ground_axis`` 0) or y
     (1) = ``coord``, at t, at every vertex the refined tiles it crosses hold: (positions along
     the slice, increasing; heights), both (M,) float64. None when the slice crosses no refined tile."""
-    from ..core.refine import refine_factor
     from . import tokens
 
     g, up = bake.grid, 2 if bake.up == "Z" else 1
@@ -161,9 +172,10 @@ def top_profile(bake: C.Bake, ground_axis: int, coord: float, t: float) -> tuple
         j0, j1, i0, i1 = g.tile_faces(r, c)
         v = bake.tile_value(0, r, c, tokens.POINTS, t)
         v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
-        f = refine_factor(len(v), j1 - j0, i1 - i0, faces=False)
+        topo = identify(j1 - j0, i1 - i0, bake.value_at(bake.tile_attr(0, r, c, tokens.INDICES), t))
+        f = 1 if topo is None or len(v) != topo.points else topo.f
         refined |= f > 1
-        h = lattice_heights(v[:, up], j1 - j0, i1 - i0, f) if f > 1 else v[:, up].reshape(j1 - j0 + 1, i1 - i0 + 1)
+        h = lattice_heights(v[:, up], topo) if f > 1 else v[:, up].reshape(j1 - j0 + 1, i1 - i0 + 1)
         if ground_axis == 0:
             h = h.T  # rows along the slice's fixed axis
         a0, b0 = (i0, j0) if ground_axis == 0 else (j0, i0)

@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 from pxr import Sdf
 
+from ..core.refined_mesh import coarse_of, identify
+from . import contract as C
 from . import tokens
-from ..core.refine import coarse_of, refine_factor
 from .contract import Bake
 
 
@@ -70,13 +71,14 @@ def _coarse_holes(bake: Bake, tile: Sdf.PrimSpec, fh: int, fw: int):
     """len(holeIndices) of a top-layer tile's sample at t, in carving-grid faces: a refined
     sample's (contract v6) counted from its displayOpacity sample at t."""
     opacity = tile.attributes.get(tokens.OPACITY)
+    indices = bake.tile_attr(0, *C.parse_tile_name(tile.name), tokens.INDICES)
 
     def count(value, t) -> int:
         op = bake.layer.QueryTimeSample(opacity.path, t) if opacity is not None and len(value) else None
         if op is None or len(op) == fh * fw:
             return len(value)
-        got = coarse_of(np.asarray(op), fh, fw, faces=True)
-        return len(value) if got is None else int(np.count_nonzero(got == 0))
+        got = coarse_of(np.asarray(op), fh, fw, faces=True, indices=bake.value_at(indices, t))
+        return len(value) if len(got) != fh * fw else int(np.count_nonzero(got == 0))
     return count
 
 
@@ -88,9 +90,9 @@ def refined_tiles(bake: Bake) -> list[tuple[int, int, float, int]]:
         attr = tile.attributes.get(tokens.COUNTS)
         j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
         for t in bake.layer.ListTimeSamplesForPath(attr.path) if attr is not None else ():
-            n = len(bake.layer.QueryTimeSample(attr.path, t))
-            if n != (j1 - j0) * (i1 - i0):
-                out.append((r, c, t, refine_factor(n, j1 - j0, i1 - i0, faces=True)))
+            topo = identify(j1 - j0, i1 - i0, bake.value_at(bake.tile_attr(0, r, c, tokens.INDICES), t))
+            if topo is not None:
+                out.append((r, c, t, topo.f))
                 break
     return out
 
