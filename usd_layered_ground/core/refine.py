@@ -164,24 +164,21 @@ class FineTop:
             for i in (0, -1):
                 out[j, i] = coarse[j, i]
 
-    def surface(self, state: GroundState, r: int, c: int) -> np.ndarray:
-        """(N,) float64 — the ground heights of a refined tile's points (state tile r, c): the
-        fine surface of :meth:`_wide` inside and on its fine sides; the carving grid's on its
-        coarse sides and corners. Only what is written is filtered; the state is the rules'."""
+    def written(self, state: GroundState, r: int, c: int) -> tuple[np.ndarray, np.ndarray]:
+        """What a refined tile (state tile r, c) writes, at its points in order: heights (N,)
+        float64, ground frame, and unit normals (N, 3) float32. Inside and on its fine sides,
+        the fine surface of :meth:`_wide` and its geometry's normals (central differences,
+        across the seams too); on its coarse sides and corners, the carving grid's heights
+        and normals, so every seam agrees. Only what is written is filtered; the state is
+        the rules'."""
         a0, a1, b0, b1 = self._vertex_range(r, c)
         h, crop = self._wide(state, r, c)
+        n = rest_normals(h, self.grid.du / self.f, self.grid.dv / self.f)[crop].copy()
         h = h[crop].copy()
         self._coarse_sides(r, c, h, state.rest[a0:a1, b0:b1] + state.displacement[a0:a1, b0:b1])
-        return h[self.topology(r, c).index >= 0]
-
-    def normals(self, state: GroundState, r: int, c: int) -> np.ndarray:
-        """(N, 3) float32 — ground-frame unit normals of a refined tile's points: the fine
-        surface's geometry (central differences, across the seams too) inside and on its fine
-        sides; the carving grid's on its coarse sides and corners, so every seam agrees."""
-        h, crop = self._wide(state, r, c)
-        n = rest_normals(h, self.grid.du / self.f, self.grid.dv / self.f)[crop].copy()
         self._coarse_sides(r, c, n, state.normals_tile(0, *_ground(state, r, c)))
-        return n[self.topology(r, c).index >= 0]
+        keep = self.topology(r, c).index >= 0
+        return h[keep], n[keep]
 
 
 def _box(v: np.ndarray, s: int) -> np.ndarray:

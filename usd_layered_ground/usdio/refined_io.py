@@ -25,7 +25,7 @@ from pxr import Sdf, Vt
 
 from ..core.grid import column_bounds
 from ..core.refined_mesh import identify, is_refined_count, lattice_heights
-from ..core.state import GroundState
+from ..core.state import NORMALS, OPACITY, POINTS, REFINED, GroundState
 from . import contract as C
 
 #: The parameters a bake authors only with refinement on.
@@ -39,12 +39,13 @@ def written(values: dict) -> tuple[dict, int]:
     return {k: v for k, v in values.items() if k not in REFINE_PARAMS}, C.UNREFINED_VERSION
 
 
-def refined_arrays(state: GroundState, rest, r: int, c: int) -> dict[str, np.ndarray]:
-    """The arrays of the ground's refined top-layer tile (r, c), as the writer authors them.
+def refined_values(state: GroundState, rest, r: int, c: int, what: set, lut: np.ndarray) -> dict:
+    """The Vt values of the ground's refined top-layer tile (r, c) that the state kinds
+    ``what`` write, by the writer's attribute keys (:meth:`.writer.Writer.kind_attrs`).
 
     rest : the writer's :class:`.rest_tiles.RestTiles` (the tile frames, the ground's grid)
-    Returns counts, indices (int32), points (N, 3) float32 tile-local stage axes, normals
-    (N, 3) float32 stage axes, st (N, 2) float32, opacity (faces,) uint8.
+    lut : (256,) float32 — displayOpacity of each stored opacity
+    Points are tile-local and, like normals, in stage axes; st are the ground-wide UVs.
     """
     g, fine = rest.grid, state.fine
     f = fine.f
@@ -53,33 +54,29 @@ def refined_arrays(state: GroundState, rest, r: int, c: int) -> dict[str, np.nda
     r0, c0 = state.grid.tile_origin
     topo = fine.topology(r - r0, c - c0)
     keep = topo.index >= 0
-    heights = fine.surface(state, r - r0, c - c0)
     a, b = np.arange(f * fw + 1) / f, np.arange(f * fh + 1) / f  # lattice steps in cells: m * f / f == m
-    p = np.empty((len(heights), 3))
-    p[:, 0] = np.broadcast_to(g.du * a, keep.shape)[keep]
-    p[:, 1] = np.broadcast_to((g.dv * b)[:, None], keep.shape)[keep]
-    p[:, 2] = heights
-    R = rest._R
-    points = p.astype(np.float32) if rest._identity else (p @ R.T).astype(np.float32)
-    normals = rest.to_stage(fine.normals(state, r - r0, c - c0))
-    xs, ys = g.x0 + g.du * (i0 + a), g.y0 + g.dv * (j0 + b)  # as RestTiles.st: (x - x0) / width
-    st = np.empty((len(heights), 2), dtype=np.float32)
-    st[:, 0] = np.broadcast_to(((xs - g.x0) / (g.du * g.nu)).astype(np.float32), keep.shape)[keep]
-    st[:, 1] = np.broadcast_to(((ys - g.y0) / (g.dv * g.nv)).astype(np.float32)[:, None], keep.shape)[keep]
-    opacity = state.opacity_tile(0, r, c).ravel()[topo.parents]
-    return {"counts": topo.counts, "indices": topo.indices, "points": points, "normals": normals,
-            "st": st, "opacity": opacity}
-
-
-def refined_values(arrays: dict[str, np.ndarray], lut: np.ndarray) -> dict:
-    """Vt values of :func:`refined_arrays`, by the writer's attribute keys."""
-    pts, op = arrays["points"], arrays["opacity"]
-    return {"counts": Vt.IntArray.FromNumpy(arrays["counts"]), "indices": Vt.IntArray.FromNumpy(arrays["indices"]),
-            "st": Vt.Vec2fArray.FromNumpy(arrays["st"]), "points": Vt.Vec3fArray.FromNumpy(pts),
-            "extent": Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))),
-            "normals": Vt.Vec3fArray.FromNumpy(arrays["normals"]),
-            "opacity": Vt.FloatArray.FromNumpy(lut[op]),
-            "holes": Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32))}
+    out = {}
+    if REFINED in what:
+        xs, ys = g.x0 + g.du * (i0 + a), g.y0 + g.dv * (j0 + b)  # as RestTiles.st: (x - x0) / width
+        st = np.empty((topo.points, 2), dtype=np.float32)
+        st[:, 0] = np.broadcast_to(((xs - g.x0) / (g.du * g.nu)).astype(np.float32), keep.shape)[keep]
+        st[:, 1] = np.broadcast_to(((ys - g.y0) / (g.dv * g.nv)).astype(np.float32)[:, None], keep.shape)[keep]
+        out.update(counts=Vt.IntArray.FromNumpy(topo.counts), indices=Vt.IntArray.FromNumpy(topo.indices),
+                   st=Vt.Vec2fArray.FromNumpy(st))
+    if OPACITY in what:
+        op = state.opacity_tile(0, r, c).ravel()[topo.parents]
+        out.update(opacity=Vt.FloatArray.FromNumpy(lut[op]),
+                   holes=Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32)))
+    if POINTS in what or NORMALS in what:
+        heights, normals = fine.written(state, r - r0, c - c0)
+        p = np.empty((len(heights), 3))
+        p[:, 0] = np.broadcast_to(g.du * a, keep.shape)[keep]
+        p[:, 1] = np.broadcast_to((g.dv * b)[:, None], keep.shape)[keep]
+        p[:, 2] = heights
+        pts = p.astype(np.float32) if rest._identity else (p @ rest._R.T).astype(np.float32)
+        out.update(points=Vt.Vec3fArray.FromNumpy(pts), extent=Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))),
+                   normals=Vt.Vec3fArray.FromNumpy(rest.to_stage(normals)))
+    return out
 
 
 # --- reading and checking -------------------------------------------------------------

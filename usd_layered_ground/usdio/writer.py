@@ -41,7 +41,7 @@ from . import partial as partial_io
 from . import contract as C
 from . import tokens
 from .layout import LayerStack
-from .refined_io import refined_arrays, refined_values
+from .refined_io import refined_values
 
 #: displayOpacity of each stored uint8 opacity: value / 255, in float32.
 _OPACITY_LUT = np.arange(256, dtype=np.float32) / np.float32(255)
@@ -195,7 +195,7 @@ class Writer(LayerStack):
     def _write_refined(self, key: tuple[int, int, int], what: set[str], t: float) -> None:
         """A refined top-layer tile's samples (:mod:`.refined_io`): its mesh once, when it
         refines, then what changed, every array of the refined length."""
-        values = refined_values(refined_arrays(self.state, self.rest, key[1], key[2]), _OPACITY_LUT)
+        values = refined_values(self.state, self.rest, key[1], key[2], what, _OPACITY_LUT)
         for kind in (REFINED, OPACITY, NORMALS, POINTS):
             if kind in what:
                 attrs = self._start_kind(key, kind, t)
