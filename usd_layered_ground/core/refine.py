@@ -267,6 +267,21 @@ def _proposal(state: GroundState, fine: FineTop, cf: ColliderFrame, rp: RulePara
     return np.where(changes, np.maximum(prev, target), prev), changes
 
 
+def reach(state: GroundState, frames: list[ColliderFrame], rp: RuleParams) -> None:
+    """Before the frame's rules: give every tile a collider's rules may reach its fine top
+    layer, from the frame's starting heights (:meth:`FineTop._tile`), so nothing of this
+    frame's carving-grid rise is interpolated into it."""
+    if rp.refine <= 1:
+        return
+    if state.fine is None:
+        state.fine = FineTop(state.grid, rp.refine)
+    for cf in frames:
+        vwin = cf.window(state.grid, grow=rp.margin)
+        if vwin is not None:
+            for rc, _, _ in state.fine._overlaps(vwin):
+                state.fine._tile(state, *rc)
+
+
 def refine_step(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
                 cases: dict[str, str]) -> set[tuple[int, int]]:
     """The frame's rules on the fine top layer (after :func:`.rules.apply_rules` on the

@@ -161,6 +161,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
             frames.append(cf)
     stats.carved_volume_new = stats.carved_faces_new * (g.face_area * g.spacing)
     t1 = time.perf_counter()
+    refine.reach(state, frames, rp)  # refine > 1: the fine top layer where the rules may reach
     st = rules.apply_rules(state, frames, rp, locked, ledger=ledger)
     refine.refine_step(state, frames, rp, st.cases)  # refine > 1: the fine top layer, on the same rules
     stats.displaced_delta = st.displaced_delta
