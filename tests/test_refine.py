@@ -108,7 +108,7 @@ def test_bad_factors_and_clashing_parameters_are_refused():
 
 
 # --- bakes ----------------------------------------------------------------------------
-def _shot(path, *, refine: int):
+def _shot(path, *, refine: int, sink: int = 12):
     """A ball pressed in across the seam of a 2 x 2-tile ground (1 m, 64 faces, tile 32): its
     rim stretches two tiles, which refine, and changes the two others, which do not."""
     st = A.new_stage(str(path), up="Z", start=1, end=20, fps=24)
@@ -116,7 +116,7 @@ def _shot(path, *, refine: int):
     author_ground_params(ground.GetPrim(), {"resolution": 64, "tile": 32, "layers": 6, "displacement_scale": 4.0,
                                             "displacement_max": 8.0, "refine": refine})
     r = 0.125
-    A.add_sphere(st, "/World/Ball", r, [(t, (0.16, 0.14, 0.3 + (r / 2 - 0.3) * min(1.0, (t - 1) / 12) ** 2))
+    A.add_sphere(st, "/World/Ball", r, [(t, (0.16, 0.14, 0.3 + (r / 2 - 0.3) * min(1.0, (t - 1) / sink) ** 2))
                                         for t in range(1, 21)])
     author_collider_api(st.GetPrimAtPath("/World/Ball"))
     st.Save()
@@ -267,7 +267,34 @@ def test_readers_read_a_refined_bake_on_the_carving_grid(seam_bake, tmp_path, ca
     assert bake.tile_points(0, 1, 1, 20).shape == (33, 33, 3) and bake.tile_opacity(0, 1, 1, 20).shape == (32, 32)
 
 
-def test_edits_and_resume_of_a_refined_bake(seam_bake, tmp_path, capsys):
+def test_a_refined_bake_stopped_and_resumed_is_the_uninterrupted_bake(tmp_path):
+    """The fine top layer and the refined tiles' carving-grid normals are in the resume record."""
+    import signal
+
+    from usd_layered_ground.baker import BakeRequest, Baker
+    from usd_layered_ground.errors import Interrupted
+    from usd_layered_ground.params import ParamSources
+
+    _shot(tmp_path / "shot.usda", refine=2, sink=19)  # still sinking at the last frame
+
+    def req(out):
+        return BakeRequest(str(tmp_path / "shot.usda"), str(tmp_path / out),
+                           ParamSources(above=[("test", {"save_every": 4})]), overwrite=True)
+
+    Baker(req("straight.usdc")).run()
+    refined = sorted(t for *_, t, _ in refined_tiles(C.open_bake(tmp_path / "straight.usdc")))
+    assert refined == [19.0, 20.0], refined  # one tile refines at frame 19, its neighbour at 20
+    for stop in (17, 19):  # before a tile refines; after one, before its neighbour does
+        b = Baker(req(f"resumed{stop}.usdc"))
+        with pytest.raises(Interrupted):
+            b.run(lambda done, total, t: done == stop and b.request_stop(signal.SIGTERM))
+        report = Baker(req(f"resumed{stop}.usdc")).run()
+        assert report.resumed_at == stop
+        d = diff_files(str(tmp_path / "straight.usdc"), str(tmp_path / f"resumed{stop}.usdc"), rtol=0, atol=0)
+        assert d.count == 0, "\n".join(d.lines)
+
+
+def test_edits_of_a_refined_bake(seam_bake, tmp_path, capsys):
     shot = seam_bake.parent / "shot.usda"
     edits = seam_bake.parent / "edits.usda"
     layer = Usd.Stage.CreateNew(str(edits))

@@ -78,6 +78,8 @@ class FineTop:
     tiles : {(r, c): (f fh + 1, f fw + 1) float64} — fine displacement above the rest
         surface, stage units, by the state's tile (row, column)
     refined : the tiles written refined (they stretched past ``refine_stretch``)
+
+    A checkpoint keeps both in the resume record (:mod:`..usdio.refined_io`).
     """
 
     def __init__(self, grid: Grid, f: int):
@@ -86,6 +88,7 @@ class FineTop:
         self.grid, self.f = grid, f
         self.tiles: dict[tuple[int, int], np.ndarray] = {}
         self.refined: set[tuple[int, int]] = set()
+        self.unsaved: set[tuple[int, int]] = set()  #: tiles changed since the last checkpoint took them
 
     def _vertex_range(self, r: int, c: int) -> tuple[int, int, int, int]:
         j0, j1, i0, i1 = self.grid.tile_faces(r, c)
@@ -96,6 +99,7 @@ class FineTop:
         if got is None:  # first reached: its heights so far (the rest surface's) on the lattice
             a0, a1, b0, b1 = self._vertex_range(r, c)
             got = self.tiles[(r, c)] = upsample(state.displacement[a0:a1, b0:b1], self.f)
+            self.unsaved.add((r, c))
         return got
 
     def _overlaps(self, vwin):
@@ -126,6 +130,7 @@ class FineTop:
             if not np.array_equal(t[mine], values[theirs]):
                 t[mine] = values[theirs]
                 changed.add(rc)
+        self.unsaved |= changed
         return changed
 
     # --- what a refined tile writes ------------------------------------------------

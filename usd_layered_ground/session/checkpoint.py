@@ -29,6 +29,7 @@ from ..params.keyed import Keyed
 from ..core.state import GroundState
 from ..errors import Interrupted, ResumeError, WriteError
 from ..usdio import contract
+from ..usdio.refined_io import fine_record, restore_fine
 from ..usdio.partial import RESUME_FORMAT, read_record
 from ..usdio.read import BakeInput
 from ..usdio.writer import Writer
@@ -105,13 +106,7 @@ class Session:
                 except ResumeError as exc:
                     raise ResumeError(f"{exc}; it is kept: remove it, or pass --restart to bake "
                                       f"from the first frame") from None
-        if record is not None and self.writer.params.refine > 1:
-            # the fine top layer (core.refine) is in no resume record
-            warnings.warn(f"cannot continue the partial bake @{partial}@ of a refined bake (refine > 1: "
-                          f"its fine top layer is not in the resume record); baking from the first "
-                          f"frame", stacklevel=2)
-            record, resume = None, False
-        elif record is not None:
+        if record is not None:
             self._check(record)
             if not resume:
                 warnings.warn(f"continuing the partial bake @{partial}@ after frame "
@@ -181,7 +176,10 @@ class Session:
                   "settle_tiles": sorted([r + r0, c + c0] for r, c in run.active),
                   "skipped": run.skipped, "warnings": warnings_so_far,
                   "samples_written": writer.samples_written}
-        writer.checkpoint(record, displacement=disp, locked=locked)
+        more = None
+        if state.fine is not None:  # refine > 1: the fine top layer (core.refine)
+            record["refined"], more = fine_record(state)
+        writer.checkpoint(record, displacement=disp, locked=locked, more=more)
         run.displaced_tiles.clear()
         run.locked_saved[changed[:, 0], changed[:, 1]] = run.locked[changed[:, 0], changed[:, 1]]
         run.saved = run.next
@@ -241,6 +239,11 @@ class Session:
             j0, j1, i0, i1 = state.tile_faces(r, c)
             run.locked[j0:j1 + 1, i0:i1 + 1] |= m
         run.locked_saved[:] = run.locked
+        if self.params.refine > 1:  # the fine top layer, and the refined tiles' points it writes
+            bad = restore_fine(state, writer, record, self.params.refine)
+            if bad:
+                raise ResumeError(f"{why}: the top layer's points in <{contract.tile_path(0, *bad[0])}> do not "
+                                  f"match its resume record; it is damaged; remove it or pass --restart")
         # The exact float64 state must give back the float32 points the file holds.
         for (r, c), pts in tops.items():
             if not np.array_equal(writer.expected_points(r, c), pts):

@@ -144,7 +144,7 @@ class SignalsHeld:
 
 
 def write_record(layer: Sdf.Layer, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
-                 locked: dict[tuple[int, int], np.ndarray]) -> None:
+                 locked: dict[tuple[int, int], np.ndarray], more: dict[str, np.ndarray] | None = None) -> None:
     """Author the resume record into the partial file's layer (saved by the caller).
 
     record : JSON-able — the last complete frame, fingerprints, running totals
@@ -152,6 +152,8 @@ def write_record(layer: Sdf.Layer, record: dict, *, displacement: dict[tuple[int
         whose displacement changed since the last checkpoint, stage units
     locked : {(row, col): (fh + 1, fw + 1) bool} — top-layer tiles whose
         rim-locked vertices changed since the last checkpoint
+    more : {attribute name: float64 or float32 array} — more of the state, raveled
+        (the fine top layer: :func:`.refined_io.fine_record`)
     """
     with Sdf.ChangeBlock():
         spec = layer.GetPrimAtPath(C.RESUME_PATH) or Sdf.PrimSpec(layer, C.RESUME_NAME, Sdf.SpecifierOver)
@@ -161,6 +163,10 @@ def write_record(layer: Sdf.Layer, record: dict, *, displacement: dict[tuple[int
         for (r, c), m in locked.items():
             _resume_attr(spec, C.resume_attr_name("locked", r, c), Sdf.ValueTypeNames.IntArray,
                          Vt.IntArray.FromNumpy(np.flatnonzero(m).astype(np.int32)))
+        for name, a in (more or {}).items():
+            typ, cls = ((Sdf.ValueTypeNames.DoubleArray, Vt.DoubleArray) if a.dtype == np.float64
+                        else (Sdf.ValueTypeNames.FloatArray, Vt.FloatArray))
+            _resume_attr(spec, name, typ, cls.FromNumpy(np.ascontiguousarray(a).ravel()))
         spec.SetInfo("customData", {C.CUSTOM_DATA_KEY: {C.RESUME_RECORD: json.dumps(
             {**record, "format": RESUME_FORMAT}, sort_keys=True)}})
 

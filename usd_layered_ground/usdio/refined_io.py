@@ -184,3 +184,51 @@ def top_profile(bake: C.Bake, ground_axis: int, coord: float, t: float) -> tuple
         pos.append(p if not pos else p[1:])
         hts.append(line if not hts else line[1:])
     return (np.concatenate(pos), np.concatenate(hts)) if refined else None
+
+
+# --- checkpoints ----------------------------------------------------------------------
+def fine_record(state: GroundState) -> tuple[list, dict[str, np.ndarray]]:
+    """What a checkpoint keeps of the fine top layer (:class:`..core.refine.FineTop`), which no
+    sample gives back: the refined tiles' (row, col), for the record's JSON, and as resume
+    attributes the fine displacement of each tile changed since the last checkpoint (float64)
+    and the carving grid's normals of each refined tile (float32; its samples hold the fine
+    surface's). Tiles by the ground's indices."""
+    fine, (r0, c0) = state.fine, state.grid.tile_origin
+    arrays = {C.resume_attr_name("fine", r + r0, c + c0): fine.tiles[(r, c)] for r, c in fine.unsaved}
+    arrays.update({C.resume_attr_name("coarseNormals", r + r0, c + c0): state.normals_tile(0, r + r0, c + c0)
+                   for r, c in fine.refined})
+    fine.unsaved.clear()
+    return sorted([r + r0, c + c0] for r, c in fine.refined), arrays
+
+
+def restore_fine(state: GroundState, writer, record: dict, f: int) -> list[tuple[int, int]]:
+    """Put the fine top layer of a partial file's resume record back into ``state`` (refine
+    ``f``); return the refined tiles whose last points sample is not what the restored state
+    writes (a damaged file)."""
+    from ..core.refine import FineTop
+    from . import tokens
+
+    state.fine = fine = FineTop(state.grid, f)
+    (r0, c0), g = state.grid.tile_origin, state.grid
+    spec = writer.layer.GetPrimAtPath(C.RESUME_PATH)
+    for attr in spec.attributes if spec else ():
+        parsed = C.parse_resume_attr_name(attr.name)
+        if parsed is None or parsed[0] not in ("fine", "coarseNormals"):
+            continue
+        kind, r, c = parsed
+        j0, j1, i0, i1 = g.tile_faces(r - r0, c - c0)
+        value = np.asarray(attr.default)
+        if kind == "fine":
+            fine.tiles[(r - r0, c - c0)] = value.astype(np.float64).reshape(f * (j1 - j0) + 1, f * (i1 - i0) + 1)
+        else:
+            state.load_normals(0, r, c, value.astype(np.float32).reshape(j1 - j0 + 1, i1 - i0 + 1, 3))
+    fine.refined = {(int(r) - r0, int(c) - c0) for r, c in record.get("refined", [])}
+    bad = []
+    for r, c in sorted(fine.refined):
+        path = Sdf.Path(C.tile_path(0, r + r0, c + c0)).AppendProperty(tokens.POINTS)
+        times = writer.layer.ListTimeSamplesForPath(path)
+        got = np.asarray(writer.layer.QueryTimeSample(path, times[-1])) if times else None
+        want = np.asarray(refined_values(state, writer.rest, r + r0, c + c0, {POINTS}, np.zeros(256))["points"])
+        if got is None or not np.array_equal(got, want):
+            bad.append((r + r0, c + c0))
+    return bad

@@ -35,6 +35,7 @@ import numpy as np
 from pxr import Sdf, Tf, Vt
 
 from ..core.grid import column_bounds, faces_present
+from ..core.refined_mesh import coarse_of
 from ..core.state import NORMALS, OPACITY, POINTS, REFINED
 from ..errors import ResumeError, WriteError, tf_reason
 from . import partial as partial_io
@@ -209,7 +210,7 @@ class Writer(LayerStack):
         return self.rest.rest_normals(r, c)
 
     def checkpoint(self, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
-                   locked: dict[tuple[int, int], np.ndarray]) -> None:
+                   locked: dict[tuple[int, int], np.ndarray], more: dict | None = None) -> None:
         """Save what is authored so far, with the resume record of the frames it holds.
 
         Crate saves append, so RAM stays bounded; a text partial is rewritten whole.
@@ -220,7 +221,7 @@ class Writer(LayerStack):
         locked : {(row, col): (fh + 1, fw + 1) bool} — top-layer tiles whose
             rim-locked vertices changed since the last checkpoint
         """
-        partial_io.write_record(self.layer, record, displacement=displacement, locked=locked)
+        partial_io.write_record(self.layer, record, displacement=displacement, locked=locked, more=more)
         self._save()
 
     def _save(self) -> None:
@@ -300,8 +301,8 @@ class Writer(LayerStack):
                 key = (k, r, c)
                 paths = self._attrs[key] = {}
                 values = {}
-                for kind in (OPACITY, NORMALS, POINTS):
-                    if kind == POINTS and k:
+                for kind in (OPACITY, NORMALS, POINTS, REFINED):
+                    if kind in (POINTS, REFINED) and k or kind == REFINED and self.holes != "opacity":
                         continue
                     attrs = self.kind_attrs(kind)
                     first = tokens.INDICES if kind == OPACITY and self.holes == "topology" else attrs[0][1]
@@ -321,6 +322,11 @@ class Writer(LayerStack):
                     self._last[kind][key] = times[-1]
                     values[kind] = np.asarray(layer.QueryTimeSample(main, times[-1]))
                 opacity = normals = points = None
+                if REFINED in values:  # a refined tile (contract v6): its opacity on the carving grid;
+                    # its carving grid's normals and heights are in the resume record (.refined_io)
+                    idx = layer.QueryTimeSample(paths["indices"], self._last[REFINED][key])
+                    values = {OPACITY: coarse_of(values[OPACITY], j1 - j0, i1 - i0, faces=True, indices=idx)} \
+                        if OPACITY in values else {}
                 if OPACITY in values and self.holes == "topology":
                     opacity = np.where(faces_present(values[OPACITY], j1 - j0, i1 - i0), 255, 0).astype(np.uint8)
                 elif OPACITY in values:
