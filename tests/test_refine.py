@@ -315,3 +315,38 @@ def test_edits_of_a_refined_bake(seam_bake, tmp_path, capsys):
     stage.GetRootLayer().Save()
     assert cli.main(["edits", str(seam_bake), str(edits)]) == 2
     assert "edits a refined tile at frame 20" in capsys.readouterr().err
+
+
+def test_validate_names_a_seam_that_disagrees_and_a_mesh_that_is_no_refined_tile(seam_bake, tmp_path):
+    from pxr import Sdf, Vt
+
+    from usd_layered_ground.validate import validate_file
+
+    shutil.copy(seam_bake.parent / "shot.usda", tmp_path / "shot.usda")
+    problems = {}
+    for name, tile, attr in (("heights", (1, 1), "points"), ("mesh", (0, 1), "faceVertexIndices")):
+        bad = tmp_path / f"{name}.usdc"
+        shutil.copy(seam_bake, bad)
+        layer = Sdf.Layer.FindOrOpen(str(bad))
+        path = Sdf.Path(TILE.format(*tile)).AppendProperty(attr)
+        t = layer.ListTimeSamplesForPath(path)[-1]
+        value = np.array(np.asarray(layer.QueryTimeSample(path, t)))
+        if attr == "points":
+            value[0, 2] += 0.001  # its corner, on the seams with three neighbours
+        else:
+            value[[0, 1]] = value[[1, 0]]
+        layer.SetTimeSample(path, t, (Vt.Vec3fArray if attr == "points" else Vt.IntArray).FromNumpy(value))
+        layer.Save()
+        problems[name] = (t, validate_file(str(bad)))
+    t, got = problems["heights"]
+    assert any(f"Tile_001_001> at t={t:g}: on its bottom seam with </LayeredGround/Layer_000/Tile_000_001>, "
+               "its heights differ" in p for p in got), got
+    t, got = problems["mesh"]
+    assert any(f"Tile_000_001.faceVertexIndices> at t={t:g}: faces of" in p and "no refined top-layer tile" in p
+               for p in got), got
+
+
+def test_a_refined_bake_bakes_whole(tmp_path, capsys):
+    _shot(tmp_path / "shot.usda", refine=2)
+    assert cli.main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "o.usdc"), "--region", "1/2", "-qq"]) == 2
+    assert "--region 1/2: a refined bake (refine 2) bakes whole" in capsys.readouterr().err
