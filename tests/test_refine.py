@@ -350,3 +350,31 @@ def test_a_refined_bake_bakes_whole(tmp_path, capsys):
     _shot(tmp_path / "shot.usda", refine=2)
     assert cli.main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "o.usdc"), "--region", "1/2", "-qq"]) == 2
     assert "--region 1/2: a refined bake (refine 2) bakes whole" in capsys.readouterr().err
+
+
+def test_a_large_grounds_refined_bake_over_its_colliders_reach_is_the_whole_grounds(tmp_path, monkeypatch):
+    """Past LARGE_GROUND_CELLS the serial bake's state covers the tiles its colliders reach;
+    a refined tile at that window's edge reads the ground past it as at rest, as the whole
+    ground's bake does."""
+    from usd_layered_ground import regions
+    from usd_layered_ground.baker import BakeRequest, Baker
+    from usd_layered_ground.params import ParamSources
+
+    st = A.new_stage(str(tmp_path / "corner.usda"), up="Z", start=1, end=12)
+    A.add_ground(st, "/World/Ground", size=(8.0, 8.0))
+    A.add_sphere(st, "/World/B0", 0.25, [(1, (-2.5, -2.0, 0.5)), (12, (-2.45, -2.0, 0.1))])
+    st.Save()
+
+    def req(out):
+        return BakeRequest(str(tmp_path / "corner.usda"), str(tmp_path / out), ParamSources(above=[(
+            "test", {"cell": 0.05, "layers": 4, "tile": 8, "refine": 2, "displacement_scale": 6.0,
+                     "displacement_max": 6.0})]), overwrite=True)
+
+    Baker(req("whole.usdc")).run()
+    monkeypatch.setattr(regions, "LARGE_GROUND_CELLS", 1)
+    b = Baker(req("reach.usdc"))
+    assert b.state.grid.nu * b.state.grid.nv < 0.2 * b.grid.nu * b.grid.nv
+    b.run()
+    assert len(refined_tiles(C.open_bake(tmp_path / "reach.usdc"))) >= 2
+    d = diff_files(str(tmp_path / "whole.usdc"), str(tmp_path / "reach.usdc"), rtol=0, atol=0)
+    assert d.count == 0, "\n".join(d.lines)

@@ -146,17 +146,21 @@ class FineTop:
 
     def _wide(self, state: GroundState, r: int, c: int):
         """(h, crop): the fine surface over the tile's vertices grown by one carving-grid
-        vertex (clipped to the grid) — the fine displacement box-filtered over one cell
-        (:func:`_box`), carved faces' vertices at rest, on the rest surface — and the
-        tile's part of it. Every value is computed from its own neighbourhood alone, in
-        one order, so two tiles compute their seam's bit for bit alike."""
+        vertex — the fine displacement box-filtered over one cell (:func:`_box`), carved
+        faces' vertices at rest, on the rest surface — and the tile's part of it. Past the
+        state's grid (the ground's edge, or a large ground's window, which no rule reaches)
+        the displacement is 0. Every value is computed from its own neighbourhood alone, in
+        one order, so two tiles compute their seam alike, bit for bit, and a bake over a
+        window as the bake of the whole ground."""
         g, f = self.grid, self.f
         a0, a1, b0, b1 = self._vertex_range(r, c)
         e0, e1, d0, d1 = max(a0 - 1, 0), min(a1 + 1, g.nv + 1), max(b0 - 1, 0), min(b1 + 1, g.nu + 1)
-        disp = _box(self.gather(state, (e0, e1, d0, d1)), f // 2)
-        disp[vertices_of_faces(_up_faces(state.opacity[0, e0:e1 - 1, d0:d1 - 1] == 0, f))] = 0.0
-        crop = (slice(f * (a0 - e0), f * (a1 - 1 - e0) + 1), slice(f * (b0 - d0), f * (b1 - 1 - d0) + 1))
-        return upsample(state.rest[e0:e1, d0:d1], f) + disp, crop
+        pad = ((f * (e0 - a0 + 1), f * (a1 + 1 - e1)), (f * (d0 - b0 + 1), f * (b1 + 1 - d1)))
+        disp = _box(np.pad(self.gather(state, (e0, e1, d0, d1)), pad), f // 2)
+        disp[np.pad(vertices_of_faces(_up_faces(state.opacity[0, e0:e1 - 1, d0:d1 - 1] == 0, f)), pad)] = 0.0
+        rest = np.pad(upsample(state.rest[e0:e1, d0:d1], f), pad, mode="edge")
+        crop = (slice(f, f * (a1 - a0) + 1), slice(f, f * (b1 - b0) + 1))
+        return rest + disp, crop
 
     def _coarse_sides(self, r: int, c: int, out: np.ndarray, coarse: np.ndarray) -> None:
         """Put the carving grid's ``coarse`` values on ``out``'s coarse sides and its corners."""
@@ -187,17 +191,15 @@ class FineTop:
 
 
 def _box(v: np.ndarray, s: int) -> np.ndarray:
-    """(nj, ni) float64 — the mean of the (2 s + 1)^2 box around each vertex, clipped at the
+    """(nj, ni) float64 — the mean of the (2 s + 1)^2 box around each vertex, 0 past the
     border, summed offset by offset in one order: a vertex's mean depends on its box alone,
     not on the window around it (a summed-area table's would)."""
     nj, ni = v.shape
-    total, count = np.zeros((nj, ni)), np.zeros((nj, ni))
-    padded, ones = np.pad(v, s), np.pad(np.ones((nj, ni)), s)
+    total, padded = np.zeros((nj, ni)), np.pad(v, s)
     for dj in range(2 * s + 1):
         for di in range(2 * s + 1):
             total += padded[dj:dj + nj, di:di + ni]
-            count += ones[dj:dj + nj, di:di + ni]
-    return total / count
+    return total / (2 * s + 1) ** 2
 
 
 def _ground(state: GroundState, r: int, c: int) -> tuple[int, int]:
