@@ -3,7 +3,7 @@ layers, one ball tunnelling over 240 frames) baked by the code before it and by
 this one with it off, side by side in interleaved rounds, and by this one with
 refine 2 and 4 on (bench_settle.py's method).
 
-    python benchmarks/bench_refine.py [--rounds N] [--before COMMIT]
+    python benchmarks/bench_refine.py [--rounds N] [--before COMMIT] [--off-only]
 
 Each bake is its own process and is timed around ``bake()`` alone (start-up
 and reading the input left out), so the figures are per-frame bake costs.
@@ -72,11 +72,13 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--before", default=None)
+    ap.add_argument("--off-only", action="store_true", help="only the code before and this one with it off")
     args = ap.parse_args()
+    cases = {k: v for k, v in CASES.items() if not (args.off_only and k in ON)}
     import workloads
 
     before = args.before or _before_commit()
-    ms: dict[str, list[float]] = {k: [] for k in CASES}
+    ms: dict[str, list[float]] = {k: [] for k in cases}
     size: dict[str, int] = {}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
@@ -86,7 +88,7 @@ def main() -> int:
             inp = d / "W1.usdc"
             workloads.make_w1(inp, size=256, frames=240)
             for _ in range(args.rounds):
-                for name, (which, extra) in CASES.items():
+                for name, (which, extra) in cases.items():
                     code = old if which == "before" else ROOT
                     t, size[name] = _timed(code, inp, d / "out.usdc", {**BASE, **extra})
                     ms[name].append(t)
@@ -95,12 +97,12 @@ def main() -> int:
     med = {k: statistics.median(v) for k, v in ms.items()}
     out = {"rounds": args.rounds, "before": before, "ms_per_frame": ms, "median_ms_per_frame": med,
            "off_over_before": med["off"] / med["before"], "bytes": size,
-           "added_ms_per_frame": {k: med[k] - med["off"] for k in ON}}
+           "added_ms_per_frame": {k: med[k] - med["off"] for k in ON if k in med}}
     for k, v in med.items():
         print(f"  {k:22} {v:7.2f} ms/frame  {size[k] / 1e6:8.2f} MB")
     print(f"  off / before: {out['off_over_before']:.3f}; added: "
           + ", ".join(f"{k} {v:+.2f} ms/frame" for k, v in out["added_ms_per_frame"].items()))
-    path = HERE / "results" / "refine.json"
+    path = HERE / "results" / ("refine_off.json" if args.off_only else "refine.json")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=2, ensure_ascii=False))
     print(f"wrote {path}")
