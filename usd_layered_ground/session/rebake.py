@@ -35,6 +35,7 @@ from ..params.keyed import Keyed
 from ..usdio import contract
 from ..usdio.edits_io import EditSet, gaps_before, keep_gaps, param_difference, read_edits, trim_after
 from ..usdio.partial import read_record
+from ..usdio.refined_io import written
 
 
 class Rebake:
@@ -54,13 +55,17 @@ class Rebake:
         self.recompute = (any(bool(v) for v in ([v for _, v in conserve.samples] if isinstance(conserve, Keyed)
                                                 else [conserve]))
                           or params.settle_rate > 0 and params.repose_angle < 90)
+        if params.refine > 1:
+            raise UsageError("--edits cannot continue a refined bake (refine > 1): the fine top layer "
+                             "is not in OUT; bake again without --edits, or with refine = 1")
         bake = contract.open_bake(output)
         why = f"@{output}@ is not this bake of @{bake_input.scene.path}@"
         rel = Path(os.path.relpath(os.path.abspath(bake_input.scene.path),
                                    os.path.abspath(Path(output).parent))).as_posix()
-        if bake.version != contract.CONTRACT_VERSION:
+        values, version = written(params.values())
+        if bake.version != version:
             raise UsageError(f"@{output}@ is a bake of contract v{bake.version}; --edits continues "
-                             f"v{contract.CONTRACT_VERSION} bakes: bake it again first")
+                             f"v{version} bakes: bake it again first")
         subs = list(bake.layer.subLayerPaths)
         if subs != [rel]:
             here = Path(output).parent
@@ -81,7 +86,7 @@ class Rebake:
         if bake.frame_range != (frames[0], frames[-1]):
             raise UsageError(f"{why}: it holds frames {bake.frame_range[0]:g}:{bake.frame_range[1]:g}, "
                              f"not {frames[0]:g}:{frames[-1]:g}")
-        diff = param_difference(bake, params.values())
+        diff = param_difference(bake, values)
         if diff:
             raise UsageError(f"{why}: it was baked with {diff}")
         self.edits: EditSet = read_edits(edits, bake, frames)

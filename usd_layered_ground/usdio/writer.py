@@ -1,4 +1,4 @@
-"""Writing the layer stack's samples: the USD output contract v5 (see README).
+"""Writing the layer stack's samples: the USD output contract v6 (see README).
 
 The output layer sublayers the input by a relative path. Under
 ``/LayeredGround``, the class ``Rest`` holds every tile's rest state once,
@@ -35,12 +35,14 @@ import numpy as np
 from pxr import Sdf, Tf, Vt
 
 from ..core.grid import column_bounds, faces_present
-from ..core.state import NORMALS, OPACITY, POINTS
+from ..core.refined_mesh import coarse_of
+from ..core.state import NORMALS, OPACITY, POINTS, REFINED
 from ..errors import ResumeError, WriteError, tf_reason
 from . import partial as partial_io
 from . import contract as C
 from . import tokens
 from .layout import LayerStack
+from .refined_io import refined_values
 
 #: displayOpacity of each stored uint8 opacity: value / 255, in float32.
 _OPACITY_LUT = np.arange(256, dtype=np.float32) / np.float32(255)
@@ -85,6 +87,9 @@ class Writer(LayerStack):
 
     def kind_attrs(self, kind: str) -> tuple:
         """The (key, attribute, type) a state kind writes in this bake's hole form."""
+        if kind == REFINED:  # a refined top-layer tile's mesh (contract v6)
+            return self._HOLE_ATTRS["topology"] + (
+                (("st", tokens.ST, Sdf.ValueTypeNames.TexCoord2fArray),) if self.rest.uvs else ())
         if kind != OPACITY:
             return self._KIND_ATTRS[kind]
         if self.holes == "both":
@@ -105,7 +110,7 @@ class Writer(LayerStack):
                 spec = (Sdf.PrimSpec(self._layer_specs[k], C.tile_name(r, c), Sdf.SpecifierOver)
                         if where == C.tile_path(k, r, c) else Sdf.CreatePrimInLayer(self.layer, where))
             paths[where] = spec
-        if prop == tokens.COUNTS:
+        if prop == tokens.COUNTS and self.holes != "opacity":
             # (a re-bake may have given it the rest value already, to override an earlier bake)
             a = spec.attributes.get(tokens.OPACITY) or \
                 Sdf.AttributeSpec(spec, tokens.OPACITY, Sdf.ValueTypeNames.FloatArray)
@@ -154,6 +159,9 @@ class Writer(LayerStack):
         with Sdf.ChangeBlock():
             for key, what in sorted(dirty.items()):
                 k, r, c = key
+                if k == 0 and self.state.refined(r, c):
+                    self._write_refined(key, what, t)
+                    continue
                 if OPACITY in what:
                     attrs = self._start_kind(key, OPACITY, t)
                     j0, j1, i0, i1 = g.tile_faces(r, c)
@@ -185,6 +193,16 @@ class Writer(LayerStack):
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
                     self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))), t)
 
+    def _write_refined(self, key: tuple[int, int, int], what: set[str], t: float) -> None:
+        """A refined top-layer tile's samples (:mod:`.refined_io`): its mesh once, when it
+        refines, then what changed, every array of the refined length."""
+        values = refined_values(self.state, self.rest, key[1], key[2], what, _OPACITY_LUT)
+        for kind in (REFINED, OPACITY, NORMALS, POINTS):
+            if kind in what:
+                attrs = self._start_kind(key, kind, t)
+                for name, _, _ in self.kind_attrs(kind):
+                    self._set(attrs[name], values[name], t)
+
     def _normals_value(self, k: int, r: int, c: int) -> Vt.Vec3fArray:
         """A tile's normals in stage axes; rest normals are shared by every layer."""
         if self.state.has_normal_overrides(k, r, c):
@@ -192,7 +210,7 @@ class Writer(LayerStack):
         return self.rest.rest_normals(r, c)
 
     def checkpoint(self, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
-                   locked: dict[tuple[int, int], np.ndarray]) -> None:
+                   locked: dict[tuple[int, int], np.ndarray], more: dict | None = None) -> None:
         """Save what is authored so far, with the resume record of the frames it holds.
 
         Crate saves append, so RAM stays bounded; a text partial is rewritten whole.
@@ -203,7 +221,7 @@ class Writer(LayerStack):
         locked : {(row, col): (fh + 1, fw + 1) bool} — top-layer tiles whose
             rim-locked vertices changed since the last checkpoint
         """
-        partial_io.write_record(self.layer, record, displacement=displacement, locked=locked)
+        partial_io.write_record(self.layer, record, displacement=displacement, locked=locked, more=more)
         self._save()
 
     def _save(self) -> None:
@@ -283,8 +301,8 @@ class Writer(LayerStack):
                 key = (k, r, c)
                 paths = self._attrs[key] = {}
                 values = {}
-                for kind in (OPACITY, NORMALS, POINTS):
-                    if kind == POINTS and k:
+                for kind in (OPACITY, NORMALS, POINTS, REFINED):
+                    if kind in (POINTS, REFINED) and k or kind == REFINED and self.holes != "opacity":
                         continue
                     attrs = self.kind_attrs(kind)
                     first = tokens.INDICES if kind == OPACITY and self.holes == "topology" else attrs[0][1]
@@ -304,6 +322,11 @@ class Writer(LayerStack):
                     self._last[kind][key] = times[-1]
                     values[kind] = np.asarray(layer.QueryTimeSample(main, times[-1]))
                 opacity = normals = points = None
+                if REFINED in values:  # a refined tile (contract v6): its opacity on the carving grid;
+                    # its carving grid's normals and heights are in the resume record (.refined_io)
+                    idx = layer.QueryTimeSample(paths["indices"], self._last[REFINED][key])
+                    values = {OPACITY: coarse_of(values[OPACITY], j1 - j0, i1 - i0, faces=True, indices=idx)} \
+                        if OPACITY in values else {}
                 if OPACITY in values and self.holes == "topology":
                     opacity = np.where(faces_present(values[OPACITY], j1 - j0, i1 - i0), 255, 0).astype(np.uint8)
                 elif OPACITY in values:
