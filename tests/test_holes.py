@@ -116,7 +116,7 @@ def test_every_form_validates_and_reads_back_the_same(bakes, tmp_path):
     texts = {}
     for form, path in bakes.items():
         assert validate_file(path) == [], form
-        texts[form] = info_text(path).split("faces carved:", 1)[1]
+        texts[form] = info_text(path).split("faces open:", 1)[1]
         assert main(["preview", str(path), "--frame", "40", "--top", "-o", str(tmp_path / f"{form}.png")]) == 0
     assert texts["opacity"] == texts["topology"] == texts["both"]
     import OpenImageIO as oiio
