@@ -63,13 +63,17 @@ def _same(a: Path, b: Path) -> None:
 
 def _floor(baked: Path, out: Path) -> float:
     """The writer floor of a bake (:func:`workloads.child_floor`): its every spec and sample
-    authored into an empty layer and saved, from the values as read, in a process of its own.
-    A merge writes the same samples into one file, so this bounds it from below."""
-    import workloads
-
-    got = workloads.run_child("floor", str(baked), str(out))
+    authored into an empty layer and saved, from the values as read. A merge writes the same
+    samples into one file, so this bounds it from below. Timed as ``merge`` is, a whole
+    process from outside (start-up and reading the bake included; the floor's own replay
+    is ``wall_s`` in its JSON), so the two compare symmetrically."""
+    code = (f"import sys; sys.path.insert(0, {str(HERE)!r}); import workloads; "
+            f"workloads.child_floor(sys.argv[1], sys.argv[2], numpy=False)")
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code, str(baked), str(out)], check=True)
+    wall = time.perf_counter() - t0
     out.unlink(missing_ok=True)
-    return got["wall_s"]
+    return wall
 
 
 def _run(*args: str) -> float:

@@ -158,7 +158,7 @@ def child_bake(inp: str, out: str, layers: int) -> dict:
             "samples": report.samples_written, "peak_rss": _peak_rss(), "bytes": os.path.getsize(out)}
 
 
-def child_floor(baked: str, out: str) -> dict:
+def child_floor(baked: str, out: str, numpy: bool = True) -> dict:
     """Replay every spec and sample of the bake's own layer into a fresh one, and save.
 
     Twice: from the USD values as read (the writer floor: nothing computed,
@@ -208,6 +208,8 @@ def child_floor(baked: str, out: str) -> dict:
 
     wall = replay(out, lambda v: v)
     size = os.path.getsize(out)
+    if not numpy:  # the writer floor alone
+        return {"wall_s": wall, "samples": n_samples, "bytes": size, "peak_rss": _peak_rss()}
     # numpy copies, made before the clock starts; FromNumpy of each is timed
     for s in specs:
         if s[1] == "attr":
