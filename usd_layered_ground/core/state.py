@@ -125,6 +125,41 @@ class GroundState:
         j0, j1, i0, i1 = self.tile_faces(r, c)
         return self.opacity[layer, j0:j1, i0:i1]
 
+    def opacity_tiles(self, keys: list[tuple[int, int, int]]) -> np.ndarray:
+        """(n, fh, fw) uint8 — the opacity of the ground's tiles ``keys`` (layer, row,
+        column), all of one size (:meth:`tile_sizes`), in one gather (a copy): the
+        writer's batch."""
+        kk, rr, cc = self._local_keys(keys)
+        g, t = self.grid, self.grid.tile
+        if g.nv % t == 0 and g.nu % t == 0:  # whole tiles: one gather from a tiled view
+            return self.opacity.reshape(g.layers, g.tiles_v, t, g.tiles_u, t)[kk, rr, :, cc, :]
+        return np.stack([self.opacity[k, r * t:(r + 1) * t, c * t:(c + 1) * t]
+                         for k, r, c in zip(kk.tolist(), rr.tolist(), cc.tolist())])
+
+    def normals_tiles(self, keys: list[tuple[int, int, int]]) -> np.ndarray:
+        """(n, fh + 1, fw + 1, 3) float32 — vertex normals of the ground's tiles ``keys``,
+        all of one size and each with :meth:`has_normal_overrides`, in one gather (a copy)."""
+        j0, j1, i0, i1 = self.tile_faces(*keys[0][1:])
+        fh, fw, r0, c0 = j1 - j0, i1 - i0, self._r0, self._c0
+        slots = np.fromiter((self._slots[(k, r - r0, c - c0)] for k, r, c in keys), dtype=np.int64, count=len(keys))
+        return self._store[slots, :fh + 1, :fw + 1]
+
+    def tile_sizes(self, keys: list[tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) int64 each — faces down and across of each of the ground's tiles ``keys``."""
+        _, rr, cc = self._local_keys(keys)
+        g, t = self.grid, self.grid.tile
+        return np.minimum(g.nv, (rr + 1) * t) - rr * t, np.minimum(g.nu, (cc + 1) * t) - cc * t
+
+    def _local_keys(self, keys: list[tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(n,) int64 each — layers, and tile rows and columns in this state's grid, of the
+        ground's tiles ``keys`` (layer, row, column)."""
+        kk, rr, cc = np.array(keys, dtype=np.int64).reshape(-1, 3).T
+        rr, cc = rr - self._r0, cc - self._c0
+        g = self.grid
+        if len(rr) and (rr.min() < 0 or cc.min() < 0 or rr.max() >= g.tiles_v or cc.max() >= g.tiles_u):
+            raise IndexError("a tile is outside this state's window")
+        return kk, rr, cc
+
     def displacement_tile(self, r: int, c: int) -> np.ndarray:
         """((fh + 1), (fw + 1)) float64 — the top layer's displacement over the ground's tile (r, c) (a view)."""
         j0, j1, i0, i1 = self.tile_faces(r, c)

@@ -42,8 +42,10 @@ from . import contract as C
 from . import tokens
 from .layout import LayerStack
 
-#: displayOpacity of each stored uint8 opacity: value / 255, in float32.
-_OPACITY_LUT = np.arange(256, dtype=np.float32) / np.float32(255)
+#: displayOpacity of a stored uint8 opacity: value / 255, divided in float32 (a
+#: float32 division is correctly rounded: the same bits as a table of the 256
+#: quotients, and 5x faster than gathering from one).
+_OPACITY_SCALE = np.float32(255)
 
 #: Bytes per element of the arrays the writer authors, for the save budget.
 _ITEM_BYTES = {Vt.FloatArray: 4, Vt.IntArray: 4, Vt.Vec3fArray: 12, Vt.Vec2fArray: 8}
@@ -143,53 +145,106 @@ class Writer(LayerStack):
         self._last[kind][key] = t
         return paths
 
-    def _set(self, path: Sdf.Path, value, t: float) -> None:
+    def _set(self, path: Sdf.Path, value, t: float, nbytes: int | None = None) -> None:
         self.layer.SetTimeSample(path, t, value)
         self.samples_written += 1
-        self.unsaved_bytes += len(value) * _ITEM_BYTES.get(type(value), 4)
+        self.unsaved_bytes += len(value) * _ITEM_BYTES.get(type(value), 4) if nbytes is None else nbytes
 
     def write_frame(self, t: float, dirty: dict[tuple[int, int, int], set[str]]) -> None:
-        """Author samples at time t for the tiles that changed (see :meth:`_start_kind`)."""
-        g = self.grid
+        """Author samples at time t for the tiles that changed (see :meth:`_start_kind`).
+
+        The values are made per kind for every tile at once (:meth:`_hole_values`,
+        :meth:`_normals_values`), then authored tile by tile in one change block.
+        """
+        items = sorted(dirty.items())
+        holes = self._hole_values([key for key, what in items if OPACITY in what])
+        normals = self._normals_values([key for key, what in items if NORMALS in what])
         with Sdf.ChangeBlock():
-            for key, what in sorted(dirty.items()):
-                k, r, c = key
+            for key, what in items:
                 if OPACITY in what:
                     attrs = self._start_kind(key, OPACITY, t)
-                    j0, j1, i0, i1 = g.tile_faces(r, c)
-                    op = self.state.opacity_tile(k, r, c).ravel()
-                    whole = op.min() == 255
-                    if self.holes != "topology":
-                        if whole:
-                            opacity, holes = self.rest.opaque(len(op))
-                        else:
-                            opacity = Vt.FloatArray.FromNumpy(_OPACITY_LUT[op])
-                            holes = Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32))
-                        self._set(attrs[OPACITY], opacity, t)
-                        self._set(attrs["holes"], holes, t)
-                    if self.holes != "opacity":
-                        # a carved face (opacity 0) is left out; every face kept is opaque
-                        counts, indices = self.rest.topo(j1 - j0, i1 - i0)
-                        if not whole:
-                            quads = self.rest.quads(j1 - j0, i1 - i0)[op > 0]
-                            counts = Vt.IntArray.FromNumpy(np.full(len(quads), 4, np.int32))
-                            indices = Vt.IntArray.FromNumpy(quads.ravel())
-                        self._set(attrs["counts"], counts, t)
-                        self._set(attrs["indices"], indices, t)
+                    for name, (value, nbytes) in holes[key].items():
+                        self._set(attrs[name], value, t, nbytes)
                 if NORMALS in what:
                     attrs = self._start_kind(key, NORMALS, t)
-                    self._set(attrs[NORMALS], self._normals_value(k, r, c), t)
-                if POINTS in what and k == 0:
+                    value, nbytes = normals[key]
+                    self._set(attrs[NORMALS], value, t, nbytes)
+                if POINTS in what and key[0] == 0:
+                    k, r, c = key
                     attrs = self._start_kind(key, POINTS, t)
                     pts = self.rest.points(r, c, self.state.top_heights_tile(r, c))
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
                     self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))), t)
 
-    def _normals_value(self, k: int, r: int, c: int) -> Vt.Vec3fArray:
-        """A tile's normals in stage axes; rest normals are shared by every layer."""
-        if self.state.has_normal_overrides(k, r, c):
-            return Vt.Vec3fArray.FromNumpy(self.rest.to_stage(self.state.normals_tile(k, r, c).reshape(-1, 3)))
-        return self.rest.rest_normals(r, c)
+    def _by_size(self, keys: list[tuple[int, int, int]]) -> dict[tuple[int, int], list[tuple[int, int, int]]]:
+        """Tiles grouped by their size in faces: each group is one batch."""
+        if not keys:
+            return {}
+        g, t = self.state.grid, self.grid.tile
+        if g.nv % t == 0 and g.nu % t == 0:  # every tile whole
+            return {(t, t): keys}
+        fh, fw = self.state.tile_sizes(keys)
+        groups: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
+        for key, size in zip(keys, zip(fh.tolist(), fw.tolist())):
+            groups.setdefault(size, []).append(key)
+        return groups
+
+    def _hole_values(self, keys: list[tuple[int, int, int]]) -> dict[tuple[int, int, int], dict]:
+        """{tile: {attribute key: (value, bytes)}} — what the hole form writes of each
+        tile's opacity, made for all ``keys`` at once."""
+        out: dict[tuple[int, int, int], dict] = {}
+        for (fh, fw), group in self._by_size(keys).items():
+            ops = self.state.opacity_tiles(group).reshape(len(group), -1)
+            whole = ops.min(axis=1) == 255
+            faces = fh * fw
+            if self.holes != "topology":
+                lut = ops.astype(np.float32) / _OPACITY_SCALE
+                # (np.nonzero of the flat array: 8x faster than of the 2-d one)
+                carved = np.flatnonzero(ops.ravel() == 0)
+                face = (carved % faces).astype(np.int32)
+                ends = np.searchsorted(carved, faces * np.arange(len(group) + 1))
+            if self.holes != "opacity":
+                counts0, indices0 = self.rest.topo(fh, fw)
+                quads = self.rest.quads(fh, fw)
+            for n, key in enumerate(group):
+                got = out[key] = {}
+                if self.holes != "topology":
+                    if whole[n]:
+                        opacity, holes = self.rest.opaque(faces)
+                    else:
+                        opacity = Vt.FloatArray.FromNumpy(lut[n])
+                        holes = Vt.IntArray.FromNumpy(face[ends[n]:ends[n + 1]])
+                    got[OPACITY] = (opacity, 4 * faces)
+                    got["holes"] = (holes, 4 * len(holes))
+                if self.holes != "opacity":
+                    # a carved face (opacity 0) is left out; every face kept is opaque
+                    counts, indices = counts0, indices0
+                    if not whole[n]:
+                        kept = quads[ops[n] > 0]
+                        counts = Vt.IntArray.FromNumpy(np.full(len(kept), 4, np.int32))
+                        indices = Vt.IntArray.FromNumpy(kept.ravel())
+                    got["counts"] = (counts, 4 * len(counts))
+                    got["indices"] = (indices, 4 * len(indices))
+        return out
+
+    def _normals_values(self, keys: list[tuple[int, int, int]]) -> dict[tuple[int, int, int], tuple]:
+        """{tile: (normals in stage axes, bytes)}, made for all ``keys`` at once; rest
+        normals are shared by every layer."""
+        out: dict[tuple[int, int, int], tuple] = {}
+        own = []
+        for key in keys:
+            if self.state.has_normal_overrides(*key):
+                own.append(key)
+            else:
+                v = self.rest.rest_normals(key[1], key[2])
+                out[key] = (v, 12 * len(v))
+        for group in self._by_size(own).values():
+            batch = self.state.normals_tiles(group)
+            # one flat float32 row per tile: FromNumpy of a flat array is the faster path
+            flat = self.rest.to_stage(batch.reshape(-1, 3)).reshape(len(group), -1)
+            for n, key in enumerate(group):
+                out[key] = (Vt.Vec3fArray.FromNumpy(flat[n]), 4 * flat.shape[1])
+        return out
 
     def checkpoint(self, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
                    locked: dict[tuple[int, int], np.ndarray]) -> None:
