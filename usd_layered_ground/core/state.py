@@ -14,8 +14,6 @@ use (``*_tile``, :meth:`take_dirty`) name tiles by the ground's (row, column).
 
 from __future__ import annotations
 
-from collections import defaultdict
-
 import numpy as np
 
 from .grid import Grid, rest_normals
@@ -48,8 +46,15 @@ class GroundState:
         # padded (tile + 1, tile + 1, 3) slot each in one store, found by
         # (layer, tile row, tile col), so one frame's changes scatter at once.
         self._slots: dict[tuple[int, int, int], int] = {}
+        # The same, as a table over every (layer, tile row, tile col), -1 where there
+        # is none: one gather finds the slots of a frame's vertices (int32: 4 bytes a
+        # tile and layer, 1/256 of the tile's opacity).
+        self._slot_of = np.full((grid.layers, grid.tiles_v, grid.tiles_u), -1, dtype=np.int32)
         self._store = np.empty((0, grid.tile + 1, grid.tile + 1, 3), dtype=np.float32)
-        self._dirty: dict[tuple[int, int, int], set[str]] = defaultdict(set)
+        # What changed since the writer last took it: one flag per (layer, tile row,
+        # tile col) and kind, so a frame's tiles are marked in one scatter each.
+        self._dirty = {kind: np.zeros((grid.layers, grid.tiles_v, grid.tiles_u), dtype=bool)
+                       for kind in (OPACITY, NORMALS, POINTS)}
 
     # -- carving ---------------------------------------------------------
     def carve_stack(self, k0: int, window: tuple[int, int, int, int], masks: np.ndarray) -> int:
@@ -65,13 +70,9 @@ class GroundState:
         n = int(np.count_nonzero(new))
         if n:
             view[new] = 0
-            kk, jj, ii = np.nonzero(new)
+            kk, jj, ii = np.unravel_index(np.flatnonzero(new), new.shape)  # 3x faster than np.nonzero in 3-d
             g, t = self.grid, self.grid.tile
-            keys = np.unique(((kk + k0) * g.tiles_v + (jj + j0) // t) * g.tiles_u + (ii + i0) // t)
-            for key in keys.tolist():
-                kr, c = divmod(key, g.tiles_u)
-                k, r = divmod(kr, g.tiles_v)
-                self._dirty[(k, r, c)].add(OPACITY)
+            self._mark(((kk + k0) * g.tiles_v + (jj + j0) // t) * g.tiles_u + (ii + i0) // t, OPACITY)
         return n
 
     def set_opacity(self, layer: int, window: tuple[int, int, int, int], values: np.ndarray) -> np.ndarray:
@@ -85,8 +86,7 @@ class GroundState:
             view[diff] = np.asarray(values)[diff]
             jj, ii = np.nonzero(diff)
             t = self.grid.tile
-            for r, c in {(int(a), int(b)) for a, b in zip((jj + j0) // t, (ii + i0) // t)}:
-                self._dirty[(layer, r, c)].add(OPACITY)
+            self._dirty[OPACITY][layer, (jj + j0) // t, (ii + i0) // t] = True
         return diff
 
     def set_cells(self, kk: np.ndarray, jj: np.ndarray, ii: np.ndarray, value: int) -> int:
@@ -98,11 +98,13 @@ class GroundState:
         if len(kk):
             self.opacity[kk, jj, ii] = value
             g, t = self.grid, self.grid.tile
-            for key in np.unique((kk * g.tiles_v + jj // t) * g.tiles_u + ii // t).tolist():
-                kr, c = divmod(key, g.tiles_u)
-                k, r = divmod(kr, g.tiles_v)
-                self._dirty[(k, r, c)].add(OPACITY)
+            self._mark((kk * g.tiles_v + jj // t) * g.tiles_u + ii // t, OPACITY)
         return int(len(kk))
+
+    def _mark(self, keys: np.ndarray, what: str) -> None:
+        """Mark tiles dirty with ``what``: ``keys`` (n,) int64, each
+        (layer * tiles_v + row) * tiles_u + col."""
+        self._dirty[what].reshape(-1)[keys] = True
 
     # -- normals ---------------------------------------------------------
     def _tile_vertex_range(self, r: int, c: int) -> tuple[int, int, int, int]:
@@ -188,6 +190,7 @@ class GroundState:
         j0, j1, i0, i1 = self._tile_vertex_range(r, c)
         self._store[n, :j1 - j0, :i1 - i0] = self.rest_normals[j0:j1, i0:i1]
         self._slots[key] = n
+        self._slot_of[key] = n
         return n
 
     def load_normals(self, layer: int, r: int, c: int, normals: np.ndarray) -> None:
@@ -226,26 +229,30 @@ class GroundState:
         ok = (rr < g.tiles_v) & (cc < g.tiles_u)
         rr, cc, src = rr[ok], cc[ok], src[ok]
         kk = layers[src]
-        lj, li, n = vj[src] - rr * T, vi[src] - cc * T, normals[src]
-        keys, inv = np.unique((kk * g.tiles_v + rr) * g.tiles_u + cc, return_inverse=True)
-        tiles = [(int(x) // (g.tiles_v * g.tiles_u), int(x) // g.tiles_u % g.tiles_v, int(x) % g.tiles_u)
-                 for x in keys.tolist()]
-        slot = np.array([self._slots.get(t, -1) for t in tiles], dtype=np.int64)[inv]
-        # What each tile holds now: its slot's value, or the rest surface's.
-        now = self.rest_normals[vj[src], vi[src]]
+        lj, li, n = vj[src] - rr * T, vi[src] - cc * T, np.take(normals, src, axis=0)
+        flat = (kk * g.tiles_v + rr) * g.tiles_u + cc
+        slot = np.take(self._slot_of.reshape(-1), flat)
+        # What each tile holds now: its slot's value, or the rest surface's; rows of
+        # flat (N, 3) views, gathered by np.take (3x faster than indexing by 3 arrays).
+        S = T + 1
+        at = (slot.astype(np.int64) * S + lj) * S + li
+        now = np.take(self.rest_normals.reshape(-1, 3), vj[src] * (g.nu + 1) + vi[src], axis=0)
         has = slot >= 0
         if has.any():
-            now[has] = self._store[slot[has], lj[has], li[has]]
+            now[has] = np.take(self._store.reshape(-1, 3), at[has], axis=0)
         diff = (now != n).any(axis=1)
         if not diff.any():
             return 0
-        changed_tiles = np.unique(inv[diff])
-        for u in changed_tiles.tolist():
-            if tiles[u] not in self._slots:
-                self._new_slot(tiles[u])
-            self._dirty[tiles[u]].add(NORMALS)
-        slot = np.array([self._slots.get(t, -1) for t in tiles], dtype=np.int64)[inv]
-        self._store[slot[diff], lj[diff], li[diff]] = n[diff]
+        changed = flat[diff]
+        self._mark(changed, NORMALS)
+        fresh = changed[slot[diff] < 0]
+        if len(fresh):
+            for x in np.unique(fresh).tolist():
+                kr, c = divmod(x, g.tiles_u)
+                self._new_slot((*divmod(kr, g.tiles_v), c))
+            slot = np.take(self._slot_of.reshape(-1), flat)
+            at = (slot.astype(np.int64) * S + lj) * S + li
+        self._store.reshape(-1, 3)[at[diff]] = n[diff]
         return int(np.count_nonzero(diff))
 
     # -- top-layer displacement -----------------------------------------
@@ -264,7 +271,7 @@ class GroundState:
                 for c in cols:
                     a0, a1, b0, b1 = self._tile_vertex_range(r, c)
                     if np.any(diff[max(a0 - j0, 0):max(a1 - j0, 0), max(b0 - i0, 0):max(b1 - i0, 0)]):
-                        self._dirty[(0, r, c)].add(POINTS)
+                        self._dirty[POINTS][0, r, c] = True
         return n
 
     def top_heights_tile(self, r: int, c: int) -> np.ndarray:
@@ -276,6 +283,16 @@ class GroundState:
     def take_dirty(self) -> dict[tuple[int, int, int], set[str]]:
         """Tiles changed since the last call, as the ground's (layer, row, column), with what changed in each."""
         r0, c0 = self._r0, self._c0
-        out = {(k, r + r0, c + c0): what for (k, r, c), what in self._dirty.items()}
-        self._dirty.clear()
+        flags = self._dirty
+        kinds = tuple(flags)
+        changed = flags[OPACITY] | flags[NORMALS] | flags[POINTS]
+        at = np.flatnonzero(changed)
+        out: dict[tuple[int, int, int], set[str]] = {}
+        if len(at):
+            kk, rr, cc = np.unravel_index(at, changed.shape)
+            which = zip(*(flags[kind].reshape(-1)[at].tolist() for kind in kinds))
+            for k, r, c, marks in zip(kk.tolist(), (rr + r0).tolist(), (cc + c0).tolist(), which):
+                out[(k, r, c)] = {kind for kind, m in zip(kinds, marks) if m}
+            for f in flags.values():
+                f.fill(False)
         return out
