@@ -112,8 +112,10 @@ def apply_rim_normals(state: GroundState, frames: list[ColliderFrame], locked: n
              if (got := propose_rim_normals(state, cf)) is not None]
     if not props:
         return 0
-    layer, vj, vi, n, d = (np.concatenate(x) for x in zip(*props))  # field by field
-    if len(props) > 1:
+    if len(props) == 1:
+        layer, vj, vi, n, d = props[0]
+    else:
+        layer, vj, vi, n, d = (np.concatenate(x) for x in zip(*props))  # field by field
         g = state.grid
         key = (layer * (g.nv + 1) + vj) * (g.nu + 1) + vi
         # stable sort by (vertex, distance): the first of each vertex is the nearest,

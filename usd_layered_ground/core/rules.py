@@ -78,14 +78,18 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
         windows = [p.window for p in proposals]
         flat = [((np.arange(w[0], w[1])[:, None] * ncols + np.arange(w[2], w[3])[None, :]).ravel())
                 for w in windows]
-        union = np.unique(np.concatenate(flat))
+        if len(flat) == 1:  # one window: its vertices, in order, are the union
+            union, positions = flat[0], [np.arange(len(flat[0]))]
+        else:
+            union = np.unique(np.concatenate(flat))
+            positions = [np.searchsorted(union, f) for f in flat]
         start = state.displacement.ravel()[union]
-        positions = [np.searchsorted(union, f) for f in flat]
         # ... and they combine by their maximum, so collider order never matters.
         raw = start.copy()
         moving = np.zeros(len(union), dtype=bool)
         for pos, p in zip(positions, proposals):
-            np.maximum.at(raw, pos, p.heights.ravel())
+            # (a window's positions are distinct: a plain maximum, not the 10x slower np.maximum.at)
+            raw[pos] = np.maximum(raw[pos], p.heights.ravel())
             moving[pos[p.changes.ravel()]] = True
         carved_pos = np.concatenate([
             pos[vertices_of_faces(state.opacity[0, w[0]:w[1] - 1, w[2]:w[3] - 1] == 0).ravel()]
