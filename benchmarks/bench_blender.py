@@ -7,8 +7,20 @@ installs into ``benchmarks/.venv-blender`` the first time. Its canvas is a
 256 x 256-face grid with a Dynamic Paint *Displace* surface in vertex format,
 and its brush a sphere of W1's radius on W1's path. The .blend is saved
 before baking, or the point cache stays empty. Our bake runs the same grid
-and path with 1 layer and with 32, in the same run. Writes
-``benchmarks/results/blender.json``.
+and path with 1 layer and with 32, in the same run.
+
+Compared symmetrically, both ways:
+
+- *in memory*: Blender's point-cache bake (its cache held in memory) against
+  our frame loop (posing, collision, rules and the samples authored into the
+  in-memory Sdf layer), the saves of the partial file and its final move
+  left out;
+- *on disk*: Blender's bake plus the save of the .blend that then holds the
+  cache, against our whole ``bake()`` (reading the input, the layout, every
+  frame, the saves and the final move).
+
+Each side's scene set-up (Blender's grid, modifiers and keys; our input
+stage) is left out of both. Writes ``benchmarks/results/blender.json``.
 """
 
 from __future__ import annotations
@@ -60,11 +72,15 @@ BLENDER_JOB = textwrap.dedent("""
             kp.interpolation = "LINEAR"
     bpy.ops.wm.save_as_mainfile(filepath=blend)
     cache = surface.point_cache
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with bpy.context.temp_override(scene=scene, point_cache=cache, object=canvas, active_object=canvas):
         bpy.ops.ptcache.bake(bake=True)
-    wall = time.perf_counter() - t0
-    print("RESULT " + json.dumps({"wall_s": wall, "frames": frames, "baked": bool(cache.is_baked)}))
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
+    bpy.ops.wm.save_mainfile(filepath=blend)  # the baked cache goes into the .blend
+    save, save_cpu = time.perf_counter() - t0, time.process_time() - c0
+    print("RESULT " + json.dumps({"wall_s": wall, "save_s": save, "cpu_s": cpu, "save_cpu_s": save_cpu,
+                                  "frames": frames, "baked": bool(cache.is_baked)}))
 """)
 
 
@@ -90,12 +106,61 @@ def run_blender(py: Path, frames: int, workdir: Path) -> dict:
     return json.loads(line[7:])
 
 
+#: Our bake, timed around bake(), and its frame loop: from the first frame's posing to the
+#: final save, less the checkpoint saves of the partial file in between (wall and CPU).
+OURS = """
+import json, sys, time, warnings
+warnings.simplefilter("ignore")
+from usd_layered_ground import baker
+from usd_layered_ground.baker import BakeRequest, bake
+from usd_layered_ground.params import ParamSources
+from usd_layered_ground.usdio import writer
+inp, out, layers = sys.argv[1], sys.argv[2], int(sys.argv[3])
+clock = lambda: (time.perf_counter(), time.process_time())
+marks = {"saves": [0.0, 0.0]}
+def saves(f):
+    def g(*a, **k):
+        t0 = clock()
+        try:
+            return f(*a, **k)
+        finally:
+            t1 = clock()
+            marks["saves"] = [marks["saves"][i] + t1[i] - t0[i] for i in (0, 1)]
+    return g
+def mark(name, f):
+    def g(*a, **k):
+        marks.setdefault(name, (clock(), list(marks["saves"])))
+        return f(*a, **k)
+    return g
+writer.Writer._save = saves(writer.Writer._save)
+writer.Writer.finish = mark("finish", writer.Writer.finish)
+baker.Baker._pose_all = mark("first", baker.Baker._pose_all)
+p = ParamSources(above=[("benchmark", {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": layers})])
+t0 = clock()
+report = bake(BakeRequest(inp, out, p, stage_params=False, overwrite=True))
+t1 = clock()
+(f0, s0), (f1, s1) = marks["first"], marks["finish"]
+loop = [f1[i] - f0[i] - (s1[i] - s0[i]) for i in (0, 1)]
+print(json.dumps({"wall_s": t1[0] - t0[0], "cpu_s": t1[1] - t0[1], "loop_s": loop[0], "loop_cpu_s": loop[1],
+                  "saves_s": marks["saves"][0], "frames": len(report.frames)}))
+"""
+
+
+def run_ours(inp: Path, out: Path, layers: int) -> dict:
+    if out.exists():
+        out.unlink()  # replacing an earlier output would time its unlink too
+    res = subprocess.run([sys.executable, "-c", OURS, str(inp), str(out), str(layers)], capture_output=True,
+                         text=True, env=dict(os.environ, PYTHONPATH=str(HERE.parent)))
+    if res.returncode:
+        raise RuntimeError(f"our bake failed: {res.stderr.strip()[-2000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
 def main() -> int:
     frames = int(sys.argv[sys.argv.index("--frames") + 1]) if "--frames" in sys.argv else 240
     repeat = int(sys.argv[sys.argv.index("--repeat") + 1]) if "--repeat" in sys.argv else 3
     py = ensure_bpy()
-    out = {}
-    walls: dict[str, list[float]] = {"blender": [], 1: [], 32: []}
+    runs: dict[str, list[dict]] = {"blender": [], "1": [], "32": []}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         inp = d / "w1.usdc"
@@ -106,22 +171,35 @@ def main() -> int:
             blender = run_blender(py, frames, d)
             if not blender["baked"]:
                 raise RuntimeError("Blender's point cache stayed empty")
-            walls["blender"].append(blender["wall_s"])
+            runs["blender"].append(blender)
             for n in (1, 32):
-                r = workloads.run_child("bake", str(inp), str(d / f"o{n}.usdc"), n)
-                walls[n].append(r["wall_s"])
-    med = {k: statistics.median(v) for k, v in walls.items()}
-    b_ms = 1000 * med["blender"] / frames
-    out = {"blender_ms_per_frame": b_ms, "frames": frames, "repeat": repeat,
-           "wall_s": {str(k): v for k, v in walls.items()}}
-    print(f"Blender Dynamic Paint (256 x 256 faces, vertex displace, {frames} frames): {b_ms:.2f} ms/frame "
-          f"(median of {repeat})")
-    for n in (1, 32):
-        ms = 1000 * med[n] / frames
-        out[f"ours_{n}_layers_ms_per_frame"] = ms
-        out[f"ratio_{n}_layers"] = ms / b_ms
-        print(f"usd_layered_ground, {n:2d} layer(s): {ms:.2f} ms/frame   ours / Blender = {ms / b_ms:.2f}")
-    print(f"target (32 layers): ours / Blender <= 2: {'met' if out['ratio_32_layers'] <= 2 else 'MISSED'}")
+                runs[str(n)].append(run_ours(inp, d / f"o{n}.usdc", n))
+
+    def med(who: str, *keys: str) -> float:  # ms/frame
+        return 1000 * statistics.median(sum(r[k] for k in keys) for r in runs[who]) / frames
+
+    out = {"frames": frames, "repeat": repeat, "runs": runs}
+    ways = {"in_memory": (("wall_s",), ("loop_s",)), "on_disk": (("wall_s", "save_s"), ("wall_s",)),
+            "in_memory_cpu": (("cpu_s",), ("loop_cpu_s",)), "on_disk_cpu": (("cpu_s", "save_cpu_s"), ("cpu_s",))}
+    for way, (theirs, ours) in ways.items():
+        b = med("blender", *theirs)
+        out[f"blender_{way}_ms_per_frame"] = b
+        for n in (1, 32):
+            m = med(str(n), *ours)
+            out.setdefault(f"ours_{n}_layers", {})[f"{way}_ms_per_frame"] = m
+            out[f"ours_{n}_layers"][f"{way}_over_blender"] = m / b
+    print(f"Blender Dynamic Paint (256 x 256 faces, vertex displace, {frames} frames) against ours, "
+          f"medians of {repeat} interleaved rounds, ms/frame (ratio ours / Blender):")
+    print(f"  {'':44} {'Blender':>8} {'1 layer':>15} {'32 layers':>15}")
+    labels = {"in_memory": "in memory: bake / our frame loop", "on_disk": "on disk: bake + save / our bake()",
+              "in_memory_cpu": "in memory, CPU time", "on_disk_cpu": "on disk, CPU time"}
+    for way, label in labels.items():
+        row = [f"{out[f'ours_{n}_layers'][f'{way}_ms_per_frame']:6.2f} ({out[f'ours_{n}_layers'][f'{way}_over_blender']:.2f})"
+               for n in (1, 32)]
+        print(f"  {label:44} {out[f'blender_{way}_ms_per_frame']:8.2f} {row[0]:>15} {row[1]:>15}")
+    for way in labels:
+        r = out["ours_32_layers"][f"{way}_over_blender"]
+        print(f"target (32 layers, {labels[way]}): ours / Blender = {r:.2f} <= 2: {'met' if r <= 2 else 'MISSED'}")
     path = HERE / "results" / "blender.json"
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(out, indent=2))
