@@ -146,6 +146,15 @@ class GroundState:
         slots = np.fromiter((self._slots[(k, r - r0, c - c0)] for k, r, c in keys), dtype=np.int64, count=len(keys))
         return self._store[slots, :fh + 1, :fw + 1]
 
+    def normals_rows(self, keys: list[tuple[int, int, int]]) -> list[np.ndarray]:
+        """((fh + 1) * (fw + 1) * 3,) float32 each — the vertex normals of the ground's
+        tiles ``keys``, all of one size and each with :meth:`has_normal_overrides`,
+        flat: views of the store for whole tiles (read only), copies for the others."""
+        j0, j1, i0, i1 = self.tile_faces(*keys[0][1:])
+        fh, fw, r0, c0 = j1 - j0, i1 - i0, self._r0, self._c0
+        store, slots = self._store, self._slots
+        return [store[slots[(k, r - r0, c - c0)], :fh + 1, :fw + 1].reshape(-1) for k, r, c in keys]
+
     def tile_sizes(self, keys: list[tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray]:
         """(n,) int64 each — faces down and across of each of the ground's tiles ``keys``."""
         _, rr, cc = self._local_keys(keys)

@@ -41,6 +41,8 @@ class RestTiles:
         self.surface = surface  #: samples the tiles outside the state's window (a .rest.RestSurface)
         self._R = R  # ground -> stage rotation (a signed permutation)
         self._identity = bool(np.array_equal(R, np.eye(3)))
+        #: whether stage axes are the ground frame's (a Z-up stage): normals need no turning
+        self.identity = self._identity
         self._shared: dict[bytes, object] = {}  # Vt arrays by content
         self._local: dict[tuple[int, int], np.ndarray] = {}
         self._topology: dict[tuple[int, int], tuple[Vt.IntArray, Vt.IntArray]] = {}

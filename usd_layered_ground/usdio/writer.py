@@ -239,11 +239,13 @@ class Writer(LayerStack):
                 v = self.rest.rest_normals(key[1], key[2])
                 out[key] = (v, 12 * len(v))
         for group in self._by_size(own).values():
-            batch = self.state.normals_tiles(group)
+            if self.rest.identity:  # the store's own rows (views of whole tiles), no copy
+                rows = self.state.normals_rows(group)
+            else:
+                rows = self.rest.to_stage(self.state.normals_tiles(group).reshape(-1, 3)).reshape(len(group), -1)
             # one flat float32 row per tile: FromNumpy of a flat array is the faster path
-            flat = self.rest.to_stage(batch.reshape(-1, 3)).reshape(len(group), -1)
-            for n, key in enumerate(group):
-                out[key] = (Vt.Vec3fArray.FromNumpy(flat[n]), 4 * flat.shape[1])
+            for key, row in zip(group, rows):
+                out[key] = (Vt.Vec3fArray.FromNumpy(row), 4 * len(row))
         return out
 
     def checkpoint(self, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
