@@ -84,6 +84,35 @@ def test_a_seam_vertex_dirties_every_tile_that_holds_it():
     assert state.take_dirty() == {}
 
 
+@pytest.mark.parametrize("grid", [GRID, Grid(x0=0.0, y0=0.0, du=1.0, dv=1.0, nu=6, nv=4, layers=3,
+                                               spacing=0.25, tile=2)], ids=["short tiles", "whole tiles"])
+def test_the_writers_batches_are_the_tiles_one_by_one(grid):
+    # The writer takes a frame's tiles in one gather per size: each batch row is
+    # exactly the per-tile accessor's value, short edge tiles included.
+    rng = np.random.default_rng(0)
+    state = _state(grid)
+    state.opacity[...] = rng.choice([0, 128, 255], size=state.opacity.shape).astype(np.uint8)
+    vj, vi = np.nonzero(np.ones((grid.nv + 1, grid.nu + 1), dtype=bool))
+    n = rng.normal(size=(len(vj), 3))
+    state.set_normals_many(np.full(len(vj), 1), vj, vi, n / np.linalg.norm(n, axis=1, keepdims=True))
+    keys = [(k, r, c) for k in range(grid.layers) for r in range(grid.tiles_v) for c in range(grid.tiles_u)]
+    fh, fw = state.tile_sizes(keys)
+    groups: dict = {}
+    for key, size in zip(keys, zip(fh.tolist(), fw.tolist())):
+        groups.setdefault(size, []).append(key)
+        j0, j1, i0, i1 = state.tile_faces(*key[1:])
+        assert size == (j1 - j0, i1 - i0)
+    for group in groups.values():
+        for key, op in zip(group, state.opacity_tiles(group)):
+            assert np.array_equal(op, state.opacity_tile(*key))
+        mine = [key for key in group if key[0] == 1]
+        for key, tile, row in zip(mine, state.normals_tiles(mine), state.normals_rows(mine)):
+            assert np.array_equal(tile, state.normals_tile(*key))
+            assert np.array_equal(row, state.normals_tile(*key).reshape(-1))
+    with pytest.raises(IndexError):
+        state.opacity_tiles([(0, grid.tiles_v, 0)])
+
+
 def _carved_column():
     state = _state()
     cf = ColliderFrame(_posed(), np.zeros(3))
