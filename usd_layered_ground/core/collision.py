@@ -62,7 +62,9 @@ class Posed:
     def to_local_points(self, p: np.ndarray) -> np.ndarray:
         """Ground-frame points (N, 3) float64 into the local frame, float64."""
         m = self.to_local
-        return p @ m[:3, :3].T + m[:3, 3]
+        out = p @ m[:3, :3].T
+        out += m[:3, 3]  # in place: the same sums as "+", without a second (N, 3) array
+        return out
 
     def normals_to_ground(self, n: np.ndarray) -> np.ndarray:
         """Local-frame normals (N, 3) into unit ground-frame normals."""
