@@ -55,6 +55,7 @@ class GroundState:
         # tile col) and kind, so a frame's tiles are marked in one scatter each.
         self._dirty = {kind: np.zeros((grid.layers, grid.tiles_v, grid.tiles_u), dtype=bool)
                        for kind in (OPACITY, NORMALS, POINTS)}
+        self._marked: list[np.ndarray] = []  # the flat keys flagged since take_dirty: what it reads and clears
 
     # -- carving ---------------------------------------------------------
     def carve_stack(self, k0: int, window: tuple[int, int, int, int], masks: np.ndarray) -> int:
@@ -86,7 +87,8 @@ class GroundState:
             view[diff] = np.asarray(values)[diff]
             jj, ii = np.nonzero(diff)
             t = self.grid.tile
-            self._dirty[OPACITY][layer, (jj + j0) // t, (ii + i0) // t] = True
+            g = self.grid
+            self._mark((layer * g.tiles_v + (jj + j0) // t) * g.tiles_u + (ii + i0) // t, OPACITY)
         return diff
 
     def set_cells(self, kk: np.ndarray, jj: np.ndarray, ii: np.ndarray, value: int) -> int:
@@ -105,6 +107,7 @@ class GroundState:
         """Mark tiles dirty with ``what``: ``keys`` (n,) int64, each
         (layer * tiles_v + row) * tiles_u + col."""
         self._dirty[what].reshape(-1)[keys] = True
+        self._marked.append(np.asarray(keys, dtype=np.int64))
 
     # -- normals ---------------------------------------------------------
     def _tile_vertex_range(self, r: int, c: int) -> tuple[int, int, int, int]:
@@ -280,7 +283,7 @@ class GroundState:
                 for c in cols:
                     a0, a1, b0, b1 = self._tile_vertex_range(r, c)
                     if np.any(diff[max(a0 - j0, 0):max(a1 - j0, 0), max(b0 - i0, 0):max(b1 - i0, 0)]):
-                        self._dirty[POINTS][0, r, c] = True
+                        self._mark(np.array([r * self.grid.tiles_u + c]), POINTS)
         return n
 
     def top_heights_tile(self, r: int, c: int) -> np.ndarray:
@@ -291,17 +294,23 @@ class GroundState:
     # -- dirty tiles -----------------------------------------------------
     def take_dirty(self) -> dict[tuple[int, int, int], set[str]]:
         """Tiles changed since the last call, as the ground's (layer, row, column), with what changed in each."""
+        out: dict[tuple[int, int, int], set[str]] = {}
+        if not self._marked:
+            return out
         r0, c0 = self._r0, self._c0
         flags = self._dirty
         kinds = tuple(flags)
-        changed = flags[OPACITY] | flags[NORMALS] | flags[POINTS]
-        at = np.flatnonzero(changed)
-        out: dict[tuple[int, int, int], set[str]] = {}
-        if len(at):
-            kk, rr, cc = np.unravel_index(at, changed.shape)
-            which = zip(*(flags[kind].reshape(-1)[at].tolist() for kind in kinds))
-            for k, r, c, marks in zip(kk.tolist(), (rr + r0).tolist(), (cc + c0).tolist(), which):
-                out[(k, r, c)] = {kind for kind, m in zip(kinds, marks) if m}
-            for f in flags.values():
-                f.fill(False)
+        g = self.grid
+        marked = sum(len(m) for m in self._marked)
+        if 8 * marked > flags[OPACITY].size:  # a small grid: a pass over its flags is cheaper
+            at = np.flatnonzero(flags[OPACITY] | flags[NORMALS] | flags[POINTS])
+        else:  # a large one: only the tiles flagged since the last call, so the cost follows the change
+            at = np.unique(np.concatenate(self._marked))
+        self._marked.clear()
+        kk, rr, cc = np.unravel_index(at, (g.layers, g.tiles_v, g.tiles_u))
+        which = zip(*(flags[kind].reshape(-1)[at].tolist() for kind in kinds))
+        for k, r, c, marks in zip(kk.tolist(), (rr + r0).tolist(), (cc + c0).tolist(), which):
+            out[(k, r, c)] = {kind for kind, m in zip(kinds, marks) if m}
+        for f in flags.values():
+            f.reshape(-1)[at] = False
         return out
