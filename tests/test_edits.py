@@ -222,6 +222,13 @@ def test_edits_that_do_not_fit_the_contract_are_refused_before_anything_is_writt
 def test_edits_need_the_bake_of_this_shot(baked, tmp_path, capsys):
     shot, out = _fresh(baked, tmp_path)
     edits = tmp_path / "edits.usda"
+    other = tmp_path / "other.usdc"  # a layer of edits made over another bake
+    shutil.copy(out, other)
+    _corner_edit(edits, other, F)
+    for cmd in (["bake", str(shot), str(out), *GRID, "--edits", str(edits)], ["edits", str(out), str(edits)]):
+        assert main(cmd) == 2
+        assert "sublayers @other.usdc@, not the bake" in capsys.readouterr().err
+    assert out.read_bytes() == (baked / "orig.usdc").read_bytes()
     _corner_edit(edits, out, F)
     assert main(["bake", str(shot), str(tmp_path / "none.usdc"), *GRID, "--edits", str(edits)]) == 2
     assert "does not exist" in capsys.readouterr().err
@@ -230,6 +237,12 @@ def test_edits_need_the_bake_of_this_shot(baked, tmp_path, capsys):
     assert "is not this bake" in capsys.readouterr().err
     assert main(["bake", str(shot), str(out), *GRID, "--preset", "sand", "--edits", str(edits)]) == 2
     assert "it was baked with" in capsys.readouterr().err  # a mud bake, re-baked as sand
+    moved = tmp_path / "moved"  # a copy of the bake away from its input
+    moved.mkdir()
+    shutil.copy(out, moved / "out.usdc")
+    _corner_edit(moved / "edits.usda", moved / "out.usdc", F)
+    assert main(["bake", str(shot), str(moved / "out.usdc"), *GRID, "--edits", str(moved / "edits.usda")]) == 2
+    assert "its sublayer @shot.usda@ does not resolve from its folder" in capsys.readouterr().err
 
 
 @pytest.fixture(scope="module")
@@ -368,19 +381,51 @@ def test_rim_locks_are_found_again_in_the_normals_and_a_restored_face_loses_its_
     assert {(0, 0, 0), (1, 0, 0)} <= set(state.take_dirty())  # (and the tile across the seam at vi = 8)
 
 
-def test_a_stopped_rebake_leaves_out_as_it_was_and_no_partial_file(baked, tmp_path):
+@pytest.mark.parametrize("preset", ["mud", "sand"])
+def test_a_stopped_rebake_leaves_out_as_it_was_and_run_again_continues_it(baked, sand, tmp_path, preset):
+    """Stopped, a re-bake leaves OUT as it was and its partial file at its last checkpoint;
+    the same re-bake run again continues it, to the re-bake that was never stopped (for sand,
+    whose frames before the edit are computed again, too). A partial re-bake of other edits
+    is discarded with a warning, and the re-bake starts again from OUT."""
     from usd_layered_ground import api
     from usd_layered_ground.baker import Baker
     from usd_layered_ground.errors import Interrupted
 
-    shot, out = _fresh(baked, tmp_path)
+    shutil.copy(baked / "shot.usda", tmp_path / "shot.usda")
+    orig = baked / "orig.usdc" if preset == "mud" else sand
+    shot, out, whole = tmp_path / "shot.usda", tmp_path / "out.usdc", tmp_path / "whole.usdc"
+    kw = dict(cell=0.05, layers=4, tile=8, preset=preset)
+
+    def never_stopped(faces):
+        shutil.copy(orig, whole)
+        _corner_edit(tmp_path / "whole_edits.usda", whole, F, faces)
+        lg.bake(shot, whole, edits=tmp_path / "whole_edits.usda", **kw)
+
+    def stopped():
+        shutil.copy(orig, out)
+        baker = Baker(api.request(shot, out, edits=edits, **kw))
+        with pytest.raises(Interrupted, match="is as it was; its partial re-bake .* run the same re-bake again"):
+            baker.run(lambda done, total, t: baker.request_stop() if t >= F + 3 else None)
+
     edits = tmp_path / "edits.usda"
     _corner_edit(edits, out, F)
+    never_stopped((0, 1, 8, 9))
+    stopped()
     held = out.read_bytes()
-    baker = Baker(api.request(shot, out, edits=edits, cell=0.05, layers=4, tile=8))
-    with pytest.raises(Interrupted, match="is as it was"):
-        baker.run(lambda done, total, t: baker.request_stop() if t >= F + 3 else None)
-    assert out.read_bytes() == held and not list(tmp_path.glob("*.partial.*"))
+    partial = tmp_path / "out.partial.usdc"
+    assert partial.exists() and held == orig.read_bytes()
+    report = lg.bake(shot, out, edits=edits, **kw)
+    assert report.resumed_at == F + 3 and not partial.exists()
+    assert main(["diff", str(whole), str(out), "--rtol", "0", "--atol", "0"]) == 0
+    # stopped again, then run with other edits: the partial is of the old edits, and goes
+    stopped()
+    edits.unlink()
+    _corner_edit(edits, out, F, faces=(0, 9))
+    with pytest.warns(UserWarning, match="discarding the partial re-bake"):
+        report = lg.bake(shot, out, edits=edits, **kw)
+    assert report.resumed_at == F
+    never_stopped((0, 9))
+    assert main(["diff", str(whole), str(out), "--rtol", "0", "--atol", "0"]) == 0
 
 
 @pytest.mark.parametrize("which", ["rest-key", "held-key"])

@@ -82,7 +82,8 @@ def add_parser(sub) -> None:
     b.add_argument("--preset", metavar="NAME", help=f"material preset: {', '.join(preset_names())} "
                                                     f"(default mud, the thesis's values)")
     b.add_argument("--params", metavar="FILE.toml", help="parameter file; keys as in the table below")
-    flags = {"layers": ("N", int), "spacing": ("S", str), "cell": ("SIZE", str), "tile": ("N", int)}
+    flags = {"layers": ("N", int), "spacing": ("S", str), "cell": ("SIZE", str), "tile": ("N", int),
+             "refine": ("F", int)}
     for name, (metavar, typ) in flags.items():
         spec = next(s for s in SPECS if s.name == name)
         b.add_argument(f"--{name}", metavar=metavar, type=typ, help=spec.doc)
@@ -170,7 +171,8 @@ def run(a: argparse.Namespace) -> int:
     below = []
     if a.params:
         below.append((f"parameter file @{a.params}@", load_params_file(a.params)))
-    flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile", "holes", "uvs")}
+    flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile", "holes", "uvs",
+                                             "refine")}
     above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
     if a.report:
         check_report_path(a.report, input=a.input, output=a.output)
@@ -259,12 +261,15 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     whole = (f"{report.samples_written} samples, volume displaced {report.displaced_volume:.4g} "
              f"{volume}")
     if report.edits is not None:  # a re-bake: what it kept, and what it baked again
-        kept = report.resumed_at - (1 if report.edits.frames else 0)
         first = min(report.edits.frames) if report.edits.frames else None
+        kept = frames.index(first) if first is not None else len(frames)
+        again = report.resumed_at > kept + 1  # it continued a stopped run of this re-bake
         what = (f"re-baked with the edits of @{report.edits.path}@ at "
                 f"{_frames(len(report.edits.frames))}, {_frames(kept)} kept from OUT, the edited frame "
-                f"{first:g} written and {_frames(n)} after it baked again, {carved} in them; "
-                f"in all the bake, {whole}") if report.edits.frames else \
+                f"{first:g} written and "
+                + (f"the stopped re-bake continued after frame {frames[report.resumed_at - 1]:g}, "
+                   f"{_frames(n)} this run" if again else f"{_frames(n)} after it baked again")
+                + f", {carved} in them; in all the bake, {whole}") if report.edits.frames else \
             f"the edits layer @{report.edits.path}@ changes nothing: OUT is as it was"
     elif report.resumed_at:  # what this run baked, and what the whole bake holds
         what = (f"resumed at frame {frames[report.resumed_at]:g}, {_frames(n)} this run, {carved} in "

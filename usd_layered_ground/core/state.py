@@ -21,6 +21,8 @@ from .grid import Grid, rest_normals
 OPAQUE = 255  #: opacity is stored as uint8; the output is value / 255
 
 OPACITY, NORMALS, POINTS = "opacity", "normals", "points"
+#: a top-layer tile refined at this frame (core.refine): its topology and UVs change
+REFINED = "refined"
 
 
 class GroundState:
@@ -54,8 +56,10 @@ class GroundState:
         # What changed since the writer last took it: one flag per (layer, tile row,
         # tile col) and kind, so a frame's tiles are marked in one scatter each.
         self._dirty = {kind: np.zeros((grid.layers, grid.tiles_v, grid.tiles_u), dtype=bool)
-                       for kind in (OPACITY, NORMALS, POINTS)}
+                       for kind in (OPACITY, NORMALS, POINTS, REFINED)}
         self._marked: list[np.ndarray] = []  # the flat keys flagged since take_dirty: what it reads and clears
+        #: the fine top layer (parameter refine > 1: a core.refine.FineTop), else None
+        self.fine = None
 
     # -- carving ---------------------------------------------------------
     def carve_stack(self, k0: int, window: tuple[int, int, int, int], masks: np.ndarray) -> int:
@@ -291,7 +295,23 @@ class GroundState:
         j0, j1, i0, i1 = self._tile_vertex_range(*self._local(r, c))
         return self.rest[j0:j1, i0:i1] + self.displacement[j0:j1, i0:i1]
 
+    def refined(self, r: int, c: int) -> bool:
+        """Whether the ground's top-layer tile (r, c) is written refined (:mod:`.refine`)."""
+        return self.fine is not None and self._local(r, c) in self.fine.refined
+
     # -- dirty tiles -----------------------------------------------------
+    def mark_dirty(self, key: tuple[int, int, int], kinds) -> None:
+        """Mark this state's (layer, row, column) tile changed in ``kinds`` (:mod:`.refine`)."""
+        k, r, c = key
+        flat = np.array([(k * self.grid.tiles_v + r) * self.grid.tiles_u + c], dtype=np.int64)
+        for kind in kinds:
+            self._mark(flat, kind)
+
+    def dirty_tiles(self, layer: int, kind: str) -> set[tuple[int, int]]:
+        """This state's (row, column) of the tiles of ``layer`` changed in ``kind`` since the last take."""
+        rr, cc = np.nonzero(self._dirty[kind][layer])
+        return set(zip(rr.tolist(), cc.tolist()))
+
     def take_dirty(self) -> dict[tuple[int, int, int], set[str]]:
         """Tiles changed since the last call, as the ground's (layer, row, column), with what changed in each."""
         out: dict[tuple[int, int, int], set[str]] = {}
@@ -303,7 +323,7 @@ class GroundState:
         g = self.grid
         marked = sum(len(m) for m in self._marked)
         if 8 * marked > flags[OPACITY].size:  # a small grid: a pass over its flags is cheaper
-            at = np.flatnonzero(flags[OPACITY] | flags[NORMALS] | flags[POINTS])
+            at = np.flatnonzero(np.logical_or.reduce([flags[kind] for kind in kinds]))
         else:  # a large one: only the tiles flagged since the last call, so the cost follows the change
             at = np.unique(np.concatenate(self._marked))
         self._marked.clear()

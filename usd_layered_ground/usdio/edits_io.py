@@ -23,6 +23,7 @@ import numpy as np
 from pxr import Sdf
 
 from ..core.edits import FrameEdits, quantize
+from ..core.refined_mesh import is_refined_count
 from ..errors import EditsError
 from . import contract as C
 from . import tokens
@@ -62,6 +63,7 @@ def read_edits(path: str | os.PathLike, bake: C.Bake, frames: list[float]) -> Ed
     """The edits of the layer at ``path`` over ``bake``, whose baked frames are ``frames``."""
     path = os.fspath(path)
     layer = open_layer(path, error=EditsError, prefix=f"cannot open the edits layer @{path}@")
+    _check_over(layer, path, bake.path)
     out = EditSet(path)
     reader = _Reader(layer, path, bake, set(frames), out)
     ground = layer.GetPrimAtPath(C.GROUND_PATH)
@@ -73,6 +75,22 @@ def read_edits(path: str | os.PathLike, bake: C.Bake, frames: list[float]) -> Ed
     out.frames = {t: fe for t, fe in sorted(out.frames.items()) if fe.opacity or fe.heights}
     out.entries.sort(key=lambda e: (e.frame, e.path))
     return out
+
+
+def _check_over(layer: Sdf.Layer, path: str, bake_path: str) -> None:
+    """EditsError when the edits layer sublayers files, none of them the bake: it was made
+    over another bake (a layer of overs with no sublayer, stronger in the shot, is fine)."""
+    subs = list(layer.subLayerPaths)
+    if not subs:
+        return
+    here = os.path.dirname(os.path.abspath(path))
+    mine = os.path.abspath(bake_path)
+    resolved = [os.path.abspath(os.path.join(here, s)) for s in subs]
+    if any(os.path.exists(r) and os.path.exists(mine) and os.path.samefile(r, mine) for r in resolved):
+        return
+    names = ", ".join(f"@{s}@" for s in subs)
+    raise EditsError(f"edits layer @{path}@ sublayers {names}, not the bake @{bake_path}@ it would "
+                     f"re-bake: it was made over another bake; nothing was written")
 
 
 class _Reader:
@@ -127,10 +145,24 @@ class _Reader:
                 raise self.fail(where, f"has a sample at time {t:g}, which is no baked frame "
                                        f"({lo:g} to {hi:g})")
             value = self.layer.QueryTimeSample(attr.path, t)
+            if k == 0 and self.refined(where, r, c, name, t, value, fh, fw):
+                continue
             if name == tokens.OPACITY:
                 self.opacity(where, k, r, c, t, value, fh, fw)
             else:
                 self.points(where, r, c, t, value, fh, fw)
+
+    def refined(self, where, r, c, name, t, value, fh, fw) -> bool:
+        """Whether a sample of a top-layer tile has a refined tile's length (contract v6) and
+        equals the bake's (a DCC writing every value back: no edit); any other is refused."""
+        n = len(value) if value is not None else 0
+        if not is_refined_count(n, fh, fw, faces=name == tokens.OPACITY):
+            return False
+        theirs = self.bake.tile_value(0, r, c, name, t)
+        if theirs is not None and np.array_equal(np.asarray(theirs), np.asarray(value)):
+            return True
+        raise self.fail(where, f"edits a refined tile at frame {t:g} (refine > 1: its fine top layer is "
+                               f"no state a re-bake continues); edit a bake made with --refine 1")
 
     def opacity(self, where, k, r, c, t, value, fh, fw) -> None:
         a = np.asarray(value, dtype=np.float64).ravel() if value is not None else np.zeros(0)
@@ -327,3 +359,13 @@ def keep_gaps(layer: Sdf.Layer, gaps: dict, t: float) -> int:
             added += 1
             f += 1
     return added
+
+
+def gaps_before(output: str, t: float, first: float) -> dict:
+    """The gaps :func:`trim_after` finds in the bake ``output`` before ``t`` (what
+    :func:`keep_gaps` needs), read from a copy in memory: ``output`` is not changed."""
+    from .stage_files import open_layer
+
+    gaps: dict = {}
+    trim_after(open_layer(output), t, gaps, first=first)
+    return gaps

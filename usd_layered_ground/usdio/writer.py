@@ -1,4 +1,4 @@
-"""Writing the layer stack's samples: the USD output contract v5 (see README).
+"""Writing the layer stack's samples: the USD output contract v6 (see README).
 
 The output layer sublayers the input by a relative path. Under
 ``/LayeredGround``, the class ``Rest`` holds every tile's rest state once,
@@ -35,17 +35,19 @@ import numpy as np
 from pxr import Sdf, Tf, Vt
 
 from ..core.grid import column_bounds, faces_present
-from ..core.state import NORMALS, OPACITY, POINTS
+from ..core.refined_mesh import coarse_of
+from ..core.state import NORMALS, OPACITY, POINTS, REFINED
 from ..errors import ResumeError, WriteError, tf_reason
 from . import partial as partial_io
 from . import contract as C
 from . import tokens
 from .layout import LayerStack
+from .refined_io import refined_values
+from .tile_values import hole_values, normals_values
 
-#: displayOpacity of a stored uint8 opacity: value / 255, divided in float32 (a
-#: float32 division is correctly rounded: the same bits as a table of the 256
-#: quotients, and 5x faster than gathering from one).
-_OPACITY_SCALE = np.float32(255)
+#: displayOpacity of each stored uint8 opacity, value / 255 in float32, for a refined
+#: tile's values (:func:`.refined_io.refined_values`; the others: :mod:`.tile_values`)
+_OPACITY_LUT = np.arange(256, dtype=np.float32) / np.float32(255)
 
 #: Bytes per element of the arrays the writer authors, for the save budget.
 _ITEM_BYTES = {Vt.FloatArray: 4, Vt.IntArray: 4, Vt.Vec3fArray: 12, Vt.Vec2fArray: 8}
@@ -87,6 +89,9 @@ class Writer(LayerStack):
 
     def kind_attrs(self, kind: str) -> tuple:
         """The (key, attribute, type) a state kind writes in this bake's hole form."""
+        if kind == REFINED:  # a refined top-layer tile's mesh (contract v6)
+            return self._HOLE_ATTRS["topology"] + (
+                (("st", tokens.ST, Sdf.ValueTypeNames.TexCoord2fArray),) if self.rest.uvs else ())
         if kind != OPACITY:
             return self._KIND_ATTRS[kind]
         if self.holes == "both":
@@ -107,7 +112,7 @@ class Writer(LayerStack):
                 spec = (Sdf.PrimSpec(self._layer_specs[k], C.tile_name(r, c), Sdf.SpecifierOver)
                         if where == C.tile_path(k, r, c) else Sdf.CreatePrimInLayer(self.layer, where))
             paths[where] = spec
-        if prop == tokens.COUNTS:
+        if prop == tokens.COUNTS and self.holes != "opacity":
             # (a re-bake may have given it the rest value already, to override an earlier bake)
             a = spec.attributes.get(tokens.OPACITY) or \
                 Sdf.AttributeSpec(spec, tokens.OPACITY, Sdf.ValueTypeNames.FloatArray)
@@ -153,14 +158,21 @@ class Writer(LayerStack):
     def write_frame(self, t: float, dirty: dict[tuple[int, int, int], set[str]]) -> None:
         """Author samples at time t for the tiles that changed (see :meth:`_start_kind`).
 
-        The values are made per kind for every tile at once (:meth:`_hole_values`,
-        :meth:`_normals_values`), then authored tile by tile in one change block.
+        The values are made per kind for every tile at once (:mod:`.tile_values`),
+        then authored tile by tile in one change block.
         """
         items = sorted(dirty.items())
-        holes = self._hole_values([key for key, what in items if OPACITY in what])
-        normals = self._normals_values([key for key, what in items if NORMALS in what])
+        # a refined top-layer tile (contract v6) is written on its own (:meth:`_write_refined`)
+        refined = {key for key, _ in items if key[0] == 0 and self.state.refined(key[1], key[2])}
+        holes = hole_values(self.state, self.rest, self.holes,
+                            [key for key, what in items if OPACITY in what and key not in refined])
+        normals = normals_values(self.state, self.rest,
+                                 [key for key, what in items if NORMALS in what and key not in refined])
         with Sdf.ChangeBlock():
             for key, what in items:
+                if key in refined:
+                    self._write_refined(key, what, t)
+                    continue
                 if OPACITY in what:
                     attrs = self._start_kind(key, OPACITY, t)
                     for name, (value, nbytes) in holes[key].items():
@@ -176,80 +188,18 @@ class Writer(LayerStack):
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
                     self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))), t)
 
-    def _by_size(self, keys: list[tuple[int, int, int]]) -> dict[tuple[int, int], list[tuple[int, int, int]]]:
-        """Tiles grouped by their size in faces: each group is one batch."""
-        if not keys:
-            return {}
-        g, t = self.state.grid, self.grid.tile
-        if g.nv % t == 0 and g.nu % t == 0:  # every tile whole
-            return {(t, t): keys}
-        fh, fw = self.state.tile_sizes(keys)
-        groups: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
-        for key, size in zip(keys, zip(fh.tolist(), fw.tolist())):
-            groups.setdefault(size, []).append(key)
-        return groups
-
-    def _hole_values(self, keys: list[tuple[int, int, int]]) -> dict[tuple[int, int, int], dict]:
-        """{tile: {attribute key: (value, bytes)}} — what the hole form writes of each
-        tile's opacity, made for all ``keys`` at once."""
-        out: dict[tuple[int, int, int], dict] = {}
-        for (fh, fw), group in self._by_size(keys).items():
-            ops = self.state.opacity_tiles(group).reshape(len(group), -1)
-            whole = ops.min(axis=1) == 255
-            faces = fh * fw
-            if self.holes != "topology":
-                lut = ops.astype(np.float32) / _OPACITY_SCALE
-                # (np.nonzero of the flat array: 8x faster than of the 2-d one)
-                carved = np.flatnonzero(ops.ravel() == 0)
-                face = (carved % faces).astype(np.int32)
-                ends = np.searchsorted(carved, faces * np.arange(len(group) + 1))
-            if self.holes != "opacity":
-                counts0, indices0 = self.rest.topo(fh, fw)
-                quads = self.rest.quads(fh, fw)
-            for n, key in enumerate(group):
-                got = out[key] = {}
-                if self.holes != "topology":
-                    if whole[n]:
-                        opacity, holes = self.rest.opaque(faces)
-                    else:
-                        opacity = Vt.FloatArray.FromNumpy(lut[n])
-                        holes = Vt.IntArray.FromNumpy(face[ends[n]:ends[n + 1]])
-                    got[OPACITY] = (opacity, 4 * faces)
-                    got["holes"] = (holes, 4 * len(holes))
-                if self.holes != "opacity":
-                    # a carved face (opacity 0) is left out; every face kept is opaque
-                    counts, indices = counts0, indices0
-                    if not whole[n]:
-                        kept = quads[ops[n] > 0]
-                        counts = Vt.IntArray.FromNumpy(np.full(len(kept), 4, np.int32))
-                        indices = Vt.IntArray.FromNumpy(kept.ravel())
-                    got["counts"] = (counts, 4 * len(counts))
-                    got["indices"] = (indices, 4 * len(indices))
-        return out
-
-    def _normals_values(self, keys: list[tuple[int, int, int]]) -> dict[tuple[int, int, int], tuple]:
-        """{tile: (normals in stage axes, bytes)}, made for all ``keys`` at once; rest
-        normals are shared by every layer."""
-        out: dict[tuple[int, int, int], tuple] = {}
-        own = []
-        for key in keys:
-            if self.state.has_normal_overrides(*key):
-                own.append(key)
-            else:
-                v = self.rest.rest_normals(key[1], key[2])
-                out[key] = (v, 12 * len(v))
-        for group in self._by_size(own).values():
-            if self.rest.identity:  # the store's own rows (views of whole tiles), no copy
-                rows = self.state.normals_rows(group)
-            else:
-                rows = self.rest.to_stage(self.state.normals_tiles(group).reshape(-1, 3)).reshape(len(group), -1)
-            # one flat float32 row per tile: FromNumpy of a flat array is the faster path
-            for key, row in zip(group, rows):
-                out[key] = (Vt.Vec3fArray.FromNumpy(row), 4 * len(row))
-        return out
+    def _write_refined(self, key: tuple[int, int, int], what: set[str], t: float) -> None:
+        """A refined top-layer tile's samples (:mod:`.refined_io`): its mesh once, when it
+        refines, then what changed, every array of the refined length."""
+        values = refined_values(self.state, self.rest, key[1], key[2], what, _OPACITY_LUT)
+        for kind in (REFINED, OPACITY, NORMALS, POINTS):
+            if kind in what:
+                attrs = self._start_kind(key, kind, t)
+                for name, _, _ in self.kind_attrs(kind):
+                    self._set(attrs[name], values[name], t)
 
     def checkpoint(self, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
-                   locked: dict[tuple[int, int], np.ndarray]) -> None:
+                   locked: dict[tuple[int, int], np.ndarray], more: dict | None = None) -> None:
         """Save what is authored so far, with the resume record of the frames it holds.
 
         Crate saves append, so RAM stays bounded; a text partial is rewritten whole.
@@ -260,7 +210,7 @@ class Writer(LayerStack):
         locked : {(row, col): (fh + 1, fw + 1) bool} — top-layer tiles whose
             rim-locked vertices changed since the last checkpoint
         """
-        partial_io.write_record(self.layer, record, displacement=displacement, locked=locked)
+        partial_io.write_record(self.layer, record, displacement=displacement, locked=locked, more=more)
         self._save()
 
     def _save(self) -> None:
@@ -340,8 +290,8 @@ class Writer(LayerStack):
                 key = (k, r, c)
                 paths = self._attrs[key] = {}
                 values = {}
-                for kind in (OPACITY, NORMALS, POINTS):
-                    if kind == POINTS and k:
+                for kind in (OPACITY, NORMALS, POINTS, REFINED):
+                    if kind in (POINTS, REFINED) and k or kind == REFINED and self.holes != "opacity":
                         continue
                     attrs = self.kind_attrs(kind)
                     first = tokens.INDICES if kind == OPACITY and self.holes == "topology" else attrs[0][1]
@@ -361,6 +311,11 @@ class Writer(LayerStack):
                     self._last[kind][key] = times[-1]
                     values[kind] = np.asarray(layer.QueryTimeSample(main, times[-1]))
                 opacity = normals = points = None
+                if REFINED in values:  # a refined tile (contract v6): its opacity on the carving grid;
+                    # its carving grid's normals and heights are in the resume record (.refined_io)
+                    idx = layer.QueryTimeSample(paths["indices"], self._last[REFINED][key])
+                    values = {OPACITY: coarse_of(values[OPACITY], j1 - j0, i1 - i0, faces=True, indices=idx)} \
+                        if OPACITY in values else {}
                 if OPACITY in values and self.holes == "topology":
                     opacity = np.where(faces_present(values[OPACITY], j1 - j0, i1 - i0), 255, 0).astype(np.uint8)
                 elif OPACITY in values:
