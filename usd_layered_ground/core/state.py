@@ -14,8 +14,6 @@ use (``*_tile``, :meth:`take_dirty`) name tiles by the ground's (row, column).
 
 from __future__ import annotations
 
-from collections import defaultdict
-
 import numpy as np
 
 from .grid import Grid, rest_normals
@@ -50,8 +48,16 @@ class GroundState:
         # padded (tile + 1, tile + 1, 3) slot each in one store, found by
         # (layer, tile row, tile col), so one frame's changes scatter at once.
         self._slots: dict[tuple[int, int, int], int] = {}
+        # The same, as a table over every (layer, tile row, tile col), -1 where there
+        # is none: one gather finds the slots of a frame's vertices (int32: 4 bytes a
+        # tile and layer, 1/256 of the tile's opacity).
+        self._slot_of = np.full((grid.layers, grid.tiles_v, grid.tiles_u), -1, dtype=np.int32)
         self._store = np.empty((0, grid.tile + 1, grid.tile + 1, 3), dtype=np.float32)
-        self._dirty: dict[tuple[int, int, int], set[str]] = defaultdict(set)
+        # What changed since the writer last took it: one flag per (layer, tile row,
+        # tile col) and kind, so a frame's tiles are marked in one scatter each.
+        self._dirty = {kind: np.zeros((grid.layers, grid.tiles_v, grid.tiles_u), dtype=bool)
+                       for kind in (OPACITY, NORMALS, POINTS, REFINED)}
+        self._marked: list[np.ndarray] = []  # the flat keys flagged since take_dirty: what it reads and clears
         #: the fine top layer (parameter refine > 1: a core.refine.FineTop), else None
         self.fine = None
 
@@ -69,13 +75,9 @@ class GroundState:
         n = int(np.count_nonzero(new))
         if n:
             view[new] = 0
-            kk, jj, ii = np.nonzero(new)
+            kk, jj, ii = np.unravel_index(np.flatnonzero(new), new.shape)  # 3x faster than np.nonzero in 3-d
             g, t = self.grid, self.grid.tile
-            keys = np.unique(((kk + k0) * g.tiles_v + (jj + j0) // t) * g.tiles_u + (ii + i0) // t)
-            for key in keys.tolist():
-                kr, c = divmod(key, g.tiles_u)
-                k, r = divmod(kr, g.tiles_v)
-                self._dirty[(k, r, c)].add(OPACITY)
+            self._mark(((kk + k0) * g.tiles_v + (jj + j0) // t) * g.tiles_u + (ii + i0) // t, OPACITY)
         return n
 
     def set_opacity(self, layer: int, window: tuple[int, int, int, int], values: np.ndarray) -> np.ndarray:
@@ -89,8 +91,8 @@ class GroundState:
             view[diff] = np.asarray(values)[diff]
             jj, ii = np.nonzero(diff)
             t = self.grid.tile
-            for r, c in {(int(a), int(b)) for a, b in zip((jj + j0) // t, (ii + i0) // t)}:
-                self._dirty[(layer, r, c)].add(OPACITY)
+            g = self.grid
+            self._mark((layer * g.tiles_v + (jj + j0) // t) * g.tiles_u + (ii + i0) // t, OPACITY)
         return diff
 
     def set_cells(self, kk: np.ndarray, jj: np.ndarray, ii: np.ndarray, value: int) -> int:
@@ -102,11 +104,14 @@ class GroundState:
         if len(kk):
             self.opacity[kk, jj, ii] = value
             g, t = self.grid, self.grid.tile
-            for key in np.unique((kk * g.tiles_v + jj // t) * g.tiles_u + ii // t).tolist():
-                kr, c = divmod(key, g.tiles_u)
-                k, r = divmod(kr, g.tiles_v)
-                self._dirty[(k, r, c)].add(OPACITY)
+            self._mark((kk * g.tiles_v + jj // t) * g.tiles_u + ii // t, OPACITY)
         return int(len(kk))
+
+    def _mark(self, keys: np.ndarray, what: str) -> None:
+        """Mark tiles dirty with ``what``: ``keys`` (n,) int64, each
+        (layer * tiles_v + row) * tiles_u + col."""
+        self._dirty[what].reshape(-1)[keys] = True
+        self._marked.append(np.asarray(keys, dtype=np.int64))
 
     # -- normals ---------------------------------------------------------
     def _tile_vertex_range(self, r: int, c: int) -> tuple[int, int, int, int]:
@@ -128,6 +133,50 @@ class GroundState:
         """(fh, fw) uint8 — the opacity of the ground's tile (r, c) of one layer (a view)."""
         j0, j1, i0, i1 = self.tile_faces(r, c)
         return self.opacity[layer, j0:j1, i0:i1]
+
+    def opacity_tiles(self, keys: list[tuple[int, int, int]]) -> np.ndarray:
+        """(n, fh, fw) uint8 — the opacity of the ground's tiles ``keys`` (layer, row,
+        column), all of one size (:meth:`tile_sizes`), in one gather (a copy): the
+        writer's batch."""
+        kk, rr, cc = self._local_keys(keys)
+        g, t = self.grid, self.grid.tile
+        if g.nv % t == 0 and g.nu % t == 0:  # whole tiles: one gather from a tiled view
+            return self.opacity.reshape(g.layers, g.tiles_v, t, g.tiles_u, t)[kk, rr, :, cc, :]
+        return np.stack([self.opacity[k, r * t:(r + 1) * t, c * t:(c + 1) * t]
+                         for k, r, c in zip(kk.tolist(), rr.tolist(), cc.tolist())])
+
+    def normals_tiles(self, keys: list[tuple[int, int, int]]) -> np.ndarray:
+        """(n, fh + 1, fw + 1, 3) float32 — vertex normals of the ground's tiles ``keys``,
+        all of one size and each with :meth:`has_normal_overrides`, in one gather (a copy)."""
+        j0, j1, i0, i1 = self.tile_faces(*keys[0][1:])
+        fh, fw, r0, c0 = j1 - j0, i1 - i0, self._r0, self._c0
+        slots = np.fromiter((self._slots[(k, r - r0, c - c0)] for k, r, c in keys), dtype=np.int64, count=len(keys))
+        return self._store[slots, :fh + 1, :fw + 1]
+
+    def normals_rows(self, keys: list[tuple[int, int, int]]) -> list[np.ndarray]:
+        """((fh + 1) * (fw + 1) * 3,) float32 each — the vertex normals of the ground's
+        tiles ``keys``, all of one size and each with :meth:`has_normal_overrides`,
+        flat: views of the store for whole tiles (read only), copies for the others."""
+        j0, j1, i0, i1 = self.tile_faces(*keys[0][1:])
+        fh, fw, r0, c0 = j1 - j0, i1 - i0, self._r0, self._c0
+        store, slots = self._store, self._slots
+        return [store[slots[(k, r - r0, c - c0)], :fh + 1, :fw + 1].reshape(-1) for k, r, c in keys]
+
+    def tile_sizes(self, keys: list[tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) int64 each — faces down and across of each of the ground's tiles ``keys``."""
+        _, rr, cc = self._local_keys(keys)
+        g, t = self.grid, self.grid.tile
+        return np.minimum(g.nv, (rr + 1) * t) - rr * t, np.minimum(g.nu, (cc + 1) * t) - cc * t
+
+    def _local_keys(self, keys: list[tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(n,) int64 each — layers, and tile rows and columns in this state's grid, of the
+        ground's tiles ``keys`` (layer, row, column)."""
+        kk, rr, cc = np.array(keys, dtype=np.int64).reshape(-1, 3).T
+        rr, cc = rr - self._r0, cc - self._c0
+        g = self.grid
+        if len(rr) and (rr.min() < 0 or cc.min() < 0 or rr.max() >= g.tiles_v or cc.max() >= g.tiles_u):
+            raise IndexError("a tile is outside this state's window")
+        return kk, rr, cc
 
     def displacement_tile(self, r: int, c: int) -> np.ndarray:
         """((fh + 1), (fw + 1)) float64 — the top layer's displacement over the ground's tile (r, c) (a view)."""
@@ -157,6 +206,7 @@ class GroundState:
         j0, j1, i0, i1 = self._tile_vertex_range(r, c)
         self._store[n, :j1 - j0, :i1 - i0] = self.rest_normals[j0:j1, i0:i1]
         self._slots[key] = n
+        self._slot_of[key] = n
         return n
 
     def load_normals(self, layer: int, r: int, c: int, normals: np.ndarray) -> None:
@@ -195,26 +245,30 @@ class GroundState:
         ok = (rr < g.tiles_v) & (cc < g.tiles_u)
         rr, cc, src = rr[ok], cc[ok], src[ok]
         kk = layers[src]
-        lj, li, n = vj[src] - rr * T, vi[src] - cc * T, normals[src]
-        keys, inv = np.unique((kk * g.tiles_v + rr) * g.tiles_u + cc, return_inverse=True)
-        tiles = [(int(x) // (g.tiles_v * g.tiles_u), int(x) // g.tiles_u % g.tiles_v, int(x) % g.tiles_u)
-                 for x in keys.tolist()]
-        slot = np.array([self._slots.get(t, -1) for t in tiles], dtype=np.int64)[inv]
-        # What each tile holds now: its slot's value, or the rest surface's.
-        now = self.rest_normals[vj[src], vi[src]]
+        lj, li, n = vj[src] - rr * T, vi[src] - cc * T, np.take(normals, src, axis=0)
+        flat = (kk * g.tiles_v + rr) * g.tiles_u + cc
+        slot = np.take(self._slot_of.reshape(-1), flat)
+        # What each tile holds now: its slot's value, or the rest surface's; rows of
+        # flat (N, 3) views, gathered by np.take (3x faster than indexing by 3 arrays).
+        S = T + 1
+        at = (slot.astype(np.int64) * S + lj) * S + li
+        now = np.take(self.rest_normals.reshape(-1, 3), vj[src] * (g.nu + 1) + vi[src], axis=0)
         has = slot >= 0
         if has.any():
-            now[has] = self._store[slot[has], lj[has], li[has]]
+            now[has] = np.take(self._store.reshape(-1, 3), at[has], axis=0)
         diff = (now != n).any(axis=1)
         if not diff.any():
             return 0
-        changed_tiles = np.unique(inv[diff])
-        for u in changed_tiles.tolist():
-            if tiles[u] not in self._slots:
-                self._new_slot(tiles[u])
-            self._dirty[tiles[u]].add(NORMALS)
-        slot = np.array([self._slots.get(t, -1) for t in tiles], dtype=np.int64)[inv]
-        self._store[slot[diff], lj[diff], li[diff]] = n[diff]
+        changed = flat[diff]
+        self._mark(changed, NORMALS)
+        fresh = changed[slot[diff] < 0]
+        if len(fresh):
+            for x in np.unique(fresh).tolist():
+                kr, c = divmod(x, g.tiles_u)
+                self._new_slot((*divmod(kr, g.tiles_v), c))
+            slot = np.take(self._slot_of.reshape(-1), flat)
+            at = (slot.astype(np.int64) * S + lj) * S + li
+        self._store.reshape(-1, 3)[at[diff]] = n[diff]
         return int(np.count_nonzero(diff))
 
     # -- top-layer displacement -----------------------------------------
@@ -233,7 +287,7 @@ class GroundState:
                 for c in cols:
                     a0, a1, b0, b1 = self._tile_vertex_range(r, c)
                     if np.any(diff[max(a0 - j0, 0):max(a1 - j0, 0), max(b0 - i0, 0):max(b1 - i0, 0)]):
-                        self._dirty[(0, r, c)].add(POINTS)
+                        self._mark(np.array([r * self.grid.tiles_u + c]), POINTS)
         return n
 
     def top_heights_tile(self, r: int, c: int) -> np.ndarray:
@@ -248,15 +302,35 @@ class GroundState:
     # -- dirty tiles -----------------------------------------------------
     def mark_dirty(self, key: tuple[int, int, int], kinds) -> None:
         """Mark this state's (layer, row, column) tile changed in ``kinds`` (:mod:`.refine`)."""
-        self._dirty[key].update(kinds)
+        k, r, c = key
+        flat = np.array([(k * self.grid.tiles_v + r) * self.grid.tiles_u + c], dtype=np.int64)
+        for kind in kinds:
+            self._mark(flat, kind)
 
     def dirty_tiles(self, layer: int, kind: str) -> set[tuple[int, int]]:
         """This state's (row, column) of the tiles of ``layer`` changed in ``kind`` since the last take."""
-        return {(r, c) for (k, r, c), what in self._dirty.items() if k == layer and kind in what}
+        rr, cc = np.nonzero(self._dirty[kind][layer])
+        return set(zip(rr.tolist(), cc.tolist()))
 
     def take_dirty(self) -> dict[tuple[int, int, int], set[str]]:
         """Tiles changed since the last call, as the ground's (layer, row, column), with what changed in each."""
+        out: dict[tuple[int, int, int], set[str]] = {}
+        if not self._marked:
+            return out
         r0, c0 = self._r0, self._c0
-        out = {(k, r + r0, c + c0): what for (k, r, c), what in self._dirty.items()}
-        self._dirty.clear()
+        flags = self._dirty
+        kinds = tuple(flags)
+        g = self.grid
+        marked = sum(len(m) for m in self._marked)
+        if 8 * marked > flags[OPACITY].size:  # a small grid: a pass over its flags is cheaper
+            at = np.flatnonzero(np.logical_or.reduce([flags[kind] for kind in kinds]))
+        else:  # a large one: only the tiles flagged since the last call, so the cost follows the change
+            at = np.unique(np.concatenate(self._marked))
+        self._marked.clear()
+        kk, rr, cc = np.unravel_index(at, (g.layers, g.tiles_v, g.tiles_u))
+        which = zip(*(flags[kind].reshape(-1)[at].tolist() for kind in kinds))
+        for k, r, c, marks in zip(kk.tolist(), (rr + r0).tolist(), (cc + c0).tolist(), which):
+            out[(k, r, c)] = {kind for kind, m in zip(kinds, marks) if m}
+        for f in flags.values():
+            f.reshape(-1)[at] = False
         return out

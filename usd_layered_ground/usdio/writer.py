@@ -43,8 +43,10 @@ from . import contract as C
 from . import tokens
 from .layout import LayerStack
 from .refined_io import refined_values
+from .tile_values import hole_values, normals_values
 
-#: displayOpacity of each stored uint8 opacity: value / 255, in float32.
+#: displayOpacity of each stored uint8 opacity, value / 255 in float32, for a refined
+#: tile's values (:func:`.refined_io.refined_values`; the others: :mod:`.tile_values`)
 _OPACITY_LUT = np.arange(256, dtype=np.float32) / np.float32(255)
 
 #: Bytes per element of the arrays the writer authors, for the save budget.
@@ -148,46 +150,39 @@ class Writer(LayerStack):
         self._last[kind][key] = t
         return paths
 
-    def _set(self, path: Sdf.Path, value, t: float) -> None:
+    def _set(self, path: Sdf.Path, value, t: float, nbytes: int | None = None) -> None:
         self.layer.SetTimeSample(path, t, value)
         self.samples_written += 1
-        self.unsaved_bytes += len(value) * _ITEM_BYTES.get(type(value), 4)
+        self.unsaved_bytes += len(value) * _ITEM_BYTES.get(type(value), 4) if nbytes is None else nbytes
 
     def write_frame(self, t: float, dirty: dict[tuple[int, int, int], set[str]]) -> None:
-        """Author samples at time t for the tiles that changed (see :meth:`_start_kind`)."""
-        g = self.grid
+        """Author samples at time t for the tiles that changed (see :meth:`_start_kind`).
+
+        The values are made per kind for every tile at once (:mod:`.tile_values`),
+        then authored tile by tile in one change block.
+        """
+        items = sorted(dirty.items())
+        # a refined top-layer tile (contract v6) is written on its own (:meth:`_write_refined`)
+        refined = {key for key, _ in items if key[0] == 0 and self.state.refined(key[1], key[2])}
+        holes = hole_values(self.state, self.rest, self.holes,
+                            [key for key, what in items if OPACITY in what and key not in refined])
+        normals = normals_values(self.state, self.rest,
+                                 [key for key, what in items if NORMALS in what and key not in refined])
         with Sdf.ChangeBlock():
-            for key, what in sorted(dirty.items()):
-                k, r, c = key
-                if k == 0 and self.state.refined(r, c):
+            for key, what in items:
+                if key in refined:
                     self._write_refined(key, what, t)
                     continue
                 if OPACITY in what:
                     attrs = self._start_kind(key, OPACITY, t)
-                    j0, j1, i0, i1 = g.tile_faces(r, c)
-                    op = self.state.opacity_tile(k, r, c).ravel()
-                    whole = op.min() == 255
-                    if self.holes != "topology":
-                        if whole:
-                            opacity, holes = self.rest.opaque(len(op))
-                        else:
-                            opacity = Vt.FloatArray.FromNumpy(_OPACITY_LUT[op])
-                            holes = Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32))
-                        self._set(attrs[OPACITY], opacity, t)
-                        self._set(attrs["holes"], holes, t)
-                    if self.holes != "opacity":
-                        # a carved face (opacity 0) is left out; every face kept is opaque
-                        counts, indices = self.rest.topo(j1 - j0, i1 - i0)
-                        if not whole:
-                            quads = self.rest.quads(j1 - j0, i1 - i0)[op > 0]
-                            counts = Vt.IntArray.FromNumpy(np.full(len(quads), 4, np.int32))
-                            indices = Vt.IntArray.FromNumpy(quads.ravel())
-                        self._set(attrs["counts"], counts, t)
-                        self._set(attrs["indices"], indices, t)
+                    for name, (value, nbytes) in holes[key].items():
+                        self._set(attrs[name], value, t, nbytes)
                 if NORMALS in what:
                     attrs = self._start_kind(key, NORMALS, t)
-                    self._set(attrs[NORMALS], self._normals_value(k, r, c), t)
-                if POINTS in what and k == 0:
+                    value, nbytes = normals[key]
+                    self._set(attrs[NORMALS], value, t, nbytes)
+                if POINTS in what and key[0] == 0:
+                    k, r, c = key
                     attrs = self._start_kind(key, POINTS, t)
                     pts = self.rest.points(r, c, self.state.top_heights_tile(r, c))
                     self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
@@ -202,12 +197,6 @@ class Writer(LayerStack):
                 attrs = self._start_kind(key, kind, t)
                 for name, _, _ in self.kind_attrs(kind):
                     self._set(attrs[name], values[name], t)
-
-    def _normals_value(self, k: int, r: int, c: int) -> Vt.Vec3fArray:
-        """A tile's normals in stage axes; rest normals are shared by every layer."""
-        if self.state.has_normal_overrides(k, r, c):
-            return Vt.Vec3fArray.FromNumpy(self.rest.to_stage(self.state.normals_tile(k, r, c).reshape(-1, 3)))
-        return self.rest.rest_normals(r, c)
 
     def checkpoint(self, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
                    locked: dict[tuple[int, int], np.ndarray], more: dict | None = None) -> None:
