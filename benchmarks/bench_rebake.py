@@ -84,9 +84,10 @@ def main() -> int:
             fills.append(A.fill_edits(str(out), str(edits), a.frame, (float(x), float(y)), 0.12))
             target = d / "rebaked.usdc"
             shutil.copy(out, target)
-            (d / "edits_over_rebaked.usda").write_text(edits.read_text().replace("@out.usdc@", "@rebaked.usdc@"))
-            again.append(usdlayer("bake", str(shot), str(target), *FLAGS, "--edits", str(edits))[0])
-            listed = usdlayer("edits", str(target), str(d / "edits_over_rebaked.usda"))[1]
+            over = d / "edits_over_rebaked.usda"  # the same edits, over the bake they re-bake
+            over.write_text(edits.read_text().replace("@out.usdc@", "@rebaked.usdc@"))
+            again.append(usdlayer("bake", str(shot), str(target), *FLAGS, "--edits", str(over))[0])
+            listed = usdlayer("edits", str(target), str(over))[1]
             if "0 edits at 0 frames" not in listed:
                 raise RuntimeError(f"the re-bake does not hold the edits: {listed.strip()}")
             target.unlink()
