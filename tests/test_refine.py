@@ -101,10 +101,19 @@ def test_bad_factors_and_clashing_parameters_are_refused():
         FineTop(Grid(0, 0, 1, 1, 4, 4, 1, 1, 4), 3)
     with pytest.raises(ParameterError, match=r"from flag --refine = 3: must be 1 \(off\), 2 or 4"):
         merge(("flag --refine", {"refine": 3}))
-    with pytest.raises(ParameterError, match="refinement needs layeredGround:conserve off, not True"):
+    with pytest.raises(ParameterError, match=r"from flag --refine = 0: must be 1 \(off\), 2 or 4"):
+        merge(("flag --refine", {"refine": 0}))
+    with pytest.raises(ParameterError, match=r"refinement needs layeredGround:conserve false \(not true, from file\): "
+                                             r"set refine = 1, or change that"):
         merge(("file", {"refine": 2, "conserve": True}))
-    with pytest.raises(ParameterError, match="refinement needs layeredGround:holes off, not 'topology'"):
+    with pytest.raises(ParameterError, match=r"refinement needs layeredGround:holes 'opacity' \(not 'topology', "
+                                             r"from flag --holes\)"):
         merge(("flag --holes", {"refine": 2, "holes": "topology"}))
+    # every clash in one line: sand conserves, refills and settles
+    with pytest.raises(ParameterError, match=r"conserve false \(not true, from preset sand\); layeredGround:refill 0 "
+                                             r"\(not 0.5, from preset sand\); layeredGround:settleRate 0 \(not 12, "
+                                             r"from preset sand\): set refine = 1, or change those"):
+        merge(("flag --preset", {"preset": "sand", "refine": 2}))
 
 
 # --- bakes ----------------------------------------------------------------------------
@@ -301,7 +310,9 @@ def test_edits_of_a_refined_bake(seam_bake, tmp_path, capsys):
     layer.GetRootLayer().subLayerPaths.append("out.usdc")
     layer.GetRootLayer().Save()
     assert cli.main(["bake", str(shot), str(seam_bake), "--edits", str(edits), "-qq"]) == 2
-    assert "--edits cannot continue a refined bake" in capsys.readouterr().err
+    assert "is a refined bake (refine > 1, contract v6): --edits cannot re-bake it" in capsys.readouterr().err
+    assert cli.main(["bake", str(shot), str(seam_bake), "--edits", str(edits), "--refine", "1", "-qq"]) == 2
+    assert "is a refined bake" in capsys.readouterr().err  # whatever the flags: OUT is what counts
     # a DCC that writes a refined tile's values back unchanged edits nothing
     stage = Usd.Stage.Open(str(edits))
     prim = stage.GetPrimAtPath(TILE.format(1, 1))
@@ -350,6 +361,17 @@ def test_a_refined_bake_bakes_whole(tmp_path, capsys):
     _shot(tmp_path / "shot.usda", refine=2)
     assert cli.main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "o.usdc"), "--region", "1/2", "-qq"]) == 2
     assert "--region 1/2: a refined bake (refine 2) bakes whole" in capsys.readouterr().err
+    # refused before any Dask cluster starts, naming where refine came from
+    assert cli.main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "o.usdc"), "--workers", "2", "-qq"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--workers 2: a refined bake bakes whole" in err and "refine" in err
+    assert not (tmp_path / "o.usdc").exists()
+    # an unrefined bake re-baked by a shot that refines: the flag to give is named
+    assert cli.main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "o.usdc"), "--refine", "1", "-qq"]) == 0
+    edits = tmp_path / "edits.usda"
+    edits.write_text('#usda 1.0\n(\n    subLayers = [@o.usdc@]\n)\n')
+    assert cli.main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "o.usdc"), "--edits", str(edits), "-qq"]) == 2
+    assert "was baked with refine 1, but" in capsys.readouterr().err
 
 
 def test_a_large_grounds_refined_bake_over_its_colliders_reach_is_the_whole_grounds(tmp_path, monkeypatch):

@@ -53,6 +53,21 @@ def _bake_region(fields: dict, k: int, n: int) -> dict:
             "warnings": [str(w.message) for w in caught]}
 
 
+def _check_splittable(request: BakeRequest, how: str) -> None:
+    """Read the input here, before any cluster starts: its errors, and a bake that does
+    not split (refinement), are one line now rather than a traceback on every worker."""
+    from .params.check import where
+    from .usdio.read import read_input
+
+    got = read_input(request.input, request.params, ground=request.ground, colliders=request.colliders,
+                     frames=request.frames, stage_params=request.stage_params,
+                     purpose=request.collider_purpose, frames_outside=request.frames_outside)
+    p = got.params
+    if p.refine > 1:
+        raise UsageError(f"{how}: a refined bake bakes whole, in one process ({where(p.origin.get('refine', 'default'), 'refine')} "
+                         f"= {p.refine}); bake without --workers and --scheduler, or with --refine 1")
+
+
 def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, scheduler: str | None = None,
                  say: Callable[[str], None] = lambda line: None, report: str | None = None,
                  seconds: dict | None = None) -> list[dict]:
@@ -69,6 +84,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     out = Path(request.output)
     if out.exists() and not request.overwrite:
         raise UsageError(f"output @{out}@ exists; pass --overwrite (overwrite=True from Python) to replace it")
+    _check_splittable(request, "--scheduler" if scheduler else f"--workers {workers or 1}")
     fields = {f.name: getattr(request, f.name) for f in dataclasses.fields(request)}
     cluster = None
     if scheduler is None:

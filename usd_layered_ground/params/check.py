@@ -219,12 +219,13 @@ def _check_refine(p: Params) -> None:
     if p.refine == 1:
         return
     conserve = p.conserve
-    others = {"holes": p.holes != "opacity",
-              "conserve": any(bool(v) for v in ([v for _, v in conserve.samples] if isinstance(conserve, Keyed)
-                                                else [conserve])),
-              "refill": p.refill > 0, "settle_rate": p.settle_rate > 0 and p.repose_angle < 90}
-    for name, clash in others.items():
-        if clash:
-            _fail(p, "refine", f"refinement needs {SPEC_BY_NAME[name].usd} off, not {getattr(p, name)!r} "
-                               f"(from {p.origin.get(name, 'default')}; off: holes 'opacity', conserve "
-                               f"false, refill 0, settleRate 0); set refine = 1, or turn that off")
+    keyed_on = any(bool(v) for v in ([v for _, v in conserve.samples] if isinstance(conserve, Keyed) else [conserve]))
+    needs = {"holes": ("'opacity'", p.holes != "opacity", repr(p.holes)),
+             "conserve": ("false", keyed_on, "true"),
+             "refill": ("0", p.refill > 0, f"{p.refill:g}"),
+             "settle_rate": ("0", p.settle_rate > 0 and p.repose_angle < 90, f"{p.settle_rate:g}")}
+    clashes = [f"{SPEC_BY_NAME[name].usd} {off} (not {now}, from {p.origin.get(name, 'default')})"
+               for name, (off, clash, now) in needs.items() if clash]
+    if clashes:
+        _fail(p, "refine", f"refinement needs {'; '.join(clashes)}: set refine = 1, or change "
+                           f"{'that' if len(clashes) == 1 else 'those'}")

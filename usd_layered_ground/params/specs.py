@@ -34,12 +34,16 @@ class Spec:
     each: tuple[float, float] | None = None  #: inclusive bounds of each value of a list
     #: may be authored with time samples, read at every frame (params.keyed)
     keyable: bool = False
+    #: the only values a number may take (its check names them: params.check)
+    values: tuple[int, ...] = ()
 
     @property
     def valid(self) -> str:
         """The valid range, as one sentence."""
         if self.choices:
             return f"One of: {', '.join(self.choices)}."
+        if self.values:
+            return f"Valid values: {', '.join(map(str, self.values))}."
         if self.range:
             return f"Valid range: {self.range[0]:g} to {self.range[1]:g}."
         if self.each:
@@ -201,8 +205,8 @@ SPECS: tuple[Spec, ...] = (
          "refineStretch is written from then on with this many times finer faces along each "
          "side, the displacement rules evaluated at the new vertices; its border keeps the "
          "carving grid's vertices, so seams stay whole. The lower layers keep the carving grid. "
-         "1: off; 2 or 4. Needs holes 'opacity', and no conserve mode, refill or settling.",
-         range=(1, 4)),
+         "1: off. Needs holes 'opacity', and no conserve mode, refill or settling.",
+         values=(1, 2, 4)),
     Spec("refine_stretch", "layeredGround:refineStretch", "float", 1.5,
          "When a top-layer tile refines (refine > 1): at the first frame one of its face edges is "
          "longer than this many times its length at rest (1.5 on a flat ground: a slope of 48 "

@@ -55,10 +55,17 @@ class Rebake:
         self.recompute = (any(bool(v) for v in ([v for _, v in conserve.samples] if isinstance(conserve, Keyed)
                                                 else [conserve]))
                           or params.settle_rate > 0 and params.repose_angle < 90)
-        if params.refine > 1:
-            raise UsageError("--edits cannot continue a refined bake (refine > 1): the fine top layer "
-                             "is not in OUT; bake again without --edits, or with refine = 1")
         bake = contract.open_bake(output)
+        if bake.version == contract.CONTRACT_VERSION:  # v6 is stamped on refined bakes alone
+            raise UsageError(f"@{output}@ is a refined bake (refine > 1, contract v6): --edits cannot "
+                             f"re-bake it, since its fine top layer is not in it; bake the shot again "
+                             f"with --refine 1 to edit it")
+        if params.refine > 1:
+            from ..params.check import where
+
+            raise UsageError(f"@{output}@ was baked with refine 1, but "
+                             f"{where(params.origin.get('refine', 'default'), 'refine')} = {params.refine}: "
+                             f"pass --refine 1 to re-bake it with --edits")
         why = f"@{output}@ is not this bake of @{bake_input.scene.path}@"
         rel = Path(os.path.relpath(os.path.abspath(bake_input.scene.path),
                                    os.path.abspath(Path(output).parent))).as_posix()
@@ -126,8 +133,9 @@ class Rebake:
         try:
             session.check_record(record)
         except ResumeError as exc:
-            warnings.warn(f"discarding the partial re-bake @{partial}@ of @{mine}@: {str(exc).split(': ', 1)[-1]}",
-                          stacklevel=3)
+            why = str(exc).split(": ", 1)[-1].split("; it is kept", 1)[0]
+            warnings.warn(f"discarding the partial re-bake @{partial}@ of @{mine}@ ({why}); re-baking "
+                          f"from OUT", stacklevel=3)
             return False
         session.continue_from(record)
         self._copied = True
