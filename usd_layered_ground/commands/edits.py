@@ -53,4 +53,9 @@ def run(a: argparse.Namespace) -> int:
     n = len(found.frames)
     first = f", the first at frame {found.first:g}" if n else ""
     print(f"@{a.edits}@: {len(found.entries)} edits at {n} frame{'s' if n != 1 else ''}{first}")
+    from ..usdio.contract import CONTRACT_VERSION
+
+    if bake.version == CONTRACT_VERSION and found.entries:  # v6: a refined bake
+        print(f"note: @{a.baked}@ is a refined bake (refine > 1): 'usdlayer bake --edits' refuses to "
+              f"re-bake it; bake the shot with --refine 1 to edit it")
     return 0
