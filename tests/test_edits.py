@@ -61,7 +61,11 @@ def test_an_edit_that_fills_a_footprint_is_the_state_and_a_later_pass_carves_it_
     before = _layers(out, F)
     assert any(c.any() for _, c, _ in before), "the first ball left a footprint to fill"
     text = edits.read_bytes()
+    size = out.stat().st_size
     assert main(["bake", str(shot), str(out), *GRID[:-1], "-q", "--edits", str(edits)]) == 0
+    # the frames from 9 on are re-baked: appended, their old samples would be dead bytes; the
+    # finished re-bake is written anew, compactly
+    assert out.stat().st_size < 1.25 * size
     err = capsys.readouterr().err
     assert "still holds its values at every frame" in err and "mute or remove" in err
     assert edits.read_bytes() == text  # the edits layer is the artist's: never written

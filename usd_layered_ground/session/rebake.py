@@ -151,6 +151,9 @@ class Rebake:
         partial = writer.partial
         # a checkpoint of a re-bake is no checkpoint of the bake: its record says so
         session.settings.update(self._settings())
+        # A crate save appends: what the re-bake trims stays as dead bytes. Once they would
+        # be a third of the file, the finished re-bake is written anew, compactly.
+        writer.compact_over = int(1.5 * os.path.getsize(self.output))
         if self.first < len(session.frames) and os.path.lexists(partial) and self._continue(session):
             return
         if os.path.lexists(partial):

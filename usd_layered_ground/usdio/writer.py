@@ -228,10 +228,20 @@ class Writer(LayerStack):
                 raise WriteError(f"cannot save @{self.partial}@: {reason}")
         self.unsaved_bytes = 0
 
+    #: a crate partial file larger than this many bytes once complete is written anew,
+    #: compactly, before its move (a re-bake's: its trimmed samples are dead bytes); None: never
+    compact_over: int | None = None
+
     def finish(self) -> None:
         """Drop the resume record, save, and move the partial file onto OUT."""
         partial_io.drop_record(self.layer)
         self._save()
+        if self.compact_over is not None and self.crate and os.path.getsize(self.partial) > self.compact_over:
+            with partial_io.SignalsHeld():  # written whole beside itself, then renamed over it
+                try:
+                    self.layer.Export(str(self.partial))
+                except Tf.ErrorException:
+                    pass  # the saved file is complete: moved as it is
         try:
             os.replace(self.partial, self.out)
         except OSError as exc:
