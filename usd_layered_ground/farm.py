@@ -88,8 +88,12 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     fields = {f.name: getattr(request, f.name) for f in dataclasses.fields(request)}
     cluster = None
     if scheduler is None:
+        # One task a worker, one worker a core: USD's own threads would only contend, and
+        # its parallel composition, run from a worker's task thread, was seen to spin
+        # without end (a TBB wait inside Pcp's parallel indexer). Each worker's USD runs
+        # single-threaded: the environment of the processes this cluster starts, no more.
         cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=None, env={"PXR_WORK_THREAD_LIMIT": "1"})
     try:
         try:
             client = Client(cluster if cluster is not None else scheduler, timeout="20s")

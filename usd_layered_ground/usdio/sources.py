@@ -45,6 +45,9 @@ class ColliderSource:
         self._varying: tuple[bool, bool] | None = None
         self._checked = -1
         self._still: Posed | None = None
+        #: an analytic collider's poses by time (a mesh's hold its points: not kept). A split
+        #: bake's plan poses every collider at every frame before the bake does (regions.plan)
+        self._poses: dict[float, Posed] | None = {} if self.kind != "Mesh" else None
         #: a keyed layeredGround:enabled that switches this collider on and off, or None
         self._enabled = enabled_keys(prim) if name is None else None
         self._animated: bool | None = None
@@ -154,6 +157,9 @@ class ColliderSource:
         """
         if self._still is not None:
             return self._still
+        known = getattr(self, "_poses", None)
+        if known is not None and t in known:
+            return known[t]
         xf = UsdGeom.XformCache(t)
         posed = self.posed(t, usd_matrix(self.world(t, xf)), lambda: self._shape(t, xf))
         if self._animated is None:
@@ -161,6 +167,8 @@ class ColliderSource:
         if not self._animated:
             # nothing about it is time-varying: the same pose at every time
             self._still = posed
+        elif known is not None and len(known) < POSES_KEPT:
+            known[t] = posed
         return posed
 
     def posed(self, t: float, m: np.ndarray, shape_at) -> Posed:
@@ -211,6 +219,10 @@ class ColliderSource:
                         return f": <{op.GetAttr().GetPath()}> = {_vec(arr)}"
             p = p.GetParent()
         return ""
+
+
+#: An analytic collider keeps at most this many poses (a few hundred bytes each).
+POSES_KEPT = 1 << 16
 
 
 def _det3(m: np.ndarray) -> float:
