@@ -196,6 +196,7 @@ def test_a_region_tasks_warnings_reach_the_client_once_each_in_its_words(tmp_pat
     lines = [ln for ln in err.splitlines() if "never touched the ground" in ln]
     assert len(lines) == 1 and lines[0].startswith("usdlayer: warning: collider </World/High>"), err
     assert "UserWarning" not in err and "warnings.warn" not in err, err
+    assert "PXR_WORK_THREAD_LIMIT" not in err and "####" not in err, err  # USD's own banner for it, silenced
 
 
 def test_any_split_of_any_crowd_merges_to_the_serial_bake(tmp_path_factory):

@@ -28,6 +28,8 @@ from .report import merge_reports, region_report_path, write_json, write_region_
 
 #: Times Dask runs a region task again after its worker is lost.
 RETRIES = 3
+#: The environment of a local cluster's worker processes (see :func:`bake_on_dask`).
+WORKER_ENV = {"PXR_WORK_THREAD_LIMIT": "1", "TF_ENV_SETTING_ALERTS_ENABLED": "0"}  # (no banner for it)
 
 
 def _sees(path: str, token: str) -> bool:
@@ -93,7 +95,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
         # without end (a TBB wait inside Pcp's parallel indexer). Each worker's USD runs
         # single-threaded: the environment of the processes this cluster starts, no more.
         cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=None, env={"PXR_WORK_THREAD_LIMIT": "1"})
+                               dashboard_address=None, env=dict(WORKER_ENV))
     try:
         try:
             client = Client(cluster if cluster is not None else scheduler, timeout="20s")
