@@ -23,10 +23,7 @@ medians and writes ``benchmarks/results/layers.json``.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -36,34 +33,16 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT))
 
-#: Bakes IN into OUT with the given parameters (JSON); prints bake()'s wall and CPU seconds and its frames.
-TIMED = """
-import json, sys, time, warnings
-warnings.simplefilter("ignore")
-from usd_layered_ground.baker import BakeRequest, bake
-from usd_layered_ground.params import ParamSources
-inp, out, params = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
-req = BakeRequest(inp, out, ParamSources(above=[("bench", params)]), stage_params=False, overwrite=True)
-t0, c0 = time.perf_counter(), time.process_time()
-report = bake(req)
-print(time.perf_counter() - t0, time.process_time() - c0, len(report.frames))
-"""
-
 LAYERS = (1, 32)
 
 
 def _timed(code: Path, inp: Path, out: Path, layers: int) -> tuple[float, float]:
     """(wall, CPU) ms per frame of one bake by the code at ``code``."""
-    if out.exists():
-        out.unlink()  # replacing an earlier output costs its unlink: every bake starts alike
-    params = {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": layers}
-    env = dict(os.environ, PYTHONPATH=str(code))
-    res = subprocess.run([sys.executable, "-c", TIMED, str(inp), str(out), json.dumps(params)],
-                         capture_output=True, text=True, env=env, cwd=str(code))
-    if res.returncode:
-        raise SystemExit(f"bake failed: {res.stderr.strip()[-400:]}")
-    wall, cpu, frames = res.stdout.split()
-    return 1000 * float(wall) / int(frames), 1000 * float(cpu) / int(frames)
+    import workloads
+
+    got = workloads.timed_bake(code, inp, out, {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": layers},
+                               stage_params=False)
+    return got["wall_ms"], got["cpu_ms"]
 
 
 def crossed_layers(inp: Path, layers: int) -> float:
@@ -91,9 +70,7 @@ def main() -> int:
     runs: dict[str, dict[int, list[tuple[float, float]]]] = {w: {n: [] for n in LAYERS} for w in ("before", "after")}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
-        old = d / "before"
-        subprocess.run(["git", "worktree", "add", "-q", "--detach", str(old), args.before], cwd=ROOT, check=True)
-        try:
+        with workloads.checkout(args.before, d / "before") as old:
             inp = d / "W1.usdc"
             workloads.make_w1(inp, size=256, frames=240)
             crossed = {n: crossed_layers(inp, n) for n in LAYERS}
@@ -102,8 +79,6 @@ def main() -> int:
                 # interleaved, and the order turned every other round: the machine drifts
                 for which, n in (order if r % 2 == 0 else order[::-1]):
                     runs[which][n].append(_timed(old if which == "before" else ROOT, inp, d / "out.usdc", n))
-        finally:
-            subprocess.run(["git", "worktree", "remove", "--force", str(old)], cwd=ROOT, check=False)
     out: dict = {"rounds": args.rounds, "before_commit": args.before, "crossed_layers_per_frame": crossed, "runs": runs}
     lo, hi = LAYERS
     print(f"W1's ball, 240 frames: {crossed[lo]:.2f} crossed layers a frame with {lo} layer, "
@@ -124,10 +99,7 @@ def main() -> int:
         r = out["after_over_before"][clock]
         print(f"  after / before ({clock}): per crossed layer {r['per_crossed_layer']:.3f}, "
               f"{hi} layers {r[f'{hi}_layers']:.3f}, {lo} layer {r[f'{lo}_layer']:.3f}")
-    path = HERE / "results" / "layers.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=2))
-    print(f"wrote {path}")
+    workloads.write_result("layers.json", out)
     return 0
 
 

@@ -15,10 +15,7 @@ writes ``benchmarks/results/settle.json``.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -27,19 +24,6 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT))
-
-#: Bakes IN into OUT with the given parameters (JSON) and prints the seconds ``bake()`` took.
-TIMED = """
-import json, sys, time, warnings
-warnings.simplefilter("ignore")
-from usd_layered_ground.baker import BakeRequest, bake
-from usd_layered_ground.params import ParamSources
-inp, out, params = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
-req = BakeRequest(inp, out, ParamSources(above=[("bench", params)]), overwrite=True)
-t0 = time.perf_counter()
-report = bake(req)
-print(time.perf_counter() - t0, len(report.frames))
-"""
 
 BASE = {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": 32}
 CASES = {
@@ -51,22 +35,6 @@ CASES = {
 }
 
 
-def _timed(code: Path, inp: Path, out: Path, params: dict) -> float:
-    env = dict(os.environ, PYTHONPATH=str(code))
-    res = subprocess.run([sys.executable, "-c", TIMED, str(inp), str(out), json.dumps(params)],
-                         capture_output=True, text=True, env=env, cwd=str(code))
-    if res.returncode:
-        raise SystemExit(f"bake failed: {res.stderr.strip()[-400:]}")
-    seconds, frames = res.stdout.split()
-    return 1000 * float(seconds) / int(frames)
-
-
-def _before_commit() -> str:
-    added = subprocess.run(["git", "log", "--diff-filter=A", "--format=%H", "--", "usd_layered_ground/core/settle.py"],
-                           capture_output=True, text=True, cwd=ROOT, check=True).stdout.split()
-    return f"{added[-1]}~1"
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=5)
@@ -74,21 +42,17 @@ def main() -> int:
     args = ap.parse_args()
     import workloads
 
-    before = args.before or _before_commit()
+    before = args.before or workloads.before_adding("usd_layered_ground/core/settle.py")
     ms: dict[str, list[float]] = {k: [] for k in CASES}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
-        old = d / "before"
-        subprocess.run(["git", "worktree", "add", "-q", "--detach", str(old), before], cwd=ROOT, check=True)
-        try:
+        with workloads.checkout(before, d / "before") as old:
             inp = d / "W1.usdc"
             workloads.make_w1(inp, size=256, frames=240)
             for _ in range(args.rounds):
                 for name, (which, extra) in CASES.items():
                     code = old if which == "before" else ROOT
-                    ms[name].append(_timed(code, inp, d / "out.usdc", {**BASE, **extra}))
-        finally:
-            subprocess.run(["git", "worktree", "remove", "--force", str(old)], cwd=ROOT, check=False)
+                    ms[name].append(workloads.timed_bake(code, inp, d / "out.usdc", {**BASE, **extra})["wall_ms"])
     med = {k: statistics.median(v) for k, v in ms.items()}
     out = {"rounds": args.rounds, "before": before, "ms_per_frame": ms, "median_ms_per_frame": med,
            "off_over_before": med["off"] / med["before"],
@@ -97,10 +61,7 @@ def main() -> int:
         print(f"  {k:22} {v:7.2f} ms/frame")
     print(f"  off / before: {out['off_over_before']:.3f}; added: "
           + ", ".join(f"{k} {v:+.2f} ms/frame" for k, v in out["added_ms_per_frame"].items()))
-    path = HERE / "results" / "settle.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=2, ensure_ascii=False))
-    print(f"wrote {path}")
+    workloads.write_result("settle.json", out)
     return 0
 
 

@@ -8,6 +8,7 @@ authoring and saving the same samples with nothing computed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -230,6 +231,63 @@ def run_child(kind: str, a: str, b: str, layers: int = 32) -> dict:
     if res.returncode != 0:
         raise RuntimeError(f"{kind} failed: {res.stderr.strip().splitlines()[-1] if res.stderr else res.returncode}")
     return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+#: Bakes IN into OUT with the parameters (JSON) and ``stage_params`` (JSON), in a process of
+#: its own whose PYTHONPATH is the code under test: prints bake()'s wall and CPU seconds,
+#: its frames and OUT's bytes. Only BakeRequest, bake and ParamSources: every version has them.
+TIMED_BAKE = """
+import json, os, sys, time, warnings
+warnings.simplefilter("ignore")
+from usd_layered_ground.baker import BakeRequest, bake
+from usd_layered_ground.params import ParamSources
+inp, out, params, stage = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), json.loads(sys.argv[4])
+req = BakeRequest(inp, out, ParamSources(above=[("bench", params)]), stage_params=stage, overwrite=True)
+t0, c0 = time.perf_counter(), time.process_time()
+report = bake(req)
+print(time.perf_counter() - t0, time.process_time() - c0, len(report.frames), os.path.getsize(out))
+"""
+
+
+def timed_bake(code: Path, inp: Path, out: Path, params: dict, *, stage_params: bool = True) -> dict:
+    """One bake by the code at ``code`` (a checkout's root), timed alone in its own process:
+    ``wall_ms`` and ``cpu_ms`` per frame and OUT's ``bytes``. OUT is removed first, so every
+    bake starts alike (replacing an earlier output costs its unlink)."""
+    out.unlink(missing_ok=True)
+    env = dict(os.environ, PYTHONPATH=str(code))
+    res = subprocess.run([sys.executable, "-c", TIMED_BAKE, str(inp), str(out), json.dumps(params),
+                          json.dumps(stage_params)], capture_output=True, text=True, env=env, cwd=str(code))
+    if res.returncode:
+        raise SystemExit(f"bake failed: {res.stderr.strip()[-400:]}")
+    wall, cpu, frames, size = res.stdout.split()
+    return {"wall_ms": 1000 * float(wall) / int(frames), "cpu_ms": 1000 * float(cpu) / int(frames),
+            "bytes": int(size)}
+
+
+def before_adding(path: str) -> str:
+    """The commit before the one that added ``path`` (a file of this repository)."""
+    added = subprocess.run(["git", "log", "--diff-filter=A", "--format=%H", "--", path],
+                           capture_output=True, text=True, cwd=ROOT, check=True).stdout.split()
+    return f"{added[-1]}~1"
+
+
+@contextlib.contextmanager
+def checkout(commit: str, where: Path):
+    """The code at ``commit``, checked out at ``where`` (a git worktree) while the block runs."""
+    subprocess.run(["git", "worktree", "add", "-q", "--detach", str(where), commit], cwd=ROOT, check=True)
+    try:
+        yield where
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(where)], cwd=ROOT, check=False)
+
+
+def write_result(name: str, out: dict) -> Path:
+    """``benchmarks/results/NAME`` (JSON), said on stdout."""
+    path = ROOT / "benchmarks" / "results" / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2, ensure_ascii=False))
+    print(f"wrote {path}")
+    return path
 
 
 def measure(name: str, workdir: Path, repeat: int = 1) -> dict:

@@ -41,6 +41,16 @@ def _held(state, cell, area):
     return np.count_nonzero(state.opacity) * cell + float(np.maximum(state.displacement, 0).sum()) * area
 
 
+def _three_regions_are_the_serial_bake(inp, tmp_path, kw):
+    """Bake ``inp`` in 3 regions, merge them, and compare with ``tmp_path/serial.usdc``."""
+    out = tmp_path / "out.usdc"
+    for k in (1, 2, 3):
+        Baker(_req(inp, regions.region_path(out, k, 3), region=(k, 3), **kw)).run()
+    regions.merge(out)
+    d = diff_files(str(tmp_path / "serial.usdc"), str(out), rtol=0, atol=0)
+    assert d.count == 0, "\n".join(d.lines)
+
+
 @pytest.mark.parametrize("sample", ["sand_burrow", "double_step"])
 def test_the_report_accounts_for_every_cell_at_every_frame(sample, tmp_path):
     """Per frame, the volume the faces hold changes by refilled - carved + the change
@@ -181,12 +191,7 @@ def test_a_settling_bake_splits_into_regions_like_the_rest(tmp_path):
     inp = tmp_path / "crowd.usda"
     kw = {"preset": "sand", "cell": 0.05, "layers": 6, "tile": 8}
     Baker(_req(inp, tmp_path / "serial.usdc", **kw)).run()
-    out = tmp_path / "out.usdc"
-    for k in (1, 2, 3):
-        Baker(_req(inp, regions.region_path(out, k, 3), region=(k, 3), **kw)).run()
-    regions.merge(out)
-    d = diff_files(str(tmp_path / "serial.usdc"), str(out), rtol=0, atol=0)
-    assert d.count == 0, "\n".join(d.lines)
+    _three_regions_are_the_serial_bake(inp, tmp_path, kw)
 
 
 def test_a_settling_bake_stopped_and_resumed_is_the_uninterrupted_bake(tmp_path):
@@ -227,12 +232,7 @@ def test_fast_settling_on_a_slope_splits_into_regions_like_the_serial_bake(tmp_p
           "rest_surface": "mesh", "rest_mesh": "/World/Ground", "ground": "/World/Ground"}
     report = Baker(_req(inp, tmp_path / "serial.usdc", **kw)).run()
     assert sum(f.settled_volume_new for f in report.frames) > 0
-    out = tmp_path / "out.usdc"
-    for k in (1, 2, 3):
-        Baker(_req(inp, regions.region_path(out, k, 3), region=(k, 3), **kw)).run()
-    regions.merge(out)
-    d = diff_files(str(tmp_path / "serial.usdc"), str(out), rtol=0, atol=0)
-    assert d.count == 0, "\n".join(d.lines)
+    _three_regions_are_the_serial_bake(inp, tmp_path, kw)
     monkeypatch.setattr(regions, "LARGE_GROUND_CELLS", 1)
     Baker(_req(inp, tmp_path / "reach.usdc", **kw)).run()
     d = diff_files(str(tmp_path / "serial.usdc"), str(tmp_path / "reach.usdc"), rtol=0, atol=0)

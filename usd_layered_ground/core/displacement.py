@@ -81,6 +81,18 @@ def _ring_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams, case: 
     return DisplacementProposal(vwin, np.where(changes, gated, prev), changes)
 
 
+def bulge_height(posed, rest_min: float, rp, cell: float) -> float | None:
+    """IV.6.3, the bulge from below: how high a collider just under the surface lifts the
+    footprint whose lowest rest height is ``rest_min``; None when it is not under the
+    surface, or deeper than its own height (at least a cell)."""
+    lo, hi = posed.ground_bounds
+    gap = rest_min - hi[2]
+    reach = max(hi[2] - lo[2], cell)
+    if gap <= 0 or gap >= reach:
+        return None
+    return rp.max_height * (1.0 - gap / reach) * (1.0 - rp.compression)
+
+
 def _bulge_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams,
                     vwin: tuple[int, int, int, int]) -> DisplacementProposal | None:
     """IV.6.3: from below, before breaching, bulge in the footprint's shape."""
@@ -91,13 +103,10 @@ def _bulge_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams,
         return None
     prev = state.displacement[j0:j1, i0:i1]
     rest = state.rest[j0:j1, i0:i1]
-    lo, hi = cf.posed.ground_bounds
     fv = vertices_of_faces(foot)
-    gap = float(rest[fv].min()) - hi[2]
-    reach = max(hi[2] - lo[2], g.cell)
-    if gap <= 0 or gap >= reach:
+    height = bulge_height(cf.posed, float(rest[fv].min()), rp, g.cell)
+    if height is None:
         return None
-    height = rp.max_height * (1.0 - gap / reach) * (1.0 - rp.compression)
     inner = ndimage.distance_transform_edt(fv)
     profile = inner / inner.max()  # highest at the centre, least at the edges
     rings = grid_rings(fv, len(rp.ring_heights))

@@ -32,6 +32,7 @@ import numpy as np
 from scipy import ndimage
 
 from .collision import footprint, hit_mask
+from .displacement import bulge_height
 from .grid import Grid, rest_normals, vertices_of_faces
 from .refined_mesh import BOTTOM, FACTORS, LEFT, RIGHT, TOP, Topology, refined_topology
 from .motion import DOWNWARD, UPWARD, ColliderFrame, gate_heights
@@ -259,13 +260,10 @@ def _proposal(state: GroundState, fine: FineTop, cf: ColliderFrame, rp: RulePara
         gated = gate_heights(prev, target, DOWNWARD if case == UPWARD else case, xs, ys,
                              cf.centre, cf.velocity, rp.blend)
         return np.where(changes, gated, prev), changes
-    lo, hi = cf.posed.ground_bounds  # IV.6.3: the bulge from below
-    fv = vertices_of_faces(_up_faces(foot, f))
-    gap = float(rest[fv].min()) - hi[2]
-    reach = max(hi[2] - lo[2], g.cell)
-    if gap <= 0 or gap >= reach:
+    fv = vertices_of_faces(_up_faces(foot, f))  # IV.6.3: the bulge from below
+    height = bulge_height(cf.posed, float(rest[fv].min()), rp, g.cell)
+    if height is None:
         return None
-    height = rp.max_height * (1.0 - gap / reach) * (1.0 - rp.compression)
     inner = ndimage.distance_transform_edt(fv)
     rings = _rings(fv, f, R)
     blocky = np.where(fv, height * inner / inner.max(), np.where(rings > 0, 0.0, prev))
