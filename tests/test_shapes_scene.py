@@ -194,3 +194,47 @@ def test_mesh_topology_agrees_with_trimesh():
     assert got == {name: _trimesh_topology(v, f) for name, (v, f) in cases.items()}
     assert got["capsule"] == shapes.Topology(True, False) and got["inward"] == shapes.Topology(True, True)
     assert got["open"].watertight is False and got["one face flipped"].watertight is False
+
+
+@pytest.mark.parametrize("case", ["rotated", "disc", "aligned", "rectangle given"])
+def test_a_ground_that_covers_part_of_its_rectangle_is_named(tmp_path, case):
+    """The layered ground fills the axis-aligned rectangle of the ground's bound. A ground
+    rotated 30 degrees about the up axis covers 4 / 2.732^2 = 54 % of it, a 32-gon disc
+    (an inscribed polygon) 16 sin(2 pi / 32) / 4 = 78 %: both are named
+    with their share; an aligned ground, or one given its rectangle, is not."""
+    from pxr import Sdf, Vt
+
+    from usd_layered_ground.params import ParamSources
+    from usd_layered_ground.usdio.read import read_input
+
+    st = A.new_stage(str(tmp_path / "in.usda"), up="Z", start=1, end=2)
+    parent = UsdGeom.Xform.Define(st, "/World/Set")
+    if case == "rotated":
+        parent.AddRotateZOp().Set(30.0)
+    if case == "disc":
+        a = np.arange(32) * 2 * np.pi / 32
+        mesh = UsdGeom.Mesh.Define(st, "/World/Set/Ground")
+        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.c_[np.cos(a), np.sin(a), np.zeros(32)].astype(np.float32)))
+        mesh.CreateFaceVertexCountsAttr([32])
+        mesh.CreateFaceVertexIndicesAttr(list(range(32)))
+    else:
+        A.add_ground(st, "/World/Set/Ground", size=(2.0, 2.0))
+    if case == "rectangle given":
+        st.GetPrimAtPath("/World/Set/Ground").CreateAttribute(
+            "layeredGround:rectangle", Sdf.ValueTypeNames.Double4).Set(Gf.Vec4d(-0.7, -0.7, 0.7, 0.7))
+    A.add_sphere(st, "/World/Ball", 0.2, [(1, (0, 0, 0.1)), (2, (0.1, 0, 0.1))])
+    st.Save()
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("always")
+        got_input = read_input(str(tmp_path / "in.usda"), ParamSources(above=[("test", {"cell": 0.1, "layers": 2})]))
+    if case == "rectangle given":  # (the rotated ground's inner square, 1.4 m a side)
+        assert got_input.grid.nu == got_input.grid.nv == 14
+    named = [str(w.message) for w in got if "covers" in str(w.message)]
+    share = {"rotated": 4 / (2 * np.cos(np.pi / 6) + 2 * np.sin(np.pi / 6)) ** 2,
+             "disc": (32 / 2) * np.sin(2 * np.pi / 32) / 4}.get(case)
+    if share is None:
+        assert named == []
+    else:
+        assert len(named) == 1, named
+        assert f"the ground </World/Set/Ground> covers {100 * share:.0f} % of the" in named[0]
+        assert "layeredGround:rectangle" in named[0]

@@ -77,6 +77,8 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
                               params=merged)
     if merged.rectangle is not None:
         scene.ground.rect = scene_io.rect_to_ground(scene, merged.rectangle)
+    else:
+        _warn_of_a_partly_covered_rectangle(scene, stage.GetStartTimeCode())
     x0, y0, x1, y1 = scene.ground.rect
     params = resolve(merged, size=(x1 - x0, y1 - y0), meters_per_unit=scene.meters_per_unit,
                      rectangle=scene_io.rect_from_ground(scene, scene.ground.rect))
@@ -118,6 +120,32 @@ def _warn_of_an_earlier_bake(stage, path: str) -> None:
     where = ", ".join(f"@{x}@" for x in layers)
     warnings.warn(f"@{path}@ already holds a bake at <{GROUND_PATH}> (from {where}): it is ignored "
                   f"for detection, and this bake overrides it in full", stacklevel=3)
+
+
+#: A ground mesh covering less of its axis-aligned rectangle than this is named
+#: in a warning: the layered ground fills the whole rectangle.
+COVERED = 0.98
+
+
+def _warn_of_a_partly_covered_rectangle(scene, t: float) -> None:
+    """A ground rotated about the up axis, or not a rectangle, covers only part of the
+    axis-aligned rectangle of its bound, which the layered ground fills: say so, with
+    the way out (``layeredGround:rectangle``)."""
+    g = scene.ground
+    tri = scene_io._world_triangles(scene, scene.stage.GetPrimAtPath(g.path), t)
+    x0, y0, x1, y1 = g.rect
+    if not len(tri) or (x1 - x0) * (y1 - y0) <= 0:
+        return
+    e1, e2 = tri[:, 1, :2] - tri[:, 0, :2], tri[:, 2, :2] - tri[:, 0, :2]
+    area = 0.5 * float(np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum())
+    share = area / ((x1 - x0) * (y1 - y0))
+    if share < COVERED:
+        w, d = x1 - x0, y1 - y0
+        warnings.warn(f"the ground <{g.path}> covers {100 * share:.0f} % of the {w:g} x {d:g} rectangle "
+                      f"it spans along the stage's axes (it is rotated about the up axis, or not a "
+                      f"rectangle): the layered ground fills that whole rectangle, beyond the ground's "
+                      f"edges; give layeredGround:rectangle (a --params file or the ground prim) the "
+                      f"part to bake, or align the ground with the stage's axes", stacklevel=3)
 
 
 def make_grid(rect: tuple[float, float, float, float], params: Params, origin: str = "cell") -> Grid:
