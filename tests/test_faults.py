@@ -604,6 +604,19 @@ def test_sigint_or_sigterm_stops_after_the_frame_and_keeps_a_resumable_partial(t
     assert diff_files(out, _reference(tmp_path, inp, *flags), rtol=0, atol=0).count == 0
 
 
+def test_a_stop_during_the_last_frame_finishes_the_bake_and_says_so(tmp_path):
+    inp = shot(tmp_path / "in.usda")  # frames 1 to 12: the signal comes while the 12th is written
+    out = tmp_path / "o.usdc"
+    flags = _flags(tmp_path, SLOW)
+    proc = start("bake", inp, out, *flags, env={"DRIVER_AT": "frame:12", "DRIVER_DO": "sleep:0.5"})
+    proc.send_signal(signal.SIGINT)
+    err = _acknowledged(proc.stderr.read(), signal.SIGINT)
+    assert proc.wait(30) == 0, err
+    assert "usdlayer: the stop came during the last frame: the bake is complete" in err
+    assert leftovers(tmp_path, inp, out, tmp_path / "save3.toml") == set()
+    assert diff_files(out, _reference(tmp_path, inp, *flags), rtol=0, atol=0).count == 0
+
+
 def test_a_second_sigint_stops_at_once_and_keeps_the_last_checkpoint(tmp_path):
     inp = shot(tmp_path / "in.usda")
     out = tmp_path / "o.usdc"

@@ -238,3 +238,28 @@ def test_a_ground_that_covers_part_of_its_rectangle_is_named(tmp_path, case):
         assert len(named) == 1, named
         assert f"the ground </World/Set/Ground> covers {100 * share:.0f} % of the" in named[0]
         assert "layeredGround:rectangle" in named[0]
+
+
+@pytest.mark.parametrize("cell, named", [(0.02, True), ("2cm", False), (0.5, False)])
+def test_a_metre_length_on_a_centimetre_stage_is_named_before_the_grid(tmp_path, cell, named):
+    """On a stage of metersPerUnit 0.01, --cell 0.02 is 0.2 mm: a 2 m ground becomes
+    10000 x 10000 faces. read_input allocates nothing the size of the grid, and warns."""
+    from usd_layered_ground.params import ParamSources
+    from usd_layered_ground.usdio.read import read_input
+
+    st = A.new_stage(str(tmp_path / "cm.usda"), up="Z", start=1, end=2)
+    UsdGeom.SetStageMetersPerUnit(st, 0.01)
+    A.add_ground(st, "/World/Ground", size=(200.0, 200.0))
+    A.add_sphere(st, "/World/Ball", 20, [(1, (0, 0, 10)), (2, (30, 0, 10))])
+    st.Save()
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("always")
+        inp = read_input(str(tmp_path / "cm.usda"), ParamSources(above=[("flag", {"cell": cell, "layers": 2})]))
+    said = [str(w.message) for w in got if "mm on this stage" in str(w.message)]
+    assert inp.grid.nu == {0.02: 10000, "2cm": 100, 0.5: 400}[cell]
+    if named:
+        assert len(said) == 1, said
+        assert "= 0.02 stage units is 0.2 mm on this stage (metersPerUnit 0.01), a grid of 10000 x 10000 " \
+               "faces" in said[0] and "give 2cm" in said[0]
+    else:
+        assert said == []

@@ -205,6 +205,8 @@ def run(a: argparse.Namespace) -> int:
         report = baker.run(console)
     finally:
         console.close()
+    if baker.stop_requested is not None:  # it came during the last frame: nothing was left to stop
+        console.say("usdlayer: the stop came during the last frame: the bake is complete")
     for w in report.warnings:
         if w.startswith("substeps:"):
             console.say(f"usdlayer: warning: collider <{w[9:]}> moved faster than "

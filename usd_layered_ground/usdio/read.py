@@ -88,6 +88,7 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
         if used != params.spacing:
             params = replace(params, spacing=used)
             grid = dataclasses.replace(grid, spacing=used)
+    _warn_of_a_tiny_cell(grid, scene.meters_per_unit, where(params.origin.get("cell", "default"), "cell"))
     _check_holes_over_an_earlier_bake(scene.stage, scene.path, params.holes)
     found = find_colliders(scene, colliders, times, layer_volume(scene.ground, grid), purpose=purpose)
     return BakeInput(scene, times, merged, params, grid, found)
@@ -146,6 +147,23 @@ def _warn_of_a_partly_covered_rectangle(scene, t: float) -> None:
                       f"rectangle): the layered ground fills that whole rectangle, beyond the ground's "
                       f"edges; give layeredGround:rectangle (a --params file or the ground prim) the "
                       f"part to bake, or align the ground with the stage's axes", stacklevel=3)
+
+
+#: Faces of less than this many metres on a grid of more than LARGE_GRID faces are
+#: named: a length in metres given to a centimetre stage is read in centimetres.
+TINY_CELL_M = 1e-3
+LARGE_GRID = 4096 * 4096
+
+
+def _warn_of_a_tiny_cell(grid: Grid, meters_per_unit: float, origin: str) -> None:
+    """A huge grid of sub-millimetre faces is most often a length meant in metres on a
+    stage in other units: say so before the bake allocates it."""
+    cell_m = min(grid.du, grid.dv) * meters_per_unit
+    if grid.nu * grid.nv > LARGE_GRID and cell_m < TINY_CELL_M:
+        warnings.warn(f"{origin} = {min(grid.du, grid.dv):g} stage units is {cell_m * 1e3:.3g} mm on this "
+                      f"stage (metersPerUnit {meters_per_unit:g}), a grid of {grid.nu} x {grid.nv} faces: "
+                      f"a length without a unit is in stage units (give 2cm for 2 centimetres)",
+                      stacklevel=3)
 
 
 def make_grid(rect: tuple[float, float, float, float], params: Params, origin: str = "cell") -> Grid:
