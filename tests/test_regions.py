@@ -181,6 +181,36 @@ def test_a_local_dask_cluster_bakes_the_serial_result(shot, tmp_path):
     assert got["colliders"] == serial.colliders
 
 
+def test_ctrl_c_to_a_local_dask_bake_stops_it_in_one_line(shot, tmp_path):
+    """A Ctrl-C reaches the terminal's whole process group. The local cluster's workers
+    start with it ignored, so the client alone stops, and stops the cluster: no worker
+    traceback, no cluster log, one line saying what is kept."""
+    pytest.importorskip("dask.distributed")
+    import os
+    import subprocess
+    import sys
+
+    d, inp = shot
+    shutil.copy(inp, tmp_path / inp.name)
+    proc = subprocess.Popen([sys.executable, "-m", "usd_layered_ground", "bake", str(tmp_path / inp.name),
+                             str(tmp_path / "out.usdc"), "--workers", "1", "--regions", "6", "--cell", "0.02",
+                             "--layers", "4", "--tile", "8"], stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    lines = []
+    for line in proc.stderr:  # until the first region is done: the others are still to bake
+        lines.append(line)
+        if "region" in line and "done" in line:
+            break
+    os.killpg(proc.pid, signal.SIGINT)
+    lines += proc.stderr.readlines()
+    assert proc.wait(60) == 130, "".join(lines)
+    err = "".join(lines)
+    assert "Traceback" not in err and "distributed." not in err and "KeyboardInterrupt" not in err, err
+    assert lines[-1].startswith("usdlayer: stopped by SIGINT; what the region tasks saved beside @"), err
+    assert lines[0].startswith("usdlayer: ground </World/Ground>: ") and "6 regions on a local Dask cluster of 1 workers" in lines[0], err
+    assert not (tmp_path / "out.usdc").exists()
+
+
 def test_a_region_tasks_warnings_reach_the_client_once_each_in_its_words(tmp_path, capfd):
     """A Dask worker's own stderr would print a task's warnings raw (with their source line),
     once per worker: the client gives each once, as the CLI gives any warning."""

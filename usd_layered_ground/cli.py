@@ -63,6 +63,21 @@ class StopSignals:
         self.baker = None
         return False
 
+    @contextlib.contextmanager
+    def ignored(self):
+        """SIGINT and SIGTERM ignored while child processes start, which keep that: a Ctrl-C
+        to the terminal's process group then reaches this process alone (a local Dask
+        cluster's workers, which it stops)."""
+        if not self._old:  # (not the main thread: signals are left alone)
+            yield
+            return
+        mine = {s: signal.signal(s, signal.SIG_IGN) for s in self.SIGNALS}
+        try:
+            yield
+        finally:
+            for s, h in mine.items():
+                signal.signal(s, h)
+
     def _handle(self, signum, frame):
         baker = self.baker
         if baker is not None and baker.running and baker.stop_requested is None:

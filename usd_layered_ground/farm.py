@@ -12,6 +12,8 @@ signal handler, no child process of its own.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import secrets
 import threading
@@ -19,7 +21,7 @@ import time
 import warnings
 import dataclasses
 from pathlib import Path
-from typing import Callable
+from typing import Callable, ContextManager
 
 from .baker import Baker, BakeRequest
 from .errors import BakeError, LayeredGroundError, UsageError
@@ -55,7 +57,7 @@ def _bake_region(fields: dict, k: int, n: int) -> dict:
             "warnings": [str(w.message) for w in caught]}
 
 
-def _check_splittable(request: BakeRequest, how: str) -> None:
+def _check_splittable(request: BakeRequest, how: str):
     """Read the input here, before any cluster starts: its errors, and a bake that does
     not split (refinement), are one line now rather than a traceback on every worker."""
     from .params.check import where
@@ -68,15 +70,19 @@ def _check_splittable(request: BakeRequest, how: str) -> None:
     if p.refine > 1:
         raise UsageError(f"{how}: a refined bake bakes whole, in one process ({where(p.origin.get('refine', 'default'), 'refine')} "
                          f"= {p.refine}); bake without --workers and --scheduler, or with --refine 1")
+    return got
 
 
 def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, scheduler: str | None = None,
                  say: Callable[[str], None] = lambda line: None, report: str | None = None,
-                 seconds: dict | None = None) -> list[dict]:
+                 seconds: dict | None = None, starting: Callable[[], ContextManager] | None = None) -> list[dict]:
     """Bake ``request`` as ``n`` region tasks on Dask and merge them into its output
     (and their reports into ``report``, a JSON file, when given). ``seconds``, a dict,
     gets the time each phase took: ``cluster`` (starting it and checking the
-    workers), ``regions`` (the region tasks), ``merge``."""
+    workers), ``regions`` (the region tasks), ``merge``. ``starting``: a context manager
+    the local cluster's worker processes start in (the CLI's: they start with SIGINT and
+    SIGTERM ignored, so that a Ctrl-C to the terminal reaches the client alone, which
+    stops the cluster; the library itself touches no signal)."""
     seconds = {} if seconds is None else seconds
     started = time.perf_counter()
     try:
@@ -86,7 +92,12 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     out = Path(request.output)
     if out.exists() and not request.overwrite:
         raise UsageError(f"output @{out}@ exists; pass --overwrite (overwrite=True from Python) to replace it")
-    _check_splittable(request, "--scheduler" if scheduler else f"--workers {workers or 1}")
+    got = _check_splittable(request, "--scheduler" if scheduler else f"--workers {workers or 1}")
+    g = got.grid
+    say(f"usdlayer: ground <{got.scene.ground.path}>: {g.nu} x {g.nv} faces of {g.du:.4g} x {g.dv:.4g}, "
+        f"{g.layers} layers {g.spacing:.4g} apart; {len(got.colliders)} colliders; frames "
+        f"{got.frames[0]:g}:{got.frames[-1]:g}; {n} regions on "
+        f"{scheduler or f'a local Dask cluster of {workers or 1} workers'}")
     fields = {f.name: getattr(request, f.name) for f in dataclasses.fields(request)}
     cluster = None
     if scheduler is None:
@@ -94,8 +105,11 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
         # its parallel composition, run from a worker's task thread, was seen to spin
         # without end (a TBB wait inside Pcp's parallel indexer). Each worker's USD runs
         # single-threaded: the environment of the processes this cluster starts, no more.
-        cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=None, env=dict(WORKER_ENV))
+        # (silence_logs: the cluster's own log level, WARNING unless told; its warnings, such as a
+        # worker killed on a stop, are the cluster's business, and any failure is raised here)
+        with starting() if starting is not None else contextlib.nullcontext():
+            cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, env=dict(WORKER_ENV), silence_logs=logging.ERROR)
     try:
         try:
             client = Client(cluster if cluster is not None else scheduler, timeout="20s")

@@ -6,7 +6,7 @@ import argparse
 import time
 from typing import TYPE_CHECKING
 
-from ..errors import UsageError
+from ..errors import Interrupted, UsageError
 from ..usdio.colliders import PURPOSE_RULES
 from ..params import SPECS, ParamSources, load_params_file, preset_names
 from . import args
@@ -234,8 +234,12 @@ def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
     say = a.console.say if not a.quiet else (lambda line: None)
     t0 = time.perf_counter()
     seconds: dict = {}
-    done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say, report=a.report,
-                             seconds=seconds)
+    try:
+        done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say,
+                                 report=a.report, seconds=seconds, starting=a.stops.ignored)
+    except Interrupted as exc:  # (the region tasks stop with their workers; what they saved stays)
+        raise Interrupted(f"{exc}; what the region tasks saved beside @{a.output}@ is kept: the same "
+                          f"command again continues their partial bakes", signum=exc.signum) from None
     if a.quiet < 2:
         carved = sum(d["carved_faces"] for d in done)
         a.console.say(f"usdlayer: wrote @{a.output}@ from {n} regions on Dask: {carved} faces "
