@@ -60,16 +60,22 @@ def read_record(path: str | os.PathLike) -> dict | None:
     """
     path = os.fspath(path)
     layer = open_layer(path, error=ResumeError, prefix=f"the partial bake @{path}@ is damaged")
+    record = record_of(layer, path)
+    if record is not None:
+        record["sublayers"] = list(layer.subLayerPaths)
+    return record
+
+
+def record_of(layer: Sdf.Layer, path: str = "") -> dict | None:
+    """The resume record in an open partial file's ``layer``, or None (see :func:`read_record`)."""
     spec = layer.GetPrimAtPath(C.RESUME_PATH)
     if not spec:
         return None
     text = dict(spec.customData).get(C.CUSTOM_DATA_KEY, {}).get(C.RESUME_RECORD)
     try:
-        record = json.loads(text)
+        return json.loads(text)
     except (TypeError, ValueError):
-        raise ResumeError(f"the partial bake @{path}@ has a damaged resume record") from None
-    record["sublayers"] = list(layer.subLayerPaths)
-    return record
+        raise ResumeError(f"the partial bake @{path or layer.identifier}@ has a damaged resume record") from None
 
 
 def crate_snapshot(path: Path) -> tuple[bytes, int, int, bytes] | None:

@@ -21,7 +21,7 @@ v5: it is laid out exactly as a v5 bake (:func:`written`).
 from __future__ import annotations
 
 import numpy as np
-from pxr import Sdf, Vt
+from pxr import Sdf
 
 from ..core.grid import column_bounds
 from ..core.refined_mesh import identify, is_refined_count, lattice_heights
@@ -40,7 +40,7 @@ def written(values: dict) -> tuple[dict, int]:
 
 
 def refined_values(state: GroundState, rest, r: int, c: int, what: set, lut: np.ndarray) -> dict:
-    """The Vt values of the ground's refined top-layer tile (r, c) that the state kinds
+    """The values (numpy) of the ground's refined top-layer tile (r, c) that the state kinds
     ``what`` write, by the writer's attribute keys (:meth:`.writer.Writer.kind_attrs`).
 
     rest : the writer's :class:`.rest_tiles.RestTiles` (the tile frames, the ground's grid)
@@ -61,12 +61,11 @@ def refined_values(state: GroundState, rest, r: int, c: int, what: set, lut: np.
         st = np.empty((topo.points, 2), dtype=np.float32)
         st[:, 0] = np.broadcast_to(((xs - g.x0) / (g.du * g.nu)).astype(np.float32), keep.shape)[keep]
         st[:, 1] = np.broadcast_to(((ys - g.y0) / (g.dv * g.nv)).astype(np.float32)[:, None], keep.shape)[keep]
-        out.update(counts=Vt.IntArray.FromNumpy(topo.counts), indices=Vt.IntArray.FromNumpy(topo.indices),
-                   st=Vt.Vec2fArray.FromNumpy(st))
+        out.update(counts=np.ascontiguousarray(topo.counts, np.int32),
+                   indices=np.ascontiguousarray(topo.indices, np.int32), st=st)
     if OPACITY in what:
         op = state.opacity_tile(0, r, c).ravel()[topo.parents]
-        out.update(opacity=Vt.FloatArray.FromNumpy(lut[op]),
-                   holes=Vt.IntArray.FromNumpy(np.flatnonzero(op == 0).astype(np.int32)))
+        out.update(opacity=lut[op], holes=np.flatnonzero(op == 0).astype(np.int32))
     if POINTS in what or NORMALS in what:
         heights, normals = fine.written(state, r - r0, c - c0)
         p = np.empty((len(heights), 3))
@@ -74,8 +73,7 @@ def refined_values(state: GroundState, rest, r: int, c: int, what: set, lut: np.
         p[:, 1] = np.broadcast_to((g.dv * b)[:, None], keep.shape)[keep]
         p[:, 2] = heights
         pts = p.astype(np.float32) if rest._identity else (p @ rest._R.T).astype(np.float32)
-        out.update(points=Vt.Vec3fArray.FromNumpy(pts), extent=Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))),
-                   normals=Vt.Vec3fArray.FromNumpy(rest.to_stage(normals)))
+        out.update(points=pts, extent=np.stack(column_bounds(pts)), normals=rest.to_stage(normals))
     return out
 
 

@@ -32,15 +32,16 @@ from dataclasses import dataclass
 from typing import Iterator
 
 import numpy as np
-from pxr import Sdf, Tf, Vt
+from pxr import Sdf
 
 from ..core.grid import column_bounds, faces_present
 from ..core.refined_mesh import coarse_of
 from ..core.state import NORMALS, OPACITY, POINTS, REFINED
-from ..errors import ResumeError, WriteError, tf_reason
+from ..errors import ResumeError
 from . import partial as partial_io
 from . import contract as C
 from . import tokens
+from .authoring import GAP, GO, NEW, Author, kind_attrs
 from .layout import LayerStack
 from .refined_io import refined_values
 from .tile_values import hole_values, normals_values
@@ -48,9 +49,6 @@ from .tile_values import hole_values, normals_values
 #: displayOpacity of each stored uint8 opacity, value / 255 in float32, for a refined
 #: tile's values (:func:`.refined_io.refined_values`; the others: :mod:`.tile_values`)
 _OPACITY_LUT = np.arange(256, dtype=np.float32) / np.float32(255)
-
-#: Bytes per element of the arrays the writer authors, for the save budget.
-_ITEM_BYTES = {Vt.FloatArray: 4, Vt.IntArray: 4, Vt.Vec3fArray: 12, Vt.Vec2fArray: 8}
 
 
 @dataclass
@@ -71,138 +69,113 @@ class TileState:
 
 
 class Writer(LayerStack):
-    """Authors the layered ground into a new layer, frame by frame."""
+    """Authors the layered ground into a new layer, frame by frame.
 
-    #: What each kind of state writes: (state kind, [(key, attribute, type)]);
-    #: what OPACITY writes follows the hole form (:data:`_HOLE_ATTRS`).
-    _KIND_ATTRS = {
-        NORMALS: ((NORMALS, tokens.NORMALS, Sdf.ValueTypeNames.Normal3fArray),),
-        POINTS: ((POINTS, tokens.POINTS, Sdf.ValueTypeNames.Point3fArray),
-                 ("extent", tokens.EXTENT, Sdf.ValueTypeNames.Float3Array)),
-    }
-    _HOLE_ATTRS = {
-        "opacity": ((OPACITY, tokens.OPACITY, Sdf.ValueTypeNames.FloatArray),
-                    ("holes", tokens.HOLES, Sdf.ValueTypeNames.IntArray)),
-        "topology": (("counts", tokens.COUNTS, Sdf.ValueTypeNames.IntArray),
-                     ("indices", tokens.INDICES, Sdf.ValueTypeNames.IntArray)),
-    }
+    It makes each frame's values (numpy arrays) and keeps the held-key books;
+    its author (:class:`.authoring.Author`) authors and saves them, in this
+    process, or in a writer process beside it when ``proc`` is given
+    (:class:`.writer_proc.WriterProcess`): the same code on the same values.
+    """
+
+    def __init__(self, *args, proc=None, **kw):
+        super().__init__(*args, **kw)
+        #: the writer process that authors and saves, or None: this process does
+        self.proc = proc
+        self.author = proc or Author(self.partial, self.holes, self.rest.uvs, self.frames[0], self.grid.layers)
 
     def kind_attrs(self, kind: str) -> tuple:
         """The (key, attribute, type) a state kind writes in this bake's hole form."""
-        if kind == REFINED:  # a refined top-layer tile's mesh (contract v6)
-            return self._HOLE_ATTRS["topology"] + (
-                (("st", tokens.ST, Sdf.ValueTypeNames.TexCoord2fArray),) if self.rest.uvs else ())
-        if kind != OPACITY:
-            return self._KIND_ATTRS[kind]
-        if self.holes == "both":
-            return self._HOLE_ATTRS["opacity"] + self._HOLE_ATTRS["topology"]
-        return self._HOLE_ATTRS[self.holes]
+        return kind_attrs(kind, self.holes, self.rest.uvs)
 
-    def _tile_spec(self, paths: dict, key: tuple[int, int, int], prop: str) -> Sdf.PrimSpec:
-        """The spec of tile ``key`` that holds attribute ``prop``: its ``over`` in
-        its layer, or in a ``holes`` variant (holes "both"), made when missing
-        (an earlier bake's tile may have one here already). A tile spec of the
-        topology form holds a constant displayOpacity of 1 as well."""
-        k, r, c = key
-        where = C.form_tile_path(self.holes, k, r, c, prop)
-        spec = paths.get(where)
-        if spec is None:
-            spec = self.layer.GetPrimAtPath(where)
-            if spec is None:
-                spec = (Sdf.PrimSpec(self._layer_specs[k], C.tile_name(r, c), Sdf.SpecifierOver)
-                        if where == C.tile_path(k, r, c) else Sdf.CreatePrimInLayer(self.layer, where))
-            paths[where] = spec
-        if prop == tokens.COUNTS and self.holes != "opacity":
-            # (a re-bake may have given it the rest value already, to override an earlier bake)
-            a = spec.attributes.get(tokens.OPACITY) or \
-                Sdf.AttributeSpec(spec, tokens.OPACITY, Sdf.ValueTypeNames.FloatArray)
-            if not (a.HasInfo("interpolation") and a.GetInfo("interpolation") == "constant"):
-                a.SetInfo("interpolation", "constant")
-                a.default = Vt.FloatArray([1.0])
-        return spec
+    def begin(self) -> None:
+        """Create the partial file with the layout (:meth:`.layout.LayerStack.begin`); a
+        writer process continues it from disk, so it is saved first."""
+        super().begin()
+        if self.proc is None:
+            self.author.attach(self.layer)
+            return
+        layout = Author(self.partial, self.holes, self.rest.uvs, self.frames[0], self.grid.layers)
+        layout.attach(self.layer)
+        layout.save()
+        self.proc.open(self.partial, self.holes, self.rest.uvs, self.frames[0], self.grid.layers)
 
-    def _start_kind(self, key: tuple[int, int, int], kind: str, t: float) -> dict[str, Sdf.Path]:
-        """Make sure the tile's attributes of ``kind`` exist, ready for a sample at t.
+    def reopen(self) -> None:
+        """Open the partial file again, to continue it (``--resume``)."""
+        self.layer = partial_io.reopen(self.partial)
+        if self.proc is None:
+            self.author.attach(self.layer)
+        else:  # (it drops any sample after the record's last frame, as :meth:`tiles` does here)
+            self.proc.open(self.partial, self.holes, self.rest.uvs, self.frames[0], self.grid.layers)
 
-        A tile's first change makes an ``over`` of it in its layer. An attribute
-        sampled for the first time after the first frame gets a *rest key* at
-        t - 1, a copy of the rest class's value, so that every frame before t,
-        int arrays included, reads the rest state. After that, a float
-        attribute that changes after a gap gets a held key at t - 1.
+    def _op(self, key: tuple[int, int, int], kind: str, t: float, values: list[tuple]) -> tuple:
+        """The author's op for a tile's sample of ``kind`` at t (:mod:`.authoring`), and its
+        books: an attribute sampled for the first time after the first frame gets a
+        *rest key* at t - 1, a copy of the rest class's value, so that every frame
+        before t, int arrays included, reads the rest state; after that, a float
+        attribute that changes after a gap gets a held key at t - 1. The save budget
+        counts a rest or held key as the size of the sample it comes before.
+
+        values : [(array or None: the rest class's value, bytes)] in :meth:`kind_attrs` order
         """
-        paths = self._attrs.get(key)
-        k, r, c = key
-        if paths is None:
-            paths = self._attrs[key] = {}
-        if self._last[kind][key] == -np.inf:
-            rest = C.rest_tile_path(r, c)
-            for name, prop, typ in self.kind_attrs(kind):
-                spec = self._tile_spec(paths, key, prop)
-                if spec.attributes.get(prop) is None:
-                    Sdf.AttributeSpec(spec, prop, typ)
-                paths[name] = spec.path.AppendProperty(prop)
-                if t > self.frames[0]:
-                    self._set(paths[name], self.layer.GetAttributeAtPath(f"{rest}.{prop}").default, t - 1)
-        elif self._last[kind][key] < t - 1:
-            for name, _, typ in self.kind_attrs(kind):
-                if typ != Sdf.ValueTypeNames.IntArray:  # int arrays hold without a held key
-                    self._set(paths[name], self.layer.QueryTimeSample(paths[name], self._last[kind][key]), t - 1)
+        last = self._last[kind][key]
+        attrs = self.kind_attrs(kind)
+        nbytes = sum(n for _, n in values)
+        if last == -np.inf:
+            mode = NEW
+            keys = (len(attrs), nbytes) if t > self.frames[0] else (0, 0)
+        elif last < t - 1:
+            mode = GAP
+            floats = [n for (_, _, typ), (_, n) in zip(attrs, values) if typ != Sdf.ValueTypeNames.IntArray]
+            keys = (len(floats), sum(floats))
+        else:
+            mode, keys = GO, (0, 0)
         self._last[kind][key] = t
-        return paths
-
-    def _set(self, path: Sdf.Path, value, t: float, nbytes: int | None = None) -> None:
-        self.layer.SetTimeSample(path, t, value)
-        self.samples_written += 1
-        self.unsaved_bytes += len(value) * _ITEM_BYTES.get(type(value), 4) if nbytes is None else nbytes
+        self.samples_written += len(attrs) + keys[0]
+        self.unsaved_bytes += nbytes + keys[1]
+        return key, kind, mode, last, tuple(v for v, _ in values)
 
     def write_frame(self, t: float, dirty: dict[tuple[int, int, int], set[str]]) -> None:
-        """Author samples at time t for the tiles that changed (see :meth:`_start_kind`).
+        """Hand the author the samples at time t of the tiles that changed (see :meth:`_op`).
 
         The values are made per kind for every tile at once (:mod:`.tile_values`),
         then authored tile by tile in one change block.
         """
         items = sorted(dirty.items())
-        # a refined top-layer tile (contract v6) is written on its own (:meth:`_write_refined`)
+        # a refined top-layer tile (contract v6) is written on its own (:meth:`_refined_ops`)
         refined = {key for key, _ in items if key[0] == 0 and self.state.refined(key[1], key[2])}
         holes = hole_values(self.state, self.rest, self.holes,
                             [key for key, what in items if OPACITY in what and key not in refined])
         normals = normals_values(self.state, self.rest,
                                  [key for key, what in items if NORMALS in what and key not in refined])
-        with Sdf.ChangeBlock():
-            for key, what in items:
-                if key in refined:
-                    self._write_refined(key, what, t)
-                    continue
-                if OPACITY in what:
-                    attrs = self._start_kind(key, OPACITY, t)
-                    for name, (value, nbytes) in holes[key].items():
-                        self._set(attrs[name], value, t, nbytes)
-                if NORMALS in what:
-                    attrs = self._start_kind(key, NORMALS, t)
-                    value, nbytes = normals[key]
-                    self._set(attrs[NORMALS], value, t, nbytes)
-                if POINTS in what and key[0] == 0:
-                    k, r, c = key
-                    attrs = self._start_kind(key, POINTS, t)
-                    pts = self.rest.points(r, c, self.state.top_heights_tile(r, c))
-                    self._set(attrs[POINTS], Vt.Vec3fArray.FromNumpy(pts), t)
-                    self._set(attrs["extent"], Vt.Vec3fArray.FromNumpy(np.stack(column_bounds(pts))), t)
+        ops = []
+        for key, what in items:
+            if key in refined:
+                ops += self._refined_ops(key, what, t)
+                continue
+            if OPACITY in what:
+                ops.append(self._op(key, OPACITY, t, [holes[key][name] for name, _, _ in self.kind_attrs(OPACITY)]))
+            if NORMALS in what:
+                ops.append(self._op(key, NORMALS, t, [normals[key]]))
+            if POINTS in what and key[0] == 0:
+                k, r, c = key
+                pts = self.rest.points(r, c, self.state.top_heights_tile(r, c))
+                ext = np.stack(column_bounds(pts))
+                ops.append(self._op(key, POINTS, t, [(pts, 12 * len(pts)), (ext, 12 * len(ext))]))
+        self.author.frame(t, ops)
 
-    def _write_refined(self, key: tuple[int, int, int], what: set[str], t: float) -> None:
+    def _refined_ops(self, key: tuple[int, int, int], what: set[str], t: float) -> list[tuple]:
         """A refined top-layer tile's samples (:mod:`.refined_io`): its mesh once, when it
         refines, then what changed, every array of the refined length."""
         values = refined_values(self.state, self.rest, key[1], key[2], what, _OPACITY_LUT)
-        for kind in (REFINED, OPACITY, NORMALS, POINTS):
-            if kind in what:
-                attrs = self._start_kind(key, kind, t)
-                for name, _, _ in self.kind_attrs(kind):
-                    self._set(attrs[name], values[name], t)
+        return [self._op(key, kind, t, [(values[name], values[name].nbytes) for name, _, _ in self.kind_attrs(kind)])
+                for kind in (REFINED, OPACITY, NORMALS, POINTS) if kind in what]
 
     def checkpoint(self, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
                    locked: dict[tuple[int, int], np.ndarray], more: dict | None = None) -> None:
         """Save what is authored so far, with the resume record of the frames it holds.
 
         Crate saves append, so RAM stays bounded; a text partial is rewritten whole.
+        A writer process saves it while this process goes on (:meth:`sync` waits).
 
         record : JSON-able — the last complete frame, fingerprints, running totals
         displacement : {(row, col): (fh + 1, fw + 1) float64} — top-layer tiles
@@ -210,22 +183,7 @@ class Writer(LayerStack):
         locked : {(row, col): (fh + 1, fw + 1) bool} — top-layer tiles whose
             rim-locked vertices changed since the last checkpoint
         """
-        partial_io.write_record(self.layer, record, displacement=displacement, locked=locked, more=more)
-        self._save()
-
-    def _save(self) -> None:
-        """Save the partial file; on failure roll a crate file back to its last
-        save and raise WriteError."""
-        snapshot = partial_io.crate_snapshot(self.partial) if self.crate else None
-        with partial_io.SignalsHeld():
-            try:
-                ok, reason = self.layer.Save(), "USD could not save it"
-            except Tf.ErrorException as exc:
-                ok, reason = False, tf_reason(exc)
-            if not ok:
-                if snapshot is not None:
-                    partial_io.crate_restore(self.partial, snapshot)
-                raise WriteError(f"cannot save @{self.partial}@: {reason}")
+        self.author.checkpoint(record, displacement, locked, more)
         self.unsaved_bytes = 0
 
     #: a crate partial file larger than this many bytes once complete is written anew,
@@ -234,22 +192,23 @@ class Writer(LayerStack):
 
     def finish(self) -> None:
         """Drop the resume record, save, and move the partial file onto OUT."""
-        partial_io.drop_record(self.layer)
-        self._save()
-        if self.compact_over is not None and self.crate and os.path.getsize(self.partial) > self.compact_over:
-            with partial_io.SignalsHeld():  # written whole beside itself, then renamed over it
-                try:
-                    self.layer.Export(str(self.partial))
-                except Tf.ErrorException:
-                    pass  # the saved file is complete: moved as it is
-        try:
-            os.replace(self.partial, self.out)
-        except OSError as exc:
-            raise WriteError(f"cannot move @{self.partial}@ onto @{self.out}@: {exc.strerror or exc}; "
-                             f"the complete bake is left in @{self.partial}@", kept=True) from None
+        self.author.finish(self.out, self.compact_over)
+        self.halt()
+
+    def sync(self) -> None:
+        """Wait until the writer process has authored and saved everything handed to it;
+        raise its error (WriteError). In-process, everything is done already."""
+        if self.proc is not None:
+            self.proc.sync()
+
+    def halt(self) -> None:
+        """Stop the writer process, saving nothing more, and wait for it to end."""
+        if self.proc is not None:
+            self.proc.halt()
 
     def abort(self, *, keep: bool = False) -> None:
-        """Let go of the partial file; remove it unless ``keep``."""
+        """Let go of the partial file (the writer process ends first); remove it unless ``keep``."""
+        self.halt()
         self.stage = None
         self.layer = None
         if keep:
@@ -298,7 +257,7 @@ class Writer(LayerStack):
                 r, c = rc
                 j0, j1, i0, i1 = g.tile_faces(r, c)
                 key = (k, r, c)
-                paths = self._attrs[key] = {}
+                paths = {}
                 values = {}
                 for kind in (OPACITY, NORMALS, POINTS, REFINED):
                     if kind in (POINTS, REFINED) and k or kind == REFINED and self.holes != "opacity":
@@ -338,10 +297,6 @@ class Writer(LayerStack):
                 if POINTS in values:
                     points = values[POINTS].astype(np.float32).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
                 yield TileState(k, r, c, opacity, normals, points)
-
-    def reopen(self) -> None:
-        """Open the partial file again, to continue it (``--resume``)."""
-        self.layer = partial_io.reopen(self.partial)
 
     def resume_arrays(self) -> tuple[dict[tuple[int, int], np.ndarray], dict[tuple[int, int], np.ndarray]]:
         """The exact top-layer state saved with the resume record (see :func:`.partial.resume_arrays`)."""
