@@ -42,6 +42,7 @@ from .usdio.colliders import ColliderSource
 from .usdio.read import BakeInput, read_input
 from .usdio.rest import RestSurface
 from .usdio.writer import Writer
+from .usdio import writer_proc
 
 @dataclass
 class BakeRequest:
@@ -70,6 +71,9 @@ class BakeRequest:
     region: tuple[int, int] | None = None
     #: an artist's edits layer over OUT: re-bake OUT from its first edited frame (:mod:`.session.rebake`)
     edits: str | None = None
+    #: who authors and saves: "process" (a writer process beside the bake), "inline" (the bake's own
+    #: process), "auto" (a process for large bakes, :func:`.usdio.writer_proc.choose`); same output
+    writer: str = "auto"
 
 
 @dataclass
@@ -116,6 +120,8 @@ class Baker:
     """Holds everything a bake needs once the input is read and checked."""
 
     def __init__(self, request: BakeRequest):
+        if request.writer not in writer_proc.MODES:
+            raise UsageError(f"writer {request.writer!r} is none of {', '.join(writer_proc.MODES)}")
         check_output(request.output, input=request.input,
                      overwrite=request.overwrite or request.edits is not None)
         self.request = request
@@ -199,18 +205,27 @@ class Baker:
             try:
                 check_output(self.request.output, input=self.request.input,
                              overwrite=self.request.overwrite or self.rebake is not None, probe_lock=False)  # OUT may have appeared meanwhile
-                return self._run_locked(progress)
+                return self._run_locked(progress, self._writer_process(lock))
             finally:
                 lock.release()
         finally:
             self._running = False
 
-    def _run_locked(self, progress: ProgressFn | None) -> BakeReport:
+    def _writer_process(self, lock: OutputLock) -> writer_proc.WriterProcess | None:
+        """A writer process holding OUT's lock, or None: this process writes (re-bakes and regions do)."""
+        g = self.grid
+        proc = None if self.rebake or self.region_record else \
+            writer_proc.start(self.request.writer, g.nu * g.nv * g.layers * len(self.frames))
+        if proc is not None:
+            proc.hold(lock.fd)
+        return proc
+
+    def _run_locked(self, progress: ProgressFn | None, proc=None) -> BakeReport:
         g, state = self.grid, self.state
         report = BakeReport(self.request.output, g, colliders=[c.path for c in self.colliders],
                             meters_per_unit=self.scene.meters_per_unit)
         writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames, surface=self.rest,
-                        uvs=False if self.region_record else None)  # a region's UVs: the merge's
+                        uvs=False if self.region_record else None, proc=proc)  # a region's UVs: the merge's
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
         if self.region_record is not None:
@@ -236,6 +251,7 @@ class Baker:
                 if self._stop is not None:  # a stop request: save what is done, then stop
                     if run.next > run.saved:
                         session.checkpoint(report.warnings)
+                    writer.sync()  # (a writer process's save done)
                     raise Interrupted("", signum=self._stop)
                 t0 = time.perf_counter()
                 motions = self._pose_all(fi, run, report)

@@ -136,6 +136,14 @@ def add_parser(sub) -> None:
     b.add_argument("--skip-bad-frames", action="store_true",
                    help="ignore a collider, with a warning, at the frames where its transform, points "
                         "or size are not finite, instead of failing")
+    b.add_argument("--writer", choices=("auto", "process", "inline"), default="auto",
+                   help="who authors and saves the samples: 'process', a second Python process "
+                        "beside the bake, which writes one frame while the bake computes the next "
+                        "(it costs about 0.4 s of CPU to start); 'inline', the bake's own process; "
+                        "'auto' (default), a process for a bake of at least 1e8 faces x layers x "
+                        "frames (W1, 256 x 256 x 32 x 240, has 5e8). The output is the same either "
+                        "way. A daemonic process (a Dask worker), an embedded Python (a DCC) and "
+                        "--edits or --region write in-process whatever this says")
     verb = b.add_mutually_exclusive_group()
     verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
     verb.add_argument("-q", "--quiet", action="count", default=0,
@@ -181,7 +189,8 @@ def run(a: argparse.Namespace) -> int:
                           colliders=a.collider, frames=a.frames, frames_outside=a.frames_outside,
                           overwrite=a.overwrite,
                           resume=a.resume, restart=a.restart, skip_bad_frames=a.skip_bad_frames,
-                          collider_purpose=a.collider_purpose, region=a.region, edits=a.edits)
+                          collider_purpose=a.collider_purpose, region=a.region, edits=a.edits,
+                          writer=a.writer)
     if a.workers is not None or a.scheduler is not None:
         if a.edits is not None:
             raise UsageError("--edits re-bakes in one process; it does not go with --workers or "

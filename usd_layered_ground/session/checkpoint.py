@@ -284,6 +284,7 @@ class Session:
         """
         writer = self.writer
         partial = writer.partial
+        writer.halt()  # a writer process ends first: the file is then as it stays
         if isinstance(exc, ResumeError):  # the partial file is not ours to touch
             writer.abort(keep=True)
             return exc

@@ -99,6 +99,11 @@ class OutputLock:
             return
         raise OutputLockedError(f"cannot take the lock @{self.path}@: other bakes keep replacing it")
 
+    @property
+    def fd(self) -> int | None:
+        """The held lock's descriptor (a writer process holds a copy), or None."""
+        return self._fd
+
     def release(self) -> None:
         if self._fd is None:
             return
