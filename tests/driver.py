@@ -9,10 +9,12 @@ The environment says where and what:
 - ``DRIVER_DO``: ``hang`` (sleep until killed), ``sleep:S`` (sleep S seconds
   after that frame and every later one: a slow bake to signal), or ``fsize``
   (cap the size of any file written to the partial file's current size, so
-  the next save fails as on a full disk).
+  the next save fails as on a full disk; a writer process's too).
 
-At that point the driver prints ``driver: ready`` to stderr, so a test knows
-when to send its signal. Nothing here changes what the bake computes.
+At that point a writer process (``--writer process``) has done everything
+handed to it, and the driver prints ``driver: ready`` to stderr (with
+`` (writer pid N)`` when there is one), so a test knows when to send its
+signal. Nothing here changes what the bake computes.
 """
 
 from __future__ import annotations
@@ -40,10 +42,14 @@ def _act(self: W.Writer, kind: str) -> None:
     if kind != where or seen[kind] < N:
         return
     if seen[kind] == N:
+        self.sync()  # a writer process has written and saved what it was handed
+        pid = self.proc.pid if self.proc is not None else None
         if what == "fsize":
             limit = os.path.getsize(self.partial) + 4096
             resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
-        print("driver: ready", file=sys.stderr, flush=True)
+            if pid is not None:
+                resource.prlimit(pid, resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+        print("driver: ready" + (f" (writer pid {pid})" if pid else ""), file=sys.stderr, flush=True)
     if what == "hang":
         while True:
             time.sleep(0.05)

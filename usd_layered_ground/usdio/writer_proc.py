@@ -37,6 +37,7 @@ import os
 import pickle
 import queue
 import re
+import select
 import signal
 import socket
 import struct
@@ -190,9 +191,12 @@ class WriterProcess:
         _close(self._sock, self._queue)
         self._sender.join()
         self._proc.wait()
+        self._sock.close()
 
     # --- messages --------------------------------------------------------------------
     def _post(self, msg, fds: list[int] | None = None) -> None:
+        while self._pending and select.select([self._sock], [], [], 0)[0]:  # answers so far (or the end)
+            self._answer()
         self._raise()
         if self._halted:
             raise WriteError("the writer process has ended")
