@@ -113,14 +113,14 @@ def test_the_process_and_the_inline_writer_give_the_same_bake(tmp_path, spawned,
     assert leftovers(tmp_path, inp, tmp_path / "inline.usdc", tmp_path / "process.usdc") == set()
 
 
-def test_auto_writes_a_small_bake_in_process_and_a_large_one_beside(tmp_path, spawned):
-    assert not writer_proc.choose("auto", writer_proc.AUTO_WORK - 1)
-    assert writer_proc.choose("auto", writer_proc.AUTO_WORK)
-    assert writer_proc.choose("process", 1) and not writer_proc.choose("inline", 1e12)
+def test_a_bake_writes_in_process_unless_asked_for_a_writer_process(tmp_path, spawned):
+    assert writer_proc.choose("process") and not writer_proc.choose("inline")
     inp = _sample(tmp_path)
-    Baker(_request(inp, tmp_path / "o.usdc", "auto")).run()
+    req = _request(inp, tmp_path / "o.usdc", "inline")
+    assert BakeRequest(req.input, req.output).writer == "inline"  # the default
+    Baker(req).run()
     assert spawned == []
-    with pytest.raises(UsageError, match="writer 'thread' is none of auto, process, inline"):
+    with pytest.raises(UsageError, match="writer 'thread' is none of inline, process"):
         Baker(_request(inp, tmp_path / "o.usdc", "thread"))
 
 

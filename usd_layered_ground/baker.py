@@ -71,9 +71,9 @@ class BakeRequest:
     region: tuple[int, int] | None = None
     #: an artist's edits layer over OUT: re-bake OUT from its first edited frame (:mod:`.session.rebake`)
     edits: str | None = None
-    #: who authors and saves: "process" (a writer process beside the bake), "inline" (the bake's own
-    #: process), "auto" (a process for large bakes, :func:`.usdio.writer_proc.choose`); same output
-    writer: str = "auto"
+    #: who authors and saves: "inline" (the bake's own process) or "process" (a writer process beside
+    #: it where one can be spawned, :mod:`.usdio.writer_proc`); the same output
+    writer: str = "inline"
 
 
 @dataclass
@@ -213,9 +213,7 @@ class Baker:
 
     def _writer_process(self, lock: OutputLock) -> writer_proc.WriterProcess | None:
         """A writer process holding OUT's lock, or None: this process writes (re-bakes and regions do)."""
-        g = self.grid
-        proc = None if self.rebake or self.region_record else \
-            writer_proc.start(self.request.writer, g.nu * g.nv * g.layers * len(self.frames))
+        proc = None if self.rebake or self.region_record else writer_proc.start(self.request.writer)
         if proc is not None:
             proc.hold(lock.fd)
         return proc

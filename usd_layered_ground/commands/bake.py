@@ -136,14 +136,14 @@ def add_parser(sub) -> None:
     b.add_argument("--skip-bad-frames", action="store_true",
                    help="ignore a collider, with a warning, at the frames where its transform, points "
                         "or size are not finite, instead of failing")
-    b.add_argument("--writer", choices=("auto", "process", "inline"), default="auto",
-                   help="who authors and saves the samples: 'process', a second Python process "
-                        "beside the bake, which writes one frame while the bake computes the next "
-                        "(it costs about 0.4 s of CPU to start); 'inline', the bake's own process; "
-                        "'auto' (default), a process for a bake of at least 1e8 faces x layers x "
-                        "frames (W1, 256 x 256 x 32 x 240, has 5e8). The output is the same either "
-                        "way. A daemonic process (a Dask worker), an embedded Python (a DCC) and "
-                        "--edits or --region write in-process whatever this says")
+    b.add_argument("--writer", choices=("inline", "process"), default="inline",
+                   help="who authors and saves the samples: 'inline' (default), the bake's own "
+                        "process; 'process', a second Python process beside it, which writes and "
+                        "saves one frame while the bake computes the next. The output is the same "
+                        "either way. 'process' pays only with a free second core: it costs about "
+                        "0.4 s of CPU to start and copies every frame's arrays (on a machine "
+                        "without one it made W1 1.6x slower). A Dask worker, a DCC's embedded "
+                        "Python, --edits and --region write in-process whatever this says")
     verb = b.add_mutually_exclusive_group()
     verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
     verb.add_argument("-q", "--quiet", action="count", default=0,

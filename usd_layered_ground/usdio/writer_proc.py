@@ -20,13 +20,16 @@ socket close, or a new parent, and exits without saving anything more: the
 partial file stays at its last checkpoint. When the writer dies, the bake
 fails with one line (exit 1), its partial file at its last checkpoint.
 
-Where it runs (:func:`choose`): ``process`` and ``auto`` spawn it unless this
+Where it runs (:func:`choose`): ``--writer process`` spawns it unless this
 process is daemonic (a Dask or multiprocessing worker, which may not have
 children), ``sys.executable`` is no Python (a DCC's embedded one), or the spawn
-fails; then the bake writes in-process, with the same output. ``auto`` spawns
-it only for a bake of at least :data:`AUTO_WORK` cell-frames (the writer's
-start, about 0.4 s of CPU importing USD, is paid back only there). Re-bakes
-(``--edits``) and region tasks (``--region``) always write in-process.
+fails; then the bake writes in-process, with the same output, and says
+nothing. Re-bakes (``--edits``) and region tasks (``--region``) always write
+in-process. ``inline``, the default, never spawns it: measured on a 2-vCPU
+machine whose second core was not free (``benchmarks/bench_writer.py``), the
+writer process made W1 1.6x and W4 1.4x slower: its start (0.35 s importing
+USD) and the copies of every frame's arrays (pickle, socket, unpickle) cost
+CPU that no second core paid back (README, Faults and resume).
 """
 
 from __future__ import annotations
@@ -48,11 +51,8 @@ import weakref
 
 from ..errors import WriteError
 
-#: The ``--writer`` choices.
-MODES = ("auto", "process", "inline")
-#: ``auto`` spawns a writer process for a bake of at least this many cell-frames (faces x
-#: layers x frames): W1 (256 x 256 faces, 32 layers, 240 frames) has 5.0e8
-AUTO_WORK = 1.0e8
+#: The ``--writer`` choices; the first is the default.
+MODES = ("inline", "process")
 #: At most this many messages wait for the writer's answer
 IN_FLIGHT = 8
 _HEAD = struct.Struct("<Q")
@@ -69,16 +69,14 @@ def inline_reason(executable: str | None = None, daemonic: bool | None = None) -
     return None
 
 
-def choose(mode: str, work: float) -> bool:
-    """Whether a bake of ``work`` cell-frames spawns a writer process under ``--writer mode``."""
-    if mode == "inline" or inline_reason() is not None:
-        return False
-    return mode == "process" or work >= AUTO_WORK
+def choose(mode: str) -> bool:
+    """Whether a bake spawns a writer process under ``--writer mode``."""
+    return mode == "process" and inline_reason() is None
 
 
-def start(mode: str, work: float) -> WriterProcess | None:
+def start(mode: str) -> WriterProcess | None:
     """A writer process when :func:`choose` says so and it can be spawned, else None."""
-    if not choose(mode, work):
+    if not choose(mode):
         return None
     try:
         return WriterProcess()
