@@ -122,6 +122,11 @@ def test_a_bake_writes_in_process_unless_asked_for_a_writer_process(tmp_path, sp
     assert spawned == []
     with pytest.raises(UsageError, match="writer 'thread' is none of inline, process"):
         Baker(_request(inp, tmp_path / "o.usdc", "thread"))
+    import usd_layered_ground as lg  # the API's keyword
+
+    lg.bake(inp, tmp_path / "api.usdc", writer="process", cell=0.05, layers=5, tile=8, save_every=5)
+    assert len(spawned) == 1
+    assert same(tmp_path / "o.usdc", tmp_path / "api.usdc")
 
 
 # ----------------------------------------------------------------------

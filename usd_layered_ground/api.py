@@ -81,7 +81,8 @@ def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
          preset: str | None = None, params_file: PathLike | None = None, overwrite: bool = False,
          resume: bool = False, restart: bool = False, skip_bad_frames: bool = False,
          progress: ProgressFn | None = None, collider_purpose: str = "proxy-if-present",
-         frames_outside: bool = False, edits: PathLike | None = None, **params: Any) -> BakeReport:
+         frames_outside: bool = False, edits: PathLike | None = None, writer: str = "inline",
+         **params: Any) -> BakeReport:
     """Bake ``input`` into ``output`` (see README, The output) and return the report.
 
     ground, colliders, frames : as ``--ground``, ``--collider`` (a list) and ``--frames A:B``.
@@ -93,6 +94,8 @@ def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
     progress : called as ``progress(frames_done, frames_total, timecode)`` after each frame.
     edits : as ``--edits``: re-bake the existing ``output`` with this edits layer over it
         (README, Editing a frame); the report's ``edits`` lists them.
+    writer : as ``--writer``: "inline" (this process authors and saves) or "process" (a writer
+        process beside it, where one can be spawned; the same output).
     params : parameters by TOML key (``layers=24``, ``cell="2cm"``, ``ring_metric="euclidean"``).
 
     To stop a bake from another thread, build a :class:`~usd_layered_ground.baker.Baker`
@@ -104,7 +107,7 @@ def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
                          preset=preset, params_file=params_file, overwrite=overwrite, resume=resume,
                          restart=restart, skip_bad_frames=skip_bad_frames,
                          collider_purpose=collider_purpose, frames_outside=frames_outside,
-                         edits=edits, **params)).run(progress)
+                         edits=edits, writer=writer, **params)).run(progress)
 
 
 def request(input: PathLike, output: PathLike, *, ground: str | None = None,
@@ -112,7 +115,7 @@ def request(input: PathLike, output: PathLike, *, ground: str | None = None,
             preset: str | None = None, params_file: PathLike | None = None, overwrite: bool = False,
             resume: bool = False, restart: bool = False, skip_bad_frames: bool = False,
             collider_purpose: str = "proxy-if-present", frames_outside: bool = False,
-            edits: PathLike | None = None, **params: Any) -> BakeRequest:
+            edits: PathLike | None = None, writer: str = "inline", **params: Any) -> BakeRequest:
     """The :class:`~usd_layered_ground.baker.BakeRequest` that :func:`bake` runs."""
     return BakeRequest(os.fspath(input), os.fspath(output),
                        param_sources(preset=preset, params_file=params_file, **params),
@@ -120,7 +123,7 @@ def request(input: PathLike, output: PathLike, *, ground: str | None = None,
                        frames_outside=frames_outside, overwrite=overwrite,
                        resume=resume, restart=restart, skip_bad_frames=skip_bad_frames,
                        collider_purpose=collider_purpose,
-                       edits=None if edits is None else os.fspath(edits))
+                       edits=None if edits is None else os.fspath(edits), writer=writer)
 
 
 def init(input: PathLike, output: PathLike, *, ground: str | None = None, preset: str | None = None,
