@@ -74,11 +74,14 @@ def _reference(tmp_path, inp, *flags):
 
 
 def _gone(pid: int, within: float = 10.0) -> bool:
+    """Whether process ``pid`` has exited within ``within`` seconds (a zombie not yet reaped has)."""
     end = time.monotonic() + within
     while time.monotonic() < end:
         try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    return True
+        except (FileNotFoundError, ProcessLookupError):
             return True
         time.sleep(0.02)
     return False
@@ -249,3 +252,14 @@ def test_where_no_writer_process_can_start_the_bake_writes_in_process(tmp_path, 
     assert [str(w.message) for w in seen if w.category is not ResourceWarning] == []  # no error, no warning
     assert spawned == []
     assert same(tmp_path / "inline.usdc", tmp_path / "fallback.usdc")
+
+
+def test_a_baker_never_run_lets_its_writer_process_go(tmp_path, spawned):
+    import gc
+
+    baker = Baker(_request(_sample(tmp_path), tmp_path / "o.usdc", "process"))
+    assert len(spawned) == 1  # spawned with the Baker: its start overlaps the input's reading
+    del baker
+    gc.collect()
+    assert _gone(spawned[0])
+    assert leftovers(tmp_path, tmp_path / "in.usda") == set()

@@ -122,6 +122,9 @@ class Baker:
     def __init__(self, request: BakeRequest):
         if request.writer not in writer_proc.MODES:
             raise UsageError(f"writer {request.writer!r} is none of {', '.join(writer_proc.MODES)}")
+        # spawned first, so that its import of USD overlaps the reading of the input (re-bakes and
+        # region tasks write in-process); it waits for run(), and ends with this Baker if never run
+        self._proc = None if request.edits or request.region else writer_proc.start(request.writer)
         check_output(request.output, input=request.input,
                      overwrite=request.overwrite or request.edits is not None)
         self.request = request
@@ -213,7 +216,7 @@ class Baker:
 
     def _writer_process(self, lock: OutputLock) -> writer_proc.WriterProcess | None:
         """A writer process holding OUT's lock, or None: this process writes (re-bakes and regions do)."""
-        proc = None if self.rebake or self.region_record else writer_proc.start(self.request.writer)
+        proc, self._proc = self._proc, None  # (a second run of this Baker writes in-process)
         if proc is not None:
             proc.hold(lock.fd)
         return proc
