@@ -140,10 +140,11 @@ def add_parser(sub) -> None:
                    help="who authors and saves the samples: 'inline' (default), the bake's own "
                         "process; 'process', a second Python process beside it, which writes and "
                         "saves one frame while the bake computes the next. The output is the same "
-                        "either way. 'process' pays only with a free second core: it costs about "
-                        "0.4 s of CPU to start and copies every frame's arrays (on a machine "
-                        "without one it made W1 1.6x slower). A Dask worker, a DCC's embedded "
-                        "Python, --edits and --region write in-process whatever this says")
+                        "either way. 'process' pays only on a long bake with a free second core: "
+                        "it costs about 0.4 s of CPU to start and copies every frame's arrays "
+                        "(measured with the second core free: 240 frames of a 256 x 256 x 32 "
+                        "ground 1.2x slower, 2,400 frames 6%% faster). A Dask worker, a DCC's "
+                        "embedded Python, --edits and --region write in-process whatever this says")
     verb = b.add_mutually_exclusive_group()
     verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
     verb.add_argument("-q", "--quiet", action="count", default=0,

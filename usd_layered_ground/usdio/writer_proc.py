@@ -6,14 +6,15 @@ and sends them, one message a frame, over a socket pair to a process it
 *spawns* (``python -m usd_layered_ground.usdio.writer_proc``; never forked:
 forking after TBB has started is unsafe), which runs the same
 :class:`.authoring.Author` the bake runs in-process otherwise, on the same
-values: the two give the same file. At most :data:`IN_FLIGHT` messages wait
-unanswered, so memory stays bounded; each is answered once done, or with the
-first error (a WriteError's one line: a full disk, after the rollback to the
-last checkpoint), which the bake raises at its next message.
+values: the two give the same file. The bake sends without waiting for
+answers, until the socket's buffers (:data:`BUFFER`) are full, which bounds
+its lead and its memory; the writer answers only a sync (:meth:`WriterProcess.sync`)
+and its first error (a WriteError's one line: a full disk, after the rollback
+to the last checkpoint), which the bake raises at its next message.
 
 Faults. The writer runs in a session of its own and blocks SIGINT and SIGTERM:
-a terminal's Ctrl-C reaches the bake's process group, and the bake alone decides (it sends a checkpoint and
-waits for it, :meth:`WriterProcess.sync`). It holds a copy of OUT's lock
+a terminal's Ctrl-C reaches the bake's process group, and the bake alone
+decides (it sends a checkpoint and waits for it, :meth:`WriterProcess.sync`). It holds a copy of OUT's lock
 (its descriptor, passed over the socket), so no other bake takes the lock
 before it has ended. When the bake ends (SIGKILL included) the writer sees the
 socket close, or a new parent, and exits without saving anything more: the
@@ -25,11 +26,11 @@ process is daemonic (a Dask or multiprocessing worker, which may not have
 children), ``sys.executable`` is no Python (a DCC's embedded one), or the spawn
 fails; then the bake writes in-process, with the same output, and says
 nothing. Re-bakes (``--edits``) and region tasks (``--region``) always write
-in-process. ``inline``, the default, never spawns it: measured on a 2-vCPU
-machine whose second core was not free (``benchmarks/bench_writer.py``), the
-writer process made W1 1.6x and W4 1.4x slower: its start (0.35 s importing
-USD) and the copies of every frame's arrays (pickle, socket, unpickle) cost
-CPU that no second core paid back (README, Faults and resume).
+in-process. ``inline``, the default, never spawns it: its start (0.35 s of
+CPU importing USD) and the copies of every frame's arrays (pickle, socket,
+unpickle) are paid back only by long bakes with a free second core
+(``benchmarks/bench_writer.py``: W1 1.22 x slower, W4 0.94 x; README, Faults
+and resume).
 """
 
 from __future__ import annotations
@@ -38,7 +39,6 @@ import array
 import multiprocessing
 import os
 import pickle
-import queue
 import re
 import select
 import signal
@@ -46,15 +46,15 @@ import socket
 import struct
 import subprocess
 import sys
-import threading
 import weakref
 
 from ..errors import WriteError
 
 #: The ``--writer`` choices; the first is the default.
 MODES = ("inline", "process")
-#: At most this many messages wait for the writer's answer
-IN_FLIGHT = 8
+#: Bytes of messages the socket holds for the writer (its send and receive buffers each,
+#: as far as the system allows: net.core.wmem_max and rmem_max)
+BUFFER = 4 << 20
 _HEAD = struct.Struct("<Q")
 
 
@@ -92,10 +92,10 @@ def _send(sock: socket.socket, data: bytes, fds: list[int] | None = None) -> Non
     """Send a message pickled (in band: its arrays copied, as the bake goes on changing its own)."""
     head = _HEAD.pack(len(data))
     if fds:
-        socket.send_fds(sock, [head], fds)
+        socket.send_fds(sock, [head], fds, socket.MSG_NOSIGNAL)
     else:
-        sock.sendall(head)
-    sock.sendall(data)
+        sock.sendall(head, socket.MSG_NOSIGNAL)  # (no SIGPIPE when the writer is gone: EPIPE)
+    sock.sendall(data, socket.MSG_NOSIGNAL)
 
 
 def _recv(sock: socket.socket, fds: list[int] | None = None):
@@ -135,6 +135,8 @@ class WriterProcess:
 
     def __init__(self):
         mine, theirs = socket.socketpair()
+        for sock, opt in ((mine, socket.SO_SNDBUF), (theirs, socket.SO_RCVBUF)):  # (as the system allows)
+            sock.setsockopt(socket.SOL_SOCKET, opt, BUFFER)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
         try:
             self._proc = subprocess.Popen(
@@ -148,14 +150,9 @@ class WriterProcess:
             theirs.close()
         self.pid = self._proc.pid
         self._sock = mine
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
-        self._pending = 0  # messages sent, not yet answered
         self._error: tuple[str, bool] | None = None  #: the writer's first error, and its ``kept``
         self._halted = False
-        self._sender = threading.Thread(target=_sender, args=(mine, self._queue), daemon=True,
-                                        name="usdlayer-writer-send")
-        self._sender.start()
-        weakref.finalize(self, _close, mine, self._queue)
+        weakref.finalize(self, _close, mine)
 
     # --- the author's methods --------------------------------------------------------
     def hold(self, lock_fd: int) -> None:
@@ -176,9 +173,10 @@ class WriterProcess:
         self.sync()
 
     def sync(self) -> None:
-        """Wait until every message is answered; raise the writer's error."""
-        while self._pending:
-            self._answer()
+        """Wait until the writer has done every message; raise its error."""
+        self._post(("sync",))
+        while self._error is None and self._answer() != "synced":
+            pass
         self._raise()
 
     def halt(self) -> None:
@@ -186,36 +184,37 @@ class WriterProcess:
         if self._halted:
             return
         self._halted = True
-        _close(self._sock, self._queue)
-        self._sender.join()
+        _close(self._sock)
         self._proc.wait()
         self._sock.close()
 
     # --- messages --------------------------------------------------------------------
     def _post(self, msg, fds: list[int] | None = None) -> None:
-        while self._pending and select.select([self._sock], [], [], 0)[0]:  # answers so far (or the end)
-            self._answer()
+        """Send a message; it blocks while the socket's buffers are full (the writer is
+        :data:`BUFFER` bytes behind), which bounds the bake's lead."""
+        if self._error is None and select.select([self._sock], [], [], 0)[0]:
+            self._answer()  # the writer's error, or its end
         self._raise()
         if self._halted:
             raise WriteError("the writer process has ended")
-        while self._pending >= IN_FLIGHT:
-            self._answer()
+        try:
+            _send(self._sock, pickle.dumps(msg, protocol=5), fds)
+        except OSError:
+            self._error = (self._died(), False)
             self._raise()
-        self._queue.put((pickle.dumps(msg, protocol=5), fds))
-        self._pending += 1
 
-    def _answer(self) -> None:
+    def _answer(self) -> str:
+        """Read the writer's next word: "synced", or its error, or its end (both kept in ``_error``)."""
         try:
             got = _recv(self._sock)
         except OSError:
             got = None
         if got is None:  # the writer is gone
-            self._pending = 0
             self._error = self._error or (self._died(), False)
-            return
-        self._pending -= 1
+            return "gone"
         if got[0] == "error" and self._error is None:
             self._error = got[1:]
+        return got[0]
 
     def _raise(self) -> None:
         if self._error is not None:
@@ -233,22 +232,9 @@ class WriterProcess:
         return f"the writer process (pid {self.pid}) exited with {how}"
 
 
-def _sender(sock: socket.socket, q: queue.SimpleQueue) -> None:
-    """The bake's sending thread: a frame goes out while the next one is computed."""
-    while True:
-        item = q.get()
-        if item is None:
-            return
-        try:
-            _send(sock, *item)
-        except OSError:
-            return  # the writer is gone: the bake finds out reading its answer
-
-
-def _close(sock: socket.socket, q: queue.SimpleQueue) -> None:
-    q.put(None)
+def _close(sock: socket.socket) -> None:
     try:
-        sock.shutdown(socket.SHUT_RDWR)  # wakes a blocked send; the writer reads the end
+        sock.shutdown(socket.SHUT_RDWR)  # the writer reads the end
     except OSError:
         pass
 
@@ -272,7 +258,8 @@ def serve(fd: int) -> int:
         if msg is None or os.getppid() != parent:
             return 0  # the bake ended: nothing more is saved
         kind = msg[0]
-        if error is None:
+        answer = ("synced",) if kind == "sync" else None
+        if error is None and answer is None:
             try:
                 if kind == "open":
                     author = Author(*msg[1:])
@@ -284,13 +271,14 @@ def serve(fd: int) -> int:
                 elif kind == "finish":
                     author.finish(*msg[1:])
             except WriteError as exc:
-                error = (str(exc), exc.kept)
+                error = answer = ("error", str(exc), exc.kept)
             except Exception as exc:  # noqa: BLE001 (a bug: said on the bake's one line)
-                error = (f"the writer process failed: {type(exc).__name__}: {exc}", False)
-        try:
-            _send(sock, pickle.dumps(("error", *error) if error else ("ok",), protocol=5))
-        except OSError:
-            return 0
+                error = answer = ("error", f"the writer process failed: {type(exc).__name__}: {exc}", False)
+        if answer is not None:  # (after an error, everything but a sync is dropped)
+            try:
+                _send(sock, pickle.dumps(answer, protocol=5))
+            except OSError:
+                return 0
 
 
 if __name__ == "__main__":
