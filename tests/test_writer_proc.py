@@ -231,7 +231,7 @@ def test_a_daemonic_process_writes_in_process(tmp_path):
     assert same(tmp_path / "inline.usdc", tmp_path / "daemon.usdc")
 
 
-@pytest.mark.parametrize("how", ["dcc", "daemonic", "spawn fails"])
+@pytest.mark.parametrize("how", ["dcc", "daemonic", "spawn fails", "writer cannot start"])
 def test_where_no_writer_process_can_start_the_bake_writes_in_process(tmp_path, monkeypatch, spawned, how):
     inp = _sample(tmp_path)
     Baker(_request(inp, tmp_path / "inline.usdc", "inline")).run()
@@ -241,16 +241,21 @@ def test_where_no_writer_process_can_start_the_bake_writes_in_process(tmp_path, 
     elif how == "daemonic":
         monkeypatch.setattr(writer_proc.multiprocessing, "current_process", lambda: type("P", (), {"daemon": True}))
         assert "daemonic" in writer_proc.inline_reason()
-    else:
+    elif how == "spawn fails":
         def refuse(*a, **kw):
             raise OSError(12, "Cannot allocate memory")
 
         monkeypatch.setattr(writer_proc.subprocess, "Popen", refuse)
+    else:  # a Python that cannot import the writer's module: it exits at once
+        monkeypatch.setattr(writer_proc, "__name__", "no_such_package.writer_proc")
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
-        Baker(_request(inp, tmp_path / "fallback.usdc", "process")).run()
+        baker = Baker(_request(inp, tmp_path / "fallback.usdc", "process"))
+        if how == "writer cannot start":
+            assert len(spawned) == 1 and _gone(spawned[0])  # it has exited before the lock is taken
+        baker.run()
     assert [str(w.message) for w in seen if w.category is not ResourceWarning] == []  # no error, no warning
-    assert spawned == []
+    assert spawned == [] or how == "writer cannot start"
     assert same(tmp_path / "inline.usdc", tmp_path / "fallback.usdc")
 
 

@@ -217,9 +217,7 @@ class Baker:
     def _writer_process(self, lock: OutputLock) -> writer_proc.WriterProcess | None:
         """A writer process holding OUT's lock, or None: this process writes (re-bakes and regions do)."""
         proc, self._proc = self._proc, None  # (a second run of this Baker writes in-process)
-        if proc is not None:
-            proc.hold(lock.fd)
-        return proc
+        return proc and proc.holding(lock.fd)
 
     def _run_locked(self, progress: ProgressFn | None, proc=None) -> BakeReport:
         g, state = self.grid, self.state

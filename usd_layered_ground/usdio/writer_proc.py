@@ -23,8 +23,9 @@ fails with one line (exit 1), its partial file at its last checkpoint.
 
 Where it runs (:func:`choose`): ``--writer process`` spawns it unless this
 process is daemonic (a Dask or multiprocessing worker, which may not have
-children), ``sys.executable`` is no Python (a DCC's embedded one), or the spawn
-fails; then the bake writes in-process, with the same output, and says
+children), ``sys.executable`` is no Python (a DCC's embedded one), the spawn
+fails, or the writer has exited already when the bake takes OUT's lock (it
+could not start); then the bake writes in-process, with the same output, and says
 nothing. Re-bakes (``--edits``) and region tasks (``--region``) always write
 in-process. ``inline``, the default, never spawns it: its start (0.35 s of
 CPU importing USD) and the copies of every frame's arrays (pickle, socket,
@@ -155,9 +156,15 @@ class WriterProcess:
         weakref.finalize(self, _close, mine)
 
     # --- the author's methods --------------------------------------------------------
-    def hold(self, lock_fd: int) -> None:
-        """Give the writer a copy of OUT's lock, held until it ends."""
-        self._post(("hold",), [lock_fd])
+    def holding(self, lock_fd: int) -> WriterProcess | None:
+        """Give the writer a copy of OUT's lock, held until it ends; None when it has
+        ended already (it could not start: the bake writes in-process)."""
+        try:
+            self._post(("hold",), [lock_fd])
+        except WriteError:
+            self.halt()
+            return None
+        return self
 
     def open(self, partial, holes: str, uvs: bool, first: float, layers: int) -> None:
         self._post(("open", os.fspath(partial), holes, uvs, first, layers))
