@@ -136,6 +136,15 @@ def add_parser(sub) -> None:
     b.add_argument("--skip-bad-frames", action="store_true",
                    help="ignore a collider, with a warning, at the frames where its transform, points "
                         "or size are not finite, instead of failing")
+    b.add_argument("--writer", choices=("inline", "process"), default="inline",
+                   help="who authors and saves the samples: 'inline' (default), the bake's own "
+                        "process; 'process', a second Python process beside it, which writes and "
+                        "saves one frame while the bake computes the next. The output is the same "
+                        "either way. 'process' pays only on a long bake with a free second core: "
+                        "it costs about 0.4 s of CPU to start and copies every frame's arrays "
+                        "(measured with the second core free: 240 frames of a 256 x 256 x 32 "
+                        "ground 1.2x slower, 2,400 frames 6%% faster). A Dask worker, a DCC's "
+                        "embedded Python, --edits and --region write in-process whatever this says")
     verb = b.add_mutually_exclusive_group()
     verb.add_argument("-v", "--verbose", action="store_true", help="more detail; tracebacks on failure")
     verb.add_argument("-q", "--quiet", action="count", default=0,
@@ -181,7 +190,8 @@ def run(a: argparse.Namespace) -> int:
                           colliders=a.collider, frames=a.frames, frames_outside=a.frames_outside,
                           overwrite=a.overwrite,
                           resume=a.resume, restart=a.restart, skip_bad_frames=a.skip_bad_frames,
-                          collider_purpose=a.collider_purpose, region=a.region, edits=a.edits)
+                          collider_purpose=a.collider_purpose, region=a.region, edits=a.edits,
+                          writer=a.writer)
     if a.workers is not None or a.scheduler is not None:
         if a.edits is not None:
             raise UsageError("--edits re-bakes in one process; it does not go with --workers or "
