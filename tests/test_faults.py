@@ -580,7 +580,7 @@ def _acknowledged(err: str, sig) -> str:
     stop after the current frame (checked to be there, first)."""
     lines = err.splitlines()
     assert lines and lines[0] == (f"usdlayer: {sig.name}: stopping after the current frame, with a "
-                                  f"checkpoint (interrupt again to stop at once)"), err
+                                  f"checkpoint (interrupt again to stop at once, keeping only the checkpoints saved so far)"), err
     return "\n".join(lines[1:])
 
 

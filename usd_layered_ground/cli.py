@@ -84,7 +84,7 @@ class StopSignals:
             baker.request_stop(signum)
             # os.write: a handler may run while the console is writing to stderr
             line = (f"usdlayer: {signal.Signals(signum).name}: stopping after the current frame, with a "
-                    f"checkpoint (interrupt again to stop at once)\n")
+                    f"checkpoint (interrupt again to stop at once, keeping only the checkpoints saved so far)\n")
             try:
                 os.write(2, (("\r\x1b[K" if os.isatty(2) else "") + line).encode())
             except OSError:
