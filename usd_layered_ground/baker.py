@@ -34,13 +34,14 @@ from .memory import check_memory
 from .params import ParamSources
 from .params.keyed import Keyed, at_time
 from .session.checkpoint import RunState, Session
-from .session.lock import OUTPUT_SUFFIXES, OutputLock, check_output  # noqa: F401 (the API's)
+from .session.lock import OUTPUT_SUFFIXES, OutputLock, check_not_composed, check_output  # noqa: F401
 from .session.rebake import Rebake
 from .session.spool import FrameLog, FrameReport
 from .usdio import scene as scene_io
 from .usdio.colliders import ColliderSource
 from .usdio.read import BakeInput, read_input
 from .usdio.rest import RestSurface
+from .usdio.stage_files import composed_files
 from .usdio.writer import Writer
 
 @dataclass
@@ -125,6 +126,7 @@ class Baker:
                                            purpose=request.collider_purpose,
                                            frames_outside=request.frames_outside)
         self.scene, self.frames, self.grid = self.input.scene, self.input.frames, self.input.grid
+        check_not_composed(request.output, input=request.input, composed=composed_files(self.scene.stage))
         #: the parameters used, auto values resolved: the output records these
         self.params = self.input.params
         #: the merged parameters, auto values still auto

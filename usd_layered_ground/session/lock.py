@@ -135,3 +135,19 @@ def check_output(output: str, *, input: str, overwrite: bool, probe_lock: bool =
         raise UsageError(f"output @{out}@ is a directory")
     if probe_lock:
         OutputLock(out).probe()
+
+
+def check_not_composed(output: str, *, input: str, composed: list[str]) -> None:
+    """Refuse an OUT that is one of the files the input stage composes (``composed``, real
+    paths): its sublayers, references, payloads and clips. (A re-bake's edits layer, not its
+    input, sublayers OUT.)"""
+    out = Path(output)
+    if not out.exists():
+        return
+    for path in composed:
+        if os.path.exists(path) and os.path.samefile(out, path):
+            if os.path.exists(input) and os.path.samefile(path, input):
+                return  # check_output's message
+            raise UsageError(f"output @{out}@ is the layer @{path}@ that the input @{input}@ composes "
+                             f"(a sublayer, reference, payload or clip); a bake never overwrites its "
+                             f"input's files: give another OUT")

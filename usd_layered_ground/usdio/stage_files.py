@@ -64,6 +64,16 @@ def open_stage(path: str | os.PathLike, *, load=Usd.Stage.LoadAll,
     return _open(path, lambda p: Usd.Stage.Open(p, load), "stage", error, prefix)
 
 
+def composed_files(stage) -> list[str]:
+    """The real paths of the files ``stage`` composes: its root layer, sublayers, references,
+    payloads and the value clips it opened; anonymous layers left out."""
+    got = []
+    for layer in stage.GetUsedLayers(includeClipLayers=True):
+        if not layer.anonymous and layer.realPath and layer.realPath not in got:
+            got.append(layer.realPath)
+    return got
+
+
 def _open(path, opener, what: str, error: type[LayeredGroundError], prefix: str | None):
     """``opener(path)`` once the file is readable, any failure as one ``error``."""
     path = check_readable(path, error=error, prefix=prefix)
