@@ -52,3 +52,46 @@ def test_an_out_that_the_input_composes_is_refused_before_anything_is_written(tm
     out = tmp_path / "out.usdc"  # any other OUT bakes
     code, err = cli("bake", inp, out, *FAST)
     assert code == 0, err
+
+
+# ----------------------------------------------------------------------
+# 2. A partial bake says it is one: info and validate
+
+
+def _stopped_partial(tmp_path, after=7):
+    from .test_resume import bake_stopped, request
+
+    inp = shot(tmp_path / "in.usda", end=12)
+    out = tmp_path / "x.usdc"
+    bake_stopped(request(inp, out), after=after)
+    partial = tmp_path / "x.partial.usdc"
+    assert partial.exists() and not out.exists()
+    return inp, out, partial
+
+
+def test_info_and_validate_of_a_partial_bake_say_it_is_unfinished(tmp_path, capsys):
+    from usd_layered_ground.cli import main
+
+    inp, out, partial = _stopped_partial(tmp_path)  # stopped after frame 7: the stop saves 1:7
+    assert main(["info", str(partial)]) == 0
+    text = capsys.readouterr().out
+    assert "unfinished partial bake" in text and "frames 1:7 of 1:12" in text, text
+    assert "run the same usdlayer bake command again" in text and "x.usdc@" in text
+    frames = [ln for ln in text.splitlines() if ln.startswith("frames:")]
+    assert frames == ["frames: 1:7 held (7 frames) of the bake's 1:12 (12 frames)"], text
+    assert "1:12 (12 frames)\n" not in text.replace("of the bake's 1:12 (12 frames)", "")
+    assert main(["validate", str(partial)]) == 1
+    got = capsys.readouterr()
+    problems = [ln for ln in got.out.splitlines() if "problem(s)" not in ln]
+    assert len(problems) == 1 and "unfinished partial bake" in problems[0], got.out
+    assert "frames 1:7 of 1:12" in problems[0] and "run the same usdlayer bake command" in problems[0]
+    assert "is valid" not in got.err
+    from usd_layered_ground.baker import Baker
+
+    from .test_resume import request
+
+    Baker(request(inp, out)).run()  # the same bake again finishes it
+    capsys.readouterr()
+    assert main(["validate", str(out)]) == 0
+    assert main(["info", str(out)]) == 0
+    assert "unfinished" not in capsys.readouterr().out

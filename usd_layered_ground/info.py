@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .usdio import summary
+from .usdio.partial import unfinished
 from .usdio.contract import open_bake
 
 #: Frames per row of the carved-faces table.
@@ -52,6 +53,10 @@ class BakeInfo:
     holes: str = "opacity"  #: the hole form (contract v3, ``--holes``)
     #: (row, col, frame, factor) of each refined top-layer tile (contract v6, ``refine``)
     refined: list = field(default_factory=list)
+    #: a partial file a stopped bake left: the line saying so (None for a finished bake)
+    unfinished: str | None = None
+    #: (F,) float64 — every frame of the bake's range (``frames``: those it holds)
+    all_frames: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def tiles(self) -> int:
@@ -64,7 +69,10 @@ def bake_info(path: str | os.PathLike) -> BakeInfo:
     b = open_bake(path)
     g = b.grid
     first, last = b.frame_range
-    frames = np.arange(np.ceil(first), np.floor(last) + 1, dtype=np.float64)  # (F,)
+    frames = every = np.arange(np.ceil(first), np.floor(last) + 1, dtype=np.float64)  # (F,)
+    stopped = unfinished(b)
+    if stopped is not None:  # a partial file holds frames up to its last checkpoint
+        frames = every[every <= stopped[0]] if stopped[0] is not None else every[:0]
     spacing = b.param("layerSpacing")
     return BakeInfo(
         path=b.path, file_format=summary.file_format(b), file_bytes=os.path.getsize(b.path),
@@ -75,7 +83,8 @@ def bake_info(path: str | os.PathLike) -> BakeInfo:
         time_samples=summary.time_sample_count(b),
         up_axis=b.up,
         meters_per_unit=b.meters_per_unit, contract_version=b.version, tool_version=b.tool_version,
-        ground_prim=b.ground_prim, holes=b.holes, refined=summary.refined_tiles(b))
+        ground_prim=b.ground_prim, holes=b.holes, refined=summary.refined_tiles(b),
+        unfinished=stopped[1] if stopped else None, all_frames=every)
 
 
 def carved_table(frames: np.ndarray, carved: np.ndarray, *, per_row: int = _PER_ROW) -> list[str]:
@@ -124,7 +133,13 @@ def info_text(path: str | os.PathLike) -> str:
     lines.append(f"grid: {b.grid_nu} x {b.grid_nv} faces of {b.cell[0]:.4g} x {b.cell[1]:.4g} "
                  f"({b.grid_nu * b.grid_nv} per layer, {b.faces} in all tiles)")
     n = b.frames.size
-    lines.append(f"frames: {b.first_frame:g}:{b.last_frame:g} ({n} frame{'s' if n != 1 else ''})")
+    if b.unfinished:
+        held = f"{b.frames[0]:g}:{b.frames[-1]:g}" if n else "none"
+        lines.insert(1, f"UNFINISHED: {b.unfinished}")
+        lines.append(f"frames: {held} held ({n} frame{'s' if n != 1 else ''}) of the bake's "
+                     f"{b.first_frame:g}:{b.last_frame:g} ({b.all_frames.size} frames)")
+    else:
+        lines.append(f"frames: {b.first_frame:g}:{b.last_frame:g} ({n} frame{'s' if n != 1 else ''})")
     lines.append(f"time samples: {b.time_samples}")
     if b.refined:  # contract v6
         first = min(t for _, _, t, _ in b.refined)
@@ -134,7 +149,8 @@ def info_text(path: str | os.PathLike) -> str:
                      f"carving-grid faces")
     final = int(b.carved[-1]) if n else 0
     share = f", {100 * final / b.faces:.2f}% of all faces" if b.faces else ""
-    lines.append(f"faces open: {final} at the end{share}; at each frame (carved and not refilled or "
+    end = f"at frame {b.frames[-1]:g}, the last held" if b.unfinished and n else "at the end"
+    lines.append(f"faces open: {final} {end}{share}; at each frame (carved and not refilled or "
                  f"settled back, all layers):")
     lines.extend(carved_table(b.frames, b.carved))
     return "\n".join(lines)

@@ -59,7 +59,11 @@ def read_record(path: str | os.PathLike) -> dict | None:
     Raises ResumeError when it cannot be read as USD at all.
     """
     path = os.fspath(path)
-    layer = open_layer(path, error=ResumeError, prefix=f"the partial bake @{path}@ is damaged")
+    return record_in(open_layer(path, error=ResumeError, prefix=f"the partial bake @{path}@ is damaged"), path)
+
+
+def record_in(layer: Sdf.Layer, path: str) -> dict | None:
+    """The resume record of an open layer (see :func:`read_record`), None when it holds none."""
     spec = layer.GetPrimAtPath(C.RESUME_PATH)
     if not spec:
         return None
@@ -70,6 +74,25 @@ def read_record(path: str | os.PathLike) -> dict | None:
         raise ResumeError(f"the partial bake @{path}@ has a damaged resume record") from None
     record["sublayers"] = list(layer.subLayerPaths)
     return record
+
+
+def unfinished(bake: C.Bake) -> tuple[float | None, str] | None:
+    """A bake that holds a resume record is a partial file a stopped bake left: (the last frame
+    it holds, or None when its record is damaged; one line saying so and how to finish it).
+    None for a finished bake."""
+    if not bake.layer.GetPrimAtPath(C.RESUME_PATH):
+        return None
+    first, end = bake.frame_range
+    try:
+        last = float((record_in(bake.layer, bake.path) or {})["last_frame"])
+        held = f"it holds frames {first:g}:{last:g} of {first:g}:{end:g}"
+    except (ResumeError, KeyError, TypeError, ValueError):
+        last, held = None, "its resume record is damaged"
+    p = Path(bake.path)
+    out = p.with_name(p.stem[:-len(".partial")] + p.suffix) if p.stem.endswith(".partial") else None
+    into = f" into @{out}@" if out is not None else ""
+    return last, (f"@{bake.path}@ is an unfinished partial bake (resume record <{C.RESUME_PATH}>): {held}; "
+                  f"run the same usdlayer bake command again to finish it{into}")
 
 
 def crate_snapshot(path: Path) -> tuple[bytes, int, int, bytes] | None:

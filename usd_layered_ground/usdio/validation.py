@@ -19,6 +19,7 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation
 
 from . import contract, tokens
+from .partial import unfinished
 from .refined_io import seams_agree
 from .stage_files import open_stage
 from .tile_checks import CHECKS, Problem, Tile
@@ -155,6 +156,11 @@ def validate_path(path: str | os.PathLike) -> ValidationReport:
     with Tf.DiagnosticTrap() as trap:
         stage = open_stage(path)
         bake = contract.read_bake(stage.GetRootLayer(), path)
+        stopped = unfinished(bake)
+        if stopped is not None:  # its frames after the last checkpoint are missing: that alone
+            trap.ClearWarnings()
+            trap.ClearStatuses()
+            return ValidationReport(problems=[stopped[1]])
         report = validate_stage(stage)
         if bake.holes == "both":
             # the other variant too, and the two forms carve the same faces
