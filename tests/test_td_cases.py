@@ -95,3 +95,43 @@ def test_info_and_validate_of_a_partial_bake_say_it_is_unfinished(tmp_path, caps
     assert main(["validate", str(out)]) == 0
     assert main(["info", str(out)]) == 0
     assert "unfinished" not in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------
+# 3. A ground inside an instanceable set
+
+
+def _instanced_ground_shot(tmp_path) -> Path:
+    st = A.new_stage(str(tmp_path / "set.usda"), start=1, end=12)
+    st.RemovePrim("/World")
+    UsdGeom.Xform.Define(st, "/Set")
+    A.add_ground(st, "/Set/Ground", size=(1, 1))
+    st.SetDefaultPrim(st.GetPrimAtPath("/Set"))
+    st.Save()
+    inp = shot(tmp_path / "instground.usda", collider="ball")
+    st = Usd.Stage.Open(str(inp))
+    st.RemovePrim("/World/Ground")
+    s = st.DefinePrim("/World/Set")
+    s.GetReferences().AddReference("set.usda")
+    s.SetInstanceable(True)
+    st.Save()
+    return inp
+
+
+def test_a_ground_inside_an_instance_warns_that_it_stays_visible(tmp_path):
+    inp = _instanced_ground_shot(tmp_path)
+    code, err = cli("bake", inp, tmp_path / "out.usdc", *FAST[:-1], "-q", "--ground", "/World/Set/Ground")
+    assert code == 0, err
+    warned = [ln for ln in err.splitlines() if "inside the instance" in ln]
+    assert len(warned) == 1, err
+    assert "</World/Set/Ground>" in warned[0] and "</World/Set>" in warned[0] and "not instanceable" in warned[0]
+    code, err = cli("bake", inp, tmp_path / "out2.usdc", *FAST)  # discovery does not look inside instances
+    assert code == 1, err
+    line = one_error_line(err)
+    assert "no ground found" in line and "inside an instance" in line and "--ground PATH" in line, line
+
+
+def test_a_ground_outside_instances_gives_no_instance_warning(tmp_path):
+    inp = shot(tmp_path / "in.usda")
+    code, err = cli("bake", inp, tmp_path / "out.usdc", *FAST[:-1], "-q")
+    assert code == 0 and "inside the instance" not in err, err

@@ -10,6 +10,7 @@ with its colour and material. :class:`.writer.Writer` adds the samples.
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +104,7 @@ class LayerStack:
         # The input's own ground mesh coincides with the top layer: hidden, and
         # a guide, which Hydra, Houdini and Blender's importer leave out by
         # default. Not deactivated: a re-bake of this bake still finds it.
+        _warn_of_an_instanced_ground(self.scene)
         over = UsdGeom.Imageable(stage.OverridePrim(self.scene.ground.path))
         over.CreateVisibilityAttr().Set(UsdGeom.Tokens.invisible)
         over.CreatePurposeAttr().Set(UsdGeom.Tokens.guide)
@@ -211,3 +213,18 @@ class LayerStack:
             op.ConnectableAPI(), "result")
         mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
         return mat
+
+
+def _warn_of_an_instanced_ground(scene: Scene) -> None:
+    """A ground inside an instance (an instance proxy) cannot be hidden: USD ignores the
+    overrides the bake writes there, so it renders under the new top layer. Say so."""
+    prim = scene.stage.GetPrimAtPath(scene.ground.path)
+    if not prim or not prim.IsInstanceProxy():
+        return
+    root = prim.GetParent()
+    while root and not root.IsInstance():
+        root = root.GetParent()
+    warnings.warn(f"ground <{scene.ground.path}> lies inside the instance <{root.GetPath()}>, where USD "
+                  f"ignores the bake's overrides that hide it: it renders under the new top layer; make "
+                  f"<{root.GetPath()}> not instanceable (instanceable = false) in a layer of your own "
+                  f"over the shot, or hide the ground there", stacklevel=3)

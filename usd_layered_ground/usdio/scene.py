@@ -272,7 +272,9 @@ def find_ground(scene: Scene, ground: str | None) -> GroundSpec:
         if not cands:
             raise SceneError(
                 f"no ground found in @{scene.path}@: no static Mesh lies flat across the "
-                f"{scene.up_axis} up axis{_up_axis_hint(scene)}; name one with --ground PRIM")
+                f"{scene.up_axis} up axis{_up_axis_hint(scene)}; name one with --ground PRIM"
+                + ("; a ground inside an instance (an instanceable prim) is not searched: it needs "
+                   "--ground PATH" if scene.stage.GetPrototypes() else ""))
         if len(cands) > 1:
             names = ", ".join(f"<{p.GetPath()}>" for p, _ in cands)
             raise SceneError(f"several ground candidates in @{scene.path}@: {names}; "
