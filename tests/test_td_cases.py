@@ -135,3 +135,42 @@ def test_a_ground_outside_instances_gives_no_instance_warning(tmp_path):
     inp = shot(tmp_path / "in.usda")
     code, err = cli("bake", inp, tmp_path / "out.usdc", *FAST[:-1], "-q")
     assert code == 0 and "inside the instance" not in err, err
+
+
+# ----------------------------------------------------------------------
+# 4. The report of a resumed run
+
+
+def test_a_resumed_runs_report_says_so_and_totals_the_whole_bake(tmp_path):
+    from .test_resume import bake_stopped, request
+
+    inp = shot(tmp_path / "in.usda", end=16)
+    params = {"preset": "sand"}  # refill and settling too
+    flags = ["--cell", "0.05", "--layers", "5", "--tile", "8", "--preset", "sand", "--params",
+             tmp_path / "p.toml", "-qq", "--overwrite"]
+    (tmp_path / "p.toml").write_text("save_every = 4\n")
+    ref = tmp_path / "ref"
+    ref.mkdir()
+    shutil.copy(inp, ref / "in.usda")
+    code, err = cli("bake", ref / "in.usda", ref / "o.usdc", *flags, "--report", ref / "rep.json")
+    assert code == 0, err
+    whole = json.loads((ref / "rep.json").read_text())
+    assert "resumed" not in whole
+
+    out = tmp_path / "o.usdc"
+    bake_stopped(request(inp, out, **params), after=9)
+    code, err = cli("bake", inp, out, *flags, "--report", tmp_path / "rep.json")
+    assert code == 0, err
+    got = json.loads((tmp_path / "rep.json").read_text())
+    assert got["resumed"]["first_frame"] == 10 and got["resumed"]["frames_before"] == 9
+    assert got["resumed"]["frames_this_run"] == len(got["frames"]) == 7
+    assert [f["time"] for f in got["frames"]] == [f["time"] for f in whole["frames"][9:]]
+    assert whole["totals"]["settled_volume"] > 0 or whole["totals"]["refilled_volume"] > 0
+    for key in ("frames", "carved_faces", "carved_volume", "displaced_volume", "refilled_volume",
+                "settled_volume", "samples_written"):
+        assert got["totals"][key] == whole["totals"][key], key
+    for a, b in zip(got["frames"], whole["frames"][9:]):  # running totals: the whole bake's
+        assert (a["carved_faces_total"], a["carved_volume_total"]) == (b["carved_faces_total"],
+                                                                       b["carved_volume_total"])
+    this_run = sum(f["carved_faces_new"] for f in got["frames"])
+    assert got["resumed"]["carved_faces_this_run"] == this_run < got["totals"]["carved_faces"]

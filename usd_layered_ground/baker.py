@@ -89,6 +89,9 @@ class BakeReport:
     warnings: list[str] = field(default_factory=list)
     #: index of the first frame this run baked (0, or where --resume continued)
     resumed_at: int = 0
+    #: a resumed bake's totals over the frames before ``resumed_at`` (the restored running
+    #: totals: frames, carved_faces, carved_volume, refilled_volume, settled_volume); None otherwise
+    earlier: dict | None = None
     #: the stage's metersPerUnit: lengths are in stage units, volumes in stage units cubed
     meters_per_unit: float = 1.0
     #: a re-bake's edits (:class:`.usdio.edits_io.EditSet`), None for a bake
@@ -230,6 +233,9 @@ class Baker:
             else:
                 report.warnings = session.start(self.request.resume, self.request.restart)
             report.resumed_at = run.saved_from = run.next
+            if rebake is None and run.next:
+                report.earlier = {"frames": run.next, "displaced_volume": run.displaced, **{k: getattr(run, k) for k in (
+                    "carved_faces", "carved_volume", "refilled_volume", "settled_volume")}}
             #: a re-bake computes frames before its edit again, unwritten, when OUT lacks its state
             first = rebake.first if rebake is not None else 0
             if rebake is not None:  # (run.next is later when it continues a stopped re-bake)
@@ -265,6 +271,8 @@ class Baker:
                 run.carved_volume += st.carved_volume_new
                 run.carved_faces += st.carved_faces_new
                 run.displaced += st.displaced_delta
+                run.refilled_volume, run.settled_volume = (None if v is None else v + d for v, d in (
+                    (run.refilled_volume, fr.refilled_volume_new), (run.settled_volume, fr.settled_volume_new)))
                 fr.displaced_volume_total = run.displaced
                 report.seconds["posing"] += t1 - t0
                 report.seconds["collision"] += st.seconds_collision

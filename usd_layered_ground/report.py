@@ -27,6 +27,12 @@ together into the report of the whole bake: every count and per-collider entry
 as the serial bake's, volumes summed over regions (equal to the serial bake's
 but for float64 rounding), seconds summed over the tasks.
 
+A run that continued a stopped bake (``--resume``) lists its own frames and
+seconds, and says so in ``"resumed": {"first_frame", "frames_before",
+"frames_this_run", "carved_faces_this_run", "carved_volume_this_run"}``; its
+``totals`` and running ``_total`` keys are the whole bake's (the running
+totals its checkpoint restored, :attr:`.baker.BakeReport.earlier`).
+
 A key ending in ``_new`` is what that frame added; one ending in ``_total`` is
 the running total after it. ``seconds.skinning`` is the part of ``posing``
 spent skinning UsdSkel meshes. Lengths are in the stage's unit and volumes in
@@ -95,20 +101,39 @@ def write_report(path: str, report: BakeReport, region: dict | None = None) -> N
     """Write the JSON report, streaming the frames: a long bake's list is never built in RAM."""
     length, volume = unit_names(report.meters_per_unit)
     g = report.grid
+    e = dict(report.earlier or {})  # a resumed bake: the frames before this run's
+    if e:  # summed on in the order an uninterrupted bake sums them, so they are its to the bit
+        keys = {"carved_volume": "carved_volume_new", "refilled_volume": "refilled_volume_new",
+                "settled_volume": "settled_volume_new"}
+        for f in report.frames:
+            for key, new in keys.items():
+                e[key] = None if e[key] is None else e[key] + getattr(f, new)
+        e.update(frames=e["frames"] + len(report.frames), carved_faces=e["carved_faces"] + report.carved_faces)
+
+    def whole(key: str, this_run):
+        return e[key] if e else this_run
+
     head = {
         "schema_version": SCHEMA_VERSION,
         "output": report.output, "colliders": report.colliders,
         "units": {"meters_per_unit": report.meters_per_unit, "length": length, "volume": volume},
         "grid": {"nu": g.nu, "nv": g.nv, "du": g.du, "dv": g.dv, "layers": g.layers,
                  "spacing": g.spacing},
-        "totals": {"frames": len(report.frames), "carved_faces": report.carved_faces,
-                   "carved_volume": report.carved_volume,
-                   "displaced_volume": report.displaced_volume,
-                   "refilled_volume": report.frames.refilled_volume,
-                   "settled_volume": report.frames.settled_volume,
+        "totals": {"frames": whole("frames", len(report.frames)),
+                   "carved_faces": whole("carved_faces", report.carved_faces),
+                   "carved_volume": whole("carved_volume", report.carved_volume),
+                   "displaced_volume": report.displaced_volume if len(report.frames) or not e
+                   else e["displaced_volume"],
+                   "refilled_volume": whole("refilled_volume", report.frames.refilled_volume),
+                   "settled_volume": whole("settled_volume", report.frames.settled_volume),
                    "samples_written": report.samples_written},
         "seconds": report.seconds,
     }
+    if report.earlier is not None:  # totals: the whole bake's; frames and seconds: this run's
+        head["resumed"] = {"first_frame": report.frames[0].time if len(report.frames) else None,
+                           "frames_before": report.earlier["frames"], "frames_this_run": len(report.frames),
+                           "carved_faces_this_run": report.carved_faces,
+                           "carved_volume_this_run": report.carved_volume}
     if region is not None:
         head["region"] = dict(region, resumed_at=report.resumed_at)
     tmp = f"{path}.tmp"
@@ -122,7 +147,8 @@ def write_report(path: str, report: BakeReport, region: dict | None = None) -> N
 
 
 def _write(tmp: str, head: dict, report) -> None:
-    faces = volume_total = 0.0
+    e = report.earlier or {}  # running totals continue a resumed bake's
+    faces, volume_total = e.get("carved_faces", 0), e.get("carved_volume", 0.0)
     with open(tmp, "w", encoding="utf-8") as fh:
         fh.write(json.dumps(head, indent=1, ensure_ascii=False)[:-2] + ',\n "frames": [')
         for n, f in enumerate(report.frames):
