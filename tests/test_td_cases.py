@@ -174,3 +174,49 @@ def test_a_resumed_runs_report_says_so_and_totals_the_whole_bake(tmp_path):
                                                                        b["carved_volume_total"])
     this_run = sum(f["carved_faces_new"] for f in got["frames"])
     assert got["resumed"]["carved_faces_this_run"] == this_run < got["totals"]["carved_faces"]
+
+
+# ----------------------------------------------------------------------
+# 5. A metre asset in a centimetre shot
+
+
+def _cm_shot_with_asset(tmp_path, asset_mpu, *, split=False) -> Path:
+    """A cm shot referencing a ball asset (of ``asset_mpu``) at /World/Ball; ``split``: the asset's
+    root layer says the units and sublayers the layer that defines the ball."""
+    geo = tmp_path / ("geo.usda" if split else "ball_asset.usda")
+    st = A.new_stage(str(geo), start=1, end=12, meters_per_unit=asset_mpu)
+    st.RemovePrim("/World")
+    A.add_sphere(st, "/Ball", 15, [(1, (-25, 0, 25)), (12, (25, 5, -8))])
+    st.SetDefaultPrim(st.GetPrimAtPath("/Ball"))
+    if split:
+        st.GetRootLayer().pseudoRoot.ClearInfo("metersPerUnit")
+    st.Save()
+    if split:
+        root = Sdf.Layer.CreateNew(str(tmp_path / "ball_asset.usda"))
+        root.subLayerPaths.append("geo.usda")
+        root.defaultPrim = "Ball"
+        root.pseudoRoot.SetInfo("metersPerUnit", asset_mpu)
+        root.Save()
+    st = A.new_stage(str(tmp_path / "shot.usda"), start=1, end=12, meters_per_unit=0.01)
+    A.add_ground(st, "/World/Ground", size=(100, 100))
+    st.DefinePrim("/World/Ball").GetReferences().AddReference("ball_asset.usda")
+    st.Save()
+    return tmp_path / "shot.usda"
+
+
+@pytest.mark.parametrize("split", [False, True], ids=["asset-layer", "asset-root-layer"])
+def test_a_metre_asset_in_a_cm_shot_warns_once_naming_both_units(tmp_path, split):
+    inp = _cm_shot_with_asset(tmp_path, 1.0, split=split)
+    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "5", "--layers", "4", "--tile", "8", "-q")
+    assert code == 0, err
+    warned = [ln for ln in err.splitlines() if "metersPerUnit" in ln]
+    assert len(warned) == 1, err
+    w = warned[0]
+    assert "</World/Ball>" in w and "@ball_asset.usda@" in w and "= 1," in w and "says 0.01" in w, w
+    assert "does not rescale" in w
+
+
+def test_an_asset_of_the_shots_units_gives_no_units_warning(tmp_path):
+    inp = _cm_shot_with_asset(tmp_path, 0.01)
+    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "5", "--layers", "4", "--tile", "8", "-q")
+    assert code == 0 and "metersPerUnit" not in err, err

@@ -22,6 +22,7 @@ from .parameters import collider_enabled
 from .scene import Scene, _ancestors_static, _in_output, _range_to_ground
 from .skinning import SkinnedSource
 from .sources import IMPLICIT, SUPPORTED, ColliderSource
+from .units import warn_of_foreign_units
 
 __all__ = ["ColliderSource", "SkinnedSource", "InstanceSource", "find_colliders", "PURPOSE_RULES",
            "IMPLICIT", "SUPPORTED"]
@@ -44,6 +45,7 @@ def find_colliders(scene: Scene, names: list[str] | None, times: list[float],
         if src.path not in seen:
             seen.add(src.path)
             unique.append(src)
+    warn_of_foreign_units(unique, scene.meters_per_unit)
     return unique
 
 
