@@ -220,3 +220,39 @@ def test_an_asset_of_the_shots_units_gives_no_units_warning(tmp_path):
     inp = _cm_shot_with_asset(tmp_path, 0.01)
     code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "5", "--layers", "4", "--tile", "8", "-q")
     assert code == 0 and "metersPerUnit" not in err, err
+
+
+# ----------------------------------------------------------------------
+# 6. PointInstancer instances named back; 7. --collider hints
+
+
+def test_a_point_instancer_instance_is_selected_by_the_name_logs_give_it(tmp_path):
+    from usd_layered_ground.errors import SceneError
+
+    from .test_collider_groups import _herd, _names
+
+    herd = tmp_path / "shot.usda"
+    _herd(herd)
+    every = _names(herd)
+    assert every == ["/World/Herd.instance[0]/Stone", "/World/Herd.instance[1]", "/World/Herd.instance[2]/Stone"]
+    assert _names(herd, colliders=["/World/Herd"]) == every  # the instancer: all its instances
+    assert _names(herd, colliders=["/World/Herd.instance[1]"]) == ["/World/Herd.instance[1]"]
+    assert _names(herd, colliders=["/World/Herd.instance[2]/Stone"]) == ["/World/Herd.instance[2]/Stone"]
+    assert _names(herd, colliders=["/World/Herd.instance[0]"]) == ["/World/Herd.instance[0]/Stone"]
+    with pytest.raises(SceneError, match=r"--collider </World/Herd.instance\[7\]>: the PointInstancer "
+                                         r"</World/Herd> has no such collider"):
+        _names(herd, colliders=["/World/Herd.instance[7]"])
+    with pytest.raises(SceneError, match=r"</World/Ground> is a .*not a PointInstancer"):
+        _names(herd, colliders=["/World/Ground.instance[0]"])
+    code, err = cli("bake", herd, tmp_path / "o.usdc", *FAST, "--collider", "/World/Herd.instance[1]")
+    assert code == 0, err
+
+
+def test_a_collider_path_without_its_leading_slash_suggests_the_prim(tmp_path):
+    inp = shot(tmp_path / "in.usda")
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *FAST, "--collider", "World/Ball")
+    assert code == 1, err
+    line = one_error_line(err)
+    assert "--collider <World/Ball>: no such prim" in line and "did you mean </World/Ball>?" in line, line
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *FAST, "--collider", "World/Nope")
+    assert code == 1 and "did you mean" not in err, err

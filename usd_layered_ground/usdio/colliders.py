@@ -11,6 +11,8 @@ any, also fractional, timecode.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
@@ -53,9 +55,13 @@ def _named(scene: Scene, col: Collector, names: list[str]) -> list[ColliderSourc
     stage, out = scene.stage, []
     ground = [p for p in (scene.ground.path, scene.ground.rest_mesh) if p]
     for n in names:
+        instance = _INSTANCE.fullmatch(n)
+        if instance:  # </World/Herd.instance[3]>, as logs name a PointInstancer's instances
+            out += _named_instance(scene, col, n, *instance.groups())
+            continue
         prim = stage.GetPrimAtPath(n) if Sdf.Path.IsValidPathString(n) else None
         if not prim:
-            raise SceneError(f"--collider <{n}>: no such prim in @{scene.path}@")
+            raise SceneError(f"--collider <{n}>: no such prim in @{scene.path}@{_did_you_mean(stage, n)}")
         if prim.IsA(UsdGeom.Gprim):
             if prim.GetTypeName() not in SUPPORTED:
                 raise SceneError(f"--collider <{n}> is a {describe(prim)}; supported: "
@@ -73,6 +79,35 @@ def _named(scene: Scene, col: Collector, names: list[str]) -> list[ColliderSourc
             raise empty_group(f"--collider <{n}>", prim)
         out += got
     return out
+
+
+#: A PointInstancer's instance as a collider is named: <instancer>.instance[i], then the path of
+#: the gprim in its prototype when the prototype holds several (InstanceSource)
+_INSTANCE = re.compile(r"(/[^\[\]]*?)\.instance\[(\d+)\](/.*)?")
+
+
+def _named_instance(scene: Scene, col: Collector, name: str, base: str, index: str,
+                    rest: str | None) -> list[ColliderSource]:
+    prim = scene.stage.GetPrimAtPath(base) if Sdf.Path.IsValidPathString(base) else None
+    if not prim or not prim.IsA(UsdGeom.PointInstancer):
+        what = f"a {describe(prim)}, not a PointInstancer" if prim else "no such prim"
+        raise SceneError(f"--collider <{name}>: <{base}> is {what} in @{scene.path}@")
+    every = col.instances(prim)
+    head = f"{base}.instance[{int(index)}]"
+    got = [s for s in every if s.path == name or rest is None and (s.path == head or s.path.startswith(head + "/"))]
+    if not got:
+        some = ", ".join(f"<{s.path}>" for s in every[:3]) + (", ..." if len(every) > 3 else "")
+        raise SceneError(f"--collider <{name}>: the PointInstancer <{base}> has no such collider at the "
+                         f"first frame; its {len(every)} are {some or 'none'}")
+    return got
+
+
+def _did_you_mean(stage: Usd.Stage, name: str) -> str:
+    """A hint for a prim path given without its leading /: "; did you mean </World/Ball>?"."""
+    fixed = "/" + name.lstrip("/") if not name.startswith("/") else None
+    if fixed and Sdf.Path.IsValidPathString(fixed) and stage.GetPrimAtPath(fixed):
+        return f"; did you mean <{fixed}>? (a prim path starts with /)"
+    return ""
 
 
 def _detected(scene: Scene, col: Collector, times: list[float],
