@@ -29,13 +29,23 @@ def _asset(path: Path) -> Path:
     return path
 
 
-@pytest.mark.parametrize("arc", ["reference", "payload", "sublayer"])
+@pytest.mark.parametrize("arc", ["reference", "payload", "sublayer", "clip"])
 def test_an_out_that_the_input_composes_is_refused_before_anything_is_written(tmp_path, arc):
     asset = _asset(tmp_path / "ball_asset.usda")
     inp = shot(tmp_path / "ref.usda", collider=None)
     layer = Sdf.Layer.FindOrOpen(str(inp))
     if arc == "sublayer":
         layer.subLayerPaths.append("ball_asset.usda")
+    elif arc == "clip":  # the ball's radius from a value clip
+        layer.Save()
+        st = Usd.Stage.Open(str(inp))
+        UsdGeom.Sphere.Define(st, "/World/Ball").GetRadiusAttr().Set(0.15)
+        clips = Usd.ClipsAPI(st.GetPrimAtPath("/World/Ball"))
+        clips.SetClipAssetPaths([Sdf.AssetPath("ball_asset.usda")])
+        clips.SetClipPrimPath("/Ball")
+        clips.SetClipActive([(1, 0)])
+        clips.SetClipTimes([(1, 1)])
+        st.Save()
     else:
         prim = Sdf.CreatePrimInLayer(layer, "/World/Ball")
         prim.specifier = Sdf.SpecifierDef
