@@ -34,13 +34,14 @@ from .memory import check_memory
 from .params import ParamSources
 from .params.keyed import Keyed, at_time
 from .session.checkpoint import RunState, Session
-from .session.lock import OUTPUT_SUFFIXES, OutputLock, check_output  # noqa: F401 (the API's)
+from .session.lock import OUTPUT_SUFFIXES, OutputLock, check_not_composed, check_output  # noqa: F401
 from .session.rebake import Rebake
 from .session.spool import FrameLog, FrameReport
 from .usdio import scene as scene_io
 from .usdio.colliders import ColliderSource
 from .usdio.read import BakeInput, read_input
 from .usdio.rest import RestSurface
+from .usdio.stage_files import composed_files
 from .usdio.writer import Writer
 from .usdio import writer_proc
 
@@ -92,6 +93,9 @@ class BakeReport:
     warnings: list[str] = field(default_factory=list)
     #: index of the first frame this run baked (0, or where --resume continued)
     resumed_at: int = 0
+    #: a resumed bake's totals over the frames before ``resumed_at`` (the restored running
+    #: totals: frames, carved_faces, carved_volume, refilled_volume, settled_volume); None otherwise
+    earlier: dict | None = None
     #: the stage's metersPerUnit: lengths are in stage units, volumes in stage units cubed
     meters_per_unit: float = 1.0
     #: a re-bake's edits (:class:`.usdio.edits_io.EditSet`), None for a bake
@@ -134,6 +138,7 @@ class Baker:
                                            purpose=request.collider_purpose,
                                            frames_outside=request.frames_outside)
         self.scene, self.frames, self.grid = self.input.scene, self.input.frames, self.input.grid
+        check_not_composed(request.output, input=request.input, composed=composed_files(self.scene.stage))
         #: the parameters used, auto values resolved: the output records these
         self.params = self.input.params
         #: the merged parameters, auto values still auto
@@ -242,6 +247,9 @@ class Baker:
             else:
                 report.warnings = session.start(self.request.resume, self.request.restart)
             report.resumed_at = run.saved_from = run.next
+            if rebake is None and run.next:
+                report.earlier = {"frames": run.next, "displaced_volume": run.displaced, **{k: getattr(run, k) for k in (
+                    "carved_faces", "carved_volume", "refilled_volume", "settled_volume")}}
             #: a re-bake computes frames before its edit again, unwritten, when OUT lacks its state
             first = rebake.first if rebake is not None else 0
             if rebake is not None:  # (run.next is later when it continues a stopped re-bake)
@@ -278,6 +286,8 @@ class Baker:
                 run.carved_volume += st.carved_volume_new
                 run.carved_faces += st.carved_faces_new
                 run.displaced += st.displaced_delta
+                run.refilled_volume, run.settled_volume = (None if v is None else v + d for v, d in (
+                    (run.refilled_volume, fr.refilled_volume_new), (run.settled_volume, fr.settled_volume_new)))
                 fr.displaced_volume_total = run.displaced
                 report.seconds["posing"] += t1 - t0
                 report.seconds["collision"] += st.seconds_collision

@@ -78,6 +78,25 @@ def record_of(layer: Sdf.Layer, path: str = "") -> dict | None:
         raise ResumeError(f"the partial bake @{path or layer.identifier}@ has a damaged resume record") from None
 
 
+def unfinished(bake: C.Bake) -> tuple[float | None, str] | None:
+    """A bake that holds a resume record is a partial file a stopped bake left: (the last frame
+    it holds, or None when its record is damaged; one line saying so and how to finish it).
+    None for a finished bake."""
+    if not bake.layer.GetPrimAtPath(C.RESUME_PATH):
+        return None
+    first, end = bake.frame_range
+    try:
+        last = float((record_of(bake.layer, bake.path) or {})["last_frame"])
+        held = f"it holds frames {first:g}:{last:g} of {first:g}:{end:g}"
+    except (ResumeError, KeyError, TypeError, ValueError):
+        last, held = None, "its resume record is damaged"
+    p = Path(bake.path)
+    out = p.with_name(p.stem[:-len(".partial")] + p.suffix) if p.stem.endswith(".partial") else None
+    into = f" into @{out}@" if out is not None else ""
+    return last, (f"@{bake.path}@ is an unfinished partial bake (resume record <{C.RESUME_PATH}>): {held}; "
+                  f"run the same usdlayer bake command again to finish it{into}")
+
+
 def crate_snapshot(path: Path) -> tuple[bytes, int, int, bytes] | None:
     """What a crate save may overwrite: the bootstrap header and everything
     from the first structural section to the end of the file.
