@@ -14,12 +14,10 @@ checkpoint. The bake installs no signal handler: the CLI does.
 from __future__ import annotations
 
 import dataclasses
-import os
 import signal
 import time
 import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 from . import regions
@@ -37,13 +35,12 @@ from .session.checkpoint import RunState, Session
 from .session.lock import OUTPUT_SUFFIXES, OutputLock, check_not_composed, check_output  # noqa: F401
 from .session.rebake import Rebake
 from .session.spool import FrameLog, FrameReport
-from .usdio import scene as scene_io
+from .usdio import scene as scene_io, writer_proc
 from .usdio.colliders import ColliderSource
 from .usdio.read import BakeInput, read_input
 from .usdio.rest import RestSurface
 from .usdio.stage_files import composed_files
 from .usdio.writer import Writer
-from .usdio import writer_proc
 
 @dataclass
 class BakeRequest:
@@ -72,8 +69,7 @@ class BakeRequest:
     region: tuple[int, int] | None = None
     #: an artist's edits layer over OUT: re-bake OUT from its first edited frame (:mod:`.session.rebake`)
     edits: str | None = None
-    #: who authors and saves: "inline" (the bake's own process) or "process" (a writer process beside
-    #: it where one can be spawned, :mod:`.usdio.writer_proc`); the same output
+    #: who writes: "inline" (this process) or "process" (a writer process, :mod:`.usdio.writer_proc`)
     writer: str = "inline"
 
 
