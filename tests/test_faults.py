@@ -658,6 +658,41 @@ def test_two_bakes_to_one_out_the_second_refuses_and_a_stale_lock_is_taken_over(
     assert leftovers(tmp_path, inp, out) == set()
 
 
+def test_a_lock_whose_recorded_holder_has_ended_is_waited_for_a_moment(tmp_path):
+    """The kernel may drop a killed bake's lock a moment after its parent saw it end (its
+    writer process's copy of the lock, passed over a socket, released later): a lock file
+    naming a process of this host that has ended is waited for, up to DEAD_HOLDER_GRACE;
+    one naming a live process is refused at once, as before."""
+    import fcntl
+    import socket as socket_
+
+    from usd_layered_ground.errors import OutputLockedError
+    from usd_layered_ground.session import lock as L
+
+    out = tmp_path / "o.usdc"
+    dead = subprocess.Popen(["true"])  # a pid that has ended (and was reaped)
+    dead.wait()
+    for pid, waits in ((dead.pid, True), (os.getpid(), False)):
+        path = L.OutputLock(out).path
+        path.write_text(f"pid {pid} on {socket_.gethostname()} since now\n")
+        holder = subprocess.Popen([sys.executable, "-c", "import fcntl, os, sys, time; fd = os.open(sys.argv[1], os.O_RDONLY); "
+                                   "fcntl.flock(fd, fcntl.LOCK_SH); print('held', flush=True); time.sleep(0.4)", str(path)],
+                                  stdout=subprocess.PIPE, text=True)
+        assert holder.stdout.readline() == "held\n"
+        t0 = time.monotonic()
+        lock = L.OutputLock(out)
+        if waits:
+            with pytest.warns(UserWarning, match=f"took over the stale lock .* of pid {pid} on "):
+                lock.acquire()  # once the holder has ended
+            assert 0.2 < time.monotonic() - t0 < L.DEAD_HOLDER_GRACE
+            lock.release()
+        else:
+            with pytest.raises(OutputLockedError, match=f"being baked by another usdlayer \\(pid {pid} on "):
+                lock.acquire()
+            assert time.monotonic() - t0 < 0.2
+        holder.wait()
+
+
 def test_lock_is_held_while_baking_and_removed_after(tmp_path, monkeypatch):
     from usd_layered_ground.usdio import writer
 

@@ -7,6 +7,7 @@ import errno
 import fcntl
 import os
 import socket
+import time
 import warnings
 from pathlib import Path
 
@@ -46,6 +47,25 @@ class OutputLock:
         return OutputLockedError(f"@{self.out}@ is being baked by another usdlayer ({owner}); wait "
                                  f"for it to finish or stop it (its lock is @{self.path}@)")
 
+    def _flock(self, fd: int, how: int) -> None:
+        """``flock(fd, how | LOCK_NB)``, waiting up to :data:`DEAD_HOLDER_GRACE` seconds when the
+        lock file names a holder on this host that is no longer running: the kernel may drop a
+        killed process's lock a moment after its parent saw it end (a file it passed to its
+        writer process in flight, released by the kernel later). BlockingIOError when held."""
+        deadline = None
+        while True:
+            try:
+                fcntl.flock(fd, how | fcntl.LOCK_NB)
+                return
+            except BlockingIOError:
+                if deadline is None:
+                    if not _holder_is_gone(fd):
+                        raise
+                    deadline = time.monotonic() + DEAD_HOLDER_GRACE
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.01)
+
     def probe(self) -> None:
         """Raise OutputLockedError when a live bake holds the lock; take nothing."""
         if not os.path.lexists(self.path):
@@ -59,7 +79,7 @@ class OutputLock:
             return  # gone meanwhile, or unreadable: acquire() says why
         try:
             try:
-                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+                self._flock(fd, fcntl.LOCK_SH)
             except BlockingIOError:
                 raise self._busy(fd) from None
             fcntl.flock(fd, fcntl.LOCK_UN)
@@ -70,7 +90,7 @@ class OutputLock:
         for _ in range(8):
             fd = self._open(os.O_RDWR | os.O_CREAT)
             try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                self._flock(fd, fcntl.LOCK_EX)
             except BlockingIOError:
                 err = self._busy(fd)
                 os.close(fd)
@@ -116,6 +136,27 @@ class OutputLock:
 
 
 OUTPUT_SUFFIXES = (".usda", ".usdc", ".usd")
+
+#: Seconds a bake waits for a lock whose recorded holder, on this host, has ended.
+DEAD_HOLDER_GRACE = 2.0
+
+
+def _holder_is_gone(fd: int) -> bool:
+    """Whether the lock file open at ``fd`` names a process of this host that has ended
+    (``pid N on HOST since ...``, as :meth:`OutputLock.acquire` writes it)."""
+    try:
+        words = os.pread(fd, 4096, 0).decode("utf-8", "replace").split()
+    except OSError:
+        return False
+    if len(words) < 4 or words[0] != "pid" or words[2] != "on" or words[3] != socket.gethostname():
+        return False
+    try:
+        os.kill(int(words[1]), 0)
+    except ProcessLookupError:
+        return True
+    except (ValueError, OSError):
+        return False
+    return False
 
 
 def check_output(output: str, *, input: str, overwrite: bool, probe_lock: bool = True) -> None:
