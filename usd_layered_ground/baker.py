@@ -119,7 +119,7 @@ ProgressFn = Callable[[int, int, float], None]
 class Baker:
     """Holds everything a bake needs once the input is read and checked."""
 
-    def __init__(self, request: BakeRequest):
+    def __init__(self, request: BakeRequest, plan: regions.Plan | None = None):  # (plan: a region's split, made already)
         if request.writer not in writer_proc.MODES:
             raise UsageError(f"writer {request.writer!r} is none of {', '.join(writer_proc.MODES)}")
         # spawned first, so that its import of USD overlaps the reading of the input (re-bakes and
@@ -149,7 +149,7 @@ class Baker:
         #: the window of the ground the state covers: the whole, a large ground's reach, a region's
         self.window: Grid = self.grid
         if request.region is not None:
-            self._restrict_to_region(*request.region)
+            self._restrict_to_region(*request.region, plan)
         elif self.rebake is None:  # (an edit may change any tile)
             self.window = regions.reach_window(self.input, self.params)
         check_memory(self.grid, self.params.save_mib, window=self.window, region=request.region)
@@ -166,10 +166,10 @@ class Baker:
         """The rules' parameters at frame ``fi``, keyed ones resolved there."""
         return RuleParams.from_params(at_time(self.params, self.frames[fi]), self.grid)
 
-    def _restrict_to_region(self, k: int, n: int) -> None:
+    def _restrict_to_region(self, k: int, n: int, plan: regions.Plan | None) -> None:
         """Keep the colliders of region k of the n-region split (:func:`.regions.plan`)."""
         self.collider_order = [c.path for c in self.input.colliders]  # every one, for the merged report
-        self.plan, self.colliders = regions.region_colliders(self.input, self.params, k, n)
+        self.plan, self.colliders = regions.region_colliders(self.input, self.params, k, n, plan)
         self.input = dataclasses.replace(self.input, colliders=self.colliders)
         self.window = self.plan.window(self.grid, k)
         self.region_record = {"k": k, "n": n, "plan": self.plan.fingerprint}

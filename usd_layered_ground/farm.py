@@ -25,7 +25,7 @@ from typing import Callable, ContextManager
 
 from .baker import Baker, BakeRequest
 from .errors import BakeError, LayeredGroundError, UsageError
-from .regions import merge, region_path
+from .regions import merge, region_colliders, region_path
 from .report import merge_reports, region_report_path, write_json, write_region_report
 
 #: Times Dask runs a region task again after its worker is lost.
@@ -42,19 +42,27 @@ def _sees(path: str, token: str) -> bool:
         return False
 
 
-def _bake_region(fields: dict, k: int, n: int) -> dict:
+def _bake_region(fields: dict, k: int, n: int, plan=None) -> dict:
     """On a worker: bake region k of n; a small summary (a report holds open files), with
     the warnings the bake gave, for the client to give in its own words (a worker's
     own stderr would print them raw, once per worker)."""
     fields = dict(fields, output=str(region_path(fields["output"], k, n)), region=(k, n), overwrite=True)
     with warnings.catch_warnings(record=True) as caught:  # (a task's thread; one per worker here)
         warnings.simplefilter("always")
-        baker = Baker(BakeRequest(**fields))
+        baker = Baker(BakeRequest(**fields), plan)
         report = baker.run()
     write_region_report(baker, report)
     return {"k": k, "frames": len(report.frames), "colliders": report.colliders,
             "carved_faces": report.carved_faces, "samples": report.samples_written,
             "warnings": [str(w.message) for w in caught]}
+
+
+def _plan_into(planned: dict, bake_input, n: int) -> None:
+    """In a thread of the client: the n-region split of ``bake_input`` (or the error) into ``planned``."""
+    try:
+        planned["plan"] = region_colliders(bake_input, bake_input.params, 1, n)[0]
+    except BaseException as exc:  # noqa: BLE001 (raised again by the client's own thread)
+        planned["error"] = exc
 
 
 def _check_splittable(request: BakeRequest, how: str):
@@ -99,6 +107,11 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
         f"{got.frames[0]:g}:{got.frames[-1]:g}; {n} regions on "
         f"{scheduler or f'a local Dask cluster of {workers or 1} workers'}")
     fields = {f.name: getattr(request, f.name) for f in dataclasses.fields(request)}
+    # The split, made once here while the cluster starts (its workers' start is mostly waiting),
+    # not by every region task: each would pose every collider at every frame and half-frame.
+    planned: dict = {}
+    planning = threading.Thread(target=_plan_into, args=(planned, got, n), name="usdlayer-plan")
+    planning.start()
     cluster = None
     if scheduler is None:
         # One task a worker, one worker a core: USD's own threads would only contend, and
@@ -127,9 +140,13 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                                      f"workers need it on a shared filesystem")
             finally:
                 probe.unlink(missing_ok=True)
+            planning.join()
+            if "error" in planned:
+                raise planned["error"]
             t0 = time.perf_counter()
             seconds["cluster"] = t0 - started
-            futures = [client.submit(_bake_region, fields, k, n, retries=RETRIES, pure=False)
+            split = client.scatter(planned["plan"], broadcast=True)
+            futures = [client.submit(_bake_region, fields, k, n, split, retries=RETRIES, pure=False)
                        for k in range(1, n + 1)]
             done, warned = [], set()
             for fut in as_completed(futures):
@@ -152,6 +169,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                     f"{rate:.1f} frames/s overall")
             seconds["regions"] = time.perf_counter() - t0
     except BaseException:
+        planning.join()
         if cluster is not None:
             cluster.close()
         raise

@@ -226,8 +226,11 @@ def reach_window(bake_input, params) -> Grid:
     return split.window(g, 1)
 
 
-def region_colliders(bake_input, params, k: int, n: int) -> tuple[Plan, list]:
-    """The split of a bake's input into n regions, and region k's colliders (sources)."""
+def region_colliders(bake_input, params, k: int, n: int, given: Plan | None = None) -> tuple[Plan, list]:
+    """The split of a bake's input into n regions, and region k's colliders (sources).
+
+    given : the split, made already from the same input and parameters (a Dask client
+        makes it once for all its region tasks, while its cluster starts)."""
     from .core.rule_params import RuleParams
     from .core.settle import settle_reach
     from .params.keyed import at_time
@@ -237,7 +240,8 @@ def region_colliders(bake_input, params, k: int, n: int) -> tuple[Plan, list]:
         raise UsageError(f"--region {k}/{n}: a refined bake (refine {params.refine}) bakes whole; "
                          f"bake without --region, --workers and --scheduler, or with --refine 1")
     rp = RuleParams.from_params(at_time(params, bake_input.frames[0]), g)  # the margin: ring count, filters
-    split = plan(g, bake_input.frames, bake_input.colliders, rp.margin, n, settle_reach(g, rp))
+    split = given if given is not None and given.n == n else \
+        plan(g, bake_input.frames, bake_input.colliders, rp.margin, n, settle_reach(g, rp))
     keep = set(split.colliders(k))
     return split, [c for c in bake_input.colliders if c.path in keep]
 
