@@ -96,6 +96,12 @@ def test_info_and_validate_of_a_partial_bake_say_it_is_unfinished(tmp_path, caps
     assert len(problems) == 1 and "unfinished partial bake" in problems[0], got.out
     assert "frames 1:7 of 1:12" in problems[0] and "run the same usdlayer bake command" in problems[0]
     assert "is valid" not in got.err
+    # preview and maps read it anyway, and say what it is
+    assert main(["preview", str(partial), "--frame", "10", "--top", "-o", str(tmp_path / "top.png")]) == 0
+    err = capsys.readouterr().err
+    assert "usdlayer: warning: @" in err and "is an unfinished partial bake" in err and "frames 1:7 of 1:12" in err, err
+    assert main(["maps", str(partial), "-o", str(tmp_path / "maps"), "--frames", "1:1"]) == 0
+    assert "is an unfinished partial bake" in capsys.readouterr().err
     from usd_layered_ground.baker import Baker
 
     from .test_resume import request

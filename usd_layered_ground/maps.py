@@ -40,6 +40,7 @@ from .errors import InputError, UsageError
 from .params.lengths import unit_names
 from .preview import layer_heights, layer_opacity
 from .usdio import tokens
+from .usdio.partial import warn_if_unfinished
 from .usdio.contract import Bake, open_bake, rest_tile_path, tile_path
 from .version import __version__
 
@@ -272,6 +273,7 @@ def write_maps(baked: str, output: str, *, frames: tuple[float, float] | None = 
     """
     out = check_folder(output)
     bake = open_bake(baked)
+    warn_if_unfinished(bake)
     todo = map_frames(bake, frames)
     paths = [[out / file_name(name, f) for name in MAPS] for f in todo]
     if not overwrite:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 import signal
 import struct
 from pathlib import Path
@@ -95,6 +96,14 @@ def unfinished(bake: C.Bake) -> tuple[float | None, str] | None:
     into = f" into @{out}@" if out is not None else ""
     return last, (f"@{bake.path}@ is an unfinished partial bake (resume record <{C.RESUME_PATH}>): {held}; "
                   f"run the same usdlayer bake command again to finish it{into}")
+
+
+def warn_if_unfinished(bake: C.Bake) -> None:
+    """Warn that ``bake`` is an unfinished partial bake (see :func:`unfinished`), for the
+    commands that read it anyway (``preview``, ``maps``): its frames end at its last checkpoint."""
+    got = unfinished(bake)
+    if got is not None:
+        warnings.warn(got[1], stacklevel=3)
 
 
 def crate_snapshot(path: Path) -> tuple[bytes, int, int, bytes] | None:
