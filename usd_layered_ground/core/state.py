@@ -196,6 +196,11 @@ class GroundState:
         """Whether any normal of the ground's tile (r, c) ever differed from the rest surface's."""
         return (layer, *self._local(r, c)) in self._slots
 
+    def normal_overrides(self, keys: list[tuple[int, int, int]]) -> np.ndarray:
+        """(n,) bool — :meth:`has_normal_overrides` of each of the ground's tiles ``keys``, in one gather."""
+        kk, rr, cc = self._local_keys(keys)
+        return self._slot_of[kk, rr, cc] >= 0
+
     def _new_slot(self, key: tuple[int, int, int]) -> int:
         n = len(self._slots)
         if n == len(self._store):  # grow by doubling

@@ -70,6 +70,8 @@ class Author:
         self._paths: dict[tuple, Sdf.Path] = {}
         self._specs: dict[str, Sdf.PrimSpec] = {}
         self._attrs = {kind: kind_attrs(kind, holes, uvs) for kind in (OPACITY, NORMALS, POINTS, REFINED)}
+        #: per kind: (attribute, Vt array type) of each of its attributes, in order
+        self._vt = {kind: tuple((prop, _VT[str(typ)]) for _, prop, typ in attrs) for kind, attrs in self._attrs.items()}
 
     def attach(self, layer: Sdf.Layer) -> None:
         """Author into ``layer`` (the partial file, open in this process)."""
@@ -119,7 +121,7 @@ class Author:
 
     def frame(self, t: float, ops: list) -> None:
         """Author one frame's ops (module docstring), in one change block."""
-        layer = self.layer
+        layer, paths, vts = self.layer, self._paths, self._vt
         with Sdf.ChangeBlock():
             for key, kind, mode, last, values in ops:
                 attrs = self._attrs[kind]
@@ -137,12 +139,13 @@ class Author:
                         if typ != _T.IntArray:  # int arrays hold without a held key
                             p = self._path(key, prop)
                             layer.SetTimeSample(p, t - 1, layer.QueryTimeSample(p, last))
-                for (_, prop, typ), value in zip(attrs, values):
+                for (prop, vt), value in zip(vts[kind], values):
                     if value is None:  # the rest class's value of the tile
                         value = layer.GetAttributeAtPath(f"{C.rest_tile_path(key[1], key[2])}.{prop}").default
                     else:
-                        value = _VT[str(typ)].FromNumpy(value)
-                    layer.SetTimeSample(self._path(key, prop), t, value)
+                        value = vt.FromNumpy(value)
+                    p = paths.get((key, prop))
+                    layer.SetTimeSample(self._path(key, prop) if p is None else p, t, value)
 
     # --- saves -------------------------------------------------------------------
     def checkpoint(self, record: dict, displacement: dict, locked: dict, more: dict | None) -> None:

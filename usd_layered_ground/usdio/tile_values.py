@@ -80,8 +80,8 @@ def normals_values(state: GroundState, rest: RestTiles, keys: list[Key]) -> dict
     out: dict[Key, tuple] = {}
     own = []
     g = rest.grid
-    for key in keys:
-        if state.has_normal_overrides(*key):
+    for key, has in zip(keys, state.normal_overrides(keys).tolist()):
+        if has:
             own.append(key)
         else:
             j0, j1, i0, i1 = g.tile_faces(key[1], key[2])

@@ -82,6 +82,11 @@ class Writer(LayerStack):
         #: the writer process that authors and saves, or None: this process does
         self.proc = proc
         self.author = proc or Author(self.partial, self.holes, self.rest.uvs, self.frames[0], self.grid.layers)
+        # per kind, once: its attributes, and which of them are float arrays (the ones a gap keys)
+        self._books = {}
+        for kind in (OPACITY, NORMALS, POINTS, REFINED):
+            attrs = self.kind_attrs(kind)
+            self._books[kind] = (len(attrs), [typ != Sdf.ValueTypeNames.IntArray for _, _, typ in attrs])
 
     def kind_attrs(self, kind: str) -> tuple:
         """The (key, attribute, type) a state kind writes in this bake's hole form."""
@@ -117,22 +122,24 @@ class Writer(LayerStack):
 
         values : [(array or None: the rest class's value, bytes)] in :meth:`kind_attrs` order
         """
-        last = self._last[kind][key]
-        attrs = self.kind_attrs(kind)
-        nbytes = sum(n for _, n in values)
+        books = self._last[kind]
+        last = books[key]
+        count, floats = self._books[kind]
+        sizes = [n for _, n in values]
+        nbytes = sum(sizes)
         if last == -np.inf:
             mode = NEW
-            keys = (len(attrs), nbytes) if t > self.frames[0] else (0, 0)
+            keys = (count, nbytes) if t > self.frames[0] else (0, 0)
         elif last < t - 1:
             mode = GAP
-            floats = [n for (_, _, typ), (_, n) in zip(attrs, values) if typ != Sdf.ValueTypeNames.IntArray]
+            floats = [n for f, n in zip(floats, sizes) if f]
             keys = (len(floats), sum(floats))
         else:
             mode, keys = GO, (0, 0)
-        self._last[kind][key] = t
-        self.samples_written += len(attrs) + keys[0]
+        books[key] = t
+        self.samples_written += count + keys[0]
         self.unsaved_bytes += nbytes + keys[1]
-        return key, kind, mode, last, tuple(v for v, _ in values)
+        return key, kind, mode, last, tuple([v for v, _ in values])
 
     def write_frame(self, t: float, dirty: dict[tuple[int, int, int], set[str]]) -> None:
         """Hand the author the samples at time t of the tiles that changed (see :meth:`_op`).
@@ -148,12 +155,14 @@ class Writer(LayerStack):
         normals = normals_values(self.state, self.rest,
                                  [key for key, what in items if NORMALS in what and key not in refined])
         ops = []
+        opacity_names = [name for name, _, _ in self.kind_attrs(OPACITY)]
         for key, what in items:
             if key in refined:
                 ops += self._refined_ops(key, what, t)
                 continue
             if OPACITY in what:
-                ops.append(self._op(key, OPACITY, t, [holes[key][name] for name, _, _ in self.kind_attrs(OPACITY)]))
+                got = holes[key]
+                ops.append(self._op(key, OPACITY, t, [got[name] for name in opacity_names]))
             if NORMALS in what:
                 ops.append(self._op(key, NORMALS, t, [normals[key]]))
             if POINTS in what and key[0] == 0:
