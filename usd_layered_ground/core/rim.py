@@ -73,7 +73,9 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> RimProposal | 
     if len(ks) == 0:
         return None
     # Every crossed layer at once: (layers, faces j, faces i).
-    carved = state.opacity[ks, j0:j1 - 1, i0:i1 - 1] == 0
+    k0, k1 = int(ks[0]), int(ks[-1]) + 1  # (consecutive layers, the usual case: a view, not a gather)
+    carved = (state.opacity[k0:k1, j0:j1 - 1, i0:i1 - 1] if k1 - k0 == len(ks)
+              else state.opacity[ks, j0:j1 - 1, i0:i1 - 1]) == 0
     sel = rim_vertices_stack(carved)
     # Vertices on the window's own border may border faces outside it.
     if j0 > 0:

@@ -57,6 +57,9 @@ class GroundState:
         # tile col) and kind, so a frame's tiles are marked in one scatter each.
         self._dirty = {kind: np.zeros((grid.layers, grid.tiles_v, grid.tiles_u), dtype=bool)
                        for kind in (OPACITY, NORMALS, POINTS, REFINED)}
+        #: the kinds of each combination of dirty bits (:meth:`take_dirty`), in the flags' order
+        self._kind_sets = [tuple(kind for b, kind in enumerate(self._dirty) if code >> b & 1)
+                           for code in range(1 << len(self._dirty))]
         self._marked: list[np.ndarray] = []  # the flat keys flagged since take_dirty: what it reads and clears
         #: the fine top layer (parameter refine > 1: a core.refine.FineTop), else None
         self.fine = None
@@ -248,19 +251,23 @@ class GroundState:
         cc = np.concatenate([c0, c0[picks[1]], c0[picks[2]] - 1, c0[picks[3]] - 1])
         src = np.concatenate(picks)
         ok = (rr < g.tiles_v) & (cc < g.tiles_u)
-        rr, cc, src = rr[ok], cc[ok], src[ok]
-        kk = layers[src]
-        lj, li, n = vj[src] - rr * T, vi[src] - cc * T, np.take(normals, src, axis=0)
+        if not ok.all():  # (a vertex of the grid's last row or column: no tile past it)
+            rr, cc, src = rr[ok], cc[ok], src[ok]
+        kk, sj, si = layers[src], vj[src], vi[src]
+        lj, li, n = sj - rr * T, si - cc * T, np.take(normals, src, axis=0)
         flat = (kk * g.tiles_v + rr) * g.tiles_u + cc
         slot = np.take(self._slot_of.reshape(-1), flat)
         # What each tile holds now: its slot's value, or the rest surface's; rows of
         # flat (N, 3) views, gathered by np.take (3x faster than indexing by 3 arrays).
         S = T + 1
         at = (slot.astype(np.int64) * S + lj) * S + li
-        now = np.take(self.rest_normals.reshape(-1, 3), vj[src] * (g.nu + 1) + vi[src], axis=0)
         has = slot >= 0
-        if has.any():
-            now[has] = np.take(self._store.reshape(-1, 3), at[has], axis=0)
+        if has.all():  # every tile has its slot already: no rest value to look up
+            now = np.take(self._store.reshape(-1, 3), at, axis=0)
+        else:
+            now = np.take(self.rest_normals.reshape(-1, 3), sj * (g.nu + 1) + si, axis=0)
+            if has.any():
+                now[has] = np.take(self._store.reshape(-1, 3), at[has], axis=0)
         diff = (now != n).any(axis=1)
         if not diff.any():
             return 0
@@ -333,9 +340,13 @@ class GroundState:
             at = np.unique(np.concatenate(self._marked))
         self._marked.clear()
         kk, rr, cc = np.unravel_index(at, (g.layers, g.tiles_v, g.tiles_u))
-        which = zip(*(flags[kind].reshape(-1)[at].tolist() for kind in kinds))
-        for k, r, c, marks in zip(kk.tolist(), (rr + r0).tolist(), (cc + c0).tolist(), which):
-            out[(k, r, c)] = {kind for kind, m in zip(kinds, marks) if m}
+        # what changed in each tile as one bit per kind: its set is made from a table of them
+        which = flags[kinds[0]].reshape(-1)[at].astype(np.intp)
+        for bit, kind in enumerate(kinds[1:], 1):
+            which |= flags[kind].reshape(-1)[at].astype(np.intp) << bit
+        names = self._kind_sets
+        for k, r, c, code in zip(kk.tolist(), (rr + r0).tolist(), (cc + c0).tolist(), which.tolist()):
+            out[(k, r, c)] = set(names[code])
         for f in flags.values():
             f.reshape(-1)[at] = False
         return out
