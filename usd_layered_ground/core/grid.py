@@ -11,6 +11,7 @@ Index conventions, used everywhere in the core:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -63,12 +64,28 @@ class Grid:
         return self.j_off // self.tile, self.i_off // self.tile
 
     def face_x(self, i0: int, i1: int) -> np.ndarray:
-        """x of the centres of face columns ``i0:i1``."""
+        """x of the centres of face columns ``i0:i1`` (read only within the grid)."""
+        if 0 <= i0 <= i1 <= self.nu:  # a slice of every column's, the same floats
+            return self._face_xs[i0:i1]
         return self.x0 + self.du * (np.arange(i0 + self.i_off, i1 + self.i_off) + 0.5)
 
     def face_y(self, j0: int, j1: int) -> np.ndarray:
-        """y of the centres of face rows ``j0:j1``."""
+        """y of the centres of face rows ``j0:j1`` (read only within the grid)."""
+        if 0 <= j0 <= j1 <= self.nv:
+            return self._face_ys[j0:j1]
         return self.y0 + self.dv * (np.arange(j0 + self.j_off, j1 + self.j_off) + 0.5)
+
+    @cached_property
+    def _face_xs(self) -> np.ndarray:
+        xs = self.x0 + self.du * (np.arange(self.i_off, self.nu + self.i_off) + 0.5)
+        xs.flags.writeable = False
+        return xs
+
+    @cached_property
+    def _face_ys(self) -> np.ndarray:
+        ys = self.y0 + self.dv * (np.arange(self.j_off, self.nv + self.j_off) + 0.5)
+        ys.flags.writeable = False
+        return ys
 
     @property
     def cell(self) -> float:
@@ -119,10 +136,11 @@ class Grid:
         This is the thesis's grown-selection window (IV.3). Returns ``(j0, j1,
         i0, i1)`` half-open, or None when the box misses the grid.
         """
-        i0 = int(np.floor((lo_x - self.x0) / self.du)) - grow - self.i_off
-        i1 = int(np.ceil((hi_x - self.x0) / self.du)) + grow - self.i_off
-        j0 = int(np.floor((lo_y - self.y0) / self.dv)) - grow - self.j_off
-        j1 = int(np.ceil((hi_y - self.y0) / self.dv)) + grow - self.j_off
+        # (math's floor and ceil of the same quotients: the same integers, 3x faster than numpy's)
+        i0 = math.floor((lo_x - self.x0) / self.du) - grow - self.i_off
+        i1 = math.ceil((hi_x - self.x0) / self.du) + grow - self.i_off
+        j0 = math.floor((lo_y - self.y0) / self.dv) - grow - self.j_off
+        j1 = math.ceil((hi_y - self.y0) / self.dv) + grow - self.j_off
         i0, i1 = max(i0, 0), min(i1, self.nu)
         j0, j1 = max(j0, 0), min(j1, self.nv)
         if i0 >= i1 or j0 >= j1:

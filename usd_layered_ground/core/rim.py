@@ -97,7 +97,9 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> RimProposal | 
     keep = motion_gate(pos, cf.centre, cf.velocity)
     if not keep.any():
         return None
-    layer, vj, vi, pos = layer[keep], vj[keep], vi[keep], pos[keep]
+    if not keep.all():  # (the kept rows found once, not once per array)
+        at = np.flatnonzero(keep)
+        layer, vj, vi, pos = layer[at], vj[at], vi[at], np.take(pos, at, axis=0)
     # One closest-point query for every layer's rim at once.
     near = cf.posed.shape.closest(cf.posed.to_local_points(pos))
     q = near.points @ cf.posed.to_ground[:3, :3].T + cf.posed.to_ground[:3, 3]
