@@ -1,0 +1,100 @@
+"""W1's ``Baker.run()`` by the code of two checkouts, side by side: CPU and wall time.
+
+    python benchmarks/bench_compute.py --before DIR [--after DIR] [--also DIR ...] [--rounds N] [--bakes B]
+
+Each round runs one child process per checkout, in rotating order; a child
+bakes W1 once to warm up (imports, caches), then B times more, timing each
+``Baker.run()`` (``time.process_time`` and ``time.perf_counter``) and the
+phases of its report. The medians (and the CPU minimum) over every round's timed
+bakes are compared, and the median of the rounds' own after/before CPU ratios:
+on a shared machine whose speed drifts, only interleaved rounds are fair.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r"""
+import json, sys, time
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+sys.path.insert(1, sys.argv[2])
+from benchmarks.workloads import make_w1
+from usd_layered_ground.baker import BakeRequest, Baker
+from usd_layered_ground.params import ParamSources
+d = Path(sys.argv[3]); inp = d / "w1_in.usda"
+if not inp.exists():
+    make_w1(inp)
+vals = {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": 32}
+out = []
+for n in range(int(sys.argv[4]) + 1):
+    req = BakeRequest(inp, d / f"out_{n % 2}.usdc", ParamSources(above=[("b", vals)]), stage_params=False,
+                      overwrite=True)
+    c0, w0 = time.process_time(), time.perf_counter()
+    rep = Baker(req).run()
+    c1, w1 = time.process_time(), time.perf_counter()
+    if n:
+        out.append({"cpu": c1 - c0, "wall": w1 - w0, **{k: float(v) for k, v in rep.seconds.items()}})
+print(json.dumps(out))
+"""
+
+
+def child(code: Path, work: Path, bakes: int) -> list[dict]:
+    run = subprocess.run([sys.executable, "-c", CHILD, str(code), str(ROOT), str(work), str(bakes)],
+                         capture_output=True, text=True, check=True, env={"PATH": "/usr/bin:/bin"})
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--before", required=True, type=Path, help="a checkout of the code before")
+    ap.add_argument("--after", default=ROOT, type=Path, help="a checkout of the code after (default: this one)")
+    ap.add_argument("--also", type=Path, action="append", default=[], help="more checkouts, compared the same way")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--bakes", type=int, default=2, help="timed bakes per child, after one warm-up")
+    a = ap.parse_args()
+    sides = {"before": a.before.resolve(), "after": a.after.resolve()}
+    sides.update({f"also{n + 1}": p.resolve() for n, p in enumerate(a.also)})
+    got: dict[str, list[dict]] = {s: [] for s in sides}
+    with tempfile.TemporaryDirectory() as tmp:
+        for s in sides:
+            (Path(tmp) / s).mkdir()
+        for r in range(a.rounds):
+            order = list(sides)[r % len(sides):] + list(sides)[:r % len(sides)]
+            order = order if r % 2 == 0 else order[::-1]
+            for s in order:
+                got[s].append(child(sides[s], Path(tmp) / s, a.bakes))
+            print(f"round {r + 1}: " + "  ".join(
+                f"{s} cpu {statistics.median(x['cpu'] for x in got[s][-1]):.3f}" for s in sides), flush=True)
+    rounds = {s: [statistics.median(x["cpu"] for x in bakes) for bakes in got[s]] for s in sides}
+    got = {s: [x for bakes in got[s] for x in bakes] for s in sides}
+    keys = list(got["before"][0])
+    print(f"{'median s':<12}" + "".join(f"{k:>11}" for k in keys))
+    med = {s: {k: statistics.median(x[k] for x in got[s]) for k in keys} for s in sides}
+    for s in sides:
+        print(f"{s:<12}" + "".join(f"{med[s][k]:>11.3f}" for k in keys) + f"   cpu min {min(x['cpu'] for x in got[s]):.3f}")
+    for s in list(sides)[1:]:
+        ratios = [x / y for x, y in zip(rounds[s], rounds["before"])]
+        print(f"{s + '/before':<12}" + "".join(f"{med[s][k] / med['before'][k] if med['before'][k] else 0:>11.3f}"
+                                               for k in keys)
+              + f"   cpu: round ratios' median {statistics.median(ratios):.3f}, {sum(q < 1 for q in ratios)}"
+                f" of {len(ratios)} rounds below 1")
+    for s, p in sides.items():
+        print(f"  {s}: {p}")
+    print(f"({a.rounds} interleaved rounds, {a.bakes} timed bakes each, {len(got['before'])} per side)")
+    out = ROOT / "benchmarks" / "results"
+    out.mkdir(exist_ok=True)
+    (out / "bench_compute.json").write_text(json.dumps({"sides": {s: str(p) for s, p in sides.items()},
+                                                        "runs": got, "rounds": rounds, "medians": med}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
