@@ -73,7 +73,9 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> RimProposal | 
     if len(ks) == 0:
         return None
     # Every crossed layer at once: (layers, faces j, faces i).
-    carved = state.opacity[ks, j0:j1 - 1, i0:i1 - 1] == 0
+    k0, k1 = int(ks[0]), int(ks[-1]) + 1  # (consecutive layers, the usual case: a view, not a gather)
+    carved = (state.opacity[k0:k1, j0:j1 - 1, i0:i1 - 1] if k1 - k0 == len(ks)
+              else state.opacity[ks, j0:j1 - 1, i0:i1 - 1]) == 0
     sel = rim_vertices_stack(carved)
     # Vertices on the window's own border may border faces outside it.
     if j0 > 0:
@@ -95,7 +97,9 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> RimProposal | 
     keep = motion_gate(pos, cf.centre, cf.velocity)
     if not keep.any():
         return None
-    layer, vj, vi, pos = layer[keep], vj[keep], vi[keep], pos[keep]
+    if not keep.all():  # (the kept rows found once, not once per array)
+        at = np.flatnonzero(keep)
+        layer, vj, vi, pos = layer[at], vj[at], vi[at], np.take(pos, at, axis=0)
     # One closest-point query for every layer's rim at once.
     near = cf.posed.shape.closest(cf.posed.to_local_points(pos))
     q = near.points @ cf.posed.to_ground[:3, :3].T + cf.posed.to_ground[:3, 3]
