@@ -21,9 +21,11 @@ import time
 import warnings
 import dataclasses
 from pathlib import Path
-from typing import Callable, ContextManager
+from typing import TYPE_CHECKING, Callable, ContextManager
 
-from .baker import Baker, BakeRequest
+if TYPE_CHECKING:  # (imported where a bake runs: a merge needs none of the bake's kernels)
+    from .baker import BakeRequest
+
 from .errors import BakeError, LayeredGroundError, UsageError
 from .regions import merge, region_colliders, region_path
 from .report import merge_reports, region_report_path, write_json, write_region_report
@@ -49,6 +51,8 @@ def _bake_region(fields: dict, k: int, n: int, plan=None) -> dict:
     fields = dict(fields, output=str(region_path(fields["output"], k, n)), region=(k, n), overwrite=True)
     with warnings.catch_warnings(record=True) as caught:  # (a task's thread; one per worker here)
         warnings.simplefilter("always")
+        from .baker import Baker, BakeRequest
+
         baker = Baker(BakeRequest(**fields), plan)
         report = baker.run()
     write_region_report(baker, report)
