@@ -407,3 +407,17 @@ def test_a_large_grounds_bake_holds_only_what_its_colliders_reach(shot, tmp_path
     assert w.nu * w.nv < 0.4 * b.grid.nu * b.grid.nv and b.state.opacity.shape == (4, w.nv, w.nu)
     b.run()
     _same(tmp_path / "whole.usdc", tmp_path / "reach.usdc")
+
+
+def test_a_merge_imports_none_of_the_bakes_kernels():
+    """``usdlayer merge`` copies samples: SciPy's ndimage (a quarter second to import) is
+    the bake's, and a farm's merge task should not pay for it."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from usd_layered_ground.cli import build_parser; import usd_layered_ground.farm, "
+            "usd_layered_ground.regions, usd_layered_ground.commands.merge; "
+            "print(sorted(m for m in sys.modules if m.startswith(('scipy', 'usd_layered_ground.baker'))))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "[]", res.stdout
