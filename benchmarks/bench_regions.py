@@ -102,6 +102,10 @@ def main() -> int:
         inp = d / "W5.usdc"
         workloads.make_w1(inp, size=1024, frames=args.frames, colliders=8)
         for _ in range(args.rounds):
+            # The last round's outputs go first, untimed: replacing a large file frees its blocks,
+            # which this disk (ext4, discard) takes a while to do, and the floor replaces none.
+            for name in ("serial.usdc", "split.usdc", "dask.usdc"):
+                (d / name).unlink(missing_ok=True)
             t0 = time.perf_counter()
             peaks["serial"].append(_run("bake", str(inp), str(d / "serial.usdc"), *FLAGS))
             times["serial"].append(time.perf_counter() - t0)
