@@ -10,7 +10,7 @@ import signal
 
 import numpy as np
 import pytest
-from pxr import Usd
+from pxr import Sdf, Usd
 
 from samples import authoring as A
 from usd_layered_ground import regions
@@ -57,9 +57,13 @@ def _same(a, b):
 
 
 @pytest.mark.parametrize("n", [1, 2, 5])
-def test_regions_merged_are_the_serial_bake(shot, tmp_path, n):
+def test_regions_merged_are_the_serial_bake(shot, tmp_path, n, monkeypatch):
     d, inp = shot
     out = d / f"split{n}.usdc"
+    if n == 5:  # a save after every region: the path a merge of large region files takes
+        from usd_layered_ground.usdio import regions_io
+
+        monkeypatch.setattr(regions_io, "MERGE_SAVE_BYTES", 1)
     baked = []
     for k in range(1, n + 1):
         b = Baker(req(inp, regions.region_path(out, k, n), region=(k, n)))
@@ -67,8 +71,9 @@ def test_regions_merged_are_the_serial_bake(shot, tmp_path, n):
         b.run()
     assert sorted(baked) == sorted(f"/World/{p}" for p in ("Ball0", "Ball1", "Ball2", "Ball3", "PairA",
                                                            "PairB"))  # each collider in one region
-    regions.merge(out)
+    used = regions.merge(out)
     _same(d / "serial.usdc", out)
+    assert [p for p in used if Sdf.Layer.Find(str(p))] == []  # no region layer is left open
 
 
 def test_the_plan_keeps_colliders_that_meet_together_and_balances_the_rest(shot):

@@ -141,17 +141,26 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
             raise WriteError(f"cannot open @{partial}@")
         crate = output.suffix.lower() in (".usdc", ".usd")
         unsaved = 0
+        # A region's layer is released only after the save that holds its tiles.
+        # The copied samples are zero-copy arrays in the region file's mapping
+        # until a crate save reads them back from the output; a region layer
+        # released before that copies every one of its pages into private memory
+        # first (USD detaches outstanding arrays), which made half of a W5
+        # merge's time, in the kernel.
+        copied: list[Sdf.Layer] = []
         for i, (p, got) in enumerate(zip(paths[1:], tiles[1:]), start=1):
-            layer, layers[i] = layers[i], None  # released once copied: its samples with it
+            layer, layers[i] = layers[i], None
             for tile in got:
                 Sdf.CreatePrimInLayer(out, tile)
                 if not Sdf.CopySpec(layer, tile, out, tile):
                     raise WriteError(f"cannot copy <{tile}> from @{p}@ into @{partial}@")
+            copied.append(layer)
             del layer
             unsaved += p.stat().st_size
             if crate and unsaved >= MERGE_SAVE_BYTES and i < len(paths) - 1:  # appended: they leave memory
                 if not out.Save():
                     raise WriteError(f"cannot save @{partial}@")
+                copied.clear()
                 unsaved = 0
         uvs = out.GetAttributeAtPath(f"{C.GROUND_PATH}.{C.param_attr('uvs')}")
         if uvs is not None and uvs.default:  # region files leave the ground-wide UVs to the merge
@@ -164,6 +173,7 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
         prim.customData = data
         if not out.Save():
             raise WriteError(f"cannot save @{partial}@")
+        copied.clear()  # saved: the output holds its samples (text output: copies of them)
         os.replace(partial, output)
     except OSError as exc:
         raise WriteError(f"cannot write @{output}@: {exc.strerror or exc}") from None
