@@ -426,3 +426,42 @@ def test_a_merge_imports_none_of_the_bakes_kernels():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "[]", res.stdout
+
+
+def test_an_existing_dask_cluster_at_scheduler_bakes_the_serial_result(shot, tmp_path):
+    """--scheduler ADDRESS: a cluster started apart, its worker started as the README tells
+    (USD single-threaded), bakes the regions; the result is the serial bake and nothing is
+    left beside OUT."""
+    pytest.importorskip("dask.distributed")
+    from dask.distributed import LocalCluster
+
+    from usd_layered_ground.farm import WORKER_ENV
+
+    d, inp = shot
+    shutil.copy(inp, tmp_path / inp.name)
+    out = tmp_path / "out.usdc"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                      env=dict(WORKER_ENV)) as cluster:
+        assert main(["bake", str(tmp_path / inp.name), str(out), "--scheduler", cluster.scheduler_address,
+                     "--regions", "2", "--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]) == 0
+        assert len(cluster.scheduler.workers) == 1  # the cluster is still the user's: not stopped
+    _same(d / "serial.usdc", out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["crowd.usda", "out.usdc"]
+
+
+def test_workers_that_cannot_read_outs_folder_are_refused_in_one_line(shot, tmp_path, monkeypatch, capsys):
+    """A remote cluster whose workers do not share OUT's filesystem: one line saying so,
+    exit 2, before any region is baked; the probe file it wrote is gone."""
+    pytest.importorskip("dask.distributed")
+    from dask.distributed import LocalCluster
+
+    from usd_layered_ground import farm
+
+    d, inp = shot
+    monkeypatch.setattr(farm, "_sees", lambda path, token: False)  # the workers run in this process here
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        assert main(["bake", str(inp), str(tmp_path / "out.usdc"), "--scheduler", cluster.scheduler_address,
+                     "--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert f"cannot read @{tmp_path.resolve()}@" in line and "shared filesystem" in line, line
+    assert list(tmp_path.iterdir()) == []
