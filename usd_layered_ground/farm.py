@@ -61,6 +61,14 @@ def _bake_region(fields: dict, k: int, n: int, plan=None) -> dict:
             "warnings": [str(w.message) for w in caught]}
 
 
+def _warm() -> None:
+    """On a worker: import the bake's modules (half a second of USD, SciPy and the kernels),
+    while the client still plans, rather than in the first region task."""
+    import importlib
+
+    importlib.import_module(f"{__package__}.baker")
+
+
 def _plan_into(planned: dict, bake_input, n: int) -> None:
     """In a thread of the client: the n-region split of ``bake_input`` (or the error) into ``planned``."""
     try:
@@ -134,6 +142,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
             raise UsageError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({exc}); "
                              f"give its address as tcp://host:8786") from None
         with client:
+            client.run(_warm)  # (every worker at once, while the plan's thread runs here)
             token = secrets.token_hex(8)
             probe = out.parent / f".{out.name}.probe-{token}"
             probe.write_text(token)
