@@ -151,6 +151,26 @@ def test_sand_conserve_mode_splits_like_the_rest(shot, tmp_path):
     _same(tmp_path / "serial.usdc", out)
 
 
+def test_a_region_task_run_again_keeps_its_finished_region_file(shot, tmp_path, capsys):
+    """A farm's retry of a task that completed: the region file of this very task is kept
+    (exit 0, the file untouched); one of other parameters is refused as any existing OUT."""
+    d, inp = shot
+    out = tmp_path / "out.usdc"
+    flags = ["--cell", "0.05", "--layers", "4", "--tile", "8"]
+    assert main(["bake", str(inp), str(out), "--region", "1/2", *flags, "-qq"]) == 0
+    region = regions.region_path(out, 1, 2)
+    before = (region.stat().st_mtime_ns, region.read_bytes())
+    capsys.readouterr()
+    assert main(["bake", str(inp), str(out), "--region", "1/2", *flags]) == 0
+    assert "usdlayer: region 1/2 is baked already: @" in capsys.readouterr().err
+    assert (region.stat().st_mtime_ns, region.read_bytes()) == before
+    assert main(["bake", str(inp), str(out), "--region", "1/2", "--cell", "0.05", "--layers", "5",
+                 "--tile", "8"]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "exists; pass --overwrite" in line, line
+    assert (region.stat().st_mtime_ns, region.read_bytes()) == before
+
+
 def test_region_flags_from_the_command_line(shot, tmp_path):
     d, inp = shot
     shutil.copy(inp, tmp_path / inp.name)
@@ -214,6 +234,20 @@ def test_ctrl_c_to_a_local_dask_bake_stops_it_in_one_line(shot, tmp_path):
     assert lines[-1].startswith("usdlayer: stopped by SIGINT; what the region tasks saved beside @"), err
     assert lines[0].startswith("usdlayer: ground </World/Ground>: ") and "6 regions on a local Dask cluster of 1 workers" in lines[0], err
     assert not (tmp_path / "out.usdc").exists()
+    # The first stop reached the tasks: the running one saved a checkpoint, the finished ones
+    # stay, no task was killed holding its lock; the same command again keeps and continues them.
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert not [p for p in left if p.endswith(".lock") or ".stop-" in p], left
+    finished = [p for p in left if p.startswith("out.region") and p.endswith("of6.usdc")]
+    assert finished and any(p.endswith(".partial.usdc") for p in left), left
+    again = subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", str(tmp_path / inp.name),
+                            str(tmp_path / "out.usdc"), "--workers", "1", "--regions", "6", "--cell", "0.02",
+                            "--layers", "4", "--tile", "8"], capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    assert again.stderr.count("kept (baked already)") == len(finished), again.stderr
+    assert "continuing the partial bake" in again.stderr, again.stderr
+    Baker(req(tmp_path / inp.name, tmp_path / "serial.usdc", cell=0.02)).run()
+    _same(tmp_path / "serial.usdc", tmp_path / "out.usdc")
 
 
 def test_a_region_tasks_warnings_reach_the_client_once_each_in_its_words(tmp_path, capfd):

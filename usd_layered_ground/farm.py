@@ -16,6 +16,7 @@ import contextlib
 import logging
 import os
 import secrets
+import signal
 import threading
 import time
 import warnings
@@ -26,12 +27,14 @@ from typing import TYPE_CHECKING, Callable, ContextManager
 if TYPE_CHECKING:  # (imported where a bake runs: a merge needs none of the bake's kernels)
     from .baker import BakeRequest
 
-from .errors import BakeError, LayeredGroundError, UsageError
+from .errors import BakeError, Interrupted, LayeredGroundError, UsageError
 from .regions import merge, region_colliders, region_path
 from .report import merge_reports, region_report_path, write_json, write_region_report
 
 #: Times Dask runs a region task again after its worker is lost.
 RETRIES = 3
+#: Seconds between a region task's looks for the stop file of a :class:`StopRequest`.
+STOP_POLL_S = 0.2
 #: The environment of a local cluster's worker processes (see :func:`bake_on_dask`).
 WORKER_ENV = {"PXR_WORK_THREAD_LIMIT": "1", "TF_ENV_SETTING_ALERTS_ENABLED": "0"}  # (no banner for it)
 
@@ -44,17 +47,78 @@ def _sees(path: str, token: str) -> bool:
         return False
 
 
-def _bake_region(fields: dict, k: int, n: int, plan=None) -> dict:
+class StopRequest:
+    """A stop asked of a running Dask bake, as of a :class:`.baker.Baker` (``running``,
+    ``stop_requested``, ``request_stop``, safe from a signal handler): every region task stops
+    after its current frame, saving a checkpoint, and tasks not started do not start. It
+    reaches the workers as a file beside OUT (they see OUT's folder: checked first), which
+    each task looks for between frames."""
+
+    def __init__(self):
+        self.running = False  #: True while region tasks run
+        self.path: Path | None = None  #: the stop file, once the bake names it
+        self._stop: int | None = None
+
+    @property
+    def stop_requested(self) -> int | None:
+        return self._stop
+
+    def request_stop(self, signum: int = signal.SIGTERM) -> None:
+        self._stop = signum
+        if self.path is not None:
+            try:
+                self.path.write_text(str(signum))
+            except OSError:
+                pass  # (a second signal still stops at once)
+
+
+def _stopper(path: str | None, baker) -> Callable[[int, int, float], None]:
+    """On a worker: a progress callback that asks ``baker`` to stop once ``path`` exists
+    (looked for at most five times a second)."""
+    last = [0.0]
+
+    def progress(done: int, total: int, t: float) -> None:
+        now = time.monotonic()
+        if path is None or now - last[0] < STOP_POLL_S:
+            return
+        last[0] = now
+        if os.path.exists(path) and baker.stop_requested is None:
+            baker.request_stop(_signum(path))
+    return progress
+
+
+def _signum(path: str) -> int:
+    try:
+        return int(Path(path).read_text())
+    except (OSError, ValueError):
+        return int(signal.SIGTERM)
+
+
+def _bake_region(fields: dict, k: int, n: int, plan=None, stop: str | None = None) -> dict:
     """On a worker: bake region k of n; a small summary (a report holds open files), with
     the warnings the bake gave, for the client to give in its own words (a worker's
-    own stderr would print them raw, once per worker)."""
+    own stderr would print them raw, once per worker). A region file this very task
+    finished already is kept (:mod:`.session.kept`). ``stop``: the stop file of
+    :class:`StopRequest`."""
+    if stop is not None and os.path.exists(stop):
+        return {"k": k, "stopped": _signum(stop)}  # (a value, not an error: Dask would retry it)
     fields = dict(fields, output=str(region_path(fields["output"], k, n)), region=(k, n), overwrite=True)
     with warnings.catch_warnings(record=True) as caught:  # (a task's thread; one per worker here)
         warnings.simplefilter("always")
         from .baker import Baker, BakeRequest
+        from .session.kept import finished_region
 
         baker = Baker(BakeRequest(**fields), plan)
-        report = baker.run()
+        kept = finished_region(baker)
+        if kept is not None:
+            totals = kept.get("totals", {})
+            return {"k": k, "frames": totals.get("frames", 0), "colliders": kept.get("colliders", []),
+                    "carved_faces": totals.get("carved_faces", 0), "samples": totals.get("samples_written", 0),
+                    "warnings": [], "kept": True}
+        try:
+            report = baker.run(_stopper(stop, baker))
+        except Interrupted as exc:  # its checkpoint saved
+            return {"k": k, "stopped": exc.signum}
     write_region_report(baker, report)
     return {"k": k, "frames": len(report.frames), "colliders": report.colliders,
             "carved_faces": report.carved_faces, "samples": report.samples_written,
@@ -95,14 +159,18 @@ def _check_splittable(request: BakeRequest, how: str):
 
 def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, scheduler: str | None = None,
                  say: Callable[[str], None] = lambda line: None, report: str | None = None,
-                 seconds: dict | None = None, starting: Callable[[], ContextManager] | None = None) -> list[dict]:
+                 seconds: dict | None = None, starting: Callable[[], ContextManager] | None = None,
+                 stop: StopRequest | None = None) -> list[dict]:
     """Bake ``request`` as ``n`` region tasks on Dask and merge them into its output
     (and their reports into ``report``, a JSON file, when given). ``seconds``, a dict,
     gets the time each phase took: ``cluster`` (starting it and checking the
     workers), ``regions`` (the region tasks), ``merge``. ``starting``: a context manager
     the local cluster's worker processes start in (the CLI's: they start with SIGINT and
     SIGTERM ignored, so that a Ctrl-C to the terminal reaches the client alone, which
-    stops the cluster; the library itself touches no signal)."""
+    stops the cluster; the library itself touches no signal). ``stop``: a :class:`StopRequest`
+    that the caller may fire while the region tasks run (the CLI's first SIGINT or SIGTERM):
+    they stop after their current frame with a checkpoint, and Interrupted is raised once
+    every running one has; region files finished by then are kept for the next run."""
     seconds = {} if seconds is None else seconds
     started = time.perf_counter()
     try:
@@ -159,9 +227,12 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
             t0 = time.perf_counter()
             seconds["cluster"] = t0 - started
             split = client.scatter(planned["plan"], broadcast=True)
-            futures = [client.submit(_bake_region, fields, k, n, split, retries=RETRIES, pure=False)
-                       for k in range(1, n + 1)]
+            stop = stop if stop is not None else StopRequest()
+            stop.path = out.parent.resolve() / f".{out.name}.stop-{token}"
+            futures = [client.submit(_bake_region, fields, k, n, split, str(stop.path), retries=RETRIES,
+                                     pure=False) for k in range(1, n + 1)]
             done, warned = [], set()
+            stop.running = True
             for fut in as_completed(futures):
                 try:
                     got = fut.result()
@@ -171,21 +242,31 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                     raise BakeError(f"a region task failed on Dask ({type(exc).__name__}: "
                                     f"{' '.join(str(exc).split())}); its partial file is kept: "
                                     f"bake again to resume it") from None
+                if "stopped" in got:
+                    continue  # by the stop request: its checkpoint saved, or not begun
                 done.append(got)
                 for line in got.pop("warnings", []):  # once each, however many regions gave it
                     if line not in warned:
                         warned.add(line)
                         warnings.warn(line, stacklevel=2)
-                frames = sum(d["frames"] for d in done)
+                frames = sum(d["frames"] for d in done if not d.get("kept"))
                 rate = frames / max(time.perf_counter() - t0, 1e-9)
-                say(f"usdlayer: progress: region {got['k']} done, {len(done)}/{n} regions, "
+                say(f"usdlayer: progress: region {got['k']} {'kept (baked already)' if got.get('kept') else 'done'}, {len(done)}/{n} regions, "
                     f"{rate:.1f} frames/s overall")
+            stop.running = False
+            if stop.stop_requested is not None:
+                raise Interrupted(f"stopped by {signal.Signals(stop.stop_requested).name}",
+                                  signum=stop.stop_requested)
             seconds["regions"] = time.perf_counter() - t0
     except BaseException:
         planning.join()
         if cluster is not None:
             cluster.close()
         raise
+    finally:
+        if stop is not None and stop.path is not None:
+            stop.running = False
+            stop.path.unlink(missing_ok=True)
     # A local cluster's workers take a second or so to stop: they stop while the merge runs.
     closing = threading.Thread(target=cluster.close, name="usdlayer-cluster-close") if cluster else None
     if closing is not None:

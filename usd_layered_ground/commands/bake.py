@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from typing import TYPE_CHECKING
 
@@ -200,6 +201,9 @@ def run(a: argparse.Namespace) -> int:
     if a.regions is not None:
         raise UsageError("--regions goes with --workers or --scheduler (a farm task names its own "
                          "region with --region K/N)")
+    if a.region is not None and not a.overwrite and os.path.isfile(output) and \
+            _kept_finished_region(a, request, output):
+        return 0
     baker = Baker(request)
     a.stops.baker = baker
     a.flush_usd()  # what USD said reading the input, before the progress starts
@@ -233,6 +237,26 @@ def run(a: argparse.Namespace) -> int:
     return 0
 
 
+def _kept_finished_region(a: argparse.Namespace, request: BakeRequest, output: str) -> bool:
+    """A region task whose region file is there already: kept (True) when it is this very
+    task's finished bake (a farm's retry of a task that completed), else refused as any
+    existing OUT."""
+    import dataclasses
+
+    from ..baker import Baker
+    from ..session.kept import finished_region
+    from ..session.lock import check_output
+
+    if finished_region(Baker(dataclasses.replace(request, overwrite=True))) is None:
+        check_output(output, input=request.input, overwrite=False)  # its "exists" line
+        return False  # (gone meanwhile: baked)
+    k, n = a.region
+    if a.quiet < 2:
+        a.console.say(f"usdlayer: region {k}/{n} is baked already: @{output}@ holds it, from the same "
+                      f"input, parameters and split, so it is kept (pass --overwrite to bake it again)")
+    return True
+
+
 def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
     from .. import farm
 
@@ -244,12 +268,14 @@ def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
     say = a.console.say if not a.quiet else (lambda line: None)
     t0 = time.perf_counter()
     seconds: dict = {}
+    stop = a.stops.baker = farm.StopRequest()  # a first SIGINT or SIGTERM: every region checkpoints
     try:
         done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say,
-                                 report=a.report, seconds=seconds, starting=a.stops.ignored)
+                                 report=a.report, seconds=seconds, starting=a.stops.ignored, stop=stop)
     except Interrupted as exc:  # (the region tasks stop with their workers; what they saved stays)
-        raise Interrupted(f"{exc}; what the region tasks saved beside @{a.output}@ is kept: the same "
-                          f"command again continues their partial bakes", signum=exc.signum) from None
+        raise Interrupted(f"{exc}; what the region tasks saved beside @{a.output}@ is kept (the regions "
+                          f"finished, the others' checkpoints): the same command again keeps the finished "
+                          f"regions and continues the others", signum=exc.signum) from None
     if a.quiet < 2:
         carved = sum(d["carved_faces"] for d in done)
         a.console.say(f"usdlayer: wrote @{a.output}@ from {n} regions on Dask: {carved} faces "
