@@ -448,18 +448,23 @@ def test_a_large_grounds_bake_holds_only_what_its_colliders_reach(shot, tmp_path
     _same(tmp_path / "whole.usdc", tmp_path / "reach.usdc")
 
 
-def test_a_merge_imports_none_of_the_bakes_kernels():
+def test_a_merge_imports_none_of_the_bakes_kernels(shot, tmp_path):
     """``usdlayer merge`` copies samples: SciPy's ndimage (a quarter second to import) is
-    the bake's, and a farm's merge task should not pay for it."""
+    the bake's, and a farm's merge task should not pay for it. Checked after a whole merge."""
     import subprocess
     import sys
 
-    code = ("import sys; from usd_layered_ground.cli import build_parser; import usd_layered_ground.farm, "
-            "usd_layered_ground.regions, usd_layered_ground.commands.merge; "
-            "print(sorted(m for m in sys.modules if m.startswith(('scipy', 'usd_layered_ground.baker'))))")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    d, inp = shot
+    out = tmp_path / "out.usdc"
+    for k in (1, 2):
+        Baker(req(inp, regions.region_path(out, k, 2), region=(k, 2))).run()
+    code = ("import sys; from usd_layered_ground.cli import main; rc = main(['merge', sys.argv[1], '-qq']); "
+            "print(rc, sorted(m for m in sys.modules if m.startswith(('scipy', 'usd_layered_ground.baker', "
+            "'usd_layered_ground.core.rules', 'usd_layered_ground.session.checkpoint'))))")
+    res = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
-    assert res.stdout.strip() == "[]", res.stdout
+    assert res.stdout.strip() == "0 []", res.stdout
+    _same(d / "serial.usdc", out)
 
 
 def test_an_existing_dask_cluster_at_scheduler_bakes_the_serial_result(shot, tmp_path):

@@ -12,7 +12,6 @@ the input removes it (:meth:`Session.fail`).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import signal
@@ -32,6 +31,7 @@ from ..usdio import contract
 from ..usdio.refined_io import fine_record, restore_fine
 from ..usdio.partial import RESUME_FORMAT, read_record
 from ..usdio.read import BakeInput
+from ..usdio.stage_files import input_fingerprint
 from ..usdio.writer import Writer
 
 
@@ -336,19 +336,3 @@ def _first_difference(a, b, prefix: str = "") -> str | None:
         name = prefix.rstrip(".")
         return f"{name} = {json.dumps(a)}, not {json.dumps(b)}"
     return None
-
-
-def input_fingerprint(stage) -> str:
-    """A digest of every file the input stage reads: its root layer and every
-    layer it composes. A resumed bake refuses an input that changed."""
-    digests = []
-    for layer in stage.GetUsedLayers():
-        path = layer.realPath
-        if layer.anonymous or not path or not os.path.isfile(path):
-            continue
-        h = hashlib.blake2b(digest_size=16)
-        with open(path, "rb") as f:
-            while chunk := f.read(1 << 20):
-                h.update(chunk)
-        digests.append(h.hexdigest())
-    return hashlib.blake2b("".join(sorted(digests)).encode(), digest_size=16).hexdigest()

@@ -22,7 +22,7 @@ from pxr import Sdf, Tf
 from ..errors import UsageError, WriteError, tf_reason
 from . import contract as C
 from .rest_tiles import define_st
-from .stage_files import open_layer, open_stage
+from .stage_files import input_fingerprint, open_layer, open_stage
 
 #: A crate merge saves (appends) once the region files it copied since its last
 #: save hold this many bytes, so its memory stays bounded whatever the ground.
@@ -83,8 +83,6 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
     files were copied since the last save, so the samples the merge holds in
     memory stay bounded whatever the ground.
     """
-    from ..session.checkpoint import input_fingerprint
-
     records, tiles, versions, layers = [], [], [], []
     base_info = None
     for k, p in enumerate(paths, start=1):

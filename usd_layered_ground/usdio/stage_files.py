@@ -10,6 +10,7 @@ file``) or USD's own (:func:`~usd_layered_ground.errors.tf_reason`).
 
 from __future__ import annotations
 
+import hashlib
 import os
 
 from pxr import Sdf, Tf, Usd
@@ -84,3 +85,19 @@ def _open(path, opener, what: str, error: type[LayeredGroundError], prefix: str 
     if got is None:
         raise error(f"{_prefix(path, prefix)}: not a USD {what} (expected .usda, .usdc or .usd)")
     return got
+
+
+def input_fingerprint(stage) -> str:
+    """A digest of every file the input stage reads: its root layer and every
+    layer it composes. A resumed bake refuses an input that changed."""
+    digests = []
+    for layer in stage.GetUsedLayers():
+        path = layer.realPath
+        if layer.anonymous or not path or not os.path.isfile(path):
+            continue
+        h = hashlib.blake2b(digest_size=16)
+        with open(path, "rb") as f:
+            while chunk := f.read(1 << 20):
+                h.update(chunk)
+        digests.append(h.hexdigest())
+    return hashlib.blake2b("".join(sorted(digests)).encode(), digest_size=16).hexdigest()
