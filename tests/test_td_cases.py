@@ -96,12 +96,27 @@ def test_info_and_validate_of_a_partial_bake_say_it_is_unfinished(tmp_path, caps
     assert len(problems) == 1 and "unfinished partial bake" in problems[0], got.out
     assert "frames 1:7 of 1:12" in problems[0] and "run the same usdlayer bake command" in problems[0]
     assert "is valid" not in got.err
-    # preview and maps read it anyway, and say what it is
-    assert main(["preview", str(partial), "--frame", "10", "--top", "-o", str(tmp_path / "top.png")]) == 0
+    # preview and maps read the frames it holds, and say what it is
+    assert main(["preview", str(partial), "--frame", "7", "--top", "-o", str(tmp_path / "top.png")]) == 0
     err = capsys.readouterr().err
     assert "usdlayer: warning: @" in err and "is an unfinished partial bake" in err and "frames 1:7 of 1:12" in err, err
     assert main(["maps", str(partial), "-o", str(tmp_path / "maps"), "--frames", "1:1"]) == 0
     assert "is an unfinished partial bake" in capsys.readouterr().err
+    # past its last checkpoint: refused like a frame outside a finished bake's range
+    for cmd in (["preview", str(partial), "--frame", "10", "--top", "-o", str(tmp_path / "late.png")],
+                ["maps", str(partial), "-o", str(tmp_path / "late"), "--frames", "5:9"]):
+        assert main(cmd) == 2, cmd
+        line = one_error_line(capsys.readouterr().err)
+        assert "is outside the frames 1:7 that the unfinished partial bake @" in line, line
+        assert "x.partial.usdc@ holds (of 1:12)" in line, line
+    assert not (tmp_path / "late.png").exists() and not (tmp_path / "late").exists()
+    # every frame it holds, and only those, with the warning saying so
+    assert main(["maps", str(partial), "-o", str(tmp_path / "all")]) == 0
+    err = capsys.readouterr().err
+    warned = [ln for ln in err.splitlines() if "warning:" in ln]
+    assert len(warned) == 1 and "maps are written only for the frames it holds: 1:7" in warned[0], err
+    assert sorted(p.name for p in (tmp_path / "all").glob("height.*.exr")) == [
+        f"height.{f:04d}.exr" for f in range(1, 8)]
     from usd_layered_ground.baker import Baker
 
     from .test_resume import request

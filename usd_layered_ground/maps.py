@@ -40,7 +40,7 @@ from .errors import InputError, UsageError
 from .params.lengths import unit_names
 from .preview import layer_heights, layer_opacity
 from .usdio import tokens
-from .usdio.partial import warn_if_unfinished
+from .usdio.partial import held_range, warn_if_unfinished
 from .usdio.contract import Bake, open_bake, rest_tile_path, tile_path
 from .version import __version__
 
@@ -71,8 +71,9 @@ ProgressFn = Callable[[int, int, float], None]
 # --- which frames, which files --------------------------------------------------------------
 def map_frames(bake: Bake, frames: tuple[float, float] | None) -> list[int]:
     """The whole frames to write: every one in the baked range, or those of ``frames``
-    (A, B, both included). UsageError for fractional ends or a range outside the bake's."""
-    lo, hi = bake.frame_range
+    (A, B, both included). UsageError for fractional ends or a range outside the bake's.
+    An unfinished partial bake's range ends at its last checkpoint (:func:`.partial.held_range`)."""
+    (lo, hi), held = held_range(bake)
     if frames is None:
         first, last = math.ceil(lo), math.floor(hi)
     else:
@@ -85,7 +86,7 @@ def map_frames(bake: Bake, frames: tuple[float, float] | None) -> list[int]:
         if a > b:
             raise UsageError(f"{text}: the first frame is after the last")
         if not (lo <= a and b <= hi):
-            raise UsageError(f"{text} is outside the baked range {lo:g}:{hi:g} of @{bake.path}@")
+            raise UsageError(f"{text} is outside " + (held or f"the baked range {lo:g}:{hi:g} of @{bake.path}@"))
         first, last = int(a), int(b)
     if first > last:
         raise InputError(f"@{bake.path}@ has no whole frame in its baked range {lo:g}:{hi:g}")
@@ -273,8 +274,9 @@ def write_maps(baked: str, output: str, *, frames: tuple[float, float] | None = 
     """
     out = check_folder(output)
     bake = open_bake(baked)
-    warn_if_unfinished(bake)
-    todo = map_frames(bake, frames)
+    todo = map_frames(bake, frames)  # refused before any warning: the error is the one line
+    warn_if_unfinished(bake, f"; maps are written only for the frames it holds: {todo[0]}:{todo[-1]}"
+                       if frames is None else "")
     paths = [[out / file_name(name, f) for name in MAPS] for f in todo]
     if not overwrite:
         existing = [p for row in paths for p in row if p.exists()]

@@ -30,7 +30,7 @@ import numpy as np
 from .errors import UsageError
 from .params.lengths import unit_names
 from .image import CAPTION_MIN_WIDTH, CAPTION_PX, check_image_path, srgb_decode, write_image
-from .usdio.partial import warn_if_unfinished
+from .usdio.partial import held_range, warn_if_unfinished
 from .usdio.contract import Bake, open_bake
 from .usdio.refined_io import top_profile
 
@@ -92,10 +92,11 @@ def preview(baked: str, *, frame: float, slice_spec: str | None, top: bool, outp
         parse_slice(slice_spec)  # syntax first: it needs no file
     check_image_path(output, baked)
     bake = open_bake(baked)
-    warn_if_unfinished(bake)
-    lo, hi = bake.frame_range
+    (lo, hi), held = held_range(bake)  # a partial file's: up to its last checkpoint
     if not (math.isfinite(frame) and lo <= frame <= hi):
-        raise UsageError(f"--frame {frame:g} is outside the baked range {lo:g}:{hi:g} of @{baked}@")
+        raise UsageError(f"--frame {frame:g} is outside " + (
+            held or f"the baked range {lo:g}:{hi:g} of @{baked}@"))
+    warn_if_unfinished(bake)
     if top:
         rgb = render_top(bake, frame, width=width)
         caption = top_caption(bake, frame)

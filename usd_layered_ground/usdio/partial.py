@@ -98,12 +98,27 @@ def unfinished(bake: C.Bake) -> tuple[float | None, str] | None:
                   f"run the same usdlayer bake command again to finish it{into}")
 
 
-def warn_if_unfinished(bake: C.Bake) -> None:
+def held_range(bake: C.Bake) -> tuple[tuple[float, float], str | None]:
+    """The frames ``bake`` holds, for the commands that read a partial file too (``preview``,
+    ``maps``): ((first, last), None) for a finished bake, its baked range; for an unfinished
+    partial bake, its first frame to its last checkpoint (the whole range when its record is
+    damaged) and the words that name them (``"the frames 1:49 that the unfinished partial
+    bake @x.partial.usdc@ holds (of 1:96)"``), for an error about a frame past them."""
+    got = unfinished(bake)
+    first, end = bake.frame_range
+    if got is None or got[0] is None:
+        return (first, end), None
+    return (first, got[0]), (f"the frames {first:g}:{got[0]:g} that the unfinished partial bake "
+                             f"@{bake.path}@ holds (of {first:g}:{end:g})")
+
+
+def warn_if_unfinished(bake: C.Bake, then: str = "") -> None:
     """Warn that ``bake`` is an unfinished partial bake (see :func:`unfinished`), for the
-    commands that read it anyway (``preview``, ``maps``): its frames end at its last checkpoint."""
+    commands that read it anyway (``preview``, ``maps``): its frames end at its last
+    checkpoint. ``then`` ends the line: what the command does about it."""
     got = unfinished(bake)
     if got is not None:
-        warnings.warn(got[1], stacklevel=3)
+        warnings.warn(got[1] + then, stacklevel=3)
 
 
 def crate_snapshot(path: Path) -> tuple[bytes, int, int, bytes] | None:
