@@ -173,3 +173,27 @@ def test_the_hill_roll_sample_carves_a_trench_that_follows_the_hill(tmp_path):
                     if key:
                         deepest[key] = max(deepest.get(key, 0), k + 1)
     assert deepest["crest"] >= 3 and abs(deepest["crest"] - deepest["flat"]) <= 1, deepest
+
+
+def test_a_relative_height_field_in_a_parameter_file_is_read_from_the_file_s_folder(tmp_path, monkeypatch):
+    hill = _hill()
+    (tmp_path / "maps36").mkdir()
+    _write(tmp_path / "maps36" / "h.exr", hill)
+    inp = _shot(tmp_path / "shot.usda")
+    toml = _toml(tmp_path, 'rest_surface = "heightField"\nrest_height_field = "maps36/h.exr"\n')
+    (tmp_path / "sub").mkdir()
+    monkeypatch.chdir(tmp_path / "sub")  # the file is ../p.toml from here
+    code, err = cli("bake", "../shot.usda", "o.usdc", "--params", "../p.toml", "--cell", "0.125",
+                    "--layers", "4", "--tile", "8")
+    assert code == 0, err
+    assert np.allclose(_rest_heights(tmp_path / "sub" / "o.usdc"), hill[::-1], rtol=0, atol=1e-6)
+    from usd_layered_ground.params import load_params_file
+
+    assert load_params_file("../p.toml")["rest_height_field"] == "../maps36/h.exr"
+    monkeypatch.chdir(tmp_path)  # from the file's own folder: the path as written
+    assert load_params_file("p.toml")["rest_height_field"] == "maps36/h.exr"
+    assert load_params_file(toml)["rest_height_field"] == "maps36/h.exr"
+    # a path given from Python (as a flag would be) stays relative to the current folder
+    monkeypatch.chdir(tmp_path / "sub")
+    with pytest.raises(Exception, match="maps36/h.exr"):
+        run_bake("../shot.usda", "k.usdc", rest_surface="heightField", rest_height_field="maps36/h.exr", **GRID)

@@ -8,13 +8,14 @@ on each collider a bake would detect. An artist tweaks the values in a DCC;
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
+import os
 import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
 
 from .session.lock import check_output
 from .memory import MEMORY_FRACTION, available_memory, memory_estimate
-from .params import Params, ParamSources, parse_length
+from .params import SPECS, Params, ParamSources, parse_length
 from .usdio import parameters as param_io
 from .usdio.read import read_input
 
@@ -54,6 +55,12 @@ def init_stage(input: str, output: str, params: ParamSources | None = None, *,
     for name in ("cell", "spacing"):  # unit suffixes from a parameter file: to stage units
         if isinstance(values[name], str):
             values[name] = parse_length(values[name], got.scene.meters_per_unit, what=name)
+    for spec in SPECS:  # a relative file path from a file or keyword is from the current folder:
+        value = values.get(spec.name)  # authored from OUT's folder, where USD resolves it
+        if spec.kind == "asset" and isinstance(value, str) and value and not os.path.isabs(value) \
+                and not str(merged.origin.get(spec.name, "")).startswith("attribute "):
+            values[spec.name] = Path(os.path.relpath(os.path.abspath(value),
+                                                     os.path.abspath(Path(output).parent))).as_posix()
     colliders = [c.path for c in got.colliders]
     param_io.write_init_stage(output, got.scene, values, colliders)
     return InitResult(got.scene.ground.path, colliders, merged)

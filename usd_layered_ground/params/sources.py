@@ -58,7 +58,26 @@ def load_params_file(path: str | Path) -> dict[str, Any]:
         raise ParameterError(f"cannot read parameter file @{path}@: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"parameter file @{path}@ is not valid TOML: {exc}") from None
-    return _check_keys(data, f"parameter file @{path}@")
+    return _file_relative(_check_keys(data, f"parameter file @{path}@"), path.parent)
+
+
+def _file_relative(values: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """``values`` with each relative file path (an ``asset`` parameter: restHeightField) taken
+    from ``folder``, the parameter file's, as USD resolves an asset path from the layer that
+    authors it: ``../hf.toml`` naming ``maps/h.exr`` gives ``../maps/h.exr``. A path given
+    as a flag or keyword stays relative to the current folder."""
+    try:
+        here = folder.samefile(".")
+    except OSError:
+        here = False
+    if here:  # as given: relative to the current folder is relative to the file's
+        return values
+    out = dict(values)
+    for name, value in values.items():
+        if SPEC_BY_NAME[name].kind == "asset" and isinstance(value, str) and value \
+                and not Path(value).is_absolute():
+            out[name] = str(folder / value)
+    return out
 
 
 def _check_keys(data: dict[str, Any], where: str) -> dict[str, Any]:
