@@ -5,6 +5,8 @@ The CLI maps :class:`UsageError` to exit code 2 and every other
 notation (``</World/Ball>``, ``@file.usda@``) and say what is allowed.
 """
 
+import os
+
 
 class LayeredGroundError(Exception):
     """Base of every error this package raises on purpose."""
@@ -46,6 +48,17 @@ class ColliderFrameError(SceneError):
 
     def __reduce__(self):  # a region task's error reaches the Dask client whole
         return _rebuild, (type(self), str(self), {"path": self.path, "time": self.time})
+
+
+def check_replaceable(path, *, overwrite: bool, name: str = "output") -> None:
+    """Refuse to write the file ``path`` names (``name`` says what it is in the message):
+    UsageError when it is a directory, whatever ``overwrite``, or when it exists and
+    ``overwrite`` is false."""
+    if os.path.isdir(path):
+        raise UsageError(f"{name} @{path}@ is a directory; give a file name")
+    if os.path.exists(path) and not overwrite:
+        raise UsageError(f"{name} @{path}@ exists; pass --overwrite (overwrite=True from Python) "
+                         f"to replace it")
 
 
 class OutputLockedError(UsageError):

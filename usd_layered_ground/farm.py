@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Callable, ContextManager
 if TYPE_CHECKING:  # (imported where a bake runs: a merge needs none of the bake's kernels)
     from .baker import BakeRequest
 
-from .errors import BakeError, LayeredGroundError, UsageError
+from .errors import BakeError, LayeredGroundError, UsageError, check_replaceable
 from .regions import merge, region_colliders, region_path
 from .report import merge_reports, region_report_path, write_json, write_region_report
 
@@ -110,8 +110,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     except ImportError:  # pragma: no cover - a dependency of the package
         raise UsageError("--workers and --scheduler need dask.distributed (pip install 'dask[distributed]')") from None
     out = Path(request.output)
-    if out.exists() and not request.overwrite:
-        raise UsageError(f"output @{out}@ exists; pass --overwrite (overwrite=True from Python) to replace it")
+    check_replaceable(out, overwrite=request.overwrite)
     got = _check_splittable(request, "--scheduler" if scheduler else f"--workers {workers or 1}")
     g = got.grid
     say(f"usdlayer: ground <{got.scene.ground.path}>: {g.nu} x {g.nv} faces of {g.du:.4g} x {g.dv:.4g}, "
@@ -208,6 +207,7 @@ def merge_with_report(out: str | os.PathLike, n: int | None, *, overwrite: bool,
     unless ``keep``; returns the region files."""
     from .usdio.regions_io import region_count
 
+    check_replaceable(out, overwrite=overwrite)  # before the reports: a directory at once
     if report is not None:
         count = n if n is not None else region_count(Path(out))
         merged = merge_reports([region_report_path(region_path(out, k, count)) for k in range(1, count + 1)],

@@ -30,6 +30,8 @@ CAPTION_COLOR = (0.03, 0.03, 0.035)
 def check_image_path(output: str, source: str) -> None:
     """UsageError unless an image can be written to ``output`` (and it is not ``source``)."""
     out = Path(output)
+    if out.is_dir():
+        raise UsageError(f"-o {output}: @{out}@ is a directory; name an image file")
     if out.suffix == "":
         raise UsageError(f"-o {output}: give the image an extension (.png, .exr, .jpg, .tif)")
     if not out.parent.resolve().is_dir():

@@ -37,7 +37,7 @@ import numpy as np
 
 from .core import collision
 from .core.grid import Grid
-from .errors import ColliderFrameError, UsageError
+from .errors import ColliderFrameError, UsageError, check_replaceable
 
 #: Key of a region file's record in its ground prim's ``layeredGround`` customData.
 REGION_KEY = "region"
@@ -268,6 +268,7 @@ def merge(output: str | os.PathLike, n: int | None = None, *, overwrite: bool = 
         raise UsageError(f"--regions {n}: a split has at least 1 region")
     if not output.parent.is_dir():
         raise UsageError(f"cannot merge @{output}@: no folder @{output.parent}@")
+    check_replaceable(output, overwrite=overwrite)  # a directory, or OUT without overwrite: at once
     if n is None:
         n = regions_io.region_count(output)
     paths = [region_path(output, k, n) for k in range(1, n + 1)]
@@ -276,7 +277,5 @@ def merge(output: str | os.PathLike, n: int | None = None, *, overwrite: bool = 
         names = ", ".join(f"@{p.name}@" for p in missing)
         raise UsageError(f"cannot merge @{output}@: region file(s) {names} of the {n}-region split "
                          f"are missing (unfinished: bake them with --region K/{n})")
-    if output.exists() and not overwrite:
-        raise UsageError(f"output @{output}@ exists; pass --overwrite (overwrite=True from Python) to replace it")
     regions_io.merge_files(output, paths, n)
     return paths

@@ -11,7 +11,7 @@ import time
 import warnings
 from pathlib import Path
 
-from ..errors import OutputLockedError, UsageError, WriteError
+from ..errors import OutputLockedError, UsageError, WriteError, check_replaceable
 from ..usdio.partial import lock_path
 
 
@@ -174,11 +174,7 @@ def check_output(output: str, *, input: str, overwrite: bool, probe_lock: bool =
         raise UsageError(f"output folder @{parent}@ does not exist")
     if not os.access(parent, os.W_OK):
         raise UsageError(f"output folder @{parent}@ is not writable")
-    if out.exists() and not overwrite:
-        raise UsageError(f"output @{out}@ exists; pass --overwrite (overwrite=True from Python) to "
-                         f"replace it")
-    if out.is_dir():
-        raise UsageError(f"output @{out}@ is a directory")
+    check_replaceable(out, overwrite=overwrite)
     if probe_lock:
         OutputLock(out).probe()
 
