@@ -1,8 +1,12 @@
-"""Refusals of the file a command writes: an OUT that is a directory is said at once."""
+"""Refusals of the file a command writes: an OUT that is a directory is said at once, and an
+OUT that exists is refused in the caller's own words (--overwrite, or overwrite=True)."""
 
 from __future__ import annotations
 
 import pytest
+
+from usd_layered_ground import api
+from usd_layered_ground.errors import UsageError
 
 from .test_faults import FAST, cli, one_error_line
 
@@ -30,3 +34,25 @@ def test_an_out_that_is_a_directory_is_said_at_once(sample, tmp_path, overwrite)
     code, err = cli("preview", bake, "--frame", "1", "--top", "-o", tmp_path / "img.png")
     assert code == 2 and "img.png@ is a directory" in one_error_line(err), err
 
+
+def test_an_existing_out_is_refused_in_the_callers_own_words(sample, tmp_path):
+    inp = sample("ball_drop")
+    out = tmp_path / "o.usdc"
+    assert cli("bake", inp, out, *FAST)[0] == 0
+    for case in [("bake", inp, out, *FAST), ("init", inp, out), ("merge", out),
+                 ("maps", out, "-o", tmp_path)]:
+        if case[0] == "maps":
+            assert cli("maps", out, "-o", tmp_path, "--frames", "1:1")[0] == 0
+            case = (*case, "--frames", "1:1")
+        code, err = cli(*case)
+        line = one_error_line(err)
+        assert code == 2 and "exists" in line and "pass --overwrite to replace" in line, (case, line)
+        assert "overwrite=True" not in line, line
+    with pytest.raises(UsageError) as got:
+        api.bake(inp, out, cell=0.1, layers=3, tile=8)
+    assert str(got.value).endswith("o.usdc@ exists; pass overwrite=True to replace it"), got.value
+    assert "--overwrite" not in str(got.value)
+    from usd_layered_ground.maps import write_maps
+
+    with pytest.raises(UsageError, match=r"exists; pass overwrite=True to replace them$"):
+        write_maps(str(out), str(tmp_path), frames=(1, 1))

@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     except LayeredGroundError as exc:
         if verbose:
             traceback.print_exc()
-        print(f"usdlayer: error: {exc}", file=sys.stderr)
+        print(f"usdlayer: error: {getattr(exc, 'cli', None) or exc}", file=sys.stderr)  # the CLI's words
         return exc.exit_code
     except KeyboardInterrupt:
         print("usdlayer: interrupted", file=sys.stderr)

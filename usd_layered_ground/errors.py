@@ -50,15 +50,29 @@ class ColliderFrameError(SceneError):
         return _rebuild, (type(self), str(self), {"path": self.path, "time": self.time})
 
 
+class OutputExistsError(UsageError):
+    """A file a call would write exists, and replacing it was not asked for. Each caller
+    gets its own words: ``str()`` tells a Python caller to pass ``overwrite=True``, and
+    :attr:`cli` tells the command line's user to pass ``--overwrite``."""
+
+    def __init__(self, what: str, *, them: bool = False):
+        it = "them" if them else "it"
+        super().__init__(f"{what} exists; pass overwrite=True to replace {it}")
+        self.what, self.them = what, them
+        self.cli = f"{what} exists; pass --overwrite to replace {it}"
+
+    def __reduce__(self):
+        return _rebuild, (type(self), self.what, {"them": self.them})
+
+
 def check_replaceable(path, *, overwrite: bool, name: str = "output") -> None:
     """Refuse to write the file ``path`` names (``name`` says what it is in the message):
-    UsageError when it is a directory, whatever ``overwrite``, or when it exists and
-    ``overwrite`` is false."""
+    UsageError when it is a directory, whatever ``overwrite``; OutputExistsError when it
+    exists and ``overwrite`` is false."""
     if os.path.isdir(path):
         raise UsageError(f"{name} @{path}@ is a directory; give a file name")
     if os.path.exists(path) and not overwrite:
-        raise UsageError(f"{name} @{path}@ exists; pass --overwrite (overwrite=True from Python) "
-                         f"to replace it")
+        raise OutputExistsError(f"{name} @{path}@")
 
 
 class OutputLockedError(UsageError):

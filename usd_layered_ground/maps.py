@@ -36,7 +36,7 @@ from typing import Callable, Iterable
 import numpy as np
 import OpenImageIO as oiio
 
-from .errors import InputError, UsageError
+from .errors import InputError, OutputExistsError, UsageError
 from .params.lengths import unit_names
 from .preview import layer_heights, layer_opacity
 from .usdio import tokens
@@ -282,7 +282,7 @@ def write_maps(baked: str, output: str, *, frames: tuple[float, float] | None = 
         existing = [p for row in paths for p in row if p.exists()]
         if existing:
             more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
-            raise UsageError(f"@{existing[0]}@ exists{more}; pass --overwrite to replace them")
+            raise OutputExistsError(f"@{existing[0]}@{more}", them=True)
     out.mkdir(exist_ok=True)
     rest = rest_heights(bake)
     written: list[Path] = []
