@@ -218,3 +218,30 @@ def test_smaller_argument_checks(sample, tmp_path):
     assert _run("bake", inp, tmp_path / "o.usdc", *FAST).returncode == 0
     res = _run("diff", tmp_path / "o.usdc", inp)
     assert res.returncode == 2 and res.stderr.count("\n") == 1 and "is not a usdlayer bake" in res.stderr
+
+
+def test_help_and_docs_name_region_files_as_they_are_written(capsys):
+    """The stem, then .regionKofN, then the suffix: out.region2of4.usdc for out.usdc."""
+    from pathlib import Path
+
+    from usd_layered_ground.regions import region_path
+    from usd_layered_ground.report import region_report_path
+
+    region = region_path("out.usdc", 2, 4)
+    assert region.name == "out.region2of4.usdc"
+    first = region_path("out.usdc", 1, 4)
+    helps = {}
+    for cmd in ("bake", "merge"):
+        with pytest.raises(SystemExit):
+            main([cmd, "--help"])
+        helps[cmd] = " ".join(capsys.readouterr().out.split())
+    assert "OUT.regionKofN" not in helps["bake"] + helps["merge"]
+    assert f"({region.name} for out.usdc)" in helps["bake"], helps["bake"]
+    assert f"{first.name}, ... for out.usdc" in helps["merge"], helps["merge"]
+    assert region_report_path(first).name in helps["merge"], helps["merge"]
+    root = Path(__file__).resolve().parents[1]
+    for doc in (root / "README.md", root / "docs" / "regions.md"):
+        text = doc.read_text()
+        assert "OUT.regionKofN" not in text and "OUT.region1ofN" not in text, doc
+    assert f"`{region.name}` for `out.usdc`" in (root / "docs" / "regions.md").read_text()
+    assert f"`{region_report_path(region).name}`" in (root / "docs" / "regions.md").read_text()

@@ -17,7 +17,8 @@ reach summed over the frames). The plan depends on the input and the
 parameters alone, so every task computes the same one.
 
 Region ``k`` of ``n`` is a bake of its groups' colliders into
-:func:`region_path` (``OUT.region2of4.usdc``); it resumes like any bake.
+:func:`region_path` (OUT's name with ``.regionKofN`` before its extension: ``out.region2of4.usdc`` for
+``out.usdc``); it resumes like any bake.
 Its tiles are disjoint from every other region's, so :func:`merge` puts the
 regions together by copying each one's changed tiles into the first one's
 layer, which is then the serial bake. Conserve mode balances each collider's

@@ -83,7 +83,7 @@ def check_report_path(path: str, *, input: str | None, output: str) -> None:
 
 
 def region_report_path(region_file: str | os.PathLike) -> Path:
-    """Where a region bake's report goes: beside its region file (``OUT.region2of4.usdc.report.json``)."""
+    """Where a region bake's report goes: beside its region file (``out.region2of4.usdc.report.json``)."""
     p = Path(region_file)
     return p.with_name(p.name + ".report.json")
 

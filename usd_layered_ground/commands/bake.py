@@ -112,8 +112,9 @@ def add_parser(sub) -> None:
                             "exit 2, and kept)")
     split = b.add_mutually_exclusive_group()
     split.add_argument("--region", metavar="K/N", type=_region,
-                       help="bake region K of an N-region split of the ground into OUT.regionKofN "
-                            "beside OUT, as one task of a farm job (every task computes the same "
+                       help="bake region K of an N-region split of the ground into a region file "
+                            "beside OUT: OUT's name with .regionKofN before its extension "
+                            "(out.region2of4.usdc for out.usdc), as one task of a farm job (every task computes the same "
                             "split); 'usdlayer merge OUT' then puts the N regions together into "
                             "OUT, identical to a bake of the whole")
     split.add_argument("--workers", metavar="N", type=int,

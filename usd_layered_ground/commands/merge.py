@@ -10,7 +10,8 @@ def add_parser(sub) -> None:
     m = sub.add_parser(
         "merge", help="put the region files of a split bake together into OUT",
         description="Merge the region files that 'usdlayer bake IN OUT --region K/N' wrote beside OUT "
-                    "(OUT.region1ofN, ...) into OUT: the same file as a bake of the whole ground. "
+                    "(OUT's name with .regionKofN before its extension: out.region1of4.usdc, ... for "
+                    "out.usdc) into OUT: the same file as a bake of the whole ground. "
                     "Refused, in one line naming them, when a region file is missing, unfinished, "
                     "of another split or bake, or stale (its input changed since).",
         epilog="example, on any farm scheduler:\n"
@@ -25,7 +26,7 @@ def add_parser(sub) -> None:
                                                        "(default: remove them)")
     m.add_argument("--report", metavar="FILE.json",
                    help="also merge the reports the region tasks wrote beside their files "
-                        "(OUT.regionKofN.usdc.report.json) into the report of the whole bake, as "
+                        "(the region file's name + .report.json: out.region1of4.usdc.report.json) into the report of the whole bake, as "
                         "'bake --report' writes it")
     m.add_argument("-q", "--quiet", action="store_true", help="no summary line")
     m.add_argument("-v", "--verbose", action="store_true", help="tracebacks on failure")

@@ -43,7 +43,7 @@ def region_record(layer: Sdf.Layer, path: Path) -> dict:
 
 
 def region_count(output: Path) -> int:
-    """The N of the region files beside ``output`` (``OUT.regionKofN.ext``); InputError
+    """The N of the region files beside ``output`` (``out.regionKofN.usdc`` for ``out.usdc``); InputError
     when there are none, or files of several splits."""
     counts = set()
     for p in output.parent.iterdir() if output.parent.is_dir() else []:
