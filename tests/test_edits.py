@@ -497,3 +497,34 @@ def test_settling_acts_around_the_tiles_an_edit_changes_from_then_on():
         assert rebake.apply(SimpleNamespace(state=state, run=run), 5.0, rp)
         assert run.active == want
         assert state.displacement[36, 28] == 0.1
+
+
+def test_counts_of_one_are_singular_in_the_edits_bake_and_info_lines(baked, tmp_path, capsys):
+    shot, out = _fresh(baked, tmp_path)
+    path = "/LayeredGround/Layer_000/Tile_004_000"  # far from both balls
+    st = Usd.Stage.Open(str(out))
+    pts = np.asarray(st.GetPrimAtPath(path).GetAttribute("points").Get(F), np.float32)
+    del st
+    pts = pts.copy()
+    pts[40, 2] += 0.01  # one vertex raised
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "one.usda"))
+    a = Sdf.AttributeSpec(Sdf.CreatePrimInLayer(layer, path), "points", Sdf.ValueTypeNames.Point3fArray)
+    layer.SetTimeSample(a.path, F, Vt.Vec3fArray.FromNumpy(pts))
+    layer.Save()
+    assert main(["edits", str(out), layer.realPath]) == 0
+    text = capsys.readouterr().out
+    assert f"{path}.points  frame {F}  1 vertex, height +0.01" in text, text
+    assert text.splitlines()[-1].startswith("@") and ": 1 edit at 1 frame, the first at frame 9" in text, text
+    # a one-layer bake of one frame
+    one = tmp_path / "one.usdc"
+    assert main(["bake", str(shot), str(one), "--cell", "0.05", "--layers", "1", "--tile", "8",
+                 "--frames", "1:1"]) == 0
+    err = capsys.readouterr().err
+    assert ", 1 layer " in err and "1 layers" not in err, err
+    assert "usdlayer: wrote @" in err and ": 1 frame, " in err, err
+    assert main(["info", str(one)]) == 0
+    assert "frames: 1:1 (1 frame)" in capsys.readouterr().out
+    from usd_layered_ground.words import count
+
+    assert [count(n, "vertex", "vertices") for n in (0, 1, 2)] == ["0 vertices", "1 vertex", "2 vertices"]
+    assert count(1, "collider") == "1 collider" and count(3, "collider") == "3 colliders"

@@ -212,7 +212,7 @@ def test_ctrl_c_to_a_local_dask_bake_stops_it_in_one_line(shot, tmp_path):
     err = "".join(lines)
     assert "Traceback" not in err and "distributed." not in err and "KeyboardInterrupt" not in err, err
     assert lines[-1].startswith("usdlayer: stopped by SIGINT; what the region tasks saved beside @"), err
-    assert lines[0].startswith("usdlayer: ground </World/Ground>: ") and "6 regions on a local Dask cluster of 1 workers" in lines[0], err
+    assert lines[0].startswith("usdlayer: ground </World/Ground>: ") and lines[0].rstrip("\n").endswith("6 regions on a local Dask cluster of 1 worker"), err
     assert not (tmp_path / "out.usdc").exists()
 
 

@@ -29,6 +29,7 @@ if TYPE_CHECKING:  # (imported where a bake runs: a merge needs none of the bake
 from .errors import BakeError, LayeredGroundError, UsageError, check_replaceable
 from .regions import merge, region_colliders, region_path
 from .report import merge_reports, region_report_path, write_json, write_region_report
+from .words import count
 
 #: Times Dask runs a region task again after its worker is lost.
 RETRIES = 3
@@ -113,10 +114,10 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     check_replaceable(out, overwrite=request.overwrite)
     got = _check_splittable(request, "--scheduler" if scheduler else f"--workers {workers or 1}")
     g = got.grid
+    where = scheduler or f"a local Dask cluster of {count(workers or 1, 'worker')}"
     say(f"usdlayer: ground <{got.scene.ground.path}>: {g.nu} x {g.nv} faces of {g.du:.4g} x {g.dv:.4g}, "
-        f"{g.layers} layers {g.spacing:.4g} apart; {len(got.colliders)} colliders; frames "
-        f"{got.frames[0]:g}:{got.frames[-1]:g}; {n} regions on "
-        f"{scheduler or f'a local Dask cluster of {workers or 1} workers'}")
+        f"{count(g.layers, 'layer')} {g.spacing:.4g} apart; {count(len(got.colliders), 'collider')}; frames "
+        f"{got.frames[0]:g}:{got.frames[-1]:g}; {count(n, 'region')} on {where}")
     fields = {f.name: getattr(request, f.name) for f in dataclasses.fields(request)}
     # The split, made once here while the cluster starts (its workers' start is mostly waiting),
     # not by every region task: each would pose every collider at every frame and half-frame.
@@ -177,7 +178,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                         warnings.warn(line, stacklevel=2)
                 frames = sum(d["frames"] for d in done)
                 rate = frames / max(time.perf_counter() - t0, 1e-9)
-                say(f"usdlayer: progress: region {got['k']} done, {len(done)}/{n} regions, "
+                say(f"usdlayer: progress: region {got['k']} done, {len(done)}/{count(n, 'region')}, "
                     f"{rate:.1f} frames/s overall")
             seconds["regions"] = time.perf_counter() - t0
     except BaseException:

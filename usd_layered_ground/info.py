@@ -15,6 +15,7 @@ import numpy as np
 from .usdio import summary
 from .usdio.partial import unfinished
 from .usdio.contract import open_bake
+from .words import count
 
 #: Frames per row of the carved-faces table.
 _PER_ROW = 10
@@ -136,15 +137,15 @@ def info_text(path: str | os.PathLike) -> str:
     if b.unfinished:
         held = f"{b.frames[0]:g}:{b.frames[-1]:g}" if n else "none"
         lines.insert(1, f"UNFINISHED: {b.unfinished}")
-        lines.append(f"frames: {held} held ({n} frame{'s' if n != 1 else ''}) of the bake's "
-                     f"{b.first_frame:g}:{b.last_frame:g} ({b.all_frames.size} frames)")
+        lines.append(f"frames: {held} held ({count(n, 'frame')}) of the bake's "
+                     f"{b.first_frame:g}:{b.last_frame:g} ({count(b.all_frames.size, 'frame')})")
     else:
-        lines.append(f"frames: {b.first_frame:g}:{b.last_frame:g} ({n} frame{'s' if n != 1 else ''})")
+        lines.append(f"frames: {b.first_frame:g}:{b.last_frame:g} ({count(n, 'frame')})")
     lines.append(f"time samples: {b.time_samples}")
     if b.refined:  # contract v6
         first = min(t for _, _, t, _ in b.refined)
         factors = "/".join(f"{f}x" for f in sorted({f for *_, f in b.refined}))
-        lines.append(f"refined: {len(b.refined)} top-layer tile{'s' * (len(b.refined) != 1)} ({factors} finer "
+        lines.append(f"refined: {count(len(b.refined), 'top-layer tile')} ({factors} finer "
                      f"faces along each side), the first from frame {first:g}; faces carved below count "
                      f"carving-grid faces")
     final = int(b.carved[-1]) if n else 0

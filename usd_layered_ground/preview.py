@@ -33,6 +33,7 @@ from .image import CAPTION_MIN_WIDTH, CAPTION_PX, check_image_path, srgb_decode,
 from .usdio.partial import held_range, warn_if_unfinished
 from .usdio.contract import Bake, open_bake
 from .usdio.refined_io import top_profile
+from .words import count
 
 # --- look ----------------------------------------------------------------------------
 #: Linear RGB behind the layers and in the holes: a pale blue-grey, far from any mud colour.
@@ -315,7 +316,7 @@ def render_slice(bake: Bake, t: float, axis: str, value: float, *,
         a = (cover * alpha_col[None, :]).astype(np.float32)[..., None]
         rgb[r0:r1] = rgb[r0:r1] * (1 - a) + bake.layer_color(k).astype(np.float32) * a
     caption = (f"{Path(bake.path).name}  frame {t:g}  slice {axis} = {value:g}  "
-               f"({line.across} to the right)  {g.layers} layers  "
+               f"({line.across} to the right)  {count(g.layers, 'layer')}  "
                f"1 px = {scale:.3g} stage units  ({note})")
     return rgb, caption
 

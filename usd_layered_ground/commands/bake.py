@@ -12,6 +12,7 @@ from ..params import SPECS, ParamSources, load_params_file, preset_names
 from . import args
 from .console import LOG_EVERY
 from ..params.lengths import unit_names
+from ..words import count
 
 if TYPE_CHECKING:
     from ..baker import BakeReport, BakeRequest
@@ -208,7 +209,7 @@ def run(a: argparse.Namespace) -> int:
     g = baker.grid
     if not a.quiet:
         console.say(f"usdlayer: ground <{baker.scene.ground.path}>: {g.nu} x {g.nv} faces of "
-                    f"{g.du:.4g} x {g.dv:.4g}, {g.layers} layers {g.spacing:.4g} apart; colliders: "
+                    f"{g.du:.4g} x {g.dv:.4g}, {count(g.layers, 'layer')} {g.spacing:.4g} apart; colliders: "
                     f"{', '.join(f'<{c.path}>' for c in baker.colliders) or _no_group(a.region)}; frames "
                     f"{baker.frames[0]:g}:{baker.frames[-1]:g}")
     console.start(len(baker.frames))
@@ -253,8 +254,8 @@ def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
                           f"command again continues their partial bakes", signum=exc.signum) from None
     if a.quiet < 2:
         carved = sum(d["carved_faces"] for d in done)
-        a.console.say(f"usdlayer: wrote @{a.output}@ from {n} regions on Dask: {carved} faces "
-                      f"carved, {time.perf_counter() - t0:.1f} s (cluster {seconds['cluster']:.1f} s, "
+        a.console.say(f"usdlayer: wrote @{a.output}@ from {count(n, 'region')} on Dask: "
+                      f"{count(carved, 'face')} carved, {time.perf_counter() - t0:.1f} s (cluster {seconds['cluster']:.1f} s, "
                       f"regions {seconds['regions']:.1f} s, merge {seconds['merge']:.1f} s)")
     return 0
 
@@ -271,11 +272,11 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     total = sum(v for k, v in s.items() if k != "skinning")  # skinning is part of posing
     _, volume = unit_names(report.meters_per_unit)
     n = len(report.frames)
-    carved = f"{report.carved_faces} faces carved, volume carved {report.carved_volume:.4g} {volume}"
+    carved = f"{count(report.carved_faces, 'face')} carved, volume carved {report.carved_volume:.4g} {volume}"
     refilled, settled = report.frames.refilled_volume, report.frames.settled_volume
     if refilled or settled:  # matter that moved back (refill, settling)
         carved += f", refilled {refilled:.4g} {volume}, settled {settled:.4g} {volume}"
-    whole = (f"{report.samples_written} samples, volume displaced {report.displaced_volume:.4g} "
+    whole = (f"{count(report.samples_written, 'sample')}, volume displaced {report.displaced_volume:.4g} "
              f"{volume}")
     if report.edits is not None:  # a re-bake: what it kept, and what it baked again
         first = min(report.edits.frames) if report.edits.frames else None
@@ -300,4 +301,4 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
 
 
 def _frames(n: int) -> str:
-    return f"{n} frame" if n == 1 else f"{n} frames"
+    return count(n, "frame")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from . import args
+from ..words import count
 
 EPILOG = """\
 An edit is a time sample, in the edits layer's own specs, of a tile's
@@ -48,11 +49,11 @@ def run(a: argparse.Namespace) -> int:
     for e in found.entries:
         print(f"{e.path}  frame {e.frame:g}  {e.what}")
     if found.ignored:
-        print(f"not read (the bake derives them): {len(found.ignored)} attributes, "
+        print(f"not read (the bake derives them): {count(len(found.ignored), 'attribute')}, "
               f"{', '.join(f'<{p}>' for p in found.ignored[:3])}{' ...' if len(found.ignored) > 3 else ''}")
     n = len(found.frames)
     first = f", the first at frame {found.first:g}" if n else ""
-    print(f"@{a.edits}@: {len(found.entries)} edits at {n} frame{'s' if n != 1 else ''}{first}")
+    print(f"@{a.edits}@: {count(len(found.entries), 'edit')} at {count(n, 'frame')}{first}")
     from ..usdio.contract import CONTRACT_VERSION
 
     if bake.version == CONTRACT_VERSION and found.entries:  # v6: a refined bake

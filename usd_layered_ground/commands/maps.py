@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from . import args
+from ..words import count
 
 EPILOG = """\
 files, per frame NNNN (whole frames, 4 digits), float32 EXR, no colour transform:
@@ -55,6 +56,6 @@ def run(a: argparse.Namespace) -> int:
                          progress=a.console)
     a.console.close()
     frames = len(written) // len(MAPS)
-    print(f"usdlayer: wrote {len(written)} maps ({frames} frame{'s' if frames != 1 else ''}) "
+    print(f"usdlayer: wrote {count(len(written), 'map')} ({count(frames, 'frame')}) "
           f"in @{a.output}@", file=sys.stderr)
     return 0

@@ -29,6 +29,7 @@ from . import contract as C
 from . import tokens
 from .scene import to_ground_rotation
 from .stage_files import open_layer
+from ..words import count
 
 #: Largest sideways move of an edited point, in cells, taken as none (float32 round trips).
 SIDEWAYS_TOLERANCE = 1e-4
@@ -182,9 +183,9 @@ class _Reader:
         restored = int(np.count_nonzero(diff & (theirs == 0)))
         carved = int(np.count_nonzero(diff & (mine == 0)))
         other = int(np.count_nonzero(diff)) - restored - carved
-        words = [f"{restored} faces restored"] if restored else []
+        words = [f"{count(restored, 'face')} restored"] if restored else []
         words += [f"{carved} carved"] if carved else []
-        words += [f"{other} other opacities"] if other else []
+        words += [f"{count(other, 'other opacity', 'other opacities')}"] if other else []
         self.out.entries.append(EditEntry(where, t, int(np.count_nonzero(diff)), ", ".join(words)))
 
     def points(self, where, r, c, t, value, fh, fw) -> None:
@@ -209,7 +210,7 @@ class _Reader:
         self.out_heights[(t, r, c)] = theirs_g[:, 2].reshape(fh + 1, fw + 1)
         dh = (mine_g[:, 2] - theirs_g[:, 2])[diff]
         self.out.entries.append(EditEntry(where, t, int(diff.sum()),
-                                          f"{int(diff.sum())} vertices, height {dh.min():+.4g} to "
+                                          f"{count(int(diff.sum()), 'vertex', 'vertices')}, height {dh.min():+.4g} to "
                                           f"{dh.max():+.4g}"))
 
     def join_seams(self, t: float, fe: FrameEdits) -> None:
