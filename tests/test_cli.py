@@ -245,3 +245,17 @@ def test_help_and_docs_name_region_files_as_they_are_written(capsys):
         assert "OUT.regionKofN" not in text and "OUT.region1ofN" not in text, doc
     assert f"`{region.name}` for `out.usdc`" in (root / "docs" / "regions.md").read_text()
     assert f"`{region_report_path(region).name}`" in (root / "docs" / "regions.md").read_text()
+
+
+def test_a_frame_range_that_starts_below_zero_is_the_flag_s_value(sample, tmp_path, capsys):
+    """argparse alone reads --frames -5:30 as a flag and says 'expected one argument'."""
+    for cmd in (["bake", "in.usda", "out.usdc"], ["init", "in.usda", "out.usda"], ["maps", "b.usdc", "-o", "d"]):
+        for text, want in (("-5:30", (-5.0, 30.0)), ("-2.5:-1", (-2.5, -1.0)), ("1:3", (1.0, 3.0))):
+            assert build_parser().parse_args([*cmd, "--frames", text]).frames == want, (cmd, text)
+            assert build_parser().parse_args([*cmd, f"--frames={text}"]).frames == want, (cmd, text)
+    out = tmp_path / "o.usdc"
+    assert main(["bake", str(sample("ball_drop")), str(out), *FAST]) == 0
+    capsys.readouterr()
+    assert main(["maps", str(out), "-o", str(tmp_path / "m"), "--frames", "-5:1"]) == 2
+    err = capsys.readouterr().err
+    assert "--frames -5:1 is outside the baked range" in err and "expected one argument" not in err, err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 
 
 class Parser(argparse.ArgumentParser):
@@ -16,6 +17,31 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"usdlayer: error: {message} (see {self.prog} --help)\n")
+
+    def parse_known_args(self, args=None, namespace=None):
+        if args is not None:
+            args = joined_ranges(list(args))
+        return super().parse_known_args(args, namespace)
+
+
+#: A frame range whose first frame is negative (``-5:30``, ``-2.5:-1``): argparse alone
+#: reads it as a flag, since it starts with '-'.
+_NEGATIVE_RANGE = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?:")
+
+
+def joined_ranges(argv: list[str]) -> list[str]:
+    """``--frames -5:30`` as ``--frames=-5:30``, so that a range starting with '-' is the
+    flag's value (the ``=`` form works as it is)."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == "--frames" and i + 1 < len(argv) and _NEGATIVE_RANGE.match(argv[i + 1]):
+            out.append(f"--frames={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
 
 
 def frames(text: str) -> tuple[float, float]:
