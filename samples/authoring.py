@@ -221,7 +221,8 @@ def fill_edits(bake: str, edits: str, frame: float, centre: tuple[float, float],
     (``primvars:displayOpacity`` 1), and with ``flatten`` the top layer's points there put back
     on the rest surface (the rest class's points), so the footprint is filled. Only tiles
     whose values change get samples. ``sublayer``: the path the layer names the bake by
-    (default: ``bake`` relative to the edits layer's folder). Returns the samples written."""
+    (default: ``bake`` relative to the edits layer's folder). An existing ``edits`` is
+    replaced: it holds only what this call writes. Returns the samples written."""
     import os
 
     from pxr import Sdf
@@ -229,7 +230,11 @@ def fill_edits(bake: str, edits: str, frame: float, centre: tuple[float, float],
     stage = Usd.Stage.Open(bake)
     z_up = UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
     rel = sublayer or os.path.relpath(os.path.abspath(bake), os.path.dirname(os.path.abspath(edits)))
-    layer = Sdf.Layer.CreateNew(edits)
+    if os.path.exists(edits):  # written anew (CreateNew refuses a layer this process holds)
+        layer = Sdf.Layer.FindOrOpen(edits)
+        layer.Clear()
+    else:
+        layer = Sdf.Layer.CreateNew(edits)
     layer.subLayerPaths.append(rel)
     written = 0
     ground = stage.GetPrimAtPath("/LayeredGround")
