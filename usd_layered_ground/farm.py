@@ -27,9 +27,10 @@ from typing import TYPE_CHECKING, Callable, ContextManager
 if TYPE_CHECKING:  # (imported where a bake runs: a merge needs none of the bake's kernels)
     from .baker import BakeRequest
 
-from .errors import BakeError, Interrupted, LayeredGroundError, UsageError
+from .errors import BakeError, Interrupted, LayeredGroundError, UsageError, check_replaceable
 from .regions import merge, region_colliders, region_path
 from .report import merge_reports, region_report_path, write_json, write_region_report
+from .words import count
 
 #: Times Dask runs a region task again after its worker is lost.
 RETRIES = 3
@@ -178,14 +179,13 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     except ImportError:  # pragma: no cover - a dependency of the package
         raise UsageError("--workers and --scheduler need dask.distributed (pip install 'dask[distributed]')") from None
     out = Path(request.output)
-    if out.exists() and not request.overwrite:
-        raise UsageError(f"output @{out}@ exists; pass --overwrite (overwrite=True from Python) to replace it")
+    check_replaceable(out, overwrite=request.overwrite)
     got = _check_splittable(request, "--scheduler" if scheduler else f"--workers {workers or 1}")
     g = got.grid
+    where = scheduler or f"a local Dask cluster of {count(workers or 1, 'worker')}"
     say(f"usdlayer: ground <{got.scene.ground.path}>: {g.nu} x {g.nv} faces of {g.du:.4g} x {g.dv:.4g}, "
-        f"{g.layers} layers {g.spacing:.4g} apart; {len(got.colliders)} colliders; frames "
-        f"{got.frames[0]:g}:{got.frames[-1]:g}; {n} regions on "
-        f"{scheduler or f'a local Dask cluster of {workers or 1} workers'}")
+        f"{count(g.layers, 'layer')} {g.spacing:.4g} apart; {count(len(got.colliders), 'collider')}; frames "
+        f"{got.frames[0]:g}:{got.frames[-1]:g}; {count(n, 'region')} on {where}")
     fields = {f.name: getattr(request, f.name) for f in dataclasses.fields(request)}
     # The split, made once here while the cluster starts (its workers' start is mostly waiting),
     # not by every region task: each would pose every collider at every frame and half-frame.
@@ -251,7 +251,8 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                         warnings.warn(line, stacklevel=2)
                 frames = sum(d["frames"] for d in done if not d.get("kept"))
                 rate = frames / max(time.perf_counter() - t0, 1e-9)
-                say(f"usdlayer: progress: region {got['k']} {'kept (baked already)' if got.get('kept') else 'done'}, {len(done)}/{n} regions, "
+                say(f"usdlayer: progress: region {got['k']} {'kept (baked already)' if got.get('kept') else 'done'}, "
+                    f"{len(done)}/{count(n, 'region')}, "
                     f"{rate:.1f} frames/s overall")
             stop.running = False
             if stop.stop_requested is not None:
@@ -289,6 +290,7 @@ def merge_with_report(out: str | os.PathLike, n: int | None, *, overwrite: bool,
     unless ``keep``; returns the region files."""
     from .usdio.regions_io import region_count
 
+    check_replaceable(out, overwrite=overwrite)  # before the reports: a directory at once
     if report is not None:
         count = n if n is not None else region_count(Path(out))
         merged = merge_reports([region_report_path(region_path(out, k, count)) for k in range(1, count + 1)],

@@ -17,7 +17,8 @@ reach summed over the frames). The plan depends on the input and the
 parameters alone, so every task computes the same one.
 
 Region ``k`` of ``n`` is a bake of its groups' colliders into
-:func:`region_path` (``OUT.region2of4.usdc``); it resumes like any bake.
+:func:`region_path` (OUT's name with ``.regionKofN`` before its extension: ``out.region2of4.usdc`` for
+``out.usdc``); it resumes like any bake.
 Its tiles are disjoint from every other region's, so :func:`merge` puts the
 regions together by copying each one's changed tiles into the first one's
 layer, which is then the serial bake. Conserve mode balances each collider's
@@ -37,7 +38,7 @@ import numpy as np
 
 from .core import collision
 from .core.grid import Grid
-from .errors import ColliderFrameError, UsageError
+from .errors import ColliderFrameError, UsageError, check_replaceable
 
 #: Key of a region file's record in its ground prim's ``layeredGround`` customData.
 REGION_KEY = "region"
@@ -268,6 +269,7 @@ def merge(output: str | os.PathLike, n: int | None = None, *, overwrite: bool = 
         raise UsageError(f"--regions {n}: a split has at least 1 region")
     if not output.parent.is_dir():
         raise UsageError(f"cannot merge @{output}@: no folder @{output.parent}@")
+    check_replaceable(output, overwrite=overwrite)  # a directory, or OUT without overwrite: at once
     if n is None:
         n = regions_io.region_count(output)
     paths = [region_path(output, k, n) for k in range(1, n + 1)]
@@ -276,7 +278,5 @@ def merge(output: str | os.PathLike, n: int | None = None, *, overwrite: bool = 
         names = ", ".join(f"@{p.name}@" for p in missing)
         raise UsageError(f"cannot merge @{output}@: region file(s) {names} of the {n}-region split "
                          f"are missing (unfinished: bake them with --region K/{n})")
-    if output.exists() and not overwrite:
-        raise UsageError(f"output @{output}@ exists; pass --overwrite (overwrite=True from Python) to replace it")
     regions_io.merge_files(output, paths, n)
     return paths
