@@ -74,8 +74,8 @@ def test_params_file_overrides_preset(tmp_path):
 def test_stage_attributes_override_params_file(tmp_path):
     inp = _stage(tmp_path / "in.usda", layers=5, blend=0.7)
     toml = _toml(tmp_path, "layers = 3\nblend = 0.2\n")
-    with pytest.warns(UserWarning, match=r"layers, blend from parameter file set no value: "
-                                         r"the attributes of </World/Ground> give them"):
+    with pytest.warns(UserWarning, match=r"layers, blend from parameter file not used: "
+                                         r"the stage authors them on </World/Ground>, which ranks above"):
         p = _params(inp, tmp_path, below=[("parameter file", load_params_file(toml))])
     assert p.layers == 5 and p.blend == 0.7
     assert p.origin["layers"] == "attribute </World/Ground>.layeredGround:layerCount"
@@ -91,8 +91,8 @@ def test_flags_override_stage_attributes(tmp_path):
 def test_the_preset_can_be_chosen_at_any_level(tmp_path):
     inp = _stage(tmp_path / "in.usda", preset="snow")
     sand = [("parameter file", {"preset": "sand"})]
-    with pytest.warns(UserWarning, match=r"preset from parameter file set no value: "
-                                         r"the attributes of </World/Ground> give them"):
+    with pytest.warns(UserWarning, match=r"preset from parameter file not used: "
+                                         r"the stage authors it on </World/Ground>, which ranks above"):
         assert _params(inp, tmp_path, below=sand).preset == "snow"  # the attribute beats the file
     p = _params(inp, tmp_path, below=sand, above=[("flag --preset", {"preset": "mud"})])
     assert p.preset == "mud" and p.rings == 7  # the flag beats the attribute

@@ -148,8 +148,10 @@ def _warn_if_file_is_moot(p: Params, sources) -> None:
                   and p.origin.get(k, "").startswith("attribute ")]
         if hidden:
             prims = sorted({p.origin[k].split(" ", 1)[1].split(">", 1)[0] + ">" for k in hidden})
-            warnings.warn(f"{', '.join(hidden)} from {origin} set no value: the attributes of "
-                          f"{', '.join(prims)} give them (flags override attributes)", stacklevel=3)
+            which = "it" if len(hidden) == 1 else "them"
+            warnings.warn(f"{', '.join(hidden)} from {origin} not used: the stage authors {which} on "
+                          f"{', '.join(prims)}, which ranks above a parameter file (a flag ranks above "
+                          f"both)", stacklevel=3)
 
 
 def _warn_if_preset_is_moot(p: Params, preset: str, origin: str, values: dict[str, Any]) -> None:
