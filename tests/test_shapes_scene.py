@@ -263,3 +263,49 @@ def test_a_metre_length_on_a_centimetre_stage_is_named_before_the_grid(tmp_path,
                "faces" in said[0] and "give 2cm" in said[0]
     else:
         assert said == []
+
+
+def _ground_sampled(tmp_path, name, moved_at=None):
+    """A ground a DCC exported with its points and translate sampled at every frame, the
+    same values every time (or its translate moved from ``moved_at`` on)."""
+    inp = tmp_path / name
+    st = A.new_stage(str(inp), start=1, end=6)
+    g = A.add_ground(st, "/World/Ground", size=(2.0, 2.0))
+    pts = g.GetPointsAttr().Get()
+    g.GetPointsAttr().Clear()
+    op = UsdGeom.Xformable(g).AddTranslateOp()
+    for t in range(1, 7):
+        g.GetPointsAttr().Set(pts, t)
+        op.Set(Gf.Vec3d(0.0, 0.0, 0.05 if moved_at is not None and t >= moved_at else 0.0), t)
+    A.add_sphere(st, "/World/Ball", 0.1, [(1, (-0.3, 0.3, 0.03)), (6, (0.0, 0.3, 0.03))])
+    st.Save()
+    return inp
+
+
+def test_a_ground_sampled_at_every_frame_with_one_value_is_static(tmp_path):
+    """It is found, and bakes as the same ground authored once: identical output."""
+    from usd_layered_ground.diff import diff_files
+
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()  # one input name: the bakes sublayer it
+    sampled = _ground_sampled(tmp_path, "a/shot.usda")
+    once = tmp_path / "b/shot.usda"
+    st = A.new_stage(str(once), start=1, end=6)
+    A.add_ground(st, "/World/Ground", size=(2.0, 2.0))
+    A.add_sphere(st, "/World/Ball", 0.1, [(1, (-0.3, 0.3, 0.03)), (6, (0.0, 0.3, 0.03))])
+    st.Save()
+    for ground in (None, "/World/Ground"):  # found by itself, and named
+        run_bake(sampled, tmp_path / "a/out.usdc", ground=ground, cell=0.02, layers=4)
+        run_bake(once, tmp_path / "b/out.usdc", ground=ground, cell=0.02, layers=4)
+        d = diff_files(str(tmp_path / "a/out.usdc"), str(tmp_path / "b/out.usdc"), rtol=0, atol=0)
+        assert d.count == 0, "\n".join(d.lines)
+    baked = Usd.Stage.Open(str(tmp_path / "a/out.usdc"))
+    assert sum(carved_faces(m, 6).sum() for m in tiles(baked, 0)) > 0
+
+
+def test_a_ground_that_moves_is_refused_naming_the_attribute_and_time(tmp_path):
+    from usd_layered_ground.errors import SceneError
+
+    moving = _ground_sampled(tmp_path, "moving.usda", moved_at=4)
+    with pytest.raises(SceneError, match=r"--ground </World/Ground> is animated \(</World/Ground"
+                                         r"\.xformOp:translate> changes at time 4\); the ground must be static"):
+        run_bake(moving, tmp_path / "m.usdc", ground="/World/Ground", cell=0.02, layers=4)

@@ -18,6 +18,7 @@ from ..core import shapes
 from ..errors import InputError, SceneError, UsageError
 from . import contract, tokens
 from .parameters import has_api
+from .static import first_change
 
 #: A mesh counts as lying flat when its thickness along the up axis is at most
 #: this fraction of its smaller horizontal side.
@@ -159,7 +160,14 @@ def _ancestors_static(prim: Usd.Prim) -> bool:
 
 
 def _mesh_static(prim: Usd.Prim) -> bool:
-    return _ancestors_static(prim) and not UsdGeom.Mesh(prim).GetPointsAttr().ValueMightBeTimeVarying()
+    """Whether a mesh stands still (time samples that all hold one value do: :mod:`.static`)."""
+    return first_change(prim) is None
+
+
+def _moves(prim: Usd.Prim) -> str:
+    """Where a mesh that does not stand still first moves: 'its points change at time 3'."""
+    attr, t = first_change(prim)
+    return f"<{attr.GetPath()}> changes at time {t:g}"
 
 
 def _world_triangles(scene: Scene, prim: Usd.Prim, t: float) -> np.ndarray:
@@ -259,7 +267,7 @@ def find_ground(scene: Scene, ground: str | None) -> GroundSpec:
         if not prim.IsA(UsdGeom.Mesh):
             raise SceneError(f"{what} is a {prim.GetTypeName() or 'typeless prim'}, not a Mesh")
         if not _mesh_static(prim):
-            raise SceneError(f"{what} is animated; the ground must be static")
+            raise SceneError(f"{what} is animated ({_moves(prim)}); the ground must be static")
         cache = UsdGeom.BBoxCache(t, _GROUND_PURPOSES)
         rng = cache.ComputeWorldBound(prim).ComputeAlignedRange()
         if rng.IsEmpty():
@@ -335,7 +343,8 @@ def set_rest_surface(scene: Scene, kind: str, mesh: str, *, origin: str, params=
             raise ParameterError(f"{origin} = <{mesh}> is a {prim.GetTypeName() or 'typeless prim'}, "
                                  f"not a Mesh")
         if not _mesh_static(prim):
-            raise ParameterError(f"{origin} = <{mesh}> is animated; the rest surface must be static")
+            raise ParameterError(f"{origin} = <{mesh}> is animated ({_moves(prim)}); the rest surface "
+                                 f"must be static")
         tris = _world_triangles(scene, prim, scene.stage.GetStartTimeCode())
         spec.triangles = tris
         spec.top, spec.bottom = float(tris[..., 2].max()), float(tris[..., 2].min())
