@@ -250,7 +250,22 @@ def test_a_metre_asset_in_a_cm_shot_warns_once_naming_both_units(tmp_path, split
 def test_an_asset_of_the_shots_units_gives_no_units_warning(tmp_path):
     inp = _cm_shot_with_asset(tmp_path, 0.01)
     code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "5", "--layers", "4", "--tile", "8", "-q")
-    assert code == 0 and "metersPerUnit" not in err, err
+    assert code == 0 and "metersPerUnit" not in err and "upAxis" not in err, err
+
+
+def test_a_y_up_asset_in_a_z_up_shot_warns_once_naming_both_axes(tmp_path):
+    """USD does not rotate a reference: a Y-up post lies on its side in a Z-up shot."""
+    inp = _cm_shot_with_asset(tmp_path, 0.01)
+    asset = Sdf.Layer.FindOrOpen(str(tmp_path / "ball_asset.usda"))
+    asset.pseudoRoot.SetInfo("upAxis", "Y")
+    asset.Save()
+    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "5", "--layers", "4", "--tile", "8", "-q")
+    assert code == 0, err
+    warned = [ln for ln in err.splitlines() if "upAxis" in ln]
+    assert len(warned) == 1, err
+    w = warned[0]
+    assert w.startswith("usdlayer: warning: collider </World/Ball> comes from @ball_asset.usda@, which says "
+                        "upAxis = Y, while the stage says Z: USD does not rotate"), w
 
 
 # ----------------------------------------------------------------------

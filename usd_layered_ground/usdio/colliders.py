@@ -47,7 +47,7 @@ def find_colliders(scene: Scene, names: list[str] | None, times: list[float],
         if src.path not in seen:
             seen.add(src.path)
             unique.append(src)
-    warn_of_foreign_units(unique, scene.meters_per_unit)
+    warn_of_foreign_units(unique, scene.meters_per_unit, scene.up_axis)
     return unique
 
 

@@ -1,7 +1,8 @@
-"""Colliders authored in other units than the shot's: USD does not rescale a
-reference, payload or sublayer whose layer says another ``metersPerUnit``, so
-a metre asset referenced into a centimetre shot is 100 x too small. Each
-collider's layers are looked at once, when the colliders are found."""
+"""Colliders authored in other units or another up axis than the shot's: USD
+neither rescales nor rotates a reference, payload or sublayer whose layer says
+another ``metersPerUnit`` or ``upAxis``, so a metre asset referenced into a
+centimetre shot is 100 x too small, and a Y-up asset in a Z-up shot lies on its
+side. Each collider's layers are looked at once, when the colliders are found."""
 
 from __future__ import annotations
 
@@ -12,11 +13,15 @@ from pathlib import Path
 from pxr import Sdf, Usd
 
 _KEY = "metersPerUnit"
+_UP = "upAxis"
 
 
-def _authored(layer: Sdf.Layer) -> float | None:
+def _authored(layer: Sdf.Layer, key: str = _KEY):
     root = layer.pseudoRoot
-    return float(root.GetInfo(_KEY)) if root.HasInfo(_KEY) else None
+    if not root.HasInfo(key):
+        return None
+    value = root.GetInfo(key)
+    return float(value) if key == _KEY else str(value)
 
 
 def _candidate_layers(prim: Usd.Prim) -> list[Sdf.Layer]:
@@ -45,9 +50,19 @@ def mismatch(prim: Usd.Prim, stage_mpu: float) -> tuple[Sdf.Layer, float] | None
     return None
 
 
-def warn_of_foreign_units(sources, stage_mpu: float) -> None:
+def up_mismatch(prim: Usd.Prim, stage_up: str) -> tuple[Sdf.Layer, str] | None:
+    """The first layer the prim comes from that authors an upAxis other than the stage's
+    (and that axis), or None."""
+    for layer in _candidate_layers(prim):
+        up = _authored(layer, _UP)
+        if up is not None and up != stage_up:
+            return layer, up
+    return None
+
+
+def warn_of_foreign_units(sources, stage_mpu: float, stage_up: str | None = None) -> None:
     """Warn once per collider prim (``sources``: ColliderSources) whose layers author another
-    metersPerUnit than the stage's."""
+    metersPerUnit, or another upAxis (``stage_up``, when given), than the stage's."""
     seen = set()
     for src in sources:
         key = str(src.prim.GetPath())
@@ -55,12 +70,20 @@ def warn_of_foreign_units(sources, stage_mpu: float) -> None:
             continue
         seen.add(key)
         got = mismatch(src.prim, stage_mpu)
-        if got is None:
-            continue
-        layer, mpu = got
-        name = layer.realPath or layer.identifier
-        warnings.warn(f"collider <{src.path}> comes from @{Path(name).name}@, which says metersPerUnit = "
-                      f"{mpu:g}, while the stage says {stage_mpu:g}: USD does not rescale a reference, "
-                      f"payload or sublayer, so it is read in the stage's units, {stage_mpu / mpu:g} x the size "
-                      f"it was modelled at; scale it where you reference it",
-                      stacklevel=4)
+        if got is not None:
+            layer, mpu = got
+            warnings.warn(f"collider <{src.path}> comes from @{_name(layer)}@, which says metersPerUnit = "
+                          f"{mpu:g}, while the stage says {stage_mpu:g}: USD does not rescale a reference, "
+                          f"payload or sublayer, so it is read in the stage's units, {stage_mpu / mpu:g} x the "
+                          f"size it was modelled at; scale it where you reference it", stacklevel=4)
+        up = up_mismatch(src.prim, stage_up) if stage_up is not None else None
+        if up is not None:
+            layer, axis = up
+            warnings.warn(f"collider <{src.path}> comes from @{_name(layer)}@, which says upAxis = {axis}, "
+                          f"while the stage says {stage_up}: USD does not rotate a reference, payload or "
+                          f"sublayer, so it lies on its side in the shot; rotate it where you reference it",
+                          stacklevel=4)
+
+
+def _name(layer: Sdf.Layer) -> str:
+    return Path(layer.realPath or layer.identifier).name
