@@ -309,3 +309,33 @@ def test_a_ground_that_moves_is_refused_naming_the_attribute_and_time(tmp_path):
     with pytest.raises(SceneError, match=r"--ground </World/Ground> is animated \(</World/Ground"
                                          r"\.xformOp:translate> changes at time 4\); the ground must be static"):
         run_bake(moving, tmp_path / "m.usdc", ground="/World/Ground", cell=0.02, layers=4)
+
+
+def test_a_rigid_mesh_whose_faces_change_takes_its_new_shape(tmp_path):
+    """Still points, faceVertexIndices sampled: box A's faces until frame 4, box B's from
+    then on (a TD pass: box B never carved, the first frame's shape was kept)."""
+    from pxr import Vt
+
+    h = 0.05
+    V = np.array([[-h, -h, -h], [h, -h, -h], [h, h, -h], [-h, h, -h], [-h, -h, h], [h, -h, h], [h, h, h], [-h, h, h]])
+    F = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4], [1, 2, 6], [1, 6, 5],
+                  [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=6)
+    A.add_ground(st, "/World/Ground", size=(1.0, 1.0), center=(0.0037, 0.0063))  # no face centre on an edge
+    m = A.add_mesh(st, "/World/M", np.concatenate([V + [-0.3, 0.3, 0], V + [0.3, 0.3, 0]]), F)
+    m.GetFaceVertexIndicesAttr().Set(Vt.IntArray(F.ravel().tolist()), 1)
+    m.GetFaceVertexIndicesAttr().Set(Vt.IntArray((F + 8).ravel().tolist()), 4)
+    st.Save()
+    run_bake(inp, tmp_path / "o.usdc", cell=0.02, layers=4)
+    out = Usd.Stage.Open(str(tmp_path / "o.usdc"))
+
+    def carved_under(x, t):
+        n = 0
+        for mesh in tiles(out, 0):
+            c = face_centres(mesh, t)
+            n += int((carved_faces(mesh, t) & (np.abs(c[:, 0] - x) < h) & (np.abs(c[:, 1] - 0.3) < h)).sum())
+        return n
+
+    assert carved_under(-0.3, 3) == 25 and carved_under(0.3, 3) == 0  # 5 x 5 faces of 2 cm under box A
+    assert carved_under(0.3, 6) == 25 and carved_under(-0.3, 6) == 25  # box B from frame 4; A's hole stays

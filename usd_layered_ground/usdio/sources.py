@@ -63,7 +63,8 @@ class ColliderSource:
 
     def shape_attrs(self) -> list[Usd.Attribute]:
         names = {"Sphere": ["radius"], "Cube": ["size"], "Capsule": ["radius", "height", "axis"],
-                 "Cylinder": ["radius", "height", "axis"], "Mesh": ["points"]}[self.kind]
+                 "Cylinder": ["radius", "height", "axis"],
+                 "Mesh": ["points", "faceVertexIndices", "faceVertexCounts"]}[self.kind]
         return [self.prim.GetAttribute(n) for n in names]
 
     def is_animated(self) -> bool:
@@ -108,8 +109,11 @@ class ColliderSource:
 
     def _mesh_shape(self, t: float, xf: UsdGeom.XformCache):
         if self._varying is None:
-            self._varying = (self.points_deforming(),
-                             UsdGeom.Mesh(self.prim).GetFaceVertexIndicesAttr().ValueMightBeTimeVarying())
+            mesh = UsdGeom.Mesh(self.prim)
+            faces_vary = (mesh.GetFaceVertexIndicesAttr().ValueMightBeTimeVarying()
+                          or mesh.GetFaceVertexCountsAttr().ValueMightBeTimeVarying())
+            # a mesh whose faces change is a new shape at each sample, its points still or not
+            self._varying = (self.points_deforming() or faces_vary, faces_vary)
         deforming, faces_vary = self._varying
         if not deforming and self._static_shape is not None:
             return self._static_shape
