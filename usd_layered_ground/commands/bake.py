@@ -67,7 +67,7 @@ def add_parser(sub) -> None:
                                    "ground layers at every timecode, and write them to OUT as "
                                    "time-sampled UsdGeom.Mesh tiles.",
                        epilog=EPILOG_BAKE, formatter_class=argparse.RawDescriptionHelpFormatter)
-    b.add_argument("input", metavar="IN", help="input stage (.usda, .usdc, .usd)")
+    b.add_argument("input", metavar="IN", help="input stage (.usda, .usdc, .usd, .usdz)")
     b.add_argument("output", metavar="OUT", help="output stage; its extension picks the format "
                                                   "(.usdc or .usd: crate, .usda: text)")
     b.add_argument("--ground", metavar="PRIM", help="path of the ground mesh, e.g. /World/Ground")

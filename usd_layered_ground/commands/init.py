@@ -30,7 +30,7 @@ def add_parser(sub) -> None:
                                    "ground prim, and LayeredGroundColliderAPI to the colliders a "
                                    "bake would detect.",
                        epilog=EPILOG_INIT, formatter_class=argparse.RawDescriptionHelpFormatter)
-    n.add_argument("input", metavar="IN", help="input stage (.usda, .usdc, .usd)")
+    n.add_argument("input", metavar="IN", help="input stage (.usda, .usdc, .usd, .usdz)")
     n.add_argument("output", metavar="OUT", help="stage to write (.usda for editing by hand)")
     n.add_argument("--ground", metavar="PRIM", help="path of the ground mesh, e.g. /World/Ground "
                                                     "(default: found as bake finds it)")
