@@ -767,9 +767,8 @@ def test_bake_writes_nothing_outside_outs_folder_whatever_the_input_references(t
     assert changed == {"show/renders/o.usdc", "show/renders/o.partial.usdc"}, changed
     assert not victim.exists() and not (outdir / "o.partial.usdc").exists()
     assert os.stat("/etc/passwd").st_mtime_ns == real_passwd
-    problems = validate_file(outdir / "o.usdc")
-    ours = [p for p in problems if "CompositionError" not in p and "UnresolvableDependency" not in p]
-    assert ours == [], "the only problems are the input's own unresolved paths"
+    with pytest.warns(UserWarning, match=r"^the input @.*in\.usda@ \(composed under the bake\) has \d+ problems"):
+        assert validate_file(outdir / "o.usdc") == [], "the unresolved paths are the input's, not the bake's"
     # A planted lock link is refused, not followed.
     (outdir / "p.usdc.lock").symlink_to(victim)
     res = run("bake", inp, outdir / "p.usdc", *FAST, "--collider", "/World/Ball")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Sdf, UsdValidation, Vt
+from pxr import Sdf, Usd, UsdGeom, UsdValidation, Vt
 
 from usd_layered_ground.cli import main
 from usd_layered_ground.errors import InputError
@@ -341,6 +341,66 @@ def test_moved_bake_reports_its_missing_input(baked, tmp_path, capfd):
     captured = capfd.readouterr()  # file descriptors: USD's C++ diagnostics too
     assert "[usdValidation:CompositionErrorTest.CompositionError]" in captured.out
     assert captured.err == ""  # USD's own warnings are not repeated on stderr
+
+
+@pytest.fixture(scope="module")
+def messy_input(tmp_path_factory) -> tuple[Path, Path]:
+    """(input, bake): an input with problems of its own (an unresolved reference,
+    a materialBind GeomSubset with familyType unset), and a good bake of it."""
+    root = tmp_path_factory.mktemp("messy")
+    src = root / "shot.usda"
+    shutil.copy(SAMPLE, src)
+    stage = Usd.Stage.Open(str(src))
+    stage.DefinePrim("/World/Ref").GetReferences().AddReference("./no_such_asset.usda")
+    ground = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Ground"))
+    UsdGeom.Subset.CreateGeomSubset(ground, "mud", "face", Vt.IntArray([0]), "materialBind")
+    stage.Save()
+    out = root / "baked.usdc"
+    assert main(["bake", str(src), str(out), "-q", *SMALL]) == 0  # a warning for the reference
+    return src, out
+
+
+def test_the_inputs_problems_are_a_warning_naming_it_not_the_bakes(messy_input, capfd):
+    src, out = messy_input
+    with pytest.warns(UserWarning) as got:
+        assert validate_file(out) == []
+    lines = [str(w.message) for w in got]
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"the input @{src}@ (composed under the bake) has 3 problems of its own, "
+                               "not the bake's; they do not fail validate")
+    for found in ("no_such_asset.usda", "[usdShadeValidators:SubsetsMaterialBindFamily.InvalidFamilyType]",
+                  "[usdValidation:CompositionErrorTest.CompositionError]"):
+        assert found in lines[0]
+    capfd.readouterr()
+    assert main(["validate", str(out)]) == 0
+    captured = capfd.readouterr()
+    assert captured.out == ""  # no problem line: none is the bake's
+    err = captured.err.splitlines()
+    assert err == [f"usdlayer: warning: {lines[0]}", f"usdlayer: @{out}@ is valid"]
+
+
+def test_strict_counts_the_inputs_problems(messy_input, capsys):
+    src, out = messy_input
+    problems = validate_file(out, strict=True)
+    assert len(problems) == 3 and all(p.startswith(f"the input @{src}@: ") for p in problems), problems
+    assert main(["validate", "--strict", str(out)]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[:-1] == problems
+    assert lines[-1] == f"3 problem(s) in @{out}@ (3 of them its input's, --strict)"
+
+
+def test_a_problem_the_bake_authors_still_fails_over_a_messy_input(messy_input, capsys):
+    src, out = messy_input
+    bad = out.with_name("no_up_axis.usda")  # beside it, so the input still resolves
+    layer = Sdf.Layer.OpenAsAnonymous(str(out))
+    layer.pseudoRoot.ClearInfo("upAxis")
+    assert layer.Export(str(bad))
+    with pytest.warns(UserWarning, match=r"^the input @.*@ \(composed under the bake\) has 3 problems"):
+        problems = validate_file(bad)
+    assert len(problems) == 1 and problems[0].endswith(
+        "[usdGeomValidators:StageMetadataChecker.MissingUpAxisMetadata]"), problems
+    assert main(["validate", "--strict", str(bad)]) == 1
+    assert capsys.readouterr().out.splitlines()[-1] == f"4 problem(s) in @{bad}@ (3 of them its input's, --strict)"
 
 
 def test_a_fault_in_a_changed_tile_names_the_tile_not_the_rest_class(baked):

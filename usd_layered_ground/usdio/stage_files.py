@@ -1,7 +1,8 @@
 """Opening USD files, with every failure said in one line.
 
 :func:`open_layer` opens a file's root layer alone (no composition);
-:func:`open_stage` opens it composed. Both raise one exception, by default
+:func:`open_stage` opens it composed, :func:`open_own_stage` composed of its
+own layer alone (what it sublayers muted). Each raises one exception, by default
 :class:`~usd_layered_ground.errors.InputError`, whose message is
 ``"<prefix>: <reason>"``: the prefix names the file (``cannot open @f.usda@``
 unless the caller gives its own), the reason is a few words (``no such
@@ -63,6 +64,29 @@ def open_stage(path: str | os.PathLike, *, load=Usd.Stage.LoadAll,
                error: type[LayeredGroundError] = InputError, prefix: str | None = None) -> Usd.Stage:
     """A file opened as a composed stage (payloads loaded unless ``load`` says otherwise)."""
     return _open(path, lambda p: Usd.Stage.Open(p, load), "stage", error, prefix)
+
+
+def open_own_stage(path: str | os.PathLike, *, error: type[LayeredGroundError] = InputError,
+                   prefix: str | None = None) -> tuple[Usd.Stage, list[str]]:
+    """A file opened as a stage of what its root layer itself authors, and the
+    identifiers of the layers it sublayers that opened, muted on that stage
+    (so never composed).
+
+    A sublayer that does not open stays in the layer stack: composing it says
+    it is missing. The stage is opened empty and filled after the muting, so a
+    muted file's references and payloads are never opened.
+    """
+    def opener(p: str) -> Usd.Stage:
+        return Usd.Stage.OpenMasked(p, Usd.StagePopulationMask(), Usd.Stage.LoadNone)
+
+    stage = _open(path, opener, "stage", error, prefix)
+    root = stage.GetRootLayer()
+    subs = [Sdf.Layer.Find(Sdf.ComputeAssetPathRelativeToLayer(root, sub)) for sub in root.subLayerPaths]
+    muted = [layer.identifier for layer in subs if layer is not None]
+    stage.MuteAndUnmuteLayers(muted, [])
+    stage.SetPopulationMask(Usd.StagePopulationMask.All())
+    stage.Load()
+    return stage, muted
 
 
 def composed_files(stage) -> list[str]:

@@ -5,6 +5,10 @@ per process with the ``UsdValidation`` framework under the keyword
 ``layeredGround``, and run in one :class:`UsdValidation.ValidationContext`
 with USD's built-in validators. Built-in errors count as problems too;
 built-in warnings are reported apart and do not fail.
+
+A bake is judged by what its own layer authors: it is validated with the input
+it sublayers muted, and the input, validated as a stage of its own, is
+reported apart (:attr:`ValidationReport.inputs`): its faults are not the bake's.
 """
 
 from __future__ import annotations
@@ -18,10 +22,11 @@ from typing import Callable, Iterable
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation
 
+from ..errors import InputError
 from . import contract, tokens
 from .partial import unfinished
 from .refined_io import seams_agree
-from .stage_files import open_stage
+from .stage_files import open_own_stage, open_stage
 from .tile_checks import CHECKS, Problem, Tile
 
 #: Keyword every project validator carries.
@@ -32,12 +37,17 @@ KEYWORD = tokens.NAMESPACE
 class ValidationReport:
     """What :func:`validate_stage` found.
 
-    problems : one line per error (the project's checks and built-in errors).
+    problems : one line per error (the project's checks and built-in errors)
+        in what the bake's own layer authors.
     warnings : one line per built-in warning; these do not make a bake invalid.
+    inputs : per file the bake sublayers (its input), in order: the file and
+        the built-in errors found in it, validated as a stage of its own (with
+        what it composes). These are the input's, not the bake's.
     """
 
     problems: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    inputs: list[tuple[str, list[str]]] = field(default_factory=list)
 
 
 def validator_names() -> list[str]:
@@ -96,19 +106,31 @@ def _natural_key(line: str):
     return [int(s) if s.isdigit() else s for s in re.split(r"(\d+)", line)]
 
 
-def validate_stage(stage: Usd.Stage) -> ValidationReport:
-    """Run the project's validators with every built-in one on ``stage``, a bake
-    (see :func:`validate_path`).
+def _stage_wide(error) -> bool:
+    """An error of a validator that reads the layers, not the composed prims
+    (an unresolvable dependency): it walks what a muted sublayer holds too."""
+    return not any(site.IsPrim() or site.IsProperty() for site in error.GetSites())
 
+
+def validate_stage(stage: Usd.Stage, *, builtin_only: bool = False,
+                   theirs: Callable[[str], bool] | None = None) -> ValidationReport:
+    """Run the project's validators with every built-in one on ``stage``, a bake
+    (see :func:`validate_path`); with ``builtin_only`` the built-in ones alone.
+
+    ``theirs(message)`` True leaves out an error that names no prim (a layer
+    walk's, :func:`_stage_wide`): one the muted input reports itself.
     The stage must stay alive until this returns: error sites hold weak
     pointers to it.
     """
     register_validators()
     report = ValidationReport()
     own = set(validator_names())
-    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    validators = [v for v in UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+                  if not (builtin_only and v.GetMetadata().name in own)]
     errors = UsdValidation.ValidationContext(validators).Validate(stage)
     for e in errors:
+        if theirs is not None and _stage_wide(e) and theirs(e.GetMessage()):
+            continue
         kind = e.GetType()
         validator = e.GetValidator()
         vname = validator.GetMetadata().name if validator else ""
@@ -146,29 +168,45 @@ def hole_forms_agree(bake: contract.Bake):
                     break
 
 
+def validate_input(identifier: str) -> ValidationReport:
+    """The built-in validators on the file a bake sublayers, opened as a stage of
+    its own: what it and what it composes get wrong, the bake aside."""
+    try:
+        stage = open_stage(identifier)
+    except InputError as exc:  # opened as a sublayer, but not as a stage
+        return ValidationReport(problems=[str(exc)])
+    return validate_stage(stage, builtin_only=True)
+
+
 def validate_path(path: str | os.PathLike) -> ValidationReport:
-    """Open a bake, composed, and validate it.
+    """Open a bake and validate what its own layer authors, the input it
+    sublayers muted; then the input on its own (:attr:`ValidationReport.inputs`).
 
     Raises InputError when the file cannot be opened or is no bake
     (:func:`usd_layered_ground.usdio.contract.read_bake`).
     """
     path = os.fspath(path)
     with Tf.DiagnosticTrap() as trap:
-        stage = open_stage(path)
+        stage, muted = open_own_stage(path)
         bake = contract.read_bake(stage.GetRootLayer(), path)
         stopped = unfinished(bake)
         if stopped is not None:  # its frames after the last checkpoint are missing: that alone
             trap.ClearWarnings()
             trap.ClearStatuses()
             return ValidationReport(problems=[stopped[1]])
-        report = validate_stage(stage)
+        inputs = [(ident, validate_input(ident)) for ident in muted]
+        said = {line for _, r in inputs for line in r.problems + r.warnings}
+        theirs = (lambda message: any(line.startswith(f"{message} [") for line in said))
+        report = validate_stage(stage, theirs=theirs)
+        report.inputs = [(ident, r.problems) for ident, r in inputs]
+        report.warnings += [f"the input @{ident}@: {w}" for ident, r in inputs for w in r.warnings]
         if bake.holes == "both":
             # the other variant too, and the two forms carve the same faces
             ground = stage.GetPrimAtPath(contract.GROUND_PATH)
             with Usd.EditContext(stage, stage.GetSessionLayer()):
                 for form in contract.HOLES_VARIANTS[1:]:
                     ground.GetVariantSet(contract.HOLES_VARIANT_SET).SetVariantSelection(form)
-                    other = validate_stage(stage)
+                    other = validate_stage(stage, theirs=theirs)
                     report.problems += [f"{p} (variant {contract.HOLES_VARIANT_SET}={form})"
                                         for p in other.problems]
                     report.warnings += [w for w in other.warnings if w not in report.warnings]
