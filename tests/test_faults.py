@@ -281,6 +281,54 @@ def test_collider_that_never_touches_leaves_the_ground_untouched_with_a_warning(
     assert leftovers(tmp_path, inp, out) == set()
 
 
+def _card_shot(path: Path, kind: str) -> Path:
+    """A 1 x 1 ground and a card collider, /World/Card: "triangle", one triangle
+    sliding through the ground (deforming); "quad", two triangles tilted through
+    it (rigid, moving); "above", the quad 30 cm over the ground."""
+    st = A.new_stage(str(path), start=1, end=3)
+    A.add_ground(st, "/World/Ground", size=(1, 1))
+    if kind == "triangle":
+        tri = np.array([[-0.1, -0.1, -0.05], [0.1, -0.1, -0.05], [0, 0.1, 0.05]])
+        A.add_mesh(st, "/World/Card", None, np.array([[0, 1, 2]]),
+                   points_by_time={t: tri + [0.1 * t - 0.2, 0, 0] for t in (1, 3)})
+    else:
+        quad = np.array([[-0.2, -0.2, -0.1], [0.2, -0.2, -0.1], [0.2, 0.2, 0.1], [-0.2, 0.2, 0.1]])
+        card = A.add_mesh(st, "/World/Card", quad, np.array([[0, 1, 2], [0, 2, 3]]))
+        tr = card.AddTranslateOp()
+        z = 0.3 if kind == "above" else 0.0
+        tr.Set(Gf.Vec3d(-0.1, 0, z), 1)
+        tr.Set(Gf.Vec3d(0.1, 0, z), 3)
+    st.Save()
+    return path
+
+
+@pytest.mark.parametrize("kind", ["triangle", "quad"])
+def test_a_sheet_crossing_the_ground_says_it_has_no_inside_not_that_it_never_touched(tmp_path, kind):
+    inp = _card_shot(tmp_path / "in.usda", kind)
+    out = tmp_path / "o.usdc"
+    code, err = cli("bake", inp, out, *FAST, "--collider", "/World/Card")
+    assert code == 0, err
+    assert "never touched" not in err
+    line = [ln for ln in err.splitlines() if "shapes nothing" in ln]
+    assert line == ["usdlayer: warning: collider </World/Card> crossed the ground </World/Ground> (first at "
+                    "time 1 of frames 1:3) but has no inside, so it shapes nothing: it is an open sheet whose "
+                    "faces enclose no volume, and only a collider's inside carves; give it thickness or close "
+                    "it to collide"], err
+    st = Usd.Stage.Open(str(out))  # the outcome is as before: nothing carved
+    holes = [UsdGeom.Mesh(p).GetHoleIndicesAttr().Get(3) for p in st.Traverse()
+             if p.IsA(UsdGeom.Mesh) and p.GetPath().HasPrefix("/LayeredGround")]
+    assert holes and all(h is None or len(h) == 0 for h in holes)
+
+
+def test_a_sheet_above_the_ground_never_touched_it(tmp_path):
+    inp = _card_shot(tmp_path / "in.usda", "above")
+    code, err = cli("bake", inp, tmp_path / "o.usdc", *FAST, "--collider", "/World/Card")
+    assert code == 0, err
+    assert ("usdlayer: warning: collider </World/Card> never touched the ground </World/Ground> over frames "
+            "1:3; it leaves the ground untouched") in err.splitlines()
+    assert "no inside" not in err
+
+
 def test_static_collider_carves_once_at_the_first_frame_with_no_motion(tmp_path):
     inp = tmp_path / "in.usda"
     st = A.new_stage(str(inp), start=1, end=8)

@@ -197,3 +197,55 @@ def test_a_mirrored_deforming_closed_mesh_carves_as_the_rigid_one():
     got = [_carved(g, fh, Posed("ball", MeshShape(ico.vertices, ico.faces, deforming=d), m,
                                 ico.vertices @ m[:3, :3].T + m[:3, 3]))[0] for d in (False, True)]
     assert got[0].sum() > 3000 and np.array_equal(got[0], got[1])
+
+
+def _tilted(v):
+    """v turned about a tilted axis and rounded to float32, as USD's points are."""
+    rot = trimesh.transformations.rotation_matrix(0.7, [1.0, 2.0, 3.0])[:3, :3]
+    return (v @ rot.T + [0.3, -0.2, 0.05]).astype(np.float32).astype(np.float64)
+
+
+def test_a_sheet_is_an_open_mesh_that_encloses_no_volume():
+    quad = _tilted(np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]]) * 0.2)
+    cross = np.concatenate([quad, _tilted(np.array([[0, -1, -1], [0, 1, -1], [0, 1, 1], [0, -1, 1]]) * 0.2)])
+    two = np.array([[0, 1, 2], [0, 2, 3]])
+    box = trimesh.creation.box(extents=(0.2, 0.2, 0.2))
+    bowl = trimesh.creation.icosphere(subdivisions=2, radius=R)
+    bowl_faces = bowl.faces[bowl.triangles_center[:, 2] < 0.02]
+    bent = quad.copy()
+    bent[2] += [0, 0, 0.05]  # a card folded along its diagonal: a sliver of inside
+    sheets = {"one triangle": (quad, two[:1]), "a quad": (quad, two),
+              "two crossed cards": (cross, np.concatenate([two, two + 4]))}
+    solids = {"a closed box": (box.vertices, box.faces), "an open box": (box.vertices, box.faces[2:]),
+              "a bowl": (bowl.vertices, bowl_faces), "a folded card": (bent, two)}
+    for name, (v, f) in {**sheets, **solids}.items():
+        assert MeshShape(v, f).sheet == (name in sheets), name
+
+
+def test_only_a_sheet_reaching_the_layers_is_said_to_cross_the_ground():
+    from usd_layered_ground.core.collision import reaches, shaped_nothing
+
+    g, fh = _grid(0.0)  # the top layer's face centres at 0.14, 30 layers of 1 cm below
+    tri = np.array([[-0.05, -0.05, 0.0], [0.05, -0.05, 0.0], [0.0, 0.05, 0.02]])
+    card = MeshShape(tri, np.array([[0, 1, 2]]))
+    box = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+
+    def at(shape, z, v=None):
+        m = np.eye(4)
+        m[2, 3] = z
+        return Posed("c", shape, m, None if v is None else v + [0, 0, z])
+
+    through, over = at(card, 0.13), at(card, 0.2)
+    assert reaches(g, fh, through) and not reaches(g, fh, over)
+    assert collide(g, fh, through) == []  # it reaches the layers, and carves nothing
+
+    def said(*poses):
+        return shaped_nothing("/C", "/G", "1:3", g, fh, enumerate(poses, start=1))
+
+    assert said(over, through).startswith("collider </C> crossed the ground </G> (first at time 2 of "
+                                          "frames 1:3) but has no inside")
+    assert "give it thickness or close it" in said(over, through)
+    assert said(over, over) == ("collider </C> never touched the ground </G> over frames 1:3; "
+                                "it leaves the ground untouched")
+    far_box = at(MeshShape(box.vertices, box.faces), 0.5)
+    assert said(far_box, far_box).startswith("collider </C> never touched")

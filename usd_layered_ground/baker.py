@@ -390,9 +390,9 @@ class Baker:
         span = f"{self.frames[0]:g}:{self.frames[-1]:g}"
         # (a re-bake from an edit knows the colliders' touches of its own frames only)
         for src in self.colliders if self.rebake is None or run.saved_from == 0 else []:
-            if src.path not in run.touched:
-                warnings.warn(f"collider <{src.path}> never touched the ground <{self.scene.ground.path}> "
-                              f"over frames {span}; it leaves the ground untouched", stacklevel=2)
+            if src.path not in run.touched:  # (a sheet crossing the ground says so: no inside to carve)
+                warnings.warn(collision.shaped_nothing(src.path, self.scene.ground.path, span, self.window,
+                                                       self.face_heights, src.poses(self.frames)), stacklevel=2)
 
 
 def bake(request: BakeRequest, progress: ProgressFn | None = None) -> BakeReport:

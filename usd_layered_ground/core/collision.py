@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import NamedTuple
+from typing import Iterable, NamedTuple
 
 import numpy as np
 
@@ -134,25 +134,57 @@ def footprint(hits: list[LayerHit], vwin: tuple[int, int, int, int]) -> np.ndarr
     return out
 
 
-def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit]:
-    """Faces of every layer whose centre is inside ``posed``.
-
-    face_heights : (nv, nu) float64 — rest height of the top layer's face centres
-    """
+def _layers_met(grid: Grid, face_heights: np.ndarray, posed: Posed):
+    """The face window under ``posed``'s bound grown by one face, and the layers
+    whose face centres its vertical extent meets there: ``(win, ks)``, or None."""
     lo, hi = posed.ground_bounds
     win = grid.face_window(lo[0], lo[1], hi[0], hi[1], grow=1)
     if win is None:
-        return []
+        return None
     j0, j1, i0, i1 = win
     hc = face_heights[j0:j1, i0:i1]
     s = grid.spacing
     # Layer k's centres sit at hc - k s; keep the k whose range meets [lo.h, hi.h].
     k0 = max(0, math.ceil((float(hc.min()) - hi[2]) / s - 1e-9))
     k1 = min(grid.layers - 1, math.floor((float(hc.max()) - lo[2]) / s + 1e-9))
-    if k0 > k1:
+    return None if k0 > k1 else (win, np.arange(k0, k1 + 1))
+
+
+def reaches(grid: Grid, face_heights: np.ndarray, posed: Posed) -> bool:
+    """Whether ``posed``'s bound meets the layers: :func:`collide` tests its inside there."""
+    return _layers_met(grid, face_heights, posed) is not None
+
+
+def shaped_nothing(name: str, ground: str, frames: str, grid: Grid, face_heights: np.ndarray,
+                   poses: Iterable[tuple[float, Posed]]) -> str:
+    """The warning for collider ``name``, which carved no face over ``frames``
+    (``poses``: its ``(time, pose)`` there, read until one answers). A sheet
+    (:attr:`MeshShape.sheet`) whose bound met the layers crossed the ground
+    with no inside to carve; any other collider never reached it."""
+    for t, posed in poses:
+        shape = posed.shape
+        if not isinstance(shape, MeshShape) or shape.watertight:
+            break  # it has an inside: it never reached a face centre
+        if reaches(grid, face_heights, posed) and shape.sheet:
+            return (f"collider <{name}> crossed the ground <{ground}> (first at time {t:g} of frames {frames}) "
+                    f"but has no inside, so it shapes nothing: it is an open sheet whose faces enclose no "
+                    f"volume, and only a collider's inside carves; give it thickness or close it to collide")
+    return f"collider <{name}> never touched the ground <{ground}> over frames {frames}; it leaves the ground untouched"
+
+
+def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit]:
+    """Faces of every layer whose centre is inside ``posed``.
+
+    face_heights : (nv, nu) float64 — rest height of the top layer's face centres
+    """
+    met = _layers_met(grid, face_heights, posed)
+    if met is None:
         return []
+    win, ks = met
+    j0, j1, i0, i1 = win
+    hc = face_heights[j0:j1, i0:i1]
+    s = grid.spacing
     xs, ys = grid.face_x(i0, i1), grid.face_y(j0, j1)
-    ks = np.arange(k0, k1 + 1)
     nj, ni, nk = j1 - j0, i1 - i0, len(ks)
     shape = posed.shape
     heights = hc[None, :, :] - s * ks[:, None, None]

@@ -19,8 +19,8 @@ import numpy as np
 
 from ..errors import BakeError
 from .grid import column_bounds
-from .mesh import (Boundary, Topology, closest_on_triangles, embree_scene, fast_winding_numbers,
-                   mesh_boundary, mesh_topology, ray_inside, require_embree)
+from .mesh import (Boundary, Topology, cap_boundary, closest_on_triangles, embree_scene,
+                   fast_winding_numbers, mesh_boundary, mesh_topology, ray_inside, require_embree)
 from .nearest import CentroidIndex
 
 __all__ = ["Bounds", "Capsule", "Closest", "Cube", "Cylinder", "MeshShape", "Shape", "Sphere",
@@ -296,6 +296,21 @@ class MeshShape:
 
     def bounds(self) -> Bounds:
         return Bounds(self._lo.copy(), self._hi.copy())
+
+    @property
+    def sheet(self) -> bool:
+        """An open mesh that encloses no volume with its holes capped (a card,
+        a plane, two crossed cards): its winding number reaches one half
+        nowhere, so no point is inside it. No volume: less than a millionth of
+        its area times its size, the rounding of flat faces in float32."""
+        if self.watertight:
+            return False
+        tris = np.concatenate([self.tris, cap_boundary(self.vertices, self.boundary).tris])
+        c = tris - self.vertices.mean(axis=0)
+        volume = abs(float(np.einsum("ij,ij->", c[:, 0], np.cross(c[:, 1], c[:, 2])))) / 6.0
+        area = 0.5 * float(np.linalg.norm(np.cross(self.tris[:, 1] - self.tris[:, 0],
+                                                   self.tris[:, 2] - self.tris[:, 0]), axis=1).sum())
+        return volume <= 1e-6 * area * float(np.max(self._hi - self._lo))
 
     def _embree(self):
         if self._scene is None:

@@ -9,6 +9,7 @@ them all.
 from __future__ import annotations
 
 import math
+from typing import Iterable, Iterator
 
 import numpy as np
 from pxr import Gf, Usd, UsdGeom
@@ -170,6 +171,16 @@ class ColliderSource:
         elif known is not None and len(known) < POSES_KEPT:
             known[t] = posed
         return posed
+
+    def poses(self, times: Iterable[float]) -> Iterator[tuple[float, Posed]]:
+        """``(t, pose)`` at each of ``times`` where the collider is enabled and its
+        data usable, posed as they are asked for."""
+        for t in times:
+            if self.enabled_at(t):
+                try:
+                    yield t, self.pose(t)
+                except ColliderFrameError:
+                    continue
 
     def posed(self, t: float, m: np.ndarray, shape_at) -> Posed:
         """The collider with local-to-world ``m`` ((4, 4), column vectors) and
