@@ -358,7 +358,7 @@ class Baker:
             still = n == 1 and same_pose(before, cur)
         else:
             times, after = [t], None
-            if fi + 1 < len(self.frames):
+            if fi + 1 < len(self.frames) and src.enabled_at(self.frames[fi + 1]):  # (not off there)
                 try:
                     after = src.pose(self.frames[fi + 1])
                 except ColliderFrameError:

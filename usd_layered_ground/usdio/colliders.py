@@ -25,6 +25,7 @@ from .scene import Scene, _ancestors_static, _in_output, _range_to_ground
 from .skinning import SkinnedSource
 from .sources import IMPLICIT, SUPPORTED, ColliderSource
 from .units import warn_of_foreign_units
+from .visibility import Visibility
 
 __all__ = ["ColliderSource", "SkinnedSource", "InstanceSource", "find_colliders", "PURPOSE_RULES",
            "IMPLICIT", "SUPPORTED"]
@@ -39,16 +40,23 @@ def find_colliders(scene: Scene, names: list[str] | None, times: list[float],
     other gprim that moves or reaches into the layer volume ``(lo, hi)``
     (ground frame) at the first frame, unless its ``layeredGround:enabled``
     is false. ``purpose`` picks between render and proxy geometry
-    (:data:`PURPOSE_RULES`, :mod:`.groups`)."""
-    col = Collector(scene, times[0], purpose)
-    out = _named(scene, col, names) if names else _detected(scene, col, times, volume)
+    (:data:`PURPOSE_RULES`, :mod:`.groups`). A collider invisible at every
+    frame is left out, and each one told the frames it is invisible at
+    (:mod:`.visibility`), with a warning."""
+    col, vis = Collector(scene, times[0], purpose), Visibility(times)
+    out = _named(scene, col, names) if names else _detected(scene, col, times, volume, vis)
     seen, unique = set(), []
     for src in out:
         if src.path not in seen:
             seen.add(src.path)
             unique.append(src)
-    warn_of_foreign_units(unique, scene.meters_per_unit)
-    return unique
+    kept = vis.apply(unique)
+    if unique and not kept:
+        some = ", ".join(f"<{s.path}>" for s in unique[:3]) + (", ..." if len(unique) > 3 else "")
+        raise SceneError(f"no collider to bake in @{scene.path}@: every one found ({some}) is invisible "
+                         f"at every frame baked; make one visible, or bake other frames")
+    warn_of_foreign_units(kept, scene.meters_per_unit)
+    return kept
 
 
 def _named(scene: Scene, col: Collector, names: list[str]) -> list[ColliderSource]:
@@ -111,7 +119,7 @@ def _did_you_mean(stage: Usd.Stage, name: str) -> str:
 
 
 def _detected(scene: Scene, col: Collector, times: list[float],
-              volume: tuple[np.ndarray, np.ndarray]) -> list[ColliderSource]:
+              volume: tuple[np.ndarray, np.ndarray], vis: Visibility) -> list[ColliderSource]:
     out = []
     skip = {p for p in (scene.ground.path, scene.ground.rest_mesh) if p}
     it = iter(Usd.PrimRange.Stage(scene.stage, Usd.TraverseInstanceProxies()))
@@ -127,7 +135,7 @@ def _detected(scene: Scene, col: Collector, times: list[float],
         if prim.IsA(UsdGeom.PointInstancer):
             it.PruneChildren()
             got = col.instances(prim)
-            out += got if enabled else [s for s in got if _moves_or_reaches(scene, s, times, volume)]
+            out += got if enabled else [s for s in got if _moves_or_reaches(scene, s, times, volume, vis)]
             continue
         if enabled:  # included, whether or not detection would find it
             if prim.IsA(UsdGeom.Gprim):
@@ -149,7 +157,7 @@ def _detected(scene: Scene, col: Collector, times: list[float],
                 unsupported(prim)
             continue
         src = col.gprim(prim)
-        if _moves_or_reaches(scene, src, times, volume):
+        if _moves_or_reaches(scene, src, times, volume, vis):
             out.append(src)
     if not out:
         raise SceneError(f"no collider found in @{scene.path}@: no gprim moves or reaches into "
@@ -159,13 +167,16 @@ def _detected(scene: Scene, col: Collector, times: list[float],
 
 
 def _moves_or_reaches(scene: Scene, src: ColliderSource, times: list[float],
-                      volume: tuple[np.ndarray, np.ndarray]) -> bool:
+                      volume: tuple[np.ndarray, np.ndarray], vis: Visibility) -> bool:
     if src.is_animated():
         return True
     lo, hi = volume
-    if type(src) is ColliderSource:
+    if type(src) is ColliderSource:  # (a prim's own bound, its visibility aside)
         return _reaches(scene, src.prim, times[0], lo, hi)
-    a, b = src.pose(times[0]).ground_bounds  # skinned or instanced: its own pose
+    t = vis.first_visible(src)  # a still one's pose is the same at any frame
+    if t is None:  # never visible: not posed, it shapes nothing
+        return False
+    a, b = src.pose(t).ground_bounds  # skinned or instanced: its own pose
     return bool(np.all(a <= hi) and np.all(b >= lo))
 
 

@@ -50,13 +50,15 @@ class ColliderSource:
         self._poses: dict[float, Posed] | None = {} if self.kind != "Mesh" else None
         #: a keyed layeredGround:enabled that switches this collider on and off, or None
         self._enabled = enabled_keys(prim) if name is None else None
+        #: the frames at which it is invisible (:mod:`.visibility`): it takes no part there
+        self.hidden: frozenset[float] = frozenset()
         self._animated: bool | None = None
         #: seconds spent skinning this collider's points (a UsdSkel mesh's)
         self.skinning_seconds = 0.0
 
     def enabled_at(self, t: float) -> bool:
-        """Whether the collider takes part at time t (a keyed layeredGround:enabled)."""
-        return True if self._enabled is None else bool(self._enabled.Get(t))
+        """Whether the collider takes part at frame t (a keyed layeredGround:enabled, visibility)."""
+        return t not in self.hidden and (self._enabled is None or bool(self._enabled.Get(t)))
 
     def __repr__(self) -> str:
         return f"<{self.path}>"
