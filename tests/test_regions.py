@@ -10,7 +10,7 @@ import signal
 
 import numpy as np
 import pytest
-from pxr import Sdf, Usd
+from pxr import Sdf, Usd, UsdGeom
 
 from samples import authoring as A
 from usd_layered_ground import regions
@@ -74,6 +74,35 @@ def test_regions_merged_are_the_serial_bake(shot, tmp_path, n, monkeypatch):
     used = regions.merge(out)
     _same(d / "serial.usdc", out)
     assert [p for p in used if Sdf.Layer.Find(str(p))] == []  # no region layer is left open
+
+
+def test_colliders_invisible_at_some_frames_split_like_the_rest(shot, tmp_path):
+    """Ball1 is hidden at frames 4 to 10 by its own visibility, a fifth ball at 1 to 6
+    by its rig's: the split still merges to the serial bake, and the plan gives
+    those frames no reach (Ball1 costs less than when it is seen throughout)."""
+    d, seen = shot
+    inp = crowd(tmp_path / "crowd.usda")
+    st = Usd.Stage.Open(str(inp))
+    vis = UsdGeom.Imageable(st.GetPrimAtPath("/World/Ball1")).CreateVisibilityAttr()
+    vis.Set("invisible", 4)
+    vis.Set("inherited", 11)
+    vis = UsdGeom.Xform.Define(st, "/World/Rig").CreateVisibilityAttr()
+    vis.Set("invisible", 1)
+    vis.Set("inherited", 7)
+    A.add_sphere(st, "/World/Rig/Ball4", 0.25, [(1, (0.0, -3.0, 0.3)), (16, (0.5, -2.6, -0.1))])
+    st.Save()
+    Baker(req(inp, tmp_path / "serial.usdc")).run()
+    for n in (2, 3):
+        out = tmp_path / f"split{n}.usdc"
+        for k in range(1, n + 1):
+            b = Baker(req(inp, regions.region_path(out, k, n), region=(k, n)))
+            b.run()
+        regions.merge(out)
+        _same(tmp_path / "serial.usdc", out)
+    cost = {g.colliders[0]: g.cost for g in b.plan.groups if len(g.colliders) == 1}
+    before = {g.colliders[0]: g.cost for g in Baker(req(seen, d / "p.region1of2.usdc", region=(1, 2))).plan.groups
+              if len(g.colliders) == 1}
+    assert 0 < cost["/World/Ball1"] < before["/World/Ball1"], (cost, before)
 
 
 def test_the_plan_keeps_colliders_that_meet_together_and_balances_the_rest(shot):

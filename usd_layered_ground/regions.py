@@ -8,9 +8,10 @@ never share a tile over the whole frame range, sub-steps included, never
 change a common tile and never see each other's changes, so they bake apart
 to the very same samples.
 
-:func:`plan` poses every collider at every frame and at the midpoint of each
-frame step (its reach there, grown by the distance its bound moves in a
-step, covers its sub-steps), takes the tiles each one's reach touches, and
+:func:`plan` poses every collider at every frame it takes part in (not keyed
+off, not invisible) and at the midpoint of each frame step between two such
+(its reach there, grown by the distance its bound moves in a step, covers
+its sub-steps), takes the tiles each one's reach touches, and
 joins colliders that share a tile, transitively, into *groups*. The groups
 go to ``n`` regions by recursive bisection, near ones together, balanced by cost (faces of
 reach summed over the frames). The plan depends on the input and the
@@ -113,7 +114,7 @@ def _tiles_of(grid: Grid, win: tuple[int, int, int, int]) -> set[tuple[int, int]
 
 
 def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int, settle_reach: int = 0) -> Plan:
-    """Group the colliders (sources with ``path`` and ``pose(t)``) and split them into n regions.
+    """Group the colliders (sources with ``path``, ``enabled_at(t)`` and ``pose(t)``) and split them into n regions.
 
     settle_reach : faces settling reaches beyond a collider's rules window
         (:func:`.core.settle.settle_reach`); with settling, the reach grows by
@@ -124,8 +125,14 @@ def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int, settle
     cost: dict[str, float] = {}
     for src in colliders:
         tiles, area, before = set(), 0.0, None
-        times = [t for i, t in enumerate(frames) for t in ((frames[i - 1] + t) / 2, t)][1:]
-        for t in times:
+        # A frame where it is off (keyed, or invisible) reaches nothing, nor does the step to it.
+        on = [src.enabled_at(t) for t in frames]
+        times = [x for i, t in enumerate(frames)
+                 for x in (((frames[i - 1] + t) / 2, on[i - 1] and on[i]), (t, on[i]))][1:]
+        for t, ok in times:
+            if not ok:
+                before = None
+                continue
             try:
                 posed = src.pose(t)
             except ColliderFrameError:
