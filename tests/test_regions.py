@@ -289,10 +289,12 @@ def test_a_region_tasks_warnings_reach_the_client_once_each_in_its_words(tmp_pat
     A.add_sphere(st, "/World/High", 0.25, [(1, (1.2, 0.0, 3.0)), (4, (1.0, 0.0, 3.0))])
     st.Save()
     assert main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "out.usdc"), "--workers", "2",
-                 "--regions", "2", "--cell", "0.1", "--layers", "3", "--tile", "8", "-q"]) == 0
+                 "--regions", "2", "--cell", "0.3", "--layers", "3", "--tile", "8", "-q"]) == 0
     err = capfd.readouterr().err
     lines = [ln for ln in err.splitlines() if "never touched the ground" in ln]
     assert len(lines) == 1 and lines[0].startswith("usdlayer: warning: collider </World/High>"), err
+    # a warning of the read, which the client and every task give: once too
+    assert len([ln for ln in err.splitlines() if "does not divide" in ln]) == 1, err
     assert "UserWarning" not in err and "warnings.warn" not in err, err
     assert "PXR_WORK_THREAD_LIMIT" not in err and "####" not in err, err  # USD's own banner for it, silenced
 

@@ -180,7 +180,14 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
         raise UsageError("--workers and --scheduler need dask.distributed (pip install 'dask[distributed]')") from None
     out = Path(request.output)
     check_replaceable(out, overwrite=request.overwrite)
-    got = _check_splittable(request, "--scheduler" if scheduler else f"--workers {workers or 1}")
+    # The read's warnings are given here, and kept: the region tasks read the input again and
+    # give them again, which the client then leaves out (once each, wherever it came from).
+    with warnings.catch_warnings(record=True) as read:
+        warnings.simplefilter("always")
+        got = _check_splittable(request, "--scheduler" if scheduler else f"--workers {workers or 1}")
+    warned = {str(w.message) for w in read}
+    for w in read:
+        warnings.warn(str(w.message), w.category, stacklevel=2)
     g = got.grid
     where = scheduler or f"a local Dask cluster of {count(workers or 1, 'worker')}"
     say(f"usdlayer: ground <{got.scene.ground.path}>: {g.nu} x {g.nv} faces of {g.du:.4g} x {g.dv:.4g}, "
@@ -231,7 +238,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
             stop.path = out.parent.resolve() / f".{out.name}.stop-{token}"
             futures = [client.submit(_bake_region, fields, k, n, split, str(stop.path), retries=RETRIES,
                                      pure=False) for k in range(1, n + 1)]
-            done, warned = [], set()
+            done = []
             stop.running = True
             for fut in as_completed(futures):
                 try:
