@@ -135,15 +135,28 @@ def test_a_stopped_region_resumes_and_the_merge_is_still_the_serial_bake(shot, t
 
             with pytest.raises(Interrupted):
                 b.run(stop)
-            report = Baker(req(inp, rp, region=(k, 2), save_every=3)).run()
+            b = Baker(req(inp, rp, region=(k, 2), save_every=3))
+            report = b.run()
             assert report.resumed_at == 7
         else:
-            b.run()
-    regions.merge(out)
+            report = b.run()
+        from usd_layered_ground.report import write_region_report
+
+        write_region_report(b, report)  # as the CLI's region task does
+    # A merged report would lack region 2's frames before its resume: OUT is merged all the
+    # same, the report refused in one line that says so (exit 2), and the region files stay.
+    code, err = cli("merge", out, "--report", tmp_path / "r.json", "--keep")
+    assert code == 2, err
+    line = one_error_line(err)
+    assert line.startswith(f"usdlayer: error: wrote @{out}@, but not the report @{tmp_path / 'r.json'}@: ") and \
+        "covers region 2's frames from frame 8 on only" in line and "--restart" in line, line
+    assert not (tmp_path / "r.json").exists()
     ref = tmp_path / "ref" / "serial.usdc"
     ref.parent.mkdir()
     shutil.copy(inp, ref.parent / inp.name)
     Baker(req(ref.parent / inp.name, ref, save_every=3)).run()
+    _same(ref, out)
+    regions.merge(out, overwrite=True)  # and without --report, as before
     _same(ref, out)
 
 
@@ -448,15 +461,18 @@ def test_the_merged_report_is_the_serial_report(shot, tmp_path):
     b2 = Baker(req(inp, rp, region=(2, 3), save_every=3))
     with pytest.raises(Interrupted):
         b2.run(lambda done, total, t: done == 7 and b2.request_stop(signal.SIGTERM))
-    for k in (1, 3):
-        assert main(["bake", str(inp), str(out), "--region", f"{k}/3", *flags]) == 0
-    again = Baker(req(inp, rp, region=(2, 3), save_every=3))
     from usd_layered_ground.report import write_region_report
 
+    for k in (1, 3):  # of the same settings as region 2's (save_every)
+        b = Baker(req(inp, regions.region_path(out, k, 3), region=(k, 3), save_every=3))
+        write_region_report(b, b.run())
+    again = Baker(req(inp, rp, region=(2, 3), save_every=3))
     write_region_report(again, again.run())
     code, err = cli("merge", out, "--report", tmp_path / "m2.json", "--overwrite")
-    assert code == 2 and "out.region2of3.usdc.report.json" in one_error_line(err) and "resume" in err
-    assert not (tmp_path / "m2.json").exists()
+    line = one_error_line(err)
+    assert code == 2 and "out.region2of3.usdc.report.json" in line and "resumed" in line, line
+    assert line.startswith(f"usdlayer: error: wrote @{out}@, but not the report"), line  # OUT is whole
+    assert not (tmp_path / "m2.json").exists() and regions.region_path(out, 2, 3).exists()
 
 
 @pytest.mark.parametrize("extra", [{}, {"preset": "sand"}])

@@ -307,7 +307,8 @@ def test_a_ground_that_moves_is_refused_naming_the_attribute_and_time(tmp_path):
 
     moving = _ground_sampled(tmp_path, "moving.usda", moved_at=4)
     with pytest.raises(SceneError, match=r"--ground </World/Ground> is animated \(</World/Ground"
-                                         r"\.xformOp:translate> changes at time 4\); the ground must be static"):
+                                         r"\.xformOp:translate> changes after time 3 \(its sample at 4 differs\)\); the ground must be "
+                                         r"static"):
         run_bake(moving, tmp_path / "m.usdc", ground="/World/Ground", cell=0.02, layers=4)
 
 

@@ -28,8 +28,8 @@ if TYPE_CHECKING:  # (imported where a bake runs: a merge needs none of the bake
     from .baker import BakeRequest
 
 from .errors import BakeError, Interrupted, LayeredGroundError, UsageError, check_replaceable
-from .regions import merge, region_colliders, region_path
-from .report import merge_reports, region_report_path, write_json, write_region_report
+from .regions import merge, missing_regions, region_colliders, region_path
+from .report import ReportResumedError, merge_reports, region_report_path, write_json, write_region_report
 from .words import count
 
 #: Times Dask runs a region task again after its worker is lost.
@@ -121,8 +121,9 @@ def _bake_region(fields: dict, k: int, n: int, plan=None, stop: str | None = Non
         except Interrupted as exc:  # its checkpoint saved
             return {"k": k, "stopped": exc.signum}
     write_region_report(baker, report)
+    before = report.earlier or {}  # a resumed region: the frames before its resume too
     return {"k": k, "frames": len(report.frames), "colliders": report.colliders,
-            "carved_faces": report.carved_faces, "samples": report.samples_written,
+            "carved_faces": report.carved_faces + before.get("carved_faces", 0), "samples": report.samples_written,
             "warnings": [str(w.message) for w in caught]}
 
 
@@ -298,11 +299,18 @@ def merge_with_report(out: str | os.PathLike, n: int | None, *, overwrite: bool,
     from .usdio.regions_io import region_count
 
     check_replaceable(out, overwrite=overwrite)  # before the reports: a directory at once
+    merged = refused = None
     if report is not None:
         count = n if n is not None else region_count(Path(out))
-        merged = merge_reports([region_report_path(region_path(out, k, count)) for k in range(1, count + 1)],
-                               str(out))
+        missing_regions(out, count)  # a missing region is said as such, not as its missing report
+        try:
+            merged = merge_reports([region_report_path(region_path(out, k, count)) for k in range(1, count + 1)],
+                                   str(out))
+        except ReportResumedError as exc:  # OUT is whole all the same: merged, and the report refused after
+            refused = exc
     used = merge(out, n, overwrite=overwrite)
+    if refused is not None:
+        raise UsageError(f"wrote @{out}@, but not the report @{report}@: {refused}")
     if report is not None:
         write_json(report, merged)
     if not keep:

@@ -279,11 +279,17 @@ def merge(output: str | os.PathLike, n: int | None = None, *, overwrite: bool = 
     check_replaceable(output, overwrite=overwrite)  # a directory, or OUT without overwrite: at once
     if n is None:
         n = regions_io.region_count(output)
+    paths = missing_regions(output, n)
+    regions_io.merge_files(output, paths, n)
+    return paths
+
+
+def missing_regions(output: str | os.PathLike, n: int) -> list[Path]:
+    """The region files of an n-region split of ``output``; UsageError naming those missing."""
     paths = [region_path(output, k, n) for k in range(1, n + 1)]
     missing = [p for p in paths if not p.exists()]
     if missing:
         names = ", ".join(f"@{p.name}@" for p in missing)
         raise UsageError(f"cannot merge @{output}@: region file(s) {names} of the {n}-region split "
                          f"are missing (unfinished: bake them with --region K/{n})")
-    regions_io.merge_files(output, paths, n)
     return paths

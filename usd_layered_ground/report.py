@@ -165,6 +165,10 @@ def _write(tmp: str, head: dict, report) -> None:
         fh.write("\n ]\n}\n")
 
 
+class ReportResumedError(UsageError):
+    """A region's report lacks the frames before its resume: a merged report would miss them."""
+
+
 def merge_reports(paths: list[Path], output: str) -> dict:
     """The report of a whole bake from its regions' reports (``paths``, region 1 to N).
 
@@ -184,9 +188,11 @@ def merge_reports(paths: list[Path], output: str) -> dict:
     for p, h in zip(paths, heads):
         reg = h.get("region") or {}
         if reg.get("resumed_at"):
-            raise UsageError(f"cannot merge the report: @{p}@ covers region {reg['k']}'s frames from its "
-                             f"resume at frame index {reg['resumed_at']} only; bake the region again with "
-                             f"--restart for a report of every frame")
+            at = h["frames"][0]["time"] if h.get("frames") else None
+            raise ReportResumedError(
+                f"@{p}@ covers region {reg['k']}'s frames from {'its resume' if at is None else f'frame {at:g}'} "
+                f"on only (the region was stopped and resumed, and the frames before are not in its report); "
+                f"bake the region again with --restart for a report of every frame")
         if reg.get("plan") != first.get("region", {}).get("plan") or len(h["frames"]) != len(first["frames"]):
             raise UsageError(f"cannot merge the report: @{p}@ is of another split or another bake")
     order = first["region"]["collider_order"]

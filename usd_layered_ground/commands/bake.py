@@ -45,8 +45,7 @@ bake is refused (exit 2) and kept. --overwrite concerns OUT only. While
 it runs, a bake holds OUT's name + '.lock' beside OUT; a second bake to the
 same OUT refuses.
 
-Frames before 0: write --frames=-5:30 (with '='), or the shell's option
-parser takes -5:30 for a flag.
+Frames before 0: --frames -5:30 (or --frames=-5:30).
 """
 
 

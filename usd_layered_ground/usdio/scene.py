@@ -165,9 +165,9 @@ def _mesh_static(prim: Usd.Prim) -> bool:
 
 
 def _moves(prim: Usd.Prim) -> str:
-    """Where a mesh that does not stand still first moves: 'its points change at time 3'."""
-    attr, t = first_change(prim)
-    return f"<{attr.GetPath()}> changes at time {t:g}"
+    """Where a mesh that does not stand still first moves: '<...points> changes after time 3'."""
+    attr, (before, t) = first_change(prim)
+    return f"<{attr.GetPath()}> changes after time {before:g} (its sample at {t:g} differs)"
 
 
 def _world_triangles(scene: Scene, prim: Usd.Prim, t: float) -> np.ndarray:

@@ -11,22 +11,23 @@ from __future__ import annotations
 from pxr import Usd, UsdGeom
 
 
-def _first_change(attr: Usd.Attribute) -> float | None:
-    """The first sample time at which ``attr`` differs from its first sample; None when
-    every sample holds one value (or it has fewer than two)."""
+def _first_change(attr: Usd.Attribute) -> tuple[float, float] | None:
+    """The two sample times between which ``attr`` first changes (the last sample that
+    holds its first value, and the next); None when every sample holds one value."""
     if not attr or not attr.ValueMightBeTimeVarying():
         return None
     times = attr.GetTimeSamples()
     first = attr.Get(times[0]) if times else None
-    for t in times[1:]:
+    for before, t in zip(times, times[1:]):
         if attr.Get(t) != first:
-            return t
+            return before, t
     return None
 
 
-def first_change(prim: Usd.Prim) -> tuple[Usd.Attribute, float] | None:
-    """The attribute that first moves ``prim`` (a Mesh), with the time it does: its
-    points, or an xform op of it or of an ancestor; None when it stands still."""
+def first_change(prim: Usd.Prim) -> tuple[Usd.Attribute, tuple[float, float]] | None:
+    """The attribute that first moves ``prim`` (a Mesh), with the sample times between
+    which it does: its points, or an xform op of it or of an ancestor; None when it stands
+    still."""
     attrs = [UsdGeom.Mesh(prim).GetPointsAttr()]
     p = prim
     while p and not p.IsPseudoRoot():
