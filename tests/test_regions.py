@@ -273,7 +273,8 @@ def test_ctrl_c_to_a_local_dask_bake_stops_it_in_one_line(shot, tmp_path):
     assert proc.wait(60) == 130, "".join(lines)
     err = "".join(lines)
     assert "Traceback" not in err and "distributed." not in err and "KeyboardInterrupt" not in err, err
-    assert lines[-1].startswith("usdlayer: stopped by SIGINT; what the region tasks saved beside @"), err
+    assert lines[-1].startswith("usdlayer: stopped by SIGINT with ") and \
+        " of 6 regions finished; what the region tasks saved beside @" in lines[-1], err
     assert lines[0].startswith("usdlayer: ground </World/Ground>: ") and lines[0].rstrip("\n").endswith("6 regions on a local Dask cluster of 1 worker"), err
     assert not (tmp_path / "out.usdc").exists()
     # The first stop reached the tasks: the running one saved a checkpoint, the finished ones
@@ -290,6 +291,24 @@ def test_ctrl_c_to_a_local_dask_bake_stops_it_in_one_line(shot, tmp_path):
     assert "continuing the partial bake" in again.stderr, again.stderr
     Baker(req(tmp_path / inp.name, tmp_path / "serial.usdc", cell=0.02)).run()
     _same(tmp_path / "serial.usdc", tmp_path / "out.usdc")
+
+
+def test_a_stop_while_the_cluster_starts_says_nothing_was_baked(shot, tmp_path, monkeypatch):
+    """A Ctrl-C before any region task is given out (the local cluster still starting):
+    one line saying this run baked nothing, not that the region tasks kept their work."""
+    distributed = pytest.importorskip("dask.distributed")
+
+    def starting(*args, **kwargs):  # the signal arrives as the cluster's workers start
+        raise Interrupted("stopped by SIGINT", signum=signal.SIGINT)
+
+    monkeypatch.setattr(distributed, "LocalCluster", starting)
+    d, inp = shot
+    code, err = cli("bake", inp, tmp_path / "out.usdc", "--workers", "1", "--cell", "0.05", "--layers", "4",
+                    "--tile", "8", "-q")
+    assert code == 130, err
+    assert one_error_line(err) == (f"usdlayer: stopped by SIGINT, before any region began: this run baked "
+                                   f"nothing (what earlier runs left beside @{tmp_path / 'out.usdc'}@ stays)"), err
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_region_tasks_warnings_reach_the_client_once_each_in_its_words(tmp_path, capfd):

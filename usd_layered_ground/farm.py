@@ -264,13 +264,15 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                     f"{rate:.1f} frames/s overall")
             stop.running = False
             if stop.stop_requested is not None:
-                raise Interrupted(f"stopped by {signal.Signals(stop.stop_requested).name}",
-                                  signum=stop.stop_requested)
+                raise Interrupted(f"stopped by {signal.Signals(stop.stop_requested).name} with "
+                                  f"{len(done)} of {count(n, 'region')} finished", signum=stop.stop_requested)
             seconds["regions"] = time.perf_counter() - t0
-    except BaseException:
+    except BaseException as exc:
         planning.join()
         if cluster is not None:
             cluster.close()
+        if isinstance(exc, Interrupted):  # (whether any region task had been given out)
+            exc.regions_began = stop is not None and stop.path is not None
         raise
     finally:
         if stop is not None and stop.path is not None:

@@ -274,6 +274,9 @@ def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
         done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say,
                                  report=a.report, seconds=seconds, starting=a.stops.ignored, stop=stop)
     except Interrupted as exc:  # (the region tasks stop with their workers; what they saved stays)
+        if not getattr(exc, "regions_began", False):
+            raise Interrupted(f"{exc}, before any region began: this run baked nothing (what earlier runs "
+                              f"left beside @{a.output}@ stays)", signum=exc.signum) from None
         raise Interrupted(f"{exc}; what the region tasks saved beside @{a.output}@ is kept (the regions "
                           f"finished, the others' checkpoints): the same command again keeps the finished "
                           f"regions and continues the others", signum=exc.signum) from None
