@@ -243,23 +243,23 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
             stop.running = True
             for fut in as_completed(futures):
                 try:
-                    got = fut.result()
+                    result = fut.result()
                 except LayeredGroundError:
                     raise  # the region's own one-line error
                 except Exception as exc:  # the cluster's: a worker lost past its retries, ...
                     raise BakeError(f"a region task failed on Dask ({type(exc).__name__}: "
                                     f"{' '.join(str(exc).split())}); its partial file is kept: "
                                     f"bake again to resume it") from None
-                if "stopped" in got:
+                if "stopped" in result:
                     continue  # by the stop request: its checkpoint saved, or not begun
-                done.append(got)
-                for line in got.pop("warnings", []):  # once each, however many regions gave it
+                done.append(result)
+                for line in result.pop("warnings", []):  # once each, however many regions gave it
                     if line not in warned:
                         warned.add(line)
                         warnings.warn(line, stacklevel=2)
                 frames = sum(d["frames"] for d in done if not d.get("kept"))
                 rate = frames / max(time.perf_counter() - t0, 1e-9)
-                say(f"usdlayer: progress: region {got['k']} {'kept (baked already)' if got.get('kept') else 'done'}, "
+                say(f"usdlayer: progress: region {result['k']} {'kept (baked already)' if result.get('kept') else 'done'}, "
                     f"{len(done)}/{count(n, 'region')}, "
                     f"{rate:.1f} frames/s overall")
             stop.running = False
@@ -303,11 +303,11 @@ def merge_with_report(out: str | os.PathLike, n: int | None, *, overwrite: bool,
     check_replaceable(out, overwrite=overwrite)  # before the reports: a directory at once
     merged = refused = None
     if report is not None:
-        count = n if n is not None else region_count(Path(out))
-        missing_regions(out, count)  # a missing region is said as such, not as its missing report
+        regions_n = n if n is not None else region_count(Path(out))
+        missing_regions(out, regions_n)  # a missing region is said as such, not as its missing report
         try:
-            merged = merge_reports([region_report_path(region_path(out, k, count)) for k in range(1, count + 1)],
-                                   str(out))
+            merged = merge_reports([region_report_path(region_path(out, k, regions_n))
+                                    for k in range(1, regions_n + 1)], str(out))
         except ReportResumedError as exc:  # OUT is whole all the same: merged, and the report refused after
             refused = exc
     used = merge(out, n, overwrite=overwrite)

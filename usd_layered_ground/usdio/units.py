@@ -40,24 +40,18 @@ def _candidate_layers(prim: Usd.Prim) -> list[Sdf.Layer]:
     return got + roots
 
 
-def mismatch(prim: Usd.Prim, stage_mpu: float) -> tuple[Sdf.Layer, float] | None:
-    """The first layer the prim comes from that authors a metersPerUnit other than the stage's
+def _foreign(layers: list[Sdf.Layer], key: str, stage_value, same) -> tuple[Sdf.Layer, object] | None:
+    """The first of ``layers`` that authors ``key`` with a value not ``same`` as the stage's
     (and that value), or None."""
-    for layer in _candidate_layers(prim):
-        mpu = _authored(layer)
-        if mpu is not None and not math.isclose(mpu, stage_mpu, rel_tol=1e-9):
-            return layer, mpu
+    for layer in layers:
+        value = _authored(layer, key)
+        if value is not None and not same(value, stage_value):
+            return layer, value
     return None
 
 
-def up_mismatch(prim: Usd.Prim, stage_up: str) -> tuple[Sdf.Layer, str] | None:
-    """The first layer the prim comes from that authors an upAxis other than the stage's
-    (and that axis), or None."""
-    for layer in _candidate_layers(prim):
-        up = _authored(layer, _UP)
-        if up is not None and up != stage_up:
-            return layer, up
-    return None
+def _same_units(a: float, b: float) -> bool:
+    return math.isclose(a, b, rel_tol=1e-9)
 
 
 def warn_of_foreign_units(sources, stage_mpu: float, stage_up: str | None = None) -> None:
@@ -69,14 +63,15 @@ def warn_of_foreign_units(sources, stage_mpu: float, stage_up: str | None = None
         if key in seen:
             continue
         seen.add(key)
-        got = mismatch(src.prim, stage_mpu)
+        layers = _candidate_layers(src.prim)
+        got = _foreign(layers, _KEY, stage_mpu, _same_units)
         if got is not None:
             layer, mpu = got
             warnings.warn(f"collider <{src.path}> comes from @{_name(layer)}@, which says metersPerUnit = "
                           f"{mpu:g}, while the stage says {stage_mpu:g}: USD does not rescale a reference, "
                           f"payload or sublayer, so it is read in the stage's units, {stage_mpu / mpu:g} x the "
                           f"size it was modelled at; scale it where you reference it", stacklevel=4)
-        up = up_mismatch(src.prim, stage_up) if stage_up is not None else None
+        up = _foreign(layers, _UP, stage_up, str.__eq__) if stage_up is not None else None
         if up is not None:
             layer, axis = up
             warnings.warn(f"collider <{src.path}> comes from @{_name(layer)}@, which says upAxis = {axis}, "
