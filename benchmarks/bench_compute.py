@@ -1,11 +1,16 @@
-"""W1's ``Baker.run()`` by the code of two checkouts, side by side: CPU and wall time.
+A workload's ``Baker.run()`` by the code of two checkouts, side by side: CPU and wall time.
 
-    python benchmarks/bench_compute.py --before DIR [--after DIR] [--also DIR ...] [--rounds N] [--bakes B]
+    python benchmarks/bench_compute.py --before DIR [--after DIR] [--also DIR ...] [--aa]
+                                       [--rounds N] [--bakes B] [--workload W1]
 
 Each round runs one child process per checkout, in rotating order; a child
-bakes W1 once to warm up (imports, caches), then B times more, timing each
-``Baker.run()`` (``time.process_time`` and ``time.perf_counter``) and the
-phases of its report. The medians (and the CPU minimum) over every round's timed
+bakes the workload (W1 to W6, benchmarks/workloads.py; its input built once
+per side by this checkout's builder) once to warm up (imports, caches), then
+B times more, timing each ``Baker.run()`` (``time.process_time`` and
+``time.perf_counter``) and the phases of its report. ``--aa`` adds the
+before checkout a second time as a side of its own, the A/A control: its
+ratio to before, and the spread of its rounds' ratios, are the noise any
+other ratio of the run must be read against. The medians (and the CPU minimum) over every round's timed
 bakes are compared, and the median of the rounds' own after/before CPU ratios:
 on a shared machine whose speed drifts, only interleaved rounds are fair.
 """
@@ -27,12 +32,14 @@ import json, sys, time
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
 sys.path.insert(1, sys.argv[2])
-from benchmarks.workloads import make_w1
 from usd_layered_ground.baker import BakeRequest, Baker
 from usd_layered_ground.params import ParamSources
-d = Path(sys.argv[3]); inp = d / "w1_in.usda"
+d, name = Path(sys.argv[3]), sys.argv[5]; inp = d / f"{name}_in.usda"
 if not inp.exists():
-    make_w1(inp)
+    sys.path.insert(0, sys.argv[2])  # the builder of the checkout that runs the benchmark
+    from benchmarks import workloads as W
+    W.BUILDERS.get(name, W.make_w1)(inp, **W.WORKLOADS[name][1])
+    sys.path.pop(0)
 vals = {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": 32}
 out = []
 for n in range(int(sys.argv[4]) + 1):
@@ -47,8 +54,8 @@ print(json.dumps(out))
 """
 
 
-def child(code: Path, work: Path, bakes: int) -> list[dict]:
-    run = subprocess.run([sys.executable, "-c", CHILD, str(code), str(ROOT), str(work), str(bakes)],
+def child(code: Path, work: Path, bakes: int, workload: str) -> list[dict]:
+    run = subprocess.run([sys.executable, "-c", CHILD, str(code), str(ROOT), str(work), str(bakes), workload],
                          capture_output=True, text=True, check=True, env={"PATH": "/usr/bin:/bin"})
     return json.loads(run.stdout.strip().splitlines()[-1])
 
@@ -60,18 +67,26 @@ def main() -> None:
     ap.add_argument("--also", type=Path, action="append", default=[], help="more checkouts, compared the same way")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--bakes", type=int, default=2, help="timed bakes per child, after one warm-up")
+    ap.add_argument("--workload", default="W1", help="W1 to W6 (default W1)")
+    ap.add_argument("--aa", action="store_true", help="add the before checkout again: the A/A control")
     a = ap.parse_args()
+    sys.path.insert(0, str(ROOT))
+    from benchmarks.workloads import WORKLOADS
+    if a.workload not in WORKLOADS:
+        ap.error(f"no workload {a.workload!r} (known: {', '.join(WORKLOADS)})")
     sides = {"before": a.before.resolve(), "after": a.after.resolve()}
+    if a.aa:
+        sides["A/A"] = a.before.resolve()
     sides.update({f"also{n + 1}": p.resolve() for n, p in enumerate(a.also)})
     got: dict[str, list[dict]] = {s: [] for s in sides}
     with tempfile.TemporaryDirectory() as tmp:
         for s in sides:
-            (Path(tmp) / s).mkdir()
+            (Path(tmp) / s.replace("/", "")).mkdir()
         for r in range(a.rounds):
             order = list(sides)[r % len(sides):] + list(sides)[:r % len(sides)]
             order = order if r % 2 == 0 else order[::-1]
             for s in order:
-                got[s].append(child(sides[s], Path(tmp) / s, a.bakes))
+                got[s].append(child(sides[s], Path(tmp) / s.replace("/", ""), a.bakes, a.workload))
             print(f"round {r + 1}: " + "  ".join(
                 f"{s} cpu {statistics.median(x['cpu'] for x in got[s][-1]):.3f}" for s in sides), flush=True)
     rounds = {s: [statistics.median(x["cpu"] for x in bakes) for bakes in got[s]] for s in sides}
@@ -85,14 +100,14 @@ def main() -> None:
         ratios = [x / y for x, y in zip(rounds[s], rounds["before"])]
         print(f"{s + '/before':<12}" + "".join(f"{med[s][k] / med['before'][k] if med['before'][k] else 0:>11.3f}"
                                                for k in keys)
-              + f"   cpu: round ratios' median {statistics.median(ratios):.3f}, {sum(q < 1 for q in ratios)}"
-                f" of {len(ratios)} rounds below 1")
+              + f"   cpu: round ratios' median {statistics.median(ratios):.3f} (spread {min(ratios):.3f}"
+                f"-{max(ratios):.3f}), {sum(q < 1 for q in ratios)} of {len(ratios)} rounds below 1")
     for s, p in sides.items():
         print(f"  {s}: {p}")
-    print(f"({a.rounds} interleaved rounds, {a.bakes} timed bakes each, {len(got['before'])} per side)")
+    print(f"({a.workload}: {a.rounds} interleaved rounds, {a.bakes} timed bakes each, {len(got['before'])} per side)")
     out = ROOT / "benchmarks" / "results"
     out.mkdir(exist_ok=True)
-    (out / "bench_compute.json").write_text(json.dumps({"sides": {s: str(p) for s, p in sides.items()},
+    (out / f"bench_compute_{a.workload}.json").write_text(json.dumps({"workload": a.workload, "sides": {s: str(p) for s, p in sides.items()},
                                                         "runs": got, "rounds": rounds, "medians": med}, indent=1))
 
 

@@ -24,6 +24,11 @@ from usd_layered_ground.usdio import contract as C
 from usd_layered_ground.usdio.validation import validate_path
 
 V3 = ref.HERE / "v3"
+#: Cases whose rim normals the v3 code took from the machine's BLAS: near a
+#: rotated mesh a rounding flipped which triangle was nearest, on one CPU and
+#: not on the next (core/fixed.py). Since the fixed-order arithmetic they are
+#: the same on every machine but need not be the v3 bake's; all else still is.
+BLAS_NORMALS = {"yup-cm-rigid-mesh"}
 
 
 @pytest.fixture(scope="module", params=["ball_drop-mud", "yup-cm-rigid-mesh"])
@@ -40,7 +45,7 @@ def pair(request, tmp_path_factory):
 def test_world_points_of_every_tile_equal_the_v3_bake(pair):
     old, new = pair
     assert C.open_bake(old).version == 3 and C.open_bake(new).version == C.UNREFINED_VERSION >= 4
-    assert unexpected_differences(str(old), str(new)) == []
+    assert unexpected_differences(str(old), str(new), normals=old.stem[:-3] not in BLAS_NORMALS) == []
     sa, sb = Usd.Stage.Open(str(old)), Usd.Stage.Open(str(new))
     bake = C.open_bake(new)
     for k in range(bake.layers):
@@ -74,7 +79,10 @@ def test_every_reader_reads_the_v3_bake(pair, tmp_path):
     frame = int(C.open_bake(new).frame_range[1])
     write_maps(str(old), str(tmp_path / "v3"), frames=(frame, frame))
     write_maps(str(new), str(tmp_path / "v4"), frames=(frame, frame))
-    for name in ("height", "normal", "mask", "depth_open", "depth_carved"):
+    names = ["height", "normal", "mask", "depth_open", "depth_carved"]
+    if old.stem[:-3] in BLAS_NORMALS:
+        names.remove("normal")
+    for name in names:
         f = f"{name}.{frame:04d}.exr"
         pa, pb = (oiio.ImageBuf(str(tmp_path / v / f)).get_pixels(oiio.FLOAT) for v in ("v3", "v4"))
         np.testing.assert_array_equal(pa, pb, err_msg=name)

@@ -44,8 +44,9 @@ def _placed(old, new, offset: np.ndarray) -> str | None:
     return None if err <= tol else f"off by {err:g} (tolerance {tol:g})"
 
 
-def unexpected_differences(old_path: str, new_path: str) -> list[str]:
-    """Every difference between a v3 and a v4 bake of one input that the tile frames do not explain."""
+def unexpected_differences(old_path: str, new_path: str, *, normals: bool = True) -> list[str]:
+    """Every difference between a v3 and a v4 bake of one input that the tile frames do not explain.
+    ``normals=False`` leaves the layers' normals out (see ``tests/test_tile_frames.py``)."""
     la, lb = open_layer(old_path), open_layer(new_path)
     lines: list[str] = []
     compare_layers(la, lb, lambda a, b: describe_difference(a, b, rtol=0, atol=0), lines.append)
@@ -66,6 +67,8 @@ def unexpected_differences(old_path: str, new_path: str) -> list[str]:
                 continue
         if m and m.group(4) in ("points", "extent") and (" default differs" in line or " at t=" in line):
             continue  # checked below, as placed values
+        if not normals and m and m.group(4) == "primvars:normals" and " at t=" in line:
+            continue
         out.append(line)
     if lb.GetAttributeAtPath(f"{C.GROUND_PATH}.{C.param_attr('uvs')}").default is not True:
         out.append("the v4 bake's layeredGround:uvs is not true")

@@ -103,9 +103,11 @@ def _make_yup_cm_mesh(path: Path) -> None:
     st.Save()
 
 
-def bake_case(name: str, out: Path) -> None:
+def bake_case(name: str, out: Path, env: dict[str, str] | None = None) -> None:
     """Bake case NAME into ``out`` through the command line; the input is
-    copied beside ``out`` so the relative sublayer path is the same everywhere."""
+    copied beside ``out`` so the relative sublayer path is the same everywhere.
+    ``env``: variables set in the bake's process alone (numeric libraries'
+    settings, by tests/test_machine_numerics.py and benchmarks/check_numerics.py)."""
     src, args, toml, stop = CASES[name]
     work = out.parent
     shutil.copy(INPUTS / src, work / src)
@@ -113,7 +115,7 @@ def bake_case(name: str, out: Path) -> None:
     if toml is not None:
         (work / f"{name}.toml").write_text(toml)
         cmd += ["--params", f"{name}.toml"]
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, **(env or {}), PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     if stop is None:
         _run(_cli(cmd), work, env)
         return

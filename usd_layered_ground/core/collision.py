@@ -15,8 +15,10 @@ from typing import Iterable, NamedTuple
 
 import numpy as np
 
+from . import fixed
 from .grid import Grid
-from .mesh import Caps, cap_bound, cap_boundary, columns_inside, columns_winding, soup_winding_numbers
+from .mesh import Caps, cap_bound, cap_boundary, soup_winding_numbers
+from .scanline import columns_inside, columns_winding
 from .shapes import Bounds, MeshShape, Shape
 
 #: A collider that moves more than this fraction of a cell between two samples
@@ -38,14 +40,14 @@ class Posed:
 
     @cached_property
     def to_local(self) -> np.ndarray:
-        return np.linalg.inv(self.to_ground)
+        return fixed.inverse_affine(self.to_ground)
 
     @cached_property
     def corners(self) -> np.ndarray:
         """(8, 3) float64 — the local bound's corners in the ground frame."""
         lo, hi = self.shape.bounds()
         c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        return c @ self.to_ground[:3, :3].T + self.to_ground[:3, 3]
+        return fixed.affine(c, self.to_ground)
 
     @property
     def centre(self) -> np.ndarray:
@@ -61,15 +63,12 @@ class Posed:
 
     def to_local_points(self, p: np.ndarray) -> np.ndarray:
         """Ground-frame points (N, 3) float64 into the local frame, float64."""
-        m = self.to_local
-        out = p @ m[:3, :3].T
-        out += m[:3, 3]  # in place: the same sums as "+", without a second (N, 3) array
-        return out
+        return fixed.affine(p, self.to_local)
 
     def normals_to_ground(self, n: np.ndarray) -> np.ndarray:
         """Local-frame normals (N, 3) into unit ground-frame normals."""
-        g = n @ self.to_local[:3, :3]  # inverse transpose of to_ground
-        return g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-300)
+        g = fixed.transform(n, self.to_local[:3, :3].T)  # inverse transpose of to_ground
+        return g / np.maximum(fixed.norm(g), 1e-300)[:, None]
 
 
 @dataclass
@@ -188,11 +187,14 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
     nj, ni, nk = j1 - j0, i1 - i0, len(ks)
     shape = posed.shape
     heights = hc[None, :, :] - s * ks[:, None, None]
-    if isinstance(shape, MeshShape) and shape.deforming and shape.watertight:
+    if isinstance(shape, MeshShape) and shape.watertight:
+        # rigid or deforming, by the float64 scanline: the same bits on every
+        # machine, where a ray caster's answer near an edge is not
+        gv = posed.ground_vertices if posed.ground_vertices is not None else fixed.affine(shape.vertices, posed.to_ground)
         sealed, t = shape.sealed, shape.triangles
         if sealed:
-            t = t[_reaching(posed.ground_vertices, t, float(heights.max()))]
-        tris = np.take(posed.ground_vertices, t, axis=0)  # (T, 3, 3); take: 4x faster
+            t = t[_reaching(gv, t, float(heights.max()))]
+        tris = np.take(gv, t, axis=0)  # (T, 3, 3); take: 4x faster
         if _mirrors(posed):  # wound inward in the ground frame: its winding number is -1 inside
             return _hits(ks, win, columns_winding(tris, xs, ys, heights, sealed=sealed) < 0)
         return _hits(ks, win, columns_inside(tris, xs, ys, heights, sealed=sealed))
@@ -214,7 +216,7 @@ def _reaching(gv: np.ndarray, triangles: np.ndarray, top: float) -> np.ndarray:
 def _mirrors(posed: Posed) -> bool:
     """Whether the pose mirrors: it turns the sign of winding numbers in the ground frame."""
     m = posed.to_ground[:3, :3]
-    return float(np.dot(m[:, 0], np.cross(m[:, 1], m[:, 2]))) < 0
+    return fixed.det3(m) < 0
 
 
 def _column_points(xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
@@ -258,9 +260,7 @@ def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: n
     the shape's local bound are outside, as in :meth:`MeshShape.contains`.
     """
     shape = posed.shape
-    gv = posed.ground_vertices
-    if gv is None:
-        gv = shape.vertices @ posed.to_ground[:3, :3].T + posed.to_ground[:3, 3]
+    gv = posed.ground_vertices if posed.ground_vertices is not None else fixed.affine(shape.vertices, posed.to_ground)
     loops = shape.boundary
     caps = cap_boundary(gv, loops)
     low = shape.triangles[_reaching(gv, shape.triangles, float(heights.max()))]
@@ -289,7 +289,7 @@ def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: n
             out = np.ones(len(winding), dtype=bool)
             out[idx] = False
             out = unsure[out[unsure]]
-            left[out] += cap_bound(caps, n, np.linalg.norm(pts[out] - caps.apex[n], axis=1))
+            left[out] += cap_bound(caps, n, fixed.norm(pts[out] - caps.apex[n]))
         unsure = unsure[np.abs(winding[unsure] - 0.5) <= left[unsure]]
         if len(unsure):
             winding[unsure] = whole[unsure] - sign * soup_winding_numbers(pts[unsure], caps.tris)
@@ -318,7 +318,7 @@ def _settled(caps: Caps, loops, pts: np.ndarray, idx: np.ndarray) -> np.ndarray:
     hi = np.maximum.reduceat(caps.tris[:, 1], first)
     q = pts[idx]
     gap = np.maximum(np.maximum(lo - q.max(axis=0), q.min(axis=0) - hi), 0)
-    most = _cap_most(caps.area, np.sqrt(np.einsum("ij,ij->i", gap, gap)))
+    most = _cap_most(caps.area, fixed.norm(gap))
     far = most < 0.01 / len(most)
     total = np.full(len(idx), float(most[far].sum()))
     qx, qy, qz = (np.ascontiguousarray(q[:, k]) for k in range(3))
@@ -348,7 +348,7 @@ def _near_caps(caps: Caps, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) 
     nk, nj, ni = heights.shape
     box_lo = np.array([xs[0], ys[0], heights.min()])
     box_hi = np.array([xs[-1], ys[-1], heights.max()])
-    reach = np.linalg.norm(caps.apex - np.clip(caps.apex, box_lo, box_hi), axis=1)
+    reach = fixed.norm(caps.apex - np.clip(caps.apex, box_lo, box_hi))
     most = cap_bound(caps, slice(None), reach)
     order = np.argsort(most, kind="stable")
     far = order[:int(np.searchsorted(np.cumsum(most[order]), 0.25 * _CAP_SLACK, side="right"))]
@@ -391,9 +391,9 @@ def substep_count(prev: Posed, cur: Posed, cell: float, max_substeps: int, *,
     if displacement is not None:
         disp = displacement
     else:
-        disp = float(np.max(np.linalg.norm(cur.corners - prev.corners, axis=1)))
+        disp = float(np.max(fixed.norm(cur.corners - prev.corners)))
         pv, cv = prev.ground_vertices, cur.ground_vertices
         if pv is not None and cv is not None and pv.shape == cv.shape:
-            disp = max(disp, float(np.max(np.linalg.norm(cv - pv, axis=1))))
+            disp = max(disp, float(np.max(fixed.norm(cv - pv))))
     n = max(1, math.ceil(disp / (SUBSTEP_FRACTION * cell) - 1e-9))
     return Substeps(min(n, max_substeps), n > max_substeps)

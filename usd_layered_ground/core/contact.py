@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from . import fixed
 from .collision import LayerHit, Posed
 from .grid import Grid
 from .motion import ColliderFrame
@@ -46,7 +47,7 @@ def contact_displacement(before: Posed, now: Posed, ceiling: float) -> float | N
     near = (a[:, 2] <= ceiling) | (b[:, 2] <= ceiling)
     if not near.any():
         return 0.0
-    return float(np.max(np.linalg.norm(b[near] - a[near], axis=1)))
+    return float(np.max(fixed.norm(b[near] - a[near])))
 
 
 def split_contacts(grid: Grid, cf: ColliderFrame, before: Posed | None,

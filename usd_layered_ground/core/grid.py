@@ -17,6 +17,8 @@ from functools import cached_property
 
 import numpy as np
 
+from . import fixed
+
 
 @dataclass(frozen=True)
 class Grid:
@@ -191,7 +193,7 @@ def rest_normals(rest: np.ndarray, du: float, dv: float) -> np.ndarray:
     dh_dx = np.gradient(rest, du, axis=1) if rest.shape[1] > 1 else np.zeros_like(rest)
     dh_dy = np.gradient(rest, dv, axis=0) if rest.shape[0] > 1 else np.zeros_like(rest)
     n = np.stack([-dh_dx, -dh_dy, np.ones_like(rest)], axis=-1)
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    n /= fixed.norm(n)[..., None]
     return (n + 0.0).astype(np.float32)  # + 0.0 turns -0 into 0
 
 

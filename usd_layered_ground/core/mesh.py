@@ -3,11 +3,9 @@
 - :func:`mesh_topology`: closed, consistently wound, inward (once per topology);
 - :func:`embree_scene` and :func:`ray_inside`: the inside test of a watertight
   mesh by rays (concave-safe: the sign of the first hit's normal along a ray);
-- :func:`columns_winding`: the winding number of a closed mesh at points in
-  vertical columns, by one scanline per column;
 - :func:`mesh_boundary` and :func:`cap_boundary`: what closes an open or badly
-  wound mesh, for the inside test of such a mesh by those scanlines
-  (:func:`~usd_layered_ground.core.collision.collide`);
+  wound mesh, for the inside test of such a mesh by the scanlines of
+  :mod:`.scanline` (:func:`~usd_layered_ground.core.collision.collide`);
 - :func:`fast_winding_numbers` (libigl's hierarchical approximation),
   :func:`exact_winding_numbers` (libigl's, all pairs) and :func:`winding_numbers`
   (the same in numpy, the tests' oracle): the inside of an open mesh at any points;
@@ -23,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import BakeError
+from . import fixed
 
 
 def require_embree() -> None:
@@ -53,7 +52,7 @@ def embree_scene(vertices: np.ndarray, triangles: np.ndarray):
 #: rarely graze mesh edges; three rays vote, which also survives one edge hit.
 _RAY_DIRS = np.array([[0.2113, 0.3469, 0.9138], [-0.6081, 0.7433, -0.2786],
                       [0.8124, -0.3279, -0.4821]])
-_RAY_DIRS /= np.linalg.norm(_RAY_DIRS, axis=1, keepdims=True)
+_RAY_DIRS /= fixed.norm(_RAY_DIRS)[:, None]
 
 
 def ray_inside(scene, p: np.ndarray) -> np.ndarray:
@@ -66,7 +65,7 @@ def ray_inside(scene, p: np.ndarray) -> np.ndarray:
         res = scene.run(origins, dirs, output=1)
         hit = res["geomID"] >= 0
         # Hitting a face from behind means the ray started inside.
-        votes += (hit & (res["Ng"] @ d.astype(np.float32) > 0)).astype(np.int8)
+        votes += (hit & (fixed.dot(res["Ng"], d.astype(np.float32)) > 0)).astype(np.int8)
     return votes >= 2
 
 
@@ -125,7 +124,7 @@ def mesh_topology(vertices: np.ndarray, triangles: np.ndarray) -> Topology:
     v = np.asarray(vertices, dtype=np.float64)
     v = v - v.mean(axis=0)
     p0, p1, p2 = np.take(v, t[:, 0], axis=0), np.take(v, t[:, 1], axis=0), np.take(v, t[:, 2], axis=0)
-    volume = float(np.einsum("ij,ij->", p0, np.cross(p1, p2))) / 6.0
+    volume = float(np.sum(fixed.dot(p0, np.cross(p1, p2)))) / 6.0
     return Topology(True, volume < 0)
 
 
@@ -190,7 +189,7 @@ def cap_boundary(vertices: np.ndarray, boundary: Boundary) -> Caps:
     tris[:, 1] = start
     tris[:, 2] = apex[loop]
     d = start - tris[:, 2]
-    radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", d, d), first))
+    radius = np.sqrt(np.maximum.reduceat(fixed.dot(d, d), first))
     u, w = tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
     cx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
     cy = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
@@ -209,119 +208,17 @@ def cap_bound(caps: Caps, n, d) -> np.ndarray:
                     np.where(caps.area[n] > 0, np.inf, 0.0))
 
 
-#: Column positions are nudged by this fraction of a cell (irrational ratios), so a
-#: column never passes exactly through a mesh edge or vertex shared by two triangles.
-_COLUMN_NUDGE = (1.4142135623e-7, 1.7320508075e-7)
-
-
-def columns_inside(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray, *,
-                   sealed: bool = False) -> np.ndarray:
-    """(nk, nj, ni) bool — inside test of a closed mesh at points stacked in
-    vertical columns: :func:`columns_winding` above zero."""
-    return columns_winding(tris, xs, ys, heights, sealed=sealed) > 0
-
-
-def columns_winding(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray, *,
-                    sealed: bool = False) -> np.ndarray:
-    """(nk, nj, ni) int32 — winding number of a closed mesh at points stacked in vertical columns.
-
-    tris : (T, 3, 3) float64 — the mesh's triangles in the ground frame,
-        counter-clockwise seen from outside
-    xs, ys : (ni,), (nj,) — column positions; heights : (nk, nj, ni) — test heights
-
-    Every layer's test points share the grid's columns, so one vertical
-    scanline per column answers them all: each triangle is rasterized onto
-    the columns under it, giving the height where it crosses the column and
-    whether it faces up (an exit, going up) or down (an entry). The winding
-    number is the exits above a point minus the entries. Exact for triangles
-    without boundary (closed, consistently wound), concave ones included, and
-    it needs no acceleration structure: a deforming mesh costs the same at
-    every sample.
-
-    sealed : every edge's uses in ``tris`` cancel (a closed mesh, or an open
-        one with its caps), so each column's crossings sum to zero and the
-        exits above a point minus the entries equal the entries below it
-        minus the exits: only the triangles that reach below the highest
-        point are rasterized (a walker's feet, not its body), and the
-        crossings below are counted. A triangle left out is higher than the
-        point everywhere, its crossings too (an interpolated height is off
-        its corners' range by a few ulps at most).
-    """
-    nk, nj, ni = heights.shape
-    out = np.zeros((nk, nj, ni), dtype=np.int32)
-    if sealed and len(tris):
-        z = tris[:, :, 2]
-        lo = np.minimum(np.minimum(z[:, 0], z[:, 1]), z[:, 2])
-        hi = np.maximum(np.maximum(z[:, 0], z[:, 1]), z[:, 2])
-        tris = tris[lo - 1e-12 * np.maximum(np.abs(lo), np.abs(hi)) <= heights.max()]
-    if len(tris) == 0 or ni == 0 or nj == 0:
-        return out
-    du = (xs[-1] - xs[0]) / (ni - 1) if ni > 1 else 1.0
-    dv = (ys[-1] - ys[0]) / (nj - 1) if nj > 1 else 1.0
-    px = xs[0] + _COLUMN_NUDGE[0] * du
-    py = ys[0] + _COLUMN_NUDGE[1] * dv
-    ax, ay, bx, by, cx, cy = (tris[:, m, d] for m in range(3) for d in range(2))
-    # elementwise min/max: numpy reduces a length-3 axis slowly
-    i_lo = np.maximum(np.ceil((np.minimum(np.minimum(ax, bx), cx) - px) / du), 0).astype(np.int64)
-    i_hi = np.minimum(np.floor((np.maximum(np.maximum(ax, bx), cx) - px) / du), ni - 1).astype(np.int64)
-    j_lo = np.maximum(np.ceil((np.minimum(np.minimum(ay, by), cy) - py) / dv), 0).astype(np.int64)
-    j_hi = np.minimum(np.floor((np.maximum(np.maximum(ay, by), cy) - py) / dv), nj - 1).astype(np.int64)
-    cnt_i, cnt_j = i_hi - i_lo + 1, j_hi - j_lo + 1
-    keep = (cnt_i > 0) & (cnt_j > 0)
-    if not keep.any():
-        return out
-    t_idx = np.flatnonzero(keep)
-    per = (cnt_i * cnt_j)[t_idx]
-    tri = np.repeat(t_idx, per)
-    local = np.arange(per.sum()) - np.repeat(np.cumsum(per) - per, per)
-    ci = i_lo[tri] + local % cnt_i[tri]
-    cj = j_lo[tri] + local // cnt_i[tri]
-    x = px + ci * du
-    y = py + cj * dv
-    a, b, c = tris[tri, 0], tris[tri, 1], tris[tri, 2]
-    # signed areas of the sub-triangles: the point is inside when all share the sign
-    def edge(p, q):
-        return (q[:, 0] - p[:, 0]) * (y - p[:, 1]) - (q[:, 1] - p[:, 1]) * (x - p[:, 0])
-    w0, w1, w2 = edge(b, c), edge(c, a), edge(a, b)
-    area = w0 + w1 + w2
-    hit = (area != 0) & (((w0 >= 0) & (w1 >= 0) & (w2 >= 0)) | ((w0 <= 0) & (w1 <= 0) & (w2 <= 0)))
-    if not hit.any():
-        return out
-    w0, w1, w2, area = w0[hit], w1[hit], w2[hit], area[hit]
-    z = (w0 * a[hit, 2] + w1 * b[hit, 2] + w2 * c[hit, 2]) / area
-    sign = np.where(area > 0, 1, -1).astype(np.int32)  # faces up: an exit going up
-    col = cj[hit] * ni + ci[hit]
-    # per column, the crossings as a padded table: (columns hit, most crossings)
-    order = np.lexsort((z, col))
-    col, z, sign = col[order], z[order], sign[order]
-    cols, start, counts = np.unique(col, return_index=True, return_counts=True)
-    width = int(counts.max())
-    slot = np.arange(len(col)) - np.repeat(start, counts)
-    row = np.repeat(np.arange(len(cols)), counts)
-    Z = np.full((len(cols), width), -np.inf)
-    S = np.zeros((len(cols), width), dtype=np.int32)
-    Z[row, slot] = z
-    S[row, slot] = sign
-    h = heights.reshape(nk, nj * ni)[:, cols]  # (nk, C)
-    winding = np.einsum("kcw,cw->kc", (Z[None, :, :] > h[:, :, None]).astype(np.int32), S)
-    if sealed:  # the crossings below: those above less all of them
-        winding -= S.sum(axis=1)
-    flat = out.reshape(nk, nj * ni)
-    flat[:, cols] = winding
-    return out
-
-
 def closest_on_triangles(p, a, b, c):
     """Closest point on triangles (a, b, c) to points p, and its squared distance.
 
     All arrays (..., 3) float64; Ericson's region test, vectorized.
     """
     ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = np.einsum("...k,...k", ab, ap), np.einsum("...k,...k", ac, ap)
+    d1, d2 = fixed.dot(ab, ap), fixed.dot(ac, ap)
     bp = p - b
-    d3, d4 = np.einsum("...k,...k", ab, bp), np.einsum("...k,...k", ac, bp)
+    d3, d4 = fixed.dot(ab, bp), fixed.dot(ac, bp)
     cp = p - c
-    d5, d6 = np.einsum("...k,...k", ab, cp), np.einsum("...k,...k", ac, cp)
+    d5, d6 = fixed.dot(ab, cp), fixed.dot(ac, cp)
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
@@ -345,7 +242,7 @@ def closest_on_triangles(p, a, b, c):
     q = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, q)
     q = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, q)
     d = p - q
-    return q, np.einsum("...k,...k", d, d)
+    return q, fixed.dot(d, d)
 
 
 def fast_winding_numbers(p: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -391,9 +288,8 @@ def winding_numbers(p: np.ndarray, vertices: np.ndarray, triangles: np.ndarray,
         a = tris[None, :, 0, :] - p[s:s + step, None, :]
         b = tris[None, :, 1, :] - p[s:s + step, None, :]
         c = tris[None, :, 2, :] - p[s:s + step, None, :]
-        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
-        det = np.einsum("ptk,ptk->pt", a, np.cross(b, c))
-        den = (la * lb * lc + np.einsum("ptk,ptk->pt", a, b) * lc
-               + np.einsum("ptk,ptk->pt", b, c) * la + np.einsum("ptk,ptk->pt", c, a) * lb)
+        la, lb, lc = (fixed.norm(x) for x in (a, b, c))
+        det = fixed.dot(a, np.cross(b, c))
+        den = la * lb * lc + fixed.dot(a, b) * lc + fixed.dot(b, c) * la + fixed.dot(c, a) * lb
         out[s:s + step] = np.arctan2(det, den).sum(axis=1) / (2 * math.pi)
     return out

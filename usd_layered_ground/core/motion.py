@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import fixed
 from .collision import LayerHit, Posed, vertex_window
 from .grid import Grid
 
@@ -79,7 +80,7 @@ def classify(velocity: np.ndarray, cell: float, *, downward_angle: float) -> str
     """
     if not np.all(np.isfinite(velocity)):
         raise ValueError(f"velocity {tuple(np.asarray(velocity).tolist())} is not finite")
-    speed = float(np.linalg.norm(velocity))
+    speed = fixed.vector_norm(velocity)
     if speed < STILL * cell:
         return NONE
     elevation = math.degrees(math.asin(max(-1.0, min(1.0, -velocity[2] / speed))))
@@ -97,7 +98,7 @@ def motion_gate(positions: np.ndarray, centre: np.ndarray, velocity: np.ndarray)
     when there is no motion): only these change at this frame (III.2.3)."""
     if not np.any(velocity):
         return np.ones(len(positions), dtype=bool)
-    return (positions - centre) @ velocity >= 0
+    return fixed.dot(positions - centre, velocity) >= 0
 
 
 def gate_heights(prev: np.ndarray, target: np.ndarray, case: str, xs: np.ndarray, ys: np.ndarray,
@@ -117,7 +118,7 @@ def gate_heights(prev: np.ndarray, target: np.ndarray, case: str, xs: np.ndarray
     """
     if case in (NONE, DOWNWARD, UPWARD):
         return np.maximum(prev, target)  # rise all around
-    d = velocity[:2] / max(np.linalg.norm(velocity[:2]), 1e-300)
+    d = velocity[:2] / max(fixed.vector_norm(velocity[:2]), 1e-300)
     qx, qy = np.meshgrid(xs - centre[0], ys - centre[1])
     qn = np.hypot(qx, qy)
     cos = np.where(qn > 0, (qx * d[0] + qy * d[1]) / np.maximum(qn, 1e-300), 1.0)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from . import fixed
 from .grid import column_bounds
 
 #: threads pay off from about this many queries on
@@ -37,7 +38,7 @@ class CentroidIndex:
         lo, hi = column_bounds(v)
         size = hi - lo
         #: a few triangles' widths: the first margin of a local query
-        self.margin = 4.0 * float(np.sqrt(size @ size)) / math.sqrt(max(len(t), 1))
+        self.margin = 4.0 * fixed.vector_norm(size) / math.sqrt(max(len(t), 1))
         self._tree = None
 
     def nearest(self, p: np.ndarray, k: int) -> np.ndarray:
@@ -97,3 +98,23 @@ def _nearest_first(d: np.ndarray, idx: np.ndarray) -> np.ndarray:
     order = np.lexsort((idx, d), axis=-1)
     return np.take_along_axis(idx, order, axis=-1)
 
+
+
+#: distances within this fraction of the mesh's size of the nearest are a tie
+TIE = 1e-9
+
+
+def nearest_candidate(d2: np.ndarray, cand: np.ndarray, size: float) -> np.ndarray:
+    """(N,) int — for each row, the column of the nearest candidate triangle.
+
+    ``d2`` (N, k) holds each point's squared distances to the triangles
+    ``cand`` (N, k), given nearest centroid first (:meth:`CentroidIndex.nearest`).
+    Triangles whose distance lies within ``TIE`` x ``size`` (the mesh's
+    diagonal) of the nearest one are a tie, and the tie goes to the first of
+    them, the one whose centroid is nearest: a point nearest an edge or a
+    vertex, or a rounding error from two triangles, takes the same triangle,
+    and so the same normal, whichever of them rounds nearer.
+    """
+    dmin = np.sqrt(np.min(d2, axis=1))
+    reach = dmin + TIE * size
+    return np.argmax(d2 <= (reach * reach)[:, None], axis=1)  # the first tied

@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import fixed
 
 from .motion import ColliderFrame, motion_gate
 from .state import GroundState
@@ -102,8 +103,8 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> RimProposal | 
         layer, vj, vi, pos = layer[at], vj[at], vi[at], np.take(pos, at, axis=0)
     # One closest-point query for every layer's rim at once.
     near = cf.posed.shape.closest(cf.posed.to_local_points(pos))
-    q = near.points @ cf.posed.to_ground[:3, :3].T + cf.posed.to_ground[:3, 3]
-    dist = np.linalg.norm(q - pos, axis=1)
+    q = fixed.affine(near.points, cf.posed.to_ground)
+    dist = fixed.norm(q - pos)
     normals = 0.0 - cf.posed.normals_to_ground(near.normals)  # the inverse faces the collider
     return RimProposal(layer, vj, vi, normals, dist)
 

@@ -18,10 +18,11 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from ..errors import BakeError
+from . import fixed
 from .grid import column_bounds
 from .mesh import (Boundary, Topology, cap_boundary, closest_on_triangles, embree_scene,
                    fast_winding_numbers, mesh_boundary, mesh_topology, ray_inside, require_embree)
-from .nearest import CentroidIndex
+from .nearest import CentroidIndex, nearest_candidate
 
 __all__ = ["Bounds", "Capsule", "Closest", "Cube", "Cylinder", "MeshShape", "Shape", "Sphere",
            "Topology", "mesh_topology", "require_embree", "warn_mesh_quality"]
@@ -60,7 +61,7 @@ _TINY = 1e-300
 
 
 def _safe_unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = fixed.norm(v)[..., None]
     out = np.where(n > _TINY, v / np.maximum(n, _TINY), fallback)
     return out
 
@@ -72,7 +73,7 @@ class Sphere:
         self.radius = float(radius)
 
     def contains(self, p: np.ndarray) -> np.ndarray:
-        return np.einsum("ij,ij->i", p, p) <= self.radius * self.radius
+        return fixed.dot(p, p) <= self.radius * self.radius
 
     def closest(self, p: np.ndarray) -> Closest:
         n = _safe_unit(p, np.array([0.0, 0.0, 1.0]))
@@ -148,11 +149,11 @@ class Cylinder(_Axial):
 
     def contains(self, p: np.ndarray) -> np.ndarray:
         a, rad = self._split(p)
-        return (np.abs(a) <= 0.5 * self.height) & (np.einsum("ij,ij->i", rad, rad) <= self.radius ** 2)
+        return (np.abs(a) <= 0.5 * self.height) & (fixed.dot2(rad, rad) <= self.radius ** 2)
 
     def closest(self, p: np.ndarray) -> Closest:
         a, rad = self._split(p)
-        rho = np.linalg.norm(rad, axis=1)
+        rho = fixed.norm(rad)
         unit = _safe_unit(rad, np.array([1.0, 0.0]))
         # A box in (rho, a): [-R, R] x [-h/2, h/2], with rho >= 0.
         q2, n2 = _box_closest(np.stack([rho, a, np.zeros_like(a)], axis=1),
@@ -178,7 +179,7 @@ class Capsule(_Axial):
 
     def contains(self, p: np.ndarray) -> np.ndarray:
         d = p - self._spine(p)
-        return np.einsum("ij,ij->i", d, d) <= self.radius ** 2
+        return fixed.dot(d, d) <= self.radius ** 2
 
     def closest(self, p: np.ndarray) -> Closest:
         s = self._spine(p)
@@ -265,6 +266,7 @@ class MeshShape:
         self.triangles = t
         self._boundary = topo.boundary
         self._lo, self._hi = lo, hi
+        self._size = fixed.vector_norm(size)  # the bound's diagonal
         self._scene = None
         self._centroids = None  # a CentroidIndex, for closest()
         self._tris = tris
@@ -307,9 +309,9 @@ class MeshShape:
             return False
         tris = np.concatenate([self.tris, cap_boundary(self.vertices, self.boundary).tris])
         c = tris - self.vertices.mean(axis=0)
-        volume = abs(float(np.einsum("ij,ij->", c[:, 0], np.cross(c[:, 1], c[:, 2])))) / 6.0
-        area = 0.5 * float(np.linalg.norm(np.cross(self.tris[:, 1] - self.tris[:, 0],
-                                                   self.tris[:, 2] - self.tris[:, 0]), axis=1).sum())
+        volume = abs(float(np.sum(fixed.dot(c[:, 0], np.cross(c[:, 1], c[:, 2]))))) / 6.0
+        area = 0.5 * float(fixed.norm(np.cross(self.tris[:, 1] - self.tris[:, 0],
+                                               self.tris[:, 2] - self.tris[:, 0])).sum())
         return volume <= 1e-6 * area * float(np.max(self._hi - self._lo))
 
     def _embree(self):
@@ -350,11 +352,11 @@ class MeshShape:
         cand = self._centroids.nearest(p, k)  # (N, k)
         ct = np.take(tris, cand, axis=0)  # (N, k, 3, 3)
         q, d2 = closest_on_triangles(np.repeat(p[:, None, :], k, axis=1), ct[:, :, 0], ct[:, :, 1], ct[:, :, 2])
-        best = np.argmin(d2, axis=1)
+        best = nearest_candidate(d2, cand, self._size)
         rows = np.arange(len(p))
         tri = cand[rows, best]
         n = np.cross(tris[tri, 1] - tris[tri, 0], tris[tri, 2] - tris[tri, 0])
-        length = np.linalg.norm(n, axis=1)
+        length = fixed.norm(n)
         q = q[rows, best]
         flat = length < _TINY
         if flat.any():
@@ -362,7 +364,7 @@ class MeshShape:
             # the closest point is the direction from it to the query point.
             d = p[flat] - q[flat]
             n[flat] = d
-            length[flat] = np.linalg.norm(d, axis=1)
+            length[flat] = fixed.norm(d)
         n /= np.maximum(length, _TINY)[:, None]
         return Closest(q, n)
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core import settle
+from ..core import fixed, settle
 from ..core.edits import apply_edits, infer_locked
 from ..core.state import POINTS
 from ..errors import ColliderFrameError, Interrupted, ResumeError, UsageError, WriteError
@@ -181,7 +181,7 @@ class Rebake:
             if tile.normals is not None:
                 state.load_normals(k, r, c, tile.normals)
             if tile.points is not None:
-                h = (tile.points.reshape(-1, 3).astype(np.float64) @ R)[:, 2].reshape(j1 - j0 + 1, i1 - i0 + 1)
+                h = fixed.transform(tile.points.reshape(-1, 3), R.T)[:, 2].reshape(j1 - j0 + 1, i1 - i0 + 1)
                 state.displacement[j0:j1 + 1, i0:i1 + 1] = h - state.rest[j0:j1 + 1, i0:i1 + 1]
                 run.displaced_tiles.add((r, c))  # the first checkpoint records it (a resume reads it)
         state.take_dirty()  # what was read back is already in the file

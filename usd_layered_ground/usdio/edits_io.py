@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Sdf
 
+from ..core import fixed
 from ..core.edits import FrameEdits, quantize
 from ..core.refined_mesh import is_refined_count
 from ..errors import EditsError
@@ -197,7 +198,7 @@ class _Reader:
         if not np.isfinite(a).all():
             raise self.fail(where, f"has a non-finite point at frame {t:g}")
         theirs = self.bake.tile_array(0, r, c, tokens.POINTS, t, (n, 3), None).astype(np.float32)
-        mine_g, theirs_g = a.astype(np.float64) @ self.R, theirs.astype(np.float64) @ self.R
+        mine_g, theirs_g = fixed.transform(a, self.R.T), fixed.transform(theirs, self.R.T)
         side = np.abs(mine_g[:, :2] - theirs_g[:, :2]).max(axis=1)
         if side.max() > SIDEWAYS_TOLERANCE * min(self.g.du, self.g.dv):
             i = int(side.argmax())

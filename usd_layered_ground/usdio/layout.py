@@ -17,6 +17,7 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from ..version import __version__
+from ..core import fixed
 from ..core.grid import Grid
 from ..core.state import NORMALS, OPACITY, POINTS, REFINED, GroundState
 from ..errors import WriteError, tf_reason
@@ -153,7 +154,7 @@ class LayerStack:
         else:
             prim.GetInherits().AddInherit(Sdf.Path(C.REST_PATH))
         if k:
-            down = self._R @ np.array([0.0, 0.0, -k * self.grid.spacing])
+            down = fixed.matvec(self._R, [0.0, 0.0, -k * self.grid.spacing])
             UsdGeom.Xformable(prim).AddTranslateOp().Set(Gf.Vec3d(*down.tolist()))
         color = layer_color(k, self.grid.layers)
         UsdGeom.PrimvarsAPI(prim).CreatePrimvar(
@@ -186,7 +187,7 @@ class LayerStack:
         layer.GetAttributeAtPath(f"{mat}/PreviewSurface.inputs:diffuseColor").default = color
         path = C.layer_path(k)
         Sdf.CopySpec(layer, C.layer_path(src), layer, path)
-        down = self._R @ np.array([0.0, 0.0, -k * self.grid.spacing])
+        down = fixed.matvec(self._R, [0.0, 0.0, -k * self.grid.spacing])
         layer.GetAttributeAtPath(f"{path}.xformOp:translate").default = Gf.Vec3d(*down.tolist())
         layer.GetAttributeAtPath(f"{path}.{tokens.COLOR}").default = Vt.Vec3fArray([color])
         binding = layer.GetRelationshipAtPath(f"{path}.material:binding")

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 from pxr import Sdf
 
+from ..core import fixed
 from ..core.grid import column_bounds
 from ..core.refined_mesh import identify, is_refined_count, lattice_heights
 from ..core.state import NORMALS, OPACITY, POINTS, REFINED, GroundState
@@ -72,7 +73,7 @@ def refined_values(state: GroundState, rest, r: int, c: int, what: set, lut: np.
         p[:, 0] = np.broadcast_to(g.du * a, keep.shape)[keep]
         p[:, 1] = np.broadcast_to((g.dv * b)[:, None], keep.shape)[keep]
         p[:, 2] = heights
-        pts = p.astype(np.float32) if rest._identity else (p @ rest._R.T).astype(np.float32)
+        pts = p.astype(np.float32) if rest._identity else fixed.transform(p, rest._R).astype(np.float32)
         out.update(points=pts, extent=np.stack(column_bounds(pts)), normals=rest.to_stage(normals))
     return out
 

@@ -25,6 +25,7 @@ import hashlib
 import numpy as np
 from pxr import Gf, Sdf, UsdGeom, Vt
 
+from ..core import fixed
 from ..core.grid import Grid, column_bounds, quad_indices
 from ..core.state import GroundState
 from . import contract as C
@@ -56,7 +57,7 @@ class RestTiles:
         g = self.grid
         j0, _, i0, _ = g.tile_faces(r, c)
         o = np.array([g.vertex_x[i0], g.vertex_y[j0], 0.0])
-        return o if self._identity else self._R @ o
+        return o if self._identity else fixed.matvec(self._R, o)
 
     def _local_xy(self, fh: int, fw: int) -> np.ndarray:
         """(N, 2) float64 — ground x and y of a tile's vertices from its corner: the same
@@ -76,7 +77,7 @@ class RestTiles:
         p = np.empty((h.size, 3))
         p[:, :2] = self._local_xy(h.shape[0] - 1, h.shape[1] - 1)
         p[:, 2] = h.ravel()
-        return p.astype(np.float32) if self._identity else (p @ self._R.T).astype(np.float32)
+        return p.astype(np.float32) if self._identity else fixed.transform(p, self._R).astype(np.float32)
 
     def st(self, r: int, c: int) -> np.ndarray:
         """(N, 2) float32 — tile (r, c)'s UVs, 0 to 1 over the ground rectangle."""
@@ -93,7 +94,7 @@ class RestTiles:
     def to_stage(self, n: np.ndarray) -> np.ndarray:
         if self._identity:
             return np.ascontiguousarray(n, dtype=np.float32)
-        return (n @ self._R.T.astype(np.float32)).astype(np.float32)
+        return fixed.transform(n, self._R).astype(np.float32)  # R permutes: exact
 
     def share(self, cls, a: np.ndarray):
         """``cls.FromNumpy(a)``, one object for every array of equal content: RAM holds
@@ -189,7 +190,8 @@ class RestTiles:
         translate = f".{C.TILE_TRANSLATE}"
         corners = [[g.vertex_x[c * g.tile], g.vertex_y[r * g.tile], 0.0] for r in range(g.tiles_v)
                    for c in range(g.tiles_u)]
-        corners = np.asarray(corners).reshape(-1, 3) @ (np.eye(3) if self._identity else self._R.T)
+        corners = np.asarray(corners, dtype=np.float64).reshape(-1, 3)
+        corners = corners if self._identity else fixed.transform(corners, self._R)
         offsets = iter(corners.tolist())  # the rows of self.offset(r, c), in tile order
         for r in range(g.tiles_v):
             for c in range(g.tiles_u):

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom
 
-from ..core import shapes
+from ..core import fixed, shapes
+from ..core.scanline import column_tops
 from ..errors import InputError, SceneError, UsageError
 from . import contract, tokens
 from .parameters import has_api
@@ -37,6 +38,8 @@ def usd_matrix(m: Gf.Matrix4d) -> np.ndarray:
 #: Most frames one bake takes: far past any shot, short of a frame list that
 #: would not fit in memory.
 MAX_FRAMES = 10_000_000
+#: a ground mesh's sample columns sit off the grid by these fractions of its extent
+_NUDGE = (1.4142135623e-9, 1.7320508075e-9)
 
 
 def timecodes(stage: Usd.Stage, frames: tuple[float, float] | None, *,
@@ -178,8 +181,8 @@ def _world_triangles(scene: Scene, prim: Usd.Prim, t: float) -> np.ndarray:
         raise SceneError(f"mesh <{prim.GetPath()}> has no points at time {t:g}")
     v = np.asarray(pts, dtype=np.float64)
     tri = triangulate(prim, t)
-    m = scene.to_ground @ usd_matrix(UsdGeom.XformCache(t).GetLocalToWorldTransform(prim))
-    vg = v @ m[:3, :3].T + m[:3, 3]
+    m = fixed.matmul(scene.to_ground, usd_matrix(UsdGeom.XformCache(t).GetLocalToWorldTransform(prim)))
+    vg = fixed.affine(v, m)
     return vg[tri]
 
 
@@ -232,7 +235,7 @@ def _ground_candidates(scene: Scene, t: float, *, guides: bool = False) -> list[
 def _range_to_ground(scene: Scene, rng: Gf.Range3d) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = np.array(rng.GetMin()), np.array(rng.GetMax())
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    g = corners @ scene.to_ground[:3, :3].T
+    g = fixed.transform(corners, scene.to_ground[:3, :3])
     return g.min(axis=0), g.max(axis=0)
 
 
@@ -356,41 +359,31 @@ def set_rest_surface(scene: Scene, kind: str, mesh: str, *, origin: str, params=
 def sample_rest_surface(spec: GroundSpec, xs: np.ndarray, ys: np.ndarray, *, fill: bool = True):
     """(len(ys), len(xs)) float64 — rest height of the top layer at each vertex.
 
-    Flat grounds give their top height everywhere. Others are sampled by
-    vertical rays cast down onto the ground mesh with embree; vertices that no
-    ray hits take the height of the nearest vertex that one did. With
+    Flat grounds give their top height everywhere. Others take the highest
+    point of the ground mesh above each vertex (:func:`~..core.scanline.column_tops`);
+    vertices that the mesh does not cover take the height of the nearest
+    vertex that it does. With
     ``fill=False`` a mesh's heights come back as ``(heights, complete)``,
-    unfilled: ``complete`` says whether every ray hit.
+    unfilled: ``complete`` says whether the mesh covers every vertex.
     """
     if spec.height_field is not None:
         field, scale, offset, base = spec.height_field
         return base + offset + scale * field.sample(spec.rect, np.asarray(xs), np.asarray(ys))
     if spec.triangles is None:
         return np.full((len(ys), len(xs)), spec.top)
-    shapes.require_embree()
-    from embreex import rtcore_scene
-    from embreex.mesh_construction import TriangleMesh
-
-    tris = spec.triangles
-    origin = np.array([spec.rect[0], spec.rect[1], spec.top])
-    scene = rtcore_scene.EmbreeScene()
-    TriangleMesh(scene, (tris - origin).astype(np.float32))
-    # Rays exactly on the mesh's outer edge may slip past it: nudge them inside.
-    eps = 1e-6 * max(spec.rect[2] - spec.rect[0], spec.rect[3] - spec.rect[1])
-    gx, gy = np.meshgrid(np.clip(xs, spec.rect[0] + eps, spec.rect[2] - eps) - origin[0],
-                         np.clip(ys, spec.rect[1] + eps, spec.rect[3] - eps) - origin[1])
-    lift = 1.0 + (spec.top - spec.bottom)
-    o = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, lift)], axis=1).astype(np.float32)
-    d = np.tile(np.array([0, 0, -1], np.float32), (len(o), 1))
-    res = scene.run(o, d, output=1)
-    hit = res["geomID"] >= 0
-    h = (lift - res["tfar"].astype(np.float64)) + origin[2]
-    h = h.reshape(gx.shape)
-    hit = hit.reshape(gx.shape)
+    # The highest crossing of each vertex's column, in float64 (the same bits
+    # on every machine). Columns exactly on the mesh's outer edge may slip
+    # past it: they are moved inside; every column is nudged off the lattice a
+    # grid-aligned ground mesh shares, so it crosses no edge nor vertex exactly.
+    extent = max(spec.rect[2] - spec.rect[0], spec.rect[3] - spec.rect[1])
+    eps = 1e-6 * extent
+    cx = np.clip(xs, spec.rect[0] + eps, spec.rect[2] - eps) + _NUDGE[0] * extent
+    cy = np.clip(ys, spec.rect[1] + eps, spec.rect[3] - eps) + _NUDGE[1] * extent
+    h, hit = column_tops(np.asarray(spec.triangles, dtype=np.float64), cx, cy)
     if not fill:
         return h, bool(hit.all())
     if not hit.any():
-        raise SceneError(f"ground <{spec.path}>: no vertical ray hit its surface")
+        raise SceneError(f"ground <{spec.path}>: its mesh covers none of the grid's vertices")
     if not hit.all():
         from scipy import ndimage
 

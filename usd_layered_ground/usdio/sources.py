@@ -14,7 +14,7 @@ from typing import Iterable, Iterator
 import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
-from ..core import shapes
+from ..core import fixed, shapes
 from ..core.collision import Posed
 from ..errors import BakeError, ColliderFrameError
 from .parameters import enabled_keys
@@ -195,8 +195,8 @@ class ColliderSource:
         if not np.all(np.isfinite(m)):
             raise ColliderFrameError(f"collider <{self.path}> has a non-finite transform at time "
                                      f"{t:g}{self._bad_op(t)}", path=self.path, time=t)
-        to_g = self.scene.to_ground @ m
-        det = _det3(to_g[:3, :3])
+        to_g = fixed.matmul(self.scene.to_ground, m)
+        det = fixed.det3(to_g[:3, :3])
         if not math.isfinite(det) or abs(det) < 1e-300:
             raise ColliderFrameError(f"collider <{self.path}> has a singular (zero-scale) transform "
                                      f"at time {t:g}", path=self.path, time=t)
@@ -208,9 +208,9 @@ class ColliderSource:
                                      f"at time {t:g} (its bound overflows)", path=self.path, time=t)
         if isinstance(shape, shapes.MeshShape):
             v, r = shape.vertices, to_g[:3, :3]
-            # v @ I is v, exactly: a collider that is only moved (the usual
+            # v I is v, exactly: a collider that is only moved (the usual
             # character under its SkelRoot) skips the product
-            rv = v if np.array_equal(r, _EYE3) else v @ r.T
+            rv = v if np.array_equal(r, _EYE3) else fixed.transform(v, r)
             gv = np.empty_like(rv)
             for d in range(3):  # by column: numpy adds a (3,) row to (N, 3) slowly
                 np.add(rv[:, d], to_g[d, 3], out=gv[:, d])
@@ -240,12 +240,6 @@ class ColliderSource:
 
 #: An analytic collider keeps at most this many poses (a few hundred bytes each).
 POSES_KEPT = 1 << 16
-
-
-def _det3(m: np.ndarray) -> float:
-    """The determinant of a 3 x 3 matrix, for the singular-transform check."""
-    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def _vec(v) -> str:

@@ -40,6 +40,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdValidation
 
+from ..core import fixed
 from . import contract, tokens
 from .refined_io import rest_size, topology_problem
 
@@ -315,7 +316,7 @@ def check_unit_normals(tile: Tile) -> Iterator[Problem]:
         n = tile.get(name, t)
         if n is None or n.size == 0:
             continue
-        length = np.sqrt(np.einsum("ij,ij->i", n.astype(np.float64), n.astype(np.float64)))  # (N,)
+        length = fixed.norm(n.astype(np.float64))  # (N,)
         bad = np.flatnonzero(~(np.abs(length - 1.0) < NORMAL_TOL))  # NaN fails too
         if bad.size:
             i, more = _first(bad)

@@ -34,6 +34,7 @@ from typing import Iterator
 import numpy as np
 from pxr import Sdf
 
+from ..core import fixed
 from ..core.grid import column_bounds, faces_present
 from ..core.refined_mesh import coarse_of
 from ..core.state import NORMALS, OPACITY, POINTS, REFINED
@@ -301,7 +302,7 @@ class Writer(LayerStack):
                         j1 - j0, i1 - i0)
                 if NORMALS in values:
                     # Written as n @ R.T with R a signed permutation: this undoes it exactly.
-                    normals = (values[NORMALS].reshape(-1, 3) @ R).astype(np.float32).reshape(
+                    normals = fixed.transform(values[NORMALS].reshape(-1, 3), R.T).astype(np.float32).reshape(
                         j1 - j0 + 1, i1 - i0 + 1, 3)
                 if POINTS in values:
                     points = values[POINTS].astype(np.float32).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
