@@ -1,4 +1,4 @@
-A workload's ``Baker.run()`` by the code of two checkouts, side by side: CPU and wall time.
+"""A workload's ``Baker.run()`` by the code of two checkouts, side by side: CPU and wall time.
 
     python benchmarks/bench_compute.py --before DIR [--after DIR] [--also DIR ...] [--aa]
                                        [--rounds N] [--bakes B] [--workload W1]

@@ -23,19 +23,16 @@ import numpy as np
 def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(...,) — the dot products of the last axes of ``a`` and ``b`` (..., 3),
     summed in order."""
-    a, b = np.asarray(a), np.asarray(b)
-    out = a[..., 0] * b[..., 0]
-    out += a[..., 1] * b[..., 1]
-    out += a[..., 2] * b[..., 2]
+    t = np.multiply(a, b)  # one contiguous pass; the sums read its strided columns
+    out = t[..., 0] + t[..., 1]
+    out += t[..., 2]
     return out
 
 
 def dot2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(...,) — :func:`dot` of (..., 2) vectors."""
-    a, b = np.asarray(a), np.asarray(b)
-    out = a[..., 0] * b[..., 0]
-    out += a[..., 1] * b[..., 1]
-    return out
+    t = np.multiply(a, b)
+    return t[..., 0] + t[..., 1]
 
 
 def norm(a: np.ndarray) -> np.ndarray:
@@ -52,19 +49,29 @@ def vector_norm(v) -> float:
 def transform(p: np.ndarray, m: np.ndarray) -> np.ndarray:
     """(N, 3) float64 — rows ``p`` (N, 3) times the transpose of ``m`` (3, 3):
     ``p @ m.T``, each point's image under the column-vector matrix ``m``."""
-    p = np.asarray(p, dtype=np.float64)
-    m = np.asarray(m, dtype=np.float64)
-    out = p[:, 0:1] * m[:, 0]
-    out += p[:, 1:2] * m[:, 1]
-    out += p[:, 2:3] * m[:, 2]
-    return out
+    return _apply(p, m, None)
 
 
 def affine(p: np.ndarray, m: np.ndarray) -> np.ndarray:
     """(N, 3) float64 — points ``p`` (N, 3) under the affine (4, 4) column-vector
-    matrix ``m``: ``p @ m[:3, :3].T + m[:3, 3]``."""
-    out = transform(p, m[:3, :3])
-    out += np.asarray(m, dtype=np.float64)[:3, 3]
+    matrix ``m``: ``p @ m[:3, :3].T + m[:3, 3]``, the translation added last."""
+    m = np.asarray(m, dtype=np.float64)
+    return _apply(p, m[:3, :3], m[:3, 3].tolist())
+
+
+def _apply(p, m, offset) -> np.ndarray:
+    p = np.asarray(p, dtype=np.float64)
+    m = np.asarray(m, dtype=np.float64)
+    x, y, z = (np.ascontiguousarray(p[:, k]) for k in range(3))  # the columns, read once each
+    out = np.empty((len(p), 3))
+    for d in range(3):
+        row = m[d].tolist()
+        col = x * row[0]
+        col += y * row[1]
+        col += z * row[2]
+        if offset is not None:
+            col += offset[d]
+        out[:, d] = col
     return out
 
 
