@@ -21,7 +21,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))  # this checkout's package, even when another is installed
 
 import numpy as np  # noqa: E402
-from pxr import Gf, Sdf, UsdGeom  # noqa: E402
+from pxr import Gf, Sdf, UsdGeom, Vt  # noqa: E402
 
 from usd_layered_ground.params import merge  # noqa: E402
 from samples import authoring as A  # noqa: E402
@@ -32,38 +32,78 @@ R = 0.25  # ball radius, metres
 AUTHORED = ("preset", "layers", "cell", "spacing", "tile")
 
 
+#: What ASCII .usda holds well (usd-validation-nvidia's UsdAsciiPerformanceChecker fails a
+#: .usda attribute with more time samples, or an array value of more elements): past either,
+#: an attribute goes to the sample's crate cache (:func:`_save`).
+ASCII_SAMPLES, ASCII_ELEMENTS = 4, 64
+
+
+def _cache_path(path: str) -> str:
+    """The crate cache a sample sublayers: caches/NAME.usdc beside it."""
+    return os.path.join(os.path.dirname(os.path.abspath(path)), "caches",
+                        os.path.splitext(os.path.basename(path))[0] + ".usdc")
+
+
 def _stage(name: str, end: int, *, path: str | None = None, size=(2.0, 2.0), fps: float = 24.0):
     path = path or os.path.join(HERE, f"{name}.usda")
-    if os.path.exists(path):
-        os.remove(path)
+    for old in (path, _cache_path(path)):
+        if os.path.exists(old):
+            os.remove(old)
     stage = A.new_stage(path, up="Z", start=1, end=end, fps=fps)
     ground = A.add_ground(stage, "/World/Ground", size=size)
+    # authored normals: a viewer need not guess them (usd-validation-nvidia's NormalsExistChecker)
+    ground.CreateNormalsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 1)]))
+    ground.SetNormalsInterpolation(UsdGeom.Tokens.uniform)
     defaults = merge().values()
     author_ground_params(ground.GetPrim(), {k: defaults[k] for k in AUTHORED})
     return stage
 
 
-def _along(pts, t):
-    """The point at frame t of the polyline through keys ``pts`` [(frame, xyz)], linear
-    between keys; None past its last key."""
-    for (ta, a), (tb, b) in zip(pts, pts[1:]):
-        if ta <= t <= tb:
-            u = (t - ta) / (tb - ta)
-            return tuple(a[i] + (b[i] - a[i]) * u for i in range(3))
-    return None
+def _heavy(layer: Sdf.Layer, spec: Sdf.AttributeSpec) -> bool:
+    if layer.GetNumTimeSamplesForPath(spec.path) > ASCII_SAMPLES:
+        return True
+    if not spec.typeName.isArray:
+        return False
+    values = [spec.default] if spec.HasDefaultValue() else []
+    values += [layer.QueryTimeSample(spec.path, t) for t in layer.ListTimeSamplesForPath(spec.path)]
+    return any(v is not None and len(v) > ASCII_ELEMENTS for v in values)
 
 
 def _save(stage, colliders: list[str]) -> None:
+    """Apply the collider API and save. The attributes too heavy for ASCII (a long array,
+    many time samples) move to the sample's crate cache, which the .usda sublayers: the
+    shot stays readable text and reads fast (the same stage composes either way)."""
     for path in colliders:
         author_collider_api(stage.GetPrimAtPath(path))
+    root = stage.GetRootLayer()
+    heavy = []
+    root.Traverse(Sdf.Path.absoluteRootPath, lambda p: heavy.append(p) if p.IsPropertyPath() and isinstance(
+        root.GetPropertyAtPath(p), Sdf.AttributeSpec) and _heavy(root, root.GetAttributeAtPath(p)) else None)
+    if heavy:
+        cache = Sdf.Layer.CreateNew(_cache_path(root.realPath))
+        for p in sorted(heavy):
+            Sdf.CreatePrimInLayer(cache, p.GetPrimPath())
+            Sdf.CopySpec(root, p, cache, p)
+            owner = root.GetPrimAtPath(p.GetPrimPath())
+            owner.RemoveProperty(owner.properties[p.name])
+        cache.Save()
+        root.subLayerPaths.append(os.path.relpath(cache.realPath, os.path.dirname(root.realPath)).replace(os.sep, "/"))
     stage.Save()
+
+
+def _drop(x, y):
+    """The fall of ball_drop: from 0.6 m at frame 1, gathering speed (z = 0.6 + (R / 2 - 0.6) u^2,
+    u = (t - 1) / 19), to rest half its radius in at frame 20. Keyed at four frames, linear
+    between (ASCII_SAMPLES): 1; 17, the last clear of the ground; 18, the first in it; 20."""
+    def z(t):
+        return 0.6 + (R / 2 - 0.6) * min(1.0, (t - 1) / 19) ** 2
+    return [(t, (x, y, z(t))) for t in (1, 17, 18, 20)]
 
 
 def ball_drop():
     """Thesis Figs. 10, 27, 37-39: a ball falls in, sinks half its radius, stops."""
     st = _stage("ball_drop", 36)
-    keys = [(t, (0.0, 0.0, 0.6 + (R / 2 - 0.6) * min(1.0, (t - 1) / 19) ** 2)) for t in range(1, 37)]
-    A.add_sphere(st, "/World/Ball", R, keys)
+    A.add_sphere(st, "/World/Ball", R, _drop(0.0, 0.0))
     _save(st, ["/World/Ball"])
 
 
@@ -74,15 +114,14 @@ def ball_drop_high_rim():
     st = _stage("ball_drop_high_rim", 36)
     author_ground_params(st.GetPrimAtPath("/World/Ground"), {"tile": 64, "displacement_scale": 4.0,
                                                               "displacement_max": 8.0, "refine": 4})
-    keys = [(t, (0.5, 0.5, 0.6 + (R / 2 - 0.6) * min(1.0, (t - 1) / 19) ** 2)) for t in range(1, 37)]
-    A.add_sphere(st, "/World/Ball", R, keys)
+    A.add_sphere(st, "/World/Ball", R, _drop(0.5, 0.5))
     _save(st, ["/World/Ball"])
 
 
 def ball_angle():
     """Figs. 40-42: the ball enters at an angle from above and moves forward."""
     st = _stage("ball_angle", 36)
-    keys = [(t, (-0.6 + 0.6 * (t - 1) / 35, 0.0, 0.45 - 0.35 * (t - 1) / 35)) for t in range(1, 37)]
+    keys = [(t, (-0.6 + 0.6 * (t - 1) / 35, 0.0, 0.45 - 0.35 * (t - 1) / 35)) for t in (1, 36)]  # linear
     A.add_sphere(st, "/World/Ball", R, keys)
     _save(st, ["/World/Ball"])
 
@@ -90,7 +129,7 @@ def ball_angle():
 def ball_slide():
     """Figs. 43-45: the ball, half sunk, slides sideways and leaves a rimmed trail."""
     st = _stage("ball_slide", 48)
-    keys = [(t, (-0.6 + 1.2 * (t - 1) / 47, 0.0, R / 2)) for t in range(1, 49)]
+    keys = [(t, (-0.6 + 1.2 * (t - 1) / 47, 0.0, R / 2)) for t in (1, 48)]  # linear
     A.add_sphere(st, "/World/Ball", R, keys)
     _save(st, ["/World/Ball"])
 
@@ -100,7 +139,7 @@ def rim_ramp():
     pushes up is keyed from nothing to twice the mud's (displacementScale 0 at
     frame 1, 4 at frame 48), so the trail's rim grows along the path."""
     st = _stage("rim_ramp", 48)
-    keys = [(t, (-0.7 + 1.4 * (t - 1) / 47, 0.0, R / 2)) for t in range(1, 49)]
+    keys = [(t, (-0.7 + 1.4 * (t - 1) / 47, 0.0, R / 2)) for t in (1, 48)]  # linear
     A.add_sphere(st, "/World/Ball", R, keys)
     attr = st.GetPrimAtPath("/World/Ground").CreateAttribute("layeredGround:displacementScale",
                                                             Sdf.ValueTypeNames.Float, False,
@@ -144,7 +183,7 @@ def double_step():
     author_ground_params(st.GetPrimAtPath("/World/Ground"), {"refill": 0.6})
     A.add_sphere(st, "/World/StepA", R * 0.8, [(1, (-0.15, 0.0, 0.6)), (8, (-0.15, 0.0, R * 0.35)),
                                                 (12, (-0.15, 0.0, R * 0.35)), (18, (-0.15, 0.0, 1.2))])
-    A.add_sphere(st, "/World/StepB", R * 0.8, [(1, (0.15, 0.0, 1.2)), (20, (0.15, 0.0, 0.6)),
+    A.add_sphere(st, "/World/StepB", R * 0.8, [(20, (0.15, 0.0, 0.6)),  # waits above until frame 20
                                                 (28, (0.15, 0.0, R * 0.35)), (32, (0.15, 0.0, R * 0.35)),
                                                 (40, (0.15, 0.0, 1.2))])
     _save(st, ["/World/StepA", "/World/StepB"])
@@ -156,16 +195,17 @@ def sand_burrow():
     it and the entry hole slumps to the angle of repose."""
     st = _stage("sand_burrow", 72)
     author_ground_params(st.GetPrimAtPath("/World/Ground"), {"preset": "sand"})
+    # linear between keys; out of the sand by frame 51, then on along its way out
     pts = [(1, (-0.7, 0.0, 0.2)), (16, (-0.45, 0.0, -0.1)), (44, (0.35, 0.0, -0.1)), (56, (0.6, 0.0, 0.25))]
-    keys = [(t, _along(pts, t) or (0.6, 0.0, 0.25 + 0.05 * (t - 56))) for t in range(1, 73)]  # then away
-    A.add_sphere(st, "/World/Ball", R * 0.32, keys)
+    away = tuple(a + (b - a) * (72 - 44) / (56 - 44) for a, b in zip(pts[2][1], pts[3][1]))
+    A.add_sphere(st, "/World/Ball", R * 0.32, pts[:3] + [(72, away)])
     _save(st, ["/World/Ball"])
 
 
 def ball_surface():
     """Figs. 46-48: the ball rises from below, bulges the top, then breaks through."""
     st = _stage("ball_surface", 40)
-    keys = [(t, (0.0, 0.0, -0.75 + 0.95 * (t - 1) / 39)) for t in range(1, 41)]
+    keys = [(t, (0.0, 0.0, -0.75 + 0.95 * (t - 1) / 39)) for t in (1, 40)]  # linear
     A.add_sphere(st, "/World/Ball", R * 0.8, keys)
     _save(st, ["/World/Ball"])
 
@@ -174,9 +214,8 @@ def ball_tunnel():
     """Figs. 49-50: down, along under the surface, and up again."""
     st = _stage("ball_tunnel", 72)
     # The default stack is 16 layers of 1/128 of the ground: 0.25 m deep.
-    pts = [(1, (-0.7, 0.0, 0.2)), (18, (-0.45, 0.0, -0.12)), (54, (0.45, 0.0, -0.12)),
-           (72, (0.7, 0.0, 0.2))]
-    keys = [(t, _along(pts, t)) for t in range(1, 73)]
+    keys = [(1, (-0.7, 0.0, 0.2)), (18, (-0.45, 0.0, -0.12)), (54, (0.45, 0.0, -0.12)),
+            (72, (0.7, 0.0, 0.2))]  # linear between
     A.add_sphere(st, "/World/Ball", R * 0.32, keys)
     _save(st, ["/World/Ball"])
 
@@ -473,15 +512,33 @@ def make_walk(path: str, *, triangles: int = 1500, height: float = 1.0, speed: f
         (f, *_walk_pose((f - 1) / fps, height, speed, period, sink)) for f in range(1, frames + 1)])
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
     pts, faces, infl = _body(height, triangles, closed)
+    # the points no face uses (the middle of each hole) are left out (usd-validation-nvidia's
+    # UnusedMeshTopologyChecker); the faces and skin weights follow
+    used = np.zeros(len(pts), dtype=bool)
+    used[faces.ravel()] = True
+    pts, infl, faces = pts[used], infl[used], (np.cumsum(used) - 1)[faces]
     # the mesh's own space has its origin at the hips: geomBindTransform puts it in place
     offset = np.array([0.0, 0.0, HIP * height])
     body = A.add_mesh(stage, "/World/Walker/Body", pts - offset, faces)
     body.CreateExtentAttr([Gf.Vec3f(*(pts - offset).min(0).tolist()), Gf.Vec3f(*(pts - offset).max(0).tolist())])
+    body.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(_vertex_normals(pts, faces).astype(np.float32)))
+    body.SetNormalsInterpolation(UsdGeom.Tokens.vertex)  # in the bind pose: UsdSkel skins them
     indices = infl[:, :2].astype(np.int32)
     weights = np.stack([infl[:, 2], 1 - infl[:, 2]], -1)
     A.bind_skinned_mesh(body, skel, indices, weights, Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(*offset.tolist())))
     _save(stage, ["/World/Walker/Body"])
     return {"triangles": len(faces), "points": len(pts), "period_s": period, "stride": stride}
+
+
+def _vertex_normals(pts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit normals at the points: the sum of the (outward) normals of the triangles
+    around each, weighted by their areas."""
+    tri = pts[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    out = np.zeros_like(pts)
+    for k in range(3):
+        np.add.at(out, faces[:, k], n)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def walk():

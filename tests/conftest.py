@@ -17,6 +17,7 @@ if str(ROOT) not in sys.path:
 
 from usd_layered_ground.baker import BakeRequest, bake  # noqa: E402
 from usd_layered_ground.params import ParamSources  # noqa: E402
+from samples import copy_sample  # noqa: E402
 
 SAMPLES = ROOT / "samples"
 
@@ -77,7 +78,7 @@ def sample(tmp_path):
     """Copy a sample stage into tmp_path and return its path."""
     def _copy(name: str) -> Path:
         dst = tmp_path / f"{name}.usda"
-        dst.write_bytes((SAMPLES / f"{name}.usda").read_bytes())
+        copy_sample(name, dst)  # with its crate cache, if it sublayers one
         return dst
     return _copy
 

@@ -43,7 +43,9 @@ def bake_sample(name: str, out: Path) -> None:
 
     sample, extra = VARIANTS.get(name, (name, {}))
     src = out.parent / f"{sample}.usda"
-    shutil.copy(ROOT / "samples" / f"{sample}.usda", src)
+    from samples import copy_sample
+
+    copy_sample(sample, src)  # with its crate cache, if it sublayers one
     params = ParamSources(above=[("golden", {**PARAMS, **extra})])
     bake(BakeRequest(str(src), str(out), params, overwrite=True))
 

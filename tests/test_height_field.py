@@ -153,8 +153,10 @@ def test_the_hill_roll_sample_carves_a_trench_that_follows_the_hill(tmp_path):
 
     from .conftest import SAMPLES
 
-    for f in ("hill_roll.usda", "hill.exr"):
-        shutil.copy(SAMPLES / f, tmp_path / f)
+    from samples import copy_sample
+
+    copy_sample("hill_roll", tmp_path / "hill_roll.usda")  # with its crate cache (the ball's path)
+    shutil.copy(SAMPLES / "hill.exr", tmp_path / "hill.exr")
     from usd_layered_ground.baker import BakeRequest, bake
 
     out = tmp_path / "hill.usdc"

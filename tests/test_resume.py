@@ -215,7 +215,9 @@ def test_resume_refuses_a_partial_of_another_bake(tmp_path, stopped, case, needl
     elif case == "skip":
         flags.append("--skip-bad-frames")
     elif case == "input-changed":
-        inp.write_text(inp.read_text().replace("0.25", "0.26", 1))
+        text = inp.read_text()
+        assert "(-0.45, 0, -0.12)" in text  # the ball's key at frame 18, moved 1 cm down
+        inp.write_text(text.replace("(-0.45, 0, -0.12)", "(-0.45, 0, -0.13)", 1))
     elif case == "other-input":
         src = tmp_path / "other.usda"
         shutil.copy(inp, src)

@@ -27,6 +27,7 @@ from usd_layered_ground.errors import ParameterError, SceneError
 from usd_layered_ground.params import (COLLIDER_SPECS, SPECS, Params, ParamSources, load_preset,
                                        merge)
 from samples import authoring as A
+from samples import copy_sample
 from usd_layered_ground.usdio import parameters as param_io
 from usd_layered_ground.usdio import contract, plugin, tokens
 
@@ -351,7 +352,7 @@ def test_samples_carry_the_schema_at_the_defaults(name, tmp_path):
     did: its ground authors, at their defaults, the values that have a flag (so
     --params keeps working for all the others)."""
     src = tmp_path / f"{name}.usda"
-    shutil.copy(SAMPLES / f"{name}.usda", src)
+    copy_sample(name, src)  # with its crate cache (xing's animation)
     b = _baker(src, tmp_path)
     assert b.scene.ground.path == "/World/Ground"
     assert b.merged.values() == Params().values()

@@ -13,7 +13,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from pxr import Usd, UsdGeom, UsdSkel, Vt
+from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from samples.make_samples import make_walk
 
@@ -78,6 +78,10 @@ def _runs(mask):
 def test_the_committed_sample_is_what_make_samples_writes(tmp_path):
     make_walk(str(tmp_path / "walk.usda"))
     assert (tmp_path / "walk.usda").read_bytes() == (SAMPLES / "walk.usda").read_bytes()
+    # and its crate cache (the body's arrays, the animation), compared as what it holds
+    cache = "caches/walk.usdc"
+    assert Sdf.Layer.FindOrOpen(str(tmp_path / cache)).ExportToString() == \
+        Sdf.Layer.FindOrOpen(str(SAMPLES / cache)).ExportToString()
 
 
 def test_a_skel_root_skeleton_animation_and_binding(walk):
