@@ -60,6 +60,7 @@ def _stage(name: str, end: int, *, path: str | None = None, size=(2.0, 2.0), fps
 
 
 def _heavy(layer: Sdf.Layer, spec: Sdf.AttributeSpec) -> bool:
+    """Whether the attribute ``spec`` of ``layer`` is past ASCII_SAMPLES or ASCII_ELEMENTS."""
     if layer.GetNumTimeSamplesForPath(spec.path) > ASCII_SAMPLES:
         return True
     if not spec.typeName.isArray:
@@ -77,8 +78,12 @@ def _save(stage, colliders: list[str]) -> None:
         author_collider_api(stage.GetPrimAtPath(path))
     root = stage.GetRootLayer()
     heavy = []
-    root.Traverse(Sdf.Path.absoluteRootPath, lambda p: heavy.append(p) if p.IsPropertyPath() and isinstance(
-        root.GetPropertyAtPath(p), Sdf.AttributeSpec) and _heavy(root, root.GetAttributeAtPath(p)) else None)
+
+    def visit(path):
+        spec = root.GetPropertyAtPath(path) if path.IsPropertyPath() else None
+        if isinstance(spec, Sdf.AttributeSpec) and _heavy(root, spec):
+            heavy.append(path)
+    root.Traverse(Sdf.Path.absoluteRootPath, visit)
     if heavy:
         cache = Sdf.Layer.CreateNew(_cache_path(root.realPath))
         for p in sorted(heavy):
