@@ -127,6 +127,30 @@ def _bake_region(fields: dict, k: int, n: int, plan=None, stop: str | None = Non
             "warnings": [str(w.message) for w in caught]}
 
 
+class _Held:
+    """The warnings of region tasks, given in region order (regions 1, 2, ...) as the regions
+    end, once each however many regions gave it (``warned``: the lines given already)."""
+
+    def __init__(self, warned: set[str]):
+        self.warned, self.by_region, self.next = warned, {}, 1
+
+    def add(self, k: int, lines: list[str]) -> None:
+        self.by_region[k] = lines
+        while self.next in self.by_region:
+            self._give(self.by_region.pop(self.next))
+            self.next += 1
+
+    def give_all(self) -> None:
+        for k in sorted(self.by_region):
+            self._give(self.by_region.pop(k))
+
+    def _give(self, lines: list[str]) -> None:
+        for line in lines:
+            if line not in self.warned:
+                self.warned.add(line)
+                warnings.warn(line, stacklevel=4)
+
+
 def _warm() -> None:
     """On a worker: import the bake's modules (half a second of USD, SciPy and the kernels),
     while the client still plans, rather than in the first region task."""
@@ -241,27 +265,30 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                                      pure=False) for k in range(1, n + 1)]
             done = []
             stop.running = True
-            for fut in as_completed(futures):
-                try:
-                    result = fut.result()
-                except LayeredGroundError:
-                    raise  # the region's own one-line error
-                except Exception as exc:  # the cluster's: a worker lost past its retries, ...
-                    raise BakeError(f"a region task failed on Dask ({type(exc).__name__}: "
-                                    f"{' '.join(str(exc).split())}); its partial file is kept: "
-                                    f"bake again to resume it") from None
-                if "stopped" in result:
-                    continue  # by the stop request: its checkpoint saved, or not begun
-                done.append(result)
-                for line in result.pop("warnings", []):  # once each, however many regions gave it
-                    if line not in warned:
-                        warned.add(line)
-                        warnings.warn(line, stacklevel=2)
-                frames = sum(d["frames"] for d in done if not d.get("kept"))
-                rate = frames / max(time.perf_counter() - t0, 1e-9)
-                say(f"usdlayer: progress: region {result['k']} {'kept (baked already)' if result.get('kept') else 'done'}, "
-                    f"{len(done)}/{count(n, 'region')}, "
-                    f"{rate:.1f} frames/s overall")
+            # The regions' warnings are given in region order, whichever task ends first: a region's
+            # are held until every region before it has ended (all of them given on a failure or stop).
+            held = _Held(warned)
+            try:
+                for fut in as_completed(futures):
+                    try:
+                        result = fut.result()
+                    except LayeredGroundError:
+                        raise  # the region's own one-line error
+                    except Exception as exc:  # the cluster's: a worker lost past its retries, ...
+                        raise BakeError(f"a region task failed on Dask ({type(exc).__name__}: "
+                                        f"{' '.join(str(exc).split())}); its partial file is kept: "
+                                        f"bake again to resume it") from None
+                    held.add(result["k"], result.pop("warnings", []))
+                    if "stopped" in result:
+                        continue  # by the stop request: its checkpoint saved, or not begun
+                    done.append(result)
+                    frames = sum(d["frames"] for d in done if not d.get("kept"))
+                    rate = frames / max(time.perf_counter() - t0, 1e-9)
+                    say(f"usdlayer: progress: region {result['k']} "
+                        f"{'kept (baked already)' if result.get('kept') else 'done'}, "
+                        f"{len(done)}/{count(n, 'region')}, {rate:.1f} frames/s overall")
+            finally:
+                held.give_all()
             stop.running = False
             if stop.stop_requested is not None:
                 raise Interrupted(f"stopped by {signal.Signals(stop.stop_requested).name} with "

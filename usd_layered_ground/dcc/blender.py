@@ -48,8 +48,10 @@ def _pxr_dirs() -> list[str]:
     site-packages`` (Windows: ``lib/site-packages``) of the Blender binary or the bpy module."""
     roots = [bpy.utils.system_resource("PYTHON"), os.path.join(bpy.utils.resource_path("LOCAL"), "python"),
              os.path.join(Path(bpy.__file__).resolve().parents[3], "python")] if bpy else []  # 5.0/scripts/modules/bpy
-    dirs = [d for r in filter(None, roots) for d in glob.glob(os.path.join(r, "lib", "python3*", "site-packages"))
-            + [os.path.join(r, "lib", "site-packages")] if os.path.isdir(os.path.join(d, "pxr"))]
+    here = f"python{sys.version_info[0]}.{sys.version_info[1]}"  # this Python's first, then by name, not as listed
+    dirs = [d for r in filter(None, roots) for d in sorted(glob.glob(os.path.join(r, "lib", "python3*", "site-packages")),
+            key=lambda d: (Path(d).parent.name != here, d)) + [os.path.join(r, "lib", "site-packages")]
+            if os.path.isdir(os.path.join(d, "pxr"))]
     return list(dict.fromkeys(dirs))
 
 

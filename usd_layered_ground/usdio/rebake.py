@@ -42,7 +42,7 @@ def override_earlier_bake(layer: Sdf.Layer, earlier: Usd.Prim, grid: Grid, holes
                 r, c = C.parse_tile_name(path.name)
                 for form in C.HOLES_VARIANTS:
                     vspec = Sdf.CreatePrimInLayer(layer, C.variant_tile_path(form, k, r, c))
-                    for name in set(C.FORM_ATTRS[form]) | {tokens.OPACITY}:
+                    for name in dict.fromkeys((*C.FORM_ATTRS[form], tokens.OPACITY)):  # (in order: not a set's)
                         if vspec.attributes.get(name) is None:
                             _rest_default(vspec, layer.GetAttributeAtPath(rest.AppendProperty(name)))
             for attr in prim.GetAuthoredAttributes():
