@@ -151,8 +151,8 @@ def test_a_rebake_over_an_earlier_bake_is_the_same_under_any_hash_seed(tmp_path)
         got.append((listing(d / "again.usdc"), report(d / "r.json"), err.replace(str(d), "D")))
     assert got[0][0] == got[1][0]
     assert got[0][1:] == got[1][1:]
-    tile = Sdf.Layer.FindOrOpen(str(tmp_path / "seed0" / "again.usdc")).GetPrimAtPath(
-        "/LayeredGround{holes=topology}Layer_000/Tile_000_000")
+    layer = Sdf.Layer.FindOrOpen(str(tmp_path / "seed0" / "again.usdc"))  # (held: its specs live while it does)
+    tile = layer.GetPrimAtPath("/LayeredGround{holes=topology}Layer_000/Tile_000_000")
     assert list(tile.properties.keys())[:3] == ["faceVertexCounts", "faceVertexIndices", "primvars:displayOpacity"]
 
 
@@ -254,9 +254,9 @@ def test_a_dask_bake_gives_the_same_result_and_warnings_whatever_order_its_regio
 # --- threads: embree's and TBB's, USD's, the BLAS's and libigl's -----------------------------
 
 def _mesh_shot(path):
-    """A bumpy ground mesh (3,200 triangles, sampled by embree's rays) crossed by a closed rock
-    (4,992 triangles: embree's inside test; past the 1,024 under which embree builds its BVH on
-    one thread) and an open shell (libigl's winding numbers)."""
+    """A bumpy ground mesh (3,200 triangles) crossed by a closed rock (4,992 triangles) and an open
+    shell: meshes large enough for the threaded paths of the kernels that sample and test them
+    (embree builds its BVH on TBB's threads past 1,024 triangles; libigl's winding numbers)."""
     st = A.new_stage(str(path), up="Z", start=1, end=10)
     A.add_ground(st, "/World/Ground", size=(2.0, 2.0), divisions=40,
                  heights=lambda x, y: 0.03 * np.sin(3 * x) * np.cos(2 * y))
