@@ -96,6 +96,7 @@ class Session:
         ``restart``. Returns the warnings the interrupted bake had given.
         """
         partial = self.writer.partial
+        self.writer.recover()  # a save cut short: back to its last checkpoint
         if os.path.islink(partial) and resume:
             raise ResumeError(f"the partial bake @{partial}@ is a symbolic link; a bake never "
                               f"follows one (remove it, or bake again without --resume)")

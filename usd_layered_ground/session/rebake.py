@@ -149,6 +149,7 @@ class Rebake:
         or continue a stopped run of this re-bake from its last checkpoint."""
         writer, run, state, g = session.writer, session.run, session.state, session.grid
         partial = writer.partial
+        writer.recover()  # a save cut short: back to its last checkpoint
         # a checkpoint of a re-bake is no checkpoint of the bake: its record says so
         session.settings.update(self._settings())
         # A crate save appends: what the re-bake trims stays as dead bytes. Once they would

@@ -16,6 +16,7 @@ kind (:func:`kind_attrs`), or None for the rest class's value of that tile.
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from pxr import Sdf, Tf, Vt
 from ..core.state import NORMALS, OPACITY, POINTS, REFINED
 from ..errors import WriteError, tf_reason
 from . import contract as C
+from . import journal
 from . import partial as partial_io
 from . import tokens
 
@@ -72,6 +74,8 @@ class Author:
         self._attrs = {kind: kind_attrs(kind, holes, uvs) for kind in (OPACITY, NORMALS, POINTS, REFINED)}
         #: per kind: (attribute, Vt array type) of each of its attributes, in order
         self._vt = {kind: tuple((prop, _VT[str(typ)]) for _, prop, typ in attrs) for kind, attrs in self._attrs.items()}
+        self._commit: threading.Thread | None = None  #: the last save's commit, running (:meth:`save`)
+        self._failed: str | None = None  #: why that commit failed
 
     def attach(self, layer: Sdf.Layer) -> None:
         """Author into ``layer`` (the partial file, open in this process)."""
@@ -153,31 +157,97 @@ class Author:
         partial_io.write_record(self.layer, record, displacement=displacement, locked=locked, more=more)
         self.save()
 
-    def save(self) -> None:
-        """Save the partial file; on failure roll a crate file back to its last
-        save and raise WriteError."""
-        snapshot = partial_io.crate_snapshot(self.partial) if self.crate else None
-        with partial_io.SignalsHeld():
+    def save(self, then=None) -> None:
+        """Save the partial file, crash-consistently (:mod:`.journal`): a crate file's
+        tail is journaled first, and the journal removed once the save is fsynced. That
+        commit runs in a thread of its own while the bake goes on (:meth:`sync` waits
+        for it; the next save does first); a final save, with ``then`` (the move of a
+        finished bake), commits after ``then``, at once. A failed save rolls the file
+        back to its last save and raises WriteError."""
+        self.sync()  # the last save durable, its journal gone
+        partial = self.partial
+        with partial_io.SignalsHeld():  # (the commit's thread starts with them held too)
+            old = journal.crate_tail(partial) if self.crate else None
+            try:
+                journaled = old is not None and journal.begin(partial)
+            except OSError as exc:
+                raise WriteError(f"cannot save @{partial}@: cannot write its journal "
+                                 f"@{journal.journal_path(partial)}@: {exc.strerror or exc}") from None
             try:
                 ok, reason = self.layer.Save(), "USD could not save it"
             except Tf.ErrorException as exc:
                 ok, reason = False, tf_reason(exc)
+            if ok and journaled:
+                journal.point("saved", partial, old[1:])
             if not ok:
-                if snapshot is not None:
-                    partial_io.crate_restore(self.partial, snapshot)
-                raise WriteError(f"cannot save @{self.partial}@: {reason}")
+                self._roll_back(journaled)
+                raise WriteError(f"cannot save @{partial}@: {reason}")
+            if not journaled:
+                if then is not None:
+                    then()
+                return
+            if then is None:
+                self._commit = threading.Thread(target=self._durable, name="usdlayer-commit")
+                self._commit.start()
+                return
+            try:
+                journal.sync(partial)
+            except OSError as exc:
+                self._roll_back(journaled)
+                raise WriteError(f"cannot save @{partial}@: {exc.strerror or exc}") from None
+            journal.point("synced")
+            try:
+                then()
+                journal.point("moved")
+            finally:
+                journal.drop(partial)
+
+    def _durable(self) -> None:
+        """The commit of a save (its thread): fsync the partial file, then drop its journal."""
+        try:
+            journal.sync(self.partial)
+            journal.point("synced")
+            journal.drop(self.partial)
+        except OSError as exc:
+            self._failed = exc.strerror or str(exc)
+
+    def sync(self) -> None:
+        """Wait for the last save's commit; a commit that failed (the partial file could
+        not be fsynced) rolls the file back to the save before and raises WriteError."""
+        commit, self._commit = self._commit, None
+        if commit is not None:
+            commit.join()
+        failed, self._failed = self._failed, None
+        if failed is not None:
+            self._roll_back(True)
+            raise WriteError(f"cannot save @{self.partial}@: {failed}")
+
+    def _roll_back(self, journaled: bool) -> None:
+        if journaled:
+            try:
+                journal.rollback(self.partial)
+            except OSError:
+                pass  # the journal stays: the next run rolls it back
 
     def finish(self, out: str | os.PathLike, compact_over: int | None) -> None:
         """Drop the resume record, save, compact when larger than ``compact_over``
-        bytes, and move the partial file onto ``out``."""
+        bytes, and move the partial file onto ``out``. Until it is moved, the journal
+        of the last save holds the last checkpoint (a compacted file, written whole
+        and renamed into place, needs none)."""
         partial_io.drop_record(self.layer)
-        self.save()
-        if compact_over is not None and self.crate and os.path.getsize(self.partial) > compact_over:
+        compact = compact_over is not None and self.crate
+        self.save(then=None if compact else lambda: self._move(out))
+        self.sync()  # (a compacted file is written anew: the save before it durable first)
+        if compact and os.path.getsize(self.partial) > compact_over:
             with partial_io.SignalsHeld():  # written whole beside itself, then renamed over it
                 try:
                     self.layer.Export(str(self.partial))
                 except Tf.ErrorException:
                     pass  # the saved file is complete: moved as it is
+        if compact:
+            self._move(out)
+
+    def _move(self, out: str | os.PathLike) -> None:
         try:
             os.replace(self.partial, out)
         except OSError as exc:

@@ -9,8 +9,10 @@ whose attributes hold what the contract's float32 samples cannot give back
 exactly: each top-layer tile's float64 displacement and its rim-locked
 vertices, written only for the tiles that changed since the last
 checkpoint. Everything else is read back from the samples themselves
-(:func:`read_tiles`). A crate save appends in place; if it fails (disk full),
-the file is rolled back to its last checkpoint (:func:`crate_snapshot`).
+(:func:`read_tiles`). A crate save appends in place, its old tail journaled
+beside the file until the save is durable: a save that fails (disk full) or is
+cut short (the process killed) is rolled back to its last checkpoint
+(:mod:`.journal`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ import json
 import os
 import warnings
 import signal
-import struct
 from pathlib import Path
 
 
@@ -33,11 +34,6 @@ from .stage_files import open_layer, reopen_layer
 
 #: Version of the resume record; a partial with another version is not resumed.
 RESUME_FORMAT = 2
-#: A crate save rewrites the file's structural sections in place. Up to this
-#: many bytes of them are kept in RAM during a save, to roll a failed save back.
-ROLLBACK_MAX_BYTES = 256 * 2**20
-_CRATE_MAGIC = b"PXR-USDC"
-_CRATE_BOOTSTRAP = 88  # ident[8], version[8], tocOffset int64, reserved int64[8]
 
 
 def partial_path(out: str | os.PathLike) -> Path:
@@ -119,58 +115,6 @@ def warn_if_unfinished(bake: C.Bake, then: str = "") -> None:
     got = unfinished(bake)
     if got is not None:
         warnings.warn(got[1] + then, stacklevel=3)
-
-
-def crate_snapshot(path: Path) -> tuple[bytes, int, int, bytes] | None:
-    """What a crate save may overwrite: the bootstrap header and everything
-    from the first structural section to the end of the file.
-
-    Saving a crate file that is already on disk appends: it writes the new
-    data over its old structural sections and rewrites the header. Those
-    bytes, put back, restore the file as it was. None when the file is not a
-    crate file this code understands, or its tail is too large to hold.
-    """
-    try:
-        with open(path, "rb") as f:
-            head = f.read(_CRATE_BOOTSTRAP)
-            if len(head) < _CRATE_BOOTSTRAP or head[:8] != _CRATE_MAGIC:
-                return None
-            toc = struct.unpack_from("<q", head, 16)[0]
-            size = os.fstat(f.fileno()).st_size
-            if not _CRATE_BOOTSTRAP <= toc < size:
-                return None
-            f.seek(toc)
-            count = struct.unpack("<Q", f.read(8))[0]
-            if count > 64:
-                return None
-            sections = [struct.unpack("<16sqq", f.read(32)) for _ in range(count)]
-            start = min((sec[1] for sec in sections), default=_CRATE_BOOTSTRAP)
-            if not _CRATE_BOOTSTRAP <= start <= toc or size - start > ROLLBACK_MAX_BYTES:
-                return None
-            f.seek(start)
-            return head, start, size, f.read(size - start)
-    except (OSError, struct.error):
-        return None
-
-
-def crate_restore(path: Path, snapshot: tuple[bytes, int, int, bytes]) -> bool:
-    """Put a :func:`crate_snapshot` back. Writes only inside the file's old
-    extent, so it needs no free space. True when it succeeded."""
-    head, start, size, tail = snapshot
-    try:
-        fd = os.open(path, os.O_WRONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
-    except OSError:
-        return False
-    try:
-        os.ftruncate(fd, size)
-        os.pwrite(fd, tail, start)
-        os.pwrite(fd, head, 0)
-        os.fsync(fd)
-        return True
-    except OSError:
-        return False
-    finally:
-        os.close(fd)
 
 
 class SignalsHeld:

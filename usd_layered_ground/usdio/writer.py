@@ -21,8 +21,10 @@ totals as JSON, and whose attributes hold what the contract's float32 samples
 cannot give back exactly: each top-layer tile's float64 displacement and its
 rim-locked vertices, written only for the tiles that changed since the last
 checkpoint. Everything else is read back from the samples themselves
-(:meth:`Writer.resume`). A crate save appends in place; if it fails (disk
-full), the file is rolled back to its last checkpoint (:func:`_crate_snapshot`).
+(:meth:`Writer.resume`). A crate save appends in place, its old tail journaled
+beside the file until the save is durable (:mod:`.journal`): a save that fails
+(disk full) or is cut short (the process killed) is rolled back to the last
+checkpoint.
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ from pxr import Sdf
 from ..core.grid import column_bounds, faces_present
 from ..core.refined_mesh import coarse_of
 from ..core.state import NORMALS, OPACITY, POINTS, REFINED
-from ..errors import ResumeError
+from ..errors import ResumeError, WriteError
+from . import journal
 from . import partial as partial_io
 from . import contract as C
 from . import tokens
@@ -184,6 +187,7 @@ class Writer(LayerStack):
         """Save what is authored so far, with the resume record of the frames it holds.
 
         Crate saves append, so RAM stays bounded; a text partial is rewritten whole.
+        Either way a kill at any moment leaves the last checkpoint (:mod:`.journal`).
         A writer process saves it while this process goes on (:meth:`sync` waits).
 
         record : JSON-able — the last complete frame, fingerprints, running totals
@@ -205,15 +209,38 @@ class Writer(LayerStack):
         self.halt()
 
     def sync(self) -> None:
-        """Wait until the writer process has authored and saved everything handed to it;
-        raise its error (WriteError). In-process, everything is done already."""
+        """Wait until the writer process has authored and saved everything handed to it,
+        durably; raise its error (WriteError). In-process, wait for the last save's commit."""
         if self.proc is not None:
             self.proc.sync()
+        else:
+            self.author.sync()  # the last save's commit (:meth:`.authoring.Author.save`)
 
     def halt(self) -> None:
-        """Stop the writer process, saving nothing more, and wait for it to end."""
-        if self.proc is not None:
-            self.proc.halt()
+        """Stop the writer process, saving nothing more, and wait for it to end; a save it
+        was killed in (or one whose rollback failed) is rolled back to its last checkpoint
+        (:meth:`recover`)."""
+        try:
+            if self.proc is not None:
+                self.proc.halt()
+            else:
+                self.author.sync()
+        except WriteError:
+            pass  # (rolled back)
+        try:
+            self.recover()
+        except WriteError:
+            pass  # the journal stays: the next run rolls the file back
+
+    def recover(self) -> None:
+        """Roll the partial file back to its last checkpoint when a save was cut short
+        (the process killed): the journal beside it (:mod:`.journal`) holds it. Raises
+        WriteError when the file cannot be written."""
+        try:
+            journal.rollback(self.partial)
+        except OSError as exc:
+            raise WriteError(f"cannot roll @{self.partial}@ back to its last checkpoint from "
+                             f"@{journal.journal_path(self.partial)}@: {exc.strerror or exc}") from None
 
     def abort(self, *, keep: bool = False) -> None:
         """Let go of the partial file (the writer process ends first); remove it unless ``keep``."""
@@ -222,11 +249,12 @@ class Writer(LayerStack):
         self.layer = None
         if keep:
             return
-        try:
-            if os.path.lexists(self.partial):
-                self.partial.unlink()
-        except OSError:
-            pass
+        for path in (self.partial, journal.journal_path(self.partial)):
+            try:
+                if os.path.lexists(path):
+                    path.unlink()
+            except OSError:
+                pass
 
     def tiles(self, last: float) -> Iterator[TileState]:
         """Every tile the reopened partial file holds a spec of, at its last sample

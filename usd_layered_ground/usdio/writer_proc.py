@@ -262,10 +262,20 @@ def serve(fd: int) -> int:
     author, error = None, None
     while True:
         msg = _recv(sock, held)
-        if msg is None or os.getppid() != parent:
-            return 0  # the bake ended: nothing more is saved
+        if msg is None or os.getppid() != parent:  # the bake ended: nothing more is saved
+            if author is not None and error is None:
+                try:
+                    author.sync()  # (the last save's commit, under way, done)
+                except WriteError:
+                    pass
+            return 0
         kind = msg[0]
         answer = ("synced",) if kind == "sync" else None
+        if kind == "sync" and error is None and author is not None:
+            try:
+                author.sync()  # its last save durable
+            except WriteError as exc:
+                error = answer = ("error", str(exc), exc.kept)
         if error is None and answer is None:
             try:
                 if kind == "open":
