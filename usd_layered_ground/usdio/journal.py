@@ -7,7 +7,8 @@ killed in between leaves a file whose header points into overwritten bytes.
 So before each save, the header and the tail are copied into a *journal*
 beside the partial file (``out.partial.usdc.journal``), which is fsynced
 (with its folder) before the save begins; once the save is done and the
-partial file fsynced, the journal is removed. Whatever moment a save stops
+partial file fsynced, the journal is removed (the fsync and the removal in a
+thread while the bake goes on: :meth:`.authoring.Author.save`). Whatever moment a save stops
 at, the journal (complete, checked by its digest) puts the file back as it was
 at its last checkpoint (:func:`rollback`), and a journal cut short means the
 save had not begun. The copy is streamed in chunks of :data:`CHUNK` bytes, so

@@ -105,6 +105,7 @@ class Writer(LayerStack):
         layout = Author(self.partial, self.holes, self.rest.uvs, self.frames[0], self.grid.layers)
         layout.attach(self.layer)
         layout.save()
+        layout.sync()  # durable, its journal gone, before the writer process takes the file over
         self.proc.open(self.partial, self.holes, self.rest.uvs, self.frames[0], self.grid.layers)
 
     def reopen(self) -> None:

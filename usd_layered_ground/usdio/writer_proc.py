@@ -279,6 +279,8 @@ def serve(fd: int) -> int:
         if error is None and answer is None:
             try:
                 if kind == "open":
+                    if author is not None:
+                        author.sync()  # (its last save's commit done first)
                     author = Author(*msg[1:])
                     author.open()
                 elif kind == "frame":
