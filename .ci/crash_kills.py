@@ -6,18 +6,21 @@ fast suite (it takes minutes); run it on purpose::
 
 A modest shot (``samples/ball_tunnel.usda``: 100 x 100 faces, 8 layers, 72 frames, a
 checkpoint after every frame, so that saves are a good part of the bake's time) is
-baked uninterrupted (twice: its wall time is the shorter). Then, ``--kills`` times, the same bake is started in a
-process group of its own and sent SIGKILL (the whole group, and the writer process,
-which runs in a session of its own, at the same moment) after a random delay, uniform
-over the uninterrupted bake's wall time; the same command is run again (a farm's
-retry, ``--overwrite`` included), and its OUT compared with the uninterrupted one by
-``usdlayer diff --rtol 0 --atol 0``. A trial passes when that run exits 0, refuses
+baked uninterrupted twice: the shorter time from its partial file's creation to its
+end is its *span*. Then, ``--kills`` times, the same bake is started in a process
+group of its own and, once its partial file exists, sent SIGKILL (the whole group,
+and the writer process, which runs in a session of its own, at the same moment)
+after a random delay, uniform over the span; the same command is run again (a
+farm's retry, ``--overwrite`` included), and its OUT compared with the
+uninterrupted one by ``usdlayer diff --rtol 0 --atol 0``. A trial passes when that run exits 0, refuses
 no partial file, and its OUT is identical.
 
 Each kill is classed by what it left: ``in a save`` (a journal beside the partial
 file: killed between the journal's start and its removal; ``torn`` when the partial
-file alone, without the journal, would have been refused as damaged), ``between saves``, ``before the
-first checkpoint`` (no resume record yet) or ``after the bake finished``.
+file alone, without the journal, would have been refused as damaged), ``between
+saves``, ``before the first checkpoint`` (no resume record yet) or ``after the
+bake finished``. The code before the journal leaves no journal: there a torn
+partial file is classed ``between saves (torn)``.
 ``--code DIR`` runs another checkout's code (e.g. the one before the journal) the
 same way. Exits 1 unless every trial passes.
 """
@@ -57,6 +60,18 @@ def run(code: Path, args: list, cwd: Path, **kw) -> subprocess.CompletedProcess:
                           text=True, env=env, cwd=str(cwd), **kw)
 
 
+def start(code: Path, cmd: list, cwd: Path) -> tuple[subprocess.Popen, float]:
+    """Start the bake in a process group of its own; returns once its partial file exists
+    (or it has ended): the process and that moment."""
+    env = dict(os.environ, PYTHONPATH=str(code))
+    proc = subprocess.Popen([sys.executable, "-m", "usd_layered_ground", *map(str, cmd)], cwd=cwd, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    partial = cwd / "o.partial.usdc"
+    while not partial.exists() and proc.poll() is None:
+        time.sleep(0.002)
+    return proc, time.perf_counter()
+
+
 def alone(code: Path, partial: Path) -> str:
     """What the partial file holds read alone, without its journal: "missing", "none" (no
     resume record yet), "record", or "damaged" (refused)."""
@@ -94,14 +109,13 @@ def main() -> int:
     cmd = ["bake", "in.usda", "o.usdc", *FLAGS, "--params", "p.toml", "--writer", a.writer]
     span = None
     for _ in range(2):  # (the shorter of two: the first may read cold files)
-        t0 = time.perf_counter()
-        res = run(code, cmd, ref_dir)
-        span = min(span or 1e9, time.perf_counter() - t0)
-        if res.returncode:
-            print(res.stderr, file=sys.stderr)
+        proc, began = start(code, cmd, ref_dir)
+        if proc.wait():
+            print(f"the uninterrupted bake failed (exit {proc.returncode})", file=sys.stderr)
             return 2
+        span = min(span or 1e9, time.perf_counter() - began)
     ref = ref_dir / "o.usdc"
-    print(f"uninterrupted bake: {span:.2f} s wall ({ref.stat().st_size / 2**20:.1f} MiB); code {code}; "
+    print(f"uninterrupted bake: {span:.2f} s from its partial file's start to its end ({ref.stat().st_size / 2**20:.1f} MiB); code {code}; "
           f"--writer {a.writer}; {a.kills} kills, seed {a.seed}", flush=True)
     trials = []
     for i in range(a.kills):
@@ -111,9 +125,7 @@ def main() -> int:
         shutil.copy(work / "in.usda", d / "in.usda")
         shutil.copy(params, d / "p.toml")
         delay = rng.uniform(0.0, span)
-        env = dict(os.environ, PYTHONPATH=str(code))
-        proc = subprocess.Popen([sys.executable, "-m", "usd_layered_ground", *cmd], cwd=d, env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        proc, _ = start(code, cmd, d)
         time.sleep(delay)
         writers = children(proc.pid)  # the writer process: a session of its own
         try:

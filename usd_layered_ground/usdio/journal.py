@@ -139,10 +139,10 @@ def sync(partial: Path) -> None:
 
 
 def drop(partial: Path) -> None:
-    """Remove the journal (the save it guarded is durable)."""
-    jpath = journal_path(partial)
-    if _unlink(jpath):
-        _sync_folder(jpath)
+    """Remove the journal (the save it guarded is durable). Its removal is not fsynced: a
+    journal that comes back after a power loss rolls back one checkpoint more, to a whole
+    file still, and the next journal, of the same name, is durable before its save begins."""
+    _unlink(journal_path(partial))
 
 
 def rollback(partial: Path) -> bool:
