@@ -79,7 +79,7 @@ def alone(code: Path, partial: Path) -> str:
         return "missing"
     copy = partial.with_name("alone.usdc")
     shutil.copy(partial, copy)
-    probe = ("import sys; from usd_layered_ground.usdio.partial import read_record\n"
+    probe = ("import sys; from usd_layered_ground.output.partial import read_record\n"
              "try:\n sys.exit(4 if read_record(sys.argv[1]) is None else 0)\nexcept Exception:\n sys.exit(3)")
     env = dict(os.environ, PYTHONPATH=str(code))
     res = subprocess.run([sys.executable, "-c", probe, str(copy)], env=env, capture_output=True)

@@ -112,9 +112,9 @@ OURS = """
 import json, sys, time, warnings
 warnings.simplefilter("ignore")
 from usd_layered_ground import baker
-from usd_layered_ground.baker import BakeRequest, bake
+from usd_layered_ground.baking.baker import BakeRequest, bake
 from usd_layered_ground.params import ParamSources
-from usd_layered_ground.usdio import writer
+from usd_layered_ground.output import writer
 inp, out, layers = sys.argv[1], sys.argv[2], int(sys.argv[3])
 clock = lambda: (time.perf_counter(), time.process_time())
 marks = {"saves": [0.0, 0.0]}

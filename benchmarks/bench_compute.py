@@ -32,7 +32,7 @@ import json, sys, time
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
 sys.path.insert(1, sys.argv[2])
-from usd_layered_ground.baker import BakeRequest, Baker
+from usd_layered_ground.baking.baker import BakeRequest, Baker
 from usd_layered_ground.params import ParamSources
 d, name = Path(sys.argv[3]), sys.argv[5]; inp = d / f"{name}_in.usda"
 if not inp.exists():

@@ -83,7 +83,7 @@ def w1(d: Path) -> None:
     from pxr import Sdf
 
     import workloads as W
-    from usd_layered_ground.baker import BakeRequest, bake
+    from usd_layered_ground.baking.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
     meta = W.make_w1(d / "W1.usdc", size=256, frames=240)

@@ -1,4 +1,4 @@
-"""The cost of crash-consistent checkpoints (the save journal, ``usdio/journal.py``).
+"""The cost of crash-consistent checkpoints (the save journal, ``output/journal.py``).
 
 Run on purpose, not in the test suite::
 
@@ -36,14 +36,14 @@ import workloads  # noqa: E402
 CHILD = """
 import json, os, resource, sys, time, warnings
 warnings.simplefilter("ignore")
-from usd_layered_ground.baker import BakeRequest, bake
+from usd_layered_ground.baking.baker import BakeRequest, bake
 from usd_layered_ground.params import ParamSources
-from usd_layered_ground.usdio import authoring
+from usd_layered_ground.output import authoring
 inp, out, every = sys.argv[1], sys.argv[2], int(sys.argv[3])
 import threading
 stats = {"saves": 0, "journal_s": 0.0, "commit_thread_s": 0.0, "journal_bytes": 0, "save_s": 0.0}
 try:
-    from usd_layered_ground.usdio import journal
+    from usd_layered_ground.output import journal
 except ImportError:
     journal = None
 if journal is not None:

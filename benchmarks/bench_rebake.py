@@ -53,7 +53,7 @@ def startup() -> float:
     """Wall seconds of a process that only starts and imports what a bake imports: the floor
     of every usdlayer command."""
     cmd = [sys.executable, "-c", "import sys; sys.path.insert(0, %r); import usd_layered_ground.cli, "
-           "usd_layered_ground.baker, pxr.Usd" % str(workloads.ROOT)]
+           "usd_layered_ground.baking.baker, pxr.Usd" % str(workloads.ROOT)]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True)
     return time.perf_counter() - t0

@@ -10,7 +10,7 @@ is one class per tile size holding what every tile of that size shares
 (topology, opacity, normals, points, extent) and tiles that inherit it,
 each with only its translate and UVs. This script measures that layout
 against the contract's (every tile a copy of a per-size template, the way
-``usdio.rest_tiles.RestTiles.define`` authors it), both with ``L`` layer Xforms
+``output.rest_tiles.RestTiles.define`` authors it), both with ``L`` layer Xforms
 inheriting the rest class as a bake's do, in N interleaved rounds (default 3):
 
 - define: authoring the rest tiles at the Sdf level, in one change block;

@@ -58,7 +58,7 @@ def child(inp: str, out: str, extra: str) -> dict:
 
     import workloads
 
-    from usd_layered_ground.baker import BakeRequest, bake
+    from usd_layered_ground.baking.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
     values = {"preset": "mud", "cell": workloads.CELL, "spacing": workloads.CELL, "layers": LAYERS,

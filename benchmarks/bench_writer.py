@@ -30,7 +30,7 @@ import workloads  # noqa: E402
 CHILD = """
 import json, os, resource, sys, time, warnings
 warnings.simplefilter("ignore")
-from usd_layered_ground.baker import BakeRequest, bake
+from usd_layered_ground.baking.baker import BakeRequest, bake
 from usd_layered_ground.params import ParamSources
 inp, out, layers, writer = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 p = ParamSources(above=[("bench", {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": layers})])

@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tests.reference import make as ref  # noqa: E402
-from usd_layered_ground.diff import diff_files  # noqa: E402
+from usd_layered_ground.tools.diff import diff_files  # noqa: E402
 
 #: OPENBLAS_CORETYPE -> the Core: line that numpy 2.4's OpenBLAS 0.3.x prints
 #: for it (a kernel may run another's code: Prescott runs Katmai's, Zen Haswell's)

@@ -148,7 +148,7 @@ def _peak_rss() -> int:
 
 
 def child_bake(inp: str, out: str, layers: int) -> dict:
-    from usd_layered_ground.baker import BakeRequest, bake
+    from usd_layered_ground.baking.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
     p = ParamSources(above=[("benchmark", {"preset": "mud", "cell": CELL, "spacing": CELL, "layers": layers})])
@@ -239,7 +239,7 @@ def run_child(kind: str, a: str, b: str, layers: int = 32) -> dict:
 TIMED_BAKE = """
 import json, os, sys, time, warnings
 warnings.simplefilter("ignore")
-from usd_layered_ground.baker import BakeRequest, bake
+from usd_layered_ground.baking.baker import BakeRequest, bake
 from usd_layered_ground.params import ParamSources
 inp, out, params, stage = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), json.loads(sys.argv[4])
 req = BakeRequest(inp, out, ParamSources(above=[("bench", params)]), stage_params=stage, overwrite=True)

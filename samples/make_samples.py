@@ -25,7 +25,7 @@ from pxr import Gf, Sdf, UsdGeom, Vt  # noqa: E402
 
 from usd_layered_ground.params import merge  # noqa: E402
 from samples import authoring as A  # noqa: E402
-from usd_layered_ground.usdio.parameters import author_collider_api, author_ground_params  # noqa: E402
+from usd_layered_ground.usd.parameters import author_collider_api, author_ground_params  # noqa: E402
 
 R = 0.25  # ball radius, metres
 #: The parameters authored on each ground: those with a command-line flag.
@@ -285,7 +285,7 @@ def ball_revisit():
     carves it again as it rolls over it."""
     import tempfile
 
-    from usd_layered_ground.baker import BakeRequest, bake
+    from usd_layered_ground.baking.baker import BakeRequest, bake
 
     shot = os.path.join(HERE, "ball_revisit.usda")
     make_revisit(shot)

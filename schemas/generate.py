@@ -38,7 +38,7 @@ if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))  # this checkout's package, even when another is installed
 
 from usd_layered_ground.params import COLLIDER_SPECS, SPECS, Spec, preset_names  # noqa: E402
-from usd_layered_ground.usdio import tokens  # noqa: E402
+from usd_layered_ground.usd import tokens  # noqa: E402
 
 #: How to run this tool, for its messages.
 COMMAND = "python schemas/generate.py"

@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from usd_layered_ground.baker import BakeRequest, bake  # noqa: E402
+from usd_layered_ground.baking.baker import BakeRequest, bake  # noqa: E402
 from usd_layered_ground.params import ParamSources  # noqa: E402
 from samples import copy_sample  # noqa: E402
 

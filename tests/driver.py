@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from usd_layered_ground import cli  # noqa: E402
-from usd_layered_ground.usdio import writer as W  # noqa: E402
+from usd_layered_ground.output import writer as W  # noqa: E402
 
 where, _, count = os.environ.get("DRIVER_AT", "frame:0").partition(":")
 what = os.environ.get("DRIVER_DO", "hang")

@@ -38,7 +38,7 @@ def bake_sample(name: str, out: Path) -> None:
     its sample beside ``out``, so the relative sublayer path is the same
     wherever the bake is made."""
     sys.path.insert(0, str(ROOT))
-    from usd_layered_ground.baker import BakeRequest, bake
+    from usd_layered_ground.baking.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
     sample, extra = VARIANTS.get(name, (name, {}))

@@ -14,7 +14,7 @@ import pytest
 
 import usd_layered_ground as lg
 from usd_layered_ground.cli import main
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import InputError, LayeredGroundError, ParameterError, UsageError
 
 SMALL = {"cell": 0.1, "layers": 3, "tile": 8}

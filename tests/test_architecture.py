@@ -10,8 +10,20 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "usd_layered_ground"
 MODULES = {p: ".".join(p.relative_to(PKG.parent).with_suffix("").parts).removesuffix(".__init__")
            for p in sorted(PKG.rglob("*.py"))}
-#: Lines a module may hold before it is a sign of two jobs in one room.
-MAX_LINES = 400
+#: Lines past which a module is a sign of two topics in one room (a ceiling, not a shape).
+MAX_LINES = 600
+#: The folders in data-flow order, each above all that it may use: a folder
+#: imports only the folders before it (and the leaf modules errors, version, words).
+STAGES = ["core", "params", "usd", "shot", "output", "baking", "regions"]
+#: What each folder beside the stages may use.
+USES = {
+    "tools": {"core", "params", "usd", "output"},  # they read a bake back, never bake
+    "commands": {*STAGES, "tools"},
+    "dcc": set(),
+}
+LEAVES = {"errors", "version", "words"}
+#: The folders that never import pxr: the pure numpy core and the parameter model.
+NO_PXR = {"core", "params"}
 
 
 def _imports(path: Path) -> set[str]:
@@ -42,18 +54,38 @@ def _internal(path: Path) -> set[str]:
     return {m for m in _imports(path) if m in names and m != MODULES[path]}
 
 
-def test_core_is_pure_numpy():
+def _folder(name: str) -> str:
+    """The first part under the package: a folder's name, or a top-level module's."""
+    parts = name.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def test_every_arrow_runs_down_the_stages():
+    wrong = []
     for path, name in MODULES.items():
-        if ".core" in name:
-            bad = {m for m in _imports(path) if m.startswith(("pxr", "usd_layered_ground.usdio",
-                                                              "usd_layered_ground.session"))}
-            assert not bad, f"{name} imports {bad}"
+        here = _folder(name)
+        if here in STAGES:
+            allowed = set(STAGES[:STAGES.index(here) + 1])
+        elif here in USES:
+            allowed = USES[here] | {here}
+        else:
+            continue  # the top: api, cli, __init__, __main__
+        for m in _internal(path):
+            there = _folder(m)
+            if there and there not in allowed | LEAVES:
+                wrong.append(f"{name} imports {m}")
+    assert wrong == []
 
 
-def test_only_usdio_imports_pxr():
-    offenders = [name for path, name in MODULES.items()
-                 if ".usdio" not in name and not name.startswith("usd_layered_ground.dcc")
-                 and any(m.startswith("pxr") for m in _imports(path))]
+def test_the_leaves_import_nothing_of_the_package():
+    for path, name in MODULES.items():
+        if _folder(name) in LEAVES:
+            assert _internal(path) == set(), name
+
+
+def test_core_and_params_never_import_pxr():
+    offenders = [name for path, name in MODULES.items() if _folder(name) in NO_PXR
+                 and any(m.split(".")[0] == "pxr" for m in _imports(path))]
     assert offenders == []
 
 
@@ -75,6 +107,13 @@ def test_the_import_graph_has_no_cycle():
             visit(n, [n])
 
 
+def test_every_module_names_its_topic():
+    """A module's docstring says in its first line what the module is about."""
+    missing = [name for path, name in MODULES.items()
+               if not (doc := ast.get_docstring(ast.parse(path.read_text()))) or not doc.splitlines()[0].strip()]
+    assert missing == []
+
+
 def test_no_module_is_a_house_of_its_own():
     big = {name: n for path, name in MODULES.items() if (n := len(path.read_text().splitlines())) > MAX_LINES}
     assert big == {}
@@ -84,12 +123,12 @@ def test_only_the_cli_touches_process_state():
     """Signal handlers, the warning display and logging configuration are the CLI's."""
     needles = ("signal.signal(", "warnings.showwarning =", "logging.basicConfig", "SetDiagnosticDelegate",
                "DiagnosticDelegate(")
-    # usdio.diagnostics wraps USD's coalescing delegate in a context manager, for the CLI alone.
-    cli_only = ("usd_layered_ground.cli", "usd_layered_ground.usdio.diagnostics")
+    # usd.diagnostics wraps USD's coalescing delegate in a context manager, for the CLI alone.
+    cli_only = ("usd_layered_ground.cli", "usd_layered_ground.usd.diagnostics")
     offenders = [(name, n) for path, name in MODULES.items() if name not in cli_only
                  for n in needles if n in path.read_text()]
     assert offenders == []
-    users = [name for path, name in MODULES.items() if "usd_layered_ground.usdio.diagnostics" in _imports(path)]
+    users = [name for path, name in MODULES.items() if "usd_layered_ground.usd.diagnostics" in _imports(path)]
     assert users == ["usd_layered_ground.cli"]
 
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 import pytest
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom
 
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import SceneError
-from usd_layered_ground.usdio.colliders import find_colliders
-from usd_layered_ground.usdio.read import layer_volume, read_input
+from usd_layered_ground.shot.colliders import find_colliders
+from usd_layered_ground.shot.read import layer_volume, read_input
 from samples import authoring as A
 
 from .conftest import run_bake

@@ -204,7 +204,7 @@ def test_every_frame_composes_to_the_ground_state(tmp_path, monkeypatch):
     Get(t) of every tile of every layer gives that frame's state: opacity,
     holes, normals and world-space points, at every frame (two colliders, one
     of them first touching long after the first frame)."""
-    from usd_layered_ground.usdio import writer as W
+    from usd_layered_ground.output import writer as W
 
     inp = tmp_path / "in.usda"
     _stop_and_go(inp)
@@ -247,9 +247,9 @@ def test_every_frame_composes_to_the_ground_state(tmp_path, monkeypatch):
             np.testing.assert_allclose(z, height.ravel(), atol=1e-6, err_msg=where)
 
 
-# --- usdio.contract: the names, and open_bake -------------------------------------------------
+# --- usd.contract: the names, and open_bake -------------------------------------------------
 def test_names_round_trip():
-    from usd_layered_ground.usdio import contract as C
+    from usd_layered_ground.usd import contract as C
 
     for k in (0, 7, 999, 1234):
         assert C.parse_layer_name(C.layer_name(k)) == k
@@ -270,7 +270,7 @@ def test_names_round_trip():
 
 
 def test_open_bake_reads_what_the_writer_wrote(tmp_path):
-    from usd_layered_ground.usdio import contract as C
+    from usd_layered_ground.usd import contract as C
 
     inp = tmp_path / "in.usda"
     _stop_and_go(inp)
@@ -310,7 +310,7 @@ def test_open_bake_reads_what_the_writer_wrote(tmp_path):
 ])
 def test_open_bake_names_what_makes_a_file_no_bake(tmp_path, edit, why):
     from usd_layered_ground.errors import InputError
-    from usd_layered_ground.usdio import contract as C
+    from usd_layered_ground.usd import contract as C
 
     inp = tmp_path / "in.usda"
     _stop_and_go(inp, end=4)
@@ -329,7 +329,7 @@ def test_open_bake_names_what_makes_a_file_no_bake(tmp_path, edit, why):
 
 def test_open_bake_refuses_a_newer_contract(tmp_path):
     from usd_layered_ground.errors import InputError
-    from usd_layered_ground.usdio import contract as C
+    from usd_layered_ground.usd import contract as C
 
     inp = tmp_path / "in.usda"
     _stop_and_go(inp, end=4)
@@ -352,7 +352,7 @@ def test_value_at_interpolates_float_arrays_exactly_as_usd_does():
     import numpy as np
     from pxr import Sdf, Usd, Vt
 
-    from usd_layered_ground.usdio.contract import Bake
+    from usd_layered_ground.usd.contract import Bake
 
     layer = Sdf.Layer.CreateAnonymous(".usda")
     stage = Usd.Stage.Open(layer)

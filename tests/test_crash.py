@@ -1,6 +1,6 @@
 """A kill at any moment, a save included, loses at most the frames since the last
 checkpoint (issue 24): a crate save's old tail is journaled beside the partial file
-(:mod:`usd_layered_ground.usdio.journal`) until the save is durable, and the next run
+(:mod:`usd_layered_ground.output.journal`) until the save is durable, and the next run
 rolls a save cut short back. Each kill is injected at a chosen point inside a save by
 the journal's test-only hook (``USDLAYER_TEST_KILL_AT``), in the bake's process, in
 its writer process and in region tasks; each resumed bake is the uninterrupted one
@@ -19,11 +19,11 @@ from pathlib import Path
 
 import pytest
 
-from usd_layered_ground.baker import Baker, BakeRequest
+from usd_layered_ground.baking.baker import Baker, BakeRequest
 from usd_layered_ground.errors import ResumeError
 from usd_layered_ground.params import ParamSources
-from usd_layered_ground.usdio import journal
-from usd_layered_ground.usdio.partial import read_record
+from usd_layered_ground.output import journal
+from usd_layered_ground.output.partial import read_record
 
 from .conftest import ROOT
 from .test_faults import cli, leftovers, one_error_line, shot

@@ -10,7 +10,7 @@ import pytest
 from pxr import Sdf, Vt
 
 from usd_layered_ground.cli import main
-from usd_layered_ground.diff import describe_difference, diff_files
+from usd_layered_ground.tools.diff import describe_difference, diff_files
 from usd_layered_ground.errors import InputError
 
 SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"

@@ -279,7 +279,7 @@ def test_a_sand_rebake_computes_the_frames_before_the_edit_again_to_the_last_bit
     frame up to the edit, the re-bake's ground state, each collider's books and the tiles
     settling acts on are the bake's, exactly; OUT keeps its frames before the edit; at the
     edit its state is the edit; after it the sculpted bump settles, as a collider's rim does."""
-    import usd_layered_ground.baker as baker_mod
+    import usd_layered_ground.baking.baker as baker_mod
     from usd_layered_ground import api
 
     seen: dict[str, list] = {}
@@ -328,7 +328,7 @@ def test_a_rebake_computed_again_agrees_with_one_read_back(baked, tmp_path):
     back from OUT's samples, or computed again from the first frame. Opacities agree exactly,
     heights and normals to float32 rounding (what OUT's points hold)."""
     from usd_layered_ground import api
-    from usd_layered_ground.baker import Baker
+    from usd_layered_ground.baking.baker import Baker
 
     outs = []
     for recompute in (False, True):
@@ -392,7 +392,7 @@ def test_a_stopped_rebake_leaves_out_as_it_was_and_run_again_continues_it(baked,
     whose frames before the edit are computed again, too). A partial re-bake of other edits
     is discarded with a warning, and the re-bake starts again from OUT."""
     from usd_layered_ground import api
-    from usd_layered_ground.baker import Baker
+    from usd_layered_ground.baking.baker import Baker
     from usd_layered_ground.errors import Interrupted
 
     shutil.copy(baked / "shot.usda", tmp_path / "shot.usda")
@@ -480,7 +480,7 @@ def test_settling_acts_around_the_tiles_an_edit_changes_from_then_on():
     from usd_layered_ground.core.edits import FrameEdits
     from usd_layered_ground.core.grid import Grid
     from usd_layered_ground.core.state import GroundState
-    from usd_layered_ground.session.rebake import Rebake
+    from usd_layered_ground.baking.with_edits import Rebake
 
     g = Grid(x0=0.0, y0=0.0, du=0.05, dv=0.05, nu=64, nv=64, layers=4, spacing=0.05, tile=8)
     sand_rp = SimpleNamespace(settle_rate=12.0, repose_angle=34.0)

@@ -24,13 +24,13 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom
 
-from usd_layered_ground.baker import Baker, BakeRequest, check_memory
+from usd_layered_ground.baking.baker import Baker, BakeRequest, check_memory
 from usd_layered_ground.cli import main
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import UsageError
 from usd_layered_ground.params import ParamSources
 from samples import authoring as A
-from usd_layered_ground.validate import validate_file
+from usd_layered_ground.tools.validate import validate_file
 
 from .conftest import ROOT, read_layer, world_points
 
@@ -479,8 +479,8 @@ def test_grid_too_large_for_memory_exit_2_before_allocating(tmp_path, monkeypatc
     assert leftovers(tmp_path, inp) == set()
 
     # In process: nothing grid-sized is allocated before the check refuses.
-    from usd_layered_ground import baker as bake_mod
-    from usd_layered_ground.usdio import scene as scene_io
+    from usd_layered_ground.baking import baker as bake_mod
+    from usd_layered_ground.shot import scene as scene_io
 
     def forbidden(*a, **k):
         raise AssertionError("allocated before the memory check")
@@ -604,7 +604,7 @@ def test_disk_full_before_any_checkpoint_removes_the_partial(tmp_path):
 
 
 def test_failed_move_onto_out_leaves_the_complete_bake_in_the_partial(tmp_path, monkeypatch):
-    from usd_layered_ground.usdio import writer
+    from usd_layered_ground.output import writer
 
     inp = shot(tmp_path / "in.usda")
     out = tmp_path / "o.usdc"
@@ -715,7 +715,7 @@ def test_a_lock_whose_recorded_holder_has_ended_is_waited_for_a_moment(tmp_path)
     import socket as socket_
 
     from usd_layered_ground.errors import OutputLockedError
-    from usd_layered_ground.session import lock as L
+    from usd_layered_ground.baking import lock as L
 
     out = tmp_path / "o.usdc"
     dead = subprocess.Popen(["true"])  # a pid that has ended (and was reaped)
@@ -742,7 +742,7 @@ def test_a_lock_whose_recorded_holder_has_ended_is_waited_for_a_moment(tmp_path)
 
 
 def test_lock_is_held_while_baking_and_removed_after(tmp_path, monkeypatch):
-    from usd_layered_ground.usdio import writer
+    from usd_layered_ground.output import writer
 
     inp = shot(tmp_path / "in.usda")
     out = tmp_path / "o.usdc"

@@ -33,12 +33,12 @@ from hypothesis import event, given, note
 from hypothesis import strategies as st
 from pxr import Gf, Sdf, Usd, UsdGeom
 
-from usd_layered_ground.baker import Baker, BakeRequest
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.baking.baker import Baker, BakeRequest
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import ParamSources
 from samples import authoring as A
-from usd_layered_ground.validate import validate_file
+from usd_layered_ground.tools.validate import validate_file
 
 from .conftest import world_points
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from usd_layered_ground.diff import diff_files
-from usd_layered_ground.validate import validate_file
+from usd_layered_ground.tools.diff import diff_files
+from usd_layered_ground.tools.validate import validate_file
 
 from .goldens import ATOL, GOLDEN, GOLDEN_NAMES, RTOL, bake_sample
 

@@ -149,7 +149,7 @@ def test_the_hill_roll_sample_carves_a_trench_that_follows_the_hill(tmp_path):
     radius in all along, carves as deep on the crest as on the flat."""
     import shutil
 
-    from usd_layered_ground.usdio.contract import open_bake
+    from usd_layered_ground.usd.contract import open_bake
 
     from .conftest import SAMPLES
 
@@ -157,7 +157,7 @@ def test_the_hill_roll_sample_carves_a_trench_that_follows_the_hill(tmp_path):
 
     copy_sample("hill_roll", tmp_path / "hill_roll.usda")  # with its crate cache (the ball's path)
     shutil.copy(SAMPLES / "hill.exr", tmp_path / "hill.exr")
-    from usd_layered_ground.baker import BakeRequest, bake
+    from usd_layered_ground.baking.baker import BakeRequest, bake
 
     out = tmp_path / "hill.usdc"
     bake(BakeRequest(str(tmp_path / "hill_roll.usda"), str(out)))  # the stage's own parameters

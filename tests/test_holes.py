@@ -11,8 +11,8 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom
 
 from usd_layered_ground.cli import main
-from usd_layered_ground.info import info_text
-from usd_layered_ground.validate import validate_file
+from usd_layered_ground.tools.info import info_text
+from usd_layered_ground.tools.validate import validate_file
 
 from .conftest import SAMPLES, run_bake
 

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from usd_layered_ground.baker import BakeRequest, bake
+from usd_layered_ground.baking.baker import BakeRequest, bake
 from usd_layered_ground.cli import main
 from usd_layered_ground.errors import InputError
-from usd_layered_ground.info import bake_info, carved_table, info_text
+from usd_layered_ground.tools.info import bake_info, carved_table, info_text
 from usd_layered_ground.params import ParamSources
 
 SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"

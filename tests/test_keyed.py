@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdGeom
 
-from usd_layered_ground.baker import Baker, BakeRequest
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.baking.baker import Baker, BakeRequest
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import ParamSources
 from usd_layered_ground.params.keyed import Keyed

@@ -28,10 +28,10 @@ import pytest
 from pxr import Sdf
 
 from samples import authoring as A
-from usd_layered_ground import regions
-from usd_layered_ground.baker import Baker, BakeRequest
+from usd_layered_ground.baking import plan as regions
+from usd_layered_ground.baking.baker import Baker, BakeRequest
 from usd_layered_ground.cli import main
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.params import ParamSources
 
 from .conftest import ROOT, SAMPLES
@@ -52,7 +52,7 @@ CHILD = textwrap.dedent("""
         print("exit", main(args), file=sys.stderr)
         sys.stderr.flush()
     if os.environ.get("TEST_LOCK"):
-        from usd_layered_ground.session.lock import OutputLock
+        from usd_layered_ground.baking.lock import OutputLock
         lock = OutputLock(os.environ["TEST_LOCK"])
         lock.acquire()
         print(open(lock.path).read().strip())

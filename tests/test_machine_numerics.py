@@ -18,7 +18,7 @@ import sys
 import pytest
 
 from tests.reference import make as ref
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.tools.diff import diff_files
 
 CASES = ["yup-cm-rigid-mesh", "w3-small", "w1-small"]
 

@@ -25,7 +25,7 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom
 
 from usd_layered_ground import cli
-from usd_layered_ground import maps as maps_module
+from usd_layered_ground.tools import maps as maps_module
 from samples import authoring
 
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"

@@ -82,7 +82,7 @@ def test_the_checker_finds_no_failure_in_a_sample_s_bake(name, folder):
 
 def test_the_checker_finds_no_failure_in_the_re_bake_with_the_sample_edits(folder):
     """ball_revisit_edits.usda was made over the default-grid bake ball_revisit.usdc beside it."""
-    from usd_layered_ground.baker import BakeRequest, bake
+    from usd_layered_ground.baking.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
     shot, out = folder / "ball_revisit.usda", folder / "ball_revisit.usdc"

@@ -52,7 +52,7 @@ def test_an_existing_out_is_refused_in_the_callers_own_words(sample, tmp_path):
         api.bake(inp, out, cell=0.1, layers=3, tile=8)
     assert str(got.value).endswith("o.usdc@ exists; pass overwrite=True to replace it"), got.value
     assert "--overwrite" not in str(got.value)
-    from usd_layered_ground.maps import write_maps
+    from usd_layered_ground.tools.maps import write_maps
 
     with pytest.raises(UsageError, match=r"exists; pass overwrite=True to replace them$"):
         write_maps(str(out), str(tmp_path), frames=(1, 1))

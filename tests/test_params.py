@@ -15,12 +15,12 @@ import pytest
 from pxr import Sdf, Usd
 
 from usd_layered_ground import cli
-from usd_layered_ground.baker import Baker, BakeRequest
+from usd_layered_ground.baking.baker import Baker, BakeRequest
 from usd_layered_ground.errors import ParameterError
 from usd_layered_ground.params import (ALIASES, SPEC_BY_NAME, SPECS, Params, ParamSources,
                                        load_params_file, load_preset, merge)
 from samples import authoring as A
-from usd_layered_ground.usdio import parameters as param_io
+from usd_layered_ground.usd import parameters as param_io
 
 FAST = ["--cell", "0.1", "--tile", "8", "-qq"]
 

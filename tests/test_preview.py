@@ -19,8 +19,9 @@ import OpenImageIO as oiio
 import pytest
 from pxr import Sdf, Usd, UsdGeom, Vt
 
-from usd_layered_ground import cli, image, preview as pv
-from usd_layered_ground.usdio.contract import open_bake
+from usd_layered_ground import cli
+from usd_layered_ground.tools import image, preview as pv
+from usd_layered_ground.usd.contract import open_bake
 from samples import authoring
 
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"

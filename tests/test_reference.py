@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from tests.reference import make as ref
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.tools.diff import diff_files
 
 
 @pytest.mark.parametrize("name", list(ref.CASES))

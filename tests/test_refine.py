@@ -1,4 +1,4 @@
-"""Refinement of the stretched top layer (core/refine.py, usdio/refined_io.py; contract v6).
+"""Refinement of the stretched top layer (core/refine.py, output/refined.py; contract v6).
 
 The figures these tests hold (``ball_drop_high_rim`` at frame 36, the rim's faces: every
 vertex raised above rest, none carved):
@@ -26,13 +26,13 @@ from usd_layered_ground.core.grid import Grid
 from usd_layered_ground.core.refine import FineTop, upsample
 from usd_layered_ground.core.refined_mesh import (BOTTOM, LEFT, RIGHT, TOP, coarse_of, identify, is_refined_count,
                                                   lattice_heights, refined_topology)
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import ParameterError
 from usd_layered_ground.params import merge
-from usd_layered_ground.usdio import contract as C
-from usd_layered_ground.usdio.parameters import author_collider_api, author_ground_params
-from usd_layered_ground.usdio.refined_io import seams_agree
-from usd_layered_ground.usdio.summary import refined_tiles
+from usd_layered_ground.usd import contract as C
+from usd_layered_ground.usd.parameters import author_collider_api, author_ground_params
+from usd_layered_ground.output.refined import seams_agree
+from usd_layered_ground.tools.summary import refined_tiles
 
 RIM_ANGLE_ON, RIM_ANGLE_OFF, BYTES_RATIO = 85.0, 110.0, 6.0
 TILE = "/LayeredGround/Layer_000/Tile_{:03d}_{:03d}"
@@ -209,7 +209,7 @@ def test_get_at_every_frame_is_that_frames_mesh(seam_bake):
 
 def test_the_fine_top_layer_is_the_rules_at_its_vertices_not_the_carving_grids_interpolated(tmp_path):
     from usd_layered_ground.api import read_input  # noqa: F401  (the package, as a bake uses it)
-    from usd_layered_ground.baker import BakeRequest, Baker
+    from usd_layered_ground.baking.baker import BakeRequest, Baker
     from usd_layered_ground.params import ParamSources
 
     shutil.copy(SAMPLES / "ball_drop_high_rim.usda", tmp_path / "s.usda")
@@ -255,7 +255,7 @@ def test_refinement_takes_the_blockiness_out_of_a_high_rim_at_a_stated_cost(high
 
 
 def test_refine_off_is_the_bake_of_before(tmp_path):
-    from usd_layered_ground.baker import BakeRequest, bake
+    from usd_layered_ground.baking.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
     shutil.copy(ROOT / "samples" / "ball_drop.usda", tmp_path / "ball_drop.usda")
@@ -280,7 +280,7 @@ def test_a_refined_bake_stopped_and_resumed_is_the_uninterrupted_bake(tmp_path):
     """The fine top layer and the refined tiles' carving-grid normals are in the resume record."""
     import signal
 
-    from usd_layered_ground.baker import BakeRequest, Baker
+    from usd_layered_ground.baking.baker import BakeRequest, Baker
     from usd_layered_ground.errors import Interrupted
     from usd_layered_ground.params import ParamSources
 
@@ -331,7 +331,7 @@ def test_edits_of_a_refined_bake(seam_bake, tmp_path, capsys):
 def test_validate_names_a_seam_that_disagrees_and_a_mesh_that_is_no_refined_tile(seam_bake, tmp_path):
     from pxr import Sdf, Vt
 
-    from usd_layered_ground.validate import validate_file
+    from usd_layered_ground.tools.validate import validate_file
 
     shutil.copy(seam_bake.parent / "shot.usda", tmp_path / "shot.usda")
     problems = {}
@@ -378,8 +378,8 @@ def test_a_large_grounds_refined_bake_over_its_colliders_reach_is_the_whole_grou
     """Past LARGE_GROUND_CELLS the serial bake's state covers the tiles its colliders reach;
     a refined tile at that window's edge reads the ground past it as at rest, as the whole
     ground's bake does."""
-    from usd_layered_ground import regions
-    from usd_layered_ground.baker import BakeRequest, Baker
+    from usd_layered_ground.baking import plan as regions
+    from usd_layered_ground.baking.baker import BakeRequest, Baker
     from usd_layered_ground.params import ParamSources
 
     st = A.new_stage(str(tmp_path / "corner.usda"), up="Z", start=1, end=12)

@@ -13,10 +13,11 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom
 
 from samples import authoring as A
-from usd_layered_ground import regions
-from usd_layered_ground.baker import Baker, BakeRequest
+from usd_layered_ground.baking import plan as regions
+from usd_layered_ground.regions import merge as region_merge
+from usd_layered_ground.baking.baker import Baker, BakeRequest
 from usd_layered_ground.cli import main
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import ParamSources
 
@@ -61,7 +62,7 @@ def test_regions_merged_are_the_serial_bake(shot, tmp_path, n, monkeypatch):
     d, inp = shot
     out = d / f"split{n}.usdc"
     if n == 5:  # a save after every region: the path a merge of large region files takes
-        from usd_layered_ground.usdio import regions_io
+        from usd_layered_ground.regions import files as regions_io
 
         monkeypatch.setattr(regions_io, "MERGE_SAVE_BYTES", 1)
     baked = []
@@ -71,7 +72,7 @@ def test_regions_merged_are_the_serial_bake(shot, tmp_path, n, monkeypatch):
         b.run()
     assert sorted(baked) == sorted(f"/World/{p}" for p in ("Ball0", "Ball1", "Ball2", "Ball3", "PairA",
                                                            "PairB"))  # each collider in one region
-    used = regions.merge(out)
+    used = region_merge.merge(out)
     _same(d / "serial.usdc", out)
     assert [p for p in used if Sdf.Layer.Find(str(p))] == []  # no region layer is left open
 
@@ -97,7 +98,7 @@ def test_colliders_invisible_at_some_frames_split_like_the_rest(shot, tmp_path):
         for k in range(1, n + 1):
             b = Baker(req(inp, regions.region_path(out, k, n), region=(k, n)))
             b.run()
-        regions.merge(out)
+        region_merge.merge(out)
         _same(tmp_path / "serial.usdc", out)
     cost = {g.colliders[0]: g.cost for g in b.plan.groups if len(g.colliders) == 1}
     before = {g.colliders[0]: g.cost for g in Baker(req(seen, d / "p.region1of2.usdc", region=(1, 2))).plan.groups
@@ -140,7 +141,7 @@ def test_a_stopped_region_resumes_and_the_merge_is_still_the_serial_bake(shot, t
             assert report.resumed_at == 7
         else:
             report = b.run()
-        from usd_layered_ground.report import write_region_report
+        from usd_layered_ground.baking.report import write_region_report
 
         write_region_report(b, report)  # as the CLI's region task does
     # A merged report would lack region 2's frames before its resume: OUT is merged all the
@@ -156,7 +157,7 @@ def test_a_stopped_region_resumes_and_the_merge_is_still_the_serial_bake(shot, t
     shutil.copy(inp, ref.parent / inp.name)
     Baker(req(ref.parent / inp.name, ref, save_every=3)).run()
     _same(ref, out)
-    regions.merge(out, overwrite=True)  # and without --report, as before
+    region_merge.merge(out, overwrite=True)  # and without --report, as before
     _same(ref, out)
 
 
@@ -189,7 +190,7 @@ def test_sand_conserve_mode_splits_like_the_rest(shot, tmp_path):
     out = tmp_path / "out.usdc"
     for k in (1, 2, 3):
         Baker(req(inp, regions.region_path(out, k, 3), region=(k, 3), preset="sand")).run()
-    regions.merge(out)
+    region_merge.merge(out)
     _same(tmp_path / "serial.usdc", out)
 
 
@@ -349,7 +350,7 @@ def test_any_split_of_any_crowd_merges_to_the_serial_bake(tmp_path_factory):
         out = d / "out.usdc"
         for k in range(1, n + 1):
             Baker(req(d / "shot.usda", regions.region_path(out, k, n), region=(k, n))).run()
-        regions.merge(out)
+        region_merge.merge(out)
         _same(d / "serial.usdc", out)
 
     check()
@@ -370,7 +371,7 @@ def test_a_region_bake_allocates_its_window_of_the_ground_only(shot, tmp_path):
     """Each region's state covers the rectangle of its tiles, far less than the
     ground for balls at the corners, and still holds every tile it writes."""
     d, inp = shot
-    from usd_layered_ground.memory import memory_estimate
+    from usd_layered_ground.baking.memory import memory_estimate
 
     whole = Baker(req(inp, tmp_path / "whole.usdc"))
     assert whole.state.grid == whole.grid and whole.state.opacity.shape == (4, 160, 160)
@@ -405,12 +406,12 @@ def test_a_bumpy_mesh_ground_splits_like_a_flat_one(tmp_path):
                       rest_mesh="/World/Ground"))
         assert b.state.grid.nu * b.state.grid.nv < b.grid.nu * b.grid.nv
         b.run()
-    regions.merge(out)
+    region_merge.merge(out)
     _same(tmp_path / "serial.usdc", out)
 
 
 def test_a_ground_too_large_for_memory_names_the_region_count_that_fits(shot, tmp_path, monkeypatch):
-    from usd_layered_ground import memory
+    from usd_layered_ground.baking import memory
 
     d, inp = shot
     grid = Baker(req(inp, tmp_path / "a.usdc")).grid
@@ -480,7 +481,7 @@ def test_the_merged_report_is_the_serial_report(shot, tmp_path):
     b2 = Baker(req(inp, rp, region=(2, 3), save_every=3))
     with pytest.raises(Interrupted):
         b2.run(lambda done, total, t: done == 7 and b2.request_stop(signal.SIGTERM))
-    from usd_layered_ground.report import write_region_report
+    from usd_layered_ground.baking.report import write_region_report
 
     for k in (1, 3):  # of the same settings as region 2's (save_every)
         b = Baker(req(inp, regions.region_path(out, k, 3), region=(k, 3), save_every=3))
@@ -525,8 +526,8 @@ def test_a_merge_imports_none_of_the_bakes_kernels(shot, tmp_path):
     for k in (1, 2):
         Baker(req(inp, regions.region_path(out, k, 2), region=(k, 2))).run()
     code = ("import sys; from usd_layered_ground.cli import main; rc = main(['merge', sys.argv[1], '-qq']); "
-            "print(rc, sorted(m for m in sys.modules if m.startswith(('scipy', 'usd_layered_ground.baker', "
-            "'usd_layered_ground.core.rules', 'usd_layered_ground.session.checkpoint'))))")
+            "print(rc, sorted(m for m in sys.modules if m.startswith(('scipy', 'usd_layered_ground.baking.baker', "
+            "'usd_layered_ground.core.rules', 'usd_layered_ground.baking.checkpoint'))))")
     res = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "0 []", res.stdout
@@ -540,7 +541,7 @@ def test_an_existing_dask_cluster_at_scheduler_bakes_the_serial_result(shot, tmp
     pytest.importorskip("dask.distributed")
     from dask.distributed import LocalCluster
 
-    from usd_layered_ground.farm import WORKER_ENV
+    from usd_layered_ground.regions.dask import WORKER_ENV
 
     d, inp = shot
     shutil.copy(inp, tmp_path / inp.name)
@@ -560,7 +561,7 @@ def test_workers_that_cannot_read_outs_folder_are_refused_in_one_line(shot, tmp_
     pytest.importorskip("dask.distributed")
     from dask.distributed import LocalCluster
 
-    from usd_layered_ground import farm
+    from usd_layered_ground.regions import dask as farm
 
     d, inp = shot
     monkeypatch.setattr(farm, "_sees", lambda path, token: False)  # the workers run in this process here

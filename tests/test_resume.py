@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, UsdGeom
 
-from usd_layered_ground.baker import Baker, BakeRequest
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.baking.baker import Baker, BakeRequest
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import ParamSources
 from samples import authoring as A
-from usd_layered_ground.usdio.contract import RESUME_PATH
-from usd_layered_ground.usdio.partial import read_record
-from usd_layered_ground.validate import validate_file
+from usd_layered_ground.usd.contract import RESUME_PATH
+from usd_layered_ground.output.partial import read_record
+from usd_layered_ground.tools.validate import validate_file
 
 from .conftest import ROOT, SAMPLES
 from .test_faults import FAST, cli, digest, leftovers, one_error_line, shot, start
@@ -122,7 +122,7 @@ def test_stopped_then_resumed_equals_uninterrupted(tmp_path, name):
 
 def test_a_failed_final_save_resumes_to_just_the_final_save(tmp_path, monkeypatch):
     from usd_layered_ground.errors import WriteError
-    from usd_layered_ground.usdio import writer
+    from usd_layered_ground.output import writer
 
     inp = tmp_path / "in.usda"
     shutil.copy(SAMPLES / "ball_drop.usda", inp)

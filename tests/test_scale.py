@@ -46,7 +46,7 @@ def test_collider_crossing_one_corner_writes_nothing_for_far_tiles(tmp_path):
 _MEASURE = textwrap.dedent("""
     import json, resource, sys
     sys.path.insert(0, sys.argv[1])
-    from usd_layered_ground.baker import BakeRequest, bake
+    from usd_layered_ground.baking.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
     from samples import authoring as A
     frames, inp, out = int(sys.argv[2]), sys.argv[3], sys.argv[4]
@@ -77,7 +77,7 @@ def test_peak_memory_does_not_grow_with_frame_count(tmp_path):
 
 
 def test_frame_log_spools_reports_and_reads_them_back():
-    from usd_layered_ground.baker import FrameLog, FrameReport
+    from usd_layered_ground.baking.baker import FrameLog, FrameReport
 
     log = FrameLog()
     assert len(log) == 0 and list(log) == [] and log == []
@@ -99,7 +99,7 @@ def test_frame_log_pickles_as_its_reports_and_survives_appends_while_read():
     import copy
     import pickle
 
-    from usd_layered_ground.baker import FrameLog, FrameReport
+    from usd_layered_ground.baking.baker import FrameLog, FrameReport
 
     log = FrameLog()
     for t in range(5):

@@ -21,15 +21,15 @@ from pxr import Plug, Sdf, Usd
 
 from schemas import generate as schema_gen
 from usd_layered_ground import cli
-from usd_layered_ground.baker import Baker, BakeRequest
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.baking.baker import Baker, BakeRequest
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import ParameterError, SceneError
 from usd_layered_ground.params import (COLLIDER_SPECS, SPECS, Params, ParamSources, load_preset,
                                        merge)
 from samples import authoring as A
 from samples import copy_sample
-from usd_layered_ground.usdio import parameters as param_io
-from usd_layered_ground.usdio import contract, plugin, tokens
+from usd_layered_ground.usd import parameters as param_io
+from usd_layered_ground.usd import contract, plugin, tokens
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCE = ROOT / "schemas" / "layeredGround"
@@ -175,7 +175,7 @@ def test_fresh_process_with_plugin_path_sees_the_schema(folder, tmp_path):
 # Bakes
 
 
-from usd_layered_ground.usdio.refined_io import REFINE_PARAMS  # noqa: E402
+from usd_layered_ground.output.refined import REFINE_PARAMS  # noqa: E402
 
 
 def test_output_records_every_value_used_with_the_schema_types(tmp_path):

@@ -16,13 +16,14 @@ import numpy as np
 import pytest
 
 from samples import authoring as A
-from usd_layered_ground import regions
-from usd_layered_ground.baker import Baker, BakeRequest
+from usd_layered_ground.baking import plan as regions
+from usd_layered_ground.regions import merge as region_merge
+from usd_layered_ground.baking.baker import Baker, BakeRequest
 from usd_layered_ground.core import settle
 from usd_layered_ground.core.grid import Grid
 from usd_layered_ground.core.rule_params import RuleParams
 from usd_layered_ground.core.state import GroundState
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.params import ParamSources
 from usd_layered_ground.params.sources import merge
 
@@ -46,7 +47,7 @@ def _three_regions_are_the_serial_bake(inp, tmp_path, kw):
     out = tmp_path / "out.usdc"
     for k in (1, 2, 3):
         Baker(_req(inp, regions.region_path(out, k, 3), region=(k, 3), **kw)).run()
-    regions.merge(out)
+    region_merge.merge(out)
     d = diff_files(str(tmp_path / "serial.usdc"), str(out), rtol=0, atol=0)
     assert d.count == 0, "\n".join(d.lines)
 

@@ -205,7 +205,7 @@ def test_a_ground_that_covers_part_of_its_rectangle_is_named(tmp_path, case):
     from pxr import Sdf, Vt
 
     from usd_layered_ground.params import ParamSources
-    from usd_layered_ground.usdio.read import read_input
+    from usd_layered_ground.shot.read import read_input
 
     st = A.new_stage(str(tmp_path / "in.usda"), up="Z", start=1, end=2)
     parent = UsdGeom.Xform.Define(st, "/World/Set")
@@ -245,7 +245,7 @@ def test_a_metre_length_on_a_centimetre_stage_is_named_before_the_grid(tmp_path,
     """On a stage of metersPerUnit 0.01, --cell 0.02 is 0.2 mm: a 2 m ground becomes
     10000 x 10000 faces. read_input allocates nothing the size of the grid, and warns."""
     from usd_layered_ground.params import ParamSources
-    from usd_layered_ground.usdio.read import read_input
+    from usd_layered_ground.shot.read import read_input
 
     st = A.new_stage(str(tmp_path / "cm.usda"), up="Z", start=1, end=2)
     UsdGeom.SetStageMetersPerUnit(st, 0.01)
@@ -284,7 +284,7 @@ def _ground_sampled(tmp_path, name, moved_at=None):
 
 def test_a_ground_sampled_at_every_frame_with_one_value_is_static(tmp_path):
     """It is found, and bakes as the same ground authored once: identical output."""
-    from usd_layered_ground.diff import diff_files
+    from usd_layered_ground.tools.diff import diff_files
 
     (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()  # one input name: the bakes sublayer it
     sampled = _ground_sampled(tmp_path, "a/shot.usda")

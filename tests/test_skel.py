@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
 
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import ColliderFrameError, SceneError
-from usd_layered_ground.usdio.colliders import SkinnedSource
-from usd_layered_ground.usdio.read import read_input
+from usd_layered_ground.shot.colliders import SkinnedSource
+from usd_layered_ground.shot.read import read_input
 
 from .conftest import run_bake
 

@@ -10,10 +10,10 @@ import sys
 import pytest
 from pxr import Gf, UsdSkel
 
-from usd_layered_ground.baker import BakeRequest, bake
+from usd_layered_ground.baking.baker import BakeRequest, bake
 from usd_layered_ground.errors import ColliderFrameError, SceneError
 from usd_layered_ground.params import ParamSources
-from usd_layered_ground.usdio.read import read_input
+from usd_layered_ground.shot.read import read_input
 
 from .conftest import ROOT
 from .test_skel import GRID, skinned_stage

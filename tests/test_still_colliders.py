@@ -9,8 +9,8 @@ from pxr import Gf
 
 from samples import authoring as A
 from tests.conftest import run_bake
-from usd_layered_ground import baker
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.baking import baker
+from usd_layered_ground.tools.diff import diff_files
 
 SMALL = {"cell": 0.05, "layers": 4, "tile": 8}
 

@@ -117,7 +117,7 @@ def test_info_and_validate_of_a_partial_bake_say_it_is_unfinished(tmp_path, caps
     assert len(warned) == 1 and "maps are written only for the frames it holds: 1:7" in warned[0], err
     assert sorted(p.name for p in (tmp_path / "all").glob("height.*.exr")) == [
         f"height.{f:04d}.exr" for f in range(1, 8)]
-    from usd_layered_ground.baker import Baker
+    from usd_layered_ground.baking.baker import Baker
 
     from .test_resume import request
 

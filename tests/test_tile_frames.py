@@ -19,9 +19,9 @@ from samples import authoring as A
 from tests.conftest import run_bake, tiles, world_points
 from tests.reference import make as ref
 from tests.tile_frames import unexpected_differences
-from usd_layered_ground.maps import write_maps
-from usd_layered_ground.usdio import contract as C
-from usd_layered_ground.usdio.validation import validate_path
+from usd_layered_ground.tools.maps import write_maps
+from usd_layered_ground.usd import contract as C
+from usd_layered_ground.tools.validation import validate_path
 
 V3 = ref.HERE / "v3"
 #: Cases whose rim normals the v3 code took from the machine's BLAS: near a
@@ -67,7 +67,7 @@ def test_world_points_of_every_tile_equal_the_v3_bake(pair):
 
 def test_every_reader_reads_the_v3_bake(pair, tmp_path):
     """info, validate and maps read the frozen v3 bake, and maps find what they find in v4."""
-    from usd_layered_ground.info import bake_info
+    from usd_layered_ground.tools.info import bake_info
 
     old, new = pair
     assert validate_path(old).problems == [] and validate_path(new).problems == []

@@ -16,8 +16,8 @@ from pxr import Sdf, Usd, UsdGeom, UsdValidation, Vt
 
 from usd_layered_ground.cli import main
 from usd_layered_ground.errors import InputError
-from usd_layered_ground.usdio.validation import register_validators, validator_names
-from usd_layered_ground.validate import validate_file
+from usd_layered_ground.tools.validation import register_validators, validator_names
+from usd_layered_ground.tools.validate import validate_file
 
 SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"
 SMALL = ["--cell", "0.05", "--layers", "4", "--tile", "8", "--frames", "1:20"]

@@ -13,10 +13,10 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom
 
 from samples import authoring as A
-from usd_layered_ground.baker import Baker
-from usd_layered_ground.diff import diff_files
+from usd_layered_ground.baking.baker import Baker
+from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import SceneError
-from usd_layered_ground.usdio.read import read_input
+from usd_layered_ground.shot.read import read_input
 
 from .conftest import run_bake, tiles
 from .test_faults import cli, one_error_line

@@ -1,4 +1,4 @@
-"""The writer process (``--writer``, :mod:`usd_layered_ground.usdio.writer_proc`): a
+"""The writer process (``--writer``, :mod:`usd_layered_ground.output.writer_proc`): a
 second process authors and saves while the bake computes. It gives the same file as
 the bake writing in-process, keeps every fault guarantee (disk full, SIGKILL of either
 process, SIGINT, the lock, nothing outside OUT), and where no child can be spawned the
@@ -19,11 +19,11 @@ import warnings
 
 import pytest
 
-from usd_layered_ground.baker import Baker, BakeRequest
+from usd_layered_ground.baking.baker import Baker, BakeRequest
 from usd_layered_ground.errors import UsageError
 from usd_layered_ground.params import ParamSources
-from usd_layered_ground.usdio import writer_proc
-from usd_layered_ground.usdio.partial import read_record
+from usd_layered_ground.output import writer_proc
+from usd_layered_ground.output.partial import read_record
 
 from .conftest import ROOT, SAMPLES
 from .test_faults import DRIVER, FAST, cli, leftovers, one_error_line, run, shot
@@ -214,7 +214,7 @@ def test_ctrl_c_to_the_process_group_stops_after_the_frame_resumably(tmp_path):
 
 
 def _bake_in_a_daemon(inp: str, out: str) -> None:
-    from usd_layered_ground.usdio import writer_proc as wp
+    from usd_layered_ground.output import writer_proc as wp
 
     assert multiprocessing.current_process().daemon and wp.inline_reason() is not None
     Baker(_request(inp, out, "process")).run()

@@ -19,10 +19,10 @@ import sys
 import numpy as np
 from pxr import Sdf
 
-from usd_layered_ground.diff import describe_difference
-from usd_layered_ground.usdio import contract as C
-from usd_layered_ground.usdio.layer_diff import compare_layers
-from usd_layered_ground.usdio.stage_files import open_layer
+from usd_layered_ground.tools.diff import describe_difference
+from usd_layered_ground.usd import contract as C
+from usd_layered_ground.tools.layer_diff import compare_layers
+from usd_layered_ground.usd.stage_files import open_layer
 
 _TILE_ATTR = re.compile(r"^<(/LayeredGround(?:\{holes=\w+\})?(?:/Layer_\d+|/Rest)/Tile_(\d+)_(\d+))\.([\w:]+)>")
 #: |v3 - (v4 + translate)| allowed, relative to the largest coordinate: float32 rounding.

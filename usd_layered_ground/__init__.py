@@ -11,26 +11,27 @@ The Python API (:mod:`usd_layered_ground.api`, see docs/api.md)::
     import usd_layered_ground as lg
     report = lg.bake("shot.usda", "out.usdc", preset="snow", overwrite=True)
 
-``usd_layered_ground.core`` is pure numpy; only ``usd_layered_ground.usdio``
-imports ``pxr``; ``usd_layered_ground.baker`` joins the two (docs/architecture.md).
+The package is grouped by stage, in data-flow order (docs/architecture.md):
+``core`` (pure numpy) and ``params`` never import ``pxr``; ``usd``, ``shot``,
+``output``, ``baking``, ``regions`` and ``tools`` build on them in that order.
 
 Importing the package registers the ``layeredGround`` USD schema plugin
 (``LayeredGroundAPI``, ``LayeredGroundColliderAPI``) with USD, before any
-stage is opened; see :mod:`usd_layered_ground.usdio.plugin`.
+stage is opened; see :mod:`usd_layered_ground.usd.plugin`.
 """
 
 from .version import __version__  # noqa: E402,F401
 
-from .usdio import plugin as _plugin  # noqa: E402
+from .usd import plugin as _plugin  # noqa: E402
 
 # Before any stage is opened: USD reads schemas once, when its registry is built.
 _plugin.register()
 
 #: The API's names, imported on first use so that ``import usd_layered_ground``
 #: stays light (a DCC or a Dask worker may only want the parameters).
-_API = {"bake": "api", "read_input": "api", "init": "api", "BakeReport": "baker",
-        "BakeRequest": "baker", "Baker": "baker", "BakeInput": "usdio.read", "open_bake": "usdio.contract", "Bake": "usdio.contract",
-        "CONTRACT_VERSION": "usdio.contract", "errors": None}
+_API = {"bake": "api", "read_input": "api", "init": "api", "BakeReport": "baking.baker",
+        "BakeRequest": "baking.baker", "Baker": "baking.baker", "BakeInput": "shot.read", "open_bake": "usd.contract", "Bake": "usd.contract",
+        "CONTRACT_VERSION": "usd.contract", "errors": None}
 
 __all__ = ["__version__", *_API]
 

@@ -21,11 +21,12 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from .baker import BakeReport, BakeRequest, Baker, ProgressFn
-from .init_stage import InitResult, init_stage
+from .baking.baker import Baker, BakeReport, BakeRequest, ProgressFn
+from .baking.init_stage import InitResult, init_stage
 from .errors import UsageError
 from .params import ParamSources, Source, load_params_file
-from .usdio.read import BakeInput, read_input as _read_input
+from .shot.read import BakeInput
+from .shot.read import read_input as _read_input
 
 PathLike = str | os.PathLike
 
@@ -66,7 +67,7 @@ def read_input(input: PathLike, *, ground: str | None = None, colliders: list[st
                frames_outside: bool = False, **params: Any) -> BakeInput:
     """Read and check an input stage as a bake would, without baking or allocating the grid.
 
-    Returns a :class:`~usd_layered_ground.usdio.read.BakeInput`: the scene
+    Returns a :class:`~usd_layered_ground.shot.read.BakeInput`: the scene
     (stage, up axis, units, ground), the frames, the merged and the resolved
     parameters, the grid and the colliders.
     """
@@ -98,8 +99,8 @@ def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
         process beside it, where one can be spawned; the same output).
     params : parameters by TOML key (``layers=24``, ``cell="2cm"``, ``ring_metric="euclidean"``).
 
-    To stop a bake from another thread, build a :class:`~usd_layered_ground.baker.Baker`
-    from a :class:`~usd_layered_ground.baker.BakeRequest` and call its
+    To stop a bake from another thread, build a :class:`~usd_layered_ground.baking.baker.Baker`
+    from a :class:`~usd_layered_ground.baking.baker.BakeRequest` and call its
     ``request_stop()``: the bake saves a checkpoint and raises
     :class:`~usd_layered_ground.errors.Interrupted`.
     """
@@ -116,7 +117,7 @@ def request(input: PathLike, output: PathLike, *, ground: str | None = None,
             resume: bool = False, restart: bool = False, skip_bad_frames: bool = False,
             collider_purpose: str = "proxy-if-present", frames_outside: bool = False,
             edits: PathLike | None = None, writer: str = "inline", **params: Any) -> BakeRequest:
-    """The :class:`~usd_layered_ground.baker.BakeRequest` that :func:`bake` runs."""
+    """The :class:`~usd_layered_ground.baking.baker.BakeRequest` that :func:`bake` runs."""
     return BakeRequest(os.fspath(input), os.fspath(output),
                        param_sources(preset=preset, params_file=params_file, **params),
                        ground=ground, colliders=colliders, frames=frame_range(frames),

@@ -20,12 +20,12 @@ import sys
 import traceback
 import warnings
 
-from .version import __version__
 from .commands import COMMANDS
 from .commands.args import Parser
 from .commands.console import Console
 from .errors import Interrupted, LayeredGroundError
-from .usdio.diagnostics import Diagnostics
+from .usd.diagnostics import Diagnostics
+from .version import __version__
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,15 +8,15 @@ import time
 from typing import TYPE_CHECKING
 
 from ..errors import Interrupted, UsageError
-from ..usdio.colliders import PURPOSE_RULES
 from ..params import SPECS, ParamSources, load_params_file, preset_names
+from ..params.lengths import unit_names
+from ..shot.colliders import PURPOSE_RULES
+from ..words import count
 from . import args
 from .console import LOG_EVERY
-from ..params.lengths import unit_names
-from ..words import count
 
 if TYPE_CHECKING:
-    from ..baker import BakeReport, BakeRequest
+    from ..baking.baker import BakeReport, BakeRequest
 
 # The bake's own modules are imported when it runs: every other subcommand
 # (merge, info, diff, ...) builds this parser too, and starts faster without them.
@@ -164,18 +164,18 @@ def add_parser(sub) -> None:
 
 def _region(text: str) -> tuple[int, int]:
     try:
-        from .. import regions
+        from ..baking import plan as region_plan
 
-        return regions.parse_region(text)
+        return region_plan.parse_region(text)
     except UsageError as exc:
         raise argparse.ArgumentTypeError(str(exc).split(": ", 1)[-1]) from None
 
 
 def run(a: argparse.Namespace) -> int:
-    from .. import regions
-    from ..baker import Baker, BakeRequest
-    from ..report import check_report_path, write_region_report, write_report
-    from ..session.rebake import note as rebake_note
+    from ..baking import plan as region_plan
+    from ..baking.baker import Baker, BakeRequest
+    from ..baking.report import check_report_path, write_region_report, write_report
+    from ..baking.with_edits import note as rebake_note
 
     # The stage's own attributes go between the parameter file and the flags;
     # the bake merges them once it has found the ground prim.
@@ -187,7 +187,7 @@ def run(a: argparse.Namespace) -> int:
     above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
     if a.report:
         check_report_path(a.report, input=a.input, output=a.output)
-    output = a.output if a.region is None else str(regions.region_path(a.output, *a.region))
+    output = a.output if a.region is None else str(region_plan.region_path(a.output, *a.region))
     request = BakeRequest(a.input, output, ParamSources(below, above), ground=a.ground,
                           colliders=a.collider, frames=a.frames, frames_outside=a.frames_outside,
                           overwrite=a.overwrite,
@@ -244,9 +244,9 @@ def _kept_finished_region(a: argparse.Namespace, request: BakeRequest, output: s
     existing OUT."""
     import dataclasses
 
-    from ..baker import Baker
-    from ..session.kept import finished_region
-    from ..session.lock import check_output
+    from ..baking.baker import Baker
+    from ..baking.lock import check_output
+    from ..regions.kept import finished_region
 
     if finished_region(Baker(dataclasses.replace(request, overwrite=True))) is None:
         check_output(output, input=request.input, overwrite=False)  # its "exists" line
@@ -259,7 +259,7 @@ def _kept_finished_region(a: argparse.Namespace, request: BakeRequest, output: s
 
 
 def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
-    from .. import farm
+    from ..regions import dask as farm
 
     if a.workers is not None and a.workers < 1:
         raise UsageError(f"--workers {a.workers}: give at least 1")

@@ -22,9 +22,9 @@ def add_parser(sub) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    from ..diff import diff_files
     from ..errors import InputError
-    from ..usdio.contract import open_bake
+    from ..tools.diff import diff_files
+    from ..usd.contract import open_bake
 
     try:
         for path in (a.a, a.b):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from . import args
 from ..words import count
+from . import args
 
 EPILOG = """\
 An edit is a time sample, in the edits layer's own specs, of a tile's
@@ -40,8 +40,8 @@ def add_parser(sub) -> None:
 def run(a: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..usdio.contract import open_bake
-    from ..usdio.edits_io import read_edits
+    from ..baking.edits_layer import read_edits
+    from ..usd.contract import open_bake
 
     bake = open_bake(a.baked)
     lo, hi = bake.frame_range
@@ -54,7 +54,7 @@ def run(a: argparse.Namespace) -> int:
     n = len(found.frames)
     first = f", the first at frame {found.first:g}" if n else ""
     print(f"@{a.edits}@: {count(len(found.entries), 'edit')} at {count(n, 'frame')}{first}")
-    from ..usdio.contract import CONTRACT_VERSION
+    from ..usd.contract import CONTRACT_VERSION
 
     if bake.version == CONTRACT_VERSION and found.entries:  # v6: a refined bake
         print(f"note: @{a.baked}@ is a refined bake (refine > 1): 'usdlayer bake --edits' refuses to "

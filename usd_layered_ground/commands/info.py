@@ -14,7 +14,7 @@ def add_parser(sub) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    from ..info import info_text
+    from ..tools.info import info_text
 
     print(info_text(a.baked))
     return 0

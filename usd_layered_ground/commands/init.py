@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import args
 from ..params import ParamSources, load_params_file, preset_names
+from . import args
 
 EPILOG_INIT = """\
 examples:
@@ -48,7 +48,7 @@ def add_parser(sub) -> None:
 def run(a: argparse.Namespace) -> int:
     below = [(f"parameter file @{a.params}@", load_params_file(a.params))] if a.params else []
     above = [("flag --preset", {"preset": a.preset})] if a.preset else []
-    from ..init_stage import init_stage
+    from ..baking.init_stage import init_stage
 
     result = init_stage(a.input, a.output, ParamSources(below, above), ground=a.ground,
                         overwrite=a.overwrite, frames=a.frames)

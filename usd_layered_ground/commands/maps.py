@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import args
 from ..words import count
+from . import args
 
 EPILOG = """\
 files, per frame NNNN (whole frames, 4 digits), float32 EXR, no colour transform:
@@ -49,7 +49,7 @@ def add_parser(sub) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    from ..maps import MAPS, write_maps
+    from ..tools.maps import MAPS, write_maps
 
     a.console.desc = "maps"
     written = write_maps(a.baked, a.output, frames=a.frames, overwrite=a.overwrite,

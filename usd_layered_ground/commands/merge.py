@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 
 
-
 def add_parser(sub) -> None:
     m = sub.add_parser(
         "merge", help="put the region files of a split bake together into OUT",
@@ -33,8 +32,8 @@ def add_parser(sub) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    from .. import farm
-    from ..report import check_report_path
+    from ..baking.report import check_report_path
+    from ..regions import dask as farm
 
     if a.report:
         check_report_path(a.report, input=None, output=a.output)

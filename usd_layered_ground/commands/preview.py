@@ -25,7 +25,7 @@ def add_parser(sub) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    from ..preview import preview
+    from ..tools.preview import preview
 
     preview(a.baked, frame=a.frame, slice_spec=a.slice, top=a.top,
             output=a.output, width=a.width)

@@ -21,7 +21,7 @@ def add_parser(sub) -> None:
 
 def run(a: argparse.Namespace) -> int:
     from ..errors import InputError
-    from ..validate import validate_file
+    from ..tools.validate import validate_file
 
     try:
         problems = validate_file(a.baked, strict=a.strict)

@@ -2,7 +2,7 @@
 
 ``usdlayer bake IN OUT --edits edits.usda`` reads, at each edited frame, the
 faces' opacities and the top layer's heights the artist set
-(:mod:`.usdio.edits_io`), and makes them the ground state at that frame
+(:mod:`..baking.edits_layer`), and makes them the ground state at that frame
 (:func:`apply_edits`); the frames after it continue the method from there. The
 state a re-bake starts from is read back from OUT's samples, which hold no
 rim-locked vertices: :func:`infer_locked` finds them in OUT's normals.

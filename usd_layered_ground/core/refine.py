@@ -34,11 +34,12 @@ from scipy import ndimage
 from .collision import footprint, hit_mask
 from .displacement import bulge_height
 from .grid import Grid, rest_normals, vertices_of_faces
-from .refined_mesh import BOTTOM, FACTORS, LEFT, RIGHT, TOP, Topology, refined_topology
 from .motion import DOWNWARD, UPWARD, ColliderFrame, gate_heights
+from .refined_mesh import BOTTOM, FACTORS, LEFT, RIGHT, TOP, Topology, refined_topology
 from .rings import adaptive_filter, box_means, euclidean_distance, ring_lift
 from .rule_params import RuleParams
 from .state import NORMALS, OPACITY, POINTS, REFINED, GroundState
+
 
 def upsample(values: np.ndarray, f: int) -> np.ndarray:
     """(f (nj - 1) + 1, f (ni - 1) + 1) float64 — bilinear interpolation of a vertex
@@ -80,7 +81,7 @@ class FineTop:
         surface, stage units, by the state's tile (row, column)
     refined : the tiles written refined (they stretched past ``refine_stretch``)
 
-    A checkpoint keeps both in the resume record (:mod:`..usdio.refined_io`).
+    A checkpoint keeps both in the resume record (:mod:`..output.refined`).
     """
 
     def __init__(self, grid: Grid, f: int):

@@ -14,7 +14,6 @@ from typing import NamedTuple
 import numpy as np
 
 from . import fixed
-
 from .motion import ColliderFrame, motion_gate
 from .state import GroundState
 

@@ -10,7 +10,6 @@ nothing past it sees a layer-spacing value.
 from __future__ import annotations
 
 import dataclasses
-
 from dataclasses import dataclass
 
 import numpy as np

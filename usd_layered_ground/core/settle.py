@@ -52,8 +52,8 @@ import numpy as np
 from scipy import ndimage
 
 from .collision import LayerHit
-from .grid import Grid, vertices_of_faces
 from .displacement import top_normals
+from .grid import Grid, vertices_of_faces
 from .state import OPAQUE, GroundState
 
 

@@ -20,8 +20,18 @@ import numpy as np
 from ..errors import BakeError
 from . import fixed
 from .grid import column_bounds
-from .mesh import (Boundary, Topology, cap_boundary, closest_on_triangles, embree_scene,
-                   fast_winding_numbers, mesh_boundary, mesh_topology, ray_inside, require_embree)
+from .mesh import (
+    Boundary,
+    Topology,
+    cap_boundary,
+    closest_on_triangles,
+    embree_scene,
+    fast_winding_numbers,
+    mesh_boundary,
+    mesh_topology,
+    ray_inside,
+    require_embree,
+)
 from .nearest import CentroidIndex, nearest_candidate
 
 __all__ = ["Bounds", "Capsule", "Closest", "Cube", "Cylinder", "MeshShape", "Shape", "Sphere",

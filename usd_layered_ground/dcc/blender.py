@@ -7,7 +7,11 @@ bake (.usd*). Headless: ``blender --background --python blender.py -- OUT.usdc [
 bake in Blender") says what the import sets up. Self-contained: it imports nothing of
 usd_layered_ground, and USD only as Blender's own ``pxr`` (``blender_pxr``), inside functions."""
 
-import glob, hashlib, os, re, sys  # noqa: E401 (the add-on is one file, kept under 400 lines)
+import glob  # noqa: E401 (the add-on is one file, kept under 400 lines)
+import hashlib
+import os
+import re
+import sys
 from pathlib import Path
 
 try:

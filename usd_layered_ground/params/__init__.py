@@ -26,10 +26,18 @@ from __future__ import annotations
 
 from .check import validate, where
 from .lengths import UNIT_METERS, parse_length
-from .sources import (ParamSources, load_params_file, load_preset, merge, preset_names, replace,
-                      resolve)
-from .specs import (ALIASES, COLLIDER_SPECS, DEFAULT_RESOLUTION, SPEC_BY_NAME, SPEC_BY_USD, SPECS,
-                    Params, Source, Spec)
+from .sources import ParamSources, load_params_file, load_preset, merge, preset_names, replace, resolve
+from .specs import (
+                      ALIASES,
+                      COLLIDER_SPECS,
+                      DEFAULT_RESOLUTION,
+                      SPEC_BY_NAME,
+                      SPEC_BY_USD,
+                      SPECS,
+                      Params,
+                      Source,
+                      Spec,
+)
 
 __all__ = ["ALIASES", "COLLIDER_SPECS", "DEFAULT_RESOLUTION", "SPECS", "SPEC_BY_NAME",
            "SPEC_BY_USD", "UNIT_METERS", "ParamSources", "Params", "Source", "Spec", "load_params_file",

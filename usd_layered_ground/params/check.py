@@ -7,8 +7,8 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from ..errors import ParameterError
-from .lengths import LENGTH_HINT, split_length
 from .keyed import Keyed
+from .lengths import LENGTH_HINT, split_length
 from .specs import SPEC_BY_NAME, SPECS, Spec
 
 if TYPE_CHECKING:

@@ -1,0 +1,363 @@
+"""The bake: read the input, then for each frame pose, step and write.
+
+:class:`Baker` reads the input (:func:`..shot.read.read_input`), checks the
+output and the memory budget, and samples the rest surface. :meth:`Baker.run`
+takes OUT's lock (:mod:`.lock`) and loops over the frames: it poses
+every collider at the frame and its sub-steps (:mod:`..shot.colliders`),
+changes the ground state with :func:`..core.step.step`, and hands the tiles
+that changed to the writer (:mod:`..output.writer`). :mod:`.checkpoint`
+saves checkpoints, resumes, and cleans up after a failure; a stop request
+(:meth:`Baker.request_stop`) ends the bake after the current frame with a
+checkpoint. The bake installs no signal handler: the CLI does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Callable
+
+from ..core import collision, settle
+from ..core.contact import contact_displacement
+from ..core.grid import Grid, face_centre_heights
+from ..core.rule_params import RuleParams
+from ..core.state import POINTS, GroundState
+from ..core.step import ColliderMotion, same_pose, step, substep_times, velocity
+from ..errors import ColliderFrameError, Interrupted, UsageError
+from ..output import writer_proc
+from ..output.writer import Writer
+from ..params import ParamSources
+from ..params.keyed import Keyed, at_time
+from ..shot import scene as scene_io
+from ..shot.colliders import ColliderSource
+from ..shot.read import BakeInput, read_input
+from ..shot.rest import RestSurface
+from ..usd.stage_files import composed_files
+from . import plan as region_plan
+from .checkpoint import RunState, Session
+from .lock import OUTPUT_SUFFIXES, OutputLock, check_not_composed, check_output  # noqa: F401
+from .memory import check_memory
+from .report import BakeReport
+from .spool import FrameLog, FrameReport
+from .with_edits import Rebake
+
+
+@dataclass
+class BakeRequest:
+    """What to bake: the files, the parameter sources and the flags."""
+
+    input: str
+    output: str
+    #: parameter sources around the input's own authored values (ranked as in README)
+    params: ParamSources = field(default_factory=ParamSources)
+    #: read the ground prim's ``layeredGround:*`` attributes (False: ``params`` alone)
+    stage_params: bool = True
+    ground: str | None = None
+    colliders: list[str] | None = None
+    frames: tuple[float, float] | None = None
+    frames_outside: bool = False  #: bake ``frames`` even wholly outside the stage's time range
+    overwrite: bool = False
+    #: continue the partial file from its last checkpoint (a matching one is continued anyway;
+    #: this only makes it explicit, and warns when there is none)
+    resume: bool = False
+    restart: bool = False  #: discard a partial file and bake from the first frame
+    skip_bad_frames: bool = False  #: ignore a collider at frames where its data is unusable
+    #: which of a model's render and proxy gprims collide (shot.colliders.PURPOSE_RULES)
+    collider_purpose: str = "proxy-if-present"
+    #: (k, n): bake region k of an n-region split into ``output``, a region
+    #: file (:mod:`.plan`); None bakes the whole ground
+    region: tuple[int, int] | None = None
+    #: an artist's edits layer over OUT: re-bake OUT from its first edited frame (:mod:`.with_edits`)
+    edits: str | None = None
+    #: who writes: "inline" (this process) or "process" (a writer process, :mod:`..output.writer_proc`)
+    writer: str = "inline"
+
+
+ProgressFn = Callable[[int, int, float], None]
+
+
+class Baker:
+    """Holds everything a bake needs once the input is read and checked."""
+
+    def __init__(self, request: BakeRequest, plan: region_plan.Plan | None = None):  # (plan: a region's split, made already)
+        if request.writer not in writer_proc.MODES:
+            raise UsageError(f"writer {request.writer!r} is none of {', '.join(writer_proc.MODES)}")
+        # spawned first, so that its import of USD overlaps the reading of the input (re-bakes and
+        # region tasks write in-process); it waits for run(), and ends with this Baker if never run
+        self._proc = None if request.edits or request.region else writer_proc.start(request.writer)
+        check_output(request.output, input=request.input,
+                     overwrite=request.overwrite or request.edits is not None)
+        self.request = request
+        self.input: BakeInput = read_input(request.input, request.params, ground=request.ground,
+                                           colliders=request.colliders, frames=request.frames,
+                                           stage_params=request.stage_params,
+                                           purpose=request.collider_purpose,
+                                           frames_outside=request.frames_outside)
+        self.scene, self.frames, self.grid = self.input.scene, self.input.frames, self.input.grid
+        check_not_composed(request.output, input=request.input, composed=composed_files(self.scene.stage))
+        #: the parameters used, auto values resolved: the output records these
+        self.params = self.input.params
+        #: the merged parameters, auto values still auto
+        self.merged = self.input.merged
+        self.colliders: list[ColliderSource] = self.input.colliders
+        self.rebake: Rebake | None = None
+        if request.edits is not None:  # read and checked before anything is written
+            if request.region is not None:
+                raise UsageError("--edits re-bakes a whole bake; it does not go with --region")
+            self.rebake = Rebake(request.edits, request.output, self.input, restart=request.restart)
+        self.region_record: dict | None = None
+        #: the window of the ground the state covers: the whole, a large ground's reach, a region's
+        self.window: Grid = self.grid
+        if request.region is not None:
+            self._restrict_to_region(*request.region, plan)
+        elif self.rebake is None:  # (an edit may change any tile)
+            self.window = region_plan.reach_window(self.input, self.params)
+        check_memory(self.grid, self.params.save_mib, window=self.window, region=request.region)
+        g = self.grid
+        self.rest = RestSurface(self.scene.ground, g)
+        rest, normals = self.rest.window(self.window)
+        self.state = GroundState(self.window, rest, normals)
+        self.face_heights = face_centre_heights(rest)
+        #: the top of the layer volume: a deforming collider's points below it are in the ground
+        self.ceiling = self.rest.maximum() + 0.5 * g.spacing
+        self.fps = float(self.scene.stage.GetTimeCodesPerSecond())  # settling's steps fall at shot times
+
+    def _rules_at(self, fi: int) -> RuleParams:
+        """The rules' parameters at frame ``fi``, keyed ones resolved there."""
+        return RuleParams.from_params(at_time(self.params, self.frames[fi]), self.grid)
+
+    def _restrict_to_region(self, k: int, n: int, plan: region_plan.Plan | None) -> None:
+        """Keep the colliders of region k of the n-region split (:func:`.plan.plan`)."""
+        self.collider_order = [c.path for c in self.input.colliders]  # every one, for the merged report
+        self.plan, self.colliders = region_plan.region_colliders(self.input, self.params, k, n, plan)
+        self.input = dataclasses.replace(self.input, colliders=self.colliders)
+        self.window = self.plan.window(self.grid, k)
+        self.region_record = {"k": k, "n": n, "plan": self.plan.fingerprint}
+
+    # ------------------------------------------------------------------
+    # Stopping
+
+    @property
+    def running(self) -> bool:
+        """True while :meth:`run` is between taking and releasing OUT's lock."""
+        return self._running
+
+    def request_stop(self, signum: int = signal.SIGTERM) -> None:
+        """Ask a running bake to stop after its current frame, saving a checkpoint. Safe to
+        call from a signal handler; :meth:`run` then raises :class:`Interrupted` (exit 128 + ``signum``)."""
+        self._stop = signum
+
+    @property
+    def stop_requested(self) -> int | None:
+        """The signal number of a pending stop request, or None."""
+        return self._stop
+
+    _running = False
+    _stop: int | None = None
+
+    def run(self, progress: ProgressFn | None = None) -> BakeReport:
+        """Bake every frame into the partial file, then move it onto OUT.
+
+        A partial file that an interrupted run of this same bake left is
+        continued from its last checkpoint (:meth:`.checkpoint.Session.start`);
+        ``request.restart`` discards it instead, and one of another bake is refused.
+        """
+        lock = OutputLock(self.request.output)
+        self._running = True
+        try:
+            lock.acquire()
+            try:
+                check_output(self.request.output, input=self.request.input,
+                             overwrite=self.request.overwrite or self.rebake is not None, probe_lock=False)  # OUT may have appeared meanwhile
+                return self._run_locked(progress, self._writer_process(lock))
+            finally:
+                lock.release()
+        finally:
+            self._running = False
+
+    def _writer_process(self, lock: OutputLock) -> writer_proc.WriterProcess | None:
+        """A writer process holding OUT's lock, or None: this process writes (re-bakes and regions do)."""
+        proc, self._proc = self._proc, None  # (a second run of this Baker writes in-process)
+        return proc and proc.holding(lock.fd)
+
+    def _run_locked(self, progress: ProgressFn | None, proc=None) -> BakeReport:
+        g, state = self.grid, self.state
+        report = BakeReport(self.request.output, g, colliders=[c.path for c in self.colliders],
+                            meters_per_unit=self.scene.meters_per_unit)
+        writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames, surface=self.rest,
+                        uvs=False if self.region_record else None, proc=proc)  # a region's UVs: the merge's
+        session = Session(self.input, state, writer, output=self.request.output,
+                          skip_bad_frames=self.request.skip_bad_frames)
+        if self.region_record is not None:
+            writer.extra_metadata["region"] = region_plan.record(self.region_record, session)
+            session.settings["region"] = self.region_record
+        run = session.run
+        keyed = any(isinstance(v, Keyed) for v in vars(self.params).values())
+        rp = self._rules_at(0)
+        cell = g.face_area * g.spacing
+        rebake = self.rebake
+        try:
+            if rebake is not None:
+                rebake.start(session)
+                report.edits = rebake.edits
+            else:
+                report.warnings = session.start(self.request.resume, self.request.restart)
+            report.resumed_at = run.saved_from = run.next
+            if rebake is None and run.next:
+                report.earlier = {"frames": run.next, "displaced_volume": run.displaced, **{k: getattr(run, k) for k in (
+                    "carved_faces", "carved_volume", "refilled_volume", "settled_volume")}}
+            #: a re-bake computes frames before its edit again, unwritten, when OUT lacks its state
+            first = rebake.first if rebake is not None else 0
+            if rebake is not None:  # (run.next is later when it continues a stopped re-bake)
+                report.resumed_at = max(run.next, min(first + 1, len(self.frames)))
+            for fi in range(run.next, len(self.frames)):
+                if self._stop is not None:  # a stop request: save what is done, then stop
+                    if run.next > run.saved:
+                        session.checkpoint(report.warnings)
+                    writer.sync()  # (a writer process's save done)
+                    raise Interrupted("", signum=self._stop)
+                t0 = time.perf_counter()
+                motions = self._pose_all(fi, run, report)
+                t1 = time.perf_counter()
+                changed = False
+                if keyed:  # the rules' parameters at this frame; a change wakes still colliders
+                    before = rp if fi > run.next else self._rules_at(max(fi - 1, 0))
+                    rp = self._rules_at(fi)
+                    changed = not rp.same_as(before)
+                steps = settle.steps_between(self.frames[fi - 1] if fi else None, self.frames[fi],
+                                             rp.settle_rate, self.fps)
+                st = step(state, self.face_heights, motions, rp, run.locked,
+                          ledger=run.ledger, previous=run.windows, ceiling=self.ceiling,
+                          rules_changed=changed, settle_steps=steps, active=run.active)
+                run.windows = st.windows
+                if rebake is not None:  # the artist's edits at this frame are its state
+                    rebake.apply(session, self.frames[fi], rp)
+                fr = FrameReport(self.frames[fi], st.carved_faces_new,
+                                 {m.posed.name: [ts for ts, _ in m.samples] for m in motions},
+                                 st.carved_volume_new, cases=st.cases,
+                                 inside_queries=st.inside_queries,
+                                 refilled_volume_new=st.refilled_cells * cell,
+                                 settled_volume_new=st.settled_cells * cell)
+                run.touched |= st.touched
+                run.carved_volume += st.carved_volume_new
+                run.carved_faces += st.carved_faces_new
+                run.displaced += st.displaced_delta
+                run.refilled_volume, run.settled_volume = (None if v is None else v + d for v, d in (
+                    (run.refilled_volume, fr.refilled_volume_new), (run.settled_volume, fr.settled_volume_new)))
+                fr.displaced_volume_total = run.displaced
+                report.seconds["posing"] += t1 - t0
+                report.seconds["collision"] += st.seconds_collision
+                report.seconds["rules"] += st.seconds_rules
+                t2 = time.perf_counter()
+                dirty = state.take_dirty()
+                run.displaced_tiles.update((r, c) for (k, r, c), what in dirty.items()
+                                           if k == 0 and POINTS in what)
+                if fi >= first:  # (a frame before a re-bake's edit is OUT's, kept)
+                    writer.write_frame(fr.time, dirty)
+                run.next = fi + 1
+                if fi >= first and session.due():
+                    session.checkpoint(report.warnings)
+                report.seconds["writing"] += time.perf_counter() - t2
+                if rebake is None or fi > first:
+                    report.frames.append(fr)
+                if progress:
+                    progress(fi + 1, len(self.frames), fr.time)
+            t3 = time.perf_counter()
+            if rebake is not None:
+                rebake.finish(session)
+            writer.finish()
+            report.seconds["writing"] += time.perf_counter() - t3
+        except BaseException as exc:
+            raise (session.fail(exc) if rebake is None else rebake.fail(session, exc)) from None
+        report.samples_written = writer.samples_written
+        report.seconds["skinning"] = sum(src.skinning_seconds for src in self.colliders)
+        report.warnings = run.warnings(report.warnings)
+        self._warn_at_end(run)
+        return report
+
+    # ------------------------------------------------------------------
+    def _pose_all(self, fi: int, run: RunState, report: BakeReport) -> list[ColliderMotion]:
+        """Every collider at frame ``fi`` and its sub-steps; one with bad data is
+        skipped (``--skip-bad-frames``) or fails the bake."""
+        motions = []
+        for src in self.colliders:
+            if not src.enabled_at(self.frames[fi]):  # keyed off: it starts afresh when keyed on
+                run.prev.pop(src.path, None)
+                continue
+            try:
+                m = self._pose_collider(src, fi, run, report)
+            except ColliderFrameError as exc:
+                if not self.request.skip_bad_frames:
+                    raise
+                self._skip(run, src, self.frames[fi], exc)
+                continue
+            motions.append(m)
+            run.prev[src.path] = m.posed
+        return motions
+
+    def _pose_collider(self, src: ColliderSource, fi: int, run: RunState,
+                       report: BakeReport) -> ColliderMotion:
+        """The collider at frame ``fi`` and at its sub-steps since the last frame.
+
+        Every pose is taken before anything is carved, so a collider whose data
+        is bad at some sub-step leaves the state untouched (--skip-bad-frames).
+        """
+        g, t = self.grid, self.frames[fi]
+        cur = src.pose(t)
+        before = run.prev.get(src.path)
+        still = False
+        if before is not None:
+            deforming = getattr(cur.shape, "deforming", False)
+            n, capped = collision.substep_count(
+                before, cur, g.cell, self.params.max_substeps,
+                displacement=contact_displacement(before, cur, self.ceiling) if deforming else None)
+            if capped and f"substeps:{src.path}" not in report.warnings:
+                report.warnings.append(f"substeps:{src.path}")
+            times = substep_times(self.frames[fi - 1], t, n)
+            v = velocity(before, cur)
+            still = n == 1 and same_pose(before, cur)
+        else:
+            times, after = [t], None
+            if fi + 1 < len(self.frames) and src.enabled_at(self.frames[fi + 1]):  # (not off there)
+                try:
+                    after = src.pose(self.frames[fi + 1])
+                except ColliderFrameError:
+                    if not self.request.skip_bad_frames:
+                        raise
+            v = velocity(None, cur, after)
+        return ColliderMotion(cur, v, [(ts, cur if ts == t else src.pose(ts)) for ts in times], still,
+                              before)
+
+    def _skip(self, run: RunState, src: scene_io.ColliderSource, t: float, exc: ColliderFrameError) -> None:
+        # The collider starts afresh at its next good frame: no velocity or
+        # sub-steps across the bad ones.
+        run.prev.pop(src.path, None)
+        got = run.skipped.get(src.path)
+        if got is None:
+            run.skipped[src.path] = [1, t, t]
+            warnings.warn(f"{exc}; collider <{src.path}> is ignored at that frame "
+                          f"(--skip-bad-frames), and at any other bad one", stacklevel=2)
+        else:
+            got[0] += 1
+            got[2] = t
+
+    def _warn_at_end(self, run: RunState) -> None:
+        for path, (count, first, last) in sorted(run.skipped.items()):
+            if count > 1:
+                warnings.warn(f"collider <{path}> was ignored at {count} frames, from time {first:g} "
+                              f"to {last:g}, where its data is not usable (--skip-bad-frames)",
+                              stacklevel=2)
+        span = f"{self.frames[0]:g}:{self.frames[-1]:g}"
+        # (a re-bake from an edit knows the colliders' touches of its own frames only)
+        for src in self.colliders if self.rebake is None or run.saved_from == 0 else []:
+            if src.path not in run.touched:  # (a sheet crossing the ground says so: no inside to carve)
+                warnings.warn(collision.shaped_nothing(src.path, self.scene.ground.path, span, self.window,
+                                                       self.face_heights, src.poses(self.frames)), stacklevel=2)
+
+
+def bake(request: BakeRequest, progress: ProgressFn | None = None) -> BakeReport:
+    """Bake ``request.input`` into ``request.output``; see :class:`Baker`."""
+    return Baker(request).run(progress)

@@ -1,0 +1,2 @@
+"""Reading a bake back: ``info``, ``diff``, ``validate``, ``preview``, ``maps`` and ``init``.
+They read only :mod:`..usd` and :mod:`..output`."""

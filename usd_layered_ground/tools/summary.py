@@ -1,0 +1,111 @@
+"""What ``usdlayer info`` counts in a bake's root layer: faces, time samples,
+and the faces carved at each frame (see :mod:`usd_layered_ground.tools.info`)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pxr import Sdf
+
+from ..core.refined_mesh import coarse_of, identify
+from ..usd import contract as C
+from ..usd import tokens
+from ..usd.contract import Bake
+
+
+def file_format(bake: Bake) -> str:
+    """``usda``, ``usdc``, ...: the file format USD read the bake with."""
+    return bake.layer.GetFileFormat().formatId
+
+
+def time_sample_count(bake: Bake) -> int:
+    """Time samples of every attribute in the root layer, held keys and variants included."""
+    layer = bake.layer
+
+    def count(prim: Sdf.PrimSpec) -> int:
+        n = sum(layer.GetNumTimeSamplesForPath(p.path) for p in prim.properties)
+        n += sum(count(v.primSpec) for vset in prim.variantSets.values() for v in vset.variants.values())
+        return n + sum(count(child) for child in prim.nameChildren)
+
+    return count(layer.pseudoRoot)
+
+
+def face_count(bake: Bake) -> int:
+    """Faces of all tiles of all layers, counted from their faceVertexCounts.
+
+    Contract v2 holds every tile once, in the rest class; v1 in every layer.
+    """
+    if bake.has_rest:
+        holders, per_tile = [bake.rest_specs()], bake.layers
+    else:
+        holders, per_tile = [bake.tile_specs(k) for k in range(bake.layers)], 1
+    faces = 0
+    for specs in holders:
+        for _, _, tile in specs:
+            counts = tile.attributes.get("faceVertexCounts")
+            if counts is not None and counts.HasInfo("default"):
+                faces += len(counts.default) * per_tile
+    return faces
+
+
+def carved_per_frame(bake: Bake, frames: np.ndarray) -> np.ndarray:
+    """(F,) int64 — total ``len(holeIndices)`` over every tile of every layer at each
+    of ``frames`` (holes "topology": the faces its faceVertexCounts leaves out):
+    the faces carved so far. Tiles at rest have no spec in their layer, and no holes."""
+    carved = np.zeros(frames.shape, np.int64)
+    topology = bake.holes == "topology"
+    for k in range(bake.layers):
+        for r, c, tile in bake.hole_specs(k):
+            attr = tile.attributes.get(tokens.COUNTS if topology else tokens.HOLES)
+            if attr is None:
+                continue
+            j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
+            n = _holes_at(bake.layer, attr, frames, _coarse_holes(bake, tile, j1 - j0, i1 - i0)
+                          if k == 0 and not topology else len)
+            if topology:
+                n = (j1 - j0) * (i1 - i0) - n
+            carved += n
+    return carved
+
+
+def _coarse_holes(bake: Bake, tile: Sdf.PrimSpec, fh: int, fw: int):
+    """len(holeIndices) of a top-layer tile's sample at t, in carving-grid faces: a refined
+    sample's (contract v6) counted from its displayOpacity sample at t."""
+    opacity = tile.attributes.get(tokens.OPACITY)
+    indices = bake.tile_attr(0, *C.parse_tile_name(tile.name), tokens.INDICES)
+
+    def count(value, t) -> int:
+        op = bake.layer.QueryTimeSample(opacity.path, t) if opacity is not None and len(value) else None
+        if op is None or len(op) == fh * fw:
+            return len(value)
+        got = coarse_of(np.asarray(op), fh, fw, faces=True, indices=bake.value_at(indices, t))
+        return len(value) if len(got) != fh * fw else int(np.count_nonzero(got == 0))
+    return count
+
+
+def refined_tiles(bake: Bake) -> list[tuple[int, int, float, int]]:
+    """(row, col, frame, factor) of every refined top-layer tile (contract v6): the frame its
+    faceVertexCounts first hold the refined tile's faces."""
+    out = []
+    for r, c, tile in bake.tile_specs(0):
+        attr = tile.attributes.get(tokens.COUNTS)
+        j0, j1, i0, i1 = bake.grid.tile_faces(r, c)
+        for t in bake.layer.ListTimeSamplesForPath(attr.path) if attr is not None else ():
+            topo = identify(j1 - j0, i1 - i0, bake.value_at(bake.tile_attr(0, r, c, tokens.INDICES), t))
+            if topo is not None:
+                out.append((r, c, t, topo.f))
+                break
+    return out
+
+
+def _holes_at(layer: Sdf.Layer, spec: Sdf.AttributeSpec, frames: np.ndarray, count=None) -> np.ndarray:
+    """(F,) int64 — len(holeIndices) of one tile at each frame, held as USD
+    holds int arrays: the last sample at or before the frame, the first sample
+    before it, the default when there are no samples."""
+    times = layer.ListTimeSamplesForPath(spec.path)
+    if not times:
+        default = spec.default if spec.HasInfo("default") else None
+        return np.full(frames.shape, 0 if default is None else len(default), np.int64)
+    count = count if count is not None and count is not len else (lambda v, t: len(v))
+    lengths = np.array([count(layer.QueryTimeSample(spec.path, t), t) for t in times], np.int64)
+    i = np.searchsorted(np.asarray(times), frames, side="right") - 1
+    return lengths[np.clip(i, 0, None)]
