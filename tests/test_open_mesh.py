@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from usd_layered_ground.core import caps as K
 from usd_layered_ground.core import mesh as M
 from usd_layered_ground.core.collision import Posed, collide
 from usd_layered_ground.core.grid import Grid
@@ -155,7 +156,7 @@ def test_boundary_loops_and_caps_close_the_mesh():
     assert b.count >= 4  # and the bowl's rim and the seams of its flipped faces
     assert np.all(np.diff(b.loops) >= 0) and len(b.edges) == b.loop_edges(b.count - 1).stop
     assert M.mesh_boundary(trimesh.creation.icosphere(subdivisions=2).faces).count == 0
-    caps = M.cap_boundary(v, b)
+    caps = K.cap_boundary(v, b)
     rng = np.random.default_rng(3)
     p = rng.uniform(-0.2, 0.2, (400, 3))
     closed = np.concatenate([v[f], caps.tris]).reshape(-1, 3)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from usd_layered_ground.core import caps as K
 from usd_layered_ground.core import mesh as M
 from usd_layered_ground.core.collision import columns_winding
 from usd_layered_ground.core.shapes import MeshShape, Topology
@@ -71,7 +72,7 @@ def test_open_mesh_with_caps_is_sealed():
     cut = (np.linalg.norm(c - [0, 0, -0.12], axis=1) < 0.05) | (np.linalg.norm(c - [0.12, 0, 0], axis=1) < 0.04)
     f = ico.faces[~cut]
     f[::5] = f[::5, ::-1]  # some faces badly wound: seams in the boundary
-    caps = M.cap_boundary(ico.vertices, M.mesh_boundary(f))
+    caps = K.cap_boundary(ico.vertices, M.mesh_boundary(f))
     tris = np.concatenate([ico.vertices[f], caps.tris])
     rng = np.random.default_rng(3)
     for top in (-0.11, -0.05, 0.0, 0.13):
@@ -106,7 +107,7 @@ def test_caps_left_out_where_they_cannot_settle_anything(monkeypatch, lift):
     the open path answers by the scanline's integer: the same answers as
     summing the caps there, whatever the body's height over the layers."""
     from tests.test_open_mesh import _carved, _grid, _holed_body
-    from usd_layered_ground.core import collision as C
+    from usd_layered_ground.core import caps as C
     from usd_layered_ground.core.collision import Posed
 
     v, f = _holed_body()

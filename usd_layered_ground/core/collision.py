@@ -16,9 +16,9 @@ from typing import Iterable, NamedTuple
 import numpy as np
 
 from . import fixed
+from .caps import open_columns_inside
 from .grid import Grid
-from .mesh import Caps, cap_bound, cap_boundary, soup_winding_numbers
-from .scanline import columns_inside, columns_winding
+from .scanline import column_points, columns_inside, columns_winding, reaching
 from .shapes import Bounds, MeshShape, Shape
 
 #: A collider that moves more than this fraction of a cell between two samples
@@ -193,181 +193,22 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
         gv = posed.ground_vertices if posed.ground_vertices is not None else fixed.affine(shape.vertices, posed.to_ground)
         sealed, t = shape.sealed, shape.triangles
         if sealed:
-            t = t[_reaching(gv, t, float(heights.max()))]
+            t = t[reaching(gv, t, float(heights.max()))]
         tris = np.take(gv, t, axis=0)  # (T, 3, 3); take: 4x faster
         if _mirrors(posed):  # wound inward in the ground frame: its winding number is -1 inside
             return _hits(ks, win, columns_winding(tris, xs, ys, heights, sealed=sealed) < 0)
         return _hits(ks, win, columns_inside(tris, xs, ys, heights, sealed=sealed))
     if isinstance(shape, MeshShape) and not shape.watertight:
-        return _hits(ks, win, open_columns_inside(posed, xs, ys, heights))
-    inside = posed.shape.contains(posed.to_local_points(_column_points(xs, ys, heights)))
+        gv = posed.ground_vertices if posed.ground_vertices is not None else fixed.affine(shape.vertices, posed.to_ground)
+        return _hits(ks, win, open_columns_inside(shape, gv, posed.to_local, xs, ys, heights))
+    inside = posed.shape.contains(posed.to_local_points(column_points(xs, ys, heights)))
     return _hits(ks, win, inside.reshape(nk, nj, ni))
-
-
-def _reaching(gv: np.ndarray, triangles: np.ndarray, top: float) -> np.ndarray:
-    """The rows of ``triangles`` with a corner below ``top``, give or take a
-    billionth of the highest point: every triangle that the scanline of a
-    sealed mesh (:func:`columns_winding`) keeps, and a few more."""
-    z = gv[:, 2]
-    low = z - 1e-9 * float(np.abs(z).max()) <= top
-    return np.flatnonzero(low[triangles[:, 0]] | low[triangles[:, 1]] | low[triangles[:, 2]])
 
 
 def _mirrors(posed: Posed) -> bool:
     """Whether the pose mirrors: it turns the sign of winding numbers in the ground frame."""
     m = posed.to_ground[:3, :3]
     return fixed.det3(m) < 0
-
-
-def _column_points(xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
-    """(nk * nj * ni, 3) float64 — the points of columns ``xs`` x ``ys`` at ``heights`` (nk, nj, ni)."""
-    nk, nj, ni = heights.shape
-    pts = np.empty((nk, nj, ni, 3))
-    pts[..., 0] = xs[None, None, :]
-    pts[..., 1] = ys[None, :, None]
-    pts[..., 2] = heights
-    return pts.reshape(-1, 3)
-
-
-#: At a point where the caps are not summed, they add less than this to the
-#: winding number all together, so the scanline's integer decides there.
-_CAP_SLACK = 0.4
-
-
-def open_columns_inside(posed: Posed, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
-    """Inside test of an open or badly wound mesh at points in vertical columns:
-    its exact winding number above one half.
-
-    The winding number is the mesh's as posed in the ground frame, its sign
-    turned by a mirroring pose: under rotations, translations and uniform
-    scales it is the local frame's, which :meth:`MeshShape.contains` takes,
-    and under any pose it depends only on where the mesh is, not on how its
-    points and transform share the pose (solid angles, so an open mesh's
-    winding numbers near its holes, change under a non-uniform scale).
-
-    The mesh is closed by a fan of caps over each boundary loop
-    (:func:`~usd_layered_ground.core.mesh.cap_boundary`). The scanline of
-    :func:`columns_winding` counts the winding number of mesh and caps, an
-    integer; the mesh's is that minus the caps'. A cap seen from a point adds
-    at most its area over 4 pi times the squared distance to its nearest
-    point (:func:`~usd_layered_ground.core.mesh.cap_bound`), so each loop's
-    cap is summed exactly only at the points near it (:func:`_near_caps`),
-    where it could add more than its share of ``_CAP_SLACK``. Where the sum
-    is nearer than ``_CAP_SLACK`` to one half and the bound of the caps left
-    out does not settle it, every cap is summed. A point where every cap
-    together adds less than ``_SETTLED`` (:func:`_settled`) is answered by
-    the integer alone, as any of those sums would answer it. Points outside
-    the shape's local bound are outside, as in :meth:`MeshShape.contains`.
-    """
-    shape = posed.shape
-    gv = posed.ground_vertices if posed.ground_vertices is not None else fixed.affine(shape.vertices, posed.to_ground)
-    loops = shape.boundary
-    caps = cap_boundary(gv, loops)
-    low = shape.triangles[_reaching(gv, shape.triangles, float(heights.max()))]
-    nt = len(low)
-    tris = np.empty((nt + len(caps.tris), 3, 3))
-    np.take(gv, low, axis=0, out=tris[:nt], mode="clip")  # 'raise' would buffer
-    tris[nt:] = caps.tris
-    sign = -1 if _mirrors(posed) else 1
-    whole = sign * columns_winding(tris, xs, ys, heights, sealed=True).reshape(-1)
-    winding = whole.astype(np.float64)
-    pts = _column_points(xs, ys, heights)
-    near = _near_caps(caps, xs, ys, heights)
-    if any(len(idx) for idx in near):
-        keep = np.zeros(len(pts), dtype=bool)
-        for idx in near:
-            keep[idx] = True
-        keep[_settled(caps, loops, pts, np.flatnonzero(keep))] = False
-        near = [idx[keep[idx]] for idx in near]
-    for n, idx in enumerate(near):
-        if len(idx):
-            winding[idx] -= sign * soup_winding_numbers(pts[idx], caps.tris[loops.loop_edges(n)])
-    unsure = np.flatnonzero(np.abs(winding - 0.5) <= _CAP_SLACK)
-    if len(unsure):
-        left = np.zeros(len(winding))  # the bound of the caps left out
-        for n, idx in enumerate(near):
-            out = np.ones(len(winding), dtype=bool)
-            out[idx] = False
-            out = unsure[out[unsure]]
-            left[out] += cap_bound(caps, n, fixed.norm(pts[out] - caps.apex[n]))
-        unsure = unsure[np.abs(winding[unsure] - 0.5) <= left[unsure]]
-        if len(unsure):
-            winding[unsure] = whole[unsure] - sign * soup_winding_numbers(pts[unsure], caps.tris)
-    inside = winding > 0.5
-    hit = np.flatnonzero(inside)
-    lo, hi = shape.bounds()
-    local = posed.to_local_points(pts[hit])
-    inside[hit] = np.all((local >= lo) & (local <= hi), axis=1)
-    return inside.reshape(heights.shape)
-
-
-#: Where the caps together add less than this (in magnitude) to the winding
-#: number, the scanline's integer, at least one half away, decides: so would
-#: any sum of the caps, whatever its rounding.
-_SETTLED = 0.45
-
-
-def _settled(caps: Caps, loops, pts: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """The points ``pts[idx]`` where all the caps together add less than
-    ``_SETTLED`` to the winding number: each cap at most its area over 4 pi
-    times the squared distance to its nearest point, here bounded below by
-    the distances to its loop's box and to its ball (:func:`cap_bound`). The
-    caps far from all those points add their most over the points' box."""
-    first = np.searchsorted(loops.loops, np.arange(loops.count))
-    lo = np.minimum.reduceat(caps.tris[:, 1], first)  # each loop's vertices (its apex is their mean)
-    hi = np.maximum.reduceat(caps.tris[:, 1], first)
-    q = pts[idx]
-    gap = np.maximum(np.maximum(lo - q.max(axis=0), q.min(axis=0) - hi), 0)
-    most = _cap_most(caps.area, fixed.norm(gap))
-    far = most < 0.01 / len(most)
-    total = np.full(len(idx), float(most[far].sum()))
-    qx, qy, qz = (np.ascontiguousarray(q[:, k]) for k in range(3))
-    for n in np.flatnonzero(~far).tolist():
-        (lx, ly, lz), (hx, hy, hz), (ax, ay, az) = lo[n].tolist(), hi[n].tolist(), caps.apex[n].tolist()
-        gx, gy, gz = (np.maximum(np.maximum(a - c, c - b), 0) for a, b, c in ((lx, hx, qx), (ly, hy, qy), (lz, hz, qz)))
-        box = np.sqrt(gx * gx + gy * gy + gz * gz)
-        ball = np.sqrt((qx - ax) ** 2 + (qy - ay) ** 2 + (qz - az) ** 2) - float(caps.radius[n])
-        total += _cap_most(caps.area[n], np.maximum(box, ball))
-    return idx[total < _SETTLED]
-
-
-def _cap_most(area, d):
-    """The most a cap of ``area`` adds to the winding number at distance ``d`` from it."""
-    return np.where(d > 0, area / (4 * math.pi * np.maximum(d, 1e-150) ** 2), np.where(area > 0, np.inf, 0.0))
-
-
-def _near_caps(caps: Caps, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> list[np.ndarray]:
-    """For each loop, the flat indices of the column points (nk, nj, ni) where
-    its cap may add its share of ``_CAP_SLACK`` or more to the winding number.
-
-    The loops far from every point (whose bounds over the points' box add up
-    to a quarter of the slack at most) take that much and are never summed;
-    the others share the rest equally, and each is near within its radius and
-    then ``sqrt(area / (4 pi share))`` of its apex.
-    """
-    nk, nj, ni = heights.shape
-    box_lo = np.array([xs[0], ys[0], heights.min()])
-    box_hi = np.array([xs[-1], ys[-1], heights.max()])
-    reach = fixed.norm(caps.apex - np.clip(caps.apex, box_lo, box_hi))
-    most = cap_bound(caps, slice(None), reach)
-    order = np.argsort(most, kind="stable")
-    far = order[:int(np.searchsorted(np.cumsum(most[order]), 0.25 * _CAP_SLACK, side="right"))]
-    share = (_CAP_SLACK - float(most[far].sum())) / max(1, len(caps.apex) - len(far))
-    reach = caps.radius + np.sqrt(caps.area / (4 * math.pi * share))
-    reach[far] = -1.0
-    ax, ay = caps.apex[:, 0], caps.apex[:, 1]
-    i = np.searchsorted(xs, np.concatenate([ax - reach, ax + reach])).reshape(2, -1).T.tolist()
-    j = np.searchsorted(ys, np.concatenate([ay - reach, ay + reach])).reshape(2, -1).T.tolist()
-    out = []
-    for (cx, cy, cz), r, (i0, i1), (j0, j1) in zip(caps.apex.tolist(), reach.tolist(), i, j):
-        if r < 0 or i0 == i1 or j0 == j1:
-            out.append(np.zeros(0, dtype=np.int64))
-            continue
-        dx, dy = xs[i0:i1] - cx, ys[j0:j1] - cy
-        dz = heights[:, j0:j1, i0:i1] - cz
-        k, j, i = np.nonzero(dz * dz + (dy * dy)[:, None] + (dx * dx)[None, :] < r * r)
-        out.append((k * nj + j + j0) * ni + i + i0)
-    return out
 
 
 class Substeps(NamedTuple):

@@ -3,9 +3,8 @@
 - :func:`mesh_topology`: closed, consistently wound, inward (once per topology);
 - :func:`embree_scene` and :func:`ray_inside`: the inside test of a watertight
   mesh by rays (concave-safe: the sign of the first hit's normal along a ray);
-- :func:`mesh_boundary` and :func:`cap_boundary`: what closes an open or badly
-  wound mesh, for the inside test of such a mesh by the scanlines of
-  :mod:`.scanline` (:func:`~usd_layered_ground.core.collision.collide`);
+- :func:`mesh_boundary`: the boundary loops of an open or badly wound mesh,
+  which :mod:`.caps` closes for its inside test;
 - :func:`fast_winding_numbers` (libigl's hierarchical approximation),
   :func:`exact_winding_numbers` (libigl's, all pairs) and :func:`winding_numbers`
   (the same in numpy, the tests' oracle): the inside of an open mesh at any points;
@@ -16,7 +15,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
 
@@ -157,55 +155,6 @@ def mesh_boundary(triangles: np.ndarray) -> Boundary:
     loops = label[ends[:, 0]].astype(np.int64)
     order = np.argsort(loops, kind="stable")
     return Boundary(edges[order], loops[order], int(count))
-
-
-class Caps(NamedTuple):
-    """Answer of :func:`cap_boundary`: the triangles that close a mesh."""
-
-    tris: np.ndarray  #: (B, 3, 3) float64 — one triangle per boundary edge
-    apex: np.ndarray  #: (L, 3) float64 — each loop's apex: the mean of its vertices
-    radius: np.ndarray  #: (L,) float64 — the loop's farthest vertex from its apex
-    area: np.ndarray  #: (L,) float64 — the area of the loop's cap
-
-
-def cap_boundary(vertices: np.ndarray, boundary: Boundary) -> Caps:
-    """A fan of triangles over each boundary loop, from the loop's apex.
-
-    The triangle of a boundary edge (u, v) is (v, u, apex): it cancels the
-    edge, and its two other edges cancel between neighbours of the loop. The
-    mesh and its caps together have no boundary, so along any ray the signed
-    count of their crossings is their winding number, an integer; the mesh's
-    own winding number is that count minus the caps'.
-    """
-    e, loop = boundary.edges, boundary.loops
-    if boundary.count == 0:  # every edge's uses cancel (a non-manifold, closed mesh)
-        return Caps(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
-    start = np.take(vertices, e[:, 0], axis=0)
-    # the edges come loop after loop: each loop's sums are one reduceat
-    first = np.searchsorted(loop, np.arange(boundary.count))
-    apex = np.add.reduceat(start, first, axis=0) / np.diff(np.append(first, len(e)))[:, None]
-    tris = np.empty((len(e), 3, 3))
-    tris[:, 0] = np.take(vertices, e[:, 1], axis=0)
-    tris[:, 1] = start
-    tris[:, 2] = apex[loop]
-    d = start - tris[:, 2]
-    radius = np.sqrt(np.maximum.reduceat(fixed.dot(d, d), first))
-    u, w = tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
-    cx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
-    cy = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
-    cz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
-    area = 0.5 * np.add.reduceat(np.sqrt(cx * cx + cy * cy + cz * cz), first)
-    return Caps(tris, apex, radius, area)
-
-
-def cap_bound(caps: Caps, n, d) -> np.ndarray:
-    """The most loop ``n``'s cap (or each loop's, n a slice) adds to the
-    winding number at distance ``d`` from its apex: its area over 4 pi times
-    the squared distance beyond its radius (a face's solid angle is at most
-    its area over its squared distance), inf within it."""
-    gap = np.asarray(d, dtype=np.float64) - caps.radius[n]
-    return np.where(gap > 0, caps.area[n] / (4 * math.pi * np.maximum(gap, 1e-150) ** 2),
-                    np.where(caps.area[n] > 0, np.inf, 0.0))
 
 
 def closest_on_triangles(p, a, b, c):

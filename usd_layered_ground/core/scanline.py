@@ -167,3 +167,22 @@ def column_tops(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np.nd
             start = end
     top = top.reshape(nj, ni)
     return top, np.isfinite(top)
+
+
+def reaching(gv: np.ndarray, triangles: np.ndarray, top: float) -> np.ndarray:
+    """The rows of ``triangles`` with a corner below ``top``, give or take a
+    billionth of the highest point: every triangle that the scanline of a
+    sealed mesh (:func:`columns_winding`) keeps, and a few more."""
+    z = gv[:, 2]
+    low = z - 1e-9 * float(np.abs(z).max()) <= top
+    return np.flatnonzero(low[triangles[:, 0]] | low[triangles[:, 1]] | low[triangles[:, 2]])
+
+
+def column_points(xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) -> np.ndarray:
+    """(nk * nj * ni, 3) float64 — the points of columns ``xs`` x ``ys`` at ``heights`` (nk, nj, ni)."""
+    nk, nj, ni = heights.shape
+    pts = np.empty((nk, nj, ni, 3))
+    pts[..., 0] = xs[None, None, :]
+    pts[..., 1] = ys[None, :, None]
+    pts[..., 2] = heights
+    return pts.reshape(-1, 3)

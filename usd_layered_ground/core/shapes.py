@@ -5,9 +5,10 @@ given in its local frame, in float64 (thesis III.2.1: a face is in collision
 when its centre is inside).
 
 The implicit shapes (:class:`Sphere`, :class:`Cube`, :class:`Cylinder`,
-:class:`Capsule`) are exact and analytic. :class:`MeshShape` ray-casts with
-embree for watertight meshes and takes the generalized winding number of open
-ones (the queries live in :mod:`.mesh`).
+:class:`Capsule`) are exact and analytic. :class:`MeshShape` answers points
+of a watertight mesh by embree's rays and of an open one by its generalized
+winding number (the queries live in :mod:`.mesh`); a bake asks neither, but
+the column scanlines of :mod:`.scanline` and :mod:`.caps`.
 """
 
 from __future__ import annotations
@@ -19,11 +20,11 @@ import numpy as np
 
 from ..errors import BakeError
 from . import fixed
+from .caps import cap_boundary
 from .grid import column_bounds
 from .mesh import (
     Boundary,
     Topology,
-    cap_boundary,
     closest_on_triangles,
     embree_scene,
     fast_winding_numbers,
