@@ -38,10 +38,11 @@ from ..shot.rest import RestSurface
 from ..usd.stage_files import composed_files
 from . import plan as region_plan
 from .checkpoint import RunState, Session
-from .lock import OUTPUT_SUFFIXES, OutputLock, check_not_composed, check_output  # noqa: F401
+from .lock import OutputLock
 from .memory import check_memory
+from .output_checks import check_not_composed, check_output
 from .report import BakeReport
-from .spool import FrameLog, FrameReport
+from .spool import FrameReport
 from .with_edits import Rebake
 
 

@@ -16,8 +16,8 @@ from pathlib import Path
 from ..params import SPECS, Params, ParamSources, parse_length
 from ..shot.read import read_input
 from ..usd import parameters as param_io
-from .lock import check_output
 from .memory import MEMORY_FRACTION, available_memory, memory_estimate
+from .output_checks import check_output
 
 
 @dataclass

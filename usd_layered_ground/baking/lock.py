@@ -11,7 +11,7 @@ import time
 import warnings
 from pathlib import Path
 
-from ..errors import OutputLockedError, UsageError, WriteError, check_replaceable
+from ..errors import OutputLockedError, UsageError, WriteError
 from ..output.partial import lock_path
 
 
@@ -135,8 +135,6 @@ class OutputLock:
         self._fd = None
 
 
-OUTPUT_SUFFIXES = (".usda", ".usdc", ".usd")
-
 #: Seconds a bake waits for a lock whose recorded holder, on this host, has ended.
 DEAD_HOLDER_GRACE = 2.0
 
@@ -157,39 +155,3 @@ def _holder_is_gone(fd: int) -> bool:
     except (ValueError, OSError):
         return False
     return False
-
-
-def check_output(output: str, *, input: str, overwrite: bool, probe_lock: bool = True) -> None:
-    """Refuse outputs that would damage the input or an existing file, or that
-    another bake is writing (``probe_lock``)."""
-    out = Path(output)
-    if out.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise UsageError(f"output @{out}@ must end in {', '.join(OUTPUT_SUFFIXES)}")
-    if os.path.exists(input) and os.path.abspath(out) == os.path.abspath(input) or (
-            out.exists() and os.path.exists(input) and os.path.samefile(out, input)):
-        raise UsageError(f"output @{out}@ is the input; the input is never overwritten: give "
-                         f"another OUT")
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError(f"output folder @{parent}@ does not exist")
-    if not os.access(parent, os.W_OK):
-        raise UsageError(f"output folder @{parent}@ is not writable")
-    check_replaceable(out, overwrite=overwrite)
-    if probe_lock:
-        OutputLock(out).probe()
-
-
-def check_not_composed(output: str, *, input: str, composed: list[str]) -> None:
-    """Refuse an OUT that is one of the files the input stage composes (``composed``, real
-    paths): its sublayers, references, payloads and clips. (A re-bake's edits layer, not its
-    input, sublayers OUT.)"""
-    out = Path(output)
-    if not out.exists():
-        return
-    for path in composed:
-        if os.path.exists(path) and os.path.samefile(out, path):
-            if os.path.exists(input) and os.path.samefile(path, input):
-                return  # check_output's message
-            raise UsageError(f"output @{out}@ is the layer @{path}@ that the input @{input}@ composes "
-                             f"(a sublayer, reference, payload or clip); a bake never overwrites its "
-                             f"input's files: give another OUT")

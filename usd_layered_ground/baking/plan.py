@@ -39,7 +39,7 @@ import numpy as np
 
 from ..core import collision
 from ..core.grid import Grid
-from ..errors import ColliderFrameError, UsageError, check_replaceable
+from ..errors import ColliderFrameError, UsageError
 
 #: Key of a region file's record in its ground prim's ``layeredGround`` customData.
 REGION_KEY = "region"

@@ -245,7 +245,7 @@ def _kept_finished_region(a: argparse.Namespace, request: BakeRequest, output: s
     import dataclasses
 
     from ..baking.baker import Baker
-    from ..baking.lock import check_output
+    from ..baking.output_checks import check_output
     from ..regions.kept import finished_region
 
     if finished_region(Baker(dataclasses.replace(request, overwrite=True))) is None:
