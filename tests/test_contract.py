@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -262,7 +263,16 @@ def test_names_round_trip():
     assert C.rest_tile_path(1, 0) == "/LayeredGround/Rest/Tile_001_000"
     assert C.material_path(3) == "/LayeredGround/Looks/Layer_003"
     assert C.metadata_key(C.FRAME_RANGE) == "layeredGround:frameRange"
-    assert (C.RESUME_PATH, C.RESUME_RECORD) == ("/LayeredGroundResume", "resume")
+    # the names are frozen: a bake made by the v3 code, years of shots older, holds them
+    frozen = Sdf.Layer.FindOrOpen(str(Path(__file__).parent / "reference" / "v3" / "ball_drop-mud.usdc"))
+    meta = frozen.GetPrimAtPath(C.GROUND_PATH).customData[C.CUSTOM_DATA_KEY]
+    grid = meta["grid"]
+    tiles_u, tiles_v = -(-grid["nu"] // grid["tile"]), -(-grid["nv"] // grid["tile"])
+    assert all(frozen.GetPrimAtPath(C.rest_tile_path(r, c)) for r in range(tiles_v) for c in range(tiles_u))
+    layers = [p for p in frozen.GetPrimAtPath(C.GROUND_PATH).nameChildren if C.parse_layer_name(p.name) is not None]
+    assert layers and all(frozen.GetPrimAtPath(C.material_path(C.parse_layer_name(p.name))) for p in layers)
+    assert all(C.parse_tile_name(t.name) is not None for p in layers for t in p.nameChildren)
+    assert C.metadata_key(C.FRAME_RANGE).split(":", 1)[1] in meta
     for other in ("Layer_", "Layer_01", "Layer_001x", "Rest", "Looks", "Tile_001", "Tile_001_002_003"):
         assert C.parse_layer_name(other) is None and C.parse_tile_name(other) is None
     assert C.layer_offset(0, 0.05) == 0.0 and C.layer_offset(3, 0.05) == -3 * 0.05

@@ -77,7 +77,7 @@ def test_peak_memory_does_not_grow_with_frame_count(tmp_path):
 
 
 def test_frame_log_spools_reports_and_reads_them_back():
-    from usd_layered_ground.baking.baker import FrameLog, FrameReport
+    from usd_layered_ground.baking.spool import FrameLog, FrameReport
 
     log = FrameLog()
     assert len(log) == 0 and list(log) == [] and log == []
@@ -91,15 +91,28 @@ def test_frame_log_spools_reports_and_reads_them_back():
     assert abs(log.carved_volume - sum(f.carved_volume_new for f in want)) < 1e-9
     log.append(FrameReport(501.0, 4))  # appending after reading continues the spool
     assert len(log) == 501 and log[-1].time == 501.0 and list(log)[:500] == want
-    # only the last report is held in RAM
-    assert log._last is log[-1] and not hasattr(log, "_items")
+    # the reports are on disk: appending thousands more holds no more RAM than a few
+    import pickle
+    import tracemalloc
+
+    tracemalloc.start()
+    before, spooled = tracemalloc.get_traced_memory()[0], 0
+    for t in range(502, 5502):
+        fr = FrameReport(float(t), 1, {f"/Ball_{k}": [t - 0.5, float(t)] for k in range(8)}, 0.1, 0.01,
+                         {f"/Ball_{k}": "lateral" for k in range(8)})
+        spooled += len(pickle.dumps(fr))
+        log.append(fr)
+    held = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    assert spooled > 2_000_000 and held < 100_000, (spooled, held)
+    assert len(log) == 5501 and log[-1].time == 5501.0
 
 
 def test_frame_log_pickles_as_its_reports_and_survives_appends_while_read():
     import copy
     import pickle
 
-    from usd_layered_ground.baking.baker import FrameLog, FrameReport
+    from usd_layered_ground.baking.spool import FrameLog, FrameReport
 
     log = FrameLog()
     for t in range(5):

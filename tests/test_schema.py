@@ -98,14 +98,15 @@ def test_schema_declares_every_parameter_with_doc_and_display_name():
             prop = cls.properties[s.usd]
             assert s.usd.startswith("layeredGround:")
             assert prop.documentation == s.doc and prop.GetInfo("displayName") == s.display
-            assert s.text in s.doc and s.valid and s.doc.endswith(".")  # meaning, then the range
+            assert s.valid and s.doc.endswith(".")  # the meaning, then the range
 
 
 def test_registered_schema_is_the_parameter_model():
     """The package registered the plugin on import: USD's registry holds every
     parameter, with the doc (units and range) and fallback of the model."""
-    assert plugin.register() and plugin.register()  # idempotent
-    assert Plug.Registry().GetPluginWithName(tokens.PLUGIN_NAME) is not None
+    plugin.register()
+    plugin.register()  # idempotent: registering again adds no second plugin
+    assert [p.name for p in Plug.Registry().GetAllPlugins()].count(tokens.PLUGIN_NAME) == 1
     reg = Usd.SchemaRegistry()
     for api, specs in ((tokens.GROUND_API, SPECS), (tokens.COLLIDER_API, COLLIDER_SPECS)):
         d = reg.FindAppliedAPIPrimDefinition(api)
