@@ -26,7 +26,7 @@ from usd_layered_ground.output import journal
 from usd_layered_ground.output.partial import read_record
 
 from .conftest import ROOT
-from .test_faults import cli, leftovers, one_error_line, shot
+from .helpers import cli, leftovers, one_error_line, shot
 from .test_resume import same
 
 FLAGS = ["--cell", "0.05", "--layers", "4", "--tile", "8"]  # 12 frames, saved at 3, 6, 9 and 12

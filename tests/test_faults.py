@@ -10,7 +10,6 @@ chosen frame.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import shutil
@@ -25,7 +24,6 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom
 
 from usd_layered_ground.baking.baker import Baker, BakeRequest, check_memory
-from usd_layered_ground.cli import main
 from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import UsageError
 from usd_layered_ground.params import ParamSources
@@ -33,107 +31,8 @@ from samples import authoring as A
 from usd_layered_ground.tools.validate import validate_file
 
 from .conftest import ROOT, read_layer, world_points
-
-FAST = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
-DRIVER = ROOT / "tests" / "driver.py"
-
-
-# ----------------------------------------------------------------------
-# Helpers
-
-
-def shot(path: Path, *, start=1, end=12, collider="ball", up="Z", keys=None) -> Path:
-    """A 1 x 1 ground at height 0 and a ball that sinks in and moves along."""
-    st = A.new_stage(str(path), start=start, end=end, up=up)
-    A.add_ground(st, "/World/Ground", size=(1, 1))
-    if collider == "ball":
-        keys = keys or [(start, (-0.25, 0.0, 0.25)), (end, (0.25, 0.05, -0.08))]
-        A.add_sphere(st, "/World/Ball", 0.15, keys)
-    st.Save()
-    return path
-
-
-def cli(*args) -> tuple[int, str]:
-    """Run ``usdlayer`` in this process: (exit code, stderr)."""
-    import io
-    from contextlib import redirect_stderr
-
-    buf = io.StringIO()
-    with redirect_stderr(buf):
-        code = main([str(a) for a in args])
-    return code, buf.getvalue()
-
-
-def run(*args, env=None, prefix=(), **kw) -> subprocess.CompletedProcess:
-    """Run ``usdlayer`` (or the fault driver, when DRIVER_* is in env) in a subprocess."""
-    exe = [sys.executable, str(DRIVER)] if env and any(k.startswith("DRIVER_") for k in env) \
-        else [sys.executable, "-m", "usd_layered_ground.cli"]
-    return subprocess.run([*prefix, *exe, *map(str, args)], capture_output=True, text=True, cwd=ROOT,
-                          env={**os.environ, **(env or {})}, **kw)
-
-
-def start(*args, env) -> subprocess.Popen:
-    """Start the fault driver; returns once it printed ``driver: ready``."""
-    proc = subprocess.Popen([sys.executable, str(DRIVER), *map(str, args)], cwd=ROOT, text=True,
-                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, env={**os.environ, **env})
-    line = proc.stderr.readline()
-    assert "driver: ready" in line, line + proc.stderr.read()
-    return proc
-
-
-def one_error_line(err: str) -> str:
-    """The message, checked to be one line with no traceback and no USD noise."""
-    lines = [ln for ln in err.splitlines() if "warning:" not in ln]
-    assert len(lines) == 1, err
-    assert "Traceback" not in err and "Error in '" not in err, err
-    return lines[0]
-
-
-def leftovers(folder: Path, *keep: Path) -> set[str]:
-    """Files in ``folder`` other than ``keep``."""
-    return {p.name for p in folder.iterdir()} - {Path(k).name for k in keep}
-
-
-def digest(path: Path) -> str:
-    return hashlib.blake2b(Path(path).read_bytes(), digest_size=16).hexdigest()
-
-
-def all_values(path: Path):
-    """Every authored value of every tile attribute: (attribute path, time, ndarray)."""
-    layer = Sdf.Layer.OpenAsAnonymous(str(path))
-    out = []
-
-    def visit(p):
-        spec = layer.GetObjectAtPath(p)
-        if isinstance(spec, Sdf.AttributeSpec):
-            if spec.default is not None:
-                out.append((p, None, spec.default))
-            for t in layer.ListTimeSamplesForPath(p):
-                out.append((p, t, layer.QueryTimeSample(p, t)))
-
-    layer.Traverse("/LayeredGround", visit)
-    return out
-
-
-def assert_finite(path: Path) -> None:
-    for p, t, v in all_values(path):
-        try:
-            arr = np.asarray(v, dtype=np.float64)
-        except (TypeError, ValueError):
-            continue
-        assert np.all(np.isfinite(arr)), f"<{p}> at {t} is not finite"
-
-
-def unprivileged():
-    """A command prefix that runs a subprocess without the power to ignore
-    file permissions: root keeps its uid but drops CAP_DAC_OVERRIDE."""
-    if os.geteuid() != 0:
-        return ()
-    if not shutil.which("setpriv"):
-        pytest.skip("running as root, and setpriv is missing to drop CAP_DAC_OVERRIDE")
-    caps = "-dac_override,-dac_read_search"
-    return ("setpriv", f"--bounding-set={caps}", f"--inh-caps={caps}", "--")
-
+from .helpers import (FAST, assert_finite, cli, digest, leftovers, one_error_line, run, shot,
+                      start, unprivileged)
 
 # ----------------------------------------------------------------------
 # IN

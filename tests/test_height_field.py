@@ -14,7 +14,7 @@ from samples import authoring as A
 from usd_layered_ground.cli import main
 
 from .conftest import run_bake, world_points
-from .test_faults import cli, one_error_line
+from .helpers import cli, one_error_line
 
 N = 16  # faces a side: cell 0.125 over a 2 m ground
 

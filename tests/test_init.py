@@ -5,7 +5,7 @@ from __future__ import annotations
 from pxr import Usd
 
 from samples import authoring as A
-from tests.test_faults import cli
+from tests.helpers import cli
 
 
 def test_init_on_a_ground_too_large_to_bake_here_writes_with_one_warning(tmp_path):

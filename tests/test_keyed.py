@@ -20,7 +20,7 @@ from usd_layered_ground.params import ParamSources
 from usd_layered_ground.params.keyed import Keyed
 
 from .conftest import SAMPLES
-from .test_faults import cli, one_error_line
+from .helpers import cli, one_error_line
 
 GRID = {"cell": 0.05, "layers": 6, "tile": 16}
 

@@ -8,7 +8,7 @@ import pytest
 from usd_layered_ground import api
 from usd_layered_ground.errors import UsageError
 
-from .test_faults import FAST, cli, one_error_line
+from .helpers import FAST, cli, one_error_line
 
 
 @pytest.mark.parametrize("overwrite", [[], ["--overwrite"]])

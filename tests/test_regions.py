@@ -21,7 +21,7 @@ from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import Interrupted
 from usd_layered_ground.params import ParamSources
 
-from .test_faults import cli, one_error_line
+from .helpers import cli, one_error_line
 
 GRID = {"cell": 0.05, "layers": 4, "tile": 8}
 

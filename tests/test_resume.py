@@ -25,7 +25,7 @@ from usd_layered_ground.output.partial import read_record
 from usd_layered_ground.tools.validate import validate_file
 
 from .conftest import ROOT, SAMPLES
-from .test_faults import FAST, cli, digest, leftovers, one_error_line, shot, start
+from .helpers import FAST, cli, digest, leftovers, one_error_line, shot, start
 
 
 def request(inp, out, *, resume=False, skip=False, frames=None, **params):

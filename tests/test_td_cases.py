@@ -14,7 +14,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 from samples import authoring as A
 
-from .test_faults import FAST, cli, digest, leftovers, one_error_line, shot
+from .helpers import FAST, cli, digest, leftovers, one_error_line, shot
 
 
 # ----------------------------------------------------------------------

@@ -19,7 +19,7 @@ from usd_layered_ground.errors import SceneError
 from usd_layered_ground.shot.read import read_input
 
 from .conftest import run_bake, tiles
-from .test_faults import cli, one_error_line
+from .helpers import cli, one_error_line
 from .test_resume import bake_stopped, request
 
 GRID = dict(cell=0.04, layers=4, tile=16)

@@ -26,7 +26,7 @@ from usd_layered_ground.output import writer_proc
 from usd_layered_ground.output.partial import read_record
 
 from .conftest import ROOT, SAMPLES
-from .test_faults import DRIVER, FAST, cli, leftovers, one_error_line, run, shot
+from .helpers import DRIVER, FAST, cli, leftovers, one_error_line, run, shot
 from .test_resume import same
 
 FLAGS = ["--cell", "0.05", "--layers", "5", "--tile", "8", "-qq"]
