@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from usd_layered_ground.cli import build_parser, main
+from tests.conftest import ROOT
 
 FAST = ["--cell", "0.1", "--layers", "3", "--tile", "8", "-qq"]
 
@@ -239,7 +240,7 @@ def test_help_and_docs_name_region_files_as_they_are_written(capsys):
     assert f"({region.name} for out.usdc)" in helps["bake"], helps["bake"]
     assert f"{first.name}, ... for out.usdc" in helps["merge"], helps["merge"]
     assert region_report_path(first).name in helps["merge"], helps["merge"]
-    root = Path(__file__).resolve().parents[1]
+    root = ROOT
     for doc in (root / "README.md", root / "docs" / "regions.md"):
         text = doc.read_text()
         assert "OUT.regionKofN" not in text and "OUT.region1ofN" not in text, doc

@@ -12,7 +12,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdShade
 
 from samples import authoring as A
 
-from .conftest import run_bake, tiles
+from .conftest import ROOT, run_bake, tiles
 
 FLOAT_ATTRS = ("primvars:displayOpacity", "primvars:normals", "points", "extent")
 
@@ -263,8 +263,8 @@ def test_names_round_trip():
     assert C.rest_tile_path(1, 0) == "/LayeredGround/Rest/Tile_001_000"
     assert C.material_path(3) == "/LayeredGround/Looks/Layer_003"
     assert C.metadata_key(C.FRAME_RANGE) == "layeredGround:frameRange"
-    # the names are frozen: a bake made by the v3 code, years of shots older, holds them
-    frozen = Sdf.Layer.FindOrOpen(str(Path(__file__).parent / "reference" / "v3" / "ball_drop-mud.usdc"))
+    # the names are frozen: the bake the v3 code made (tests/reference/v3) holds them
+    frozen = Sdf.Layer.FindOrOpen(str(ROOT / "tests" / "reference" / "v3" / "ball_drop-mud.usdc"))
     meta = frozen.GetPrimAtPath(C.GROUND_PATH).customData[C.CUSTOM_DATA_KEY]
     grid = meta["grid"]
     tiles_u, tiles_v = -(-grid["nu"] // grid["tile"]), -(-grid["nv"] // grid["tile"])

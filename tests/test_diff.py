@@ -12,8 +12,9 @@ from pxr import Sdf, Vt
 from usd_layered_ground.cli import main
 from usd_layered_ground.tools.diff import describe_difference, diff_files
 from usd_layered_ground.errors import InputError
+from tests.conftest import ROOT
 
-SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"
+SAMPLE = ROOT / "samples" / "ball_drop.usda"
 SMALL = ["--cell", "0.05", "--layers", "4", "--tile", "8", "--frames", "1:20"]
 TILE = "/LayeredGround/Layer_000/Tile_002_002"  # under the ball: carved from frame 18
 REST_TILE = "/LayeredGround/Rest/Tile_002_002"  # its rest state, shared by every layer

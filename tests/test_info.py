@@ -14,8 +14,9 @@ from usd_layered_ground.cli import main
 from usd_layered_ground.errors import InputError
 from usd_layered_ground.tools.info import bake_info, carved_table, info_text
 from usd_layered_ground.params import ParamSources
+from tests.conftest import ROOT
 
-SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"
+SAMPLE = ROOT / "samples" / "ball_drop.usda"
 
 
 @pytest.fixture(scope="module")

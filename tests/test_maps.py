@@ -27,8 +27,9 @@ from pxr import Sdf, Usd, UsdGeom
 from usd_layered_ground import cli
 from usd_layered_ground.tools import maps as maps_module
 from samples import authoring
+from tests.conftest import ROOT
 
-SAMPLES = Path(__file__).resolve().parent.parent / "samples"
+SAMPLES = ROOT / "samples"
 SMALL = ["--cell", "0.05", "--layers", "8", "--tile", "16", "-q"]
 MAPS = ("height", "normal", "mask", "depth_open", "depth_carved")
 TUNNEL = 50  # a frame with the ball under an intact top

@@ -23,8 +23,9 @@ from usd_layered_ground import cli
 from usd_layered_ground.tools import image, preview as pv
 from usd_layered_ground.usd.contract import open_bake
 from samples import authoring
+from tests.conftest import ROOT
 
-SAMPLES = Path(__file__).resolve().parent.parent / "samples"
+SAMPLES = ROOT / "samples"
 SMALL = ["--cell", "0.05", "--layers", "6", "--tile", "16", "-q"]
 SUNK = 30  # ball_drop: the ball has been at rest since frame 20
 R, REST_Z = 0.25, 0.125  # ball radius and resting centre height

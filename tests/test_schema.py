@@ -30,8 +30,8 @@ from samples import authoring as A
 from samples import copy_sample
 from usd_layered_ground.usd import parameters as param_io
 from usd_layered_ground.usd import contract, plugin, tokens
+from tests.conftest import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 SOURCE = ROOT / "schemas" / "layeredGround"
 README = ROOT / "README.md"
 SAMPLES = ROOT / "samples"
