@@ -223,7 +223,6 @@ def test_smaller_argument_checks(sample, tmp_path):
 
 def test_help_and_docs_name_region_files_as_they_are_written(capsys):
     """The stem, then .regionKofN, then the suffix: out.region2of4.usdc for out.usdc."""
-    from pathlib import Path
 
     from usd_layered_ground.baking.plan import region_path
     from usd_layered_ground.baking.report import region_report_path
