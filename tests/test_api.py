@@ -131,3 +131,61 @@ def test_collider_purpose_picks_a_models_proxy_or_render_geometry(tmp_path):
                  "--layers", "3", "-qq", "--collider-purpose", "render", "--report", str(tmp_path / "r.json")]) == 0
     import json
     assert json.loads((tmp_path / "r.json").read_text())["colliders"] == ["/World/Hero/Render"]
+
+
+def test_the_bakes_keywords_are_declared_once_on_bake_request(sample, tmp_path):
+    """``bake`` and ``request`` take BakeRequest's keyword fields, and show them in their
+    signatures and docs; docs/api.md lists each; every other keyword is a parameter."""
+    import dataclasses
+    import inspect
+    from pathlib import Path
+
+    from usd_layered_ground.baking.baker import KEYWORDS, BakeRequest
+
+    fields = {f.name: f for f in dataclasses.fields(BakeRequest)}
+    assert list(KEYWORDS) == [n for n in fields if n not in ("input", "output", "params",
+                                                             "stage_params", "region")]
+    P = inspect.Parameter
+    for fn, own in ((lg.bake, ["progress", "stop"]), (lg.request, ["preset", "params_file"])):
+        sig = inspect.signature(fn).parameters
+        assert list(sig) == ["input", "output", *KEYWORDS, *own, "params"], fn
+        assert all(sig[k].default == fields[k].default and sig[k].kind is P.KEYWORD_ONLY
+                   for k in KEYWORDS)
+        assert sig["params"].kind is P.VAR_KEYWORD
+        assert all(f"    {k} : {doc}" in fn.__doc__ for k, doc in KEYWORDS.items())
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "api.md").read_text()
+    assert all(f"| `{k}` | `{fields[k].default!r}`".replace("'", '"') in docs for k in KEYWORDS)
+
+    req = lg.request(tmp_path / "in.usda", tmp_path / "out.usdc", frames="2:5", overwrite=True,
+                     edits=tmp_path / "e.usda", colliders=["/World/Ball"], layers=3, preset="snow")
+    assert (req.input, req.output) == (str(tmp_path / "in.usda"), str(tmp_path / "out.usdc"))
+    assert req.frames == (2.0, 5.0) and req.overwrite and req.edits == str(tmp_path / "e.usda")
+    assert req.colliders == ["/World/Ball"] and req.writer == "inline" and not req.resume
+    assert req.params.above == [("keyword preset", {"preset": "snow"}), ("keyword layers", {"layers": 3})]
+    assert lg.request("a", "b", frames=(1, 4)).frames == (1.0, 4.0)
+    with pytest.raises(UsageError, match=r"^frames = 'x': give \(first, last\), both included, or 'A:B'$"):
+        lg.bake(tmp_path / "in.usda", tmp_path / "o.usdc", frames="x")
+    # a field that is no keyword (region, stage_params) is an unknown parameter, as before
+    with pytest.raises(ParameterError, match="region"):
+        lg.bake(sample("ball_drop"), tmp_path / "o.usdc", region=(1, 2))
+
+
+def test_a_stop_event_stops_the_bake_with_a_checkpoint_and_the_same_call_continues(sample, tmp_path):
+    """``stop`` set from the progress callback (another thread sets it the same way): the
+    bake raises Interrupted after that frame, keeps its partial file, and the same call
+    again continues it into the uninterrupted bake's output, byte for byte in values."""
+    from usd_layered_ground.errors import Interrupted
+
+    inp = sample("ball_drop")
+    whole = tmp_path / "whole.usdc"
+    lg.bake(inp, whole, save_every=8, **SMALL)
+    out, stop = tmp_path / "o.usdc", threading.Event()
+    with pytest.raises(Interrupted) as e:
+        lg.bake(inp, out, stop=stop, progress=lambda done, total, t: done == 20 and stop.set(),
+                save_every=8, **SMALL)
+    assert e.value.signum == signal.SIGTERM and "partial bake" in str(e.value) and not out.exists()
+    with pytest.warns(UserWarning, match="continuing the partial bake .* after frame 20"):
+        report = lg.run(lg.request(inp, out, save_every=8, **SMALL))
+    assert report.resumed_at == 20 and len(report.frames) == 16  # frames 21 to 36
+    d = diff_files(str(whole), str(out), rtol=0, atol=0)
+    assert d.count == 0, d.lines

@@ -8,27 +8,38 @@
 
 Keyword parameters are the TOML keys of the parameter table (README) and rank
 where the command line's flags rank: above a ``params_file`` and the ground
-prim's authored ``layeredGround:*`` values. Errors are the exceptions of
-:mod:`usd_layered_ground.errors`, which the CLI maps to its exit codes. No
-function here touches process state (signal handlers, ``warnings`` hooks,
-logging configuration, USD diagnostic delegates): it runs as well inside a
-Dask worker thread or a DCC's Python as in ``usdlayer``. Warnings are issued
-with :func:`warnings.warn`, under the caller's filters.
+prim's authored ``layeredGround:*`` values. The bake's other keywords (``ground``,
+``frames``, ``overwrite``, ...) are the fields of
+:class:`~usd_layered_ground.baking.baker.BakeRequest` made with ``keyword``,
+declared there once (:data:`~usd_layered_ground.baking.baker.KEYWORDS`):
+:func:`bake` and :func:`request` take them by name, and their signatures, as
+``help()`` and ``inspect.signature`` show them, are built from that declaration.
+
+Errors are the exceptions of :mod:`usd_layered_ground.errors`, which the CLI
+maps to its exit codes. No function here touches process state (signal
+handlers, ``warnings`` hooks, logging configuration, USD diagnostic
+delegates): it runs as well inside a Dask worker thread or a DCC's Python as
+in ``usdlayer``. Warnings are issued with :func:`warnings.warn`, under the
+caller's filters.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import os
+import threading
 from typing import Any
 
-from .baking.baker import Baker, BakeReport, BakeRequest, ProgressFn
+from .baking.baker import KEYWORDS, Baker, BakeReport, BakeRequest, ProgressFn
 from .baking.init_stage import InitResult, init_stage
 from .errors import UsageError
 from .params import ParamSources, Source, load_params_file
 from .shot.read import BakeInput
 from .shot.read import read_input as _read_input
 
-PathLike = str | os.PathLike
+#: A file's path: text or a :class:`pathlib.Path` (any :class:`os.PathLike` of text).
+PathLike = str | os.PathLike[str]
 
 
 def param_sources(*, preset: str | None = None, params_file: PathLike | None = None,
@@ -37,7 +48,8 @@ def param_sources(*, preset: str | None = None, params_file: PathLike | None = N
     values, ``preset`` and every keyword above them (as flags rank)."""
     below: list[Source] = []
     if params_file is not None:
-        below.append((f"parameter file @{os.fspath(params_file)}@", load_params_file(params_file)))
+        path = os.fspath(params_file)
+        below.append((f"parameter file @{path}@", load_params_file(path)))
     above: list[Source] = [("keyword preset", {"preset": preset})] if preset is not None else []
     above += [(f"keyword {k}", {k: v}) for k, v in params.items()]
     return ParamSources(below, above)
@@ -57,7 +69,8 @@ def frame_range(frames) -> tuple[float, float] | None:
     try:
         a, b = (float(x) for x in parts)
     except (TypeError, ValueError):
-        raise UsageError(f"frames = {frames!r}: give (first, last), both included, or 'A:B'") from None
+        raise UsageError(f"frames = {frames!r}: give (first, last), both included, "
+                         f"or 'A:B'") from None
     return a, b
 
 
@@ -77,54 +90,73 @@ def read_input(input: PathLike, *, ground: str | None = None, colliders: list[st
                        frames_outside=frames_outside)
 
 
-def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
-         colliders: list[str] | None = None, frames: tuple[float, float] | None = None,
-         preset: str | None = None, params_file: PathLike | None = None, overwrite: bool = False,
-         resume: bool = False, restart: bool = False, skip_bad_frames: bool = False,
-         progress: ProgressFn | None = None, collider_purpose: str = "proxy-if-present",
-         frames_outside: bool = False, edits: PathLike | None = None, writer: str = "inline",
-         **params: Any) -> BakeReport:
+def run(request: BakeRequest, *, progress: ProgressFn | None = None,
+        stop: threading.Event | None = None) -> BakeReport:
+    """Bake a :class:`~usd_layered_ground.baking.baker.BakeRequest` (from :func:`request`,
+    or built with its :class:`~usd_layered_ground.params.ParamSources`) and return the report.
+
+    progress : called as ``progress(frames_done, frames_total, timecode)`` after each frame.
+    stop : a :class:`threading.Event` (anything with ``is_set()``) that another thread may
+        set: the bake stops after its current frame, saves a checkpoint and raises
+        :class:`~usd_layered_ground.errors.Interrupted` (as on SIGTERM); the same call
+        again (or with ``resume=True``) continues from that checkpoint.
+    """
+    return Baker(request).run(progress, stop)
+
+
+def bake(input: PathLike, output: PathLike, *, progress: ProgressFn | None = None,
+         stop: threading.Event | None = None, **keywords: Any) -> BakeReport:
     """Bake ``input`` into ``output`` (see README, The output) and return the report.
 
-    ground, colliders, frames : as ``--ground``, ``--collider`` (a list) and ``--frames A:B``.
-    collider_purpose : as ``--collider-purpose``: "proxy-if-present" (a model's proxy
-        gprims collide when it has any, else its render ones) or "render".
-    overwrite, resume, restart, skip_bad_frames : as the flags of the same names: a
-        partial file that an interrupted run of the same bake left is continued unless
-        ``restart``; one of another bake is refused (ResumeError) and kept.
-    progress : called as ``progress(frames_done, frames_total, timecode)`` after each frame.
-    edits : as ``--edits``: re-bake the existing ``output`` with this edits layer over it
-        (README, Editing a frame); the report's ``edits`` lists them.
-    writer : as ``--writer``: "inline" (this process authors and saves) or "process" (a writer
-        process beside it, where one can be spawned; the same output).
-    params : parameters by TOML key (``layers=24``, ``cell="2cm"``, ``ring_metric="euclidean"``).
+    progress, stop : as :func:`run`.
+    preset, params_file : the preset, and a parameter file below the stage's own values.
+    params : parameters by TOML key (``layers=24``, ``cell="2cm"``, ``ring_metric="euclidean"``),
+        or by their attribute's name in snake_case (``layer_count=24``).
 
-    To stop a bake from another thread, build a :class:`~usd_layered_ground.baking.baker.Baker`
-    from a :class:`~usd_layered_ground.baking.baker.BakeRequest` and call its
-    ``request_stop()``: the bake saves a checkpoint and raises
-    :class:`~usd_layered_ground.errors.Interrupted`.
+    A partial file that an interrupted run of the same bake left is continued unless
+    ``restart``; one of another bake is refused (ResumeError) and kept. The other
+    keywords, as the command line's flags of the same names (declared once, on
+    :class:`~usd_layered_ground.baking.baker.BakeRequest`):
     """
-    return Baker(request(input, output, ground=ground, colliders=colliders, frames=frames,
-                         preset=preset, params_file=params_file, overwrite=overwrite, resume=resume,
-                         restart=restart, skip_bad_frames=skip_bad_frames,
-                         collider_purpose=collider_purpose, frames_outside=frames_outside,
-                         edits=edits, writer=writer, **params)).run(progress)
+    return run(request(input, output, **keywords), progress=progress, stop=stop)
 
 
-def request(input: PathLike, output: PathLike, *, ground: str | None = None,
-            colliders: list[str] | None = None, frames: tuple[float, float] | None = None,
-            preset: str | None = None, params_file: PathLike | None = None, overwrite: bool = False,
-            resume: bool = False, restart: bool = False, skip_bad_frames: bool = False,
-            collider_purpose: str = "proxy-if-present", frames_outside: bool = False,
-            edits: PathLike | None = None, writer: str = "inline", **params: Any) -> BakeRequest:
-    """The :class:`~usd_layered_ground.baking.baker.BakeRequest` that :func:`bake` runs."""
+def request(input: PathLike, output: PathLike, *, preset: str | None = None,
+            params_file: PathLike | None = None, **keywords: Any) -> BakeRequest:
+    """The :class:`~usd_layered_ground.baking.baker.BakeRequest` that :func:`bake` runs:
+    its options from the keywords named in
+    :data:`~usd_layered_ground.baking.baker.KEYWORDS`, every other keyword a parameter.
+    The keywords, as the command line's flags of the same names:
+    """
+    options = {k: keywords.pop(k) for k in KEYWORDS if k in keywords}
+    if "frames" in options:
+        options["frames"] = frame_range(options["frames"])
+    if options.get("edits") is not None:
+        options["edits"] = os.fspath(options["edits"])
     return BakeRequest(os.fspath(input), os.fspath(output),
-                       param_sources(preset=preset, params_file=params_file, **params),
-                       ground=ground, colliders=colliders, frames=frame_range(frames),
-                       frames_outside=frames_outside, overwrite=overwrite,
-                       resume=resume, restart=restart, skip_bad_frames=skip_bad_frames,
-                       collider_purpose=collider_purpose,
-                       edits=None if edits is None else os.fspath(edits), writer=writer)
+                       param_sources(preset=preset, params_file=params_file, **keywords),
+                       **options)
+
+
+def _declared_signatures() -> None:
+    """Give :func:`request` and :func:`bake` the signatures and docs of their keywords, from
+    their one declaration (:class:`BakeRequest`'s fields): what ``help()``, an IDE's
+    completion of a live session and ``inspect.signature`` show."""
+    P = inspect.Parameter
+    fields = {f.name: f for f in dataclasses.fields(BakeRequest)}
+    declared = [P(k, P.KEYWORD_ONLY, default=fields[k].default, annotation=fields[k].type)
+                for k in KEYWORDS]
+    lines = "".join(f"\n    {k} : {doc}" for k, doc in KEYWORDS.items())
+    fn: Any
+    for fn in (request, bake):
+        own = inspect.signature(fn)
+        params = [p for p in own.parameters.values() if p.kind is not P.VAR_KEYWORD]
+        fn.__signature__ = own.replace(parameters=[*params[:2], *declared, *params[2:],
+                                                   P("params", P.VAR_KEYWORD, annotation="Any")])
+        fn.__doc__ = (fn.__doc__ or "").rstrip() + lines + "\n"
+
+
+_declared_signatures()
 
 
 def init(input: PathLike, output: PathLike, *, ground: str | None = None, preset: str | None = None,

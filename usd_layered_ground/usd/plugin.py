@@ -2,9 +2,11 @@
 
 The plugin declares two codeless API schemas, ``LayeredGroundAPI`` (the
 ground prim's parameters) and ``LayeredGroundColliderAPI`` (a collider's),
-in ``generatedSchema.usda`` beside its ``plugInfo.json``. Importing the
-package registers it, because USD only takes schemas registered before its
-schema registry is first used, which happens when the first stage is opened.
+in ``generatedSchema.usda`` beside its ``plugInfo.json``. Importing
+:mod:`usd_layered_ground.usd` (any of its modules) registers it, because USD
+only takes schemas registered before its schema registry is first used, which
+happens when the first stage is opened. Importing ``usd_layered_ground``, its
+``core`` or its ``params`` does not: they work without usd-core.
 
 A DCC (usdview, Houdini, Maya) finds it through ``PXR_PLUGINPATH_NAME``; see
 README. The files are generated from the parameter model by ``python
