@@ -146,7 +146,8 @@ def test_the_bakes_keywords_are_declared_once_on_bake_request(sample, tmp_path):
     assert list(KEYWORDS) == [n for n in fields if n not in ("input", "output", "params",
                                                              "stage_params", "region")]
     P = inspect.Parameter
-    for fn, own in ((lg.bake, ["progress", "stop"]), (lg.request, ["preset", "params_file"])):
+    for fn, own in ((lg.bake, ["progress", "stop", "preset", "params_file"]),
+                    (lg.request, ["preset", "params_file"])):
         sig = inspect.signature(fn).parameters
         assert list(sig) == ["input", "output", *KEYWORDS, *own, "params"], fn
         assert all(sig[k].default == fields[k].default and sig[k].kind is P.KEYWORD_ONLY

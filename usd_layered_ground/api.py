@@ -147,11 +147,13 @@ def _declared_signatures() -> None:
     declared = [P(k, P.KEYWORD_ONLY, default=fields[k].default, annotation=fields[k].type)
                 for k in KEYWORDS]
     lines = "".join(f"\n    {k} : {doc}" for k, doc in KEYWORDS.items())
+    sources = [p for p in inspect.signature(request).parameters.values()
+               if p.kind is P.KEYWORD_ONLY]  # preset, params_file: bake passes them on
     fn: Any
-    for fn in (request, bake):
+    for fn, extra in ((request, []), (bake, sources)):
         own = inspect.signature(fn)
         params = [p for p in own.parameters.values() if p.kind is not P.VAR_KEYWORD]
-        fn.__signature__ = own.replace(parameters=[*params[:2], *declared, *params[2:],
+        fn.__signature__ = own.replace(parameters=[*params[:2], *declared, *params[2:], *extra,
                                                    P("params", P.VAR_KEYWORD, annotation="Any")])
         fn.__doc__ = (fn.__doc__ or "").rstrip() + lines + "\n"
 
