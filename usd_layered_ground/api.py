@@ -6,7 +6,7 @@
     shot = lg.read_input("shot.usda", cell="2cm")       # ground, grid, colliders, frames
     lg.init("shot.usda", "shot_ground.usda", preset="sand")
 
-Keyword parameters are the TOML keys of the parameter table (README) and rank
+Keyword parameters are the TOML keys of the parameter table (docs/parameters.md) and rank
 where the command line's flags rank: above a ``params_file`` and the ground
 prim's authored ``layeredGround:*`` values. Errors are the exceptions of
 :mod:`usd_layered_ground.errors`, which the CLI maps to its exit codes. No
@@ -84,7 +84,7 @@ def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
          progress: ProgressFn | None = None, collider_purpose: str = "proxy-if-present",
          frames_outside: bool = False, edits: PathLike | None = None, writer: str = "inline",
          **params: Any) -> BakeReport:
-    """Bake ``input`` into ``output`` (see README, The output) and return the report.
+    """Bake ``input`` into ``output`` (see docs/output.md) and return the report.
 
     ground, colliders, frames : as ``--ground``, ``--collider`` (a list) and ``--frames A:B``.
     collider_purpose : as ``--collider-purpose``: "proxy-if-present" (a model's proxy
@@ -94,7 +94,7 @@ def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
         ``restart``; one of another bake is refused (ResumeError) and kept.
     progress : called as ``progress(frames_done, frames_total, timecode)`` after each frame.
     edits : as ``--edits``: re-bake the existing ``output`` with this edits layer over it
-        (README, Editing a frame); the report's ``edits`` lists them.
+        (docs/editing.md); the report's ``edits`` lists them.
     writer : as ``--writer``: "inline" (this process authors and saves) or "process" (a writer
         process beside it, where one can be spawned; the same output).
     params : parameters by TOML key (``layers=24``, ``cell="2cm"``, ``ring_metric="euclidean"``).

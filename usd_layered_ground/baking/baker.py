@@ -51,7 +51,7 @@ class BakeRequest:
 
     input: str
     output: str
-    #: parameter sources around the input's own authored values (ranked as in README)
+    #: parameter sources around the input's own authored values (ranked as docs/parameters.md says)
     params: ParamSources = field(default_factory=ParamSources)
     #: read the ground prim's ``layeredGround:*`` attributes (False: ``params`` alone)
     stage_params: bool = True

@@ -100,8 +100,8 @@ def add_parser(sub) -> None:
     b.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     b.add_argument("--report", metavar="FILE.json",
                    help="write per-frame figures (faces and volume carved, volume displaced: the "
-                        "mass balance; each collider's motion case and cost) as JSON, schema in the "
-                        "README; an existing file is replaced, never IN, OUT or OUT's partial or lock")
+                        "mass balance; each collider's motion case and cost) as JSON, schema in "
+                        "docs/output.md; an existing file is replaced, never IN, OUT or OUT's partial or lock")
     again = b.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
                        help="continue the partial file an interrupted run of this bake left (the "

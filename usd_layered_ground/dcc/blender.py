@@ -3,8 +3,8 @@
 Add-on: Edit > Preferences > Add-ons > Install from Disk, this file; then File > Import > usdlayer
 bake (.usd*). Headless: ``blender --background --python blender.py -- OUT.usdc [--holes topology]
 [--layout tiles] [--no-lean] [--save shot.blend]``. From Blender's Python: ``import_bake(path)``.
-``python -m usd_layered_ground.dcc.blender --path`` prints where this file is; README.md ("Open the
-bake in Blender") says what the import sets up. Self-contained: it imports nothing of
+``python -m usd_layered_ground.dcc.blender --path`` prints where this file is; docs/blender.md says
+what the import sets up. Self-contained: it imports nothing of
 usd_layered_ground, and USD only as Blender's own ``pxr`` (``blender_pxr``), inside functions."""
 
 import glob  # noqa: E401 (the add-on is one file, kept under 400 lines)

@@ -1,7 +1,7 @@
 """The layer stack's layout in a new output layer: everything but the samples.
 
 :meth:`LayerStack.begin` creates the partial file and authors the contract's
-fixed part (see README, The output): stage metadata, ``/LayeredGround`` with
+fixed part (see docs/output.md): stage metadata, ``/LayeredGround`` with
 every parameter used, the ``Rest`` class holding each tile's rest state once
 (each tile in its own frame: :mod:`.rest_tiles`), and one Xform per layer that inherits it, offset down by its own translate,
 with its colour and material. :class:`.writer.Writer` adds the samples.

@@ -1,4 +1,4 @@
-"""Writing the layer stack's samples: the USD output contract v6 (see README).
+"""Writing the layer stack's samples: the USD output contract v6 (docs/output.md).
 
 The output layer sublayers the input by a relative path. Under
 ``/LayeredGround``, the class ``Rest`` holds every tile's rest state once,

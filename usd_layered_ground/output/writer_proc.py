@@ -30,8 +30,7 @@ nothing. Re-bakes (``--edits``) and region tasks (``--region``) always write
 in-process. ``inline``, the default, never spawns it: its start (0.35 s of
 CPU importing USD) and the copies of every frame's arrays (pickle, socket,
 unpickle) are paid back only by long bakes with a free second core
-(``benchmarks/bench_writer.py``: W1 1.22 x slower, W4 0.94 x; README, Faults
-and resume).
+(``benchmarks/bench_writer.py``; docs/faults.md, the writer process).
 """
 
 from __future__ import annotations

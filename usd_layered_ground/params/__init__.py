@@ -4,8 +4,8 @@ own attributes and flags.
 Every parameter is declared once in :data:`SPECS` with its USD name, type,
 default, units, valid range, doc string and display name. The USD schema
 (``schemas/layeredGround/schema.usda``, written by ``python
-schemas/generate.py`` in a checkout), ``usdlayer bake --help`` and README's
-table (``python docs/params_table.py``) are rendered from it.
+schemas/generate.py`` in a checkout), ``usdlayer bake --help`` and the
+table of docs/parameters.md (``python docs/params_table.py``) are rendered from it.
 
 Sources are merged weakest first: the defaults, the preset, the ``--params``
 TOML file, the ``layeredGround:*`` attributes authored on the input's ground

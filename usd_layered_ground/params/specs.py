@@ -21,7 +21,7 @@ _WORD = re.compile("|".join(_UNITS) + r"|[A-Z]?[a-z0-9]+|[A-Z]+(?![a-z])")
 class Spec:
     """Declaration of one parameter: the one source of its names, type, default
     and documentation. The USD schema (``schemas/layeredGround/schema.usda``),
-    ``usdlayer bake --help`` and README's table are all rendered from it."""
+    ``usdlayer bake --help`` and docs/parameters.md's table are all rendered from it."""
 
     name: str  #: Python and TOML name (snake_case)
     usd: str  #: property name in LayeredGroundAPI (or LayeredGroundColliderAPI)
@@ -240,7 +240,7 @@ SPEC_BY_NAME = {s.name: s for s in SPECS}
 SPEC_BY_USD = {s.usd: s for s in SPECS}
 #: Accepted spellings of a parameter besides its name: the snake_case of its
 #: attribute where the two differ (``layer_count`` for ``layers``, from
-#: ``layeredGround:layerCount``). Alias -> name. The README's parameter table
+#: ``layeredGround:layerCount``). Alias -> name. The parameter table of docs/parameters.md
 #: lists every pair.
 ALIASES = {s.key: s.name for s in SPECS if s.key != s.name}
 

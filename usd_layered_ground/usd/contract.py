@@ -1,6 +1,6 @@
 """The USD output contract: the one place that knows how a bake is laid out.
 
-What a bake writes (README, "The output"), by name::
+What a bake writes (docs/output.md, the output contract), by name::
 
     /LayeredGround                      GROUND_PATH: Xform, LayeredGroundAPI, customData
         Looks/Layer_NNN                 material_path(k): layer k's material
@@ -17,7 +17,7 @@ Names are formatted and parsed here and nowhere else. The ground prim's
 (:func:`metadata_key`: the ``layeredGround:key`` form ``SetCustomDataByKey`` takes).
 
 Versions. :data:`CONTRACT_VERSION` is what a bake writes today; every change
-to what a bake writes bumps it and is described in the README ("The output")
+to what a bake writes bumps it and is described in docs/output.md
 in the same change. :data:`READ_VERSIONS` are those :func:`open_bake` reads;
 v6 adds refined top-layer tiles (:mod:`..output.refined`).
 

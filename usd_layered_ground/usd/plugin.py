@@ -7,7 +7,7 @@ package registers it, because USD only takes schemas registered before its
 schema registry is first used, which happens when the first stage is opened.
 
 A DCC (usdview, Houdini, Maya) finds it through ``PXR_PLUGINPATH_NAME``; see
-README. The files are generated from the parameter model by ``python
+docs/schema.md. The files are generated from the parameter model by ``python
 schemas/generate.py``, a development tool of the source checkout.
 """
 
