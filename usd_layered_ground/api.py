@@ -6,7 +6,7 @@
     shot = lg.read_input("shot.usda", cell="2cm")       # ground, grid, colliders, frames
     lg.init("shot.usda", "shot_ground.usda", preset="sand")
 
-Keyword parameters are the TOML keys of the parameter table (README) and rank
+Keyword parameters are the TOML keys of the parameter table (docs/parameters.md) and rank
 where the command line's flags rank: above a ``params_file`` and the ground
 prim's authored ``layeredGround:*`` values. The bake's other keywords (``ground``,
 ``frames``, ``overwrite``, ...) are the fields of
@@ -106,7 +106,7 @@ def run(request: BakeRequest, *, progress: ProgressFn | None = None,
 
 def bake(input: PathLike, output: PathLike, *, progress: ProgressFn | None = None,
          stop: threading.Event | None = None, **keywords: Any) -> BakeReport:
-    """Bake ``input`` into ``output`` (see README, The output) and return the report.
+    """Bake ``input`` into ``output`` (see docs/output.md) and return the report.
 
     progress, stop : as :func:`run`.
     preset, params_file : the preset, and a parameter file below the stage's own values.

@@ -9,7 +9,7 @@ happens when the first stage is opened. Importing ``usd_layered_ground``, its
 ``core`` or its ``params`` does not: they work without usd-core.
 
 A DCC (usdview, Houdini, Maya) finds it through ``PXR_PLUGINPATH_NAME``; see
-README. The files are generated from the parameter model by ``python
+docs/schema.md. The files are generated from the parameter model by ``python
 schemas/generate.py``, a development tool of the source checkout.
 """
 
