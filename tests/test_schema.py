@@ -102,7 +102,7 @@ def test_schema_declares_every_parameter_with_doc_and_display_name():
 
 
 def test_registered_schema_is_the_parameter_model():
-    """The package registered the plugin on import: USD's registry holds every
+    """The plugin is registered once usd_layered_ground.usd is imported: USD's registry holds every
     parameter, with the doc (units and range) and fallback of the model."""
     plugin.register()
     plugin.register()  # idempotent: registering again adds no second plugin
