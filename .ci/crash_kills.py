@@ -40,7 +40,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FLAGS = ["--cell", "0.02", "--layers", "8", "--tile", "16", "-qq", "--overwrite"]
+FLAGS = ["--cell-size", "0.02", "--layer-count", "8", "--tile-size", "16", "-qq", "--overwrite"]
 
 
 def children(pid: int) -> list[int]:

@@ -135,7 +135,7 @@ def mark(name, f):
 writer.Writer._save = saves(writer.Writer._save)
 writer.Writer.finish = mark("finish", writer.Writer.finish)
 baker.Baker._pose_all = mark("first", baker.Baker._pose_all)
-p = ParamSources(above=[("benchmark", {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": layers})])
+p = ParamSources(above=[("benchmark", {"preset": "mud", "cell_size": 0.01, "layer_spacing": 0.01, "layer_count": layers})])
 t0 = clock()
 report = bake(BakeRequest(inp, out, p, stage_params=False, overwrite=True))
 t1 = clock()

@@ -108,7 +108,7 @@ def main() -> int:
             if not bake.exists():
                 t = time.perf_counter()
                 subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", str(inp), str(bake), "-q",
-                                "--cell", str(workloads.CELL), "--layers", "32", "--tile", str(tile),
+                                "--cell-size", str(workloads.CELL), "--layer-count", "32", "--tile-size", str(tile),
                                 "--holes", args.holes],
                                check=True, cwd=ROOT)
                 print(f"baked tile {tile} in {time.perf_counter() - t:.1f} s: {bake.stat().st_size / 1e6:.0f} MB",

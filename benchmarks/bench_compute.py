@@ -40,7 +40,7 @@ if not inp.exists():
     from benchmarks import workloads as W
     W.BUILDERS.get(name, W.make_w1)(inp, **W.WORKLOADS[name][1])
     sys.path.pop(0)
-vals = {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": 32}
+vals = {"preset": "mud", "cell_size": 0.01, "layer_spacing": 0.01, "layer_count": 32}
 out = []
 for n in range(int(sys.argv[4]) + 1):
     req = BakeRequest(inp, d / f"out_{n % 2}.usdc", ParamSources(above=[("b", vals)]), stage_params=False,

@@ -41,8 +41,8 @@ def main() -> int:
         d = Path(d)
         if not args.no_w1:
             workloads.make_w1(d / "W1.usdc", size=256, frames=240)
-            shots["W1"] = (d / "W1.usdc", {"preset": "mud", "cell": workloads.CELL,
-                                            "spacing": workloads.CELL, "layers": 32})
+            shots["W1"] = (d / "W1.usdc", {"preset": "mud", "cell_size": workloads.CELL,
+                                            "layer_spacing": workloads.CELL, "layer_count": 32})
         for sample in sorted((ROOT / "samples").glob("*.usda")):
             shots[sample.stem] = (sample, {})
         rows = {}

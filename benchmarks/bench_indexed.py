@@ -87,7 +87,7 @@ def w1(d: Path) -> None:
     from usd_layered_ground.params import ParamSources
 
     meta = W.make_w1(d / "W1.usdc", size=256, frames=240)
-    p = ParamSources(above=[("b", {"preset": "mud", "cell": W.CELL, "spacing": W.CELL, "layers": meta["layers"]})])
+    p = ParamSources(above=[("b", {"preset": "mud", "cell_size": W.CELL, "layer_spacing": W.CELL, "layer_count": meta["layers"]})])
     out = d / "W1_out.usdc"
     bake(BakeRequest(str(d / "W1.usdc"), str(out), p, stage_params=False, overwrite=True))
     t0 = time.perf_counter()
@@ -134,7 +134,7 @@ def blender(d: Path) -> None:
     shutil.copy(ROOT / "samples" / "ball_drop.usda", d / "ball_drop.usda")
     flat = d / "drop.usdc"
     subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", str(d / "ball_drop.usda"), str(flat), "-q",
-                    "--cell", "0.05", "--layers", "6", "--tile", "16"], check=True)
+                    "--cell-size", "0.05", "--layer-count", "6", "--tile-size", "16"], check=True)
     indexed_copy(str(flat), str(d / "drop_indexed.usdc"), ("primvars:normals", "primvars:displayOpacity"), "all")
     (d / "job.py").write_text(BLENDER_SIDE)
     res = subprocess.run([str(py), str(d / "job.py"), json.dumps([str(flat), str(d / "drop_indexed.usdc")])],

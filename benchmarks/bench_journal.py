@@ -78,7 +78,7 @@ def timed_method(cls, name, count):
 timed_method(authoring.Author, "save", 1)
 if hasattr(authoring.Author, "sync"):
     timed_method(authoring.Author, "sync", 0)
-p = ParamSources(above=[("bench", {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": 32,
+p = ParamSources(above=[("bench", {"preset": "mud", "cell_size": 0.01, "layer_spacing": 0.01, "layer_count": 32,
                                    "save_every": every})])
 t0, c0 = time.perf_counter(), time.process_time()
 report = bake(BakeRequest(inp, out, p, stage_params=False, overwrite=True))

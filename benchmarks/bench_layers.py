@@ -40,7 +40,7 @@ def _timed(code: Path, inp: Path, out: Path, layers: int) -> tuple[float, float]
     """(wall, CPU) ms per frame of one bake by the code at ``code``."""
     import workloads
 
-    got = workloads.timed_bake(code, inp, out, {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": layers},
+    got = workloads.timed_bake(code, inp, out, {"preset": "mud", "cell_size": 0.01, "layer_spacing": 0.01, "layer_count": layers},
                                stage_params=False)
     return got["wall_ms"], got["cpu_ms"]
 
@@ -52,7 +52,7 @@ def crossed_layers(inp: Path, layers: int) -> float:
     from usd_layered_ground import api
     from usd_layered_ground.core import collision
 
-    shot = api.read_input(inp, preset="mud", cell=0.01, spacing=0.01, layers=layers)
+    shot = api.read_input(inp, preset="mud", cell_size=0.01, layer_spacing=0.01, layer_count=layers)
     g = shot.grid
     heights = np.zeros((g.nv, g.nu))  # W1's ground is flat at height 0
     counts = [len({h.layer for c in shot.colliders for h in collision.collide(g, heights, c.pose(t))})

@@ -32,8 +32,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import workloads  # noqa: E402
 
-FLAGS = ["--preset", "mud", "--cell", str(workloads.CELL), "--spacing", str(workloads.CELL),
-         "--layers", "32", "-qq"]
+FLAGS = ["--preset", "mud", "--cell-size", str(workloads.CELL), "--layer-spacing", str(workloads.CELL),
+         "--layer-count", "32", "-qq"]
 
 
 def usdlayer(*argv: str) -> tuple[float, str]:

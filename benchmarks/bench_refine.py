@@ -26,7 +26,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT))
 
-BASE = {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": 32}
+BASE = {"preset": "mud", "cell_size": 0.01, "layer_spacing": 0.01, "layer_count": 32}
 CASES = {
     "before": ("before", {}),
     "off": ("now", {}),

@@ -37,7 +37,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT))
 
-FLAGS = ["--preset", "mud", "--cell", "0.01", "--spacing", "0.01", "--layers", "32", "-qq", "--overwrite"]
+FLAGS = ["--preset", "mud", "--cell-size", "0.01", "--layer-spacing", "0.01", "--layer-count", "32", "-qq", "--overwrite"]
 
 
 #: Runs usdlayer and prints the process's peak resident memory (KiB) last on stderr.

@@ -51,8 +51,8 @@ def main() -> int:
         for _ in range(args.rounds):
             for n in times:
                 t0 = time.perf_counter()
-                r = lg.bake(Path(d) / f"in{n}.usda", Path(d) / f"o{n}.usdc", cell=0.05, layers=4,
-                            tile=8, overwrite=True)
+                r = lg.bake(Path(d) / f"in{n}.usda", Path(d) / f"o{n}.usdc", cell_size=0.05, layer_count=4,
+                            tile_size=8, overwrite=True)
                 times[n].append(time.perf_counter() - t0)
                 assert all(f.inside_queries["/World/Rock"] == 0 for f in r.frames[1:])
     per = (statistics.median(times[202]) - statistics.median(times[2])) / 200 * 1000

@@ -78,7 +78,7 @@ def main() -> int:
         shutil.copy(ROOT / "samples" / "ball_drop.usda", d / "ball_drop.usda")
         baked = d / "drop.usdc"
         subprocess.run(["usdlayer", "bake", str(d / "ball_drop.usda"), str(baked), "-q",
-                        "--cell", "0.05", "--layers", "6", "--tile", "16"], check=True)
+                        "--cell-size", "0.05", "--layer-count", "6", "--tile-size", "16"], check=True)
         job = d / "job.py"
         job.write_text(BLENDER_SIDE)
         res = subprocess.run([str(py), str(job), json.dumps([str(baked), list(FRAMES)])],

@@ -151,7 +151,7 @@ def child_bake(inp: str, out: str, layers: int) -> dict:
     from usd_layered_ground.baking.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
-    p = ParamSources(above=[("benchmark", {"preset": "mud", "cell": CELL, "spacing": CELL, "layers": layers})])
+    p = ParamSources(above=[("benchmark", {"preset": "mud", "cell_size": CELL, "layer_spacing": CELL, "layer_count": layers})])
     t0 = time.perf_counter()
     report = bake(BakeRequest(inp, out, p, stage_params=False, overwrite=True))
     wall = time.perf_counter() - t0

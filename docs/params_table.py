@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))  # this checkout's package, even when another is installed
 
-from usd_layered_ground.params import SPECS, Params  # noqa: E402
+from usd_layered_ground.params import RENAMED, SPECS, Params  # noqa: E402
 
 README = ROOT / "README.md"
 COMMAND = "python docs/params_table.py"
@@ -43,18 +43,20 @@ def _default(spec) -> str:
 
 
 def _key(spec) -> str:
-    """The TOML key (also the flag's and the Python name), with its alias where
-    it differs from the attribute's name."""
-    return f"`{spec.name}`" + (f" or `{spec.key}`" if spec.key != spec.name else "")
+    """The TOML key (also the Python keyword, and the flag's with dashes), with its
+    deprecated spelling where it has one (docs/names.md)."""
+    old = [o for o, new in RENAMED.items() if new == spec.name]
+    return f"`{spec.name}`" + (f" (was `{old[0]}`)" if old else "")
 
 
 def parameter_table() -> str:
     """Every parameter's names (TOML key and alias, USD attribute, display name),
     default and meaning: the one table that pairs them."""
-    rows = ["Each parameter's names: its TOML key (also the Python name, and the flag's where there is one), "
-            "its USD attribute and the attribute's display name. Where the key differs from "
-            "the attribute's name, the attribute's name in snake_case is a second key that "
-            "means the same (`layer_count = 24` is `layers = 24`).", "",
+    rows = ["Each parameter's names: its TOML key, which is its attribute's name in snake_case "
+            "(also the Python keyword, and the flag with dashes where there is one: "
+            "`--layer-count`), its USD attribute and the attribute's display name. The old "
+            "spelling after \"was\" still works, with a warning naming the new one "
+            "(`docs/names.md`).", "",
             "| TOML key | USD attribute (display name) | default (mud) | meaning |",
             "|---|---|---|---|"]
     for s in SPECS:

@@ -29,7 +29,7 @@ from usd_layered_ground.usd.parameters import author_collider_api, author_ground
 
 R = 0.25  # ball radius, metres
 #: The parameters authored on each ground: those with a command-line flag.
-AUTHORED = ("preset", "layers", "cell", "spacing", "tile")
+AUTHORED = ("preset", "layer_count", "cell_size", "layer_spacing", "tile_size")
 
 
 #: What ASCII .usda holds well (usd-validation-nvidia's UsdAsciiPerformanceChecker fails a
@@ -117,7 +117,7 @@ def ball_drop_high_rim():
     64-face tile (tileSize 64, the ball at its centre), refined 4x where it stretches
     (refine 4; bake with --refine 1 for the carving grid alone)."""
     st = _stage("ball_drop_high_rim", 36)
-    author_ground_params(st.GetPrimAtPath("/World/Ground"), {"tile": 64, "displacement_scale": 4.0,
+    author_ground_params(st.GetPrimAtPath("/World/Ground"), {"tile_size": 64, "displacement_scale": 4.0,
                                                               "displacement_max": 8.0, "refine": 4})
     A.add_sphere(st, "/World/Ball", R, _drop(0.5, 0.5))
     _save(st, ["/World/Ball"])

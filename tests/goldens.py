@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden"
 SAMPLE_NAMES = ("ball_drop", "ball_angle", "ball_slide", "ball_surface", "ball_tunnel", "xing", "walk")
 #: Small grids keep the goldens small; every rule still acts on them.
-PARAMS = {"cell": 0.05, "layers": 6, "tile": 16}
+PARAMS = {"cell_size": 0.05, "layer_count": 6, "tile_size": 16}
 #: Goldens of a sample under other parameters: name -> (sample, parameters over PARAMS).
 #: The sand preset is conserve mode, whose balance is per collider: ``xing-sand``
 #: has several colliders in one frame, ``ball_drop-sand`` one.

@@ -15,9 +15,9 @@ import pytest
 import usd_layered_ground as lg
 from usd_layered_ground.cli import main
 from usd_layered_ground.tools.diff import diff_files
-from usd_layered_ground.errors import InputError, LayeredGroundError, ParameterError, UsageError
+from usd_layered_ground.errors import InputError, LayeredGroundError, ParameterError, RenamedWarning, UsageError
 
-SMALL = {"cell": 0.1, "layers": 3, "tile": 8}
+SMALL = {"cell_size": 0.1, "layer_count": 3, "tile_size": 8}
 
 
 def test_api_bake_equals_the_command_line_bake(sample, tmp_path):
@@ -25,7 +25,7 @@ def test_api_bake_equals_the_command_line_bake(sample, tmp_path):
     a, b = tmp_path / "api.usdc", tmp_path / "cli.usdc"
     report = lg.bake(inp, a, **SMALL)
     assert isinstance(report, lg.BakeReport) and report.carved_faces > 0 and len(report.frames) == 36
-    assert main(["bake", str(inp), str(b), "--cell", "0.1", "--layers", "3", "--tile", "8", "-q"]) == 0
+    assert main(["bake", str(inp), str(b), "--cell-size", "0.1", "--layer-count", "3", "--tile-size", "8", "-q"]) == 0
     d = diff_files(str(a), str(b), rtol=0, atol=0)
     assert d.count == 0, d.lines
 
@@ -33,14 +33,18 @@ def test_api_bake_equals_the_command_line_bake(sample, tmp_path):
 def test_keywords_rank_where_flags_rank(sample, tmp_path):
     """Above a parameter file and the ground's authored layeredGround:* values, as flags are."""
     inp = sample("ball_drop")  # its ground authors layerCount = 16
-    (tmp_path / "p.toml").write_text("layers = 9\nblend = 0.25\n")
-    got = lg.read_input(inp, params_file=tmp_path / "p.toml", layers=5)
-    assert got.params.layers == 5 and got.params.origin["layers"] == "keyword layers"
-    assert got.params.blend == 0.25  # the file's, where nothing stronger gives it
-    assert got.merged.cell is None and got.params.cell == pytest.approx(2.0 / 128)
+    (tmp_path / "p.toml").write_text("layer_count = 9\nblend_fraction = 0.25\n")
+    got = lg.read_input(inp, params_file=tmp_path / "p.toml", layer_count=5)
+    assert got.params.layer_count == 5 and got.params.origin["layer_count"] == "keyword layer_count"
+    assert got.params.blend_fraction == 0.25  # the file's, where nothing stronger gives it
+    assert got.merged.cell_size is None and got.params.cell_size == pytest.approx(2.0 / 128)
     assert got.ground.path == "/World/Ground" and [c.path for c in got.colliders] == ["/World/Ball"]
     assert got.frames[0] == 1.0 and got.frames[-1] == 36.0
-    assert lg.read_input(inp, layer_count=7).params.layers == 7  # an attribute's name works too
+    with pytest.warns(RenamedWarning, match=r"keyword: layers is deprecated, use layer_count "
+                                            r"\(layeredGround:layerCount\)") as caught:
+        got = lg.read_input(inp, layers=7)  # the old spelling: the same parameter, with a warning
+    assert got.params.layer_count == 7 and got.params.origin["layer_count"] == "keyword layers"
+    assert [w.filename for w in caught] == [__file__]  # the warning names the line that spelled it
 
 
 def test_api_errors_are_the_cli_exception_tree(sample, tmp_path):
@@ -48,8 +52,8 @@ def test_api_errors_are_the_cli_exception_tree(sample, tmp_path):
         lg.bake(tmp_path / "missing.usda", tmp_path / "o.usdc")
     assert e.value.exit_code == 1 and "no such file" in str(e.value)
     with pytest.raises(ParameterError) as e:
-        lg.bake(sample("ball_drop"), tmp_path / "o.usdc", layers=0)
-    assert e.value.exit_code == 2 and "keyword layers" in str(e.value)
+        lg.bake(sample("ball_drop"), tmp_path / "o.usdc", layer_count=0)
+    assert e.value.exit_code == 2 and "keyword layer_count" in str(e.value)
     with pytest.raises(UsageError):
         lg.bake(sample("ball_drop"), tmp_path / "o.usdc", no_such_parameter=1)
     assert issubclass(UsageError, LayeredGroundError)
@@ -86,8 +90,8 @@ def test_a_bake_in_a_worker_thread_leaves_process_state_alone(sample, tmp_path):
 
 def test_the_cli_restores_the_process_state_it_sets(sample, tmp_path):
     before = _process_state()
-    assert main(["bake", str(sample("ball_drop")), str(tmp_path / "o.usdc"), "--cell", "0.1",
-                 "--layers", "3", "-q"]) == 0
+    assert main(["bake", str(sample("ball_drop")), str(tmp_path / "o.usdc"), "--cell-size", "0.1",
+                 "--layer-count", "3", "-q"]) == 0
     assert main(["info", str(tmp_path / "o.usdc")]) == 0
     assert _process_state() == before
 
@@ -127,7 +131,7 @@ def test_collider_purpose_picks_a_models_proxy_or_render_geometry(tmp_path):
     assert lg.read_input(inp, colliders=["/World/Hero"]).colliders[0].path == "/World/Hero/Proxy"
     got = lg.read_input(inp, colliders=["/World/Hero"], collider_purpose="render")
     assert [c.path for c in got.colliders] == ["/World/Hero/Render"]
-    assert main(["bake", str(inp), str(tmp_path / "o.usdc"), "--collider", "/World/Hero", "--cell", "0.1",
-                 "--layers", "3", "-qq", "--collider-purpose", "render", "--report", str(tmp_path / "r.json")]) == 0
+    assert main(["bake", str(inp), str(tmp_path / "o.usdc"), "--collider", "/World/Hero", "--cell-size", "0.1",
+                 "--layer-count", "3", "-qq", "--collider-purpose", "render", "--report", str(tmp_path / "r.json")]) == 0
     import json
     assert json.loads((tmp_path / "r.json").read_text())["colliders"] == ["/World/Hero/Render"]

@@ -112,7 +112,7 @@ def tunnel(tmp_path_factory):
     inp = d / "ball_tunnel.usda"
     shutil.copy(SAMPLES / "ball_tunnel.usda", inp)
     out = d / "tunnel.usdc"
-    run_bake(inp, out, cell=0.04, spacing=0.0156, tile=16)
+    run_bake(inp, out, cell_size=0.04, layer_spacing=0.0156, tile_size=16)
     return out
 
 
@@ -209,7 +209,7 @@ def test_topology_holes_show_at_default_bounces_and_in_solid(bpy_python, tunnel,
     jobs = []
     for form in ("topology", "both"):
         bake = tunnel.with_name(f"tunnel_{form}.usdc")
-        run_bake(src, bake, cell=0.04, spacing=0.0156, tile=16, holes=form)
+        run_bake(src, bake, cell_size=0.04, layer_spacing=0.0156, tile_size=16, holes=form)
         base = {"bake": str(bake), "holes": "auto", "set_bounces": True, "camera": camera}
         jobs += [dict(base, engine="CYCLES"), dict(base, engine="BLENDER_WORKBENCH")]
     # The control: opacity holes in Workbench, which ignores opacity, so the top layer covers them.
@@ -297,7 +297,7 @@ def test_merged_layout_evaluates_as_every_tile_imported(bpy_python, tunnel):
     every face centre's world position, the corner normals' z and the layer's material; for
     opacity and topology holes."""
     topo = tunnel.with_name("tunnel_layout_topology.usdc")
-    run_bake(tunnel.with_name("ball_tunnel.usda"), topo, cell=0.04, spacing=0.0156, tile=16, holes="topology")
+    run_bake(tunnel.with_name("ball_tunnel.usda"), topo, cell_size=0.04, layer_spacing=0.0156, tile_size=16, holes="topology")
     res = subprocess.run([str(bpy_python), "-c", LAYOUT_JOB, str(ADDON), str(tunnel), str(topo)],
                          capture_output=True, text=True, timeout=300)
     line = next((ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")), None)

@@ -10,7 +10,7 @@ import pytest
 
 from usd_layered_ground.cli import build_parser, main
 
-FAST = ["--cell", "0.1", "--layers", "3", "--tile", "8", "-qq"]
+FAST = ["--cell-size", "0.1", "--layer-count", "3", "--tile-size", "8", "-qq"]
 
 
 def _run(*args):
@@ -20,7 +20,7 @@ def _run(*args):
 
 def test_bake_succeeds_and_prints_progress_to_stderr(sample, tmp_path):
     inp = sample("ball_drop")
-    res = _run("bake", inp, tmp_path / "o.usdc", "--cell", "0.1", "--layers", "3")
+    res = _run("bake", inp, tmp_path / "o.usdc", "--cell-size", "0.1", "--layer-count", "3")
     assert res.returncode == 0, res.stderr
     assert res.stdout == "" and "wrote" in res.stderr
     # stderr is no terminal here: progress lines in a stable format, never a carriage return
@@ -77,7 +77,7 @@ def test_garbage_input_cannot_open(tmp_path):
 
 
 def test_bad_parameter_exit_2_before_any_file(sample, tmp_path):
-    res = _run("bake", sample("ball_drop"), tmp_path / "o.usda", "--layers", "0")
+    res = _run("bake", sample("ball_drop"), tmp_path / "o.usda", "--layer-count", "0")
     assert res.returncode == 2 and "layerCount" in res.stderr
     res = _run("bake", sample("ball_drop"), tmp_path / "o.usda", "--preset", "clay")
     assert res.returncode == 2 and "mud" in res.stderr and "snow" in res.stderr
@@ -113,8 +113,8 @@ def test_help_describes_every_flag():
             if action.option_strings and action.dest != "help":
                 assert action.help, f"usdlayer {name} {action.option_strings} has no help"
     text = sub.choices["bake"].format_help()
-    for word in ("--ground", "--collider", "--frames", "--preset", "--params", "--layers",
-                 "--spacing", "--cell", "--tile", "--overwrite", "examples:", "layeredGround:ringHeights"):
+    for word in ("--ground", "--collider", "--frames", "--preset", "--params", "--layer-count",
+                 "--layer-spacing", "--cell-size", "--tile-size", "--overwrite", "examples:", "layeredGround:ringHeights"):
         assert word in text
 
 
@@ -157,14 +157,14 @@ def test_a_report_path_that_would_clobber_or_fail_is_refused_before_any_work(sam
 
 
 def test_a_cell_larger_than_the_ground_is_refused(sample, tmp_path):
-    res = _run("bake", sample("ball_drop"), tmp_path / "o.usdc", "--cell", "3m", "-qq")
+    res = _run("bake", sample("ball_drop"), tmp_path / "o.usdc", "--cell-size", "3m", "-qq")
     assert res.returncode == 2 and res.stderr.count("\n") == 1, res.stderr
-    assert "flag --cell = 3 is larger than the ground's 2 x 2 rectangle" in res.stderr
+    assert "flag --cell-size = 3 is larger than the ground's 2 x 2 rectangle" in res.stderr
     assert not (tmp_path / "o.usdc").exists()
 
 
 def test_a_cell_that_does_not_divide_the_ground_warns_and_spacing_follows_the_cell_used(tmp_path):
-    """--cell 30 on a 100 cm ground: 3 faces of 33.33 cm, layers 33.33 cm apart (auto spacing)."""
+    """--cell-size 30 on a 100 cm ground: 3 faces of 33.33 cm, layers 33.33 cm apart (auto spacing)."""
     import usd_layered_ground as lg
     from samples import authoring as A
 
@@ -173,14 +173,14 @@ def test_a_cell_that_does_not_divide_the_ground_warns_and_spacing_follows_the_ce
     A.add_ground(st, "/World/Ground", size=(100.0, 100.0))
     A.add_sphere(st, "/World/Ball", 20.0, [(1, (0.0, 0.0, 30.0)), (3, (0.0, 0.0, 0.0))])
     st.Save()
-    with pytest.warns(UserWarning, match=r"keyword cell = 30 does not divide the 100 x 100 rectangle: "
+    with pytest.warns(UserWarning, match=r"keyword cell_size = 30 does not divide the 100 x 100 rectangle: "
                                          r"its 3 x 3 faces are 33\.3333 x 33\.3333"):
-        got = lg.read_input(inp, cell=30, layers=3)
-    assert got.grid.du == pytest.approx(100 / 3) and got.grid.spacing == got.grid.du == got.params.spacing
+        got = lg.read_input(inp, cell_size=30, layer_count=3)
+    assert got.grid.du == pytest.approx(100 / 3) and got.grid.spacing == got.grid.du == got.params.layer_spacing
     import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a cell that divides the ground gives no warning
-        assert lg.read_input(inp, cell=25, layers=3).grid.spacing == 25.0
+        assert lg.read_input(inp, cell_size=25, layer_count=3).grid.spacing == 25.0
 
 
 def test_frames_wholly_outside_the_stage_are_refused_unless_insisted_on(sample, tmp_path):

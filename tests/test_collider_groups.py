@@ -15,7 +15,7 @@ from samples import authoring as A
 from .conftest import run_bake
 from .test_skel import GRID, skinned_stage
 
-SMALL = dict(cell=0.05, layers=3, spacing=0.02, tile=8)
+SMALL = dict(cell_size=0.05, layer_count=3, layer_spacing=0.02, tile_size=8)
 
 
 def _names(path, **kw):

@@ -64,7 +64,7 @@ def test_sphere_oracle_y_up_metres(tmp_path):
     A.add_sphere(st, "/World/Ball", 0.15, keys)
     st.Save()
     out = tmp_path / "out.usda"
-    report = run_bake(inp, out, cell=0.025, layers=8, tile=16)
+    report = run_bake(inp, out, cell_size=0.025, layer_count=8, tile_size=16)
     stage_keys = [(t, tuple(A.to_stage(st, *p))) for t, p in keys]
     assert any(len(f.sample_times["/World/Ball"]) > 1 for f in report.frames), "expected sub-steps"
     _check_sphere_oracle(out, report, lambda t: _lerp_keys(stage_keys, t), 0.15, 8, up=1, rest=0.0)
@@ -95,7 +95,7 @@ def test_sphere_oracle_z_up_centimetres_animated_rotated_scaled_parent(tmp_path)
 
     out = tmp_path / "out.usdc"
     # 4 cm cells, 3 cm layer spacing: given with unit suffixes on a centimetre stage.
-    report = run_bake(inp, out, cell="4cm", spacing="0.03m", layers=10, tile=16)
+    report = run_bake(inp, out, cell_size="4cm", layer_spacing="0.03m", layer_count=10, tile_size=16)
     assert report.grid.du == pytest.approx(4.0) and report.grid.spacing == pytest.approx(3.0)
     _check_sphere_oracle(out, report, centre, 30.0, 10, up=2, rest=5.0)
 
@@ -121,7 +121,7 @@ def test_static_concave_mesh_matches_trimesh_contains(tmp_path):
     st.Save()
     out = tmp_path / "out.usda"
     # No --collider: a static mesh reaching into the ground must be detected.
-    report = run_bake(inp, out, cell=0.02, layers=6, spacing=0.02, tile=32)
+    report = run_bake(inp, out, cell_size=0.02, layer_count=6, layer_spacing=0.02, tile_size=32)
     assert report.colliders == ["/World/Peanut"]
     cell = report.grid.cell
     stage = Usd.Stage.Open(str(out))
@@ -153,7 +153,7 @@ def test_fast_ball_leaves_no_gaps(tmp_path):
     A.add_sphere(st, "/World/Ball", 0.05, keys)
     st.Save()
     out = tmp_path / "out.usdc"
-    report = run_bake(inp, out, cell=0.02, layers=6, spacing=0.02, tile=64)
+    report = run_bake(inp, out, cell_size=0.02, layer_count=6, layer_spacing=0.02, tile_size=64)
     assert max(len(f.sample_times["/World/Ball"]) for f in report.frames) >= 60 / 0.5 / 2
     stage = Usd.Stage.Open(str(out))
     # Along the row through the path, layer 3 (h = -0.06) is carved end to end.
@@ -178,7 +178,7 @@ def test_deforming_mesh_carves_where_its_points_are(tmp_path):
     A.add_mesh(st, "/World/Blob", box.vertices, box.faces, points_by_time=by_time)
     st.Save()
     out = tmp_path / "out.usda"
-    report = run_bake(inp, out, cell=0.025, layers=4, spacing=0.025, tile=16)
+    report = run_bake(inp, out, cell_size=0.025, layer_count=4, layer_spacing=0.025, tile_size=16)
     stage = Usd.Stage.Open(str(out))
     for k in range(4):
         for m in tiles(stage, k):
@@ -210,7 +210,7 @@ def test_deforming_concave_mesh_matches_trimesh_contains(tmp_path):
     A.add_mesh(st, "/World/Peanut", pea.vertices, pea.faces, points_by_time=frames)
     st.Save()
     out = tmp_path / "out.usda"
-    report = run_bake(inp, out, cell=0.02, layers=6, spacing=0.02, tile=32)
+    report = run_bake(inp, out, cell_size=0.02, layer_count=6, layer_spacing=0.02, tile_size=32)
     assert all(len(f.sample_times["/World/Peanut"]) == 1 for f in report.frames), "slow enough: no sub-steps"
     stage = Usd.Stage.Open(str(out))
     cell = report.grid.cell
@@ -248,7 +248,7 @@ def test_mesh_rim_normals_face_the_mesh(tmp_path):
     A.add_mesh(st, "/World/Ball", ball.vertices, ball.faces)
     st.Save()
     out = tmp_path / "out.usda"
-    report = run_bake(inp, out, cell=0.02, layers=6, spacing=0.02, tile=16)
+    report = run_bake(inp, out, cell_size=0.02, layer_count=6, layer_spacing=0.02, tile_size=16)
     g = report.grid
     stage = Usd.Stage.Open(str(out))
     for k in (2, 4):

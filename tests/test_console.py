@@ -10,7 +10,7 @@ import sys
 
 from usd_layered_ground.commands.console import Console, progress_line
 
-SMALL = ["--cell", "0.1", "--layers", "3", "--tile", "8"]
+SMALL = ["--cell-size", "0.1", "--layer-count", "3", "--tile-size", "8"]
 
 
 class _Terminal(io.StringIO):

@@ -39,7 +39,7 @@ def _walker(path, frames=10):
 
 
 def test_each_contact_takes_its_own_motion_case(tmp_path):
-    report = run_bake(_walker(tmp_path / "in.usda"), tmp_path / "o.usdc", cell=0.05, layers=6, tile=8)
+    report = run_bake(_walker(tmp_path / "in.usda"), tmp_path / "o.usdc", cell_size=0.05, layer_count=6, tile_size=8)
     # The body's centre glides forward: the whole collider's own velocity is lateral ...
     whole = report.frames[5].cases
     heel, toe = "/World/Walker (contact 1)", "/World/Walker (contact 2)"
@@ -52,5 +52,5 @@ def test_each_contact_takes_its_own_motion_case(tmp_path):
 
 def test_a_fast_body_above_the_ground_does_not_sub_step_the_feet(tmp_path):
     """The body moves 5 cells a frame, the feet under one: only the points in the ground count."""
-    report = run_bake(_walker(tmp_path / "in.usda"), tmp_path / "o.usdc", cell=0.05, layers=6, tile=8)
+    report = run_bake(_walker(tmp_path / "in.usda"), tmp_path / "o.usdc", cell_size=0.05, layer_count=6, tile_size=8)
     assert max(len(f.sample_times["/World/Walker"]) for f in report.frames) == 1

@@ -37,7 +37,7 @@ def test_structure_and_metadata(tmp_path):
     _stop_and_go(inp)
     out = tmp_path / "sub" / "out.usda"
     out.parent.mkdir()
-    run_bake(inp, out, cell=0.05, layers=3, tile=8)
+    run_bake(inp, out, cell_size=0.05, layer_count=3, tile_size=8)
     layer = Sdf.Layer.FindOrOpen(str(out))
     assert list(layer.subLayerPaths) == ["../in.usda"], "the input is sublayered by a relative path"
     stage = Usd.Stage.Open(str(out))
@@ -90,7 +90,7 @@ def test_every_frame_round_trips_without_blending_across_gaps(tmp_path):
     inp = tmp_path / "in.usda"
     _stop_and_go(inp)
     out = tmp_path / "out.usdc"
-    report = run_bake(inp, out, cell=0.04, layers=4, tile=8)
+    report = run_bake(inp, out, cell_size=0.04, layer_count=4, tile_size=8)
     stage = Usd.Stage.Open(str(out))
     nu = report.grid.nu
     # Rebuild each frame's carved set from the report's own per-frame counts.
@@ -122,7 +122,7 @@ def test_seams_match_between_tiles(tmp_path):
     inp = tmp_path / "in.usda"
     _stop_and_go(inp)
     out = tmp_path / "out.usda"
-    run_bake(inp, out, cell=0.05, layers=2, tile=8)
+    run_bake(inp, out, cell_size=0.05, layer_count=2, tile_size=8)
     stage = Usd.Stage.Open(str(out))
     layer = Sdf.Layer.FindOrOpen(str(out))
     for k in range(2):
@@ -157,7 +157,7 @@ def test_output_reopens_in_a_fresh_process(tmp_path):
     inp = tmp_path / "in.usda"
     _stop_and_go(inp)
     out = tmp_path / "out.usdc"
-    run_bake(inp, out, cell=0.05, layers=2, tile=8)
+    run_bake(inp, out, cell_size=0.05, layer_count=2, tile_size=8)
     code = ("import sys; from pxr import Usd; s = Usd.Stage.Open(sys.argv[1]); "
             "m = s.GetPrimAtPath('/LayeredGround/Layer_001/Tile_001_001'); "
             "print(len(m.GetAttribute('holeIndices').Get(30)))")
@@ -175,7 +175,7 @@ def test_sparse_output_only_tiles_under_the_ball(tmp_path):
     A.add_sphere(st, "/World/Ball", 0.1, keys)
     st.Save()
     out = tmp_path / "out.usdc"
-    run_bake(inp, out, cell=0.01, layers=16, tile=64)
+    run_bake(inp, out, cell_size=0.01, layer_count=16, tile_size=64)
     layer = Sdf.Layer.FindOrOpen(str(out))
     # The ball covers x in [-0.6, -0.4] and y in [0.3, 0.5]: faces 68..88 and 158..178,
     # grown by one face: tile column 1 and tile row 2 only.
@@ -227,7 +227,7 @@ def test_every_frame_composes_to_the_ground_state(tmp_path, monkeypatch):
 
     monkeypatch.setattr(W.Writer, "write_frame", snapshot)
     out = tmp_path / "out.usdc"
-    report = run_bake(inp, out, cell=0.05, layers=4, tile=8)
+    report = run_bake(inp, out, cell_size=0.05, layer_count=4, tile_size=8)
     assert len(seen) == 30 and report.grid.tiles_u == 3
     stage = Usd.Stage.Open(str(out))
     layer = Sdf.Layer.FindOrOpen(str(out))
@@ -275,7 +275,7 @@ def test_open_bake_reads_what_the_writer_wrote(tmp_path):
     inp = tmp_path / "in.usda"
     _stop_and_go(inp)
     out = tmp_path / "out.usdc"
-    report = run_bake(inp, out, cell=0.05, layers=3, tile=8)
+    report = run_bake(inp, out, cell_size=0.05, layer_count=3, tile_size=8)
     bake = C.open_bake(out)
     assert bake.grid == report.grid and bake.layers == 3 and bake.up == "Z"
     assert bake.version == C.UNREFINED_VERSION and bake.has_rest and bake.frame_range == (1.0, 30.0)
@@ -315,7 +315,7 @@ def test_open_bake_names_what_makes_a_file_no_bake(tmp_path, edit, why):
     inp = tmp_path / "in.usda"
     _stop_and_go(inp, end=4)
     out = tmp_path / "out.usda"
-    run_bake(inp, out, cell=0.1, layers=2, tile=8)
+    run_bake(inp, out, cell_size=0.1, layer_count=2, tile_size=8)
     layer = Sdf.Layer.OpenAsAnonymous(str(out))
     edit(layer)
     broken = tmp_path / "broken.usda"
@@ -334,7 +334,7 @@ def test_open_bake_refuses_a_newer_contract(tmp_path):
     inp = tmp_path / "in.usda"
     _stop_and_go(inp, end=4)
     out = tmp_path / "out.usda"
-    run_bake(inp, out, cell=0.1, layers=2, tile=8)
+    run_bake(inp, out, cell_size=0.1, layer_count=2, tile_size=8)
     layer = Sdf.Layer.FindOrOpen(str(out))
     ground = layer.GetPrimAtPath("/LayeredGround")
     data = dict(ground.customData)

@@ -29,7 +29,7 @@ from .conftest import ROOT
 from .test_faults import cli, leftovers, one_error_line, shot
 from .test_resume import same
 
-FLAGS = ["--cell", "0.05", "--layers", "4", "--tile", "8"]  # 12 frames, saved at 3, 6, 9 and 12
+FLAGS = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8"]  # 12 frames, saved at 3, 6, 9 and 12
 
 
 def _params(folder: Path) -> Path:

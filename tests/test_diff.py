@@ -14,7 +14,7 @@ from usd_layered_ground.tools.diff import describe_difference, diff_files
 from usd_layered_ground.errors import InputError
 
 SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"
-SMALL = ["--cell", "0.05", "--layers", "4", "--tile", "8", "--frames", "1:20"]
+SMALL = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "--frames", "1:20"]
 TILE = "/LayeredGround/Layer_000/Tile_002_002"  # under the ball: carved from frame 18
 REST_TILE = "/LayeredGround/Rest/Tile_002_002"  # its rest state, shared by every layer
 
@@ -34,7 +34,7 @@ def bakes(tmp_path_factory):
     shutil.copy(SAMPLE, src)
     a = bake(src, root / "a" / "out.usda")
     b = bake(src, root / "b" / "deeper" / "out.usda")  # another relative sublayer path
-    c = bake(src, root / "c" / "out.usda", "--layers", "3")
+    c = bake(src, root / "c" / "out.usda", "--layer-count", "3")
     return a, b, c
 
 

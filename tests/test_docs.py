@@ -84,7 +84,7 @@ def test_fill_edits_replaces_an_existing_edits_layer(tmp_path):
     shot = tmp_path / "shot.usda"
     shot.write_bytes((README.parent / "samples" / "ball_revisit.usda").read_bytes())
     out = tmp_path / "out.usdc"
-    assert main(["bake", str(shot), str(out), "--cell", "0.05", "--layers", "3", "--tile", "8", "-qq"]) == 0
+    assert main(["bake", str(shot), str(out), "--cell-size", "0.05", "--layer-count", "3", "--tile-size", "8", "-qq"]) == 0
     edits = tmp_path / "e.usda"
     stale = Sdf.Layer.CreateNew(str(edits))  # held open in this process, with a stray prim
     Sdf.CreatePrimInLayer(stale, "/Stray")

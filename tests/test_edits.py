@@ -20,7 +20,7 @@ from samples.make_samples import make_revisit
 
 from .conftest import read_layer
 
-GRID = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
+GRID = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "-qq"]
 FRAMES = 24
 F = 9  #: the edited frame: the first ball has left, the second is not there yet
 PRESS = (-0.25, 0.0)
@@ -118,7 +118,7 @@ def test_the_rebake_continues_the_simulation_as_the_bake_did_where_the_edit_does
     shot, out = _fresh(baked, tmp_path)
     edits = tmp_path / "edits.usda"
     _corner_edit(edits, out, F)
-    report = lg.bake(shot, out, edits=edits, cell=0.05, layers=4, tile=8)  # the API's keyword
+    report = lg.bake(shot, out, edits=edits, cell_size=0.05, layer_count=4, tile_size=8)  # the API's keyword
     assert list(report.edits.frames) == [F] and main(["validate", str(out)]) == 0
     for t in range(1, FRAMES + 1):
         for k, ((h0, c0, n0), (h1, c1, n1)) in enumerate(zip(_layers(baked / "orig.usdc", t), _layers(out, t))):
@@ -236,7 +236,7 @@ def test_edits_need_the_bake_of_this_shot(baked, tmp_path, capsys):
     _corner_edit(edits, out, F)
     assert main(["bake", str(shot), str(tmp_path / "none.usdc"), *GRID, "--edits", str(edits)]) == 2
     assert "does not exist" in capsys.readouterr().err
-    assert main(["bake", str(shot), str(out), "--cell", "0.05", "--layers", "5", "--tile", "8", "-qq",
+    assert main(["bake", str(shot), str(out), "--cell-size", "0.05", "--layer-count", "5", "--tile-size", "8", "-qq",
                  "--edits", str(edits)]) == 2
     assert "is not this bake" in capsys.readouterr().err
     assert main(["bake", str(shot), str(out), *GRID, "--preset", "sand", "--edits", str(edits)]) == 2
@@ -296,7 +296,7 @@ def test_a_sand_rebake_computes_the_frames_before_the_edit_again_to_the_last_bit
     def bake(out, key, edits=None):
         seen[key] = []
         monkeypatch.setattr(baker_mod, "step", recording(key))
-        baker_mod.Baker(api.request(tmp_path / "shot.usda", out, edits=edits, cell=0.05, layers=4, tile=8,
+        baker_mod.Baker(api.request(tmp_path / "shot.usda", out, edits=edits, cell_size=0.05, layer_count=4, tile_size=8,
                                     preset="sand", overwrite=True)).run()
 
     shutil.copy(baked / "shot.usda", tmp_path / "shot.usda")
@@ -337,7 +337,7 @@ def test_a_rebake_computed_again_agrees_with_one_read_back(baked, tmp_path):
         shot, out = _fresh(baked, d)
         edits = d / "edits.usda"
         _corner_edit(edits, out, F)
-        baker = Baker(api.request(shot, out, edits=edits, cell=0.05, layers=4, tile=8))
+        baker = Baker(api.request(shot, out, edits=edits, cell_size=0.05, layer_count=4, tile_size=8))
         assert baker.rebake.recompute is False
         baker.rebake.recompute = recompute
         baker.run()
@@ -398,7 +398,7 @@ def test_a_stopped_rebake_leaves_out_as_it_was_and_run_again_continues_it(baked,
     shutil.copy(baked / "shot.usda", tmp_path / "shot.usda")
     orig = baked / "orig.usdc" if preset == "mud" else sand
     shot, out, whole = tmp_path / "shot.usda", tmp_path / "out.usdc", tmp_path / "whole.usdc"
-    kw = dict(cell=0.05, layers=4, tile=8, preset=preset)
+    kw = dict(cell_size=0.05, layer_count=4, tile_size=8, preset=preset)
 
     def never_stopped(faces):
         shutil.copy(orig, whole)
@@ -517,7 +517,7 @@ def test_counts_of_one_are_singular_in_the_edits_bake_and_info_lines(baked, tmp_
     assert text.splitlines()[-1].startswith("@") and ": 1 edit at 1 frame, the first at frame 9" in text, text
     # a one-layer bake of one frame
     one = tmp_path / "one.usdc"
-    assert main(["bake", str(shot), str(one), "--cell", "0.05", "--layers", "1", "--tile", "8",
+    assert main(["bake", str(shot), str(one), "--cell-size", "0.05", "--layer-count", "1", "--tile-size", "8",
                  "--frames", "1:1"]) == 0
     err = capsys.readouterr().err
     assert ", 1 layer " in err and "1 layers" not in err, err

@@ -34,7 +34,7 @@ from usd_layered_ground.tools.validate import validate_file
 
 from .conftest import ROOT, read_layer, world_points
 
-FAST = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
+FAST = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "-qq"]
 DRIVER = ROOT / "tests" / "driver.py"
 
 
@@ -338,7 +338,7 @@ def test_static_collider_carves_once_at_the_first_frame_with_no_motion(tmp_path)
     UsdGeom.Xformable(rock).AddTranslateOp().Set(Gf.Vec3d(0, 0, 0.05))
     st.Save()
     out = tmp_path / "o.usdc"
-    req = BakeRequest(str(inp), str(out), ParamSources(above=[("test", {"cell": 0.05, "layers": 4, "tile": 8})]),
+    req = BakeRequest(str(inp), str(out), ParamSources(above=[("test", {"cell_size": 0.05, "layer_count": 4, "tile_size": 8})]),
                       stage_params=False)
     report = Baker(req).run()
     assert report.colliders == ["/World/Rock"]
@@ -454,10 +454,10 @@ def test_open_or_degenerate_mesh_warns_falls_back_and_stays_finite(tmp_path, cas
 
 
 @pytest.mark.parametrize("flags, needle", [
-    (["--spacing", "-1"], "spacing"),
-    (["--layers", "0"], "layerCount"),
+    (["--layer-spacing", "-1"], "spacing"),
+    (["--layer-count", "0"], "layerCount"),
     (["--preset", "clay"], "unknown preset 'clay'"),
-    (["--params", "RINGS"], "has 2 values but rings = 7"),
+    (["--params", "RINGS"], "has 2 values but ring_count = 7"),
 ])
 def test_bad_parameters_exit_2_before_any_file(tmp_path, flags, needle):
     inp = shot(tmp_path / "in.usda")
@@ -471,11 +471,11 @@ def test_bad_parameters_exit_2_before_any_file(tmp_path, flags, needle):
 
 def test_grid_too_large_for_memory_exit_2_before_allocating(tmp_path, monkeypatch):
     inp = shot(tmp_path / "in.usda")
-    res = run("bake", inp, tmp_path / "o.usdc", "--cell", "1e-5", "--layers", "64", "-q")
+    res = run("bake", inp, tmp_path / "o.usdc", "--cell-size", "1e-5", "--layer-count", "64", "-q")
     assert res.returncode == 2, res.stderr
     line = one_error_line(res.stderr)
     assert "a 100000 x 100000-face, 64-layer ground needs about" in line
-    assert "GiB, over the limit of" in line and "--cell" in line
+    assert "GiB, over the limit of" in line and "--cell-size" in line
     assert leftovers(tmp_path, inp) == set()
 
     # In process: nothing grid-sized is allocated before the check refuses.
@@ -490,7 +490,7 @@ def test_grid_too_large_for_memory_exit_2_before_allocating(tmp_path, monkeypatc
     monkeypatch.setattr(bake_mod, "face_centre_heights", forbidden)
     checked = []
     monkeypatch.setattr(bake_mod, "check_memory", lambda g, *a, **kw: (checked.append(g), check_memory(g, *a, **kw)))
-    req = BakeRequest(str(inp), str(tmp_path / "o.usdc"), ParamSources(above=[("t", {"cell": 1e-5, "layers": 64})]),
+    req = BakeRequest(str(inp), str(tmp_path / "o.usdc"), ParamSources(above=[("t", {"cell_size": 1e-5, "layer_count": 64})]),
                       stage_params=False)
     with pytest.raises(UsageError, match="over the limit"):
         Baker(req)
@@ -504,7 +504,7 @@ def test_memory_check_runs_before_allocation_in_a_subprocess(tmp_path):
             "rc = main(sys.argv[1:]); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); "
             "sys.exit(rc)") % str(ROOT)
     res = subprocess.run([sys.executable, "-c", code, "bake", str(inp), str(tmp_path / "o.usdc"),
-                          "--cell", "1e-5", "--layers", "64", "-q"], capture_output=True, text=True)
+                          "--cell-size", "1e-5", "--layer-count", "64", "-q"], capture_output=True, text=True)
     assert res.returncode == 2, res.stderr
     assert int(res.stdout.split()[-1]) < 1024 * 1024, "peak RSS (KiB) under 1 GiB"
 

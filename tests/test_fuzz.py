@@ -88,17 +88,17 @@ def parameters(draw, cell: float) -> dict:
     height = st.one_of(st.floats(0, 1), st.floats(-10, 10))
     return {
         "preset": draw(st.sampled_from(PRESETS)),
-        "cell": cell,
-        "layers": draw(st.integers(1, 6)),
-        "spacing": cell * draw(st.floats(0.25, 2.0)),
-        "tile": draw(st.integers(4, 16)),
-        "rings": rings,
+        "cell_size": cell,
+        "layer_count": draw(st.integers(1, 6)),
+        "layer_spacing": cell * draw(st.floats(0.25, 2.0)),
+        "tile_size": draw(st.integers(4, 16)),
+        "ring_count": rings,
         "ring_heights": draw(st.lists(height, min_size=rings, max_size=rings)),
         "filter_sizes": draw(st.lists(st.integers(1, 32), min_size=rings, max_size=rings)),
         "displacement_scale": draw(st.one_of(st.floats(0.5, 10), st.floats(0, 100))),
         "displacement_max": draw(st.one_of(st.floats(0.5, 10), st.floats(0, 1000))),
         "ring_metric": draw(st.sampled_from(("grid", "euclidean"))),
-        "blend": draw(st.floats(0, 1)),
+        "blend_fraction": draw(st.floats(0, 1)),
         "downward_angle": draw(st.floats(0, 90)),
         "compression": draw(st.floats(0, 1)),
         "conserve": draw(st.booleans()),
@@ -115,18 +115,18 @@ def colliders(draw, case: Case) -> Collider:
     zero = (0.0, 0.5, 1.0) if kind != "Mesh" else (0.5, 1.0)
     size = c * draw(st.one_of(st.floats(0.4, 4.0), st.sampled_from(zero)))
     x0, y0 = case.origin
-    deep = (p["layers"] + 1) * p["spacing"] + size
+    deep = (p["layer_count"] + 1) * p["layer_spacing"] + size
     # Snapped paths put the collider exactly on face centres and vertices: ties.
     snap = draw(st.booleans())
 
     def place():
         x = draw(st.floats(x0 - size, x0 + case.nu * c + size))
         y = draw(st.floats(y0 - size, y0 + case.nv * c + size))
-        h = case.ground_h + draw(st.one_of(st.floats(-deep, size + 2 * p["spacing"]),
+        h = case.ground_h + draw(st.one_of(st.floats(-deep, size + 2 * p["layer_spacing"]),
                                            st.floats(-size, size)))  # near the top layer, often
         if snap:
             x, y = x0 + round((x - x0) / (c / 2)) * c / 2, y0 + round((y - y0) / (c / 2)) * c / 2
-            h = case.ground_h + round((h - case.ground_h) / (p["spacing"] / 2)) * p["spacing"] / 2
+            h = case.ground_h + round((h - case.ground_h) / (p["layer_spacing"] / 2)) * p["layer_spacing"] / 2
         return x, y, h
 
     turn = st.tuples(*[st.floats(-180, 180)] * 3) if draw(st.booleans()) else st.just((0.0, 0.0, 0.0))
@@ -138,9 +138,9 @@ def colliders(draw, case: Case) -> Collider:
         # The thesis's motion cases (IV.6), from a point on the ground to another.
         (xa, ya, _), (xb, yb, _) = place(), place()
         top, sink = case.ground_h, draw(st.floats(0.1, 1.5)) * size
-        above, below = top + size + p["spacing"], top - deep
+        above, below = top + size + p["layer_spacing"], top - deep
         hs = {"downward": (above, top - sink), "lateral": (top - sink, top - sink),
-              "upward": (below, above), "tunnel": (above, top - 2 * size - p["spacing"], above)}[stroke]
+              "upward": (below, above), "tunnel": (above, top - 2 * size - p["layer_spacing"], above)}[stroke]
         ts = np.linspace(case.start, case.end, len(hs))
         xs, ys = np.linspace(xa, xb, len(hs)), np.linspace(ya, yb, len(hs))
         if stroke == "downward":
@@ -273,11 +273,11 @@ def check_invariants(out: Path, baker: Baker, case: Case) -> None:
     up = 2 if case.up == "Z" else 1
     cap = case.params["displacement_max"] * g.spacing
     # Opacity rises only by refill and settling (contract v5), each counted in the report:
-    # per frame, the faces that turned opaque again are at most the cells they restored.
+    # per frame, the faces that turned opaque again are at most the voxels they restored.
     p = baker.params
     moves = p.refill > 0 or (p.settle_rate > 0 and p.repose_angle < 90)
-    cell = g.face_area * g.spacing
-    allowed = {f.time: round((f.refilled_volume_new + f.settled_volume_new) / cell) for f in baker.report.frames}
+    voxel = g.face_area * g.spacing
+    allowed = {f.time: round((f.refilled_volume_new + f.settled_volume_new) / voxel) for f in baker.report.frames}
     rose = dict.fromkeys(frames, 0)
     for prim in stage.Traverse():
         if not (prim.IsA(UsdGeom.Mesh) and prim.GetPath().HasPrefix("/LayeredGround")):
@@ -370,9 +370,9 @@ def test_fuzzed_bakes_hold_every_invariant(case):
 
 
 def _sphere_on_one_face(**params) -> Case:
-    p = {"preset": "mud", "cell": 0.125, "layers": 1, "spacing": 0.125, "tile": 4, "rings": 0,
+    p = {"preset": "mud", "cell_size": 0.125, "layer_count": 1, "layer_spacing": 0.125, "tile_size": 4, "ring_count": 0,
          "ring_heights": [], "filter_sizes": [], "displacement_scale": 0.0, "displacement_max": 0.0,
-         "ring_metric": "grid", "blend": 0.0, "downward_angle": 0.0, "compression": 0.0,
+         "ring_metric": "grid", "blend_fraction": 0.0, "downward_angle": 0.0, "compression": 0.0,
          "conserve": False, "max_substeps": 1, "save_every": 1, **params}
     return Case(up="Z", start=0, nu=1, nv=1, cell=0.125, origin=(0.0, 0.0), ground_h=0.0, bumpy=0.0,
                 end=1, frames=None, params=p, colliders=[Collider("Sphere", 0.125, [], rest=(0.0, 0.0, 0.0))],
@@ -386,4 +386,4 @@ def test_regression_a_tile_of_one_carved_face_at_the_first_frame():
     same four zero bytes, so holeIndices got a float array and USD refused it.
     The key now holds the array's type."""
     run_case(_sphere_on_one_face(), fuzzed=False)
-    run_case(_sphere_on_one_face(layers=3), fuzzed=False)
+    run_case(_sphere_on_one_face(layer_count=3), fuzzed=False)

@@ -59,7 +59,7 @@ def _rest_heights(out) -> np.ndarray:
     return h
 
 
-GRID = dict(cell=0.125, layers=4, tile=8)
+GRID = dict(cell_size=0.125, layer_count=4, tile_size=8)
 
 
 def test_the_rest_surface_is_the_image_at_its_vertices(tmp_path):
@@ -125,11 +125,11 @@ def test_a_height_map_fed_back_as_the_rest_surface_reproduces_the_ground(tmp_pat
 
 def test_bad_height_fields_are_one_line(tmp_path):
     inp = _shot(tmp_path / "shot.usda")
-    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "0.125", "--params",
+    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell-size", "0.125", "--params",
                     _toml(tmp_path, 'rest_surface = "heightField"\nrest_height_field = "missing.exr"\n'))
     assert code == 1 and "missing.exr" in one_error_line(err)
     _write(tmp_path / "one.exr", _hill())
-    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "0.125", "--params",
+    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell-size", "0.125", "--params",
                     _toml(tmp_path, f'rest_surface = "heightField"\nrest_height_field = "{tmp_path / "one.exr"}"\n'
                                     'rest_height_channel = 2\n'))
     assert code == 1 and "channel 2 is not one of them" in one_error_line(err)
@@ -185,8 +185,8 @@ def test_a_relative_height_field_in_a_parameter_file_is_read_from_the_file_s_fol
     toml = _toml(tmp_path, 'rest_surface = "heightField"\nrest_height_field = "maps36/h.exr"\n')
     (tmp_path / "sub").mkdir()
     monkeypatch.chdir(tmp_path / "sub")  # the file is ../p.toml from here
-    code, err = cli("bake", "../shot.usda", "o.usdc", "--params", "../p.toml", "--cell", "0.125",
-                    "--layers", "4", "--tile", "8")
+    code, err = cli("bake", "../shot.usda", "o.usdc", "--params", "../p.toml", "--cell-size", "0.125",
+                    "--layer-count", "4", "--tile-size", "8")
     assert code == 0, err
     assert np.allclose(_rest_heights(tmp_path / "sub" / "o.usdc"), hill[::-1], rtol=0, atol=1e-6)
     from usd_layered_ground.params import load_params_file

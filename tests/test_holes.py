@@ -16,7 +16,7 @@ from usd_layered_ground.tools.validate import validate_file
 
 from .conftest import SAMPLES, run_bake
 
-GRID = dict(cell=0.05, layers=8, tile=8)
+GRID = dict(cell_size=0.05, layer_count=8, tile_size=8)
 SHOT = SAMPLES / "ball_tunnel.usda"
 
 
@@ -103,7 +103,7 @@ def test_topology_samples_are_as_sparse_as_opacity_samples(bakes):
     la = Sdf.Layer.OpenAsAnonymous(str(bakes["opacity"]))
     lt = Sdf.Layer.OpenAsAnonymous(str(bakes["topology"]))
     n = 0
-    for k in range(GRID["layers"]):
+    for k in range(GRID["layer_count"]):
         for spec in la.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}").nameChildren:
             holes = la.ListTimeSamplesForPath(spec.path.AppendProperty("holeIndices"))
             topo = lt.ListTimeSamplesForPath(spec.path.AppendProperty("faceVertexIndices"))

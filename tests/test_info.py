@@ -25,7 +25,7 @@ def baked(tmp_path_factory):
     src = root / "ball_drop.usda"
     shutil.copy(SAMPLE, src)
     out = root / "baked.usdc"
-    params = ParamSources(above=[("test", {"layers": 4, "cell": "0.05", "tile": 8})])
+    params = ParamSources(above=[("test", {"layer_count": 4, "cell_size": "0.05", "tile_size": 8})])
     report = bake(BakeRequest(str(src), str(out), params, stage_params=False, frames=(1, 24)))
     return out, report
 

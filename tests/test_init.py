@@ -15,7 +15,7 @@ def test_init_on_a_ground_too_large_to_bake_here_writes_with_one_warning(tmp_pat
     A.add_ground(st, "/World/Ground", size=(100.0, 100.0))
     A.add_sphere(st, "/World/Ball", 0.3, [(1, (0.0, 0.0, 0.5)), (4, (0.0, 0.0, 0.0))])
     st.Save()
-    (tmp_path / "p.toml").write_text('cell = "1mm"\nlayers = 8\n')
+    (tmp_path / "p.toml").write_text('cell_size = "1mm"\nlayer_count = 8\n')
     out = tmp_path / "shot.usda"
     code, err = cli("init", str(inp), str(out), "--params", str(tmp_path / "p.toml"))
     assert code == 0, err
@@ -48,7 +48,7 @@ def test_init_authors_a_parameter_file_s_relative_image_path_from_out_s_folder(t
     assert out_img.open(str(img), oiio.ImageSpec(5, 5, 1, oiio.FLOAT))
     assert out_img.write_image(np.full((5, 5, 1), 0.1, np.float32)) and out_img.close()
     (tmp_path / "hf.toml").write_text('rest_surface = "heightField"\nrest_height_field = "maps/h.exr"\n'
-                                      'cell = 0.5\n')
+                                      'cell_size = 0.5\n')
     for d in ("sub", "shots", "shots/a"):
         (tmp_path / d).mkdir()
     monkeypatch.chdir(tmp_path / "sub")

@@ -22,7 +22,7 @@ from usd_layered_ground.params.keyed import Keyed
 from .conftest import SAMPLES
 from .test_faults import cli, one_error_line
 
-GRID = {"cell": 0.05, "layers": 6, "tile": 16}
+GRID = {"cell_size": 0.05, "layer_count": 6, "tile_size": 16}
 
 
 def keyed_shot(tmp_path, sample: str, name: str, keys: dict, type_=Sdf.ValueTypeNames.Float, folder="k"):
@@ -113,7 +113,7 @@ def test_a_grid_parameter_with_time_samples_is_one_line(tmp_path):
                      Sdf.ValueTypeNames.FloatArray, folder="bad2")
     code, err = cli("bake", bad, tmp_path / "o.usdc")
     line = one_error_line(err)
-    assert code == 2 and "ringHeights at time 20 = [0.1, 0.3]: has 2 values but rings = 7" in line, line
+    assert code == 2 and "ringHeights at time 20 = [0.1, 0.3]: has 2 values but ring_count = 7" in line, line
     assert "Keyed" not in line
 
 

@@ -36,7 +36,7 @@ from usd_layered_ground.params import ParamSources
 
 from .conftest import ROOT, SAMPLES
 
-GRID = ["--cell", "0.05", "--layers", "4", "--tile", "8"]
+GRID = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8"]
 
 #: Runs each command of argv[1] (JSON: a list of argument lists) with usdlayer's main, in this
 #: child process, after the machine settings the environment asks for (the test's own).
@@ -146,7 +146,7 @@ def test_a_rebake_over_an_earlier_bake_is_the_same_under_any_hash_seed(tmp_path)
     got = []
     for seed in ("0", "12345"):
         d = _copy(files, tmp_path / f"seed{seed}")
-        _, err = child(d, [["bake", "shot.usda", "again.usdc", "--cell", "0.1", "--layers", "3", "--tile", "8",
+        _, err = child(d, [["bake", "shot.usda", "again.usdc", "--cell-size", "0.1", "--layer-count", "3", "--tile-size", "8",
                             "--holes", "both", "--report", "r.json"]], PYTHONHASHSEED=seed)
         got.append((listing(d / "again.usdc"), report(d / "r.json"), err.replace(str(d), "D")))
     assert got[0][0] == got[1][0]
@@ -228,7 +228,7 @@ def test_a_dask_bake_gives_the_same_result_and_warnings_whatever_order_its_regio
     inp = _shot(tmp_path / "shot.usda", hover=("Ball0", "Ball3"))
     assert main(["bake", str(inp), str(tmp_path / "serial.usdc"), *GRID, "-qq"]) == 0
     region_of = {c.path: k for k in (1, 2, 3) for c in Baker(BakeRequest(
-        str(inp), str(tmp_path / "x.usdc"), ParamSources(above=[("test", {"cell": 0.05, "layers": 4, "tile": 8})]),
+        str(inp), str(tmp_path / "x.usdc"), ParamSources(above=[("test", {"cell_size": 0.05, "layer_count": 4, "tile_size": 8})]),
         region=(k, 3))).colliders}
     assert region_of["/World/Ball0"] != region_of["/World/Ball3"]
     seen = []

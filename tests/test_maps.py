@@ -29,7 +29,7 @@ from usd_layered_ground.tools import maps as maps_module
 from samples import authoring
 
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"
-SMALL = ["--cell", "0.05", "--layers", "8", "--tile", "16", "-q"]
+SMALL = ["--cell-size", "0.05", "--layer-count", "8", "--tile-size", "16", "-q"]
 MAPS = ("height", "normal", "mask", "depth_open", "depth_carved")
 TUNNEL = 50  # a frame with the ball under an intact top
 

@@ -49,7 +49,7 @@ def test_an_existing_out_is_refused_in_the_callers_own_words(sample, tmp_path):
         assert code == 2 and "exists" in line and "pass --overwrite to replace" in line, (case, line)
         assert "overwrite=True" not in line, line
     with pytest.raises(UsageError) as got:
-        api.bake(inp, out, cell=0.1, layers=3, tile=8)
+        api.bake(inp, out, cell_size=0.1, layer_count=3, tile_size=8)
     assert str(got.value).endswith("o.usdc@ exists; pass overwrite=True to replace it"), got.value
     assert "--overwrite" not in str(got.value)
     from usd_layered_ground.tools.maps import write_maps

@@ -25,7 +25,7 @@ from usd_layered_ground.usd.contract import open_bake
 from samples import authoring
 
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"
-SMALL = ["--cell", "0.05", "--layers", "6", "--tile", "16", "-q"]
+SMALL = ["--cell-size", "0.05", "--layer-count", "6", "--tile-size", "16", "-q"]
 SUNK = 30  # ball_drop: the ball has been at rest since frame 20
 R, REST_Z = 0.25, 0.125  # ball radius and resting centre height
 SPACING = 0.05
@@ -316,7 +316,7 @@ def test_yup_top_view_orientation(yup, tmp_path):
 # --- scale choices ---------------------------------------------------------------------------
 def test_thin_layers_are_stretched_and_say_so(tmp_path):
     shutil.copy(SAMPLES / "ball_drop.usda", tmp_path / "ball_drop.usda")
-    baked = _bake(tmp_path / "ball_drop.usda", tmp_path / "thin.usdc", "--spacing", "0.002")
+    baked = _bake(tmp_path / "ball_drop.usda", tmp_path / "thin.usdc", "--layer-spacing", "0.002")
     out = tmp_path / "thin.exr"
     assert _run(baked, "--frame", SUNK, "--slice", "x=0", "-o", out, "--width", 400) == 0
     desc = _description(out)
@@ -330,8 +330,8 @@ def test_thin_layers_are_stretched_and_say_so(tmp_path):
 def test_deep_stacks_are_squashed_to_fit(tmp_path):
     shutil.copy(SAMPLES / "ball_drop.usda", tmp_path / "ball_drop.usda")
     baked = tmp_path / "deep.usdc"
-    assert cli.main(["bake", str(tmp_path / "ball_drop.usda"), str(baked), "--cell", "0.1",
-                     "--layers", "80", "-q"]) == 0
+    assert cli.main(["bake", str(tmp_path / "ball_drop.usda"), str(baked), "--cell-size", "0.1",
+                     "--layer-count", "80", "-q"]) == 0
     out = tmp_path / "deep.png"
     assert _run(baked, "--frame", SUNK, "--slice", "x=0", "-o", out, "--width", 200) == 0
     img = _read(out)

@@ -122,7 +122,7 @@ def _shot(path, *, refine: int, sink: int = 12):
     rim stretches two tiles, which refine, and changes the two others, which do not."""
     st = A.new_stage(str(path), up="Z", start=1, end=20, fps=24)
     ground = A.add_ground(st, "/World/Ground", size=(1.0, 1.0))
-    author_ground_params(ground.GetPrim(), {"resolution": 64, "tile": 32, "layers": 6, "displacement_scale": 4.0,
+    author_ground_params(ground.GetPrim(), {"resolution": 64, "tile_size": 32, "layer_count": 6, "displacement_scale": 4.0,
                                             "displacement_max": 8.0, "refine": refine})
     r = 0.125
     A.add_sphere(st, "/World/Ball", r, [(t, (0.16, 0.14, 0.3 + (r / 2 - 0.3) * min(1.0, (t - 1) / sink) ** 2))

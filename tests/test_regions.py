@@ -23,7 +23,7 @@ from usd_layered_ground.params import ParamSources
 
 from .test_faults import cli, one_error_line
 
-GRID = {"cell": 0.05, "layers": 4, "tile": 8}
+GRID = {"cell_size": 0.05, "layer_count": 4, "tile_size": 8}
 
 
 def crowd(path):
@@ -169,7 +169,7 @@ def test_merge_refuses_missing_mismatched_and_stale_regions(shot, tmp_path):
     Baker(req(inp, regions.region_path(out, 1, 2), region=(1, 2))).run()
     code, err = cli("merge", out)
     assert code == 2 and "out.region2of2.usdc" in one_error_line(err) and "missing" in err
-    Baker(req(inp, regions.region_path(out, 2, 2), region=(2, 2), layers=3)).run()  # another bake
+    Baker(req(inp, regions.region_path(out, 2, 2), region=(2, 2), layer_count=3)).run()  # another bake
     code, err = cli("merge", out)
     assert code == 2 and "another split or another bake" in one_error_line(err)
     Baker(req(inp, regions.region_path(out, 2, 2), region=(2, 2))).run()
@@ -199,7 +199,7 @@ def test_a_region_task_run_again_keeps_its_finished_region_file(shot, tmp_path, 
     (exit 0, the file untouched); one of other parameters is refused as any existing OUT."""
     d, inp = shot
     out = tmp_path / "out.usdc"
-    flags = ["--cell", "0.05", "--layers", "4", "--tile", "8"]
+    flags = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8"]
     assert main(["bake", str(inp), str(out), "--region", "1/2", *flags, "-qq"]) == 0
     region = regions.region_path(out, 1, 2)
     before = (region.stat().st_mtime_ns, region.read_bytes())
@@ -207,8 +207,8 @@ def test_a_region_task_run_again_keeps_its_finished_region_file(shot, tmp_path, 
     assert main(["bake", str(inp), str(out), "--region", "1/2", *flags]) == 0
     assert "usdlayer: region 1/2 is baked already: @" in capsys.readouterr().err
     assert (region.stat().st_mtime_ns, region.read_bytes()) == before
-    assert main(["bake", str(inp), str(out), "--region", "1/2", "--cell", "0.05", "--layers", "5",
-                 "--tile", "8"]) == 2
+    assert main(["bake", str(inp), str(out), "--region", "1/2", "--cell-size", "0.05", "--layer-count", "5",
+                 "--tile-size", "8"]) == 2
     line = one_error_line(capsys.readouterr().err)
     assert "exists; pass --overwrite" in line, line
     assert (region.stat().st_mtime_ns, region.read_bytes()) == before
@@ -219,7 +219,7 @@ def test_region_flags_from_the_command_line(shot, tmp_path):
     shutil.copy(inp, tmp_path / inp.name)
     inp = tmp_path / inp.name
     out = tmp_path / "out.usdc"
-    flags = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
+    flags = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "-qq"]
     for k in (1, 2):
         assert main(["bake", str(inp), str(out), "--region", f"{k}/2", *flags]) == 0
     assert main(["merge", str(out), "-q"]) == 0
@@ -236,7 +236,7 @@ def test_a_local_dask_cluster_bakes_the_serial_result(shot, tmp_path):
     shutil.copy(inp, tmp_path / inp.name)
     out = tmp_path / "out.usdc"
     assert main(["bake", str(tmp_path / inp.name), str(out), "--workers", "2", "--regions", "3",
-                 "--report", str(tmp_path / "r.json"), "--cell", "0.05", "--layers", "4", "--tile", "8",
+                 "--report", str(tmp_path / "r.json"), "--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8",
                  "-qq"]) == 0
     _same(d / "serial.usdc", out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["crowd.usda", "out.usdc", "r.json"]
@@ -261,8 +261,8 @@ def test_ctrl_c_to_a_local_dask_bake_stops_it_in_one_line(shot, tmp_path):
     d, inp = shot
     shutil.copy(inp, tmp_path / inp.name)
     proc = subprocess.Popen([sys.executable, "-m", "usd_layered_ground", "bake", str(tmp_path / inp.name),
-                             str(tmp_path / "out.usdc"), "--workers", "1", "--regions", "6", "--cell", "0.02",
-                             "--layers", "4", "--tile", "8"], stderr=subprocess.PIPE, text=True,
+                             str(tmp_path / "out.usdc"), "--workers", "1", "--regions", "6", "--cell-size", "0.02",
+                             "--layer-count", "4", "--tile-size", "8"], stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     lines = []
     for line in proc.stderr:  # until the first region is done: the others are still to bake
@@ -285,12 +285,12 @@ def test_ctrl_c_to_a_local_dask_bake_stops_it_in_one_line(shot, tmp_path):
     finished = [p for p in left if p.startswith("out.region") and p.endswith("of6.usdc")]
     assert finished and any(p.endswith(".partial.usdc") for p in left), left
     again = subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", str(tmp_path / inp.name),
-                            str(tmp_path / "out.usdc"), "--workers", "1", "--regions", "6", "--cell", "0.02",
-                            "--layers", "4", "--tile", "8"], capture_output=True, text=True)
+                            str(tmp_path / "out.usdc"), "--workers", "1", "--regions", "6", "--cell-size", "0.02",
+                            "--layer-count", "4", "--tile-size", "8"], capture_output=True, text=True)
     assert again.returncode == 0, again.stderr
     assert again.stderr.count("kept (baked already)") == len(finished), again.stderr
     assert "continuing the partial bake" in again.stderr, again.stderr
-    Baker(req(tmp_path / inp.name, tmp_path / "serial.usdc", cell=0.02)).run()
+    Baker(req(tmp_path / inp.name, tmp_path / "serial.usdc", cell_size=0.02)).run()
     _same(tmp_path / "serial.usdc", tmp_path / "out.usdc")
 
 
@@ -304,8 +304,8 @@ def test_a_stop_while_the_cluster_starts_says_nothing_was_baked(shot, tmp_path, 
 
     monkeypatch.setattr(distributed, "LocalCluster", starting)
     d, inp = shot
-    code, err = cli("bake", inp, tmp_path / "out.usdc", "--workers", "1", "--cell", "0.05", "--layers", "4",
-                    "--tile", "8", "-q")
+    code, err = cli("bake", inp, tmp_path / "out.usdc", "--workers", "1", "--cell-size", "0.05", "--layer-count", "4",
+                    "--tile-size", "8", "-q")
     assert code == 130, err
     assert one_error_line(err) == (f"usdlayer: stopped by SIGINT, before any region began: this run baked "
                                    f"nothing (what earlier runs left beside @{tmp_path / 'out.usdc'}@ stays)"), err
@@ -322,7 +322,7 @@ def test_a_region_tasks_warnings_reach_the_client_once_each_in_its_words(tmp_pat
     A.add_sphere(st, "/World/High", 0.25, [(1, (1.2, 0.0, 3.0)), (4, (1.0, 0.0, 3.0))])
     st.Save()
     assert main(["bake", str(tmp_path / "shot.usda"), str(tmp_path / "out.usdc"), "--workers", "2",
-                 "--regions", "2", "--cell", "0.3", "--layers", "3", "--tile", "8", "-q"]) == 0
+                 "--regions", "2", "--cell-size", "0.3", "--layer-count", "3", "--tile-size", "8", "-q"]) == 0
     err = capfd.readouterr().err
     lines = [ln for ln in err.splitlines() if "never touched the ground" in ln]
     assert len(lines) == 1 and lines[0].startswith("usdlayer: warning: collider </World/High>"), err
@@ -423,7 +423,7 @@ def test_a_ground_too_large_for_memory_names_the_region_count_that_fits(shot, tm
     have = (sizes[0] + sizes[-1]) // 2  # the smallest region fits, the largest does not
     n = -(-(need - fixed) // (have - fixed))
     monkeypatch.setattr(memory, "available_memory", lambda: have / memory.MEMORY_FRACTION)
-    flags = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
+    flags = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "-qq"]
     code, err = cli("bake", inp, tmp_path / "o.usdc", *flags)
     assert code == 2 and f"bake it in regions (--region K/N, --workers), about {n} or more" in one_error_line(err)
     # each region bakes when its window fits, and is refused naming itself when not
@@ -446,7 +446,7 @@ def test_the_merged_report_is_the_serial_report(shot, tmp_path):
     d, inp = shot
     shutil.copy(inp, tmp_path / inp.name)
     inp = tmp_path / inp.name
-    flags = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
+    flags = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "-qq"]
     assert main(["bake", str(inp), str(tmp_path / "serial.usdc"), "--report", str(tmp_path / "serial.json"),
                  *flags]) == 0
     out = tmp_path / "out.usdc"
@@ -549,7 +549,7 @@ def test_an_existing_dask_cluster_at_scheduler_bakes_the_serial_result(shot, tmp
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
                       env=dict(WORKER_ENV)) as cluster:
         assert main(["bake", str(tmp_path / inp.name), str(out), "--scheduler", cluster.scheduler_address,
-                     "--regions", "2", "--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]) == 0
+                     "--regions", "2", "--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "-qq"]) == 0
         assert len(cluster.scheduler.workers) == 1  # the cluster is still the user's: not stopped
     _same(d / "serial.usdc", out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["crowd.usda", "out.usdc"]
@@ -567,7 +567,7 @@ def test_workers_that_cannot_read_outs_folder_are_refused_in_one_line(shot, tmp_
     monkeypatch.setattr(farm, "_sees", lambda path, token: False)  # the workers run in this process here
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         assert main(["bake", str(inp), str(tmp_path / "out.usdc"), "--scheduler", cluster.scheduler_address,
-                     "--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]) == 2
+                     "--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "-qq"]) == 2
     line = one_error_line(capsys.readouterr().err)
     assert f"cannot read @{tmp_path.resolve()}@" in line and "shared filesystem" in line, line
     assert list(tmp_path.iterdir()) == []

@@ -179,12 +179,12 @@ def stopped(tmp_path):
     inp = tmp_path / "in.usda"
     shutil.copy(SAMPLES / "ball_tunnel.usda", inp)
     out = tmp_path / "o.usdc"
-    bake_stopped(request(inp, out, layers=4, save_every=4), 10)
+    bake_stopped(request(inp, out, layer_count=4, save_every=4), 10)
     partial = tmp_path / "o.partial.usdc"
     return inp, out, partial, digest(partial)
 
 
-BASE = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-q"]
+BASE = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "-q"]
 
 
 def _params(tmp_path, text="save_every = 4\n"):
@@ -245,7 +245,7 @@ def test_resume_with_the_same_command_continues(tmp_path, stopped):
     inp, out, partial, _ = stopped
     code, err = cli("bake", inp, out, *BASE, "--params", _params(tmp_path), "--resume")
     assert code == 0, err
-    assert same(out, reference(tmp_path, inp, "o.usdc", layers=4, save_every=4))
+    assert same(out, reference(tmp_path, inp, "o.usdc", layer_count=4, save_every=4))
 
 
 def test_resume_without_a_partial_bakes_from_the_first_frame(tmp_path):
@@ -291,7 +291,7 @@ def test_sigkill_mid_bake_then_resume_equals_an_uninterrupted_bake(tmp_path):
     shutil.copy(SAMPLES / "ball_tunnel.usda", inp)
     out = tmp_path / "o.usdc"
     params = _params(tmp_path, "save_every = 5\n")
-    flags = ["--cell", "0.05", "--layers", "6", "--tile", "8", "--params", params, "-q"]
+    flags = ["--cell-size", "0.05", "--layer-count", "6", "--tile-size", "8", "--params", params, "-q"]
     # Hang inside frame 23 (after checkpoints at 5, 10, 15, 20), then SIGKILL.
     proc = start("bake", inp, out, *flags, env={"DRIVER_AT": "frame:23", "DRIVER_DO": "hang"})
     proc.send_signal(signal.SIGKILL)
@@ -303,7 +303,7 @@ def test_sigkill_mid_bake_then_resume_equals_an_uninterrupted_bake(tmp_path):
                           *flags[:-1], "--resume"], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     assert "took over the stale lock" in res.stderr and "resumed at frame 21, " in res.stderr
-    ref = reference(tmp_path, inp, "o.usdc", layers=6, save_every=5)
+    ref = reference(tmp_path, inp, "o.usdc", layer_count=6, save_every=5)
     assert same(out, ref)
     res = subprocess.run([sys.executable, "-m", "usd_layered_ground.cli", "diff", str(out), str(ref),
                           "--rtol", "0", "--atol", "0"], capture_output=True, text=True, cwd=ROOT)

@@ -86,7 +86,7 @@ def test_rim_normals_face_the_sphere_and_persist(tmp_path):
     A.add_sphere(st, "/World/Ball", 0.15, keys)
     st.Save()
     out = tmp_path / "out.usdc"
-    report = run_bake(inp, out, cell=0.02, spacing=0.02, layers=8, tile=16)
+    report = run_bake(inp, out, cell_size=0.02, layer_spacing=0.02, layer_count=8, tile_size=16)
     g = report.grid
     stage = Usd.Stage.Open(str(out))
     xs, ys = g.vertex_x, g.vertex_y
@@ -229,7 +229,7 @@ def test_several_colliders_are_order_independent(tmp_path):
     outs = []
     for order in (["/World/A", "/World/B"], ["/World/B", "/World/A"]):
         out = tmp_path / f"out_{order[0][-1]}.usdc"
-        run_bake(inp, out, colliders=order, cell=0.02, layers=6, tile=16)
+        run_bake(inp, out, colliders=order, cell_size=0.02, layer_count=6, tile_size=16)
         outs.append(Usd.Stage.Open(str(out)))
     for t in (5.0, 8.0, 10.0):
         for k in (0, 2):

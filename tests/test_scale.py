@@ -22,7 +22,7 @@ def test_collider_crossing_one_corner_writes_nothing_for_far_tiles(tmp_path):
     A.add_sphere(st, "/World/Ball", 0.06, [(1, (-0.85, -0.65, 0.03)), (20, (-0.65, -0.85, 0.03))])
     st.Save()
     out = tmp_path / "out.usdc"
-    run_bake(inp, out, cell=0.02, layers=4, tile=20)
+    run_bake(inp, out, cell_size=0.02, layer_count=4, tile_size=20)
     layer = Sdf.Layer.FindOrOpen(str(out))
     counts = {}
     for k in range(4):
@@ -57,7 +57,7 @@ _MEASURE = textwrap.dedent("""
                  0.0, 0.05)) for t in range(1, frames + 1)]
     A.add_sphere(st, "/World/Ball", 0.1, keys)
     st.Save()
-    bake(BakeRequest(inp, out, ParamSources(above=[("t", {"cell": 0.01, "layers": 8, "save_every": 25})]),
+    bake(BakeRequest(inp, out, ParamSources(above=[("t", {"cell_size": 0.01, "layer_count": 8, "save_every": 25})]),
                      stage_params=False, overwrite=True))
     print(json.dumps({"peak": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
 """)

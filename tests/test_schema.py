@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SOURCE = ROOT / "schemas" / "layeredGround"
 README = ROOT / "README.md"
 SAMPLES = ROOT / "samples"
-SMALL = {"layers": 4, "cell": 0.1, "tile": 8}
+SMALL = {"layer_count": 4, "cell_size": 0.1, "tile_size": 8}
 
 
 def _shot(path, *, api=None, grounds=(("/World/Ground", (0.0, 0.0)),), end=4):
@@ -181,7 +181,7 @@ from usd_layered_ground.output.refined import REFINE_PARAMS  # noqa: E402
 def test_output_records_every_value_used_with_the_schema_types(tmp_path):
     inp = _shot(tmp_path / "in.usda", api={"preset": "sand", "resolution": 10, "cell": 0.0})
     out = tmp_path / "o.usda"
-    assert cli.main(["bake", str(inp), str(out), "--layers", "3", "--tile", "8", "-q"]) == 0
+    assert cli.main(["bake", str(inp), str(out), "--layer-count", "3", "--tile-size", "8", "-q"]) == 0
     stage = Usd.Stage.Open(str(out))
     prim = stage.GetPrimAtPath(contract.GROUND_PATH)
     assert prim.HasAPI(tokens.GROUND_API)
@@ -206,15 +206,15 @@ def test_output_records_every_value_used_with_the_schema_types(tmp_path):
 
 
 def test_api_ground_bakes_with_no_flags_as_the_equivalent_flags_do(tmp_path):
-    api = {"preset": "snow", "layers": 4, "cell": 0.1, "tile": 8, "blend": 0.6,
+    api = {"preset": "snow", "layer_count": 4, "cell_size": 0.1, "tile_size": 8, "blend_fraction": 0.6,
            "ring_metric": "euclidean", "downward_angle": 50.0}
     a = _shot(tmp_path / "a" / "shot.usda", api=api)
     b = _shot(tmp_path / "b" / "shot.usda")  # the same shot, no schema
     toml = tmp_path / "b" / "p.toml"
-    toml.write_text('blend = 0.6\nring_metric = "euclidean"\ndownward_angle = 50.0\n')
+    toml.write_text('blend_fraction = 0.6\nring_metric = "euclidean"\ndownward_angle = 50.0\n')
     assert cli.main(["bake", str(a), str(a.parent / "o.usdc"), "-q"]) == 0
     assert cli.main(["bake", str(b), str(b.parent / "o.usdc"), "-q", "--preset", "snow",
-                     "--layers", "4", "--cell", "0.1", "--tile", "8", "--params", str(toml)]) == 0
+                     "--layer-count", "4", "--cell-size", "0.1", "--tile-size", "8", "--params", str(toml)]) == 0
     result = diff_files(a.parent / "o.usdc", b.parent / "o.usdc")
     assert result.count == 0, "\n".join(result.lines)
     assert cli.main(["diff", str(a.parent / "o.usdc"), str(b.parent / "o.usdc")]) == 0
@@ -226,7 +226,7 @@ def test_init_writes_every_value_and_bakes_with_no_flags(tmp_path, capsys):
     a = _shot(tmp_path / "a" / "shot.usda", grounds=grounds)
     before = a.read_bytes()
     small = tmp_path / "small.toml"
-    small.write_text("layers = 4\ncell = '10cm'\ntile = 8\n")
+    small.write_text("layer_count = 4\ncell_size = '10cm'\ntile_size = 8\n")
     b = tmp_path / "b" / "shot.usda"
     b.parent.mkdir()
     assert cli.main(["init", str(a), str(b), "--ground", "/World/GroundB", "--preset", "snow",
@@ -326,7 +326,7 @@ def test_rectangle_sets_the_grid_and_is_recorded(up, tmp_path):
     ground = A.add_ground(st, "/World/Ground", size=(2, 2))
     A.add_sphere(st, "/World/Ball", 0.1, [(1, (0, 0, 0.1)), (2, (0, 0, 0.0))])
     rect = (-0.5, -0.25, 0.5, 0.75)  # x and y (Z up) or x and z (Y up)
-    param_io.author_ground_params(ground.GetPrim(), {**SMALL, "cell": 0.05, "rectangle": rect})
+    param_io.author_ground_params(ground.GetPrim(), {**SMALL, "cell_size": 0.05, "rectangle": rect})
     st.Save()
     b = _baker(inp, tmp_path)
     assert (b.grid.nu, b.grid.nv) == (20, 20)

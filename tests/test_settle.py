@@ -29,7 +29,7 @@ from usd_layered_ground.params.sources import merge
 
 from .conftest import SAMPLES
 
-GRID = {"cell": 0.03, "layers": 8, "tile": 16}
+GRID = {"cell_size": 0.03, "layer_count": 8, "tile_size": 16}
 
 
 def _req(inp, out, region=None, ground=None, **kw):
@@ -173,7 +173,7 @@ def test_sand_closes_over_a_ball_sitting_in_it(tmp_path):
     A.add_ground(st, "/World/Ground", size=(1.2, 1.2))
     A.add_sphere(st, "/World/Ball", 0.12, [(1, (0.0, 0.0, 0.3)), (8, (0.0, 0.0, -0.25)), (48, (0.0, 0.0, -0.25))])
     st.Save()
-    b = Baker(_req(tmp_path / "sit.usda", tmp_path / "o.usdc", preset="sand", layers=20, cell=0.02,
+    b = Baker(_req(tmp_path / "sit.usda", tmp_path / "o.usdc", preset="sand", layer_count=20, cell_size=0.02,
                    displacement_scale=0.0))
     report = b.run()
     s, c = b.state, b.grid.nu // 2
@@ -190,7 +190,7 @@ def test_a_settling_bake_splits_into_regions_like_the_rest(tmp_path):
         A.add_sphere(st, f"/World/B{i}", 0.25, [(1, (x, y, 0.5)), (8, (x + 0.3, y, 0.0)), (16, (x + 0.6, y, 0.5))])
     st.Save()
     inp = tmp_path / "crowd.usda"
-    kw = {"preset": "sand", "cell": 0.05, "layers": 6, "tile": 8}
+    kw = {"preset": "sand", "cell_size": 0.05, "layer_count": 6, "tile_size": 8}
     Baker(_req(inp, tmp_path / "serial.usdc", **kw)).run()
     _three_regions_are_the_serial_bake(inp, tmp_path, kw)
 
@@ -229,7 +229,7 @@ def test_fast_settling_on_a_slope_splits_into_regions_like_the_serial_bake(tmp_p
                                               (14, (x + 0.5, y, z + 0.6))])
     st.Save()
     inp = tmp_path / "slope.usda"
-    kw = {"preset": "sand", "settle_rate": 60.0, "cell": 0.05, "layers": 6, "tile": 8,
+    kw = {"preset": "sand", "settle_rate": 60.0, "cell_size": 0.05, "layer_count": 6, "tile_size": 8,
           "rest_surface": "mesh", "rest_mesh": "/World/Ground", "ground": "/World/Ground"}
     report = Baker(_req(inp, tmp_path / "serial.usdc", **kw)).run()
     assert sum(f.settled_volume_new for f in report.frames) > 0

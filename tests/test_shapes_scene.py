@@ -47,7 +47,7 @@ def test_implicit_gprims_carve_exactly(tmp_path, kind, axis):
     xf.AddRotateZOp().Set(30.0)
     st.Save()
     out = tmp_path / "out.usda"
-    report = run_bake(inp, out, cell=0.02, layers=8, spacing=0.02, tile=16)
+    report = run_bake(inp, out, cell_size=0.02, layer_count=8, layer_spacing=0.02, tile_size=16)
     assert report.colliders == ["/World/Shape"], "a static gprim pressed in is a collider"
     stage = Usd.Stage.Open(str(out))
     c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
@@ -74,7 +74,7 @@ def test_open_mesh_warns_and_falls_back_to_winding_numbers(tmp_path):
     st.Save()
     out = tmp_path / "out.usda"
     with pytest.warns(UserWarning, match=r"</World/Bowl> is not a closed"):
-        report = run_bake(inp, out, cell=0.02, layers=6, spacing=0.02, tile=16)
+        report = run_bake(inp, out, cell_size=0.02, layer_count=6, layer_spacing=0.02, tile_size=16)
     stage = Usd.Stage.Open(str(out))
     wrong = total = 0
     for k in range(6):
@@ -111,7 +111,7 @@ def test_non_flat_ground_gives_every_layer_its_rest_surface(tmp_path):
     A.add_sphere(st, "/World/Ball", 0.1, [(1, (-0.2, 0.0, 0.2)), (3, (-0.2, 0.0, 0.04))])
     st.Save()
     out = tmp_path / "out.usda"
-    report = run_bake(inp, out, ground="/World/Ground", cell=0.025, layers=4, spacing=0.02, tile=16)
+    report = run_bake(inp, out, ground="/World/Ground", cell_size=0.025, layer_count=4, layer_spacing=0.02, tile_size=16)
     g = report.grid
     stage = Usd.Stage.Open(str(out))
     X, Y = np.meshgrid(g.vertex_x, g.vertex_y)
@@ -134,7 +134,7 @@ def test_deeper_collider_raises_a_higher_rim_up_to_the_maximum(tmp_path):
         A.add_sphere(st, "/World/Ball", 0.15, [(1, (0, 0, 0.15 - depth)), (2, (0, 0, 0.15 - depth))])
         st.Save()
         out = tmp_path / f"out{depth}.usda"
-        run_bake(inp, out, cell=0.02, layers=10, spacing=0.02, tile=16, displacement_max=2.0)
+        run_bake(inp, out, cell_size=0.02, layer_count=10, layer_spacing=0.02, tile_size=16, displacement_max=2.0)
         h, _, _ = read_layer(Usd.Stage.Open(str(out)), 0, 2.0)
         heights[depth] = float(np.nanmax(h))
     assert 0 < heights[0.02] < heights[0.04] <= 2.0 * 0.02 + 1e-9
@@ -226,7 +226,7 @@ def test_a_ground_that_covers_part_of_its_rectangle_is_named(tmp_path, case):
     st.Save()
     with warnings.catch_warnings(record=True) as got:
         warnings.simplefilter("always")
-        got_input = read_input(str(tmp_path / "in.usda"), ParamSources(above=[("test", {"cell": 0.1, "layers": 2})]))
+        got_input = read_input(str(tmp_path / "in.usda"), ParamSources(above=[("test", {"cell_size": 0.1, "layer_count": 2})]))
     if case == "rectangle given":  # (the rotated ground's inner square, 1.4 m a side)
         assert got_input.grid.nu == got_input.grid.nv == 14
     named = [str(w.message) for w in got if "covers" in str(w.message)]
@@ -242,7 +242,7 @@ def test_a_ground_that_covers_part_of_its_rectangle_is_named(tmp_path, case):
 
 @pytest.mark.parametrize("cell, named", [(0.02, True), ("2cm", False), (0.5, False)])
 def test_a_metre_length_on_a_centimetre_stage_is_named_before_the_grid(tmp_path, cell, named):
-    """On a stage of metersPerUnit 0.01, --cell 0.02 is 0.2 mm: a 2 m ground becomes
+    """On a stage of metersPerUnit 0.01, --cell-size 0.02 is 0.2 mm: a 2 m ground becomes
     10000 x 10000 faces. read_input allocates nothing the size of the grid, and warns."""
     from usd_layered_ground.params import ParamSources
     from usd_layered_ground.shot.read import read_input
@@ -254,7 +254,7 @@ def test_a_metre_length_on_a_centimetre_stage_is_named_before_the_grid(tmp_path,
     st.Save()
     with warnings.catch_warnings(record=True) as got:
         warnings.simplefilter("always")
-        inp = read_input(str(tmp_path / "cm.usda"), ParamSources(above=[("flag", {"cell": cell, "layers": 2})]))
+        inp = read_input(str(tmp_path / "cm.usda"), ParamSources(above=[("flag", {"cell_size": cell, "layer_count": 2})]))
     said = [str(w.message) for w in got if "mm on this stage" in str(w.message)]
     assert inp.grid.nu == {0.02: 10000, "2cm": 100, 0.5: 400}[cell]
     if named:
@@ -294,8 +294,8 @@ def test_a_ground_sampled_at_every_frame_with_one_value_is_static(tmp_path):
     A.add_sphere(st, "/World/Ball", 0.1, [(1, (-0.3, 0.3, 0.03)), (6, (0.0, 0.3, 0.03))])
     st.Save()
     for ground in (None, "/World/Ground"):  # found by itself, and named
-        run_bake(sampled, tmp_path / "a/out.usdc", ground=ground, cell=0.02, layers=4)
-        run_bake(once, tmp_path / "b/out.usdc", ground=ground, cell=0.02, layers=4)
+        run_bake(sampled, tmp_path / "a/out.usdc", ground=ground, cell_size=0.02, layer_count=4)
+        run_bake(once, tmp_path / "b/out.usdc", ground=ground, cell_size=0.02, layer_count=4)
         d = diff_files(str(tmp_path / "a/out.usdc"), str(tmp_path / "b/out.usdc"), rtol=0, atol=0)
         assert d.count == 0, "\n".join(d.lines)
     baked = Usd.Stage.Open(str(tmp_path / "a/out.usdc"))
@@ -309,7 +309,7 @@ def test_a_ground_that_moves_is_refused_naming_the_attribute_and_time(tmp_path):
     with pytest.raises(SceneError, match=r"--ground </World/Ground> is animated \(</World/Ground"
                                          r"\.xformOp:translate> changes after time 3 \(its sample at 4 differs\)\); the ground must be "
                                          r"static"):
-        run_bake(moving, tmp_path / "m.usdc", ground="/World/Ground", cell=0.02, layers=4)
+        run_bake(moving, tmp_path / "m.usdc", ground="/World/Ground", cell_size=0.02, layer_count=4)
 
 
 def test_a_rigid_mesh_whose_faces_change_takes_its_new_shape(tmp_path):
@@ -328,7 +328,7 @@ def test_a_rigid_mesh_whose_faces_change_takes_its_new_shape(tmp_path):
     m.GetFaceVertexIndicesAttr().Set(Vt.IntArray(F.ravel().tolist()), 1)
     m.GetFaceVertexIndicesAttr().Set(Vt.IntArray((F + 8).ravel().tolist()), 4)
     st.Save()
-    run_bake(inp, tmp_path / "o.usdc", cell=0.02, layers=4)
+    run_bake(inp, tmp_path / "o.usdc", cell_size=0.02, layer_count=4)
     out = Usd.Stage.Open(str(tmp_path / "o.usdc"))
 
     def carved_under(x, t):

@@ -12,13 +12,13 @@ from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
 
 from usd_layered_ground.tools.diff import diff_files
 from usd_layered_ground.errors import ColliderFrameError, SceneError
-from usd_layered_ground.shot.colliders import SkinnedSource
+from usd_layered_ground.shot.colliders import SkinnedGprim
 from usd_layered_ground.shot.read import read_input
 
 from .conftest import run_bake
 
 JOINTS = ["hip", "hip/knee", "hip/knee/foot"]
-GRID = dict(cell=0.05, layers=3, spacing=0.02, tile=8, max_substeps=1)
+GRID = dict(cell_size=0.05, layer_count=3, layer_spacing=0.02, tile_size=8, max_substeps=1)
 ZS = (0.0, 0.1, 0.25, 0.4)  # the body's rings, bottom to top
 
 
@@ -172,7 +172,7 @@ def test_points_at_fractional_times_are_usdskels_skinned_points(tmp_path, t, cas
     inp = tmp_path / "skinned.usda"
     stage = skinned_stage(inp, **CASES[case])
     src = _source(inp)
-    assert isinstance(src, SkinnedSource) and not src.rigid
+    assert isinstance(src, SkinnedGprim) and not src.rigid
     posed = src.pose(t)
     want = _world_skinned(stage, t)
     assert posed.ground_vertices.shape == want.shape
@@ -189,7 +189,7 @@ def test_a_rigidly_bound_mesh_moves_as_a_whole(tmp_path):
     inp = tmp_path / "rigid.usda"
     stage = skinned_stage(inp, rigid=True)
     src = _source(inp)
-    assert isinstance(src, SkinnedSource) and src.rigid and not src.points_deforming()
+    assert isinstance(src, SkinnedGprim) and src.rigid and not src.points_deforming()
     rest = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath("/World/Char/Body")).GetPointsAttr().Get(), float)
     root = UsdSkel.Root(stage.GetPrimAtPath("/World/Char"))
     cache = UsdSkel.Cache()
@@ -230,10 +230,10 @@ def test_skinned_mesh_is_detected_and_skinned_once_per_time(tmp_path, monkeypatc
     skinned_stage(inp)
     src = _source(inp)
     calls = []
-    real = SkinnedSource._transforms
-    monkeypatch.setattr(SkinnedSource, "_transforms", lambda self, t: calls.append(t) or real(self, t))
+    real = SkinnedGprim._transforms
+    monkeypatch.setattr(SkinnedGprim, "_transforms", lambda self, t: calls.append(t) or real(self, t))
     out = tmp_path / "o.usdc"
-    report = run_bake(inp, out, cell=0.05, layers=3, spacing=0.02, tile=8)
+    report = run_bake(inp, out, cell_size=0.05, layer_count=3, layer_spacing=0.02, tile_size=8)
     assert report.colliders == ["/World/Char/Body"]
     sampled = [ts for f in report.frames for ts in f.sample_times["/World/Char/Body"]]
     assert len(sampled) > len(report.frames)  # sub-steps at fractional times

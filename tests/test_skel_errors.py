@@ -113,7 +113,7 @@ def test_the_cli_says_one_line_and_leaves_nothing(tmp_path, case):
     inp = _broken(tmp_path / "in.usda", case)
     out = tmp_path / "o.usdc"
     proc = subprocess.run([sys.executable, "-m", "usd_layered_ground.cli", "bake", str(inp), str(out),
-                           "--cell", "0.05", "--layers", "3", "--tile", "8", "-q"],
+                           "--cell-size", "0.05", "--layer-count", "3", "--tile-size", "8", "-q"],
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 1
     lines = proc.stderr.splitlines()

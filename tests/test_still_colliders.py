@@ -12,7 +12,7 @@ from tests.conftest import run_bake
 from usd_layered_ground.baking import baker
 from usd_layered_ground.tools.diff import diff_files
 
-SMALL = {"cell": 0.05, "layers": 4, "tile": 8}
+SMALL = {"cell_size": 0.05, "layer_count": 4, "tile_size": 8}
 
 
 def _stage(path, *, rock="sphere", ball_y=1.2, frames=12, half=2.0):

@@ -177,7 +177,7 @@ def test_a_resumed_runs_report_says_so_and_totals_the_whole_bake(tmp_path):
 
     inp = shot(tmp_path / "in.usda", end=16)
     params = {"preset": "sand"}  # refill and settling too
-    flags = ["--cell", "0.05", "--layers", "5", "--tile", "8", "--preset", "sand", "--params",
+    flags = ["--cell-size", "0.05", "--layer-count", "5", "--tile-size", "8", "--preset", "sand", "--params",
              tmp_path / "p.toml", "-qq", "--overwrite"]
     (tmp_path / "p.toml").write_text("save_every = 4\n")
     ref = tmp_path / "ref"
@@ -238,7 +238,7 @@ def _cm_shot_with_asset(tmp_path, asset_mpu, *, split=False) -> Path:
 @pytest.mark.parametrize("split", [False, True], ids=["asset-layer", "asset-root-layer"])
 def test_a_metre_asset_in_a_cm_shot_warns_once_naming_both_units(tmp_path, split):
     inp = _cm_shot_with_asset(tmp_path, 1.0, split=split)
-    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "5", "--layers", "4", "--tile", "8", "-q")
+    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell-size", "5", "--layer-count", "4", "--tile-size", "8", "-q")
     assert code == 0, err
     warned = [ln for ln in err.splitlines() if "metersPerUnit" in ln]
     assert len(warned) == 1, err
@@ -249,7 +249,7 @@ def test_a_metre_asset_in_a_cm_shot_warns_once_naming_both_units(tmp_path, split
 
 def test_an_asset_of_the_shots_units_gives_no_units_warning(tmp_path):
     inp = _cm_shot_with_asset(tmp_path, 0.01)
-    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "5", "--layers", "4", "--tile", "8", "-q")
+    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell-size", "5", "--layer-count", "4", "--tile-size", "8", "-q")
     assert code == 0 and "metersPerUnit" not in err and "upAxis" not in err, err
 
 
@@ -259,7 +259,7 @@ def test_a_y_up_asset_in_a_z_up_shot_warns_once_naming_both_axes(tmp_path):
     asset = Sdf.Layer.FindOrOpen(str(tmp_path / "ball_asset.usda"))
     asset.pseudoRoot.SetInfo("upAxis", "Y")
     asset.Save()
-    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "5", "--layers", "4", "--tile", "8", "-q")
+    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell-size", "5", "--layer-count", "4", "--tile-size", "8", "-q")
     assert code == 0, err
     warned = [ln for ln in err.splitlines() if "upAxis" in ln]
     assert len(warned) == 1, err

@@ -95,7 +95,7 @@ def _flat_bake(tmp_path, size: int, **params):
     A.add_sphere(st, "/World/Ball", 0.03, [(1, (0.0, 0.0, 0.02)), (3, (0.01, 0.0, 0.0))])
     st.Save()
     out = tmp_path / f"flat{size}_{'_'.join(f'{k}{v}' for k, v in params.items())}.usdc"
-    run_bake(inp, out, cell=0.01, layers=2, tile=32, **params)
+    run_bake(inp, out, cell_size=0.01, layer_count=2, tile_size=32, **params)
     return out
 
 
@@ -145,7 +145,7 @@ def test_a_rest_surface_that_is_not_flat_keeps_points_per_tile(tmp_path):
     st.Save()
     out = tmp_path / "hill.usdc"
     with pytest.warns(UserWarning):
-        run_bake(inp, out, cell=0.04, layers=2, tile=8)
+        run_bake(inp, out, cell_size=0.04, layer_count=2, tile_size=8)
     bake = C.open_bake(out)
     stage = Usd.Stage.Open(str(out))
     arrays = {np.asarray(bake.tile_array(0, r, c, "points", 1, (81, 3), None)).tobytes() for r, c in bake.tiles()}

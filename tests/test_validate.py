@@ -20,7 +20,7 @@ from usd_layered_ground.tools.validation import register_validators, validator_n
 from usd_layered_ground.tools.validate import validate_file
 
 SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "ball_drop.usda"
-SMALL = ["--cell", "0.05", "--layers", "4", "--tile", "8", "--frames", "1:20"]
+SMALL = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "--frames", "1:20"]
 TOP = "/LayeredGround/Layer_000/Tile_002_002"  # under the ball: carved from frame 18
 DEEP = "/LayeredGround/Rest/Tile_000_000"  # the rest state every layer inherits: static
 

@@ -22,7 +22,7 @@ from .conftest import run_bake, tiles
 from .test_faults import cli, one_error_line
 from .test_resume import bake_stopped, request
 
-GRID = dict(cell=0.04, layers=4, tile=16)
+GRID = dict(cell_size=0.04, layer_count=4, tile_size=16)
 PATH = [(1, (-0.5, 0.3, 0.03)), (12, (0.5, 0.3, 0.03))]  # a ball sliding through the top layers
 
 
@@ -133,7 +133,7 @@ def test_inherited_invisibility_keyed_and_constant(tmp_path):
 
 def test_the_warning_is_one_line_once_per_collider_on_the_command_line(tmp_path):
     inp = _ball_hidden_5_to_8(tmp_path / "hidden")
-    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell", "4cm", "--layers", "4")
+    code, err = cli("bake", inp, tmp_path / "o.usdc", "--cell-size", "4cm", "--layer-count", "4")
     assert code == 0, err
     lines = [ln for ln in err.splitlines() if "invisible" in ln]
     assert lines == ["usdlayer: warning: collider </World/Ball> is invisible at frames 5:8: "
@@ -185,7 +185,7 @@ def test_point_instancer_instances_take_the_instancers_visibility_in_one_warning
 def test_stopped_while_hidden_then_resumed_equals_uninterrupted(tmp_path):
     inp = _ball_hidden_5_to_8(tmp_path / "in")
     out = tmp_path / "o.usdc"
-    params = dict(cell=0.04, layers=4, save_every=2)
+    params = dict(cell_size=0.04, layer_count=4, save_every=2)
     bake_stopped(request(inp, out, **params), 6)
     report = Baker(request(inp, out, resume=True, **params)).run()
     assert report.resumed_at == 6

@@ -29,7 +29,7 @@ from .conftest import ROOT, SAMPLES
 from .test_faults import DRIVER, FAST, cli, leftovers, one_error_line, run, shot
 from .test_resume import same
 
-FLAGS = ["--cell", "0.05", "--layers", "5", "--tile", "8", "-qq"]
+FLAGS = ["--cell-size", "0.05", "--layer-count", "5", "--tile-size", "8", "-qq"]
 
 
 def _params(tmp_path, every=4):
@@ -127,7 +127,7 @@ def test_a_bake_writes_in_process_unless_asked_for_a_writer_process(tmp_path, sp
         Baker(_request(inp, tmp_path / "o.usdc", "thread"))
     import usd_layered_ground as lg  # the API's keyword
 
-    lg.bake(inp, tmp_path / "api.usdc", writer="process", cell=0.05, layers=5, tile=8, save_every=5)
+    lg.bake(inp, tmp_path / "api.usdc", writer="process", cell_size=0.05, layer_count=5, tile_size=8, save_every=5)
     assert len(spawned) == 1
     assert same(tmp_path / "o.usdc", tmp_path / "api.usdc")
 

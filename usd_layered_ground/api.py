@@ -2,11 +2,13 @@
 
     import usd_layered_ground as lg
 
-    report = lg.bake("shot.usda", "out.usdc", preset="snow", layers=24, overwrite=True)
-    shot = lg.read_input("shot.usda", cell="2cm")       # ground, grid, colliders, frames
+    report = lg.bake("shot.usda", "out.usdc", preset="snow", layer_count=24, overwrite=True)
+    shot = lg.read_input("shot.usda", cell_size="2cm")  # ground, grid, colliders, frames
     lg.init("shot.usda", "shot_ground.usda", preset="sand")
 
-Keyword parameters are the TOML keys of the parameter table (README) and rank
+Keyword parameters are the TOML keys of the parameter table (docs/names.md: each
+the attribute's name in snake_case; an old spelling such as ``layers`` works, with a
+:class:`~usd_layered_ground.errors.RenamedWarning`) and rank
 where the command line's flags rank: above a ``params_file`` and the ground
 prim's authored ``layeredGround:*`` values. Errors are the exceptions of
 :mod:`usd_layered_ground.errors`, which the CLI maps to its exit codes. No
@@ -24,7 +26,7 @@ from typing import Any
 from .baking.baker import Baker, BakeReport, BakeRequest, ProgressFn
 from .baking.init_stage import InitResult, init_stage
 from .errors import UsageError
-from .params import ParamSources, Source, load_params_file
+from .params import ParamSources, Source, read_params_file, warn_renamed
 from .shot.read import BakeInput
 from .shot.read import read_input as _read_input
 
@@ -37,10 +39,20 @@ def param_sources(*, preset: str | None = None, params_file: PathLike | None = N
     values, ``preset`` and every keyword above them (as flags rank)."""
     below: list[Source] = []
     if params_file is not None:
-        below.append((f"parameter file @{os.fspath(params_file)}@", load_params_file(params_file)))
+        below.append(params_file_source(params_file))
+    warn_renamed(params, "keyword")
     above: list[Source] = [("keyword preset", {"preset": preset})] if preset is not None else []
     above += [(f"keyword {k}", {k: v}) for k, v in params.items()]
     return ParamSources(below, above)
+
+
+def params_file_source(path: PathLike) -> Source:
+    """The source a parameter file gives: its values, with a
+    :class:`~usd_layered_ground.errors.RenamedWarning` for each deprecated key in it."""
+    origin = f"parameter file @{os.fspath(path)}@"
+    values, old = read_params_file(path)
+    warn_renamed(old, origin)
+    return origin, values
 
 
 def frame_range(frames) -> tuple[float, float] | None:
@@ -97,7 +109,8 @@ def bake(input: PathLike, output: PathLike, *, ground: str | None = None,
         (README, Editing a frame); the report's ``edits`` lists them.
     writer : as ``--writer``: "inline" (this process authors and saves) or "process" (a writer
         process beside it, where one can be spawned; the same output).
-    params : parameters by TOML key (``layers=24``, ``cell="2cm"``, ``ring_metric="euclidean"``).
+    params : parameters by TOML key (``layer_count=24``, ``cell_size="2cm"``,
+        ``ring_metric="euclidean"``).
 
     To stop a bake from another thread, build a :class:`~usd_layered_ground.baking.baker.Baker`
     from a :class:`~usd_layered_ground.baking.baker.BakeRequest` and call its

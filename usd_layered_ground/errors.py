@@ -1,4 +1,5 @@
-"""One exception tree for everything a user can get wrong or meet.
+"""One exception tree for everything a user can get wrong or meet, and the warning
+that a name was renamed.
 
 The CLI maps :class:`UsageError` to exit code 2 and every other
 :class:`LayeredGroundError` to exit code 1. Messages name things in USD
@@ -22,6 +23,12 @@ class UsageError(LayeredGroundError):
 
 class ParameterError(UsageError):
     """A parameter value is out of range or of the wrong shape."""
+
+
+class RenamedWarning(FutureWarning):
+    """A deprecated spelling was used (``--layers``, ``cell=``, a TOML key ``tile``): it
+    still works, and the message names the new one (docs/names.md). A FutureWarning, so
+    that Python shows it by default, as it is meant for the user of a flag or keyword."""
 
 
 class InputError(LayeredGroundError):

@@ -26,7 +26,7 @@ HERE = ROOT / "tests" / "reference"
 INPUTS = HERE / "inputs"
 BAKED = HERE / "baked"
 SAMPLE_NAMES = ("ball_drop", "ball_angle", "ball_slide", "ball_surface", "ball_tunnel", "xing")
-SMALL = ["--cell", "0.05", "--layers", "6", "--tile", "16"]
+SMALL = ["--cell-size", "0.05", "--layer-count", "6", "--tile-size", "16"]
 
 #: name -> (input file under inputs/, extra bake arguments, a --params TOML or None, stop after frame)
 CASES: dict[str, tuple[str, list[str], str | None, int | None]] = {}
@@ -35,9 +35,9 @@ for _name in SAMPLE_NAMES:
         CASES[f"{_name}-{_preset}"] = (f"{_name}.usda", SMALL + ["--preset", _preset], None, None)
 CASES["ball_drop-euclidean"] = ("ball_drop.usda", SMALL, 'ring_metric = "euclidean"\n', None)
 CASES["ball_drop-conserve"] = ("ball_drop.usda", SMALL, "conserve = true\ncompression = 0.2\n", None)
-CASES["w1-small"] = ("w1_small.usda", ["--layers", "32"], None, None)
-CASES["w3-small"] = ("w3_small.usda", ["--layers", "32"], None, None)
-CASES["yup-cm-rigid-mesh"] = ("yup_cm_mesh.usda", ["--cell", "4cm", "--layers", "10", "--tile", "16"], None, None)
+CASES["w1-small"] = ("w1_small.usda", ["--layer-count", "32"], None, None)
+CASES["w3-small"] = ("w3_small.usda", ["--layer-count", "32"], None, None)
+CASES["yup-cm-rigid-mesh"] = ("yup_cm_mesh.usda", ["--cell-size", "4cm", "--layer-count", "10", "--tile-size", "16"], None, None)
 CASES["tunnel-sigterm-resumed"] = ("ball_tunnel.usda", SMALL, None, 30)
 
 

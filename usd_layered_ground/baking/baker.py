@@ -31,8 +31,7 @@ from ..output import writer_proc
 from ..output.writer import Writer
 from ..params import ParamSources
 from ..params.keyed import Keyed, at_time
-from ..shot import scene as scene_io
-from ..shot.colliders import ColliderSource
+from ..shot.colliders import ColliderGprim
 from ..shot.read import BakeInput, read_input
 from ..shot.rest import RestSurface
 from ..usd.stage_files import composed_files
@@ -102,7 +101,7 @@ class Baker:
         self.params = self.input.params
         #: the merged parameters, auto values still auto
         self.merged = self.input.merged
-        self.colliders: list[ColliderSource] = self.input.colliders
+        self.colliders: list[ColliderGprim] = self.input.colliders
         self.rebake: Rebake | None = None
         if request.edits is not None:  # read and checked before anything is written
             if request.region is not None:
@@ -197,7 +196,7 @@ class Baker:
         run = session.run
         keyed = any(isinstance(v, Keyed) for v in vars(self.params).values())
         rp = self._rules_at(0)
-        cell = g.face_area * g.spacing
+        voxel = g.face_area * g.spacing  # the volume of one face of one layer
         rebake = self.rebake
         try:
             if rebake is not None:
@@ -239,8 +238,8 @@ class Baker:
                                  {m.posed.name: [ts for ts, _ in m.samples] for m in motions},
                                  st.carved_volume_new, cases=st.cases,
                                  inside_queries=st.inside_queries,
-                                 refilled_volume_new=st.refilled_cells * cell,
-                                 settled_volume_new=st.settled_cells * cell)
+                                 refilled_volume_new=st.refilled_voxels * voxel,
+                                 settled_volume_new=st.settled_voxels * voxel)
                 run.touched |= st.touched
                 run.carved_volume += st.carved_volume_new
                 run.carved_faces += st.carved_faces_new
@@ -298,7 +297,7 @@ class Baker:
             run.prev[src.path] = m.posed
         return motions
 
-    def _pose_collider(self, src: ColliderSource, fi: int, run: RunState,
+    def _pose_collider(self, src: ColliderGprim, fi: int, run: RunState,
                        report: BakeReport) -> ColliderMotion:
         """The collider at frame ``fi`` and at its sub-steps since the last frame.
 
@@ -331,7 +330,7 @@ class Baker:
         return ColliderMotion(cur, v, [(ts, cur if ts == t else src.pose(ts)) for ts in times], still,
                               before)
 
-    def _skip(self, run: RunState, src: scene_io.ColliderSource, t: float, exc: ColliderFrameError) -> None:
+    def _skip(self, run: RunState, src: ColliderGprim, t: float, exc: ColliderFrameError) -> None:
         # The collider starts afresh at its next good frame: no velocity or
         # sub-steps across the bad ones.
         run.prev.pop(src.path, None)

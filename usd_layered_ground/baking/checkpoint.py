@@ -29,6 +29,7 @@ from ..output.partial import RESUME_FORMAT, read_record
 from ..output.refined import fine_record, restore_fine
 from ..output.writer import Writer
 from ..params.keyed import Keyed
+from ..params.specs import RENAMED
 from ..shot.read import BakeInput
 from ..usd import contract
 from ..usd.stage_files import input_fingerprint
@@ -143,7 +144,7 @@ class Session:
         partial file, as JSON values."""
         g = self.grid
         values = {k: v.to_json() if isinstance(v, Keyed) else v for k, v in self.params.values().items()}
-        values["cell"], values["spacing"] = g.cell, g.spacing  # as the writer authors them
+        values["cell_size"], values["layer_spacing"] = g.cell, g.spacing  # as the writer authors them
         out = {"params": values,
                "grid": {"x0": g.x0, "y0": g.y0, "du": g.du, "dv": g.dv, "nu": g.nu, "nv": g.nv,
                         "layers": g.layers, "spacing": g.spacing, "tile": g.tile},
@@ -212,7 +213,7 @@ class Session:
         if record["sublayers"] != [Path(rel).as_posix()]:
             got = ", ".join(f"@{x}@" for x in record["sublayers"]) or "nothing"
             raise ResumeError(f"{why}: it was baked from {got}, not @{Path(rel).as_posix()}@; {fix}")
-        diff = _first_difference(record.get("settings"), settings)
+        diff = _first_difference(_renamed(record.get("settings")), settings)
         if diff:
             raise ResumeError(f"{why}: it was baked with {diff}; {fix}")
         if record.get("fingerprint") != fingerprint:
@@ -321,6 +322,14 @@ class Session:
                 f"cannot write @{exc.filename or partial}@: {exc.strerror or exc}"
             return WriteError(f"{text}; {kept}", kept=keep)
         return exc
+
+
+def _renamed(settings):
+    """A resume record's settings with its parameters under their names of today: a
+    partial file from before the renaming (docs/names.md) keys them by the old ones."""
+    if not isinstance(settings, dict) or not isinstance(settings.get("params"), dict):
+        return settings
+    return {**settings, "params": {RENAMED.get(k, k): v for k, v in settings["params"].items()}}
 
 
 def _first_difference(a, b, prefix: str = "") -> str | None:

@@ -52,7 +52,7 @@ def init_stage(input: str, output: str, params: ParamSources | None = None, *,
                       f"layeredGround:cellSize or lower layeredGround:layerCount", stacklevel=2)
     merged = got.merged
     values = merged.values()
-    for name in ("cell", "spacing"):  # unit suffixes from a parameter file: to stage units
+    for name in ("cell_size", "layer_spacing"):  # unit suffixes from a parameter file: to stage units
         if isinstance(values[name], str):
             values[name] = parse_length(values[name], got.scene.meters_per_unit, what=name)
     for spec in SPECS:  # a relative file path from a file or keyword is from the current folder:

@@ -68,4 +68,5 @@ def check_memory(grid: Grid, save_mib: float = 96, *, window: Grid | None = None
         raise UsageError(
             f"{what}{grid.nu} x {grid.nv}-face, {grid.layers}-layer ground needs about "
             f"{need / 2**30:.1f} GiB, over the limit of {have / 2**30:.1f} GiB "
-            f"({MEMORY_FRACTION:.0%} of available memory); use a larger --cell or fewer --layers{hint}")
+            f"({MEMORY_FRACTION:.0%} of available memory); use a larger --cell-size or a smaller "
+            f"--layer-count{hint}")

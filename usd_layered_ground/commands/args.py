@@ -9,7 +9,7 @@ import re
 
 class Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line and exit 2, and that takes
-    no abbreviated flag (``--layer`` is not ``--layers``)."""
+    no abbreviated flag (``--layer`` is not ``--layer-count``)."""
 
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("allow_abbrev", False)

@@ -8,7 +8,8 @@ import time
 from typing import TYPE_CHECKING
 
 from ..errors import Interrupted, UsageError
-from ..params import SPECS, ParamSources, load_params_file, preset_names
+from ..params import (RENAMED, SPEC_BY_NAME, SPECS, ParamSources, preset_names, read_params_file,
+                      warn_renamed)
 from ..params.lengths import unit_names
 from ..shot.colliders import PURPOSE_RULES
 from ..words import count
@@ -25,7 +26,8 @@ EPILOG_BAKE = """\
 examples:
   usdlayer bake samples/ball_drop.usda out.usdc
   usdlayer bake shot.usda out.usdc --ground /World/Mud --collider /World/Ball --frames 1:120
-  usdlayer bake shot.usda out.usdc --preset snow --layers 24 --spacing 1cm --cell 1cm
+  usdlayer bake shot.usda out.usdc --preset snow --layer-count 24 --layer-spacing 1cm \\
+      --cell-size 1cm
   usdlayer bake shot.usda out.usdc --edits edits.usda   # re-bake with an artist's edits over OUT
 
 Without --ground, the one static mesh lying flat across the up axis is the
@@ -60,6 +62,19 @@ file, the layeredGround:* attributes authored on the input's ground prim
 """
 
 
+#: The parameters with a flag of their own (SPECS names each flag: --layer-count), their
+#: metavars and types; the others come from a --params file or the stage.
+FLAGS = {"layer_count": ("N", int), "layer_spacing": ("S", str), "cell_size": ("SIZE", str),
+         "tile_size": ("N", int), "refine": ("F", int)}
+
+#: What the parameter flags are called: each parameter's flag is its TOML key with dashes.
+EPILOG_RENAMED = """
+Each parameter flag is its TOML key with dashes, the attribute's name in snake_case
+(layeredGround:layerCount: layer_count, --layer-count). Deprecated spellings, still
+accepted with a warning (docs/names.md):
+  """ + ", ".join(f"--{old} (--{new.replace('_', '-')})" for old, new in RENAMED.items() if new in FLAGS) + "."
+
+
 def add_parser(sub) -> None:
     b = sub.add_parser("bake", help="bake a layered ground from an animated collider",
                        description="Read an animated collider from IN, carve and deform a stack of "
@@ -83,12 +98,14 @@ def add_parser(sub) -> None:
     b.add_argument("--preset", metavar="NAME", help=f"material preset: {', '.join(preset_names())} "
                                                     f"(default mud, the thesis's values)")
     b.add_argument("--params", metavar="FILE.toml", help="parameter file; keys as in the table below")
-    flags = {"layers": ("N", int), "spacing": ("S", str), "cell": ("SIZE", str), "tile": ("N", int),
-             "refine": ("F", int)}
-    for name, (metavar, typ) in flags.items():
-        spec = next(s for s in SPECS if s.name == name)
-        b.add_argument(f"--{name}", metavar=metavar, type=typ, help=spec.doc)
-    holes = next(s for s in SPECS if s.name == "holes")
+    for name, (metavar, typ) in FLAGS.items():
+        spec = SPEC_BY_NAME[name]
+        b.add_argument(spec.flag, dest=name, metavar=metavar, type=typ, help=spec.doc)
+    for old, name in RENAMED.items():  # deprecated spellings: they work, with a warning
+        if name in FLAGS:
+            metavar, typ = FLAGS[name]
+            b.add_argument(f"--{old}", dest=f"old_{old}", metavar=metavar, type=typ, help=argparse.SUPPRESS)
+    holes = SPEC_BY_NAME["holes"]
     b.add_argument("--holes", choices=holes.choices, help=holes.text + " Default: opacity.")
     b.add_argument("--no-uvs", dest="uvs", action="store_const", const=False,
                    help="leave the ground-wide texture coordinates (primvars:st) out of the tiles "
@@ -156,10 +173,37 @@ def add_parser(sub) -> None:
                    help=f"when stderr is not a terminal (a farm's log), one progress line every "
                         f"SECONDS (default {LOG_EVERY:g}): 'usdlayer: progress: frame 120/240 "
                         f"(50%%), 35.2 frames/s, ETA 3.4 s'")
-    b.epilog = EPILOG_BAKE + EPILOG_SCHEMA + (
-        "\nparameters (TOML key [or its alias, the attribute's name in snake_case], USD attribute: "
-        "meaning):\n") + "\n".join(
-        f"  {s.name}{f' [or {s.key}]' if s.key != s.name else ''}, {s.usd}:\n      {s.doc}" for s in SPECS)
+    old = {new: f"{o}" for o, new in RENAMED.items()}
+    b.epilog = EPILOG_BAKE + EPILOG_SCHEMA + EPILOG_RENAMED + (
+        "\n\nparameters (TOML key [its deprecated spelling], USD attribute: meaning):\n"
+    ) + "\n".join(
+        f"  {s.name}{f' [{old[s.name]}]' if s.name in old else ''}, {s.usd}:\n      {s.doc}"
+        for s in SPECS)
+
+
+def params_file_source(path: str):
+    """The source ``--params FILE`` gives, with a warning for each deprecated key in it."""
+    origin = f"parameter file @{path}@"
+    values, old = read_params_file(path)
+    warn_renamed(old, origin)
+    return origin, values
+
+
+def _renamed_flags(a: argparse.Namespace) -> list:
+    """The sources the deprecated flags given give (``--layers 4``), each with a warning
+    naming its new flag; refused beside the new flag of the same parameter."""
+    out = []
+    for old, name in RENAMED.items():
+        value = getattr(a, f"old_{old}", None)
+        if value is None:
+            continue
+        flag = SPEC_BY_NAME[name].flag
+        if getattr(a, name) is not None:
+            raise UsageError(f"{flag} and --{old} are the same parameter ({SPEC_BY_NAME[name].usd}); "
+                             f"give {flag} (--{old} is its deprecated spelling)")
+        warn_renamed([old], "", flags=True)
+        out.append((f"flag --{old}", {name: value}))
+    return out
 
 
 def _region(text: str) -> tuple[int, int]:
@@ -179,12 +223,12 @@ def run(a: argparse.Namespace) -> int:
 
     # The stage's own attributes go between the parameter file and the flags;
     # the bake merges them once it has found the ground prim.
-    below = []
-    if a.params:
-        below.append((f"parameter file @{a.params}@", load_params_file(a.params)))
-    flags = {k: getattr(a, k) for k in ("preset", "layers", "spacing", "cell", "tile", "holes", "uvs",
-                                             "refine")}
-    above = [(f"flag --{k}", {k: v}) for k, v in flags.items() if v is not None]
+    below = [params_file_source(a.params)] if a.params else []
+    above = [(f"flag {SPEC_BY_NAME[k].flag}", {k: getattr(a, k)})
+             for k in ("preset", *FLAGS, "holes") if getattr(a, k) is not None]
+    if a.uvs is not None:
+        above.append(("flag --no-uvs", {"uvs": a.uvs}))
+    above += _renamed_flags(a)
     if a.report:
         check_report_path(a.report, input=a.input, output=a.output)
     output = a.output if a.region is None else str(region_plan.region_path(a.output, *a.region))

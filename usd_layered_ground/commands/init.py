@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..params import ParamSources, load_params_file, preset_names
+from ..params import ParamSources, preset_names
 from . import args
+from .bake import params_file_source
 
 EPILOG_INIT = """\
 examples:
@@ -46,7 +47,7 @@ def add_parser(sub) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    below = [(f"parameter file @{a.params}@", load_params_file(a.params))] if a.params else []
+    below = [params_file_source(a.params)] if a.params else []
     above = [("flag --preset", {"preset": a.preset})] if a.preset else []
     from ..baking.init_stage import init_stage
 

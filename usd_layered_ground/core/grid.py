@@ -6,7 +6,9 @@ Index conventions, used everywhere in the core:
   ``x`` (0..nu-1);
 - vertices are indexed ``[j, i]`` over ``(nv + 1, nu + 1)``;
 - layer ``k`` is the rest surface shifted down by ``k * spacing``; layer 0 is
-  the top layer.
+  the top layer;
+- a *voxel* is one face of one layer (``du * dv * spacing`` of volume), what
+  refill and settling move; *cell* is only ever the cell size (:attr:`Grid.cell`).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ class Grid:
         grid, in faces (0 for the whole ground; see :meth:`window`)
 
     A *window* of the ground's grid (:meth:`window`) is a rectangle of whole
-    tiles with the same ``x0``, ``y0`` and cells: its indices start at its own
+    tiles with the same ``x0``, ``y0`` and face sizes: its indices start at its own
     corner, and every coordinate it computes (vertices, face centres, the
     faces under a box) is computed from the ground's index, so it is the very
     float the whole grid computes there.

@@ -51,7 +51,7 @@ class RuleStats:
 
     displaced_delta: float = 0.0  #: change of the volume above the rest surface, stage units^3
     cases: dict[str, str] = field(default_factory=dict)  #: collider -> motion case
-    refilled_cells: int = 0  #: carved cells the rise refilled (core.settle.refill)
+    refilled_voxels: int = 0  #: carved voxels the rise refilled (core.settle.refill)
 
 
 def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
@@ -101,7 +101,7 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
                                 {cf.posed.name: displaced_total for cf in frames})
             new = _conserved(start, positions, owned, carved_pos, rp, area, ledger)
         else:
-            new = _settle(start, raw, moving, carved_pos, 1.0, rp.max_height)
+            new = _lifted(start, raw, moving, carved_pos, 1.0, rp.max_height)
         if rp.refill > 0:  # each collider's rise next to an old hole falls into it, in name order
             hits = [h for cf in frames for h in cf.hits]
             for name, pos, p in sorted(((n, pos, p) for (n, p), pos in zip(owned, positions)),
@@ -112,7 +112,7 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
                                 rp.refill, locked, len(rp.ring_heights))
                 if n:  # (conserve mode: the ledger's displaced volume already holds the refill)
                     new[pos] = got.ravel()
-                    stats.refilled_cells += n
+                    stats.refilled_voxels += n
         stats.displaced_delta = _volume(new, start, area)
         for pos, w in zip(positions, windows):
             j0, j1, i0, i1 = w
@@ -144,30 +144,30 @@ def _conserved(start: np.ndarray, positions: list[np.ndarray], owned: list, carv
         s0 = start[pos]
         carved = np.isin(pos, carved_pos)
 
-        def settle(gain: float) -> np.ndarray:
-            return _settle(s0, raw, moving, carved, gain, rp.max_height)
+        def lifted(gain: float) -> np.ndarray:
+            return _lifted(s0, raw, moving, carved, gain, rp.max_height)
 
         def volume(h: np.ndarray) -> float:
             return _volume(h, s0, area)
 
         need = (1.0 - rp.compression) * ledger.carved.get(name, 0.0) - ledger.displaced.get(name, 0.0)
         lo, hi = 0.0, CONSERVE_MAX_SCALE
-        if volume(settle(hi)) <= need:
-            mine_new = settle(hi)
-        elif volume(settle(lo)) >= need:
-            mine_new = settle(lo)
+        if volume(lifted(hi)) <= need:
+            mine_new = lifted(hi)
+        elif volume(lifted(lo)) >= need:
+            mine_new = lifted(lo)
         else:
             for _ in range(40):
                 mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if volume(settle(mid)) < need else (lo, mid)
-            mine_new = settle(hi)
+                lo, hi = (mid, hi) if volume(lifted(mid)) < need else (lo, mid)
+            mine_new = lifted(hi)
         ledger.displaced[name] = ledger.displaced.get(name, 0.0) + volume(mine_new)
         new[pos] = np.maximum(new[pos], mine_new)
     new[carved_pos] = 0.0
     return new
 
 
-def _settle(start: np.ndarray, raw: np.ndarray, moving: np.ndarray, carved, gain: float,
+def _lifted(start: np.ndarray, raw: np.ndarray, moving: np.ndarray, carved, gain: float,
             max_height: float) -> np.ndarray:
     """Heights where the rise ``raw`` scaled by ``gain`` lifts the moving vertices,
     never below the start nor above ``max_height``; carved faces of the top

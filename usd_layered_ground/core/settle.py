@@ -1,14 +1,14 @@
 """Matter that moves: refill on revisit, and settling (thesis VI.1).
 
 Carving alone is monotonic: a carved face never turns opaque again. Two rules
-move matter back, each in whole face-layer *cells* (a face of one layer,
+move matter back, each in whole *voxels* (one face of one layer,
 ``du * dv * spacing`` of volume), so every change is counted exactly.
 
 **Refill** (``refill``, a fraction): where a collider's rise lands next to an
 old open hole (a column whose top layer is carved, that no collider is in
 at this frame), that fraction of the volume of the rise there (within the
-rings' width of the hole) falls into the hole instead. It restores the hole's cells from the bottom up, deepest
-first, and the rise next to it is lowered by exactly the volume restored.
+rings' width of the hole) falls into the hole instead. It restores the hole's voxels from the
+bottom up, deepest first, and the rise next to it is lowered by exactly the volume restored.
 Restored faces lose their rim normals (a vertex whose faces in its layer are
 all opaque again takes the rest surface's normal; in the top layer, its
 geometry's) and the top layer's vertices there are no longer rim-locked.
@@ -21,14 +21,14 @@ every settling step
   too: the rim's volume is the top layer's displacement, which stays on its
   vertices when the face under it is carved): between two neighbouring columns whose surfaces (rest height less the carved layers
   from the top; a collider in the column is a floor) differ by more than
-  ``tan(repose) * cell``, one cell moves from the top of the higher column to
+  ``tan(repose) * cell``, one voxel moves from the top of the higher column to
   the bottom of the hole in the lower one, above any collider in it, so
   matter closes over a collider sitting in sand. The pairs are taken along
   x then y, even pairs then odd ones (by the ground's own index), so each
   column takes part once per pass and the result is the same whatever window
   is computed;
 - drops every unsupported tunnel roof by one layer: in a column with no
-  collider in it, the top cell of its first opaque run is carved and the cell
+  collider in it, the top voxel of its first opaque run is carved and the voxel
   under that run is restored;
 - flattens every rim steeper than the angle: between the two ends of an edge
   of an opaque top-layer face (a hole's rim included), half the excess height
@@ -36,7 +36,7 @@ every settling step
   sum, the rim's volume, is kept.
 
 Settling moves matter and never makes or loses any: a step moves as many
-cells in as out. It acts only on *active* tiles: those within
+voxels in as out. It acts only on *active* tiles: those within
 :func:`settle_reach` faces of a collider's rules window at some frame. A hole
 ``L`` layers deep slumps to its angle of repose within ``L * spacing /
 tan(repose)`` of its edge, so the bound stops nothing that would move on a
@@ -108,7 +108,7 @@ def refill(state: GroundState, vwin: tuple[int, int, int, int], start: np.ndarra
     reach : faces from a hole within which a rise is next to it (the rings' width)
 
     Returns the new heights, lowered next to the holes by the volume restored,
-    and the cells restored.
+    and the voxels restored.
     """
     g = state.grid
     j0, j1, i0, i1 = vwin
@@ -129,11 +129,11 @@ def refill(state: GroundState, vwin: tuple[int, int, int, int], start: np.ndarra
     beside = near[:-1, :-1] | near[1:, :-1] | near[:-1, 1:] | near[1:, 1:]
     holes &= ndimage.binary_dilation(beside, iterations=max(1, reach))
     volume = float(rise[near].sum()) * g.face_area
-    cell = g.face_area * g.spacing
-    n = min(int(math.floor(fraction * volume / cell)), int(d[holes].sum()))
+    voxel = g.face_area * g.spacing
+    n = min(int(math.floor(fraction * volume / voxel)), int(d[holes].sum()))
     if n <= 0:
         return new, 0
-    # The cells of the holes, deepest first, then in row order: each column from its bottom up.
+    # The voxels of the holes, deepest first, then in row order: each column from its bottom up.
     kk, jj, ii = [], [], []
     left = n
     for k in range(g.layers - 1, -1, -1):
@@ -144,16 +144,16 @@ def refill(state: GroundState, vwin: tuple[int, int, int, int], start: np.ndarra
         if not left:
             break
     kk, jj, ii = np.concatenate(kk), np.concatenate(jj) + j0, np.concatenate(ii) + i0
-    state.set_cells(kk, jj, ii, OPAQUE)
+    state.set_voxels(kk, jj, ii, OPAQUE)
     _rest_normals_where_whole(state, kk, jj, ii, locked)
     out = new.copy()
-    keep = 1.0 - n * cell / volume  # the rise next to the holes gives up exactly n cells
+    keep = 1.0 - n * voxel / volume  # the rise next to the holes gives up exactly n voxels
     out[near] = np.maximum(start[near], 0.0) + rise[near] * keep
     return out, n
 
 
 def _rest_normals_where_whole(state: GroundState, kk, jj, ii, locked: np.ndarray) -> None:
-    """Vertices of restored cells whose faces in their layer are all opaque again
+    """Vertices of restored voxels whose faces in their layer are all opaque again
     take the rest surface's normal; top-layer ones are no longer rim-locked."""
     g = state.grid
     if not len(kk):
@@ -184,8 +184,8 @@ def _rest_normals_where_whole(state: GroundState, kk, jj, ii, locked: np.ndarray
 def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: list[LayerHit], rp,
            face_heights: np.ndarray, locked: np.ndarray) -> int:
     """Run ``steps`` settling steps over the active ``tiles`` (this state's tile
-    indices); returns the cells moved. ``hits``: every collider's at this frame.
-    Restored cells lose their rim normals as refilled ones do."""
+    indices); returns the voxels moved. ``hits``: every collider's at this frame.
+    Restored voxels lose their rim normals as refilled ones do."""
     if steps <= 0 or not tiles or not settles(rp):
         return 0
     g = state.grid
@@ -196,7 +196,7 @@ def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: li
     for r, c in tiles:
         a0, a1, b0, b1 = g.tile_faces(r, c)
         active[a0 - j0:a1 - j0, b0 - i0:b1 - i0] = True
-    # Only columns with a carved cell take part (a cell moves only into a hole, and only
+    # Only columns with a carved voxel take part (a voxel moves only into a hole, and only
     # a column beside one gives), and each step reaches no more than two columns
     # further: the steps run over the rectangle around them, grown by that, alone.
     live = (state.opacity[:, j0:j1, i0:i1] == 0).any(axis=0)
@@ -295,13 +295,13 @@ def _slump(state, win, active, occ, base, thr, axis, parity, locked) -> int:
     d = depth(state.opacity[:, j0:j1, i0:i1] == 0)
     floor = np.minimum(d, occ)  # a collider in the column is a floor
     surface = base - floor * sp
-    can_give = active & (d < occ)  # its top cell lies above any collider in it
+    can_give = active & (d < occ)  # its top voxel lies above any collider in it
     can_take = active & (floor > 0)
     n = surface.shape[axis]
     a, b, start = _pairs(g, win, n, axis, parity)
     # A step of two layers or more slumps where it is steeper than the angle; a step
     # of one layer only where the stair goes on beside it (a one-layer stair may be
-    # gentler than it looks pair by pair), so no cell moves back uphill.
+    # gentler than it looks pair by pair), so no voxel moves back uphill.
     pad = [(0, 0), (0, 0)]
     pad[axis] = (1, 1)
     wide = np.pad(surface, pad, mode="edge")
@@ -330,9 +330,9 @@ def _slump(state, win, active, occ, base, thr, axis, parity, locked) -> int:
     take[a] |= back
     gj, gi = np.nonzero(give)
     tj, ti = np.nonzero(take)
-    state.set_cells(d[gj, gi], gj + j0, gi + i0, 0)
+    state.set_voxels(d[gj, gi], gj + j0, gi + i0, 0)
     kk, jj, ii = floor[tj, ti] - 1, tj + j0, ti + i0
-    state.set_cells(kk, jj, ii, OPAQUE)
+    state.set_voxels(kk, jj, ii, OPAQUE)
     _rest_normals_where_whole(state, kk, jj, ii, locked)
     return int(len(gj))
 
@@ -352,8 +352,8 @@ def _drop_roofs(state, win, active, occ, locked) -> int:
     fj, fi = np.nonzero(roof)
     if not len(fj):
         return 0
-    state.set_cells(d[fj, fi], fj + j0, fi + i0, 0)
+    state.set_voxels(d[fj, fi], fj + j0, fi + i0, 0)
     kk, jj, ii = runs[fj, fi], fj + j0, fi + i0
-    state.set_cells(kk, jj, ii, OPAQUE)
+    state.set_voxels(kk, jj, ii, OPAQUE)
     _rest_normals_where_whole(state, kk, jj, ii, locked)
     return int(len(fj))

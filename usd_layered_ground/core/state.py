@@ -69,7 +69,7 @@ class GroundState:
         """Make the masked faces of layers ``k0, k0 + 1, ...`` over a window
         transparent; return how many were new. masks : (layers, nj, ni) bool.
 
-        Carving only carves; refill and settling (:meth:`set_cells`) and an
+        Carving only carves; refill and settling (:meth:`set_voxels`) and an
         artist's edit (:meth:`set_opacity`) turn faces opaque again.
         """
         j0, j1, i0, i1 = window
@@ -98,9 +98,9 @@ class GroundState:
             self._mark((layer * g.tiles_v + (jj + j0) // t) * g.tiles_u + (ii + i0) // t, OPACITY)
         return diff
 
-    def set_cells(self, kk: np.ndarray, jj: np.ndarray, ii: np.ndarray, value: int) -> int:
-        """Set the opacity of cells ``(kk, jj, ii)`` (layer, face row, column) to ``value``;
-        return how many changed. Refill and settling turn carved cells opaque again."""
+    def set_voxels(self, kk: np.ndarray, jj: np.ndarray, ii: np.ndarray, value: int) -> int:
+        """Set the opacity of voxels ``(kk, jj, ii)`` (layer, face row, column) to ``value``;
+        return how many changed. Refill and settling turn carved voxels opaque again."""
         kk, jj, ii = (np.asarray(a, dtype=np.int64) for a in (kk, jj, ii))
         diff = self.opacity[kk, jj, ii] != value
         kk, jj, ii = kk[diff], jj[diff], ii[diff]

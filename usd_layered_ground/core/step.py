@@ -92,8 +92,8 @@ class FrameStats:
     inside_queries: dict[str, int] = field(default_factory=dict)
     #: collider -> the vertex window its rules may reach at this frame
     windows: dict[str, tuple[int, int, int, int] | None] = field(default_factory=dict)
-    refilled_cells: int = 0  #: carved cells made opaque again by refill (core.settle)
-    settled_cells: int = 0  #: cells settling moved, each from a wall or roof into a hole
+    refilled_voxels: int = 0  #: carved voxels made opaque again by refill (core.settle)
+    settled_voxels: int = 0  #: voxels settling moved, each from a wall or roof into a hole
     seconds_collision: float = 0.0
     seconds_rules: float = 0.0
 
@@ -165,7 +165,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     st = rules.apply_rules(state, frames, rp, locked, ledger=ledger)
     refine.refine_step(state, frames, rp, st.cases)  # refine > 1: the fine top layer, on the same rules
     stats.displaced_delta = st.displaced_delta
-    stats.refilled_cells = st.refilled_cells
+    stats.refilled_voxels = st.refilled_voxels
     if settle.settles(rp) and active is not None:
         reach = settle.settle_reach(g, rp)
         for w in stats.windows.values():
@@ -173,7 +173,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
                 rows, cols = g.tiles_of_vertices(max(w[0] - reach, 0), min(w[1] + reach, g.nv + 1),
                                                  max(w[2] - reach, 0), min(w[3] + reach, g.nu + 1))
                 active.update((r, c) for r in rows for c in cols)
-        stats.settled_cells = settle.settle(state, settle_steps, active, [h for cf in frames for h in cf.hits],
+        stats.settled_voxels = settle.settle(state, settle_steps, active, [h for cf in frames for h in cf.hits],
                                             rp, face_heights, locked)
     # A collider left out is still: its case is that of no motion.
     stats.cases = {m.posed.name: classify(m.velocity, g.cell, downward_angle=rp.downward_angle)

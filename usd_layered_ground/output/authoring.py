@@ -110,7 +110,7 @@ class Author:
                         if where == C.tile_path(k, r, c) else Sdf.CreatePrimInLayer(self.layer, where))
             self._specs[where] = spec
         if prop == tokens.COUNTS and self.holes != "opacity":
-            # (a re-bake may have given it the rest value already, to override an earlier bake)
+            # (it may hold the rest value already, given to override an earlier bake)
             a = spec.attributes.get(tokens.OPACITY) or Sdf.AttributeSpec(spec, tokens.OPACITY, _T.FloatArray)
             if not (a.HasInfo("interpolation") and a.GetInfo("interpolation") == "constant"):
                 a.SetInfo("interpolation", "constant")

@@ -104,7 +104,7 @@ class LayerStack:
         UsdGeom.Scope.Define(stage, C.LOOKS_PATH)
         # The input's own ground mesh coincides with the top layer: hidden, and
         # a guide, which Hydra, Houdini and Blender's importer leave out by
-        # default. Not deactivated: a re-bake of this bake still finds it.
+        # default. Not deactivated: a bake over this one still finds it.
         _warn_of_an_instanced_ground(self.scene)
         over = UsdGeom.Imageable(stage.OverridePrim(self.scene.ground.path))
         over.CreateVisibilityAttr().Set(UsdGeom.Tokens.invisible)

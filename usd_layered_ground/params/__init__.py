@@ -12,7 +12,11 @@ TOML file, the ``layeredGround:*`` attributes authored on the input's ground
 prim, and the command-line flags (see :class:`ParamSources`). The merged set
 is validated in full before the first frame is baked.
 
-Lengths (``cell``, ``spacing``) are in stage units. Wherever a length is
+Every parameter's flag, Python keyword and TOML key is its attribute's name in
+snake_case (``layeredGround:cellSize``: ``cell_size``, ``--cell-size``); the old
+short spellings (:data:`RENAMED`) still work, with a warning (docs/names.md).
+
+Lengths (``cell_size``, ``layer_spacing``) are in stage units. Wherever a length is
 given as text it may carry a unit suffix (``2cm``, ``0.5m``, ``10mm``); it is
 converted with the stage's ``metersPerUnit`` when the scene is known. A
 length of 0 means auto.
@@ -26,11 +30,12 @@ from __future__ import annotations
 
 from .check import validate, where
 from .lengths import UNIT_METERS, parse_length
-from .sources import ParamSources, load_params_file, load_preset, merge, preset_names, replace, resolve
+from .sources import (ParamSources, load_params_file, load_preset, merge, preset_names, read_params_file,
+                      renamed, replace, resolve, warn_renamed)
 from .specs import (
-                      ALIASES,
                       COLLIDER_SPECS,
                       DEFAULT_RESOLUTION,
+                      RENAMED,
                       SPEC_BY_NAME,
                       SPEC_BY_USD,
                       SPECS,
@@ -39,7 +44,7 @@ from .specs import (
                       Spec,
 )
 
-__all__ = ["ALIASES", "COLLIDER_SPECS", "DEFAULT_RESOLUTION", "SPECS", "SPEC_BY_NAME",
+__all__ = ["COLLIDER_SPECS", "DEFAULT_RESOLUTION", "RENAMED", "SPECS", "SPEC_BY_NAME",
            "SPEC_BY_USD", "UNIT_METERS", "ParamSources", "Params", "Source", "Spec", "load_params_file",
-           "load_preset", "merge", "parse_length", "preset_names", "replace", "resolve",
-           "validate", "where"]
+           "load_preset", "merge", "parse_length", "preset_names", "read_params_file", "renamed",
+           "replace", "resolve", "validate", "warn_renamed", "where"]

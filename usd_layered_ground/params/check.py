@@ -195,14 +195,15 @@ def validate(p: Params) -> None:
         _check_value(p, spec, v)
     for name in ("ring_heights", "filter_sizes"):
         v = getattr(p, name)
-        bad = [(t, x) for t, x in v.samples if len(x) != p.rings] if isinstance(v, Keyed) else \
-            ([(None, v)] if len(v) != p.rings else [])
+        bad = [(t, x) for t, x in v.samples if len(x) != p.ring_count] if isinstance(v, Keyed) else \
+            ([(None, v)] if len(v) != p.ring_count else [])
         if bad:
             t, x = bad[0]
             setattr(p, name, x)  # the sample at fault, for the message
             with _at_time(t):
-                _fail(p, name, f"has {len(x)} value{'s' * (len(x) != 1)} but rings = {p.rings} "
-                               f"({SPEC_BY_NAME['rings'].usd}, from {p.origin.get('rings', 'default')}); "
+                _fail(p, name, f"has {len(x)} value{'s' * (len(x) != 1)} but ring_count = "
+                               f"{p.ring_count} ({SPEC_BY_NAME['ring_count'].usd}, from "
+                               f"{p.origin.get('ring_count', 'default')}); "
                                f"give one value per ring")
     _check_refine(p)
     if p.rest_surface == "mesh" and not p.rest_mesh:

@@ -5,6 +5,7 @@ for a bake."""
 from __future__ import annotations
 
 import dataclasses
+import sys
 import tomllib
 import warnings
 from dataclasses import dataclass, field
@@ -12,10 +13,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ..errors import ParameterError
+from ..errors import ParameterError, RenamedWarning
 from .check import check_source, validate, where
 from .lengths import parse_length
-from .specs import ALIASES, SPEC_BY_NAME, SPECS, Params, Source
+from .specs import RENAMED, SPEC_BY_NAME, SPECS, Params, Source
 
 
 @dataclass
@@ -49,6 +50,14 @@ def load_preset(name: str) -> dict[str, Any]:
 
 
 def load_params_file(path: str | Path) -> dict[str, Any]:
+    """The values of the parameter file ``path``, keyed by parameter name (a deprecated
+    key renamed, silently: :func:`read_params_file` names them)."""
+    return read_params_file(path)[0]
+
+
+def read_params_file(path: str | Path) -> tuple[dict[str, Any], list[str]]:
+    """The values of the parameter file ``path``, keyed by parameter name, and the
+    deprecated keys it used (:data:`RENAMED`), for the caller's warning."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -58,7 +67,8 @@ def load_params_file(path: str | Path) -> dict[str, Any]:
         raise ParameterError(f"cannot read parameter file @{path}@: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"parameter file @{path}@ is not valid TOML: {exc}") from None
-    return _file_relative(_check_keys(data, f"parameter file @{path}@"), path.parent)
+    values = _file_relative(_check_keys(data, f"parameter file @{path}@"), path.parent)
+    return values, [k for k in data if k in RENAMED]
 
 
 def _file_relative(values: dict[str, Any], folder: Path) -> dict[str, Any]:
@@ -81,24 +91,58 @@ def _file_relative(values: dict[str, Any], folder: Path) -> dict[str, Any]:
 
 
 def _check_keys(data: dict[str, Any], where: str) -> dict[str, Any]:
-    """``data`` keyed by parameter name: each alias (:data:`ALIASES`) renamed to
-    its parameter. Raises for an unknown key, or a parameter given under both of
-    its spellings. A value of None is "not given" and never conflicts."""
-    unknown = sorted(set(data) - set(SPEC_BY_NAME) - set(ALIASES))
+    """``data`` keyed by parameter name: each deprecated spelling (:data:`RENAMED`)
+    renamed, silently (:func:`renamed` finds them, for the caller's warning). Raises for
+    an unknown key, or a parameter given under both of its spellings. A value of None
+    is "not given" and never conflicts."""
+    unknown = sorted(set(data) - set(SPEC_BY_NAME) - set(RENAMED))
     if unknown:
         raise ParameterError(
             f"{where}: unknown parameter(s) {', '.join(unknown)}; "
-            f"known: {', '.join(SPEC_BY_NAME)} (or an attribute's name in snake_case: "
-            f"{', '.join(ALIASES)})")
-    out = {k: v for k, v in data.items() if k not in ALIASES}
-    for alias, name in ALIASES.items():
-        if data.get(alias) is None:
+            f"known: {', '.join(SPEC_BY_NAME)} (each its attribute's name in snake_case)")
+    out = {k: v for k, v in data.items() if k not in RENAMED}
+    for old, name in RENAMED.items():
+        if data.get(old) is None:
             continue
         if out.get(name) is not None:
-            raise ParameterError(f"{where}: {name} and {alias} are the same parameter "
-                                 f"({SPEC_BY_NAME[name].usd}); give one")
-        out[name] = data[alias]
+            raise ParameterError(f"{where}: {name} and {old} are the same parameter "
+                                 f"({SPEC_BY_NAME[name].usd}); give one ({old} is its old name)")
+        out[name] = data[old]
     return out
+
+
+def renamed(keys, where: str, *, flags: bool = False) -> list[str]:
+    """The warnings that ``keys`` (parameter keys, or flags' names without their dashes
+    when ``flags``) owe for their deprecated spellings, one per old name used, each
+    naming the new one: "parameter file @p.toml@: layers is deprecated, use
+    layer_count (layeredGround:layerCount)". The caller, the command line or the API,
+    issues them as :class:`~usd_layered_ground.errors.RenamedWarning`."""
+    out = []
+    for key in keys:
+        new = RENAMED.get(key)
+        if new is None:
+            continue
+        spec = SPEC_BY_NAME[new]
+        if flags:
+            out.append(f"--{key} is deprecated, use {spec.flag} ({spec.usd})")
+        else:
+            out.append(f"{where}: {key} is deprecated, use {new} ({spec.usd})")
+    return out
+
+
+def warn_renamed(keys, where: str, *, flags: bool = False) -> None:
+    """Issue :func:`renamed`'s warnings as :class:`~usd_layered_ground.errors.RenamedWarning`:
+    for the command line and the API, which call it where a user's spelling arrives. Each
+    names the first caller outside this package, the line that spelled it."""
+    messages = renamed(keys, where, flags=flags)
+    if not messages:
+        return
+    package = str(Path(__file__).resolve().parents[1])
+    frame, level = sys._getframe(1), 2
+    while frame is not None and str(Path(frame.f_code.co_filename).resolve()).startswith(package):
+        frame, level = frame.f_back, level + 1
+    for message in messages:
+        warnings.warn(message, RenamedWarning, stacklevel=level)
 
 
 def merge(*sources: Source) -> Params:
@@ -106,8 +150,9 @@ def merge(*sources: Source) -> Params:
 
     The preset named by the strongest source that names one is applied just
     above the defaults, whichever source named it. A value of None means "not
-    given" and is skipped. A key may be a parameter's name or its alias
-    (:data:`ALIASES`).
+    given" and is skipped. A key may be a parameter's name or its deprecated
+    spelling (:data:`RENAMED`), taken without a warning here: the command line and
+    the API warn where a user's spelling arrives (:func:`warn_renamed`).
     """
     sources = tuple((origin, _check_keys(values, origin)) for origin, values in sources)
     for origin, values in sources:
@@ -180,15 +225,17 @@ def resolve(p: Params, *, size: tuple[float, float], meters_per_unit: float,
 
     size : (width, depth) of the ground rectangle, stage units.
     rectangle : the rectangle used, in the stage's convention (see its spec).
-    Returns a copy whose ``cell`` and ``spacing`` are floats in stage units
-    and whose ``rectangle`` is set.
+    Returns a copy whose ``cell_size`` and ``layer_spacing`` are floats in stage
+    units and whose ``rectangle`` is set.
     """
-    if p.cell is not None:
-        cell = parse_length(p.cell, meters_per_unit, what="cell")
+    if p.cell_size is not None:
+        cell_size = parse_length(p.cell_size, meters_per_unit, what="cell_size")
     else:
-        cell = max(size) / p.resolution
-    spacing = parse_length(p.spacing, meters_per_unit, what="spacing") if p.spacing is not None else cell
-    return replace(p, cell=cell, spacing=spacing, rectangle=tuple(float(x) for x in rectangle))
+        cell_size = max(size) / p.resolution
+    spacing = (parse_length(p.layer_spacing, meters_per_unit, what="layer_spacing")
+               if p.layer_spacing is not None else cell_size)
+    return replace(p, cell_size=cell_size, layer_spacing=spacing,
+                   rectangle=tuple(float(x) for x in rectangle))
 
 
 def replace(p: Params, **changes: Any) -> Params:

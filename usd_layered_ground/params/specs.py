@@ -6,6 +6,7 @@ merged set a bake uses.
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,7 +24,7 @@ class Spec:
     and documentation. The USD schema (``schemas/layeredGround/schema.usda``),
     ``usdlayer bake --help`` and README's table are all rendered from it."""
 
-    name: str  #: Python and TOML name (snake_case)
+    name: str  #: flag, Python keyword and TOML key: the attribute's name in snake_case
     usd: str  #: property name in LayeredGroundAPI (or LayeredGroundColliderAPI)
     #: "int", "float", "length", "bool", "str", "floats", "ints", "rect", "path", "asset"
     kind: str
@@ -61,9 +62,14 @@ class Spec:
 
     @property
     def key(self) -> str:
-        """The attribute's name in snake_case (``save_mib``): the TOML key, or else an
-        alias of it that parameter files and keyword arguments accept too."""
+        """The attribute's name in snake_case (``save_mib``): what :attr:`name` is, for every
+        parameter (tests/test_params.py holds them to it)."""
         return "_".join(w.lower() for w in self.words)
+
+    @property
+    def flag(self) -> str:
+        """The command-line flag: ``--`` and the name with dashes (``--cell-size``)."""
+        return "--" + self.name.replace("_", "-")
 
     @property
     def display(self) -> str:
@@ -85,19 +91,19 @@ SPECS: tuple[Spec, ...] = (
          "The ground rectangle (x min, y min, x max, y max), world space, stage units, along "
          "the stage's horizontal axes (x and y on a Z-up stage, x and z on a Y-up one). "
          "Auto: the ground mesh's world extent."),
-    Spec("cell", "layeredGround:cellSize", "length", None,
+    Spec("cell_size", "layeredGround:cellSize", "length", None,
          "Edge length of one grid face, stage units (a parameter file or flag may add a unit "
          "suffix: 2cm). Auto: the rectangle's longer side / resolution."),
     Spec("resolution", "layeredGround:resolution", "int", DEFAULT_RESOLUTION,
          "Faces along the rectangle's longer side when the cell size is auto.",
          range=(1, 65536)),
-    Spec("layers", "layeredGround:layerCount", "int", 16,
+    Spec("layer_count", "layeredGround:layerCount", "int", 16,
          "Number of layers in the stack, top layer included.",
          range=(1, 1024)),
-    Spec("spacing", "layeredGround:layerSpacing", "length", None,
+    Spec("layer_spacing", "layeredGround:layerSpacing", "length", None,
          "Vertical distance between two layers, stage units (or with a unit suffix). "
          "Auto: the cell size."),
-    Spec("tile", "layeredGround:tileSize", "int", 32,
+    Spec("tile_size", "layeredGround:tileSize", "int", 32,
          "Faces along a tile's side; one UsdGeom.Mesh per layer per tile.",
          range=(4, 4096)),
     Spec("holes", "layeredGround:holes", "str", "opacity",
@@ -140,7 +146,7 @@ SPECS: tuple[Spec, ...] = (
     Spec("rest_height_channel", "layeredGround:restHeightChannel", "int", 0,
          "The height field image's channel to read (0: the first).",
          range=(0, 63)),
-    Spec("rings", "layeredGround:ringCount", "int", 7,
+    Spec("ring_count", "layeredGround:ringCount", "int", 7,
          "Number of rings grown around the contact region of the top layer (thesis IV.5.3).",
          range=(0, 64)),
     Spec("ring_heights", "layeredGround:ringHeights", "floats", (0.1, 0.3, 0.1, 0.0, 0.0, 0.0, 0.0),
@@ -166,7 +172,7 @@ SPECS: tuple[Spec, ...] = (
          "contact region and interpolates ring heights linearly (the cure for blocky rings "
          "the thesis names).",
          choices=("grid", "euclidean")),
-    Spec("blend", "layeredGround:blendFraction", "float", 0.5,
+    Spec("blend_fraction", "layeredGround:blendFraction", "float", 0.5,
          "Fraction of the displacement given to vertices toward the sides of a lateral "
          "motion, averaged with the previous frame's height (thesis IV.6.2).",
          range=(0, 1),
@@ -238,14 +244,16 @@ COLLIDER_SPECS: tuple[Spec, ...] = (
 
 SPEC_BY_NAME = {s.name: s for s in SPECS}
 SPEC_BY_USD = {s.usd: s for s in SPECS}
-#: Accepted spellings of a parameter besides its name: the snake_case of its
-#: attribute where the two differ (``layer_count`` for ``layers``, from
-#: ``layeredGround:layerCount``). Alias -> name. The README's parameter table
-#: lists every pair.
-ALIASES = {s.key: s.name for s in SPECS if s.key != s.name}
+
+#: Deprecated spellings, old -> new: the short names flags, keywords and TOML keys had before
+#: each followed its attribute's name in snake_case (``layers`` for ``layer_count``, from
+#: ``layeredGround:layerCount``). Still accepted, with a warning naming the new one
+#: (:func:`.sources.renamed`); docs/names.md lists them.
+RENAMED = {"cell": "cell_size", "layers": "layer_count", "spacing": "layer_spacing",
+           "tile": "tile_size", "rings": "ring_count", "blend": "blend_fraction"}
 
 #: A source of parameter values: (origin, values), origin as it appears in errors
-#: ("flag --layers", "parameter file @p.toml@", "attribute </World/Ground>.layeredGround:layerCount").
+#: ("flag --layer-count", "parameter file @p.toml@", "attribute </World/Ground>.layeredGround:layerCount").
 Source = tuple[str, dict[str, Any]]
 
 
@@ -253,16 +261,17 @@ Source = tuple[str, dict[str, Any]]
 class Params:
     """Merged, validated parameters. Lengths may still be text until resolved.
 
-    ``cell``, ``spacing`` and ``rectangle`` are None for auto.
+    ``cell_size``, ``layer_spacing`` and ``rectangle`` are None for auto. An old
+    name of :data:`RENAMED` reads its value, with a warning.
     """
 
     preset: str = "mud"
     rectangle: tuple[float, float, float, float] | None = None
-    cell: float | str | None = None
+    cell_size: float | str | None = None
     resolution: int = DEFAULT_RESOLUTION
-    layers: int = 16
-    spacing: float | str | None = None
-    tile: int = 32
+    layer_count: int = 16
+    layer_spacing: float | str | None = None
+    tile_size: int = 32
     holes: str = "opacity"
     uvs: bool = True
     rest_surface: str = "ground"
@@ -271,13 +280,13 @@ class Params:
     rest_height_scale: float = 1.0
     rest_height_offset: float = 0.0
     rest_height_channel: int = 0
-    rings: int = 7
+    ring_count: int = 7
     ring_heights: tuple[float, ...] = (0.1, 0.3, 0.1, 0.0, 0.0, 0.0, 0.0)
     filter_sizes: tuple[int, ...] = (1, 1, 2, 2, 3, 3, 3)
     displacement_scale: float = 2.0
     displacement_max: float = 3.0
     ring_metric: str = "grid"
-    blend: float = 0.5
+    blend_fraction: float = 0.5
     downward_angle: float = 45.0
     compression: float = 0.0
     conserve: bool = False
@@ -289,8 +298,17 @@ class Params:
     max_substeps: int = 256
     save_every: int = 500
     save_mib: int = 96
-    #: where each value came from, for error messages ("flag --layers", "preset mud")
+    #: where each value came from, for error messages ("flag --layer-count", "preset mud")
     origin: dict[str, str] = field(default_factory=dict, repr=False, compare=False)
 
     def values(self) -> dict[str, Any]:
         return {s.name: getattr(self, s.name) for s in SPECS}
+
+    def __getattr__(self, name: str) -> Any:  # only for names that are no field
+        new = RENAMED.get(name)
+        if new is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        from ..errors import RenamedWarning
+
+        warnings.warn(f"Params.{name} is renamed {new}", RenamedWarning, stacklevel=2)
+        return getattr(self, new)

@@ -5,7 +5,7 @@ or every gprim that moves or reaches into the layer volume), looking through
 instance proxies and into PointInstancers, and taking meshes skinned by
 UsdSkel as deforming colliders; a group (an Xform, a SkelRoot, an asset's
 root, an instance) stands for the collidable gprims under it, purpose
-honoured (:mod:`.groups`). Each :class:`ColliderSource` poses one collider at
+honoured (:mod:`.groups`). Each :class:`ColliderGprim` poses one collider at
 any, also fractional, timecode.
 """
 
@@ -19,21 +19,21 @@ from pxr import Sdf, Usd, UsdGeom
 from ..errors import SceneError
 from ..usd import tokens
 from ..usd.parameters import collider_enabled
-from .gprims import IMPLICIT, SUPPORTED, ColliderSource
+from .gprims import IMPLICIT, SUPPORTED, ColliderGprim
 from .groups import PURPOSE_RULES, Collector, describe, empty_group, unsupported
-from .instancing import InstanceSource
+from .instancing import InstanceGprim
 from .scene import Scene, _ancestors_static, _in_output, _range_to_ground
-from .skinning import SkinnedSource
+from .skinning import SkinnedGprim
 from .units import warn_of_foreign_units
 from .visibility import Visibility
 
-__all__ = ["ColliderSource", "SkinnedSource", "InstanceSource", "find_colliders", "PURPOSE_RULES",
+__all__ = ["ColliderGprim", "SkinnedGprim", "InstanceGprim", "find_colliders", "PURPOSE_RULES",
            "IMPLICIT", "SUPPORTED"]
 
 
 def find_colliders(scene: Scene, names: list[str] | None, times: list[float],
                    volume: tuple[np.ndarray, np.ndarray], *,
-                   purpose: str = "proxy-if-present") -> list[ColliderSource]:
+                   purpose: str = "proxy-if-present") -> list[ColliderGprim]:
     """The colliders to bake: the named prims, used as named (a group: every
     collidable gprim under it); or else every prim whose
     ``layeredGround:enabled`` is true (LayeredGroundColliderAPI), and every
@@ -59,7 +59,7 @@ def find_colliders(scene: Scene, names: list[str] | None, times: list[float],
     return kept
 
 
-def _named(scene: Scene, col: Collector, names: list[str]) -> list[ColliderSource]:
+def _named(scene: Scene, col: Collector, names: list[str]) -> list[ColliderGprim]:
     stage, out = scene.stage, []
     ground = [p for p in (scene.ground.path, scene.ground.rest_mesh) if p]
     for n in names:
@@ -90,12 +90,12 @@ def _named(scene: Scene, col: Collector, names: list[str]) -> list[ColliderSourc
 
 
 #: A PointInstancer's instance as a collider is named: <instancer>.instance[i], then the path of
-#: the gprim in its prototype when the prototype holds several (InstanceSource)
+#: the gprim in its prototype when the prototype holds several (InstanceGprim)
 _INSTANCE = re.compile(r"(/[^\[\]]*?)\.instance\[(\d+)\](/.*)?")
 
 
 def _named_instance(scene: Scene, col: Collector, name: str, base: str, index: str,
-                    rest: str | None) -> list[ColliderSource]:
+                    rest: str | None) -> list[ColliderGprim]:
     prim = scene.stage.GetPrimAtPath(base) if Sdf.Path.IsValidPathString(base) else None
     if not prim or not prim.IsA(UsdGeom.PointInstancer):
         what = f"a {describe(prim)}, not a PointInstancer" if prim else "no such prim"
@@ -119,7 +119,7 @@ def _did_you_mean(stage: Usd.Stage, name: str) -> str:
 
 
 def _detected(scene: Scene, col: Collector, times: list[float],
-              volume: tuple[np.ndarray, np.ndarray], vis: Visibility) -> list[ColliderSource]:
+              volume: tuple[np.ndarray, np.ndarray], vis: Visibility) -> list[ColliderGprim]:
     out = []
     skip = {p for p in (scene.ground.path, scene.ground.rest_mesh) if p}
     it = iter(Usd.PrimRange.Stage(scene.stage, Usd.TraverseInstanceProxies()))
@@ -166,12 +166,12 @@ def _detected(scene: Scene, col: Collector, times: list[float],
     return out
 
 
-def _moves_or_reaches(scene: Scene, src: ColliderSource, times: list[float],
+def _moves_or_reaches(scene: Scene, src: ColliderGprim, times: list[float],
                       volume: tuple[np.ndarray, np.ndarray], vis: Visibility) -> bool:
     if src.is_animated():
         return True
     lo, hi = volume
-    if type(src) is ColliderSource:  # (a prim's own bound, its visibility aside)
+    if type(src) is ColliderGprim:  # (a prim's own bound, its visibility aside)
         return _reaches(scene, src.prim, times[0], lo, hi)
     t = vis.first_visible(src)  # a still one's pose is the same at any frame
     if t is None:  # never visible: not posed, it shapes nothing

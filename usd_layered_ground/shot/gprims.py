@@ -1,8 +1,8 @@
 """One collider gprim, posed on demand in the ground frame at any, also
-fractional, timecode (:class:`ColliderSource`).
+fractional, timecode (:class:`ColliderGprim`).
 
 Skinned meshes (:mod:`.skinning`) and PointInstancer instances
-(:mod:`.instancing`) are sources of their own kinds; :mod:`.colliders` finds
+(:mod:`.instancing`) are gprims of their own kinds; :mod:`.colliders` finds
 them all.
 """
 
@@ -26,7 +26,7 @@ _EYE3 = np.eye(3)
 
 
 
-class ColliderSource:
+class ColliderGprim:
     """One collider prim, posed on demand at any (fractional) timecode."""
 
     def __init__(self, scene: Scene, prim: Usd.Prim, name: str | None = None):

@@ -26,10 +26,10 @@ from pxr import Usd, UsdGeom, UsdSkel
 
 from ..errors import ParameterError, SceneError
 from ..usd.parameters import collider_enabled
-from .gprims import SUPPORTED, ColliderSource
-from .instancing import Instancer, InstanceSource
+from .gprims import SUPPORTED, ColliderGprim
+from .instancing import Instancer, InstanceGprim
 from .scene import Scene, _ancestors_static
-from .skinning import SkelBindings, SkinnedSource
+from .skinning import SkelBindings, SkinnedGprim
 
 PURPOSE_RULES = ("proxy-if-present", "render")
 _PROXIES = Usd.TraverseInstanceProxies()
@@ -47,7 +47,7 @@ def _model_root(prim: Usd.Prim, boundary: Usd.Prim | None) -> Usd.Prim:
 
 
 class Collector:
-    """Builds collider sources, sharing the UsdSkel cache, the PointInstancers'
+    """Builds collider gprims, sharing the UsdSkel cache, the PointInstancers'
     transforms and the purpose answers of one find."""
 
     def __init__(self, scene: Scene, t0: float, purpose: str = "proxy-if-present"):
@@ -56,7 +56,7 @@ class Collector:
         self.scene, self.t0, self.purpose = scene, t0, purpose
         self.skel = SkelBindings()
         self._has_proxy: dict[str, bool] = {}
-        self._protos: dict[str, ColliderSource] = {}
+        self._protos: dict[str, ColliderGprim] = {}
 
     # -- purpose ----------------------------------------------------------
     def purpose_collides(self, prim: Usd.Prim, boundary: Usd.Prim | None = None) -> bool:
@@ -79,16 +79,16 @@ class Collector:
                 for p in Usd.PrimRange(root, _PROXIES))
         return self._has_proxy[key]
 
-    # -- sources ----------------------------------------------------------
-    def gprim(self, prim: Usd.Prim) -> ColliderSource:
-        """A supported gprim as a source: skinned when UsdSkel deforms it."""
+    # -- gprims -----------------------------------------------------------
+    def gprim(self, prim: Usd.Prim) -> ColliderGprim:
+        """A supported gprim as a collider: skinned when UsdSkel deforms it."""
         if prim.IsA(UsdGeom.Mesh):
             bound = self.skel.binding(prim)
             if bound is not None:
-                return SkinnedSource(self.scene, prim, *bound)
-        return ColliderSource(self.scene, prim)
+                return SkinnedGprim(self.scene, prim, *bound)
+        return ColliderGprim(self.scene, prim)
 
-    def instances(self, prim: Usd.Prim) -> list[InstanceSource]:
+    def instances(self, prim: Usd.Prim) -> list[InstanceGprim]:
         """Every collidable gprim of every instance of a PointInstancer that is
         not masked at the first frame."""
         inst = Instancer(prim)
@@ -103,17 +103,17 @@ class Collector:
         for i, k in enumerate(protos):
             if 0 <= k < len(per_proto) and visible[i]:
                 root, gprims = per_proto[k]
-                out += [InstanceSource(self.scene, inst, i, int(k), root, g) for g in gprims]
+                out += [InstanceGprim(self.scene, inst, i, int(k), root, g) for g in gprims]
         return out
 
-    def _proto(self, prim: Usd.Prim) -> ColliderSource:
+    def _proto(self, prim: Usd.Prim) -> ColliderGprim:
         key = str(prim.GetPath())
         if key not in self._protos:
-            self._protos[key] = ColliderSource(self.scene, prim)
+            self._protos[key] = ColliderGprim(self.scene, prim)
         return self._protos[key]
 
-    def group(self, prim: Usd.Prim, *, skip: set[str] = frozenset()) -> list[ColliderSource]:
-        """Every collidable gprim under ``prim`` (itself included), as sources."""
+    def group(self, prim: Usd.Prim, *, skip: set[str] = frozenset()) -> list[ColliderGprim]:
+        """Every collidable gprim under ``prim`` (itself included), as colliders."""
         if prim.IsA(UsdGeom.PointInstancer):
             return self.instances(prim)
         out = []

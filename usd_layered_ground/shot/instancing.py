@@ -1,7 +1,7 @@
-"""PointInstancer instances as colliders: one source per instance (and per
+"""PointInstancer instances as colliders: one gprim per instance (and per
 collidable gprim of its prototype), each at its own transform.
 
-One source per instance, not one per prototype with many transforms: the
+One gprim per instance, not one per prototype with many transforms: the
 bake keys a collider's previous pose, velocity, sub-steps, motion case and
 ``--skip-bad-frames`` record by its name, and the instances of a herd move
 each on its own. The instancer's transforms are computed once per time for
@@ -17,7 +17,7 @@ import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
 from ..errors import ColliderFrameError
-from .gprims import ColliderSource
+from .gprims import ColliderGprim
 from .scene import Scene, _ancestors_static
 
 #: Times whose instance transforms an instancer keeps (a frame and its sub-steps).
@@ -65,12 +65,12 @@ class Instancer:
         return np.ones(n, dtype=bool) if not mask else np.asarray(mask, dtype=bool)[:n]
 
 
-class InstanceSource(ColliderSource):
+class InstanceGprim(ColliderGprim):
     """One gprim of one PointInstancer instance: the prototype gprim's shape
     (shared by every instance, ``proto``) at the instance's transform."""
 
     def __init__(self, scene: Scene, instancer: Instancer, index: int, proto_index: int,
-                 proto_root: Usd.Prim, proto: ColliderSource):
+                 proto_root: Usd.Prim, proto: ColliderGprim):
         rel = proto.prim.GetPath().MakeRelativePath(proto_root.GetPath())
         name = f"{instancer.path}.instance[{index}]" + ("" if str(rel) == "." else f"/{rel}")
         super().__init__(scene, proto.prim, name)

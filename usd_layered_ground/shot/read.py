@@ -23,7 +23,7 @@ from ..usd import tokens
 from ..usd.contract import GROUND_PATH
 from ..usd.stage_files import open_stage
 from . import scene as scene_io
-from .colliders import ColliderSource, find_colliders
+from .colliders import ColliderGprim, find_colliders
 
 
 @dataclass(frozen=True)
@@ -37,7 +37,7 @@ class BakeInput:
     #: the parameters used, auto values resolved to stage units (what a bake records)
     params: Params
     grid: Grid
-    colliders: list[ColliderSource]
+    colliders: list[ColliderGprim]
 
     @property
     def ground(self) -> scene_io.GroundSpec:
@@ -82,13 +82,14 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     x0, y0, x1, y1 = scene.ground.rect
     params = resolve(merged, size=(x1 - x0, y1 - y0), meters_per_unit=scene.meters_per_unit,
                      rectangle=scene_io.rect_from_ground(scene, scene.ground.rect))
-    grid = make_grid(scene.ground.rect, params, where(params.origin.get("cell", "default"), "cell"))
-    if merged.spacing is None:  # auto: the cell used, not the one asked for
+    cell_origin = where(params.origin.get("cell_size", "default"), "cell_size")
+    grid = make_grid(scene.ground.rect, params, cell_origin)
+    if merged.layer_spacing is None:  # auto: the cell used, not the one asked for
         used = grid.du if grid.nu * grid.du >= grid.nv * grid.dv else grid.dv
-        if used != params.spacing:
-            params = replace(params, spacing=used)
+        if used != params.layer_spacing:
+            params = replace(params, layer_spacing=used)
             grid = dataclasses.replace(grid, spacing=used)
-    _warn_of_a_tiny_cell(grid, scene.meters_per_unit, where(params.origin.get("cell", "default"), "cell"))
+    _warn_of_a_tiny_cell(grid, scene.meters_per_unit, cell_origin)
     _check_holes_over_an_earlier_bake(scene.stage, scene.path, params.holes)
     found = find_colliders(scene, colliders, times, layer_volume(scene.ground, grid), purpose=purpose)
     return BakeInput(scene, times, merged, params, grid, found)
@@ -166,7 +167,7 @@ def _warn_of_a_tiny_cell(grid: Grid, meters_per_unit: float, origin: str) -> Non
                       stacklevel=3)
 
 
-def make_grid(rect: tuple[float, float, float, float], params: Params, origin: str = "cell") -> Grid:
+def make_grid(rect: tuple[float, float, float, float], params: Params, origin: str = "cell_size") -> Grid:
     """The grid over ``rect`` (ground frame): the rectangle stays, and the
     resolved cell size is adjusted so that a whole number of faces covers
     each side, with a warning when that moves it by more than 0.1 %.
@@ -175,7 +176,7 @@ def make_grid(rect: tuple[float, float, float, float], params: Params, origin: s
     """
     x0, y0, x1, y1 = rect
     w, d = x1 - x0, y1 - y0
-    cell = params.cell
+    cell = params.cell_size
     if cell > max(w, d) * (1 + 1e-3):  # within the 0.1 % any cell is adjusted by silently
         raise ParameterError(f"{origin} = {cell:g} is larger than the ground's {w:g} x {d:g} "
                              f"rectangle; give a cell that fits it (at most {max(w, d):g})")
@@ -184,8 +185,8 @@ def make_grid(rect: tuple[float, float, float, float], params: Params, origin: s
     if max(abs(du - cell), abs(dv - cell)) > 1e-3 * cell:
         warnings.warn(f"{origin} = {cell:g} does not divide the {w:g} x {d:g} rectangle: its "
                       f"{nu} x {nv} faces are {du:.6g} x {dv:.6g}", stacklevel=3)
-    return Grid(x0=x0, y0=y0, du=du, dv=dv, nu=nu, nv=nv, layers=params.layers,
-                spacing=params.spacing, tile=params.tile)
+    return Grid(x0=x0, y0=y0, du=du, dv=dv, nu=nu, nv=nv, layers=params.layer_count,
+                spacing=params.layer_spacing, tile=params.tile_size)
 
 
 def layer_volume(ground: scene_io.GroundSpec, grid: Grid) -> tuple[np.ndarray, np.ndarray]:

@@ -209,7 +209,7 @@ def triangulate(prim: Usd.Prim, t: float) -> np.ndarray:
 
 
 #: Purposes a ground's extent is computed with: a bake makes the input's ground
-#: a guide (out of every client's way), and a re-bake of the bake still finds it.
+#: a guide (out of every client's way), and a bake of a stage holding it still finds it.
 _GROUND_PURPOSES = [UsdGeom.Tokens.default_, UsdGeom.Tokens.render, UsdGeom.Tokens.guide]
 
 

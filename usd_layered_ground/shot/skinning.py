@@ -21,7 +21,7 @@ import numpy as np
 from pxr import Gf, Tf, Usd, UsdGeom, UsdSkel
 
 from ..errors import ColliderFrameError, SceneError
-from .gprims import ColliderSource
+from .gprims import ColliderGprim
 from .scene import Scene, _ancestors_static
 
 _PROXIES = Usd.TraverseInstanceProxies()
@@ -117,7 +117,7 @@ def _raise_trapped(trap: Tf.DiagnosticTrap, error, what: str, **kw) -> None:
         raise error(f"{what}: {reason}", **kw)
 
 
-class SkinnedSource(ColliderSource):
+class SkinnedGprim(ColliderGprim):
     """A mesh deformed by UsdSkel: its skinned points at each (fractional) time,
     or, bound rigidly, its own points moved as a whole."""
 

@@ -54,11 +54,11 @@ def _same_units(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=1e-9)
 
 
-def warn_of_foreign_units(sources, stage_mpu: float, stage_up: str | None = None) -> None:
-    """Warn once per collider prim (``sources``: ColliderSources) whose layers author another
+def warn_of_foreign_units(gprims, stage_mpu: float, stage_up: str | None = None) -> None:
+    """Warn once per collider prim (``gprims``: ColliderGprims) whose layers author another
     metersPerUnit, or another upAxis (``stage_up``, when given), than the stage's."""
     seen = set()
-    for src in sources:
+    for src in gprims:
         key = str(src.prim.GetPath())
         if key in seen:
             continue

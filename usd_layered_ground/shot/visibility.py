@@ -21,7 +21,7 @@ import warnings
 
 from pxr import Usd, UsdGeom
 
-from .gprims import ColliderSource
+from .gprims import ColliderGprim
 
 
 class Visibility:
@@ -34,10 +34,10 @@ class Visibility:
         self._authored: dict = {}  #: prim path -> its and its ancestors' authored visibility
         self._hidden: dict[str, tuple[float, ...]] = {}
 
-    def hidden(self, src: ColliderSource) -> tuple[float, ...]:
+    def hidden(self, src: ColliderGprim) -> tuple[float, ...]:
         """The frames of ``times`` at which ``src`` is invisible, in order."""
         instancer = getattr(src, "instancer", None)
-        key = src.path if instancer is None else instancer.path  # (a str: no path made per source)
+        key = src.path if instancer is None else instancer.path  # (a str: no path made per gprim)
         got = self._hidden.get(key)
         if got is None:
             got = self._hidden[key] = self._compute(src.prim if instancer is None else instancer.prim)
@@ -65,7 +65,7 @@ class Visibility:
             self._authored[key] = got
         return got
 
-    def first_visible(self, src: ColliderSource) -> float | None:
+    def first_visible(self, src: ColliderGprim) -> float | None:
         """The first frame at which ``src`` is visible, or None when it never is."""
         hidden = self.hidden(src)
         if not hidden:
@@ -73,12 +73,12 @@ class Visibility:
         gone = set(hidden)
         return next((t for t in self.times if t not in gone), None)
 
-    def apply(self, sources: list[ColliderSource]) -> list[ColliderSource]:
-        """``sources`` less those invisible at every frame, each of the others
+    def apply(self, gprims: list[ColliderGprim]) -> list[ColliderGprim]:
+        """``gprims`` less those invisible at every frame, each of the others
         told the frames it is invisible at; one warning per collider (per
         PointInstancer for its instances) naming them."""
         kept, said, every = [], {}, len(self.times)
-        for src in sources:
+        for src in gprims:
             hidden = self.hidden(src)
             if not hidden:
                 kept.append(src)

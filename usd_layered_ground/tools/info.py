@@ -8,10 +8,12 @@ faces carved per frame, time samples and file size.
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import RenamedWarning
 from ..output.partial import unfinished
 from ..usd.contract import open_bake
 from ..words import count
@@ -38,7 +40,7 @@ class BakeInfo:
     tile_size: int
     grid_nu: int
     grid_nv: int
-    cell: tuple[float, float]
+    cell_size: tuple[float, float]  #: (du, dv): the faces' size along x and y, stage units
     faces: int  #: faces of all tiles of all layers, counted from faceVertexCounts
     spacing: float | None  #: the authored layer spacing
     first_frame: float
@@ -60,6 +62,12 @@ class BakeInfo:
     all_frames: np.ndarray | None = field(default=None, repr=False)
 
     @property
+    def cell(self) -> tuple[float, float]:
+        """Deprecated: :attr:`cell_size` (docs/names.md)."""
+        warnings.warn("BakeInfo.cell is renamed cell_size", RenamedWarning, stacklevel=2)
+        return self.cell_size
+
+    @property
     def tiles(self) -> int:
         return self.layers * self.tile_rows * self.tile_cols
 
@@ -78,7 +86,7 @@ def bake_info(path: str | os.PathLike) -> BakeInfo:
     return BakeInfo(
         path=b.path, file_format=summary.file_format(b), file_bytes=os.path.getsize(b.path),
         layers=b.layers, tile_rows=g.tiles_v, tile_cols=g.tiles_u, tile_size=g.tile,
-        grid_nu=g.nu, grid_nv=g.nv, cell=(g.du, g.dv), faces=summary.face_count(b),
+        grid_nu=g.nu, grid_nv=g.nv, cell_size=(g.du, g.dv), faces=summary.face_count(b),
         spacing=None if spacing is None else float(spacing),
         first_frame=first, last_frame=last, frames=frames, carved=summary.carved_per_frame(b, frames),
         time_samples=summary.time_sample_count(b),
@@ -131,7 +139,7 @@ def info_text(path: str | os.PathLike) -> str:
     lines.append(f"layers: {b.layers}{spacing}")
     lines.append(f"tiles: {b.tile_rows} x {b.tile_cols} per layer (rows x cols) of up to "
                  f"{b.tile_size} x {b.tile_size} faces, {b.tiles} in all")
-    lines.append(f"grid: {b.grid_nu} x {b.grid_nv} faces of {b.cell[0]:.4g} x {b.cell[1]:.4g} "
+    lines.append(f"grid: {b.grid_nu} x {b.grid_nv} faces of {b.cell_size[0]:.4g} x {b.cell_size[1]:.4g} "
                  f"({b.grid_nu * b.grid_nv} per layer, {b.faces} in all tiles)")
     n = b.frames.size
     if b.unfinished:

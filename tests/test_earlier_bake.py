@@ -44,20 +44,20 @@ _HEAD = ('    upAxis = "Z"\n    metersPerUnit = 1\n    startTimeCode = 1\n    en
 
 
 @pytest.mark.parametrize("how", ["sublayered", "referenced"])
-@pytest.mark.parametrize("old", [["--cell", "0.05", "--layers", "6"], ["--cell", "0.1", "--layers", "3"]],
+@pytest.mark.parametrize("old", [["--cell-size", "0.05", "--layer-count", "6"], ["--cell-size", "0.1", "--layer-count", "3"]],
                          ids=["finer-deeper-earlier-bake", "same-grid-earlier-bake"])
 def test_a_rebake_of_a_shot_holding_a_bake_composes_as_a_bake_of_the_clean_shot(sample, tmp_path, capsys, old,
                                                                                   how):
     inp = sample("ball_drop")
     first = tmp_path / "first.usdc"
-    assert main(["bake", str(inp), str(first), *old, "--tile", "8", "-qq"]) == 0
+    assert main(["bake", str(inp), str(first), *old, "--tile-size", "8", "-qq"]) == 0
     shot = tmp_path / "shot.usda"
     if how == "sublayered":  # a shot that sublayers last week's bake
         shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{first.name}@]\n' + _HEAD)
     else:  # the clean shot, with last week's bake referenced in at /LayeredGround
         shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{inp.name}@]\n' + _HEAD +
                         f'\nover "LayeredGround" (\n    prepend references = @{first.name}@\n)\n{{\n}}\n')
-    new = ["--cell", "0.1", "--layers", "3", "--tile", "8", "-qq"]
+    new = ["--cell-size", "0.1", "--layer-count", "3", "--tile-size", "8", "-qq"]
     capsys.readouterr()
     assert main(["bake", str(shot), str(tmp_path / "again.usdc"), *new]) == 0
     err = capsys.readouterr().err
@@ -74,11 +74,11 @@ def test_a_rebake_over_an_earlier_bake_of_another_hole_form(sample, tmp_path, ca
     that variant of a bake of the clean shot."""
     inp = sample("ball_drop")
     first = tmp_path / "first.usdc"
-    assert main(["bake", str(inp), str(first), "--cell", "0.05", "--layers", "6", "--tile", "8",
+    assert main(["bake", str(inp), str(first), "--cell-size", "0.05", "--layer-count", "6", "--tile-size", "8",
                  "--holes", old, "-qq"]) == 0
     shot = tmp_path / "shot.usda"
     shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{first.name}@]\n' + _HEAD)
-    args = ["--cell", "0.1", "--layers", "3", "--tile", "8", "--holes", new, "-qq"]
+    args = ["--cell-size", "0.1", "--layer-count", "3", "--tile-size", "8", "--holes", new, "-qq"]
     assert main(["bake", str(shot), str(tmp_path / "again.usdc"), *args]) == 0
     assert main(["bake", str(inp), str(tmp_path / "clean.usdc"), *args]) == 0
     for variant in (["opacity", "topology"] if new == "both" else [None]):
@@ -89,7 +89,7 @@ def test_a_rebake_over_an_earlier_bake_of_another_hole_form(sample, tmp_path, ca
 def test_holes_both_refuses_to_override_an_earlier_bake_of_local_holes(sample, tmp_path, capsys):
     inp = sample("ball_drop")
     first = tmp_path / "first.usdc"
-    assert main(["bake", str(inp), str(first), "--cell", "0.1", "--layers", "3", "--tile", "8", "-qq"]) == 0
+    assert main(["bake", str(inp), str(first), "--cell-size", "0.1", "--layer-count", "3", "--tile-size", "8", "-qq"]) == 0
     shot = tmp_path / "shot.usda"
     shot.write_text(f'#usda 1.0\n(\n    subLayers = [@{first.name}@]\n' + _HEAD)
     capsys.readouterr()
