@@ -13,7 +13,7 @@ MODULES = {p: ".".join(p.relative_to(PKG.parent).with_suffix("").parts).removesu
 #: Lines past which a module is a sign of two topics in one room (a ceiling, not a shape).
 MAX_LINES = 600
 #: The folders in data-flow order, each above all that it may use: a folder
-#: imports only the folders before it (and the leaf modules errors, version, words).
+#: imports only the folders before it (and the leaf modules errors, files, version, words).
 STAGES = ["core", "params", "usd", "shot", "output", "baking", "regions"]
 #: What each folder beside the stages may use.
 USES = {
@@ -21,7 +21,7 @@ USES = {
     "commands": {*STAGES, "tools"},
     "dcc": set(),
 }
-LEAVES = {"errors", "version", "words"}
+LEAVES = {"errors", "files", "version", "words"}
 #: The folders that never import pxr: the pure numpy core and the parameter model.
 NO_PXR = {"core", "params"}
 

@@ -45,7 +45,6 @@ collider whose result is already in the ground).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -53,6 +52,7 @@ from pathlib import Path
 
 from ..core.grid import Grid
 from ..errors import UsageError, WriteError
+from ..files import atomic_write
 from ..output.partial import lock_path, partial_path
 from ..params.lengths import unit_names
 from .spool import FrameLog
@@ -177,13 +177,10 @@ def write_report(path: str, report: BakeReport, region: dict | None = None) -> N
                            "carved_volume_this_run": report.carved_volume}
     if region is not None:
         head["region"] = dict(region, resumed_at=report.resumed_at)
-    tmp = f"{path}.tmp"
     try:
-        _write(tmp, head, report)
-        os.replace(tmp, path)
+        with atomic_write(path, temp=f"{path}.tmp") as tmp:
+            _write(tmp, head, report)
     except OSError as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
         raise WriteError(f"cannot write the report @{path}@: {exc.strerror or exc}") from None
 
 
@@ -271,13 +268,9 @@ def merge_reports(paths: list[Path], output: str) -> dict:
 
 def write_json(path: str, data: dict) -> None:
     """Write a report built in memory (a merged one), through a temporary file."""
-    tmp = f"{path}.tmp"
     try:
-        with open(tmp, "w", encoding="utf-8") as fh:
+        with atomic_write(path, temp=f"{path}.tmp") as tmp, open(tmp, "w", encoding="utf-8") as fh:
             json.dump(data, fh, indent=1, ensure_ascii=False)
             fh.write("\n")
-        os.replace(tmp, path)
     except OSError as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
         raise WriteError(f"cannot write the report @{path}@: {exc.strerror or exc}") from None

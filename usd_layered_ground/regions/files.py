@@ -20,6 +20,7 @@ from pathlib import Path
 from pxr import Sdf, Tf
 
 from ..errors import UsageError, WriteError, tf_reason
+from ..files import atomic_write
 from ..output.rest_tiles import define_st
 from ..usd import contract as C
 from ..usd.stage_files import input_fingerprint, open_layer, open_stage
@@ -127,59 +128,54 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
     try:
         if os.path.lexists(partial):
             partial.unlink()
-        # The first region's file as it is, then the others' tiles added: a
-        # crate save appends what changed, so the merge costs what the other
-        # regions wrote, not the whole layout again.
-        shutil.copyfile(paths[0], partial)
-        cached = Sdf.Layer.Find(str(partial)) is not None  # an earlier merge's, in this process
-        out = Sdf.Layer.FindOrOpen(str(partial))
-        if out is not None and cached:
-            out.Reload(force=True)
-        if out is None:
-            raise WriteError(f"cannot open @{partial}@")
-        crate = output.suffix.lower() in (".usdc", ".usd")
-        unsaved = 0
-        # A region's layer is released only after the save that holds its tiles.
-        # The copied samples are zero-copy arrays in the region file's mapping
-        # until a crate save reads them back from the output; a region layer
-        # released before that copies every one of its pages into private memory
-        # first (USD detaches outstanding arrays), which made half of a W5
-        # merge's time, in the kernel.
-        copied: list[Sdf.Layer] = []
-        for i, (p, got) in enumerate(zip(paths[1:], tiles[1:]), start=1):
-            layer, layers[i] = layers[i], None
-            for tile in got:
-                Sdf.CreatePrimInLayer(out, tile)
-                if not Sdf.CopySpec(layer, tile, out, tile):
-                    raise WriteError(f"cannot copy <{tile}> from @{p}@ into @{partial}@")
-            copied.append(layer)
-            del layer
-            unsaved += p.stat().st_size
-            if crate and unsaved >= MERGE_SAVE_BYTES and i < len(paths) - 1:  # appended: they leave memory
-                if not out.Save():
-                    raise WriteError(f"cannot save @{partial}@")
-                copied.clear()
-                unsaved = 0
-        uvs = out.GetAttributeAtPath(f"{C.GROUND_PATH}.{C.param_attr('uvs')}")
-        if uvs is not None and uvs.default:  # region files leave the ground-wide UVs to the merge
-            define_st(out, bake.grid)
-        prim = out.GetPrimAtPath(C.GROUND_PATH)
-        data = dict(prim.customData)
-        inner = dict(data.get(C.CUSTOM_DATA_KEY, {}))
-        inner.pop("region", None)
-        data[C.CUSTOM_DATA_KEY] = inner
-        prim.customData = data
-        if not out.Save():
-            raise WriteError(f"cannot save @{partial}@")
-        copied.clear()  # saved: the output holds its samples (text output: copies of them)
-        os.replace(partial, output)
+        with atomic_write(output, temp=partial):
+            # The first region's file as it is, then the others' tiles added: a
+            # crate save appends what changed, so the merge costs what the other
+            # regions wrote, not the whole layout again.
+            shutil.copyfile(paths[0], partial)
+            cached = Sdf.Layer.Find(str(partial)) is not None  # an earlier merge's, in this process
+            out = Sdf.Layer.FindOrOpen(str(partial))
+            if out is not None and cached:
+                out.Reload(force=True)
+            if out is None:
+                raise WriteError(f"cannot open @{partial}@")
+            crate = output.suffix.lower() in (".usdc", ".usd")
+            unsaved = 0
+            # A region's layer is released only after the save that holds its tiles.
+            # The copied samples are zero-copy arrays in the region file's mapping
+            # until a crate save reads them back from the output; a region layer
+            # released before that copies every one of its pages into private memory
+            # first (USD detaches outstanding arrays), which made half of a W5
+            # merge's time, in the kernel.
+            copied: list[Sdf.Layer] = []
+            for i, (p, got) in enumerate(zip(paths[1:], tiles[1:]), start=1):
+                layer, layers[i] = layers[i], None
+                for tile in got:
+                    Sdf.CreatePrimInLayer(out, tile)
+                    if not Sdf.CopySpec(layer, tile, out, tile):
+                        raise WriteError(f"cannot copy <{tile}> from @{p}@ into @{partial}@")
+                copied.append(layer)
+                del layer
+                unsaved += p.stat().st_size
+                # appended: they leave memory
+                if crate and unsaved >= MERGE_SAVE_BYTES and i < len(paths) - 1:
+                    if not out.Save():
+                        raise WriteError(f"cannot save @{partial}@")
+                    copied.clear()
+                    unsaved = 0
+            uvs = out.GetAttributeAtPath(f"{C.GROUND_PATH}.{C.param_attr('uvs')}")
+            if uvs is not None and uvs.default:  # region files leave the ground-wide UVs to the merge
+                define_st(out, bake.grid)
+            prim = out.GetPrimAtPath(C.GROUND_PATH)
+            data = dict(prim.customData)
+            inner = dict(data.get(C.CUSTOM_DATA_KEY, {}))
+            inner.pop("region", None)
+            data[C.CUSTOM_DATA_KEY] = inner
+            prim.customData = data
+            if not out.Save():
+                raise WriteError(f"cannot save @{partial}@")
+            copied.clear()  # saved: the output holds its samples (text output: copies of them)
     except OSError as exc:
         raise WriteError(f"cannot write @{output}@: {exc.strerror or exc}") from None
     except Tf.ErrorException as exc:
         raise WriteError(f"cannot write @{output}@: {tf_reason(exc)}") from None
-    finally:
-        if os.path.lexists(partial):
-            try:
-                partial.unlink()
-            except OSError:
-                pass

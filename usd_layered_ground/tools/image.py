@@ -8,14 +8,13 @@ stay linear.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
 from ..errors import UsageError
+from ..files import atomic_write
 from ..version import __version__
 
 #: Extensions written as linear float (everything else: sRGB, 8 bits per channel).
@@ -80,18 +79,6 @@ def write_image(rgb: np.ndarray, output: str, *, caption: str | None = None,
     buf.specmod().attribute("ImageDescription", description)
     buf.specmod().attribute("Software", f"usdlayer {__version__}")
     buf.specmod().attribute("oiio:ColorSpace", "lin_rec709" if is_float else "sRGB")
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=out.suffix, dir=out.parent.resolve())
-    os.close(fd)
-    try:
+    with atomic_write(out) as tmp:
         if not buf.write(tmp, oiio.HALF if is_float else oiio.UINT8):
             raise OSError(f"cannot write image @{output}@: {buf.geterror() or oiio.geterror()}")
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; an image is not
-        os.replace(tmp, out)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise

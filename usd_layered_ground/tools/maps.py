@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -37,6 +36,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ..errors import InputError, OutputExistsError, UsageError
+from ..files import atomic_write
 from ..output.partial import held_range, warn_if_unfinished
 from ..params.lengths import unit_names
 from ..usd import tokens
@@ -226,14 +226,6 @@ def metadata(bake: Bake, name: str, frame: int) -> list[tuple[str, str, object]]
 
 
 # --- writing --------------------------------------------------------------------------------
-def _publish(tmp: str, path: Path) -> None:
-    """Give a finished temporary file the usual permissions and move it onto ``path``."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a map is not
-    os.replace(tmp, path)
-
-
 def write_exr(path: Path, pixels: np.ndarray, channels: tuple[str, ...],
               attributes: Iterable[tuple[str, str, object]]) -> None:
     """Write pixels : (rows, cols, channels) float32 as a float EXR at ``path``, atomically:
@@ -243,9 +235,7 @@ def write_exr(path: Path, pixels: np.ndarray, channels: tuple[str, ...],
     spec.channelnames = channels
     for name, typ, value in attributes:
         spec.attribute(name, oiio.TypeDesc(typ), value)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".exr", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_write(path) as tmp:  # (the temporary name keeps .exr: it picks the format)
         out = oiio.ImageOutput.create(tmp)
         if out is None or not out.open(tmp, spec):
             raise OSError(f"cannot write @{path}@: {oiio.geterror() if out is None else out.geterror()}")
@@ -254,13 +244,6 @@ def write_exr(path: Path, pixels: np.ndarray, channels: tuple[str, ...],
         ok = out.close() and ok
         if not ok:
             raise OSError(f"cannot write @{path}@: {err or out.geterror() or 'OpenImageIO failed'}")
-        _publish(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def write_maps(baked: str, output: str, *, frames: tuple[float, float] | None = None,

@@ -22,6 +22,7 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from ..errors import ParameterError
+from ..files import atomic_write
 from ..params import COLLIDER_SPECS, SPEC_BY_USD, SPECS, Source, Spec
 from ..params.keyed import Keyed
 from . import tokens
@@ -200,7 +201,11 @@ def _author(prim: Usd.Prim, spec: Spec, value: Any, *, doc: bool) -> None:
 def author_ground_params(prim: Usd.Prim, values: dict[str, Any], *, doc: bool = True) -> None:
     """Apply LayeredGroundAPI to ``prim`` and author each parameter in ``values``
     (keyed by parameter name, in SPECS order; lengths in stage units, None for
-    auto). A bake and ``usdlayer init`` pass every parameter."""
+    auto). A bake and ``usdlayer init`` pass every parameter. A key that names no
+    parameter (a deprecated spelling among them: docs/names.md) is a ValueError."""
+    unknown = sorted(set(values) - {spec.name for spec in SPECS})
+    if unknown:
+        raise ValueError(f"not parameter names: {', '.join(unknown)}")
     apply_api(prim, tokens.GROUND_API)
     for spec in SPECS:
         if spec.name in values:
@@ -226,10 +231,10 @@ def write_init_stage(out: str | os.PathLike, scene, values: dict[str, Any],
     partial = out.with_name(f"{out.stem}.partial{out.suffix}")
     if partial.exists():
         partial.unlink()
-    layer = Sdf.Layer.CreateNew(str(partial))
-    if layer is None:
-        raise OSError(f"cannot create @{partial}@")
-    try:
+    with atomic_write(out, temp=partial):
+        layer = Sdf.Layer.CreateNew(str(partial))
+        if layer is None:
+            raise OSError(f"cannot create @{partial}@")
         rel = os.path.relpath(os.path.abspath(scene.path), os.path.abspath(out.parent))
         layer.subLayerPaths.append(Path(rel).as_posix())
         src = scene.stage
@@ -249,8 +254,3 @@ def write_init_stage(out: str | os.PathLike, scene, values: dict[str, Any],
             author_collider_api(stage.OverridePrim(path))
         layer.Save()
         del stage
-        os.replace(partial, out)
-    except BaseException:
-        if partial.exists():
-            partial.unlink()
-        raise
