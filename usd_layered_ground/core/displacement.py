@@ -12,7 +12,7 @@ Each collider proposes heights from the frame's starting state;
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 from scipy import ndimage
@@ -58,27 +58,54 @@ def _ring_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams, case: 
     g = state.grid
     j0, j1, i0, i1 = vwin
     prev = state.displacement[j0:j1, i0:i1]
-    rest = state.rest[j0:j1, i0:i1]
-    xs, ys = g.vertex_x[i0:i1], g.vertex_y[j0:j1]
-    contact = vertices_of_faces(top_faces)
+    rings = None
+
+    def grow(contact: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nonlocal rings
+        if rp.euclidean:
+            dist = euclidean_distance(contact, g.du, g.dv, g.cell)
+            lift = ring_lift(dist, rp.ring_heights, euclidean=True)
+            rings = np.where(contact, 0, np.minimum(np.ceil(dist), len(rp.ring_heights) + 1)).astype(np.int16)
+            rings[rings > len(rp.ring_heights)] = -1
+        else:
+            rings = grid_rings(contact, len(rp.ring_heights))
+            lift = ring_lift(rings, rp.ring_heights, euclidean=False)
+        return rings > 0, lift
+
+    heights, changes = ring_chain(
+        prev, state.rest[j0:j1, i0:i1], vertices_of_faces(top_faces), cf, rp, case,
+        g.vertex_x[i0:i1], g.vertex_y[j0:j1], grow,
+        lambda blocky: adaptive_filter(blocky, rings, filter_sizes=rp.filter_sizes))
+    return DisplacementProposal(vwin, heights, changes)
+
+
+#: ``grow(contact) -> (inside, lift)``: the vertices the rings around the contact set cover
+#: (bool) and each vertex's ring height, as a fraction of the penetration depth.
+Grow = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def ring_chain(prev: np.ndarray, rest: np.ndarray, contact: np.ndarray, cf: ColliderFrame,
+               rp: RuleParams, case: str, xs: np.ndarray, ys: np.ndarray, grow: Grow,
+               smooth: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The ring rule over one window of vertices (IV.5.3, IV.6): the rings ``grow`` finds
+    around ``contact`` (bool, the top layer's contact vertices) lifted by their heights
+    times the penetration depth (IV.6.1), capped, the contact itself at rest, ``smooth``
+    (the adaptive filter, III.2.5) applied, capped again and gated by the motion case
+    (IV.6) against ``prev``, the frame's starting heights, at vertex positions ``xs``,
+    ``ys``. Returns (heights, changes): heights equal to ``prev`` outside the rings, and
+    the vertices the rings cover. The carving grid (:func:`_ring_proposal`) and the fine
+    top layer of a refined tile (:mod:`.refine`) run this one chain with their own rings
+    and filters."""
     # IV.6.1: the deeper the collider below the surface, the higher the rim.
     depth = max(0.0, float(rest[contact].max()) - cf.bottom)
     unit = depth * rp.scale * (1.0 - rp.compression)
-    if rp.euclidean:
-        dist = euclidean_distance(contact, g.du, g.dv, g.cell)
-        lift = ring_lift(dist, rp.ring_heights, euclidean=True) * unit
-        rings = np.where(contact, 0, np.minimum(np.ceil(dist), len(rp.ring_heights) + 1)).astype(np.int16)
-        rings[rings > len(rp.ring_heights)] = -1
-    else:
-        rings = grid_rings(contact, len(rp.ring_heights))
-        lift = ring_lift(rings, rp.ring_heights, euclidean=False) * unit
-    blocky = np.where(rings > 0, np.minimum(lift, rp.max_height), prev)
+    inside, lift = grow(contact)
+    blocky = np.where(inside, np.minimum(lift * unit, rp.max_height), prev)
     blocky[contact] = 0.0
-    target = np.minimum(adaptive_filter(blocky, rings, filter_sizes=rp.filter_sizes), rp.max_height)
-    changes = rings > 0
+    target = np.minimum(smooth(blocky), rp.max_height)
     gated = gate_heights(prev, target, DOWNWARD if case == UPWARD else case, xs, ys,
-                         cf.centre, cf.velocity, rp.blend)
-    return DisplacementProposal(vwin, np.where(changes, gated, prev), changes)
+                         cf.centre, cf.velocity, rp.blend_fraction)
+    return np.where(inside, gated, prev), inside
 
 
 def bulge_height(posed, rest_min: float, rp, cell: float) -> float | None:

@@ -32,9 +32,9 @@ import numpy as np
 from scipy import ndimage
 
 from .collision import footprint, hit_mask
-from .displacement import bulge_height
+from .displacement import bulge_height, ring_chain
 from .grid import Grid, rest_normals, vertices_of_faces
-from .motion import DOWNWARD, UPWARD, ColliderFrame, gate_heights
+from .motion import UPWARD, ColliderFrame
 from .refined_mesh import BOTTOM, FACTORS, LEFT, RIGHT, TOP, Topology, refined_topology
 from .rings import adaptive_filter, box_means, euclidean_distance, ring_lift
 from .rule_params import RuleParams
@@ -148,7 +148,7 @@ class FineTop:
 
     def _wide(self, state: GroundState, r: int, c: int):
         """(h, crop): the fine surface over the tile's vertices grown by one carving-grid
-        vertex — the fine displacement box-filtered over one cell (:func:`_box`), carved
+        vertex — the fine displacement box-filtered over one face (:func:`_box`), carved
         faces' vertices at rest, on the rest surface — and the tile's part of it. Past the
         state's grid (the ground's edge, or a large ground's window, which no rule reaches)
         the displacement is 0. Every value is computed from its own neighbourhood alone, in
@@ -237,30 +237,28 @@ def _proposal(state: GroundState, fine: FineTop, cf: ColliderFrame, rp: RulePara
     prev = fine.gather(state, vwin)
     rest = upsample(state.rest[j0:j1, i0:i1], f)
     sizes, R = rp.filter_sizes * f, len(rp.ring_heights)  # III.2.5: the same widths, in fine vertices
-    if ring:  # IV.5.3, IV.6.1
+    if ring:  # IV.5.3, IV.6.1: displacement's ring chain, with the fine lattice's rings
         xs = g.x0 + g.du * ((g.i_off + i0) + np.arange(prev.shape[1]) / f)
         ys = g.y0 + g.dv * ((g.j_off + j0) + np.arange(prev.shape[0]) / f)
-        contact = vertices_of_faces(_up_faces(top_faces, f))
-        depth = max(0.0, float(rest[contact].max()) - cf.bottom)
-        unit = depth * rp.scale * (1.0 - rp.compression)
+        half = None
+
         # A fine vertex's ring is where it lies between the rings, in carving-grid steps (the
         # grid rings' chessboard distance, or the exact one): its lift and filter half-width
         # are its two rings' blended, as euclidean rings blend lifts (the thesis's cure for
         # blocky rings); on a carving-grid vertex, exactly that vertex's ring, lift and width.
-        if rp.euclidean:
-            rho = euclidean_distance(contact, g.du / f, g.dv / f, g.cell)
-        else:
-            rho = ndimage.distance_transform_cdt(~contact, metric="chessboard") / f
-        inside = (rho > 0) & (rho <= R)
-        lift = ring_lift(rho, rp.ring_heights, euclidean=True) * unit
-        blocky = np.where(inside, np.minimum(lift, rp.max_height), prev)
-        blocky[contact] = 0.0
-        half = np.rint(f * np.interp(rho, np.arange(1, R + 1), rp.filter_sizes)).astype(np.int64)
-        target = np.minimum(box_means(blocky, np.where(inside, half, 0)), rp.max_height)
-        changes = inside
-        gated = gate_heights(prev, target, DOWNWARD if case == UPWARD else case, xs, ys,
-                             cf.centre, cf.velocity, rp.blend)
-        return np.where(changes, gated, prev), changes
+        def grow(contact: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            nonlocal half
+            if rp.euclidean:
+                rho = euclidean_distance(contact, g.du / f, g.dv / f, g.cell)
+            else:
+                rho = ndimage.distance_transform_cdt(~contact, metric="chessboard") / f
+            inside = (rho > 0) & (rho <= R)
+            half = np.where(inside, np.rint(f * np.interp(rho, np.arange(1, R + 1), rp.filter_sizes))
+                            .astype(np.int64), 0)
+            return inside, ring_lift(rho, rp.ring_heights, euclidean=True)
+
+        return ring_chain(prev, rest, vertices_of_faces(_up_faces(top_faces, f)), cf, rp, case,
+                          xs, ys, grow, lambda blocky: box_means(blocky, half))
     fv = vertices_of_faces(_up_faces(foot, f))  # IV.6.3: the bulge from below
     height = bulge_height(cf.posed, float(rest[fv].min()), rp, g.cell)
     if height is None:

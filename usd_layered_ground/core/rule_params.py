@@ -32,7 +32,7 @@ class RuleParams:
     scale: float  #: multiplier of every ring height (no unit)
     max_height: float  #: highest rise of the top layer above rest, stage units
     euclidean: bool  #: rings by exact distance (True) or by grid growth (False)
-    blend: float  #: share of the target the sides of a lateral or angled motion get
+    blend_fraction: float  #: share of the target the sides of a lateral or angled motion get
     downward_angle: float  #: degrees below the horizontal from which motion is downward
     compression: float  #: fraction of the carved volume compacted, not displaced
     conserve: bool  #: rescale each frame's rise so displaced volume follows carved volume
@@ -48,7 +48,8 @@ class RuleParams:
         (duck-typed: the core does not import it) on ``grid``."""
         return cls(np.asarray(p.ring_heights, float), np.asarray(p.filter_sizes, int),
                    p.displacement_scale, max_height(p.displacement_max, grid.spacing),
-                   p.ring_metric == "euclidean", p.blend, p.downward_angle, p.compression, p.conserve,
+                   p.ring_metric == "euclidean", p.blend_fraction, p.downward_angle, p.compression,
+                   p.conserve,
                    float(getattr(p, "refill", 0.0)), float(getattr(p, "repose_angle", 90.0)),
                    float(getattr(p, "settle_rate", 0.0)), int(getattr(p, "refine", 1)),
                    float(getattr(p, "refine_stretch", 1.5)))
