@@ -114,7 +114,7 @@ def test_motion_gate_keeps_vertices_within_90_degrees_of_the_motion():
 class _Params:
     ring_heights, filter_sizes = (0.1, 0.3), (1, 2)
     displacement_scale, displacement_max, ring_metric = 2.0, 3.0, "euclidean"
-    blend, downward_angle, compression, conserve = 0.5, 45.0, 0.25, True
+    blend_fraction, downward_angle, compression, conserve = 0.5, 45.0, 0.25, True
 
 
 def test_rule_params_convert_displacement_max_from_layer_spacings_to_stage_units():

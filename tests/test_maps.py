@@ -14,6 +14,7 @@ over carved layers.
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -430,15 +431,15 @@ def test_a_frame_that_cannot_be_read_keeps_the_earlier_frames_whole(tunnel, tmp_
 
 def test_a_failed_write_leaves_no_partial_file(tunnel, tmp_path, capsys, monkeypatch):
     """The seventh file fails as it is moved into place: six complete files stay, no temporary."""
-    real, calls = maps_module._publish, []
+    real, calls = os.replace, []
 
-    def publish(tmp, path):
+    def replace(tmp, path):  # the atomic writer's rename (usd_layered_ground.files)
         calls.append(path)
         if len(calls) == 7:
             raise OSError(28, "No space left on device", str(path))
         real(tmp, path)
 
-    monkeypatch.setattr(maps_module, "_publish", publish)
+    monkeypatch.setattr(os, "replace", replace)
     out = tmp_path / "m"
     assert _run(tunnel, "--frames", "1:3", "-o", out, "-q") == 1
     err = capsys.readouterr().err

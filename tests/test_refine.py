@@ -389,7 +389,7 @@ def test_a_large_grounds_refined_bake_over_its_colliders_reach_is_the_whole_grou
 
     def req(out):
         return BakeRequest(str(tmp_path / "corner.usda"), str(tmp_path / out), ParamSources(above=[(
-            "test", {"cell": 0.05, "layers": 4, "tile": 8, "refine": 2, "displacement_scale": 6.0,
+            "test", {"cell_size": 0.05, "layer_count": 4, "tile_size": 8, "refine": 2, "displacement_scale": 6.0,
                      "displacement_max": 6.0})]), overwrite=True)
 
     Baker(req("whole.usdc")).run()

@@ -29,7 +29,7 @@ from .test_faults import FAST, cli, digest, leftovers, one_error_line, shot, sta
 
 
 def request(inp, out, *, resume=False, skip=False, frames=None, **params):
-    p = {"cell": 0.05, "layers": 5, "tile": 8, "save_every": 4, **params}
+    p = {"cell_size": 0.05, "layer_count": 5, "tile_size": 8, "save_every": 4, **params}
     return BakeRequest(str(inp), str(out), ParamSources(above=[("test", p)]), stage_params=False, frames=frames, overwrite=True,
                        resume=resume, skip_bad_frames=skip)
 
@@ -89,7 +89,7 @@ SCENARIOS = {
     "at-a-checkpoint": ("ball_tunnel", "o.usdc", 12, {}),
     "one-frame-left": ("ball_drop", "o.usdc", 35, {"save_every": 5}),
     "every-frame": ("ball_angle", "o.usdc", 5, {"save_every": 1}),
-    "y-up-mesh-sand": ("y_up_mesh", "o.usdc", 7, {"preset": "sand", "cell": 5, "save_every": 3}),
+    "y-up-mesh-sand": ("y_up_mesh", "o.usdc", 7, {"preset": "sand", "cell_size": 5, "save_every": 3}),
     "surface-euclidean": ("ball_surface", "o.usdc", 20, {"ring_metric": "euclidean", "save_every": 6}),
     "tunnel-holes-topology": ("ball_tunnel", "o.usdc", 40, {"holes": "topology", "save_every": 7}),
     "tunnel-holes-both": ("ball_tunnel", "o.usda", 40, {"holes": "both", "save_every": 7}),

@@ -179,7 +179,7 @@ from usd_layered_ground.output.refined import REFINE_PARAMS  # noqa: E402
 
 
 def test_output_records_every_value_used_with_the_schema_types(tmp_path):
-    inp = _shot(tmp_path / "in.usda", api={"preset": "sand", "resolution": 10, "cell": 0.0})
+    inp = _shot(tmp_path / "in.usda", api={"preset": "sand", "resolution": 10, "cell_size": 0.0})
     out = tmp_path / "o.usda"
     assert cli.main(["bake", str(inp), str(out), "--layer-count", "3", "--tile-size", "8", "-q"]) == 0
     stage = Usd.Stage.Open(str(out))
@@ -242,7 +242,7 @@ def test_init_writes_every_value_and_bakes_with_no_flags(tmp_path, capsys):
     authored = {k for _, d in param_io.read_ground_params(ground) for k in d}
     assert authored == {s.name for s in SPECS}
     assert ground.GetAttribute("layeredGround:cellSize").Get() == pytest.approx(0.1)  # 10cm, in metres
-    assert ground.GetAttribute("layeredGround:ringCount").Get() == load_preset("snow")["rings"]
+    assert ground.GetAttribute("layeredGround:ringCount").Get() == load_preset("snow")["ring_count"]
     ball = stage.GetPrimAtPath("/World/Ball")
     assert ball.HasAPI(tokens.COLLIDER_API) and ball.GetAttribute("layeredGround:enabled").Get() is True
     del stage
@@ -343,7 +343,7 @@ def test_rectangle_sets_the_grid_and_is_recorded(up, tmp_path):
 
 
 #: The values the samples author: those a flag of usdlayer bake can override.
-FLAGGED = ("preset", "layers", "cell", "spacing", "tile")
+FLAGGED = ("preset", "layer_count", "cell_size", "layer_spacing", "tile_size")
 
 
 @pytest.mark.parametrize("name", ["ball_drop", "xing"])
@@ -365,4 +365,4 @@ def test_samples_carry_the_schema_at_the_defaults(name, tmp_path):
     for c in b.colliders:
         assert stage.GetPrimAtPath(c.path).HasAPI(tokens.COLLIDER_API)
     help_text = cli.build_parser()._subparsers._group_actions[0].choices["bake"].format_help()
-    assert all(f"--{name} " in help_text for name in FLAGGED)
+    assert all(f"--{name.replace('_', '-')} " in help_text for name in FLAGGED)

@@ -45,7 +45,7 @@ def _sample(tmp_path, name="ball_tunnel"):
 
 
 def _request(inp, out, writer, **params):
-    p = {"cell": 0.05, "layers": 5, "tile": 8, "save_every": 5, **params}
+    p = {"cell_size": 0.05, "layer_count": 5, "tile_size": 8, "save_every": 5, **params}
     return BakeRequest(str(inp), str(out), ParamSources(above=[("test", p)]), stage_params=False,
                        overwrite=True, writer=writer)
 
