@@ -20,7 +20,7 @@ from usd_layered_ground.cli import main
 
 from .conftest import ROOT
 
-FAST = ["--cell", "0.05", "--layers", "4", "--tile", "8", "-qq"]
+FAST = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "8", "-qq"]
 DRIVER = ROOT / "tests" / "driver.py"
 
 

@@ -14,6 +14,7 @@ over carved layers.
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -30,7 +31,7 @@ from samples import authoring
 from tests.conftest import ROOT
 
 SAMPLES = ROOT / "samples"
-SMALL = ["--cell", "0.05", "--layers", "8", "--tile", "16", "-q"]
+SMALL = ["--cell-size", "0.05", "--layer-count", "8", "--tile-size", "16", "-q"]
 MAPS = ("height", "normal", "mask", "depth_open", "depth_carved")
 TUNNEL = 50  # a frame with the ball under an intact top
 
@@ -431,15 +432,15 @@ def test_a_frame_that_cannot_be_read_keeps_the_earlier_frames_whole(tunnel, tmp_
 
 def test_a_failed_write_leaves_no_partial_file(tunnel, tmp_path, capsys, monkeypatch):
     """The seventh file fails as it is moved into place: six complete files stay, no temporary."""
-    real, calls = maps_module._publish, []
+    real, calls = os.replace, []
 
-    def publish(tmp, path):
+    def replace(tmp, path):  # the atomic writer's rename (usd_layered_ground.files)
         calls.append(path)
         if len(calls) == 7:
             raise OSError(28, "No space left on device", str(path))
         real(tmp, path)
 
-    monkeypatch.setattr(maps_module, "_publish", publish)
+    monkeypatch.setattr(os, "replace", replace)
     out = tmp_path / "m"
     assert _run(tunnel, "--frames", "1:3", "-o", out, "-q") == 1
     err = capsys.readouterr().err

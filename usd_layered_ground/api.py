@@ -2,11 +2,13 @@
 
     import usd_layered_ground as lg
 
-    report = lg.bake("shot.usda", "out.usdc", preset="snow", layers=24, overwrite=True)
-    shot = lg.read_input("shot.usda", cell="2cm")       # ground, grid, colliders, frames
+    report = lg.bake("shot.usda", "out.usdc", preset="snow", layer_count=24, overwrite=True)
+    shot = lg.read_input("shot.usda", cell_size="2cm")  # ground, grid, colliders, frames
     lg.init("shot.usda", "shot_ground.usda", preset="sand")
 
-Keyword parameters are the TOML keys of the parameter table (docs/parameters.md) and rank
+Keyword parameters are the TOML keys of the parameter table (docs/parameters.md), each
+the attribute's name in snake_case (an old spelling such as ``layers`` works, with a
+:class:`~usd_layered_ground.errors.RenamedWarning`; docs/names.md), and rank
 where the command line's flags rank: above a ``params_file`` and the ground
 prim's authored ``layeredGround:*`` values. The bake's other keywords (``ground``,
 ``frames``, ``overwrite``, ...) are the fields of
@@ -34,7 +36,7 @@ from typing import Any
 from .baking.baker import KEYWORDS, Baker, BakeReport, BakeRequest, ProgressFn
 from .baking.init_stage import InitResult, init_stage
 from .errors import UsageError
-from .params import ParamSources, Source, load_params_file
+from .params import ParamSources, Source, read_params_file, warn_renamed
 from .shot.read import BakeInput
 from .shot.read import read_input as _read_input
 
@@ -48,11 +50,20 @@ def param_sources(*, preset: str | None = None, params_file: PathLike | None = N
     values, ``preset`` and every keyword above them (as flags rank)."""
     below: list[Source] = []
     if params_file is not None:
-        path = os.fspath(params_file)
-        below.append((f"parameter file @{path}@", load_params_file(path)))
+        below.append(params_file_source(params_file))
+    warn_renamed(params, "keyword")
     above: list[Source] = [("keyword preset", {"preset": preset})] if preset is not None else []
     above += [(f"keyword {k}", {k: v}) for k, v in params.items()]
     return ParamSources(below, above)
+
+
+def params_file_source(path: PathLike) -> Source:
+    """The source a parameter file gives: its values, with a
+    :class:`~usd_layered_ground.errors.RenamedWarning` for each deprecated key in it."""
+    origin = f"parameter file @{os.fspath(path)}@"
+    values, old = read_params_file(path)
+    warn_renamed(old, origin)
+    return origin, values
 
 
 def frame_range(frames) -> tuple[float, float] | None:
@@ -110,8 +121,8 @@ def bake(input: PathLike, output: PathLike, *, progress: ProgressFn | None = Non
 
     progress, stop : as :func:`run`.
     preset, params_file : the preset, and a parameter file below the stage's own values.
-    params : parameters by TOML key (``layers=24``, ``cell="2cm"``, ``ring_metric="euclidean"``),
-        or by their attribute's name in snake_case (``layer_count=24``).
+    params : parameters by TOML key, their attribute's name in snake_case (``layer_count=24``,
+        ``cell_size="2cm"``, ``ring_metric="euclidean"``); an old spelling warns (docs/names.md).
 
     A partial file that an interrupted run of the same bake left is continued unless
     ``restart``; one of another bake is refused (ResumeError) and kept. The other

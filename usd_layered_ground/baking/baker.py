@@ -41,7 +41,7 @@ from ..output import writer_proc
 from ..output.writer import Writer
 from ..params import ParamSources
 from ..params.keyed import Keyed, at_time
-from ..shot.colliders import ColliderSource
+from ..shot.colliders import ColliderGprim
 from ..shot.read import BakeInput, read_input
 from ..shot.rest import RestSurface
 from ..usd.stage_files import composed_files
@@ -149,7 +149,7 @@ class Baker:
         self.params = self.input.params
         #: the merged parameters, auto values still auto
         self.merged = self.input.merged
-        self.colliders: list[ColliderSource] = self.input.colliders
+        self.colliders: list[ColliderGprim] = self.input.colliders
 
         self.rebake: Rebake | None = None
         if request.edits is not None:  # read and checked before anything is written
@@ -273,7 +273,7 @@ class Baker:
         run = session.run
         keyed = any(isinstance(v, Keyed) for v in vars(self.params).values())
         rp = self._rules_at(0)
-        cell_volume = g.face_area * g.spacing
+        voxel = g.face_area * g.spacing  # the volume of one face of one layer
         rebake = self.rebake
         try:
             if rebake is not None:
@@ -319,8 +319,8 @@ class Baker:
                                  {m.posed.name: [ts for ts, _ in m.samples] for m in motions},
                                  st.carved_volume_new, cases=st.cases,
                                  inside_queries=st.inside_queries,
-                                 refilled_volume_new=st.refilled_cells * cell_volume,
-                                 settled_volume_new=st.settled_cells * cell_volume)
+                                 refilled_volume_new=st.refilled_voxels * voxel,
+                                 settled_volume_new=st.settled_voxels * voxel)
                 run.touched |= st.touched
                 run.carved_volume += st.carved_volume_new
                 run.carved_faces += st.carved_faces_new
@@ -384,7 +384,7 @@ class Baker:
             run.prev[src.path] = m.posed
         return motions
 
-    def _pose_collider(self, src: ColliderSource, fi: int, run: RunState,
+    def _pose_collider(self, src: ColliderGprim, fi: int, run: RunState,
                        report: BakeReport) -> ColliderMotion:
         """The collider at frame ``fi`` and at its sub-steps since the last frame.
 
@@ -417,7 +417,7 @@ class Baker:
         samples = [(ts, cur if ts == t else src.pose(ts)) for ts in times]
         return ColliderMotion(cur, v, samples, still, before)
 
-    def _skip(self, run: RunState, src: ColliderSource, t: float,
+    def _skip(self, run: RunState, src: ColliderGprim, t: float,
               exc: ColliderFrameError) -> None:
         """Ignore collider ``src`` at time ``t``, where its data is unusable
         (``--skip-bad-frames``).
