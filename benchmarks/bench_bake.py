@@ -3,7 +3,7 @@
 
 Run on purpose, not in the test suite::
 
-    python benchmarks/bench_bake.py
+    python benchmarks/bench_bake.py [--smoke] [--results DIR]
 
 It prints the bake's wall time, ms per frame (split into collision, rules and
 writing), peak resident memory, output bytes and time samples, then the
@@ -12,11 +12,12 @@ and the ratio of the bake to it, measured in the same run, and the same for
 the *numpy floor* (that replay starting from numpy arrays, so it pays the
 conversion into USD arrays that every computed value needs). It writes
 ``benchmarks/results/bench_bake.json``. ``bench_workloads.py`` runs W1 to W5.
+``--smoke``: W1 at its smoke size (``workloads.SMOKE``), that the benchmark runs.
 """
 
 from __future__ import annotations
 
-import json
+import argparse
 import sys
 import tempfile
 from pathlib import Path
@@ -26,9 +27,11 @@ sys.path.insert(0, str(HERE))
 import workloads  # noqa: E402
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
+    args = workloads.parse(ap, argv)
     with tempfile.TemporaryDirectory() as d:
-        r = workloads.measure("W1", Path(d))
+        r = workloads.measure("W1", Path(d), smoke=args.smoke)
     sp = r["ms_per_frame_split"]
     rows = [
         ("bake wall time", f"{r['wall_s']:.2f} s"),
@@ -47,10 +50,7 @@ def main() -> int:
     print(f"W1: {r['what']}")
     for k, v in rows:
         print(f"  {k:<18} {v}")
-    out = HERE / "results" / "bench_bake.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(r, indent=2))
-    print(f"wrote {out}")
+    workloads.write_result("bench_bake.json", r, workloads.results_dir(args))
     return 0
 
 

@@ -1,9 +1,12 @@
 """The peer: Blender's Dynamic Paint against our bake, on W1's grid and path.
 
-    python benchmarks/bench_blender.py [--frames 240] [--repeat 3]
+    python benchmarks/bench_blender.py [--frames 240] [--repeat 3] [--smoke] [--results DIR]
 
 Blender runs from PyPI's ``bpy==5.0.1`` (Python 3.11), which this script
-installs into ``benchmarks/.venv-blender`` the first time. Its canvas is a
+installs into ``benchmarks/.venv-blender`` (or ``$USDLAYER_BPY_VENV``, as the
+tests find it; ``$USDLAYER_BPY_WHEEL`` may name a local wheel) the first time,
+unless ``--smoke``: a 32 x 32-face grid over 8 frames, once, with the bpy
+already there (none is installed). Its canvas is a
 256 x 256-face grid with a Dynamic Paint *Displace* surface in vertex format,
 and its brush a sphere of W1's radius on W1's path. The .blend is saved
 before baking, or the point cache stays empty. Our bake runs the same grid
@@ -13,8 +16,8 @@ Compared symmetrically, both ways:
 
 - *in memory*: Blender's point-cache bake (its cache held in memory) against
   our frame loop (posing, collision, rules and the samples authored into the
-  in-memory Sdf layer), the saves of the partial file and its final move
-  left out;
+  in-memory Sdf layer), the saves of the partial file (``Author.save``) and the
+  waits for their commits (``Author.sync``) left out, and its final move;
 - *on disk*: Blender's bake plus the save of the .blend that then holds the
   cache, against our whole ``bake()`` (reading the input, the layout, every
   frame, the saves and the final move).
@@ -25,8 +28,10 @@ stage) is left out of both. Writes ``benchmarks/results/blender.json``.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -38,8 +43,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import workloads  # noqa: E402
 
-VENV = HERE / ".venv-blender"
+VENV = Path(os.environ.get("USDLAYER_BPY_VENV") or HERE / ".venv-blender")
 BPY = "bpy==5.0.1"
+SIZE = 256  #: faces a side: W1's grid
 
 BLENDER_JOB = textwrap.dedent("""
     import json, sys, time
@@ -84,21 +90,40 @@ BLENDER_JOB = textwrap.dedent("""
 """)
 
 
-def ensure_bpy() -> Path:
+def bpy_python() -> Path | None:
+    """The python of the bpy venv (:data:`VENV`) when it imports bpy, else None."""
+    py = VENV / "bin" / "python"
+    if py.exists() and subprocess.run([str(py), "-c", "import bpy"], capture_output=True).returncode == 0:
+        return py
+    return None
+
+
+def ensure_bpy(install: bool = True) -> Path:
+    """The venv python that imports bpy 5.0.1; unless there, with ``install`` it is installed
+    (about 1 GB, once), else this exits saying so."""
+    py = bpy_python()
+    if py is not None:
+        return py
+    if not install:
+        raise SystemExit(f"no bpy in {VENV}: run a Blender benchmark once without --smoke to install "
+                         f"{BPY} there, or name a venv that has it in USDLAYER_BPY_VENV")
+    base = sys.executable if sys.version_info[:2] == (3, 11) else shutil.which("python3.11")
+    if base is None:
+        raise SystemExit(f"{BPY} needs Python 3.11, and there is none here")
     py = VENV / "bin" / "python"
     if not py.exists():
-        subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
-    if subprocess.run([str(py), "-c", "import bpy"], capture_output=True).returncode != 0:
-        print(f"installing {BPY} into {VENV} (once) ...", flush=True)
-        subprocess.run([str(py), "-m", "pip", "install", "--quiet", BPY], check=True)
+        subprocess.run([base, "-m", "venv", str(VENV)], check=True)
+    wheel = os.environ.get("USDLAYER_BPY_WHEEL") or BPY
+    print(f"installing {wheel} into {VENV} (once, about 1 GB) ...", flush=True)
+    subprocess.run([str(py), "-m", "pip", "install", "--quiet", wheel], check=True)
     return py
 
 
-def run_blender(py: Path, frames: int, workdir: Path) -> dict:
+def run_blender(py: Path, frames: int, workdir: Path, size: int = SIZE) -> dict:
     keys = workloads.tunnel_path(256 * workloads.CELL / 2, frames)
     job = workdir / "job.py"
     job.write_text(BLENDER_JOB)
-    arg = json.dumps([256, frames, workloads.RADIUS, keys, str(workdir / "canvas.blend")])
+    arg = json.dumps([size, frames, workloads.RADIUS, keys, str(workdir / "canvas.blend")])
     res = subprocess.run([str(py), str(job), arg], capture_output=True, text=True)
     line = next((ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")), None)
     if line is None:
@@ -107,37 +132,44 @@ def run_blender(py: Path, frames: int, workdir: Path) -> dict:
 
 
 #: Our bake, timed around bake(), and its frame loop: from the first frame's posing to the
-#: final save, less the checkpoint saves of the partial file in between (wall and CPU).
+#: final save, less the checkpoint saves of the partial file in between (wall and CPU). The
+#: inline writer's author saves (``Author.save``: the journal, the crate save) and waits for
+#: a save's commit (``Author.sync``; the commit's fsync runs in a thread of its own meanwhile)
+#: in the bake's thread: both count as saves, a sync inside a save once.
 OURS = """
 import json, sys, time, warnings
 warnings.simplefilter("ignore")
-from usd_layered_ground import baker
-from usd_layered_ground.baking.baker import BakeRequest, bake
+from usd_layered_ground.baking.baker import BakeRequest, Baker, bake
 from usd_layered_ground.params import ParamSources
-from usd_layered_ground.output import writer
+from usd_layered_ground.output import authoring, writer
 inp, out, layers = sys.argv[1], sys.argv[2], int(sys.argv[3])
 clock = lambda: (time.perf_counter(), time.process_time())
 marks = {"saves": [0.0, 0.0]}
+depth = [0]
 def saves(f):
     def g(*a, **k):
+        depth[0] += 1
         t0 = clock()
         try:
             return f(*a, **k)
         finally:
             t1 = clock()
-            marks["saves"] = [marks["saves"][i] + t1[i] - t0[i] for i in (0, 1)]
+            depth[0] -= 1
+            if not depth[0]:
+                marks["saves"] = [marks["saves"][i] + t1[i] - t0[i] for i in (0, 1)]
     return g
 def mark(name, f):
     def g(*a, **k):
         marks.setdefault(name, (clock(), list(marks["saves"])))
         return f(*a, **k)
     return g
-writer.Writer._save = saves(writer.Writer._save)
+authoring.Author.save = saves(authoring.Author.save)
+authoring.Author.sync = saves(authoring.Author.sync)
 writer.Writer.finish = mark("finish", writer.Writer.finish)
-baker.Baker._pose_all = mark("first", baker.Baker._pose_all)
+Baker._pose_all = mark("first", Baker._pose_all)
 p = ParamSources(above=[("benchmark", {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": layers})])
 t0 = clock()
-report = bake(BakeRequest(inp, out, p, stage_params=False, overwrite=True))
+report = bake(BakeRequest(inp, out, p, stage_params=False, overwrite=True, writer="inline"))
 t1 = clock()
 (f0, s0), (f1, s1) = marks["first"], marks["finish"]
 loop = [f1[i] - f0[i] - (s1[i] - s0[i]) for i in (0, 1)]
@@ -156,19 +188,23 @@ def run_ours(inp: Path, out: Path, layers: int) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def main() -> int:
-    frames = int(sys.argv[sys.argv.index("--frames") + 1]) if "--frames" in sys.argv else 240
-    repeat = int(sys.argv[sys.argv.index("--repeat") + 1]) if "--repeat" in sys.argv else 3
-    py = ensure_bpy()
+def main(argv: list[str] | None = None) -> int:
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
+    ap.add_argument("--frames", type=int, default=240)
+    ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds (default 3)")
+    args = workloads.parse(ap, argv)
+    size, frames = (32, 8) if args.smoke else (SIZE, args.frames)
+    repeat = workloads.rounds(args, "repeat")
+    py = ensure_bpy(install=not args.smoke)
     runs: dict[str, list[dict]] = {"blender": [], "1": [], "32": []}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         inp = d / "w1.usdc"
-        workloads.make_w1(inp, frames=frames)
+        workloads.make_w1(inp, size=size, frames=frames)
         # Interleaved rounds, medians compared: this machine's speed drifts over
         # tens of seconds, and each round sees every contender at about the same speed.
         for _ in range(repeat):
-            blender = run_blender(py, frames, d)
+            blender = run_blender(py, frames, d, size)
             if not blender["baked"]:
                 raise RuntimeError("Blender's point cache stayed empty")
             runs["blender"].append(blender)
@@ -178,7 +214,7 @@ def main() -> int:
     def med(who: str, *keys: str) -> float:  # ms/frame
         return 1000 * statistics.median(sum(r[k] for k in keys) for r in runs[who]) / frames
 
-    out = {"frames": frames, "repeat": repeat, "runs": runs}
+    out = {"size": size, "frames": frames, "repeat": repeat, "smoke": args.smoke, "runs": runs}
     ways = {"in_memory": (("wall_s",), ("loop_s",)), "on_disk": (("wall_s", "save_s"), ("wall_s",)),
             "in_memory_cpu": (("cpu_s",), ("loop_cpu_s",)), "on_disk_cpu": (("cpu_s", "save_cpu_s"), ("cpu_s",))}
     for way, (theirs, ours) in ways.items():
@@ -188,7 +224,7 @@ def main() -> int:
             m = med(str(n), *ours)
             out.setdefault(f"ours_{n}_layers", {})[f"{way}_ms_per_frame"] = m
             out[f"ours_{n}_layers"][f"{way}_over_blender"] = m / b
-    print(f"Blender Dynamic Paint (256 x 256 faces, vertex displace, {frames} frames) against ours, "
+    print(f"Blender Dynamic Paint ({size} x {size} faces, vertex displace, {frames} frames) against ours, "
           f"medians of {repeat} interleaved rounds, ms/frame (ratio ours / Blender):")
     print(f"  {'':44} {'Blender':>8} {'1 layer':>15} {'32 layers':>15}")
     labels = {"in_memory": "in memory: bake / our frame loop", "on_disk": "on disk: bake + save / our bake()",
@@ -200,10 +236,7 @@ def main() -> int:
     for way in labels:
         r = out["ours_32_layers"][f"{way}_over_blender"]
         print(f"target (32 layers, {labels[way]}): ours / Blender = {r:.2f} <= 2: {'met' if r <= 2 else 'MISSED'}")
-    path = HERE / "results" / "blender.json"
-    path.parent.mkdir(exist_ok=True)
-    path.write_text(json.dumps(out, indent=2))
-    print(f"wrote {path}")
+    workloads.write_result("blender.json", out, workloads.results_dir(args))
     return 0
 
 

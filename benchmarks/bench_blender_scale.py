@@ -1,8 +1,9 @@
 """A large bake in Blender: import time, peak memory and scrub time per frame. Run on purpose.
 
     python benchmarks/bench_blender_scale.py [--size 500] [--frames 240] [--tiles 32] [--modes plain,tiles-full,merged,merged-full]
+                                             [--smoke] [--results DIR]
 
-Bakes W1's path on a size x size-face, 32-layer ground (1 cm faces) at each
+Bakes W1's path on a size x size-face, 32-layer ground (1 cm faces; ``--layers``) at each
 tile size, then, for each bake and each import mode, in a fresh headless bpy
 5.0.1 process (``benchmarks/.venv-blender``, as ``bench_blender.py`` installs
 it): the import's wall time, the process's peak resident memory, and the mean
@@ -19,7 +20,8 @@ consecutive frames in the middle of the shot (the scrub). Modes:
   modifiers read everything, as Blender alone sets them).
 
 There is no GPU here: this measures bpy's evaluation, not a viewport's drawing.
-Writes ``benchmarks/results/blender_scale.json`` (``blender_scale_HOLES.json`` for ``--holes``).
+``--smoke``: a 32 x 32-face, 12-layer ground (its deepest layers reached) in 16-face tiles over 8 frames, a
+scrub of 4, two modes (``tiles-full``, ``merged``), with the bpy already there. Writes ``benchmarks/results/blender_scale.json`` (``blender_scale_HOLES.json`` for ``--holes``).
 """
 
 from __future__ import annotations
@@ -89,26 +91,32 @@ def main() -> int:
     ap.add_argument("--size", type=int, default=500)
     ap.add_argument("--frames", type=int, default=240)
     ap.add_argument("--tiles", default="32")
-    ap.add_argument("--modes", default="plain,tiles-full,merged,merged-full")
+    ap.add_argument("--modes", default=None, help="default plain,tiles-full,merged,merged-full "
+                                                   "(with --smoke tiles-full,merged: both layouts, lean and not)")
+    ap.add_argument("--layers", type=int, default=32)
     ap.add_argument("--holes", default="opacity", help="the bake's --holes")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each mode, interleaved")
     ap.add_argument("--workdir", help="keep the bakes here (default: a temporary folder)")
-    args = ap.parse_args()
-    py = ensure_bpy()
-    out = {"size": args.size, "frames": args.frames, "layers": 32, "runs": []}
+    workloads.bench_options(ap)
+    args = workloads.parse(ap)
+    if args.smoke:
+        args.size, args.frames, args.tiles, args.layers = 32, 8, "16", 12
+    args.modes = args.modes or ("tiles-full,merged" if args.smoke else "plain,tiles-full,merged,merged-full")
+    py = ensure_bpy(install=not args.smoke)
+    out = {"size": args.size, "frames": args.frames, "layers": args.layers, "smoke": args.smoke, "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(args.workdir or tmp)
         d.mkdir(parents=True, exist_ok=True)
         inp = d / f"w1_{args.size}.usda"
         if not inp.exists():
             workloads.make_w1(inp, size=args.size, frames=args.frames)
-        f0, n = args.frames // 2 - 12, 24
+        f0, n = (2, 4) if args.smoke else (args.frames // 2 - 12, 24)
         for tile in (int(t) for t in args.tiles.split(",")):
-            bake = d / f"w1_{args.size}_t{tile}_{args.holes}.usdc"
+            bake = d / f"w1_{args.size}x{args.layers}_t{tile}_{args.holes}.usdc"
             if not bake.exists():
                 t = time.perf_counter()
                 subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", str(inp), str(bake), "-q",
-                                "--cell", str(workloads.CELL), "--layers", "32", "--tile", str(tile),
+                                "--cell", str(workloads.CELL), "--layers", str(args.layers), "--tile", str(tile),
                                 "--holes", args.holes],
                                check=True, cwd=ROOT)
                 print(f"baked tile {tile} in {time.perf_counter() - t:.1f} s: {bake.stat().st_size / 1e6:.0f} MB",
@@ -117,14 +125,13 @@ def main() -> int:
                 r = run(py, bake, mode, f0, n)
                 r.update(tile=tile, mode=mode, holes=args.holes, bytes=bake.stat().st_size)
                 out["runs"].append(r)
-                print(f"{args.size}x{args.size}x32, {args.holes}, tile {tile:4d}, {mode:11s}: import {r['import_s']:6.2f} s, "
+                print(f"{args.size}x{args.size}x{args.layers}, {args.holes}, tile {tile:4d}, {mode:11s}: "
+                      f"import {r['import_s']:6.2f} s, "
                       f"peak {r['peak_mib']:6.0f} MiB, scrub {r['scrub_ms']:7.1f} ms/frame "
                       f"(max {r['scrub_max_ms']:.0f}), {r['mesh_objects']} mesh objects, "
                       f"{r['animated']} animated, {r['meshes']} meshes", flush=True)
-    path = HERE / "results" / ("blender_scale.json" if args.holes == "opacity" else f"blender_scale_{args.holes}.json")
-    path.parent.mkdir(exist_ok=True)
-    path.write_text(json.dumps(out, indent=2))
-    print(f"wrote {path}")
+    workloads.write_result("blender_scale.json" if args.holes == "opacity" else f"blender_scale_{args.holes}.json",
+                           out, workloads.results_dir(args))
     return 0
 
 

@@ -1,16 +1,16 @@
 """Bytes and bake time of the hole forms (--holes opacity, topology, both),
 measured side by side in interleaved rounds, on W1 and on every sample.
 
-    python benchmarks/bench_holes.py [--rounds N] [--no-w1]
+    python benchmarks/bench_holes.py [--rounds N] [--no-w1] [--smoke] [--results DIR]
 
 Prints one row per shot: output bytes and median wall time of each form, and
 the ratios to the opacity form. Writes ``benchmarks/results/holes.json``.
+``--smoke``: W1 at its smoke size and ``samples/ball_drop.usda`` alone, once.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -25,31 +25,35 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT))
 
 FORMS = ("opacity", "topology", "both")
+SMOKE_SAMPLES = ("ball_drop",)
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    import workloads
+
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--no-w1", action="store_true", help="the samples only")
-    args = ap.parse_args()
+    args = workloads.parse(ap, argv)
+    n_rounds = workloads.rounds(args)
     warnings.simplefilter("ignore")
     import usd_layered_ground as lg
-    import workloads
 
     shots: dict[str, tuple[Path, dict]] = {}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         if not args.no_w1:
-            workloads.make_w1(d / "W1.usdc", size=256, frames=240)
+            workloads.build("W1", d / "W1.usdc", args.smoke)
             shots["W1"] = (d / "W1.usdc", {"preset": "mud", "cell": workloads.CELL,
                                             "spacing": workloads.CELL, "layers": 32})
         for sample in sorted((ROOT / "samples").glob("*.usda")):
-            shots[sample.stem] = (sample, {})
+            if not args.smoke or sample.stem in SMOKE_SAMPLES:
+                shots[sample.stem] = (sample, {})
         rows = {}
         for name, (inp, params) in shots.items():
             walls: dict[str, list[float]] = {f: [] for f in FORMS}
             size = {}
-            for _ in range(args.rounds):
+            for _ in range(n_rounds):
                 for form in FORMS:
                     out = d / f"{name}_{form}.usdc"
                     t0 = time.perf_counter()
@@ -65,10 +69,8 @@ def main() -> int:
                   + f"   x{r['bytes_ratio']['topology']:.3f} x{r['bytes_ratio']['both']:.3f}"
                   + "   time s " + " ".join(f"{f} {med[f]:6.2f}" for f in FORMS)
                   + f"   x{r['time_ratio']['topology']:.2f} x{r['time_ratio']['both']:.2f}", flush=True)
-    out = HERE / "results" / "holes.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"rounds": args.rounds, "shots": rows}, indent=2))
-    print(f"wrote {out}")
+    workloads.write_result("holes.json", {"rounds": n_rounds, "smoke": args.smoke, "shots": rows},
+                           workloads.results_dir(args))
     return 0
 
 

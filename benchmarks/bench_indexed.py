@@ -1,7 +1,7 @@
 """Would indexed primvars pay? (usd-validation-nvidia's IndexedPrimvarChecker warns of
 every tile's ``primvars:normals`` and ``primvars:displayOpacity``.) Run on purpose:
 
-    python benchmarks/bench_indexed.py [--no-blender]
+    python benchmarks/bench_indexed.py [--no-blender] [--smoke]
 
 Bakes W1, then writes the same bake with those primvars indexed (``values`` +
 ``:indices`` at every sample and default): normals with every repeat indexed,
@@ -9,12 +9,15 @@ normals with only the flat rest normal (0, 0, 1) indexed, opacity indexed. Print
 bytes, the indexing time and the save time of each against the flat bake's.
 Then (unless ``--no-blender``) imports ball_drop's small bake, flat and indexed,
 with Blender's USD importer (bpy as bench_blender.py installs it) and compares
-every tile's corner normals and opacities at seven frames; and references that
+every tile's corner normals and opacities at seven frames (two with ``--smoke``); and references that
 bake by its default prim into a new stage and lists what the client gets.
+``--smoke``: W1 at its smoke size, and Blender's import with the bpy already there.
+Prints its figures; writes no file.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import shutil
@@ -79,14 +82,14 @@ def indexed_copy(src: str, dst: str, names: tuple[str, ...], mode: str) -> dict:
             "index_s": took, "save_s": time.perf_counter() - t0}
 
 
-def w1(d: Path) -> None:
+def w1(d: Path, smoke: bool = False) -> None:
     from pxr import Sdf
 
     import workloads as W
     from usd_layered_ground.baking.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
-    meta = W.make_w1(d / "W1.usdc", size=256, frames=240)
+    meta = W.build("W1", d / "W1.usdc", smoke)
     p = ParamSources(above=[("b", {"preset": "mud", "cell": W.CELL, "spacing": W.CELL, "layers": meta["layers"]})])
     out = d / "W1_out.usdc"
     bake(BakeRequest(str(d / "W1.usdc"), str(out), p, stage_params=False, overwrite=True))
@@ -106,12 +109,13 @@ BLENDER_SIDE = """
 import json, sys
 import bpy
 out = {}
-for path in json.loads(sys.argv[-1]):
+paths, frames = json.loads(sys.argv[-1])
+for path in paths:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.wm.usd_import(filepath=path, set_frame_range=True, import_subdivision=False, read_mesh_attributes=True)
     tiles = [o for o in bpy.data.objects if o.type == "MESH" and o.name.startswith("Tile_")]
     res = {}
-    for f in (1, 17, 18, 19, 20, 25, 36):
+    for f in frames:
         bpy.context.scene.frame_set(f)
         dg = bpy.context.evaluated_depsgraph_get()
         for o in tiles:
@@ -125,21 +129,24 @@ print("RESULT " + json.dumps(out))
 """
 
 
-def blender(d: Path) -> None:
+def blender(d: Path, smoke: bool = False) -> None:
     from pxr import Usd, UsdGeom
 
     from bench_blender import ensure_bpy
 
-    py = ensure_bpy()
+    py = ensure_bpy(install=not smoke)
     shutil.copy(ROOT / "samples" / "ball_drop.usda", d / "ball_drop.usda")
     flat = d / "drop.usdc"
     subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", str(d / "ball_drop.usda"), str(flat), "-q",
-                    "--cell", "0.05", "--layers", "6", "--tile", "16"], check=True)
+                    "--cell", "0.05", "--layers", "6", "--tile", "16"], check=True, cwd=ROOT)
     indexed_copy(str(flat), str(d / "drop_indexed.usdc"), ("primvars:normals", "primvars:displayOpacity"), "all")
     (d / "job.py").write_text(BLENDER_SIDE)
-    res = subprocess.run([str(py), str(d / "job.py"), json.dumps([str(flat), str(d / "drop_indexed.usdc")])],
+    frames = (1, 18) if smoke else (1, 17, 18, 19, 20, 25, 36)
+    res = subprocess.run([str(py), str(d / "job.py"), json.dumps([[str(flat), str(d / "drop_indexed.usdc")], frames])],
                          capture_output=True, text=True)
-    line = next(ln for ln in res.stdout.splitlines() if ln.startswith("RESULT "))
+    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    if line is None:
+        raise SystemExit(f"Blender failed: {(res.stderr or res.stdout).strip()[-2000:]}")
     got = json.loads(line[7:])
     a, b = got[str(flat)], got[str(d / "drop_indexed.usdc")]
     stage = Usd.Stage.Open(str(flat))
@@ -177,12 +184,18 @@ def default_prim(d: Path) -> None:
           f"{'kept' if client.GetPrimAtPath('/World') else 'left out'}")
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    import workloads
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--no-blender", action="store_true", help="W1 alone")
+    ap.add_argument("--smoke", action="store_true", help="W1 at its smoke size; no bpy installed")
+    args = workloads.parse(ap, argv)
     warnings.simplefilter("ignore")
     with tempfile.TemporaryDirectory() as d:
-        w1(Path(d))
-        if "--no-blender" not in sys.argv:
-            blender(Path(d))
+        w1(Path(d), args.smoke)
+        if not args.no_blender:
+            blender(Path(d), args.smoke)
             default_prim(Path(d))
     return 0
 

@@ -2,7 +2,7 @@
 
 Run on purpose, not in the test suite::
 
-    python benchmarks/bench_journal.py [--rounds N] [--before COMMIT] [--every E ...] [W4 ...]
+    python benchmarks/bench_journal.py [--rounds N] [--before COMMIT] [--every E ...] [--smoke] [--results DIR] [W4 ...]
 
 For each workload (default W4: 2,400 frames) and each ``save_every`` (default 500,
 the default, and 50), ``bake()`` timed alone in a process of its own, by the code of
@@ -15,7 +15,8 @@ and in the commit's thread (fsync the partial file, remove the journal, while th
 bake goes on), and the bytes journaled. Beside them, the floor of the other
 design (each checkpoint interval a layer of its own, joined at the end): one
 ``Export`` of the finished bake, the least a join writes. Prints a table and writes
-``benchmarks/results/bench_journal.json``.
+``benchmarks/results/bench_journal.json``. ``--smoke``: W4 at its smoke size, one
+``save_every`` (5), once, this tree on both sides.
 """
 
 from __future__ import annotations
@@ -36,16 +37,15 @@ import workloads  # noqa: E402
 CHILD = """
 import json, os, resource, sys, time, warnings
 warnings.simplefilter("ignore")
-from usd_layered_ground.baking.baker import BakeRequest, bake
-from usd_layered_ground.params import ParamSources
-from usd_layered_ground.output import authoring
+""" + workloads.IMPORT_BAKE + """
+import importlib
+room = "output" if STAGED else "usdio"  # (before the package was grouped by stage: usdio)
+authoring = importlib.import_module(f"usd_layered_ground.{room}.authoring")
 inp, out, every = sys.argv[1], sys.argv[2], int(sys.argv[3])
 import threading
 stats = {"saves": 0, "journal_s": 0.0, "commit_thread_s": 0.0, "journal_bytes": 0, "save_s": 0.0}
-try:
-    from usd_layered_ground.output import journal
-except ImportError:
-    journal = None
+has_journal = os.path.isfile(os.path.join(PKG, room, "journal.py"))  # (the code before the journal: none)
+journal = importlib.import_module(f"usd_layered_ground.{room}.journal") if has_journal else None
 if journal is not None:
     def timed(fn):
         def wrap(partial, *a, **kw):
@@ -65,15 +65,19 @@ if journal is not None:
     journal.begin = timed(begin)
     journal.sync = timed(journal.sync)
     journal.drop = timed(journal.drop)
+depth = [0]
 def timed_method(cls, name, count):
     fn = getattr(cls, name)
     def wrap(self, *a, **kw):
         stats["saves"] += count
+        depth[0] += 1
         t0 = time.perf_counter()
         try:
             return fn(self, *a, **kw)
         finally:
-            stats["save_s"] += time.perf_counter() - t0
+            depth[0] -= 1
+            if not depth[0]:  # (a save waits on the last one's commit by sync: counted once)
+                stats["save_s"] += time.perf_counter() - t0
     setattr(cls, name, wrap)
 timed_method(authoring.Author, "save", 1)
 if hasattr(authoring.Author, "sync"):
@@ -107,30 +111,34 @@ def child(code: Path, inp: Path, out: Path, every: int) -> dict:
     return json.loads(res.stdout.splitlines()[-1])
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser()
+def main(argv: list[str] | None = None) -> int:
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--before", default="05bf328")
-    ap.add_argument("--every", type=int, nargs="*", default=[500, 50])
+    ap.add_argument("--every", type=int, nargs="*", default=None, help="save_every values (default 500 50)")
     ap.add_argument("names", nargs="*", default=["W4"])
-    a = ap.parse_args()
+    a = workloads.parse(ap, argv)
+    a.every = a.every or ([5] if a.smoke else [500, 50])
+    unknown = [n for n in a.names if n not in workloads.WORKLOADS]
+    if unknown:
+        ap.error(f"no workload {unknown[0]!r} (known: {', '.join(workloads.WORKLOADS)})")
+    n_rounds = workloads.rounds(a)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        with workloads.checkout(a.before, tmp / "before"):
+        with workloads.code_before(a.before, tmp / "before", a.smoke) as before:
             for name in a.names:
                 inp = tmp / f"{name}.usda"
-                _, kw = workloads.WORKLOADS[name]
-                workloads.make_w1(inp, **kw)
+                workloads.build(name, inp, a.smoke)
                 for every in a.every:
                     runs = {"before": [], "after": []}
-                    for _ in range(a.rounds):
-                        for which, code in (("before", tmp / "before"), ("after", workloads.ROOT)):
+                    for _ in range(n_rounds):
+                        for which, code in (("before", before), ("after", workloads.ROOT)):
                             runs[which].append(child(code, inp, tmp / f"{which}.usdc", every))
                     ex = subprocess.run([sys.executable, "-c", EXPORT, str(tmp / "after.usdc"),
                                          str(tmp / "joined.usdc")], capture_output=True, text=True, check=True)
                     med = {w: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for w, rs in runs.items()}
-                    results.append({"workload": name, "save_every": every, "rounds": a.rounds, **med,
+                    results.append({"workload": name, "save_every": every, "rounds": n_rounds, **med,
                                     "join_floor_export_s": float(ex.stdout), "runs": runs})
     print(f"{'load':5} {'every':>5} {'saves':>5} {'wall b/a s':>12} {'cpu b/a s':>12} {'saves b/a s':>12} "
           f"{'journal s':>9} {'commit s':>8} {'journal MiB':>11} {'MiB out':>8} {'RSS b/a MiB':>12} {'join floor s':>12}")
@@ -141,9 +149,7 @@ def main() -> int:
               f"{f['journal_s']:>9.3f} {f['commit_thread_s']:>8.3f} {f['journal_bytes'] / 2**20:>11.2f} "
               f"{f['bytes'] / 2**20:>8.1f} {b['peak_rss'] / 2**20:>5.0f}/{f['peak_rss'] / 2**20:<6.0f} "
               f"{r['join_floor_export_s']:>12.2f}")
-    dest = HERE / "results"
-    dest.mkdir(exist_ok=True)
-    (dest / "bench_journal.json").write_text(json.dumps(results, indent=1))
+    workloads.write_result("bench_journal.json", results, workloads.results_dir(a))
     return 0
 
 

@@ -3,7 +3,7 @@ under and up over 240 frames) baked with 1 layer and with 32, by the code
 before (``--before``, default ``main``) and by this code, side by side in
 interleaved rounds.
 
-    python benchmarks/bench_layers.py [--rounds N] [--before COMMIT]
+    python benchmarks/bench_layers.py [--rounds N] [--before COMMIT] [--smoke] [--results DIR]
 
 Each bake is its own process, timed around ``bake()`` alone (start-up and
 reading the input left out), wall clock and the process's CPU time (the
@@ -17,7 +17,8 @@ cost is
 
 in ms/frame per crossed layer, for each code, and their ratio (after /
 before). ``--before`` is checked out into a temporary worktree. Prints the
-medians and writes ``benchmarks/results/layers.json``.
+medians and writes ``benchmarks/results/layers.json``. ``--smoke``: W1 at its
+smoke size, once, this tree on both sides.
 """
 
 from __future__ import annotations
@@ -60,29 +61,33 @@ def crossed_layers(inp: Path, layers: int) -> float:
     return float(np.mean(counts))
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    import workloads
+
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--before", default="main")
-    args = ap.parse_args()
-    import workloads
+    args = workloads.parse(ap, argv)
+    n_rounds = workloads.rounds(args)
 
     runs: dict[str, dict[int, list[tuple[float, float]]]] = {w: {n: [] for n in LAYERS} for w in ("before", "after")}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
-        with workloads.checkout(args.before, d / "before") as old:
+        with workloads.code_before(args.before, d / "before", args.smoke) as old:
             inp = d / "W1.usdc"
-            workloads.make_w1(inp, size=256, frames=240)
+            workloads.build("W1", inp, args.smoke)
             crossed = {n: crossed_layers(inp, n) for n in LAYERS}
             order = [(w, n) for w in ("before", "after") for n in LAYERS]
-            for r in range(args.rounds):
+            for r in range(n_rounds):
                 # interleaved, and the order turned every other round: the machine drifts
                 for which, n in (order if r % 2 == 0 else order[::-1]):
                     runs[which][n].append(_timed(old if which == "before" else ROOT, inp, d / "out.usdc", n))
-    out: dict = {"rounds": args.rounds, "before_commit": args.before, "crossed_layers_per_frame": crossed, "runs": runs}
+    out: dict = {"rounds": n_rounds, "before_commit": "this tree (--smoke)" if args.smoke else args.before,
+                 "crossed_layers_per_frame": crossed, "runs": runs}
     lo, hi = LAYERS
-    print(f"W1's ball, 240 frames: {crossed[lo]:.2f} crossed layers a frame with {lo} layer, "
-          f"{crossed[hi]:.2f} with {hi}; bake() alone, medians of {args.rounds} interleaved rounds")
+    frames = workloads.workload_kw("W1", args.smoke)["frames"]
+    print(f"W1's ball, {frames} frames: {crossed[lo]:.2f} crossed layers a frame with {lo} layer, "
+          f"{crossed[hi]:.2f} with {hi}; bake() alone, medians of {n_rounds} interleaved rounds")
     print(f"  {'':8} {'clock':5} {f'{lo} layer':>10} {f'{hi} layers':>10} {'per crossed layer':>18}")
     for which in ("before", "after"):
         for k, clock in enumerate(("wall", "cpu")):
@@ -99,7 +104,7 @@ def main() -> int:
         r = out["after_over_before"][clock]
         print(f"  after / before ({clock}): per crossed layer {r['per_crossed_layer']:.3f}, "
               f"{hi} layers {r[f'{hi}_layers']:.3f}, {lo} layer {r[f'{lo}_layer']:.3f}")
-    workloads.write_result("layers.json", out)
+    workloads.write_result("layers.json", out, workloads.results_dir(args))
     return 0
 
 

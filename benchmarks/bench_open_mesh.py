@@ -2,7 +2,7 @@
 
 Run on purpose, not in the test suite::
 
-    python benchmarks/bench_open_mesh.py [--rounds N] [--calls M]
+    python benchmarks/bench_open_mesh.py [--rounds N] [--calls M] [--smoke] [--results DIR]
 
 The body: a 1.7 m tall ellipsoid of 20,480 triangles (a subdivided
 icosphere) with two separate closed shells (eyes). Open, it has holes at the
@@ -24,13 +24,14 @@ with the ratio open / closed. libigl's fast winding number
 (``igl.fast_winding_number``, its tree built per call) and exact winding
 number on the same points are printed beside them, and the answers of every
 open case are checked against the exact winding number. It writes
-``benchmarks/results/bench_open_mesh.json``.
+``benchmarks/results/bench_open_mesh.json``. ``--smoke``: the body a sixteenth
+as fine (1,920 triangles with its eyes), one round of one call.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
 from pathlib import Path
 
@@ -43,13 +44,16 @@ from usd_layered_ground.core.grid import Grid
 from usd_layered_ground.core.shapes import MeshShape, Topology
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import workloads  # noqa: E402
+
 HOLES = [((0.0, 0.0, 1.67), 0.08), ((0.25, 0.0, 0.9), 0.05), ((-0.25, 0.0, 0.9), 0.05),
          ((0.0, 0.15, 0.45), 0.05)]
 SOLE = ((0.06, 0.0, -0.03), 0.05)
 
 
-def body(holes: list) -> tuple[np.ndarray, np.ndarray]:
-    ico = trimesh.creation.icosphere(subdivisions=5)
+def body(holes: list, subdivisions: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
     v = ico.vertices * [0.25, 0.15, 0.85] + [0.0, 0.0, 0.82]  # 1.7 m tall, 3 cm into the ground
     f = ico.faces
     centre = v[f].mean(axis=1)
@@ -64,14 +68,17 @@ def body(holes: list) -> tuple[np.ndarray, np.ndarray]:
     return np.vstack(vs), np.vstack(fs)
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.split("\n")[0]))
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--calls", type=int, default=20)
-    args = ap.parse_args()
+    args = workloads.parse(ap, argv)
+    if args.smoke:
+        args.rounds, args.calls = 1, 1
+    sub = 3 if args.smoke else 5
     grid = Grid(-2.56, -2.56, 0.01, 0.01, 512, 512, 32, 0.01, 64)
     heights = np.zeros((512, 512))
-    meshes = {"closed": body([]), "open": body(HOLES), "open, sole": body(HOLES + [SOLE])}
+    meshes = {"closed": body([], sub), "open": body(HOLES, sub), "open, sole": body(HOLES + [SOLE], sub)}
 
     def rigid(name):
         v, f = meshes[name]
@@ -129,7 +136,7 @@ def main() -> int:
         fn()  # warm up: embree scenes, k-d trees, imports
     for _ in range(args.rounds):
         for c, fn in cases.items():
-            n = 2 if c in heavy else args.calls
+            n = min(2, args.calls) if c in heavy else args.calls
             t0 = time.perf_counter()
             for _ in range(n):
                 fn()
@@ -147,10 +154,8 @@ def main() -> int:
         ratio = f"{ms / base:.2f}x" if base and name != "closed" else ""
         print(f"{kind:32} {name:12} {ms:9.2f} {ratio:>12}")
     print("(libigl rows: ratio to the deforming closed body)")
-    out = HERE / "results" / "bench_open_mesh.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({f"{k} / {n}": {"ms": med[(k, n)], "rounds": times[(k, n)]}
-                               for k, n in med}, indent=1))
+    workloads.write_result("bench_open_mesh.json", {f"{k} / {n}": {"ms": med[(k, n)], "rounds": times[(k, n)]}
+                                                    for k, n in med}, workloads.results_dir(args))
     return 0
 
 

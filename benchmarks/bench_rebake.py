@@ -2,7 +2,7 @@
 
 Run on purpose, not in the test suite::
 
-    python benchmarks/bench_rebake.py [--rounds N] [--frame F]
+    python benchmarks/bench_rebake.py [--rounds N] [--frame F] [--smoke] [--results DIR]
 
 W1 (a sphere tunnels down, under and up through a 256 x 256-face, 32-layer
 ground over 240 frames) is baked with ``usdlayer bake``; an edits layer over
@@ -13,13 +13,13 @@ interleaved rounds (default 3); the figures are the medians. The target: the
 re-bake costs at most (240 - F) / 240 of the full bake plus 10 % of it. Each
 round checks that the edits layer, composed over the re-bake, changes nothing
 at its own frame (``usdlayer edits`` finds none). It writes
-``benchmarks/results/bench_rebake.json``.
+``benchmarks/results/bench_rebake.json``. ``--smoke``: W1 at its smoke size (8
+frames), the edit at frame 4, once.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import statistics
 import subprocess
@@ -59,18 +59,22 @@ def startup() -> float:
     return time.perf_counter() - t0
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--frame", type=int, default=200)
-    a = ap.parse_args()
+    ap.add_argument("--frame", type=int, default=None, help="the edited frame (default 200; with --smoke 4)")
+    a = workloads.parse(ap, argv)
+    a.rounds = workloads.rounds(a)
+    a.frame = a.frame or (4 if a.smoke else 200)
     from samples import authoring as A
 
-    frames = 240
+    frames = workloads.workload_kw("W1", a.smoke)["frames"]
+    if not 1 < a.frame <= frames:
+        ap.error(f"--frame {a.frame} is not within 2:{frames}")
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         shot = d / "W1.usdc"
-        workloads.make_w1(shot, size=256, frames=frames)
+        workloads.build("W1", shot, a.smoke)
         half = 256 * workloads.CELL / 2
         x, y, h = workloads._lerp(workloads.tunnel_path(half, frames), a.frame)
         full, again, fills, floors = [], [], [], []
@@ -108,10 +112,7 @@ def main() -> int:
     print(f"  start-up floor     {s0:.2f} s   (python and the imports alone; "
           f"{', '.join(f'{x:.2f}' for x in floors)})")
     print(f"  beyond start-up    re-bake {r - s0:.2f} s / full {f - s0:.2f} s = {(r - s0) / (f - s0):.3f}")
-    path = HERE / "results" / "bench_rebake.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2))
-    print(f"wrote {path}")
+    workloads.write_result("bench_rebake.json", result, workloads.results_dir(a))
     return 0
 
 

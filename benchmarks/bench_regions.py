@@ -1,7 +1,7 @@
 """Region bakes against the serial bake, measured side by side in interleaved rounds.
 
-    python benchmarks/bench_regions.py [--rounds N] [--frames F]
-    python benchmarks/bench_regions.py --big
+    python benchmarks/bench_regions.py [--rounds N] [--frames F] [--smoke] [--results DIR]
+    python benchmarks/bench_regions.py --big [--smoke] [--results DIR]
 
 W5 (1024 x 1024 faces, 32 layers, 8 colliders): each round bakes it serially,
 as 2 regions in two processes at once followed by ``usdlayer merge``, and
@@ -19,12 +19,15 @@ serial bake's, and the merge's time against the serial bake's
 Both report the *writer floor* (:func:`workloads.child_floor`: the serial
 bake's own specs and samples authored into an empty layer and saved, nothing
 computed) beside the merge, which must write the same samples into one file.
+
+``--smoke``: W5 at its smoke size (64 x 64 faces, 2 colliders, 8 frames), once;
+with ``--big``, a 128 x 128-face ground with 4 colliders over 8 frames in 2 regions.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import statistics
 import subprocess
 import sys
@@ -48,6 +51,10 @@ PEAK = ("import resource, sys; from usd_layered_ground.cli import main; rc = mai
 
 def _cmd(*args: str) -> list[str]:
     return [sys.executable, "-c", PEAK, *args]
+
+
+#: every child runs this checkout's code (not an installed usd_layered_ground)
+os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
 
 
 def _peak(stderr: str) -> float:
@@ -84,15 +91,19 @@ def _run(*args: str) -> float:
     return _peak(res.stderr)
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--frames", type=int, default=240)
-    ap.add_argument("--big", action="store_true", help="the 4096 x 4096, 16-collider, 8-region case")
-    args = ap.parse_args()
-    if args.big:
-        return big()
+def main(argv: list[str] | None = None) -> int:
     import workloads
+
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=None, help="W5's frames (default 240)")
+    ap.add_argument("--big", action="store_true", help="the 4096 x 4096, 16-collider, 8-region case")
+    args = workloads.parse(ap, argv)
+    if args.big:
+        return big(args)
+    kw = workloads.workload_kw("W5", args.smoke)
+    kw["frames"] = args.frames or kw["frames"]
+    n_rounds = workloads.rounds(args)
 
     times: dict[str, list[float]] = {"serial": [], "2 regions": [], "2 regions + merge": [], "merge": [],
                                      "writer floor": [], "--workers 2": [], "--workers 2: regions": []}
@@ -100,8 +111,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         inp = d / "W5.usdc"
-        workloads.make_w1(inp, size=1024, frames=args.frames, colliders=8)
-        for _ in range(args.rounds):
+        workloads.make_w1(inp, **kw)
+        for _ in range(n_rounds):
             # The last round's outputs go first, untimed: replacing a large file frees its blocks,
             # which this disk (ext4, discard) takes a while to do, and the floor replaces none.
             for name in ("serial.usdc", "split.usdc", "dask.usdc"):
@@ -138,7 +149,7 @@ def main() -> int:
                 _same(d / "serial.usdc", d / other)   # so the bakes it forks start small (ru_maxrss)
     med = {k: statistics.median(v) for k, v in times.items()}
     peak = {k: max(v) for k, v in peaks.items()}
-    out = {"rounds": args.rounds, "frames": args.frames, "seconds": times, "median_s": med,
+    out = {"rounds": n_rounds, "frames": kw["frames"], "size": kw["size"], "seconds": times, "median_s": med,
            "peak_mib": peak,
            "speedup_2_regions_alone": med["serial"] / med["2 regions"],
            "speedup_2_regions": med["serial"] / med["2 regions + merge"],
@@ -156,22 +167,23 @@ def main() -> int:
           f"{out['speedup_workers_2']:.2f}x; merge / serial: {out['merge_over_serial']:.2f}; "
           f"merge / writer floor: {out['merge_over_writer_floor']:.2f}; "
           f"every merged bake identical to the serial one")
-    path = HERE / "results" / "regions.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=2))
-    print(f"wrote {path}")
+    workloads.write_result("regions.json", out, workloads.results_dir(args))
     return 0
 
 
-def big() -> int:
-    """4096 x 4096 faces, 32 layers, 16 colliders, 96 frames: serial, then 8 regions one by one, merged."""
+def big(args: argparse.Namespace) -> int:
+    """4096 x 4096 faces, 32 layers, 16 colliders, 96 frames: serial, then 8 regions one by one, merged
+    (``--smoke``: 128 x 128, 4 colliders, 8 frames, 2 regions)."""
     import workloads
 
-    n = 8
+    n = 2 if args.smoke else 8
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         inp = d / "big.usdc"
-        workloads.make_w1(inp, size=4096, frames=96, colliders=16)
+        if args.smoke:
+            workloads.make_w1(inp, size=128, frames=8, colliders=4)
+        else:
+            workloads.make_w1(inp, size=4096, frames=96, colliders=16)
         t0 = time.perf_counter()
         serial_peak = _run("bake", str(inp), str(d / "serial.usdc"), *FLAGS)
         serial = time.perf_counter() - t0
@@ -196,10 +208,7 @@ def big() -> int:
     print(f"  merge       {merge:7.2f} s, peak {merge_peak:6.0f} MiB ({merge / serial:.2f} of serial time)")
     print(f"  writer floor {floor:6.2f} s ({floor / serial:.2f} of serial time; merge / floor {merge / floor:.2f})")
     print("  the merged bake is identical to the serial one")
-    path = HERE / "results" / "regions-big.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=2))
-    print(f"wrote {path}")
+    workloads.write_result("regions-big.json", out, workloads.results_dir(args))
     return 0
 
 

@@ -1,6 +1,6 @@
 """The rest class's layout on a 16,384-tile ground: today's against a class per tile size.
 
-    python benchmarks/bench_rest_layout.py [--rounds N] [--tiles T] [--layers L]
+    python benchmarks/bench_rest_layout.py [--rounds N] [--tiles T] [--layers L] [--smoke] [--results DIR]
 
 Why the contract keeps a copy of the shared rest values in every tile. A
 16,384-tile ground (4096 x 4096 faces in 32-face tiles) spends most of its
@@ -21,6 +21,7 @@ inheriting the rest class as a bake's do, in N interleaved rounds (default 3):
 The extra inherit arc of every composed tile makes the open cost more than
 the start saves once. A bake is made once and opened many times, so the
 contract stays as it is. Writes ``benchmarks/results/rest_layout.json``.
+``--smoke``: 16 tiles, 2 layers, once.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import workloads  # noqa: E402
 
 TILE = 32  #: faces per tile side, the default
 
@@ -130,12 +133,14 @@ def child(fn: str, *args) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--tiles", type=int, default=16384)
     ap.add_argument("--layers", type=int, default=32)
-    a = ap.parse_args()
+    a = workloads.parse(ap, argv)
+    if a.smoke:
+        a.rounds, a.tiles, a.layers = 1, 16, 2
     kinds = ("contract", "class per size")
     runs: dict[str, list[dict]] = {k: [] for k in kinds}
     with tempfile.TemporaryDirectory() as d:
@@ -156,10 +161,8 @@ def main() -> int:
     c, p = med["contract"], med["class per size"]
     print(f"  class per size / contract: start (define + save) "
           f"{(p['define_s'] + p['save_s']) / (c['define_s'] + c['save_s']):.2f}, open {p['open_s'] / c['open_s']:.2f}")
-    out = HERE / "results" / "rest_layout.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"runs": runs, "medians": med, "tiles": a.tiles, "layers": a.layers}, indent=2))
-    print(f"wrote {out}")
+    workloads.write_result("rest_layout.json", {"runs": runs, "medians": med, "tiles": a.tiles, "layers": a.layers},
+                           workloads.results_dir(a))
     return 0
 
 

@@ -1,10 +1,11 @@
 """A still mesh collider's cost per frame after the first (issue target: <= 0.2 ms).
 
-    python benchmarks/bench_still.py [--rounds N]
+    python benchmarks/bench_still.py [--rounds N] [--smoke] [--results DIR]
 
 Bakes the same shot, an open rock of about 5,000 triangles pressed into a 40 x 40 x 4 ground
 and nothing else moving, over 2 and over 202 frames, in interleaved rounds;
 the cost of a still frame is the difference of the medians over 200 frames.
+Writes ``benchmarks/results/still.json``. ``--smoke``: over 2 and 12 frames, once.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import workloads  # noqa: E402
 
 
 def make(path: Path, frames: int) -> None:
@@ -35,15 +38,17 @@ def make(path: Path, frames: int) -> None:
     st.Save()
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("--rounds", type=int, default=5)
-    args = ap.parse_args()
+    args = workloads.parse(ap, argv)
+    args.rounds = workloads.rounds(args)
     import warnings
 
     import usd_layered_ground as lg
 
-    times: dict[int, list[float]] = {2: [], 202: []}
+    short, long = 2, 12 if args.smoke else 202
+    times: dict[int, list[float]] = {short: [], long: []}
     with tempfile.TemporaryDirectory() as d:
         warnings.simplefilter("ignore")  # the open rock's warning, once per bake
         for n in times:
@@ -55,10 +60,13 @@ def main() -> int:
                             tile=8, overwrite=True)
                 times[n].append(time.perf_counter() - t0)
                 assert all(f.inside_queries["/World/Rock"] == 0 for f in r.frames[1:])
-    per = (statistics.median(times[202]) - statistics.median(times[2])) / 200 * 1000
+    med = {n: statistics.median(t) for n, t in times.items()}
+    per = (med[long] - med[short]) / (long - short) * 1000
     print(f"still mesh collider: {per:.3f} ms per frame after the first "
-          f"(medians of {args.rounds} rounds: 2 frames {statistics.median(times[2]):.3f} s, "
-          f"202 frames {statistics.median(times[202]):.3f} s)")
+          f"(medians of {args.rounds} rounds: {short} frames {med[short]:.3f} s, "
+          f"{long} frames {med[long]:.3f} s)")
+    workloads.write_result("still.json", {"rounds": args.rounds, "frames": [short, long], "seconds": times,
+                                          "ms_per_still_frame": per}, workloads.results_dir(args))
     return 0
 
 

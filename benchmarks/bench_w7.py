@@ -1,6 +1,6 @@
 """W7: a studio-size ground against a small one, side by side in interleaved rounds.
 
-    python benchmarks/bench_w7.py [--rounds N] [--no-st-run]
+    python benchmarks/bench_w7.py [--rounds N] [--no-st-run] [--smoke] [--results DIR]
 
 A 0.2 m ball (radius 0.1 m) goes down into, along under and up out of a
 32-layer, 1 cm ground, crossing 2 m over 48 frames, on a 4096 x 4096-face
@@ -11,7 +11,8 @@ one with ``uvs = false`` (no ``primvars:st``), which measures the bytes the
 ground-wide st array costs. Prints each round and the medians, the ratios
 against the targets (big / small wall <= 1.2; big bytes <= 1.2 x small bytes +
 the big st array's; big peak <= 1 GiB), and writes
-``benchmarks/results/w7.json``.
+``benchmarks/results/w7.json``. ``--smoke``: 32 x 32 faces against 128 x 128 (16
+tiles) over 8 frames, once.
 """
 
 from __future__ import annotations
@@ -35,19 +36,20 @@ SPAN = 2.0  #: metres crossed, entry to exit
 FRAMES = 48
 LAYERS = 32
 SMALL, BIG = 256, 4096
+SMOKE = (32, 128, 8)  #: --smoke's small and big grounds, and frames
 
 
-def make_w7(path: Path, size: int) -> None:
+def make_w7(path: Path, size: int, frames: int = FRAMES) -> None:
     """The W7 shot on a ``size`` x ``size``-face, 1 cm ground: W1's down, under and up
     path, scaled to cross SPAN metres, with a ball of RADIUS."""
     import workloads
 
     from samples import authoring as A
 
-    st = A.new_stage(str(path), up="Z", start=1, end=FRAMES)
+    st = A.new_stage(str(path), up="Z", start=1, end=frames)
     A.add_ground(st, "/World/Ground", size=(size * workloads.CELL, size * workloads.CELL))
     half = SPAN / 2 / 0.7  # tunnel_path spans 1.4 x half
-    A.add_sphere(st, "/World/Ball", RADIUS, workloads.tunnel_path(half, FRAMES))
+    A.add_sphere(st, "/World/Ball", RADIUS, workloads.tunnel_path(half, frames))
     st.Save()
 
 
@@ -84,18 +86,21 @@ def run_child(inp: Path, out: Path, extra: dict) -> dict:
     return {**json.loads(res.stdout.strip().splitlines()[-1]), "process_s": process}
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    import workloads
+
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--no-st-run", action="store_true", help="skip the big bake without st")
-    args = ap.parse_args()
+    args = workloads.parse(ap, argv)
+    n_small, n_big, frames = SMOKE if args.smoke else (SMALL, BIG, FRAMES)
     runs: dict[str, list[dict]] = {"small": [], "big": [], "big, no st": []}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         small, big = d / "w7_small.usdc", d / "w7_big.usdc"
-        make_w7(small, SMALL)
-        make_w7(big, BIG)
-        for i in range(args.rounds):
+        make_w7(small, n_small, frames)
+        make_w7(big, n_big, frames)
+        for i in range(workloads.rounds(args)):
             runs["small"].append(run_child(small, d / "out_small.usdc", {}))
             runs["big"].append(run_child(big, d / "out_big.usdc", {}))
             if not args.no_st_run:
@@ -105,7 +110,7 @@ def main() -> int:
                 for k, v in runs.items() if v), flush=True)
     med = {k: {f: statistics.median(r[f] for r in v) for f in ("wall_s", "process_s", "bytes", "peak_rss_mib")}
            for k, v in runs.items() if v}
-    tiles = (BIG // 32) ** 2
+    tiles = (n_big // 32) ** 2
     st_bytes = tiles * 33 * 33 * 8  # one float2 per tile vertex: the ground-wide st array
     wall_ratio = [b["wall_s"] / s["wall_s"] for s, b in zip(runs["small"], runs["big"])]
     process_ratio = [b["process_s"] / s["process_s"] for s, b in zip(runs["small"], runs["big"])]
@@ -123,12 +128,12 @@ def main() -> int:
     print(f"  the big st array: {st_bytes / 1e6:.1f} MB ({tiles} tiles x 33 x 33 float2)")
     for label, value, target in checks:
         print(f"  {label:<32} {value:7.2f}   target <= {target:g}   {'met' if value <= target else 'MISSED'}")
-    out = HERE / "results" / "w7.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"runs": runs, "medians": med, "st_bytes": st_bytes, "wall_ratios": wall_ratio, "process_ratios": process_ratio,
-                               "targets": [{"figure": a, "value": b, "target": c, "met": b <= c}
-                                           for a, b, c in checks]}, indent=2))
-    print(f"\nwrote {out}")
+    print()
+    workloads.write_result("w7.json", {"sizes": [n_small, n_big], "frames": frames, "runs": runs, "medians": med,
+                                       "st_bytes": st_bytes, "wall_ratios": wall_ratio,
+                                       "process_ratios": process_ratio,
+                                       "targets": [{"figure": a, "value": b, "target": c, "met": b <= c}
+                                                   for a, b, c in checks]}, workloads.results_dir(args))
     return 0
 
 

@@ -3,6 +3,7 @@
     python benchmarks/bench_workloads.py            # all five
     python benchmarks/bench_workloads.py W1 W3      # some
     python benchmarks/bench_workloads.py --repeat 5 W1  # W1, W2 and W3 in 5 rounds each (default 3)
+    python benchmarks/bench_workloads.py --smoke        # W3 and W6 at their smoke sizes, once
 
 Prints the table and the target ratios, and writes
 ``benchmarks/results/workloads.json``.
@@ -10,7 +11,7 @@ Prints the table and the target ratios, and writes
 
 from __future__ import annotations
 
-import json
+import argparse
 import sys
 import tempfile
 from pathlib import Path
@@ -27,17 +28,27 @@ TARGETS = [
 ]
 
 
+#: the workloads --smoke measures unless named: both builders, W3's mesh and W6's walker
+#: (bench_bake.py --smoke measures W1)
+SMOKE_NAMES = ["W3", "W6"]
+
+
 def main(argv: list[str]) -> int:
-    repeat = 3
-    if "--repeat" in argv:
-        i = argv.index("--repeat")
-        repeat, argv = int(argv[i + 1]), argv[:i] + argv[i + 2:]
-    names = argv or list(workloads.WORKLOADS)
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
+    ap.add_argument("--repeat", type=int, default=3, help="rounds of W1, W2 and W3 (default 3)")
+    ap.add_argument("names", nargs="*", help=f"workloads (default: all; with --smoke {' '.join(SMOKE_NAMES)})")
+    args = workloads.parse(ap, argv)
+    unknown = [n for n in args.names if n not in workloads.WORKLOADS]
+    if unknown:
+        ap.error(f"no workload {unknown[0]!r} (known: {', '.join(workloads.WORKLOADS)})")
+    names = args.names or (SMOKE_NAMES if args.smoke else list(workloads.WORKLOADS))
+    repeat = workloads.rounds(args, "repeat")
     results = {}
     with tempfile.TemporaryDirectory() as d:
         for name in names:
             # W1, W2 and W3 carry the timed targets: repeated rounds, medians; the rest once
-            results[name] = workloads.measure(name, Path(d), repeat if name in ("W1", "W2", "W3") else 1)
+            results[name] = workloads.measure(name, Path(d), repeat if name in ("W1", "W2", "W3") else 1,
+                                              smoke=args.smoke)
             print(f"{name}: {results[name]['what']}: {results[name]['ms_per_frame']:.2f} ms/frame", flush=True)
     print()
     print(workloads.table(list(results.values())))
@@ -50,10 +61,8 @@ def main(argv: list[str]) -> int:
             continue
         checks.append({"figure": label, "value": value, "target": target, "met": value <= target})
         print(f"  {label:<34} {value:8.2f}   target <= {target:g}   {'met' if value <= target else 'MISSED'}")
-    out = Path(__file__).resolve().parent / "results" / "workloads.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"results": results, "targets": checks}, indent=2))
-    print(f"\nwrote {out}")
+    print()
+    workloads.write_result("workloads.json", {"results": results, "targets": checks}, workloads.results_dir(args))
     return 0
 
 

@@ -2,14 +2,14 @@
 
 Run on purpose, not in the test suite::
 
-    python benchmarks/bench_writer.py [--rounds N] [--layers L] [W1 W4 ...]
+    python benchmarks/bench_writer.py [--rounds N] [--layers L] [--smoke] [--results DIR] [W1 W4 ...]
 
 For each workload (default W1): ``bake()`` timed alone, wall and CPU (this
 process's and its children's: the writer process), each in a process of its
 own, the two writers interleaved over N rounds (default 5); then the numpy
 floor of the bake's own output (``workloads.child_floor``), median of the
 rounds. Prints the medians and ``bake / numpy floor`` for both, and writes
-``benchmarks/results/bench_writer.json``.
+``benchmarks/results/bench_writer.json``. ``--smoke``: W1 at its smoke size, once.
 """
 
 from __future__ import annotations
@@ -30,8 +30,7 @@ import workloads  # noqa: E402
 CHILD = """
 import json, os, resource, sys, time, warnings
 warnings.simplefilter("ignore")
-from usd_layered_ground.baking.baker import BakeRequest, bake
-from usd_layered_ground.params import ParamSources
+""" + workloads.IMPORT_BAKE + """
 inp, out, layers, writer = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
 p = ParamSources(above=[("bench", {"preset": "mud", "cell": 0.01, "spacing": 0.01, "layers": layers})])
 req = BakeRequest(inp, out, p, stage_params=False, overwrite=True, writer=writer)
@@ -56,19 +55,23 @@ def timed(inp: Path, out: Path, layers: int, writer: str) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("workloads", nargs="*", default=["W1"])
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--layers", type=int, default=32)
-    a = ap.parse_args()
+    a = workloads.parse(ap, argv)
+    a.rounds = workloads.rounds(a)
+    unknown = [n for n in a.workloads if n not in workloads.WORKLOADS]
+    if unknown:
+        ap.error(f"no workload {unknown[0]!r} (known: {', '.join(workloads.WORKLOADS)})")
     results = {}
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         for name in a.workloads:
-            desc, kw = workloads.WORKLOADS[name]
+            desc = workloads.WORKLOADS[name][0] + (" [--smoke size]" if a.smoke else "")
             inp = d / f"{name}.usdc"
-            workloads.BUILDERS.get(name, workloads.make_w1)(inp, **kw)
+            workloads.build(name, inp, a.smoke)
             runs = {"inline": [], "process": []}
             floors = []
             for i in range(a.rounds):
@@ -92,7 +95,7 @@ def main() -> int:
             row["process_over_inline"] = row["process"]["wall_s"] / row["inline"]["wall_s"]
             print(f"  process / inline wall {row['process_over_inline']:.2f}")
             results[name] = row
-    workloads.write_result("bench_writer.json", results)
+    workloads.write_result("bench_writer.json", results, workloads.results_dir(a))
     return 0
 
 

@@ -1,6 +1,6 @@
 """Does Blender import a bake as USD composes it? Run on purpose, not in the suite.
 
-    python benchmarks/check_blender_import.py
+    python benchmarks/check_blender_import.py [--smoke]
 
 Bakes ``samples/ball_drop.usda`` (small grid), imports it with Blender's USD
 importer (``bpy==5.0.1`` in ``benchmarks/.venv-blender``, installed once as by
@@ -8,12 +8,14 @@ importer (``bpy==5.0.1`` in ``benchmarks/.venv-blender``, installed once as by
 every layer: the faces of displayOpacity 0, and the world-space height range
 of the points, against the same read through Usd. Also checks that the rest
 class is not imported and that every tile has its layer's material. Exits 1
-on any mismatch.
+on any mismatch. ``--smoke``: two of the frames, with the bpy already there.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -27,6 +29,7 @@ sys.path.insert(0, str(HERE))
 from bench_blender import ensure_bpy  # noqa: E402
 
 FRAMES = (1, 17, 18, 19, 25, 36)
+SMOKE_FRAMES = (1, 18)
 
 BLENDER_SIDE = textwrap.dedent("""
     import json, sys
@@ -52,7 +55,7 @@ BLENDER_SIDE = textwrap.dedent("""
 """)
 
 
-def usd_side(path: Path) -> dict:
+def usd_side(path: Path, frames=FRAMES) -> dict:
     import numpy as np
     from pxr import Usd, UsdGeom
 
@@ -63,7 +66,7 @@ def usd_side(path: Path) -> dict:
             continue
         mesh = UsdGeom.Mesh(prim)
         key = f"{prim.GetParent().GetName()}/{prim.GetName()}"
-        for f in FRAMES:
+        for f in frames:
             op = np.asarray(UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayOpacity").Get(f))
             m = np.array(mesh.ComputeLocalToWorldTransform(f))
             z = (np.asarray(mesh.GetPointsAttr().Get(f), float) @ m[:3, :3] + m[3, :3])[:, 2]
@@ -71,24 +74,30 @@ def usd_side(path: Path) -> dict:
     return out
 
 
-def main() -> int:
-    py = ensure_bpy()
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--smoke", action="store_true", help=f"frames {SMOKE_FRAMES} alone, with the bpy already there")
+    args = ap.parse_args(argv)
+    frames = SMOKE_FRAMES if args.smoke else FRAMES
+    py = ensure_bpy(install=not args.smoke)
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         shutil.copy(ROOT / "samples" / "ball_drop.usda", d / "ball_drop.usda")
         baked = d / "drop.usdc"
-        subprocess.run(["usdlayer", "bake", str(d / "ball_drop.usda"), str(baked), "-q",
-                        "--cell", "0.05", "--layers", "6", "--tile", "16"], check=True)
+        # this checkout's code (an installed usdlayer may be another's)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+        subprocess.run([sys.executable, "-m", "usd_layered_ground", "bake", str(d / "ball_drop.usda"), str(baked),
+                        "-q", "--cell", "0.05", "--layers", "6", "--tile", "16"], check=True, env=env)
         job = d / "job.py"
         job.write_text(BLENDER_SIDE)
-        res = subprocess.run([str(py), str(job), json.dumps([str(baked), list(FRAMES)])],
+        res = subprocess.run([str(py), str(job), json.dumps([str(baked), list(frames)])],
                              capture_output=True, text=True)
         line = next((ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")), None)
         if line is None:
             print(f"Blender failed: {(res.stderr or res.stdout).strip()[-2000:]}")
             return 1
         got = json.loads(line[7:])
-        want = usd_side(baked)
+        want = usd_side(baked, frames)
     problems = []
     if any("Rest" in p for p in got["parents"]):
         problems.append("the rest class was imported")
@@ -108,7 +117,7 @@ def main() -> int:
                 problems.append(f"{key} at {f}: Blender z {b['z']}, USD z {w['z']}")
             if b["materials"] != [layer]:
                 problems.append(f"{key}: materials {b['materials']}, expected [{layer}]")
-    print(f"{len(want)} tiles x {len(FRAMES)} frames compared ({compared} pairs); "
+    print(f"{len(want)} tiles x {len(frames)} frames compared ({compared} pairs); "
           f"{sum(v['carved'] for t in want.values() for v in t.values())} carved-face counts summed")
     for p in problems[:20]:
         print("  " + p)

@@ -1,6 +1,6 @@
 """The whole reference set under each OpenBLAS kernel, compared bit for bit.
 
-    python benchmarks/check_numerics.py [--kernels Haswell,SkylakeX,...] [CASE ...]
+    python benchmarks/check_numerics.py [--kernels Haswell,SkylakeX,...] [--smoke] [CASE ...]
 
 Run on purpose, not by the suite (about a minute per kernel on 2 cores). For
 each kernel, a child process with ``OPENBLAS_CORETYPE`` set in it alone (and
@@ -11,6 +11,8 @@ every case of ``tests/reference/make.py`` is baked with that kernel and
 compared with ``tests/reference/baked`` by ``usdlayer diff --rtol 0 --atol 0``.
 Prints a table of cases by kernels (0: identical; a number: differing
 values) and exits 1 when any bake differs. docs/numerics.md says why.
+``--smoke``: one case (``ball_drop-mud``) under one kernel, the first of
+``--kernels`` this CPU runs.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ KERNELS = {"Haswell": "Haswell", "SkylakeX": "SkylakeX", "Prescott": "Katmai",
            "CooperLake": "SkylakeX"}
 #: kernels whose Core: lines all differ
 DEFAULT = ["Haswell", "SkylakeX", "Prescott", "Sandybridge", "Nehalem"]
+SMOKE_CASE = "ball_drop-mud"
 
 
 def core_line(kernel: str) -> tuple[str | None, str]:
@@ -56,15 +59,19 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--kernels", default=",".join(DEFAULT),
                     help=f"OPENBLAS_CORETYPE values, comma-separated (default {','.join(DEFAULT)}; "
                          f"known: {', '.join(KERNELS)})")
-    ap.add_argument("cases", nargs="*", help="reference cases (default: all)")
+    ap.add_argument("cases", nargs="*", help=f"reference cases (default: all; with --smoke {SMOKE_CASE})")
+    ap.add_argument("--smoke", action="store_true",
+                    help="one case under one kernel (the first of --kernels this CPU runs): that it runs")
     a = ap.parse_args(argv)
-    cases = a.cases or list(ref.CASES)
+    cases = a.cases or ([SMOKE_CASE] if a.smoke else list(ref.CASES))
     unknown = [c for c in cases if c not in ref.CASES]
     if unknown:
         ap.error(f"no reference case {unknown[0]!r}")
     print(f"default kernel here: {core_line('')[0] or 'unknown'}")
     table: dict[str, dict[str, int]] = {}
     for kernel in [k for k in a.kernels.split(",") if k]:
+        if a.smoke and table:
+            break  # one kernel
         core, out = core_line(kernel)
         want = KERNELS.get(kernel, kernel)
         if core is None:

@@ -4,10 +4,17 @@ Each workload builds its own input stage, bakes it in a child process (so the
 peak resident memory is its own), then replays the bake's own output into a
 fresh layer in another child process: the *writer floor*, the cost of
 authoring and saving the same samples with nothing computed.
+
+Every benchmark also has a ``--smoke`` mode (:func:`bench_options`): tiny sizes
+(:data:`SMOKE`), one round, this tree on both sides of a before/after comparison
+(no ``git worktree``, so a shallow clone runs it), its JSON into ``--results`` or a
+temporary folder. It says the benchmark still runs, not what it measures;
+``tests/test_benchmarks_smoke.py`` runs every one so.
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import math
@@ -15,6 +22,7 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -44,7 +52,7 @@ def _lerp(keys, t):
     return np.array(keys[-1][1])
 
 
-def make_w1(path: Path, *, size=256, frames=240, slow=1, colliders=1, mesh=False) -> dict:
+def make_w1(path: Path, *, size=256, frames=240, slow=1, colliders=1, mesh=False, mesh_count=160) -> dict:
     from pxr import Gf, UsdGeom, Vt
 
     from samples import authoring as A
@@ -56,7 +64,8 @@ def make_w1(path: Path, *, size=256, frames=240, slow=1, colliders=1, mesh=False
     if mesh:
         import trimesh
 
-        blob = trimesh.creation.capsule(height=0.08, radius=RADIUS, count=[160, 160])  # 51,200 faces
+        # 51,200 faces (2 x mesh_count ** 2)
+        blob = trimesh.creation.capsule(height=0.08, radius=RADIUS, count=[mesh_count, mesh_count])
         keys = tunnel_path(half, frames, slow)
         m = A.add_mesh(st, "/World/Blob", blob.vertices, blob.faces)
         attr = m.GetPointsAttr()
@@ -79,15 +88,16 @@ def make_w1(path: Path, *, size=256, frames=240, slow=1, colliders=1, mesh=False
     return {"layers": 32}
 
 
-def make_w6(path: Path, *, closed: bool = False, frames: int = 96) -> dict:
+def make_w6(path: Path, *, closed: bool = False, frames: int = 96, triangles: int = 20_000,
+            size: int = 512) -> dict:
     """The walker of samples/walk.usda at W6's size: a 20,000-triangle biped
     1.7 m tall, skinned by UsdSkel, walking at 1.2 m/s with root motion, its
     feet planting 3 cm deep, across a 512 x 512-face ground. Its body is open
     (cuffs, neck, a hole, separate shells) unless ``closed`` (every opening capped)."""
     from samples.make_samples import make_walk
 
-    info = make_walk(str(path), triangles=20_000, height=1.7, speed=1.2, frames=frames, fps=24.0,
-                     ground=(512 * CELL, 512 * CELL), sink=0.03, closed=closed)
+    info = make_walk(str(path), triangles=triangles, height=1.7, speed=1.2, frames=frames, fps=24.0,
+                     ground=(size * CELL, size * CELL), sink=0.03, closed=closed)
     return {"layers": 32, **info}
 
 
@@ -141,10 +151,91 @@ WORKLOADS = {
 }
 #: How each workload's input is built (make_w1 unless named here).
 BUILDERS = {"W6": make_w6, "W6c": make_w6}
+#: Each workload at its ``--smoke`` size: the same builder and path, a ground of tens
+#: of faces, a few frames (W1's ball still tunnels under the middle of every ground).
+SMOKE = {
+    "W1": dict(size=32, frames=8),
+    "W2": dict(size=48, frames=8),
+    "W3": dict(size=32, frames=8, mesh=True, mesh_count=12),
+    "W4": dict(size=32, frames=4, slow=3),
+    "W5": dict(size=64, frames=8, colliders=2),
+    "W6": dict(closed=False, frames=6, triangles=1500, size=96),
+    "W6c": dict(closed=True, frames=6, triangles=1500, size=96),
+}
+
+
+def workload_kw(name: str, smoke: bool = False) -> dict:
+    """The builder's keywords of workload ``name``: its own, or its :data:`SMOKE` size."""
+    return dict(SMOKE[name] if smoke else WORKLOADS[name][1])
+
+
+def build(name: str, path: Path, smoke: bool = False) -> dict:
+    """Build workload ``name``'s input at ``path`` (its smoke size with ``smoke``)."""
+    return BUILDERS.get(name, make_w1)(path, **workload_kw(name, smoke))
+
+
+def bench_options(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add ``--smoke`` and ``--results`` to a benchmark's arguments."""
+    ap.add_argument("--smoke", action="store_true",
+                    help="tiny sizes, one round, this tree on both sides of a comparison: that it runs, in "
+                         "seconds, not what it measures (the JSON goes to --results or a temporary folder)")
+    ap.add_argument("--results", type=Path, default=None,
+                    help="where the JSON goes (default benchmarks/results; with --smoke, a temporary folder)")
+    return ap
+
+
+def parse(ap: argparse.ArgumentParser, argv: list[str] | None = None) -> argparse.Namespace:
+    """``ap.parse_args(argv)``; a smoke run says first what its figures are worth."""
+    args = ap.parse_args(argv)
+    if getattr(args, "smoke", False):
+        print("--smoke: tiny sizes, one round, this tree alone; the figures below say that the "
+              "benchmark runs, not what it measures", flush=True)
+    return args
+
+
+def results_dir(args: argparse.Namespace | None = None) -> Path:
+    """Where a run writes its JSON: ``--results``; with ``--smoke`` a temporary folder, so a
+    smoke run never replaces a measured result; else ``benchmarks/results``."""
+    if args is not None and getattr(args, "results", None) is not None:
+        return Path(args.results)
+    if args is not None and getattr(args, "smoke", False):
+        return Path(tempfile.gettempdir()) / "usdlayer-bench-smoke"
+    return ROOT / "benchmarks" / "results"
+
+
+def rounds(args: argparse.Namespace, name: str = "rounds") -> int:
+    """``args.<name>`` (rounds, repeat), or 1 with ``--smoke``."""
+    return 1 if getattr(args, "smoke", False) else getattr(args, name)
+
+
+def code_before(commit: str | None, where: Path, smoke: bool = False):
+    """The code before (a context manager yielding a checkout's root): ``commit`` checked
+    out at ``where``, or with ``smoke`` this tree itself (no history needed)."""
+    if smoke:
+        print("--smoke: this tree on both sides" + (f" (not {commit})" if commit else ""), flush=True)
+        return contextlib.nullcontext(ROOT)
+    return checkout(commit, where)
 
 
 def _peak_rss() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+#: The bake's entry points, as a child that may run any version's code imports them: since
+#: the package was grouped by stage (a52957c) in ``baking.baker``, before in ``baker``. Which
+#: one is told by the package's own folder (``STAGED``, ``PKG``), not by trying: an editable
+#: install of another checkout answers for a module this version lacks.
+IMPORT_BAKE = """
+import os as _os
+import usd_layered_ground as _lg
+PKG = _os.path.dirname(_os.path.abspath(_lg.__file__))
+STAGED = _os.path.isdir(_os.path.join(PKG, "baking"))
+if STAGED:
+    from usd_layered_ground.baking.baker import BakeRequest, Baker, bake
+else:  # the code before the package was grouped by stage
+    from usd_layered_ground.baker import BakeRequest, Baker, bake
+from usd_layered_ground.params import ParamSources
+"""
 
 
 def child_bake(inp: str, out: str, layers: int) -> dict:
@@ -239,8 +330,7 @@ def run_child(kind: str, a: str, b: str, layers: int = 32) -> dict:
 TIMED_BAKE = """
 import json, os, sys, time, warnings
 warnings.simplefilter("ignore")
-from usd_layered_ground.baking.baker import BakeRequest, bake
-from usd_layered_ground.params import ParamSources
+""" + IMPORT_BAKE + """
 inp, out, params, stage = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), json.loads(sys.argv[4])
 req = BakeRequest(inp, out, ParamSources(above=[("bench", params)]), stage_params=stage, overwrite=True)
 t0, c0 = time.perf_counter(), time.process_time()
@@ -281,23 +371,25 @@ def checkout(commit: str, where: Path):
         subprocess.run(["git", "worktree", "remove", "--force", str(where)], cwd=ROOT, check=False)
 
 
-def write_result(name: str, out: dict) -> Path:
-    """``benchmarks/results/NAME`` (JSON), said on stdout."""
-    path = ROOT / "benchmarks" / "results" / name
+def write_result(name: str, out: dict, where: Path | None = None) -> Path:
+    """NAME (JSON) in ``where`` (default ``benchmarks/results``; see :func:`results_dir`),
+    said on stdout."""
+    path = (where or results_dir()) / name
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=2, ensure_ascii=False))
     print(f"wrote {path}")
     return path
 
 
-def measure(name: str, workdir: Path, repeat: int = 1) -> dict:
+def measure(name: str, workdir: Path, repeat: int = 1, smoke: bool = False) -> dict:
     """Bake a workload and replay its floors; with ``repeat`` > 1, interleaved
-    rounds of both, and each figure is the round with the median bake time."""
-    desc, kw = WORKLOADS[name]
+    rounds of both, and each figure is the round with the median bake time.
+    ``smoke``: the workload at its :data:`SMOKE` size."""
+    desc = WORKLOADS[name][0]
     inp = workdir / f"{name}.usdc"
     out, floor = workdir / f"{name}_out.usdc", workdir / f"{name}_floor.usdc"
     t0 = time.perf_counter()
-    meta = BUILDERS.get(name, make_w1)(inp, **kw)
+    meta = build(name, inp, smoke)
     setup = time.perf_counter() - t0
     skel = usdskel_floor(inp) if name in BUILDERS else None
     rounds = []
@@ -315,7 +407,7 @@ def measure(name: str, workdir: Path, repeat: int = 1) -> dict:
     frames = bake["frames"]
     s = bake["split_s"]
     return {
-        "workload": name, "what": desc, "input_setup_s": setup,
+        "workload": name, "what": desc + (" [--smoke size]" if smoke else ""), "input_setup_s": setup,
         "wall_s": bake["wall_s"], "ms_per_frame": 1000 * bake["wall_s"] / frames,
         "ms_per_frame_split": {k: 1000 * v / frames for k, v in s.items()},
         "peak_rss_mib": bake["peak_rss"] / 2 ** 20, "output_bytes": bake["bytes"],

@@ -1,0 +1,185 @@
+"""The benchmarks' smoke runs: every script of benchmarks/ still runs, on this tree, in seconds.
+
+Each ``benchmarks/bench_*.py`` and ``check_*.py`` runs with ``--smoke`` (tiny sizes,
+one round, this tree on both sides of a before/after comparison: no history
+needed) in a process of its own, its JSON sent to a temporary ``--results``
+folder. A run passes when it exits 0, prints its table (a line only a finished
+run prints, with its figures) and writes its JSON; and no run touches
+``benchmarks/results``. What the figures say is not checked: they are tiny runs
+on a shared machine. The Blender ones need bpy (``benchmarks/.venv-blender`` or
+``$USDLAYER_BPY_VENV``, as tests/test_blender.py finds it) and skip without it;
+nothing is installed here. The runs go two at a time (this machine has two
+cores), started together when the first test asks for them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+BPY_VENV = Path(os.environ.get("USDLAYER_BPY_VENV") or BENCH / ".venv-blender")
+NUM = r"-?\d+\.\d+"
+
+
+@dataclass(frozen=True)
+class Smoke:
+    script: str
+    #: patterns (re.MULTILINE) the output must match: the table's lines, with their figures
+    table: tuple[str, ...]
+    #: the JSON it writes into --results, or None (a check, or bench_indexed: it prints only)
+    result: str | None
+    blender: bool = False  #: needs bpy
+    args: tuple[str, ...] = ()
+    #: about the CPU seconds it takes: the costliest start first (the order of the runs alone)
+    cost: float = 2
+
+    def __str__(self) -> str:
+        return self.script.removesuffix(".py")
+
+
+SMOKES = [
+    Smoke("bench_bake.py", (rf"^  bake / numpy floor +{NUM}$", rf"^  writer floor +{NUM} s \([\d,]+ bytes\)$"),
+          "bench_bake.json"),
+    Smoke("bench_workloads.py", (r"^ +ms/frame +pose", rf"^W3 +{NUM} ", rf"^W6 +{NUM}( +{NUM}){{8}} "),
+          "workloads.json", cost=5),
+    Smoke("bench_blender.py", (rf"^  on disk, CPU time +{NUM} +{NUM} \({NUM}\) +{NUM} \({NUM}\)$",
+                               r"^target \(32 layers, in memory"), "blender.json", blender=True, cost=4),
+    Smoke("bench_blender_scale.py", (rf"tile +16, tiles-full : import +{NUM} s, .* [1-9]\d* animated",
+                                     rf"tile +16, merged +: import +{NUM} s, .* [1-9]\d* animated"),
+          "blender_scale.json", blender=True, cost=5),
+    Smoke("check_blender_import.py", (r"^\d+ tiles x 2 frames compared \(\d+ pairs\)",
+                                      r"^Blender import matches USD$"), None, blender=True, cost=3),
+    Smoke("bench_compute.py", (r"^median s +cpu +wall", rf"^after/before +{NUM} .*round ratios' median {NUM}"),
+          "bench_compute_W1.json"),
+    Smoke("bench_holes.py", (r"^W1 +bytes MB opacity", r"^ball_drop +bytes MB opacity .* time s opacity"),
+          "holes.json"),
+    Smoke("bench_indexed.py", (r"^W1 flat +[\d,]+ bytes", r"^W1 indexed displayOpacity +[\d,]+ bytes \(\d\.\d+x\)"),
+          None, cost=4),
+    Smoke("bench_journal.py", (r"^load +every +saves", rf"^W4 +5 +\d+ +{NUM}/{NUM}"), "bench_journal.json"),
+    Smoke("bench_layers.py", (rf"^  after +cpu +{NUM} +{NUM} +{NUM} +ms/frame$",
+                              rf"^  after / before \(cpu\): per crossed layer {NUM}"), "layers.json", cost=4),
+    Smoke("bench_open_mesh.py", (rf"^deforming, boundary per sample +open, sole +{NUM} +{NUM}x$",
+                                 rf"^libigl exact winding number +open +{NUM}"), "bench_open_mesh.json"),
+    Smoke("bench_rebake.py", (rf"^  re-bake / full +{NUM}", rf"^  beyond start-up +re-bake {NUM} s"),
+          "bench_rebake.json", cost=4.5),
+    Smoke("bench_refine.py", (rf"^  refine 2 +{NUM} ms/frame", rf"^  off / before: {NUM}; added: refine 2"),
+          "refine.json", cost=3),
+    Smoke("bench_regions.py", (rf"^  --workers 2: regions +{NUM} s$",
+                               r"every merged bake identical to the serial one$"), "regions.json", cost=11),
+    Smoke("bench_rest_layout.py", (rf"^  class per size +define +{NUM} s",
+                                   rf"^  class per size / contract: start .* open {NUM}$"), "rest_layout.json"),
+    Smoke("bench_settle.py", (rf"^  both +{NUM} ms/frame$", rf"^  off / before: {NUM}; added: both [+-]{NUM} ms/frame$"),
+          "settle.json", cost=3.5),
+    Smoke("bench_still.py", (rf"^still mesh collider: {NUM} ms per frame after the first",), "still.json"),
+    Smoke("bench_w7.py", (rf"^  big, no st +process +{NUM} s", rf"^  big peak, GiB +{NUM} +target"), "w7.json",
+          cost=3.3),
+    Smoke("bench_writer.py", (rf"^  process +bake {NUM} s wall", rf"^  process / inline wall {NUM}$"),
+          "bench_writer.json", cost=3.3),
+    Smoke("check_numerics.py", (r"^\| ball_drop-mud +\| identical", r"^1 cases x 1 kernels: every bake identical"),
+          None),
+]
+
+
+def bpy_present() -> bool:
+    py = BPY_VENV / "bin" / "python"
+    return py.exists() and subprocess.run([str(py), "-c", "import bpy"], capture_output=True).returncode == 0
+
+
+def _results_listing() -> dict[str, float]:
+    where = BENCH / "results"
+    return {p.name: p.stat().st_mtime for p in where.iterdir()} if where.is_dir() else {}
+
+
+@dataclass
+class Ran:
+    code: int
+    out: str
+    err: str
+    seconds: float
+    results: Path
+
+
+def run(smoke: Smoke, results: Path, bpy: bool) -> Ran:
+    args = list(smoke.args)
+    if smoke.result is not None:
+        args += ["--results", str(results)]
+    if smoke.script == "bench_indexed.py" and not bpy:
+        args.append("--no-blender")  # its Blender part alone needs bpy
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
+    t0 = time.perf_counter()
+    res = subprocess.run([sys.executable, str(BENCH / smoke.script), "--smoke", *args], capture_output=True,
+                         text=True, cwd=results, env=env, timeout=300)
+    return Ran(res.returncode, res.stdout, res.stderr, time.perf_counter() - t0, results)
+
+
+@pytest.fixture(scope="module")
+def bpy() -> bool:
+    return bpy_present()
+
+
+@pytest.fixture(scope="module")
+def runs(request, tmp_path_factory, bpy) -> dict[str, Future]:
+    """Every selected smoke run, started at once, two at a time."""
+    here = Path(__file__).resolve()
+    wanted = [item.callspec.params["smoke"] for item in request.session.items
+              if Path(str(item.fspath)).resolve() == here and hasattr(item, "callspec")
+              and "smoke" in item.callspec.params]
+    before = _results_listing()
+    pool = ThreadPoolExecutor(max_workers=2)
+    futures = {s.script: pool.submit(run, s, tmp_path_factory.mktemp(str(s)), bpy)
+               for s in sorted(wanted, key=lambda s: -s.cost) if bpy or not s.blender}
+    yield futures
+    pool.shutdown(wait=True, cancel_futures=True)
+    assert _results_listing() == before, "a smoke run wrote into benchmarks/results"
+
+
+def test_every_benchmark_has_a_smoke_run():
+    scripts = {p.name for p in BENCH.glob("bench_*.py")} | {p.name for p in BENCH.glob("check_*.py")}
+    assert scripts == {s.script for s in SMOKES}
+
+
+def test_every_workload_builds_at_its_smoke_size(tmp_path):
+    """The smoke runs build some workloads; each of the others is built here, at its smoke size."""
+    from pxr import Usd
+
+    sys.path.insert(0, str(BENCH))
+    try:
+        import workloads
+    finally:
+        sys.path.remove(str(BENCH))
+    assert set(workloads.SMOKE) == set(workloads.WORKLOADS)
+    for name in workloads.WORKLOADS:
+        kw = workloads.workload_kw(name, smoke=True)
+        meta = workloads.build(name, tmp_path / f"{name}.usda", smoke=True)
+        stage = Usd.Stage.Open(str(tmp_path / f"{name}.usda"))
+        assert meta["layers"] == 32
+        assert stage.GetEndTimeCode() - stage.GetStartTimeCode() + 1 == kw["frames"] * kw.get("slow", 1), name
+        assert stage.GetPrimAtPath("/World/Ground"), name
+
+
+@pytest.mark.parametrize("smoke", SMOKES, ids=str)
+def test_smoke(smoke: Smoke, runs, bpy):
+    if smoke.blender and not bpy:
+        pytest.skip(f"{smoke.script} needs bpy 5.0.1 in {BPY_VENV} (or $USDLAYER_BPY_VENV); none there, "
+                    f"and the smoke runs install nothing")
+    ran = runs[smoke.script].result()
+    said = f"{smoke.script} --smoke, {ran.seconds:.1f} s, exit {ran.code}:\n{ran.out[-3000:]}\n{ran.err[-3000:]}"
+    assert ran.code == 0, said
+    for pattern in smoke.table:
+        assert re.search(pattern, ran.out, re.MULTILINE), f"no line matches {pattern!r}\n{said}"
+    if smoke.result is not None:
+        path = ran.results / smoke.result
+        assert path.is_file() and f"wrote {path}" in ran.out, said
+        assert json.loads(path.read_text()), f"{path} is empty"
+    print(f"{smoke.script} --smoke: {ran.seconds:.1f} s")
