@@ -133,7 +133,7 @@ def runs(request, tmp_path_factory, bpy) -> dict[str, Future]:
     """Every selected smoke run, started at once, two at a time."""
     here = Path(__file__).resolve()
     wanted = [item.callspec.params["smoke"] for item in request.session.items
-              if Path(str(item.fspath)).resolve() == here and hasattr(item, "callspec")
+              if Path(item.path).resolve() == here and hasattr(item, "callspec")
               and "smoke" in item.callspec.params]
     before = _results_listing()
     pool = ThreadPoolExecutor(max_workers=2)
@@ -153,11 +153,8 @@ def test_every_workload_builds_at_its_smoke_size(tmp_path):
     """The smoke runs build some workloads; each of the others is built here, at its smoke size."""
     from pxr import Usd
 
-    sys.path.insert(0, str(BENCH))
-    try:
-        import workloads
-    finally:
-        sys.path.remove(str(BENCH))
+    from benchmarks import workloads
+
     assert set(workloads.SMOKE) == set(workloads.WORKLOADS)
     for name in workloads.WORKLOADS:
         kw = workloads.workload_kw(name, smoke=True)
@@ -171,8 +168,8 @@ def test_every_workload_builds_at_its_smoke_size(tmp_path):
 @pytest.mark.parametrize("smoke", SMOKES, ids=str)
 def test_smoke(smoke: Smoke, runs, bpy):
     if smoke.blender and not bpy:
-        pytest.skip(f"{smoke.script} needs bpy 5.0.1 in {BPY_VENV} (or $USDLAYER_BPY_VENV); none there, "
-                    f"and the smoke runs install nothing")
+        pytest.skip(f"{smoke.script} needs bpy 5.0.1, and {BPY_VENV} (benchmarks/.venv-blender or "
+                    f"$USDLAYER_BPY_VENV) has none; the smoke runs install nothing (tests/test_blender.py does)")
     ran = runs[smoke.script].result()
     said = f"{smoke.script} --smoke, {ran.seconds:.1f} s, exit {ran.code}:\n{ran.out[-3000:]}\n{ran.err[-3000:]}"
     assert ran.code == 0, said
