@@ -21,7 +21,7 @@ from samples import copy_sample  # noqa: E402
 
 SAMPLES = ROOT / "samples"
 
-# Hypothesis profiles (tests/test_fuzz.py). A fuzzed case bakes small grids a
+# Hypothesis profiles (tests/baking/test_fuzz.py). A fuzzed case bakes small grids a
 # few times (tens of ms each), so no per-example deadline: the budget is the
 # example count. Pick one with --hypothesis-profile=NAME.
 # The "explain" phase re-runs a failing case hundreds of times: left out.

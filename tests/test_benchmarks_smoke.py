@@ -7,7 +7,7 @@ folder. A run passes when it exits 0, prints its table (a line only a finished
 run prints, with its figures) and writes its JSON; and no run touches
 ``benchmarks/results``. What the figures say is not checked: they are tiny runs
 on a shared machine. The Blender ones need bpy (``benchmarks/.venv-blender`` or
-``$USDLAYER_BPY_VENV``, as tests/test_blender.py finds it) and skip without it;
+``$USDLAYER_BPY_VENV``, as tests/dcc/test_blender.py finds it) and skip without it;
 nothing is installed here. The runs go two at a time (this machine has two
 cores), started together when the first test asks for them.
 """
@@ -169,7 +169,7 @@ def test_every_workload_builds_at_its_smoke_size(tmp_path):
 def test_smoke(smoke: Smoke, runs, bpy):
     if smoke.blender and not bpy:
         pytest.skip(f"{smoke.script} needs bpy 5.0.1, and {BPY_VENV} (benchmarks/.venv-blender or "
-                    f"$USDLAYER_BPY_VENV) has none; the smoke runs install nothing (tests/test_blender.py does)")
+                    f"$USDLAYER_BPY_VENV) has none; the smoke runs install nothing (tests/dcc/test_blender.py does)")
     ran = runs[smoke.script].result()
     said = f"{smoke.script} --smoke, {ran.seconds:.1f} s, exit {ran.code}:\n{ran.out[-3000:]}\n{ran.err[-3000:]}"
     assert ran.code == 0, said

@@ -46,7 +46,7 @@ def _placed(old, new, offset: np.ndarray) -> str | None:
 
 def unexpected_differences(old_path: str, new_path: str, *, normals: bool = True) -> list[str]:
     """Every difference between a v3 and a v4 bake of one input that the tile frames do not explain.
-    ``normals=False`` leaves the layers' normals out (see ``tests/test_tile_frames.py``)."""
+    ``normals=False`` leaves the layers' normals out (see ``tests/output/test_tile_frames.py``)."""
     la, lb = open_layer(old_path), open_layer(new_path)
     lines: list[str] = []
     compare_layers(la, lb, lambda a, b: describe_difference(a, b, rtol=0, atol=0), lines.append)

@@ -78,7 +78,7 @@ _API = {
     "errors": None,
 }
 
-#: The public names: a literal list, as type checkers read it (tests/test_typed_api.py checks
+#: The public names: a literal list, as type checkers read it (tests/api/test_typed_api.py checks
 #: that it is ``_API``'s names and the ``TYPE_CHECKING`` imports').
 __all__ = [
     "__version__",

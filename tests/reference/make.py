@@ -107,7 +107,7 @@ def bake_case(name: str, out: Path, env: dict[str, str] | None = None) -> None:
     """Bake case NAME into ``out`` through the command line; the input is
     copied beside ``out`` so the relative sublayer path is the same everywhere.
     ``env``: variables set in the bake's process alone (numeric libraries'
-    settings, by tests/test_machine_numerics.py and benchmarks/check_numerics.py)."""
+    settings, by tests/baking/test_machine_numerics.py and benchmarks/check_numerics.py)."""
     src, args, toml, stop = CASES[name]
     work = out.parent
     shutil.copy(INPUTS / src, work / src)

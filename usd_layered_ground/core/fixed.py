@@ -11,7 +11,7 @@ takes its normal from another triangle, and a bake is no longer the same bake.
 Every function here is built from elementwise ufuncs (multiply, add, subtract,
 divide, sqrt), each correctly rounded by IEEE 754 whatever SIMD width numpy's
 dispatch runs it at, in the order written: ``(a0 b0 + a1 b1) + a2 b2``. The
-package computes its geometry with these (``tests/test_fixed_arithmetic.py``
+package computes its geometry with these (``tests/core/test_fixed_arithmetic.py``
 checks that no module calls a BLAS-backed product).
 """
 

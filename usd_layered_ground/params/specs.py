@@ -63,7 +63,7 @@ class Spec:
     @property
     def key(self) -> str:
         """The attribute's name in snake_case (``save_mib``): what :attr:`name` is, for every
-        parameter (tests/test_params.py holds them to it)."""
+        parameter (tests/params/test_params.py holds them to it)."""
         return "_".join(w.lower() for w in self.words)
 
     @property
