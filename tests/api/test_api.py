@@ -143,7 +143,6 @@ def test_the_bakes_keywords_are_declared_once_on_bake_request(sample, tmp_path):
     signatures and docs; docs/api.md lists each; every other keyword is a parameter."""
     import dataclasses
     import inspect
-    from pathlib import Path
 
     from usd_layered_ground.baking.baker import KEYWORDS, BakeRequest
 

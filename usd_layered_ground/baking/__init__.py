@@ -1,2 +1,2 @@
 """The bake: the baker's frame loop, the region plan, the report, checkpoints and resume, OUT's
-lock, memory, and re-baking with an artist's edits."""
+lock and checks, memory, re-baking with an artist's edits, and ``usdlayer init``'s stage."""
