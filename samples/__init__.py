@@ -9,8 +9,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def copy_sample(name: str, dst) -> str:
-    """Copy samples/NAME.usda to the file ``dst`` with the crate cache it sublayers, if
-    any (caches/NAME.usdc, to caches/ beside ``dst``); returns ``dst``."""
+    """Copy samples/NAME.usda to ``dst`` (a file, or a folder: NAME.usda in it) with the
+    crate cache it sublayers, if any (caches/NAME.usdc, to caches/ beside the copy);
+    returns the copy's path."""
+    if os.path.isdir(dst):
+        dst = os.path.join(dst, f"{name}.usda")
     shutil.copy(os.path.join(HERE, f"{name}.usda"), dst)
     cache = os.path.join(HERE, "caches", f"{name}.usdc")
     if os.path.exists(cache):

@@ -10,7 +10,8 @@ def add_parser(sub) -> None:
         "merge", help="put the region files of a split bake together into OUT",
         description="Merge the region files that 'usdlayer bake IN OUT --region K/N' wrote beside OUT "
                     "(OUT's name with .regionKofN before its extension: out.region1of4.usdc, ... for "
-                    "out.usdc) into OUT: the same file as a bake of the whole ground. "
+                    "out.usdc) into OUT: the values of a bake of the whole ground, sample for sample "
+                    "(usdlayer diff --rtol 0 --atol 0 finds nothing). "
                     "Refused, in one line naming them, when a region file is missing, unfinished, "
                     "of another split or bake, or stale (its input changed since).",
         epilog="example, on any farm scheduler:\n"
