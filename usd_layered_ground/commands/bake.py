@@ -100,7 +100,8 @@ def add_parser(sub) -> None:
     b.add_argument("--params", metavar="FILE.toml", help="parameter file; keys as in the table below")
     for name, (metavar, typ) in FLAGS.items():
         spec = SPEC_BY_NAME[name]
-        b.add_argument(spec.flag, dest=name, metavar=metavar, type=typ, help=spec.doc)
+        default = "auto" if spec.default is None else spec.default  # None: worked out from the ground
+        b.add_argument(spec.flag, dest=name, metavar=metavar, type=typ, help=f"{spec.doc} Default: {default}.")
     for old, name in RENAMED.items():  # deprecated spellings: they work, with a warning
         if name in FLAGS:
             metavar, typ = FLAGS[name]
