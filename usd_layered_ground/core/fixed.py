@@ -59,9 +59,21 @@ def affine(p: np.ndarray, m: np.ndarray) -> np.ndarray:
     return _apply(p, m[:3, :3], m[:3, 3].tolist())
 
 
+#: below this many points one broadcast product per column of ``m`` is faster than
+#: gathering the point columns first; both sum each coordinate in the same order
+_SMALL = 64
+
+
 def _apply(p, m, offset) -> np.ndarray:
     p = np.asarray(p, dtype=np.float64)
     m = np.asarray(m, dtype=np.float64)
+    if len(p) < _SMALL:  # a pose's corners, a handful of points: fewer numpy calls
+        out = p[:, 0:1] * m[:, 0]
+        out += p[:, 1:2] * m[:, 1]
+        out += p[:, 2:3] * m[:, 2]
+        if offset is not None:
+            out += offset
+        return out
     x, y, z = (np.ascontiguousarray(p[:, k]) for k in range(3))  # the columns, read once each
     out = np.empty((len(p), 3))
     for d in range(3):
@@ -76,8 +88,10 @@ def _apply(p, m, offset) -> np.ndarray:
 
 
 def matvec(m: np.ndarray, v) -> np.ndarray:
-    """(3,) float64 — the (3, 3) matrix ``m`` times the vector ``v`` (3,)."""
-    return transform(np.asarray(v, dtype=np.float64).reshape(1, 3), m)[0]
+    """(3,) float64 — the (3, 3) matrix ``m`` times the vector ``v`` (3,), each row
+    summed in order (in Python floats: IEEE 754 doubles, the same bits as numpy's)."""
+    x, y, z = np.asarray(v, dtype=np.float64).tolist()
+    return np.array([a * x + b * y + c * z for a, b, c in np.asarray(m, dtype=np.float64).tolist()])
 
 
 def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -100,15 +114,15 @@ def det3(m: np.ndarray) -> float:
 def inverse_affine(m: np.ndarray) -> np.ndarray:
     """(4, 4) float64 — the inverse of an affine column-vector matrix (its last
     row 0, 0, 0, 1): the 3 x 3 part by its adjugate over its determinant, the
-    translation by the inverse's product with it. Raises ZeroDivisionError for a
-    singular matrix (the caller has refused those already)."""
+    translation by the inverse's product with it, in Python floats (IEEE 754
+    doubles, in the order written). Raises ZeroDivisionError for a singular
+    matrix (the caller has refused those already)."""
     m = np.asarray(m, dtype=np.float64)
-    (a, b, c), (d, e, f), (g, h, i) = m[:3, :3].tolist()
-    det = det3(m[:3, :3])
+    (a, b, c, tx), (d, e, f, ty), (g, h, i, tz) = m[:3].tolist()
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
     adj = [[e * i - f * h, c * h - b * i, b * f - c * e],
            [f * g - d * i, a * i - c * g, c * d - a * f],
            [d * h - e * g, b * g - a * h, a * e - b * d]]
-    inv = np.eye(4)
-    inv[:3, :3] = [[x / det for x in row] for row in adj]
-    inv[:3, 3] = -matvec(inv[:3, :3], m[:3, 3])
-    return inv
+    rows = [[x / det for x in row] for row in adj]
+    inv = [[*r, -(r[0] * tx + r[1] * ty + r[2] * tz)] for r in rows]
+    return np.array([*inv, [0.0, 0.0, 0.0, 1.0]])
