@@ -115,3 +115,20 @@ def unprivileged():
         pytest.skip("running as root, and setpriv is missing to drop CAP_DAC_OVERRIDE")
     caps = "-dac_override,-dac_read_search"
     return ("setpriv", f"--bounding-set={caps}", f"--inh-caps={caps}", "--")
+
+
+def as_v1_layout(layer, layers: int) -> None:
+    """Rewrite the bake ``layer`` (an Sdf layer, edited in place) as contract v1 held it:
+    every tile in every layer, with its static rest values, and no rest class."""
+    rest = layer.GetPrimAtPath("/LayeredGround/Rest")
+    for k in range(layers):
+        lp = f"/LayeredGround/Layer_{k:03d}"
+        for tile in rest.nameChildren:
+            own = layer.GetPrimAtPath(f"{lp}/{tile.name}")
+            if not own:
+                Sdf.CopySpec(layer, tile.path, layer, f"{lp}/{tile.name}")
+                continue
+            for attr in tile.attributes:  # the static ones, into the tile's own spec
+                if attr.name not in own.attributes:
+                    Sdf.CopySpec(layer, attr.path, layer, own.path.AppendProperty(attr.name))
+    del layer.GetPrimAtPath("/LayeredGround").nameChildren["Rest"]

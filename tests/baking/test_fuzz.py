@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from hypothesis import event, given, note
 from hypothesis import strategies as st
-from pxr import Gf, Sdf, Usd, UsdGeom
+from pxr import Gf, Usd, UsdGeom
 
 from usd_layered_ground.baking.baker import Baker, BakeRequest
 from usd_layered_ground.tools.diff import diff_files
@@ -41,6 +41,7 @@ from samples import authoring as A
 from usd_layered_ground.tools.validate import validate_file
 
 from ..conftest import world_points
+from ..helpers import assert_finite
 
 #: float32 slack for comparisons against values computed in float64
 EPS = 1e-4
@@ -251,22 +252,7 @@ def write_stage(case: Case, path: Path) -> list[str]:
 
 
 def check_invariants(out: Path, baker: Baker, case: Case) -> None:
-    layer = Sdf.Layer.OpenAsAnonymous(str(out))
-
-    def visit(p):
-        spec = layer.GetObjectAtPath(p)
-        if isinstance(spec, Sdf.AttributeSpec):
-            values = [spec.default] + [layer.QueryTimeSample(p, t) for t in layer.ListTimeSamplesForPath(p)]
-            for v in values:
-                if v is None:
-                    continue
-                try:
-                    arr = np.asarray(v, dtype=np.float64)
-                except (TypeError, ValueError):
-                    continue
-                assert np.all(np.isfinite(arr)), f"<{p}> holds a non-finite value"
-
-    layer.Traverse("/LayeredGround", visit)
+    assert_finite(out)
 
     stage = Usd.Stage.Open(str(out))
     g, frames = baker.grid, baker.frames

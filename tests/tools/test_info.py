@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +14,7 @@ from usd_layered_ground.errors import InputError
 from usd_layered_ground.tools.info import bake_info, carved_table, info_text
 from usd_layered_ground.params import ParamSources
 from tests.conftest import ROOT
+from tests.helpers import as_v1_layout
 
 SAMPLE = ROOT / "samples" / "ball_drop.usda"
 
@@ -97,18 +97,7 @@ def test_a_contract_v1_layout_still_reads(baked, tmp_path):
 
     out, _ = baked
     layer = Sdf.Layer.OpenAsAnonymous(str(out))
-    rest = layer.GetPrimAtPath("/LayeredGround/Rest")
-    for k in range(4):
-        lp = f"/LayeredGround/Layer_{k:03d}"
-        for tile in rest.nameChildren:
-            own = layer.GetPrimAtPath(f"{lp}/{tile.name}")
-            if not own:
-                Sdf.CopySpec(layer, tile.path, layer, f"{lp}/{tile.name}")
-                continue
-            for attr in tile.attributes:  # the static ones, into the tile's own spec
-                if attr.name not in own.attributes:
-                    Sdf.CopySpec(layer, attr.path, layer, own.path.AppendProperty(attr.name))
-    del layer.GetPrimAtPath("/LayeredGround").nameChildren["Rest"]
+    as_v1_layout(layer, 4)
     v1 = out.parent / "v1_layout.usdc"  # beside the bake: its sublayer still resolves
     layer.Export(str(v1))
     a, b = bake_info(out), bake_info(v1)

@@ -29,6 +29,7 @@ from usd_layered_ground import cli
 from usd_layered_ground.tools import maps as maps_module
 from samples import authoring
 from tests.conftest import ROOT
+from tests.helpers import as_v1_layout
 
 SAMPLES = ROOT / "samples"
 SMALL = ["--cell-size", "0.05", "--layer-count", "8", "--tile-size", "16", "-q"]
@@ -301,18 +302,7 @@ def test_yup_centimetre_stage(yup, tmp_path):
 def test_a_contract_v1_layout_gives_the_same_maps(tunnel, tunnel_maps, tmp_path):
     """v1 held every tile in every layer, with no rest class; the rest is layer 1's points."""
     layer = Sdf.Layer.OpenAsAnonymous(str(tunnel))
-    rest = layer.GetPrimAtPath("/LayeredGround/Rest")
-    for k in range(8):
-        lp = f"/LayeredGround/Layer_{k:03d}"
-        for tile in rest.nameChildren:
-            own = layer.GetPrimAtPath(f"{lp}/{tile.name}")
-            if not own:
-                Sdf.CopySpec(layer, tile.path, layer, f"{lp}/{tile.name}")
-                continue
-            for attr in tile.attributes:
-                if attr.name not in own.attributes:
-                    Sdf.CopySpec(layer, attr.path, layer, own.path.AppendProperty(attr.name))
-    del layer.GetPrimAtPath("/LayeredGround").nameChildren["Rest"]
+    as_v1_layout(layer, 8)
     shutil.copy(SAMPLES / "ball_tunnel.usda", tmp_path / "ball_tunnel.usda")
     v1 = tmp_path / "v1.usdc"
     layer.Export(str(v1))
