@@ -187,10 +187,14 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
     nj, ni, nk = j1 - j0, i1 - i0, len(ks)
     shape = posed.shape
     heights = hc[None, :, :] - s * ks[:, None, None]
-    if isinstance(shape, MeshShape) and shape.watertight:
+    if isinstance(shape, MeshShape):
         # rigid or deforming, by the float64 scanline: the same bits on every
         # machine, where a ray caster's answer near an edge is not
-        gv = posed.ground_vertices if posed.ground_vertices is not None else fixed.affine(shape.vertices, posed.to_ground)
+        gv = posed.ground_vertices
+        if gv is None:
+            gv = fixed.affine(shape.vertices, posed.to_ground)
+        if not shape.watertight:
+            return _hits(ks, win, open_columns_inside(shape, gv, posed.to_local, xs, ys, heights))
         sealed, t = shape.sealed, shape.triangles
         if sealed:
             t = t[reaching(gv, t, float(heights.max()))]
@@ -198,9 +202,6 @@ def collide(grid: Grid, face_heights: np.ndarray, posed: Posed) -> list[LayerHit
         if _mirrors(posed):  # wound inward in the ground frame: its winding number is -1 inside
             return _hits(ks, win, columns_winding(tris, xs, ys, heights, sealed=sealed) < 0)
         return _hits(ks, win, columns_inside(tris, xs, ys, heights, sealed=sealed))
-    if isinstance(shape, MeshShape) and not shape.watertight:
-        gv = posed.ground_vertices if posed.ground_vertices is not None else fixed.affine(shape.vertices, posed.to_ground)
-        return _hits(ks, win, open_columns_inside(shape, gv, posed.to_local, xs, ys, heights))
     inside = posed.shape.contains(posed.to_local_points(column_points(xs, ys, heights)))
     return _hits(ks, win, inside.reshape(nk, nj, ni))
 
