@@ -216,3 +216,27 @@ def test_column_tops_of_a_window_are_the_whole_grids_bits(monkeypatch):
     assert np.array_equal(part, whole[20:, 7:19])
     monkeypatch.setattr(scanline, "_TOPS_CHUNK", 5)
     assert np.array_equal(column_tops(tris, xs, ys)[0], whole)
+
+
+def test_a_normal_at_a_tie_is_the_normal_of_a_truly_nearest_triangle():
+    # Points straight out from an icosphere's vertices: each is nearest to a vertex that
+    # five or six triangles share, a tie. Against a brute-force float64 distance to every
+    # triangle, the normal closest() gives is the face normal of one of the nearest ones
+    # (the rim normals of the walk golden come from such ties at the walker's soles).
+    import trimesh
+
+    from usd_layered_ground.core.mesh import closest_on_triangles
+
+    ico = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    shape = MeshShape(ico.vertices, ico.faces)
+    p = np.asarray(ico.vertices)[::3] * 1.3
+    near = shape.closest(p)
+    tris = np.take(shape.vertices, shape.triangles, axis=0)
+    face_n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    face_n /= np.linalg.norm(face_n, axis=1)[:, None]
+    for q, n in zip(p, near.normals):
+        _, d2 = closest_on_triangles(np.repeat(q[None], len(tris), axis=0), tris[:, 0], tris[:, 1], tris[:, 2])
+        d = np.sqrt(d2)
+        tied = np.flatnonzero(d <= d.min() + 1e-9)
+        assert len(tied) >= 5  # a real tie
+        assert np.max(face_n[tied] @ n) > 1 - 1e-12  # one of the tied faces' normal, exactly
