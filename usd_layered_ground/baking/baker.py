@@ -160,10 +160,18 @@ class Baker:
         self.region_record: dict | None = None
         #: the window of the ground the state covers: the whole, a large ground's reach, a region's
         self.window: Grid = self.grid
+        #: (tiles_v, tiles_u) bool — the tiles the layout holds in full (the rest cover holds
+        #: the others: contract v7), or None: every tile
+        self.reached = None
         if request.region is not None:
             self._restrict_to_region(*request.region, plan)
+            self.reached = self.plan.reached(self.grid)
         elif self.rebake is None:  # (an edit may change any tile)
-            self.window = region_plan.reach_window(self.input, self.params)
+            whole = region_plan.whole_plan(self.input, self.params)
+            self.window = region_plan.reach_window(self.input, whole)
+            self.reached = None if whole is None else whole.reached(self.grid)
+        else:  # OUT's layout: the re-bake continues OUT
+            self.reached = self.rebake.reached
         check_memory(self.grid, self.params.save_mib, window=self.window, region=request.region)
 
         g = self.grid
@@ -263,7 +271,7 @@ class Baker:
         writer = Writer(self.request.output, self.scene, g, state, self.params, self.frames,
                         surface=self.rest,
                         uvs=False if self.region_record else None,  # a region's UVs: the merge's
-                        proc=proc)
+                        reached=self.reached, proc=proc)
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
         if self.region_record is not None:

@@ -73,6 +73,16 @@ class Plan:
     def cost(self, k: int) -> float:
         return sum(g.cost for g, r in zip(self.groups, self.region_of) if r == k - 1)
 
+    def reached(self, grid: Grid) -> np.ndarray:
+        """(tiles_v, tiles_u) bool — the tiles any collider reaches over the shot, in every
+        region: a sparse layout's full tiles (contract v7), the same for any region count."""
+        mask = np.zeros((grid.tiles_v, grid.tiles_u), dtype=bool)
+        for g in self.groups:
+            if g.tiles:
+                rows, cols = zip(*g.tiles)
+                mask[list(rows), list(cols)] = True
+        return mask
+
     def window(self, grid: Grid, k: int) -> Grid:
         """The window of ``grid`` a region ``k`` bake allocates: the rectangle
         of whole tiles around its tiles (the first tile for a region with none)."""
@@ -222,15 +232,23 @@ LARGE_GROUND_CELLS = 1 << 26
 MAX_PLAN_TILES = 1 << 20
 
 
-def reach_window(bake_input, params) -> Grid:
+def whole_plan(bake_input, params) -> Plan | None:
+    """The one-region plan of a serial bake: where its colliders reach (its layout's
+    tiles, :meth:`Plan.reached`); None past MAX_PLAN_TILES tiles (such a layout is refused
+    anyway)."""
+    g = bake_input.grid
+    if g.tiles_u * g.tiles_v > MAX_PLAN_TILES:
+        return None
+    return region_colliders(bake_input, params, 1, 1)[0]
+
+
+def reach_window(bake_input, split: Plan | None) -> Grid:
     """The window of the ground a serial bake's state covers: the whole ground, or on a
     large one the rectangle of tiles its colliders reach over the shot (the plan of a
     one-region split), so its memory and set-up follow the colliders, not the ground."""
     g = bake_input.grid
-    if g.nu * g.nv * g.layers < LARGE_GROUND_CELLS or not bake_input.colliders or \
-            g.tiles_u * g.tiles_v > MAX_PLAN_TILES:  # a layout of millions of tiles is refused anyway
+    if g.nu * g.nv * g.layers < LARGE_GROUND_CELLS or not bake_input.colliders or split is None:
         return g
-    split, _ = region_colliders(bake_input, params, 1, 1)
     return split.window(g, 1)
 
 

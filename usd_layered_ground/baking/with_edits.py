@@ -56,8 +56,10 @@ class Rebake:
                                                 else [conserve]))
                           or params.settle_rate > 0 and params.repose_angle < 90)
         bake = contract.open_bake(output)
-        if bake.version == contract.CONTRACT_VERSION:  # v6 is stamped on refined bakes alone
-            raise UsageError(f"@{output}@ is a refined bake (refine > 1, contract v6): --edits cannot "
+        #: OUT's layout: the tiles it holds in full (v7), or None: every tile
+        self.reached = None if bake.cover is None else bake.cover.reached
+        if (bake.param("refine") or 1) > 1:  # v6 on, with its fine top layer left out
+            raise UsageError(f"@{output}@ is a refined bake (refine > 1): --edits cannot "
                              f"re-bake it, since its fine top layer is not in it; bake the shot again "
                              f"with --refine 1 to edit it")
         if params.refine > 1:

@@ -54,9 +54,7 @@ def run(a: argparse.Namespace) -> int:
     n = len(found.frames)
     first = f", the first at frame {found.first:g}" if n else ""
     print(f"@{a.edits}@: {count(len(found.entries), 'edit')} at {count(n, 'frame')}{first}")
-    from ..usd.contract import CONTRACT_VERSION
-
-    if bake.version == CONTRACT_VERSION and found.entries:  # v6: a refined bake
+    if (bake.param("refine") or 1) > 1 and found.entries:  # a refined bake
         print(f"note: @{a.baked}@ is a refined bake (refine > 1): 'usdlayer bake --edits' refuses to "
               f"re-bake it; bake the shot with --refine 1 to edit it")
     return 0

@@ -25,6 +25,8 @@ from ..shot.scene import Scene
 from ..usd import contract as C
 from ..usd import tokens
 from ..version import __version__
+from ..core import cover
+from .cover import define_cover
 from .earlier_bake import override_earlier_bake
 from .partial import partial_path
 from .refined import written
@@ -43,7 +45,7 @@ class LayerStack:
     """The output layer of a bake and its fixed layout (no samples)."""
 
     def __init__(self, out: str, scene: Scene, grid: Grid, state: GroundState, params: Params,
-                 frames: list[float], surface=None, uvs: bool | None = None):
+                 frames: list[float], surface=None, uvs: bool | None = None, reached: np.ndarray | None = None):
         self.out = Path(out)
         self.partial = partial_path(self.out)
         self.scene = scene
@@ -65,6 +67,11 @@ class LayerStack:
         #: (``surface``: the rest surface of the tiles outside the state's window, a .rest.RestSurface)
         #: (``uvs``: whether the layout holds UVs; a region file's leaves them to the merge)
         self.rest = RestTiles(grid, state, self._R, params.uvs if uvs is None else uvs, surface)
+        #: (tiles_v, tiles_u) bool — the tiles some collider reaches (:func:`..baking.plan.reached_tiles`);
+        #: every other lies under the rest cover (contract v7). None: every tile is reached.
+        self.reached = None if reached is None or reached.all() else reached
+        #: the cover's form (core.cover.FORMS): coarse on a flat rest surface
+        self.cover_form = None if self.reached is None else ("coarse" if self.rest.flat() else "full")
         self._layer_specs: list[Sdf.PrimSpec] = []
         self.samples_written = 0
         self.unsaved_bytes = 0  #: sample bytes authored since the last save
@@ -123,7 +130,9 @@ class LayerStack:
             for k in range(2, g.layers):
                 self._copy_layer(1, k)
             Sdf.PrimSpec(ground_spec, C.REST_NAME, Sdf.SpecifierClass, "Xform")
-            self.rest.define(layer)
+            self.rest.define(layer, self.reached)
+            if self.reached is not None:
+                define_cover(layer, self.rest, self.reached, self.cover_form)
             if self.holes == "both":
                 self._define_hole_variants(ground_spec)
         self._layer_specs = [layer.GetPrimAtPath(C.layer_path(k)) for k in range(g.layers)]
@@ -168,6 +177,9 @@ class LayerStack:
 
         values, version = written(self.params.values())
         author_ground_params(prim, values)  # resolved: no auto value is left
+        if self.reached is not None:  # a rest cover: the sparse layout
+            version = C.SPARSE_VERSION
+            prim.SetCustomDataByKey(C.metadata_key(C.COVER), {"form": self.cover_form, "block": cover.BLOCK})
         prim.SetCustomDataByKey(C.metadata_key(C.TOOL_VERSION), __version__)
         prim.SetCustomDataByKey(C.metadata_key(C.CONTRACT_VERSION_KEY), version)
         prim.SetCustomDataByKey(C.metadata_key(C.FRAME_RANGE),

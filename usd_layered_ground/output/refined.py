@@ -36,7 +36,7 @@ REFINE_PARAMS = ("refine", "refine_stretch")
 def written(values: dict) -> tuple[dict, int]:
     """The parameter values a bake with ``values`` authors, and the contract version it is stamped with."""
     if values.get("refine", 1) > 1:
-        return values, C.CONTRACT_VERSION
+        return values, C.REFINED_VERSION
     return {k: v for k, v in values.items() if k not in REFINE_PARAMS}, C.UNREFINED_VERSION
 
 

@@ -50,6 +50,7 @@ class RestTiles:
         self._quad_cache: dict[tuple[int, int], np.ndarray] = {}
         self._opaque: dict[int, tuple[Vt.FloatArray, Vt.IntArray]] = {}
         self._uv: tuple[np.ndarray, np.ndarray] | None = None
+        self._flat: bool | None = None
 
     # --- frames and values -----------------------------------------------------------
     def offset(self, r: int, c: int) -> np.ndarray:
@@ -178,14 +179,21 @@ class RestTiles:
         attr("xformOpOrder", T.TokenArray, Vt.TokenArray([C.TILE_TRANSLATE]), variability=uniform)
         return layer, "/Tile"
 
-    def define(self, layer: Sdf.Layer) -> None:
-        """Every tile of the rest class, under its existing ``REST_PATH`` spec; call
-        inside an ``Sdf.ChangeBlock``."""
-        g, rest = self.grid, self.state.rest
-        if self.surface is not None:  # the whole ground's, not the state's window's
-            flat = self.surface.flat()
-        else:
-            flat = bool(rest.size) and float(rest.min()) == float(rest.max())
+    def flat(self) -> bool:
+        """Whether the rest surface is one height over the whole ground."""
+        if self._flat is None:
+            if self.surface is not None:  # the whole ground's, not the state's window's
+                self._flat = self.surface.flat()
+            else:
+                rest = self.state.rest
+                self._flat = bool(rest.size) and float(rest.min()) == float(rest.max())
+        return self._flat
+
+    def define(self, layer: Sdf.Layer, reached: np.ndarray | None = None) -> None:
+        """Every tile of the rest class (those ``reached``, a (tiles_v, tiles_u) bool mask,
+        when given), under its existing ``REST_PATH`` spec; call inside an ``Sdf.ChangeBlock``."""
+        g = self.grid
+        flat = self.flat()
         templates: dict[tuple[int, int], tuple[Sdf.Layer, str]] = {}
         translate = f".{C.TILE_TRANSLATE}"
         corners = [[g.vertex_x[c * g.tile], g.vertex_y[r * g.tile], 0.0] for r in range(g.tiles_v)
@@ -195,6 +203,9 @@ class RestTiles:
         offsets = iter(corners.tolist())  # the rows of self.offset(r, c), in tile order
         for r in range(g.tiles_v):
             for c in range(g.tiles_u):
+                offset = next(offsets)
+                if reached is not None and not reached[r, c]:
+                    continue
                 j0, j1, i0, i1 = g.tile_faces(r, c)
                 size = (j1 - j0, i1 - i0)
                 tpl = templates.get(size)
@@ -203,7 +214,7 @@ class RestTiles:
                     tpl = templates[size] = self._template(*size, self.rest_values(r, c) if flat else None)
                 path = C.rest_tile_path(r, c)
                 Sdf.CopySpec(*tpl, layer, path)
-                layer.GetAttributeAtPath(path + translate).default = Gf.Vec3d(*next(offsets))
+                layer.GetAttributeAtPath(path + translate).default = Gf.Vec3d(*offset)
                 if self.uvs:
                     layer.GetAttributeAtPath(f"{path}.{tokens.ST}").default = Vt.Vec2fArray.FromNumpy(self.st(r, c))
                 if not flat:

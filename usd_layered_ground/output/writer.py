@@ -36,7 +36,7 @@ from typing import Iterator
 import numpy as np
 from pxr import Sdf
 
-from ..core import fixed
+from ..core import cover, fixed
 from ..core.grid import column_bounds, faces_present
 from ..core.refined_mesh import coarse_of
 from ..core.state import NORMALS, OPACITY, POINTS, REFINED
@@ -153,6 +153,8 @@ class Writer(LayerStack):
         then authored tile by tile in one change block.
         """
         items = sorted(dirty.items())
+        if self.reached is not None:
+            self._check_reached(t, items)
         # a refined top-layer tile (contract v6) is written on its own (:meth:`_refined_ops`)
         refined = {key for key, _ in items if key[0] == 0 and self.state.refined(key[1], key[2])}
         holes = hole_values(self.state, self.rest, self.holes,
@@ -176,6 +178,15 @@ class Writer(LayerStack):
                 ext = np.stack(column_bounds(pts))
                 ops.append(self._op(key, POINTS, t, [(pts, 12 * len(pts)), (ext, 12 * len(ext))]))
         self.author.frame(t, ops)
+
+    def _check_reached(self, t: float, items: list) -> None:
+        """WriteError when a tile under the rest cover changed: the reach missed it."""
+        keys = np.array([key for key, _ in items], dtype=np.int64).reshape(-1, 3)
+        outside = ~self.reached[keys[:, 1], keys[:, 2]]
+        if outside.any():
+            k, r, c = keys[np.flatnonzero(outside)[0]].tolist()
+            raise WriteError(f"<{C.tile_path(k, r, c)}> changes at frame {t:g}, but no collider reaches "
+                             f"it over the shot: the layout holds it under the rest cover (contract v7)")
 
     def _refined_ops(self, key: tuple[int, int, int], what: set[str], t: float) -> list[tuple]:
         """A refined top-layer tile's samples (:mod:`.refined`): its mesh once, when it
@@ -258,6 +269,15 @@ class Writer(LayerStack):
             except OSError:
                 pass
 
+    def _layout_probe(self) -> str:
+        """A prim every partial file of this layout holds: the last rest tile, or the
+        last cover block of a sparse one."""
+        g = self.grid
+        if self.reached is None:
+            return C.rest_tile_path(g.tiles_v - 1, g.tiles_u - 1)
+        br, bc = cover.blocks(g, self.reached)[-1][:2]
+        return C.cover_path(br, bc)
+
     def tiles(self, last: float) -> Iterator[TileState]:
         """Every tile the reopened partial file holds a spec of, at its last sample
         (at most ``last``). Tiles without one are at rest.
@@ -273,7 +293,7 @@ class Writer(LayerStack):
         self._layer_specs = []
         for k in range(g.layers):
             spec = layer.GetPrimAtPath(C.layer_path(k))
-            if spec is None or not layer.GetPrimAtPath(C.rest_tile_path(g.tiles_v - 1, g.tiles_u - 1)):
+            if spec is None or not layer.GetPrimAtPath(self._layout_probe()):
                 raise ResumeError(f"the partial bake @{path}@ lacks <{C.layer_path(k)}> or its rest "
                                   f"tiles; it is damaged or from another version")
             self._layer_specs.append(spec)

@@ -128,7 +128,11 @@ def rest_heights(bake: Bake) -> np.ndarray:
         j0, j1, i0, i1 = g.tile_faces(r, c)
         prim = rest_tile_path(r, c) if bake.has_rest else tile_path(min(1, g.layers - 1), r, c)
         path = f"{prim}.{tokens.POINTS}"
-        value = bake.value_at(path, bake.frame_range[0])  # static
+        if bake.covered(r, c):  # v7: under the rest cover
+            path = f"{bake.cover.block_path(r, c)}.{tokens.POINTS}"
+            value = bake.cover.value(r, c, tokens.POINTS)
+        else:
+            value = bake.value_at(path, bake.frame_range[0])  # static
         if value is None:
             raise InputError(f"<{path}> in @{bake.path}@ has no rest value")
         pts = np.asarray(value, dtype=np.float64)

@@ -59,7 +59,7 @@ def is_tile(prim: Usd.Prim) -> bool:
     path = prim.GetPath()
     return (path.pathElementCount == 3 and path.HasPrefix(contract.GROUND_PATH)
             and contract.parse_layer_name(path.GetParentPath().name) is not None
-            and prim.IsA(UsdGeom.Mesh))
+            and contract.parse_tile_name(path.name) is not None and prim.IsA(UsdGeom.Mesh))
 
 
 def _task(name: str, check: Callable[[Tile], Iterable[Problem]]):

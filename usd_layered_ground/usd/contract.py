@@ -5,7 +5,9 @@ What a bake writes (docs/output.md, the output contract), by name::
     /LayeredGround                      GROUND_PATH: Xform, LayeredGroundAPI, customData
         Looks/Layer_NNN                 material_path(k): layer k's material
         Rest                            REST_PATH: class, every tile at rest (v2 on)
-            Tile_RRR_CCC                rest_tile_path(r, c); v4: in its own frame, TILE_TRANSLATE
+            Tile_RRR_CCC                rest_tile_path(r, c); v4: in its own frame, TILE_TRANSLATE;
+                                        v7: only the tiles some collider reaches
+            Cover_BBB_BBB               cover_path(br, bc), v7: the untouched tiles of a block
         Layer_NNN                       layer_path(k): inherits Rest, layer_offset(k) down
             Tile_RRR_CCC                tile_path(k, r, c): an over once the tile changes
     /LayeredGround{holes=FORM}Layer_NNN/Tile_RRR_CCC   holes "both" (v3): a form's hole
@@ -19,7 +21,9 @@ Names are formatted and parsed here and nowhere else. The ground prim's
 Versions. :data:`CONTRACT_VERSION` is what a bake writes today; every change
 to what a bake writes bumps it and is described in docs/output.md
 in the same change. :data:`READ_VERSIONS` are those :func:`open_bake` reads;
-v6 adds refined top-layer tiles (:mod:`..output.refined`).
+v6 adds refined top-layer tiles (:mod:`..output.refined`), v7 the sparse layout
+(:mod:`..core.cover`): rest tiles only where a collider reaches, the rest cover
+over the others, whose tiles :class:`Bake` reads as at rest from the cover.
 
 Reading. :func:`open_bake` opens a bake's root layer alone with Sdf (the input
 it sublayers is not composed) and returns a :class:`Bake`, which resolves values
@@ -46,10 +50,12 @@ from .interpolate import usd_lerp
 from .stage_files import open_layer
 
 #: Version of the output contract a bake writes (customData layeredGround:contractVersion).
-CONTRACT_VERSION = 6
+CONTRACT_VERSION = 7
 #: Contract versions :func:`open_bake` reads.
-READ_VERSIONS = (1, 2, 3, 4, 5, 6)
-UNREFINED_VERSION = 5  #: the version a bake with refine 1 is stamped with (:mod:`..output.refined`)
+READ_VERSIONS = (1, 2, 3, 4, 5, 6, 7)
+SPARSE_VERSION = 7  #: a bake with a rest cover: some tile no collider reaches (:mod:`..output.cover`)
+REFINED_VERSION = 6  #: a bake with refine > 1 and no rest cover (:mod:`..output.refined`)
+UNREFINED_VERSION = 5  #: a bake with refine 1 and no rest cover
 #: A v4 tile's frame: the translate of its rest tile, stage axes, the tile's corner at height 0.
 TILE_TRANSLATE = "xformOp:translate"
 
@@ -82,6 +88,8 @@ _LAYER = "Layer_{:03d}"
 _TILE = "Tile_{:03d}_{:03d}"
 _LAYER_RE = re.compile(r"^Layer_(\d{3,})$")
 _TILE_RE = re.compile(r"^Tile_(\d{3,})_(\d{3,})$")
+_COVER = "Cover_{:03d}_{:03d}"
+_COVER_RE = re.compile(r"^Cover_(\d{3,})_(\d{3,})$")
 _RESUME_ATTR = "{}_{:03d}_{:03d}"
 _RESUME_ATTR_RE = re.compile(r"^([A-Za-z]+)_(\d{3,})_(\d{3,})$")
 
@@ -106,6 +114,21 @@ def parse_tile_name(name: str) -> tuple[int, int] | None:
     """(r, c) of ``Tile_RRR_CCC``; None for any other name."""
     m = _TILE_RE.match(name)
     return (int(m.group(1)), int(m.group(2))) if m else None
+
+
+def cover_name(br: int, bc: int) -> str:
+    """``Cover_BBB_BBB``: the rest cover's block row br, column bc (v7)."""
+    return _COVER.format(br, bc)
+
+
+def parse_cover_name(name: str) -> tuple[int, int] | None:
+    """(br, bc) of ``Cover_BBB_BBB``; None for any other name."""
+    m = _COVER_RE.match(name)
+    return (int(m.group(1)), int(m.group(2))) if m else None
+
+
+def cover_path(br: int, bc: int) -> str:
+    return f"{REST_PATH}/{cover_name(br, bc)}"
 
 
 def layer_path(k: int) -> str:
@@ -163,7 +186,10 @@ CONTRACT_VERSION_KEY = "contractVersion"
 FRAME_RANGE = "frameRange"  #: (first, last) baked timecodes, a double2
 GRID = "grid"  #: a dictionary of GRID_FIELDS
 GROUND_PRIM = "groundPrim"  #: the input's ground prim, a path string
-METADATA_KEYS = (TOOL_VERSION, CONTRACT_VERSION_KEY, FRAME_RANGE, GRID, GROUND_PRIM)
+#: v7: the rest cover, a dictionary of COVER_FIELDS (form "coarse" or "full", block in tiles)
+COVER = "cover"
+COVER_FIELDS = ("form", "block")
+METADATA_KEYS = (TOOL_VERSION, CONTRACT_VERSION_KEY, FRAME_RANGE, GRID, GROUND_PRIM, COVER)
 #: Fields of the grid dictionary (core.grid.Grid's, but layers and spacing).
 GRID_FIELDS = ("nu", "nv", "du", "dv", "x0", "y0", "tile")
 
@@ -208,6 +234,8 @@ class Bake:
     ground_prim: str | None
     #: the hole form (HOLE_FORMS): "opacity" for v1 and v2
     holes: str = "opacity"
+    #: v7: the rest cover (a :class:`.cover_reader.CoverReader`); None when every tile has a rest tile
+    cover: object = None
 
     @property
     def layers(self) -> int:
@@ -221,8 +249,17 @@ class Bake:
         return 0.0 if value is None else max_height(float(value), self.grid.spacing)
 
     def tiles(self) -> list[tuple[int, int]]:
-        """Every (row, col) of the grid's tiles, row by row."""
+        """Every (row, col) of the grid's tiles, row by row (those under the cover of a v7
+        bake too: every ``tile_*`` method reads them as at rest)."""
         return [(r, c) for r in range(self.grid.tiles_v) for c in range(self.grid.tiles_u)]
+
+    def covered(self, r: int, c: int) -> bool:
+        """Whether tile (r, c) lies under the rest cover (v7): no collider reaches it."""
+        return self.cover is not None and self.cover.covers(r, c)
+
+    def reached_tiles(self) -> list[tuple[int, int]]:
+        """The (row, col) of every tile with a rest tile of its own (all but v7's covered ones)."""
+        return [rc for rc in self.tiles() if not self.covered(*rc)]
 
     def param(self, name: str):
         """The authored value of parameter attribute ``layeredGround:name``, or None."""
@@ -257,7 +294,10 @@ class Bake:
         return usd_lerp(na, nb, (t - lo) / (hi - lo))
 
     def tile_value(self, k: int, r: int, c: int, name: str, t: float):
-        """Tile (r, c) of layer k's attribute ``name`` at t (see :meth:`value_at`)."""
+        """Tile (r, c) of layer k's attribute ``name`` at t (see :meth:`value_at`); a tile
+        under the rest cover (v7) reads its rest value from the cover, in the cover's frame."""
+        if self.covered(r, c):
+            return self.cover.value(r, c, name)
         return self.value_at(self.tile_attr(k, r, c, name), t)
 
     def tile_array(self, k: int, r: int, c: int, name: str, t: float, shape: tuple[int, ...],
@@ -265,7 +305,7 @@ class Bake:
         """float64 array of ``shape`` — one tile attribute at t. Where the attribute has
         no value: ``fill`` everywhere, or InputError when fill is None."""
         path = self.tile_attr(k, r, c, name)
-        v = self.value_at(path, t)
+        v = self.tile_value(k, r, c, name, t)
         if v is None:
             if fill is None:
                 raise InputError(f"<{path}> in @{self.path}@ has no value at frame {t:g}")
@@ -283,7 +323,10 @@ class Bake:
 
     def tile_offset(self, r: int, c: int) -> np.ndarray:
         """(3,) float64 — the translate of tile (r, c) in its layer's frame, stage axes:
-        zero before v4, whose tile points are in the tile's own frame."""
+        zero before v4, whose tile points are in the tile's own frame; a covered tile's
+        (v7), its cover block's translate."""
+        if self.covered(r, c):
+            return self.cover.offset(r, c)
         path = f"{rest_tile_path(r, c) if self.has_rest else tile_path(0, r, c)}.{TILE_TRANSLATE}"
         v = self.value_at(path, self.frame_range[0])
         return np.zeros(3) if v is None else np.asarray(v, dtype=np.float64)
@@ -300,7 +343,7 @@ class Bake:
         displayOpacity (1 where unauthored), or 1 where its topology holds the face, else 0."""
         j0, j1, i0, i1 = self.grid.tile_faces(r, c)
         if self.holes == "topology":
-            idx = self.value_at(self.tile_attr(k, r, c, tokens.INDICES), t)
+            idx = self.tile_value(k, r, c, tokens.INDICES, t)
             return faces_present(idx, j1 - j0, i1 - i0).astype(np.float64)
         return self.tile_array(k, r, c, tokens.OPACITY, t, (j1 - j0, i1 - i0), 1.0)
 
@@ -388,10 +431,31 @@ def read_bake(layer: Sdf.Layer, path: str) -> Bake:
     bake.holes = str(_authored(layer, param_attr("holes")) or "opacity")
     if bake.holes not in HOLE_FORMS:
         raise not_a_bake(path, f"its {param_attr('holes')} is {bake.holes!r}, not one of {', '.join(HOLE_FORMS)}")
+    cover = data.get(COVER)
+    if cover is not None:
+        bake.cover = _cover_reader(bake, cover, path)
+        return bake
     first = rest_tile_path(0, 0) if bake.has_rest else tile_path(0, 0, 0)
     if layer.GetPrimAtPath(first) is None:
         raise not_a_bake(path, f"it has no tile meshes (no <{first}>)")
     return bake
+
+
+def _cover_reader(bake: Bake, data, path: str):
+    """The reader of a v7 bake's rest cover, its reached tiles those of the rest class."""
+    from .cover_reader import CoverReader
+
+    g = bake.grid
+    reached = np.zeros((g.tiles_v, g.tiles_u), dtype=bool)
+    for r, c, _ in bake.rest_specs():
+        if 0 <= r < g.tiles_v and 0 <= c < g.tiles_u:
+            reached[r, c] = True
+    try:
+        return CoverReader(bake.layer, g, reached, str(data["form"]), int(data["block"]), REST_PATH,
+                           cover_name)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise not_a_bake(path, f"its {metadata_key(COVER)} customData does not describe a rest cover "
+                               f"this usdlayer reads ({exc})") from None
 
 
 def _authored(layer: Sdf.Layer, name: str):
