@@ -132,3 +132,60 @@ def as_v1_layout(layer, layers: int) -> None:
                 if attr.name not in own.attributes:
                     Sdf.CopySpec(layer, attr.path, layer, own.path.AppendProperty(attr.name))
     del layer.GetPrimAtPath("/LayeredGround").nameChildren["Rest"]
+
+
+def same_where_reached(dense: Path, sparse: Path) -> list[str]:
+    """What differs between a bake of the dense layout (every tile: v5/v6, as main made
+    the reference set) and a bake of the same shot now, the layouts' own difference and
+    the parameters' documentation text aside: with the dense bake's rest tiles of the
+    covered tiles and the sparse bake's cover blocks and cover record left out, every
+    other spec, default and time sample must be the same, bit for bit (every sample of
+    every tile the colliders reach included); and each covered tile reads, through the
+    cover, as the dense bake's rest tile: normals the very floats, st too (between a
+    coarse block's corners, to 1e-6), points to the float32 rounding of their two frames.
+    Two dense bakes are compared as ``diff --rtol 0 --atol 0`` compares them."""
+    from usd_layered_ground.tools.diff import describe_difference
+    from usd_layered_ground.tools.layer_diff import compare_layers
+    from usd_layered_ground.usd import contract as C
+    from usd_layered_ground.usd import tokens
+
+    a, b = C.open_bake(dense), C.open_bake(sparse)
+    lines: list[str] = []
+    la, lb = Sdf.Layer.CreateAnonymous(".usda"), Sdf.Layer.CreateAnonymous(".usda")
+    la.TransferContent(a.layer)
+    lb.TransferContent(b.layer)
+    covered = [rc for rc in b.tiles() if b.covered(*rc)]
+    with Sdf.ChangeBlock():
+        rest = la.GetPrimAtPath(C.REST_PATH)
+        for rc in covered:
+            del rest.nameChildren[C.tile_name(*rc)]
+        rest = lb.GetPrimAtPath(C.REST_PATH)
+        for child in list(rest.nameChildren) if rest is not None else []:
+            if C.parse_cover_name(child.name):
+                del rest.nameChildren[child.name]
+        for layer in (la, lb):
+            prim = layer.GetPrimAtPath(C.GROUND_PATH)
+            for attr in prim.attributes:
+                if attr.name.startswith(tokens.NAMESPACE + ":"):
+                    attr.ClearInfo("documentation")  # the schema's text, not the bake's data
+            if b.cover is not None:
+                data = dict(prim.customData)
+                inner = {k: v for k, v in dict(data[C.CUSTOM_DATA_KEY]).items()
+                         if k not in (C.COVER, C.CONTRACT_VERSION_KEY)}
+                prim.customData = {**data, C.CUSTOM_DATA_KEY: inner}
+    compare_layers(la, lb, lambda x, y: describe_difference(x, y, rtol=0, atol=0), lines.append)
+    t = a.frame_range[0]
+    cell = a.grid.cell
+    for r, c in covered:
+        for name in (tokens.NORMALS, tokens.ST):
+            va = np.asarray(a.tile_value(0, r, c, name, t), dtype=np.float64).reshape(-1)
+            vb = np.asarray(b.tile_value(0, r, c, name, t), dtype=np.float64).reshape(-1)
+            # a coarse block holds a tile's corners: its UVs between them are affine, in float64
+            tol = 1e-6 if name == tokens.ST and b.cover.form == "coarse" else 0.0
+            if va.shape != vb.shape or not np.allclose(va, vb, rtol=0, atol=tol):
+                lines.append(f"covered tile {r}, {c}: its {name} through the cover differ from the rest tile's")
+        pa, pb = a.tile_points(0, r, c, t), b.tile_points(0, r, c, t)
+        if np.abs(pa - pb).max() > 1e-3 * cell:
+            lines.append(f"covered tile {r}, {c}: its points through the cover lie "
+                         f"{np.abs(pa - pb).max() / cell:.3g} faces from the rest tile's")
+    return lines

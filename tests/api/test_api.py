@@ -148,7 +148,7 @@ def test_the_bakes_keywords_are_declared_once_on_bake_request(sample, tmp_path):
 
     fields = {f.name: f for f in dataclasses.fields(BakeRequest)}
     assert list(KEYWORDS) == [n for n in fields if n not in ("input", "output", "params",
-                                                             "stage_params", "region")]
+                                                             "stage_params", "region", "sparse")]
     P = inspect.Parameter
     for fn, own in ((lg.bake, ["progress", "stop", "preset", "params_file"]),
                     (lg.request, ["preset", "params_file"])):

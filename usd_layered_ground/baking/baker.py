@@ -101,6 +101,9 @@ class BakeRequest:
     #: (k, n): bake region k of an n-region split into ``output``, a region
     #: file (:mod:`.plan`); None bakes the whole ground
     region: tuple[int, int] | None = None
+    #: lay out only the tiles a collider reaches, the rest cover over the others (contract
+    #: v7); False: every tile in full, as before v7 (the layout the tests compare it with)
+    sparse: bool = True
     edits: str | None = keyword(
         None, "as --edits: re-bake the existing OUT with this edits layer over it, from its first "
               "edited frame (README, Editing a frame and re-baking); OUT is replaced without "
@@ -169,7 +172,7 @@ class Baker:
         elif self.rebake is None:  # (an edit may change any tile)
             whole = region_plan.whole_plan(self.input, self.params)
             self.window = region_plan.reach_window(self.input, whole)
-            self.reached = None if whole is None else whole.reached(self.grid)
+            self.reached = None if whole is None or not request.sparse else whole.reached(self.grid)
         else:  # OUT's layout: the re-bake continues OUT
             self.reached = self.rebake.reached
         check_memory(self.grid, self.params.save_mib, window=self.window, region=request.region)

@@ -130,6 +130,10 @@ class _Reader:
         if name not in (tokens.OPACITY, tokens.POINTS):
             self.out.ignored.append(where)
             return
+        if self.bake.covered(r, c):  # contract v7: no mesh of it, no state a re-bake continues there
+            raise self.fail(where, f"edits tile {r}, {c}, which no collider reaches: @{self.bake.path}@ "
+                                   f"holds it under its rest cover (a sparse layout, contract v7), with no "
+                                   f"tile mesh to edit; edit the tiles the colliders reach")
         if name == tokens.POINTS and k:
             raise self.fail(where, "edits a layer below the top one, whose points are the rest "
                                    "surface's; only the top layer's heights can be edited")

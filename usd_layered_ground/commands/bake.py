@@ -110,7 +110,7 @@ def add_parser(sub) -> None:
     b.add_argument("--holes", choices=holes.choices, help=holes.text + " Default: opacity.")
     b.add_argument("--no-uvs", dest="uvs", action="store_const", const=False,
                    help="leave the ground-wide texture coordinates (primvars:st) out of the tiles "
-                        "(parameter uvs = false; about 134 MB at 4096 x 4096 faces)")
+                        "and the rest cover (parameter uvs = false; 8.7 KB a reached 32-face tile)")
     b.add_argument("--collider-purpose", choices=PURPOSE_RULES, default="proxy-if-present",
                    help="which of a model's gprims collide: 'proxy-if-present' (default: its proxy "
                         "geometry when it ships any, else its render geometry) or 'render'; guide "

@@ -26,7 +26,7 @@ bl_info = {"name": "usdlayer bake import", "author": "usd_layered_ground", "vers
 GROUND = "/LayeredGround"
 REST = GROUND + "/Rest"
 LOOKS = GROUND + "/Looks"
-_TILE = re.compile(r"^/LayeredGround/Layer_(\d+)/(Tile_\d+_\d+)$")
+_TILE = re.compile(r"^/LayeredGround/Layer_(\d+)/((?:Tile|Cover)_\d+_\d+)$")  # v7: a cover block too
 _LAYER = re.compile(r"^/LayeredGround/Layer_(\d+)$")
 _LAYER_NAME = re.compile(r"^Layer_(\d+)$")
 #: Cycles' transparent bounces: 2 per layer (in and out of a tunnel) + 8, at most this.

@@ -97,9 +97,9 @@ def define_cover(layer: Sdf.Layer, tiles: RestTiles, reached: np.ndarray, form: 
     return made
 
 
-def define_cover_st(layer: Sdf.Layer, tiles: RestTiles, reached: np.ndarray, form: str) -> None:
-    """Author the cover blocks' UVs, as a bake with ``uvs`` on does (a split bake's merge)."""
-    g = tiles.grid
+def define_cover_st(layer: Sdf.Layer, g, reached: np.ndarray, form: str) -> None:
+    """Author the cover blocks' UVs, as a bake with ``uvs`` on does (a split bake's merge,
+    whose region files leave them out)."""
     for br, bc, r0, r1, c0, c1 in cover.blocks(g, reached):
         prim = layer.GetPrimAtPath(f"{C.REST_PATH}/{C.cover_name(br, bc)}")
         if prim is None:

@@ -29,14 +29,14 @@ def override_earlier_bake(layer: Sdf.Layer, earlier: Usd.Prim, grid: Grid, holes
             if path == earlier.GetPath():
                 continue
             spec = layer.GetPrimAtPath(path)
-            rest = _rest_tile(path, grid)
+            rest = _rest_tile(layer, path, grid)
             if spec is None and rest is None:
                 if not layer.GetPrimAtPath(path.GetParentPath()) or _inactive_above(layer, path):
                     continue  # under a prim this layer already deactivates
                 Sdf.CreatePrimInLayer(layer, path).SetInfo("active", False)
                 continue
             spec = spec or Sdf.CreatePrimInLayer(layer, path)
-            in_variants = holes == "both" and rest is not None
+            in_variants = holes == "both" and rest is not None and C.parse_tile_name(path.name) is not None
             if in_variants:
                 k = C.parse_layer_name(path.GetParentPath().name)
                 r, c = C.parse_tile_name(path.name)
@@ -67,14 +67,21 @@ def _rest_default(spec: Sdf.PrimSpec, rest: Sdf.AttributeSpec) -> None:
         a.SetInfo("interpolation", rest.GetInfo("interpolation"))
 
 
-def _rest_tile(path: Sdf.Path, grid: Grid) -> Sdf.Path | None:
-    """The rest class tile a layer's tile at ``path`` inherits, when it is one of this grid's."""
+def _rest_tile(layer: Sdf.Layer, path: Sdf.Path, grid: Grid) -> Sdf.Path | None:
+    """The rest class prim a layer's prim at ``path`` inherits in this layout: a tile of
+    this grid, or a cover block (v7), that this layer's rest class holds."""
     parent = path.GetParentPath()
     k = C.parse_layer_name(parent.name) if parent.GetParentPath() == Sdf.Path(C.GROUND_PATH) else None
-    rc = C.parse_tile_name(path.name)
-    if k is None or rc is None or not (k < grid.layers and rc[0] < grid.tiles_v and rc[1] < grid.tiles_u):
+    if k is None or k >= grid.layers:
         return None
-    return Sdf.Path(C.rest_tile_path(*rc))
+    rc = C.parse_tile_name(path.name)
+    if rc is None:
+        if C.parse_cover_name(path.name) is None:
+            return None
+    elif not (rc[0] < grid.tiles_v and rc[1] < grid.tiles_u):
+        return None
+    rest = Sdf.Path(C.REST_PATH).AppendChild(path.name)
+    return rest if layer.GetPrimAtPath(rest) is not None else None
 
 
 def _inactive_above(layer: Sdf.Layer, path: Sdf.Path) -> bool:

@@ -115,11 +115,11 @@ SPECS: tuple[Spec, ...] = (
          "/LayeredGround with both forms, 'topology' selected.",
          choices=("opacity", "topology", "both")),
     Spec("uvs", "layeredGround:uvs", "bool", True,
-         "Whether every tile carries ground-wide texture coordinates, primvars:st (0 to 1 "
-         "across the ground rectangle), so a texture spans the whole ground. Flat tiles at rest "
-         "share one points array in the file; st differs from tile to tile, so it is the one "
-         "rest value whose bytes grow with the ground's area (about 134 MB at 4096 x 4096 "
-         "faces). false leaves it out."),
+         "Whether every tile and the rest cover carry ground-wide texture coordinates, "
+         "primvars:st (0 to 1 across the ground rectangle), so a texture spans the whole "
+         "ground. st differs from tile to tile: its bytes follow the tiles the colliders reach "
+         "(one float2 per vertex, 8.7 KB a 32-face tile) and the cover's vertices, not the "
+         "ground's area. false leaves it out."),
     Spec("rest_surface", "layeredGround:restSurface", "str", "ground",
          "The surface the top layer rests on; layer k lies k spacings below it. 'ground': "
          "the ground mesh (flat if it is flat, else sampled by vertical rays); 'flat': a plane "

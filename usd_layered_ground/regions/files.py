@@ -21,6 +21,7 @@ from pxr import Sdf, Tf
 
 from ..errors import UsageError, WriteError, tf_reason
 from ..files import atomic_write
+from ..output.cover import define_cover_st
 from ..output.rest_tiles import define_st
 from ..usd import contract as C
 from ..usd.stage_files import input_fingerprint, open_layer, open_stage
@@ -166,6 +167,8 @@ def merge_files(output: Path, paths: list[Path], n: int) -> None:
             uvs = out.GetAttributeAtPath(f"{C.GROUND_PATH}.{C.param_attr('uvs')}")
             if uvs is not None and uvs.default:  # region files leave the ground-wide UVs to the merge
                 define_st(out, bake.grid)
+                if bake.cover is not None:  # (a sparse layout's: contract v7)
+                    define_cover_st(out, bake.grid, bake.cover.reached, bake.cover.form)
             prim = out.GetPrimAtPath(C.GROUND_PATH)
             data = dict(prim.customData)
             inner = dict(data.get(C.CUSTOM_DATA_KEY, {}))

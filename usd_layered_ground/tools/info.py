@@ -56,6 +56,8 @@ class BakeInfo:
     holes: str = "opacity"  #: the hole form (contract v3, ``--holes``)
     #: (row, col, frame, factor) of each refined top-layer tile (contract v6, ``refine``)
     refined: list = field(default_factory=list)
+    #: (tiles reached, cover blocks, cover form) of a sparse bake (contract v7), else None
+    cover: tuple | None = None
     #: a partial file a stopped bake left: the line saying so (None for a finished bake)
     unfinished: str | None = None
     #: (F,) float64 — every frame of the bake's range (``frames``: those it holds)
@@ -92,7 +94,7 @@ def bake_info(path: str | os.PathLike) -> BakeInfo:
         time_samples=summary.time_sample_count(b),
         up_axis=b.up,
         meters_per_unit=b.meters_per_unit, contract_version=b.version, tool_version=b.tool_version,
-        ground_prim=b.ground_prim, holes=b.holes, refined=summary.refined_tiles(b),
+        ground_prim=b.ground_prim, holes=b.holes, refined=summary.refined_tiles(b), cover=summary.cover_summary(b),
         unfinished=stopped[1] if stopped else None, all_frames=every)
 
 
@@ -139,6 +141,13 @@ def info_text(path: str | os.PathLike) -> str:
     lines.append(f"layers: {b.layers}{spacing}")
     lines.append(f"tiles: {b.tile_rows} x {b.tile_cols} per layer (rows x cols) of up to "
                  f"{b.tile_size} x {b.tile_size} faces, {b.tiles} in all")
+    if b.cover is not None:  # contract v7
+        reached, blocks, form = b.cover
+        rest = b.tile_rows * b.tile_cols - reached
+        how = "a quad per tile, fans along the reached ones" if form == "coarse" else "every face"
+        lines.append(f"layout: sparse, {reached} of {b.tile_rows * b.tile_cols} tiles reached by a collider; "
+                     f"the other {rest} under the rest cover ({count(blocks, 'block')} in each layer, "
+                     f"{form}: {how})")
     lines.append(f"grid: {b.grid_nu} x {b.grid_nv} faces of {b.cell_size[0]:.4g} x {b.cell_size[1]:.4g} "
                  f"({b.grid_nu * b.grid_nv} per layer, {b.faces} in all tiles)")
     n = b.frames.size

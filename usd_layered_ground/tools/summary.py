@@ -44,7 +44,22 @@ def face_count(bake: Bake) -> int:
             counts = tile.attributes.get("faceVertexCounts")
             if counts is not None and counts.HasInfo("default"):
                 faces += len(counts.default) * per_tile
+    if bake.cover is not None:  # v7: the tiles under the rest cover, at the carving grid's faces
+        g = bake.grid
+        for r, c in bake.tiles():
+            if bake.covered(r, c):
+                j0, j1, i0, i1 = g.tile_faces(r, c)
+                faces += (j1 - j0) * (i1 - i0) * bake.layers
     return faces
+
+
+def cover_summary(bake: Bake) -> tuple[int, int, str] | None:
+    """(tiles reached, cover blocks, cover form) of a sparse bake (v7); None for any other."""
+    if bake.cover is None:
+        return None
+    blocks = [child for child in bake.layer.GetPrimAtPath(C.REST_PATH).nameChildren
+              if C.parse_cover_name(child.name)]
+    return len(bake.reached_tiles()), len(blocks), bake.cover.form
 
 
 def carved_per_frame(bake: Bake, frames: np.ndarray) -> np.ndarray:

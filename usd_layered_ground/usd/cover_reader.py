@@ -36,7 +36,9 @@ class CoverReader:
         """The cover block holding tile (r, c)."""
         return f"{self._rest}/{self._name_of(r // cover.BLOCK, c // cover.BLOCK)}"
 
-    def _block(self, r: int, c: int) -> dict:
+    def block(self, r: int, c: int) -> dict:
+        """The block holding tile (r, c): its mesh (core.cover.CoverMesh), translate, points,
+        normals and st (float64, or None where unauthored), read once."""
         key = (r // cover.BLOCK, c // cover.BLOCK)
         got = self._blocks.get(key)
         if got is None:
@@ -62,7 +64,7 @@ class CoverReader:
 
     def offset(self, r: int, c: int) -> np.ndarray:
         """(3,) float64 — the frame of tile (r, c)'s values: its block's translate."""
-        v = self._block(r, c)["translate"]
+        v = self.block(r, c)["translate"]
         return np.zeros(3) if v is None else v
 
     def value(self, r: int, c: int, name: str):
@@ -83,7 +85,7 @@ class CoverReader:
             return None if pts is None else np.stack(column_bounds(pts))
         if name not in (tokens.POINTS, tokens.NORMALS, tokens.ST):
             return None
-        blk = self._block(r, c)
+        blk = self.block(r, c)
         data, mesh = blk[name], blk["mesh"]
         if data is None:
             return None
