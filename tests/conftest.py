@@ -40,9 +40,15 @@ def run_bake(inp, out, *, ground=None, colliders=None, frames=None, **params):
 
 
 def tiles(stage: Usd.Stage, layer: int):
-    """Tile meshes of one layer, in name order."""
+    """Tile meshes of one layer, in name order (not a v7 bake's cover blocks: :func:`covers`)."""
     prim = stage.GetPrimAtPath(f"/LayeredGround/Layer_{layer:03d}")
-    return [UsdGeom.Mesh(c) for c in prim.GetChildren() if c.IsA(UsdGeom.Mesh)]
+    return [UsdGeom.Mesh(c) for c in prim.GetChildren() if c.IsA(UsdGeom.Mesh) and c.GetName().startswith("Tile_")]
+
+
+def covers(stage: Usd.Stage, layer: int):
+    """The rest cover's block meshes of one layer of a v7 bake, in name order."""
+    prim = stage.GetPrimAtPath(f"/LayeredGround/Layer_{layer:03d}")
+    return [UsdGeom.Mesh(c) for c in prim.GetChildren() if c.IsA(UsdGeom.Mesh) and c.GetName().startswith("Cover_")]
 
 
 def world_points(mesh: UsdGeom.Mesh, t=Usd.TimeCode.EarliestTime()) -> np.ndarray:
@@ -102,4 +108,21 @@ def read_layer(stage: Usd.Stage, layer: int, t: float):
         nn = np.asarray(UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals").Get(t)).reshape(fh + 1, fw + 1, 3)
         n[j0:j0 + fh + 1, i0:i0 + fw + 1] = nn
         carved[j0:j0 + fh, i0:i0 + fw] = carved_faces(mesh, t).reshape(fh, fw)
+    if np.isnan(h).any():  # v7: the tiles under the rest cover, from its blocks' vertices
+        x0, y0, du, dv = (grid[k] for k in ("x0", "y0", "du", "dv"))
+        for mesh in covers(stage, layer):
+            pts = world_points(mesh, t)
+            nn = np.asarray(UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals").Get(t)).reshape(-1, 3)
+            fi, fj = (pts[:, 0] - x0) / du, (pts[:, 1] - y0) / dv
+            on = (np.abs(fi - np.round(fi)) < 1e-3) & (np.abs(fj - np.round(fj)) < 1e-3)  # not a fan's centre
+            i, j = np.round(fi[on]).astype(int), np.round(fj[on]).astype(int)
+            h[j, i], n[j, i] = pts[on, 2], nn[on]
+        for r in range(-(-nv // T)):  # a coarse block holds a flat tile's corners: one height, one normal
+            for c in range(-(-nu // T)):
+                block = (slice(r * T, min(nv, r * T + T) + 1), slice(c * T, min(nu, c * T + T) + 1))
+                if np.isnan(h[block]).any():
+                    known = ~np.isnan(h[block])
+                    assert known.any() and np.ptp(h[block][known]) == 0, f"tile {r}, {c} is not covered flat"
+                    n[block] = n[block][known][0]
+                    h[block] = h[block][known][0]
     return h, carved, n

@@ -230,8 +230,8 @@ def test_skinned_mesh_is_detected_and_skinned_once_per_time(tmp_path, monkeypatc
     skinned_stage(inp)
     src = _source(inp)
     calls = []
-    real = SkinnedGprim._transforms
-    monkeypatch.setattr(SkinnedGprim, "_transforms", lambda self, t: calls.append(t) or real(self, t))
+    real = SkinnedGprim._skinned_points  # (the plan's reach takes joint transforms alone: no skinning)
+    monkeypatch.setattr(SkinnedGprim, "_skinned_points", lambda self, t, xf: calls.append(t) or real(self, t, xf))
     out = tmp_path / "o.usdc"
     report = run_bake(inp, out, cell_size=0.05, layer_count=3, layer_spacing=0.02, tile_size=8)
     assert report.colliders == ["/World/Char/Body"]
@@ -240,3 +240,31 @@ def test_skinned_mesh_is_detected_and_skinned_once_per_time(tmp_path, monkeypatc
     assert sorted(calls) == sorted(set(calls))  # no time skinned twice
     assert set(sampled) <= set(calls)
     assert src.is_animated()
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_reach_bound_holds_the_skinned_pose(tmp_path, case):
+    """The plan's cheap bound (joint boxes under their skinning transforms, or the skinned
+    points where that does not hold) contains usd-core's skinned points at every frame and
+    half-frame: the sparse layout's reach never misses a tile the bake changes."""
+    inp = tmp_path / "skinned.usda"
+    skinned_stage(inp, **CASES[case])
+    src = _source(inp)
+    linear = case in ("linear", "mesh transform")
+    assert (src._joint_boxes() is not None) == linear, "the joint boxes serve linear skinning alone"
+    for t in np.arange(1.0, 6.01, 0.5):
+        lo, hi = src.reach_bounds(float(t))
+        plo, phi = src.pose(float(t)).ground_bounds
+        assert np.all(lo <= plo + 1e-12) and np.all(hi >= phi - 1e-12), (t, lo, plo, hi, phi)
+
+
+@pytest.mark.parametrize("name", ["walk", "xing", "ball_tunnel"])
+def test_the_reach_bound_of_each_sample_collider_holds_each_pose(sample, name):
+    """Skinned (walk), deforming and rigid meshes and an analytic sphere (xing, ball_tunnel)."""
+    from usd_layered_ground.shot.read import read_input
+
+    for src in read_input(str(sample(name))).colliders:
+        for t in np.arange(1.0, 36.01, 2.5):
+            lo, hi = src.reach_bounds(float(t))
+            plo, phi = src.pose(float(t)).ground_bounds
+            assert np.all(lo <= plo + 1e-12) and np.all(hi >= phi - 1e-12), (src.path, t)

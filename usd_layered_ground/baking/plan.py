@@ -8,10 +8,11 @@ never share a tile over the whole frame range, sub-steps included, never
 change a common tile and never see each other's changes, so they bake apart
 to the very same samples.
 
-:func:`plan` poses every collider at every frame it takes part in (not keyed
-off, not invisible) and at the midpoint of each frame step between two such
-(its reach there, grown by the distance its bound moves in a step, covers
-its sub-steps), takes the tiles each one's reach touches, and
+:func:`plan` bounds every collider at every frame it takes part in (not keyed
+off, not invisible) and at the midpoint of each frame step between two such,
+cheaply (:meth:`..shot.gprims.ColliderGprim.reach_bounds`: a box around its
+pose, a mesh never posed; its reach there, grown by the distance its bound
+moves in a step, covers its sub-steps), takes the tiles each one's reach touches, and
 joins colliders that share a tile, transitively, into *groups*. The groups
 go to ``n`` regions by recursive bisection, near ones together, balanced by cost (faces of
 reach summed over the frames). The plan depends on the input and the
@@ -37,7 +38,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core import collision
 from ..core.grid import Grid
 from ..errors import ColliderFrameError, UsageError
 
@@ -110,8 +110,11 @@ def region_path(output: str | os.PathLike, k: int, n: int) -> Path:
     return out.with_name(f"{out.stem}.region{k}of{n}{out.suffix}")
 
 
-def _reach(grid: Grid, posed, grow: int) -> tuple[int, int, int, int] | None:
-    return collision.vertex_window(grid, posed, grow)
+def _reach(grid: Grid, bounds, grow: int) -> tuple[int, int, int, int] | None:
+    """The vertex window of a ground-frame box (lo, hi), grown by ``grow`` faces, or None off the grid."""
+    (lo, hi) = bounds
+    fw = grid.face_window(lo[0], lo[1], hi[0], hi[1], grow=grow)
+    return None if fw is None else (fw[0], fw[1] + 1, fw[2], fw[3] + 1)
 
 
 def _tiles_of(grid: Grid, win: tuple[int, int, int, int]) -> set[tuple[int, int]]:
@@ -144,21 +147,20 @@ def plan(grid: Grid, frames: list[float], colliders, margin: int, n: int, settle
                 before = None
                 continue
             try:
-                posed = src.pose(t)
+                bounds = src.reach_bounds(t)  # a box around its pose, without posing a mesh
             except ColliderFrameError:
                 before = None
                 continue  # a bad frame poses nothing (the bake says so)
             step = 0
             if before is not None:
-                lo0, hi0 = before.ground_bounds
-                lo1, hi1 = posed.ground_bounds
+                (lo0, hi0), (lo1, hi1) = before, bounds
                 moved = float(np.max(np.abs(np.concatenate([lo1 - lo0, hi1 - hi0]))))
                 step = math.ceil(moved / min(grid.du, grid.dv)) if math.isfinite(moved) else 0
-            win = _reach(grid, posed, margin + 2 + step + 1 + (settle_reach + 1 if settle_reach else 0))
+            win = _reach(grid, bounds, margin + 2 + step + 1 + (settle_reach + 1 if settle_reach else 0))
             if win is not None:
                 tiles |= _tiles_of(grid, win)
                 area += (win[1] - win[0]) * (win[3] - win[2])
-            before = posed
+            before = bounds
         reach[src.path], cost[src.path] = tiles, area
     # Colliders sharing a tile, transitively: union-find over tiles.
     parent = {p: p for p in reach}

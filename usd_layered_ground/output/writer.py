@@ -260,6 +260,8 @@ class Writer(LayerStack):
         self.halt()
         self.stage = None
         self.layer = None
+        if self.proc is None:
+            self.author.layer = None  # the partial file's layer goes (a new run may create it anew)
         if keep:
             return
         for path in (self.partial, journal.journal_path(self.partial)):

@@ -178,6 +178,46 @@ class ColliderGprim:
             known[t] = posed
         return posed
 
+    def reach_bounds(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) — a ground-frame box holding the collider at time t, as
+        ``pose(t).ground_bounds`` does or larger, found without posing a mesh:
+        the corners of a box around its points (:meth:`_reach_points`) under its
+        transform. A split bake's plan and the sparse layout's reach take these at
+        every frame and half-frame before the bake poses anything.
+
+        Raises :class:`ColliderFrameError` where :meth:`pose` would, for what it reads.
+        """
+        if self.kind != "Mesh":
+            return self.pose(t).ground_bounds  # an analytic pose: a few numbers, kept for the bake
+        xf = UsdGeom.XformCache(t)
+        m = usd_matrix(self.world(t, xf))
+        if not np.all(np.isfinite(m)):
+            raise ColliderFrameError(f"collider <{self.path}> has a non-finite transform at time "
+                                     f"{t:g}{self._bad_op(t)}", path=self.path, time=t)
+        g = fixed.affine(self._reach_points(t, xf), fixed.matmul(self.scene.to_ground, m))
+        lo, hi = g.min(axis=0), g.max(axis=0)
+        pad = 1e-6 * (np.abs(lo) + np.abs(hi) + (hi - lo))  # the pose's float32 points, rounded either way
+        lo, hi = lo - pad, hi + pad
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ColliderFrameError(f"collider <{self.path}> is too large or too far away to pose "
+                                     f"at time {t:g} (its bound overflows)", path=self.path, time=t)
+        return lo, hi
+
+    def _reach_points(self, t: float, xf: UsdGeom.XformCache) -> np.ndarray:
+        """(8, 3) float64 — the corners of the box of a mesh collider's points at t, local frame."""
+        if not self.points_deforming():
+            if self._reach_box is None:
+                self._reach_box = _corners(self._shape(t, xf).vertices)  # the static shape, made once
+            return self._reach_box
+        v = self.points(t, xf)
+        if not np.all(np.isfinite(v)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(v), axis=1))[0])
+            raise ColliderFrameError(f"collider <{self.path}> has a non-finite point (index {bad}: "
+                                     f"{_vec(v[bad])}) at time {t:g}", path=self.path, time=t)
+        return _corners(v)
+
+    _reach_box: np.ndarray | None = None
+
     def poses(self, times: Iterable[float]) -> Iterator[tuple[float, Posed]]:
         """``(t, pose)`` at each of ``times`` where the collider is enabled and its
         data usable, posed as they are asked for."""
@@ -240,6 +280,13 @@ class ColliderGprim:
 
 #: An analytic collider keeps at most this many poses (a few hundred bytes each).
 POSES_KEPT = 1 << 16
+
+
+def _corners(v: np.ndarray) -> np.ndarray:
+    """(8, 3) float64 — the corners of the box of points ``v`` (N, 3)."""
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    pick = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=bool)
+    return np.where(pick, hi, lo)
 
 
 def _vec(v) -> str:

@@ -86,6 +86,9 @@ class InstanceGprim(ColliderGprim):
     def _shape(self, t: float, xf: UsdGeom.XformCache):
         return self.proto._shape(t, xf)
 
+    def _reach_points(self, t: float, xf: UsdGeom.XformCache):
+        return self.proto._reach_points(t, xf)
+
     def world(self, t: float, xf: UsdGeom.XformCache) -> Gf.Matrix4d:
         xforms, protos = self.instancer.at(t)
         if self.index >= len(xforms) or self.index >= len(protos):

@@ -20,8 +20,9 @@ import time
 import numpy as np
 from pxr import Gf, Tf, Usd, UsdGeom, UsdSkel
 
+from ..core import fixed
 from ..errors import ColliderFrameError, SceneError
-from .gprims import ColliderGprim
+from .gprims import ColliderGprim, _corners
 from .scene import Scene, _ancestors_static
 
 _PROXIES = Usd.TraverseInstanceProxies()
@@ -201,6 +202,65 @@ class SkinnedGprim(ColliderGprim):
         if sub and not query.ComputeDeformedPoints(*sub, point_indices, offsets, pts):
             raise ColliderFrameError(f"skinned mesh <{self.path}>: its blend shapes do not fit its "
                                      f"points at time {t:g}", path=self.path, time=t)
+
+    def _reach_points(self, t: float, xf: UsdGeom.XformCache) -> np.ndarray:
+        """Points whose box holds the skinned points at t, without skinning them: each joint's
+        box of the bind-space points it influences, under that joint's skinning transform.
+        Linear blend skinning with weights summing to 1 puts every point in the hull of its
+        joints' images of it, so the boxes' corners hold it. A mesh skinned otherwise (dual
+        quaternions, blend shapes, weights not summing to 1, time-varying rest points or
+        influences) has its points skinned instead."""
+        boxes = self._joint_boxes()
+        if boxes is None:
+            return super()._reach_points(t, xf)
+        joints, corners = boxes
+        m = np.asarray(self._transforms(t), dtype=np.float64).reshape(-1, 4, 4)[joints]  # row vectors
+        # each corner times its joint's matrix, term by term in a fixed order (no BLAS: docs/numerics.md)
+        skel = (corners[..., 0, None] * m[:, None, 0, :3] + corners[..., 1, None] * m[:, None, 1, :3]
+                + corners[..., 2, None] * m[:, None, 2, :3] + m[:, None, 3, :3]).reshape(-1, 3)
+        to_mesh = np.array(xf.GetLocalToWorldTransform(self.skel_prim)
+                           * xf.GetLocalToWorldTransform(self.prim).GetInverse(), dtype=np.float64)
+        return _corners(fixed.affine(skel, to_mesh.T))  # (USD's row-vector matrix, transposed)
+
+    _boxes: tuple | None = None
+
+    def _joint_boxes(self):
+        """(skeleton joint index (J,), bind-space box corners (J, 8, 3)) of the joints with
+        influence, made once; None where :meth:`_reach_points` skins the points instead."""
+        if self._boxes is None:
+            self._boxes = (False,)
+            sk = self.skinning
+            if (self.rigid or not sk.HasJointInfluences() or self._blend is not None or self._influences_vary
+                    or str(sk.GetSkinningMethod()) != "classicLinear"
+                    or UsdGeom.Mesh(self.prim).GetPointsAttr().ValueMightBeTimeVarying()):
+                return None
+            pts = UsdGeom.Mesh(self.prim).GetPointsAttr().Get()
+            idx = sk.GetJointIndicesPrimvar().ComputeFlattened()
+            wts = sk.GetJointWeightsPrimvar().ComputeFlattened()
+            k = sk.GetNumInfluencesPerComponent()
+            if pts is None or idx is None or wts is None or not len(pts) or len(idx) != len(pts) * k \
+                    or len(wts) != len(idx):
+                return None
+            w = np.asarray(wts, dtype=np.float64).reshape(-1, k)
+            if not np.allclose(w.sum(axis=1), 1.0, rtol=0, atol=1e-6) or (w < 0).any():
+                return None
+            bind = np.array(sk.GetGeomBindTransform(), dtype=np.float64)
+            p = fixed.affine(np.asarray(pts, dtype=np.float64), bind.T)
+            order = sk.GetJointOrder()
+            names = list(self.skel_query.GetJointOrder())
+            to_skel = (np.array([names.index(n) for n in order]) if order else np.arange(len(names)))
+            j = np.asarray(idx, dtype=np.int64).reshape(-1, k)
+            on = w > 0
+            point = np.broadcast_to(np.arange(len(p))[:, None], j.shape)[on]
+            joint = to_skel[j[on]]
+            sort = np.argsort(joint, kind="stable")
+            joint, point = joint[sort], point[sort]
+            starts = np.flatnonzero(np.r_[True, joint[1:] != joint[:-1]])
+            lo = np.minimum.reduceat(p[point], starts, axis=0)
+            hi = np.maximum.reduceat(p[point], starts, axis=0)
+            pick = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=bool)
+            self._boxes = (joint[starts], np.where(pick[None], hi[:, None], lo[:, None]))
+        return None if len(self._boxes) == 1 else self._boxes
 
     def points(self, t: float, xf: UsdGeom.XformCache) -> np.ndarray:
         t0 = time.perf_counter()
