@@ -8,7 +8,9 @@ each kernel, a child process with ``OPENBLAS_CORETYPE`` set in it alone (and
 the line is checked against the kernel asked for, and a kernel this CPU cannot
 run (OpenBLAS falls back, or the child fails) is skipped, saying so. Then
 every case of ``tests/reference/make.py`` is baked with that kernel and
-compared with ``tests/reference/baked`` by ``usdlayer diff --rtol 0 --atol 0``.
+compared with ``tests/reference/baked`` as ``tests/test_reference.py`` compares them
+(``usdlayer diff --rtol 0 --atol 0``, a sparse bake's cover set aside:
+``tests.helpers.same_where_reached``).
 Prints a table of cases by kernels (0: identical; a number: differing
 values) and exits 1 when any bake differs. docs/numerics.md says why.
 ``--smoke``: one case (``ball_drop-mud``) under one kernel, the first of
@@ -28,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tests.reference import make as ref  # noqa: E402
-from usd_layered_ground.tools.diff import diff_files  # noqa: E402
+from tests.helpers import same_where_reached  # noqa: E402
 
 #: OPENBLAS_CORETYPE -> the Core: line that numpy 2.4's OpenBLAS 0.3.x prints
 #: for it (a kernel may run another's code: Prescott runs Katmai's, Zen Haswell's)
@@ -89,8 +91,7 @@ def main(argv: list[str]) -> int:
                 work.mkdir()
                 out_path = work / f"{name}.usdc"
                 ref.bake_case(name, out_path, env={"OPENBLAS_CORETYPE": kernel})
-                table[kernel][name] = diff_files(str(ref.BAKED / out_path.name), str(out_path),
-                                                 rtol=0, atol=0).count
+                table[kernel][name] = len(same_where_reached(ref.BAKED / out_path.name, out_path))
     if not table:
         print("no kernel ran")
         return 1

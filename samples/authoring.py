@@ -243,6 +243,8 @@ def fill_edits(bake: str, edits: str, frame: float, centre: tuple[float, float],
             continue
         top = prim.GetName() == "Layer_000"
         for tile in prim.GetChildren():
+            if not tile.GetName().startswith("Tile_"):
+                continue  # a v7 bake's rest cover: no collider reaches it, and a re-bake edits none of it
             mesh = UsdGeom.Mesh(tile)
             pts = np.asarray(mesh.GetPointsAttr().Get(frame), dtype=np.float32)
             # tile-local points (contract v4): place them with the tile's own transform

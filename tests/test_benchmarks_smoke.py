@@ -82,7 +82,7 @@ SMOKES = [
     Smoke("bench_settle.py", (rf"^  both +{NUM} ms/frame$", rf"^  off / before: {NUM}; added: both [+-]{NUM} ms/frame$"),
           "settle.json", cost=3.5),
     Smoke("bench_still.py", (rf"^still mesh collider: {NUM} ms per frame after the first",), "still.json"),
-    Smoke("bench_w7.py", (rf"^  big, no st +process +{NUM} s", rf"^  big peak, GiB +{NUM} +target"), "w7.json",
+    Smoke("bench_w7.py", (rf"^  big, no st +process +{NUM} s", rf"^  peak above the bare process +{NUM} +target"), "w7.json",
           cost=3.3),
     Smoke("bench_writer.py", (rf"^  process +bake {NUM} s wall", rf"^  process / inline wall {NUM}$"),
           "bench_writer.json", cost=3.3),

@@ -270,6 +270,9 @@ def check_invariants(out: Path, baker: Baker, case: Case) -> None:
             continue
         mesh = UsdGeom.Mesh(prim)
         k = int(prim.GetParent().GetName().split("_")[1])
+        if prim.GetName().startswith("Cover_"):  # v7: the rest cover, at rest at every frame
+            check_cover(mesh, baker, k, up, frames)
+            continue
         r, c = (int(x) for x in prim.GetName().split("_")[1:])
         j0, j1, i0, i1 = g.tile_faces(r, c)
         nfaces = (j1 - j0) * (i1 - i0)
@@ -300,6 +303,22 @@ def check_invariants(out: Path, baker: Baker, case: Case) -> None:
     for t, n in rose.items():  # (a resumed run reports its own frames only)
         assert t not in allowed or n <= allowed[t], f"{n} faces turned opaque again at {t}, but refill and settling restored {allowed[t]}"
     assert validate_file(out) == []
+
+
+def check_cover(mesh: UsdGeom.Mesh, baker: Baker, k: int, up: int, frames) -> None:
+    """A cover block is opaque and at its layer's rest heights at each of its grid vertices."""
+    g = baker.grid
+    opacity = np.asarray(UsdGeom.PrimvarsAPI(mesh).GetPrimvar("displayOpacity").Get(frames[-1]))
+    assert opacity.tolist() == [1.0], f"{mesh.GetPath()} is not opaque"
+    for t in (frames[0], frames[-1]):
+        w = world_points(mesh, t)
+        x, y = (w[:, 0], w[:, 1]) if up == 2 else (w[:, 0], -w[:, 2])
+        fi, fj = (x - g.x0) / g.du, (y - g.y0) / g.dv
+        on = (np.abs(fi - np.round(fi)) < 1e-4) & (np.abs(fj - np.round(fj)) < 1e-4)
+        j, i = np.round(fj[on]).astype(int), np.round(fi[on]).astype(int)
+        rest = baker.state.rest[j, i] - k * g.spacing
+        assert np.allclose(w[on, up], rest, rtol=0, atol=EPS * max(1.0, float(np.abs(w).max()))), \
+            f"{mesh.GetPath()} is not at rest at {t}"
 
 
 def bake(inp: Path, out: Path, case: Case, colliders: list[str], *, resume=False, stop_after=None):

@@ -310,7 +310,7 @@ def test_edits_of_a_refined_bake(seam_bake, tmp_path, capsys):
     layer.GetRootLayer().subLayerPaths.append("out.usdc")
     layer.GetRootLayer().Save()
     assert cli.main(["bake", str(shot), str(seam_bake), "--edits", str(edits), "-qq"]) == 2
-    assert "is a refined bake (refine > 1, contract v6): --edits cannot re-bake it" in capsys.readouterr().err
+    assert "is a refined bake (refine > 1): --edits cannot re-bake it" in capsys.readouterr().err
     assert cli.main(["bake", str(shot), str(seam_bake), "--edits", str(edits), "--refine", "1", "-qq"]) == 2
     assert "is a refined bake" in capsys.readouterr().err  # whatever the flags: OUT is what counts
     # a DCC that writes a refined tile's values back unchanged edits nothing

@@ -24,6 +24,7 @@ from scipy import ndimage
 
 from tests.conftest import ROOT, SAMPLES, read_layer, run_bake
 from usd_layered_ground.dcc import blender as addon
+from usd_layered_ground.usd import contract as C
 
 BPY = "bpy==5.0.1"
 VENV = Path(os.environ.get("USDLAYER_BPY_VENV") or ROOT / "benchmarks" / ".venv-blender")
@@ -177,7 +178,9 @@ def test_opacity_holes_render_in_cycles_as_the_addon_sets_them_up(bpy_python, tu
     (setup, control), (img, img_control) = render(bpy_python, [
         dict(base, set_bounces=True, register=True), dict(base, set_bounces=False)], tmp_path)
     s = setup["summary"]
-    assert s["form"] == "opacity" and s["layers"] == 16 and s["tiles"] == 16 * 16 and s["frame_range"] == [1, 72]
+    reached = len(C.open_bake(tunnel).reached_tiles())  # v7: the others under the rest cover, one block a layer
+    assert s["form"] == "opacity" and s["layers"] == 16 and s["tiles"] == 16 * reached and s["frame_range"] == [1, 72]
+    assert reached < 16 and s["cover_blocks"] == 16
     assert s["layout"] == "merged" and s["holes_variant"] is False and 0 < s["animated_tiles"] < s["tiles"] / 2
     assert s["static_tiles"] + s["animated_tiles"] == s["tiles"] and s["static_meshes"] < 16
     assert setup["bounces"] == 40 and control["bounces"] == 8
@@ -286,7 +289,7 @@ LAYOUT_JOB = textwrap.dedent("""
                                                 hashlib.sha1(c.astype(np.float32).tobytes()).hexdigest(), sorted(mats),
                                                 round(float(np.concatenate(normals).sum()), 2)]
             out[f"{bake}|{layout}|{lean}"] = {"seen": seen, "summary": {k: s.get(k) for k in (
-                "form", "tiles", "animated_tiles", "static_tiles", "objects")}}
+                "form", "tiles", "cover_blocks", "animated_tiles", "static_tiles", "objects")}}
     print("RESULT " + json.dumps(out))
 """)
 
@@ -307,7 +310,9 @@ def test_merged_layout_evaluates_as_every_tile_imported(bpy_python, tunnel):
         full, merged, lean = (out[f"{bake}|{k}"] for k in ("tiles|False", "merged|False", "merged|True"))
         assert merged["seen"] == full["seen"] and lean["seen"] == full["seen"], form
         assert len(full["seen"]) == 16 * 3 and full["summary"]["form"] == merged["summary"]["form"] == form
-        assert merged["summary"]["tiles"] == full["summary"]["tiles"] == 256
+        reached = len(C.open_bake(bake).reached_tiles())  # v7: the other tiles under one cover block a layer
+        assert merged["summary"]["tiles"] == full["summary"]["tiles"] == 16 * reached < 256
+        assert merged["summary"]["cover_blocks"] == full["summary"]["cover_blocks"] == 16
         assert merged["summary"]["objects"] < full["summary"]["objects"] / 3
         faces_1, faces_72 = (sum(v[0] for k, v in full["seen"].items() if k.endswith(f"@{f}")) for f in (1, 72))
         carved = sum(v[1] for k, v in full["seen"].items() if k.endswith("@72"))

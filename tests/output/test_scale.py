@@ -37,9 +37,11 @@ def test_collider_crossing_one_corner_writes_nothing_for_far_tiles(tmp_path):
             assert n == {"primvars:displayOpacity": 0, "holeIndices": 0, "primvars:normals": 0}, (k, r, c, n)
             assert layer.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}/Tile_{r:03d}_{c:03d}") is None
             assert layer.GetNumTimeSamplesForPath(f"/LayeredGround/Layer_000/Tile_{r:03d}_{c:03d}.points") == 0
-    # the rest class holds every tile once, with no samples at all
+    # the rest class holds the tiles the ball can reach once (the corner's four: the rings' reach
+    # crosses into the next row and column) and one cover block over the 12 others, no samples at all
     rest = layer.GetPrimAtPath("/LayeredGround/Rest")
-    assert len(rest.nameChildren) == 16
+    assert sorted(rest.nameChildren.keys()) == ["Cover_000_000", "Tile_000_000", "Tile_000_001", "Tile_001_000",
+                                                "Tile_001_001"]
     assert all(layer.GetNumTimeSamplesForPath(a.path) == 0 for t in rest.nameChildren for a in t.attributes)
 
 

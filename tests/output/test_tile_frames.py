@@ -103,9 +103,11 @@ def test_flat_tiles_share_their_rest_arrays_and_the_crate_stores_them_once(tmp_p
     small, big = _flat_bake(tmp_path, 128, uvs=False), _flat_bake(tmp_path, 512, uvs=False)
     layer = Sdf.Layer.FindOrOpen(str(big))
     bake = C.open_bake(big)
-    first = {n: np.asarray(layer.GetAttributeAtPath(f"{C.rest_tile_path(0, 0)}.{n}").default)
+    r0, c0 = bake.reached_tiles()[0]
+    first = {n: np.asarray(layer.GetAttributeAtPath(f"{C.rest_tile_path(r0, c0)}.{n}").default)
              for n in ("points", "extent", "primvars:normals")}
-    for r, c in bake.tiles():
+    assert len(bake.reached_tiles()) < 16  # the ball reaches few tiles: the cover holds the others
+    for r, c in bake.reached_tiles():
         for n, v in first.items():  # one array for every tile of a flat ground
             assert np.array_equal(np.asarray(layer.GetAttributeAtPath(f"{C.rest_tile_path(r, c)}.{n}").default), v)
         np.testing.assert_array_equal(bake.tile_offset(r, c),
@@ -129,7 +131,7 @@ def test_without_uvs_st_is_left_out_and_the_bake_validates(tmp_path):
     # st missing where uvs is true is still a fault
     layer = Sdf.Layer.FindOrOpen(str(on))
     with Sdf.ChangeBlock():
-        for r, c in C.open_bake(on).tiles():
+        for r, c in C.open_bake(on).reached_tiles():
             del layer.GetPrimAtPath(C.rest_tile_path(r, c)).properties["primvars:st"]
     broken = on.with_name("broken.usdc")
     layer.Export(str(broken))

@@ -72,6 +72,8 @@ class Rebake:
         rel = Path(os.path.relpath(os.path.abspath(bake_input.scene.path),
                                    os.path.abspath(Path(output).parent))).as_posix()
         values, version = written(params.values())
+        if bake.cover is not None:  # a sparse layout (v7), which the re-bake keeps
+            version = contract.SPARSE_VERSION
         if bake.version != version:
             raise UsageError(f"@{output}@ is a bake of contract v{bake.version}; --edits continues "
                              f"v{version} bakes: bake it again first")

@@ -203,7 +203,7 @@ def build_static(info: dict, objects: dict, layer_colls: dict, materials: dict) 
     the same static tiles share the mesh."""
     ground = objects.get(GROUND)
     rest = _rest_arrays(info["_layer"], info["rest_tiles"])
-    meshes, made = {}, 0
+    meshes, made, covers = {}, 0, 0
     for k, translate in sorted(info["layers"].items()):
         changing = set(info["changing"][k])
         static = tuple(t for t in info["rest_tiles"] if t not in changing)
@@ -222,8 +222,9 @@ def build_static(info: dict, objects: dict, layer_colls: dict, materials: dict) 
         if (mat := materials.get(f"Layer_{k:03d}")) is not None:
             obj.data.materials.append(mat) if not obj.data.materials else None
             obj.material_slots[0].link, obj.material_slots[0].material = "OBJECT", mat
-        made += len(static)
-    return {"static_tiles": made, "static_meshes": len(meshes)}
+        made += sum(1 for t in static if t.startswith("Tile_"))
+        covers += sum(1 for t in static if t.startswith("Cover_"))  # v7: the rest cover's blocks
+    return {"static_tiles": made, "cover_blocks": covers, "static_meshes": len(meshes)}
 
 
 def _collection(name: str, parent):
@@ -271,7 +272,7 @@ def import_bake(path: str, *, holes: str = "auto", layout: str = "merged", set_b
     top = _collection(Path(path).stem, scene.collection)
     colliders = _collection("Colliders", top)
     layer_colls = {k: _collection(f"Layer_{k:03d}", top) for k in sorted(info["layers"])}  # in depth order
-    tiles, animated, paths, by_path = 0, 0, [], {}
+    tiles, covers, animated, paths, by_path = 0, 0, 0, [], {}
     for obj in new:
         paths.append((obj, p := prim_path(obj)))
         by_path.setdefault(p, obj)
@@ -281,7 +282,8 @@ def import_bake(path: str, *, holes: str = "auto", layout: str = "merged", set_b
             dest = top if p == GROUND or p.startswith(GROUND + "/") else colliders
         if name := tile_name(p):
             obj.name = obj.data.name = name
-            tiles += 1
+            covers += "_Cover_" in name  # v7: a block of the rest cover, not a tile
+            tiles += "_Cover_" not in name
             animated += any(mod.type == "MESH_SEQUENCE_CACHE" for mod in obj.modifiers)
         dest.objects.link(obj)
         for coll in (c for c in landed if obj.name in c.objects):  # not users_collection: it scans all
@@ -291,6 +293,7 @@ def import_bake(path: str, *, holes: str = "auto", layout: str = "merged", set_b
         materials.setdefault(mat.name.split(".")[0], mat)
     summary = {"path": path, "source": source, "form": form, "holes_variant": info["holes_variant"],
                "layout": "merged" if merged else "tiles", "layers": len(layer_colls), "tiles": tiles,
+               "cover_blocks": covers,
                "animated_tiles": animated, "objects": len(new), "collection": top.name,
                "frame_range": [scene.frame_start, scene.frame_end], "fps": scene.render.fps / scene.render.fps_base}
     if merged:

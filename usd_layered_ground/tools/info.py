@@ -144,10 +144,9 @@ def info_text(path: str | os.PathLike) -> str:
     if b.cover is not None:  # contract v7
         reached, blocks, form = b.cover
         rest = b.tile_rows * b.tile_cols - reached
-        how = "a quad per tile, fans along the reached ones" if form == "coarse" else "every face"
-        lines.append(f"layout: sparse, {reached} of {b.tile_rows * b.tile_cols} tiles reached by a collider; "
-                     f"the other {rest} under the rest cover ({count(blocks, 'block')} in each layer, "
-                     f"{form}: {how})")
+        how = "a quad a tile" if form == "coarse" else "every face"
+        lines.append(f"layout: sparse, {reached} of {b.tile_rows * b.tile_cols} tiles reached; the other {rest} "
+                     f"under the rest cover, {count(blocks, 'block')} a layer ({form}: {how})")
     lines.append(f"grid: {b.grid_nu} x {b.grid_nv} faces of {b.cell_size[0]:.4g} x {b.cell_size[1]:.4g} "
                  f"({b.grid_nu * b.grid_nv} per layer, {b.faces} in all tiles)")
     n = b.frames.size
