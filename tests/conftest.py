@@ -23,13 +23,31 @@ SAMPLES = ROOT / "samples"
 
 # Hypothesis profiles (tests/baking/test_fuzz.py). A fuzzed case bakes small grids a
 # few times (tens of ms each), so no per-example deadline: the budget is the
-# example count. Pick one with --hypothesis-profile=NAME.
+# example count. "ci" (30 examples) is what a plain run loads, the suite's time
+# budget; "full" (100, the earlier default; "default" names it too) and "long"
+# (1,000) search further. Pick one with HYPOTHESIS_PROFILE=NAME or
+# --hypothesis-profile=NAME (docs/development.md).
 # The "explain" phase re-runs a failing case hundreds of times: left out.
-settings.register_profile("default", max_examples=100, deadline=None, print_blob=True,
+settings.register_profile("full", max_examples=100, deadline=None, print_blob=True,
                           phases=[p for p in Phase if p is not Phase.explain],
                           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-settings.register_profile("long", settings.get_profile("default"), max_examples=1000)
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+settings.register_profile("default", settings.get_profile("full"))
+settings.register_profile("ci", settings.get_profile("full"), max_examples=30)
+settings.register_profile("long", settings.get_profile("full"), max_examples=1000)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def pytest_collection_finish(session):
+    """The benchmarks' smoke runs start now, one at a time beside the rest of the suite
+    (tests/test_benchmarks_smoke.py)."""
+    from tests import test_benchmarks_smoke
+
+    test_benchmarks_smoke.start(session.items)
+
+
+def pytest_sessionfinish(session):
+    if "tests.test_benchmarks_smoke" in sys.modules:
+        sys.modules["tests.test_benchmarks_smoke"].stop()
 
 
 def run_bake(inp, out, *, ground=None, colliders=None, frames=None, **params):

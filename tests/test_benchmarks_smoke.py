@@ -8,8 +8,13 @@ run prints, with its figures) and writes its JSON; and no run touches
 ``benchmarks/results``. What the figures say is not checked: they are tiny runs
 on a shared machine. The Blender ones need bpy (``benchmarks/.venv-blender`` or
 ``$USDLAYER_BPY_VENV``, as tests/dcc/test_blender.py finds it) and skip without it;
-nothing is installed here. The runs go two at a time (this machine has two
-cores), started together when the first test asks for them.
+nothing is installed here.
+
+The runs start early, so that they take little of the suite's wall time: one at a
+time from the end of collection (``start``, from tests/conftest.py), in the core the
+rest of the suite mostly leaves idle, and two at a time once this module's tests
+begin. The Blender ones join when bpy is there: at the start if it is already
+installed, else when this module begins (tests/dcc/test_blender.py installs it first).
 """
 
 from __future__ import annotations
@@ -17,10 +22,13 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
+import tempfile
+import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -110,7 +118,7 @@ class Ran:
     results: Path
 
 
-def run(smoke: Smoke, results: Path, bpy: bool) -> Ran:
+def run(smoke: Smoke, results: Path, bpy: bool, started: list | None = None) -> Ran:
     args = list(smoke.args)
     if smoke.result is not None:
         args += ["--results", str(results)]
@@ -118,9 +126,122 @@ def run(smoke: Smoke, results: Path, bpy: bool) -> Ran:
         args.append("--no-blender")  # its Blender part alone needs bpy
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
     t0 = time.perf_counter()
-    res = subprocess.run([sys.executable, str(BENCH / smoke.script), "--smoke", *args], capture_output=True,
-                         text=True, cwd=results, env=env, timeout=300)
-    return Ran(res.returncode, res.stdout, res.stderr, time.perf_counter() - t0, results)
+    proc = subprocess.Popen([sys.executable, str(BENCH / smoke.script), "--smoke", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=results, env=env)
+    if started is not None:
+        started.append(proc)
+    try:
+        out, err = proc.communicate(timeout=300)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+    return Ran(proc.returncode, out, err, time.perf_counter() - t0, results)
+
+
+class Runs:
+    """The selected smoke runs: a queue (costliest first) and the lanes that take from it."""
+
+    def __init__(self, wanted: list[Smoke]):
+        self.wanted = {s.script: s for s in wanted}
+        self.futures: dict[str, Future] = {}
+        self.queue: list[Smoke] = []
+        self.bpy: bool | None = None  #: None: not looked for yet
+        self.lock = threading.Lock()
+        self.stopping = False
+        self.procs: list[subprocess.Popen] = []
+        self.lanes: list[threading.Thread] = []
+        self.active = 0  #: lanes taking from the queue (changed under the lock)
+        self.tmp = Path(tempfile.mkdtemp(prefix="usdlayer-smoke-"))
+        self.before = _results_listing()
+
+    def offer(self, bpy: bool) -> None:
+        """Queue each wanted run not queued yet that can run as it would with ``bpy``
+        known: the Blender ones, and bench_indexed (its Blender part), wait until it is."""
+        with self.lock:
+            if bpy:
+                self.bpy = True
+            for s in self.wanted.values():
+                if s.script not in self.futures and (self.bpy is not None or not uses_bpy(s)) \
+                        and (self.bpy or not s.blender):
+                    self.futures[s.script] = Future()
+                    self.queue.append(s)
+            self.queue.sort(key=lambda s: -s.cost)
+
+    def lanes_at_least(self, n: int) -> None:
+        """Start lanes until ``n`` take from the queue."""
+        with self.lock:
+            while self.active < n and not self.stopping:
+                self.active += 1
+                t = threading.Thread(target=self._take, daemon=True)
+                self.lanes.append(t)
+                t.start()
+
+    def _take(self) -> None:
+        if self.bpy is None and any(uses_bpy(s) for s in self.wanted.values()) and bpy_present():
+            self.offer(bpy=True)  # installed already: the Blender ones need not wait
+        while True:
+            with self.lock:
+                if self.stopping or not self.queue:
+                    self.active -= 1
+                    return
+                s = self.queue.pop(0)
+                fut = self.futures[s.script]
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                where = self.tmp / str(s)
+                where.mkdir()
+                fut.set_result(run(s, where, bool(self.bpy), self.procs))
+            except BaseException as e:  # noqa: BLE001 - said by the test that waits for it
+                fut.set_exception(e)
+
+    def result(self, script: str) -> Ran:
+        """The run of ``script``, once it has run."""
+        self.lanes_at_least(1)
+        return self.futures[script].result()
+
+    def stop(self) -> None:
+        """End the lanes: nothing more starts, a run under way is killed, the folder goes."""
+        with self.lock:
+            self.stopping = True
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.kill()
+        for t in self.lanes:
+            t.join(60)
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def uses_bpy(smoke: Smoke) -> bool:
+    """Whether what ``smoke`` runs depends on bpy being there."""
+    return smoke.blender or smoke.script == "bench_indexed.py"
+
+
+#: this session's runs (``start``), or None before collection ends
+RUNS: Runs | None = None
+
+
+def start(items) -> None:
+    """From tests/conftest.py once collection ends: queue the selected runs and start one lane.
+    The Blender ones are queued now only if bpy is installed already."""
+    global RUNS
+    here = Path(__file__).resolve()
+    wanted = [item.callspec.params["smoke"] for item in items
+              if Path(item.path).resolve() == here and hasattr(item, "callspec")
+              and "smoke" in item.callspec.params]
+    if not wanted:
+        return
+    RUNS = Runs(wanted)
+    RUNS.offer(bpy=False)
+    RUNS.lanes_at_least(1)
+
+
+def stop() -> None:
+    """From tests/conftest.py as the session ends."""
+    global RUNS
+    if RUNS is not None:
+        RUNS.stop()
+        RUNS = None
 
 
 @pytest.fixture(scope="module")
@@ -129,19 +250,18 @@ def bpy() -> bool:
 
 
 @pytest.fixture(scope="module")
-def runs(request, tmp_path_factory, bpy) -> dict[str, Future]:
-    """Every selected smoke run, started at once, two at a time."""
-    here = Path(__file__).resolve()
-    wanted = [item.callspec.params["smoke"] for item in request.session.items
-              if Path(item.path).resolve() == here and hasattr(item, "callspec")
-              and "smoke" in item.callspec.params]
-    before = _results_listing()
-    pool = ThreadPoolExecutor(max_workers=2)
-    futures = {s.script: pool.submit(run, s, tmp_path_factory.mktemp(str(s)), bpy)
-               for s in sorted(wanted, key=lambda s: -s.cost) if bpy or not s.blender}
-    yield futures
-    pool.shutdown(wait=True, cancel_futures=True)
-    assert _results_listing() == before, "a smoke run wrote into benchmarks/results"
+def runs(request, bpy) -> Runs:
+    """Every selected smoke run, two at a time from here on."""
+    if RUNS is None:  # collected without tests/conftest.py's hook
+        start(request.session.items)
+    assert RUNS is not None
+    RUNS.bpy = RUNS.bpy or bpy
+    RUNS.offer(bpy)
+    RUNS.lanes_at_least(2)
+    yield RUNS
+    for script in list(RUNS.futures):
+        RUNS.result(script)
+    assert _results_listing() == RUNS.before, "a smoke run wrote into benchmarks/results"
 
 
 def test_every_benchmark_has_a_smoke_run():
@@ -170,7 +290,7 @@ def test_smoke(smoke: Smoke, runs, bpy):
     if smoke.blender and not bpy:
         pytest.skip(f"{smoke.script} needs bpy 5.0.1, and {BPY_VENV} (benchmarks/.venv-blender or "
                     f"$USDLAYER_BPY_VENV) has none; the smoke runs install nothing (tests/dcc/test_blender.py does)")
-    ran = runs[smoke.script].result()
+    ran = runs.result(smoke.script)
     said = f"{smoke.script} --smoke, {ran.seconds:.1f} s, exit {ran.code}:\n{ran.out[-3000:]}\n{ran.err[-3000:]}"
     assert ran.code == 0, said
     for pattern in smoke.table:

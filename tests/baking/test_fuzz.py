@@ -14,8 +14,8 @@ ranges and random frame ranges. Every bake must hold:
 - two identical bakes diff equal, and so does a bake stopped at a random frame
   and resumed.
 
-Profiles (tests/conftest.py): the default runs 100 examples;
-``--hypothesis-profile=long`` runs 1,000. Each failure the long profile found
+Profiles (tests/conftest.py): a plain run loads ``ci``, 30 examples;
+``HYPOTHESIS_PROFILE=full`` runs 100 and ``long`` 1,000. Each failure the long profile found
 is kept below as an explicit regression test.
 """
 
