@@ -213,6 +213,7 @@ def code_before(commit: str | None, where: Path, smoke: bool = False):
     out at ``where``, or with ``smoke`` this tree itself (no history needed)."""
     if smoke:
         print("--smoke: this tree on both sides" + (f" (not {commit})" if commit else ""), flush=True)
+        _SAME_TREE_BAKES["on"] = True  # both sides' bakes alike: timed_bake runs each once
         return contextlib.nullcontext(ROOT)
     return checkout(commit, where)
 
@@ -339,10 +340,26 @@ print(time.perf_counter() - t0, time.process_time() - c0, len(report.frames), os
 """
 
 
+#: ``--smoke`` (:func:`code_before`): this tree on both sides, so a bake by the same code of the
+#: same input with the same parameters is the same bake: :func:`timed_bake` gives its figures again
+_SAME_TREE_BAKES: dict = {"on": False}
+
+
 def timed_bake(code: Path, inp: Path, out: Path, params: dict, *, stage_params: bool = True) -> dict:
     """One bake by the code at ``code`` (a checkout's root), timed alone in its own process:
     ``wall_ms`` and ``cpu_ms`` per frame and OUT's ``bytes``. OUT is removed first, so every
-    bake starts alike (replacing an earlier output costs its unlink)."""
+    bake starts alike (replacing an earlier output costs its unlink). With ``--smoke``, a bake
+    already timed (the other side's, the same tree) is not run again."""
+    key = (str(Path(code).resolve()), str(inp), json.dumps(params, sort_keys=True), stage_params)
+    if _SAME_TREE_BAKES["on"] and key in _SAME_TREE_BAKES:
+        return dict(_SAME_TREE_BAKES[key])
+    got = _timed_bake(code, inp, out, params, stage_params)
+    if _SAME_TREE_BAKES["on"]:
+        _SAME_TREE_BAKES[key] = dict(got)
+    return got
+
+
+def _timed_bake(code: Path, inp: Path, out: Path, params: dict, stage_params: bool) -> dict:
     out.unlink(missing_ok=True)
     env = dict(os.environ, PYTHONPATH=str(code))
     res = subprocess.run([sys.executable, "-c", TIMED_BAKE, str(inp), str(out), json.dumps(params),
