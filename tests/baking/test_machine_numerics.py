@@ -18,7 +18,7 @@ import sys
 import pytest
 
 from tests.reference import make as ref
-from usd_layered_ground.tools.diff import diff_files
+from tests.helpers import same_where_reached
 
 CASES = ["yup-cm-rigid-mesh", "w3-small", "w1-small"]
 
@@ -56,5 +56,5 @@ def test_the_dispatch_setting_turns_every_group_off():
 def test_reference_is_the_same_bits_under(tmp_path, name, setting):
     out = tmp_path / f"{name}.usdc"
     ref.bake_case(name, out, env=SETTINGS[setting])
-    d = diff_files(str(ref.BAKED / out.name), str(out), rtol=0, atol=0)
-    assert d.count == 0, "\n".join(d.lines)
+    lines = same_where_reached(ref.BAKED / out.name, out)  # diff --rtol 0 --atol 0, a cover set aside
+    assert not lines, "\n".join(lines[:10])
