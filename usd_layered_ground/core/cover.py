@@ -14,8 +14,10 @@ so the writer and every reader compute the same one:
   tile, at the grid's resolution.
 
 Vertices are named by doubled grid indices ``(2j, 2i)`` (a fan's centre sits
-at odd ones), listed once each in ascending ``(2j, 2i)`` order; faces are
-counter-clockwise seen from above, tile by tile in row order.
+at odd ones when its tile has an odd side), listed once each in ascending
+``(2j, 2i)`` order; faces are counter-clockwise seen from above: ``coarse``,
+the quads tile by tile in row order, then each fan tile's triangles in row
+order of the tiles; ``full``, the faces in row order over the block.
 """
 
 from __future__ import annotations
@@ -26,9 +28,10 @@ import numpy as np
 
 from .grid import Grid
 
-#: Tiles along a cover block's side: a block's vertices stay within 1024 faces of its
-#: corner (32-face tiles), its float32 seams within 1e-4 of a face of the tiles'.
-BLOCK = 32
+#: Tiles along a cover block's side: a block's vertices stay within 2048 faces of its
+#: corner (32-face tiles), its float32 seams within 2e-4 of a face of the tiles'; few enough
+#: that a 4096 x 4096-face ground holds 4 a layer.
+BLOCK = 64
 FORMS = ("coarse", "full")
 
 # Sides of a tile, the bits of :func:`fine_sides`: bottom (-y), right (+x), top (+y), left (-x).
@@ -83,20 +86,25 @@ def block_mesh(grid: Grid, reached: np.ndarray, r0: int, r1: int, c0: int, c1: i
     t = grid.tile
     j0, i0 = rows * t, cols * t
     j1, i1 = np.minimum(j0 + t, grid.nv), np.minimum(i0 + t, grid.nu)
-    polys: list[np.ndarray] = []  # per tile: (faces, 4) quads or (n, 3) triangles of (2j, 2i) pairs
-    if form == "full":
+    polys: list[np.ndarray] = []  # (faces, 4) quads or (n, 3) triangles of (2j, 2i) pairs
+    if form == "full":  # every face of the untouched tiles, in row order over the block
+        fj0, fi0 = r0 * t, c0 * t
+        mask = np.zeros((min(r1 * t, grid.nv) - fj0, min(c1 * t, grid.nu) - fi0), dtype=bool)
         for a, b, c, d in zip(j0.tolist(), j1.tolist(), i0.tolist(), i1.tolist()):
-            jj, ii = np.meshgrid(np.arange(a, b), np.arange(c, d), indexing="ij")
-            jj, ii = jj.ravel() * 2, ii.ravel() * 2
+            mask[a - fj0:b - fj0, c - fi0:d - fi0] = True
+        jj, ii = np.nonzero(mask)
+        jj, ii = (jj + fj0) * 2, (ii + fi0) * 2
+        if len(jj):
             polys.append(np.stack([np.stack([jj, ii], -1), np.stack([jj, ii + 2], -1),
                                    np.stack([jj + 2, ii + 2], -1), np.stack([jj + 2, ii], -1)], 1))
     else:
         sides = fine_sides(reached)[rows, cols]
-        for a, b, c, d, s in zip(j0.tolist(), j1.tolist(), i0.tolist(), i1.tolist(), sides.tolist()):
-            corners = [(a, c), (a, d), (b, d), (b, c)]
-            if not s:
-                polys.append(np.array([corners], np.int64) * 2)
-                continue
+        plain = sides == 0  # the quads first, tile by tile in row order ...
+        a, b, c, d = (x[plain] for x in (j0, j1, i0, i1))
+        if len(a):
+            polys.append(2 * np.stack([np.stack([a, c], -1), np.stack([a, d], -1), np.stack([b, d], -1),
+                                       np.stack([b, c], -1)], 1))
+        for a, b, c, d, s in zip(*(x[~plain].tolist() for x in (j0, j1, i0, i1, sides))):  # ... then the fans
             ring = []  # the border, counter-clockwise from (a, c), every vertex of a fine side
             ring += [(a, i) for i in (range(c, d) if s & BOTTOM else (c,))]
             ring += [(j, d) for j in (range(a, b) if s & RIGHT else (a,))]
