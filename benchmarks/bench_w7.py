@@ -181,7 +181,9 @@ def main(argv: list[str] | None = None) -> int:
             runs["bare"].append(run_code("child_bare"))
             for name in ("small", "big", "hill small", "hill big"):
                 if name in inputs:
-                    runs[name].append(run_child(inputs[name], d / f"out_{name.replace(' ', '_')}.usdc", {},
+                    hill = {"rest_surface": "heightField", "rest_height_field": str(inputs[name].with_suffix(".exr"))} \
+                        if name.startswith("hill") else {}  # (the bake reads no stage parameters)
+                    runs[name].append(run_child(inputs[name], d / f"out_{name.replace(' ', '_')}.usdc", hill,
                                                 keep=last and args.blender))
             if not args.no_st_run:
                 runs["big, no st"].append(run_child(inputs["big"], d / "out_big_nost.usdc", {"uvs": False}))

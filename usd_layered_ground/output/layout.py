@@ -36,6 +36,13 @@ _BASE_COLOR = np.array([0.58, 0.45, 0.33])  # mud brown: the top layer's display
 _DEEPEST_SHADE = 0.35  # the bottom layer is this fraction as bright as the top
 
 
+class _Times(dict):
+    """A tile's last sample time by (layer, row, col); -inf for a tile never sampled."""
+
+    def __missing__(self, key) -> float:
+        return -np.inf
+
+
 def layer_color(k: int, layers: int) -> Gf.Vec3f:
     f = 1.0 if layers == 1 else 1.0 - (1.0 - _DEEPEST_SHADE) * k / (layers - 1)
     return Gf.Vec3f(*(_BASE_COLOR * f).tolist())
@@ -60,9 +67,9 @@ class LayerStack:
         self.stage: Usd.Stage | None = None
         self.layer: Sdf.Layer | None = None
         self._attrs: dict[tuple[int, int, int], dict[str, Sdf.Path]] = {}
-        shape = (grid.layers, grid.tiles_v, grid.tiles_u)
-        self._last = {OPACITY: np.full(shape, -np.inf), NORMALS: np.full(shape, -np.inf),
-                      POINTS: np.full(shape, -np.inf), REFINED: np.full(shape, -np.inf)}
+        #: per kind, the time of each tile's last sample, -inf before its first, by (layer, row,
+        #: col): only the tiles that change are held (16 MB as arrays over a 4096 x 4096 x 32 ground)
+        self._last = {kind: _Times() for kind in (OPACITY, NORMALS, POINTS, REFINED)}
         #: the rest tiles: tile frames, rest values, shared arrays (contract v4)
         #: (``surface``: the rest surface of the tiles outside the state's window, a .rest.RestSurface)
         #: (``uvs``: whether the layout holds UVs; a region file's leaves them to the merge)
