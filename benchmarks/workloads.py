@@ -1,4 +1,4 @@
-"""The benchmark workloads W1-W6 and the harness that measures them.
+"""The benchmark workloads W1-W6, W8 and the harness that measures them.
 
 Each workload builds its own input stage, bakes it in a child process (so the
 peak resident memory is its own), then replays the bake's own output into a
@@ -145,6 +145,8 @@ WORKLOADS = {
            dict(size=256, frames=240, mesh=True)),
     "W4": ("W1 slowed ten times: 2,400 frames", dict(size=256, frames=240, slow=10)),
     "W5": ("1024 x 1024 faces, 32 layers, 8 colliders at once", dict(size=1024, frames=240, colliders=8)),
+    "W8": ("eight lanes: W5's eight colliders, each on its own W1 path, over 512 x 512 faces, 32 layers",
+           dict(size=512, frames=240, colliders=8)),
     "W6": ("a skinned, open 20,000-triangle biped walks 96 frames at 1.2 m/s; 512 x 512 faces, 32 layers",
            dict(closed=False)),
     "W6c": ("W6 with the body closed (its openings capped)", dict(closed=True)),
@@ -159,6 +161,7 @@ SMOKE = {
     "W3": dict(size=32, frames=8, mesh=True, mesh_count=12),
     "W4": dict(size=32, frames=4, slow=3),
     "W5": dict(size=64, frames=8, colliders=2),
+    "W8": dict(size=128, frames=8, colliders=4),
     "W6": dict(closed=False, frames=6, triangles=1500, size=96),
     "W6c": dict(closed=True, frames=6, triangles=1500, size=96),
 }

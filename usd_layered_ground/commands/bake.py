@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import time
 from typing import TYPE_CHECKING
@@ -15,6 +16,7 @@ from ..shot.colliders import PURPOSE_RULES
 from ..words import count
 from . import args
 from .console import LOG_EVERY
+from .workers import forked_workers
 
 if TYPE_CHECKING:
     from ..baking.baker import BakeReport, BakeRequest
@@ -315,9 +317,13 @@ def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
     t0 = time.perf_counter()
     seconds: dict = {}
     stop = a.stops.baker = farm.StopRequest()  # a first SIGINT or SIGTERM: every region checkpoints
+    # A local cluster's workers: forks of a server that imports the bake's modules now, while
+    # the client reads and plans (.workers), rather than fresh processes that each import them.
+    forking = forked_workers(farm.WORKER_ENV, a.stops.ignored) if a.scheduler is None else contextlib.nullcontext()
     try:
-        done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say,
-                                 report=a.report, seconds=seconds, starting=a.stops.ignored, stop=stop)
+        with forking:
+            done = farm.bake_on_dask(request, n, workers=a.workers, scheduler=a.scheduler, say=say,
+                                     report=a.report, seconds=seconds, starting=a.stops.ignored, stop=stop)
     except Interrupted as exc:  # (the region tasks stop with their workers; what they saved stays)
         if not getattr(exc, "regions_began", False):
             raise Interrupted(f"{exc}, before any region began: this run baked nothing (what earlier runs "
@@ -330,6 +336,12 @@ def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
         a.console.say(f"usdlayer: wrote @{a.output}@ from {count(n, 'region')} on Dask: "
                       f"{count(carved, 'face')} carved, {time.perf_counter() - t0:.1f} s (cluster {seconds['cluster']:.1f} s, "
                       f"regions {seconds['regions']:.1f} s, merge {seconds['merge']:.1f} s)")
+    if a.verbose and not a.quiet:  # every step's time, for benchmarks/bench_workers.py
+        steps = {"total": time.perf_counter() - t0, **{k: v for k, v in seconds.items() if k != "steps"},
+                 **seconds.get("steps", {})}
+        a.console.say("usdlayer: steps, s: " + ", ".join(
+            f"{name}{'.' + sub if sub else ''} {v:.3f}" for name, got in steps.items()
+            for sub, v in (got.items() if isinstance(got, dict) else [("", got)])))
     return 0
 
 

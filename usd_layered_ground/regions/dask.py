@@ -111,27 +111,39 @@ def _bake_region(fields: dict, k: int, n: int, plan=None, stop: str | None = Non
     if stop is not None and os.path.exists(stop):
         return {"k": k, "stopped": _signum(stop)}  # (a value, not an error: Dask would retry it)
     fields = dict(fields, output=str(region_path(fields["output"], k, n)), region=(k, n), overwrite=True)
+    steps, t = {}, time.perf_counter()  # the task's own steps, in seconds (:func:`bake_on_dask`'s ``seconds``)
+
+    def step(name: str) -> None:
+        nonlocal t
+        now = time.perf_counter()
+        steps[name], t = now - t, now
+
     with warnings.catch_warnings(record=True) as caught:  # (a task's thread; one per worker here)
         warnings.simplefilter("always")
         from ..baking.baker import Baker, BakeRequest
         from .kept import finished_region
 
+        step("import")
         baker = Baker(BakeRequest(**fields), plan)
+        step("read")
         kept = finished_region(baker)
         if kept is not None:
             totals = kept.get("totals", {})
             return {"k": k, "frames": totals.get("frames", 0), "colliders": kept.get("colliders", []),
                     "carved_faces": totals.get("carved_faces", 0), "samples": totals.get("samples_written", 0),
-                    "warnings": [], "kept": True}
+                    "warnings": [], "kept": True, "seconds": steps}
         try:
             report = baker.run(_stopper(stop, baker))
         except Interrupted as exc:  # its checkpoint saved
             return {"k": k, "stopped": exc.signum}
+        step("bake")
     write_region_report(baker, report)
+    step("report")
     before = report.earlier or {}  # a resumed region: the frames before its resume too
     return {"k": k, "frames": len(report.frames), "colliders": report.colliders,
             "carved_faces": report.carved_faces + before.get("carved_faces", 0), "samples": report.samples_written,
-            "warnings": [str(w.message) for w in caught]}
+            "warnings": [str(w.message) for w in caught], "seconds": dict(steps, **{
+                f"bake.{key}": v for key, v in report.seconds.items()})}
 
 
 class _Held:
@@ -197,7 +209,10 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     """Bake ``request`` as ``n`` region tasks on Dask and merge them into its output
     (and their reports into ``report``, a JSON file, when given). ``seconds``, a dict,
     gets the time each phase took: ``cluster`` (starting it and checking the
-    workers), ``regions`` (the region tasks), ``merge``. ``starting``: a context manager
+    workers), ``regions`` (the region tasks), ``merge``, and ``steps`` those of the
+    start (``import``, ``read``, ``start``, ``warm``, ``probe``, ``plan``), each region task's
+    own (``region K``: ``import``, ``read``, ``bake``, ``report``, and its bake's phases) and
+    the cluster's ``close after the merge``. ``starting``: a context manager
     the local cluster's worker processes start in (the CLI's: they start with SIGINT and
     SIGTERM ignored, so that a Ctrl-C to the terminal reaches the client alone, which
     stops the cluster; the library itself touches no signal). ``stop``: a :class:`StopRequest`
@@ -205,11 +220,19 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     they stop after their current frame with a checkpoint, and Interrupted is raised once
     every running one has; region files finished by then are kept for the next run."""
     seconds = {} if seconds is None else seconds
-    started = time.perf_counter()
+    started = lap = time.perf_counter()
+
+    def step(name: str) -> None:  # the client's steps, each into seconds["steps"]
+        nonlocal lap
+        now = time.perf_counter()
+        steps[name], lap = now - lap, now
+
+    steps = seconds.setdefault("steps", {})
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError:  # pragma: no cover - a dependency of the package
         raise UsageError("--workers and --scheduler need dask.distributed (pip install 'dask[distributed]')") from None
+    step("import")
     out = Path(request.output)
     check_replaceable(out, overwrite=request.overwrite)
     # The read's warnings are given here, and kept: the region tasks read the input again and
@@ -217,6 +240,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     with warnings.catch_warnings(record=True) as read:
         warnings.simplefilter("always")
         got = _check_splittable(request, "--scheduler" if scheduler else f"--workers {workers or 1}")
+    step("read")
     warned = {str(w.message) for w in read}
     for w in read:
         warnings.warn(str(w.message), w.category, stacklevel=2)
@@ -242,6 +266,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
         with starting() if starting is not None else contextlib.nullcontext():
             cluster = LocalCluster(n_workers=workers or 1, threads_per_worker=1, processes=True,
                                    dashboard_address=None, env=dict(WORKER_ENV), silence_logs=logging.ERROR)
+        step("start")
     try:
         try:
             client = Client(cluster if cluster is not None else scheduler, timeout="20s")
@@ -250,6 +275,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                              f"give its address as tcp://host:8786") from None
         with client:
             client.run(_warm)  # (every worker at once, while the plan's thread runs here)
+            step("warm")
             token = secrets.token_hex(8)
             probe = out.parent / f".{out.name}.probe-{token}"
             probe.write_text(token)
@@ -260,9 +286,11 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                                      f"workers need it on a shared filesystem")
             finally:
                 probe.unlink(missing_ok=True)
+            step("probe")
             planning.join()
             if "error" in planned:
                 raise planned["error"]
+            step("plan")
             t0 = time.perf_counter()
             seconds["cluster"] = t0 - started
             split = client.scatter(planned["plan"], broadcast=True)
@@ -286,6 +314,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                                         f"{' '.join(str(exc).split())}); its partial file is kept: "
                                         f"bake again to resume it") from None
                     held.add(result["k"], result.pop("warnings", []))
+                    steps[f"region {result['k']}"] = result.pop("seconds", {})
                     if "stopped" in result:
                         continue  # by the stop request: its checkpoint saved, or not begun
                     done.append(result)
@@ -323,6 +352,7 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     finally:
         if closing is not None:
             closing.join()
+            steps["close after the merge"] = time.perf_counter() - t2 - seconds.get("merge", 0.0)
     return sorted(done, key=lambda d: d["k"])
 
 
