@@ -145,8 +145,8 @@ def add_parser(sub) -> None:
                        help="run the regions on the Dask cluster at ADDRESS (tcp://host:8786); its "
                             "workers must see OUT's folder on a shared filesystem")
     b.add_argument("--regions", metavar="N", type=int,
-                   help="regions of the split with --workers or --scheduler (default: twice the "
-                        "workers)")
+                   help="regions of the split with --workers or --scheduler (default: one a worker "
+                        "with --workers, twice this machine's cores with --scheduler)")
     b.add_argument("--edits", metavar="EDITS.usda",
                    help="re-bake OUT (which must exist) with an artist's edits layer over it: the "
                         "layer's samples of tiles' primvars:displayOpacity and the top layer's points "

@@ -111,7 +111,7 @@ def _bake_region(fields: dict, k: int, n: int, plan=None, stop: str | None = Non
     if stop is not None and os.path.exists(stop):
         return {"k": k, "stopped": _signum(stop)}  # (a value, not an error: Dask would retry it)
     fields = dict(fields, output=str(region_path(fields["output"], k, n)), region=(k, n), overwrite=True)
-    steps, t = {}, time.perf_counter()  # the task's own steps, in seconds (:func:`bake_on_dask`'s ``seconds``)
+    steps, t, cpu = {}, time.perf_counter(), time.thread_time()  # the task's steps, s (``seconds`` of bake_on_dask)
 
     def step(name: str) -> None:
         nonlocal t
@@ -139,6 +139,7 @@ def _bake_region(fields: dict, k: int, n: int, plan=None, stop: str | None = Non
         step("bake")
     write_region_report(baker, report)
     step("report")
+    steps["cpu"] = time.thread_time() - cpu  # (the task's thread: its worker's one)
     before = report.earlier or {}  # a resumed region: the frames before its resume too
     return {"k": k, "frames": len(report.frames), "colliders": report.colliders,
             "carved_faces": report.carved_faces + before.get("carved_faces", 0), "samples": report.samples_written,
@@ -211,7 +212,8 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
     gets the time each phase took: ``cluster`` (starting it and checking the
     workers), ``regions`` (the region tasks), ``merge``, and ``steps`` those of the
     start (``import``, ``read``, ``start``, ``warm``, ``probe``, ``plan``), each region task's
-    own (``region K``: ``import``, ``read``, ``bake``, ``report``, and its bake's phases) and
+    own (``region K``: ``import``, ``read``, ``bake``, ``report``, its thread's ``cpu``, and its
+    bake's phases) and
     the cluster's ``close after the merge``. ``starting``: a context manager
     the local cluster's worker processes start in (the CLI's: they start with SIGINT and
     SIGTERM ignored, so that a Ctrl-C to the terminal reaches the client alone, which
@@ -387,5 +389,9 @@ def merge_with_report(out: str | os.PathLike, n: int | None, *, overwrite: bool,
 
 
 def default_regions(workers: int | None) -> int:
-    """Regions of a split run on ``workers`` workers: two per worker, so a slow one does not hold the rest."""
-    return max(1, 2 * (workers or os.cpu_count() or 1))
+    """Regions of a split: one per worker of a local cluster (``workers``: its workers are this
+    machine's cores, alike, and every region costs its own read, region file and share of the
+    merge: on W8 with 2 workers, 4 regions took 3 s more CPU than 2, the merge 0.6 s more);
+    with a cluster of its own (``workers`` None), twice the client's cores, so a slow worker
+    does not hold the rest."""
+    return max(1, workers) if workers else max(1, 2 * (os.cpu_count() or 1))
