@@ -13,7 +13,7 @@ worker is ready as soon as it is forked, and gone as soon as it is closed.
 The fork server is process-wide (multiprocessing keeps one a process, and
 dask's setting of the start method is global), so the CLI owns it, as it
 owns signal handlers: started here for one bake, used by it alone (dask's
-configuration set for the call and restored after) and stopped after it. It
+configuration set for the call and restored after) and ended after it. It
 starts with SIGINT and SIGTERM ignored, which its forks keep (a Ctrl-C then
 reaches the client alone, as with spawned workers). Where it cannot be had
 (no fork server on this system, one running already, its start failing) the
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 from typing import Callable, ContextManager, Iterator
 
 #: The modules the fork server imports before it forks any worker: Dask's worker,
@@ -79,4 +80,9 @@ def forked_workers(env: dict[str, str], starting: Callable[[], ContextManager] |
         with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
             yield True
     finally:
-        server._stop()  # (its forks, the workers, are the cluster's: closed by then)
+        # Its forks, the workers, are the cluster's, closed by then. Told to stop, it would tear
+        # its interpreter down (0.3 s of USD and SciPy's modules) while this command waits on it:
+        # it has nothing to save, so it is killed, by its pid (a child of this process), and reaped.
+        with contextlib.suppress(OSError, TypeError):
+            os.kill(server._forkserver_pid, signal.SIGKILL)
+        server._stop()
