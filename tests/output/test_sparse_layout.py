@@ -235,3 +235,51 @@ def test_a_bake_over_a_sparse_bake_deactivates_what_its_layout_lacks(tmp_path, c
     new = set(C.open_bake(tmp_path / "again.usdc").reached_tiles())
     gone = [rc for rc in old if rc not in new]
     assert gone and all(not b.GetPrimAtPath(C.tile_path(k, *rc)).IsActive() for rc in gone for k in range(4))
+
+
+def test_a_sparse_bake_stopped_and_resumed_is_the_bake_uninterrupted(tmp_path, corner):
+    import signal
+
+    from usd_layered_ground.baking.baker import Baker
+    from usd_layered_ground.errors import Interrupted
+    from usd_layered_ground.tools.diff import diff_files
+
+    out = tmp_path / "out.usdc"
+    p = ParamSources(above=[("test", dict(PARAMS, save_every=2))])
+    baker = Baker(BakeRequest(str(corner / "in.usda"), str(out), p, stage_params=False, overwrite=True))
+    with pytest.raises(Interrupted):
+        baker.run(lambda done, total, t: done == 6 and baker.request_stop(signal.SIGTERM))
+    assert C.open_bake(out.with_name("out.partial.usdc")).cover is not None  # its layout: the sparse one
+    bake(BakeRequest(str(corner / "in.usda"), str(out), p, stage_params=False, overwrite=True, resume=True))
+    whole = tmp_path / "whole.usdc"
+    bake(BakeRequest(str(corner / "in.usda"), str(whole), p, stage_params=False, overwrite=True))
+    d = diff_files(str(whole), str(out), rtol=0, atol=0)
+    assert d.count == 0, "\n".join(d.lines)
+
+
+def test_region_files_hold_the_serial_layout_and_merge_into_the_serial_bake(tmp_path):
+    """Two balls in opposite corners: each region file of a 2- and a 3-region split lays out the
+    serial bake's reached tiles (a function of the input, not of the split), and the merge is
+    the serial bake, bit for bit."""
+    from usd_layered_ground.baking.plan import region_path
+    from usd_layered_ground.tools.diff import diff_files
+
+    inp = tmp_path / "in.usda"
+    st = A.new_stage(str(inp), start=1, end=8)
+    A.add_ground(st, "/World/Ground", size=(1.6, 1.6))
+    A.add_sphere(st, "/World/A", 0.06, [(1, (-0.7, -0.45, 0.03)), (8, (-0.5, -0.6, 0.0))])
+    A.add_sphere(st, "/World/B", 0.06, [(1, (0.7, 0.45, 0.03)), (8, (0.5, 0.6, 0.0))])
+    st.Save()
+    flags = ("--cell-size", "0.02", "--layer-count", "3", "--tile-size", "8")
+    serial = tmp_path / "serial.usdc"
+    assert cli("bake", inp, serial, *flags)[0] == 0
+    want = C.open_bake(serial).reached_tiles()
+    assert C.open_bake(serial).cover is not None
+    for n in (2, 3):
+        out = tmp_path / f"split{n}.usdc"
+        for k in range(1, n + 1):
+            assert cli("bake", inp, out, *flags, "--region", f"{k}/{n}")[0] == 0
+            assert C.open_bake(region_path(out, k, n)).reached_tiles() == want
+        assert cli("merge", out)[0] == 0
+        d = diff_files(str(serial), str(out), rtol=0, atol=0)
+        assert d.count == 0, "\n".join(d.lines)
