@@ -91,6 +91,14 @@ def _run(*args: str) -> float:
     return _peak(res.stderr)
 
 
+def _bare_peak() -> float:
+    """MiB: the peak of a process that imports the bake and does nothing."""
+    code = ("import resource, usd_layered_ground.baking.baker, usd_layered_ground.regions.merge; "
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return int(res.stdout.strip()) / 1024
+
+
 def main(argv: list[str] | None = None) -> int:
     import workloads
 
@@ -197,7 +205,10 @@ def big(args: argparse.Namespace) -> int:
         merge = time.perf_counter() - t0
         _same(d / "serial.usdc", d / "split.usdc")
         floor = _floor(d / "serial.usdc", d / "floor.usdc")
-    out = {"serial_s": serial, "serial_peak_mib": serial_peak, "region_s": region_s,
+    bare = _bare_peak()
+    above = (max(region_peak) - bare) / max(serial_peak - bare, 1e-9)
+    out = {"bare_peak_mib": bare, "worst_region_peak_above_bare_over_serial": above,
+           "serial_s": serial, "serial_peak_mib": serial_peak, "region_s": region_s,
            "region_peak_mib": region_peak, "merge_s": merge, "merge_peak_mib": merge_peak,
            "worst_region_peak_over_serial": max(region_peak) / serial_peak,
            "merge_over_serial": merge / serial, "writer_floor_s": floor,
@@ -205,6 +216,8 @@ def big(args: argparse.Namespace) -> int:
     print(f"  serial      {serial:7.2f} s, peak {serial_peak:6.0f} MiB")
     for k, (s_, p) in enumerate(zip(region_s, region_peak), 1):
         print(f"  region {k}/{n}  {s_:7.2f} s, peak {p:6.0f} MiB ({p / serial_peak:.2f} of serial)")
+    print(f"  bare process (the imports alone): peak {bare:.0f} MiB; the worst region's peak above it "
+          f"{above:.2f} of the serial bake's")
     print(f"  merge       {merge:7.2f} s, peak {merge_peak:6.0f} MiB ({merge / serial:.2f} of serial time)")
     print(f"  writer floor {floor:6.2f} s ({floor / serial:.2f} of serial time; merge / floor {merge / floor:.2f})")
     print("  the merged bake is identical to the serial one")

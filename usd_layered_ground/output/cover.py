@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from pxr import Gf, Sdf, UsdGeom, Vt
 
-from ..core import cover, fixed
+from ..core import cover
 from ..core.grid import column_bounds
 from ..usd import contract as C
 from ..usd import tokens
@@ -31,8 +31,7 @@ def cover_values(tiles: RestTiles, mesh: cover.CoverMesh, form: str) -> dict:
     jb, ib = r0 * g.tile, c0 * g.tile
     vj, vi = mesh.vj2 * 0.5, mesh.vi2 * 0.5
     if form == "full":
-        je, ie = min(r1 * g.tile, g.nv) + 1, min(c1 * g.tile, g.nu) + 1
-        h, n = tiles.surface._patch(jb, je, ib, ie)
+        h, n = tiles.surface.window(g.window(r0, r1, c0, c1))  # the block's vertices, as the tiles' own
         rows, cols = mesh.vj2 // 2 - jb, mesh.vi2 // 2 - ib
         heights, normals = h[rows, cols], n[rows, cols]
     else:  # flat: one height and one normal, those of any tile
@@ -43,9 +42,8 @@ def cover_values(tiles: RestTiles, mesh: cover.CoverMesh, form: str) -> dict:
     p[:, 0] = g.du * (vi - ib)
     p[:, 1] = g.dv * (vj - jb)
     p[:, 2] = heights
-    pts = p.astype(np.float32) if tiles.identity else fixed.transform(p, tiles._R).astype(np.float32)
-    corner = np.array([g.vertex_x[ib], g.vertex_y[jb], 0.0])
-    out = {"translate": corner if tiles.identity else fixed.matvec(tiles._R, corner),
+    pts = tiles.stage_points(p)
+    out = {"translate": tiles.stage_vector([g.vertex_x[ib], g.vertex_y[jb], 0.0]),
            "points": pts, "extent": np.stack(column_bounds(pts)), "normals": tiles.to_stage(normals)}
     if tiles.uvs:
         out["st"] = cover_st(g, mesh)

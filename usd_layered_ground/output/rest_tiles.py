@@ -78,7 +78,16 @@ class RestTiles:
         p = np.empty((h.size, 3))
         p[:, :2] = self._local_xy(h.shape[0] - 1, h.shape[1] - 1)
         p[:, 2] = h.ravel()
+        return self.stage_points(p)
+
+    def stage_points(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 — ground-frame points (N, 3) float64 in stage axes."""
         return p.astype(np.float32) if self._identity else fixed.transform(p, self._R).astype(np.float32)
+
+    def stage_vector(self, v) -> np.ndarray:
+        """(3,) float64 — a ground-frame vector in stage axes."""
+        v = np.asarray(v, dtype=np.float64)
+        return v if self._identity else fixed.matvec(self._R, v)
 
     def st(self, r: int, c: int) -> np.ndarray:
         """(N, 2) float32 — tile (r, c)'s UVs, 0 to 1 over the ground rectangle."""
