@@ -283,3 +283,22 @@ def test_region_files_hold_the_serial_layout_and_merge_into_the_serial_bake(tmp_
         assert cli("merge", out)[0] == 0
         d = diff_files(str(serial), str(out), rtol=0, atol=0)
         assert d.count == 0, "\n".join(d.lines)
+
+
+def test_maps_and_the_previews_readers_see_the_dense_bakes_ground(corner):
+    """maps' per-frame maps and preview's layer readers of the sparse bake are the dense bake's
+    (to the float32 rounding of the cover's frame in the heights)."""
+    from usd_layered_ground.tools import maps, preview
+
+    a, b = C.open_bake(corner / "dense.usdc"), C.open_bake(corner / "sparse.usdc")
+    ra, rb = maps.rest_heights(a), maps.rest_heights(b)
+    np.testing.assert_allclose(rb, ra, rtol=0, atol=1e-6)
+    for t in (1.0, 7.0, 12.0):
+        fa, fb = maps.frame_maps(a, t, ra), maps.frame_maps(b, t, rb)
+        assert fa.keys() == fb.keys()
+        for name in fa:
+            np.testing.assert_allclose(fb[name], fa[name], rtol=0, atol=1e-6, err_msg=f"{name} at {t}")
+        for k in (0, 3):
+            np.testing.assert_allclose(preview.layer_heights(b, k, t), preview.layer_heights(a, k, t), rtol=0, atol=1e-6)
+            assert np.array_equal(preview.layer_opacity(b, k, t), preview.layer_opacity(a, k, t))
+        np.testing.assert_array_equal(maps.layer_normals(b, 0, t), maps.layer_normals(a, 0, t))
