@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pxr import Sdf, Usd, UsdGeom, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from samples import authoring as A
 from usd_layered_ground.baking.baker import BakeRequest, bake
@@ -302,3 +302,91 @@ def test_maps_and_the_previews_readers_see_the_dense_bakes_ground(corner):
             np.testing.assert_allclose(preview.layer_heights(b, k, t), preview.layer_heights(a, k, t), rtol=0, atol=1e-6)
             assert np.array_equal(preview.layer_opacity(b, k, t), preview.layer_opacity(a, k, t))
         np.testing.assert_array_equal(maps.layer_normals(b, 0, t), maps.layer_normals(a, 0, t))
+
+
+def _edit_attr(path, name, value, t=None):
+    def edit(layer):
+        a = layer.GetAttributeAtPath(f"{path}.{name}")
+        if t is None:
+            a.default = value
+        else:
+            layer.SetTimeSample(a.path, t, value)
+    return edit
+
+
+def _cover_record(**change):
+    def edit(layer):
+        prim = layer.GetPrimAtPath(C.GROUND_PATH)
+        data = dict(prim.customData)
+        inner = dict(data[C.CUSTOM_DATA_KEY])
+        for k, v in change.items():
+            if v is None:
+                inner.pop(k, None)
+            else:
+                inner[k] = v
+        prim.customData = {**data, C.CUSTOM_DATA_KEY: inner}
+    return edit
+
+
+@pytest.mark.parametrize("case, says", [
+    ("lifted", "on a cover seam moved: its height is not the cover's"),
+    ("sampled", "time-sampled; the rest cover is static"),
+    ("rest seam", "at rest: vertex"),
+    ("no st", "primvars:st>: missing, but the bake's uvs is true"),
+    ("transparent", "not the constant [1]: the rest cover is opaque"),
+    ("over", "nothing may be authored over it"),
+    ("uneven", "a coarse cover lies on a flat rest surface, at one height"),
+    ("no record", "is stamped contract v7 but has no layeredGround:cover customData"),
+    ("stamped v5", "holds a rest cover (layeredGround:cover) but is stamped contract v5"),
+])
+def test_validate_finds_a_cover_that_is_not_the_rest_surface(corner, tmp_path, case, says):
+    src = corner / "sparse.usdc"
+    b = C.open_bake(src)
+    block = C.cover_path(0, 0)
+    sides = cover.fine_sides(~b.cover.reached)
+    r, c = next((r, c) for r, c in b.reached_tiles() if sides[r, c] & cover.TOP and (r, c) not in
+                {(rr, cc) for rr, cc, _ in b.tile_specs(0)})
+    held = Sdf.Layer.FindOrOpen(str(src))  # (a spec lives while its layer does)
+    pts = np.asarray(held.GetAttributeAtPath(f"{block}.points").default).copy()
+    raised = pts.copy()
+    raised[-1, 2] += 0.003
+
+    def rest_seam(layer):
+        a = layer.GetAttributeAtPath(f"{C.rest_tile_path(r, c)}.points")
+        p = np.asarray(a.default).copy()
+        p[-1, 2] += 0.003
+        a.default = Vt.Vec3fArray.FromNumpy(p)
+
+    def over(layer):
+        spec = Sdf.CreatePrimInLayer(layer, f"{C.layer_path(0)}/Cover_000_000")
+        a = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
+        a.default = Vt.Vec3fArray.FromNumpy(pts)
+
+    edit = {"lifted": _edit_attr(block, C.TILE_TRANSLATE, Gf.Vec3d(*(np.asarray(b.cover.offset(0, 0)) + [0, 0, 0.001]))),
+            "sampled": _edit_attr(block, "points", Vt.Vec3fArray.FromNumpy(raised), t=5.0),
+            "rest seam": rest_seam,
+            "no st": lambda layer: layer.GetPrimAtPath(block).RemoveProperty(
+                layer.GetAttributeAtPath(f"{block}.{tokens.ST}")),
+            "transparent": _edit_attr(block, tokens.OPACITY, Vt.FloatArray([0.0])),
+            "over": over,
+            "uneven": _edit_attr(block, "points", Vt.Vec3fArray.FromNumpy(raised)),
+            "no record": _cover_record(cover=None),
+            "stamped v5": _cover_record(contractVersion=5)}[case]
+    problems = _tampered(src, tmp_path / "bad.usdc", edit)
+    assert any(says in p for p in problems), problems
+
+
+def test_a_damaged_cover_record_is_one_line_in_every_reader(corner, tmp_path):
+    bad = tmp_path / "bad.usdc"
+    layer = Sdf.Layer.CreateAnonymous(".usdc")
+    layer.TransferContent(Sdf.Layer.FindOrOpen(str(corner / "sparse.usdc")))
+    _cover_record(cover={"form": "full", "block": 64})(layer)
+    layer.Export(str(bad))
+    for args in (("preview", bad, "--frame", "5", "--top", "-o", tmp_path / "p.png"),
+                 ("maps", bad, "-o", tmp_path / "maps")):
+        code, err = cli(*args)
+        assert code == 1 and "a full cover of its block has" in one_error_line(err), (args, code, err)
+    problems = validate_path(bad).problems  # the block's faces, and no follow-on seam lines
+    assert [p for p in problems if "Cover_000_000" in p or "cover seam" in p] == [
+        f"<{C.cover_path(0, 0)}>: its faces are not the untouched tiles' cover (core.cover.block_mesh, form full): "
+        f"76 tiles, 4864 faces expected"], problems

@@ -452,7 +452,7 @@ def _cover_reader(bake: Bake, data, path: str):
             reached[r, c] = True
     try:
         return CoverReader(bake.layer, g, reached, str(data["form"]), int(data["block"]), REST_PATH,
-                           cover_name)
+                           cover_name, path)
     except (KeyError, TypeError, ValueError) as exc:
         raise not_a_bake(path, f"its {metadata_key(COVER)} customData does not describe a rest cover "
                                f"this usdlayer reads ({exc})") from None

@@ -15,6 +15,7 @@ from pxr import Sdf
 
 from ..core import cover
 from ..core.grid import column_bounds, quad_indices
+from ..errors import InputError
 from . import tokens
 
 
@@ -22,11 +23,12 @@ class CoverReader:
     """The cover of one bake: which tiles it covers, and their rest values."""
 
     def __init__(self, layer: Sdf.Layer, grid, reached: np.ndarray, form: str, block: int, rest_path: str,
-                 name_of):
+                 name_of, path: str = ""):
         if form not in cover.FORMS or block != cover.BLOCK:
             raise ValueError(f"a rest cover of form {form!r} in blocks of {block} tiles")
         self.layer, self.grid, self.reached, self.form = layer, grid, reached, form
         self._rest, self._name_of = rest_path, name_of
+        self.path = path or layer.identifier  #: the bake's file, for messages
         self._blocks: dict[tuple[int, int], dict] = {}
 
     def covers(self, r: int, c: int) -> bool:
@@ -47,6 +49,9 @@ class CoverReader:
             mesh = cover.block_mesh(g, self.reached, r0, min(r0 + b, g.tiles_v), c0, min(c0 + b, g.tiles_u),
                                     self.form)
             path = self.block_path(r, c)
+            if self.layer.GetPrimAtPath(path) is None:
+                raise InputError(f"@{self.path}@ lacks the cover block <{path}>: the tiles of its block "
+                                 f"without rest tiles are under no mesh (a damaged bake; usdlayer validate says more)")
 
             def value(name):
                 a = self.layer.GetAttributeAtPath(f"{path}.{name}")
@@ -57,8 +62,8 @@ class CoverReader:
             for name in (tokens.POINTS, tokens.NORMALS, tokens.ST):
                 v = got[name]
                 if v is not None and len(v) != len(mesh.vj2):
-                    raise ValueError(f"<{path}.{name}> has {len(v)} values, its cover's vertices are "
-                                     f"{len(mesh.vj2)}")
+                    raise InputError(f"<{path}.{name}> in @{self.path}@ has {len(v)} values, but a "
+                                     f"{self.form} cover of its block has {len(mesh.vj2)} vertices (a damaged bake)")
             self._blocks[key] = got
         return got
 
