@@ -111,6 +111,20 @@ class WriteError(BakeError):
         return _rebuild, (type(self), str(self), {"kept": self.kept})
 
 
+class CoverChangedError(WriteError):
+    """A tile under the rest cover of a sparse bake (contract v7) changed at frame ``time``:
+    no collider's reach holds tile (``row``, ``col``) of layer ``layer``; a re-bake's edits can
+    make one change (:mod:`.baking.with_edits` says so)."""
+
+    def __init__(self, message: str, *, layer: int, row: int, col: int, time: float):
+        super().__init__(message)
+        self.layer, self.row, self.col, self.time = layer, row, col, time
+
+    def __reduce__(self):
+        return _rebuild, (type(self), str(self), {"layer": self.layer, "row": self.row, "col": self.col,
+                                                  "time": self.time})
+
+
 class Interrupted(BakeError):
     """The bake stopped on a signal. Exit code 128 + the signal number (130 for
     SIGINT, 143 for SIGTERM), as a shell reports a process killed by it."""

@@ -390,3 +390,31 @@ def test_a_damaged_cover_record_is_one_line_in_every_reader(corner, tmp_path):
     assert [p for p in problems if "Cover_000_000" in p or "cover seam" in p] == [
         f"<{C.cover_path(0, 0)}>: its faces are not the untouched tiles' cover (core.cover.block_mesh, form full): "
         f"76 tiles, 4864 faces expected"], problems
+
+
+def test_a_sculpt_beside_the_cover_is_refused_naming_the_edits_and_out_stays(tmp_path):
+    """Lifting a vertex one row inside a reached tile's seam with the cover changes the seam
+    vertex's normal, which the covered tile shares: refused, exit 2, OUT as it was."""
+    from tests.helpers import digest
+
+    inp, out = _corner_shot(tmp_path / "in.usda"), tmp_path / "out.usdc"
+    flags = ("--cell-size", "0.02", "--layer-count", "4", "--tile-size", "8")
+    assert cli("bake", inp, out, *flags)[0] == 0
+    b = C.open_bake(out)
+    sides = cover.fine_sides(~b.cover.reached)
+    r, c = next((r, c) for r, c in b.reached_tiles() if sides[r, c] & cover.TOP)
+    held = Sdf.Layer.OpenAsAnonymous(str(out))  # (not cached: the re-bake rewrites OUT)
+    pts = np.asarray(held.GetAttributeAtPath(f"{C.rest_tile_path(r, c)}.points").default).copy()
+    del held
+    pts[-9 - 5, 2] += 0.01  # the row below the top one (9 vertices a row), a middle vertex
+    edits = tmp_path / "edits.usda"
+    layer = Sdf.Layer.CreateNew(str(edits))
+    layer.subLayerPaths.append("out.usdc")
+    a = Sdf.AttributeSpec(Sdf.CreatePrimInLayer(layer, C.tile_path(0, r, c)), "points", Sdf.ValueTypeNames.Point3fArray)
+    layer.SetTimeSample(a.path, 5.0, Vt.Vec3fArray.FromNumpy(pts))
+    layer.Save()
+    before = digest(out)
+    code, err = cli("bake", inp, out, "--edits", edits, *flags, "-q")
+    line = one_error_line(err)
+    assert code == 2 and f"the edits @{edits}@ at frame 5 change <" in line and "which no collider reaches" in line, err
+    assert digest(out) == before

@@ -30,7 +30,7 @@ import numpy as np
 from ..core import fixed, settle
 from ..core.edits import apply_edits, infer_locked
 from ..core.state import POINTS
-from ..errors import ColliderFrameError, Interrupted, ResumeError, UsageError, WriteError
+from ..errors import ColliderFrameError, CoverChangedError, Interrupted, ResumeError, UsageError, WriteError
 from ..output.partial import read_record
 from ..output.refined import written
 from ..params.keyed import Keyed
@@ -249,6 +249,12 @@ class Rebake:
             except ResumeError:
                 saved = None
         session.writer.abort(keep=finished or saved is not None)
+        if isinstance(exc, CoverChangedError) and exc.time in self.edits.frames:
+            return UsageError(f"the edits @{self.edits.path}@ at frame {exc.time:g} change "
+                              f"<{contract.tile_path(exc.layer, exc.row, exc.col)}> beside the tiles they edit, "
+                              f"which no collider reaches (@{self.output}@ holds it under its rest cover): keep "
+                              f"sculpted points two vertices from the tiles without meshes; @{self.output}@ is as "
+                              f"it was")
         if isinstance(exc, Interrupted):
             held = (f"; its partial re-bake @{partial}@ holds frames up to {saved['last_frame']:g}: run "
                     f"the same re-bake again to continue it") if saved else ": run the re-bake again"

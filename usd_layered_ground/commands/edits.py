@@ -31,7 +31,8 @@ def add_parser(sub) -> None:
     p = args.reader(sub, "edits", help="list what an edits layer over a bake changes",
                     description="List, by tile, frame and attribute, the edits an artist's layer "
                                 "over BAKED holds: what 'usdlayer bake IN BAKED --edits EDITS' "
-                                "would make the state at those frames.",
+                                "would make the state at those frames. A tile no collider reaches (under "
+                                "a sparse bake's rest cover) has no mesh to edit: an edit of one is refused.",
                     formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("edits", metavar="EDITS", help="the edits layer (.usda, .usdc, .usd)")
     p.epilog = EPILOG

@@ -9,8 +9,10 @@ from . import args
 
 def add_parser(sub) -> None:
     args.reader(sub, "info", help="summarize a bake",
-                description="Print layers, tiles, frames, the faces open at each frame (carved, "
-                            "and not refilled or settled back since; all layers) and the file size.")
+                description="Print layers, tiles (of a sparse bake: how many a collider reaches, and "
+                            "the rest cover's blocks over the others), frames, the faces open at each "
+                            "frame (carved, and not refilled or settled back since; all layers) and the "
+                            "file size.")
 
 
 def run(a: argparse.Namespace) -> int:

@@ -11,7 +11,9 @@ from . import args
 def add_parser(sub) -> None:
     p = args.reader(sub, "validate", help="check a bake against the output contract",
                     description="Run the project's validators (primvar lengths, hole indices, extents, "
-                                "unit normals, opacity range, first-frame samples) with USD's built-in "
+                                "unit normals, opacity range, first-frame samples; a sparse bake's rest "
+                                "cover: exactly the untouched faces, at rest, no seam vertex moving) "
+                                "with USD's built-in "
                                 "validators on what the bake's own layer authors. The input it sublayers "
                                 "is validated on its own: its problems are a warning naming the file, "
                                 "not the bake's. Exit 0 valid, 1 problems, 2 error.")

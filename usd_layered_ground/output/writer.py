@@ -40,7 +40,7 @@ from ..core import cover, fixed
 from ..core.grid import column_bounds, faces_present
 from ..core.refined_mesh import coarse_of
 from ..core.state import NORMALS, OPACITY, POINTS, REFINED
-from ..errors import ResumeError, WriteError
+from ..errors import CoverChangedError, ResumeError, WriteError
 from ..usd import contract as C
 from ..usd import tokens
 from . import journal
@@ -185,8 +185,9 @@ class Writer(LayerStack):
         outside = ~self.reached[keys[:, 1], keys[:, 2]]
         if outside.any():
             k, r, c = keys[np.flatnonzero(outside)[0]].tolist()
-            raise WriteError(f"<{C.tile_path(k, r, c)}> changes at frame {t:g}, but no collider reaches "
-                             f"it over the shot: the layout holds it under the rest cover (contract v7)")
+            raise CoverChangedError(f"<{C.tile_path(k, r, c)}> changes at frame {t:g}, but no collider reaches "
+                                    f"it over the shot: the layout holds it under the rest cover (contract v7)",
+                                    layer=k, row=r, col=c, time=t)
 
     def _refined_ops(self, key: tuple[int, int, int], what: set[str], t: float) -> list[tuple]:
         """A refined top-layer tile's samples (:mod:`.refined`): its mesh once, when it
