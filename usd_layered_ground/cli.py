@@ -49,6 +49,9 @@ class StopSignals:
     def __init__(self):
         self.baker = None
         self._old = {}
+        #: a signal that came before the frame loop: its Interrupted may be swallowed where it is
+        #: raised (inside USD's plugin loading, which prints it and goes on), so it is kept here too
+        self.pending: int | None = None
 
     def __enter__(self):
         try:
@@ -90,7 +93,13 @@ class StopSignals:
             except OSError:
                 pass
             return
+        self.pending = signum
         raise Interrupted(f"stopped by {signal.Signals(signum).name}", signum=signum)
+
+    def check(self) -> None:
+        """Raise the Interrupted of a signal that came before now, had it been swallowed."""
+        if self.pending is not None:
+            raise Interrupted(f"stopped by {signal.Signals(self.pending).name}", signum=self.pending)
 
 
 

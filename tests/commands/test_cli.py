@@ -259,3 +259,35 @@ def test_a_frame_range_that_starts_below_zero_is_the_flag_s_value(sample, tmp_pa
     assert main(["maps", str(out), "-o", str(tmp_path / "m"), "--frames", "-5:1"]) == 2
     err = capsys.readouterr().err
     assert "--frames -5:1 is outside the baked range" in err and "expected one argument" not in err, err
+
+
+def test_a_signal_while_the_command_starts_ends_it_with_nothing_written(tmp_path):
+    """The entry point's first handler ends the process at once (its modules may be half
+    loaded, USD would swallow a KeyboardInterrupt and go on)."""
+    import subprocess
+    import sys
+
+    code = ("import os, signal, usd_layered_ground.launch as L; signal.signal(signal.SIGINT, L._starting); "
+            "os.kill(os.getpid(), signal.SIGINT); print('went on')")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert res.returncode == 130 and res.stdout == ""
+    assert res.stderr == "usdlayer: stopped by SIGINT while starting; nothing was read or written\n"
+
+
+def test_a_signal_swallowed_before_the_frame_loop_still_stops_the_bake():
+    """A stop signal whose Interrupted something caught (USD's plugin loading prints it and
+    goes on) is kept, and raised again before the bake starts."""
+    import signal
+
+    from usd_layered_ground.cli import StopSignals
+    from usd_layered_ground.errors import Interrupted
+
+    stops = StopSignals()
+    stops.check()  # nothing pending
+    try:
+        stops._handle(signal.SIGTERM, None)
+    except Interrupted:
+        pass  # swallowed, as USD would
+    with pytest.raises(Interrupted) as got:
+        stops.check()
+    assert got.value.exit_code == 143

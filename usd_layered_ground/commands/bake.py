@@ -253,6 +253,7 @@ def run(a: argparse.Namespace) -> int:
             _kept_finished_region(a, request, output):
         return 0
     baker = Baker(request)
+    a.stops.check()  # a Ctrl-C while the input was read: USD may have swallowed its Interrupted
     a.stops.baker = baker
     a.flush_usd()  # what USD said reading the input, before the progress starts
     console = a.console
@@ -316,6 +317,7 @@ def _run_on_dask(a: argparse.Namespace, request: BakeRequest) -> int:
     say = a.console.say if not a.quiet else (lambda line: None)
     t0 = time.perf_counter()
     seconds: dict = {}
+    a.stops.check()
     stop = a.stops.baker = farm.StopRequest()  # a first SIGINT or SIGTERM: every region checkpoints
     # A local cluster's workers: forks of a server that imports the bake's modules now, while
     # the client reads and plans (.workers), rather than fresh processes that each import them.
