@@ -123,8 +123,9 @@ def test_only_the_cli_touches_process_state():
     """Signal handlers, the warning display and logging configuration are the CLI's."""
     needles = ("signal.signal(", "warnings.showwarning =", "logging.basicConfig", "SetDiagnosticDelegate",
                "DiagnosticDelegate(")
-    # usd.diagnostics wraps USD's coalescing delegate in a context manager, for the CLI alone.
-    cli_only = ("usd_layered_ground.cli", "usd_layered_ground.usd.diagnostics")
+    # usd.diagnostics wraps USD's coalescing delegate in a context manager, for the CLI alone;
+    # launch is the command's entry point, holding its signals while the CLI's modules import.
+    cli_only = ("usd_layered_ground.cli", "usd_layered_ground.launch", "usd_layered_ground.usd.diagnostics")
     offenders = [(name, n) for path, name in MODULES.items() if name not in cli_only
                  for n in needles if n in path.read_text()]
     assert offenders == []
