@@ -38,16 +38,18 @@ def _features_in_child(env: dict[str, str]) -> dict[str, bool]:
     return json.loads(r.stdout)
 
 
+#: Each setting moves two things away from the suite's own: OpenBLAS's threads (1 or 2) and
+#: numpy's SIMD dispatch (off, or on), so two bakes a case cover every one of them.
 SETTINGS = {
-    "openblas-1-thread": {"OPENBLAS_NUM_THREADS": "1"},
+    "openblas-1-thread-numpy-dispatch-off": {"OPENBLAS_NUM_THREADS": "1",
+                                             "NPY_DISABLE_CPU_FEATURES": " ".join(_dispatch_on())},
     "openblas-2-threads": {"OPENBLAS_NUM_THREADS": "2"},
-    "numpy-dispatch-off": {"NPY_DISABLE_CPU_FEATURES": " ".join(_dispatch_on())},
 }
 
 
 def test_the_dispatch_setting_turns_every_group_off():
     on = _dispatch_on()
-    seen = _features_in_child(SETTINGS["numpy-dispatch-off"])
+    seen = _features_in_child(SETTINGS["openblas-1-thread-numpy-dispatch-off"])
     assert not any(seen[g] for g in on), f"still on: {[g for g in on if seen[g]]}"
 
 

@@ -72,7 +72,10 @@ def test_the_topology_form_keeps_exactly_the_opaque_faces_at_every_frame(bakes, 
         other = UsdGeom.Mesh(ref.GetPrimAtPath(path))
         opacity = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("displayOpacity")
         assert opacity.GetInterpolation() in ("uniform", "constant")
-        for t in frames:
+        still = not (mesh.GetFaceVertexIndicesAttr().GetNumTimeSamples() or mesh.GetPointsAttr().GetNumTimeSamples()
+                     or UsdGeom.PrimvarsAPI(other).GetPrimvar("displayOpacity").GetAttr().GetNumTimeSamples()
+                     or other.GetPointsAttr().GetNumTimeSamples())
+        for t in frames[:1] if still else frames:  # (a tile sampled in neither bake reads one value at every frame)
             want = np.asarray(UsdGeom.PrimvarsAPI(other).GetPrimvar("displayOpacity").Get(t)) > 0
             got = _kept(mesh, rest, t)
             assert np.array_equal(got, want), f"{path} at t={t}"
