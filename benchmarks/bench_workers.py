@@ -110,6 +110,17 @@ def _steps(err: str) -> dict[str, float]:
     return got
 
 
+def _same_where_reached(before: Path, serial: Path) -> None:
+    """The code before wrote every tile (contract v5): its --workers bake is this tree's serial
+    one where the colliders reach, its cover aside (tests.helpers.same_where_reached)."""
+    sys.path.insert(0, str(ROOT))
+    from tests.helpers import same_where_reached
+
+    lines = same_where_reached(before, serial)
+    if lines:
+        raise SystemExit(f"{before.name} differs from the serial bake where the colliders reach: {lines[:3]}")
+
+
 def _same(a: Path, b: Path) -> None:
     res = subprocess.run([sys.executable, "-m", "usd_layered_ground", "diff", str(a), str(b), "--rtol", "0",
                           "--atol", "0"], capture_output=True, text=True, env=_env(ROOT))
@@ -179,8 +190,8 @@ def main(argv: list[str] | None = None) -> int:
                     wall, cpu, err = _usdlayer(code, "bake", str(inp), str(d / f"{name}-{which}.usdc"), *FLAGS,
                                                "--workers", "2", "-v")
                     rows[name][which].append({"wall": wall, "cpu": cpu, **_steps(err)})
-                for which in ("before", "after"):
-                    _same(d / f"{name}-serial.usdc", d / f"{name}-{which}.usdc")
+                _same(d / f"{name}-serial.usdc", d / f"{name}-after.usdc")
+                _same_where_reached(d / f"{name}-before.usdc", d / f"{name}-serial.usdc")
             bare["spawned"].append(_cluster(ROOT, "spawn"))
             bare["forked"].append(_cluster(ROOT, "fork"))
 
