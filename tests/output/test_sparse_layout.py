@@ -418,3 +418,14 @@ def test_a_sculpt_beside_the_cover_is_refused_naming_the_edits_and_out_stays(tmp
     line = one_error_line(err)
     assert code == 2 and f"the edits @{edits}@ at frame 5 change <" in line and "which no collider reaches" in line, err
     assert digest(out) == before
+
+
+def test_diff_says_first_that_two_bakes_lay_out_other_tiles(corner):
+    from usd_layered_ground.tools.diff import diff_files
+
+    n = len(C.open_bake(corner / "sparse.usdc").reached_tiles())
+    d = diff_files(str(corner / "dense.usdc"), str(corner / "sparse.usdc"), rtol=0, atol=0)
+    assert d.lines[0] == (f"the layouts differ: A lays out 100 of 100 tiles, B {n} of 100 tiles (a rest cover, "
+                          f"coarse, over the others); {100 - n} only in A, 0 only in B (contract v7 lays out the "
+                          f"tiles the colliders reach)")
+    assert diff_files(str(corner / "sparse.usdc"), str(corner / "sparse.usdc"), rtol=0, atol=0).count == 0

@@ -72,8 +72,35 @@ def diff_files(a: str | os.PathLike, b: str | os.PathLike, *, rtol: float = RTOL
     """
     la, lb = open_layer(a), open_layer(b)
     out = _Collector(limit)
+    layouts = _layouts(la, lb, os.fspath(a), os.fspath(b))
+    if layouts:  # said first: the prims and arrays it makes differ follow
+        out.add(layouts)
     compare_layers(la, lb, lambda va, vb: describe_difference(va, vb, rtol=rtol, atol=atol), out.add)
     return out.result
+
+
+def _layouts(la, lb, a: str, b: str) -> str | None:
+    """One line when two bakes lay out other tiles (contract v7: which tiles have meshes, the rest
+    cover over the others), else None (the same tiles, or files that are no bakes)."""
+    from ..errors import InputError
+    from ..usd.contract import read_bake
+
+    try:
+        ba, bb = read_bake(la, a), read_bake(lb, b)
+    except InputError:
+        return None
+    if ba.grid != bb.grid:
+        return None  # (the grid's own difference is said)
+    ta, tb = set(ba.reached_tiles()), set(bb.reached_tiles())
+    if ta == tb:
+        return None
+    n = len(ba.tiles())
+
+    def say(bake, tiles) -> str:
+        return f"{len(tiles)} of {n} tiles" + ("" if bake.cover is None else f" (a rest cover, {bake.cover.form}, over the others)")
+
+    return (f"the layouts differ: A lays out {say(ba, ta)}, B {say(bb, tb)}; {len(ta - tb)} only in A, "
+            f"{len(tb - ta)} only in B (contract v7 lays out the tiles the colliders reach)")
 
 
 # ----------------------------------------------------------------------
