@@ -24,7 +24,6 @@ from .commands import COMMANDS
 from .commands.args import Parser
 from .commands.console import Console
 from .errors import Interrupted, LayeredGroundError
-from .usd.diagnostics import Diagnostics
 from .version import __version__
 
 
@@ -115,6 +114,8 @@ def _process_state(args: argparse.Namespace):
 
     def show_warning(message, category, filename, lineno, file=None, line=None):
         console.say(f"usdlayer: warning: {message}")
+
+    from .usd.diagnostics import Diagnostics  # (USD, imported by a command that runs, not by --help)
 
     old_show = warnings.showwarning
     warnings.showwarning = show_warning

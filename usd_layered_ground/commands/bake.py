@@ -12,7 +12,7 @@ from ..errors import Interrupted, UsageError
 from ..params import (RENAMED, SPEC_BY_NAME, SPECS, ParamSources, preset_names, read_params_file,
                       warn_renamed)
 from ..params.lengths import unit_names
-from ..shot.colliders import PURPOSE_RULES
+from ..shot.purpose import PURPOSE_RULES
 from ..words import count
 from . import args
 from .console import LOG_EVERY

@@ -29,9 +29,10 @@ from ..usd.parameters import collider_enabled
 from .gprims import SUPPORTED, ColliderGprim
 from .instancing import Instancer, InstanceGprim
 from .scene import Scene, _ancestors_static
+from .purpose import PURPOSE_RULES
 from .skinning import SkelBindings, SkinnedGprim
 
-PURPOSE_RULES = ("proxy-if-present", "render")
+__all__ = ["PURPOSE_RULES"]  # (named here by the readers of the rules)
 _PROXIES = Usd.TraverseInstanceProxies()
 
 
