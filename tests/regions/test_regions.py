@@ -555,6 +555,39 @@ def test_an_existing_dask_cluster_at_scheduler_bakes_the_serial_result(shot, tmp
     assert sorted(p.name for p in tmp_path.iterdir()) == ["crowd.usda", "out.usdc"]
 
 
+def _cancelled_once(marker: str, real):
+    """A region task that the scheduler 'forgets' the first time (CancelledError), then runs."""
+    def task(fields, k, n, plan=None, stop=None):
+        import os
+
+        if k == 1 and not os.path.exists(marker):
+            open(marker, "w").close()
+            from concurrent.futures import CancelledError
+
+            raise CancelledError("already forgotten")
+        return real(fields, k, n, plan, stop)
+    return task
+
+
+def test_a_region_task_the_scheduler_forgets_goes_again(shot, tmp_path, monkeypatch):
+    """A cancelled region task (Dask's "already forgotten") is submitted again: the result is
+    still the serial bake."""
+    pytest.importorskip("dask.distributed")
+    from dask.distributed import LocalCluster
+
+    from usd_layered_ground.regions import dask as farm
+
+    d, inp = shot
+    shutil.copy(inp, tmp_path / inp.name)
+    out = tmp_path / "out.usdc"
+    monkeypatch.setattr(farm, "_bake_region", _cancelled_once(str(tmp_path / "forgot"), farm._bake_region))
+    monkeypatch.setattr(farm, "RETRIES", 0)  # (Dask's own retries would run it again unseen)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        farm.bake_on_dask(req(tmp_path / inp.name, out), 2, scheduler=cluster.scheduler_address)
+    assert (tmp_path / "forgot").exists()
+    _same(d / "serial.usdc", out)
+
+
 def test_workers_that_cannot_read_outs_folder_are_refused_in_one_line(shot, tmp_path, monkeypatch, capsys):
     """A remote cluster whose workers do not share OUT's filesystem: one line saying so,
     exit 2, before any region is baked; the probe file it wrote is gone."""

@@ -21,6 +21,7 @@ import signal
 import threading
 import time
 import warnings
+from concurrent.futures import CancelledError
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, ContextManager
 
@@ -41,6 +42,8 @@ from .merge import merge, missing_regions
 
 #: Times Dask runs a region task again after its worker is lost.
 RETRIES = 3
+#: Times a region task the scheduler cancelled ("already forgotten") is submitted again.
+RESUBMITS = 3
 #: Seconds between a region task's looks for the stop file of a :class:`StopRequest`.
 STOP_POLL_S = 0.2
 #: The environment of a local cluster's worker processes (see :func:`bake_on_dask`).
@@ -298,19 +301,38 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
             split = client.scatter(planned["plan"], broadcast=True)
             stop = stop if stop is not None else StopRequest()
             stop.path = out.parent.resolve() / f".{out.name}.stop-{token}"
-            futures = [client.submit(_bake_region, fields, k, n, split, str(stop.path), retries=RETRIES,
-                                     pure=False) for k in range(1, n + 1)]
+            def submit(k: int):
+                return client.submit(_bake_region, fields, k, n, split, str(stop.path), retries=RETRIES,
+                                     pure=False)
+
+            futures = {submit(k): k for k in range(1, n + 1)}
+            resubmitted = dict.fromkeys(range(1, n + 1), 0)
             done = []
             stop.running = True
             # The regions' warnings are given in region order, whichever task ends first: a region's
             # are held until every region before it has ended (all of them given on a failure or stop).
             held = _Held(warned)
             try:
-                for fut in as_completed(futures):
+                pending = as_completed(list(futures))
+                for fut in pending:
                     try:
                         result = fut.result()
                     except LayeredGroundError:
                         raise  # the region's own one-line error
+                    except CancelledError:
+                        # The scheduler forgot the task ("already forgotten": seen once, with a cluster
+                        # at --scheduler, in a full run of the suite): a region task is idempotent (its
+                        # region file resumes), so it goes again, at most RESUBMITS times.
+                        k = futures[fut]
+                        if resubmitted[k] >= RESUBMITS or stop.stop_requested is not None:
+                            raise BakeError(f"region {k}'s task was cancelled on Dask "
+                                            f"{count(resubmitted[k] + 1, 'time')}; its partial file is kept: "
+                                            f"bake again to resume it") from None
+                        resubmitted[k] += 1
+                        again = submit(k)
+                        futures[again] = k
+                        pending.add(again)
+                        continue
                     except Exception as exc:  # the cluster's: a worker lost past its retries, ...
                         raise BakeError(f"a region task failed on Dask ({type(exc).__name__}: "
                                         f"{' '.join(str(exc).split())}); its partial file is kept: "
