@@ -71,6 +71,8 @@ class Author:
         self.layer: Sdf.Layer | None = None
         self._paths: dict[tuple, Sdf.Path] = {}
         self._specs: dict[str, Sdf.PrimSpec] = {}
+        self._by_kind: dict[tuple, tuple] = {}  #: (tile, kind): its attributes' paths (:meth:`_kind_paths`)
+        self._rest: dict[tuple, object] = {}  #: (row, column, attribute): the rest class's value
         self._attrs = {kind: kind_attrs(kind, holes, uvs) for kind in (OPACITY, NORMALS, POINTS, REFINED)}
         #: per kind: (attribute, Vt array type) of each of its attributes, in order
         self._vt = {kind: tuple((prop, _VT[str(typ)]) for _, prop, typ in attrs) for kind, attrs in self._attrs.items()}
@@ -83,6 +85,8 @@ class Author:
         self._layer_specs = [layer.GetPrimAtPath(C.layer_path(k)) for k in range(self.layers)]
         self._paths.clear()
         self._specs.clear()
+        self._by_kind.clear()
+        self._rest.clear()
 
     def open(self) -> None:
         """Open the partial file from disk, without any sample after its resume record's
@@ -123,33 +127,43 @@ class Author:
             got = self._paths[(key, prop)] = Sdf.Path(C.form_tile_path(self.holes, *key, prop)).AppendProperty(prop)
         return got
 
+    def _kind_paths(self, key: tuple[int, int, int], kind: str) -> tuple:
+        """The paths of tile ``key``'s attributes of ``kind``, in :func:`kind_attrs` order."""
+        got = self._by_kind.get((key, kind))
+        if got is None:
+            got = self._by_kind[(key, kind)] = tuple(self._path(key, prop) for _, prop, _ in self._attrs[kind])
+        return got
+
+    def _rest_value(self, key: tuple[int, int, int], prop: str):
+        """The rest class's value of attribute ``prop`` of tile ``key``'s row and column."""
+        where = (key[1], key[2], prop)
+        got = self._rest.get(where)
+        if got is None:
+            got = self._rest[where] = self.layer.GetAttributeAtPath(
+                f"{C.rest_tile_path(key[1], key[2])}.{prop}").default
+        return got
+
     def frame(self, t: float, ops: list) -> None:
         """Author one frame's ops (module docstring), in one change block."""
-        layer, paths, vts = self.layer, self._paths, self._vt
+        layer, vts, by_kind = self.layer, self._vt, self._by_kind
+        put = layer.SetTimeSample
         with Sdf.ChangeBlock():
             for key, kind, mode, last, values in ops:
-                attrs = self._attrs[kind]
+                paths = by_kind.get((key, kind)) or self._kind_paths(key, kind)
                 if mode == NEW:
-                    rest = C.rest_tile_path(key[1], key[2])
-                    for _, prop, typ in attrs:
+                    for p, (_, prop, typ) in zip(paths, self._attrs[kind]):
                         spec = self._spec(key, prop)
                         if spec.attributes.get(prop) is None:
                             Sdf.AttributeSpec(spec, prop, typ)
                         if t > self.first:
-                            layer.SetTimeSample(self._path(key, prop), t - 1,
-                                                layer.GetAttributeAtPath(f"{rest}.{prop}").default)
+                            put(p, t - 1, self._rest_value(key, prop))
                 elif mode == GAP:
-                    for _, prop, typ in attrs:
+                    for p, (_, _, typ) in zip(paths, self._attrs[kind]):
                         if typ != _T.IntArray:  # int arrays hold without a held key
-                            p = self._path(key, prop)
-                            layer.SetTimeSample(p, t - 1, layer.QueryTimeSample(p, last))
-                for (prop, vt), value in zip(vts[kind], values):
-                    if value is None:  # the rest class's value of the tile
-                        value = layer.GetAttributeAtPath(f"{C.rest_tile_path(key[1], key[2])}.{prop}").default
-                    else:
-                        value = vt.FromNumpy(value)
-                    p = paths.get((key, prop))
-                    layer.SetTimeSample(self._path(key, prop) if p is None else p, t, value)
+                            put(p, t - 1, layer.QueryTimeSample(p, last))
+                for p, (prop, vt), value in zip(paths, vts[kind], values):
+                    # (None: the rest class's value of the tile)
+                    put(p, t, self._rest_value(key, prop) if value is None else vt.FromNumpy(value))
 
     # --- saves -------------------------------------------------------------------
     def checkpoint(self, record: dict, displacement: dict, locked: dict, more: dict | None) -> None:

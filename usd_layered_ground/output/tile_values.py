@@ -41,42 +41,47 @@ def by_size(state: GroundState, keys: list[Key]) -> dict[tuple[int, int], list[K
     return groups
 
 
-def hole_values(state: GroundState, rest: RestTiles, holes_form: str, keys: list[Key]) -> dict[Key, dict]:
-    """{tile: {attribute key: (array or None, bytes)}} — what the hole form ``holes_form``
-    writes of each tile's opacity, made for all ``keys`` at once; None: the rest value."""
-    out: dict[Key, dict] = {}
+def hole_values(state: GroundState, rest: RestTiles, holes_form: str, keys: list[Key]) -> dict[Key, tuple]:
+    """{tile: (values, bytes)} — what the hole form ``holes_form`` writes of each tile's
+    opacity, made for all ``keys`` at once: one array (None: the rest value) and its bytes
+    per attribute, in :func:`.authoring.kind_attrs` order (opacity and holes, then
+    counts and indices)."""
+    out: dict[Key, tuple] = {}
+    flat, topology = holes_form != "topology", holes_form != "opacity"
     for (fh, fw), group in by_size(state, keys).items():
         ops = state.opacity_tiles(group).reshape(len(group), -1)
-        whole = ops.min(axis=1) == 255
+        whole = (ops.min(axis=1) == 255).tolist()
         faces = fh * fw
-        if holes_form != "topology":
+        if flat:
             lut = ops.astype(np.float32) / _OPACITY_SCALE
             carved = np.flatnonzero(ops.ravel() == 0)
             face = (carved % faces).astype(np.int32)
-            ends = np.searchsorted(carved, faces * np.arange(len(group) + 1))
-        if holes_form != "opacity":
+            ends = np.searchsorted(carved, faces * np.arange(len(group) + 1)).tolist()
+            at_rest = ((None, None), (4 * faces, 0))  # (the rest class's: all opaque, no holes)
+        if topology:
             quads = rest.quads(fh, fw)
+            rest_topology = ((None, None), (4 * faces, 16 * faces))  # (the rest class's topology)
         for n, key in enumerate(group):
-            got = out[key] = {}
-            if holes_form != "topology":
-                if whole[n]:  # (the rest class's: all opaque, no holes)
-                    got[OPACITY], got["holes"] = (None, 4 * faces), (None, 0)
+            if flat:
+                if whole[n]:
+                    got = at_rest
                 else:
                     holes = face[ends[n]:ends[n + 1]]
-                    got[OPACITY], got["holes"] = (lut[n], 4 * faces), (holes, 4 * len(holes))
-            if holes_form != "opacity":
+                    got = ((lut[n], holes), (4 * faces, 4 * len(holes)))
+            if topology:
                 # a carved face (opacity 0) is left out; every face kept is opaque
-                if whole[n]:  # (the rest class's topology)
-                    got["counts"], got["indices"] = (None, 4 * faces), (None, 16 * faces)
+                if whole[n]:
+                    top = rest_topology
                 else:
                     kept = quads[ops[n] > 0]
-                    got["counts"] = (np.full(len(kept), 4, np.int32), 4 * len(kept))
-                    got["indices"] = (kept.ravel(), 16 * len(kept))
+                    top = ((np.full(len(kept), 4, np.int32), kept.ravel()), (4 * len(kept), 16 * len(kept)))
+                got = top if not flat else (got[0] + top[0], got[1] + top[1])
+            out[key] = got
     return out
 
 
 def normals_values(state: GroundState, rest: RestTiles, keys: list[Key]) -> dict[Key, tuple]:
-    """{tile: (normals in stage axes, flat float32, or None: the rest normals, bytes)},
+    """{tile: ((normals in stage axes, flat float32, or None: the rest normals,), (bytes,))},
     made for all ``keys`` at once."""
     out: dict[Key, tuple] = {}
     own = []
@@ -86,13 +91,14 @@ def normals_values(state: GroundState, rest: RestTiles, keys: list[Key]) -> dict
             own.append(key)
         else:
             j0, j1, i0, i1 = g.tile_faces(key[1], key[2])
-            out[key] = (None, 12 * (j1 - j0 + 1) * (i1 - i0 + 1))
+            out[key] = ((None,), (12 * (j1 - j0 + 1) * (i1 - i0 + 1),))
     for group in by_size(state, own).values():
         if rest.identity:  # the store's own rows (views of whole tiles), no copy
             rows = state.normals_rows(group)
         else:
             rows = rest.to_stage(state.normals_tiles(group).reshape(-1, 3)).reshape(len(group), -1)
         # one flat float32 row per tile: FromNumpy of a flat array is the faster path
+        nbytes = (4 * len(rows[0]),)
         for key, row in zip(group, rows):
-            out[key] = (row, 4 * len(row))
+            out[key] = ((row,), nbytes)
     return out

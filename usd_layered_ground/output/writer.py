@@ -117,7 +117,7 @@ class Writer(LayerStack):
         else:  # (it drops any sample after the record's last frame, as :meth:`tiles` does here)
             self.proc.open(self.partial, self.holes, self.rest.uvs, self.frames[0], self.grid.layers)
 
-    def _op(self, key: tuple[int, int, int], kind: str, t: float, values: list[tuple]) -> tuple:
+    def _op(self, key: tuple[int, int, int], kind: str, t: float, values: tuple, sizes: tuple) -> tuple:
         """The author's op for a tile's sample of ``kind`` at t (:mod:`.authoring`), and its
         books: an attribute sampled for the first time after the first frame gets a
         *rest key* at t - 1, a copy of the rest class's value, so that every frame
@@ -125,26 +125,28 @@ class Writer(LayerStack):
         attribute that changes after a gap gets a held key at t - 1. The save budget
         counts a rest or held key as the size of the sample it comes before.
 
-        values : [(array or None: the rest class's value, bytes)] in :meth:`kind_attrs` order
+        values : one array (None: the rest class's value) per attribute, in :meth:`kind_attrs`
+            order; sizes : the bytes of each
         """
         books = self._last[kind]
         last = books[key]
+        books[key] = t
+        if last >= t - 1:  # (the common case: sampled at the frame before)
+            self.samples_written += len(values)
+            self.unsaved_bytes += sum(sizes)
+            return key, kind, GO, last, values
         count, floats = self._books[kind]
-        sizes = [n for _, n in values]
         nbytes = sum(sizes)
         if last == -np.inf:
             mode = NEW
             keys = (count, nbytes) if t > self.frames[0] else (0, 0)
-        elif last < t - 1:
+        else:
             mode = GAP
             floats = [n for f, n in zip(floats, sizes) if f]
             keys = (len(floats), sum(floats))
-        else:
-            mode, keys = GO, (0, 0)
-        books[key] = t
         self.samples_written += count + keys[0]
         self.unsaved_bytes += nbytes + keys[1]
-        return key, kind, mode, last, tuple([v for v, _ in values])
+        return key, kind, mode, last, values
 
     def write_frame(self, t: float, dirty: dict[tuple[int, int, int], set[str]]) -> None:
         """Hand the author the samples at time t of the tiles that changed (see :meth:`_op`).
@@ -156,27 +158,27 @@ class Writer(LayerStack):
         if self.reached is not None:
             self._check_reached(t, items)
         # a refined top-layer tile (contract v6) is written on its own (:meth:`_refined_ops`)
-        refined = {key for key, _ in items if key[0] == 0 and self.state.refined(key[1], key[2])}
+        fine = self.state.fine is not None
+        refined = {key for key, _ in items if key[0] == 0 and self.state.refined(key[1], key[2])} if fine else ()
         holes = hole_values(self.state, self.rest, self.holes,
                             [key for key, what in items if OPACITY in what and key not in refined])
         normals = normals_values(self.state, self.rest,
                                  [key for key, what in items if NORMALS in what and key not in refined])
         ops = []
-        opacity_names = [name for name, _, _ in self.kind_attrs(OPACITY)]
+        op = self._op
         for key, what in items:
             if key in refined:
                 ops += self._refined_ops(key, what, t)
                 continue
             if OPACITY in what:
-                got = holes[key]
-                ops.append(self._op(key, OPACITY, t, [got[name] for name in opacity_names]))
+                ops.append(op(key, OPACITY, t, *holes[key]))
             if NORMALS in what:
-                ops.append(self._op(key, NORMALS, t, [normals[key]]))
+                ops.append(op(key, NORMALS, t, *normals[key]))
             if POINTS in what and key[0] == 0:
                 k, r, c = key
                 pts = self.rest.points(r, c, self.state.top_heights_tile(r, c))
                 ext = np.stack(column_bounds(pts))
-                ops.append(self._op(key, POINTS, t, [(pts, 12 * len(pts)), (ext, 12 * len(ext))]))
+                ops.append(op(key, POINTS, t, (pts, ext), (12 * len(pts), 12 * len(ext))))
         self.author.frame(t, ops)
 
     def _check_reached(self, t: float, items: list) -> None:
@@ -193,8 +195,12 @@ class Writer(LayerStack):
         """A refined top-layer tile's samples (:mod:`.refined`): its mesh once, when it
         refines, then what changed, every array of the refined length."""
         values = refined_values(self.state, self.rest, key[1], key[2], what, _OPACITY_LUT)
-        return [self._op(key, kind, t, [(values[name], values[name].nbytes) for name, _, _ in self.kind_attrs(kind)])
-                for kind in (REFINED, OPACITY, NORMALS, POINTS) if kind in what]
+        ops = []
+        for kind in (REFINED, OPACITY, NORMALS, POINTS):
+            if kind in what:
+                arrays = tuple(values[name] for name, _, _ in self.kind_attrs(kind))
+                ops.append(self._op(key, kind, t, arrays, tuple(a.nbytes for a in arrays)))
+        return ops
 
     def checkpoint(self, record: dict, *, displacement: dict[tuple[int, int], np.ndarray],
                    locked: dict[tuple[int, int], np.ndarray], more: dict | None = None) -> None:
