@@ -1,6 +1,6 @@
 """The peer: Blender's Dynamic Paint against our bake, on W1's grid and path.
 
-    python benchmarks/bench_blender.py [--frames 240] [--repeat 3] [--smoke] [--results DIR]
+    python benchmarks/bench_blender.py [--frames 240] [--repeat 3] [--before DIR] [--smoke] [--results DIR]
 
 Blender runs from PyPI's ``bpy==5.0.1`` (Python 3.11), which this script
 installs into ``benchmarks/.venv-blender`` (or ``$USDLAYER_BPY_VENV``, as the
@@ -23,7 +23,9 @@ Compared symmetrically, both ways:
   frame, the saves and the final move).
 
 Each side's scene set-up (Blender's grid, modifiers and keys; our input
-stage) is left out of both. Writes ``benchmarks/results/blender.json``.
+stage) is left out of both. Targets (:data:`TARGETS`), 32 layers in memory: CPU time
+within 1.2x Blender's, wall time within 2x; the on-disk rows are reported. Writes
+``benchmarks/results/blender.json``.
 """
 
 from __future__ import annotations
@@ -46,6 +48,9 @@ import workloads  # noqa: E402
 VENV = Path(os.environ.get("USDLAYER_BPY_VENV") or HERE / ".venv-blender")
 BPY = "bpy==5.0.1"
 SIZE = 256  #: faces a side: W1's grid
+#: ours / Blender bounds, 32 layers, outputs in memory (our frame loop against Blender's bake):
+#: CPU time within 1.2x, wall time within 2x (Blender spends about 2 cores' time a frame)
+TARGETS = {"in_memory_cpu": 1.2, "in_memory": 2.0}
 
 BLENDER_JOB = textwrap.dedent("""
     import json, sys, time
@@ -178,11 +183,12 @@ print(json.dumps({"wall_s": t1[0] - t0[0], "cpu_s": t1[1] - t0[1], "loop_s": loo
 """
 
 
-def run_ours(inp: Path, out: Path, layers: int) -> dict:
+def run_ours(inp: Path, out: Path, layers: int, code: Path = HERE.parent) -> dict:
+    """Our bake with ``layers`` layers by the code of checkout ``code`` (default: this one)."""
     if out.exists():
         out.unlink()  # replacing an earlier output would time its unlink too
     res = subprocess.run([sys.executable, "-c", OURS, str(inp), str(out), str(layers)], capture_output=True,
-                         text=True, env=dict(os.environ, PYTHONPATH=str(HERE.parent)))
+                         text=True, env=dict(os.environ, PYTHONPATH=str(code)))
     if res.returncode:
         raise RuntimeError(f"our bake failed: {res.stderr.strip()[-2000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -192,11 +198,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = workloads.bench_options(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("--frames", type=int, default=240)
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds (default 3)")
+    ap.add_argument("--before", type=Path, help="a checkout of the code before: its 32-layer bake too, "
+                                                "in the same rounds (a column of its own)")
     args = workloads.parse(ap, argv)
     size, frames = (32, 8) if args.smoke else (SIZE, args.frames)
     repeat = workloads.rounds(args, "repeat")
     py = ensure_bpy(install=not args.smoke)
     runs: dict[str, list[dict]] = {"blender": [], "1": [], "32": []}
+    ours = ["1", "32"] + (["before"] if args.before else [])
+    if args.before:
+        runs["before"] = []
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         inp = d / "w1.usdc"
@@ -210,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
             runs["blender"].append(blender)
             for n in (1, 32):
                 runs[str(n)].append(run_ours(inp, d / f"o{n}.usdc", n))
+            if args.before:
+                runs["before"].append(run_ours(inp, d / "before.usdc", 32, args.before.resolve()))
 
     def med(who: str, *keys: str) -> float:  # ms/frame
         return 1000 * statistics.median(sum(r[k] for k in keys) for r in runs[who]) / frames
@@ -217,25 +230,29 @@ def main(argv: list[str] | None = None) -> int:
     out = {"size": size, "frames": frames, "repeat": repeat, "smoke": args.smoke, "runs": runs}
     ways = {"in_memory": (("wall_s",), ("loop_s",)), "on_disk": (("wall_s", "save_s"), ("wall_s",)),
             "in_memory_cpu": (("cpu_s",), ("loop_cpu_s",)), "on_disk_cpu": (("cpu_s", "save_cpu_s"), ("cpu_s",))}
-    for way, (theirs, ours) in ways.items():
+    for way, (theirs, mine) in ways.items():
         b = med("blender", *theirs)
         out[f"blender_{way}_ms_per_frame"] = b
-        for n in (1, 32):
-            m = med(str(n), *ours)
-            out.setdefault(f"ours_{n}_layers", {})[f"{way}_ms_per_frame"] = m
-            out[f"ours_{n}_layers"][f"{way}_over_blender"] = m / b
+        for n in ours:
+            m = med(n, *mine)
+            name = f"ours_{n}_layers" if n != "before" else "before_32_layers"
+            out.setdefault(name, {})[f"{way}_ms_per_frame"] = m
+            out[name][f"{way}_over_blender"] = m / b
     print(f"Blender Dynamic Paint ({size} x {size} faces, vertex displace, {frames} frames) against ours, "
           f"medians of {repeat} interleaved rounds, ms/frame (ratio ours / Blender):")
-    print(f"  {'':44} {'Blender':>8} {'1 layer':>15} {'32 layers':>15}")
+    names = [f"ours_{n}_layers" if n != "before" else "before_32_layers" for n in ours]
+    print(f"  {'':44} {'Blender':>8} {'1 layer':>15} {'32 layers':>15}" + (f" {'32, before':>15}" if args.before else ""))
     labels = {"in_memory": "in memory: bake / our frame loop", "on_disk": "on disk: bake + save / our bake()",
               "in_memory_cpu": "in memory, CPU time", "on_disk_cpu": "on disk, CPU time"}
     for way, label in labels.items():
-        row = [f"{out[f'ours_{n}_layers'][f'{way}_ms_per_frame']:6.2f} ({out[f'ours_{n}_layers'][f'{way}_over_blender']:.2f})"
-               for n in (1, 32)]
-        print(f"  {label:44} {out[f'blender_{way}_ms_per_frame']:8.2f} {row[0]:>15} {row[1]:>15}")
-    for way in labels:
+        row = [f"{out[n][f'{way}_ms_per_frame']:6.2f} ({out[n][f'{way}_over_blender']:.2f})" for n in names]
+        print(f"  {label:44} {out[f'blender_{way}_ms_per_frame']:8.2f}" + "".join(f" {x:>15}" for x in row))
+    for way, bound in TARGETS.items():
         r = out["ours_32_layers"][f"{way}_over_blender"]
-        print(f"target (32 layers, {labels[way]}): ours / Blender = {r:.2f} <= 2: {'met' if r <= 2 else 'MISSED'}")
+        out.setdefault("targets", {})[way] = {"bound": bound, "met": r <= bound}
+        print(f"target (32 layers, {labels[way]}): ours / Blender = {r:.2f} <= {bound}: "
+              f"{'met' if r <= bound else 'MISSED'}")
+    print("(on disk: reported, no target)")
     workloads.write_result("blender.json", out, workloads.results_dir(args))
     return 0
 
