@@ -1,6 +1,8 @@
 """Queries on triangle meshes, for :class:`~usd_layered_ground.core.shapes.MeshShape`.
 
 - :func:`mesh_topology`: closed, consistently wound, inward (once per topology);
+- :func:`rewound_faces`: the faces wound against the rest of their surface,
+  turned before any inside test (once per topology);
 - :func:`embree_scene` and :func:`ray_inside`: the inside test of a watertight
   mesh by rays (concave-safe: the sign of the first hit's normal along a ray);
 - :func:`mesh_boundary`: the boundary loops of an open or badly wound mesh,
@@ -98,6 +100,8 @@ class Topology:
     #: found on every triangle the mesh has (none left out as zero-area), so
     #: true of the same connectivity at any other sample
     whole: bool = field(default=True, compare=False)
+    #: (T,) bool — the input's faces that :func:`rewound_faces` turned (None: none)
+    turned: np.ndarray | None = field(default=None, compare=False)
 
 
 def mesh_topology(vertices: np.ndarray, triangles: np.ndarray) -> Topology:
@@ -124,6 +128,46 @@ def mesh_topology(vertices: np.ndarray, triangles: np.ndarray) -> Topology:
     p0, p1, p2 = np.take(v, t[:, 0], axis=0), np.take(v, t[:, 1], axis=0), np.take(v, t[:, 2], axis=0)
     volume = float(np.sum(fixed.dot(p0, np.cross(p1, p2)))) / 6.0
     return Topology(True, volume < 0)
+
+
+def rewound_faces(triangles: np.ndarray) -> np.ndarray | None:
+    """(T,) bool — the faces wound against the rest of their surface, or None
+    when every edge's two faces already traverse it opposite ways.
+
+    Production meshes come with faces turned the wrong way (a mirrored
+    part, a bad export). Each one would cut the mesh's winding number to
+    about zero just inside it, where a footprint is decided, and make it a
+    hole of its own. So each orientable patch (faces joined across edges
+    shared by exactly two faces) is wound consistently by libigl's
+    ``bfs_orient``, and then takes the winding most of its faces have; on a
+    tie, its first face's. Connectivity alone decides it: the same faces at
+    every sample of a deforming mesh, in any pose.
+    """
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    if len(t) == 0:
+        return None
+    n = int(t.max()) + 1
+    directed = np.concatenate([t[:, 0] * n + t[:, 1], t[:, 1] * n + t[:, 2], t[:, 2] * n + t[:, 0]])
+    if len(np.unique(directed)) == len(directed):
+        return None  # no edge traversed twice the same way: consistent already
+    import igl
+
+    oriented, patch = igl.bfs_orient(t)
+    oriented = np.asarray(oriented, dtype=np.int64)
+    # a face bfs_orient kept is its corners rotated; one it turned is not
+    kept = np.zeros(len(t), dtype=bool)
+    for shift in range(3):
+        kept |= np.all(oriented == np.roll(t, shift, axis=1), axis=1)
+    turned = ~kept
+    patch = np.asarray(patch, dtype=np.int64).reshape(-1)
+    count = np.bincount(patch)
+    against = np.bincount(patch, weights=turned)
+    first = np.full(len(count), len(t))
+    np.minimum.at(first, patch, np.arange(len(t)))
+    # a patch most of whose faces bfs_orient turned was seeded by a turned face: turn it back
+    back = (2 * against > count) | ((2 * against == count) & turned[first])
+    turned ^= back[patch]
+    return turned if turned.any() else None
 
 
 def mesh_boundary(triangles: np.ndarray) -> Boundary:

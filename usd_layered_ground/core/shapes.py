@@ -31,6 +31,7 @@ from .mesh import (
     mesh_boundary,
     mesh_topology,
     ray_inside,
+    rewound_faces,
     require_embree,
 )
 from .nearest import CentroidIndex, nearest_candidate
@@ -232,6 +233,13 @@ class MeshShape:
         self.deforming = deforming
         v = np.asarray(vertices, dtype=np.float64)
         t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        # faces wound against their surface, turned first: the same at every sample
+        turned = topology.turned if topology is not None else rewound_faces(t)
+        if turned is not None:
+            t = np.where(turned[:, None], t[:, ::-1], t)
+        #: faces wound against the rest of their surface, turned (:func:`~.mesh.rewound_faces`)
+        self.rewound_faces = 0 if turned is None else int(np.count_nonzero(turned))
+        self._turned = turned
         lo, hi = column_bounds(v) if len(v) else (np.zeros(3), np.zeros(3))
         size = hi - lo
         tris = None
@@ -305,7 +313,8 @@ class MeshShape:
         faces were dropped here: the next sample keeps them, so its boundary
         differs."""
         whole = not self.watertight and self.degenerate_faces == 0
-        return Topology(self.watertight, self.flipped, self.boundary if whole else None, self._whole)
+        return Topology(self.watertight, self.flipped, self.boundary if whole else None, self._whole,
+                        self._turned)
 
     def bounds(self) -> Bounds:
         return Bounds(self._lo.copy(), self._hi.copy())
@@ -385,6 +394,9 @@ def warn_mesh_quality(shape: MeshShape, prim: str) -> None:
         warnings.warn(
             f"collider {prim} is not a closed, consistently wound mesh; its inside is its exact "
             f"winding number's, taken with its holes capped (robust to holes)", stacklevel=2)
+    if shape.rewound_faces:
+        warnings.warn(f"collider {prim} has {shape.rewound_faces} face(s) wound against the rest of their "
+                      f"surface; they are turned to match it before its inside is taken", stacklevel=2)
     if shape.degenerate_faces:
         warnings.warn(f"collider {prim} has {shape.degenerate_faces} zero-area face(s); they are ignored",
                       stacklevel=2)
