@@ -54,15 +54,19 @@ class CentroidIndex:
         lo, hi = column_bounds(p)
         margin = self.margin
         sel = self._within(lo, hi, margin)
+        tree = None
         if len(p) > _SAMPLE and len(sel) >= k:
             # a margin that most points' k nearest fit in: a sample's k-th distances
             sample = p[:: len(p) // _SAMPLE]
-            sd, _ = _tree(c[:, sel].T).query(sample, k=k)
+            tree = _tree(c[:, sel].T)
+            sd, _ = tree.query(sample, k=k)
             margin = max(margin, float(np.max(sd)) * 1.25)
-            sel = self._within(lo, hi, margin)
+            wider = self._within(lo, hi, margin)
+            if not np.array_equal(wider, sel):  # (usually the same centroids: the same tree)
+                sel, tree = wider, None
         if len(sel) < k:
-            sel = np.arange(n)
-        d, idx = _tree(c[:, sel].T).query(p, k=k, workers=workers)
+            sel, tree = np.arange(n), None
+        d, idx = (tree if tree is not None else _tree(c[:, sel].T)).query(p, k=k, workers=workers)
         d, idx = np.asarray(d).reshape(len(p), k), sel[np.asarray(idx).reshape(len(p), k)]
         far = np.flatnonzero(d[:, -1] >= margin) if len(sel) < n else []
         if len(far):
