@@ -2,7 +2,7 @@
 
     python benchmarks/bench_workers.py [--rounds N] [--frames F] [--before COMMIT] [--smoke] [--results DIR]
 
-W5 (1024 x 1024 faces, 32 layers, 8 colliders) and W8 (the eight colliders in
+W5 (1024 x 1024 faces, 32 layers, 8 colliders) and W9 (the eight colliders in
 their own lanes over 512 x 512 faces), at 240 frames: each round bakes each
 one serially, with ``--workers 2`` by the code at ``--before`` (default: the
 commit before this file) and with ``--workers 2`` by this tree, each as a whole
@@ -23,7 +23,7 @@ spawned workers (the library's) and forks of a warm server (the CLI's,
 The target, 1.4x the serial speed, leaves the floor ``S / 1.4 - regions``; the
 JSON (``benchmarks/results/workers.json``) and the table give both.
 
-``--smoke``: W8 at its smoke size (128 x 128 faces, 4 colliders, 8 frames), once, this tree on both sides.
+``--smoke``: W9 at its smoke size (128 x 128 faces, 4 colliders, 8 frames), once, this tree on both sides.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT))
 
 FLAGS = ["--preset", "mud", "--cell-size", "0.01", "--layer-spacing", "0.01", "--layer-count", "32", "--overwrite"]
-WORKLOADS = ("W5", "W8")
+WORKLOADS = ("W5", "W9")
 TARGET = 1.4
 
 #: A bare local cluster as regions/dask.py starts it: two workers, their imports of the bake's
@@ -159,9 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--frames", type=int, default=240)
     ap.add_argument("--before", default=None, help="the code before (default: the commit before this file)")
-    ap.add_argument("--workloads", nargs="*", default=None, help=f"default {' '.join(WORKLOADS)}; with --smoke W8")
+    ap.add_argument("--workloads", nargs="*", default=None, help=f"default {' '.join(WORKLOADS)}; with --smoke W9")
     args = workloads.parse(ap, argv)
-    args.workloads = args.workloads or (["W8"] if args.smoke else list(WORKLOADS))
+    args.workloads = args.workloads or (["W9"] if args.smoke else list(WORKLOADS))
     n_rounds = workloads.rounds(args)
     before_commit = args.before or (None if args.smoke else workloads.before_adding("benchmarks/bench_workers.py"))
     out: dict = {"rounds": n_rounds, "frames": None, "before": before_commit, "workloads": {}}

@@ -1,4 +1,4 @@
-"""The benchmark workloads W1-W6, W8 and the harness that measures them.
+"""The benchmark workloads W1-W6, W6c, W6i, W8 (a crowd), W9 and the harness that measures them.
 
 Each workload builds its own input stage, bakes it in a child process (so the
 peak resident memory is its own), then replays the bake's own output into a
@@ -101,6 +101,30 @@ def make_w6(path: Path, *, closed: bool = False, frames: int = 96, triangles: in
     return {"layers": 32, **info}
 
 
+def make_w6i(path: Path, **kw) -> dict:
+    """W6's walker with its body as production bodies come (samples/crowd.py
+    production_body): a tenth of its faces wound the other way, four fins on
+    edges and a small shell pinched on at a vertex (non-manifold vertices)."""
+    from samples.crowd import production_body
+
+    info = make_w6(path, **kw)
+    return {**info, **production_body(str(path))}
+
+
+def make_w8(path: Path, *, walkers: int = 16, frames: int = 96, triangles: int = 20_000,
+            size: int = 2048) -> dict:
+    """The crowd (samples/crowd.py make_crowd): ``walkers`` W6 walkers, instanceable
+    SkelRoots of one referenced walker asset, each binding its own SkelAnimation (a
+    reference to one in-place walk cycle, offset in time) on its instance root and
+    walking its own line (its instance root's transform animated), across a
+    ``size`` x ``size``-face ground."""
+    from samples.crowd import make_crowd
+
+    info = make_crowd(str(path), walkers=walkers, frames=frames, triangles=triangles, height=1.7, speed=1.2,
+                      fps=24.0, ground=(size * CELL, size * CELL), sink=0.03)
+    return {"layers": 32, **info}
+
+
 def usdskel_floor(path: Path) -> dict:
     """usd-core's own skinning of a stage's skinned meshes at every frame, alone:
     UsdSkel.Cache, ComputeSkinningTransforms and ComputeSkinnedPoints, then the
@@ -112,11 +136,11 @@ def usdskel_floor(path: Path) -> dict:
     stage = Usd.Stage.Open(str(path))
     opened = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cache, targets = UsdSkel.Cache(), []
+    cache, targets, proxies = UsdSkel.Cache(), [], Usd.TraverseInstanceProxies()
     for prim in stage.Traverse():
         if prim.IsA(UsdSkel.Root):
-            cache.Populate(UsdSkel.Root(prim), Usd.PrimDefaultPredicate)
-            for b in cache.ComputeSkelBindings(UsdSkel.Root(prim), Usd.PrimDefaultPredicate):
+            cache.Populate(UsdSkel.Root(prim), proxies)
+            for b in cache.ComputeSkelBindings(UsdSkel.Root(prim), proxies):
                 q = cache.GetSkelQuery(b.GetSkeleton())
                 targets += [(b.GetSkeleton(), q, s, UsdGeom.Mesh(s.GetPrim()).GetPointsAttr().Get())
                             for s in b.GetSkinningTargets()]
@@ -145,14 +169,18 @@ WORKLOADS = {
            dict(size=256, frames=240, mesh=True)),
     "W4": ("W1 slowed ten times: 2,400 frames", dict(size=256, frames=240, slow=10)),
     "W5": ("1024 x 1024 faces, 32 layers, 8 colliders at once", dict(size=1024, frames=240, colliders=8)),
-    "W8": ("eight lanes: W5's eight colliders, each on its own W1 path, over 512 x 512 faces, 32 layers",
+    "W9": ("eight lanes: W5's eight colliders, each on its own W1 path, over 512 x 512 faces, 32 layers",
            dict(size=512, frames=240, colliders=8)),
     "W6": ("a skinned, open 20,000-triangle biped walks 96 frames at 1.2 m/s; 512 x 512 faces, 32 layers",
            dict(closed=False)),
     "W6c": ("W6 with the body closed (its openings capped)", dict(closed=True)),
+    "W6i": ("W6 with a tenth of its faces wound the other way and a few non-manifold vertices (fins, "
+            "a pinched shell)", dict(closed=False)),
+    "W8": ("a crowd: sixteen W6 walkers, instanced (one prototype), each its own offset of one walk "
+           "cycle and its own path; 2048 x 2048 faces, 32 layers, 96 frames", dict(walkers=16, size=2048)),
 }
 #: How each workload's input is built (make_w1 unless named here).
-BUILDERS = {"W6": make_w6, "W6c": make_w6}
+BUILDERS = {"W6": make_w6, "W6c": make_w6, "W6i": make_w6i, "W8": make_w8}
 #: Each workload at its ``--smoke`` size: the same builder and path, a ground of tens
 #: of faces, a few frames (W1's ball still tunnels under the middle of every ground).
 SMOKE = {
@@ -161,9 +189,11 @@ SMOKE = {
     "W3": dict(size=32, frames=8, mesh=True, mesh_count=12),
     "W4": dict(size=32, frames=4, slow=3),
     "W5": dict(size=64, frames=8, colliders=2),
-    "W8": dict(size=128, frames=8, colliders=4),
+    "W9": dict(size=128, frames=8, colliders=4),
     "W6": dict(closed=False, frames=6, triangles=1500, size=96),
     "W6c": dict(closed=True, frames=6, triangles=1500, size=96),
+    "W6i": dict(closed=False, frames=6, triangles=1500, size=96),
+    "W8": dict(walkers=4, frames=6, triangles=1500, size=256),
 }
 
 

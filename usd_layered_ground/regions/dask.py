@@ -413,7 +413,7 @@ def merge_with_report(out: str | os.PathLike, n: int | None, *, overwrite: bool,
 def default_regions(workers: int | None) -> int:
     """Regions of a split: one per worker of a local cluster (``workers``: its workers are this
     machine's cores, alike, and every region costs its own read, region file and share of the
-    merge: on W8 with 2 workers, 4 regions took 3 s more CPU than 2, the merge 0.6 s more);
+    merge: on W9 with 2 workers, 4 regions took 3 s more CPU than 2, the merge 0.6 s more);
     with a cluster of its own (``workers`` None), twice the client's cores, so a slow worker
     does not hold the rest."""
     return max(1, workers) if workers else max(1, 2 * (os.cpu_count() or 1))
