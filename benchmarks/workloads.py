@@ -193,7 +193,7 @@ SMOKE = {
     "W6": dict(closed=False, frames=6, triangles=1500, size=96),
     "W6c": dict(closed=True, frames=6, triangles=1500, size=96),
     "W6i": dict(closed=False, frames=6, triangles=1500, size=96),
-    "W8": dict(walkers=4, frames=6, triangles=1500, size=256),
+    "W8": dict(walkers=4, frames=6, triangles=1500, size=160),
 }
 
 
