@@ -45,7 +45,7 @@ print(json.dumps({"cpu": c1 - c0, "wall": w1 - w0, "frames": len(rep.frames),
 """
 
 #: (side, workload, builder keywords over the workload's own, frames: 0 for all, or the option's)
-SIDES = [("W6", "W6", {}, 0), ("W8", "W8", {}, 0), ("W8a", "W8", {"headings": [0.0] * 16}, 0),
+SIDES = [("W6", "W6", {}, 0), ("W8", "W8", {}, 0), ("W8a", "W8", {"aligned": True}, 0),
          ("W6i@F", "W6i", {}, "F"), ("W6@F", "W6", {}, "F")]
 
 
@@ -61,16 +61,7 @@ def bake(inp: Path, out: Path, last: int) -> dict:
 
 def build(side: str, name: str, extra: dict, where: Path, smoke: bool) -> Path:
     inp = where / f"{side.replace('@', '_')}_in.usda"
-    kw = {**workloads.workload_kw(name, smoke), **extra}
-    if "headings" in kw:
-        kw.pop("headings")
-        from samples.crowd import make_crowd
-
-        n = kw["walkers"]
-        make_crowd(str(inp), walkers=n, frames=kw["frames"], triangles=kw["triangles"],
-                   ground=(kw["size"] * workloads.CELL,) * 2, headings=[0.0] * n)
-    else:
-        workloads.BUILDERS[name](inp, **kw)
+    workloads.BUILDERS[name](inp, **workloads.workload_kw(name, smoke), **extra)
     return inp
 
 

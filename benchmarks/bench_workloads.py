@@ -1,6 +1,6 @@
-"""Benchmarks W1-W5 of the scale issue, measured side by side in one run.
+"""Benchmarks W1-W9 of the scale and speed issues, measured side by side in one run.
 
-    python benchmarks/bench_workloads.py            # all five
+    python benchmarks/bench_workloads.py            # all but W6i (named only: slow)
     python benchmarks/bench_workloads.py W1 W3      # some
     python benchmarks/bench_workloads.py --repeat 5 W1  # W1, W2 and W3 in 5 rounds each (default 3)
     python benchmarks/bench_workloads.py --smoke        # W3 and W6 at their smoke sizes, once
@@ -25,7 +25,13 @@ TARGETS = [
     ("W2 / W1 bytes", lambda r: r["W2"]["output_bytes"] / r["W1"]["output_bytes"], 1.2),
     ("W4 peak memory / W1 peak memory", lambda r: r["W4"]["peak_rss_mib"] / r["W1"]["peak_rss_mib"], 1.1),
     ("W3 ms/frame - W1 ms/frame", lambda r: r["W3"]["ms_per_frame"] - r["W1"]["ms_per_frame"], 40.0),
+    ("W8 ms/frame / 16 / W6 ms/frame", lambda r: r["W8"]["ms_per_frame"] / 16 / r["W6"]["ms_per_frame"], 1.0),
+    ("W6i ms/frame / W6 ms/frame", lambda r: r["W6i"]["ms_per_frame"] / r["W6"]["ms_per_frame"], 1.3),
 ]
+
+#: Measured only when named: W6i's collision takes seconds a frame (benchmarks/README.md,
+#: "The crowd (W8) and the production body (W6i)"; bench_crowd.py measures it on a few frames)
+NAMED_ONLY = {"W6i"}
 
 
 #: the workloads --smoke measures unless named: both builders, W3's mesh and W6's walker
@@ -41,7 +47,7 @@ def main(argv: list[str]) -> int:
     unknown = [n for n in args.names if n not in workloads.WORKLOADS]
     if unknown:
         ap.error(f"no workload {unknown[0]!r} (known: {', '.join(workloads.WORKLOADS)})")
-    names = args.names or (SMOKE_NAMES if args.smoke else list(workloads.WORKLOADS))
+    names = args.names or (SMOKE_NAMES if args.smoke else [n for n in workloads.WORKLOADS if n not in NAMED_ONLY])
     repeat = workloads.rounds(args, "repeat")
     results = {}
     with tempfile.TemporaryDirectory() as d:

@@ -112,16 +112,17 @@ def make_w6i(path: Path, **kw) -> dict:
 
 
 def make_w8(path: Path, *, walkers: int = 16, frames: int = 96, triangles: int = 20_000,
-            size: int = 2048) -> dict:
+            size: int = 2048, aligned: bool = False) -> dict:
     """The crowd (samples/crowd.py make_crowd): ``walkers`` W6 walkers, instanceable
     SkelRoots of one referenced walker asset, each binding its own SkelAnimation (a
     reference to one in-place walk cycle, offset in time) on its instance root and
     walking its own line (its instance root's transform animated), across a
-    ``size`` x ``size``-face ground."""
+    ``size`` x ``size``-face ground; ``aligned``: every walker heading along +x, as W6's does."""
     from samples.crowd import make_crowd
 
     info = make_crowd(str(path), walkers=walkers, frames=frames, triangles=triangles, height=1.7, speed=1.2,
-                      fps=24.0, ground=(size * CELL, size * CELL), sink=0.03)
+                      fps=24.0, ground=(size * CELL, size * CELL), sink=0.03,
+                      headings=[0.0] * walkers if aligned else None)
     return {"layers": 32, **info}
 
 
