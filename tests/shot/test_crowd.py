@@ -88,6 +88,7 @@ def test_each_instance_is_the_one_walk_cycle_at_its_own_offset_and_no_two_share_
             assert np.linalg.norm(a.mean(0) - b.mean(0)) > 0.3
 
 
+@pytest.mark.filterwarnings("ignore:collider")
 def test_a_production_body_has_faces_flipped_and_non_manifold_vertices(tmp_path):
     from samples.make_samples import make_walk
 
