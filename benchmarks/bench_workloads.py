@@ -1,6 +1,6 @@
 """Benchmarks W1-W9 of the scale and speed issues, measured side by side in one run.
 
-    python benchmarks/bench_workloads.py            # all but W6i (named only: slow)
+    python benchmarks/bench_workloads.py            # every workload
     python benchmarks/bench_workloads.py W1 W3      # some
     python benchmarks/bench_workloads.py --repeat 5 W1  # W1, W2 and W3 in 5 rounds each (default 3)
     python benchmarks/bench_workloads.py --smoke        # W3 and W6 at their smoke sizes, once
@@ -29,9 +29,9 @@ TARGETS = [
     ("W6i ms/frame / W6 ms/frame", lambda r: r["W6i"]["ms_per_frame"] / r["W6"]["ms_per_frame"], 1.3),
 ]
 
-#: Measured only when named: W6i's collision takes seconds a frame (benchmarks/README.md,
-#: "The crowd (W8) and the production body (W6i)"; bench_crowd.py measures it on a few frames)
-NAMED_ONLY = {"W6i"}
+#: Workloads measured only when named (none now: W6i's flipped faces are turned before its
+#: inside test, so it bakes at W6's speed; benchmarks/README.md, "The crowd (W8) and the production body (W6i)")
+NAMED_ONLY: set[str] = set()
 
 
 #: the workloads --smoke measures unless named: both builders, W3's mesh and W6's walker

@@ -103,4 +103,7 @@ def test_a_production_body_has_faces_flipped_and_non_manifold_vertices(tmp_path)
     e = np.sort(after.triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
     _, n = np.unique(e, axis=0, return_counts=True)
     assert (n >= 3).sum() >= info["fins"]
-    assert after.boundary.count > 3 * before.boundary.count  # the flipped faces' seams count as holes
+    # the flipped faces are turned back before the inside test (core.mesh.rewound_faces): the
+    # body's loops are its holes' and the fins' few, not one around every flipped face
+    assert after.rewound_faces == info["flipped"]
+    assert before.boundary.count < after.boundary.count < 2 * before.boundary.count
