@@ -20,22 +20,34 @@ import sys
 import traceback
 import warnings
 
-from .commands import COMMANDS
+from .commands import COMMANDS, HELP
 from .commands.args import Parser
 from .commands.console import Console
 from .errors import Interrupted, LayeredGroundError
 from .version import __version__
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(full=None) -> argparse.ArgumentParser:
+    """The ``usdlayer`` parser. ``full``: the subcommands whose parsers are built in full (None:
+    every one); the others are listed by name and help alone, which ``usdlayer --help`` and
+    the choice of a command need, and their modules are not imported."""
     p = Parser(prog="usdlayer", description=(
         "Bake footprints, trails and tunnels into a layered ground, as time-sampled USD."),
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"usdlayer {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
-    for module in COMMANDS.values():
-        module.add_parser(sub)
+    for name, help in HELP.items():
+        if full is None or name in full:
+            COMMANDS[name].add_parser(sub)
+        else:
+            sub.add_parser(name, help=help)
     return p
+
+
+def _named(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names: its first word that is no option (the top-level parser's
+    options, --help and --version, take no value)."""
+    return next((w for w in argv if not w.startswith("-")), None)
 
 
 class StopSignals:
@@ -150,8 +162,12 @@ def _process_state(args: argparse.Namespace):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(full=(_named(argv),))
     args, extra = parser.parse_known_args(argv)
+    if args.command is not None and args.command != _named(argv):  # (not the word it was taken for)
+        parser = build_parser()
+        args, extra = parser.parse_known_args(argv)
     if extra:  # named by the subcommand's parser, whose --help lists what it takes
         chosen = parser._subparsers._group_actions[0].choices.get(args.command) if args.command else None
         (chosen or parser).error(f"unrecognized arguments: {' '.join(extra)}")

@@ -176,6 +176,10 @@ class Baker:
         else:  # OUT's layout: the re-bake continues OUT
             self.reached = self.rebake.reached
         check_memory(self.grid, self.params.save_mib, window=self.window, region=request.region)
+        # The kernels' distance transforms and dilations (SciPy's ndimage, 0.3 s to import) are
+        # imported on first use; a bake imports them here, once the input is read and checked, so
+        # that a bad input fails fast and no frame's time holds the import.
+        from scipy import ndimage  # noqa: F401
 
         g = self.grid
         self.rest = RestSurface(self.scene.ground, g)

@@ -14,7 +14,7 @@ from ..params import (RENAMED, SPEC_BY_NAME, SPECS, ParamSources, preset_names, 
 from ..params.lengths import unit_names
 from ..shot.purpose import PURPOSE_RULES
 from ..words import count
-from . import args
+from . import HELP, args
 from .console import LOG_EVERY
 from .workers import forked_workers
 
@@ -78,7 +78,7 @@ accepted with a warning (docs/names.md):
 
 
 def add_parser(sub) -> None:
-    b = sub.add_parser("bake", help="bake a layered ground from an animated collider",
+    b = sub.add_parser("bake", help=HELP["bake"],
                        description="Read an animated collider from IN, carve and deform a stack of "
                                    "ground layers at every timecode, and write them to OUT as "
                                    "time-sampled UsdGeom.Mesh tiles.",

@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import args
+from . import HELP, args
 
 
 def add_parser(sub) -> None:
-    d = sub.add_parser("diff", help="compare two bakes sample by sample",
+    d = sub.add_parser("diff", help=HELP["diff"],
                        description="Compare two bakes attribute by attribute and time sample by "
                                    "time sample. Exit 0 when equal within tolerance, 1 when they "
                                    "differ, 2 on error.")

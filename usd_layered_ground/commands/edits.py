@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..words import count
-from . import args
+from . import HELP, args
 
 EPILOG = """\
 An edit is a time sample, in the edits layer's own specs, of a tile's
@@ -28,7 +28,7 @@ example:
 
 
 def add_parser(sub) -> None:
-    p = args.reader(sub, "edits", help="list what an edits layer over a bake changes",
+    p = args.reader(sub, "edits", help=HELP["edits"],
                     description="List, by tile, frame and attribute, the edits an artist's layer "
                                 "over BAKED holds: what 'usdlayer bake IN BAKED --edits EDITS' "
                                 "would make the state at those frames. A tile no collider reaches (under "

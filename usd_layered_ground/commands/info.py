@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from . import args
+from . import HELP, args
 
 
 def add_parser(sub) -> None:
-    args.reader(sub, "info", help="summarize a bake",
+    args.reader(sub, "info", help=HELP["info"],
                 description="Print layers, tiles (of a sparse bake: how many a collider reaches, and "
                             "the rest cover's blocks over the others), frames, the faces open at each "
                             "frame (carved, and not refilled or settled back since; all layers) and the "

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from ..params import ParamSources, preset_names
-from . import args
+from . import HELP, args
 from .bake import params_file_source
 
 EPILOG_INIT = """\
@@ -25,7 +25,7 @@ preset here.
 
 
 def add_parser(sub) -> None:
-    n = sub.add_parser("init", help="write a stage whose ground carries every parameter",
+    n = sub.add_parser("init", help=HELP["init"],
                        description="Write OUT, a stage that sublayers IN and applies the "
                                    "LayeredGroundAPI schema, with every parameter authored, to the "
                                    "ground prim, and LayeredGroundColliderAPI to the colliders a "

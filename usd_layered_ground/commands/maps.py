@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from ..words import count
-from . import args
+from . import HELP, args
 
 EPILOG = """\
 files, per frame NNNN (whole frames, 4 digits), float32 EXR, no colour transform:
@@ -35,7 +35,7 @@ examples:
 
 
 def add_parser(sub) -> None:
-    m = args.reader(sub, "maps", help="write height, normal, mask and depth maps (EXR) per frame",
+    m = args.reader(sub, "maps", help=HELP["maps"],
                     description="Write float EXR maps of the top layer and of the carving at each\n"
                                 "baked frame, with OpenImageIO, for game engines and compositors.",
                     formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 
+from . import HELP
+
 
 def add_parser(sub) -> None:
     m = sub.add_parser(
-        "merge", help="put the region files of a split bake together into OUT",
+        "merge", help=HELP["merge"],
         description="Merge the region files that 'usdlayer bake IN OUT --region K/N' wrote beside OUT "
                     "(OUT's name with .regionKofN before its extension: out.region1of4.usdc, ... for "
                     "out.usdc) into OUT: the values of a bake of the whole ground, sample for sample "

@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import args
+from . import HELP, args
 
 
 def add_parser(sub) -> None:
-    pv = args.reader(sub, "preview", help="render a slice or a top view of a bake to an image",
+    pv = args.reader(sub, "preview", help=HELP["preview"],
                      description="Write an image of a baked frame with OpenImageIO: a cross-section "
                                  "through every layer (--slice) or a top-down height map with holes "
                                  "marked (--top).")

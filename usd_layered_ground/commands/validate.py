@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import args
+from . import HELP, args
 
 
 def add_parser(sub) -> None:
-    p = args.reader(sub, "validate", help="check a bake against the output contract",
+    p = args.reader(sub, "validate", help=HELP["validate"],
                     description="Run the project's validators (primvar lengths, hole indices, extents, "
                                 "unit normals, opacity range, first-frame samples; a sparse bake's rest "
                                 "cover: exactly the untouched faces, at rest, no seam vertex moving) "

@@ -26,7 +26,6 @@ sub-step the whole body.
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 from . import fixed
 from .collision import LayerHit, Posed
@@ -54,6 +53,7 @@ def split_contacts(grid: Grid, cf: ColliderFrame, before: Posed | None,
                    ceiling: float) -> list[ColliderFrame]:
     """``cf`` as one frame per contact (see the module's docstring), or
     ``[cf]`` when it has one contact or no points to follow."""
+    from scipy import ndimage  # (on first use: importing SciPy is 0.3 s of a start-up)
     now = cf.posed.ground_vertices
     prev = None if before is None else before.ground_vertices
     if not cf.hits or now is None or prev is None or prev.shape != now.shape:

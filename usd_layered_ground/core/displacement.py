@@ -15,7 +15,6 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import numpy as np
-from scipy import ndimage
 
 from .collision import footprint, hit_mask
 from .grid import rest_normals, vertices_of_faces
@@ -123,6 +122,7 @@ def bulge_height(posed, rest_min: float, rp, cell: float) -> float | None:
 def _bulge_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams,
                     vwin: tuple[int, int, int, int]) -> DisplacementProposal | None:
     """IV.6.3: from below, before breaching, bulge in the footprint's shape."""
+    from scipy import ndimage  # (on first use: importing SciPy is 0.3 s of a start-up)
     g = state.grid
     j0, j1, i0, i1 = vwin
     foot = footprint(cf.hits, vwin)

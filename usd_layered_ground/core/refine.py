@@ -29,7 +29,6 @@ every other rule, the report and the lower layers are unchanged.
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 from .collision import footprint, hit_mask
 from .displacement import bulge_height, ring_chain
@@ -65,6 +64,7 @@ def _rings(contact: np.ndarray, f: int, count: int) -> np.ndarray:
     lattice: a fine vertex ceil(d / f) carving-grid steps from the contact set (d its
     chessboard distance in fine steps) is in that ring; a vertex of the carving grid gets
     exactly the carving grid's ring."""
+    from scipy import ndimage  # (on first use: importing SciPy is 0.3 s of a start-up)
     if not contact.any():
         return np.full(contact.shape, -1, dtype=np.int16)
     d = ndimage.distance_transform_cdt(~contact, metric="chessboard")
@@ -227,6 +227,7 @@ def _proposal(state: GroundState, fine: FineTop, cf: ColliderFrame, rp: RulePara
               vwin: tuple[int, int, int, int]):
     """(heights, changes) over the fine lattice of ``vwin``: :mod:`.displacement`'s ring
     rule, or its upward bulge, evaluated at the fine vertices; None when it asks for none."""
+    from scipy import ndimage  # (on first use: importing SciPy is 0.3 s of a start-up)
     g, f = state.grid, fine.f
     j0, j1, i0, i1 = vwin
     top_faces = hit_mask(cf.hits, 0, vwin)

@@ -9,7 +9,6 @@ per ring, 1..R.
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 
 def grid_rings(contact: np.ndarray, count: int) -> np.ndarray:
@@ -22,6 +21,7 @@ def grid_rings(contact: np.ndarray, count: int) -> np.ndarray:
     the set at chessboard distance r. 0 marks the contact set itself, -1 the
     vertices beyond ring ``count``.
     """
+    from scipy import ndimage  # (on first use: importing SciPy is 0.3 s of a start-up)
     if count < 0:
         raise ValueError(f"ring count must be >= 0, got {count}")
     if not contact.any():
@@ -34,6 +34,7 @@ def grid_rings(contact: np.ndarray, count: int) -> np.ndarray:
 
 def euclidean_distance(contact: np.ndarray, du: float, dv: float, cell: float) -> np.ndarray:
     """(nj, ni) float64 — exact distance to the contact set, in cells."""
+    from scipy import ndimage  # (on first use: importing SciPy is 0.3 s of a start-up)
     if not contact.any():
         return np.full(contact.shape, np.inf)
     return ndimage.distance_transform_edt(~contact, sampling=(dv, du)) / cell

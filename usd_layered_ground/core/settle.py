@@ -49,7 +49,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import ndimage
 
 from .collision import LayerHit
 from .displacement import top_normals
@@ -110,6 +109,7 @@ def refill(state: GroundState, vwin: tuple[int, int, int, int], start: np.ndarra
     Returns the new heights, lowered next to the holes by the volume restored,
     and the voxels restored.
     """
+    from scipy import ndimage  # (on first use: importing SciPy is 0.3 s of a start-up)
     g = state.grid
     j0, j1, i0, i1 = vwin
     if j1 - j0 < 2 or i1 - i0 < 2 or fraction <= 0:
@@ -186,6 +186,7 @@ def settle(state: GroundState, steps: int, tiles: set[tuple[int, int]], hits: li
     """Run ``steps`` settling steps over the active ``tiles`` (this state's tile
     indices); returns the voxels moved. ``hits``: every collider's at this frame.
     Restored voxels lose their rim normals as refilled ones do."""
+    from scipy import ndimage  # (on first use: importing SciPy is 0.3 s of a start-up)
     if steps <= 0 or not tiles or not settles(rp):
         return 0
     g = state.grid

@@ -84,9 +84,13 @@ def carved_per_frame(bake: Bake, frames: np.ndarray) -> np.ndarray:
 
 def _coarse_holes(bake: Bake, tile: Sdf.PrimSpec, fh: int, fw: int):
     """len(holeIndices) of a top-layer tile's sample at t, in carving-grid faces: a refined
-    sample's (contract v6) counted from its displayOpacity sample at t."""
+    sample's (contract v6) counted from its displayOpacity sample at t. A tile whose
+    faceVertexCounts have no time samples keeps the rest topology, never refined: ``len``."""
+    rc = C.parse_tile_name(tile.name)
+    if bake.layer.GetNumTimeSamplesForPath(bake.tile_attr(0, *rc, tokens.COUNTS)) == 0:
+        return len
     opacity = tile.attributes.get(tokens.OPACITY)
-    indices = bake.tile_attr(0, *C.parse_tile_name(tile.name), tokens.INDICES)
+    indices = bake.tile_attr(0, *rc, tokens.INDICES)
 
     def count(value, t) -> int:
         op = bake.layer.QueryTimeSample(opacity.path, t) if opacity is not None and len(value) else None
