@@ -79,7 +79,7 @@ SMOKES = [
                               rf"^  after / before \(cpu\): per crossed layer {NUM}"), "layers.json", cost=4),
     Smoke("bench_open_mesh.py", (rf"^deforming, boundary per sample +open, sole +{NUM} +{NUM}x$",
                                  rf"^libigl exact winding number +open +{NUM}"), "bench_open_mesh.json"),
-    Smoke("bench_rebake.py", (rf"^  re-bake / full +{NUM}", rf"^  beyond start-up +re-bake {NUM} s"),
+    Smoke("bench_rebake.py", (rf"^    beyond the floor +re-bake {NUM} s", rf"^    with start-up +re-bake / full {NUM}"),
           "bench_rebake.json", cost=4.5),
     Smoke("bench_refine.py", (rf"^  refine 2 +{NUM} ms/frame", rf"^  off / before: {NUM}; added: refine 2"),
           "refine.json", cost=3),

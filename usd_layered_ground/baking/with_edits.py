@@ -22,6 +22,7 @@ import hashlib
 import os
 import shutil
 import signal
+import threading
 import warnings
 from pathlib import Path
 
@@ -107,6 +108,14 @@ class Rebake:
         #: index of the first edited frame (len(frames) when the layer changes nothing)
         self.first = frames.index(self.edits.first) if self.edits.first is not None else len(frames)
 
+    _write_back: threading.Thread | None = None
+
+    def _written_back(self) -> None:
+        """Wait for the copy's write-back (:func:`_write_back`), if one was started."""
+        thread, self._write_back = self._write_back, None
+        if thread is not None:
+            thread.join()
+
     def _settings(self) -> dict:
         """What a checkpoint of this re-bake records, beside the bake's settings: the edits
         layer (path and content) and OUT as it was when the re-bake began."""
@@ -165,6 +174,7 @@ class Rebake:
             os.unlink(partial)
         self._copied = True
         shutil.copyfile(self.output, partial)
+        self._write_back = _write_back(partial)
         writer.reopen()
         frames = session.frames
         t = frames[min(self.first, len(frames) - 1)]
@@ -211,6 +221,7 @@ class Rebake:
 
     def finish(self, session) -> None:
         """Before the final save: the frames before the first edit read as in OUT, to the ulp."""
+        self._written_back()
         if self.first < len(session.frames):
             session.writer.samples_written += keep_gaps(session.writer.layer, self._gaps,
                                                         session.frames[self.first])
@@ -237,6 +248,7 @@ class Rebake:
         """A re-bake that stops or fails leaves OUT as it was. Stopped after a checkpoint,
         it keeps its partial file, which the same re-bake run again continues; otherwise
         the partial file goes."""
+        self._written_back()
         if not self._copied:  # a partial file that is not ours: kept
             session.writer.abort(keep=True)
             return exc
@@ -261,6 +273,28 @@ class Rebake:
             return Interrupted(f"stopped by {signal.Signals(exc.signum).name}; @{self.output}@ is as "
                                f"it was{held}", signum=exc.signum)
         return exc
+
+
+def _write_back(path: str | os.PathLike) -> threading.Thread:
+    """Start writing the copy of OUT at ``path`` to disk (an fsync, in a thread of its own),
+    while the frames after the edit are baked. The final save fsyncs the partial file before
+    it is moved onto OUT; it then waits only for the bytes the re-bake wrote, not for the
+    copy's. A failure here is not raised: that fsync meets it again, and says it."""
+    def sync() -> None:
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+        except OSError:
+            return
+        try:
+            os.fsync(fd)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+
+    thread = threading.Thread(target=sync, name="usdlayer-write-back", daemon=True)
+    thread.start()
+    return thread
 
 
 def note(edits: EditSet, output: str) -> str:
