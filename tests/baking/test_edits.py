@@ -131,6 +131,32 @@ def test_the_rebake_continues_the_simulation_as_the_bake_did_where_the_edit_does
             np.testing.assert_allclose(n1, n0, rtol=0, atol=1e-5, err_msg=f"normals, frame {t}, layer {k}")
 
 
+def test_the_copy_of_out_is_written_back_beside_the_frames_and_no_thread_outlives_the_rebake(
+        baked, tmp_path, monkeypatch):
+    """The copy of OUT is fsynced in a thread of its own while the frames after the edit bake;
+    the re-bake waits for it before its final save, and leaves no thread running."""
+    import threading
+
+    from usd_layered_ground.baking import with_edits
+
+    started = []
+
+    def watched(path):
+        thread = real(path)
+        started.append((thread, str(path)))
+        return thread
+
+    real = with_edits._write_back
+    monkeypatch.setattr(with_edits, "_write_back", watched)
+    shot, out = _fresh(baked, tmp_path)
+    edits = tmp_path / "edits.usda"
+    _corner_edit(edits, out, F)
+    lg.bake(shot, out, edits=edits, cell_size=0.05, layer_count=4, tile_size=8)
+    assert [p for _, p in started] == [str(tmp_path / "out.partial.usdc")]
+    assert not started[0][0].is_alive()
+    assert not [t for t in threading.enumerate() if t.name.startswith("usdlayer-")]
+
+
 def test_an_empty_edits_layer_rebakes_to_the_bake_itself(baked, tmp_path):
     shot, out = _fresh(baked, tmp_path)
     empty = tmp_path / "empty.usda"
