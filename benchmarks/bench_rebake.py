@@ -11,8 +11,7 @@ ball's last 40 frames carve it again), and ``usdlayer bake ... --edits`` re-bake
 Both are timed as whole ``usdlayer`` processes, start-up included, in N
 interleaved rounds (default 5), with the start-up floor in the same rounds: a
 process that imports what a bake imports (Python, numpy, SciPy's ndimage,
-usd-core, the package's bake modules) and does nothing, ending as ``usdlayer``
-ends (``gc.freeze()``, see ``usd_layered_ground/launch.py``). Each round runs the
+usd-core, the package's bake modules) and does nothing. Each round runs the
 three in a rotating order; the figures are the medians. The target, beyond
 the floor: re-bake - floor <= ((240 - F) / 240 + 10 %) x (full bake - floor),
 on the medians, and on each round's own ratio (its median and spread are
@@ -77,9 +76,8 @@ FLOOR_IMPORTS = ("usd_layered_ground.cli", "usd_layered_ground.commands.bake", "
 def startup() -> tuple[float, float]:
     """(wall, CPU) seconds of a process that only starts and imports what a bake imports: the
     floor of every usdlayer command."""
-    # ending as the command ends: its objects frozen for the teardown (usd_layered_ground/launch.py)
-    wall, cpu, res = timed([sys.executable, "-c", "import sys; sys.path.insert(0, %r); import %s; import gc; "
-                            "gc.freeze()" % (str(workloads.ROOT), ", ".join(FLOOR_IMPORTS))])
+    wall, cpu, res = timed([sys.executable, "-c", "import sys; sys.path.insert(0, %r); import %s"
+                            % (str(workloads.ROOT), ", ".join(FLOOR_IMPORTS))])
     if res.returncode != 0:
         raise RuntimeError(f"the start-up floor failed: {res.stderr.strip()}")
     return wall, cpu

@@ -131,7 +131,7 @@ def _process_state(args: argparse.Namespace):
 
     old_show = warnings.showwarning
     warnings.showwarning = show_warning
-    diagnostics = Diagnostics().__enter__()
+    diagnostics = Diagnostics(threads=getattr(COMMANDS[command], "USD_THREADS", True)).__enter__()
 
     def flush_usd() -> None:
         for line in diagnostics.lines(verbose=verbose):

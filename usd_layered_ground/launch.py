@@ -8,17 +8,10 @@ the process there and then (exit 128 + the signal's number): nothing has been
 read or written yet, so there is nothing to save. The command then installs its
 own handlers (:class:`.cli.StopSignals`). Only the command runs this: the
 library sets no handler.
-
-When the command is done, the process ends: :func:`main` freezes the objects the
-garbage collector tracks first (:func:`gc.freeze`), so the interpreter's teardown
-does not traverse them again in its collections (a process that imported USD,
-numpy and SciPy spends a fifth of a second there otherwise). Exit handlers, the
-flush of the output streams and each object's release still run.
 """
 
 from __future__ import annotations
 
-import gc
 import os
 import signal
 import sys
@@ -36,10 +29,7 @@ def main(argv: list[str] | None = None) -> int:
 
     for s, h in old.items():
         signal.signal(s, h)
-    try:
-        return command(argv)
-    finally:
-        gc.freeze()  # (the process ends next: its teardown skips what is frozen)
+    return command(argv)
 
 
 if __name__ == "__main__":

@@ -95,3 +95,38 @@ def test_usd_diagnostics_are_said_once_per_kind_with_a_count(sample, tmp_path):
     assert not any("_ReportErrors" in line or line.startswith("Warning") for line in lines)
     verbose = _run("bake", "shot.usda", "o.usdc", *SMALL, "--overwrite", "-v", cwd=tmp_path)
     assert sum("Could not open asset @Knight_mat.mtlx@" in line for line in verbose.stderr.splitlines()) >= 4
+
+
+def test_a_command_in_one_thread_gathers_usd_diagnostics_alike_without_usdutils():
+    """``Diagnostics(threads=False)`` (``usdlayer info``): USD's warnings and status messages
+    in this thread are said as the coalescing delegate has them said, once per kind with a
+    count, none left to USD's own printing; pxr.UsdUtils is not imported for it."""
+    from pxr import Tf
+
+    if not hasattr(Tf, "DiagnosticTrap"):  # (before usd-core 25.05: the delegate, as every command)
+        import pytest
+
+        pytest.skip("this usd-core has no Tf.DiagnosticTrap")
+    code = """
+import sys
+from pxr import Tf
+from usd_layered_ground.usd.diagnostics import Diagnostics
+got = {}
+for threads in (True, False):
+    with Diagnostics(threads=threads) as d:
+        for n in range(3):
+            Tf.Warn(f"layer <{'/A' if n else '/B'}> has {n} odd fields")
+        Tf.Status("status said")
+        got[threads] = d.lines()
+    if not threads:
+        print("UsdUtils" if "pxr.UsdUtils" in sys.modules else "no UsdUtils")
+print(got[True] == got[False], got[False])
+"""
+    # the trap's own run first, in a fresh process: nothing imported pxr.UsdUtils before it
+    first = subprocess.run([sys.executable, "-c", code.replace("(True, False)", "(False, True)")],
+                           capture_output=True, text=True)
+    assert first.returncode == 0, first.stderr
+    assert first.stdout.splitlines()[0] == "no UsdUtils"
+    assert first.stdout.splitlines()[1] == ("True ['USD: layer </B> has 0 odd fields (2 more like it)', "
+                                            "'USD: status said']"), first.stdout
+    assert "Warning" not in first.stderr and "status said" not in first.stderr, first.stderr

@@ -6,6 +6,10 @@ import argparse
 
 from . import HELP, args
 
+#: USD is called from this thread alone (one layer read): its diagnostics are gathered by a
+#: trap of this thread's, without importing pxr.UsdUtils (:mod:`..usd.diagnostics`)
+USD_THREADS = False
+
 
 def add_parser(sub) -> None:
     args.reader(sub, "info", help=HELP["info"],

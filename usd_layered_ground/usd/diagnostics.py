@@ -6,6 +6,14 @@ entered, USD's warnings and status messages go to a coalescing delegate
 terminal, and :meth:`Diagnostics.lines` turns them into one line per kind,
 with a count. Nothing in the library enters it: the delegate is process-wide,
 so only ``usdlayer`` installs it, for one command, and removes it after.
+
+A command whose USD calls all run in the thread that enters it (``usdlayer
+info``: one layer read, nothing composed) may ask for ``threads=False``: USD's
+thread-local ``Tf.DiagnosticTrap`` then gathers them instead (usd-core 25.05 and
+later), and ``pxr.UsdUtils`` is not imported, nor UsdGeom, UsdShade, Sdr and
+UsdUI, which it loads (about 40 ms of the command's start-up). A diagnostic USD
+issues in a worker thread of its own then goes to the terminal as USD says it.
+Errors are left to USD either way (a failed call raises ``Tf.ErrorException``).
 """
 
 from __future__ import annotations
@@ -13,7 +21,7 @@ from __future__ import annotations
 import re
 from collections import OrderedDict
 
-from pxr import UsdUtils
+from pxr import Tf
 
 #: "Could not open asset @a.mtlx@ for reference ..." -> the asset
 _ASSET = re.compile(r"Could not open asset @([^@]+)@")
@@ -22,17 +30,29 @@ _ASSET = re.compile(r"Could not open asset @([^@]+)@")
 class Diagnostics:
     """USD's diagnostics while entered, as :meth:`lines` says them."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, threads: bool = True) -> None:
+        #: False: USD is called from the entering thread alone, and a trap of that thread's
+        #: diagnostics will do (see the module's docstring), where this usd-core has one
+        self._trap = not threads and hasattr(Tf, "DiagnosticTrap")
         self._delegate = None
         self._seen: OrderedDict[str, list[str]] = OrderedDict()  # kind -> full texts
         self._said: set[str] = set()  # kinds already said: each is said once per command
 
     def __enter__(self) -> "Diagnostics":
-        self._delegate = UsdUtils.CoalescingDiagnosticDelegate()
+        if self._trap:
+            self._trap = Tf.DiagnosticTrap()
+            self._delegate = self._trap.__enter__()
+        else:
+            from pxr import UsdUtils
+
+            self._delegate = UsdUtils.CoalescingDiagnosticDelegate()
         return self
 
     def __exit__(self, *exc) -> bool:
         self.collect()
+        if not isinstance(self._trap, bool):  # (errors it holds are USD's to report, as it does)
+            self._trap.__exit__(None, None, None)
+            self._trap = True
         self._delegate = None  # deleting the delegate removes it from Tf
         return False
 
@@ -40,10 +60,16 @@ class Diagnostics:
         """Take what USD said since the last call."""
         if self._delegate is None:
             return
-        for item in self._delegate.TakeCoalescedDiagnostics():
-            for u in item.unsharedItems:
-                text = " ".join(str(u.commentary).split())
-                self._seen.setdefault(_kind(text), []).append(text)
+        if not isinstance(self._trap, bool):
+            texts = [d.commentary for d in (*self._delegate.GetWarnings(), *self._delegate.GetStatuses())]
+            self._delegate.ClearWarnings()
+            self._delegate.ClearStatuses()
+        else:
+            texts = [u.commentary for item in self._delegate.TakeCoalescedDiagnostics()
+                     for u in item.unsharedItems]
+        for commentary in texts:
+            text = " ".join(str(commentary).split())
+            self._seen.setdefault(_kind(text), []).append(text)
 
     def lines(self, *, verbose: bool = False) -> list[str]:
         """One line per kind of diagnostic not said before: the first of them,
