@@ -1,4 +1,4 @@
-"""Benchmarks W1-W9 of the scale and speed issues, measured side by side in one run.
+"""Benchmarks W1-W6, W6c, W6i, W8 and W9 of the scale and speed issues, measured side by side in one run.
 
     python benchmarks/bench_workloads.py            # every workload
     python benchmarks/bench_workloads.py W1 W3      # some
@@ -25,7 +25,8 @@ TARGETS = [
     ("W2 / W1 bytes", lambda r: r["W2"]["output_bytes"] / r["W1"]["output_bytes"], 1.2),
     ("W4 peak memory / W1 peak memory", lambda r: r["W4"]["peak_rss_mib"] / r["W1"]["peak_rss_mib"], 1.1),
     ("W3 ms/frame - W1 ms/frame", lambda r: r["W3"]["ms_per_frame"] - r["W1"]["ms_per_frame"], 40.0),
-    ("W8 ms/frame / 16 / W6 ms/frame", lambda r: r["W8"]["ms_per_frame"] / 16 / r["W6"]["ms_per_frame"], 1.0),
+    ("W8 ms/frame / walkers / W6 ms/frame",
+     lambda r: r["W8"]["ms_per_frame"] / r["W8"]["walkers"] / r["W6"]["ms_per_frame"], 1.0),
     ("W6i ms/frame / W6 ms/frame", lambda r: r["W6i"]["ms_per_frame"] / r["W6"]["ms_per_frame"], 1.3),
 ]
 

@@ -468,6 +468,7 @@ def measure(name: str, workdir: Path, repeat: int = 1, smoke: bool = False) -> d
         "numpy_floor_s": fl["numpy_wall_s"], "bake_over_numpy_floor": bake["wall_s"] / fl["numpy_wall_s"],
         "rounds": repeat, "bake_walls_s": bakes, "floor_walls_s": floors,
         **({"usdskel_floor": skel} if skel else {}),
+        **({"walkers": meta["walkers"]} if "walkers" in meta else {}),  # a crowd's, at its size
     }
 
 

@@ -171,8 +171,14 @@ def test_the_open_mesh_warning_says_how_without_slower():
         warnings.simplefilter("always")
         warn_mesh_quality(MeshShape(v, f), "</World/Body>")
     text = " ".join(str(c.message) for c in caught)
-    assert "</World/Body> is not a closed" in text and "winding number" in text
+    # its bowl's faces wound against the bowl are turned first; the body is then open
+    assert "</World/Body> has " in text and "wound against the rest of their surface" in text
+    assert "</World/Body> is open" in text and "winding number" in text
     assert "slower" not in text
+    with warnings.catch_warnings(record=True) as caught:  # the holed sphere alone, wound right: as before
+        warnings.simplefilter("always")
+        warn_mesh_quality(MeshShape(v, f[:1000]), "</World/Body>")
+    assert "is not a closed, consistently wound mesh" in " ".join(str(c.message) for c in caught)
 
 
 @pytest.mark.parametrize("deforming", [False, True])

@@ -95,7 +95,7 @@ def test_a_production_body_has_faces_flipped_and_non_manifold_vertices(tmp_path)
     make_walk(str(tmp_path / "w.usda"), frames=2)
     before = read_input(str(tmp_path / "w.usda")).colliders[0].pose(1.0).shape
     info = production_body(str(tmp_path / "w.usda"))
-    with pytest.warns(UserWarning, match="not a closed, consistently wound mesh"):
+    with pytest.warns(UserWarning, match="face.s. wound against the rest of their surface"):
         after = read_input(str(tmp_path / "w.usda")).colliders[0].pose(1.0).shape
     assert info["flipped"] == len(before.triangles[::10])
     assert len(after.triangles) == len(before.triangles) + info["fins"] + 4

@@ -394,9 +394,9 @@ def warn_mesh_quality(shape: MeshShape, prim: str) -> None:
         warnings.warn(f"collider {prim} has {shape.rewound_faces} face(s) wound against the rest of their "
                       f"surface; they are turned to match it before its inside is taken", stacklevel=2)
     if not shape.watertight:
-        warnings.warn(
-            f"collider {prim} is not a closed, consistently wound mesh; its inside is its exact "
-            f"winding number's, taken with its holes capped (robust to holes)", stacklevel=2)
+        what = "is open" if shape.rewound_faces else "is not a closed, consistently wound mesh"
+        warnings.warn(f"collider {prim} {what}; its inside is its exact winding number's, taken with its "
+                      f"holes capped (robust to holes)", stacklevel=2)
     if shape.degenerate_faces:
         warnings.warn(f"collider {prim} has {shape.degenerate_faces} zero-area face(s); they are ignored",
                       stacklevel=2)
