@@ -7,8 +7,8 @@ Each round bakes, in rotating order and each in a process of its own (one
 ``Baker.run()``, timed by ``time.process_time`` and ``time.perf_counter``):
 W6 (one walker, 512 x 512 faces), W8 (sixteen instanced walkers on 2048 x 2048
 faces), W8a (W8 with every walker heading along +x as W6 does: the crowd's own
-cost, its walkers' geometry aside) and, over frames 1 to F only (default 8:
-its collision is slow), W6i and W6 again. Medians over N rounds (default 3) of
+cost, its walkers' geometry aside) and, over frames 1 to F only (default 8),
+W6i and W6 again. Medians over N rounds (default 3) of
 CPU and wall ms per frame, and the targets: W8 per walker (ms/frame / 16)
 over W6 at most 1, W6i over W6 (the same frames) at most 1.3. Writes
 ``benchmarks/results/bench_crowd.json``.

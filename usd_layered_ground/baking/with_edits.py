@@ -108,11 +108,12 @@ class Rebake:
         #: index of the first edited frame (len(frames) when the layer changes nothing)
         self.first = frames.index(self.edits.first) if self.edits.first is not None else len(frames)
 
-    _write_back: threading.Thread | None = None
+    #: the thread writing the copy of OUT to disk (:func:`_write_back`), while it runs
+    _syncing: threading.Thread | None = None
 
     def _written_back(self) -> None:
         """Wait for the copy's write-back (:func:`_write_back`), if one was started."""
-        thread, self._write_back = self._write_back, None
+        thread, self._syncing = self._syncing, None
         if thread is not None:
             thread.join()
 
@@ -174,7 +175,7 @@ class Rebake:
             os.unlink(partial)
         self._copied = True
         shutil.copyfile(self.output, partial)
-        self._write_back = _write_back(partial)
+        self._syncing = _write_back(partial)
         writer.reopen()
         frames = session.frames
         t = frames[min(self.first, len(frames) - 1)]

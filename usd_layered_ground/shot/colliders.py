@@ -20,8 +20,9 @@ from ..errors import SceneError
 from ..usd import tokens
 from ..usd.parameters import collider_enabled
 from .gprims import IMPLICIT, SUPPORTED, ColliderGprim
-from .groups import PURPOSE_RULES, Collector, describe, empty_group, unsupported
+from .groups import Collector, describe, empty_group, unsupported
 from .instancing import InstanceGprim
+from .purpose import PURPOSE_RULES
 from .scene import Scene, _ancestors_static, _in_output, _range_to_ground
 from .skinning import SkinnedGprim
 from .units import warn_of_foreign_units

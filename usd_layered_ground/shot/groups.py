@@ -32,7 +32,6 @@ from .scene import Scene, _ancestors_static
 from .purpose import PURPOSE_RULES
 from .skinning import SkelBindings, SkinnedGprim
 
-__all__ = ["PURPOSE_RULES"]  # (named here by the readers of the rules)
 _PROXIES = Usd.TraverseInstanceProxies()
 
 

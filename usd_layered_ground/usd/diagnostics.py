@@ -31,15 +31,16 @@ class Diagnostics:
     """USD's diagnostics while entered, as :meth:`lines` says them."""
 
     def __init__(self, *, threads: bool = True) -> None:
-        #: False: USD is called from the entering thread alone, and a trap of that thread's
+        #: USD is called from the entering thread alone, and a trap of that thread's
         #: diagnostics will do (see the module's docstring), where this usd-core has one
-        self._trap = not threads and hasattr(Tf, "DiagnosticTrap")
+        self._use_trap = not threads and hasattr(Tf, "DiagnosticTrap")
+        self._trap = None  #: the entered trap, while entered with one
         self._delegate = None
         self._seen: OrderedDict[str, list[str]] = OrderedDict()  # kind -> full texts
         self._said: set[str] = set()  # kinds already said: each is said once per command
 
     def __enter__(self) -> "Diagnostics":
-        if self._trap:
+        if self._use_trap:
             self._trap = Tf.DiagnosticTrap()
             self._delegate = self._trap.__enter__()
         else:
@@ -50,9 +51,9 @@ class Diagnostics:
 
     def __exit__(self, *exc) -> bool:
         self.collect()
-        if not isinstance(self._trap, bool):  # (errors it holds are USD's to report, as it does)
+        if self._trap is not None:  # (errors it holds are USD's to report, as it does)
             self._trap.__exit__(None, None, None)
-            self._trap = True
+            self._trap = None
         self._delegate = None  # deleting the delegate removes it from Tf
         return False
 
@@ -60,7 +61,7 @@ class Diagnostics:
         """Take what USD said since the last call."""
         if self._delegate is None:
             return
-        if not isinstance(self._trap, bool):
+        if self._trap is not None:
             texts = [d.commentary for d in (*self._delegate.GetWarnings(), *self._delegate.GetStatuses())]
             self._delegate.ClearWarnings()
             self._delegate.ClearStatuses()
