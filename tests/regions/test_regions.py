@@ -588,6 +588,56 @@ def test_a_region_task_the_scheduler_forgets_goes_again(shot, tmp_path, monkeypa
     _same(d / "serial.usdc", out)
 
 
+#: the scattered plans of the next test, and its marker (a module's: its task is pickled by reference)
+_SCATTERED: dict = {}
+
+
+def _plan_lost_once(fields, k, n, plan=None, stop=None):
+    """A region task whose first run loses the scattered plan with its worker, then runs."""
+    from usd_layered_ground.regions import dask as farm
+
+    marker = _SCATTERED["marker"]
+    if k == 1 and not marker.exists():
+        marker.touch()
+        _SCATTERED["plans"][0].cancel()  # the plan, gone with its worker
+        from concurrent.futures import CancelledError
+
+        raise CancelledError("lost with its worker")
+    return _SCATTERED["real"](fields, k, n, plan, stop)
+
+
+def test_a_region_task_cancelled_with_the_scattered_plan_goes_again_with_it_scattered_anew(
+        shot, tmp_path, monkeypatch):
+    """A worker that stops answering is restarted by the scheduler, and the scattered plan it
+    held is lost with it: the cancelled region task goes again with the plan scattered anew."""
+    pytest.importorskip("dask.distributed")
+    from dask.distributed import Client, LocalCluster
+
+    from usd_layered_ground.regions import dask as farm
+
+    d, inp = shot
+    shutil.copy(inp, tmp_path / inp.name)
+    out = tmp_path / "out.usdc"
+    real_scatter = Client.scatter
+
+    def scatter(self, *args, **kwargs):
+        got = real_scatter(self, *args, **kwargs)
+        _SCATTERED["plans"].append(got)
+        return got
+
+    _SCATTERED.update(plans=[], marker=tmp_path / "lost", real=farm._bake_region)
+    monkeypatch.setattr(Client, "scatter", scatter)
+    monkeypatch.setattr(farm, "_bake_region", _plan_lost_once)
+    monkeypatch.setattr(farm, "RETRIES", 0)
+    try:
+        with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+            farm.bake_on_dask(req(tmp_path / inp.name, out), 2, scheduler=cluster.scheduler_address)
+        assert (tmp_path / "lost").exists() and len(_SCATTERED["plans"]) == 2  # scattered anew, once
+    finally:
+        _SCATTERED.clear()
+    _same(d / "serial.usdc", out)
+
+
 def test_workers_that_cannot_read_outs_folder_are_refused_in_one_line(shot, tmp_path, monkeypatch, capsys):
     """A remote cluster whose workers do not share OUT's filesystem: one line saying so,
     exit 2, before any region is baked; the probe file it wrote is gone."""

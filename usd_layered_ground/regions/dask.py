@@ -320,15 +320,19 @@ def bake_on_dask(request: BakeRequest, n: int, *, workers: int | None = None, sc
                     except LayeredGroundError:
                         raise  # the region's own one-line error
                     except CancelledError:
-                        # The scheduler forgot the task ("already forgotten": seen once, with a cluster
-                        # at --scheduler, in a full run of the suite): a region task is idempotent (its
-                        # region file resumes), so it goes again, at most RESUBMITS times.
+                        # The scheduler forgot the task ("already forgotten"), or cancelled it with the
+                        # scattered plan when it restarted a worker that stopped answering (both seen in
+                        # full runs of the suite, with a cluster at --scheduler): a region task is
+                        # idempotent (its region file resumes), so it goes again, with the plan scattered
+                        # anew if it was lost, at most RESUBMITS times.
                         k = futures[fut]
                         if resubmitted[k] >= RESUBMITS or stop.stop_requested is not None:
                             raise BakeError(f"region {k}'s task was cancelled on Dask "
                                             f"{count(resubmitted[k] + 1, 'time')}; its partial file is kept: "
                                             f"bake again to resume it") from None
                         resubmitted[k] += 1
+                        if split.status != "finished":  # the plan went with a restarted worker
+                            split = client.scatter(planned["plan"], broadcast=True, hash=False)  # (a key of its own)
                         again = submit(k)
                         futures[again] = k
                         pending.add(again)
