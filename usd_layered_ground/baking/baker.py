@@ -279,6 +279,7 @@ class Baker:
                         surface=self.rest,
                         uvs=False if self.region_record else None,  # a region's UVs: the merge's
                         reached=self.reached, proc=proc)
+        writer.art = self.input.art_directed
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
         if self.region_record is not None:

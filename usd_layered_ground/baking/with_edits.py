@@ -75,6 +75,8 @@ class Rebake:
         values, version = written(params.values())
         if bake.cover is not None:  # a sparse layout (v7), which the re-bake keeps
             version = contract.SPARSE_VERSION
+        if bake_input.art_directed:
+            version = contract.ART_VERSION
         if bake.version != version:
             raise UsageError(f"@{output}@ is a bake of contract v{bake.version}; --edits continues "
                              f"v{version} bakes: bake it again first")

@@ -84,6 +84,8 @@ class LayerStack:
         self.unsaved_bytes = 0  #: sample bytes authored since the last save
         #: more ``layeredGround`` customData of the ground prim (a region file's record)
         self.extra_metadata: dict = {}
+        #: the bake uses art direction (:attr:`..shot.read.BakeInput.art_directed`): stamped v8
+        self.art = False
 
     def begin(self) -> None:
         """Create the partial file and author everything but the samples."""
@@ -187,6 +189,8 @@ class LayerStack:
         if self.reached is not None:  # a rest cover: the sparse layout
             version = C.SPARSE_VERSION
             prim.SetCustomDataByKey(C.metadata_key(C.COVER), {"form": self.cover_form, "block": cover.BLOCK})
+        if self.art:
+            version = C.ART_VERSION
         prim.SetCustomDataByKey(C.metadata_key(C.TOOL_VERSION), __version__)
         prim.SetCustomDataByKey(C.metadata_key(C.CONTRACT_VERSION_KEY), version)
         prim.SetCustomDataByKey(C.metadata_key(C.FRAME_RANGE),

@@ -43,6 +43,12 @@ class BakeInput:
     def ground(self) -> scene_io.GroundSpec:
         return self.scene.ground
 
+    @property
+    def art_directed(self) -> bool:
+        """Whether the bake uses art direction (painted softness, a collider's rule override,
+        ``accumulationRate``): it is then stamped contract v8 (docs/output.md)."""
+        return False
+
 
 def read_input(path: str, sources: ParamSources | None = None, *, ground: str | None = None,
                colliders: list[str] | None = None, frames: tuple[float, float] | None = None,

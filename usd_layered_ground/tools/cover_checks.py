@@ -38,7 +38,7 @@ def cover_problems(bake: C.Bake) -> Iterator[str]:
     """One line per fault of a bake's layout against its stamp, and of a v7 bake's rest cover."""
     v = bake.version
     if bake.cover is None:
-        if v is not None and v >= C.SPARSE_VERSION:
+        if C.needs_cover(v):
             yield f"<{C.GROUND_PATH}> is stamped contract v{v} but has no {C.metadata_key(C.COVER)} customData: " \
                   f"its rest cover is unknown"
         elif bake.has_rest:
@@ -48,7 +48,7 @@ def cover_problems(bake: C.Bake) -> Iterator[str]:
                 yield f"<{C.rest_tile_path(*gone[0])}>: missing, with {len(gone) - 1} more rest tiles: a bake " \
                       f"without a rest cover holds every tile's"
         return
-    if v is not None and v < C.SPARSE_VERSION:
+    if not C.may_cover(v):
         yield f"<{C.GROUND_PATH}> holds a rest cover ({C.metadata_key(C.COVER)}) but is stamped contract v{v}"
     g, reached, layer = bake.grid, bake.cover.reached, bake.layer
     up = 2 if bake.up == "Z" else 1

@@ -23,7 +23,9 @@ to what a bake writes bumps it and is described in docs/output.md
 in the same change. :data:`READ_VERSIONS` are those :func:`open_bake` reads;
 v6 adds refined top-layer tiles (:mod:`..output.refined`), v7 the sparse layout
 (:mod:`..core.cover`): rest tiles only where a collider reaches, the rest cover
-over the others, whose tiles :class:`Bake` reads as at rest from the cover.
+over the others, whose tiles :class:`Bake` reads as at rest from the cover; v8
+marks an art-directed bake (:data:`ART_VERSION`), whose cover is there or not
+(:func:`needs_cover`).
 
 Reading. :func:`open_bake` opens a bake's root layer alone with Sdf (the input
 it sublayers is not composed) and returns a :class:`Bake`, which resolves values
@@ -50,12 +52,28 @@ from .interpolate import usd_lerp
 from .stage_files import open_layer
 
 #: Version of the output contract a bake writes (customData layeredGround:contractVersion).
-CONTRACT_VERSION = 7
+CONTRACT_VERSION = 8
 #: Contract versions :func:`open_bake` reads.
-READ_VERSIONS = (1, 2, 3, 4, 5, 6, 7)
+READ_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8)
+#: a bake that uses art direction: painted softness, a collider's rule override or
+#: accumulationRate (docs/output.md); laid out as v5, v6 or v7 otherwise, with or without a cover
+ART_VERSION = 8
 SPARSE_VERSION = 7  #: a bake with a rest cover: some tile no collider reaches (:mod:`..output.cover`)
 REFINED_VERSION = 6  #: a bake with refine > 1 and no rest cover (:mod:`..output.refined`)
 UNREFINED_VERSION = 5  #: a bake with refine 1 and no rest cover
+
+
+def needs_cover(version: int | None) -> bool:
+    """Whether a bake stamped ``version`` must hold a rest cover: v7 always does; a v8 bake
+    (art-directed) holds one when some tile is out of every collider's reach, as a v7 one."""
+    return version == SPARSE_VERSION
+
+
+def may_cover(version: int | None) -> bool:
+    """Whether a bake stamped ``version`` may hold a rest cover (v7 on)."""
+    return version is None or version >= SPARSE_VERSION
+
+
 #: A v4 tile's frame: the translate of its rest tile, stage axes, the tile's corner at height 0.
 TILE_TRANSLATE = "xformOp:translate"
 
