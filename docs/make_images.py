@@ -3,6 +3,7 @@
 Each sample in samples/ is baked with default settings into a temporary folder
 and previewed at one telling frame with ``usdlayer preview --slice``. Run it
 from anywhere; it uses the package in this checkout, not an installed one.
+Given names, it makes only those images (``ball_revisit``: the edits image).
 """
 
 from __future__ import annotations
@@ -44,6 +45,18 @@ SHOTS = [
                                "roof fell in behind it and the holes slumped to the angle of repose"),
     ("walk", 60, "top", "a skinned biped's walk across mud: a line of footprints, each foot "
                         "pressed in heel first and pushed off at the toe, with raised rims"),
+    ("road_crossing", 72, "top", "painted softness: the walker crosses a road painted on the ground "
+                                 "(primvars:layeredGround:softness 0 from x = 0 to 0.7 m, 1 on the mud): "
+                                 "footprints up to the road and beyond it, none on it"),
+    ("two_weights", 48, "x=0", "a collider's own rule parameters: two balls at the same depth; the "
+                               "heavy one (left: displacementScale 3, its own ringHeights, "
+                               "displacementMax 6) pushes up a high rim, the light one (right: "
+                               "displacementScale 0.5, compression 0.5) hardly any"),
+    ("snowfall", 40, "y=0", "trails that fill back in (accumulationRate 2.5 layer spacings a second): "
+                            "the ball slid from left to right over frames 1 to 30 and lifted out; the "
+                            "oldest part of its trail has filled most, and by frame 120 all of it"),
+    ("cart", 96, "top", "a cart's four rolling wheels (the front ones steered) leave two ruts on the "
+                        "straights, four in the turn, and cross the first two on the way out"),
 ]
 
 
@@ -138,8 +151,10 @@ def main() -> int:
             print(f"wrote {image.relative_to(ROOT)} ({image.stat().st_size // 1024} KB)")
         if not sys.argv[1:] or REFINE_SHOT[0] in sys.argv[1:]:
             rc = refine_images(Path(tmp), out_dir)
-            if rc or sys.argv[1:] == [REFINE_SHOT[0]]:
+            if rc:
                 return rc
+        if sys.argv[1:] and "ball_revisit" not in sys.argv[1:]:
+            return 0
         return edit_images(Path(tmp), out_dir)
 
 

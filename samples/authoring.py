@@ -66,6 +66,24 @@ def add_ground(stage: Usd.Stage, path: str, *, size: tuple[float, float], height
     return mesh
 
 
+def paint_vertex_primvar(mesh: UsdGeom.Mesh, name: str, value) -> UsdGeom.Primvar:
+    """A float primvar ``primvars:NAME`` of ``mesh`` with vertex interpolation, as a DCC
+    paints one: ``value(x, y)`` at each point, (x, y) its horizontal ground position.
+    Indexed (its distinct values and an index a point: usd-validation-nvidia's
+    IndexedPrimvarChecker), so a reader must flatten it."""
+    from pxr import Sdf
+
+    stage = mesh.GetPrim().GetStage()
+    z_up = UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z
+    pts = np.asarray(mesh.GetPointsAttr().Get(), dtype=np.float64)
+    xy = pts[:, [0, 1]] if z_up else np.stack([pts[:, 0], -pts[:, 2]], -1)
+    pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(name, Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex)
+    values, indices = np.unique(np.array([value(x, y) for x, y in xy], dtype=np.float32), return_inverse=True)
+    pv.Set(Vt.FloatArray.FromNumpy(values))
+    pv.SetIndices(Vt.IntArray.FromNumpy(indices.astype(np.int32)))
+    return pv
+
+
 def animate_translate(prim: Usd.Prim, keys: Iterable[tuple[float, Sequence[float]]]) -> None:
     """Author ``xformOp:translate`` samples (time, stage-space xyz)."""
     op = UsdGeom.Xformable(prim).AddTranslateOp()

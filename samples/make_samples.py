@@ -44,15 +44,18 @@ def _cache_path(path: str) -> str:
                         os.path.splitext(os.path.basename(path))[0] + ".usdc")
 
 
-def _stage(name: str, end: int, *, path: str | None = None, size=(2.0, 2.0), fps: float = 24.0):
+def _stage(name: str, end: int, *, path: str | None = None, size=(2.0, 2.0), fps: float = 24.0,
+           divisions: int = 1):
+    """A new sample stage; its ground has ``divisions`` quads a side (one unless a primvar
+    is painted over it)."""
     path = path or os.path.join(HERE, f"{name}.usda")
     for old in (path, _cache_path(path)):
         if os.path.exists(old):
             os.remove(old)
     stage = A.new_stage(path, up="Z", start=1, end=end, fps=fps)
-    ground = A.add_ground(stage, "/World/Ground", size=size)
+    ground = A.add_ground(stage, "/World/Ground", size=size, divisions=divisions)
     # authored normals: a viewer need not guess them (usd-validation-nvidia's NormalsExistChecker)
-    ground.CreateNormalsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 1)]))
+    ground.CreateNormalsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 1)] * divisions ** 2))
     ground.SetNormalsInterpolation(UsdGeom.Tokens.uniform)
     defaults = merge().values()
     author_ground_params(ground.GetPrim(), {k: defaults[k] for k in AUTHORED})
@@ -498,17 +501,22 @@ def _bind(h):
 
 def make_walk(path: str, *, triangles: int = 1500, height: float = 1.0, speed: float = 0.5,
               frames: int = 60, fps: float = 24.0, ground=(2.0, 1.0), sink: float = 0.03,
-              stride: float | None = None, closed: bool = False) -> dict:
+              stride: float | None = None, closed: bool = False, divisions: int = 1,
+              softness=None) -> dict:
     """Write a stage of a biped ``height`` tall walking along +x at ``speed`` (m/s)
     with root motion across a flat ground of ``ground`` (x, y) metres, centred on
     it, its feet planting ``sink`` under the ground. ``stride`` (two steps) is
     0.7 heights unless given. The body is one mesh of about ``triangles``
-    triangles, open (see :func:`_body`) unless ``closed``. Returns what was built."""
+    triangles, open (see :func:`_body`) unless ``closed``. The ground mesh has
+    ``divisions`` quads a side and, given ``softness(x, y)``, that painted at its
+    vertices (``primvars:layeredGround:softness``). Returns what was built."""
     from pxr import UsdSkel
 
     stride = stride or 0.7 * height
     period = stride / speed
-    stage = _stage("walk", frames, path=path, size=tuple(ground), fps=fps)
+    stage = _stage("walk", frames, path=path, size=tuple(ground), fps=fps, divisions=divisions)
+    if softness is not None:
+        A.paint_vertex_primvar(UsdGeom.Mesh(stage.GetPrimAtPath("/World/Ground")), SOFTNESS, softness)
     root = UsdSkel.Root.Define(stage, "/World/Walker")
     span = speed * (frames - 1) / fps
     root.AddTranslateOp().Set(Gf.Vec3d(-span / 2, 0.0, 0.0))
@@ -551,9 +559,164 @@ def walk():
     make_walk(os.path.join(HERE, "walk.usda"))
 
 
+# -- art direction (issue 28): painted softness, a collider's own rules, accumulation, a cart -----
+
+#: The painted softness primvar of a ground mesh (read by the bake, not a parameter).
+SOFTNESS = "layeredGround:softness"
+#: road_crossing's road: a stripe across the walk, rigid (softness 0) for x in ROAD, its
+#: shoulders (one ground quad either side) half soft, the rest of the ground mud (1).
+ROAD, SHOULDER = (0.0, 0.7), 0.5
+
+
+def _road_softness(x, y):
+    lo, hi = ROAD
+    if lo - 1e-6 <= x <= hi + 1e-6:
+        return 0.0
+    return SHOULDER if lo - 0.1 - 1e-6 <= x <= hi + 0.1 + 1e-6 else 1.0
+
+
+def road_crossing():
+    """Painted softness: walk's biped crosses a road painted on the ground
+    (``primvars:layeredGround:softness``, vertex interpolation, on a ground of 20 x 20
+    quads): 1 on the mud, 0 on the road (x from 0 to 0.7 m, across the path), 0.5 on its
+    shoulders. Footprints up to the road, none on it, one beyond it."""
+    make_walk(os.path.join(HERE, "road_crossing.usda"), frames=72, ground=(2.0, 2.0), divisions=20,
+              softness=_road_softness)
+
+
+def _collider_param(prim, name: str, type_name, value) -> None:
+    """Author the rule parameter ``layeredGround:NAME`` on a collider (its own value)."""
+    prim.CreateAttribute(f"layeredGround:{name}", type_name, False, Sdf.VariabilityVarying).Set(value)
+
+
+#: two_weights: how deep both balls ride (a quarter of their radius), and the heavy one's rings.
+WEIGHT_DEPTH = R / 4
+HEAVY_RINGS = (0.15, 0.35, 0.25, 0.1, 0.05, 0.0, 0.0)
+
+
+def two_weights():
+    """A collider's own rule parameters: two balls drop in side by side and slide along
+    at the same depth. The heavy one (y = -0.45) pushes up a high, wide rim
+    (displacementScale 3, its own ringHeights, displacementMax 6), the light one
+    (y = 0.45) hardly any (displacementScale 0.5, compression 0.5); the ground's values
+    are the defaults."""
+    st = _stage("two_weights", 48)
+    z = R - WEIGHT_DEPTH
+    for name, y in (("Heavy", -0.45), ("Light", 0.45)):
+        A.add_sphere(st, f"/World/{name}", R, [(1, (-0.7, y, 0.5)), (12, (-0.5, y, z)), (48, (0.6, y, z))])
+    heavy, light = st.GetPrimAtPath("/World/Heavy"), st.GetPrimAtPath("/World/Light")
+    _collider_param(heavy, "displacementScale", Sdf.ValueTypeNames.Float, 3.0)
+    _collider_param(heavy, "ringHeights", Sdf.ValueTypeNames.FloatArray, Vt.FloatArray(HEAVY_RINGS))
+    _collider_param(heavy, "displacementMax", Sdf.ValueTypeNames.Float, 6.0)
+    _collider_param(light, "displacementScale", Sdf.ValueTypeNames.Float, 0.5)
+    _collider_param(light, "compression", Sdf.ValueTypeNames.Float, 0.5)
+    _save(st, ["/World/Heavy", "/World/Light"])
+
+
+#: snowfall's fresh matter, layer spacings a second: the trail is 8 layers deep (a ball of
+#: radius R half sunk, R / 2 = 8 spacings of 1/64 m), and its last part, carved at frame 30,
+#: fills in 8 / 2.5 = 3.2 s, by frame 107 of 120.
+SNOW_RATE = 2.5
+
+
+def snowfall():
+    """Trails that fill back in (``layeredGround:accumulationRate`` 2.5 layer spacings a
+    second on the ground): a ball, half sunk, slides from frame 1 to 30 and lifts out by
+    frame 36; the snow fills its trail from the bottom up, the oldest part first, and by
+    frame 120 the ground is level again."""
+    st = _stage("snowfall", 120)
+    A.add_sphere(st, "/World/Ball", R, [(1, (-0.6, 0.0, R / 2)), (30, (0.3, 0.0, R / 2)), (36, (0.3, 0.0, 0.8))])
+    st.GetPrimAtPath("/World/Ground").CreateAttribute(
+        "layeredGround:accumulationRate", Sdf.ValueTypeNames.Float, False, Sdf.VariabilityVarying).Set(SNOW_RATE)
+    _save(st, ["/World/Ball"])
+
+
+#: The cart: wheel radius and width, wheelbase (rear axle to front axle), track (wheel to
+#: wheel across), and how far the wheels are pressed in. The front wheels steer (Ackermann:
+#: each turned toward the turn's centre, on the rear axle's line), so no wheel skids.
+WHEEL_R, WHEEL_W, WHEELBASE, TRACK, WHEEL_PRESS = 0.12, 0.05, 0.3, 0.3, 0.03
+#: The rear axle's path: along y = -0.3 from x = -0.75 to 0.15, a left turn of CART_TURN m
+#: radius through 270 degrees, then along x = -0.3 down to y = -0.62, across the two ruts
+#: the cart made first (at y = -0.45 and -0.15).
+CART_START, CART_TURN_X, CART_TURN, CART_END = (-0.75, -0.3), 0.15, 0.45, -0.62
+CART_FRAMES = 96
+
+
+def _cart_pose(s):
+    """The rear axle's centre (x, y), the cart's heading (radians from +x) and whether it
+    turns, ``s`` metres along its path."""
+    (x0, y0), xt, r = CART_START, CART_TURN_X, CART_TURN
+    first, arc = xt - x0, 1.5 * math.pi * r
+    if s < first:
+        return np.array([x0 + s, y0]), 0.0, False
+    if s < first + arc:
+        a = (s - first) / r  # counterclockwise about (xt, y0 + r)
+        return np.array([xt + r * math.sin(a), y0 + r - r * math.cos(a)]), a, True
+    return np.array([xt - r, y0 + r - (s - first - arc)]), 1.5 * math.pi, False
+
+
+def _cart_length():
+    return (CART_TURN_X - CART_START[0]) + 1.5 * math.pi * CART_TURN + (CART_START[1] + CART_TURN - CART_END)
+
+
+def cart():
+    """A cart on four wheels (Cylinders along their axles, 12 cm radius, pressed 3 cm in),
+    each rolled by the distance it travels along its own heading over its radius, the
+    front ones steered into the turn. The cart drives along, turns left through 270
+    degrees and crosses the two ruts it made first; refill 0.3 on the ground pushes some
+    of the mud the wheels raise there back into the old ruts."""
+    st = _stage("cart", CART_FRAMES)
+    author_ground_params(st.GetPrimAtPath("/World/Ground"), {"refill": 0.3})
+    body = UsdGeom.Xform.Define(st, "/World/Cart")  # its origin: the rear axle's centre
+    move, turn = body.AddTranslateOp(), body.AddRotateZOp()
+    bed = UsdGeom.Cube.Define(st, "/World/Cart/Bed")  # rides above the wheels, never a collider
+    bed.CreateSizeAttr(1.0)
+    bed.CreateExtentAttr([Gf.Vec3f(-0.5), Gf.Vec3f(0.5)])
+    bed.AddTranslateOp().Set(Gf.Vec3d(WHEELBASE / 2, 0.0, 0.17))
+    bed.AddScaleOp().Set(Gf.Vec3f(WHEELBASE + 2 * WHEEL_R, TRACK + 0.1, 0.04))
+    author_collider_api(bed.GetPrim(), enabled=False)
+    wheels = {}
+    for name, (front, side) in {"FrontLeft": (True, 1), "FrontRight": (True, -1), "RearLeft": (False, 1),
+                                "RearRight": (False, -1)}.items():
+        w = UsdGeom.Cylinder.Define(st, f"/World/Cart/{name}Wheel")
+        w.CreateRadiusAttr(WHEEL_R)
+        w.CreateHeightAttr(WHEEL_W)
+        w.CreateAxisAttr(UsdGeom.Tokens.y)
+        w.CreateExtentAttr([Gf.Vec3f(-WHEEL_R, -WHEEL_W / 2, -WHEEL_R), Gf.Vec3f(WHEEL_R, WHEEL_W / 2, WHEEL_R)])
+        offset = np.array([WHEELBASE if front else 0.0, side * TRACK / 2])
+        w.AddTranslateOp().Set(Gf.Vec3d(float(offset[0]), float(offset[1]), 0.0))
+        steer = w.AddRotateZOp() if front else None
+        wheels[name] = (offset, side, steer, w.AddRotateYOp())
+    speed = _cart_length() / ((CART_FRAMES - 1) / 24.0)
+    sub = 16  # each wheel's travel along its heading summed over steps of 1/16 frame
+    rolled, last = {name: 0.0 for name in wheels}, None
+    for k in range((CART_FRAMES - 1) * sub + 1):
+        f = 1 + k / sub
+        centre, heading, turning = _cart_pose(speed * (f - 1) / 24.0)
+        c, s = math.cos(heading), math.sin(heading)
+        at, steers = {}, {}
+        for name, (offset, side, steer, _) in wheels.items():
+            at[name] = centre + np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]])
+            steers[name] = math.atan2(offset[0], CART_TURN - side * TRACK / 2) if steer and turning else 0.0
+        if last is not None:
+            for name in wheels:
+                h = heading + steers[name]
+                rolled[name] += float(np.dot(at[name] - last[name], (math.cos(h), math.sin(h))))
+        last = at
+        if k % sub == 0:
+            move.Set(Gf.Vec3d(float(centre[0]), float(centre[1]), WHEEL_R - WHEEL_PRESS), f)
+            turn.Set(math.degrees(heading), f)
+            for name, (_, _, steer, roll) in wheels.items():
+                if steer:
+                    steer.Set(math.degrees(steers[name]), f)
+                roll.Set(math.degrees(rolled[name] / WHEEL_R), f)  # forward: +y turns +z toward +x
+    _save(st, [f"/World/Cart/{name}Wheel" for name in wheels])
+
+
 def main() -> int:
     for fn in (ball_drop, ball_angle, ball_slide, rim_ramp, ball_surface, ball_tunnel, xing, walk, hill_roll,
-               ball_revisit, double_step, sand_burrow, ball_drop_high_rim):
+               ball_revisit, double_step, sand_burrow, ball_drop_high_rim, road_crossing, two_weights,
+               snowfall, cart):
         fn()
         print(f"wrote samples/{fn.__name__}.usda")
     return 0

@@ -19,7 +19,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden"
-SAMPLE_NAMES = ("ball_drop", "ball_angle", "ball_slide", "ball_surface", "ball_tunnel", "xing", "walk")
+SAMPLE_NAMES = ("ball_drop", "ball_angle", "ball_slide", "ball_surface", "ball_tunnel", "xing", "walk",
+                "road_crossing", "two_weights", "snowfall", "cart")
 #: Small grids keep the goldens small; every rule still acts on them.
 PARAMS = {"cell_size": 0.05, "layer_count": 6, "tile_size": 16}
 #: Goldens of a sample under other parameters: name -> (sample, parameters over PARAMS).
