@@ -41,9 +41,11 @@ from ..output import writer_proc
 from ..output.writer import Writer
 from ..params import ParamSources
 from ..params.keyed import Keyed, at_time
+from ..shot.collider_rules import record_text
 from ..shot.colliders import ColliderGprim
 from ..shot.read import BakeInput, read_input
 from ..shot.rest import RestSurface
+from ..usd.contract import COLLIDER_RULES
 from ..usd.stage_files import composed_files
 from . import plan as region_plan
 from .checkpoint import RunState, Session
@@ -195,6 +197,22 @@ class Baker:
         """The rules' parameters at frame ``fi``, keyed ones resolved there."""
         return RuleParams.from_params(at_time(self.params, self.frames[fi]), self.grid)
 
+    def _own_rules(self, motions: list[ColliderMotion], fi: int, rp: RuleParams, own: dict) -> None:
+        """Give the motion of each collider in ``own`` its own rule parameters at frame ``fi``
+        (None where they are the ground's, ``rp``) and whether they changed since the frame
+        before (a keyed one: the collider is then not still)."""
+        t, ground = self.frames[fi], at_time(self.params, self.frames[fi])
+        for m in motions:
+            rules = own.get(m.posed.name)
+            if rules is None:
+                continue
+            mine = RuleParams.from_params(rules.over(ground, t), self.grid)
+            m.rules = None if mine.same_as(rp) else mine
+            if fi and rules.keyed:
+                t0 = self.frames[fi - 1]
+                m.rules_changed = not mine.same_as(
+                    RuleParams.from_params(rules.over(at_time(self.params, t0), t0), self.grid))
+
     def _restrict_to_region(self, k: int, n: int, plan: region_plan.Plan | None) -> None:
         """Keep the colliders of region k of the n-region split (:func:`.plan.plan`)."""
         #: every collider, in order, for the merged report
@@ -280,6 +298,8 @@ class Baker:
                         uvs=False if self.region_record else None,  # a region's UVs: the merge's
                         reached=self.reached, proc=proc)
         writer.art = self.input.art_directed
+        if self.input.collider_rules:  # (every collider's, a region's too: the merge keeps region 1's)
+            writer.extra_metadata[COLLIDER_RULES] = record_text(self.input.collider_rules)
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
         if self.region_record is not None:
@@ -289,6 +309,8 @@ class Baker:
         run = session.run
         keyed = any(isinstance(v, Keyed) for v in vars(self.params).values())
         rp = self._rules_at(0)
+        #: the colliders with rule parameters of their own (docs/parameters.md), by path
+        own = {src.path: src.rules for src in self.colliders if src.rules is not None}
         voxel = g.face_area * g.spacing  # the volume of one face of one layer
         rebake = self.rebake
         try:
@@ -323,6 +345,8 @@ class Baker:
                     before = rp if fi > run.next else self._rules_at(max(fi - 1, 0))
                     rp = self._rules_at(fi)
                     changed = not rp.same_as(before)
+                if own:
+                    self._own_rules(motions, fi, rp, own)
                 steps = settle.steps_between(self.frames[fi - 1] if fi else None, self.frames[fi],
                                              rp.settle_rate, self.fps)
                 st = step(state, self.face_heights, motions, rp, run.locked,

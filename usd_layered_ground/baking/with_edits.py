@@ -19,6 +19,7 @@ writing).
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import signal
@@ -35,6 +36,7 @@ from ..errors import ColliderFrameError, CoverChangedError, Interrupted, ResumeE
 from ..output.partial import read_record
 from ..output.refined import written
 from ..params.keyed import Keyed
+from ..shot.collider_rules import record_text
 from ..usd import contract
 from .edits_layer import EditSet, gaps_before, keep_gaps, param_difference, read_edits, trim_after
 
@@ -55,7 +57,9 @@ class Rebake:
         #: re-bake computes the frames before the edit again (not writing them) to reach its state
         self.recompute = (any(bool(v) for v in ([v for _, v in conserve.samples] if isinstance(conserve, Keyed)
                                                 else [conserve]))
-                          or params.settle_rate > 0 and params.repose_angle < 90)
+                          or params.settle_rate > 0 and params.repose_angle < 90
+                          or any(c.rules is not None and _conserves(c.rules.values.get("conserve"))
+                                 for c in bake_input.colliders))
         bake = contract.open_bake(output)
         #: OUT's layout: the tiles it holds in full (v7), or None: every tile
         self.reached = None if bake.cover is None else bake.cover.reached
@@ -73,6 +77,10 @@ class Rebake:
         rel = Path(os.path.relpath(os.path.abspath(bake_input.scene.path),
                                    os.path.abspath(Path(output).parent))).as_posix()
         values, version = written(params.values())
+        theirs, mine = _collider_rules(bake), json.loads(record_text(bake_input.collider_rules))
+        if theirs != mine:  # the colliders' own rule parameters are among the bake's settings
+            raise UsageError(f"@{output}@ is not this bake of @{bake_input.scene.path}@: "
+                             f"{_rules_difference(theirs, mine)}")
         if bake.cover is not None:  # a sparse layout (v7), which the re-bake keeps
             version = contract.SPARSE_VERSION
         if bake_input.art_directed:
@@ -276,6 +284,44 @@ class Rebake:
             return Interrupted(f"stopped by {signal.Signals(exc.signum).name}; @{self.output}@ is as "
                                f"it was{held}", signum=exc.signum)
         return exc
+
+
+def _conserves(v) -> bool:
+    """Whether a conserve value (or one of its keys) is on."""
+    return any(bool(x) for _, x in v.samples) if isinstance(v, Keyed) else bool(v)
+
+
+def _collider_rules(bake) -> dict:
+    """The colliders' own rule parameters a bake records (contract v8), by path; empty when none."""
+    prim = bake.layer.GetPrimAtPath(contract.GROUND_PATH)
+    text = dict(prim.customData).get(contract.CUSTOM_DATA_KEY, {}).get(contract.COLLIDER_RULES) if prim else None
+    return json.loads(text) if text else {}
+
+
+def _rules_difference(theirs: dict, mine: dict) -> str:
+    """The first collider parameter a bake's record (``theirs``) holds otherwise than this one's."""
+    for path in sorted(set(theirs) | set(mine)):
+        a, b = theirs.get(path, {}), mine.get(path, {})
+        for name in sorted(set(a) | set(b)):
+            if a.get(name) != b.get(name):
+                was = "none" if name not in a else _shown(a[name])
+                now = "none" if name not in b else _shown(b[name])
+                return (f"it was baked with <{path}>.layeredGround:{name} = {was}, not {now} (a collider's "
+                        f"own rule parameters are part of the bake's settings): bake it again")
+    return "its colliders' own rule parameters differ"
+
+
+def _shown(v) -> str:
+    """A recorded value as text: numbers as %g, keys as their (time: value) pairs."""
+    if isinstance(v, dict) and "keyed" in v:
+        return "keys " + ", ".join(f"{t:g}: {_shown(x)}" for t, x in v["keyed"])
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_shown(x) for x in v) + "]"
+    return str(v)
 
 
 def _write_back(path: str | os.PathLike) -> threading.Thread:

@@ -101,7 +101,8 @@ def _contact(grid: Grid, cf: ColliderFrame, region: tuple[int, int, int, int], h
     if not sel.any():
         sel = over
     if not sel.any():
-        return ColliderFrame(cf.posed, cf.velocity, hits, region=region)
+        return ColliderFrame(cf.posed, cf.velocity, hits, region=region, rules=cf.rules)
     pts = now[sel]
     return ColliderFrame(cf.posed, (pts - prev[sel]).mean(axis=0), hits, region=region,
-                         contact_centre=pts.mean(axis=0), contact_bottom=float(pts[:, 2].min()))
+                         contact_centre=pts.mean(axis=0), contact_bottom=float(pts[:, 2].min()),
+                         rules=cf.rules)

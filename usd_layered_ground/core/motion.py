@@ -44,6 +44,9 @@ class ColliderFrame:
     contact_centre: np.ndarray | None = None
     contact_bottom: float | None = None
     label: str | None = None
+    #: the collider's own rule parameters (a :class:`.rule_params.RuleParams`), a contact's
+    #: its collider's; None: the ground's
+    rules: object | None = None
 
     @property
     def name(self) -> str:

@@ -304,7 +304,7 @@ def refine_step(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
     for cf in frames:
         vwin = cf.window(g, grow=rp.margin)
         if vwin is not None and len(rp.ring_heights):
-            got = _proposal(state, fine, cf, rp, cases[cf.name], vwin)
+            got = _proposal(state, fine, cf, cf.rules or rp, cases[cf.name], vwin)  # (its own rules, capped)
             if got is not None:
                 props.append((vwin, *got))
     changed: set[tuple[int, int]] = set()
@@ -318,7 +318,8 @@ def refine_step(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
             raw[sl] = np.maximum(raw[sl], heights)
             moving[sl] |= changes
             carved[sl] |= vertices_of_faces(_up_faces(state.opacity[0, j0:j1 - 1, i0:i1 - 1] == 0, f))
-        new = np.where(moving, np.maximum(start, np.minimum(raw, rp.max_height)), start)
+        top = max([rp.max_height, *(cf.rules.max_height for cf in frames if cf.rules is not None)])
+        new = np.where(moving, np.maximum(start, np.minimum(raw, top)), start)
         new[carved] = 0.0  # IV.5.3: carved faces of the top layer keep their vertices at rest
         changed = fine.scatter(state, U, new)
     now = set()

@@ -14,6 +14,12 @@
 Several colliders: every collider's proposal is computed from the state at
 the start of the frame and the proposals are combined by their maximum, so the
 order of colliders never matters. Carving is their union.
+
+A collider's own rule parameters (:attr:`ColliderFrame.rules`, None: the
+ground's ``rp``) make its proposal (ring heights, scale, highest rise, blend,
+compression) and its balance in conserve mode. The proposals still combine by
+their maximum: where two colliders' rings meet, the higher rise stands,
+whichever collider's rules made it.
 """
 
 from __future__ import annotations
@@ -69,9 +75,10 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
     stats = RuleStats()
     stats.cases = {cf.name: classify(cf.velocity, g.cell, downward_angle=rp.downward_angle)
                    for cf in frames}
-    # Every proposal reads the frame's starting state ...
+    # Every proposal reads the frame's starting state, each with its collider's own rules ...
     owned = [(cf.posed.name, got) for cf in frames
-             if (got := propose_displacement(state, cf, rp, stats.cases[cf.name])) is not None]
+             if (got := propose_displacement(state, cf, cf.rules or rp, stats.cases[cf.name])) is not None]
+    own = {cf.posed.name: cf.rules for cf in frames if cf.rules is not None}
     proposals = [p for _, p in owned]
     if proposals:
         ncols = g.nu + 1
@@ -95,13 +102,14 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
             pos[vertices_of_faces(state.opacity[0, w[0]:w[1] - 1, w[2]:w[3] - 1] == 0).ravel()]
             for pos, w in zip(positions, windows)])
         area = g.du * g.dv
-        if rp.conserve:
+        if rp.conserve or own and any(r.conserve for r in own.values()):
             if ledger is None:
                 ledger = Ledger({cf.posed.name: carved_total for cf in frames},
                                 {cf.posed.name: displaced_total for cf in frames})
-            new = _conserved(start, positions, owned, carved_pos, rp, area, ledger)
-        else:
-            new = _lifted(start, raw, moving, carved_pos, 1.0, rp.max_height)
+            new = _conserved(start, positions, owned, carved_pos, rp, area, ledger, own)
+        else:  # (each proposal is capped by its own rules' max_height already: this cap is the highest)
+            top = max([rp.max_height, *(r.max_height for r in own.values())])
+            new = _lifted(start, raw, moving, carved_pos, 1.0, top)
         if rp.refill > 0:  # each collider's rise next to an old hole falls into it, in name order
             hits = [h for cf in frames for h in cf.hits]
             for name, pos, p in sorted(((n, pos, p) for (n, p), pos in zip(owned, positions)),
@@ -124,15 +132,18 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
 
 
 def _conserved(start: np.ndarray, positions: list[np.ndarray], owned: list, carved_pos: np.ndarray,
-               rp: RuleParams, area: float, ledger: Ledger) -> np.ndarray:
+               rp: RuleParams, area: float, ledger: Ledger, own: dict | None = None) -> np.ndarray:
     """Conserve mode (III.2.4): each collider's rise scaled by its own gain, so
     that the volume it displaces follows the volume it carved; the rise grows
     monotonically with the gain, which is bisected. The scaled rises combine
     by their maximum, and carved faces of the top layer keep their vertices at
-    rest. Returns the heights over the union of windows."""
+    rest. Returns the heights over the union of windows. A collider with rules
+    of its own (``own``, by name) balances with its own compression and
+    highest rise, or rises unscaled where its own conserve mode is off."""
     new = start.copy()
     names = sorted({name for name, _ in owned})
     for name in names:
+        rp_c = own.get(name, rp) if own else rp
         mine = [i for i, (n, _) in enumerate(owned) if n == name]
         pos = np.unique(np.concatenate([positions[i] for i in mine]))
         at = {int(v): k for k, v in enumerate(pos)}
@@ -145,12 +156,15 @@ def _conserved(start: np.ndarray, positions: list[np.ndarray], owned: list, carv
         carved = np.isin(pos, carved_pos)
 
         def lifted(gain: float) -> np.ndarray:
-            return _lifted(s0, raw, moving, carved, gain, rp.max_height)
+            return _lifted(s0, raw, moving, carved, gain, rp_c.max_height)
 
         def volume(h: np.ndarray) -> float:
             return _volume(h, s0, area)
 
-        need = (1.0 - rp.compression) * ledger.carved.get(name, 0.0) - ledger.displaced.get(name, 0.0)
+        if not rp_c.conserve:  # its own conserve mode off: its rise as proposed
+            new[pos] = np.maximum(new[pos], lifted(1.0))
+            continue
+        need = (1.0 - rp_c.compression) * ledger.carved.get(name, 0.0) - ledger.displaced.get(name, 0.0)
         lo, hi = 0.0, CONSERVE_MAX_SCALE
         if volume(lifted(hi)) <= need:
             mine_new = lifted(hi)

@@ -76,6 +76,10 @@ class ColliderMotion:
     still: bool = False
     #: the pose one frame ago, for a deforming collider's motion per contact (:mod:`.contact`)
     before: Posed | None = None
+    #: the collider's own rule parameters at this frame, or None: the ground's (``rp``)
+    rules: RuleParams | None = None
+    #: its own rule parameters differ from the previous frame's (a keyed one): it is not still
+    rules_changed: bool = False
 
 
 @dataclass
@@ -138,13 +142,14 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     frames = []
     for m in motions:
         name = m.posed.name
-        if m.still and not rp.conserve and not rules_changed and not moves and name in previous and all(
+        if m.still and not (m.rules or rp).conserve and not rules_changed and not m.rules_changed \
+                and not moves and name in previous and all(
                 _apart(stats.windows[name], w) for other in stats.windows if other != name
                 for w in (stats.windows[other], previous.get(other))):
             stats.inside_queries[name] = 0
             continue
         stats.inside_queries[name] = len(m.samples)
-        cf = ColliderFrame(m.posed, m.velocity)
+        cf = ColliderFrame(m.posed, m.velocity, rules=m.rules)
         carved = 0
         for _, posed in m.samples:
             hits = collision.collide(g, face_heights, posed)

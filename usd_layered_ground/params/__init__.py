@@ -33,6 +33,7 @@ from .lengths import UNIT_METERS, parse_length
 from .sources import (ParamSources, load_params_file, load_preset, merge, preset_names, read_params_file,
                       renamed, replace, resolve, warn_renamed)
 from .specs import (
+                      COLLIDER_RULES,
                       COLLIDER_SPECS,
                       DEFAULT_RESOLUTION,
                       RENAMED,
@@ -44,7 +45,7 @@ from .specs import (
                       Spec,
 )
 
-__all__ = ["COLLIDER_SPECS", "DEFAULT_RESOLUTION", "RENAMED", "SPECS", "SPEC_BY_NAME",
+__all__ = ["COLLIDER_RULES", "COLLIDER_SPECS", "DEFAULT_RESOLUTION", "RENAMED", "SPECS", "SPEC_BY_NAME",
            "SPEC_BY_USD", "UNIT_METERS", "ParamSources", "Params", "Source", "Spec", "load_params_file",
            "load_preset", "merge", "parse_length", "preset_names", "read_params_file", "renamed",
            "replace", "resolve", "validate", "warn_renamed", "where"]

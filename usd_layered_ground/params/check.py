@@ -194,22 +194,63 @@ def validate(p: Params) -> None:
             continue
         _check_value(p, spec, v)
     for name in ("ring_heights", "filter_sizes"):
-        v = getattr(p, name)
-        bad = [(t, x) for t, x in v.samples if len(x) != p.ring_count] if isinstance(v, Keyed) else \
-            ([(None, v)] if len(v) != p.ring_count else [])
-        if bad:
-            t, x = bad[0]
-            setattr(p, name, x)  # the sample at fault, for the message
-            with _at_time(t):
-                _fail(p, name, f"has {len(x)} value{'s' * (len(x) != 1)} but ring_count = "
-                               f"{p.ring_count} ({SPEC_BY_NAME['ring_count'].usd}, from "
-                               f"{p.origin.get('ring_count', 'default')}); "
-                               f"give one value per ring")
+        _check_ring_length(p, name)
     _check_refine(p)
     if p.rest_surface == "mesh" and not p.rest_mesh:
         _fail(p, "rest_surface", f"needs {SPEC_BY_NAME['rest_mesh'].usd} to target a mesh")
     if p.rest_surface == "heightField" and not p.rest_height_field:
         _fail(p, "rest_surface", f"needs {SPEC_BY_NAME['rest_height_field'].usd} to name an image")
+
+
+def _check_ring_length(p: Params, name: str) -> None:
+    """A list of one value per ring: as long as ``p.ring_count``, at every key."""
+    v = getattr(p, name)
+    bad = [(t, x) for t, x in v.samples if len(x) != p.ring_count] if isinstance(v, Keyed) else \
+        ([(None, v)] if len(v) != p.ring_count else [])
+    if bad:
+        t, x = bad[0]
+        setattr(p, name, x)  # the sample at fault, for the message
+        with _at_time(t):
+            _fail(p, name, f"has {len(x)} value{'s' * (len(x) != 1)} but ring_count = "
+                           f"{p.ring_count} ({SPEC_BY_NAME['ring_count'].usd}, from "
+                           f"{p.origin.get('ring_count', 'default')}); "
+                           f"give one value per ring")
+
+
+def check_own_rules(values: dict[str, Any], origins: dict[str, str], ground: Params) -> dict[str, Any]:
+    """A collider's own rule parameters (``values`` by name, each from ``origins``, an
+    attribute of the collider), checked as the ground's are: type and range, every key
+    of a keyed one, ``ring_heights`` as long as the ground's ``ring_count``, and no
+    conserve mode where the ground refines. Returns them normalized."""
+    from .specs import Params
+
+    p = Params(ring_count=ground.ring_count)
+    p.origin = {**origins, "ring_count": ground.origin.get("ring_count", "default")}
+    out = {}
+    for name, v in values.items():
+        spec = SPEC_BY_NAME[name]
+        if isinstance(v, Keyed):
+            samples = []
+            for t, value in v.samples:
+                setattr(p, name, value)
+                with _at_time(t):
+                    _check_value(p, spec, value)
+                samples.append((t, getattr(p, name)))
+            out[name] = Keyed(tuple(samples))
+        else:
+            setattr(p, name, v)
+            _check_value(p, spec, v)
+            out[name] = getattr(p, name)
+        setattr(p, name, out[name])
+    if "ring_heights" in out:
+        _check_ring_length(p, "ring_heights")
+    conserve = out.get("conserve", False)
+    if ground.refine > 1 and any([v for _, v in conserve.samples] if isinstance(conserve, Keyed) else [conserve]):
+        p.conserve = True  # (keyed: the key at fault)
+        _fail(p, "conserve", f"refinement ({SPEC_BY_NAME['refine'].usd} {ground.refine}, from "
+                             f"{ground.origin.get('refine', 'default')}) needs conserve false: author "
+                             f"false, or set refine = 1")
+    return out
 
 
 def _check_refine(p: Params) -> None:

@@ -5,6 +5,7 @@ merged set a bake uses.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -240,7 +241,17 @@ COLLIDER_SPECS: tuple[Spec, ...] = (
          "false it is left out. Keyed, it switches the collider on and off over the shot (held "
          "between keys). Colliders named with --collider are used as named.",
          keyable=True),
-)
+) + tuple(
+    # A collider's own rule parameters (docs/parameters.md, A collider's own rule parameters):
+    # six of the ground's keyable rules, with the same names, types, ranges and fallbacks.
+    dataclasses.replace(
+        s, text=f"This collider's own {s.usd.split(':', 1)[1]}, for the matter it moves: authored, it "
+                f"overrides the ground's (only an authored value counts, never this fallback). {s.text}")
+    for s in SPECS if s.name in ("ring_heights", "displacement_scale", "displacement_max",
+                                 "blend_fraction", "compression", "conserve"))
+
+#: The names of the rule parameters a collider may set for itself (COLLIDER_SPECS but ``enabled``).
+COLLIDER_RULES: tuple[str, ...] = tuple(s.name for s in COLLIDER_SPECS[1:])
 
 SPEC_BY_NAME = {s.name: s for s in SPECS}
 SPEC_BY_USD = {s.usd: s for s in SPECS}

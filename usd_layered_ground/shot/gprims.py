@@ -29,6 +29,10 @@ _EYE3 = np.eye(3)
 class ColliderGprim:
     """One collider prim, posed on demand at any (fractional) timecode."""
 
+    #: its own rule parameters (a :class:`.collider_rules.OwnRules`), or None: the ground's
+    #: (set by :func:`.collider_rules.read_own_rules`)
+    rules = None
+
     def __init__(self, scene: Scene, prim: Usd.Prim, name: str | None = None):
         self.scene = scene
         self.prim = prim

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -23,6 +23,7 @@ from ..usd import tokens
 from ..usd.contract import GROUND_PATH
 from ..usd.stage_files import open_stage
 from . import scene as scene_io
+from .collider_rules import read_own_rules
 from .colliders import ColliderGprim, find_colliders
 
 
@@ -38,6 +39,9 @@ class BakeInput:
     params: Params
     grid: Grid
     colliders: list[ColliderGprim]
+    #: every collider's own rule parameters, by path (:func:`.collider_rules.read_own_rules`),
+    #: of all the bake's colliders (a region's too); empty when none has any
+    collider_rules: dict = field(default_factory=dict)
 
     @property
     def ground(self) -> scene_io.GroundSpec:
@@ -47,7 +51,7 @@ class BakeInput:
     def art_directed(self) -> bool:
         """Whether the bake uses art direction (painted softness, a collider's rule override,
         ``accumulationRate``): it is then stamped contract v8 (docs/output.md)."""
-        return False
+        return False or bool(self.collider_rules)
 
 
 def read_input(path: str, sources: ParamSources | None = None, *, ground: str | None = None,
@@ -98,7 +102,7 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     _warn_of_a_tiny_cell(grid, scene.meters_per_unit, cell_origin)
     _check_holes_over_an_earlier_bake(scene.stage, scene.path, params.holes)
     found = find_colliders(scene, colliders, times, layer_volume(scene.ground, grid), purpose=purpose)
-    return BakeInput(scene, times, merged, params, grid, found)
+    return BakeInput(scene, times, merged, params, grid, found, read_own_rules(found, params))
 
 
 def _check_holes_over_an_earlier_bake(stage, path: str, holes: str) -> None:

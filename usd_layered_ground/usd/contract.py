@@ -207,7 +207,10 @@ GROUND_PRIM = "groundPrim"  #: the input's ground prim, a path string
 #: v7: the rest cover, a dictionary of COVER_FIELDS (form "coarse" or "full", block in tiles)
 COVER = "cover"
 COVER_FIELDS = ("form", "block")
-METADATA_KEYS = (TOOL_VERSION, CONTRACT_VERSION_KEY, FRAME_RANGE, GRID, GROUND_PRIM, COVER)
+#: v8: the colliders' own rule parameters, JSON text {collider path: {attribute name (displacementScale):
+#: value, or {"keyed": [[time, value], ...]}}}; only on a bake where some collider has any
+COLLIDER_RULES = "colliderRules"
+METADATA_KEYS = (TOOL_VERSION, CONTRACT_VERSION_KEY, FRAME_RANGE, GRID, GROUND_PRIM, COVER, COLLIDER_RULES)
 #: Fields of the grid dictionary (core.grid.Grid's, but layers and spacing).
 GRID_FIELDS = ("nu", "nv", "du", "dv", "x0", "y0", "tile")
 

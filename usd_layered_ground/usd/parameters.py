@@ -164,6 +164,33 @@ def enabled_keys(prim: Usd.Prim) -> Usd.Attribute | None:
     return None
 
 
+_RULES = {s.usd: s for s in COLLIDER_SPECS[1:]}  # a collider's own rule parameters
+
+
+def collider_rules(prim: Usd.Prim) -> dict[str, tuple[str, Any]]:
+    """A collider's own rule parameters (``LayeredGroundColliderAPI``'s but ``enabled``), by
+    name: (origin, value or :class:`Keyed`), each from the nearest of the prim and its
+    ancestors that has the API and authors it (only authored values count: never the
+    schema's fallback). Empty when none is authored. Raises ParameterError for one authored
+    on the collider gprim itself without the API (it would be ignored)."""
+    out: dict[str, tuple[str, Any]] = {}
+    p = prim
+    while p and not p.IsPseudoRoot():
+        api = has_api(p, tokens.COLLIDER_API)
+        for attr in p.GetAuthoredPropertiesInNamespace(tokens.NAMESPACE) if api or p == prim else ():
+            spec = _RULES.get(attr.GetName())
+            if spec is None or spec.name in out or not isinstance(attr, Usd.Attribute) \
+                    or not attr.HasAuthoredValue():
+                continue
+            origin = _origin(p, spec.usd)
+            if not api:
+                raise ParameterError(f"{origin} is authored on a collider without {tokens.COLLIDER_API}, "
+                                     f"so it would be ignored: apply the API to <{p.GetPath()}>")
+            out[spec.name] = (origin, _read_attribute(attr, origin, spec))
+        p = p.GetParent()
+    return out
+
+
 def _usd_value(spec: Spec, value: Any) -> Any:
     if spec.kind == "length":
         return 0.0 if value is None else float(value)  # 0: auto
