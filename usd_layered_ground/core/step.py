@@ -126,7 +126,9 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
 
     A collider whose result is already in the state is left out, with no
     inside test: it is still (the same pose as at the previous frame, where it
-    took part), conserve mode is off (its balance is taken anew each frame), and no
+    took part), its conserve mode is off (its balance is taken anew each frame),
+    neither the ground's rules nor its own changed (``rules_changed``,
+    :attr:`ColliderMotion.rules_changed`), and no
     other collider's window, at this frame or the previous one, shares a
     vertex with its own. Its carving and rules would then change nothing:
     the faces it covers are carved, its proposed heights are those it
