@@ -188,8 +188,8 @@ def test_output_records_every_value_used_with_the_schema_types(tmp_path):
     assert prim.HasAPI(tokens.GROUND_API)
     for s in SPECS:
         prop = prim.GetProperty(s.usd)
-        if s.name in REFINE_PARAMS:  # authored only by a refined bake (refine > 1): this is a v5 bake
-            assert not (prop and prop.HasAuthoredValue()), s.usd
+        if s.name in REFINE_PARAMS or s.name == "accumulation_rate":  # authored only when used: refine
+            assert not (prop and prop.HasAuthoredValue()), s.usd  # > 1 (v6), accumulation not 0 (v8)
             continue
         if s.kind == "path":
             assert prop.HasAuthoredTargets(), s.usd

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from ..core import collision, settle
+from ..core.accumulate import Accumulation
 from ..core.contact import contact_displacement
 from ..core.grid import Grid, face_centre_heights
 from ..core.rule_params import RuleParams
@@ -290,6 +291,8 @@ class Baker:
         keyed = any(isinstance(v, Keyed) for v in vars(self.params).values())
         rp = self._rules_at(0)
         voxel = g.face_area * g.spacing  # the volume of one face of one layer
+        #: fresh matter (accumulationRate), None when off: its amounts fall at shot times
+        accrued = Accumulation.of(self.params.accumulation_rate, self.fps)
         rebake = self.rebake
         try:
             if rebake is not None:
@@ -299,7 +302,8 @@ class Baker:
                 report.warnings = session.start(self.request.resume, self.request.restart)
             report.resumed_at = run.saved_from = run.next
             if rebake is None and run.next:
-                restored = ("carved_faces", "carved_volume", "refilled_volume", "settled_volume")
+                restored = ("carved_faces", "carved_volume", "refilled_volume", "settled_volume",
+                            "accumulated_volume")
                 report.earlier = {"frames": run.next, "displaced_volume": run.displaced,
                                   **{k: getattr(run, k) for k in restored}}
             #: a re-bake computes frames before its edit again, unwritten, when OUT lacks its state
@@ -327,7 +331,8 @@ class Baker:
                                              rp.settle_rate, self.fps)
                 st = step(state, self.face_heights, motions, rp, run.locked,
                           ledger=run.ledger, previous=run.windows, ceiling=self.ceiling,
-                          rules_changed=changed, settle_steps=steps, active=run.active)
+                          rules_changed=changed, settle_steps=steps, active=run.active,
+                          accrual=accrued and accrued.due(self.frames[fi - 1] if fi else None, self.frames[fi]))
                 run.windows = st.windows
                 if rebake is not None:  # the artist's edits at this frame are its state
                     rebake.apply(session, self.frames[fi], rp)
@@ -336,15 +341,17 @@ class Baker:
                                  st.carved_volume_new, cases=st.cases,
                                  inside_queries=st.inside_queries,
                                  refilled_volume_new=st.refilled_voxels * voxel,
-                                 settled_volume_new=st.settled_voxels * voxel)
+                                 settled_volume_new=st.settled_voxels * voxel,
+                                 accumulated_volume_new=st.accumulated_voxels * voxel + st.accumulated_displaced)
                 run.touched |= st.touched
                 run.carved_volume += st.carved_volume_new
                 run.carved_faces += st.carved_faces_new
                 run.displaced += st.displaced_delta
-                run.refilled_volume, run.settled_volume = (
+                run.refilled_volume, run.settled_volume, run.accumulated_volume = (
                     None if v is None else v + d
                     for v, d in ((run.refilled_volume, fr.refilled_volume_new),
-                                 (run.settled_volume, fr.settled_volume_new)))
+                                 (run.settled_volume, fr.settled_volume_new),
+                                 (run.accumulated_volume, fr.accumulated_volume_new)))
                 fr.displaced_volume_total = run.displaced
                 report.seconds["posing"] += t1 - t0
                 report.seconds["collision"] += st.seconds_collision
@@ -352,6 +359,8 @@ class Baker:
 
                 t2 = time.perf_counter()
                 dirty = state.take_dirty()
+                if accrued is not None:  # (an edit's tiles too)
+                    accrued.saw(state, dirty)
                 run.displaced_tiles.update((r, c) for (k, r, c), what in dirty.items()
                                            if k == 0 and POINTS in what)
                 if fi >= first:  # (a frame before a re-bake's edit is OUT's, kept)

@@ -47,9 +47,11 @@ class RunState:
     displaced: float = 0.0  #: volume above the rest surface, stage units^3
     carved_volume: float = 0.0  #: volume carved so far, stage units^3
     carved_faces: int = 0
-    #: refill's and settling's volumes so far (None: a partial of an older usdlayer did not keep them)
+    #: refill's, settling's and fresh matter's volumes so far (None: a partial of an older
+    #: usdlayer did not keep them)
     refilled_volume: float | None = 0.0
     settled_volume: float | None = 0.0
+    accumulated_volume: float | None = 0.0
     touched: set[str] = field(default_factory=set)  #: colliders that hit some layer
     skipped: dict[str, list] = field(default_factory=dict)  #: collider -> [frames, first, last]
     displaced_tiles: set[tuple[int, int]] = field(default_factory=set)  #: since the last checkpoint
@@ -178,7 +180,8 @@ class Session:
                   "settings": self.settings, "displaced": run.displaced, "carved_volume": run.carved_volume,
                   "ledger": {"carved": run.ledger.carved, "displaced": run.ledger.displaced},
                   "carved_faces": run.carved_faces, "refilled_volume": run.refilled_volume,
-                  "settled_volume": run.settled_volume, "prev": sorted(run.prev), "touched": sorted(run.touched),
+                  "settled_volume": run.settled_volume, "accumulated_volume": run.accumulated_volume,
+                  "prev": sorted(run.prev), "touched": sorted(run.touched),
                   "settle_tiles": sorted([r + r0, c + c0] for r, c in run.active),
                   "skipped": run.skipped, "warnings": warnings_so_far,
                   "samples_written": writer.samples_written}
@@ -272,6 +275,7 @@ class Session:
                             {p: float(v) for p, v in books.get("displaced", {}).items()})
         run.carved_faces = int(record["carved_faces"])
         run.refilled_volume, run.settled_volume = record.get("refilled_volume"), record.get("settled_volume")
+        run.accumulated_volume = record.get("accumulated_volume")
         r0, c0 = state.grid.tile_origin
         run.active = {(int(r) - r0, int(c) - c0) for r, c in record.get("settle_tiles", [])}
         run.touched = set(record["touched"])

@@ -1,24 +1,29 @@
 """The ``--report`` JSON of a bake: its schema, written once, streamed frame by frame.
 
-Schema version 2 (version 1 had no ``refilled_*`` and ``settled_*`` keys)::
+Schema version 3 (version 1 had no ``refilled_*`` and ``settled_*`` keys, version 2 no
+``accumulated_*`` ones)::
 
-    {"schema_version": 1,
+    {"schema_version": 3,
      "output": "out.usdc", "colliders": ["/World/Ball"],
      "units": {"meters_per_unit": 0.01, "length": "cm", "volume": "cm³"},
      "grid": {"nu", "nv", "du", "dv", "layers", "spacing"},
      "totals": {"frames", "carved_faces", "carved_volume", "displaced_volume", "refilled_volume",
-                "settled_volume", "samples_written"},
+                "settled_volume", "accumulated_volume", "samples_written"},
      "seconds": {"posing", "skinning", "collision", "rules", "writing"},
      "frames": [{"time", "carved_faces_new", "carved_faces_total", "carved_volume_new",
                  "carved_volume_total", "displaced_volume_total", "refilled_volume_new",
-                 "settled_volume_new", "cases", "substeps", "inside_queries"}, ...]}
+                 "settled_volume_new", "accumulated_volume_new", "cases", "substeps",
+                 "inside_queries"}, ...]}
 
 ``refilled_volume_new`` is carved volume a collider's rise refilled (``refill``),
 ``settled_volume_new`` the volume settling moved from walls and roofs into holes
-(``settleRate``); settling moves matter without making or losing any. Per
-frame, the volume the ground holds (its opaque cells and the top layer's rise)
+(``settleRate``); settling moves matter without making or losing any.
+``accumulated_volume_new`` is what fresh matter added (``accumulationRate``):
+the cells it filled, plus its change of the volume above rest (negative where
+a rim settles; ``displaced_volume_total`` holds that change too). Per frame,
+the volume the ground holds (its opaque cells and the top layer's rise)
 changes by ``refilled_volume_new - carved_volume_new`` plus the change of
-``displaced_volume_total``.
+``displaced_volume_total``, plus the cells fresh matter filled.
 
 A region bake (``--region K/N``) writes its report beside its region file as
 well (:func:`region_report_path`), with ``"region": {"k", "n", "plan",
@@ -57,7 +62,7 @@ from ..output.partial import lock_path, partial_path
 from ..params.lengths import unit_names
 from .spool import FrameLog
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 
 @dataclass
@@ -77,7 +82,8 @@ class BakeReport:
     #: index of the first frame this run baked (0, or where --resume continued)
     resumed_at: int = 0
     #: a resumed bake's totals over the frames before ``resumed_at`` (the restored running
-    #: totals: frames, carved_faces, carved_volume, refilled_volume, settled_volume); None otherwise
+    #: totals: frames, carved_faces, carved_volume, refilled_volume, settled_volume,
+    #: accumulated_volume); None otherwise
     earlier: dict | None = None
     #: the stage's metersPerUnit: lengths are in stage units, volumes in stage units cubed
     meters_per_unit: float = 1.0
@@ -145,7 +151,7 @@ def write_report(path: str, report: BakeReport, region: dict | None = None) -> N
     e = dict(report.earlier or {})  # a resumed bake: the frames before this run's
     if e:  # summed on in the order an uninterrupted bake sums them, so they are its to the bit
         keys = {"carved_volume": "carved_volume_new", "refilled_volume": "refilled_volume_new",
-                "settled_volume": "settled_volume_new"}
+                "settled_volume": "settled_volume_new", "accumulated_volume": "accumulated_volume_new"}
         for f in report.frames:
             for key, new in keys.items():
                 e[key] = None if e[key] is None else e[key] + getattr(f, new)
@@ -167,6 +173,7 @@ def write_report(path: str, report: BakeReport, region: dict | None = None) -> N
                    else e["displaced_volume"],
                    "refilled_volume": whole("refilled_volume", report.frames.refilled_volume),
                    "settled_volume": whole("settled_volume", report.frames.settled_volume),
+                   "accumulated_volume": whole("accumulated_volume", report.frames.accumulated_volume),
                    "samples_written": report.samples_written},
         "seconds": report.seconds,
     }
@@ -197,7 +204,7 @@ def _write(tmp: str, head: dict, report) -> None:
                  "carved_volume_new": f.carved_volume_new, "carved_volume_total": volume_total,
                  "displaced_volume_total": f.displaced_volume_total,
                  "refilled_volume_new": f.refilled_volume_new, "settled_volume_new": f.settled_volume_new,
-                 "cases": f.cases,
+                 "accumulated_volume_new": f.accumulated_volume_new, "cases": f.cases,
                  "substeps": {k: len(v) for k, v in f.sample_times.items()},
                  "inside_queries": f.inside_queries}))
         fh.write("\n ]\n}\n")
@@ -250,7 +257,9 @@ def merge_reports(paths: list[Path], output: str) -> dict:
                "displaced_volume_total": sum(r["displaced_volume_total"] for r in rows),
                # whole cells, counted as the serial bake counts them
                "refilled_volume_new": sum(round(r.get("refilled_volume_new", 0.0) / per_face) for r in rows) * per_face,
-               "settled_volume_new": sum(round(r.get("settled_volume_new", 0.0) / per_face) for r in rows) * per_face}
+               "settled_volume_new": sum(round(r.get("settled_volume_new", 0.0) / per_face) for r in rows) * per_face,
+               # cells and heights: summed as displaced volumes are
+               "accumulated_volume_new": sum(r.get("accumulated_volume_new", 0.0) for r in rows)}
         for key in ("cases", "substeps", "inside_queries"):
             got = {c: v for r in rows for c, v in r[key].items()}
             row[key] = {c: got[c] for c in sorted(got, key=lambda c: rank.get(c, len(rank)))}
@@ -262,6 +271,7 @@ def merge_reports(paths: list[Path], output: str) -> dict:
                        "displaced_volume": frames[-1]["displaced_volume_total"] if frames else 0.0,
                        "refilled_volume": sum(f["refilled_volume_new"] for f in frames),
                        "settled_volume": sum(f["settled_volume_new"] for f in frames),
+                       "accumulated_volume": sum(f["accumulated_volume_new"] for f in frames),
                        "samples_written": sum(h["totals"]["samples_written"] for h in heads)},
             "seconds": seconds, "frames": frames}
 

@@ -24,6 +24,9 @@ class FrameReport:
     inside_queries: dict[str, int] = field(default_factory=dict)
     refilled_volume_new: float = 0.0  #: carved volume refilled at this frame (core.settle), stage units^3
     settled_volume_new: float = 0.0  #: volume settling moved into holes at this frame, stage units^3
+    #: volume fresh matter added at this frame (core.accumulate): the cells it filled, and its
+    #: change of the volume above rest (negative where rims settle), stage units^3
+    accumulated_volume_new: float = 0.0
 
 
 class _PReader(io.RawIOBase):
@@ -63,6 +66,7 @@ class FrameLog(Sequence):
         self.carved_volume = 0.0
         self.refilled_volume = 0.0  #: refill's, every frame (core.settle)
         self.settled_volume = 0.0  #: settling's, every frame
+        self.accumulated_volume = 0.0  #: fresh matter's, every frame (core.accumulate)
         for fr in reports:
             self.append(fr)
 
@@ -79,6 +83,7 @@ class FrameLog(Sequence):
         self.carved_volume += fr.carved_volume_new
         self.refilled_volume += fr.refilled_volume_new
         self.settled_volume += fr.settled_volume_new
+        self.accumulated_volume += fr.accumulated_volume_new
 
     def __len__(self) -> int:
         return self._n

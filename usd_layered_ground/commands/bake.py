@@ -363,6 +363,8 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     refilled, settled = report.frames.refilled_volume, report.frames.settled_volume
     if refilled or settled:  # matter that moved back (refill, settling)
         carved += f", refilled {refilled:.4g} {volume}, settled {settled:.4g} {volume}"
+    if report.frames.accumulated_volume:  # fresh matter (accumulationRate)
+        carved += f", accumulated {report.frames.accumulated_volume:.4g} {volume}"
     whole = (f"{count(report.samples_written, 'sample')}, volume displaced {report.displaced_volume:.4g} "
              f"{volume}")
     if report.edits is not None:  # a re-bake: what it kept, and what it baked again

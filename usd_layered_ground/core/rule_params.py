@@ -39,6 +39,8 @@ class RuleParams:
     refill: float = 0.0  #: fraction of a rise next to an old hole that falls into it (core.settle)
     repose_angle: float = 90.0  #: degrees: walls steeper than this slump (core.settle)
     settle_rate: float = 0.0  #: settling steps per second of shot time (0: none)
+    #: layer spacings of fresh matter per second of shot time at this frame (core.accumulate; 0: none)
+    accumulation_rate: float = 0.0
     refine: int = 1  #: the top layer's refinement factor in stretched tiles (core.refine); 1: off
     refine_stretch: float = 1.5  #: a tile refines once a face edge is this many times its rest length
 
@@ -51,8 +53,8 @@ class RuleParams:
                    p.ring_metric == "euclidean", p.blend_fraction, p.downward_angle, p.compression,
                    p.conserve,
                    float(getattr(p, "refill", 0.0)), float(getattr(p, "repose_angle", 90.0)),
-                   float(getattr(p, "settle_rate", 0.0)), int(getattr(p, "refine", 1)),
-                   float(getattr(p, "refine_stretch", 1.5)))
+                   float(getattr(p, "settle_rate", 0.0)), float(getattr(p, "accumulation_rate", 0.0)),
+                   int(getattr(p, "refine", 1)), float(getattr(p, "refine_stretch", 1.5)))
 
     @property
     def margin(self) -> int:

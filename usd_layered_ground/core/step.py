@@ -8,7 +8,8 @@ hands the poses to :func:`step`, which changes the :class:`GroundState`:
 2. apply the rules (:func:`.rules.apply_rules`): the motion case from the
    velocity (III.2.6, IV.6), rim normals (III.2.3, IV.4), rings and their
    heights (IV.5.3), the adaptive filter (III.2.5) and conserve mode
-   (III.2.4).
+   (III.2.4);
+3. settle (:mod:`.settle`), then add the fresh matter due (:mod:`.accumulate`).
 
 The velocity rule lives here too (:func:`velocity`): a collider's velocity is
 the centre of its ground-frame bound (:attr:`.collision.Posed.centre`) now
@@ -22,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import collision, refine, rules, settle
+from . import accumulate, collision, refine, rules, settle
 from .collision import Posed
 from .contact import split_contacts
 from .motion import ColliderFrame, classify
@@ -94,6 +95,9 @@ class FrameStats:
     windows: dict[str, tuple[int, int, int, int] | None] = field(default_factory=dict)
     refilled_voxels: int = 0  #: carved voxels made opaque again by refill (core.settle)
     settled_voxels: int = 0  #: voxels settling moved, each from a wall or roof into a hole
+    accumulated_voxels: int = 0  #: carved voxels fresh matter filled (core.accumulate)
+    #: change of the volume above the rest surface fresh matter made (rims settling: < 0), stage units^3
+    accumulated_displaced: float = 0.0
     seconds_collision: float = 0.0
     seconds_rules: float = 0.0
 
@@ -102,7 +106,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
          rp: RuleParams, locked: np.ndarray, *, ledger: rules.Ledger,
          previous: dict[str, tuple[int, int, int, int] | None] | None = None,
          ceiling: float = np.inf, rules_changed: bool = False, settle_steps: int = 0,
-         active: set | None = None) -> FrameStats:
+         active: set | None = None, accrual: accumulate.Accrual | None = None) -> FrameStats:
     """Carve, then apply the rules, for one frame.
 
     face_heights : (nv, nu) rest height of each face centre (top layer)
@@ -119,6 +123,8 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     settle_steps : settling steps due at this frame (:func:`.settle.steps_between`)
     active : the tiles settling acts on (:func:`.settle.settle`), grown here
         around every collider's window; updated in place
+    accrual : the fresh matter due at this frame (:meth:`.accumulate.Accumulation.due`), added
+        last; None: accumulation is off in this bake
 
     A collider whose result is already in the state is left out, with no
     inside test: it is still (the same pose as at the previous frame, where it
@@ -133,7 +139,8 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     t0 = time.perf_counter()
     previous = previous or {}
     grow = rp.margin + 2  # the rings and the filter, and the rim's one ring beyond the carving
-    moves = rp.refill > 0 or settle.settles(rp)  # matter moves back: every collider is tested
+    # matter moves back: every collider is tested
+    moves = rp.refill > 0 or settle.settles(rp) or accrual is not None
     stats.windows = {m.posed.name: collision.vertex_window(g, m.posed, grow) for m in motions}
     frames = []
     for m in motions:
@@ -175,6 +182,10 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
                 active.update((r, c) for r in rows for c in cols)
         stats.settled_voxels = settle.settle(state, settle_steps, active, [h for cf in frames for h in cf.hits],
                                             rp, face_heights, locked)
+    if accrual is not None:  # fresh matter, once the colliders have acted (core.accumulate)
+        got = accumulate.accumulate(state, accrual, [h for cf in frames for h in cf.hits], locked)
+        stats.accumulated_voxels, stats.accumulated_displaced = got.voxels, got.displaced
+        stats.displaced_delta += got.displaced
     # A collider left out is still: its case is that of no motion.
     stats.cases = {m.posed.name: classify(m.velocity, g.cell, downward_angle=rp.downward_angle)
                    for m in motions if m.posed.name not in st.cases and not any(

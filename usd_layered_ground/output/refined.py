@@ -24,6 +24,7 @@ import numpy as np
 from pxr import Sdf
 
 from ..core import fixed
+from ..core.accumulate import on as accumulates
 from ..core.grid import column_bounds
 from ..core.refined_mesh import identify, is_refined_count, lattice_heights
 from ..core.state import NORMALS, OPACITY, POINTS, REFINED, GroundState
@@ -34,7 +35,11 @@ REFINE_PARAMS = ("refine", "refine_stretch")
 
 
 def written(values: dict) -> tuple[dict, int]:
-    """The parameter values a bake with ``values`` authors, and the contract version it is stamped with."""
+    """The parameter values a bake with ``values`` authors, and the contract version it is stamped with
+    (before the layout's: v7 with a cover, v8 art-directed). ``accumulation_rate`` is authored only
+    when it accumulates (an art-directed bake's, v8)."""
+    if not accumulates(values.get("accumulation_rate", 0.0)):
+        values = {k: v for k, v in values.items() if k != "accumulation_rate"}
     if values.get("refine", 1) > 1:
         return values, C.REFINED_VERSION
     return {k: v for k, v in values.items() if k not in REFINE_PARAMS}, C.UNREFINED_VERSION

@@ -212,6 +212,11 @@ def validate(p: Params) -> None:
         _fail(p, "rest_surface", f"needs {SPEC_BY_NAME['rest_height_field'].usd} to name an image")
 
 
+def _keyed_on(v: Any) -> bool:
+    """Whether a value, or any time sample of a keyed one, is on (true, or not 0)."""
+    return any(bool(x) for x in ([x for _, x in v.samples] if isinstance(v, Keyed) else [v]))
+
+
 def _check_refine(p: Params) -> None:
     """refine is 1, 2 or 4, and refines only what the fine top layer follows (core.refine):
     the rules of the carving grid, with nothing that moves matter after them."""
@@ -219,12 +224,13 @@ def _check_refine(p: Params) -> None:
         _fail(p, "refine", "must be 1 (off), 2 or 4")
     if p.refine == 1:
         return
-    conserve = p.conserve
-    keyed_on = any(bool(v) for v in ([v for _, v in conserve.samples] if isinstance(conserve, Keyed) else [conserve]))
+    keyed_on = _keyed_on(p.conserve)
     needs = {"holes": ("'opacity'", p.holes != "opacity", repr(p.holes)),
              "conserve": ("false", keyed_on, "true"),
              "refill": ("0", p.refill > 0, f"{p.refill:g}"),
-             "settle_rate": ("0", p.settle_rate > 0 and p.repose_angle < 90, f"{p.settle_rate:g}")}
+             "settle_rate": ("0", p.settle_rate > 0 and p.repose_angle < 90, f"{p.settle_rate:g}"),
+             "accumulation_rate": ("0", _keyed_on(p.accumulation_rate),
+                                   "keyed" if isinstance(p.accumulation_rate, Keyed) else f"{p.accumulation_rate:g}")}
     clashes = [f"{SPEC_BY_NAME[name].usd} {off} (not {now}, from {p.origin.get(name, 'default')})"
                for name, (off, clash, now) in needs.items() if clash]
     if clashes:

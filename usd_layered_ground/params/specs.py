@@ -206,6 +206,15 @@ SPECS: tuple[Spec, ...] = (
          "drops one layer. Steps fall at fixed times, so the result does not depend on the frame "
          "rate. 0: no settling.",
          range=(0, 1000)),
+    Spec("accumulation_rate", "layeredGround:accumulationRate", "float", 0.0,
+         "Fresh matter, in layer spacings per second of shot time (the stage's timeCodesPerSecond), "
+         "that falls over the shot (snow, drifting sand): carved faces refill from the bottom of each "
+         "hole up, one whole face-layer cell per column each time the amount passes a whole spacing, "
+         "and the top layer's raised rims and lowered vertices return toward rest by the same height. "
+         "Keyed, its keys are integrated over shot time. It acts at fixed times, so the result does not "
+         "depend on the frame rate. 0: none.",
+         range=(0, 1000),
+         keyable=True),
     Spec("refine", "layeredGround:refine", "int", 1,
          "Refinement of the stretched top layer: a top-layer tile whose faces stretch past "
          "refineStretch is written from then on with this many times finer faces along each "
@@ -293,6 +302,7 @@ class Params:
     refill: float = 0.0
     repose_angle: float = 90.0
     settle_rate: float = 0.0
+    accumulation_rate: float = 0.0
     refine: int = 1
     refine_stretch: float = 1.5
     max_substeps: int = 256

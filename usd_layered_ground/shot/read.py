@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.accumulate import on as accumulates
 from ..core.grid import Grid
 from ..errors import ParameterError
 from ..params import Params, ParamSources, replace, resolve, where
@@ -47,7 +48,7 @@ class BakeInput:
     def art_directed(self) -> bool:
         """Whether the bake uses art direction (painted softness, a collider's rule override,
         ``accumulationRate``): it is then stamped contract v8 (docs/output.md)."""
-        return False
+        return accumulates(self.params.accumulation_rate)
 
 
 def read_input(path: str, sources: ParamSources | None = None, *, ground: str | None = None,
