@@ -176,7 +176,7 @@ def test_fresh_process_with_plugin_path_sees_the_schema(folder, tmp_path):
 # Bakes
 
 
-from usd_layered_ground.output.refined import REFINE_PARAMS  # noqa: E402
+from usd_layered_ground.output.refined import REFINE_PARAMS, SOFTNESS_PARAMS  # noqa: E402
 
 
 def test_output_records_every_value_used_with_the_schema_types(tmp_path):
@@ -188,8 +188,8 @@ def test_output_records_every_value_used_with_the_schema_types(tmp_path):
     assert prim.HasAPI(tokens.GROUND_API)
     for s in SPECS:
         prop = prim.GetProperty(s.usd)
-        if s.name in REFINE_PARAMS:  # authored only by a refined bake (refine > 1): this is a v5 bake
-            assert not (prop and prop.HasAuthoredValue()), s.usd
+        if s.name in REFINE_PARAMS + SOFTNESS_PARAMS:  # authored only by a refined bake (refine > 1) or
+            assert not (prop and prop.HasAuthoredValue()), s.usd  # a softness image: this is a v5 bake
             continue
         if s.kind == "path":
             assert prop.HasAuthoredTargets(), s.usd

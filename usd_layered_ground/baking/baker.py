@@ -323,6 +323,8 @@ class Baker:
                     before = rp if fi > run.next else self._rules_at(max(fi - 1, 0))
                     rp = self._rules_at(fi)
                     changed = not rp.same_as(before)
+                if self.input.softness is not None:  # painted softness at this frame (shot.softness)
+                    changed = self.input.softness.apply(state, self.frames[fi]) or changed
                 steps = settle.steps_between(self.frames[fi - 1] if fi else None, self.frames[fi],
                                              rp.settle_rate, self.fps)
                 st = step(state, self.face_heights, motions, rp, run.locked,

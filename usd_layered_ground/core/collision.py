@@ -92,6 +92,21 @@ def _hits(ks: np.ndarray, win: tuple[int, int, int, int], inside: np.ndarray) ->
     return [LayerHit(int(ks[n]), win, inside[n], inside, k0) for n in np.flatnonzero(any_k).tolist()]
 
 
+def within(hits: list[LayerHit], carvable: np.ndarray) -> list[LayerHit]:
+    """The hits of one :func:`collide` call in the layers painted softness lets be
+    carved: layer k of face (j, i) only where k < ``carvable[j, i]`` ((nv, nu), the
+    state's :attr:`.state.GroundState.carvable`). The same hits where it takes none away."""
+    if not hits:
+        return hits
+    h = hits[0]
+    j0, j1, i0, i1 = h.window
+    ks = np.arange(h.stack_start, h.stack_start + len(h.stack))
+    allowed = ks[:, None, None] < carvable[None, j0:j1, i0:i1]
+    if allowed.all():
+        return hits
+    return _hits(ks, h.window, h.stack & allowed)
+
+
 def vertex_window(grid: Grid, posed: Posed, grow: int) -> tuple[int, int, int, int] | None:
     """Vertices ``(j0, j1, i0, i1)`` (half-open) of the faces under a collider's
     ground bound grown by ``grow`` faces, or None off the grid."""

@@ -45,10 +45,33 @@ def propose_displacement(state: GroundState, cf: ColliderFrame, rp: RuleParams,
         return None
     top_faces = hit_mask(cf.hits, 0, vwin)
     if top_faces is not None and top_faces.any():
-        return _ring_proposal(state, cf, rp, case, vwin, top_faces)
-    if case != UPWARD:
+        got = _ring_proposal(state, cf, rp, case, vwin, top_faces)
+    elif case != UPWARD:
         return None
-    return _bulge_proposal(state, cf, rp, vwin)
+    else:
+        got = _bulge_proposal(state, cf, rp, vwin)
+    return got if got is None or state.rigid is None else held(state, got)
+
+
+def held(state: GroundState, p: DisplacementProposal) -> DisplacementProposal:
+    """Painted softness: the proposal with the rigid vertices (softness 0) left as they were."""
+    j0, j1, i0, i1 = p.window
+    rigid = state.rigid[j0:j1, i0:i1]
+    if not rigid.any():
+        return p
+    return DisplacementProposal(p.window, np.where(rigid, state.displacement[j0:j1, i0:i1], p.heights),
+                                p.changes & ~rigid)
+
+
+def depth_cap(state: GroundState, vwin: tuple[int, int, int, int], top_faces: np.ndarray) -> float:
+    """Painted softness: the deepest the top-layer contact ``top_faces`` (over the faces of
+    ``vwin``) was let carve, ``carvable`` layer spacings; infinite where some face of it may
+    carve every layer (softness 1: no cap), or without softness."""
+    if state.carvable is None:
+        return np.inf
+    j0, j1, i0, i1 = vwin
+    most = int(state.carvable[j0:j1 - 1, i0:i1 - 1][top_faces].max())
+    return np.inf if most >= state.grid.layers else most * state.grid.spacing
 
 
 def _ring_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams, case: str,
@@ -74,7 +97,8 @@ def _ring_proposal(state: GroundState, cf: ColliderFrame, rp: RuleParams, case: 
     heights, changes = ring_chain(
         prev, state.rest[j0:j1, i0:i1], vertices_of_faces(top_faces), cf, rp, case,
         g.vertex_x[i0:i1], g.vertex_y[j0:j1], grow,
-        lambda blocky: adaptive_filter(blocky, rings, filter_sizes=rp.filter_sizes))
+        lambda blocky: adaptive_filter(blocky, rings, filter_sizes=rp.filter_sizes),
+        cap=depth_cap(state, vwin, top_faces))
     return DisplacementProposal(vwin, heights, changes)
 
 
@@ -85,7 +109,7 @@ Grow = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 def ring_chain(prev: np.ndarray, rest: np.ndarray, contact: np.ndarray, cf: ColliderFrame,
                rp: RuleParams, case: str, xs: np.ndarray, ys: np.ndarray, grow: Grow,
-               smooth: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+               smooth: Callable[[np.ndarray], np.ndarray], cap: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """The ring rule over one window of vertices (IV.5.3, IV.6): the rings ``grow`` finds
     around ``contact`` (bool, the top layer's contact vertices) lifted by their heights
     times the penetration depth (IV.6.1), capped, the contact itself at rest, ``smooth``
@@ -94,9 +118,10 @@ def ring_chain(prev: np.ndarray, rest: np.ndarray, contact: np.ndarray, cf: Coll
     ``ys``. Returns (heights, changes): heights equal to ``prev`` outside the rings, and
     the vertices the rings cover. The carving grid (:func:`_ring_proposal`) and the fine
     top layer of a refined tile (:mod:`.refine`) run this one chain with their own rings
-    and filters."""
+    and filters. ``cap``: the penetration depth's most, the depth painted softness let
+    carve (:func:`depth_cap`)."""
     # IV.6.1: the deeper the collider below the surface, the higher the rim.
-    depth = max(0.0, float(rest[contact].max()) - cf.bottom)
+    depth = min(max(0.0, float(rest[contact].max()) - cf.bottom), cap)
     unit = depth * rp.scale * (1.0 - rp.compression)
     inside, lift = grow(contact)
     blocky = np.where(inside, np.minimum(lift * unit, rp.max_height), prev)

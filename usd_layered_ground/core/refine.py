@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from .collision import footprint, hit_mask
-from .displacement import bulge_height, ring_chain
+from .displacement import bulge_height, depth_cap, ring_chain
 from .grid import Grid, rest_normals, vertices_of_faces
 from .motion import UPWARD, ColliderFrame
 from .refined_mesh import BOTTOM, FACTORS, LEFT, RIGHT, TOP, Topology, refined_topology
@@ -259,7 +259,8 @@ def _proposal(state: GroundState, fine: FineTop, cf: ColliderFrame, rp: RulePara
             return inside, ring_lift(rho, rp.ring_heights, euclidean=True)
 
         return ring_chain(prev, rest, vertices_of_faces(_up_faces(top_faces, f)), cf, rp, case,
-                          xs, ys, grow, lambda blocky: box_means(blocky, half))
+                          xs, ys, grow, lambda blocky: box_means(blocky, half),
+                          cap=depth_cap(state, vwin, top_faces))
     fv = vertices_of_faces(_up_faces(foot, f))  # IV.6.3: the bulge from below
     height = bulge_height(cf.posed, float(rest[fv].min()), rp, g.cell)
     if height is None:
@@ -320,6 +321,9 @@ def refine_step(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
             carved[sl] |= vertices_of_faces(_up_faces(state.opacity[0, j0:j1 - 1, i0:i1 - 1] == 0, f))
         new = np.where(moving, np.maximum(start, np.minimum(raw, rp.max_height)), start)
         new[carved] = 0.0  # IV.5.3: carved faces of the top layer keep their vertices at rest
+        if state.rigid is not None:  # painted softness: a fine vertex between rigid ones is rigid
+            rigid = upsample(state.rigid[U[0]:U[1], U[2]:U[3]].astype(np.float64), f) == 1.0
+            new[rigid] = start[rigid]
         changed = fine.scatter(state, U, new)
     now = set()
     for rc in sorted((changed | state.dirty_tiles(0, POINTS)) - fine.refined):

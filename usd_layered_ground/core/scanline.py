@@ -26,16 +26,20 @@ _COLUMN_NUDGE = (1.4142135623e-7, 1.7320508075e-7)
 _TOPS_CHUNK = 1 << 22
 
 
-def _crossings(tris: np.ndarray, xc: np.ndarray, yc: np.ndarray, i_lo, i_hi, j_lo, j_hi):
+def _crossings(tris: np.ndarray, xc: np.ndarray, yc: np.ndarray, i_lo, i_hi, j_lo, j_hi, *,
+               detail: bool = False):
     """(col, z, area) — every crossing of a triangle with a column: the column
     ``j * len(xc) + i`` at (xc[i], yc[j]), the height there, and the triangle's
     signed projected area (above zero: it faces up). Triangle t covers the
     columns i_lo[t]..i_hi[t] by j_lo[t]..j_hi[t] (its bound's); a column on
-    an edge is inside (closed test), and a vertical triangle crosses nothing."""
+    an edge is inside (closed test), and a vertical triangle crosses nothing.
+    ``detail``: also the triangle of each crossing and its barycentric weights (N, 3)."""
     ni = len(xc)
     cnt_i, cnt_j = i_hi - i_lo + 1, j_hi - j_lo + 1
     keep = (cnt_i > 0) & (cnt_j > 0)
     empty = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+    if detail:
+        empty += (np.zeros(0, np.int64), np.zeros((0, 3)))
     if not keep.any():
         return empty
     t_idx = np.flatnonzero(keep)
@@ -58,6 +62,8 @@ def _crossings(tris: np.ndarray, xc: np.ndarray, yc: np.ndarray, i_lo, i_hi, j_l
         return empty
     w0, w1, w2, area = w0[hit], w1[hit], w2[hit], area[hit]
     z = (w0 * a[hit, 2] + w1 * b[hit, 2] + w2 * c[hit, 2]) / area
+    if detail:
+        return cj[hit] * ni + ci[hit], z, area, tri[hit], np.stack([w0, w1, w2], axis=1) / area[:, None]
     return cj[hit] * ni + ci[hit], z, area
 
 
@@ -167,6 +173,32 @@ def column_tops(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np.nd
             start = end
     top = top.reshape(nj, ni)
     return top, np.isfinite(top)
+
+
+def column_weights(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The highest crossing of a mesh in each column at (xs[i], ys[j]), as
+    :func:`column_tops` finds it, by its triangle and barycentric weights: a value
+    given at the triangles' corners interpolates there (a primvar painted on the
+    ground, :mod:`..shot.softness`). Returns triangle (nj, ni) int64, -1 where no
+    triangle crosses, and weights (nj, ni, 3) float64; a column's answer depends on
+    its own position and the triangles alone, as :func:`column_tops`'s."""
+    xs, ys = np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64)
+    ni, nj = len(xs), len(ys)
+    tri_of = np.full(nj * ni, -1, dtype=np.int64)
+    weights = np.zeros((nj * ni, 3))
+    if len(tris) and ni and nj:
+        x, y = tris[:, :, 0], tris[:, :, 1]
+        i_lo = np.searchsorted(xs, x.min(axis=1), side="left")
+        i_hi = np.searchsorted(xs, x.max(axis=1), side="right") - 1
+        j_lo = np.searchsorted(ys, y.min(axis=1), side="left")
+        j_hi = np.searchsorted(ys, y.max(axis=1), side="right") - 1
+        col, z, _, tri, w = _crossings(tris, xs, ys, i_lo, i_hi, j_lo, j_hi, detail=True)
+        order = np.lexsort((z, col))  # stable: of equal heights, the last triangle
+        col, tri, w = col[order], tri[order], w[order]
+        last = np.flatnonzero(np.append(col[1:] != col[:-1], True))
+        tri_of[col[last]] = tri[last]
+        weights[col[last]] = w[last]
+    return tri_of.reshape(nj, ni), weights.reshape(nj, ni, 3)
 
 
 def reaching(gv: np.ndarray, triangles: np.ndarray, top: float) -> np.ndarray:

@@ -42,6 +42,10 @@ voxels in as out. It acts only on *active* tiles: those within
 tan(repose)`` of its edge, so the bound stops nothing that would move on a
 flat ground, and it keeps settling from spreading over a long shot on a
 slope steeper than the angle (region bakes add it to their halo).
+
+Painted softness (:attr:`.state.GroundState.carvable`, ``rigid``) holds here too: no
+voxel leaves a layer it keeps whole (a wall gives none, a roof does not drop), and a
+rigid vertex neither gives nor takes in flattening.
 """
 
 from __future__ import annotations
@@ -273,6 +277,9 @@ def _flatten(state, win, active, thr, axis, parity) -> np.ndarray:
     step = g.du if axis == 1 else g.dv
     limit = thr * step / g.cell  # the angle's rise over one edge
     pair = inner[a] & inner[b] & edge & (np.abs(diff) > limit)
+    if state.rigid is not None:  # painted softness: a rigid vertex neither gives nor takes
+        rigid = state.rigid[j0:j1 + 1, i0:i1 + 1]
+        pair &= ~rigid[a] & ~rigid[b]
     if not pair.any():
         return np.zeros(h.shape, dtype=bool)
     move = np.where(pair, 0.5 * (np.abs(diff) - limit), 0.0)
@@ -297,6 +304,8 @@ def _slump(state, win, active, occ, base, thr, axis, parity, locked) -> int:
     floor = np.minimum(d, occ)  # a collider in the column is a floor
     surface = base - floor * sp
     can_give = active & (d < occ)  # its top voxel lies above any collider in it
+    if state.carvable is not None:  # painted softness: ... and in a layer it lets be carved
+        can_give &= d < state.carvable[j0:j1, i0:i1]
     can_take = active & (floor > 0)
     n = surface.shape[axis]
     a, b, start = _pairs(g, win, n, axis, parity)
@@ -350,6 +359,8 @@ def _drop_roofs(state, win, active, occ, locked) -> int:
     below = carved & (k > d[None])
     runs = np.where(below.any(axis=0), np.argmax(below, axis=0), L)
     roof = active & (occ == L) & (d < L) & (runs < L)
+    if state.carvable is not None:  # painted softness: a roof in a layer it keeps whole holds
+        roof &= d < state.carvable[j0:j1, i0:i1]
     fj, fi = np.nonzero(roof)
     if not len(fj):
         return 0

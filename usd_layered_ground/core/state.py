@@ -63,6 +63,11 @@ class GroundState:
         self._marked: list[np.ndarray] = []  # the flat keys flagged since take_dirty: what it reads and clears
         #: the fine top layer (parameter refine > 1: a core.refine.FineTop), else None
         self.fine = None
+        #: painted softness (shot.softness), None without it: (nv, nu) int16, the layers
+        #: k < carvable[j, i] a collider may carve in each face (the others stay whole) ...
+        self.carvable: np.ndarray | None = None
+        #: ... and (nv + 1, nu + 1) bool, the top-layer vertices of softness 0, never raised
+        self.rigid: np.ndarray | None = None
 
     # -- carving ---------------------------------------------------------
     def carve_stack(self, k0: int, window: tuple[int, int, int, int], masks: np.ndarray) -> int:

@@ -148,6 +148,8 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
         carved = 0
         for _, posed in m.samples:
             hits = collision.collide(g, face_heights, posed)
+            if state.carvable is not None:  # painted softness: the layers it keeps whole
+                hits = collision.within(hits, state.carvable)
             if hits:  # consecutive layers over one window: carved as one stack
                 carved += state.carve_stack(hits[0].stack_start, hits[0].window, hits[0].stack)
                 cf.hits.extend(hits)

@@ -33,8 +33,14 @@ from ..usd import contract as C
 REFINE_PARAMS = ("refine", "refine_stretch")
 
 
+#: The parameters a bake authors only with a softness image (shot.softness: contract v8).
+SOFTNESS_PARAMS = ("softness_field", "softness_channel")
+
+
 def written(values: dict) -> tuple[dict, int]:
     """The parameter values a bake with ``values`` authors, and the contract version it is stamped with."""
+    if not values.get("softness_field"):
+        values = {k: v for k, v in values.items() if k not in SOFTNESS_PARAMS}
     if values.get("refine", 1) > 1:
         return values, C.REFINED_VERSION
     return {k: v for k, v in values.items() if k not in REFINE_PARAMS}, C.UNREFINED_VERSION

@@ -146,6 +146,16 @@ SPECS: tuple[Spec, ...] = (
     Spec("rest_height_channel", "layeredGround:restHeightChannel", "int", 0,
          "The height field image's channel to read (0: the first).",
          range=(0, 63)),
+    Spec("softness_field", "layeredGround:softnessField", "asset", "",
+         "Painted softness as an image (EXR, TIFF, PNG; read as restHeightField is): each pixel "
+         "0 (rigid: nothing carved, nothing raised) to 1 (as without it); a value between keeps "
+         "the layers from ceil(softness x layerCount) down whole. Laid over the ground mesh's "
+         "primvars:st where it has one, else over the rectangle as restHeightField is. The "
+         "ground mesh's primvar layeredGround:softness paints it instead (one or the other; "
+         "docs/parameters.md, Painted softness)."),
+    Spec("softness_channel", "layeredGround:softnessChannel", "int", 0,
+         "The softness image's channel to read (0: the first).",
+         range=(0, 63)),
     Spec("ring_count", "layeredGround:ringCount", "int", 7,
          "Number of rings grown around the contact region of the top layer (thesis IV.5.3).",
          range=(0, 64)),
@@ -280,6 +290,8 @@ class Params:
     rest_height_scale: float = 1.0
     rest_height_offset: float = 0.0
     rest_height_channel: int = 0
+    softness_field: str = ""
+    softness_channel: int = 0
     ring_count: int = 7
     ring_heights: tuple[float, ...] = (0.1, 0.3, 0.1, 0.0, 0.0, 0.0, 0.0)
     filter_sizes: tuple[int, ...] = (1, 1, 2, 2, 3, 3, 3)

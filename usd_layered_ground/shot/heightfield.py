@@ -41,6 +41,21 @@ class HeightField:
         points, the border pixels held beyond the outermost centres."""
         from scipy import ndimage
 
+        u, v = self._pixels(rect, xs, ys)
+        vv, uu = np.meshgrid(v, u, indexing="ij")
+        return ndimage.map_coordinates(self.values, [vv.ravel(), uu.ravel()], order=1,
+                                       mode="nearest").reshape(len(ys), len(xs))
+
+    def sample_points(self, rect: tuple[float, float, float, float], x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The image sampled bilinearly at points (x[n], y[n]), any shape alike, as :meth:`sample`."""
+        from scipy import ndimage
+
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        u, v = self._pixels(rect, x.ravel(), y.ravel())
+        return ndimage.map_coordinates(self.values, [v, u], order=1, mode="nearest").reshape(x.shape)
+
+    def _pixels(self, rect, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel column and row coordinates of ground x and y (the registration's centres)."""
         h, w = self.values.shape
         x0, y0, x1, y1 = rect
         if self.registration == "vertex":
@@ -51,9 +66,7 @@ class HeightField:
             v = (ys - y0) / (y1 - y0) * h - 0.5
         if self.row_order == "yUp":
             v = (h - 1) - v
-        vv, uu = np.meshgrid(v, u, indexing="ij")
-        return ndimage.map_coordinates(self.values, [vv.ravel(), uu.ravel()], order=1,
-                                       mode="nearest").reshape(len(ys), len(xs))
+        return u, v
 
 
 def read_height_field(path: str, channel: int = 0, *, origin: str = "restHeightField") -> HeightField:

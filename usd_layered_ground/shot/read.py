@@ -24,6 +24,7 @@ from ..usd.contract import GROUND_PATH
 from ..usd.stage_files import open_stage
 from . import scene as scene_io
 from .colliders import ColliderGprim, find_colliders
+from .softness import Softness, read_softness
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,8 @@ class BakeInput:
     params: Params
     grid: Grid
     colliders: list[ColliderGprim]
+    #: the painted softness (:mod:`.softness`), None when none is painted or every value is 1
+    softness: Softness | None = None
 
     @property
     def ground(self) -> scene_io.GroundSpec:
@@ -47,7 +50,7 @@ class BakeInput:
     def art_directed(self) -> bool:
         """Whether the bake uses art direction (painted softness, a collider's rule override,
         ``accumulationRate``): it is then stamped contract v8 (docs/output.md)."""
-        return False
+        return self.softness is not None
 
 
 def read_input(path: str, sources: ParamSources | None = None, *, ground: str | None = None,
@@ -98,7 +101,10 @@ def read_input(path: str, sources: ParamSources | None = None, *, ground: str | 
     _warn_of_a_tiny_cell(grid, scene.meters_per_unit, cell_origin)
     _check_holes_over_an_earlier_bake(scene.stage, scene.path, params.holes)
     found = find_colliders(scene, colliders, times, layer_volume(scene.ground, grid), purpose=purpose)
-    return BakeInput(scene, times, merged, params, grid, found)
+    softness = read_softness(scene, params, grid)
+    if softness is None and params.softness_field:  # an image of softness 1 throughout: unused
+        params = replace(params, softness_field="", softness_channel=0)
+    return BakeInput(scene, times, merged, params, grid, found, softness)
 
 
 def _check_holes_over_an_earlier_bake(stage, path: str, holes: str) -> None:

@@ -188,24 +188,33 @@ def _world_triangles(scene: Scene, prim: Usd.Prim, t: float) -> np.ndarray:
 
 def triangulate(prim: Usd.Prim, t: float) -> np.ndarray:
     """(T, 3) int64 fan triangulation of a mesh's faces, wound counter-clockwise."""
+    corners, _, idx = fan(prim, t)
+    return idx[corners]
+
+
+def fan(prim: Usd.Prim, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fan triangulation of :func:`triangulate` by face-vertices: (corners (T, 3)
+    int64, each triangle's corners as positions in faceVertexIndices; face (T,) int64,
+    the face each triangle is of; faceVertexIndices), so faceVarying and uniform values
+    follow the triangles too."""
     mesh = UsdGeom.Mesh(prim)
     counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(t) or [], dtype=np.int64)
     idx = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(t) or [], dtype=np.int64)
     if counts.sum() != len(idx) or np.any(counts < 0):
         raise SceneError(f"mesh <{prim.GetPath()}> has faceVertexCounts that do not match "
                          f"faceVertexIndices ({counts.sum()} vs {len(idx)}) at time {t:g}")
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    keep = counts >= 3
-    starts, counts = starts[keep], counts[keep]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    faces = np.flatnonzero(counts >= 3)
+    starts, counts = starts[faces], counts[faces]
     ntri = counts - 2
     face = np.repeat(np.arange(len(counts)), ntri)
     k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)
     base = starts[face]
-    tri = np.stack([idx[base], idx[base + k + 1], idx[base + k + 2]], axis=1)
+    corners = np.stack([base, base + k + 1, base + k + 2], axis=1)
     orient = mesh.GetOrientationAttr().Get(t)
     if orient == UsdGeom.Tokens.leftHanded:
-        tri = tri[:, ::-1]
-    return tri
+        corners = corners[:, ::-1]
+    return corners, faces[face], idx
 
 
 #: Purposes a ground's extent is computed with: a bake makes the input's ground
