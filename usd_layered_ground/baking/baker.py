@@ -351,6 +351,8 @@ class Baker:
                     changed = not rp.same_as(before)
                 if own:
                     self._own_rules(motions, fi, rp, own)
+                if self.input.softness is not None:  # painted softness at this frame (shot.softness)
+                    changed = self.input.softness.apply(state, self.frames[fi]) or changed
                 steps = settle.steps_between(self.frames[fi - 1] if fi else None, self.frames[fi],
                                              rp.settle_rate, self.fps)
                 st = step(state, self.face_heights, motions, rp, run.locked,
