@@ -332,3 +332,64 @@ def test_a_rigid_half_holds_under_settling_refill_conserve_and_refinement(tmp_pa
         assert sum(f.settled_volume_new for f in report.frames) > 0
     if "refine" in kw:
         assert max(fine_tiles) > 0
+
+
+def _digest(path):
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    return layer.GetPrimAtPath("/LayeredGround").customData["layeredGround"].get("softness")
+
+
+def _image(path, s):
+    import OpenImageIO as oiio
+
+    out = oiio.ImageOutput.create(str(path))
+    out.open(str(path), oiio.ImageSpec(N, N, 1, oiio.FLOAT))
+    out.write_image(np.asarray(s, dtype=np.float32)[::-1, :, None])
+    out.close()
+
+
+@pytest.mark.parametrize("now", ["other", "none"])
+def test_edits_refuse_a_bake_painted_otherwise_in_one_line(tmp_path, capsys, now):
+    """The painting is among the bake's settings: a re-bake over an input whose primvar
+    holds other values, or none, is refused (exit 2, one line naming the ground), and OUT
+    is left as it was."""
+    vals = [0.0 if x < 0 else 0.5 for y in XS for x in XS]
+    inp = make(tmp_path / "in.usda", vals)
+    out = tmp_path / "out.usdc"
+    assert main(["bake", str(inp), str(out), *FLAGS]) == 0
+    assert _digest(out)
+    before = out.read_bytes()
+    make(tmp_path / "in.usda", [0.25 if x < 0 else 0.5 for y in XS for x in XS] if now == "other" else None)
+    empty = tmp_path / "empty.usda"
+    empty.write_text("#usda 1.0\n(\n    subLayers = [@out.usdc@]\n)\n")
+    capsys.readouterr()
+    assert main(["bake", str(inp), str(out), *FLAGS, "--edits", str(empty)]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert "softness of its ground </World/Ground>" in line
+    assert ("was painted otherwise" if now == "other" else "is not now") in line
+    assert out.read_bytes() == before
+
+
+def test_resume_refuses_a_softness_image_painted_otherwise(tmp_path):
+    """An image's pixels are in the digest: a stopped bake whose softness image was painted
+    anew is not continued (its partial file kept), and --restart bakes the new painting."""
+    from usd_layered_ground.errors import ResumeError
+
+    X, Y = np.meshgrid(XS, XS)
+    image = tmp_path / "soft.tif"
+    _image(image, _paint(X, Y))
+    inp = make(tmp_path / "in.usda")
+    out = tmp_path / "out.usdc"
+    kw = {**GRID, "save_every": 2, "softness_field": str(image)}
+    bake_stopped(BakeRequest(str(inp), str(out), ParamSources(above=[("test", kw)]), overwrite=True), 3)
+    _image(image, np.where(X < 0, 0.0, 1.0))
+    with pytest.raises(ResumeError, match="softness"):
+        Baker(BakeRequest(str(inp), str(out), ParamSources(above=[("test", kw)]), overwrite=True,
+                          resume=True)).run()
+    Baker(BakeRequest(str(inp), str(out), ParamSources(above=[("test", kw)]), overwrite=True,
+                      restart=True)).run()
+    (tmp_path / "ref").mkdir()
+    ref = bake(make(tmp_path / "ref" / "in.usda"), tmp_path / "ref" / "out.usdc", save_every=2,
+               softness_field=str(image))
+    assert _digest(ref) == _digest(out) is not None
+    same(ref, out)

@@ -46,7 +46,7 @@ from ..shot.collider_rules import record_text
 from ..shot.colliders import ColliderGprim
 from ..shot.read import BakeInput, read_input
 from ..shot.rest import RestSurface
-from ..usd.contract import COLLIDER_RULES
+from ..usd.contract import COLLIDER_RULES, SOFTNESS
 from ..usd.stage_files import composed_files
 from . import plan as region_plan
 from .checkpoint import RunState, Session
@@ -301,6 +301,8 @@ class Baker:
         writer.art = self.input.art_directed
         if self.input.collider_rules:  # (every collider's, a region's too: the merge keeps region 1's)
             writer.extra_metadata[COLLIDER_RULES] = record_text(self.input.collider_rules)
+        if self.input.softness is not None:  # what painted it: --edits and --resume check it
+            writer.extra_metadata[SOFTNESS] = self.input.softness.digest
         session = Session(self.input, state, writer, output=self.request.output,
                           skip_bad_frames=self.request.skip_bad_frames)
         if self.region_record is not None:

@@ -155,6 +155,8 @@ class Session:
                "skip_bad_frames": self.skip_bad_frames,
                "output_format": Path(self.output).suffix.lower(),
                "tool_version": __version__, "contract_version": contract.CONTRACT_VERSION}
+        if self.input.softness is not None:  # (a painted bake's: another painting is other settings)
+            out["softness"] = self.input.softness.digest
         return json.loads(json.dumps(out))
 
     def checkpoint(self, warnings_so_far: list[str]) -> None:

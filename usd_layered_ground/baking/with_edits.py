@@ -81,6 +81,13 @@ class Rebake:
         if theirs != mine:  # the colliders' own rule parameters are among the bake's settings
             raise UsageError(f"@{output}@ is not this bake of @{bake_input.scene.path}@: "
                              f"{_rules_difference(theirs, mine)}")
+        theirs_soft = _recorded(bake, contract.SOFTNESS)
+        mine_soft = bake_input.softness.digest if bake_input.softness is not None else None
+        if theirs_soft != mine_soft:  # the painting is among the bake's settings too
+            how = ("was painted, and is not now" if mine_soft is None else "was not painted" if theirs_soft is None
+                   else "was painted otherwise")
+            raise UsageError(f"{why}: the softness of its ground <{bake_input.scene.ground.path}> {how} "
+                             f"(primvars:layeredGround:softness, or the image of layeredGround:softnessField)")
         if bake.cover is not None:  # a sparse layout (v7), which the re-bake keeps
             version = contract.SPARSE_VERSION
         if bake_input.art_directed:
@@ -291,10 +298,15 @@ def _conserves(v) -> bool:
     return any(bool(x) for _, x in v.samples) if isinstance(v, Keyed) else bool(v)
 
 
+def _recorded(bake, key: str):
+    """The ground prim's ``layeredGround`` customData ``key`` in a bake, or None."""
+    prim = bake.layer.GetPrimAtPath(contract.GROUND_PATH)
+    return dict(prim.customData).get(contract.CUSTOM_DATA_KEY, {}).get(key) if prim else None
+
+
 def _collider_rules(bake) -> dict:
     """The colliders' own rule parameters a bake records (contract v8), by path; empty when none."""
-    prim = bake.layer.GetPrimAtPath(contract.GROUND_PATH)
-    text = dict(prim.customData).get(contract.CUSTOM_DATA_KEY, {}).get(contract.COLLIDER_RULES) if prim else None
+    text = _recorded(bake, contract.COLLIDER_RULES)
     return json.loads(text) if text else {}
 
 

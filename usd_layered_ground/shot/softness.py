@@ -27,6 +27,9 @@ and a collider's penetration depth for the rings' lift is at most the carved dep
 
 from __future__ import annotations
 
+import hashlib
+from functools import cached_property
+
 import numpy as np
 from pxr import Usd, UsdGeom
 
@@ -69,6 +72,29 @@ class Softness:
         self._weights: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self._last: np.ndarray | None = None  #: the corner values the state holds
         self._set = False
+
+    @cached_property
+    def digest(self) -> str:
+        """What paints the softness, as 32 hex digits: the primvar's interpolation and
+        every authored value (each time sample's), or the image's pixels and the st laid
+        under them, and the ground's triangles either way. A bake records it (contract v8):
+        ``--resume`` and ``--edits`` refuse another painting."""
+        h = hashlib.blake2b(digest_size=16)
+        if self.primvar is not None:
+            h.update(self.primvar.GetInterpolation().encode())
+            times = self.primvar.GetAttr().GetTimeSamples()
+            for t in times or [None]:
+                at = Usd.TimeCode.Default() if t is None else Usd.TimeCode(t)
+                h.update(np.float64(np.nan if t is None else t).tobytes())
+                h.update(np.asarray(self.primvar.ComputeFlattened(at), dtype=np.float64).tobytes())
+        else:
+            h.update(np.ascontiguousarray(self.field.values, dtype=np.float64).tobytes())
+            h.update(b"st" if self.st is not None else b"rect")
+            if self.st is not None:
+                h.update(np.ascontiguousarray(self.st, dtype=np.float64).tobytes())
+        if self.tris is not None:
+            h.update(np.ascontiguousarray(self.tris, dtype=np.float64).tobytes())
+        return h.hexdigest()
 
     def apply(self, state, t: float) -> bool:
         """Set ``state``'s :attr:`carvable` and :attr:`rigid` (over its grid, a window of

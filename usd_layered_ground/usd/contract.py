@@ -210,7 +210,10 @@ COVER_FIELDS = ("form", "block")
 #: v8: the colliders' own rule parameters, JSON text {collider path: {attribute name (displacementScale):
 #: value, or {"keyed": [[time, value], ...]}}}; only on a bake where some collider has any
 COLLIDER_RULES = "colliderRules"
-METADATA_KEYS = (TOOL_VERSION, CONTRACT_VERSION_KEY, FRAME_RANGE, GRID, GROUND_PRIM, COVER, COLLIDER_RULES)
+#: a painted bake's softness digest (v8: :attr:`..shot.softness.Softness.digest`)
+SOFTNESS = "softness"
+METADATA_KEYS = (TOOL_VERSION, CONTRACT_VERSION_KEY, FRAME_RANGE, GRID, GROUND_PRIM, COVER, COLLIDER_RULES,
+                 SOFTNESS)
 #: Fields of the grid dictionary (core.grid.Grid's, but layers and spacing).
 GRID_FIELDS = ("nu", "nv", "du", "dv", "x0", "y0", "tile")
 
