@@ -62,6 +62,8 @@ class BakeInfo:
     unfinished: str | None = None
     #: (F,) float64 — every frame of the bake's range (``frames``: those it holds)
     all_frames: np.ndarray | None = field(default=None, repr=False)
+    #: the art direction it used, one phrase each (contract v8: :func:`.summary.art_direction`)
+    art: list = field(default_factory=list)
 
     @property
     def cell(self) -> tuple[float, float]:
@@ -95,7 +97,7 @@ def bake_info(path: str | os.PathLike) -> BakeInfo:
         up_axis=b.up,
         meters_per_unit=b.meters_per_unit, contract_version=b.version, tool_version=b.tool_version,
         ground_prim=b.ground_prim, holes=b.holes, refined=summary.refined_tiles(b), cover=summary.cover_summary(b),
-        unfinished=stopped[1] if stopped else None, all_frames=every)
+        unfinished=stopped[1] if stopped else None, all_frames=every, art=summary.art_direction(b))
 
 
 def carved_table(frames: np.ndarray, carved: np.ndarray, *, per_row: int = _PER_ROW) -> list[str]:
@@ -132,6 +134,8 @@ def info_text(path: str | os.PathLike) -> str:
         about.append(f"ground <{b.ground_prim}>")
     if about:
         lines.append("  " + ", ".join(about))
+    if b.art:  # contract v8
+        lines.append("art direction: " + "; ".join(b.art))
     if b.holes == "both":
         lines.append("holes: both forms, in the variant set 'holes' (topology selected, opacity)")
     else:

@@ -128,3 +128,28 @@ def _holes_at(layer: Sdf.Layer, spec: Sdf.AttributeSpec, frames: np.ndarray, cou
     lengths = np.array([count(layer.QueryTimeSample(spec.path, t), t) for t in times], np.int64)
     i = np.searchsorted(np.asarray(times), frames, side="right") - 1
     return lengths[np.clip(i, 0, None)]
+
+
+def art_direction(bake: Bake) -> list[str]:
+    """What art direction a bake used (contract v8), one phrase each: its painted softness,
+    the colliders with rule parameters of their own, its accumulation rate; empty for none."""
+    import json
+
+    prim = bake.layer.GetPrimAtPath(C.GROUND_PATH)
+    data = dict(prim.customData).get(C.CUSTOM_DATA_KEY, {}) if prim else {}
+    out = []
+    if data.get(C.SOFTNESS):
+        field = bake.param("softnessField")
+        out.append(f"painted softness (the image @{field.path}@)" if field
+                   else "painted softness (primvars:layeredGround:softness)")
+    own = json.loads(data.get(C.COLLIDER_RULES) or "{}")
+    if own:
+        names = sorted({name for values in own.values() for name in values})
+        out.append(f"{len(own)} collider{'s' * (len(own) != 1)} with rules of {'their' if len(own) != 1 else 'its'} "
+                   f"own ({', '.join(names)})")
+    spec = bake.layer.GetAttributeAtPath(Sdf.Path(f"{C.GROUND_PATH}.{C.param_attr('accumulationRate')}"))
+    if spec is not None:
+        n = bake.layer.GetNumTimeSamplesForPath(spec.path)
+        rate = f"keyed ({n} keys)" if n else f"{float(spec.default):g}"
+        out.append(f"accumulationRate {rate} layer spacings a second")
+    return out
