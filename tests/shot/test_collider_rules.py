@@ -1,7 +1,7 @@
 """A collider's own rule parameters (LayeredGroundColliderAPI's ringHeights, displacementScale,
 displacementMax, blendFraction, compression, conserve): only authored values count; they rank
-above the ground's value whatever its source; a collider's own equal to the ground's bakes the
-same samples as none; displacementScale 0 leaves no rise around its collider while another's
+above the ground's value whatever its source; a collider's own equal to the ground's is the
+bake without it; displacementScale 0 leaves no rise around its collider while another's
 rises stay those it makes alone; they may be keyed (a key wakes a still collider); bakes do
 not depend on collider order or the region split; bad values are one line; --edits checks them.
 
@@ -84,16 +84,6 @@ def _same(a, b) -> None:
     assert d.count == 0, "\n".join(d.lines)
 
 
-def _without_record(src, dst, like) -> None:
-    """``src`` with the ground prim's customData of ``like`` (its contract stamp, no record)."""
-    layer = Sdf.Layer.FindOrOpen(str(src))
-    out = Sdf.Layer.CreateNew(str(dst))
-    out.TransferContent(layer)
-    other = Sdf.Layer.FindOrOpen(str(like))
-    out.GetPrimAtPath(C.GROUND_PATH).customData = dict(other.GetPrimAtPath(C.GROUND_PATH).customData)
-    out.Save()
-
-
 @pytest.fixture(scope="module")
 def plain(tmp_path_factory):
     d = tmp_path_factory.mktemp("plain")
@@ -102,22 +92,20 @@ def plain(tmp_path_factory):
     return d
 
 
-def test_an_own_value_equal_to_the_ground_s_bakes_the_same_samples(plain, tmp_path):
-    """Mud's own values authored on Heavy: every sample as without them; only the stamp (v8)
-    and the record differ: the diff of the root layers finds the ground prim's customData alone, and
-    none once that customData is the other's."""
-    inp = shot(tmp_path / "eq" / "shot.usda", {"Heavy": {"displacementScale": 2.0, "ringHeights": [0.1, 0.3, 0.1, 0, 0, 0, 0],
-                                                "compression": 0.0, "displacementMax": 3.0, "blendFraction": 0.5}})
-    bake(inp, tmp_path / "eq.usdc")
-    d = diff_files(str(plain / "both.usdc"), str(tmp_path / "eq.usdc"), rtol=0, atol=0, limit=100)
-    assert d.lines == ["</LayeredGround> customData differs: key 'layeredGround:contractVersion': 5 vs 8"]
-    _without_record(tmp_path / "eq.usdc", tmp_path / "eq_stripped.usdc", plain / "both.usdc")
-    _same(plain / "both.usdc", tmp_path / "eq_stripped.usdc")
-    assert C.open_bake(str(tmp_path / "eq.usdc")).version == C.ART_VERSION == 8
-    assert record(tmp_path / "eq.usdc") == {"/World/Heavy": {
-        "blendFraction": 0.5, "compression": 0.0, "displacementMax": 3.0, "displacementScale": 2.0,
-        "ringHeights": [0.1, 0.3, 0.1, 0.0, 0.0, 0.0, 0.0]}}
-    assert record(plain / "both.usdc") is None  # none authored: nothing written
+def test_an_own_value_equal_to_the_ground_s_is_the_bake_without_it(plain, tmp_path):
+    """Mud's own values authored on Heavy (one of them keyed, every key mud's): they change
+    nothing, so they are no art direction: the bake is the one without them (diff --rtol 0
+    --atol 0 finds nothing: no record, stamped as before). With one value of them other than
+    mud's, the record holds that one alone, and the bake is v8."""
+    mud = {"displacementScale": 2.0, "ringHeights": [0.1, 0.3, 0.1, 0, 0, 0, 0], "compression": 0.0,
+           "displacementMax": 3.0, "blendFraction": {1: 0.5, 10: 0.5}}
+    bake(shot(tmp_path / "eq" / "shot.usda", {"Heavy": mud}), tmp_path / "eq.usdc")
+    _same(plain / "both.usdc", tmp_path / "eq.usdc")
+    assert record(tmp_path / "eq.usdc") is None and record(plain / "both.usdc") is None
+    assert C.open_bake(str(tmp_path / "eq.usdc")).version == C.open_bake(str(plain / "both.usdc")).version < 8
+    bake(shot(tmp_path / "one" / "shot.usda", {"Heavy": {**mud, "compression": 0.25}}), tmp_path / "one.usdc")
+    assert record(tmp_path / "one.usdc") == {"/World/Heavy": {"compression": 0.25}}
+    assert C.open_bake(str(tmp_path / "one.usdc")).version == C.ART_VERSION == 8
 
 
 def test_displacement_scale_0_leaves_no_rise_around_its_collider_only(plain, tmp_path):
@@ -253,6 +241,25 @@ def test_bad_own_values_are_one_line_naming_the_attribute(tmp_path):
     code, err = cli("bake", inp, tmp_path / "noapi.usdc", *FLAGS)
     assert code == 2 and "attribute </World/Light>.layeredGround:displacementScale is authored on a collider " \
                          "without LayeredGroundColliderAPI" in one_error_line(err), err
+    # what a bake would otherwise ignore: a misspelt name, a parameter only the ground has (both on a
+    # collider with the API), a rule parameter on a group without the API
+    for name, prim, api, message in (
+            ("displacmentScale", "/World/Heavy", True, "attribute </World/Heavy>.layeredGround:displacmentScale is "
+                                                        "not a LayeredGroundColliderAPI property (misspelt?)"),
+            ("refill", "/World/Heavy", True, "attribute </World/Heavy>.layeredGround:refill is a parameter of the "
+                                             "ground (LayeredGroundAPI), not of a collider"),
+            ("displacementScale", "/World", False, "attribute </World>.layeredGround:displacementScale is authored "
+                                                   "on a group without LayeredGroundColliderAPI")):
+        inp = shot(tmp_path / name / "shot.usda")
+        st = Usd.Stage.Open(str(inp))
+        target = st.GetPrimAtPath(prim)
+        if api:
+            target.AddAppliedSchema("LayeredGroundColliderAPI")
+        target.CreateAttribute(f"layeredGround:{name}", FLOAT).Set(0.5)
+        st.Save()
+        code, err = cli("bake", inp, tmp_path / f"{name}.usdc", *FLAGS)
+        assert code == 2 and message in one_error_line(err), err
+        assert not (tmp_path / f"{name}.usdc").exists()
     # a collider's conserve mode where the ground refines
     inp = shot(tmp_path / "refine" / "shot.usda", {"Heavy": {"conserve": True}})
     code, err = cli("bake", inp, tmp_path / "refine.usdc", *FLAGS, "--refine", "2")

@@ -86,8 +86,10 @@ class Rebake:
         if theirs_soft != mine_soft:  # the painting is among the bake's settings too
             how = ("was painted, and is not now" if mine_soft is None else "was not painted" if theirs_soft is None
                    else "was painted otherwise")
+            form = (f"the image @{params.softness_field}@" if params.softness_field else
+                    f"primvars:layeredGround:softness" if mine_soft is not None else "its painting")
             raise UsageError(f"{why}: the softness of its ground <{bake_input.scene.ground.path}> {how} "
-                             f"(primvars:layeredGround:softness, or the image of layeredGround:softnessField)")
+                             f"({form}); bake it again with --overwrite to use the painting it has now")
         if bake.cover is not None:  # a sparse layout (v7), which the re-bake keeps
             version = contract.SPARSE_VERSION
         if bake_input.art_directed:

@@ -61,6 +61,13 @@ detection would miss it, and one whose value is false is left out.
 Parameters come from, weakest first: the defaults, the preset, the --params
 file, the layeredGround:* attributes authored on the input's ground prim
 (usdlayer init writes them all), and the flags.
+
+Art direction (docs/parameters.md, Art direction): the ground mesh's float
+primvar primvars:layeredGround:softness (0 rigid, 1 as without it) or the
+image softness_field paints where the ground yields; ringHeights,
+displacementScale, displacementMax, blendFraction, compression and conserve
+authored on a collider with LayeredGroundColliderAPI are that collider's own,
+over the ground's whatever set it; accumulation_rate fills trails back in.
 """
 
 
@@ -364,7 +371,7 @@ def summary(output: str, report: BakeReport, frames: list[float]) -> str:
     if refilled or settled:  # matter that moved back (refill, settling)
         carved += f", refilled {refilled:.4g} {volume}, settled {settled:.4g} {volume}"
     if report.frames.accumulated_volume:  # fresh matter (accumulationRate)
-        carved += f", accumulated {report.frames.accumulated_volume:.4g} {volume}"
+        carved += f", fresh matter {report.frames.accumulated_volume:.4g} {volume} (holes filled, less rims settled)"
     whole = (f"{count(report.samples_written, 'sample')}, volume displaced {report.displaced_volume:.4g} "
              f"{volume}")
     if report.edits is not None:  # a re-bake: what it kept, and what it baked again

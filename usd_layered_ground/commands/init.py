@@ -20,6 +20,11 @@ LayeredGroundColliderAPI (layeredGround:enabled = true) on each collider that a
 bake would detect. Edit the values in a DCC, then bake OUT with no flags. Since
 every value is authored, a preset given to that bake only warns: choose the
 preset here.
+
+Art direction: init leaves a softness primvar painted on the ground mesh
+(primvars:layeredGround:softness) and a collider's own rule parameters as IN
+has them, and authors none; accumulationRate and softnessField are parameters,
+authored with the others (0 and empty, off, unless IN or --params set them).
 """
 
 

@@ -231,7 +231,7 @@ SPECS: tuple[Spec, ...] = (
          "refineStretch is written from then on with this many times finer faces along each "
          "side, the displacement rules evaluated at the new vertices; its border keeps the "
          "carving grid's vertices, so seams stay whole. The lower layers keep the carving grid. "
-         "1: off. Needs holes 'opacity', and no conserve mode, refill or settling.",
+         "1: off. Needs holes 'opacity', and no conserve mode, refill, settling or accumulationRate.",
          values=(1, 2, 4)),
     Spec("refine_stretch", "layeredGround:refineStretch", "float", 1.5,
          "When a top-layer tile refines (refine > 1): at the first frame one of its face edges is "

@@ -5,8 +5,9 @@ resolved at each frame over the ground's (docs/parameters.md, A collider's own r
 ``compression`` and ``conserve``, authored on a collider (or on the group with the API
 that stands for it), override the ground's values for the matter that collider moves,
 whatever source gave the ground's (flags, a parameter file, the ground prim): flags and
-files set the ground. Only authored values count. Keyed, they are resolved at every
-frame as the ground's keyed parameters are (:mod:`..params.keyed`).
+files set the ground. Only authored values count, and of them only those that differ from
+the ground's (at some key): one equal to the ground's throughout changes nothing. Keyed,
+they are resolved at every frame as the ground's keyed parameters are (:mod:`..params.keyed`).
 """
 
 from __future__ import annotations
@@ -54,12 +55,25 @@ def read_own_rules(colliders: list, ground: Params) -> dict[str, dict]:
         key = str(src.prim.GetPath())
         if key not in seen:
             found = collider_rules(src.prim)
-            seen[key] = OwnRules(check_own_rules({k: v for k, (_, v) in found.items()},
-                                                 {k: o for k, (o, _) in found.items()}, ground)) if found else None
+            own = check_own_rules({k: v for k, (_, v) in found.items()},
+                                  {k: o for k, (o, _) in found.items()}, ground) if found else {}
+            own = {k: v for k, v in own.items() if _differs(v, getattr(ground, k))}
+            seen[key] = OwnRules(own) if own else None
         src.rules = seen[key]
         if src.rules is not None:
             record[src.path] = src.rules.record()
     return record
+
+
+def _differs(own, ground) -> bool:
+    """Whether a collider's checked value (or keys) differs from the ground's at some time: one
+    equal to the ground's throughout changes nothing, so it is no art direction (no record,
+    no v8 stamp: the bake is byte for byte the one without it)."""
+    if isinstance(own, Keyed) and isinstance(ground, Keyed):
+        return own.samples != ground.samples
+    if isinstance(own, Keyed):
+        return any(v != ground for _, v in own.samples)
+    return isinstance(ground, Keyed) or own != ground
 
 
 def record_text(record: dict) -> str:

@@ -171,22 +171,39 @@ def collider_rules(prim: Usd.Prim) -> dict[str, tuple[str, Any]]:
     """A collider's own rule parameters (``LayeredGroundColliderAPI``'s but ``enabled``), by
     name: (origin, value or :class:`Keyed`), each from the nearest of the prim and its
     ancestors that has the API and authors it (only authored values count: never the
-    schema's fallback). Empty when none is authored. Raises ParameterError for one authored
-    on the collider gprim itself without the API (it would be ignored)."""
+    schema's fallback). Empty when none is authored. Raises ParameterError, in one line,
+    for any ``layeredGround:*`` property of the prim or an ancestor (but the ground's, with
+    ``LayeredGroundAPI``) that a bake would otherwise ignore: a rule parameter where the API
+    is not applied, a parameter only the ground has (``refill``, ``ringCount``), or a name
+    that is none of them (misspelt)."""
     out: dict[str, tuple[str, Any]] = {}
+    own = ", ".join(s.usd.split(":", 1)[1] for s in _RULES.values())
     p = prim
     while p and not p.IsPseudoRoot():
+        if has_api(p, tokens.GROUND_API):  # (a ground prim's parameters are its own)
+            p = p.GetParent()
+            continue
         api = has_api(p, tokens.COLLIDER_API)
-        for attr in p.GetAuthoredPropertiesInNamespace(tokens.NAMESPACE) if api or p == prim else ():
-            spec = _RULES.get(attr.GetName())
-            if spec is None or spec.name in out or not isinstance(attr, Usd.Attribute) \
-                    or not attr.HasAuthoredValue():
+        for attr in p.GetAuthoredPropertiesInNamespace(tokens.NAMESPACE):
+            name = attr.GetName()
+            if name == COLLIDER_SPECS[0].usd:  # enabled: read where the collider is found
                 continue
-            origin = _origin(p, spec.usd)
+            spec = _RULES.get(name)
+            origin = _origin(p, name)
+            if spec is None:
+                ground = SPEC_BY_USD.get(name)
+                if ground is not None:
+                    raise ParameterError(f"{origin} is a parameter of the ground ({tokens.GROUND_API}), not of a "
+                                         f"collider: author it on the ground prim; a collider's own are {own}")
+                raise ParameterError(f"{origin} is not a {tokens.COLLIDER_API} property (misspelt?); a collider's "
+                                     f"own are enabled, {own}")
+            if not isinstance(attr, Usd.Attribute) or not attr.HasAuthoredValue():
+                continue
             if not api:
-                raise ParameterError(f"{origin} is authored on a collider without {tokens.COLLIDER_API}, "
-                                     f"so it would be ignored: apply the API to <{p.GetPath()}>")
-            out[spec.name] = (origin, _read_attribute(attr, origin, spec))
+                raise ParameterError(f"{origin} is authored on a {'collider' if p == prim else 'group'} without "
+                                     f"{tokens.COLLIDER_API}, so it would be ignored: apply the API to <{p.GetPath()}>")
+            if spec.name not in out:
+                out[spec.name] = (origin, _read_attribute(attr, origin, spec))
         p = p.GetParent()
     return out
 
