@@ -145,3 +145,34 @@ def test_centroid_index_near_a_contact_answers_as_a_tree_over_every_centroid(spr
     for local in (True, False):
         got = CentroidIndex(v, t, local=local).nearest(p, 16)
         assert np.array_equal(got, order)
+
+
+def test_column_weights_in_small_chunks_are_those_in_one(monkeypatch):
+    """Layered, overlapping triangles (three heights, ties among them) asked in chunks of a few
+    crossings give the triangle and weights one pass over them all gives: the highest, the
+    later triangle of equal heights; and the weights mix its corners back to the column."""
+    from usd_layered_ground.core import scanline
+
+    rng = np.random.default_rng(7)
+    tris = []
+    for z in (0.0, 0.5, 0.5, 1.0, 0.5):
+        for _ in range(6):
+            c = rng.uniform(-1, 1, (3, 2))
+            tris.append(np.column_stack([c, np.full(3, z)]))
+    tris = np.array(tris)
+    xs, ys = np.linspace(-1, 1, 23), np.linspace(-1, 1, 19)
+    whole = scanline.column_weights(tris, xs, ys)
+    monkeypatch.setattr(scanline, "_TOPS_CHUNK", 7)
+    tri, w = scanline.column_weights(tris, xs, ys)
+    assert np.array_equal(tri, whole[0]) and np.array_equal(w, whole[1])
+    top, hit = scanline.column_tops(tris, xs, ys)
+    assert np.array_equal(tri >= 0, hit) and hit.any()
+    jj, ii = np.nonzero(hit)
+    assert np.array_equal(tris[tri[jj, ii], 0, 2], top[jj, ii])  # the highest crossing's triangle
+    xy = np.einsum("nk,nkd->nd", w[jj, ii], tris[tri[jj, ii], :, :2])
+    assert np.allclose(xy, np.column_stack([xs[ii], ys[jj]]), atol=1e-12)
+    for j, i in zip(jj.tolist(), ii.tolist()):  # of equal heights, the last triangle covering it
+        t = tri[j, i]
+        same = [k for k in range(len(tris)) if tris[k, 0, 2] == tris[t, 0, 2] and
+                scanline.column_weights(tris[k:k + 1], xs[i:i + 1], ys[j:j + 1])[0][0, 0] == 0]
+        assert t == max(same)

@@ -22,6 +22,7 @@ from usd_layered_ground.params import ParamSources
 from usd_layered_ground.baking import plan as regions
 from usd_layered_ground.regions import merge as region_merge
 from usd_layered_ground.tools.diff import diff_files
+from usd_layered_ground.usd import contract as C
 
 from ..baking.test_resume import bake_stopped
 from ..conftest import read_layer
@@ -393,3 +394,16 @@ def test_resume_refuses_a_softness_image_painted_otherwise(tmp_path):
                softness_field=str(image))
     assert _digest(ref) == _digest(out) is not None
     same(ref, out)
+
+
+def test_a_vertex_beyond_the_ground_mesh_takes_softness_one(tmp_path):
+    """The rectangle reaches 0.5 beyond a mesh painted rigid throughout: a ball pressed across
+    the mesh's edge (x = 0.5) carves only beyond it, where no triangle is (softness 1), and
+    nothing on the mesh."""
+    inp = make(tmp_path / "in.usda", [0.0] * (N * N), balls=[(0.55, 0.0)])
+    out = bake(inp, tmp_path / "out.usdc", rectangle=(-1.0, -1.0, 1.0, 1.0))
+    g = C.open_bake(str(out)).grid
+    xf = g.x0 + (np.arange(g.nu) + 0.5) * g.du
+    carved = np.stack([h[1] for h in layers(out, END)])  # (layers, nv, nu)
+    assert carved[:, :, xf > 0.5].any()  # beyond the mesh: soft
+    assert not carved[:, :, xf < 0.5].any()  # on it: rigid

@@ -175,29 +175,42 @@ def column_tops(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np.nd
     return top, np.isfinite(top)
 
 
-def column_weights(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def column_weights(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The highest crossing of a mesh in each column at (xs[i], ys[j]), as
     :func:`column_tops` finds it, by its triangle and barycentric weights: a value
     given at the triangles' corners interpolates there (a primvar painted on the
     ground, :mod:`..shot.softness`). Returns triangle (nj, ni) int64, -1 where no
-    triangle crosses, and weights (nj, ni, 3) float64; a column's answer depends on
-    its own position and the triangles alone, as :func:`column_tops`'s."""
+    triangle crosses, and weights (nj, ni, 3) float64; of equal heights, the later
+    triangle's. A column's answer depends on its own position and the triangles alone,
+    as :func:`column_tops`'s, and the triangles are taken in the same chunks, so memory
+    stays bounded however many triangles cover a column."""
     xs, ys = np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64)
     ni, nj = len(xs), len(ys)
     tri_of = np.full(nj * ni, -1, dtype=np.int64)
     weights = np.zeros((nj * ni, 3))
+    best = np.full(nj * ni, -np.inf)
     if len(tris) and ni and nj:
         x, y = tris[:, :, 0], tris[:, :, 1]
         i_lo = np.searchsorted(xs, x.min(axis=1), side="left")
         i_hi = np.searchsorted(xs, x.max(axis=1), side="right") - 1
         j_lo = np.searchsorted(ys, y.min(axis=1), side="left")
         j_hi = np.searchsorted(ys, y.max(axis=1), side="right") - 1
-        col, z, _, tri, w = _crossings(tris, xs, ys, i_lo, i_hi, j_lo, j_hi, detail=True)
-        order = np.lexsort((z, col))  # stable: of equal heights, the last triangle
-        col, tri, w = col[order], tri[order], w[order]
-        last = np.flatnonzero(np.append(col[1:] != col[:-1], True))
-        tri_of[col[last]] = tri[last]
-        weights[col[last]] = w[last]
+        per = np.maximum(i_hi - i_lo + 1, 0) * np.maximum(j_hi - j_lo + 1, 0)
+        before = np.cumsum(per) - per
+        start = 0
+        while start < len(tris):
+            end = max(start + 1, int(np.searchsorted(before, before[start] + _TOPS_CHUNK, side="right")))
+            s = slice(start, end)
+            col, z, _, tri, w = _crossings(tris[s], xs, ys, i_lo[s], i_hi[s], j_lo[s], j_hi[s], detail=True)
+            if len(col):
+                order = np.lexsort((tri, z, col))  # of equal heights, the later triangle last
+                col, z, tri, w = col[order], z[order], tri[order], w[order]
+                last = np.flatnonzero(np.append(col[1:] != col[:-1], True))
+                col, z, tri, w = col[last], z[last], tri[last], w[last]
+                take = z >= best[col]  # a later chunk's triangle wins a tie, as a later one in a chunk
+                col = col[take]
+                best[col], tri_of[col], weights[col] = z[take], tri[take] + start, w[take]
+            start = end
     return tri_of.reshape(nj, ni), weights.reshape(nj, ni, 3)
 
 

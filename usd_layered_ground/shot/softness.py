@@ -8,8 +8,9 @@ ground; both at once are refused. Only one that has a value below 1 is *used*: a
 softness of 1 everywhere bakes exactly as none (the same output, stamped as before).
 
 Sampling. Each grid vertex takes the value at its (x, y) on the ground mesh (nudged
-off the mesh's edges by a ten-billionth of the rectangle, clipped onto the mesh's
-bound): the triangle of the mesh's highest crossing of the vertex's column, found by
+off the mesh's edges by a ten-billionth of the rectangle, and onto the mesh's bound
+where within a millionth of it, the float32 rounding of its border; one further out is
+outside): the triangle of the mesh's highest crossing of the vertex's column, found by
 :func:`..core.scanline.column_weights`, and the barycentric mix of its corners' values
 (a uniform primvar: its face's value; constant: the one value); a vertex no triangle
 covers takes 1. An image is laid over the mesh's ``primvars:st`` where it has one (the
@@ -52,6 +53,9 @@ STEP_TOL = 1e-4
 #: mesh (a column on an edge shared by two triangles could miss both by rounding), far
 #: too little to change a value by the tolerance
 NUDGE = (1.4142135623e-10, 1.7320508075e-10)
+#: a vertex this fraction of the rectangle's extent outside the mesh's bound is on it: the
+#: float32 rounding of the mesh's border points (a vertex further out takes 1)
+ONTO = 1e-6
 
 
 def _when(t) -> str:
@@ -86,14 +90,14 @@ class Softness:
             for t in times or [None]:
                 at = Usd.TimeCode.Default() if t is None else Usd.TimeCode(t)
                 h.update(np.float64(np.nan if t is None else t).tobytes())
-                h.update(np.asarray(self.primvar.ComputeFlattened(at), dtype=np.float64).tobytes())
+                h.update(np.ascontiguousarray(self.primvar.ComputeFlattened(at), dtype=np.float64))
         else:
-            h.update(np.ascontiguousarray(self.field.values, dtype=np.float64).tobytes())
+            h.update(np.ascontiguousarray(self.field.values, dtype=np.float64))
             h.update(b"st" if self.st is not None else b"rect")
             if self.st is not None:
-                h.update(np.ascontiguousarray(self.st, dtype=np.float64).tobytes())
+                h.update(np.ascontiguousarray(self.st, dtype=np.float64))
         if self.tris is not None:
-            h.update(np.ascontiguousarray(self.tris, dtype=np.float64).tobytes())
+            h.update(np.ascontiguousarray(self.tris, dtype=np.float64))
         return h.hexdigest()
 
     def apply(self, state, t: float) -> bool:
@@ -137,13 +141,20 @@ class Softness:
             extent = max(rect[2] - rect[0], rect[3] - rect[1])
             lo = tris[..., :2].min(axis=(0, 1)) if len(tris) else np.zeros(2)
             hi = tris[..., :2].max(axis=(0, 1)) if len(tris) else np.zeros(2)
-            # nudged off the edges inside the mesh, clipped onto its bound (a border vertex on it)
-            cx = np.clip(g.vertex_x + NUDGE[0] * extent, lo[0], hi[0])
-            cy = np.clip(g.vertex_y + NUDGE[1] * extent, lo[1], hi[1])
+            # nudged off the edges inside the mesh, and onto its bound where within float32 rounding
+            # of it (a border vertex); a vertex further out stays out: it takes 1
+            tol = ONTO * extent
+            cx = _onto(g.vertex_x + NUDGE[0] * extent, lo[0], hi[0], tol)
+            cy = _onto(g.vertex_y + NUDGE[1] * extent, lo[1], hi[1], tol)
             rows = max(1, _BAND // len(cx))
             parts = [column_weights(self.tris, cx, cy[j:j + rows]) for j in range(0, len(cy), rows)]
             self._weights[key] = (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
         return self._weights[key]
+
+
+def _onto(v: np.ndarray, lo: float, hi: float, tol: float) -> np.ndarray:
+    """``v`` clipped onto [lo, hi] where it lies within ``tol`` of it, else as it is."""
+    return np.where((v >= lo - tol) & (v <= hi + tol), np.clip(v, lo, hi), v)
 
 
 def _mix(w: np.ndarray, corners: np.ndarray) -> np.ndarray:
