@@ -407,3 +407,22 @@ def test_a_vertex_beyond_the_ground_mesh_takes_softness_one(tmp_path):
     carved = np.stack([h[1] for h in layers(out, END)])  # (layers, nv, nu)
     assert carved[:, :, xf > 0.5].any()  # beyond the mesh: soft
     assert not carved[:, :, xf < 0.5].any()  # on it: rigid
+
+
+def test_a_collider_in_layers_softness_keeps_whole_still_holds_its_hole(tmp_path):
+    """Soft to frame 3, rigid from frame 4, the ball sinking on to frame 6 and resting there:
+    the hole it carved while the ground was soft stays open under it while fresh matter falls
+    (its hits in the layers kept whole still say where it is), as it does with no softness."""
+    ones, zeros = [1.0] * (N * N), [0.0] * (N * N)
+    st_ = A.new_stage(str(tmp_path / "in.usda"), start=1, end=18)
+    m = A.add_ground(st_, "/World/Ground", size=(1.0, 1.0), divisions=20)
+    A.add_sphere(st_, "/World/Ball0", 0.2, [(1, (0.0, 0.0, 0.3)), (END, (0.0, 0.0, 0.03))])
+    pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("layeredGround:softness", Sdf.ValueTypeNames.FloatArray, "vertex")
+    pv.Set(Vt.FloatArray(ones[:-1] + [0.999]), 1)  # (below 1 somewhere: the painting is used)
+    pv.Set(Vt.FloatArray(zeros), 4)
+    st_.Save()
+    out = bake(tmp_path / "in.usda", tmp_path / "out.usdc", accumulation_rate=48.0)
+    at3 = np.stack([h[1] for h in layers(out, 3)])
+    assert at3.any()
+    for t in (6, 12, 18):
+        assert np.array_equal(np.stack([h[1] for h in layers(out, t)]), at3), t

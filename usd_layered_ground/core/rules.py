@@ -62,7 +62,7 @@ class RuleStats:
 
 def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
                 locked: np.ndarray, *, ledger: Ledger | None = None, carved_total: float = 0.0,
-                displaced_total: float = 0.0) -> RuleStats:
+                displaced_total: float = 0.0, occupied: list | None = None) -> RuleStats:
     """Apply every rule for one frame.
 
     locked : (nv + 1, nu + 1) bool — top-layer vertices whose normal faces a
@@ -70,6 +70,9 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
     ledger : for conserve mode, each collider's volumes so far, this frame's
         carving included; updated with the volume each one displaces. Without
         one, every collider starts from ``carved_total`` and ``displaced_total``.
+    occupied : every collider's hits at this frame, for where a collider is (refill leaves
+        its columns alone); None: the frames' own (with painted softness, :func:`.step.step`
+        gives those in the layers it keeps whole too)
     """
     g = state.grid
     stats = RuleStats()
@@ -111,7 +114,7 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
             top = max([rp.max_height, *(r.max_height for r in own.values())])
             new = _lifted(start, raw, moving, carved_pos, 1.0, top)
         if rp.refill > 0:  # each collider's rise next to an old hole falls into it, in name order
-            hits = [h for cf in frames for h in cf.hits]
+            hits = occupied if occupied is not None else [h for cf in frames for h in cf.hits]
             for name, pos, p in sorted(((n, pos, p) for (n, p), pos in zip(owned, positions)),
                                        key=lambda x: x[0]):
                 j0, j1, i0, i1 = p.window

@@ -149,6 +149,9 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     moves = rp.refill > 0 or settle.settles(rp) or accrual is not None
     stats.windows = {m.posed.name: collision.vertex_window(g, m.posed, grow) for m in motions}
     frames = []
+    #: painted softness: every collider's hits, those in layers it keeps whole too (a collider there
+    #: still holds its column: settling's floor, no refill or fresh matter under it); None without
+    occupied = [] if state.carvable is not None else None
     for m in motions:
         name = m.posed.name
         if m.still and not (m.rules or rp).conserve and not rules_changed and not m.rules_changed \
@@ -163,6 +166,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
         for _, posed in m.samples:
             hits = collision.collide(g, face_heights, posed)
             if state.carvable is not None:  # painted softness: the layers it keeps whole
+                occupied.extend(hits)
                 hits = collision.within(hits, state.carvable)
             if hits:  # consecutive layers over one window: carved as one stack
                 carved += state.carve_stack(hits[0].stack_start, hits[0].window, hits[0].stack)
@@ -178,7 +182,8 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     stats.carved_volume_new = stats.carved_faces_new * (g.face_area * g.spacing)
     t1 = time.perf_counter()
     refine.reach(state, frames, rp)  # refine > 1: the fine top layer where the rules may reach
-    st = rules.apply_rules(state, frames, rp, locked, ledger=ledger)
+    held = [h for cf in frames for h in cf.hits] if occupied is None else occupied
+    st = rules.apply_rules(state, frames, rp, locked, ledger=ledger, occupied=held)
     refine.refine_step(state, frames, rp, st.cases)  # refine > 1: the fine top layer, on the same rules
     stats.displaced_delta = st.displaced_delta
     stats.refilled_voxels = st.refilled_voxels
@@ -189,10 +194,9 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
                 rows, cols = g.tiles_of_vertices(max(w[0] - reach, 0), min(w[1] + reach, g.nv + 1),
                                                  max(w[2] - reach, 0), min(w[3] + reach, g.nu + 1))
                 active.update((r, c) for r in rows for c in cols)
-        stats.settled_voxels = settle.settle(state, settle_steps, active, [h for cf in frames for h in cf.hits],
-                                            rp, face_heights, locked)
+        stats.settled_voxels = settle.settle(state, settle_steps, active, held, rp, face_heights, locked)
     if accrual is not None:  # fresh matter, once the colliders have acted (core.accumulate)
-        got = accumulate.accumulate(state, accrual, [h for cf in frames for h in cf.hits], locked)
+        got = accumulate.accumulate(state, accrual, held, locked)
         stats.accumulated_voxels, stats.accumulated_displaced = got.voxels, got.displaced
         stats.displaced_delta += got.displaced
     # A collider left out is still: its case is that of no motion.
