@@ -282,10 +282,12 @@ def test_a_stopped_bake_with_softness_resumes_to_the_uninterrupted_one(tmp_path)
     req = BakeRequest(str(inp), str(out), ParamSources(above=[("test", {**GRID, "save_every": 2})]),
                       overwrite=True)
     bake_stopped(req, 3)
-    report = Baker(BakeRequest(str(inp), str(out), ParamSources(above=[("test", {**GRID, "save_every": 2})]),
-                               overwrite=True, resume=True)).run()
+    b = Baker(BakeRequest(str(inp), str(out), ParamSources(above=[("test", {**GRID, "save_every": 2})]),
+                          overwrite=True, resume=True))
+    report = b.run()
     assert report.resumed_at == 3
     same(ref, out)
+    assert b.input.softness._weights == {}  # a static painting, sampled once: its columns are let go
 
 
 def test_an_empty_edits_layer_rebakes_a_painted_bake_to_itself(tmp_path):

@@ -115,6 +115,8 @@ class Softness:
         changed = not (_same(carvable, state.carvable) and _same(rigid, state.rigid))
         state.carvable, state.rigid = carvable, rigid
         self._last, self._set = values, True
+        if not self.animated:  # sampled once for good: its columns' triangles and weights go
+            self._weights.clear()  # (a 4096-square window's are 540 MB)
         return changed
 
     def vertex_values(self, g: Grid, values: np.ndarray | None) -> np.ndarray:
