@@ -143,6 +143,27 @@ def columns_winding(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, heights: n
     return out
 
 
+def _chunked_crossings(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray, *, detail: bool = False):
+    """:func:`_crossings` of the triangles in chunks of about ``_TOPS_CHUNK`` candidate
+    crossings, in triangle order: yields (the chunk's first triangle, its crossings), so
+    memory stays bounded however many triangles cover a column."""
+    if not (len(tris) and len(xs) and len(ys)):
+        return
+    x, y = tris[:, :, 0], tris[:, :, 1]
+    i_lo = np.searchsorted(xs, x.min(axis=1), side="left")
+    i_hi = np.searchsorted(xs, x.max(axis=1), side="right") - 1
+    j_lo = np.searchsorted(ys, y.min(axis=1), side="left")
+    j_hi = np.searchsorted(ys, y.max(axis=1), side="right") - 1
+    per = np.maximum(i_hi - i_lo + 1, 0) * np.maximum(j_hi - j_lo + 1, 0)
+    before = np.cumsum(per) - per  # the crossing candidates of the triangles before each
+    start = 0
+    while start < len(tris):
+        end = max(start + 1, int(np.searchsorted(before, before[start] + _TOPS_CHUNK, side="right")))
+        s = slice(start, end)
+        yield start, _crossings(tris[s], xs, ys, i_lo[s], i_hi[s], j_lo[s], j_hi[s], detail=detail)
+        start = end
+
+
 def column_tops(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The highest crossing of a mesh in each column at (xs[i], ys[j]).
 
@@ -156,21 +177,8 @@ def column_tops(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np.nd
     xs, ys = np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64)
     ni, nj = len(xs), len(ys)
     top = np.full(nj * ni, -np.inf)
-    if len(tris) and ni and nj:
-        x, y = tris[:, :, 0], tris[:, :, 1]
-        i_lo = np.searchsorted(xs, x.min(axis=1), side="left")
-        i_hi = np.searchsorted(xs, x.max(axis=1), side="right") - 1
-        j_lo = np.searchsorted(ys, y.min(axis=1), side="left")
-        j_hi = np.searchsorted(ys, y.max(axis=1), side="right") - 1
-        per = np.maximum(i_hi - i_lo + 1, 0) * np.maximum(j_hi - j_lo + 1, 0)
-        before = np.cumsum(per) - per  # the crossing candidates of the triangles before each
-        start = 0
-        while start < len(tris):
-            end = max(start + 1, int(np.searchsorted(before, before[start] + _TOPS_CHUNK, side="right")))
-            s = slice(start, end)
-            col, z, _ = _crossings(tris[s], xs, ys, i_lo[s], i_hi[s], j_lo[s], j_hi[s])
-            np.maximum.at(top, col, z)  # the highest: the same whatever the order
-            start = end
+    for _, (col, z, _area) in _chunked_crossings(tris, xs, ys):
+        np.maximum.at(top, col, z)  # the highest: the same whatever the order
     top = top.reshape(nj, ni)
     return top, np.isfinite(top)
 
@@ -189,28 +197,15 @@ def column_weights(tris: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[np
     tri_of = np.full(nj * ni, -1, dtype=np.int64)
     weights = np.zeros((nj * ni, 3))
     best = np.full(nj * ni, -np.inf)
-    if len(tris) and ni and nj:
-        x, y = tris[:, :, 0], tris[:, :, 1]
-        i_lo = np.searchsorted(xs, x.min(axis=1), side="left")
-        i_hi = np.searchsorted(xs, x.max(axis=1), side="right") - 1
-        j_lo = np.searchsorted(ys, y.min(axis=1), side="left")
-        j_hi = np.searchsorted(ys, y.max(axis=1), side="right") - 1
-        per = np.maximum(i_hi - i_lo + 1, 0) * np.maximum(j_hi - j_lo + 1, 0)
-        before = np.cumsum(per) - per
-        start = 0
-        while start < len(tris):
-            end = max(start + 1, int(np.searchsorted(before, before[start] + _TOPS_CHUNK, side="right")))
-            s = slice(start, end)
-            col, z, _, tri, w = _crossings(tris[s], xs, ys, i_lo[s], i_hi[s], j_lo[s], j_hi[s], detail=True)
-            if len(col):
-                order = np.lexsort((tri, z, col))  # of equal heights, the later triangle last
-                col, z, tri, w = col[order], z[order], tri[order], w[order]
-                last = np.flatnonzero(np.append(col[1:] != col[:-1], True))
-                col, z, tri, w = col[last], z[last], tri[last], w[last]
-                take = z >= best[col]  # a later chunk's triangle wins a tie, as a later one in a chunk
-                col = col[take]
-                best[col], tri_of[col], weights[col] = z[take], tri[take] + start, w[take]
-            start = end
+    for start, (col, z, _, tri, w) in _chunked_crossings(tris, xs, ys, detail=True):
+        if len(col):
+            order = np.lexsort((tri, z, col))  # of equal heights, the later triangle last
+            col, z, tri, w = col[order], z[order], tri[order], w[order]
+            last = np.flatnonzero(np.append(col[1:] != col[:-1], True))
+            col, z, tri, w = col[last], z[last], tri[last], w[last]
+            take = z >= best[col]  # a later chunk's triangle wins a tie, as a later one in a chunk
+            col = col[take]
+            best[col], tri_of[col], weights[col] = z[take], tri[take] + start, w[take]
     return tri_of.reshape(nj, ni), weights.reshape(nj, ni, 3)
 
 
