@@ -23,6 +23,9 @@ SAMPLE_NAMES = ("ball_drop", "ball_angle", "ball_slide", "ball_surface", "ball_t
                 "road_crossing", "two_weights", "snowfall", "cart")
 #: Small grids keep the goldens small; every rule still acts on them.
 PARAMS = {"cell_size": 0.05, "layer_count": 6, "tile_size": 16}
+#: Samples whose behaviour needs other parameters over PARAMS: the cart's wheels are 5 cm wide,
+#: one face of 0.05, whose centres then fall on their sides; at 0.025 both ruts are carved.
+OWN = {"cart": {"cell_size": 0.025}}
 #: Goldens of a sample under other parameters: name -> (sample, parameters over PARAMS).
 #: The sand preset is conserve mode, whose balance is per collider: ``xing-sand``
 #: has several colliders in one frame, ``ball_drop-sand`` one.
@@ -42,7 +45,7 @@ def bake_sample(name: str, out: Path) -> None:
     from usd_layered_ground.baking.baker import BakeRequest, bake
     from usd_layered_ground.params import ParamSources
 
-    sample, extra = VARIANTS.get(name, (name, {}))
+    sample, extra = VARIANTS.get(name, (name, OWN.get(name, {})))
     src = out.parent / f"{sample}.usda"
     from samples import copy_sample
 
