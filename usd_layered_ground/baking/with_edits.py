@@ -35,7 +35,7 @@ from ..core.state import POINTS
 from ..errors import ColliderFrameError, CoverChangedError, Interrupted, ResumeError, UsageError, WriteError
 from ..output.partial import read_record
 from ..output.refined import written
-from ..params.keyed import Keyed
+from ..params.keyed import ever_on
 from ..shot.collider_rules import record_text
 from ..usd import contract
 from .edits_layer import EditSet, gaps_before, keep_gaps, param_difference, read_edits, trim_after
@@ -52,13 +52,11 @@ class Rebake:
                              f"bake it first")
         if os.path.exists(edits) and os.path.samefile(edits, output):
             raise UsageError(f"--edits @{edits}@ is OUT itself; give the layer of edits over it")
-        conserve = params.conserve
         #: conserve mode's per-collider books and settling's active tiles are not in OUT: such a
         #: re-bake computes the frames before the edit again (not writing them) to reach its state
-        self.recompute = (any(bool(v) for v in ([v for _, v in conserve.samples] if isinstance(conserve, Keyed)
-                                                else [conserve]))
+        self.recompute = (ever_on(params.conserve)
                           or params.settle_rate > 0 and params.repose_angle < 90
-                          or any(c.rules is not None and _conserves(c.rules.values.get("conserve"))
+                          or any(c.rules is not None and ever_on(c.rules.values.get("conserve"))
                                  for c in bake_input.colliders))
         bake = contract.open_bake(output)
         #: OUT's layout: the tiles it holds in full (v7), or None: every tile
@@ -293,11 +291,6 @@ class Rebake:
             return Interrupted(f"stopped by {signal.Signals(exc.signum).name}; @{self.output}@ is as "
                                f"it was{held}", signum=exc.signum)
         return exc
-
-
-def _conserves(v) -> bool:
-    """Whether a conserve value (or one of its keys) is on."""
-    return any(bool(x) for _, x in v.samples) if isinstance(v, Keyed) else bool(v)
 
 
 def _recorded(bake, key: str):

@@ -7,7 +7,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from ..errors import ParameterError
-from .keyed import Keyed
+from .keyed import Keyed, ever_on
 from .lengths import LENGTH_HINT, split_length
 from .specs import SPEC_BY_NAME, SPECS, Spec
 
@@ -245,17 +245,12 @@ def check_own_rules(values: dict[str, Any], origins: dict[str, str], ground: Par
     if "ring_heights" in out:
         _check_ring_length(p, "ring_heights")
     conserve = out.get("conserve", False)
-    if ground.refine > 1 and any([v for _, v in conserve.samples] if isinstance(conserve, Keyed) else [conserve]):
+    if ground.refine > 1 and ever_on(conserve):
         p.conserve = True  # (keyed: the key at fault)
         _fail(p, "conserve", f"refinement ({SPEC_BY_NAME['refine'].usd} {ground.refine}, from "
                              f"{ground.origin.get('refine', 'default')}) needs conserve false: author "
                              f"false, or set refine = 1")
     return out
-
-
-def _keyed_on(v: Any) -> bool:
-    """Whether a value, or any time sample of a keyed one, is on (true, or not 0)."""
-    return any(bool(x) for x in ([x for _, x in v.samples] if isinstance(v, Keyed) else [v]))
 
 
 def _check_refine(p: Params) -> None:
@@ -265,12 +260,12 @@ def _check_refine(p: Params) -> None:
         _fail(p, "refine", "must be 1 (off), 2 or 4")
     if p.refine == 1:
         return
-    keyed_on = _keyed_on(p.conserve)
+    keyed_on = ever_on(p.conserve)
     needs = {"holes": ("'opacity'", p.holes != "opacity", repr(p.holes)),
              "conserve": ("false", keyed_on, "true"),
              "refill": ("0", p.refill > 0, f"{p.refill:g}"),
              "settle_rate": ("0", p.settle_rate > 0 and p.repose_angle < 90, f"{p.settle_rate:g}"),
-             "accumulation_rate": ("0", _keyed_on(p.accumulation_rate),
+             "accumulation_rate": ("0", ever_on(p.accumulation_rate),
                                    "keyed" if isinstance(p.accumulation_rate, Keyed) else f"{p.accumulation_rate:g}")}
     clashes = [f"{SPEC_BY_NAME[name].usd} {off} (not {now}, from {p.origin.get(name, 'default')})"
                for name, (off, clash, now) in needs.items() if clash]

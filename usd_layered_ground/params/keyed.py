@@ -40,6 +40,12 @@ class Keyed:
         return {"keyed": [[t, list(v) if isinstance(v, tuple) else v] for t, v in self.samples]}
 
 
+def ever_on(v: Any) -> bool:
+    """Whether a value, or any time sample of a :class:`Keyed` one, is on (true, or not 0):
+    conserve mode or a rate that acts at some time of the shot."""
+    return any(bool(x) for _, x in v.samples) if isinstance(v, Keyed) else bool(v)
+
+
 def at_time(params, t: float):
     """``params`` (a :class:`~.specs.Params`) with every keyed value resolved at t."""
     keyed = {name: v.at(t) for name, v in vars(params).items() if isinstance(v, Keyed)}

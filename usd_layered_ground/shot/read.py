@@ -151,7 +151,7 @@ def _warn_of_a_partly_covered_rectangle(scene, t: float) -> None:
     axis-aligned rectangle of its bound, which the layered ground fills: say so, with
     the way out (``layeredGround:rectangle``)."""
     g = scene.ground
-    tri = scene_io._world_triangles(scene, scene.stage.GetPrimAtPath(g.path), t)
+    tri = scene_io.world_triangles(scene, scene.stage.GetPrimAtPath(g.path), t)
     x0, y0, x1, y1 = g.rect
     if not len(tri) or (x1 - x0) * (y1 - y0) <= 0:
         return

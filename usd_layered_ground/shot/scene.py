@@ -173,7 +173,7 @@ def _moves(prim: Usd.Prim) -> str:
     return f"<{attr.GetPath()}> changes after time {before:g} (its sample at {t:g} differs)"
 
 
-def _world_triangles(scene: Scene, prim: Usd.Prim, t: float) -> np.ndarray:
+def world_triangles(scene: Scene, prim: Usd.Prim, t: float) -> np.ndarray:
     """(T, 3, 3) float64 ground-frame triangles of a mesh prim at time t."""
     mesh = UsdGeom.Mesh(prim)
     pts = mesh.GetPointsAttr().Get(t)
@@ -302,7 +302,7 @@ def find_ground(scene: Scene, ground: str | None) -> GroundSpec:
         prim, (lo, hi) = cands[0]
     spec = GroundSpec(str(prim.GetPath()), (lo[0], lo[1], hi[0], hi[1]), float(hi[2]), float(lo[2]))
     if not spec.flat:
-        spec.triangles = _world_triangles(scene, prim, t)
+        spec.triangles = world_triangles(scene, prim, t)
     return spec
 
 
@@ -357,7 +357,7 @@ def set_rest_surface(scene: Scene, kind: str, mesh: str, *, origin: str, params=
         if not _mesh_static(prim):
             raise ParameterError(f"{origin} = <{mesh}> is animated ({_moves(prim)}); the rest surface "
                                  f"must be static")
-        tris = _world_triangles(scene, prim, scene.stage.GetStartTimeCode())
+        tris = world_triangles(scene, prim, scene.stage.GetStartTimeCode())
         spec.triangles = tris
         spec.top, spec.bottom = float(tris[..., 2].max()), float(tris[..., 2].min())
         spec.rest_mesh = mesh

@@ -225,7 +225,12 @@ def read_softness(scene: scene_io.Scene, params, grid: Grid) -> Softness | None:
     tris = corners = face = idx = None
     if is_mesh:
         corners, face, idx = scene_io.fan(prim, t0)
-        tris = scene_io._world_triangles(scene, prim, t0) if len(corners) else np.zeros((0, 3, 3))
+        if not len(corners):
+            tris = np.zeros((0, 3, 3))
+        elif params.rest_surface == "ground" and spec.triangles is not None:  # (the rest surface's: the same)
+            tris = spec.triangles
+        else:
+            tris = scene_io.world_triangles(scene, prim, t0)
     if image:
         try:
             field = read_height_field(image, int(params.softness_channel), origin=origin)
