@@ -198,18 +198,28 @@ class Baker:
         """The rules' parameters at frame ``fi``, keyed ones resolved there."""
         return RuleParams.from_params(at_time(self.params, self.frames[fi]), self.grid)
 
-    def _own_rules(self, motions: list[ColliderMotion], fi: int, rp: RuleParams, own: dict) -> None:
+    def _own_rules(self, motions: list[ColliderMotion], fi: int, rp: RuleParams, own: dict, keyed: bool) -> None:
         """Give the motion of each collider in ``own`` its own rule parameters at frame ``fi``
         (None where they are the ground's, ``rp``) and whether they changed since the frame
-        before (a keyed one: the collider is then not still)."""
-        t, ground = self.frames[fi], at_time(self.params, self.frames[fi])
+        before (a keyed one: the collider is then not still). Where neither the ground's
+        (``keyed``) nor the collider's are keyed, they are made once for the bake."""
+        t = self.frames[fi]
+        ground = None
         for m in motions:
             rules = own.get(m.posed.name)
             if rules is None:
                 continue
+            fixed = not keyed and not rules.keyed
+            if fixed and m.posed.name in self._fixed_rules:
+                m.rules = self._fixed_rules[m.posed.name]
+                continue
+            if ground is None:
+                ground = at_time(self.params, t)
             mine = RuleParams.from_params(rules.over(ground, t), self.grid)
             m.rules = None if mine.same_as(rp) else mine
-            if fi and rules.keyed:
+            if fixed:
+                self._fixed_rules[m.posed.name] = m.rules
+            elif fi and rules.keyed:
                 t0 = self.frames[fi - 1]
                 m.rules_changed = not mine.same_as(
                     RuleParams.from_params(rules.over(at_time(self.params, t0), t0), self.grid))
@@ -314,6 +324,7 @@ class Baker:
         rp = self._rules_at(0)
         #: the colliders with rule parameters of their own (docs/parameters.md), by path
         own = {src.path: src.rules for src in self.colliders if src.rules is not None}
+        self._fixed_rules: dict = {}  #: the unkeyed ones, by path, made once (:meth:`_own_rules`)
         voxel = g.face_area * g.spacing  # the volume of one face of one layer
         #: fresh matter (accumulationRate), None when off: its amounts fall at shot times
         accrued = Accumulation.of(self.params.accumulation_rate, self.fps)
@@ -352,7 +363,7 @@ class Baker:
                     rp = self._rules_at(fi)
                     changed = not rp.same_as(before)
                 if own:
-                    self._own_rules(motions, fi, rp, own)
+                    self._own_rules(motions, fi, rp, own, keyed)
                 if self.input.softness is not None:  # painted softness at this frame (shot.softness)
                     changed = self.input.softness.apply(state, self.frames[fi]) or changed
                 steps = settle.steps_between(self.frames[fi - 1] if fi else None, self.frames[fi],
