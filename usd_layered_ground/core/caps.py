@@ -150,17 +150,21 @@ def open_columns_inside(shape, gv: np.ndarray, to_local: np.ndarray, xs: np.ndar
 _SETTLED = 0.45
 
 
-def _settled(caps: Caps, loops, pts: np.ndarray, idx: np.ndarray) -> np.ndarray:
+def _settled(caps: Caps, loops, pts: np.ndarray, idx: np.ndarray, *, reach: np.ndarray | None = None) -> np.ndarray:
     """The points ``pts[idx]`` where all the caps together add less than
     ``_SETTLED`` to the winding number: each cap at most its area over 4 pi
     times the squared distance to its nearest point, here bounded below by
     the distances to its loop's box and to its ball (:func:`cap_bound`). The
-    caps far from all those points add their most over the points' box."""
+    caps far from all those points add their most over the points' box.
+    ``reach`` (len(pts),): each point stands for the ball of that radius about
+    it (a segment, by its middle and half its length), settled everywhere in it."""
     first = np.searchsorted(loops.loops, np.arange(loops.count))
     lo = np.minimum.reduceat(caps.tris[:, 1], first)  # each loop's vertices (its apex is their mean)
     hi = np.maximum.reduceat(caps.tris[:, 1], first)
     q = pts[idx]
-    gap = np.maximum(np.maximum(lo - q.max(axis=0), q.min(axis=0) - hi), 0)
+    r = None if reach is None else reach[idx]
+    q_lo, q_hi = (q.min(axis=0), q.max(axis=0)) if r is None else (q.min(axis=0) - r.max(), q.max(axis=0) + r.max())
+    gap = np.maximum(np.maximum(lo - q_hi, q_lo - hi), 0)
     most = _cap_most(caps.area, fixed.norm(gap))
     far = most < 0.01 / len(most)
     total = np.full(len(idx), float(most[far].sum()))
@@ -170,7 +174,8 @@ def _settled(caps: Caps, loops, pts: np.ndarray, idx: np.ndarray) -> np.ndarray:
         gx, gy, gz = (np.maximum(np.maximum(a - c, c - b), 0) for a, b, c in ((lx, hx, qx), (ly, hy, qy), (lz, hz, qz)))
         box = np.sqrt(gx * gx + gy * gy + gz * gz)
         ball = np.sqrt((qx - ax) ** 2 + (qy - ay) ** 2 + (qz - az) ** 2) - float(caps.radius[n])
-        total += _cap_most(caps.area[n], np.maximum(box, ball))
+        near = np.maximum(box, ball) if r is None else np.maximum(box, ball) - r
+        total += _cap_most(caps.area[n], near)
     return idx[total < _SETTLED]
 
 
