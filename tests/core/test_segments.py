@@ -238,4 +238,4 @@ def test_open_box_matches_dense_exact_winding_numbers(mirror):
     assert np.array_equal(np.isfinite(got), fin)
     err = np.abs(got[fin] - want[fin])
     assert err[~near[fin]].max() <= 1 / 399 + 1e-9  # far from it: the exact crossing
-    assert err.max() <= 1 / 20 + 1 / 399  # near it: the twentieth of a segment the samples leave
+    assert err.max() <= 1 / (S._SAMPLES - 1) + 1 / 399  # near it: the step the samples leave

@@ -188,8 +188,8 @@ def test_output_records_every_value_used_with_the_schema_types(tmp_path):
     assert prim.HasAPI(tokens.GROUND_API)
     for s in SPECS:
         prop = prim.GetProperty(s.usd)
-        if s.name in REFINE_PARAMS + SOFTNESS_PARAMS or s.name == "accumulation_rate":  # authored only when
-            assert not (prop and prop.HasAuthoredValue()), s.usd  # used: refine > 1 (v6), an image, a rate (v8)
+        if s.name in REFINE_PARAMS + SOFTNESS_PARAMS + ("accumulation_rate", "outline"):  # authored only when
+            assert not (prop and prop.HasAuthoredValue()), s.usd  # used: refine > 1 (v6), an image, a rate (v8), contour (v9)
             continue
         if s.kind == "path":
             assert prop.HasAuthoredTargets(), s.usd

@@ -30,10 +30,11 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from ..core import collision, settle
+from ..core import collision, outline, settle
 from ..core.accumulate import Accumulation
 from ..core.contact import contact_displacement
 from ..core.grid import Grid, face_centre_heights
+from ..core.outline import Outline
 from ..core.rule_params import RuleParams
 from ..core.state import POINTS, GroundState
 from ..core.step import ColliderMotion, same_pose, step, substep_times, velocity
@@ -188,6 +189,8 @@ class Baker:
         self.rest = RestSurface(self.scene.ground, g)
         rest, normals = self.rest.window(self.window)
         self.state = GroundState(self.window, rest, normals)
+        if self.params.outline == "contour":  # hole edges on the colliders' contours (core.outline)
+            self.state.outline = Outline(self.window)
         self.face_heights = face_centre_heights(rest)
         #: the top of the layer volume: a deforming collider's points below it are in the ground
         self.ceiling = self.rest.maximum() + 0.5 * g.spacing
@@ -375,6 +378,8 @@ class Baker:
                 run.windows = st.windows
                 if rebake is not None:  # the artist's edits at this frame are its state
                     rebake.apply(session, self.frames[fi], rp)
+                    if state.outline is not None:  # an edit's edges stay on the grid
+                        outline.release(state)
                 fr = FrameReport(self.frames[fi], st.carved_faces_new,
                                  {m.posed.name: [ts for ts, _ in m.samples] for m in motions},
                                  st.carved_volume_new, cases=st.cases,

@@ -26,6 +26,7 @@ from ..core.rules import Ledger
 from ..core.state import GroundState
 from ..errors import Interrupted, ResumeError, WriteError
 from ..output.partial import RESUME_FORMAT, read_record
+from ..output.outlined import outline_record, restore_outline
 from ..output.refined import fine_record, restore_fine
 from ..output.writer import Writer
 from ..params.keyed import Keyed
@@ -190,6 +191,8 @@ class Session:
         more = None
         if state.fine is not None:  # refine > 1: the fine top layer (core.refine)
             record["refined"], more = fine_record(state)
+        if state.outline is not None:  # outline 'contour': where the vertices moved, exactly
+            more = {**(more or {}), **outline_record(state)}
         writer.checkpoint(record, displacement=disp, locked=locked, more=more)
         run.displaced_tiles.clear()
         run.locked_saved[changed[:, 0], changed[:, 1]] = run.locked[changed[:, 0], changed[:, 1]]
@@ -250,7 +253,7 @@ class Session:
                 vj, vi = np.mgrid[j0:j1 + 1, i0:i1 + 1]
                 state.set_normals(k, vj.ravel(), vi.ravel(), tile.normals.reshape(-1, 3))
             if tile.points is not None:
-                tops[(r, c)] = tile.points
+                tops[(k, r, c)] = tile.points
         disp, locked = writer.resume_arrays()
         for (r, c), d in disp.items():
             state.displacement_tile(r, c)[...] = d
@@ -263,10 +266,12 @@ class Session:
             if bad:
                 raise ResumeError(f"{why}: the top layer's points in <{contract.tile_path(0, *bad[0])}> do not "
                                   f"match its resume record; it is damaged; remove it or pass --restart")
+        if state.outline is not None:  # outline 'contour': where the vertices moved
+            restore_outline(state, writer.layer)
         # The exact float64 state must give back the float32 points the file holds.
-        for (r, c), pts in tops.items():
-            if not np.array_equal(writer.expected_points(r, c), pts):
-                raise ResumeError(f"{why}: the top layer's points in <{contract.tile_path(0, r, c)}> do not "
+        for (k, r, c), pts in tops.items():
+            if not np.array_equal(writer.expected_points(k, r, c), pts):
+                raise ResumeError(f"{why}: the points in <{contract.tile_path(k, r, c)}> do not "
                                   f"match its resume record; it is damaged; remove it or pass --restart")
         state.take_dirty()  # what was read back is already in the file
         run.next = run.saved = nxt

@@ -92,6 +92,8 @@ class Rebake:
             version = contract.SPARSE_VERSION
         if bake_input.art_directed:
             version = contract.ART_VERSION
+        if params.outline == "contour":
+            version = contract.OUTLINE_VERSION
         if bake.version != version:
             raise UsageError(f"@{output}@ is a bake of contract v{bake.version}; --edits continues "
                              f"v{version} bakes: bake it again first")

@@ -117,6 +117,8 @@ def add_parser(sub) -> None:
             b.add_argument(f"--{old}", dest=f"old_{old}", metavar=metavar, type=typ, help=argparse.SUPPRESS)
     holes = SPEC_BY_NAME["holes"]
     b.add_argument("--holes", choices=holes.choices, help=holes.text + " Default: opacity.")
+    outline = SPEC_BY_NAME["outline"]
+    b.add_argument("--outline", choices=outline.choices, help=outline.text + " Default: cells.")
     b.add_argument("--no-uvs", dest="uvs", action="store_const", const=False,
                    help="leave the ground-wide texture coordinates (primvars:st) out of the tiles "
                         "and the rest cover (parameter uvs = false; 8.7 KB a reached 32-face tile)")
@@ -235,7 +237,7 @@ def run(a: argparse.Namespace) -> int:
     # the bake merges them once it has found the ground prim.
     below = [params_file_source(a.params)] if a.params else []
     above = [(f"flag {SPEC_BY_NAME[k].flag}", {k: getattr(a, k)})
-             for k in ("preset", *FLAGS, "holes") if getattr(a, k) is not None]
+             for k in ("preset", *FLAGS, "holes", "outline") if getattr(a, k) is not None]
     if a.uvs is not None:
         above.append(("flag --no-uvs", {"uvs": a.uvs}))
     above += _renamed_flags(a)

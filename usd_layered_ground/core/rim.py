@@ -15,6 +15,7 @@ import numpy as np
 
 from . import fixed
 from .motion import ColliderFrame, motion_gate
+from .shade import rim_shaded
 from .state import GroundState
 
 
@@ -94,6 +95,8 @@ def propose_rim_normals(state: GroundState, cf: ColliderFrame) -> RimProposal | 
     top = layer == 0
     h[top] += state.displacement[vj[top], vi[top]]
     pos = np.stack([g.vertex_x[vi], g.vertex_y[vj], h], axis=1)
+    if state.outline is not None:  # (outline 'contour': where the vertices are, core.outline)
+        pos[:, :2] += state.outline.get(layer, vj, vi)[:, :2]
     keep = motion_gate(pos, cf.centre, cf.velocity)
     if not keep.any():
         return None
@@ -130,6 +133,8 @@ def apply_rim_normals(state: GroundState, frames: list[ColliderFrame], locked: n
         _, first = np.unique(key[order], return_index=True)
         pick = order[first]
         layer, vj, vi, n = layer[pick], vj[pick], vi[pick], n[pick]
+    if state.outline is not None:  # outline 'contour': none facing an uncarved face away (core.shade)
+        n = rim_shaded(state, layer, vj, vi, n)
     top = layer == 0
     locked[vj[top], vi[top]] = True
     return state.set_normals_many(layer, vj, vi, n)

@@ -51,7 +51,7 @@ _PAIR_CHUNK = 1 << 22
 #: rounding of the tests, so no pair that could cross is ever culled
 _MARGIN = 1e-9
 #: the samples along a segment where the caps of an open mesh could change its answer
-_SAMPLES = 21
+_SAMPLES = 9
 
 
 class Walk(NamedTuple):
@@ -318,7 +318,7 @@ def open_last_inside(shape, gv: np.ndarray, to_local: np.ndarray, p0: np.ndarray
     its crossings of the mesh, and the answer is the largest sample inside
     and within the shape's local bound (a point outside it is outside, as in
     :func:`~.caps.open_columns_inside`): exact at a crossing of the mesh,
-    within a twentieth of the segment where the winding number passes one
+    within an eighth of the segment where the winding number passes one
     half smoothly (across a hole).
     """
     p, e = _nudged(p0, e, cell)

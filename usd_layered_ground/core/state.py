@@ -25,6 +25,24 @@ OPACITY, NORMALS, POINTS = "opacity", "normals", "points"
 REFINED = "refined"
 
 
+def holders(grid: Grid, vj: np.ndarray, vi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every tile holding each vertex ``(vj, vi)`` (int64): its own, and the one before it
+    across a seam, so a value written to them all keeps the tiles agreeing. Returns the
+    tiles' rows, columns and the index of the vertex each is for."""
+    T = grid.tile
+    r0, c0 = vj // T, vi // T
+    seam_j, seam_i = (vj == r0 * T) & (vj > 0), (vi == c0 * T) & (vi > 0)  # (no second division)
+    idx = np.arange(len(vj))
+    picks = [idx, idx[seam_j], idx[seam_i], idx[seam_j & seam_i]]
+    rr = np.concatenate([r0, r0[picks[1]] - 1, r0[picks[2]], r0[picks[3]] - 1])
+    cc = np.concatenate([c0, c0[picks[1]], c0[picks[2]] - 1, c0[picks[3]] - 1])
+    src = np.concatenate(picks)
+    ok = (rr < grid.tiles_v) & (cc < grid.tiles_u)
+    if not ok.all():  # (a vertex of the grid's last row or column: no tile past it)
+        rr, cc, src = rr[ok], cc[ok], src[ok]
+    return rr, cc, src
+
+
 class GroundState:
     """State of the layered ground.
 
@@ -68,6 +86,8 @@ class GroundState:
         self.carvable: np.ndarray | None = None
         #: ... and (nv + 1, nu + 1) bool, the top-layer vertices of softness 0, never raised
         self.rigid: np.ndarray | None = None
+        #: hole outlines on the colliders' contours (outline 'contour': a core.outline.Outline), else None
+        self.outline = None
 
     # -- carving ---------------------------------------------------------
     def carve_stack(self, k0: int, window: tuple[int, int, int, int], masks: np.ndarray) -> int:
@@ -247,17 +267,7 @@ class GroundState:
         g, T = self.grid, self.grid.tile
         normals = np.asarray(normals, dtype=np.float32)
         layers, vj, vi = (np.asarray(a, dtype=np.int64) for a in (layers, vj, vi))
-        # Every tile holding each vertex: its own, and the one before it across a seam.
-        r0, c0 = vj // T, vi // T
-        seam_j, seam_i = (vj == r0 * T) & (vj > 0), (vi == c0 * T) & (vi > 0)  # (no second division)
-        idx = np.arange(len(vj))
-        picks = [idx, idx[seam_j], idx[seam_i], idx[seam_j & seam_i]]
-        rr = np.concatenate([r0, r0[picks[1]] - 1, r0[picks[2]], r0[picks[3]] - 1])
-        cc = np.concatenate([c0, c0[picks[1]], c0[picks[2]] - 1, c0[picks[3]] - 1])
-        src = np.concatenate(picks)
-        ok = (rr < g.tiles_v) & (cc < g.tiles_u)
-        if not ok.all():  # (a vertex of the grid's last row or column: no tile past it)
-            rr, cc, src = rr[ok], cc[ok], src[ok]
+        rr, cc, src = holders(g, vj, vi)
         kk, sj, si = layers[src], vj[src], vi[src]
         lj, li, n = sj - rr * T, si - cc * T, np.take(normals, src, axis=0)
         flat = (kk * g.tiles_v + rr) * g.tiles_u + cc
@@ -326,6 +336,16 @@ class GroundState:
         flat = np.array([(k * self.grid.tiles_v + r) * self.grid.tiles_u + c], dtype=np.int64)
         for kind in kinds:
             self._mark(flat, kind)
+
+    def changed(self, kind: str) -> np.ndarray:
+        """(layers, tiles_v, tiles_u) bool — this state's tiles changed in ``kind`` since the
+        last take (a view: read only)."""
+        return self._dirty[kind]
+
+    def outline_tile(self, layer: int, r: int, c: int) -> np.ndarray | None:
+        """((fh + 1), (fw + 1), 2) float64 — the ground's tile (r, c) of ``layer``: its vertices'
+        moves within the layer (outline 'contour', :mod:`.outline`), or None: on the grid."""
+        return None if self.outline is None else self.outline.tile(layer, *self._local(r, c))
 
     def dirty_tiles(self, layer: int, kind: str) -> set[tuple[int, int]]:
         """This state's (row, column) of the tiles of ``layer`` changed in ``kind`` since the last take."""

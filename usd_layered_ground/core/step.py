@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import accumulate, collision, refine, rules, settle
+from . import accumulate, collision, outline, refine, rules, settle
 from .collision import Posed
 from .contact import split_contacts
 from .motion import ColliderFrame, classify
@@ -152,6 +152,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     #: painted softness: every collider's hits, those in layers it keeps whole too (a collider there
     #: still holds its column: settling's floor, no refill or fresh matter under it); None without
     occupied = [] if state.carvable is not None else None
+    poses = []  #: every pose of the colliders tested, for the hole outlines (core.outline)
     for m in motions:
         name = m.posed.name
         if m.still and not (m.rules or rp).conserve and not rules_changed and not m.rules_changed \
@@ -161,6 +162,7 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
             stats.inside_queries[name] = 0
             continue
         stats.inside_queries[name] = len(m.samples)
+        poses.extend(posed for _, posed in m.samples)
         cf = ColliderFrame(m.posed, m.velocity, rules=m.rules)
         carved = 0
         for _, posed in m.samples:
@@ -180,6 +182,10 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
         else:
             frames.append(cf)
     stats.carved_volume_new = stats.carved_faces_new * (g.face_area * g.spacing)
+    if state.outline is not None:  # outline 'contour': the edges onto the colliders' contour
+        carving = [h for cf in frames for h in cf.hits]
+        outline.trace(state, carving, poses, carving if occupied is None else occupied,
+                      sorted({id(cf.posed): cf.posed for cf in frames if cf.hits}.values(), key=lambda q: q.name))
     t1 = time.perf_counter()
     refine.reach(state, frames, rp)  # refine > 1: the fine top layer where the rules may reach
     held = [h for cf in frames for h in cf.hits] if occupied is None else occupied
@@ -199,6 +205,8 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
         got = accumulate.accumulate(state, accrual, held, locked)
         stats.accumulated_voxels, stats.accumulated_displaced = got.voxels, got.displaced
         stats.displaced_delta += got.displaced
+    if state.outline is not None and moves:  # edges the colliders no longer make go back to the grid
+        outline.release(state)
     # A collider left out is still: its case is that of no motion.
     stats.cases = {m.posed.name: classify(m.velocity, g.cell, downward_angle=rp.downward_angle)
                    for m in motions if m.posed.name not in st.cases and not any(

@@ -191,6 +191,8 @@ class LayerStack:
             prim.SetCustomDataByKey(C.metadata_key(C.COVER), {"form": self.cover_form, "block": cover.BLOCK})
         if self.art:
             version = C.ART_VERSION
+        if self.params.outline == "contour":  # lower layers' points may be time-sampled
+            version = C.OUTLINE_VERSION
         prim.SetCustomDataByKey(C.metadata_key(C.TOOL_VERSION), __version__)
         prim.SetCustomDataByKey(C.metadata_key(C.CONTRACT_VERSION_KEY), version)
         prim.SetCustomDataByKey(C.metadata_key(C.FRAME_RANGE),

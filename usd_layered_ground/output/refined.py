@@ -40,12 +40,15 @@ SOFTNESS_PARAMS = ("softness_field", "softness_channel")
 
 def written(values: dict) -> tuple[dict, int]:
     """The parameter values a bake with ``values`` authors, and the contract version it is stamped with
-    (before the layout's: v7 with a cover, v8 art-directed). ``accumulation_rate`` is authored only
-    when it accumulates, the softness image's parameters only for an image (an art-directed bake's, v8)."""
+    (before the layout's: v7 with a cover, v8 art-directed, v9 outlined). ``accumulation_rate`` is authored only
+    when it accumulates, the softness image's parameters only for an image (an art-directed bake's, v8),
+    ``outline`` only when it is 'contour' (v9)."""
     if not accumulates(values.get("accumulation_rate", 0.0)):
         values = {k: v for k, v in values.items() if k != "accumulation_rate"}
     if not values.get("softness_field"):
         values = {k: v for k, v in values.items() if k not in SOFTNESS_PARAMS}
+    if values.get("outline", "cells") == "cells":  # (a contour bake's alone: v9)
+        values = {k: v for k, v in values.items() if k != "outline"}
     if values.get("refine", 1) > 1:
         return values, C.REFINED_VERSION
     return {k: v for k, v in values.items() if k not in REFINE_PARAMS}, C.UNREFINED_VERSION

@@ -72,11 +72,14 @@ class RestTiles:
             got = self._local[(fh, fw)] = xy.reshape(-1, 2)
         return got
 
-    def points(self, r: int, c: int, h: np.ndarray) -> np.ndarray:
+    def points(self, r: int, c: int, h: np.ndarray, moved: np.ndarray | None = None) -> np.ndarray:
         """(N, 3) float32 — tile-local stage-axis points of tile (r, c) at ground heights
-        h, (fh + 1, fw + 1)."""
+        h, (fh + 1, fw + 1); ``moved`` ((fh + 1), (fw + 1), 2) float64: each vertex's ground-frame
+        x and y move (outline 'contour'), or None."""
         p = np.empty((h.size, 3))
         p[:, :2] = self._local_xy(h.shape[0] - 1, h.shape[1] - 1)
+        if moved is not None:
+            p[:, :2] += moved.reshape(-1, 2)
         p[:, 2] = h.ravel()
         return self.stage_points(p)
 

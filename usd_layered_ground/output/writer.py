@@ -61,7 +61,8 @@ class TileState:
 
     opacity : (fh, fw) uint8 — 255 opaque, 0 carved; None: never sampled (at rest)
     normals : (fh + 1, fw + 1, 3) float32 — ground-frame unit normals; None: at rest
-    points : (fh + 1, fw + 1, 3) float32 — tile-local stage-axis points (top layer only); None: at rest
+    points : (fh + 1, fw + 1, 3) float32 — tile-local stage-axis points (the top layer's, and a
+        lower layer's in a bake with outline 'contour'); None: at rest
     """
 
     layer: int
@@ -166,6 +167,7 @@ class Writer(LayerStack):
                                  [key for key, what in items if NORMALS in what and key not in refined])
         ops = []
         op = self._op
+        outlined = self.state.outline is not None  # (a lower layer's points move too: contract v9)
         for key, what in items:
             if key in refined:
                 ops += self._refined_ops(key, what, t)
@@ -174,9 +176,8 @@ class Writer(LayerStack):
                 ops.append(op(key, OPACITY, t, *holes[key]))
             if NORMALS in what:
                 ops.append(op(key, NORMALS, t, *normals[key]))
-            if POINTS in what and key[0] == 0:
-                k, r, c = key
-                pts = self.rest.points(r, c, self.state.top_heights_tile(r, c))
+            if POINTS in what and (key[0] == 0 or outlined):
+                pts = self._points(*key)
                 ext = np.stack(column_bounds(pts))
                 ops.append(op(key, POINTS, t, (pts, ext), (12 * len(pts), 12 * len(ext))))
         self.author.frame(t, ops)
@@ -299,6 +300,7 @@ class Writer(LayerStack):
         layer, path = self.layer, str(self.partial)
         g = self.grid
         R = self._R.astype(np.float32)
+        outlined = self.state.outline is not None  # (lower layers' points: contract v9)
         self._layer_specs = []
         for k in range(g.layers):
             spec = layer.GetPrimAtPath(C.layer_path(k))
@@ -328,7 +330,7 @@ class Writer(LayerStack):
                 paths = {}
                 values = {}
                 for kind in (OPACITY, NORMALS, POINTS, REFINED):
-                    if kind in (POINTS, REFINED) and k or kind == REFINED and self.holes != "opacity":
+                    if kind == REFINED and (k or self.holes != "opacity") or kind == POINTS and k and not outlined:
                         continue
                     attrs = self.kind_attrs(kind)
                     first = tokens.INDICES if kind == OPACITY and self.holes == "topology" else attrs[0][1]
@@ -370,8 +372,19 @@ class Writer(LayerStack):
         """The exact top-layer state saved with the resume record (see :func:`.partial.resume_arrays`)."""
         return partial_io.resume_arrays(self.layer, self.grid)
 
-    def expected_points(self, r: int, c: int) -> np.ndarray:
-        """(fh + 1, fw + 1, 3) float32 — top-layer points of a tile, as written from the state
-        (tile-local: :mod:`.rest_tiles`)."""
+    def _points(self, k: int, r: int, c: int) -> np.ndarray:
+        """(N, 3) float32 — the points of the ground's tile (r, c) of layer k as written from the
+        state: the top layer's displaced, a lower layer's at rest (its frame is offset down), the
+        vertices :mod:`..core.outline` moved where they are (tile-local: :mod:`.rest_tiles`)."""
+        state = self.state
+        if k == 0:
+            h = state.top_heights_tile(r, c)
+        else:
+            j0, j1, i0, i1 = state.tile_faces(r, c)
+            h = state.rest[j0:j1 + 1, i0:i1 + 1]
+        return self.rest.points(r, c, h, state.outline_tile(k, r, c))
+
+    def expected_points(self, k: int, r: int, c: int) -> np.ndarray:
+        """(fh + 1, fw + 1, 3) float32 — layer k's points of a tile, as written from the state."""
         j0, j1, i0, i1 = self.grid.tile_faces(r, c)
-        return self.rest.points(r, c, self.state.top_heights_tile(r, c)).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)
+        return self._points(k, r, c).reshape(j1 - j0 + 1, i1 - i0 + 1, 3)

@@ -265,6 +265,7 @@ def _check_refine(p: Params) -> None:
              "conserve": ("false", keyed_on, "true"),
              "refill": ("0", p.refill > 0, f"{p.refill:g}"),
              "settle_rate": ("0", p.settle_rate > 0 and p.repose_angle < 90, f"{p.settle_rate:g}"),
+             "outline": ("'cells'", p.outline != "cells", repr(p.outline)),
              "accumulation_rate": ("0", ever_on(p.accumulation_rate),
                                    "keyed" if isinstance(p.accumulation_rate, Keyed) else f"{p.accumulation_rate:g}")}
     clashes = [f"{SPEC_BY_NAME[name].usd} {off} (not {now}, from {p.origin.get(name, 'default')})"

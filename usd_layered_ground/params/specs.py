@@ -115,6 +115,14 @@ SPECS: tuple[Spec, ...] = (
          "Cycles at default bounces, game engines); 'both': a variant set 'holes' on "
          "/LayeredGround with both forms, 'topology' selected.",
          choices=("opacity", "topology", "both")),
+    Spec("outline", "layeredGround:outline", "str", "cells",
+         "Where a hole's edge runs. 'cells': along whole faces, as the thesis carves them. "
+         "'contour': each vertex on the edge between a face a collider carved and one it did not "
+         "reach moves within its layer, at most 0.45 of a cell along each axis, onto the "
+         "collider's contour there (its swept outline), so close-ups show the collider's shape, "
+         "and rim normals are blended so that none faces an uncarved face away; lower layers then "
+         "get time-sampled points where they move. Needs refine 1.",
+         choices=("cells", "contour")),
     Spec("uvs", "layeredGround:uvs", "bool", True,
          "Whether every tile and the rest cover carry ground-wide texture coordinates, "
          "primvars:st (0 to 1 across the ground rectangle), so a texture spans the whole "
@@ -303,6 +311,7 @@ class Params:
     layer_spacing: float | str | None = None
     tile_size: int = 32
     holes: str = "opacity"
+    outline: str = "cells"
     uvs: bool = True
     rest_surface: str = "ground"
     rest_mesh: str = ""

@@ -25,7 +25,8 @@ v6 adds refined top-layer tiles (:mod:`..output.refined`), v7 the sparse layout
 (:mod:`..core.cover`): rest tiles only where a collider reaches, the rest cover
 over the others, whose tiles :class:`Bake` reads as at rest from the cover; v8
 marks an art-directed bake (:data:`ART_VERSION`), whose cover is there or not
-(:func:`needs_cover`).
+(:func:`needs_cover`); v9 a bake whose hole edges follow the colliders' contours
+(:data:`OUTLINE_VERSION`), whose lower layers' tiles may hold points samples.
 
 Reading. :func:`open_bake` opens a bake's root layer alone with Sdf (the input
 it sublayers is not composed) and returns a :class:`Bake`, which resolves values
@@ -52,9 +53,12 @@ from .interpolate import usd_lerp
 from .stage_files import open_layer
 
 #: Version of the output contract a bake writes (customData layeredGround:contractVersion).
-CONTRACT_VERSION = 8
+CONTRACT_VERSION = 9
 #: Contract versions :func:`open_bake` reads.
-READ_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8)
+READ_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9)
+#: a bake with ``outline`` 'contour' (docs/output.md): hole edges on the colliders' contours, so a
+#: lower layer's tile may hold time-sampled points; art-directed or not, with a cover or not
+OUTLINE_VERSION = 9
 #: a bake that uses art direction: painted softness, a collider's rule override or
 #: accumulationRate (docs/output.md); laid out as v5, v6 or v7 otherwise, with or without a cover
 ART_VERSION = 8
@@ -65,7 +69,8 @@ UNREFINED_VERSION = 5  #: a bake with refine 1 and no rest cover
 
 def needs_cover(version: int | None) -> bool:
     """Whether a bake stamped ``version`` must hold a rest cover: v7 always does; a v8 bake
-    (art-directed) holds one when some tile is out of every collider's reach, as a v7 one."""
+    (art-directed) or a v9 one (outlined) holds one when some tile is out of every collider's
+    reach, as a v7 one."""
     return version == SPARSE_VERSION
 
 
