@@ -20,7 +20,7 @@ import pytest
 from tests.reference import make as ref
 from tests.helpers import same_where_reached
 
-CASES = ["yup-cm-rigid-mesh", "w3-small", "w1-small"]
+CASES = ["yup-cm-rigid-mesh", "w3-small", "w1-small", "yup-cm-rigid-mesh-contour", "w1-small-contour"]
 
 
 def _dispatch_on() -> list[str]:

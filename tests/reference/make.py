@@ -39,6 +39,10 @@ CASES["w1-small"] = ("w1_small.usda", ["--layer-count", "32"], None, None)
 CASES["w3-small"] = ("w3_small.usda", ["--layer-count", "32"], None, None)
 CASES["yup-cm-rigid-mesh"] = ("yup_cm_mesh.usda", ["--cell-size", "4cm", "--layer-count", "10", "--tile-size", "16"], None, None)
 CASES["tunnel-sigterm-resumed"] = ("ball_tunnel.usda", SMALL, None, 30)
+# hole outlines on the colliders' contours (contract v9): an analytic sphere and a rigid mesh
+CASES["w1-small-contour"] = ("w1_small.usda", ["--layer-count", "32", "--outline", "contour"], None, None)
+CASES["yup-cm-rigid-mesh-contour"] = ("yup_cm_mesh.usda", ["--cell-size", "4cm", "--layer-count", "10", "--tile-size", "16",
+                                                           "--outline", "contour"], None, None)
 
 
 def make_inputs() -> None:
