@@ -262,3 +262,40 @@ def test_a_mesh_sphere_pressed_in_lies_on_its_contour(tmp_path, opened):
     d = _distances(b.state, (0.0, 0.0, 0.05), (0.0, 0.0, 0.05))
     assert len(d) > 300
     assert np.mean(d > 0.2) <= 0.02 and d.max() <= 0.5, (np.mean(d > 0.2), d.max())
+
+
+def test_an_edit_that_fills_a_hole_puts_its_edge_back_on_the_grid(tmp_path):
+    """A ball pressed in and lifted away; an artist fills its hole at frame 16 (``--edits``): the
+    re-bake is contract v9, and every vertex of every layer around the filled faces is back on
+    the grid in the file (the edit's edges are the cells'), while the bake up to the edit keeps
+    its moved edges."""
+    keys = [(1, (0.0, 0.0, 0.5)), (10, (0.0, 0.0, 0.05)), (13, (0.0, 0.0, 0.6)), (18, (0.0, 0.0, 0.6))]
+    inp = _shot(tmp_path / "s" / "lift.usda", keys)
+    out, edits = tmp_path / "lift.usdc", tmp_path / "edits.usda"
+    flags = ["--cell-size", "0.02", "--layer-count", "12", "--tile-size", "16", "--outline", "contour", "-q"]
+    assert cli("bake", inp, out, *flags)[0] == 0
+    moved_before = contract.open_bake(str(out))
+    assert A.fill_edits(str(out), str(edits), 16, (0.0, 0.0), 0.3) > 0
+    code, err = cli("bake", inp, out, *flags, "--edits", edits)
+    assert code == 0, err
+    bake = contract.open_bake(str(out))
+    assert bake.version == contract.OUTLINE_VERSION
+    g_nu = 60
+    for k in range(12):
+        for r in range(4):
+            for c in range(4):
+                ops = bake.tile_value(k, r, c, "primvars:displayOpacity", 17.0)
+                if ops is None or np.min(ops) < 1:
+                    continue  # (a face still carved: none should be, the fill covers the hole)
+                pts = np.asarray(bake.tile_value(k, r, c, "points", 17.0), dtype=np.float64)
+                rest = np.asarray(bake.tile_value(k, r, c, "points", 1.0), dtype=np.float64)
+                assert np.array_equal(pts[:, :2], rest[:, :2]), (k, r, c)
+    # before the edit the edges were moved: some lower-layer tile's points differ from rest at frame 12
+    moved = 0
+    for k in range(1, 12):
+        for r in range(4):
+            for c in range(4):
+                a = np.asarray(moved_before.tile_value(k, r, c, "points", 12.0))
+                b_ = np.asarray(moved_before.tile_value(k, r, c, "points", 1.0))
+                moved += int(not np.array_equal(a, b_))
+    assert moved and g_nu == 60

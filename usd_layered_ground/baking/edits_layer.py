@@ -204,6 +204,14 @@ class _Reader:
         theirs = self.bake.tile_array(0, r, c, tokens.POINTS, t, (n, 3), None).astype(np.float32)
         mine_g, theirs_g = fixed.transform(a, self.R.T), fixed.transform(theirs, self.R.T)
         side = np.abs(mine_g[:, :2] - theirs_g[:, :2]).max(axis=1)
+        if self.bake.version is not None and self.bake.version >= C.OUTLINE_VERSION:
+            # outline 'contour': the bake's hole edges are off the grid; a DCC that puts the points
+            # back on the rest surface puts them on the grid: either is no sideways move (the
+            # re-bake places its edges itself: only heights are read)
+            grid = np.zeros((fh + 1, fw + 1, 2), dtype=np.float32)
+            grid[..., 0] = (self.g.du * np.arange(fw + 1))[None, :]
+            grid[..., 1] = (self.g.dv * np.arange(fh + 1))[:, None]
+            side = np.minimum(side, np.abs(mine_g[:, :2] - grid.reshape(-1, 2)).max(axis=1))
         if side.max() > SIDEWAYS_TOLERANCE * min(self.g.du, self.g.dv):
             i = int(side.argmax())
             raise self.fail(where, f"moves vertex {i} sideways by {side[i]:.3g} at frame {t:g}; "

@@ -9,8 +9,9 @@ layer's displacement to float32 (the points OUT holds), and the rim-locked
 vertices are found in the normals (:func:`..core.edits.infer_locked`). At
 every edited frame the edits are made the state (:func:`..core.edits.apply_edits`)
 before the frame is written; later frames continue from it. Conserve mode's
-per-collider books and settling's active tiles are not in OUT: a re-bake of
-such a bake computes the frames before the edit again, writing none of them
+per-collider books, settling's active tiles and the exact moves of an outline
+``contour`` are not in OUT: a re-bake of such a bake computes the frames before
+the edit again, writing none of them
 (``recompute``), so its state there is the bake's own, to the last bit; its
 cost then follows the frames before the edit too (their compute, not their
 writing).
@@ -52,10 +53,12 @@ class Rebake:
                              f"bake it first")
         if os.path.exists(edits) and os.path.samefile(edits, output):
             raise UsageError(f"--edits @{edits}@ is OUT itself; give the layer of edits over it")
-        #: conserve mode's per-collider books and settling's active tiles are not in OUT: such a
-        #: re-bake computes the frames before the edit again (not writing them) to reach its state
+        #: conserve mode's per-collider books, settling's active tiles and the exact moves of an
+        #: outline 'contour' are not in OUT: such a re-bake computes the frames before the edit
+        #: again (not writing them) to reach its state
         self.recompute = (ever_on(params.conserve)
                           or params.settle_rate > 0 and params.repose_angle < 90
+                          or params.outline == "contour"
                           or any(c.rules is not None and ever_on(c.rules.values.get("conserve"))
                                  for c in bake_input.colliders))
         bake = contract.open_bake(output)
