@@ -11,6 +11,7 @@ byte-identical with or without the code (tests/test_golden.py, tests/test_refere
 from __future__ import annotations
 
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -299,3 +300,35 @@ def test_an_edit_that_fills_a_hole_puts_its_edge_back_on_the_grid(tmp_path):
                 b_ = np.asarray(moved_before.tile_value(k, r, c, "points", 1.0))
                 moved += int(not np.array_equal(a, b_))
     assert moved and g_nu == 60
+
+
+def _facing_away(state) -> int:
+    """Corners of uncarved faces, in every layer, whose normal faces the face away (dot < 0)."""
+    from usd_layered_ground.core.shade import face_normals
+
+    g = state.grid
+    vj, vi = np.mgrid[0:g.nv + 1, 0:g.nu + 1]
+    vj, vi = vj.ravel(), vi.ravel()
+    bad = 0
+    for k in range(g.layers):
+        n = state.normals_at(k, vj, vi).astype(np.float64)
+        faces, present = face_normals(state, np.full(len(vj), k), vj, vi)
+        bad += int(np.count_nonzero(present & (np.einsum("nd,nfd->nf", n, faces) < -1e-6)))
+    return bad
+
+
+def test_no_normal_faces_an_uncarved_face_away_on_the_tunnel_sample(tmp_path, monkeypatch):
+    """samples/ball_tunnel.usda at 2 cm faces, at its last frame: no corner of an uncarved face in
+    any layer has a normal facing it away, where the same bake without the last blend of the top
+    layer (core.shade.shade_top: rim normals set before the rim rose, the displaced surface's own
+    differences on a sharp crest) has some; the cells bake has many."""
+    from usd_layered_ground.core import rules
+
+    inp = Path(__file__).resolve().parents[2] / "samples" / "ball_tunnel.usda"
+    kw = {"cell_size": 0.02, "layer_count": 16, "tile_size": 32}
+    b = _bake(inp, tmp_path / "a.usdc", **kw)
+    assert _facing_away(b.state) == 0
+    cells = _bake(inp, tmp_path / "c.usdc", **kw, outline="cells")
+    assert _facing_away(cells.state) > 100
+    monkeypatch.setattr(rules, "shade_top", lambda state, vwin: 0)
+    assert _facing_away(_bake(inp, tmp_path / "b.usdc", **kw).state) > 0

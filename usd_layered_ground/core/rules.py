@@ -32,6 +32,7 @@ from .displacement import propose_displacement, top_normals
 from .grid import vertices_of_faces
 from .motion import ColliderFrame, classify
 from .rim import apply_rim_normals
+from .shade import shade_top
 from .rule_params import RuleParams
 from .settle import refill
 from .state import GroundState
@@ -131,6 +132,9 @@ def apply_rules(state: GroundState, frames: list[ColliderFrame], rp: RuleParams,
     apply_rim_normals(state, frames, locked)
     for p in proposals:
         top_normals(state, p.window, locked)
+    if state.outline is not None:  # outline 'contour': no top-layer normal faces a face away
+        for p in proposals:
+            shade_top(state, p.window)
     return stats
 
 

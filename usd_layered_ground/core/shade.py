@@ -106,3 +106,22 @@ def rim_shaded(state: GroundState, layer: np.ndarray, vj: np.ndarray, vi: np.nda
     the faces around them (:func:`face_normals`)."""
     faces, present = face_normals(state, layer, vj, vi)
     return shaded(normals, faces, present)
+
+
+def shade_top(state: GroundState, vwin: tuple[int, int, int, int]) -> int:
+    """Blend every top-layer normal over the vertex window ``vwin`` that faces an uncarved face
+    around it away (:func:`shaded`): after the frame's rises, a rim normal set at an earlier
+    frame, or one the displaced surface's own differences give on a sharp crest, may. The
+    others are kept bit for bit. Returns the vertices changed."""
+    j0, j1, i0, i1 = vwin
+    vj, vi = np.mgrid[j0:j1, i0:i1]
+    vj, vi = vj.ravel(), vi.ravel()
+    layer = np.zeros(len(vj), dtype=np.int64)
+    n = state.normals_at(0, vj, vi).astype(np.float64)
+    faces, present = face_normals(state, layer, vj, vi)
+    away = (present & (_dot(n[:, None, :], faces) < 0)).any(axis=1)
+    if not away.any():
+        return 0
+    at = np.flatnonzero(away)
+    got = shaded(n[at], faces[at], present[at])
+    return state.set_normals(0, vj[at], vi[at], got)

@@ -220,6 +220,17 @@ class GroundState:
             return self._store[slot, :j1 - j0, :i1 - i0]
         return self.rest_normals[j0:j1, i0:i1]
 
+    def normals_at(self, layer: int, vj: np.ndarray, vi: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 — the normals of vertices ``(vj, vi)`` of one layer (this state's indices)."""
+        g, T = self.grid, self.grid.tile
+        r, c = np.minimum(vj // T, g.tiles_v - 1), np.minimum(vi // T, g.tiles_u - 1)
+        slot = self._slot_of[layer, r, c]
+        out = self.rest_normals[vj, vi].astype(np.float32)
+        has = slot >= 0
+        if has.any():
+            out[has] = self._store[slot[has], (vj - r * T)[has], (vi - c * T)[has]]
+        return out
+
     def has_normal_overrides(self, layer: int, r: int, c: int) -> bool:
         """Whether any normal of the ground's tile (r, c) ever differed from the rest surface's."""
         return (layer, *self._local(r, c)) in self._slots
