@@ -18,6 +18,10 @@ at every authored time sample:
   either, within ``EXTENT_RTOL``;
 - ``layeredGround:UnitNormals``: ``| |n| - 1 | < NORMAL_TOL``;
 - ``layeredGround:OpacityRange``: ``displayOpacity`` in ``[0, 1]``;
+- ``layeredGround:NoFoldedFaces``: every face, drawn as the fan from its first
+  corner (USD's, Hydra's and Blender's triangulation), has triangles of positive
+  signed area in the ground plane (outline 'contour', v9, moves vertices within
+  their layer: none may fold a face, in any layer);
 - ``layeredGround:FirstFrameSamples``: every time-sampled attribute has a
   sample at the first baked frame (``customData`` ``layeredGround:frameRange``
   on ``</LayeredGround>``, else the stage's ``startTimeCode``), or its first
@@ -336,6 +340,54 @@ def check_opacity_range(tile: Tile) -> Iterator[Problem]:
             yield name, t, f"value {_g(op[i])} at face {i} is outside [0, 1]{more}"
 
 
+def _ground_xy(prim: Usd.Prim, pts: np.ndarray) -> np.ndarray:
+    """(N, 2) float64 — ground-plane x and y of stage-axis points: stage (X, Y) on a Z-up
+    stage, (X, -Z) on a Y-up one (the ground frame keeps its right-handed x, y, up)."""
+    p = pts.astype(np.float64)
+    if UsdGeom.GetStageUpAxis(prim.GetStage()) == UsdGeom.Tokens.z:
+        return p[:, :2]
+    return np.stack([p[:, 0], -p[:, 2]], axis=1)
+
+
+def fan_areas(xy: np.ndarray, idx: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Twice the signed areas of every face's fan triangles (c0, c_m, c_m+1), m = 1 .. n - 2,
+    and the face each belongs to: (M,) float64, (M,) int64. A tile's quads are counter-clockwise
+    seen from above, so every area is positive unless the face folds."""
+    starts = np.cumsum(counts) - counts
+    areas, faces = [], []
+    for m in range(1, int(counts.max(initial=0)) - 1):
+        f = np.flatnonzero(counts > m + 1)
+        a, b, c = (xy[idx[starts[f] + o]] for o in (0, m, m + 1))
+        areas.append((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+        faces.append(f)
+    if not areas:
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
+    return np.concatenate(areas), np.concatenate(faces)
+
+
+def check_no_folded_faces(tile: Tile) -> Iterator[Problem]:
+    """Every fan triangle of every face has positive signed area in the ground plane. Not
+    without an authored upAxis: the ground plane is unknown (a built-in validator says so)."""
+    name = tokens.POINTS
+    if not tile.prim.GetStage().HasAuthoredMetadata(UsdGeom.Tokens.upAxis):
+        return
+    for t in tile.times(name, "faceVertexIndices", "faceVertexCounts"):
+        pts, idx, counts = (tile.get(n, t) for n in (name, "faceVertexIndices", "faceVertexCounts"))
+        if pts is None or idx is None or counts is None or len(pts) == 0:
+            continue
+        if int(counts.sum()) != len(idx) or np.any(idx < 0) or np.any(idx >= len(pts)) or np.any(counts < 3):
+            continue  # check_topology reports it
+        areas, faces = fan_areas(_ground_xy(tile.prim, pts.reshape(-1, 3)), idx, counts)
+        bad = np.flatnonzero(~(areas > 0))  # NaN fails too
+        if bad.size:
+            folded = np.unique(faces[bad])
+            f, more = _first(folded)
+            corners = ", ".join(str(int(v)) for v in idx[int(np.cumsum(counts)[f] - counts[f]):][:int(counts[f])])
+            yield name, t, (f"face {f} (points {corners}) folds: a triangle of its fan from its first corner "
+                            f"has signed area {_g(0.5 * areas[bad[np.argmax(faces[bad] == f)]])} in the "
+                            f"ground plane, not > 0{more}")
+
+
 def first_frame(stage: Usd.Stage) -> float:
     """The first baked frame: customData layeredGround:frameRange[0] on the
     ground prim, else the stage's startTimeCode."""
@@ -385,6 +437,8 @@ CHECKS: list[tuple[str, str, Callable[[Tile], Iterable[Problem]]]] = [
     ("Extent", "Tile extent contains the points at every sample.", check_extent),
     ("UnitNormals", "Tile primvars:normals are unit length.", check_unit_normals),
     ("OpacityRange", "Tile primvars:displayOpacity lies in [0, 1].", check_opacity_range),
+    ("NoFoldedFaces", "Every tile face's fan triangles have positive area in the ground plane.",
+     check_no_folded_faces),
     ("FirstFrameSamples", "Every time-sampled tile attribute has a sample at the first baked frame, "
      "or its first sample is the rest class's value.", check_first_frame_samples),
 ]

@@ -28,6 +28,7 @@ from ..output.refined import seams_agree
 from ..usd import contract, tokens
 from ..usd.stage_files import open_own_stage, open_stage
 from .cover_checks import cover_problems
+from .seam_checks import seam_problems
 from .tile_checks import CHECKS, Problem, Tile
 
 #: Keyword every project validator carries.
@@ -214,6 +215,7 @@ def validate_path(path: str | os.PathLike) -> ValidationReport:
             report.problems += list(hole_forms_agree(bake))
         if bake.version is not None and bake.version >= 6:  # refined top-layer tiles (v6)
             report.problems += list(seams_agree(bake))
+        report.problems += list(seam_problems(bake))  # every layer's seams whole (v9: lower layers' too)
         report.problems += list(cover_problems(bake))  # the rest cover (v7)
         # USD's own warnings (an unresolved sublayer, ...) repeat what the
         # composition and reference validators report as problems; drop them
