@@ -71,6 +71,32 @@ def test_text(baked, capsys):
     assert capsys.readouterr().out == text + "\n"
 
 
+def test_a_contour_bake_says_its_outline_and_counts_lower_tiles_with_points(tmp_path):
+    """outline 'contour' (contract v9): one line, with the count of lower-layer tiles whose points
+    are time-sampled, counted here through the composed stage; a cells bake has no such line."""
+    from pxr import Usd
+
+    src = tmp_path / "ball_tunnel.usda"
+    shutil.copy(ROOT / "samples" / "ball_tunnel.usda", src)
+    out = tmp_path / "contour.usdc"
+    assert main(["bake", str(src), str(out), "-q", "--cell-size", "0.05", "--layer-count", "3",
+                 "--tile-size", "16", "--frames", "1:40", "--outline", "contour"]) == 0
+    stage = Usd.Stage.Open(str(out))
+    lower = sum(1 for prim in stage.Traverse() if prim.GetPath().pathElementCount == 3
+                and prim.GetParent().GetName() not in ("Layer_000", "Rest") and prim.GetParent().GetName().startswith("Layer_")
+                and prim.GetAttribute("points").GetNumTimeSamples() > 0)
+    assert lower > 0
+    assert bake_info(out).outlined_lower == lower
+    assert (f"outline: contour (hole edges on the colliders' contours), {lower} lower-layer tiles with "
+            f"points samples") in info_text(out).splitlines()
+
+
+def test_a_cells_bake_says_nothing_of_its_outline(baked):
+    out, _ = baked
+    assert bake_info(out).outlined_lower is None
+    assert not any(line.startswith("outline") for line in info_text(out).splitlines())
+
+
 def test_carved_table():
     frames = np.arange(1, 13, dtype=float)
     carved = np.array([0] * 10 + [5, 120])

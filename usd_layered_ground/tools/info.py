@@ -64,6 +64,8 @@ class BakeInfo:
     all_frames: np.ndarray | None = field(default=None, repr=False)
     #: the art direction it used, one phrase each (contract v8: :func:`.summary.art_direction`)
     art: list = field(default_factory=list)
+    #: outline 'contour' (contract v9): the lower-layer tiles with points samples; None for 'cells'
+    outlined_lower: int | None = None
 
     @property
     def cell(self) -> tuple[float, float]:
@@ -97,7 +99,8 @@ def bake_info(path: str | os.PathLike) -> BakeInfo:
         up_axis=b.up,
         meters_per_unit=b.meters_per_unit, contract_version=b.version, tool_version=b.tool_version,
         ground_prim=b.ground_prim, holes=b.holes, refined=summary.refined_tiles(b), cover=summary.cover_summary(b),
-        unfinished=stopped[1] if stopped else None, all_frames=every, art=summary.art_direction(b))
+        unfinished=stopped[1] if stopped else None, all_frames=every, art=summary.art_direction(b),
+        outlined_lower=summary.outlined_lower_tiles(b))
 
 
 def carved_table(frames: np.ndarray, carved: np.ndarray, *, per_row: int = _PER_ROW) -> list[str]:
@@ -141,6 +144,9 @@ def info_text(path: str | os.PathLike) -> str:
     else:
         lines.append(f"holes: {b.holes}" + (" (carved faces left out of the topology)"
                                              if b.holes == "topology" else " (displayOpacity 0 and holeIndices)"))
+    if b.outlined_lower is not None:  # contract v9
+        lines.append(f"outline: contour (hole edges on the colliders' contours), "
+                     f"{count(b.outlined_lower, 'lower-layer tile')} with points samples")
     spacing = f", {b.spacing:g} apart" if b.spacing is not None else ""
     lines.append(f"layers: {b.layers}{spacing}")
     lines.append(f"tiles: {b.tile_rows} x {b.tile_cols} per layer (rows x cols) of up to "

@@ -130,6 +130,15 @@ def _holes_at(layer: Sdf.Layer, spec: Sdf.AttributeSpec, frames: np.ndarray, cou
     return lengths[np.clip(i, 0, None)]
 
 
+def outlined_lower_tiles(bake: Bake) -> int | None:
+    """How many lower-layer tiles (Layer_001 on) hold time-sampled points of their own in a bake
+    of ``outline`` 'contour' (contract v9: its hole edges move there); None for any other bake."""
+    if bake.param("outline") != "contour":
+        return None
+    return sum(1 for k in range(1, bake.layers) for r, c, _ in bake.tile_specs(k)
+               if bake.layer.GetNumTimeSamplesForPath(bake.tile_attr(k, r, c, tokens.POINTS)))
+
+
 def art_direction(bake: Bake) -> list[str]:
     """What art direction a bake used (contract v8), one phrase each: its painted softness,
     the colliders with rule parameters of their own, its accumulation rate; empty for none."""
