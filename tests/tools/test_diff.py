@@ -216,3 +216,37 @@ def test_equal_bakes_say_so_on_stderr_only(bakes, capsys):
     assert main(["diff", str(a), str(b)]) == 0
     out, err = capsys.readouterr()
     assert out == "" and err == f"usdlayer: @{a}@ and @{b}@ match (rtol 1e-06, atol 1e-06)\n"
+
+
+@pytest.fixture(scope="module")
+def contour_bakes(tmp_path_factory):
+    """One input baked twice with outline 'contour' (contract v9: lower layers' tiles hold points
+    samples), into different folders."""
+    root = tmp_path_factory.mktemp("diff_contour")
+    src = root / "in" / "ball_tunnel.usda"
+    src.parent.mkdir()
+    shutil.copy(ROOT / "samples" / "ball_tunnel.usda", src)
+    flags = ["--outline", "contour", "--layer-count", "3", "--tile-size", "16", "--frames", "1:40"]
+    return tuple(bake(src, root / name / "out.usdc", *flags) for name in ("a", "b"))
+
+
+def test_contour_bakes_compare_lower_layers_points(contour_bakes, capsys):
+    a, b = contour_bakes
+    la = Sdf.Layer.OpenAsAnonymous(str(a))
+    sampled = sorted(str(p.path) for p in la.GetPrimAtPath("/LayeredGround/Layer_001").nameChildren
+                     if la.ListTimeSamplesForPath(p.path.AppendProperty("points")))
+    assert sampled, "no lower-layer points samples to compare"
+    assert main(["diff", str(a), str(b), "--rtol", "0", "--atol", "0"]) == 0
+    path = Sdf.Path(f"{sampled[0]}.points")
+    t = la.ListTimeSamplesForPath(path)[-1]
+
+    def edit(layer):  # one vertex of one lower-layer sample moved 0.01 along x
+        v = np.asarray(layer.QueryTimeSample(path, t)).copy()
+        v[20, 0] += 0.01
+        layer.SetTimeSample(path, t, Vt.Vec3fArray.FromNumpy(v))
+
+    c = edited_copy(b, b.parent / "edited.usdc", edit)
+    r = diff_files(a, c)
+    assert r.count == 1 and r.lines[0].startswith(f"<{path}> at t={t:g}: values differ at index 20"), r.lines
+    capsys.readouterr()
+    assert main(["diff", str(a), str(c), "--rtol", "0", "--atol", "0"]) == 1
