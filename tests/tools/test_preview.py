@@ -424,3 +424,55 @@ def test_top_view_caption_states_orientation_and_scale(drop, yup):
     assert z.startswith(f"from above at frame {SUNK:g}: x right, y up; 2 x 2 m; height ") and "red holes" in z
     y = pv.top_caption(pv.open_bake(str(yup)), 4)
     assert "x right, -z up;" in y
+
+
+# --- outline 'contour' (contract v9) ---------------------------------------------------------
+def _world_layer(stage: Usd.Stage, k: int, t: float, nv: int, nu: int, tile: int):
+    """(nv + 1, nu + 1, 3) world points and (nv, nu) displayOpacity of layer k at t, composed by Usd."""
+    pts, op = np.empty((nv + 1, nu + 1, 3)), np.empty((nv, nu))
+    for prim in stage.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}").GetChildren():
+        r, c = map(int, prim.GetName().split("_")[1:])
+        mesh = UsdGeom.Mesh(prim)
+        m = mesh.ComputeLocalToWorldTransform(t)
+        p = np.array([m.Transform(v) for v in mesh.GetPointsAttr().Get(t)])
+        o = np.asarray(UsdGeom.PrimvarsAPI(prim).FindPrimvarWithInheritance("displayOpacity").Get(t))
+        j0, i0 = r * tile, c * tile
+        fh, fw = min(tile, nv - j0), min(tile, nu - i0)
+        pts[j0:j0 + fh + 1, i0:i0 + fw + 1] = p.reshape(fh + 1, fw + 1, 3)
+        op[j0:j0 + fh, i0:i0 + fw] = o.reshape(fh, fw)
+    return pts, op
+
+
+def test_slice_draws_contour_hole_edges_where_they_moved(tmp_path):
+    """A contour bake (v9) moves hole edges within each layer: a slice draws each layer's gap
+    from where its edges cross the slice (read here with Usd), not from the grid lines."""
+    shutil.copy(SAMPLES / "ball_tunnel.usda", tmp_path / "ball_tunnel.usda")
+    baked = _bake(tmp_path / "ball_tunnel.usda", tmp_path / "contour.usdc", "--outline", "contour")
+    t, x, width = 72.0, 0.02, 1200
+    out = tmp_path / "slice.exr"
+    assert _run(baked, "--frame", t, "--slice", f"x={x}", "-o", out, "--width", width) == 0
+    img = _read_slice(out)
+    bands = _runs(img[:, _column(width, -0.9)], pv.BACKGROUND)
+    assert len(bands) == 6
+    stage = Usd.Stage.Open(str(baked))
+    off_grid = 0
+    margin = max(pv.MIN_MARGIN_PX, round(pv.MARGIN_FRACTION * width))
+    px = 2.0 / (width - 2 * margin)  # stage units per pixel
+    for k in range(1, 4):  # the tunnel's layers
+        pts, op = _world_layer(stage, k, t, 40, 40, 16)
+        i = int((x + 1) // 0.05)
+        a, b = pts[:, i], pts[:, i + 1]  # the edges across the strip of faces the slice crosses
+        s = (x - a[:, 0]) / (b[:, 0] - a[:, 0])
+        y = a[:, 1] + s * (b[:, 1] - a[:, 1])  # (nv + 1,) where each edge crosses the slice
+        carved = np.flatnonzero(op[:, i] == 0)
+        assert carved.size and np.all(np.diff(carved) == 1)
+        lo, hi = y[carved[0]], y[carved[-1] + 1]
+        grid_lo, grid_hi = -1 + 0.05 * carved[0], -1 + 0.05 * (carved[-1] + 1)
+        off_grid += max(abs(lo - grid_lo), abs(hi - grid_hi)) > 3 * px
+        r0, r1 = bands[k]
+        row = img[(r0 + r1) // 2]
+        empty = np.flatnonzero(np.all(np.abs(row - np.asarray(pv.BACKGROUND)) < 0.02, axis=1)[margin:width - margin])
+        centres = -1 + (empty + 0.5) * px
+        assert abs(centres.min() - lo) <= 1.5 * px and abs(centres.max() - hi) <= 1.5 * px, (k, centres.min(), lo,
+                                                                                            centres.max(), hi)
+    assert off_grid, "no layer's hole edge moved off the grid at the slice: nothing tested"

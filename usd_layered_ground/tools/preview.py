@@ -171,7 +171,8 @@ def layer_opacity(bake: Bake, k: int, t: float) -> np.ndarray:
     return out
 
 
-def strip(bake: Bake, ground_axis: int, index: int, t: float) -> tuple[np.ndarray, np.ndarray]:
+def strip(bake: Bake, ground_axis: int, index: int, t: float, *,
+          places: bool = False) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The row or column of faces a slice crosses, in every layer, at t.
 
     ground_axis : 0 for a slice at fixed ground x (faces ``[:, index]``, running along y),
@@ -179,17 +180,21 @@ def strip(bake: Bake, ground_axis: int, index: int, t: float) -> tuple[np.ndarra
     Returns heights : (layers, n + 1, 2) float64 — heights of the vertices on the two
     vertex lines either side of the strip (lower line first), and opacity : (layers, n)
     float64, with n the faces along the strip. Only the tiles the strip crosses are read.
+    With ``places`` also where those vertices are: (layers, n + 1, 2, 2) float64, ground
+    (along the slice, across it) — off the grid where outline 'contour' moved them (v9).
     """
     g = bake.grid
     n = g.nv if ground_axis == 0 else g.nu
     heights = np.empty((g.layers, n + 1, 2))
     opacity = np.empty((g.layers, n))
+    where = np.empty((g.layers, n + 1, 2, 2)) if places else None
     t_fixed = index // g.tile
     for k in range(g.layers):
         for s in range(g.tiles_v if ground_axis == 0 else g.tiles_u):
             r, c = (s, t_fixed) if ground_axis == 0 else (t_fixed, s)
             j0, j1, i0, i1 = g.tile_faces(r, c)
-            h = _tile_heights(bake, k, r, c, t)
+            pts = bake.tile_points(k, r, c, t)  # in the layer's frame: v4's tile translate applied
+            h = _heights(bake, pts) + bake.layer_offset(k)
             o = _tile_opacity(bake, k, r, c, t)
             if ground_axis == 0:
                 li = index - i0
@@ -199,7 +204,35 @@ def strip(bake: Bake, ground_axis: int, index: int, t: float) -> tuple[np.ndarra
                 lj = index - j0
                 heights[k, i0:i1 + 1] = h[lj:lj + 2, :].T
                 opacity[k, i0:i1] = o[lj, :]
-    return heights, opacity
+            if places:
+                xy = _ground_xy(bake, pts)  # (fh + 1, fw + 1, 2)
+                if ground_axis == 0:  # along y, across x
+                    where[k, j0:j1 + 1] = xy[:, li:li + 2, ::-1]
+                else:
+                    where[k, i0:i1 + 1] = xy[lj:lj + 2, :].transpose(1, 0, 2)
+    return (heights, opacity) if not places else (heights, opacity, where)
+
+
+def _heights(bake: Bake, pts: np.ndarray) -> np.ndarray:
+    """Ground-frame heights of stage-axis points in their layer's frame: stage Z (Z up) or Y (Y up)."""
+    return pts[..., 2] if bake.up == "Z" else pts[..., 1]
+
+
+def _ground_xy(bake: Bake, pts: np.ndarray) -> np.ndarray:
+    """(..., 2) — ground x and y of stage-axis points: stage (X, Y) on a Z-up stage, (X, -Z) on a Y-up one."""
+    return pts[..., :2] if bake.up == "Z" else np.stack([pts[..., 0], -pts[..., 2]], axis=-1)
+
+
+def crossing(where: np.ndarray, heights: np.ndarray, coord: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where the slice at the fixed ground coordinate ``coord`` crosses each edge between the
+    strip's two vertex lines, and the height there: (along, height), each (layers, n + 1)
+    float64 (:func:`strip`'s ``places`` and heights). On the grid, ``along`` is the grid's
+    vertex positions; where outline 'contour' moved an edge's ends, its moved place."""
+    a0, a1 = where[..., 0, 0], where[..., 1, 0]
+    f0, f1 = where[..., 0, 1], where[..., 1, 1]
+    s = np.clip((coord - f0) / np.where(f1 > f0, f1 - f0, 1.0), 0.0, 1.0)
+    along = np.maximum.accumulate(a0 + s * (a1 - a0), axis=-1)  # no face folds: kept in order
+    return along, heights[..., 0] + s * (heights[..., 1] - heights[..., 0])
 
 
 # --- slice ---------------------------------------------------------------------------------
@@ -254,8 +287,12 @@ def render_slice(bake: Bake, t: float, axis: str, value: float, *,
     p0, dp, n = (g.y0, g.dv, g.nv) if line.ground_axis == 0 else (g.x0, g.du, g.nu)
     index = min(int(np.floor((line.coord - fixed0) / dfix)), nfix - 1)
     frac = np.clip((line.coord - (fixed0 + index * dfix)) / dfix, 0.0, 1.0)
-    heights, opacity = strip(bake, line.ground_axis, index, t)
+    outlined = bake.param("outline") == "contour"  # v9: hole edges off the grid, drawn where they are
+    got = strip(bake, line.ground_axis, index, t, places=outlined)
+    heights, opacity = got[:2]
     profile = (1.0 - frac) * heights[..., 0] + frac * heights[..., 1]  # (layers, n + 1)
+    if outlined:
+        along, profile = crossing(got[2], heights, line.coord)
 
     # Horizontal: pixel column edges in the ground coordinate along the slice.
     margin = max(MIN_MARGIN_PX, int(round(MARGIN_FRACTION * width)))
@@ -270,6 +307,13 @@ def render_slice(bake: Bake, t: float, axis: str, value: float, *,
     v0 = np.minimum(np.floor(fv).astype(np.int64), n - 1)
     u = fv - v0
     h_edges = profile[:, v0] * (1.0 - u) + profile[:, v0 + 1] * u  # (layers, width + 1)
+    faces = np.broadcast_to(face, (g.layers, width))
+    ins = np.broadcast_to(inside, (g.layers, width))
+    if outlined:  # each layer's faces end where its moved edges cross the slice
+        h_edges = np.stack([np.interp(p_edges, along[k], profile[k]) for k in range(g.layers)])
+        faces = np.stack([np.clip(np.searchsorted(along[k], p_centres, side="right") - 1, 0, n - 1)
+                          for k in range(g.layers)])
+        ins = (p_centres >= along[:, :1]) & (p_centres < along[:, -1:])
     fine = top_profile(bake, line.ground_axis, line.coord, t)  # refined top-layer tiles (v6)
     if fine is not None:
         h_edges[0] = np.interp(p_edges, *fine)
@@ -303,7 +347,7 @@ def render_slice(bake: Bake, t: float, axis: str, value: float, *,
         lo_z = np.minimum(h_edges[k, :-1], h_edges[k, 1:])
         y0 = rows(hi_z) - line_px / 2  # (width,) band top, pixel rows
         y1 = rows(lo_z) + line_px / 2
-        alpha_col = np.where(inside, opacity[k, face], 0.0)  # carved faces stay empty
+        alpha_col = np.where(ins[k], opacity[k, faces[k]], 0.0)  # carved faces stay empty
         if not np.any(alpha_col > 0):
             continue
         r0 = max(0, int(np.floor(y0.min())))
