@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Usd
+from pxr import Usd, UsdGeom
 from scipy import ndimage
 
 from tests.conftest import ROOT, SAMPLES, read_layer, run_bake
@@ -360,3 +360,72 @@ def test_a_refined_tile_imports_with_its_topology_changing_once(bpy_python, tmp_
     for lean, got in json.loads(line[7:]).items():
         assert got["seen"]["10"][:2] == [33 * 33, 32 * 32], lean
         assert got["seen"]["20"][:2] == [topo.points, len(topo.counts)], lean
+
+
+CONTOUR_JOB = textwrap.dedent("""
+    import importlib.util, json, sys
+    import bpy
+    import numpy as np
+    spec = importlib.util.spec_from_file_location("usdlayer_blender", sys.argv[1])
+    addon = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(addon)
+    names, frames = json.loads(sys.argv[3]), json.loads(sys.argv[4])
+    out = {}
+    for lean in (True, False):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        addon.import_bake(sys.argv[2], lean=lean)
+        got = {}
+        for name in names:
+            obj = bpy.data.objects[name]
+            mods = [m for m in obj.modifiers if m.type == "MESH_SEQUENCE_CACHE"]
+            pts = {}
+            for f in frames:
+                bpy.context.scene.frame_set(f)
+                e = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).data
+                co = np.empty(3 * len(e.vertices), np.float32)
+                e.vertices.foreach_get("co", co)
+                m = np.array(obj.matrix_world)
+                pts[f] = (co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]).tolist()
+            got[name] = {"animated": bool(mods), "read": sorted(mods[0].read_data) if mods else [], "points": pts}
+        out[str(lean)] = got
+    print("RESULT " + json.dumps(out))
+""")
+
+
+def test_contour_lower_layer_tiles_import_animated_with_their_moved_points(bpy_python, tmp_path):
+    """Outline 'contour' (contract v9): a lower-layer tile with points samples is imported as an
+    animated mesh in the merged layout, lean or not, and at each frame its vertices are where Usd
+    composes the bake's moved points (world space)."""
+    inp = tmp_path / "ball_tunnel.usda"
+    shutil.copy(SAMPLES / "ball_tunnel.usda", inp)
+    out = tmp_path / "contour.usdc"
+    run_bake(inp, out, cell_size=0.05, layer_count=4, tile_size=16, frames=(1, 40), outline="contour")
+    stage = Usd.Stage.Open(str(out))
+    want, names = {}, []
+    for k in (1, 2, 3):
+        for prim in stage.GetPrimAtPath(f"/LayeredGround/Layer_{k:03d}").GetChildren():
+            times = prim.GetAttribute("points").GetTimeSamples()
+            if not times:
+                continue
+            name = addon.tile_name(str(prim.GetPath()))
+            names.append(name)
+            mesh = UsdGeom.Mesh(prim)
+            want[name] = {}
+            for f in (1, 20, 40):
+                m = mesh.ComputeLocalToWorldTransform(f)
+                want[name][f] = np.array([m.Transform(v) for v in mesh.GetPointsAttr().Get(f)])
+    assert names, "the contour bake holds no lower-layer points samples: nothing to test"
+    moved = max(np.abs(w[40] - w[1]).max() for w in want.values())
+    assert moved > 0.005, "no lower-layer vertex moved between frames 1 and 40: nothing to test"
+    res = subprocess.run([str(bpy_python), "-c", CONTOUR_JOB, str(ADDON), str(out), json.dumps(names),
+                          json.dumps([1, 20, 40])], capture_output=True, text=True, timeout=300)
+    line = next((ln for ln in res.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    assert line, f"Blender failed: {(res.stderr or res.stdout).strip()[-3000:]}"
+    for lean, got in json.loads(line[7:]).items():
+        for name in names:
+            assert got[name]["animated"], (lean, name)
+            if lean == "True":
+                assert "VERT" in got[name]["read"], got[name]["read"]
+            for f in (1, 20, 40):
+                np.testing.assert_allclose(np.array(got[name]["points"][str(f)]), want[name][f], atol=1e-5,
+                                           err_msg=f"lean={lean} {name} frame {f}")
