@@ -353,6 +353,11 @@ def fan_areas(xy: np.ndarray, idx: np.ndarray, counts: np.ndarray) -> tuple[np.n
     """Twice the signed areas of every face's fan triangles (c0, c_m, c_m+1), m = 1 .. n - 2,
     and the face each belongs to: (M,) float64, (M,) int64. A tile's quads are counter-clockwise
     seen from above, so every area is positive unless the face folds."""
+    if len(counts) and len(idx) == 4 * len(counts) and np.all(counts == 4):  # a grid tile: quads only
+        q = xy[idx.reshape(-1, 4)]  # (F, 4, 2)
+        e1, e2, e3 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0], q[:, 3] - q[:, 0]
+        areas = np.concatenate([e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0], e2[:, 0] * e3[:, 1] - e2[:, 1] * e3[:, 0]])
+        return areas, np.tile(np.arange(len(counts)), 2)
     starts = np.cumsum(counts) - counts
     areas, faces = [], []
     for m in range(1, int(counts.max(initial=0)) - 1):
