@@ -216,3 +216,25 @@ def _near_caps(caps: Caps, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) 
         k, j, i = np.nonzero(dz * dz + (dy * dy)[:, None] + (dx * dx)[None, :] < r * r)
         out.append((k * nj + j + j0) * ni + i + i0)
     return out
+
+
+def near_cap_points(caps: Caps, pts: np.ndarray) -> list[np.ndarray]:
+    """For each loop, the indices of the points ``pts`` (N, 3) where its cap may add its share of
+    ``_CAP_SLACK`` or more to the winding number: :func:`_near_caps` for points anywhere (the
+    loops far from all of them take a quarter of the slack at most and are never summed)."""
+    box_lo, box_hi = pts.min(axis=0), pts.max(axis=0)
+    reach = fixed.norm(caps.apex - np.clip(caps.apex, box_lo, box_hi))
+    most = cap_bound(caps, slice(None), reach)
+    order = np.argsort(most, kind="stable")
+    far = order[:int(np.searchsorted(np.cumsum(most[order]), 0.25 * _CAP_SLACK, side="right"))]
+    share = (_CAP_SLACK - float(most[far].sum())) / max(1, len(caps.apex) - len(far))
+    reach = caps.radius + np.sqrt(caps.area / (4 * math.pi * share))
+    reach[far] = -1.0
+    out = []
+    for apex, r in zip(caps.apex, reach.tolist()):
+        if r < 0:
+            out.append(np.zeros(0, dtype=np.int64))
+            continue
+        d = pts - apex
+        out.append(np.flatnonzero(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] < r * r))
+    return out

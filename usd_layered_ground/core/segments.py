@@ -40,7 +40,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import fixed
-from .caps import _settled, cap_boundary
+from .caps import _CAP_SLACK, _settled, cap_boundary, near_cap_points
 from .mesh import soup_winding_numbers
 from .scanline import _COLUMN_NUDGE, reaching
 
@@ -359,7 +359,15 @@ def open_last_inside(shape, gv: np.ndarray, to_local: np.ndarray, p0: np.ndarray
     whole = w.start[k_seg_o[is_q]] + before[is_q]
     q_seg, q_s = k_seg_o[is_q], k_s[order][is_q]
     pts = p[q_seg] + q_s[:, None] * e[q_seg]
-    winding = sign * (whole - soup_winding_numbers(pts, caps.tris))
+    # each loop's cap summed exactly where it could add its share of the slack, the others
+    # bounded; where the sum is still within the slack of one half, every cap (caps._near_caps)
+    winding = sign * whole.astype(np.float64)
+    for m, idx in enumerate(near_cap_points(caps, pts)):
+        if len(idx):
+            winding[idx] -= sign * soup_winding_numbers(pts[idx], caps.tris[loops.loop_edges(m)])
+    again = np.flatnonzero(np.abs(winding - 0.5) <= _CAP_SLACK)
+    if len(again):
+        winding[again] = sign * (whole[again] - soup_winding_numbers(pts[again], caps.tris))
     inside = winding > 0.5
     lo, hi = shape.bounds()
     local = fixed.affine(pts, to_local)
