@@ -112,16 +112,38 @@ def shade_top(state: GroundState, vwin: tuple[int, int, int, int]) -> int:
     """Blend every top-layer normal over the vertex window ``vwin`` that faces an uncarved face
     around it away (:func:`shaded`): after the frame's rises, a rim normal set at an earlier
     frame, or one the displaced surface's own differences give on a sharp crest, may. The
-    others are kept bit for bit. Returns the vertices changed."""
+    others are kept bit for bit. Returns the vertices changed. The faces' normals are those of
+    :func:`face_normals`, made once for the faces of the window and the ring around it."""
+    g = state.grid
     j0, j1, i0, i1 = vwin
-    vj, vi = np.mgrid[j0:j1, i0:i1]
-    vj, vi = vj.ravel(), vi.ravel()
-    layer = np.zeros(len(vj), dtype=np.int64)
-    n = state.normals_at(0, vj, vi).astype(np.float64)
-    faces, present = face_normals(state, layer, vj, vi)
+    a0, a1, b0, b1 = max(j0 - 1, 0), min(j1 + 1, g.nv + 1), max(i0 - 1, 0), min(i1 + 1, g.nu + 1)
+    vj, vi = np.mgrid[a0:a1, b0:b1]
+    p = np.empty(vj.shape + (3,))
+    p[..., 0] = g.vertex_x[vi]
+    p[..., 1] = g.vertex_y[vj]
+    p[..., 2] = state.rest[a0:a1, b0:b1] + state.displacement[a0:a1, b0:b1]
+    if state.outline is not None:
+        p[..., :2] += state.outline.get(np.zeros(vj.size, dtype=np.int64), vj.ravel(), vi.ravel())[:, :2].reshape(
+            vj.shape + (2,))
+    a, b = p[1:, 1:] - p[:-1, :-1], p[1:, :-1] - p[:-1, 1:]  # each face's diagonals
+    c = np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                  a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+    f = c / np.maximum(np.sqrt(_dot(c, c)), 1e-300)[..., None]  # faces a0 .. a1 - 1 by b0 .. b1 - 1
+    drawn = state.opacity[0, a0:a1 - 1, b0:b1 - 1] > 0
+    # the window's vertices and their four faces (off the grid: not there)
+    wj, wi = np.mgrid[j0:j1, i0:i1]
+    wj, wi = wj.ravel(), wi.ravel()
+    faces = np.zeros((len(wj), 4, 3))
+    present = np.zeros((len(wj), 4), dtype=bool)
+    for n, (dj, di) in enumerate(_AROUND):
+        fj, fi = wj + dj - a0, wi + di - b0
+        ok = (fj >= 0) & (fj < a1 - a0 - 1) & (fi >= 0) & (fi < b1 - b0 - 1)
+        fj, fi = np.clip(fj, 0, a1 - a0 - 2), np.clip(fi, 0, b1 - b0 - 2)
+        faces[:, n] = f[fj, fi]
+        present[:, n] = ok & drawn[fj, fi]
+    n = state.normals_at(0, wj, wi).astype(np.float64)
     away = (present & (_dot(n[:, None, :], faces) < 0)).any(axis=1)
     if not away.any():
         return 0
     at = np.flatnonzero(away)
-    got = shaded(n[at], faces[at], present[at])
-    return state.set_normals(0, vj[at], vi[at], got)
+    return state.set_normals(0, wj[at], wi[at], shaded(n[at], faces[at], present[at]))
