@@ -196,7 +196,7 @@ def test_rim_normals_face_no_uncarved_face_away(bakes):
             vj, vi = np.mgrid[j0:j1 + 1, i0:i1 + 1]
             faces, present = face_normals(s, np.full(vj.size, k), vj.ravel(), vi.ravel())
             d = np.einsum("nd,nfd->nf", n, faces)
-            assert d[present].min() >= -1e-6, (name, k, r, c, d[present].min())
+            assert d[present].min() >= 0, (name, k, r, c, d[present].min())
 
 
 def test_a_stopped_and_resumed_contour_bake_is_the_straight_one(bakes, tmp_path):
@@ -313,7 +313,7 @@ def _facing_away(state) -> int:
     for k in range(g.layers):
         n = state.normals_at(k, vj, vi).astype(np.float64)
         faces, present = face_normals(state, np.full(len(vj), k), vj, vi)
-        bad += int(np.count_nonzero(present & (np.einsum("nd,nfd->nf", n, faces) < -1e-6)))
+        bad += int(np.count_nonzero(present & (np.einsum("nd,nfd->nf", n, faces) < 0)))
     return bad
 
 

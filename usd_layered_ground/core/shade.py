@@ -20,6 +20,9 @@ import numpy as np
 
 from .state import GroundState
 
+#: what a blended normal's dot with each of its faces is made at least, before normalising (1 + t
+#: at most 3 on a grid's faces): far above the rounding of the float32 normals a bake writes
+MARGIN = 3e-5
 #: the four faces around a vertex: (row, column) offsets of their first corner
 _AROUND = ((-1, -1), (-1, 0), (0, -1), (0, 0))
 
@@ -33,12 +36,14 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.sqrt(_dot(v, v))[..., None]
 
 
-def shaded(normals: np.ndarray, faces: np.ndarray, present: np.ndarray) -> np.ndarray:
+def shaded(normals: np.ndarray, faces: np.ndarray, present: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """The rim normals (N, 3) blended toward their faces (see the module).
 
     faces : (N, F, 3) unit normals of the faces around each vertex (F up to 4 on the grid)
     present : (N, F) bool — the faces that are there and uncarved; a vertex with none keeps
         its normal
+    margin : the blend makes each dot(n + t m, f_i) at least this (before normalising), so the
+        float32 normal a bake writes still faces its faces (:data:`MARGIN`)
     """
     n = np.asarray(normals, dtype=np.float64)
     f = np.asarray(faces, dtype=np.float64)
@@ -56,8 +61,8 @@ def shaded(normals: np.ndarray, faces: np.ndarray, present: np.ndarray) -> np.nd
     dm = _dot(m[:, None, :], fs)  # (n, F)
     # each present face bounds t: from below where m turns toward it (dm > 0), from above where
     # m turns away from it (dm < 0: the blend must stop before it faces it away)
-    lower = np.where(ps & (dm > 0), -ds / np.where(dm > 0, dm, 1.0), 0.0).max(axis=1).clip(min=0.0)
-    upper = np.where(ps & (dm < 0), ds / np.where(dm < 0, -dm, 1.0), np.inf).min(axis=1)
+    lower = np.where(ps & (dm > 0), (margin - ds) / np.where(dm > 0, dm, 1.0), 0.0).max(axis=1).clip(min=0.0)
+    upper = np.where(ps & (dm < 0), (ds - margin) / np.where(dm < 0, -dm, 1.0), np.inf).min(axis=1)
     fold = (aw & (dm <= 0)).any(axis=1) | (lower > upper)  # no t meets every face
     blended = _unit(n[need] + lower[:, None] * m)
     out[need] = np.where(fold[:, None], m, blended)
@@ -105,7 +110,7 @@ def rim_shaded(state: GroundState, layer: np.ndarray, vj: np.ndarray, vi: np.nda
     """The rim normals (N, 3) of vertices ``(layer, vj, vi)`` blended by :func:`shaded` toward
     the faces around them (:func:`face_normals`)."""
     faces, present = face_normals(state, layer, vj, vi)
-    return shaded(normals, faces, present)
+    return shaded(normals, faces, present, MARGIN)
 
 
 def shade_top(state: GroundState, vwin: tuple[int, int, int, int]) -> int:
@@ -146,4 +151,4 @@ def shade_top(state: GroundState, vwin: tuple[int, int, int, int]) -> int:
     if not away.any():
         return 0
     at = np.flatnonzero(away)
-    return state.set_normals(0, wj[at], wi[at], shaded(n[at], faces[at], present[at]))
+    return state.set_normals(0, wj[at], wi[at], shaded(n[at], faces[at], present[at], MARGIN))
