@@ -124,7 +124,7 @@ def test_report_gives_the_mass_balance_per_frame(sample, tmp_path):
     rep = tmp_path / "r.json"
     assert main(["bake", str(sample("ball_drop")), str(tmp_path / "o.usdc"), "--report", str(rep), *FAST]) == 0
     data = json.loads(rep.read_text())
-    assert data["schema_version"] == 3
+    assert data["schema_version"] == 4
     assert data["units"] == {"meters_per_unit": 1.0, "length": "m", "volume": "m³"}
     frames = data["frames"]
     assert len(frames) == 36 == data["totals"]["frames"]

@@ -210,7 +210,12 @@ def test_a_stopped_and_resumed_contour_bake_is_the_straight_one(bakes, tmp_path)
         b.run(lambda done, total, t: done == 13 and b.request_stop(signal.SIGTERM))
     req = BakeRequest(str(inp), str(tmp_path / "resumed.usdc"),
                       ParamSources(above=[("test", {**GRID, "outline": "contour", "save_every": 5})]))
-    assert Baker(req).run().resumed_at == 13
+    report = Baker(req).run()
+    assert report.resumed_at == 13
+    # the report counts the lower layers' points samples the file holds, the resumed bake's too
+    from usd_layered_ground.output.outlined import count_lower_points
+    held = count_lower_points(Sdf.Layer.FindOrOpen(str(tmp_path / "resumed.usdc")), GRID["layer_count"])
+    assert report.lower_points_samples == held > 0
     d = diff_files(str(tmp_path / "straight.usdc"), str(tmp_path / "resumed.usdc"), rtol=0, atol=0)
     assert d.count == 0, "\n".join(d.lines)
 
@@ -277,8 +282,13 @@ def test_an_edit_that_fills_a_hole_puts_its_edge_back_on_the_grid(tmp_path):
     assert cli("bake", inp, out, *flags)[0] == 0
     moved_before = contract.open_bake(str(out))
     assert A.fill_edits(str(out), str(edits), 16, (0.0, 0.0), 0.3) > 0
-    code, err = cli("bake", inp, out, *flags, "--edits", edits)
+    code, err = cli("bake", inp, out, *flags, "--edits", edits, "--report", tmp_path / "r.json")
     assert code == 0, err
+    import json
+
+    from usd_layered_ground.output.outlined import count_lower_points
+    totals = json.loads((tmp_path / "r.json").read_text())["totals"]
+    assert totals["lower_points_samples"] == count_lower_points(Sdf.Layer.FindOrOpen(str(out)), 12) > 0
     bake = contract.open_bake(str(out))
     assert bake.version == contract.OUTLINE_VERSION
     g_nu = 60

@@ -426,6 +426,8 @@ class Baker:
         except BaseException as exc:
             raise (session.fail(exc) if rebake is None else rebake.fail(session, exc)) from None
         report.samples_written = writer.samples_written
+        if state.outline is not None:
+            report.lower_points_samples = writer.lower_points_samples
         report.seconds["skinning"] = sum(src.skinning_seconds for src in self.colliders)
         report.warnings = run.warnings(report.warnings)
         self._warn_at_end(run)

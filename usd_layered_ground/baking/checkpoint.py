@@ -187,7 +187,8 @@ class Session:
                   "prev": sorted(run.prev), "touched": sorted(run.touched),
                   "settle_tiles": sorted([r + r0, c + c0] for r, c in run.active),
                   "skipped": run.skipped, "warnings": warnings_so_far,
-                  "samples_written": writer.samples_written}
+                  "samples_written": writer.samples_written,
+                  "lower_points_samples": writer.lower_points_samples}
         more = None
         if state.fine is not None:  # refine > 1: the fine top layer (core.refine)
             record["refined"], more = fine_record(state)
@@ -288,6 +289,7 @@ class Session:
         run.touched = set(record["touched"])
         run.skipped = {p: list(v) for p, v in record["skipped"].items()}
         writer.samples_written = int(record["samples_written"])
+        writer.lower_points_samples = int(record.get("lower_points_samples", 0))
         by_path = {c.path: c for c in self.colliders}
         for path in record["prev"]:
             run.prev[path] = by_path[path].pose(last)

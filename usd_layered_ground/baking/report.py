@@ -1,14 +1,15 @@
 """The ``--report`` JSON of a bake: its schema, written once, streamed frame by frame.
 
-Schema version 3 (version 1 had no ``refilled_*`` and ``settled_*`` keys, version 2 no
-``accumulated_*`` ones)::
+Schema version 4 (version 1 had no ``refilled_*`` and ``settled_*`` keys, version 2 no
+``accumulated_*`` ones, version 3 no ``lower_points_samples``)::
 
-    {"schema_version": 3,
+    {"schema_version": 4,
      "output": "out.usdc", "colliders": ["/World/Ball"],
      "units": {"meters_per_unit": 0.01, "length": "cm", "volume": "cm³"},
      "grid": {"nu", "nv", "du", "dv", "layers", "spacing"},
      "totals": {"frames", "carved_faces", "carved_volume", "displaced_volume", "refilled_volume",
-                "settled_volume", "accumulated_volume", "samples_written"},
+                "settled_volume", "accumulated_volume", "samples_written",
+                "lower_points_samples" (an outline 'contour' bake's alone)},
      "seconds": {"posing", "skinning", "collision", "rules", "writing"},
      "frames": [{"time", "carved_faces_new", "carved_faces_total", "carved_volume_new",
                  "carved_volume_total", "displaced_volume_total", "refilled_volume_new",
@@ -62,7 +63,7 @@ from ..output.partial import lock_path, partial_path
 from ..params.lengths import unit_names
 from .spool import FrameLog
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 
 @dataclass
@@ -77,6 +78,8 @@ class BakeReport:
     seconds: dict[str, float] = field(default_factory=lambda: {"posing": 0.0, "skinning": 0.0, "collision": 0.0,
                                                                 "rules": 0.0, "writing": 0.0})
     samples_written: int = 0
+    #: of them, the lower layers' points samples of an outline 'contour' bake; None for others
+    lower_points_samples: int | None = None
     colliders: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     #: index of the first frame this run baked (0, or where --resume continued)
@@ -174,7 +177,9 @@ def write_report(path: str, report: BakeReport, region: dict | None = None) -> N
                    "refilled_volume": whole("refilled_volume", report.frames.refilled_volume),
                    "settled_volume": whole("settled_volume", report.frames.settled_volume),
                    "accumulated_volume": whole("accumulated_volume", report.frames.accumulated_volume),
-                   "samples_written": report.samples_written},
+                   "samples_written": report.samples_written,
+                   **({} if report.lower_points_samples is None else
+                      {"lower_points_samples": report.lower_points_samples})},
         "seconds": report.seconds,
     }
     if report.earlier is not None:  # totals: the whole bake's; frames and seconds: this run's
@@ -272,7 +277,9 @@ def merge_reports(paths: list[Path], output: str) -> dict:
                        "refilled_volume": sum(f["refilled_volume_new"] for f in frames),
                        "settled_volume": sum(f["settled_volume_new"] for f in frames),
                        "accumulated_volume": sum(f["accumulated_volume_new"] for f in frames),
-                       "samples_written": sum(h["totals"]["samples_written"] for h in heads)},
+                       "samples_written": sum(h["totals"]["samples_written"] for h in heads),
+                       **({"lower_points_samples": sum(h["totals"]["lower_points_samples"] for h in heads)}
+                          if all("lower_points_samples" in h["totals"] for h in heads) else {})},
             "seconds": seconds, "frames": frames}
 
 

@@ -34,6 +34,7 @@ from ..core import fixed, settle
 from ..core.edits import apply_edits, infer_locked
 from ..core.state import POINTS
 from ..errors import ColliderFrameError, CoverChangedError, Interrupted, ResumeError, UsageError, WriteError
+from ..output.outlined import count_lower_points
 from ..output.partial import read_record
 from ..output.refined import written
 from ..params.keyed import ever_on
@@ -203,6 +204,8 @@ class Rebake:
         t = frames[min(self.first, len(frames) - 1)]
         self._gaps: dict = {}
         writer.samples_written = trim_after(writer.layer, t, self._gaps, first=frames[0])
+        if session.state.outline is not None:  # (what OUT holds up to the edit)
+            writer.lower_points_samples = count_lower_points(writer.layer, g.layers)
         if self.first == len(frames):  # no edit: OUT as it is
             run.next = run.saved = len(frames)
             return

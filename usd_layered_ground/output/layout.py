@@ -81,6 +81,8 @@ class LayerStack:
         self.cover_form = None if self.reached is None else ("coarse" if self.rest.flat() else "full")
         self._layer_specs: list[Sdf.PrimSpec] = []
         self.samples_written = 0
+        #: of them, the lower layers' points samples (outline 'contour', contract v9), rest and held keys too
+        self.lower_points_samples = 0
         self.unsaved_bytes = 0  #: sample bytes authored since the last save
         #: more ``layeredGround`` customData of the ground prim (a region file's record)
         self.extra_metadata: dict = {}

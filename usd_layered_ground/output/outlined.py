@@ -50,3 +50,16 @@ def restore_outline(state: GroundState, layer: Sdf.Layer) -> None:
         value = np.asarray(attr.default, dtype=np.float64)
         for at in range(0, len(value) - size + 1, size):
             ol.load(int(value[at]), r, c, value[at + 1:at + size].reshape(shape))
+
+
+def count_lower_points(layer: Sdf.Layer, layers: int) -> int:
+    """The time samples of the lower layers' tile ``points`` a bake's layer holds (rest and held
+    keys too): what the writer counts as it authors them (:attr:`..output.layout.LayerStack.lower_points_samples`)."""
+    n = 0
+    for k in range(1, layers):
+        spec = layer.GetPrimAtPath(C.layer_path(k))
+        for child in spec.nameChildren if spec else ():
+            attr = child.attributes.get("points")
+            if attr is not None:
+                n += len(layer.ListTimeSamplesForPath(attr.path))
+    return n

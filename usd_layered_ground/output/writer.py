@@ -132,6 +132,8 @@ class Writer(LayerStack):
         books = self._last[kind]
         last = books[key]
         books[key] = t
+        if kind == POINTS and key[0]:  # a lower layer's points (outline 'contour'), and its key before
+            self.lower_points_samples += 1 if last >= t - 1 or last == -np.inf and t <= self.frames[0] else 2
         if last >= t - 1:  # (the common case: sampled at the frame before)
             self.samples_written += len(values)
             self.unsaved_bytes += sum(sizes)
