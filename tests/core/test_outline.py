@@ -342,3 +342,55 @@ def test_no_normal_faces_an_uncarved_face_away_on_the_tunnel_sample(tmp_path, mo
     assert _facing_away(cells.state) > 100
     monkeypatch.setattr(rules, "shade_top", lambda state, vwin: 0)
     assert _facing_away(_bake(inp, tmp_path / "b.usdc", **kw).state) > 0
+
+
+def _stranded(state) -> int:
+    """Moved vertices with no carved face around them (a filled hole's edge left off the grid)."""
+    ol, g = state.outline, state.grid
+    out = 0
+    for k, r, c in ol.tiles():
+        j0, _, i0, _ = g.tile_faces(r, c)
+        moved = ol.slot_values(k, r, c)[..., :2]
+        lj, li = np.nonzero((moved != 0).any(axis=-1))
+        vj, vi = lj + j0, li + i0
+        carved = np.zeros(len(vj), dtype=bool)
+        for dj, di in ((-1, -1), (-1, 0), (0, -1), (0, 0)):
+            fj, fi = vj + dj, vi + di
+            ok = (fj >= 0) & (fj < g.nv) & (fi >= 0) & (fi < g.nu)
+            carved |= ok & (state.opacity[k, np.clip(fj, 0, g.nv - 1), np.clip(fi, 0, g.nu - 1)] == 0)
+        out += int(np.count_nonzero(~carved))
+    return out
+
+
+def test_a_hole_settling_fills_leaves_no_vertex_off_the_grid(tmp_path):
+    """At every frame of ball_tunnel baked with sand (its own 128 x 128 faces, 16 layers): no
+    moved vertex without a carved face. Settling fills faces in the frame a collider carved
+    them; a vertex whose faces all filled goes back to the grid even where a neighbour moved
+    toward its place (that neighbour comes back with it rather than fold a face). Held back by
+    the no-fold rule instead, 10 vertices were left off the grid on this shot."""
+    inp = Path(__file__).resolve().parents[2] / "samples" / "ball_tunnel.usda"
+    req = BakeRequest(str(inp), str(tmp_path / "s.usdc"),
+                      ParamSources(above=[("test", {"preset": "sand", "outline": "contour"})]), overwrite=True)
+    b = Baker(req)
+    left = []
+    b.run(lambda done, total, t: left.append(_stranded(b.state)))
+    assert len(left) == 72 and max(left) == 0, left
+
+
+def test_edits_names_the_outline_a_re_bake_forgot(tmp_path):
+    """A contour bake re-baked with --edits but without --outline contour (and the other way
+    round) is refused in one line that names the outline and the flag to pass; OUT is kept."""
+    from tests.helpers import one_error_line
+
+    inp = _shot(tmp_path / "s" / "press.usda", PRESS)
+    flags = ["--cell-size", "0.05", "--layer-count", "4", "--tile-size", "16", "-q"]
+    for baked, again in (("contour", "cells"), ("cells", "contour")):
+        out, edits = tmp_path / f"{baked}.usdc", tmp_path / f"{baked}_edits.usda"
+        assert cli("bake", inp, out, *flags, "--outline", baked)[0] == 0
+        assert A.fill_edits(str(out), str(edits), 10, (0.0, 0.0), 0.3) > 0
+        before = out.read_bytes()
+        code, err = cli("bake", inp, out, *flags, "--outline", again, "--edits", edits)
+        assert code == 2 and one_error_line(err).endswith(
+            f"it was baked with layeredGround:outline '{baked}', not '{again}' (from flag --outline); "
+            f"re-bake it with --outline {baked}, or bake it again with --overwrite for '{again}'"), err
+        assert out.read_bytes() == before

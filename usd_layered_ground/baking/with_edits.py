@@ -92,6 +92,12 @@ class Rebake:
                     f"primvars:layeredGround:softness" if mine_soft is not None else "its painting")
             raise UsageError(f"{why}: the softness of its ground <{bake_input.scene.ground.path}> {how} "
                              f"({form}); bake it again with --overwrite to use the painting it has now")
+        theirs_outline = bake.param("outline") or "cells"  # (authored by a contour bake alone, v9)
+        if theirs_outline != params.outline:
+            raise UsageError(f"{why}: it was baked with {contract.param_attr('outline')} '{theirs_outline}', "
+                             f"not '{params.outline}' (from {params.origin.get('outline', 'default')}); re-bake it "
+                             f"with --outline {theirs_outline}, or bake it again with --overwrite for "
+                             f"'{params.outline}'")
         if bake.cover is not None:  # a sparse layout (v7), which the re-bake keeps
             version = contract.SPARSE_VERSION
         if bake_input.art_directed:

@@ -26,7 +26,8 @@ within the layer, onto the colliders' contour:
 
 Nothing else moves a vertex: an edge that softness, refill, settling, fresh matter or an edit
 makes stays on the grid, and a moved vertex none of whose faces is carved any more
-(:func:`release`) goes back to the grid, by the same no-fold rule. A moved vertex keeps
+(:func:`release`) goes back to the grid, taking back with it any moved neighbour that would
+otherwise fold a face between them. A moved vertex keeps
 its height (its layer's rest height at its grid position) and its ``st``. A vertex on the
 ground's border moves along the border only; its corners stay.
 
@@ -344,7 +345,66 @@ def release(state: GroundState) -> int:
     if not off.any():
         return 0
     at = np.flatnonzero(off)
-    return _commit(state, k[at], vj[at], vi[at], np.zeros((len(at), 3)))
+    return _back_to_grid(state, k[at], vj[at], vi[at])
+
+
+def _back_to_grid(state: GroundState, k, vj, vi) -> int:
+    """Put vertices ``(k, vj, vi)`` back on the grid, and with them any moved neighbour of a
+    face that would fold otherwise (a neighbour moved toward a released vertex's place), until
+    none would: the grid itself folds nothing. Returns how many changed."""
+    ol: Outline = state.outline
+    g = state.grid
+    W = (g.nv + 1) * (g.nu + 1)
+    keys = np.unique(k * W + vj * (g.nu + 1) + vi)
+    while True:
+        k, rem = np.divmod(keys, W)
+        vj, vi = np.divmod(rem, g.nu + 1)
+        fk, fj, fi = _faces_around(g, k, vj, vi)
+        cj = np.stack([fj, fj, fj + 1, fj + 1], axis=1).ravel()
+        ci = np.stack([fi, fi + 1, fi + 1, fi], axis=1).ravel()
+        ck = np.repeat(fk, 4)
+        ckey = ck * W + cj * (g.nu + 1) + ci
+        off = ol.get(ck, cj, ci)[:, :2]
+        pos = np.searchsorted(keys, ckey).clip(max=len(keys) - 1)
+        going = keys[pos] == ckey
+        off[going] = 0.0
+        bad = _folds(g, ci, cj, off)
+        more = ((~going).reshape(-1, 4) & bad[:, None] & (off != 0).any(axis=1).reshape(-1, 4)).ravel()
+        if not more.any():
+            break
+        keys = np.union1d(keys, ckey[more])
+    k, rem = np.divmod(keys, W)
+    vj, vi = np.divmod(rem, g.nu + 1)
+    old = ol.get(k, vj, vi)
+    changed = np.flatnonzero((old != 0).any(axis=1))
+    if len(changed):
+        ol.set(state, k[changed], vj[changed], vi[changed], np.zeros((len(changed), 3)))
+    return len(changed)
+
+
+def _faces_around(g: Grid, k, vj, vi):
+    """The faces (layer, row, column) around vertices ``(k, vj, vi)``, once each, in order."""
+    fk = np.repeat(k, 4)
+    fj = (vj[:, None] + np.array([-1, -1, 0, 0])[None]).ravel()
+    fi = (vi[:, None] + np.array([-1, 0, -1, 0])[None]).ravel()
+    ok = (fj >= 0) & (fj < g.nv) & (fi >= 0) & (fi < g.nu)
+    fkey = np.unique((fk[ok] * g.nv + fj[ok]) * g.nu + fi[ok])
+    fk, rem = np.divmod(fkey, g.nv * g.nu)
+    fj, fi = np.divmod(rem, g.nu)
+    return fk, fj, fi
+
+
+def _folds(g: Grid, ci: np.ndarray, cj: np.ndarray, off: np.ndarray) -> np.ndarray:
+    """(faces,) bool — the faces whose corners ``(cj, ci)`` (4 a face, counter-clockwise from
+    (j, i)), moved by ``off`` (ground units), leave a triangle of :data:`TRIS` under
+    :data:`LEAST_AREA` of its rest area."""
+    px = (ci + off[:, 0] / g.du).reshape(-1, 4)
+    py = (cj + off[:, 1] / g.dv).reshape(-1, 4)
+    bad = np.zeros(len(px), dtype=bool)
+    for a, b, c in TRIS:
+        cross = (px[:, b] - px[:, a]) * (py[:, c] - py[:, a]) - (py[:, b] - py[:, a]) * (px[:, c] - px[:, a])
+        bad |= cross < LEAST_AREA  # (cross: twice the triangle's area, 1 at rest)
+    return bad
 
 
 def _commit(state: GroundState, k, vj, vi, new) -> int:
@@ -361,14 +421,7 @@ def _commit(state: GroundState, k, vj, vi, new) -> int:
     share = np.ones(len(k))  # of its move each vertex makes: halved at each fold it takes part in
     W = (g.nv + 1) * (g.nu + 1)
     keys = k * W + vj * (g.nu + 1) + vi  # ascending
-    # the faces around the changes, once
-    fk = np.repeat(k, 4)
-    fj = (vj[:, None] + np.array([-1, -1, 0, 0])[None]).ravel()
-    fi = (vi[:, None] + np.array([-1, 0, -1, 0])[None]).ravel()
-    ok = (fj >= 0) & (fj < g.nv) & (fi >= 0) & (fi < g.nu)
-    fkey = np.unique((fk[ok] * g.nv + fj[ok]) * g.nu + fi[ok])
-    fk, rem = np.divmod(fkey, g.nv * g.nu)
-    fj, fi = np.divmod(rem, g.nu)
+    fk, fj, fi = _faces_around(g, k, vj, vi)  # the faces around the changes, once
     # each face's corners, counter-clockwise: (j, i), (j, i + 1), (j + 1, i + 1), (j + 1, i)
     cj = np.stack([fj, fj, fj + 1, fj + 1], axis=1).ravel()
     ci = np.stack([fi, fi + 1, fi + 1, fi], axis=1).ravel()
@@ -386,12 +439,7 @@ def _commit(state: GroundState, k, vj, vi, new) -> int:
         m = mine[rows]
         src = pos[rows][m]
         off[m] = old[src, :2] + share[src, None] * (new[src, :2] - old[src, :2])
-        px = (ci[rows] + off[:, 0] / g.du).reshape(-1, 4)
-        py = (cj[rows] + off[:, 1] / g.dv).reshape(-1, 4)
-        bad = np.zeros(len(check), dtype=bool)
-        for a, b, c in TRIS:
-            cross = (px[:, b] - px[:, a]) * (py[:, c] - py[:, a]) - (py[:, b] - py[:, a]) * (px[:, c] - px[:, a])
-            bad |= cross < LEAST_AREA  # (cross: twice the triangle's area, 1 at rest)
+        bad = _folds(g, ci[rows], cj[rows], off)
         if not bad.any():
             break
         held = np.unique(pos[rows][(mine4[check] & bad[:, None]).ravel()])

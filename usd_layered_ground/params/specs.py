@@ -121,7 +121,8 @@ SPECS: tuple[Spec, ...] = (
          "reach moves within its layer, at most 0.45 of a cell along each axis, onto the "
          "collider's contour there (its swept outline), so close-ups show the collider's shape, "
          "and rim normals are blended so that none faces an uncarved face away; lower layers then "
-         "get time-sampled points where they move. Needs refine 1.",
+         "get time-sampled points where they move. It costs about 1.6-2.3 times the bake time and "
+         "up to 1.8 times the bytes (benchmarks/README.md): use it for close-ups. Needs refine 1.",
          choices=("cells", "contour")),
     Spec("uvs", "layeredGround:uvs", "bool", True,
          "Whether every tile and the rest cover carry ground-wide texture coordinates, "
@@ -239,7 +240,8 @@ SPECS: tuple[Spec, ...] = (
          "refineStretch is written from then on with this many times finer faces along each "
          "side, the displacement rules evaluated at the new vertices; its border keeps the "
          "carving grid's vertices, so seams stay whole. The lower layers keep the carving grid. "
-         "1: off. Needs holes 'opacity', and no conserve mode, refill, settling or accumulationRate.",
+         "1: off. Needs holes 'opacity', outline 'cells', and no conserve mode, refill, settling or "
+         "accumulationRate.",
          values=(1, 2, 4)),
     Spec("refine_stretch", "layeredGround:refineStretch", "float", 1.5,
          "When a top-layer tile refines (refine > 1): at the first frame one of its face edges is "
