@@ -52,7 +52,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--cell-size", type=float, default=0.02, help="face size, stage units (0: the sample's own)")
     ap.add_argument("--keep", metavar="DIR", help="keep the bakes in DIR")
     a = ap.parse_args(argv)
-    names = a.names or sorted(p.stem for p in (ROOT / "samples").glob("*.usda"))
+    # (an ``*_edits.usda`` is a layer of edits over a sample's bake, not a shot)
+    names = a.names or sorted(p.stem for p in (ROOT / "samples").glob("*.usda") if not p.stem.endswith("_edits"))
     work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="usdlayer-outline-"))
     work.mkdir(parents=True, exist_ok=True)
     failed = 0

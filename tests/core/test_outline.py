@@ -394,3 +394,27 @@ def test_edits_names_the_outline_a_re_bake_forgot(tmp_path):
             f"it was baked with layeredGround:outline '{baked}', not '{again}' (from flag --outline); "
             f"re-bake it with --outline {baked}, or bake it again with --overwrite for '{again}'"), err
         assert out.read_bytes() == before
+
+
+def test_two_holes_pulling_one_vertex_give_one_place_whatever_the_colliders_order(tmp_path):
+    """Two balls pressed in side by side, their holes a face apart, so edge vertices between
+    them are pulled both ways: the bake with the colliders named in either order is the same,
+    bit for bit, and no face between the holes folds."""
+    st = A.new_stage(str(tmp_path / "two.usda"), up="Z", start=1, end=10)
+    A.add_ground(st, "/World/Ground", size=(1.2, 1.2))
+    for name, x in (("A", -0.105), ("B", 0.105)):
+        A.add_sphere(st, f"/World/{name}", 0.1, [(1, (x, 0.0, 0.4)), (10, (x, 0.0, 0.03))])
+    st.Save()
+    outs = []
+    for order in (["/World/A", "/World/B"], ["/World/B", "/World/A"]):
+        out = tmp_path / f"{order[0][-1]}.usdc"
+        req = BakeRequest(str(tmp_path / "two.usda"), str(out),
+                          ParamSources(above=[("test", {**GRID, "outline": "contour"})]), overwrite=True,
+                          colliders=order)
+        b = Baker(req)
+        b.run()
+        outs.append(out)
+    d = diff_files(str(outs[0]), str(outs[1]), rtol=0, atol=0)
+    assert d.count == 0, "\n".join(d.lines)
+    moved = sum(int(np.count_nonzero(b.state.outline.slot_values(*key)[..., 2])) for key in b.state.outline.tiles())
+    assert moved > 100
