@@ -15,7 +15,8 @@ files, per frame NNNN (whole frames, 4 digits), float32 EXR, no colour transform
   normal.NNNN.exr        per vertex, 3 channels (R, G, B = ground x, y, up): the top
                          layer's baked normals, unit vectors
   mask.NNNN.exr          per face, nu x nv, 1 channel: the top layer's opacity
-                         (1 opaque, 0 carved)
+                         (1 opaque, 0 carved; on an outline 'contour' bake, a hole's
+                         edge cells by the share of them its faces cover)
   depth_open.NNNN.exr    per face: k x spacing for the first opaque layer k seen from
                          above (layers x spacing where every layer is carved)
   depth_carved.NNNN.exr  per face: (k + 1) x spacing for the deepest carved layer k,

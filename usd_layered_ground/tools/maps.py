@@ -40,9 +40,10 @@ from ..files import atomic_write
 from ..output.partial import held_range, warn_if_unfinished
 from ..params.lengths import unit_names
 from ..usd import tokens
-from ..usd.contract import Bake, open_bake, rest_tile_path, tile_path
+from ..usd.contract import OUTLINE_VERSION, Bake, open_bake, rest_tile_path, tile_path
 from ..version import __version__
-from .preview import layer_heights, layer_opacity
+from .coverage import covered
+from .preview import layer_heights, layer_opacity, layer_xy
 
 #: The maps, in the order they are written for a frame, and their pixel registration.
 REGISTRATION = {"height": "vertex", "normal": "vertex", "mask": "face",
@@ -192,6 +193,14 @@ def frame_maps(bake: Bake, t: float, rest: np.ndarray) -> dict[str, np.ndarray]:
     # The bake stores opacity in steps of 1/255: the mask is snapped to them, so that a
     # value read between two equal samples is the stored one, 1 exactly where opaque.
     mask = np.rint(top * 255).astype(np.float32) / np.float32(255)
+    if bake.version is not None and bake.version >= OUTLINE_VERSION:  # outline 'contour': moved edges
+        xy = layer_xy(bake, 0, t)
+        cells = np.stack([(xy[..., 0] - g.x0) / g.du, (xy[..., 1] - g.y0) / g.dv], axis=-1)
+        jj, ii = np.mgrid[0:g.nv + 1, 0:g.nu + 1]
+        # on the grid to float32's rounding of tile-local points: there exactly
+        snap = np.abs(cells - np.stack([ii, jj], axis=-1)) < 1e-4
+        cells = np.where(snap, np.stack([ii, jj], axis=-1), cells)
+        mask = covered(cells, mask.astype(np.float64))
     maps = {"height": height, "normal": normal, "mask": mask,
             "depth_open": d_open, "depth_carved": d_carved}
     return {name: np.asarray(a, dtype=np.float32).reshape(a.shape[0], a.shape[1], -1)

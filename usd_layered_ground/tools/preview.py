@@ -160,6 +160,18 @@ def layer_heights(bake: Bake, k: int, t: float) -> np.ndarray:
     return out
 
 
+def layer_xy(bake: Bake, k: int, t: float) -> np.ndarray:
+    """(nv + 1, nu + 1, 2) float64 — ground x and y of layer k's vertices at t (off the grid
+    where outline 'contour' moved them, v9)."""
+    g = bake.grid
+    out = np.empty((g.nv + 1, g.nu + 1, 2))
+    for r in range(g.tiles_v):
+        for c in range(g.tiles_u):
+            j0, j1, i0, i1 = g.tile_faces(r, c)
+            out[j0:j1 + 1, i0:i1 + 1] = _ground_xy(bake, bake.tile_points(k, r, c, t))
+    return out
+
+
 def layer_opacity(bake: Bake, k: int, t: float) -> np.ndarray:
     """(nv, nu) float64 — displayOpacity of layer k's faces at t."""
     g = bake.grid
