@@ -194,15 +194,7 @@ def _near_caps(caps: Caps, xs: np.ndarray, ys: np.ndarray, heights: np.ndarray) 
     then ``sqrt(area / (4 pi share))`` of its apex.
     """
     nk, nj, ni = heights.shape
-    box_lo = np.array([xs[0], ys[0], heights.min()])
-    box_hi = np.array([xs[-1], ys[-1], heights.max()])
-    reach = fixed.norm(caps.apex - np.clip(caps.apex, box_lo, box_hi))
-    most = cap_bound(caps, slice(None), reach)
-    order = np.argsort(most, kind="stable")
-    far = order[:int(np.searchsorted(np.cumsum(most[order]), 0.25 * _CAP_SLACK, side="right"))]
-    share = (_CAP_SLACK - float(most[far].sum())) / max(1, len(caps.apex) - len(far))
-    reach = caps.radius + np.sqrt(caps.area / (4 * math.pi * share))
-    reach[far] = -1.0
+    reach = _cap_reach(caps, np.array([xs[0], ys[0], heights.min()]), np.array([xs[-1], ys[-1], heights.max()]))
     ax, ay = caps.apex[:, 0], caps.apex[:, 1]
     i = np.searchsorted(xs, np.concatenate([ax - reach, ax + reach])).reshape(2, -1).T.tolist()
     j = np.searchsorted(ys, np.concatenate([ay - reach, ay + reach])).reshape(2, -1).T.tolist()
@@ -222,14 +214,7 @@ def near_cap_points(caps: Caps, pts: np.ndarray) -> list[np.ndarray]:
     """For each loop, the indices of the points ``pts`` (N, 3) where its cap may add its share of
     ``_CAP_SLACK`` or more to the winding number: :func:`_near_caps` for points anywhere (the
     loops far from all of them take a quarter of the slack at most and are never summed)."""
-    box_lo, box_hi = pts.min(axis=0), pts.max(axis=0)
-    reach = fixed.norm(caps.apex - np.clip(caps.apex, box_lo, box_hi))
-    most = cap_bound(caps, slice(None), reach)
-    order = np.argsort(most, kind="stable")
-    far = order[:int(np.searchsorted(np.cumsum(most[order]), 0.25 * _CAP_SLACK, side="right"))]
-    share = (_CAP_SLACK - float(most[far].sum())) / max(1, len(caps.apex) - len(far))
-    reach = caps.radius + np.sqrt(caps.area / (4 * math.pi * share))
-    reach[far] = -1.0
+    reach = _cap_reach(caps, pts.min(axis=0), pts.max(axis=0))
     out = []
     for apex, r in zip(caps.apex, reach.tolist()):
         if r < 0:
@@ -238,3 +223,17 @@ def near_cap_points(caps: Caps, pts: np.ndarray) -> list[np.ndarray]:
         d = pts - apex
         out.append(np.flatnonzero(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2] < r * r))
     return out
+
+
+def _cap_reach(caps: Caps, box_lo: np.ndarray, box_hi: np.ndarray) -> np.ndarray:
+    """(L,) float64 — how far from its apex each loop's cap may add its share of ``_CAP_SLACK``
+    to the winding number at points in the box ``box_lo``-``box_hi``; -1 for the loops far from
+    the whole box (their bounds add up to a quarter of the slack at most: never summed)."""
+    reach = fixed.norm(caps.apex - np.clip(caps.apex, box_lo, box_hi))
+    most = cap_bound(caps, slice(None), reach)
+    order = np.argsort(most, kind="stable")
+    far = order[:int(np.searchsorted(np.cumsum(most[order]), 0.25 * _CAP_SLACK, side="right"))]
+    share = (_CAP_SLACK - float(most[far].sum())) / max(1, len(caps.apex) - len(far))
+    reach = caps.radius + np.sqrt(caps.area / (4 * math.pi * share))
+    reach[far] = -1.0
+    return reach
