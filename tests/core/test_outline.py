@@ -32,6 +32,8 @@ R = 0.2
 GRID = {"cell_size": 0.02, "layer_count": 12, "tile_size": 16}
 PRESS = [(1, (0.0, 0.0, 0.5)), (10, (0.0, 0.0, 0.05))]
 TUNNEL = [(1, (-0.3, 0.013, -0.07)), (24, (0.3, 0.013, -0.07))]
+#: the same path in one frame: 30 cells, the trail swept by its sub-steps
+FAST = [(1, (-0.3, 0.013, -0.07)), (2, (0.3, 0.013, -0.07))]
 
 
 def _shot(path, keys, size=(1.2, 1.2)):
@@ -87,18 +89,20 @@ def _distances(state, start, end):
 def bakes(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("outline")
     got = {}
-    for name, keys in (("press", PRESS), ("tunnel", TUNNEL)):
+    for name, keys in (("press", PRESS), ("tunnel", TUNNEL), ("fast", FAST)):
         inp = _shot(tmp / f"{name}.usda", keys)
         got[name] = (inp, _bake(inp, tmp / f"{name}_contour.usdc"), tmp)
     return got
 
 
-@pytest.mark.parametrize("name, keys", [("press", PRESS), ("tunnel", TUNNEL)])
+@pytest.mark.parametrize("name, keys", [("press", PRESS), ("tunnel", TUNNEL), ("fast", FAST)])
 def test_every_edge_vertex_lies_on_the_spheres_contour(bakes, name, keys):
     """Within 0.2 cell of the analytic contour, but those the no-fold rule or the 0.45-cell reach
-    hold back: at most 2 % of them, none beyond 0.5 cell (the cells' own edges lie up to 0.7 cell off)."""
+    hold back: at most 2 % of them, none beyond 0.5 cell (the cells' own edges lie up to 0.7 cell
+    off). 'fast' crosses 30 cells in a frame: a vertex takes its direction from the sub-step that
+    passed it, not from where the sphere is at the frame's end."""
     _, b, _ = bakes[name]
-    start = keys[0][1] if name == "tunnel" else keys[-1][1]  # (the press: its last place, the deepest)
+    start = keys[0][1] if name != "press" else keys[-1][1]  # (the press: its last place, the deepest)
     d = _distances(b.state, start, keys[-1][1])
     assert len(d) > 300
     assert np.mean(d > 0.2) <= 0.02 and d.max() <= 0.5, (np.mean(d > 0.2), d.max())

@@ -56,7 +56,8 @@ def test_a_blend_stops_where_a_face_bounds_it_and_a_fold_takes_the_mean():
       0.0995 / 0.866: n' meets the flat face exactly and still faces the tilted one.
     - With a face (0.6, 0, -0.8) that m turns away from (dot -0.447): it bounds t from above
       (0.677 / 0.447 = 1.51), above the flat faces' 0.111: n' = (1, 0, 0), facing all three.
-    - With an upside-down face n turns away from and m too (a fold): no t meets it; m = up."""
+    - With an upside-down face n turns away from and m too (a fold): no t meets it; of n (its
+      worst dot -0.0995) and m = up (dot -1 with that face), n is kept."""
     n = np.array([[1.0, 0.0, -0.1]]) / np.hypot(1.0, 0.1)
     tilt = np.array([np.sqrt(0.75), 0.0, 0.5])
     got = shaded(n, np.array([[UP, tilt]]), np.ones((1, 2), bool))[0]
@@ -67,4 +68,20 @@ def test_a_blend_stops_where_a_face_bounds_it_and_a_fold_takes_the_mean():
     flip = np.array([0.0, 0.0, -1.0])
     got = shaded(np.array([[1.0, 0.0, 0.1]]) / np.hypot(1.0, 0.1), np.array([[UP, UP, UP, flip]]),
                  np.ones((1, 4), bool))[0]
-    assert np.allclose(got, UP)
+    assert np.allclose(got, np.array([1.0, 0.0, 0.1]) / np.hypot(1.0, 0.1))
+
+
+def test_a_fold_takes_the_mean_where_it_faces_the_worst_face_less_away():
+    """n = normalize(1, 0, -0.3) over two flat faces (dot -0.287), an upside-down one (+0.287) and
+    one tilted toward -x, f = normalize(-1, 0, 0.2) (dot -0.995). m = normalize(2 up + down + f)
+    = (-0.634, 0, 0.774): the upside-down face bounds t from above (0.287 / 0.774 = 0.37), f from
+    below (0.995 / 0.774 = 1.29): a fold. n's worst dot is -0.995, m's -0.774 (the upside-down
+    face): m is kept."""
+    flip = np.array([0.0, 0.0, -1.0])
+    f = np.array([-1.0, 0.0, 0.2]) / np.hypot(1.0, 0.2)
+    n = np.array([[1.0, 0.0, -0.3]]) / np.hypot(1.0, 0.3)
+    got = shaded(n, np.array([[UP, UP, flip, f]]), np.ones((1, 4), bool))[0]
+    m = 2 * UP + flip + f
+    m /= np.linalg.norm(m)
+    assert np.allclose(got, m, atol=1e-12)
+    assert min(got @ UP, got @ flip, got @ f) > min(n[0] @ UP, n[0] @ flip, n[0] @ f)

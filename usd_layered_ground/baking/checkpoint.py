@@ -195,6 +195,8 @@ class Session:
         if state.outline is not None:  # outline 'contour': where the vertices moved, exactly
             more = {**(more or {}), **outline_record(state)}
         writer.checkpoint(record, displacement=disp, locked=locked, more=more)
+        if state.outline is not None:
+            state.outline.unsaved.clear()
         run.displaced_tiles.clear()
         run.locked_saved[changed[:, 0], changed[:, 1]] = run.locked[changed[:, 0], changed[:, 1]]
         run.saved = run.next

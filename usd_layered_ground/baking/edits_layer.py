@@ -135,8 +135,10 @@ class _Reader:
                                    f"holds it under its rest cover (a sparse layout, contract v7), with no "
                                    f"tile mesh to edit; edit the tiles the colliders reach")
         if name == tokens.POINTS and k:
-            raise self.fail(where, "edits a layer below the top one, whose points are the rest "
-                                   "surface's; only the top layer's heights can be edited")
+            whose = ("the bake's own (its hole edges, outline 'contour')" if self.bake.version is not None
+                     and self.bake.version >= C.OUTLINE_VERSION else "the rest surface's")
+            raise self.fail(where, f"edits a layer below the top one, whose points are {whose}; only "
+                                   f"the top layer's heights can be edited")
         if name == tokens.OPACITY and self.bake.holes != "opacity":
             raise self.fail(where, f"edits displayOpacity, but @{self.bake.path}@ writes its holes "
                                    f"as '{self.bake.holes}', with no per-face opacity")

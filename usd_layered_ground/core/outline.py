@@ -7,7 +7,8 @@ collider carved (and covers at this frame) and a face no collider reached at thi
 within the layer, onto the colliders' contour:
 
 - its direction d is the horizontal part of the outward normal of the nearest collider surface
-  (of the colliders' poses at the frame's time; the first in name order of equals), where that is at least
+  (of each collider that carved, its sample whose centre is nearest the vertex: the one that
+  passed it; the first in name order of equal surfaces), where that is at least
   :data:`LEAST_SLOPE` long and within 90 degrees of the faces' direction; else the faces'
   direction: from the mean of its carved faces' centres to the mean of its uncarved ones' (in
   cells). Neighbours on one edge then move side by side, square to the contour. A vertex whose
@@ -16,7 +17,8 @@ within the layer, onto the colliders' contour:
   is the farthest point of that segment inside a collider at any of the frame's samples
   (:func:`.contour.last_inside`: the swept outline of the sub-steps, of every collider at once,
   so two holes pulling one vertex give one answer whatever their order); where no point of it
-  is inside, the vertex keeps its place;
+  is inside, the contour lies beyond its inner end (the vertex's carved face is inside), and
+  the vertex goes there, held back by the reach;
 - a vertex moved at an earlier frame keeps, of its old and new places, the farther along d;
 - no face folds, carved or not: each of the two triangles it is drawn as (:data:`TRIS`) keeps
   at least :data:`LEAST_AREA` of its rest area. Where a frame's moves would break that, every
@@ -200,8 +202,8 @@ def trace(state: GroundState, hits: list, poses: list, reached_hits: list, facin
     hits : every collider's hits that carved at this frame (all its sub-steps)
     poses : every pose of every collider at this frame's samples
     reached_hits : the faces colliders cover at this frame, those painted softness kept too
-    facing : the poses at the frame's own time of the colliders that carved, whose surface
-        normals turn the vertices' directions (:func:`_normal_direction`)
+    facing : for each collider that carved (in name order), its poses at the frame's samples,
+        whose surface normals turn the vertices' directions (:func:`_normal_direction`)
     Returns the vertices moved.
     """
     ol: Outline = state.outline
@@ -292,22 +294,38 @@ def trace(state: GroundState, hits: list, poses: list, reached_hits: list, facin
 LEAST_SLOPE = 0.2
 
 
-def _normal_direction(poses: list, p: np.ndarray, u: np.ndarray, cell: np.ndarray) -> np.ndarray:
+def _normal_direction(facing: list, p: np.ndarray, u: np.ndarray, cell: np.ndarray) -> np.ndarray:
     """(N, 2) unit directions, in cells: at each vertex ``p`` (N, 3), the horizontal part of the
-    outward normal of the nearest collider surface (of ``poses``, the nearest first in their
-    order), where it is at least :data:`LEAST_SLOPE` long and within 90 degrees of the faces'
-    direction ``u`` (N, 2); ``u`` elsewhere. Neighbours on one edge then move side by side,
-    square to the contour, not along the staircase of the cells."""
+    outward normal of the nearest collider surface, where it is at least :data:`LEAST_SLOPE`
+    long and within 90 degrees of the faces' direction ``u`` (N, 2); ``u`` elsewhere. Neighbours
+    on one edge then move side by side, square to the contour, not along the staircase of the
+    cells.
+
+    facing : for each collider that carved at this frame (in name order), its poses at the
+        frame's samples (in time order). Each vertex asks each collider's pose whose centre is
+        nearest it (the earliest of equals): the sample that passed it, for a collider that
+        crosses many cells in a frame; the nearest surface of those wins (the first collider of
+        equals)."""
     best = np.full(len(p), np.inf)
     normal = np.zeros((len(p), 3))
-    for posed in poses:
-        near = posed.shape.closest(posed.to_local_points(p))
-        q = fixed.affine(near.points, posed.to_ground)
-        dist = fixed.norm(q - p)
-        take = dist < best
-        if take.any():
-            best[take] = dist[take]
-            normal[take] = posed.normals_to_ground(near.normals[take])
+    for poses in facing:
+        if len(poses) == 1:
+            pick = np.zeros(len(p), dtype=np.int64)
+        else:
+            centres = np.array([q.centre for q in poses])  # (P, 3)
+            dx = p[:, None, 0] - centres[None, :, 0]
+            dy = p[:, None, 1] - centres[None, :, 1]
+            pick = np.argmin(dx * dx + dy * dy, axis=1)
+        for n in np.unique(pick).tolist():
+            at = np.flatnonzero(pick == n)
+            posed = poses[n]
+            near = posed.shape.closest(posed.to_local_points(p[at]))
+            q = fixed.affine(near.points, posed.to_ground)
+            dist = fixed.norm(q - p[at])
+            take = dist < best[at]
+            if take.any():
+                best[at[take]] = dist[take]
+                normal[at[take]] = posed.normals_to_ground(near.normals[take])
     h = normal[:, :2] / cell[None, :]  # (in cells)
     size = np.sqrt(h[:, 0] * h[:, 0] + h[:, 1] * h[:, 1])
     flat = np.sqrt(normal[:, 0] * normal[:, 0] + normal[:, 1] * normal[:, 1])
@@ -418,7 +436,7 @@ def _commit(state: GroundState, k, vj, vi, new) -> int:
     first[1:] = (k[1:] != k[:-1]) | (vj[1:] != vj[:-1]) | (vi[1:] != vi[:-1])
     k, vj, vi, new = k[first], vj[first], vi[first], new[first]
     old = ol.get(k, vj, vi)
-    share = np.ones(len(k))  # of its move each vertex makes: halved at each fold it takes part in
+    share = np.ones(len(k))  # of its move each vertex makes: a sixteenth less at each fold it takes part in
     W = (g.nv + 1) * (g.nu + 1)
     keys = k * W + vj * (g.nu + 1) + vi  # ascending
     fk, fj, fi = _faces_around(g, k, vj, vi)  # the faces around the changes, once

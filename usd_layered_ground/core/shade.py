@@ -10,7 +10,8 @@ dot(n', f_i) >= 0. Normalising keeps each dot's sign, so every face bounds t: fr
 t >= -dot(n, f_i) / dot(m, f_i) where dot(m, f_i) > 0, and from above, t <= dot(n, f_i) /
 -dot(m, f_i) where dot(m, f_i) < 0 (the blend must not turn it away); t is the least the
 lower bounds allow. Where no t meets them all (a fold: a face m itself faces away from, or
-bounds that cross), the vertex takes m. A normal that faces every face already is kept, bit for bit. Every
+bounds that cross), the vertex keeps, of n and m, the one whose worst face it faces least away.
+A normal that faces every face already is kept, bit for bit. Every
 product is taken in a fixed order, without BLAS (:mod:`.fixed`).
 """
 
@@ -65,7 +66,11 @@ def shaded(normals: np.ndarray, faces: np.ndarray, present: np.ndarray, margin: 
     upper = np.where(ps & (dm < 0), (ds - margin) / np.where(dm < 0, -dm, 1.0), np.inf).min(axis=1)
     fold = (aw & (dm <= 0)).any(axis=1) | (lower > upper)  # no t meets every face
     blended = _unit(n[need] + lower[:, None] * m)
-    out[need] = np.where(fold[:, None], m, blended)
+    # a fold keeps, of the normal and the mean, the one whose worst face is faced least away
+    worst_n = np.where(ps, ds, np.inf).min(axis=1)
+    worst_m = np.where(ps, dm, np.inf).min(axis=1)
+    kept = np.where((worst_m > worst_n)[:, None], m, n[need])
+    out[need] = np.where(fold[:, None], kept, blended)
     return out
 
 

@@ -185,7 +185,8 @@ def step(state: GroundState, face_heights: np.ndarray, motions: list[ColliderMot
     if state.outline is not None:  # outline 'contour': the edges onto the colliders' contour
         carving = [h for cf in frames for h in cf.hits]
         outline.trace(state, carving, poses, carving if occupied is None else occupied,
-                      sorted({id(cf.posed): cf.posed for cf in frames if cf.hits}.values(), key=lambda q: q.name))
+                      [[posed for _, posed in m.samples] for m in sorted(motions, key=lambda m: m.posed.name)
+                       if m.posed.name in stats.touched])
     t1 = time.perf_counter()
     refine.reach(state, frames, rp)  # refine > 1: the fine top layer where the rules may reach
     held = [h for cf in frames for h in cf.hits] if occupied is None else occupied

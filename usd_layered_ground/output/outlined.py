@@ -19,10 +19,10 @@ KIND = "outline"  #: the resume attributes' kind (:func:`..usd.contract.resume_a
 
 
 def outline_record(state: GroundState) -> dict[str, np.ndarray]:
-    """The resume attributes of the tiles changed since the last checkpoint (by the ground's indices)."""
+    """The resume attributes of the tiles changed since the last checkpoint (by the ground's indices);
+    the checkpoint clears ``state.outline.unsaved`` once it has saved them."""
     ol, (r0, c0) = state.outline, state.grid.tile_origin
-    tiles = sorted({(r, c) for _, r, c in ol.unsaved})
-    ol.unsaved.clear()
+    tiles = sorted({(r, c) for _, r, c in ol.unsaved})  # (the caller clears them once saved)
     out = {}
     for r, c in tiles:
         parts = []
