@@ -171,29 +171,12 @@ def _hit_window(g: Grid, hits) -> tuple[int, int, int, int]:
     return max(j0 - 1, 0), min(j1 + 1, g.nv) + 1, max(i0 - 1, 0), min(i1 + 1, g.nu) + 1
 
 
-def _classes(state: GroundState, k: np.ndarray, vj: np.ndarray, vi: np.ndarray,
-             reached: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 4) bool each — of the four faces around each vertex (:data:`_FACES`), the carved
-    ones and the uncarved ones no collider reached (``reached``: layer -> (vwin, mask) list)."""
-    g = state.grid
-    carved = np.zeros((len(vj), 4), dtype=bool)
-    clear = np.zeros((len(vj), 4), dtype=bool)
-    for n, (dj, di) in enumerate(_FACES):
-        fj, fi = vj + dj, vi + di
-        ok = (fj >= 0) & (fj < g.nv) & (fi >= 0) & (fi < g.nu)
-        fjc, fic = np.clip(fj, 0, g.nv - 1), np.clip(fi, 0, g.nu - 1)
-        op = state.opacity[k, fjc, fic]
-        hit = np.zeros(len(vj), dtype=bool)
-        for layer, found in reached.items():
-            sel = np.flatnonzero(k == layer)
-            for (j0, j1, i0, i1), mask in found:
-                a, b = fjc[sel] - j0, fic[sel] - i0
-                inside = (a >= 0) & (a < j1 - j0 - 1) & (b >= 0) & (b < i1 - i0 - 1)
-                at = sel[inside]
-                hit[at] |= mask[a[inside], b[inside]]
-        carved[:, n] = ok & (op == 0)
-        clear[:, n] = ok & (op > 0) & ~hit
-    return carved, clear
+def _around(faces: np.ndarray, vj: np.ndarray, vi: np.ndarray) -> np.ndarray:
+    """(N, 4) bool — of the four faces around each vertex ``(vj, vi)`` of a window (:data:`_FACES`),
+    those true in ``faces`` (the window's, (nj, ni)); a face off the window is not."""
+    pad = np.zeros((faces.shape[0] + 2, faces.shape[1] + 2), dtype=bool)
+    pad[1:-1, 1:-1] = faces
+    return np.stack([pad[vj + 1 + dj, vi + 1 + di] for dj, di in _FACES], axis=1)
 
 
 def trace(state: GroundState, hits: list, poses: list, reached_hits: list, facing: list) -> int:
@@ -212,26 +195,22 @@ def trace(state: GroundState, hits: list, poses: list, reached_hits: list, facin
         return 0
     # The candidates: in each layer hit, vertices touching a face carved and covered at this
     # frame and a face no collider reached.
-    reached: dict[int, list] = {}
-    cand = []
+    cand, classes = [], []
     by_layer: dict[int, list] = {}
     for h in hits:
         by_layer.setdefault(h.layer, []).append(h)
     for k in sorted(by_layer):
-        vwin = _hit_window(g, by_layer[k])
-        j0, j1, i0, i1 = vwin
-        cover = _reached(reached_hits, k, vwin)
-        reached.setdefault(k, []).append((vwin, cover))
+        j0, j1, i0, i1 = vwin = _hit_window(g, by_layer[k])
         carved = state.opacity[k, j0:j1 - 1, i0:i1 - 1] == 0
-        mine = _touch(carved & _reached(by_layer[k], k, vwin))
-        clear = _touch(~carved & ~cover)
-        vj, vi = np.nonzero(mine & clear)
+        clear = ~carved & ~_reached(reached_hits, k, vwin)
+        vj, vi = np.nonzero(_touch(carved & _reached(by_layer[k], k, vwin)) & _touch(clear))
         cand.append(np.stack([np.full(len(vj), k), vj + j0, vi + i0], axis=1))
-    cand = np.concatenate(cand) if cand else np.zeros((0, 3), dtype=np.int64)
+        classes.append((_around(carved, vj, vi), _around(clear, vj, vi)))
+    cand = np.concatenate(cand)
     if not len(cand):
         return 0
     k, vj, vi = (np.ascontiguousarray(x, dtype=np.int64) for x in cand.T)
-    carved, clear = _classes(state, k, vj, vi, reached)
+    carved, clear = (np.concatenate(c) for c in zip(*classes))
     nc, nu = carved.sum(axis=1), clear.sum(axis=1)
     cx = (carved[:, :, None] * _CENTRES[None]).sum(axis=1) / np.maximum(nc, 1)[:, None]
     ux = (clear[:, :, None] * _CENTRES[None]).sum(axis=1) / np.maximum(nu, 1)[:, None]
@@ -274,11 +253,10 @@ def trace(state: GroundState, hits: list, poses: list, reached_hits: list, facin
     # No point of the segment inside: the contour lies beyond its start (the vertex's carved face
     # is inside), so the vertex goes as far as it may (held back).
     best[~np.isfinite(best)] = 0.0
-    found = np.ones(len(k), dtype=bool)
     t = (2 * best - 1) * reach  # along u, cells
     was = old[:, 2] > 0
     along_old = (old[:, 0] / cell[0]) * u[:, 0] + (old[:, 1] / cell[1]) * u[:, 1]
-    take = found & ~(was & (along_old >= t))
+    take = ~(was & (along_old >= t))
     if not take.any():
         return 0
     at = np.flatnonzero(take)
